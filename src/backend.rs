@@ -1,0 +1,57 @@
+//! The stage interface of one time step, shared by every backend (DESIGN.md §5), and the
+//! per-stage timing every backend reports.
+
+use anyhow::Result;
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+/// Names of the stages, in the order a step runs them.
+pub const FLUID_STAGES: [&str; 3] = ["advect", "assemble", "solve"];
+
+/// What a solve reports: the relative residual reached, and whether a factorization was reused.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct SolveInfo {
+    pub relative_residual: f64,
+    pub factorized: bool,
+}
+
+/// The fluid stages of a step. Particle stages (rigid, contact, correct, move) join once
+/// moving bodies exist.
+pub trait FluidStages {
+    fn backend_name(&self) -> &'static str;
+    /// Advances the clock to the step about to be solved.
+    fn begin_step(&mut self) -> Result<()>;
+    /// Characteristics: the history term u^n ∘ X^n at every quadrature point.
+    fn advect(&mut self) -> Result<()>;
+    /// Matrix (only where it changed) and right-hand side.
+    fn assemble(&mut self) -> Result<()>;
+    fn solve(&mut self) -> Result<SolveInfo>;
+    fn time(&self) -> f64;
+    fn step_index(&self) -> usize;
+    /// Current velocity (u_x then u_y on the P2 nodes) and pressure (on the vertices).
+    fn fields(&self) -> (Vec<f64>, Vec<f64>);
+}
+
+/// Seconds spent per stage, accumulated over a run.
+#[derive(Clone, Debug, Default)]
+pub struct StageTimes(pub BTreeMap<String, f64>);
+
+impl StageTimes {
+    pub fn time<T>(&mut self, stage: &str, f: impl FnOnce() -> T) -> T {
+        let t0 = Instant::now();
+        let r = f();
+        *self.0.entry(stage.to_string()).or_default() += t0.elapsed().as_secs_f64();
+        r
+    }
+    pub fn total(&self) -> f64 {
+        self.0.values().sum()
+    }
+}
+
+/// One time step through the stages in order, each timed.
+pub fn step(b: &mut dyn FluidStages, times: &mut StageTimes) -> Result<SolveInfo> {
+    b.begin_step()?;
+    times.time("advect", || b.advect())?;
+    times.time("assemble", || b.assemble())?;
+    times.time("solve", || b.solve())
+}

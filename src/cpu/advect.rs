@@ -1,0 +1,69 @@
+//! Characteristics: the foot X^n(x) of the trajectory through each quadrature point, traced back
+//! with the midpoint rule (RK2), located in the mesh and interpolated with the P2 basis. A foot
+//! outside the domain takes the value at the nearest boundary point.
+
+use super::fluid::CpuFluid;
+use crate::fem::basis::point;
+use crate::mesh::Located;
+use crate::problem::Scheme;
+
+impl CpuFluid {
+    /// Fills `history` with u^n∘X¹ (BDF1) or (4 u^n∘X¹ − u^{n−1}∘X²)/2 (BDF2).
+    pub(super) fn characteristics(&mut self) {
+        let dt = self.problem.dt;
+        let bdf2 = self.problem.scheme == Scheme::Bdf2 && self.step >= 2;
+        let nt = self.space.mesh.triangles.len();
+        let mut history = std::mem::take(&mut self.history);
+        for t in 0..nt {
+            let v = self.space.mesh.triangles[t].map(|i| self.space.mesh.points[i]);
+            let mut q = self.cover.offsets[t];
+            self.cover.for_each_point(t, |qp| {
+                let here = Located { triangle: t, bary: qp.bary, clamped: false };
+                let x = point(&v, qp.bary);
+                history[q] = if bdf2 {
+                    // Velocity at t_{n+1/2} ≈ 1.5 u^n − 0.5 u^{n−1}, at t_{n−1/2} ≈ (u^n + u^{n−1})/2.
+                    let late = |at: &Located| self.blend(at, 1.5, -0.5);
+                    let early = |at: &Located| self.blend(at, 0.5, 0.5);
+                    let x1 = self.trace(x, &here, dt, &late);
+                    let l1 = self.locator.locate(x1);
+                    let x2 = self.trace(x1, &l1, dt, &early);
+                    let l2 = self.locator.locate(x2);
+                    let a = self.velocity_at(&self.x, &l1);
+                    let b = self.velocity_at(&self.x_prev, &l2);
+                    [0.5 * (4.0 * a[0] - b[0]), 0.5 * (4.0 * a[1] - b[1])]
+                } else {
+                    let now = |at: &Located| self.velocity_at(&self.x, at);
+                    let x1 = self.trace(x, &here, dt, &now);
+                    self.velocity_at(&self.x, &self.locator.locate(x1))
+                };
+                q += 1;
+            });
+        }
+        self.history = history;
+    }
+
+    fn blend(&self, at: &Located, a: f64, b: f64) -> [f64; 2] {
+        let u = self.velocity_at(&self.x, at);
+        let w = self.velocity_at(&self.x_prev, at);
+        [a * u[0] + b * w[0], a * u[1] + b * w[1]]
+    }
+
+    /// Midpoint rule backwards over dt from x (located at `here`) in the field `vel`.
+    fn trace(&self, x: [f64; 2], here: &Located, dt: f64, vel: &dyn Fn(&Located) -> [f64; 2]) -> [f64; 2] {
+        let u0 = vel(here);
+        let xm = [x[0] - 0.5 * dt * u0[0], x[1] - 0.5 * dt * u0[1]];
+        let um = vel(&self.locator.locate(xm));
+        [x[0] - dt * um[0], x[1] - dt * um[1]]
+    }
+
+    /// Largest CFL number |u| Δt / h over the P2 nodes' elements.
+    pub fn cfl(&self) -> f64 {
+        let nn = self.space.n_velocity_nodes();
+        let mut c: f64 = 0.0;
+        for (t, el) in self.space.elements.iter().enumerate() {
+            let umax = el.iter().map(|&a| (self.x[a].powi(2) + self.x[nn + a].powi(2)).sqrt()).fold(0.0, f64::max);
+            c = c.max(umax * self.problem.dt / self.element_size[t]);
+        }
+        c
+    }
+}

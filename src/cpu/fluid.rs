@@ -1,0 +1,233 @@
+//! State of the CPU reference backend and its fluid stages.
+
+use super::direct::DirectSolver;
+use crate::backend::{FluidStages, SolveInfo};
+use crate::fem::basis::p2_eval;
+use crate::fem::{Cover, Pattern, Space};
+use crate::mesh::{Located, PointLocator, Role};
+use crate::problem::{Problem, Scheme, TimeMode};
+use anyhow::{bail, Result};
+
+pub struct CpuFluid {
+    pub problem: Problem,
+    pub space: Space,
+    pub pattern: Pattern,
+    pub cover: Cover,
+    pub(super) locator: PointLocator,
+    pub(super) solver: DirectSolver,
+    /// Assembled values before boundary conditions (kept only where forces need them).
+    pub(super) raw_values: Option<Vec<f64>>,
+    pub(super) raw_rhs: Option<Vec<f64>>,
+    /// The system actually factorized: boundary rows replaced.
+    pub(super) values: Vec<f64>,
+    pub(super) rhs: Vec<f64>,
+    /// Mass factor (BDF coefficient / Δt) the current factorization was built with.
+    pub(super) factorized_for: Option<f64>,
+    pub(super) matrix_changed: bool,
+    /// [u_x, u_y, p] at steps n and n − 1.
+    pub x: Vec<f64>,
+    pub(super) x_prev: Vec<f64>,
+    /// History velocity per quadrature point (characteristics), BDF-combined.
+    pub(super) history: Vec<[f64; 2]>,
+    pub(super) boundary_nodes: Vec<(usize, Vec<Role>)>,
+    pub(super) element_size: Vec<f64>,
+    pub t: f64,
+    pub step: usize,
+    pub last_residual: f64,
+}
+
+impl CpuFluid {
+    pub fn new(problem: Problem) -> Result<Self> {
+        let space = Space::new(problem.mesh.clone());
+        let pattern = Pattern::new(&space);
+        let cover = Cover::new(&space.mesh, &problem.obstacles, problem.cut_levels);
+        let locator = PointLocator::new(&space.mesh);
+        let solver = DirectSolver::new(&pattern)?;
+        let n = space.n_dofs();
+        let boundary_nodes = space.node_roles.iter().enumerate().filter(|(_, r)| !r.is_empty()).map(|(i, r)| (i, r.clone())).collect();
+        let element_size = (0..space.mesh.triangles.len()).map(|t| space.mesh.element_size(t)).collect();
+        let npts = cover.total_points();
+        let keep_raw = problem.has_body_fitted_obstacle();
+        Ok(CpuFluid {
+            space,
+            cover,
+            locator,
+            solver,
+            raw_values: keep_raw.then(Vec::new),
+            raw_rhs: keep_raw.then(Vec::new),
+            values: vec![0.0; pattern.nnz()],
+            rhs: vec![0.0; n],
+            pattern,
+            factorized_for: None,
+            matrix_changed: true,
+            x: vec![0.0; n],
+            x_prev: vec![0.0; n],
+            history: vec![[0.0; 2]; npts],
+            boundary_nodes,
+            element_size,
+            t: 0.0,
+            step: 0,
+            last_residual: 0.0,
+            problem,
+        })
+    }
+
+    /// Sets the velocity at every P2 node (both time levels), e.g. an initial condition.
+    pub fn set_velocity(&mut self, u: impl Fn([f64; 2]) -> [f64; 2]) {
+        let nn = self.space.n_velocity_nodes();
+        for (a, x) in self.space.nodes.iter().enumerate() {
+            let v = u(*x);
+            self.x[a] = v[0];
+            self.x[nn + a] = v[1];
+        }
+        self.x_prev.clone_from(&self.x);
+    }
+
+    pub fn n_dofs(&self) -> usize {
+        self.space.n_dofs()
+    }
+
+    pub fn factorizations(&self) -> usize {
+        self.solver.factorizations
+    }
+
+    pub fn solves(&self) -> usize {
+        self.solver.solves
+    }
+
+    pub fn symbolic_seconds(&self) -> f64 {
+        self.solver.symbolic_seconds
+    }
+
+    /// The BDF mass factor of the step being solved (0 for Stokes and steady Newton solves).
+    pub(super) fn mass_factor(&self) -> f64 {
+        if !self.problem.inertia || matches!(self.problem.mode, TimeMode::SteadyNewton { .. }) {
+            return 0.0;
+        }
+        let c0 = if self.problem.scheme == Scheme::Bdf2 && self.step >= 2 { 1.5 } else { 1.0 };
+        c0 / self.problem.dt
+    }
+
+    /// Velocity of component `c` at a located point of the field `x`.
+    pub(super) fn velocity_at(&self, x: &[f64], at: &Located) -> [f64; 2] {
+        let el = &self.space.elements[at.triangle];
+        let nn = self.space.n_velocity_nodes();
+        let ux: [f64; 6] = el.map(|a| x[a]);
+        let uy: [f64; 6] = el.map(|a| x[nn + a]);
+        [p2_eval(at.bary, &ux), p2_eval(at.bary, &uy)]
+    }
+
+    /// Pressure (P1) at a point.
+    pub fn pressure_at(&self, p: [f64; 2]) -> f64 {
+        let at = self.locator.locate(p);
+        let t = self.space.mesh.triangles[at.triangle];
+        (0..3).map(|k| at.bary[k] * self.x[self.space.p(t[k])]).sum()
+    }
+
+    pub fn velocity_at_point(&self, p: [f64; 2]) -> [f64; 2] {
+        self.velocity_at(&self.x, &self.locator.locate(p))
+    }
+
+    /// Applies boundary rows and, where the pressure has no natural boundary, pins one vertex.
+    pub(super) fn apply_boundary_conditions(&mut self, t: f64, with_matrix: bool) {
+        if let Some(raw) = self.raw_rhs.as_mut() {
+            raw.clone_from(&self.rhs);
+        }
+        if with_matrix {
+            if let Some(raw) = self.raw_values.as_mut() {
+                raw.clone_from(&self.values);
+            }
+        }
+        let mut rows = Vec::with_capacity(2 * self.boundary_nodes.len() + 1);
+        for (node, roles) in &self.boundary_nodes {
+            if let Some(g) = self.problem.dirichlet(roles, self.space.nodes[*node], t) {
+                rows.push((self.space.ux(*node), g[0]));
+                rows.push((self.space.uy(*node), g[1]));
+            }
+        }
+        if self.problem.pressure_is_pinned() {
+            rows.push((self.space.p(0), 0.0));
+        }
+        for (r, g) in rows {
+            self.rhs[r] = g;
+            if with_matrix {
+                let d = self.pattern.diagonal_position(r);
+                for k in self.pattern.row_ptr[r]..self.pattern.row_ptr[r + 1] {
+                    self.values[k] = if k == d { 1.0 } else { 0.0 };
+                }
+            }
+        }
+    }
+
+    /// Factorizes if the matrix changed, solves, and checks the result.
+    pub(super) fn solve_system(&mut self) -> Result<SolveInfo> {
+        let factorized = self.matrix_changed || !self.solver.is_factorized();
+        if factorized {
+            self.solver.factorize(&self.pattern, &self.values)?;
+            self.matrix_changed = false;
+        }
+        let mut sol = self.rhs.clone();
+        self.solver.solve_in_place(&mut sol)?;
+        let mut r = vec![0.0; sol.len()];
+        self.pattern.spmv(&self.values, &sol, &mut r);
+        let num: f64 = r.iter().zip(&self.rhs).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt();
+        let den: f64 = self.rhs.iter().map(|b| b * b).sum::<f64>().sqrt().max(1e-300);
+        let rel = num / den;
+        if !rel.is_finite() || sol.iter().any(|v| !v.is_finite()) {
+            bail!("step {}, t = {:.6e} s, stage solve: the velocity/pressure solution is not finite (relative residual {rel:.3e})", self.step, self.t);
+        }
+        self.last_residual = rel;
+        self.x_prev = std::mem::replace(&mut self.x, sol);
+        Ok(SolveInfo { relative_residual: rel, factorized })
+    }
+}
+
+impl FluidStages for CpuFluid {
+    fn backend_name(&self) -> &'static str {
+        "cpu"
+    }
+
+    fn begin_step(&mut self) -> Result<()> {
+        self.step += 1;
+        self.t += self.problem.dt;
+        let m = self.mass_factor();
+        if self.factorized_for != Some(m) {
+            self.matrix_changed = true;
+        }
+        Ok(())
+    }
+
+    fn advect(&mut self) -> Result<()> {
+        if self.problem.inertia {
+            self.characteristics();
+        }
+        Ok(())
+    }
+
+    fn assemble(&mut self) -> Result<()> {
+        let with_matrix = self.matrix_changed;
+        self.assemble_system(with_matrix, None);
+        self.apply_boundary_conditions(self.t, with_matrix);
+        if with_matrix {
+            self.factorized_for = Some(self.mass_factor());
+        }
+        Ok(())
+    }
+
+    fn solve(&mut self) -> Result<SolveInfo> {
+        self.solve_system()
+    }
+
+    fn time(&self) -> f64 {
+        self.t
+    }
+
+    fn step_index(&self) -> usize {
+        self.step
+    }
+
+    fn fields(&self) -> (Vec<f64>, Vec<f64>) {
+        let nn = self.space.n_velocity_nodes();
+        (self.x[..2 * nn].to_vec(), self.x[2 * nn..].to_vec())
+    }
+}

@@ -1,0 +1,11 @@
+//! The CPU reference backend (f64, faer sparse direct solves).
+
+mod advect;
+mod assemble;
+pub mod direct;
+mod fluid;
+mod forces;
+mod steady;
+
+pub use fluid::CpuFluid;
+pub use steady::NewtonReport;

@@ -1,0 +1,170 @@
+//! Which elements the bodies cover, and the quadrature that integrates their indicator.
+//!
+//! Elements wholly outside every body, or wholly inside one, use the plain 7-point rule with a
+//! constant indicator. Elements cut by a body boundary are split recursively into four, only
+//! where a sub-triangle is still cut, down to `levels`; at the last level a cut sub-triangle's
+//! indicator is its exact clipped area fraction, so the indicator's integral over each element is
+//! exact and the body has exactly its area πR².
+
+use super::basis::{point, Tri};
+use super::geometry::{classify, disk_triangle_area, Side};
+use super::quadrature::RULE7;
+use crate::mesh::Mesh;
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Disk {
+    pub center: [f64; 2],
+    pub radius: f64,
+}
+
+/// One quadrature point: barycentric coordinates in the element, absolute weight, the
+/// indicator value χ ∈ [0, 1] there and the body it belongs to (meaningful when χ > 0).
+#[derive(Clone, Copy, Debug)]
+pub struct QuadPoint {
+    pub bary: [f64; 3],
+    pub weight: f64,
+    pub chi: f64,
+    pub body: u32,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum ElementClass {
+    Fluid,
+    Inside(u32),
+    Cut,
+}
+
+/// Per-element quadrature for a set of disks on a mesh.
+pub struct Cover {
+    class: Vec<ElementClass>,
+    /// Offsets of each element's points in the point-indexed arrays (characteristics feet).
+    pub offsets: Vec<usize>,
+    cut_points: Vec<QuadPoint>,
+    cut_start: Vec<usize>,
+    areas: Vec<f64>,
+    pub cut_elements: usize,
+}
+
+impl Cover {
+    pub fn new(mesh: &Mesh, disks: &[Disk], levels: usize) -> Self {
+        let nt = mesh.triangles.len();
+        let areas: Vec<f64> = (0..nt).map(|t| mesh.area(t)).collect();
+        let mut class = vec![ElementClass::Fluid; nt];
+        // Candidate disks per element through the disks' bounding boxes.
+        let mut near: Vec<Vec<u32>> = vec![Vec::new(); nt];
+        if !disks.is_empty() {
+            let grid = crate::mesh::PointLocator::new(mesh);
+            for (b, d) in disks.iter().enumerate() {
+                for t in grid.triangles_in_box([d.center[0] - d.radius, d.center[1] - d.radius], [d.center[0] + d.radius, d.center[1] + d.radius]) {
+                    near[t].push(b as u32);
+                }
+            }
+        }
+        let mut cut_points = Vec::new();
+        let mut cut_start = vec![0; nt + 1];
+        let mut cut_elements = 0;
+        for t in 0..nt {
+            let v: Tri = mesh.triangles[t].map(|i| mesh.points[i]);
+            let mut any_cut = false;
+            for &b in &near[t] {
+                match classify(disks[b as usize].center, disks[b as usize].radius, &v) {
+                    Side::Inside => class[t] = ElementClass::Inside(b),
+                    Side::Cut => any_cut = true,
+                    Side::Outside => {}
+                }
+            }
+            if any_cut && !matches!(class[t], ElementClass::Inside(_)) {
+                class[t] = ElementClass::Cut;
+                cut_elements += 1;
+                let bodies: Vec<u32> = near[t].clone();
+                refine(&v, [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], areas[t], levels, disks, &bodies, &mut cut_points);
+            }
+            cut_start[t + 1] = cut_points.len();
+        }
+        let mut offsets = vec![0; nt + 1];
+        for t in 0..nt {
+            let n = if class[t] == ElementClass::Cut { cut_start[t + 1] - cut_start[t] } else { RULE7.len() };
+            offsets[t + 1] = offsets[t] + n;
+        }
+        Cover { class, offsets, cut_points, cut_start, areas, cut_elements }
+    }
+
+    pub fn is_covered(&self, t: usize) -> bool {
+        self.class[t] != ElementClass::Fluid
+    }
+
+    /// Calls `f` for every quadrature point of element `t`.
+    pub fn for_each_point(&self, t: usize, mut f: impl FnMut(&QuadPoint)) {
+        match self.class[t] {
+            ElementClass::Cut => self.cut_points[self.cut_start[t]..self.cut_start[t + 1]].iter().for_each(f),
+            c => {
+                let (chi, body) = match c {
+                    ElementClass::Inside(b) => (1.0, b),
+                    _ => (0.0, 0),
+                };
+                for (l, w) in RULE7 {
+                    f(&QuadPoint { bary: l, weight: w * self.areas[t], chi, body });
+                }
+            }
+        }
+    }
+
+    pub fn total_points(&self) -> usize {
+        *self.offsets.last().unwrap()
+    }
+
+    /// ∫ χ_b over the mesh for each body.
+    pub fn body_areas(&self, nbodies: usize) -> Vec<f64> {
+        let mut a = vec![0.0; nbodies];
+        for t in 0..self.class.len() {
+            self.for_each_point(t, |q| {
+                if q.chi > 0.0 {
+                    a[q.body as usize] += q.chi * q.weight;
+                }
+            });
+        }
+        a
+    }
+}
+
+fn refine(parent: &Tri, sub: [[f64; 3]; 3], area: f64, level: usize, disks: &[Disk], bodies: &[u32], out: &mut Vec<QuadPoint>) {
+    let v: Tri = sub.map(|l| point(parent, l));
+    let mut cut = Vec::new();
+    let mut inside: Option<u32> = None;
+    for &b in bodies {
+        match classify(disks[b as usize].center, disks[b as usize].radius, &v) {
+            Side::Inside => inside = Some(b),
+            Side::Cut => cut.push(b),
+            Side::Outside => {}
+        }
+    }
+    let emit = |chi: f64, body: u32, out: &mut Vec<QuadPoint>| {
+        for (l, w) in RULE7 {
+            let bary = [0, 1, 2].map(|k| l[0] * sub[0][k] + l[1] * sub[1][k] + l[2] * sub[2][k]);
+            out.push(QuadPoint { bary, weight: w * area, chi, body });
+        }
+    };
+    if let Some(b) = inside {
+        emit(1.0, b, out);
+    } else if cut.is_empty() {
+        emit(0.0, 0, out);
+    } else if level == 0 {
+        let mut chi = 0.0;
+        let mut best = (0.0, cut[0]);
+        for &b in &cut {
+            let d = disks[b as usize];
+            let f = (disk_triangle_area(d.center, d.radius, &v) / area).min(1.0);
+            chi += f;
+            if f > best.0 {
+                best = (f, b);
+            }
+        }
+        emit(chi.min(1.0), best.1, out);
+    } else {
+        let mid = |a: [f64; 3], b: [f64; 3]| [0.5 * (a[0] + b[0]), 0.5 * (a[1] + b[1]), 0.5 * (a[2] + b[2])];
+        let (m01, m12, m20) = (mid(sub[0], sub[1]), mid(sub[1], sub[2]), mid(sub[2], sub[0]));
+        for s in [[sub[0], m01, m20], [m01, sub[1], m12], [m20, m12, sub[2]], [m01, m12, m20]] {
+            refine(parent, s, 0.25 * area, level - 1, disks, &cut, out);
+        }
+    }
+}

@@ -1,0 +1,82 @@
+//! DOF numbering of the Taylor–Hood pair: P2 nodes are the mesh vertices followed by the edge
+//! midpoints; the unknown vector is [u_x (P2), u_y (P2), p (P1 on the vertices)].
+
+use crate::mesh::{Mesh, Role};
+use std::collections::HashMap;
+
+pub struct Space {
+    pub mesh: Mesh,
+    /// Six global P2 nodes per triangle (vertices, then edges (0,1), (1,2), (2,0)).
+    pub elements: Vec<[usize; 6]>,
+    pub nodes: Vec<[f64; 2]>,
+    /// Boundary roles touching each P2 node (empty for interior nodes).
+    pub node_roles: Vec<Vec<Role>>,
+    pub n_vertices: usize,
+}
+
+impl Space {
+    pub fn new(mesh: Mesh) -> Self {
+        let nv = mesh.points.len();
+        let mut edge_id: HashMap<(usize, usize), usize> = HashMap::with_capacity(3 * mesh.triangles.len() / 2 + 16);
+        let mut nodes = mesh.points.clone();
+        let mut elements = Vec::with_capacity(mesh.triangles.len());
+        for t in &mesh.triangles {
+            let mut el = [t[0], t[1], t[2], 0, 0, 0];
+            for k in 0..3 {
+                let (a, b) = (t[k], t[(k + 1) % 3]);
+                let key = (a.min(b), a.max(b));
+                let id = *edge_id.entry(key).or_insert_with(|| {
+                    let (pa, pb) = (mesh.points[a], mesh.points[b]);
+                    nodes.push([0.5 * (pa[0] + pb[0]), 0.5 * (pa[1] + pb[1])]);
+                    nodes.len() - 1
+                });
+                el[3 + k] = id;
+            }
+            elements.push(el);
+        }
+        let mut node_roles = vec![Vec::new(); nodes.len()];
+        for e in &mesh.boundary {
+            let (a, b) = (e.v[0], e.v[1]);
+            let mid = edge_id[&(a.min(b), a.max(b))];
+            for n in [a, b, mid] {
+                if !node_roles[n].contains(&e.role) {
+                    node_roles[n].push(e.role);
+                }
+            }
+        }
+        Space { mesh, elements, nodes, node_roles, n_vertices: nv }
+    }
+
+    pub fn n_velocity_nodes(&self) -> usize {
+        self.nodes.len()
+    }
+
+    /// Total unknowns: two velocity components on P2 nodes plus pressure on vertices.
+    pub fn n_dofs(&self) -> usize {
+        2 * self.nodes.len() + self.n_vertices
+    }
+
+    pub fn ux(&self, node: usize) -> usize {
+        node
+    }
+    pub fn uy(&self, node: usize) -> usize {
+        self.nodes.len() + node
+    }
+    pub fn p(&self, vertex: usize) -> usize {
+        2 * self.nodes.len() + vertex
+    }
+
+    /// The 15 local DOFs of element `t`: ux of its six nodes, uy of its six nodes, p of its vertices.
+    pub fn local_dofs(&self, t: usize) -> [usize; 15] {
+        let el = &self.elements[t];
+        let mut d = [0; 15];
+        for a in 0..6 {
+            d[a] = self.ux(el[a]);
+            d[6 + a] = self.uy(el[a]);
+        }
+        for c in 0..3 {
+            d[12 + c] = self.p(el[c]);
+        }
+        d
+    }
+}

@@ -1,0 +1,12 @@
+//! pipeflow: rigid particles carried by an incompressible fluid in a 2D pipe.
+//!
+//! The numerics follow `../shared/DESIGN.md`: penalized P2/P1 finite elements on one fixed
+//! mesh, the method of characteristics, and a stage-structured time step that every backend
+//! implements.
+
+pub mod backend;
+pub mod cpu;
+pub mod fem;
+pub mod mesh;
+pub mod problem;
+pub mod validate;

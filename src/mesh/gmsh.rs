@@ -1,0 +1,192 @@
+//! Gmsh MSH 4.1 ASCII import. Physical groups of curves are mapped to boundary roles by name;
+//! every boundary edge of the triangulation must carry a role.
+
+use super::{BoundaryEdge, Mesh, Role};
+use anyhow::{anyhow, bail, Context, Result};
+use std::collections::{BTreeMap, HashMap, HashSet};
+use std::path::Path;
+
+/// Reads `path`; `groups` maps each role to the physical-group names that carry it.
+pub fn read_gmsh(path: &Path, groups: &BTreeMap<Role, Vec<String>>) -> Result<Mesh> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read the Gmsh file", path.display()))?;
+    parse(&text, groups).map_err(|e| anyhow!("{}: {e}", path.display()))
+}
+
+struct Tokens<'a> {
+    lines: Vec<(usize, &'a str)>,
+    at: usize,
+}
+
+impl<'a> Tokens<'a> {
+    fn new(text: &'a str) -> Self {
+        let lines = text.lines().enumerate().map(|(i, l)| (i + 1, l.trim())).filter(|(_, l)| !l.is_empty()).collect();
+        Tokens { lines, at: 0 }
+    }
+    fn line(&mut self) -> Result<(usize, &'a str)> {
+        let l = *self.lines.get(self.at).ok_or_else(|| anyhow!("unexpected end of file"))?;
+        self.at += 1;
+        Ok(l)
+    }
+    fn numbers<T: std::str::FromStr>(&mut self) -> Result<(usize, Vec<T>)> {
+        let (n, l) = self.line()?;
+        let v = l
+            .split_whitespace()
+            .map(|w| w.parse::<T>().map_err(|_| anyhow!("line {n}: `{w}` is not a number")))
+            .collect::<Result<Vec<T>>>()?;
+        Ok((n, v))
+    }
+    fn expect(&mut self, tag: &str) -> Result<()> {
+        let (n, l) = self.line()?;
+        if l != tag {
+            bail!("line {n}: expected `{tag}`, found `{l}`");
+        }
+        Ok(())
+    }
+}
+
+fn need<T: Copy>(v: &[T], k: usize, line: usize) -> Result<T> {
+    v.get(k).copied().ok_or_else(|| anyhow!("line {line}: too few fields"))
+}
+
+fn parse(text: &str, groups: &BTreeMap<Role, Vec<String>>) -> Result<Mesh> {
+    let mut tk = Tokens::new(text);
+    let mut names: HashMap<(i64, i64), String> = HashMap::new();
+    let mut curve_phys: HashMap<i64, Vec<i64>> = HashMap::new();
+    let mut node_index: HashMap<i64, usize> = HashMap::new();
+    let mut points: Vec<[f64; 2]> = Vec::new();
+    let mut triangles: Vec<[usize; 3]> = Vec::new();
+    let mut lines: Vec<([i64; 2], i64)> = Vec::new();
+    let mut saw_format = false;
+    while tk.at < tk.lines.len() {
+        let (n, section) = tk.line()?;
+        match section {
+            "$MeshFormat" => {
+                let (n, l) = tk.line()?;
+                let f: Vec<&str> = l.split_whitespace().collect();
+                if f.first() != Some(&"4.1") || f.get(1) != Some(&"0") {
+                    bail!("line {n}: only MSH 4.1 ASCII is supported, found `{l}`");
+                }
+                saw_format = true;
+                tk.expect("$EndMeshFormat")?;
+            }
+            "$PhysicalNames" => {
+                let (n0, c) = tk.numbers::<usize>()?;
+                for _ in 0..need(&c, 0, n0)? {
+                    let (n, l) = tk.line()?;
+                    let mut it = l.splitn(3, char::is_whitespace);
+                    let dim: i64 = it.next().and_then(|w| w.parse().ok()).ok_or_else(|| anyhow!("line {n}: bad physical name"))?;
+                    let tag: i64 = it.next().and_then(|w| w.parse().ok()).ok_or_else(|| anyhow!("line {n}: bad physical name"))?;
+                    let name = it.next().unwrap_or("").trim().trim_matches('"').to_string();
+                    names.insert((dim, tag), name);
+                }
+                tk.expect("$EndPhysicalNames")?;
+            }
+            "$Entities" => {
+                let (n0, c) = tk.numbers::<usize>()?;
+                let counts = [need(&c, 0, n0)?, need(&c, 1, n0)?, need(&c, 2, n0)?, need(&c, 3, n0)?];
+                for _ in 0..counts[0] {
+                    tk.line()?;
+                }
+                for _ in 0..counts[1] {
+                    let (n, v) = tk.numbers::<f64>()?;
+                    let tag = need(&v, 0, n)? as i64;
+                    let np = need(&v, 7, n)? as usize;
+                    let phys = (0..np).map(|k| need(&v, 8 + k, n).map(|x| x as i64)).collect::<Result<Vec<_>>>()?;
+                    curve_phys.insert(tag, phys);
+                }
+                for _ in 0..counts[2] + counts[3] {
+                    tk.line()?;
+                }
+                tk.expect("$EndEntities")?;
+            }
+            "$Nodes" => {
+                let (n0, c) = tk.numbers::<usize>()?;
+                for _ in 0..need(&c, 0, n0)? {
+                    let (n, b) = tk.numbers::<i64>()?;
+                    let parametric = need(&b, 2, n)? != 0;
+                    let count = need(&b, 3, n)? as usize;
+                    let mut tags = Vec::with_capacity(count);
+                    for _ in 0..count {
+                        let (n, t) = tk.numbers::<i64>()?;
+                        tags.push(need(&t, 0, n)?);
+                    }
+                    for tag in tags {
+                        let (n, x) = tk.numbers::<f64>()?;
+                        if x.len() < 3 || (parametric && x.len() < 4) {
+                            bail!("line {n}: a node needs x y z");
+                        }
+                        node_index.insert(tag, points.len());
+                        points.push([x[0], x[1]]);
+                    }
+                }
+                tk.expect("$EndNodes")?;
+            }
+            "$Elements" => {
+                let (n0, c) = tk.numbers::<usize>()?;
+                for _ in 0..need(&c, 0, n0)? {
+                    let (n, b) = tk.numbers::<i64>()?;
+                    let (dim, entity, kind, count) = (need(&b, 0, n)?, need(&b, 1, n)?, need(&b, 2, n)?, need(&b, 3, n)? as usize);
+                    for _ in 0..count {
+                        let (n, e) = tk.numbers::<i64>()?;
+                        match kind {
+                            1 => lines.push(([need(&e, 1, n)?, need(&e, 2, n)?], entity)),
+                            2 => triangles.push([node(&node_index, need(&e, 1, n)?, n)?, node(&node_index, need(&e, 2, n)?, n)?, node(&node_index, need(&e, 3, n)?, n)?]),
+                            15 => {}
+                            _ => bail!("line {n}: element type {kind} (dimension {dim}) is not supported; mesh with first-order triangles"),
+                        }
+                    }
+                }
+                tk.expect("$EndElements")?;
+            }
+            s if s.starts_with('$') => {
+                let end = format!("$End{}", &s[1..]);
+                while tk.line()?.1 != end {}
+            }
+            other => bail!("line {n}: unexpected `{other}`"),
+        }
+    }
+    if !saw_format {
+        bail!("no $MeshFormat section: not a Gmsh MSH file");
+    }
+    if triangles.is_empty() {
+        bail!("the mesh has no triangles");
+    }
+    let role_of_name: HashMap<&str, Role> = groups.iter().flat_map(|(r, ns)| ns.iter().map(move |n| (n.as_str(), *r))).collect();
+    for (role, ns) in groups {
+        for name in ns {
+            if !names.iter().any(|((d, _), v)| *d == 1 && v == name) {
+                let known: Vec<&str> = names.iter().filter(|((d, _), _)| *d == 1).map(|(_, v)| v.as_str()).collect();
+                bail!("physical group `{name}` (for {}) is not in the mesh; its curve groups are {known:?}", role.name());
+            }
+        }
+    }
+    let mut boundary = Vec::new();
+    for (v, entity) in &lines {
+        let phys = curve_phys.get(entity).cloned().unwrap_or_default();
+        let role = phys.iter().filter_map(|t| names.get(&(1, *t))).find_map(|name| role_of_name.get(name.as_str()).copied());
+        if let Some(role) = role {
+            let line = 0;
+            boundary.push(BoundaryEdge { v: [node(&node_index, v[0], line)?, node(&node_index, v[1], line)?], role });
+        }
+    }
+    let tagged: HashSet<[usize; 2]> = boundary.iter().map(|e| sorted(e.v)).collect();
+    let mut count: HashMap<[usize; 2], u32> = HashMap::new();
+    for t in &triangles {
+        for k in 0..3 {
+            *count.entry(sorted([t[k], t[(k + 1) % 3]])).or_default() += 1;
+        }
+    }
+    let untagged = count.iter().filter(|(e, c)| **c == 1 && !tagged.contains(*e)).count();
+    if untagged > 0 {
+        bail!("{untagged} boundary edges belong to no physical group named in the scene's mesh.groups");
+    }
+    Ok(Mesh::new(points, triangles, boundary, "gmsh".into()))
+}
+
+fn node(index: &HashMap<i64, usize>, tag: i64, line: usize) -> Result<usize> {
+    index.get(&tag).copied().ok_or_else(|| anyhow!("line {line}: node {tag} is not defined"))
+}
+
+fn sorted(v: [usize; 2]) -> [usize; 2] {
+    if v[0] < v[1] { v } else { [v[1], v[0]] }
+}

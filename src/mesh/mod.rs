@@ -1,0 +1,113 @@
+//! Triangle meshes: the structured channel generator, Gmsh import, and point location.
+
+mod gmsh;
+mod locate;
+mod structured;
+
+pub use gmsh::read_gmsh;
+pub use locate::{barycentric, Located, PointLocator};
+pub use structured::channel;
+
+/// What a boundary edge is, named as in the scene file.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Role {
+    Inlet,
+    Outlet,
+    Wall,
+    Obstacle,
+}
+
+impl Role {
+    pub const ALL: [Role; 4] = [Role::Inlet, Role::Outlet, Role::Wall, Role::Obstacle];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Inlet => "inlet",
+            Role::Outlet => "outlet",
+            Role::Wall => "wall",
+            Role::Obstacle => "obstacle",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Role> {
+        Role::ALL.into_iter().find(|r| r.name() == name)
+    }
+}
+
+/// A boundary edge between two vertices, with its role.
+#[derive(Clone, Copy, Debug)]
+pub struct BoundaryEdge {
+    pub v: [usize; 2],
+    pub role: Role,
+}
+
+/// Straight-sided triangles, counter-clockwise, plus tagged boundary edges.
+#[derive(Clone, Debug)]
+pub struct Mesh {
+    pub points: Vec<[f64; 2]>,
+    pub triangles: Vec<[usize; 3]>,
+    pub boundary: Vec<BoundaryEdge>,
+    /// Where the mesh came from, for output headers and checkpoints.
+    pub origin: String,
+}
+
+impl Mesh {
+    /// Builds a mesh, orienting every triangle counter-clockwise.
+    pub fn new(points: Vec<[f64; 2]>, mut triangles: Vec<[usize; 3]>, boundary: Vec<BoundaryEdge>, origin: String) -> Self {
+        for t in &mut triangles {
+            if signed_area(&points, *t) < 0.0 {
+                t.swap(1, 2);
+            }
+        }
+        Mesh { points, triangles, boundary, origin }
+    }
+
+    pub fn area(&self, t: usize) -> f64 {
+        signed_area(&self.points, self.triangles[t])
+    }
+
+    /// Bounding box (min, max).
+    pub fn bounds(&self) -> ([f64; 2], [f64; 2]) {
+        let mut lo = [f64::INFINITY; 2];
+        let mut hi = [f64::NEG_INFINITY; 2];
+        for p in &self.points {
+            for k in 0..2 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+        (lo, hi)
+    }
+
+    /// Local element size h_e = sqrt(2 |T|): the leg of a right isosceles triangle of that area.
+    pub fn element_size(&self, t: usize) -> f64 {
+        (2.0 * self.area(t)).sqrt()
+    }
+
+    /// Largest element size over the mesh.
+    pub fn max_element_size(&self) -> f64 {
+        (0..self.triangles.len()).map(|t| self.element_size(t)).fold(0.0, f64::max)
+    }
+
+    /// Largest edge length over the mesh.
+    pub fn max_edge_length(&self) -> f64 {
+        let mut h: f64 = 0.0;
+        for t in &self.triangles {
+            for k in 0..3 {
+                let a = self.points[t[k]];
+                let b = self.points[t[(k + 1) % 3]];
+                h = h.max(((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt());
+            }
+        }
+        h
+    }
+
+    pub fn has_role(&self, role: Role) -> bool {
+        self.boundary.iter().any(|e| e.role == role)
+    }
+}
+
+pub fn signed_area(points: &[[f64; 2]], t: [usize; 3]) -> f64 {
+    let [a, b, c] = t.map(|i| points[i]);
+    0.5 * ((b[0] - a[0]) * (c[1] - a[1]) - (c[0] - a[0]) * (b[1] - a[1]))
+}

@@ -1,0 +1,52 @@
+//! The structured channel [0, L] × [0, H]: nx × ny squares, each split in two triangles with
+//! alternating diagonals (criss-cross free, no preferred direction on average).
+
+use super::{BoundaryEdge, Mesh, Role};
+
+/// Channel mesh: inlet at x = 0, outlet at x = L, walls at y = 0 and y = H.
+pub fn channel(length: f64, height: f64, nx: usize, ny: usize) -> Mesh {
+    let id = |i: usize, j: usize| j * (nx + 1) + i;
+    let mut points = Vec::with_capacity((nx + 1) * (ny + 1));
+    for j in 0..=ny {
+        for i in 0..=nx {
+            points.push([length * i as f64 / nx as f64, height * j as f64 / ny as f64]);
+        }
+    }
+    let mut triangles = Vec::with_capacity(2 * nx * ny);
+    for j in 0..ny {
+        for i in 0..nx {
+            let (a, b, c, d) = (id(i, j), id(i + 1, j), id(i + 1, j + 1), id(i, j + 1));
+            if (i + j) % 2 == 0 {
+                triangles.push([a, b, c]);
+                triangles.push([a, c, d]);
+            } else {
+                triangles.push([a, b, d]);
+                triangles.push([b, c, d]);
+            }
+        }
+    }
+    let mut boundary = Vec::new();
+    for i in 0..nx {
+        boundary.push(BoundaryEdge { v: [id(i, 0), id(i + 1, 0)], role: Role::Wall });
+        boundary.push(BoundaryEdge { v: [id(i, ny), id(i + 1, ny)], role: Role::Wall });
+    }
+    for j in 0..ny {
+        boundary.push(BoundaryEdge { v: [id(0, j), id(0, j + 1)], role: Role::Inlet });
+        boundary.push(BoundaryEdge { v: [id(nx, j), id(nx, j + 1)], role: Role::Outlet });
+    }
+    Mesh::new(points, triangles, boundary, format!("channel {length}x{height} {nx}x{ny}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn channel_covers_the_rectangle_once() {
+        let m = channel(2.0, 0.5, 8, 3);
+        let total: f64 = (0..m.triangles.len()).map(|t| m.area(t)).sum();
+        assert!((total - 1.0).abs() < 1e-14);
+        assert!((0..m.triangles.len()).all(|t| m.area(t) > 0.0));
+        assert_eq!(m.boundary.len(), 2 * 8 + 2 * 3);
+    }
+}

@@ -1,0 +1,119 @@
+//! A fully specified flow problem: what a scene file becomes after validation, and what the
+//! validation cases build directly.
+
+use crate::fem::Disk;
+use crate::mesh::{Mesh, Role};
+use std::sync::Arc;
+
+pub type VectorField = Arc<dyn Fn([f64; 2], f64) -> [f64; 2] + Send + Sync>;
+pub type ScalarField = Arc<dyn Fn([f64; 2]) -> f64 + Send + Sync>;
+
+/// Poiseuille inflow u = 4 U_max (y − y0)(y1 − y)/(y1 − y0)², ramped as sin²(πt/2T) over T.
+#[derive(Clone, Copy, Debug)]
+pub struct Inlet {
+    pub u_max: f64,
+    pub ramp_time: f64,
+    pub y0: f64,
+    pub y1: f64,
+}
+
+impl Inlet {
+    pub fn velocity(&self, y: f64, t: f64) -> [f64; 2] {
+        let h = self.y1 - self.y0;
+        let ramp = if self.ramp_time > 0.0 && t < self.ramp_time { (0.5 * std::f64::consts::PI * t / self.ramp_time).sin().powi(2) } else { 1.0 };
+        [ramp * 4.0 * self.u_max * (y - self.y0) * (self.y1 - y) / (h * h), 0.0]
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Scheme {
+    /// First-order characteristics (backward Euler along the trajectories).
+    Bdf1,
+    /// Second-order characteristics: BDF2 with two feet.
+    Bdf2,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum TimeMode {
+    /// Steady solve by Newton's method on the (Navier–)Stokes equations.
+    SteadyNewton { tol: f64, max_iter: usize },
+    /// Steady state by marching until the relative change per step is below `tol`.
+    SteadyMarch { tol: f64, max_steps: usize },
+    /// A transient run of `steps` steps.
+    Transient { steps: usize },
+}
+
+/// Forces on obstacles are reported as coefficients 2F/(ρ U² D).
+#[derive(Clone, Copy, Debug)]
+pub struct ForceScale {
+    pub velocity: f64,
+    pub length: f64,
+}
+
+#[derive(Clone)]
+pub struct Problem {
+    pub name: String,
+    pub mesh: Mesh,
+    pub density: f64,
+    pub viscosity: f64,
+    pub inlet: Option<Inlet>,
+    /// Replaces every boundary's Dirichlet data (manufactured solutions).
+    pub exact_dirichlet: Option<VectorField>,
+    /// Variable fluid viscosity η(x) ≥ `viscosity` (manufactured solutions).
+    pub viscosity_field: Option<ScalarField>,
+    pub body_force: Option<VectorField>,
+    /// Fixed penalized obstacles.
+    pub obstacles: Vec<Disk>,
+    /// Step-scaled penalty ε: κ = max(ρ/Δt, μ/h²)/ε (DESIGN.md §3).
+    pub epsilon: f64,
+    pub inertia: bool,
+    pub dt: f64,
+    pub scheme: Scheme,
+    pub mode: TimeMode,
+    pub cut_levels: usize,
+    pub force_scale: Option<ForceScale>,
+    pub pressure_probes: Option<[[f64; 2]; 2]>,
+}
+
+impl Problem {
+    /// A do-nothing outlet fixes the pressure level; without one it is pinned at a vertex.
+    pub fn pressure_is_pinned(&self) -> bool {
+        self.exact_dirichlet.is_some() || !self.mesh.has_role(Role::Outlet)
+    }
+
+    /// Velocity prescribed at a boundary node with these roles, or None for a natural node.
+    pub fn dirichlet(&self, roles: &[Role], x: [f64; 2], t: f64) -> Option<[f64; 2]> {
+        if roles.is_empty() {
+            return None;
+        }
+        if let Some(g) = &self.exact_dirichlet {
+            return Some(g(x, t));
+        }
+        if roles.iter().any(|r| matches!(r, Role::Wall | Role::Obstacle)) {
+            return Some([0.0, 0.0]);
+        }
+        if roles.contains(&Role::Inlet) {
+            return Some(self.inlet.map_or([0.0, 0.0], |i| i.velocity(x[1], t)));
+        }
+        None
+    }
+
+    /// Inlet bounds from the mesh: the y-range of the inlet's vertices.
+    pub fn inlet_span(mesh: &Mesh) -> Option<(f64, f64)> {
+        let ys: Vec<f64> = mesh.boundary.iter().filter(|e| e.role == Role::Inlet).flat_map(|e| e.v.map(|i| mesh.points[i][1])).collect();
+        if ys.is_empty() {
+            return None;
+        }
+        Some((ys.iter().cloned().fold(f64::INFINITY, f64::min), ys.iter().cloned().fold(f64::NEG_INFINITY, f64::max)))
+    }
+
+    /// The velocity penalty coefficient of an element of size h.
+    pub fn penalty(&self, h: f64) -> f64 {
+        let step = if self.inertia && !matches!(self.mode, TimeMode::SteadyNewton { .. }) { self.density / self.dt } else { 0.0 };
+        step.max(self.viscosity / (h * h)) / self.epsilon
+    }
+
+    pub fn has_body_fitted_obstacle(&self) -> bool {
+        self.mesh.has_role(Role::Obstacle)
+    }
+}
