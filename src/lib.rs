@@ -10,3 +10,6 @@ pub mod fem;
 pub mod mesh;
 pub mod problem;
 pub mod validate;
+pub mod scene;
+pub mod output;
+pub mod run;

@@ -1,1 +1,184 @@
-fn main(){}
+//! The `pipeflow` command line.
+
+use anyhow::{bail, Result};
+use clap::{Parser, Subcommand, ValueEnum};
+use pipeflow::run::{run_scene, RunOptions};
+use pipeflow::scene::Scene;
+use pipeflow::validate::{case_names, run_case, CaseResult};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(name = "pipeflow", version, about = "Rigid particles in a 2D pipe flow: penalized P2/P1 finite elements")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Backend {
+    /// A hardware GPU if present, else the CPU reference.
+    Auto,
+    Gpu,
+    Cpu,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Runs a scene file and writes its outputs.
+    Run {
+        scene: PathBuf,
+        #[arg(long, value_enum, default_value = "auto")]
+        backend: Backend,
+        /// Output folder (default: the scene's output.folder).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Number of steps (overrides the scene's t_end/steps).
+        #[arg(long)]
+        steps: Option<usize>,
+        /// Replace the files of an existing, non-empty output folder.
+        #[arg(long)]
+        overwrite: bool,
+        /// Print the summary as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Runs validation cases (all when none is named) and prints their table.
+    Validate {
+        names: Vec<String>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Lists the backends this build has.
+    Info {
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn main() -> ExitCode {
+    match run() {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn choose_backend(b: Backend) -> Result<&'static str> {
+    match b {
+        Backend::Cpu => Ok("cpu"),
+        Backend::Auto => {
+            eprintln!("backend auto: this build has no GPU backend yet; using the CPU reference");
+            Ok("cpu")
+        }
+        Backend::Gpu => bail!("--backend gpu: this build has no GPU backend yet; use --backend cpu"),
+    }
+}
+
+fn run() -> Result<ExitCode> {
+    match Cli::parse().command {
+        Command::Run { scene, backend, out, steps, overwrite, json } => {
+            choose_backend(backend)?;
+            let scene = Scene::load(&scene)?;
+            let s = run_scene(&scene, &RunOptions { out, steps, overwrite, progress: !json })?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&s)?);
+            } else {
+                print_summary(&s);
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Validate { names, json } => {
+            let names: Vec<String> = if names.is_empty() { case_names().iter().map(|s| s.to_string()).collect() } else { names };
+            for n in &names {
+                if !case_names().contains(&n.as_str()) {
+                    bail!("unknown validation case `{n}`; known: {}", case_names().join(", "));
+                }
+            }
+            let mut results = Vec::new();
+            for n in &names {
+                if !json {
+                    eprintln!("running {n} ...");
+                }
+                results.push(run_case(n)?);
+            }
+            if json {
+                println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "cases": results }))?);
+            } else {
+                print_table(&results);
+            }
+            Ok(if results.iter().all(|r| r.passed) { ExitCode::SUCCESS } else { ExitCode::FAILURE })
+        }
+        Command::Info { json } => {
+            let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+            let info = serde_json::json!({
+                "version": env!("CARGO_PKG_VERSION"),
+                "backends": [{"name": "cpu", "precision": "f64", "solver": "faer sparse LU", "threads": threads}],
+                "gpu": "not in this build",
+            });
+            if json {
+                println!("{}", serde_json::to_string_pretty(&info)?);
+            } else {
+                println!("pipeflow {}\nbackend cpu: f64, faer sparse LU, {threads} threads\nbackend gpu: not in this build", env!("CARGO_PKG_VERSION"));
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+fn print_summary(s: &pipeflow::run::RunSummary) {
+    println!("scene {}  backend {}  mesh {} ({} triangles, {} DOFs)", s.scene, s.backend, s.mesh, s.triangles, s.dofs);
+    println!("steps {}  t = {:.6e} s  wall {:.2} s", s.steps, s.t, s.wall_s);
+    if let Some(n) = s.newton_iterations {
+        println!("steady Newton: {n} iterations");
+    }
+    println!(
+        "linear algebra: symbolic factorization once ({:.2} s), {} numeric factorizations for {} solves ({} reused), last relative residual {:.2e}",
+        s.symbolic_s,
+        s.numeric_factorizations,
+        s.solves,
+        s.solves.saturating_sub(s.numeric_factorizations),
+        s.last_relative_residual
+    );
+    let stages: Vec<String> = s.stage_seconds.iter().map(|(k, v)| format!("{k} {v:.2} s")).collect();
+    println!("stages: {}", stages.join(", "));
+    for (k, c) in s.force_coefficients.iter().enumerate() {
+        println!("obstacle {k}: c_D = {:.6}  c_L = {:.6}", c[0], c[1]);
+    }
+    if let Some(dp) = s.pressure_drop {
+        println!("dp = {dp:.6} Pa");
+    }
+    println!("output in {}: {} files", s.output_folder, s.files.len());
+}
+
+fn print_table(results: &[CaseResult]) {
+    println!("{:<18} {:<32} {:>14} {:>14} {:>10} {:>9} {:>5} {:>8}", "case", "quantity", "value", "reference", "rel.error", "tolerance", "pass", "wall s");
+    for r in results {
+        for q in &r.quantities {
+            let fmt = |v: f64| if v.is_nan() { "-".to_string() } else if v.is_infinite() { "-".to_string() } else { format!("{v:.6e}") };
+            let short = |v: f64| if v.is_nan() || v.is_infinite() { "-".to_string() } else { format!("{v:.2e}") };
+            println!(
+                "{:<18} {:<32} {:>14} {:>14} {:>10} {:>9} {:>5} {:>8.1}",
+                r.name,
+                q.name,
+                fmt(q.value),
+                fmt(q.reference),
+                short(q.rel_error),
+                short(q.tolerance),
+                if q.passed { "yes" } else { "NO" },
+                r.wall_s
+            );
+        }
+        for n in &r.notes {
+            println!("{:<18}   {n}", "");
+        }
+    }
+    let failed: Vec<&str> = results.iter().filter(|r| !r.passed).map(|r| r.name.as_str()).collect();
+    if failed.is_empty() {
+        println!("all {} cases passed", results.len());
+    } else {
+        println!("FAILED: {}", failed.join(", "));
+    }
+}

@@ -25,6 +25,15 @@ impl Inlet {
     }
 }
 
+/// How the velocity penalty acts on elements that a body boundary cuts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CutPenalty {
+    /// κ ∫_{B∩T} u·v: pointwise; as ε → 0 it locks the whole cut element (a fatter body).
+    Pointwise,
+    /// κ/|B∩T| (∫_{B∩T} u)·(∫_{B∩T} v): only the mean velocity over the covered part vanishes.
+    Mean,
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Scheme {
     /// First-order characteristics (backward Euler along the trajectories).
@@ -71,6 +80,7 @@ pub struct Problem {
     pub scheme: Scheme,
     pub mode: TimeMode,
     pub cut_levels: usize,
+    pub cut_penalty: CutPenalty,
     pub force_scale: Option<ForceScale>,
     pub pressure_probes: Option<[[f64; 2]; 2]>,
 }

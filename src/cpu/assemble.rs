@@ -3,6 +3,7 @@
 use super::fluid::CpuFluid;
 use crate::fem::basis::{bary_gradients, p2_gradients, p2_values, point};
 use crate::fem::element::{element_system, Convection, PointCoefficients};
+use crate::problem::CutPenalty;
 
 impl CpuFluid {
     /// Assembles the right-hand side, and the matrix when `with_matrix`. With `newton_about`
@@ -25,10 +26,22 @@ impl CpuFluid {
             let (g, _) = bary_gradients(&v);
             let w_nodes = newton_about.map(|w| (el.map(|a| w[a]), el.map(|a| w[nn + a])));
             pts.clear();
+            // Mean-form penalty on cut elements: the rank-one term κ/|B∩T| m mᵀ, m_a = ∫_{B∩T} N_a.
+            let mean_form = with_matrix && covered && self.cover.is_cut(t) && pb.cut_penalty == CutPenalty::Mean;
+            let mut moments = [0.0; 6];
+            let mut covered_area = 0.0;
             let mut q = self.cover.offsets[t];
             self.cover.for_each_point(t, |qp| {
                 let x = point(&v, qp.bary);
-                let mut c = PointCoefficients { mass: mass + kappa * qp.chi, mu: pb.viscosity, ..Default::default() };
+                let point_penalty = if mean_form { 0.0 } else { kappa * qp.chi };
+                if mean_form && qp.chi > 0.0 {
+                    let n = p2_values(qp.bary);
+                    for a in 0..6 {
+                        moments[a] += qp.weight * qp.chi * n[a];
+                    }
+                    covered_area += qp.weight * qp.chi;
+                }
+                let mut c = PointCoefficients { mass: mass + point_penalty, mu: pb.viscosity, ..Default::default() };
                 if let Some(eta) = &pb.viscosity_field {
                     c.excess = eta(x) - pb.viscosity;
                 }
@@ -56,7 +69,16 @@ impl CpuFluid {
                 pts.push((qp.bary, qp.weight, c));
                 q += 1;
             });
-            let (k, f) = element_system(&v, pts.drain(..), with_matrix);
+            let (mut k, f) = element_system(&v, pts.drain(..), with_matrix);
+            if mean_form && covered_area > 0.0 {
+                let s = kappa / covered_area;
+                for a in 0..6 {
+                    for b in 0..6 {
+                        k[a][b] += s * moments[a] * moments[b];
+                        k[6 + a][6 + b] += s * moments[a] * moments[b];
+                    }
+                }
+            }
             let dofs = self.space.local_dofs(t);
             for r in 0..15 {
                 self.rhs[dofs[r]] += f[r];

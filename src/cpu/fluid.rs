@@ -53,8 +53,8 @@ impl CpuFluid {
             cover,
             locator,
             solver,
-            raw_values: keep_raw.then(Vec::new),
-            raw_rhs: keep_raw.then(Vec::new),
+            raw_values: keep_raw.then(|| vec![0.0; pattern.nnz()]),
+            raw_rhs: keep_raw.then(|| vec![0.0; n]),
             values: vec![0.0; pattern.nnz()],
             rhs: vec![0.0; n],
             pattern,
@@ -81,6 +81,13 @@ impl CpuFluid {
             self.x[nn + a] = v[1];
         }
         self.x_prev.clone_from(&self.x);
+    }
+
+    /// Relative change of the velocity over the last step, |u^n − u^{n−1}| / |u^n|.
+    pub fn relative_change(&self) -> f64 {
+        let nn = 2 * self.space.n_velocity_nodes();
+        let du: f64 = (0..nn).map(|i| (self.x[i] - self.x_prev[i]).powi(2)).sum::<f64>().sqrt();
+        du / (0..nn).map(|i| self.x[i].powi(2)).sum::<f64>().sqrt().max(1e-300)
     }
 
     pub fn n_dofs(&self) -> usize {

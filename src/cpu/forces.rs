@@ -64,3 +64,57 @@ impl CpuFluid {
         Some(self.pressure_at(a) - self.pressure_at(b))
     }
 }
+
+impl CpuFluid {
+    /// Force on a penalized obstacle by the volume-integral formula with a smooth test function
+    /// Φ = e ψ(|x − x_b|), ψ = 1 inside r1 and 0 outside r2: F·e = −R_fluid(u, p; Φ). With
+    /// R < r1 the integrand lives in the fluid, away from the cut elements where the penalized
+    /// solution is least accurate. Steady problems only (no time-derivative term).
+    pub fn annulus_force(&self, body: usize, r1: f64, r2: f64) -> [f64; 2] {
+        use crate::fem::basis::{bary_gradients, p2_gradients, p2_values};
+        use crate::fem::quadrature::RULE7;
+        let c = self.problem.obstacles[body].center;
+        let nn = self.space.n_velocity_nodes();
+        let (rho, mu) = (self.problem.density, self.problem.viscosity);
+        let mut f = [0.0; 2];
+        for (t, el) in self.space.elements.iter().enumerate() {
+            let v = self.space.mesh.triangles[t].map(|i| self.space.mesh.points[i]);
+            let dist = |p: [f64; 2]| ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2)).sqrt();
+            let (dmin, dmax) = v.iter().fold((f64::INFINITY, 0.0f64), |(a, b), p| (a.min(dist(*p)), b.max(dist(*p))));
+            let h = self.element_size[t];
+            if dmax < r1 - 2.0 * h || dmin > r2 + 2.0 * h {
+                continue;
+            }
+            let (g, area) = bary_gradients(&v);
+            let (ux, uy) = (el.map(|a| self.x[a]), el.map(|a| self.x[nn + a]));
+            let pv = [0, 1, 2].map(|k| self.x[self.space.p(el[k])]);
+            for (l, w) in RULE7 {
+                let x = crate::fem::basis::point(&v, l);
+                let r = dist(x);
+                if r >= r2 {
+                    continue;
+                }
+                let s = ((r - r1) / (r2 - r1)).clamp(0.0, 1.0);
+                let psi = 1.0 - s * s * (3.0 - 2.0 * s);
+                let dpsi_dr = if r > r1 && r < r2 { -6.0 * s * (1.0 - s) / (r2 - r1) } else { 0.0 };
+                let grad_psi = [dpsi_dr * (x[0] - c[0]) / r.max(1e-300), dpsi_dr * (x[1] - c[1]) / r.max(1e-300)];
+                let n = p2_values(l);
+                let d = p2_gradients(l, &g);
+                let u = [(0..6).map(|a| n[a] * ux[a]).sum::<f64>(), (0..6).map(|a| n[a] * uy[a]).sum::<f64>()];
+                let gu = [
+                    [(0..6).map(|a| d[a][0] * ux[a]).sum::<f64>(), (0..6).map(|a| d[a][1] * ux[a]).sum::<f64>()],
+                    [(0..6).map(|a| d[a][0] * uy[a]).sum::<f64>(), (0..6).map(|a| d[a][1] * uy[a]).sum::<f64>()],
+                ];
+                let p: f64 = (0..3).map(|k| l[k] * pv[k]).sum();
+                let wq = w * area;
+                for i in 0..2 {
+                    let conv = rho * (u[0] * gu[i][0] + u[1] * gu[i][1]) * psi;
+                    let visc = mu * (gu[i][0] * grad_psi[0] + gu[i][1] * grad_psi[1]);
+                    let pres = -p * grad_psi[i];
+                    f[i] -= wq * (conv + visc + pres);
+                }
+            }
+        }
+        f
+    }
+}

@@ -89,6 +89,10 @@ impl Cover {
         Cover { class, offsets, cut_points, cut_start, areas, cut_elements }
     }
 
+    pub fn is_cut(&self, t: usize) -> bool {
+        self.class[t] == ElementClass::Cut
+    }
+
     pub fn is_covered(&self, t: usize) -> bool {
         self.class[t] != ElementClass::Fluid
     }
@@ -166,5 +170,18 @@ fn refine(parent: &Tri, sub: [[f64; 3]; 3], area: f64, level: usize, disks: &[Di
         for s in [[sub[0], m01, m20], [m01, sub[1], m12], [m20, m12, sub[2]], [m01, m12, m20]] {
             refine(parent, s, 0.25 * area, level - 1, disks, &cut, out);
         }
+    }
+}
+
+impl Cover {
+    /// Covered fraction of each element, ∫_T χ / |T| (the η indicator written to VTU).
+    pub fn element_fractions(&self) -> Vec<f64> {
+        (0..self.class.len())
+            .map(|t| {
+                let mut s = 0.0;
+                self.for_each_point(t, |q| s += q.chi * q.weight);
+                s / self.areas[t]
+            })
+            .collect()
     }
 }

@@ -55,6 +55,7 @@ pub fn problem(n: usize) -> Problem {
         scheme: Scheme::Bdf1,
         mode: TimeMode::SteadyNewton { tol: 1e-12, max_iter: 1 },
         cut_levels: 0,
+        cut_penalty: crate::problem::CutPenalty::Mean,
         force_scale: None,
         pressure_probes: None,
     }

@@ -2,6 +2,7 @@
 //! reference, relative error and tolerance.
 
 
+mod dfg;
 mod mms;
 mod poiseuille;
 
@@ -56,9 +57,12 @@ pub struct CaseResult {
 type CaseFn = fn(&mut Vec<Quantity>, &mut Vec<String>) -> anyhow::Result<()>;
 
 /// Every validation case, by name.
-pub const CASES: [(&str, CaseFn); 2] = [
+pub const CASES: [(&str, CaseFn); 5] = [
     ("poiseuille", poiseuille::run),
     ("mms-stokes", mms::run),
+    ("dfg-2d1", dfg::steady_body_fitted),
+    ("dfg-2d1-penalized", dfg::steady_penalized),
+    ("dfg-2d2", dfg::periodic_body_fitted),
 
 
 

@@ -26,6 +26,7 @@ pub fn problem(mode: TimeMode) -> Problem {
         scheme: Scheme::Bdf2,
         mode,
         cut_levels: 3,
+        cut_penalty: crate::problem::CutPenalty::Mean,
         force_scale: None,
         pressure_probes: Some([[0.5, 0.25], [1.5, 0.25]]),
     }

@@ -1,0 +1,30 @@
+//! Output files: VTU fields with a PVD index for ParaView, and CSV tables; all written
+//! atomically (temp file + rename) so a killed run never leaves a half-written file.
+
+mod atomic;
+mod vtu;
+
+pub use atomic::write_atomic;
+pub use vtu::{write_pvd, write_vtu, FieldSnapshot};
+
+/// A CSV table kept in memory and rewritten whole (atomically) at each flush.
+pub struct CsvTable {
+    path: std::path::PathBuf,
+    text: String,
+}
+
+impl CsvTable {
+    pub fn new(path: std::path::PathBuf, header: &[&str]) -> Self {
+        CsvTable { path, text: header.join(",") + "\n" }
+    }
+
+    pub fn row(&mut self, values: &[f64]) {
+        let line: Vec<String> = values.iter().map(|v| format!("{v:.12e}")).collect();
+        self.text.push_str(&line.join(","));
+        self.text.push('\n');
+    }
+
+    pub fn flush(&self) -> std::io::Result<()> {
+        write_atomic(&self.path, self.text.as_bytes())
+    }
+}

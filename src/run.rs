@@ -1,0 +1,229 @@
+//! `pipeflow run`: drives a scene through its steps, writes the outputs, and summarizes.
+
+use crate::backend::{step, FluidStages, StageTimes};
+use crate::cpu::CpuFluid;
+use crate::output::{write_pvd, write_vtu, CsvTable, FieldSnapshot};
+use crate::problem::TimeMode;
+use crate::scene::{OutputKind, Scene};
+use anyhow::{bail, Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+pub struct RunOptions {
+    pub out: Option<PathBuf>,
+    pub steps: Option<usize>,
+    pub overwrite: bool,
+    pub progress: bool,
+}
+
+#[derive(Debug, Serialize)]
+pub struct RunSummary {
+    pub scene: String,
+    pub backend: String,
+    pub mesh: String,
+    pub triangles: usize,
+    pub dofs: usize,
+    pub steps: usize,
+    pub t: f64,
+    pub wall_s: f64,
+    pub symbolic_factorizations: usize,
+    pub symbolic_s: f64,
+    pub numeric_factorizations: usize,
+    pub solves: usize,
+    pub last_relative_residual: f64,
+    pub newton_iterations: Option<usize>,
+    pub stage_seconds: std::collections::BTreeMap<String, f64>,
+    /// Force coefficients [c_D, c_L] per obstacle at the end.
+    pub force_coefficients: Vec<[f64; 2]>,
+    pub pressure_drop: Option<f64>,
+    pub cut_elements: usize,
+    pub output_folder: String,
+    pub files: Vec<String>,
+}
+
+/// Prepares the output folder: refuses a non-empty one unless `overwrite`.
+pub fn prepare_output(folder: &Path, overwrite: bool) -> Result<()> {
+    if folder.exists() {
+        let non_empty = std::fs::read_dir(folder).with_context(|| format!("{}: cannot read the output folder", folder.display()))?.next().is_some();
+        if non_empty && !overwrite {
+            bail!("{}: the output folder exists and is not empty; pass --overwrite to replace its files", folder.display());
+        }
+    }
+    std::fs::create_dir_all(folder).with_context(|| format!("{}: cannot create the output folder", folder.display()))?;
+    let probe = folder.join(".pipeflow-write-test");
+    std::fs::write(&probe, b"").with_context(|| format!("{}: the output folder is not writable", folder.display()))?;
+    std::fs::remove_file(&probe)?;
+    Ok(())
+}
+
+struct Writer {
+    folder: PathBuf,
+    stem: String,
+    vtu: bool,
+    pvd: Vec<(f64, String)>,
+    forces: Option<CsvTable>,
+    files: Vec<String>,
+}
+
+impl Writer {
+    fn fields(&mut self, f: &CpuFluid, fractions: &[f64]) -> Result<()> {
+        if !self.vtu {
+            return Ok(());
+        }
+        let name = format!("{}_{:06}.vtu", self.stem, f.step);
+        let (velocity, p1) = f.fields();
+        let mut pressure = vec![0.0; f.space.n_velocity_nodes()];
+        pressure[..p1.len()].copy_from_slice(&p1);
+        for el in &f.space.elements {
+            for k in 0..3 {
+                pressure[el[3 + k]] = 0.5 * (p1[el[k]] + p1[el[(k + 1) % 3]]);
+            }
+        }
+        let snap = FieldSnapshot { nodes: &f.space.nodes, elements: &f.space.elements, velocity: &velocity, pressure: &pressure, indicator: fractions };
+        write_vtu(&self.folder.join(&name), &snap)?;
+        self.pvd.push((f.t, name.clone()));
+        write_pvd(&self.folder.join(format!("{}.pvd", self.stem)), &self.pvd)?;
+        if !self.files.contains(&format!("{}.pvd", self.stem)) {
+            self.files.push(format!("{}.pvd", self.stem));
+        }
+        self.files.push(name);
+        Ok(())
+    }
+
+    fn forces(&mut self, f: &CpuFluid) {
+        if let Some(csv) = self.forces.as_mut() {
+            let mut row = vec![f.step as f64, f.t];
+            for c in f.force_coefficients() {
+                row.extend_from_slice(&c);
+            }
+            row.push(f.pressure_drop().unwrap_or(f64::NAN));
+            csv.row(&row);
+        }
+    }
+
+    fn flush(&mut self) -> Result<()> {
+        if let Some(csv) = &self.forces {
+            csv.flush()?;
+            let name = format!("{}_forces.csv", self.stem);
+            if !self.files.contains(&name) {
+                self.files.push(name);
+            }
+        }
+        Ok(())
+    }
+}
+
+pub fn run_scene(scene: &Scene, opts: &RunOptions) -> Result<RunSummary> {
+    let t0 = Instant::now();
+    let folder = opts.out.clone().unwrap_or_else(|| scene.output_folder());
+    let mut problem = scene.problem.clone();
+    if let (Some(n), TimeMode::Transient { .. }) = (opts.steps, problem.mode) {
+        problem.mode = TimeMode::Transient { steps: n };
+    }
+    if let (Some(n), TimeMode::SteadyMarch { tol, .. }) = (opts.steps, problem.mode) {
+        problem.mode = TimeMode::SteadyMarch { tol, max_steps: n };
+    }
+    prepare_output(&folder, opts.overwrite)?;
+    let mut f = CpuFluid::new(problem)?;
+    let kinds = &scene.file.output.kinds;
+    let n_obstacles = f.force_coefficients().len();
+    let mut header = vec!["step".to_string(), "t".to_string()];
+    for k in 0..n_obstacles {
+        header.push(format!("c_D[{k}]"));
+        header.push(format!("c_L[{k}]"));
+    }
+    header.push("dp".to_string());
+    let header_refs: Vec<&str> = header.iter().map(|s| s.as_str()).collect();
+    let stem = f.problem.name.clone();
+    let mut w = Writer {
+        folder: folder.clone(),
+        stem: stem.clone(),
+        vtu: kinds.contains(&OutputKind::Vtu),
+        pvd: Vec::new(),
+        forces: (kinds.contains(&OutputKind::Forces) && (n_obstacles > 0 || f.problem.pressure_probes.is_some())).then(|| CsvTable::new(folder.join(format!("{stem}_forces.csv")), &header_refs)),
+        files: Vec::new(),
+    };
+    let fractions = f.cover.element_fractions();
+    let mut times = StageTimes::default();
+    let interval = scene.file.output.interval;
+    let mut newton_iterations = None;
+    match f.problem.mode {
+        TimeMode::SteadyNewton { tol, max_iter } => {
+            let r = times.time("solve", || f.solve_steady_newton(tol, max_iter))?;
+            newton_iterations = Some(r.iterations);
+            w.forces(&f);
+            w.fields(&f, &fractions)?;
+        }
+        TimeMode::SteadyMarch { .. } | TimeMode::Transient { .. } => {
+            let (steps, tol) = match f.problem.mode {
+                TimeMode::SteadyMarch { tol, max_steps } => (max_steps, Some(tol)),
+                TimeMode::Transient { steps } => (steps, None),
+                _ => unreachable!(),
+            };
+            let bar = progress_bar(steps as u64, opts.progress);
+            w.fields(&f, &fractions)?;
+            let mut converged = false;
+            for _ in 0..steps {
+                step(&mut f, &mut times)?;
+                w.forces(&f);
+                let change = f.relative_change();
+                if f.step % interval == 0 {
+                    w.fields(&f, &fractions)?;
+                    w.flush()?;
+                }
+                let rate = f.step as f64 / t0.elapsed().as_secs_f64();
+                bar.set_message(format!("t = {:.4e} s, {:.2} steps/s, change {:.2e}", f.t, rate, change));
+                bar.inc(1);
+                if let Some(tol) = tol {
+                    if change < tol {
+                        converged = true;
+                        break;
+                    }
+                }
+            }
+            bar.finish_and_clear();
+            if f.step % interval != 0 {
+                w.fields(&f, &fractions)?;
+            }
+            if let Some(tol) = tol {
+                if !converged {
+                    bail!("steady marching did not reach a relative change of {tol:.1e} in {} steps (last {:.3e})", f.step, f.relative_change());
+                }
+            }
+        }
+    }
+    w.flush()?;
+    Ok(RunSummary {
+        scene: scene.path.display().to_string(),
+        backend: "cpu".into(),
+        mesh: f.space.mesh.origin.clone(),
+        triangles: f.space.mesh.triangles.len(),
+        dofs: f.n_dofs(),
+        steps: f.step,
+        t: f.t,
+        wall_s: t0.elapsed().as_secs_f64(),
+        symbolic_factorizations: 1,
+        symbolic_s: f.symbolic_seconds(),
+        numeric_factorizations: f.factorizations(),
+        solves: f.solves(),
+        last_relative_residual: f.last_residual,
+        newton_iterations,
+        stage_seconds: times.0,
+        force_coefficients: f.force_coefficients(),
+        pressure_drop: f.pressure_drop(),
+        cut_elements: f.cover.cut_elements,
+        output_folder: folder.display().to_string(),
+        files: w.files,
+    })
+}
+
+fn progress_bar(n: u64, show: bool) -> ProgressBar {
+    if !show {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(n);
+    bar.set_style(ProgressStyle::with_template("{bar:30} step {pos}/{len} {msg} ETA {eta}").unwrap());
+    bar
+}
