@@ -78,3 +78,48 @@ fn run_writes_fields_index_and_forces() {
     assert!(again.unwrap_err().to_string().contains("--overwrite"));
     std::fs::remove_dir_all(&out).unwrap();
 }
+
+#[test]
+fn steady_marching_from_rest_reaches_poiseuille() {
+    let text = r#"
+[mesh]
+kind = "channel"
+length = 1.0
+height = 0.25
+nx = 12
+ny = 4
+[fluid]
+density = 1.0
+viscosity = 0.05
+[inlet]
+u_max = 0.5
+[time]
+mode = "steady"
+steady_method = "march"
+dt = 0.05
+steady_tol = 1e-11
+[output]
+kinds = ["vtu"]
+folder = "unused"
+"#;
+    let scene = Scene::from_str(text, Path::new("march.toml")).unwrap();
+    let out = std::env::temp_dir().join(format!("pipeflow-march-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let s = run_scene(&scene, &RunOptions { out: Some(out.clone()), steps: None, overwrite: false, progress: false }).unwrap();
+    std::fs::remove_dir_all(&out).unwrap();
+    // Converged by the tolerance, long before the step cap, with one matrix per BDF order.
+    assert!(s.steps > 10 && s.steps < 2000, "{} steps", s.steps);
+    assert_eq!(s.numeric_factorizations, 2);
+    assert!(s.last_relative_residual < 1e-12);
+
+    // The same marching by hand: the state it stops at is the exact profile.
+    let mut f = CpuFluid::new(scene.problem.clone()).unwrap();
+    let mut times = StageTimes::default();
+    while {
+        step(&mut f, &mut times).unwrap();
+        f.relative_change() >= 1e-11
+    } {}
+    let nn = f.space.n_velocity_nodes();
+    let err = f.space.nodes.iter().enumerate().map(|(a, x)| (f.x[a] - 32.0 * x[1] * (0.25 - x[1])).abs().max(f.x[nn + a].abs())).fold(0.0, f64::max);
+    assert!(err < 1e-9, "max velocity error {err}");
+}

@@ -8,19 +8,53 @@ use crate::mesh::Located;
 use crate::problem::Scheme;
 
 impl CpuFluid {
-    /// Fills `history` with u^n∘X¹ (BDF1) or (4 u^n∘X¹ − u^{n−1}∘X²)/2 (BDF2).
+    /// Fills `history` with u^n∘X¹ (BDF1) or (4 u^n∘X¹ − u^{n−1}∘X²)/2 (BDF2), element blocks
+    /// in parallel (each block owns its points' slice: no shared writes).
     pub(super) fn characteristics(&mut self) {
-        let dt = self.problem.dt;
-        let bdf2 = self.problem.scheme == Scheme::Bdf2 && self.step >= 2;
         let nt = self.space.mesh.triangles.len();
         let mut history = std::mem::take(&mut self.history);
-        for t in 0..nt {
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(16);
+        let blocks = (4 * threads).min(nt.max(1));
+        let mut rest: &mut [[f64; 2]] = &mut history;
+        let mut jobs = Vec::with_capacity(blocks);
+        let mut consumed = 0;
+        for b in 0..blocks {
+            let (t0, t1) = (b * nt / blocks, (b + 1) * nt / blocks);
+            let len = self.cover.offsets[t1] - self.cover.offsets[t0];
+            let (mine, tail) = rest.split_at_mut(len);
+            rest = tail;
+            consumed += len;
+            jobs.push((t0, t1, mine));
+        }
+        debug_assert_eq!(consumed, self.cover.total_points());
+        let this = &*self;
+        std::thread::scope(|s| {
+            let mut chunks: Vec<Vec<(usize, usize, &mut [[f64; 2]])>> = (0..threads).map(|_| Vec::new()).collect();
+            for (k, job) in jobs.into_iter().enumerate() {
+                chunks[k % threads].push(job);
+            }
+            for chunk in chunks {
+                s.spawn(move || {
+                    for (t0, t1, out) in chunk {
+                        this.characteristics_block(t0, t1, out);
+                    }
+                });
+            }
+        });
+        self.history = history;
+    }
+
+    fn characteristics_block(&self, t0: usize, t1: usize, out: &mut [[f64; 2]]) {
+        let dt = self.problem.dt;
+        let bdf2 = self.problem.scheme == Scheme::Bdf2 && self.step >= 2;
+        let base = self.cover.offsets[t0];
+        for t in t0..t1 {
             let v = self.space.mesh.triangles[t].map(|i| self.space.mesh.points[i]);
-            let mut q = self.cover.offsets[t];
+            let mut q = self.cover.offsets[t] - base;
             self.cover.for_each_point(t, |qp| {
                 let here = Located { triangle: t, bary: qp.bary, clamped: false };
                 let x = point(&v, qp.bary);
-                history[q] = if bdf2 {
+                out[q] = if bdf2 {
                     // Velocity at t_{n+1/2} ≈ 1.5 u^n − 0.5 u^{n−1}, at t_{n−1/2} ≈ (u^n + u^{n−1})/2.
                     let late = |at: &Located| self.blend(at, 1.5, -0.5);
                     let early = |at: &Located| self.blend(at, 0.5, 0.5);
@@ -39,7 +73,6 @@ impl CpuFluid {
                 q += 1;
             });
         }
-        self.history = history;
     }
 
     fn blend(&self, at: &Located, a: f64, b: f64) -> [f64; 2] {
