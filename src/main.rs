@@ -135,7 +135,8 @@ fn print_summary(s: &pipeflow::run::RunSummary) {
         println!("steady Newton: {n} iterations");
     }
     println!(
-        "linear algebra: symbolic factorization once ({:.2} s), {} numeric factorizations for {} solves ({} reused), last relative residual {:.2e}",
+        "linear algebra: {}, symbolic factorization once ({:.2} s), {} numeric factorizations for {} solves ({} reused), last relative residual {:.2e}",
+        s.solver,
         s.symbolic_s,
         s.numeric_factorizations,
         s.solves,

@@ -54,3 +54,92 @@ impl DirectSolver {
         Ok(())
     }
 }
+
+/// Sparse LDLᵀ of the symmetric step matrix (transient steps without convection in the matrix).
+/// The saddle point is indefinite: pivots take the expected sign (+ velocity, − pressure) and a
+/// pivot that is too small or of the wrong sign is replaced (faer's dynamic regularization), so
+/// the factorization is of a slightly perturbed matrix and `solve` refines iteratively against
+/// the true one.
+pub struct SymmetricSolver {
+    symbolic: faer::sparse::linalg::cholesky::SymbolicCholesky<usize>,
+    l_values: Vec<f64>,
+    signs: Vec<i8>,
+    factorized: bool,
+    pub factorizations: usize,
+    pub solves: usize,
+    pub refinement_steps: usize,
+    pub regularized_pivots: usize,
+    pub symbolic_seconds: f64,
+    pub factorize_seconds: f64,
+}
+
+impl SymmetricSolver {
+    /// `signs[i]` is +1 for a velocity unknown and −1 for a pressure unknown.
+    pub fn new(pattern: &Pattern, signs: Vec<i8>) -> Result<Self> {
+        use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, SymmetricOrdering};
+        let t0 = std::time::Instant::now();
+        let n = pattern.n();
+        let sym = SymbolicSparseColMatRef::new_checked(n, n, &pattern.row_ptr, None, &pattern.col_idx);
+        let symbolic = factorize_symbolic_cholesky(sym, faer::Side::Lower, SymmetricOrdering::Amd, Default::default()).map_err(|e| anyhow!("symbolic LDLT factorization failed: {e:?}"))?;
+        let l_values = vec![0.0; symbolic.len_val()];
+        Ok(SymmetricSolver { symbolic, l_values, signs, factorized: false, factorizations: 0, solves: 0, refinement_steps: 0, regularized_pivots: 0, symbolic_seconds: t0.elapsed().as_secs_f64(), factorize_seconds: 0.0 })
+    }
+
+    pub fn factorize(&mut self, pattern: &Pattern, values: &[f64]) -> Result<()> {
+        use faer::dyn_stack::{MemBuffer, MemStack};
+        use faer::linalg::cholesky::ldlt::factor::LdltRegularization;
+        let t0 = std::time::Instant::now();
+        let n = pattern.n();
+        let scale = (0..n).map(|r| values[pattern.diagonal_position(r)].abs()).fold(0.0, f64::max).max(1e-300);
+        let sym = SymbolicSparseColMatRef::new_checked(n, n, &pattern.row_ptr, None, &pattern.col_idx);
+        let mat = SparseColMatRef::new(sym, values);
+        let par = faer::get_global_parallelism();
+        let mut mem = MemBuffer::try_new(self.symbolic.factorize_numeric_ldlt_scratch::<f64>(par, Default::default())).map_err(|_| anyhow!("out of memory for the LDLT workspace"))?;
+        let reg = LdltRegularization { dynamic_regularization_signs: Some(&self.signs), dynamic_regularization_delta: 1e-10 * scale, dynamic_regularization_epsilon: 1e-14 * scale };
+        let info = self
+            .symbolic
+            .factorize_numeric_ldlt(&mut self.l_values, mat, faer::Side::Lower, reg, par, MemStack::new(&mut mem), Default::default())
+            .map_err(|e| anyhow!("numeric LDLT factorization failed: {e:?}"))?;
+        let _ = info;
+        self.factorized = true;
+        self.factorizations += 1;
+        self.factorize_seconds += t0.elapsed().as_secs_f64();
+        Ok(())
+    }
+
+    pub fn is_factorized(&self) -> bool {
+        self.factorized
+    }
+
+    /// Solves A x = b with iterative refinement against the true A (CSR `values`); returns x
+    /// and the final relative residual.
+    pub fn solve(&mut self, pattern: &Pattern, values: &[f64], b: &[f64], tol: f64, max_refine: usize) -> Result<(Vec<f64>, f64)> {
+        use faer::dyn_stack::{MemBuffer, MemStack};
+        use faer::sparse::linalg::cholesky::LdltRef;
+        if !self.factorized {
+            return Err(anyhow!("solve before factorization"));
+        }
+        let n = b.len();
+        let par = faer::get_global_parallelism();
+        let mut mem = MemBuffer::new(self.symbolic.solve_in_place_scratch::<f64>(1, par));
+        let ldlt = LdltRef::new(&self.symbolic, &self.l_values);
+        let bnorm = b.iter().map(|v| v * v).sum::<f64>().sqrt().max(1e-300);
+        let mut x = b.to_vec();
+        ldlt.solve_in_place_with_conj(faer::Conj::No, MatMut::from_column_major_slice_mut(&mut x, n, 1), par, MemStack::new(&mut mem));
+        let mut r = vec![0.0; n];
+        let mut rel = f64::INFINITY;
+        for _ in 0..=max_refine {
+            pattern.spmv(values, &x, &mut r);
+            r.iter_mut().zip(b).for_each(|(ri, bi)| *ri = bi - *ri);
+            rel = r.iter().map(|v| v * v).sum::<f64>().sqrt() / bnorm;
+            if rel <= tol || !rel.is_finite() {
+                break;
+            }
+            ldlt.solve_in_place_with_conj(faer::Conj::No, MatMut::from_column_major_slice_mut(&mut r, n, 1), par, MemStack::new(&mut mem));
+            x.iter_mut().zip(&r).for_each(|(xi, di)| *xi += di);
+            self.refinement_steps += 1;
+        }
+        self.solves += 1;
+        Ok((x, rel))
+    }
+}

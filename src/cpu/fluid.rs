@@ -1,6 +1,6 @@
 //! State of the CPU reference backend and its fluid stages.
 
-use super::direct::DirectSolver;
+use super::direct::{DirectSolver, SymmetricSolver};
 use crate::backend::{FluidStages, SolveInfo};
 use crate::fem::basis::p2_eval;
 use crate::fem::{Cover, Pattern, Space};
@@ -8,13 +8,50 @@ use crate::mesh::{Located, PointLocator, Role};
 use crate::problem::{Problem, Scheme, TimeMode};
 use anyhow::{bail, Result};
 
+/// LU for steady Newton solves (the Jacobian is not symmetric); LDLᵀ with refinement for the
+/// symmetric transient step matrix.
+pub(super) enum Solver {
+    Lu(DirectSolver),
+    Ldlt(SymmetricSolver),
+}
+
+impl Solver {
+    fn factorizations(&self) -> usize {
+        match self {
+            Solver::Lu(s) => s.factorizations,
+            Solver::Ldlt(s) => s.factorizations,
+        }
+    }
+    fn solves(&self) -> usize {
+        match self {
+            Solver::Lu(s) => s.solves,
+            Solver::Ldlt(s) => s.solves,
+        }
+    }
+    fn is_factorized(&self) -> bool {
+        match self {
+            Solver::Lu(s) => s.is_factorized(),
+            Solver::Ldlt(s) => s.is_factorized(),
+        }
+    }
+    pub(super) fn symmetric(&self) -> bool {
+        matches!(self, Solver::Ldlt(_))
+    }
+    pub fn describe(&self) -> String {
+        match self {
+            Solver::Lu(_) => "sparse LU".into(),
+            Solver::Ldlt(s) => format!("sparse LDLT ({} refinement steps)", s.refinement_steps),
+        }
+    }
+}
+
 pub struct CpuFluid {
     pub problem: Problem,
     pub space: Space,
     pub pattern: Pattern,
     pub cover: Cover,
     pub(super) locator: PointLocator,
-    pub(super) solver: DirectSolver,
+    pub(super) solver: Solver,
     /// Assembled values before boundary conditions (kept only where forces need them).
     pub(super) raw_values: Option<Vec<f64>>,
     pub(super) raw_rhs: Option<Vec<f64>>,
@@ -30,6 +67,8 @@ pub struct CpuFluid {
     /// History velocity per quadrature point (characteristics), BDF-combined.
     pub(super) history: Vec<[f64; 2]>,
     pub(super) boundary_nodes: Vec<(usize, Vec<Role>)>,
+    /// (row, boundary column, value) removed by the symmetric elimination of boundary rows.
+    pub(super) boundary_columns: Vec<(usize, usize, f64)>,
     pub(super) element_size: Vec<f64>,
     pub t: f64,
     pub step: usize,
@@ -42,7 +81,12 @@ impl CpuFluid {
         let pattern = Pattern::new(&space);
         let cover = Cover::new(&space.mesh, &problem.obstacles, problem.cut_levels);
         let locator = PointLocator::new(&space.mesh);
-        let solver = DirectSolver::new(&pattern)?;
+        let solver = if matches!(problem.mode, TimeMode::SteadyNewton { .. }) {
+            Solver::Lu(DirectSolver::new(&pattern)?)
+        } else {
+            let nn = space.n_velocity_nodes();
+            Solver::Ldlt(SymmetricSolver::new(&pattern, (0..space.n_dofs()).map(|i| if i < 2 * nn { 1 } else { -1 }).collect())?)
+        };
         let n = space.n_dofs();
         let boundary_nodes = space.node_roles.iter().enumerate().filter(|(_, r)| !r.is_empty()).map(|(i, r)| (i, r.clone())).collect();
         let element_size = (0..space.mesh.triangles.len()).map(|t| space.mesh.element_size(t)).collect();
@@ -64,6 +108,7 @@ impl CpuFluid {
             x_prev: vec![0.0; n],
             history: vec![[0.0; 2]; npts],
             boundary_nodes,
+            boundary_columns: Vec::new(),
             element_size,
             t: 0.0,
             step: 0,
@@ -95,15 +140,22 @@ impl CpuFluid {
     }
 
     pub fn factorizations(&self) -> usize {
-        self.solver.factorizations
+        self.solver.factorizations()
     }
 
     pub fn solves(&self) -> usize {
-        self.solver.solves
+        self.solver.solves()
+    }
+
+    pub fn solver_description(&self) -> String {
+        self.solver.describe()
     }
 
     pub fn symbolic_seconds(&self) -> f64 {
-        self.solver.symbolic_seconds
+        match &self.solver {
+            Solver::Lu(s) => s.symbolic_seconds,
+            Solver::Ldlt(s) => s.symbolic_seconds,
+        }
     }
 
     /// The BDF mass factor of the step being solved (0 for Stokes and steady Newton solves).
@@ -155,12 +207,43 @@ impl CpuFluid {
         if self.problem.pressure_is_pinned() {
             rows.push((self.space.p(0), 0.0));
         }
+        let symmetric = self.solver.symmetric();
+        if symmetric {
+            // Symmetric elimination: move the known column into the right-hand side. The
+            // matrix's columns at boundary rows are zeroed once, when it is assembled, so the
+            // right-hand side uses the column values kept from before (`boundary_columns`).
+            if with_matrix {
+                self.boundary_columns.clear();
+                let is_row: std::collections::HashSet<usize> = rows.iter().map(|(r, _)| *r).collect();
+                for (r, _) in &rows {
+                    for k in self.pattern.row_ptr[*r]..self.pattern.row_ptr[*r + 1] {
+                        let j = self.pattern.col_idx[k];
+                        if j == *r || is_row.contains(&j) {
+                            continue;
+                        }
+                        let row_j = &self.pattern.col_idx[self.pattern.row_ptr[j]..self.pattern.row_ptr[j + 1]];
+                        let pos = self.pattern.row_ptr[j] + row_j.binary_search(r).expect("symmetric pattern");
+                        if self.values[pos] != 0.0 {
+                            self.boundary_columns.push((j, *r, self.values[pos]));
+                            self.values[pos] = 0.0;
+                        }
+                    }
+                }
+            }
+            let value: std::collections::HashMap<usize, f64> = rows.iter().cloned().collect();
+            for &(j, r, a) in &self.boundary_columns {
+                self.rhs[j] -= a * value[&r];
+            }
+        }
+        let first_pressure = 2 * self.space.n_velocity_nodes();
         for (r, g) in rows {
-            self.rhs[r] = g;
+            // Keep the LDLT pivot signs: +1 on velocity rows, −1 on a pinned pressure row.
+            let diag = if symmetric && r >= first_pressure { -1.0 } else { 1.0 };
+            self.rhs[r] = diag * g;
             if with_matrix {
                 let d = self.pattern.diagonal_position(r);
                 for k in self.pattern.row_ptr[r]..self.pattern.row_ptr[r + 1] {
-                    self.values[k] = if k == d { 1.0 } else { 0.0 };
+                    self.values[k] = if k == d { diag } else { 0.0 };
                 }
             }
         }
@@ -169,17 +252,27 @@ impl CpuFluid {
     /// Factorizes if the matrix changed, solves, and checks the result.
     pub(super) fn solve_system(&mut self) -> Result<SolveInfo> {
         let factorized = self.matrix_changed || !self.solver.is_factorized();
-        if factorized {
-            self.solver.factorize(&self.pattern, &self.values)?;
-            self.matrix_changed = false;
-        }
-        let mut sol = self.rhs.clone();
-        self.solver.solve_in_place(&mut sol)?;
-        let mut r = vec![0.0; sol.len()];
-        self.pattern.spmv(&self.values, &sol, &mut r);
-        let num: f64 = r.iter().zip(&self.rhs).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt();
-        let den: f64 = self.rhs.iter().map(|b| b * b).sum::<f64>().sqrt().max(1e-300);
-        let rel = num / den;
+        let (sol, rel) = match &mut self.solver {
+            Solver::Lu(s) => {
+                if factorized {
+                    s.factorize(&self.pattern, &self.values)?;
+                }
+                let mut sol = self.rhs.clone();
+                s.solve_in_place(&mut sol)?;
+                let mut r = vec![0.0; sol.len()];
+                self.pattern.spmv(&self.values, &sol, &mut r);
+                let num: f64 = r.iter().zip(&self.rhs).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt();
+                let den: f64 = self.rhs.iter().map(|b| b * b).sum::<f64>().sqrt().max(1e-300);
+                (sol, num / den)
+            }
+            Solver::Ldlt(s) => {
+                if factorized {
+                    s.factorize(&self.pattern, &self.values)?;
+                }
+                s.solve(&self.pattern, &self.values, &self.rhs, 1e-13, 8)?
+            }
+        };
+        self.matrix_changed = false;
         if !rel.is_finite() || sol.iter().any(|v| !v.is_finite()) {
             bail!("step {}, t = {:.6e} s, stage solve: the velocity/pressure solution is not finite (relative residual {rel:.3e})", self.step, self.t);
         }
