@@ -13,3 +13,4 @@ pub mod validate;
 pub mod scene;
 pub mod output;
 pub mod run;
+pub mod particles;
