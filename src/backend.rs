@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use std::time::Instant;
 
 /// Names of the stages, in the order a step runs them.
-pub const FLUID_STAGES: [&str; 3] = ["advect", "assemble", "solve"];
+pub const STAGES: [&str; 7] = ["advect", "assemble", "solve", "rigid", "contact", "correct", "move"];
 
 /// What a solve reports: the relative residual reached, and whether a factorization was reused.
 #[derive(Clone, Copy, Debug, Default)]
@@ -15,9 +15,8 @@ pub struct SolveInfo {
     pub factorized: bool,
 }
 
-/// The fluid stages of a step. Particle stages (rigid, contact, correct, move) join once
-/// moving bodies exist.
-pub trait FluidStages {
+/// The stages of a step. Scenes without particles have nothing to do in the last four.
+pub trait Stages {
     fn backend_name(&self) -> &'static str;
     /// Advances the clock to the step about to be solved.
     fn begin_step(&mut self) -> Result<()>;
@@ -26,6 +25,14 @@ pub trait FluidStages {
     /// Matrix (only where it changed) and right-hand side.
     fn assemble(&mut self) -> Result<()>;
     fn solve(&mut self) -> Result<SolveInfo>;
+    /// V̂ and ω of each particle: volume averages of the fluid velocity over it.
+    fn rigid(&mut self) -> Result<()>;
+    /// Projection of V̂ onto the non-overlapping velocities.
+    fn contact(&mut self) -> Result<()>;
+    /// The fluid velocity inside each particle reset to its projected rigid motion.
+    fn correct(&mut self) -> Result<()>;
+    /// x += Δt V, θ += Δt ω; particles leaving through the outlet are removed.
+    fn move_bodies(&mut self) -> Result<()>;
     fn time(&self) -> f64;
     fn step_index(&self) -> usize;
     /// Current velocity (u_x then u_y on the P2 nodes) and pressure (on the vertices).
@@ -49,9 +56,14 @@ impl StageTimes {
 }
 
 /// One time step through the stages in order, each timed.
-pub fn step(b: &mut dyn FluidStages, times: &mut StageTimes) -> Result<SolveInfo> {
-    b.begin_step()?;
+pub fn step(b: &mut dyn Stages, times: &mut StageTimes) -> Result<SolveInfo> {
+    times.time("assemble", || b.begin_step())?;
     times.time("advect", || b.advect())?;
     times.time("assemble", || b.assemble())?;
-    times.time("solve", || b.solve())
+    let info = times.time("solve", || b.solve())?;
+    times.time("rigid", || b.rigid())?;
+    times.time("contact", || b.contact())?;
+    times.time("correct", || b.correct())?;
+    times.time("move", || b.move_bodies())?;
+    Ok(info)
 }

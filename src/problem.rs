@@ -52,6 +52,30 @@ pub enum TimeMode {
     Transient { steps: usize },
 }
 
+/// How the contact projection is solved and stopped.
+#[derive(Clone, Copy, Debug)]
+pub struct ContactSettings {
+    pub method: crate::particles::contact::Method,
+    /// Largest allowed violation, relative to the smallest radius.
+    pub tolerance: f64,
+    pub max_iter: usize,
+    /// Extra width of the candidate margin beyond 2Δt max|V̂|, relative to the smallest radius.
+    pub safety: f64,
+}
+
+impl Default for ContactSettings {
+    fn default() -> Self {
+        ContactSettings { method: crate::particles::contact::Method::Nesterov, tolerance: 1e-6, max_iter: 20_000, safety: 0.1 }
+    }
+}
+
+/// What happens to a particle whose centre crosses the outlet.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OutletRule {
+    Remove,
+    Reinject,
+}
+
 /// Forces on obstacles are reported as coefficients 2F/(ρ U² D).
 #[derive(Clone, Copy, Debug)]
 pub struct ForceScale {
@@ -82,6 +106,11 @@ pub struct Problem {
     pub cut_levels: usize,
     pub cut_penalty: CutPenalty,
     pub force_scale: Option<ForceScale>,
+    /// Initial particle states.
+    pub particles: Vec<crate::particles::Particle>,
+    pub gravity: [f64; 2],
+    pub contact: ContactSettings,
+    pub outlet: OutletRule,
     pub pressure_probes: Option<[[f64; 2]; 2]>,
 }
 

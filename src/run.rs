@@ -1,6 +1,6 @@
 //! `pipeflow run`: drives a scene through its steps, writes the outputs, and summarizes.
 
-use crate::backend::{step, FluidStages, StageTimes};
+use crate::backend::{step, Stages, StageTimes};
 use crate::cpu::CpuFluid;
 use crate::output::{write_pvd, write_vtu, CsvTable, FieldSnapshot};
 use crate::problem::TimeMode;

@@ -410,6 +410,10 @@ fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
         cut_penalty: if f.penalty.cut_form == CutForm::Pointwise { CutPenalty::Pointwise } else { CutPenalty::Mean },
         force_scale: f.forces.as_ref().map(|s| ForceScale { velocity: s.reference_velocity, length: s.reference_length }),
         pressure_probes: f.forces.as_ref().and_then(|s| s.pressure_probes),
+        particles: Vec::new(),
+        gravity: f.fluid.gravity,
+        contact: Default::default(),
+        outlet: crate::problem::OutletRule::Remove,
     })
 }
 

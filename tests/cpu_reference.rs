@@ -51,7 +51,7 @@ fn cut_quadrature_gives_each_disk_its_exact_area() {
     let h = 1.0 / 40.0;
     // R = 4h: eight disks at irregular offsets to the mesh lines, not touching each other.
     let disks: Vec<Disk> = (0..8).map(|k| Disk { center: [0.13 + 0.245 * (k % 4) as f64 + 0.0037 * k as f64, 0.125 + 0.25 * (k / 4) as f64 - 0.0051 * k as f64], radius: 4.0 * h }).collect();
-    let cover = Cover::new(&mesh, &disks, 3);
+    let cover = Cover::new(&mesh, &pipeflow::mesh::PointLocator::new(&mesh), &disks, 3);
     for (d, a) in disks.iter().zip(cover.body_areas(disks.len())) {
         let exact = std::f64::consts::PI * d.radius * d.radius;
         assert!((a / exact - 1.0).abs() < 1e-12, "area {a} vs {exact}");

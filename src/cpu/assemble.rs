@@ -1,96 +1,234 @@
 //! Assembly of the step matrix and right-hand side into the fixed CSR pattern.
+//!
+//! Bodies 0..n_obstacles of the cover are fixed obstacles (velocity penalty); the rest are
+//! particles (density ρ_i, rigidity penalty η_in = max(μ, ρ_i h²/Δt)/ε on D(u), buoyancy
+//! (ρ_i − ρ_f) g). With moving particles, only elements a particle covers now or covered at the
+//! previous step are re-assembled; the rest of the matrix is the stored particle-free one.
 
 use super::fluid::CpuFluid;
 use crate::fem::basis::{bary_gradients, p2_gradients, p2_values, point};
-use crate::fem::element::{element_system, Convection, PointCoefficients};
+use crate::fem::element::{element_system, Convection, LocalMatrix, PointCoefficients};
+use crate::fem::Cover;
 use crate::problem::CutPenalty;
 
+/// Per-body accumulators of the mean-form penalty on one cut element.
+#[derive(Clone, Copy, Default)]
+struct CutMoments {
+    body: u32,
+    area: f64,
+    /// ∫_{B∩T} N_a (velocity penalty).
+    values: [f64; 6],
+    /// ∫_{B∩T} ∇N_a (rigidity penalty).
+    gradients: [[f64; 2]; 6],
+}
+
 impl CpuFluid {
-    /// Assembles the right-hand side, and the matrix when `with_matrix`. With `newton_about`
-    /// the steady convection is linearized (Newton) about that field.
+    /// Assembles the right-hand side, and the whole matrix when `with_matrix`. With
+    /// `newton_about` the steady convection is linearized (Newton) about that field.
     pub(super) fn assemble_system(&mut self, with_matrix: bool, newton_about: Option<&[f64]>) {
         if with_matrix {
-            self.values.iter_mut().for_each(|v| *v = 0.0);
+            self.assembled.iter_mut().for_each(|v| *v = 0.0);
         }
-        self.rhs.iter_mut().for_each(|v| *v = 0.0);
-        let pb = &self.problem;
-        let mass = pb.density * self.mass_factor();
-        let history_scale = pb.density / pb.dt * if self.mass_factor() > 0.0 { 1.0 } else { 0.0 };
-        let nn = self.space.n_velocity_nodes();
-        let mut pts = Vec::with_capacity(64);
+        self.assembled_rhs.iter_mut().for_each(|v| *v = 0.0);
         for t in 0..self.space.mesh.triangles.len() {
-            let v = self.space.mesh.triangles[t].map(|i| self.space.mesh.points[i]);
-            let covered = self.cover.is_covered(t);
-            let kappa = if covered { pb.penalty(self.element_size[t]) } else { 0.0 };
-            let el = self.space.elements[t];
-            let (g, _) = bary_gradients(&v);
-            let w_nodes = newton_about.map(|w| (el.map(|a| w[a]), el.map(|a| w[nn + a])));
-            pts.clear();
-            // Mean-form penalty on cut elements: the rank-one term κ/|B∩T| m mᵀ, m_a = ∫_{B∩T} N_a.
-            let mean_form = with_matrix && covered && self.cover.is_cut(t) && pb.cut_penalty == CutPenalty::Mean;
-            let mut moments = [0.0; 6];
-            let mut covered_area = 0.0;
-            let mut q = self.cover.offsets[t];
-            self.cover.for_each_point(t, |qp| {
-                let x = point(&v, qp.bary);
-                let point_penalty = if mean_form { 0.0 } else { kappa * qp.chi };
-                if mean_form && qp.chi > 0.0 {
-                    let n = p2_values(qp.bary);
-                    for a in 0..6 {
-                        moments[a] += qp.weight * qp.chi * n[a];
-                    }
-                    covered_area += qp.weight * qp.chi;
-                }
-                let mut c = PointCoefficients { mass: mass + point_penalty, mu: pb.viscosity, ..Default::default() };
-                if let Some(eta) = &pb.viscosity_field {
-                    c.excess = eta(x) - pb.viscosity;
-                }
-                if let Some(f) = &pb.body_force {
-                    c.load = f(x, self.t);
-                }
-                if history_scale > 0.0 {
-                    let h = self.history[q];
-                    c.load[0] += history_scale * h[0];
-                    c.load[1] += history_scale * h[1];
-                }
-                if let Some((wx, wy)) = &w_nodes {
-                    let n = p2_values(qp.bary);
-                    let d = p2_gradients(qp.bary, &g);
-                    let w = [(0..6).map(|a| n[a] * wx[a]).sum::<f64>(), (0..6).map(|a| n[a] * wy[a]).sum::<f64>()];
-                    let gw = [
-                        [(0..6).map(|a| d[a][0] * wx[a]).sum::<f64>(), (0..6).map(|a| d[a][1] * wx[a]).sum::<f64>()],
-                        [(0..6).map(|a| d[a][0] * wy[a]).sum::<f64>(), (0..6).map(|a| d[a][1] * wy[a]).sum::<f64>()],
-                    ];
-                    c.convection = Some(Convection { rho: pb.density, w, grad_w: gw, newton: true });
-                    // Newton's right-hand side ρ (w·∇)w.
-                    c.load[0] += pb.density * (w[0] * gw[0][0] + w[1] * gw[0][1]);
-                    c.load[1] += pb.density * (w[0] * gw[1][0] + w[1] * gw[1][1]);
-                }
-                pts.push((qp.bary, qp.weight, c));
-                q += 1;
-            });
-            let (mut k, f) = element_system(&v, pts.drain(..), with_matrix);
-            if mean_form && covered_area > 0.0 {
-                let s = kappa / covered_area;
-                for a in 0..6 {
-                    for b in 0..6 {
-                        k[a][b] += s * moments[a] * moments[b];
-                        k[6 + a][6 + b] += s * moments[a] * moments[b];
-                    }
-                }
-            }
+            let (k, f) = self.local_system(t, &self.cover, with_matrix, newton_about, true);
             let dofs = self.space.local_dofs(t);
             for r in 0..15 {
-                self.rhs[dofs[r]] += f[r];
+                self.assembled_rhs[dofs[r]] += f[r];
             }
             if with_matrix {
-                let map = &self.pattern.scatter[225 * t..225 * (t + 1)];
-                for r in 0..15 {
-                    for c in 0..15 {
-                        self.values[map[15 * r + c] as usize] += k[r][c];
+                self.scatter_add(t, &k);
+            }
+        }
+    }
+
+    fn scatter_add(&mut self, t: usize, k: &LocalMatrix) {
+        let map = &self.pattern.scatter[225 * t..225 * (t + 1)];
+        for r in 0..15 {
+            for c in 0..15 {
+                self.assembled[map[15 * r + c] as usize] += k[r][c];
+            }
+        }
+    }
+
+    /// The whole matrix with the fixed obstacles only, stored for partial re-assembly.
+    pub(super) fn assemble_particle_free_matrix(&mut self) {
+        self.assembled.iter_mut().for_each(|v| *v = 0.0);
+        for t in 0..self.space.mesh.triangles.len() {
+            let (k, _) = self.local_system(t, &self.obstacle_cover, true, None, false);
+            self.scatter_add(t, &k);
+        }
+        self.particle_free_values = Some(self.assembled.clone());
+        self.previously_covered.clear();
+    }
+
+    /// Re-assembles the matrix where particles are or were: `values` = stored particle-free
+    /// matrix + Σ over covered elements of (local with particles − local without). Restoring
+    /// every touched position first keeps the result a function of the current cover alone.
+    pub(super) fn reassemble_particle_elements(&mut self, previously_covered: &[usize]) -> usize {
+        let base = self.particle_free_values.take().expect("particle-free matrix stored");
+        let now: Vec<usize> = self.cover.covered_elements().to_vec();
+        for &t in previously_covered.iter().chain(&now) {
+            for &p in &self.pattern.scatter[225 * t..225 * (t + 1)] {
+                self.assembled[p as usize] = base[p as usize];
+            }
+        }
+        self.particle_free_values = Some(base);
+        for &t in &now {
+            let (with, _) = self.local_system(t, &self.cover, true, None, false);
+            let (without, _) = self.local_system(t, &self.obstacle_cover, true, None, false);
+            let mut delta = with;
+            for r in 0..15 {
+                for c in 0..15 {
+                    delta[r][c] -= without[r][c];
+                }
+            }
+            self.scatter_add(t, &delta);
+        }
+        let mut touched: Vec<usize> = previously_covered.iter().chain(&now).copied().collect();
+        touched.sort_unstable();
+        touched.dedup();
+        touched.len()
+    }
+
+    /// Right-hand side only (the matrix is current).
+    pub(super) fn assemble_rhs(&mut self) {
+        self.assembled_rhs.iter_mut().for_each(|v| *v = 0.0);
+        for t in 0..self.space.mesh.triangles.len() {
+            let (_, f) = self.local_system(t, &self.cover, false, None, true);
+            let dofs = self.space.local_dofs(t);
+            for r in 0..15 {
+                self.assembled_rhs[dofs[r]] += f[r];
+            }
+        }
+    }
+
+    /// Local matrix and load of element `t` with the bodies of `cover`.
+    fn local_system(&self, t: usize, cover: &Cover, with_matrix: bool, newton_about: Option<&[f64]>, with_load: bool) -> (LocalMatrix, [f64; 15]) {
+        let pb = &self.problem;
+        let n_obstacles = pb.obstacles.len() as u32;
+        let mass_factor = self.mass_factor();
+        let history_scale = if mass_factor > 0.0 { 1.0 / pb.dt } else { 0.0 };
+        let nn = self.space.n_velocity_nodes();
+        let v = self.space.mesh.triangles[t].map(|i| self.space.mesh.points[i]);
+        let h = self.element_size[t];
+        let kappa = if cover.is_covered(t) { pb.penalty(h) } else { 0.0 };
+        let el = self.space.elements[t];
+        let (g, _) = bary_gradients(&v);
+        let w_nodes = newton_about.map(|w| (el.map(|a| w[a]), el.map(|a| w[nn + a])));
+        let mean_form = with_matrix && cover.is_cut(t) && pb.cut_penalty == CutPenalty::Mean;
+        let mut moments: Vec<CutMoments> = Vec::new();
+        let mut pts = Vec::with_capacity(64);
+        let mut q = cover.offsets[t];
+        cover.for_each_point(t, |qp| {
+            let x = point(&v, qp.bary);
+            let mut c = PointCoefficients { mass: pb.density * mass_factor, mu: pb.viscosity, ..Default::default() };
+            let mut rho = pb.density;
+            if qp.chi > 0.0 {
+                if mean_form {
+                    let m = match moments.iter().position(|m| m.body == qp.body) {
+                        Some(k) => k,
+                        None => {
+                            moments.push(CutMoments { body: qp.body, ..Default::default() });
+                            moments.len() - 1
+                        }
+                    };
+                    let (n, d) = (p2_values(qp.bary), p2_gradients(qp.bary, &g));
+                    let m = &mut moments[m];
+                    m.area += qp.weight * qp.chi;
+                    for a in 0..6 {
+                        m.values[a] += qp.weight * qp.chi * n[a];
+                        m.gradients[a][0] += qp.weight * qp.chi * d[a][0];
+                        m.gradients[a][1] += qp.weight * qp.chi * d[a][1];
+                    }
+                }
+                if qp.body < n_obstacles {
+                    if !mean_form {
+                        c.mass += kappa * qp.chi;
+                    }
+                } else {
+                    let p = &self.particles[(qp.body - n_obstacles) as usize];
+                    rho += qp.chi * (p.density - pb.density);
+                    c.mass += qp.chi * (p.density - pb.density) * mass_factor;
+                    if !mean_form {
+                        c.excess += qp.chi * self.rigidity_penalty(p.density, h);
+                    }
+                    c.load[0] += qp.chi * (p.density - pb.density) * pb.gravity[0];
+                    c.load[1] += qp.chi * (p.density - pb.density) * pb.gravity[1];
+                }
+            }
+            if let Some(eta) = &pb.viscosity_field {
+                c.excess += eta(x) - pb.viscosity;
+            }
+            if with_load {
+                if let Some(f) = &pb.body_force {
+                    let fx = f(x, self.t);
+                    c.load[0] += fx[0];
+                    c.load[1] += fx[1];
+                }
+                if history_scale > 0.0 {
+                    let hq = self.history[q];
+                    c.load[0] += rho * history_scale * hq[0];
+                    c.load[1] += rho * history_scale * hq[1];
+                }
+            } else {
+                c.load = [0.0; 2];
+            }
+            if let Some((wx, wy)) = &w_nodes {
+                let n = p2_values(qp.bary);
+                let d = p2_gradients(qp.bary, &g);
+                let w = [(0..6).map(|a| n[a] * wx[a]).sum::<f64>(), (0..6).map(|a| n[a] * wy[a]).sum::<f64>()];
+                let gw = [
+                    [(0..6).map(|a| d[a][0] * wx[a]).sum::<f64>(), (0..6).map(|a| d[a][1] * wx[a]).sum::<f64>()],
+                    [(0..6).map(|a| d[a][0] * wy[a]).sum::<f64>(), (0..6).map(|a| d[a][1] * wy[a]).sum::<f64>()],
+                ];
+                c.convection = Some(Convection { rho, w, grad_w: gw, newton: true });
+                // Newton's right-hand side ρ (w·∇)w.
+                c.load[0] += rho * (w[0] * gw[0][0] + w[1] * gw[0][1]);
+                c.load[1] += rho * (w[0] * gw[1][0] + w[1] * gw[1][1]);
+            }
+            pts.push((qp.bary, qp.weight, c));
+            q += 1;
+        });
+        let (mut k, f) = element_system(&v, pts, with_matrix);
+        for m in moments.iter().filter(|m| m.area > 0.0) {
+            if m.body < n_obstacles {
+                // κ/|B∩T| (∫u)·(∫v): only the mean velocity over the covered part vanishes.
+                let s = kappa / m.area;
+                for a in 0..6 {
+                    for b in 0..6 {
+                        k[a][b] += s * m.values[a] * m.values[b];
+                        k[6 + a][6 + b] += s * m.values[a] * m.values[b];
+                    }
+                }
+            } else {
+                // 2η_in/|B∩T| (∫D(u)):(∫D(v)): only the mean strain over the covered part vanishes.
+                let p = &self.particles[(m.body - n_obstacles) as usize];
+                let s = self.rigidity_penalty(p.density, h) / m.area;
+                let gm = &m.gradients;
+                for a in 0..6 {
+                    for b in 0..6 {
+                        let dot = gm[a][0] * gm[b][0] + gm[a][1] * gm[b][1];
+                        for i in 0..2 {
+                            for j in 0..2 {
+                                let mut e = gm[a][j] * gm[b][i];
+                                if i == j {
+                                    e += dot;
+                                }
+                                k[6 * i + a][6 * j + b] += s * e;
+                            }
+                        }
                     }
                 }
             }
         }
+        (k, f)
+    }
+
+    /// η_in = max(μ, ρ_p h²/Δt)/ε: the penalty scaled by the step operator (DESIGN.md §3).
+    pub(super) fn rigidity_penalty(&self, density: f64, h: f64) -> f64 {
+        let pb = &self.problem;
+        let step = if pb.inertia { density * h * h / pb.dt } else { 0.0 };
+        pb.viscosity.max(step) / pb.epsilon
     }
 }

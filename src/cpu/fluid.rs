@@ -1,10 +1,12 @@
 //! State of the CPU reference backend and its fluid stages.
 
 use super::direct::{DirectSolver, SymmetricSolver};
-use crate::backend::{FluidStages, SolveInfo};
+use crate::backend::{SolveInfo, Stages};
 use crate::fem::basis::p2_eval;
 use crate::fem::{Cover, Pattern, Space};
 use crate::mesh::{Located, PointLocator, Role};
+use crate::particles::contact::ProjectionReport;
+use crate::particles::Particle;
 use crate::problem::{Problem, Scheme, TimeMode};
 use anyhow::{bail, Result};
 
@@ -52,9 +54,23 @@ pub struct CpuFluid {
     pub cover: Cover,
     pub(super) locator: PointLocator,
     pub(super) solver: Solver,
-    /// Assembled values before boundary conditions (kept only where forces need them).
-    pub(super) raw_values: Option<Vec<f64>>,
-    pub(super) raw_rhs: Option<Vec<f64>>,
+    /// Assembled matrix and right-hand side before boundary conditions.
+    pub(super) assembled: Vec<f64>,
+    pub(super) assembled_rhs: Vec<f64>,
+    /// The particle-free assembled matrix, and the mass factor it was built with.
+    pub(super) particle_free_values: Option<Vec<f64>>,
+    pub(super) particle_free_for: Option<f64>,
+    /// Elements the particles covered when the matrix was last re-assembled.
+    pub(super) previously_covered: Vec<usize>,
+    /// The fixed obstacles' cover (the particle-free matrix uses it).
+    pub(super) obstacle_cover: Cover,
+    pub particles: Vec<Particle>,
+    /// Contact multipliers of the last projection, keyed by constraint, for the warm start.
+    pub(super) contact_multipliers: std::collections::HashMap<(usize, usize), f64>,
+    pub last_contact: ProjectionReport,
+    /// Fraction of elements re-assembled in the last step (particle scenes).
+    pub last_reassembled_fraction: f64,
+    pub removed: Vec<(usize, usize, f64)>,
     /// The system actually factorized: boundary rows replaced.
     pub(super) values: Vec<f64>,
     pub(super) rhs: Vec<f64>,
@@ -75,12 +91,19 @@ pub struct CpuFluid {
     pub last_residual: f64,
 }
 
+/// Obstacles first, then particles: the body numbering of the cover.
+pub(super) fn bodies(obstacles: &[crate::fem::Disk], particles: &[Particle]) -> Vec<crate::fem::Disk> {
+    obstacles.iter().copied().chain(particles.iter().map(|p| crate::fem::Disk { center: p.x, radius: p.radius })).collect()
+}
+
 impl CpuFluid {
     pub fn new(problem: Problem) -> Result<Self> {
         let space = Space::new(problem.mesh.clone());
         let pattern = Pattern::new(&space);
-        let cover = Cover::new(&space.mesh, &problem.obstacles, problem.cut_levels);
         let locator = PointLocator::new(&space.mesh);
+        let obstacle_cover = Cover::new(&space.mesh, &locator, &problem.obstacles, problem.cut_levels);
+        let particles = problem.particles.clone();
+        let cover = Cover::new(&space.mesh, &locator, &bodies(&problem.obstacles, &particles), problem.cut_levels);
         let solver = if matches!(problem.mode, TimeMode::SteadyNewton { .. }) {
             Solver::Lu(DirectSolver::new(&pattern)?)
         } else {
@@ -91,14 +114,22 @@ impl CpuFluid {
         let boundary_nodes = space.node_roles.iter().enumerate().filter(|(_, r)| !r.is_empty()).map(|(i, r)| (i, r.clone())).collect();
         let element_size = (0..space.mesh.triangles.len()).map(|t| space.mesh.element_size(t)).collect();
         let npts = cover.total_points();
-        let keep_raw = problem.has_body_fitted_obstacle();
         Ok(CpuFluid {
             space,
             cover,
+            obstacle_cover,
+            particles,
+            contact_multipliers: Default::default(),
+            last_contact: Default::default(),
+            last_reassembled_fraction: 0.0,
+            removed: Vec::new(),
+            particle_free_values: None,
+            particle_free_for: None,
+            previously_covered: Vec::new(),
             locator,
             solver,
-            raw_values: keep_raw.then(|| vec![0.0; pattern.nnz()]),
-            raw_rhs: keep_raw.then(|| vec![0.0; n]),
+            assembled: vec![0.0; pattern.nnz()],
+            assembled_rhs: vec![0.0; n],
             values: vec![0.0; pattern.nnz()],
             rhs: vec![0.0; n],
             pattern,
@@ -189,13 +220,9 @@ impl CpuFluid {
 
     /// Applies boundary rows and, where the pressure has no natural boundary, pins one vertex.
     pub(super) fn apply_boundary_conditions(&mut self, t: f64, with_matrix: bool) {
-        if let Some(raw) = self.raw_rhs.as_mut() {
-            raw.clone_from(&self.rhs);
-        }
+        self.rhs.clone_from(&self.assembled_rhs);
         if with_matrix {
-            if let Some(raw) = self.raw_values.as_mut() {
-                raw.clone_from(&self.values);
-            }
+            self.values.clone_from(&self.assembled);
         }
         let mut rows = Vec::with_capacity(2 * self.boundary_nodes.len() + 1);
         for (node, roles) in &self.boundary_nodes {
@@ -282,7 +309,7 @@ impl CpuFluid {
     }
 }
 
-impl FluidStages for CpuFluid {
+impl Stages for CpuFluid {
     fn backend_name(&self) -> &'static str {
         "cpu"
     }
@@ -290,6 +317,9 @@ impl FluidStages for CpuFluid {
     fn begin_step(&mut self) -> Result<()> {
         self.step += 1;
         self.t += self.problem.dt;
+        if !self.particles.is_empty() {
+            self.cover_particles();
+        }
         let m = self.mass_factor();
         if self.factorized_for != Some(m) {
             self.matrix_changed = true;
@@ -305,12 +335,51 @@ impl FluidStages for CpuFluid {
     }
 
     fn assemble(&mut self) -> Result<()> {
-        let with_matrix = self.matrix_changed;
-        self.assemble_system(with_matrix, None);
-        self.apply_boundary_conditions(self.t, with_matrix);
-        if with_matrix {
-            self.factorized_for = Some(self.mass_factor());
+        if self.particles.is_empty() {
+            let with_matrix = self.matrix_changed;
+            if with_matrix {
+                self.assemble_system(true, None);
+            } else {
+                self.assemble_rhs();
+            }
+            self.apply_boundary_conditions(self.t, with_matrix);
+            if with_matrix {
+                self.factorized_for = Some(self.mass_factor());
+            }
+            return Ok(());
         }
+        let m = self.mass_factor();
+        if self.particle_free_for != Some(m) {
+            self.assemble_particle_free_matrix();
+            self.particle_free_for = Some(m);
+        }
+        let previously = std::mem::take(&mut self.previously_covered);
+        let touched = self.reassemble_particle_elements(&previously);
+        self.previously_covered = self.cover.covered_elements().to_vec();
+        self.last_reassembled_fraction = touched as f64 / self.space.mesh.triangles.len() as f64;
+        self.assemble_rhs();
+        self.apply_boundary_conditions(self.t, true);
+        self.matrix_changed = true;
+        self.factorized_for = Some(m);
+        Ok(())
+    }
+
+    fn rigid(&mut self) -> Result<()> {
+        self.rigid_velocities();
+        Ok(())
+    }
+
+    fn contact(&mut self) -> Result<()> {
+        self.project_contacts()
+    }
+
+    fn correct(&mut self) -> Result<()> {
+        self.impose_rigid_motion();
+        Ok(())
+    }
+
+    fn move_bodies(&mut self) -> Result<()> {
+        self.advance_particles();
         Ok(())
     }
 

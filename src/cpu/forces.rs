@@ -12,7 +12,10 @@ use crate::mesh::Role;
 impl CpuFluid {
     /// Force of the fluid on all body-fitted obstacle boundaries together.
     pub fn body_fitted_force(&self) -> Option<[f64; 2]> {
-        let (raw, rhs) = (self.raw_values.as_ref()?, self.raw_rhs.as_ref()?);
+        if !self.problem.has_body_fitted_obstacle() {
+            return None;
+        }
+        let (raw, rhs) = (&self.assembled, &self.assembled_rhs);
         let mut f = [0.0; 2];
         for (node, roles) in &self.boundary_nodes {
             if !roles.contains(&Role::Obstacle) {

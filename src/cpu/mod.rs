@@ -2,6 +2,7 @@
 
 mod advect;
 mod assemble;
+mod bodies;
 pub mod direct;
 mod fluid;
 mod forces;

@@ -42,18 +42,18 @@ pub struct Cover {
     cut_points: Vec<QuadPoint>,
     cut_start: Vec<usize>,
     areas: Vec<f64>,
+    covered: Vec<usize>,
     pub cut_elements: usize,
 }
 
 impl Cover {
-    pub fn new(mesh: &Mesh, disks: &[Disk], levels: usize) -> Self {
+    pub fn new(mesh: &Mesh, grid: &crate::mesh::PointLocator, disks: &[Disk], levels: usize) -> Self {
         let nt = mesh.triangles.len();
         let areas: Vec<f64> = (0..nt).map(|t| mesh.area(t)).collect();
         let mut class = vec![ElementClass::Fluid; nt];
         // Candidate disks per element through the disks' bounding boxes.
         let mut near: Vec<Vec<u32>> = vec![Vec::new(); nt];
         if !disks.is_empty() {
-            let grid = crate::mesh::PointLocator::new(mesh);
             for (b, d) in disks.iter().enumerate() {
                 for t in grid.triangles_in_box([d.center[0] - d.radius, d.center[1] - d.radius], [d.center[0] + d.radius, d.center[1] + d.radius]) {
                     near[t].push(b as u32);
@@ -86,7 +86,13 @@ impl Cover {
             let n = if class[t] == ElementClass::Cut { cut_start[t + 1] - cut_start[t] } else { RULE7.len() };
             offsets[t + 1] = offsets[t] + n;
         }
-        Cover { class, offsets, cut_points, cut_start, areas, cut_elements }
+        let covered = (0..nt).filter(|&t| class[t] != ElementClass::Fluid).collect();
+        Cover { class, offsets, cut_points, cut_start, areas, cut_elements, covered }
+    }
+
+    /// Elements a body covers, wholly or in part, in increasing order.
+    pub fn covered_elements(&self) -> &[usize] {
+        &self.covered
     }
 
     pub fn is_cut(&self, t: usize) -> bool {

@@ -35,8 +35,9 @@ impl Constraint {
     }
 }
 
-/// Pair constraints from the broad phase plus wall constraints, for gaps below `margin`.
-pub fn constraints(particles: &[Particle], walls: &[WallSegment], margin: f64) -> Vec<Constraint> {
+/// Pair constraints from the broad phase, wall constraints and constraints against fixed disks
+/// (centre, radius), for gaps below `margin`.
+pub fn constraints(particles: &[Particle], walls: &[WallSegment], fixed: &[([f64; 2], f64)], margin: f64) -> Vec<Constraint> {
     let mut out = Vec::new();
     for (i, j) in candidate_pairs(particles, margin) {
         let (p, q) = (&particles[i], &particles[j]);
@@ -66,6 +67,13 @@ pub fn constraints(particles: &[Particle], walls: &[WallSegment], margin: f64) -
             mine.push(Constraint { i, j: None, gap: dist - p.radius, n });
         }
         out.extend(mine);
+        for (c, r) in fixed {
+            let d = [p.x[0] - c[0], p.x[1] - c[1]];
+            let dist = (d[0] * d[0] + d[1] * d[1]).sqrt().max(1e-300);
+            if dist - r - p.radius < margin {
+                out.push(Constraint { i, j: None, gap: dist - r - p.radius, n: [d[0] / dist, d[1] / dist] });
+            }
+        }
     }
     out
 }
@@ -206,7 +214,7 @@ mod tests {
     #[test]
     fn two_approaching_disks_stop_at_contact_with_momentum_conserved() {
         let ps = [disk(0, 0.0, 0.0, 1.0, 0.0), disk(1, 0.25, 0.0, -1.0, 0.0)];
-        let c = constraints(&ps, &[], 0.5);
+        let c = constraints(&ps, &[], &[], 0.5);
         assert_eq!(c.len(), 1);
         let masses: Vec<f64> = ps.iter().map(|p| p.mass()).collect();
         for method in [Method::Uzawa, Method::Nesterov] {
@@ -225,7 +233,7 @@ mod tests {
     fn wall_stops_a_falling_disk() {
         let ps = [disk(0, 0.5, 0.15, 0.3, -2.0)];
         let walls = [WallSegment { a: [0.0, 0.0], b: [0.5, 0.0] }, WallSegment { a: [0.5, 0.0], b: [1.0, 0.0] }];
-        let c = constraints(&ps, &walls, 0.5);
+        let c = constraints(&ps, &walls, &[], 0.5);
         assert_eq!(c.len(), 1, "collinear segments give one constraint");
         let mut v = vec![ps[0].v];
         let mut lam = vec![0.0];

@@ -58,6 +58,10 @@ pub fn problem(n: usize) -> Problem {
         cut_penalty: crate::problem::CutPenalty::Mean,
         force_scale: None,
         pressure_probes: None,
+        particles: Vec::new(),
+        gravity: [0.0, 0.0],
+        contact: Default::default(),
+        outlet: crate::problem::OutletRule::Remove,
     }
 }
 

@@ -29,6 +29,10 @@ pub fn problem(mode: TimeMode) -> Problem {
         cut_penalty: crate::problem::CutPenalty::Mean,
         force_scale: None,
         pressure_probes: Some([[0.5, 0.25], [1.5, 0.25]]),
+        particles: Vec::new(),
+        gravity: [0.0, 0.0],
+        contact: Default::default(),
+        outlet: crate::problem::OutletRule::Remove,
     }
 }
 

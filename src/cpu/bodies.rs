@@ -1,0 +1,158 @@
+//! The particle stages of the CPU reference: cover, rigid extraction, contact projection,
+//! correction of the fluid velocity inside the particles, and motion.
+
+use super::fluid::{bodies, CpuFluid};
+use crate::fem::basis::{p2_eval, point};
+use crate::fem::Cover;
+use crate::mesh::Role;
+use crate::particles::contact::{constraints, project, Constraint, WallSegment};
+use crate::problem::OutletRule;
+use anyhow::{bail, Result};
+
+impl CpuFluid {
+    /// The cover of obstacles and particles at the current positions.
+    pub(super) fn cover_particles(&mut self) {
+        self.cover = Cover::new(&self.space.mesh, &self.locator, &bodies(&self.problem.obstacles, &self.particles), self.problem.cut_levels);
+        self.history.resize(self.cover.total_points(), [0.0; 2]);
+    }
+
+    /// V̂_i = ∫_B u / |B|, ω_i = ∫_B (x − x_i)^⊥·u / ∫_B |x − x_i|², with the assembly quadrature.
+    pub(super) fn rigid_velocities(&mut self) {
+        if self.particles.is_empty() {
+            return;
+        }
+        let n_obstacles = self.problem.obstacles.len() as u32;
+        let nn = self.space.n_velocity_nodes();
+        let mut acc = vec![[0.0f64; 5]; self.particles.len()];
+        for &t in self.cover.covered_elements() {
+            let v = self.space.mesh.triangles[t].map(|i| self.space.mesh.points[i]);
+            let el = self.space.elements[t];
+            let (ux, uy) = (el.map(|a| self.x[a]), el.map(|a| self.x[nn + a]));
+            self.cover.for_each_point(t, |q| {
+                if q.chi <= 0.0 || q.body < n_obstacles {
+                    return;
+                }
+                let k = (q.body - n_obstacles) as usize;
+                let c = self.particles[k].x;
+                let x = point(&v, q.bary);
+                let u = [p2_eval(q.bary, &ux), p2_eval(q.bary, &uy)];
+                let r = [x[0] - c[0], x[1] - c[1]];
+                let w = q.weight * q.chi;
+                acc[k][0] += w * u[0];
+                acc[k][1] += w * u[1];
+                acc[k][2] += w;
+                acc[k][3] += w * (-r[1] * u[0] + r[0] * u[1]);
+                acc[k][4] += w * (r[0] * r[0] + r[1] * r[1]);
+            });
+        }
+        for (p, a) in self.particles.iter_mut().zip(acc) {
+            if a[2] > 0.0 {
+                p.v = [a[0] / a[2], a[1] / a[2]];
+                p.omega = a[3] / a[4];
+            }
+        }
+    }
+
+    /// Walls (and the inlet) as segments, and the fixed obstacles, for the contact constraints.
+    fn contact_geometry(&self) -> (Vec<WallSegment>, Vec<([f64; 2], f64)>) {
+        let m = &self.space.mesh;
+        let walls = m.boundary.iter().filter(|e| matches!(e.role, Role::Wall | Role::Inlet | Role::Obstacle)).map(|e| WallSegment { a: m.points[e.v[0]], b: m.points[e.v[1]] }).collect();
+        let fixed = self.problem.obstacles.iter().map(|d| (d.center, d.radius)).collect();
+        (walls, fixed)
+    }
+
+    /// Projects V̂ onto the admissible velocities, warm-starting λ from the previous step.
+    pub(super) fn project_contacts(&mut self) -> Result<()> {
+        if self.particles.is_empty() {
+            return Ok(());
+        }
+        let dt = self.problem.dt;
+        let settings = self.problem.contact;
+        let r_min = self.particles.iter().map(|p| p.radius).fold(f64::INFINITY, f64::min);
+        let v_max = self.particles.iter().map(|p| p.v[0].hypot(p.v[1])).fold(0.0, f64::max);
+        let margin = 2.0 * dt * v_max + settings.safety * r_min;
+        let (walls, fixed) = self.contact_geometry();
+        let cs = constraints(&self.particles, &walls, &fixed, margin);
+        let key = |c: &Constraint| -> (usize, usize) {
+            match c.j {
+                Some(j) => (self.particles[c.i].id, self.particles[j].id),
+                // Walls by the direction of their normal, in 64 sectors.
+                None => (self.particles[c.i].id, usize::MAX - ((c.n[1].atan2(c.n[0]) / std::f64::consts::TAU + 0.5) * 64.0) as usize),
+            }
+        };
+        let mut lambda: Vec<f64> = cs.iter().map(|c| self.contact_multipliers.get(&key(c)).copied().unwrap_or(0.0)).collect();
+        let masses: Vec<f64> = self.particles.iter().map(|p| p.mass()).collect();
+        let mut v: Vec<[f64; 2]> = self.particles.iter().map(|p| p.v).collect();
+        let report = project(&cs, &masses, dt, &mut v, &mut lambda, settings.tolerance * r_min, settings.max_iter, settings.method);
+        if !report.converged {
+            bail!(
+                "step {}, t = {:.6e} s, stage contact: the projection did not converge in {} iterations (largest violation {:.3e} m = {:.2e} R_min, {} constraints)",
+                self.step,
+                self.t,
+                report.iterations,
+                report.max_violation,
+                report.max_violation / r_min,
+                report.constraints
+            );
+        }
+        self.contact_multipliers = cs.iter().zip(&lambda).filter(|(_, l)| **l > 0.0).map(|(c, l)| (key(c), *l)).collect();
+        for (p, vi) in self.particles.iter_mut().zip(v) {
+            p.v = vi;
+        }
+        self.last_contact = report;
+        Ok(())
+    }
+
+    /// Sets the fluid velocity at the P2 nodes inside each particle to its rigid motion.
+    pub(super) fn impose_rigid_motion(&mut self) {
+        let nn = self.space.n_velocity_nodes();
+        for p in &self.particles {
+            let r = p.radius;
+            for t in self.locator.triangles_in_box([p.x[0] - r, p.x[1] - r], [p.x[0] + r, p.x[1] + r]) {
+                for &a in &self.space.elements[t] {
+                    let x = self.space.nodes[a];
+                    if p.contains(x) {
+                        let u = p.rigid_velocity(x);
+                        self.x[a] = u[0];
+                        self.x[nn + a] = u[1];
+                    }
+                }
+            }
+        }
+    }
+
+    /// x += Δt V, θ += Δt ω; a particle whose centre passes the outlet is removed or re-injected.
+    pub(super) fn advance_particles(&mut self) {
+        let dt = self.problem.dt;
+        for p in &mut self.particles {
+            p.x[0] += dt * p.v[0];
+            p.x[1] += dt * p.v[1];
+            p.theta += dt * p.omega;
+        }
+        let m = &self.space.mesh;
+        let outlet_x: Option<f64> = m.boundary.iter().filter(|e| e.role == Role::Outlet).flat_map(|e| e.v.map(|i| m.points[i][0])).reduce(f64::min);
+        let Some(outlet_x) = outlet_x else { return };
+        let inlet_x = m.boundary.iter().filter(|e| e.role == Role::Inlet).flat_map(|e| e.v.map(|i| m.points[i][0])).reduce(f64::max).unwrap_or(m.bounds().0[0]);
+        let mut k = 0;
+        while k < self.particles.len() {
+            if self.particles[k].x[0] <= outlet_x {
+                k += 1;
+                continue;
+            }
+            let mut p = self.particles[k];
+            self.removed.push((p.id, self.step, self.t));
+            if self.problem.outlet == OutletRule::Reinject {
+                p.x[0] = inlet_x + 1.05 * p.radius;
+                p.v = [0.0; 2];
+                p.omega = 0.0;
+                let free = self.particles.iter().enumerate().all(|(j, q)| j == k || (q.x[0] - p.x[0]).hypot(q.x[1] - p.x[1]) > q.radius + p.radius);
+                if free {
+                    self.particles[k] = p;
+                    k += 1;
+                    continue;
+                }
+            }
+            self.particles.remove(k);
+        }
+    }
+}
