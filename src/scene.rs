@@ -26,6 +26,12 @@ pub struct SceneFile {
     pub inlet: Option<InletSpec>,
     #[serde(default)]
     pub obstacles: Vec<ObstacleSpec>,
+    #[serde(default)]
+    pub particles: Vec<ParticleSpec>,
+    #[serde(default)]
+    pub particle_sets: Vec<ParticleSetSpec>,
+    #[serde(default)]
+    pub contact: ContactSpec,
     pub time: Time,
     #[serde(default)]
     pub penalty: Penalty,
@@ -94,6 +100,96 @@ pub struct InletSpec {
 pub struct ObstacleSpec {
     pub center: [f64; 2],
     pub radius: f64,
+}
+
+#[derive(Debug, Deserialize, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct ParticleSpec {
+    pub center: [f64; 2],
+    pub radius: f64,
+    pub density: f64,
+    #[serde(default)]
+    pub velocity: [f64; 2],
+    #[serde(default)]
+    pub omega: f64,
+}
+
+/// A radius, or a [min, max] range drawn uniformly.
+#[derive(Debug, Deserialize, Clone, Copy)]
+#[serde(untagged)]
+pub enum RadiusSpec {
+    One(f64),
+    Range([f64; 2]),
+}
+
+#[derive(Debug, Deserialize, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct ParticleSetSpec {
+    pub count: usize,
+    pub radius: RadiusSpec,
+    pub density: f64,
+    /// [x0, y0, x1, y1]; default: the whole domain.
+    pub region: Option<[f64; 4]>,
+    pub seed: u64,
+    #[serde(default)]
+    pub min_gap: f64,
+    #[serde(default = "default_attempts")]
+    pub max_attempts: usize,
+}
+
+fn default_attempts() -> usize {
+    1_000_000
+}
+
+#[derive(Debug, Deserialize, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct ContactSpec {
+    #[serde(default = "default_contact_method")]
+    pub method: ContactMethod,
+    #[serde(default = "default_contact_tol")]
+    pub tolerance: f64,
+    #[serde(default = "default_contact_iter")]
+    pub max_iter: usize,
+    #[serde(default = "default_contact_safety")]
+    pub safety: f64,
+    #[serde(default = "default_outlet_rule")]
+    pub outlet: OutletSpec,
+}
+
+impl Default for ContactSpec {
+    fn default() -> Self {
+        ContactSpec { method: default_contact_method(), tolerance: default_contact_tol(), max_iter: default_contact_iter(), safety: default_contact_safety(), outlet: default_outlet_rule() }
+    }
+}
+
+#[derive(Debug, Deserialize, Clone, Copy, PartialEq)]
+#[serde(rename_all = "lowercase")]
+pub enum ContactMethod {
+    Uzawa,
+    Nesterov,
+}
+
+#[derive(Debug, Deserialize, Clone, Copy, PartialEq)]
+#[serde(rename_all = "lowercase")]
+pub enum OutletSpec {
+    Remove,
+    Reinject,
+}
+
+fn default_contact_method() -> ContactMethod {
+    ContactMethod::Nesterov
+}
+fn default_contact_tol() -> f64 {
+    1e-6
+}
+fn default_contact_iter() -> usize {
+    20_000
+}
+fn default_contact_safety() -> f64 {
+    0.1
+}
+fn default_outlet_rule() -> OutletSpec {
+    OutletSpec::Remove
 }
 
 #[derive(Debug, Deserialize, Clone, Copy, PartialEq)]
@@ -352,6 +448,18 @@ fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
         obstacles.push(Disk { center: c, radius: r });
     }
 
+    let particles = build_particles(f, &mesh, &obstacles, &bad)?;
+    let c = &f.contact;
+    positive("contact.tolerance", c.tolerance)?;
+    if !(c.safety >= 0.0) {
+        return Err(bad("contact.safety", format!("must be zero or positive, got {}", c.safety)));
+    }
+    let contact = crate::problem::ContactSettings {
+        method: if c.method == ContactMethod::Uzawa { crate::particles::contact::Method::Uzawa } else { crate::particles::contact::Method::Nesterov },
+        tolerance: c.tolerance,
+        max_iter: c.max_iter,
+        safety: c.safety,
+    };
     let t = &f.time;
     let (dt, mode) = match t.mode {
         Mode::Steady if t.steady_method == SteadyMethod::Newton => (t.dt.unwrap_or(1.0), TimeMode::SteadyNewton { tol: t.steady_tol, max_iter: f.solver.newton_max_iter }),
@@ -410,11 +518,69 @@ fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
         cut_penalty: if f.penalty.cut_form == CutForm::Pointwise { CutPenalty::Pointwise } else { CutPenalty::Mean },
         force_scale: f.forces.as_ref().map(|s| ForceScale { velocity: s.reference_velocity, length: s.reference_length }),
         pressure_probes: f.forces.as_ref().and_then(|s| s.pressure_probes),
-        particles: Vec::new(),
+        particles,
         gravity: f.fluid.gravity,
-        contact: Default::default(),
-        outlet: crate::problem::OutletRule::Remove,
+        contact,
+        outlet: if c.outlet == OutletSpec::Reinject { crate::problem::OutletRule::Reinject } else { crate::problem::OutletRule::Remove },
     })
+}
+
+/// Explicit particles and random sets, checked against the domain, the obstacles and each other.
+fn build_particles(f: &SceneFile, mesh: &Mesh, obstacles: &[Disk], bad: &dyn Fn(&str, String) -> SceneError) -> Result<Vec<crate::particles::Particle>, SceneError> {
+    use crate::particles::placement::{place, RandomSet};
+    use crate::particles::Particle;
+    let (lo, hi) = mesh.bounds();
+    let mut out: Vec<Particle> = Vec::new();
+    let fits = |c: [f64; 2], r: f64| c[0] - r >= lo[0] && c[0] + r <= hi[0] && c[1] - r >= lo[1] && c[1] + r <= hi[1];
+    let clear_of_obstacles = |c: [f64; 2], r: f64| obstacles.iter().position(|o| (o.center[0] - c[0]).hypot(o.center[1] - c[1]) < o.radius + r);
+    for (k, p) in f.particles.iter().enumerate() {
+        let key = format!("particles[{k}]");
+        for (name, v) in [("radius", p.radius), ("density", p.density)] {
+            if !(v > 0.0 && v.is_finite()) {
+                return Err(bad(&format!("{key}.{name}"), format!("must be a positive number, got {v}")));
+            }
+        }
+        if 2.0 * p.radius >= hi[1] - lo[1] {
+            return Err(bad(&format!("{key}.radius"), format!("a disk of diameter {} does not fit in a channel of height {}", 2.0 * p.radius, hi[1] - lo[1])));
+        }
+        if !fits(p.center, p.radius) {
+            return Err(bad(&format!("{key}.center"), format!("the disk of radius {} at ({}, {}) crosses the domain boundary", p.radius, p.center[0], p.center[1])));
+        }
+        if let Some(o) = clear_of_obstacles(p.center, p.radius) {
+            return Err(bad(&format!("{key}.center"), format!("overlaps obstacles[{o}]")));
+        }
+        if let Some(j) = out.iter().position(|q| (q.x[0] - p.center[0]).hypot(q.x[1] - p.center[1]) < q.radius + p.radius) {
+            return Err(bad(&format!("{key}.center"), format!("overlaps particles[{j}]")));
+        }
+        out.push(Particle { id: out.len(), x: p.center, theta: 0.0, v: p.velocity, omega: p.omega, radius: p.radius, density: p.density });
+    }
+    for (k, s) in f.particle_sets.iter().enumerate() {
+        let key = format!("particle_sets[{k}]");
+        let radius = match s.radius {
+            RadiusSpec::One(r) => [r, r],
+            RadiusSpec::Range(r) => r,
+        };
+        if !(radius[0] > 0.0 && radius[1] >= radius[0] && radius[1].is_finite()) {
+            return Err(bad(&format!("{key}.radius"), format!("must be positive (and min ≤ max), got {radius:?}")));
+        }
+        if !(s.density > 0.0 && s.density.is_finite()) {
+            return Err(bad(&format!("{key}.density"), format!("must be a positive number, got {}", s.density)));
+        }
+        if 2.0 * radius[1] >= hi[1] - lo[1] {
+            return Err(bad(&format!("{key}.radius"), format!("a disk of diameter {} does not fit in a channel of height {}", 2.0 * radius[1], hi[1] - lo[1])));
+        }
+        let region = s.region.unwrap_or([lo[0], lo[1], hi[0], hi[1]]);
+        if region[0] < lo[0] || region[1] < lo[1] || region[2] > hi[0] || region[3] > hi[1] || region[0] >= region[2] || region[1] >= region[3] {
+            return Err(bad(&format!("{key}.region"), format!("must be [x0, y0, x1, y1] inside the domain [{}, {}] x [{}, {}]", lo[0], hi[0], lo[1], hi[1])));
+        }
+        let set = RandomSet { count: s.count, radius, density: s.density, region, seed: s.seed, min_gap: s.min_gap };
+        // Obstacles take part in the placement as immovable disks.
+        let mut placed = out.clone();
+        placed.extend(obstacles.iter().map(|o| Particle { id: usize::MAX, x: o.center, theta: 0.0, v: [0.0; 2], omega: 0.0, radius: o.radius, density: 1.0 }));
+        let new = place(&set, &placed, out.len(), s.max_attempts).map_err(|e| bad(&key, e))?;
+        out.extend(new);
+    }
+    Ok(out)
 }
 
 fn build_mesh(m: &MeshSpec, scene: &Path, bad: &dyn Fn(&str, String) -> SceneError) -> Result<Mesh, SceneError> {

@@ -56,14 +56,18 @@ impl DirectSolver {
 }
 
 /// Sparse LDLᵀ of the symmetric step matrix (transient steps without convection in the matrix).
-/// The saddle point is indefinite: pivots take the expected sign (+ velocity, − pressure) and a
-/// pivot that is too small or of the wrong sign is replaced (faer's dynamic regularization), so
-/// the factorization is of a slightly perturbed matrix and `solve` refines iteratively against
-/// the true one.
+/// The matrix is first scaled symmetrically, D A D, so that velocity diagonals and the
+/// pressure rows' estimated Schur diagonals Σ_j A_ij²/A_jj are one (the rigidity penalty makes
+/// the unscaled entries span ten orders). The saddle point is indefinite: pivots take the
+/// expected sign (+ velocity, − pressure) and a pivot that is too small or of the wrong sign is
+/// replaced (faer's dynamic regularization), so the factorization is of a slightly perturbed
+/// matrix and `solve` refines iteratively against the true one.
 pub struct SymmetricSolver {
     symbolic: faer::sparse::linalg::cholesky::SymbolicCholesky<usize>,
     l_values: Vec<f64>,
     signs: Vec<i8>,
+    scale: Vec<f64>,
+    scaled: Vec<f64>,
     factorized: bool,
     pub factorizations: usize,
     pub solves: usize,
@@ -82,7 +86,7 @@ impl SymmetricSolver {
         let sym = SymbolicSparseColMatRef::new_checked(n, n, &pattern.row_ptr, None, &pattern.col_idx);
         let symbolic = factorize_symbolic_cholesky(sym, faer::Side::Lower, SymmetricOrdering::Amd, Default::default()).map_err(|e| anyhow!("symbolic LDLT factorization failed: {e:?}"))?;
         let l_values = vec![0.0; symbolic.len_val()];
-        Ok(SymmetricSolver { symbolic, l_values, signs, factorized: false, factorizations: 0, solves: 0, refinement_steps: 0, regularized_pivots: 0, symbolic_seconds: t0.elapsed().as_secs_f64(), factorize_seconds: 0.0 })
+        Ok(SymmetricSolver { symbolic, l_values, scale: vec![1.0; n], scaled: vec![0.0; pattern.nnz()], signs, factorized: false, factorizations: 0, solves: 0, refinement_steps: 0, regularized_pivots: 0, symbolic_seconds: t0.elapsed().as_secs_f64(), factorize_seconds: 0.0 })
     }
 
     pub fn factorize(&mut self, pattern: &Pattern, values: &[f64]) -> Result<()> {
@@ -90,9 +94,31 @@ impl SymmetricSolver {
         use faer::linalg::cholesky::ldlt::factor::LdltRegularization;
         let t0 = std::time::Instant::now();
         let n = pattern.n();
-        let scale = (0..n).map(|r| values[pattern.diagonal_position(r)].abs()).fold(0.0, f64::max).max(1e-300);
+        for r in 0..n {
+            let d = values[pattern.diagonal_position(r)].abs();
+            self.scale[r] = if self.signs[r] > 0 && d > 0.0 { 1.0 / d.sqrt() } else { 0.0 };
+        }
+        for r in 0..n {
+            if self.scale[r] == 0.0 {
+                let mut s = 0.0;
+                for k in pattern.row_ptr[r]..pattern.row_ptr[r + 1] {
+                    let j = pattern.col_idx[k];
+                    if self.signs[j] > 0 {
+                        s += (values[k] * self.scale[j]).powi(2);
+                    }
+                }
+                let d = values[pattern.diagonal_position(r)].abs();
+                self.scale[r] = 1.0 / s.max(d).max(1e-300).sqrt();
+            }
+        }
+        for r in 0..n {
+            for k in pattern.row_ptr[r]..pattern.row_ptr[r + 1] {
+                self.scaled[k] = self.scale[r] * values[k] * self.scale[pattern.col_idx[k]];
+            }
+        }
         let sym = SymbolicSparseColMatRef::new_checked(n, n, &pattern.row_ptr, None, &pattern.col_idx);
-        let mat = SparseColMatRef::new(sym, values);
+        let mat = SparseColMatRef::new(sym, &self.scaled);
+        let scale = 1.0;
         let par = faer::get_global_parallelism();
         let mut mem = MemBuffer::try_new(self.symbolic.factorize_numeric_ldlt_scratch::<f64>(par, Default::default())).map_err(|_| anyhow!("out of memory for the LDLT workspace"))?;
         let reg = LdltRegularization { dynamic_regularization_signs: Some(&self.signs), dynamic_regularization_delta: 1e-10 * scale, dynamic_regularization_epsilon: 1e-14 * scale };
@@ -124,19 +150,24 @@ impl SymmetricSolver {
         let mut mem = MemBuffer::new(self.symbolic.solve_in_place_scratch::<f64>(1, par));
         let ldlt = LdltRef::new(&self.symbolic, &self.l_values);
         let bnorm = b.iter().map(|v| v * v).sum::<f64>().sqrt().max(1e-300);
-        let mut x = b.to_vec();
+        let d = &self.scale;
+        let mut x: Vec<f64> = b.iter().zip(d).map(|(bi, di)| bi * di).collect();
         ldlt.solve_in_place_with_conj(faer::Conj::No, MatMut::from_column_major_slice_mut(&mut x, n, 1), par, MemStack::new(&mut mem));
+        x.iter_mut().zip(d).for_each(|(xi, di)| *xi *= di);
         let mut r = vec![0.0; n];
         let mut rel = f64::INFINITY;
         for _ in 0..=max_refine {
             pattern.spmv(values, &x, &mut r);
             r.iter_mut().zip(b).for_each(|(ri, bi)| *ri = bi - *ri);
+            let previous = rel;
             rel = r.iter().map(|v| v * v).sum::<f64>().sqrt() / bnorm;
-            if rel <= tol || !rel.is_finite() {
+            // Stop at the tolerance, or when refinement stagnates at round-off.
+            if rel <= tol || !rel.is_finite() || rel > 0.5 * previous {
                 break;
             }
+            r.iter_mut().zip(d).for_each(|(ri, di)| *ri *= di);
             ldlt.solve_in_place_with_conj(faer::Conj::No, MatMut::from_column_major_slice_mut(&mut r, n, 1), par, MemStack::new(&mut mem));
-            x.iter_mut().zip(&r).for_each(|(xi, di)| *xi += di);
+            x.iter_mut().zip(r.iter().zip(d)).for_each(|(xi, (ri, di))| *xi += ri * di);
             self.refinement_steps += 1;
         }
         self.solves += 1;
