@@ -82,6 +82,9 @@ fn run() -> Result<ExitCode> {
         Command::Run { scene, backend, out, steps, overwrite, json } => {
             choose_backend(backend)?;
             let scene = Scene::load(&scene)?;
+            for w in &scene.warnings {
+                eprintln!("warning: {w}");
+            }
             let s = run_scene(&scene, &RunOptions { out, steps, overwrite, progress: !json })?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&s)?);
@@ -150,6 +153,19 @@ fn print_summary(s: &pipeflow::run::RunSummary) {
     }
     if let Some(dp) = s.pressure_drop {
         println!("dp = {dp:.6} Pa");
+    }
+    if s.particles > 0 || !s.removed.is_empty() {
+        let c = &s.contact;
+        println!(
+            "particles: {} at the end, {} removed at the outlet; contact projection: mean {:.1} / max {} iterations, largest violation {:.2e} R_min, up to {} active constraints; re-assembled {:.1}% of the elements per step",
+            s.particles,
+            s.removed.len(),
+            c.mean_iterations,
+            c.max_iterations,
+            c.max_violation_over_r,
+            c.max_active,
+            100.0 * c.mean_reassembled_fraction
+        );
     }
     println!("output in {}: {} files", s.output_folder, s.files.len());
 }

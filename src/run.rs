@@ -2,7 +2,7 @@
 
 use crate::backend::{step, Stages, StageTimes};
 use crate::cpu::CpuFluid;
-use crate::output::{write_pvd, write_vtu, CsvTable, FieldSnapshot};
+use crate::output::{write_frame, write_pvd, write_vtp, write_vtu, CsvTable, FieldSnapshot, FrameScene};
 use crate::problem::TimeMode;
 use crate::scene::{OutputKind, Scene};
 use anyhow::{bail, Context, Result};
@@ -42,6 +42,34 @@ pub struct RunSummary {
     pub cut_elements: usize,
     pub output_folder: String,
     pub files: Vec<String>,
+    pub particles: usize,
+    pub contact: ContactSummary,
+    /// Particles that left through the outlet: (id, step, t).
+    pub removed: Vec<(usize, usize, f64)>,
+}
+
+/// Contact projection over a run.
+#[derive(Debug, Default, Serialize)]
+pub struct ContactSummary {
+    pub steps: usize,
+    pub max_iterations: usize,
+    pub mean_iterations: f64,
+    pub max_violation_over_r: f64,
+    pub max_active: usize,
+    pub mean_reassembled_fraction: f64,
+}
+
+impl ContactSummary {
+    fn record(&mut self, f: &CpuFluid) {
+        let r_min = f.particles.iter().map(|p| p.radius).fold(f64::INFINITY, f64::min);
+        let n = self.steps as f64;
+        self.mean_iterations = (self.mean_iterations * n + f.last_contact.iterations as f64) / (n + 1.0);
+        self.mean_reassembled_fraction = (self.mean_reassembled_fraction * n + f.last_reassembled_fraction) / (n + 1.0);
+        self.steps += 1;
+        self.max_iterations = self.max_iterations.max(f.last_contact.iterations);
+        self.max_violation_over_r = self.max_violation_over_r.max(f.last_contact.max_violation / r_min);
+        self.max_active = self.max_active.max(f.last_contact.active);
+    }
 }
 
 /// Prepares the output folder: refuses a non-empty one unless `overwrite`.
@@ -63,16 +91,53 @@ struct Writer {
     folder: PathBuf,
     stem: String,
     vtu: bool,
-    pvd: Vec<(f64, String)>,
+    frames: bool,
+    pvd: Vec<(f64, u32, String)>,
     forces: Option<CsvTable>,
+    particles: Option<CsvTable>,
     files: Vec<String>,
 }
 
 impl Writer {
-    fn fields(&mut self, f: &CpuFluid, fractions: &[f64]) -> Result<()> {
-        if !self.vtu {
-            return Ok(());
+    /// Everything written at an output step: fields, particles, frame.
+    fn output(&mut self, f: &CpuFluid) -> Result<()> {
+        if self.vtu {
+            self.fields(f, &f.cover.element_fractions())?;
         }
+        if let Some(csv) = self.particles.as_mut() {
+            for p in &f.particles {
+                csv.row_text(&[f.step.to_string(), format!("{:.10e}", f.t), p.id.to_string(), format!("{:.10e}", p.x[0]), format!("{:.10e}", p.x[1]), format!("{:.10e}", p.theta), format!("{:.10e}", p.v[0]), format!("{:.10e}", p.v[1]), format!("{:.10e}", p.omega)]);
+            }
+            let name = format!("{}_particles_{:06}.vtp", self.stem, f.step);
+            write_vtp(&self.folder.join(&name), &f.particles)?;
+            self.pvd.push((f.t, 1, name.clone()));
+            self.write_index()?;
+            self.files.push(name);
+        }
+        if self.frames {
+            let (lo, hi) = f.space.mesh.bounds();
+            let speed = |p: [f64; 2]| {
+                let u = f.velocity_at_point(p);
+                u[0].hypot(u[1])
+            };
+            let scene = FrameScene { lo, hi, speed: &speed, particles: &f.particles, obstacles: &f.problem.obstacles, time: f.t };
+            let name = format!("{}_frame_{:06}.png", self.stem, f.step);
+            write_frame(&self.folder.join(&name), &scene, 1400.0 / (hi[0] - lo[0]))?;
+            self.files.push(name);
+        }
+        self.flush()
+    }
+
+    fn write_index(&mut self) -> Result<()> {
+        let index = format!("{}.pvd", self.stem);
+        write_pvd(&self.folder.join(&index), &self.pvd)?;
+        if !self.files.contains(&index) {
+            self.files.push(index);
+        }
+        Ok(())
+    }
+
+    fn fields(&mut self, f: &CpuFluid, fractions: &[f64]) -> Result<()> {
         let name = format!("{}_{:06}.vtu", self.stem, f.step);
         let (velocity, p1) = f.fields();
         let mut pressure = vec![0.0; f.space.n_velocity_nodes()];
@@ -84,11 +149,8 @@ impl Writer {
         }
         let snap = FieldSnapshot { nodes: &f.space.nodes, elements: &f.space.elements, velocity: &velocity, pressure: &pressure, indicator: fractions };
         write_vtu(&self.folder.join(&name), &snap)?;
-        self.pvd.push((f.t, name.clone()));
-        write_pvd(&self.folder.join(format!("{}.pvd", self.stem)), &self.pvd)?;
-        if !self.files.contains(&format!("{}.pvd", self.stem)) {
-            self.files.push(format!("{}.pvd", self.stem));
-        }
+        self.pvd.push((f.t, 0, name.clone()));
+        self.write_index()?;
         self.files.push(name);
         Ok(())
     }
@@ -105,11 +167,12 @@ impl Writer {
     }
 
     fn flush(&mut self) -> Result<()> {
-        if let Some(csv) = &self.forces {
-            csv.flush()?;
-            let name = format!("{}_forces.csv", self.stem);
-            if !self.files.contains(&name) {
-                self.files.push(name);
+        for (csv, name) in [(&self.forces, format!("{}_forces.csv", self.stem)), (&self.particles, format!("{}_particles.csv", self.stem))] {
+            if let Some(csv) = csv {
+                csv.flush()?;
+                if !self.files.contains(&name) {
+                    self.files.push(name);
+                }
             }
         }
         Ok(())
@@ -142,20 +205,22 @@ pub fn run_scene(scene: &Scene, opts: &RunOptions) -> Result<RunSummary> {
         folder: folder.clone(),
         stem: stem.clone(),
         vtu: kinds.contains(&OutputKind::Vtu),
+        frames: kinds.contains(&OutputKind::Frames),
+        particles: (kinds.contains(&OutputKind::Particles) && !f.particles.is_empty()).then(|| CsvTable::new(folder.join(format!("{stem}_particles.csv")), &["step", "t", "id", "x", "y", "theta", "Vx", "Vy", "omega"])),
         pvd: Vec::new(),
         forces: (kinds.contains(&OutputKind::Forces) && (n_obstacles > 0 || f.problem.pressure_probes.is_some())).then(|| CsvTable::new(folder.join(format!("{stem}_forces.csv")), &header_refs)),
         files: Vec::new(),
     };
-    let fractions = f.cover.element_fractions();
     let mut times = StageTimes::default();
     let interval = scene.file.output.interval;
     let mut newton_iterations = None;
+    let mut contact = ContactSummary::default();
     match f.problem.mode {
         TimeMode::SteadyNewton { tol, max_iter } => {
             let r = times.time("solve", || f.solve_steady_newton(tol, max_iter))?;
             newton_iterations = Some(r.iterations);
             w.forces(&f);
-            w.fields(&f, &fractions)?;
+            w.output(&f)?;
         }
         TimeMode::SteadyMarch { .. } | TimeMode::Transient { .. } => {
             let (steps, tol) = match f.problem.mode {
@@ -164,18 +229,21 @@ pub fn run_scene(scene: &Scene, opts: &RunOptions) -> Result<RunSummary> {
                 _ => unreachable!(),
             };
             let bar = progress_bar(steps as u64, opts.progress);
-            w.fields(&f, &fractions)?;
+            w.output(&f)?;
             let mut converged = false;
             for _ in 0..steps {
                 step(&mut f, &mut times)?;
                 w.forces(&f);
                 let change = f.relative_change();
+                if !f.particles.is_empty() {
+                    contact.record(&f);
+                }
                 if f.step % interval == 0 {
-                    w.fields(&f, &fractions)?;
-                    w.flush()?;
+                    w.output(&f)?;
                 }
                 let rate = f.step as f64 / t0.elapsed().as_secs_f64();
-                bar.set_message(format!("t = {:.4e} s, {:.2} steps/s, change {:.2e}", f.t, rate, change));
+                let extra = if f.particles.is_empty() { String::new() } else { format!(", contact {} it", f.last_contact.iterations) };
+                bar.set_message(format!("t = {:.4e} s, {:.2} steps/s, change {:.2e}{extra}", f.t, rate, change));
                 bar.inc(1);
                 if let Some(tol) = tol {
                     if change < tol {
@@ -186,7 +254,7 @@ pub fn run_scene(scene: &Scene, opts: &RunOptions) -> Result<RunSummary> {
             }
             bar.finish_and_clear();
             if f.step % interval != 0 {
-                w.fields(&f, &fractions)?;
+                w.output(&f)?;
             }
             if let Some(tol) = tol {
                 if !converged {
@@ -218,6 +286,9 @@ pub fn run_scene(scene: &Scene, opts: &RunOptions) -> Result<RunSummary> {
         cut_elements: f.cover.cut_elements,
         output_folder: folder.display().to_string(),
         files: w.files,
+        particles: f.particles.len(),
+        contact,
+        removed: f.removed.clone(),
     })
 }
 

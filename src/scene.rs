@@ -46,6 +46,8 @@ pub struct SceneFile {
 #[serde(deny_unknown_fields, rename_all = "lowercase")]
 pub enum MeshKind {
     Channel,
+    /// A closed box: walls on all four sides.
+    Box,
     Gmsh,
 }
 
@@ -313,6 +315,10 @@ pub struct Forces {
 pub enum OutputKind {
     Vtu,
     Forces,
+    /// Particle CSV and VTP files.
+    Particles,
+    /// PNG frames.
+    Frames,
 }
 
 #[derive(Debug, Deserialize, Clone)]
@@ -347,6 +353,8 @@ pub struct Scene {
     pub path: PathBuf,
     pub file: SceneFile,
     pub problem: Problem,
+    /// Accepted but doubtful settings, each naming the file and the key.
+    pub warnings: Vec<String>,
 }
 
 impl Scene {
@@ -361,7 +369,8 @@ impl Scene {
         let name = path.display().to_string();
         let file: SceneFile = toml::from_str(text).map_err(|e| SceneError::Parse { file: name.clone(), problem: parse_message(&e, text) })?;
         let problem = build(&file, path)?;
-        Ok(Scene { path: path.to_path_buf(), file, problem })
+        let warnings = warnings(&problem, path);
+        Ok(Scene { path: path.to_path_buf(), file, problem, warnings })
     }
 
     /// The same scene on another Gmsh file (a mesh level study), resolved like `mesh.file`.
@@ -369,12 +378,25 @@ impl Scene {
         let mut file = self.file.clone();
         file.mesh.file = Some(PathBuf::from(mesh_file));
         let problem = build(&file, &self.path)?;
-        Ok(Scene { path: self.path.clone(), file, problem })
+        let warnings = warnings(&problem, &self.path);
+        Ok(Scene { path: self.path.clone(), file, problem, warnings })
     }
 
     pub fn output_folder(&self) -> PathBuf {
         self.file.output.folder.clone()
     }
+}
+
+/// A mesh coarser than R/2 cannot resolve the particles (DESIGN.md §6).
+fn warnings(p: &Problem, path: &Path) -> Vec<String> {
+    let mut w = Vec::new();
+    if let Some(r) = p.particles.iter().map(|q| q.radius).reduce(f64::min) {
+        let h = p.mesh.max_element_size();
+        if h > 0.5 * r {
+            w.push(format!("{}: key `mesh`: the mesh is too coarse for the particles: h = {h:.3e} m > R/2 = {:.3e} m (R = {r:.3e} m); rigidity and contacts will be poorly resolved", path.display(), 0.5 * r));
+        }
+    }
+    w
 }
 
 fn parse_message(e: &toml::de::Error, text: &str) -> String {
@@ -585,7 +607,7 @@ fn build_particles(f: &SceneFile, mesh: &Mesh, obstacles: &[Disk], bad: &dyn Fn(
 
 fn build_mesh(m: &MeshSpec, scene: &Path, bad: &dyn Fn(&str, String) -> SceneError) -> Result<Mesh, SceneError> {
     match m.kind {
-        MeshKind::Channel => {
+        MeshKind::Channel | MeshKind::Box => {
             for key in ["file", "groups"] {
                 if (key == "file" && m.file.is_some()) || (key == "groups" && m.groups.is_some()) {
                     return Err(bad(&format!("mesh.{key}"), "only for kind = \"gmsh\"".into()));
@@ -603,12 +625,12 @@ fn build_mesh(m: &MeshSpec, scene: &Path, bad: &dyn Fn(&str, String) -> SceneErr
             if nx == 0 || ny == 0 {
                 return Err(bad(if nx == 0 { "mesh.nx" } else { "mesh.ny" }, "must be at least 1".into()));
             }
-            Ok(channel(length, height, nx, ny))
+            Ok(if matches!(m.kind, MeshKind::Box) { crate::mesh::closed_box(length, height, nx, ny) } else { channel(length, height, nx, ny) })
         }
         MeshKind::Gmsh => {
             for (key, set) in [("length", m.length.is_some()), ("height", m.height.is_some()), ("nx", m.nx.is_some()), ("ny", m.ny.is_some())] {
                 if set {
-                    return Err(bad(&format!("mesh.{key}"), "only for kind = \"channel\"".into()));
+                    return Err(bad(&format!("mesh.{key}"), "only for kind = \"channel\" or \"box\"".into()));
                 }
             }
             let rel = m.file.as_ref().ok_or_else(|| bad("mesh.file", "a Gmsh mesh needs its file".into()))?;

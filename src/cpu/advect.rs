@@ -3,7 +3,7 @@
 //! outside the domain takes the value at the nearest boundary point.
 
 use super::fluid::CpuFluid;
-use crate::fem::basis::point;
+use crate::fem::basis::{p2_eval, point};
 use crate::mesh::Located;
 use crate::problem::Scheme;
 
@@ -44,34 +44,51 @@ impl CpuFluid {
         self.history = history;
     }
 
+    /// Cut elements carry hundreds of sub-triangle points: there the history is traced from
+    /// the element's six P2 nodes and interpolated (exact for quadratic fields, O(h³) else).
     fn characteristics_block(&self, t0: usize, t1: usize, out: &mut [[f64; 2]]) {
-        let dt = self.problem.dt;
-        let bdf2 = self.problem.scheme == Scheme::Bdf2 && self.step >= 2;
         let base = self.cover.offsets[t0];
         for t in t0..t1 {
             let v = self.space.mesh.triangles[t].map(|i| self.space.mesh.points[i]);
             let mut q = self.cover.offsets[t] - base;
+            if self.cover.is_cut(t) {
+                const NODES: [[f64; 3]; 6] = [[1., 0., 0.], [0., 1., 0.], [0., 0., 1.], [0.5, 0.5, 0.], [0., 0.5, 0.5], [0.5, 0., 0.5]];
+                let h = NODES.map(|l| self.history_at(t, &v, l));
+                let (hx, hy) = (h.map(|a| a[0]), h.map(|a| a[1]));
+                self.cover.for_each_point(t, |qp| {
+                    out[q] = [p2_eval(qp.bary, &hx), p2_eval(qp.bary, &hy)];
+                    q += 1;
+                });
+                continue;
+            }
             self.cover.for_each_point(t, |qp| {
-                let here = Located { triangle: t, bary: qp.bary, clamped: false };
-                let x = point(&v, qp.bary);
-                out[q] = if bdf2 {
-                    // Velocity at t_{n+1/2} ≈ 1.5 u^n − 0.5 u^{n−1}, at t_{n−1/2} ≈ (u^n + u^{n−1})/2.
-                    let late = |at: &Located| self.blend(at, 1.5, -0.5);
-                    let early = |at: &Located| self.blend(at, 0.5, 0.5);
-                    let x1 = self.trace(x, &here, dt, &late);
-                    let l1 = self.locator.locate(x1);
-                    let x2 = self.trace(x1, &l1, dt, &early);
-                    let l2 = self.locator.locate(x2);
-                    let a = self.velocity_at(&self.x, &l1);
-                    let b = self.velocity_at(&self.x_prev, &l2);
-                    [0.5 * (4.0 * a[0] - b[0]), 0.5 * (4.0 * a[1] - b[1])]
-                } else {
-                    let now = |at: &Located| self.velocity_at(&self.x, at);
-                    let x1 = self.trace(x, &here, dt, &now);
-                    self.velocity_at(&self.x, &self.locator.locate(x1))
-                };
+                out[q] = self.history_at(t, &v, qp.bary);
                 q += 1;
             });
+        }
+    }
+
+    /// The history velocity at the point of element `t` with barycentric coordinates `l`.
+    fn history_at(&self, t: usize, v: &[[f64; 2]; 3], l: [f64; 3]) -> [f64; 2] {
+        let dt = self.problem.dt;
+        let bdf2 = self.problem.scheme == Scheme::Bdf2 && self.step >= 2;
+        let here = Located { triangle: t, bary: l, clamped: false };
+        let x = point(v, l);
+        if bdf2 {
+            // Velocity at t_{n+1/2} ≈ 1.5 u^n − 0.5 u^{n−1}, at t_{n−1/2} ≈ (u^n + u^{n−1})/2.
+            let late = |at: &Located| self.blend(at, 1.5, -0.5);
+            let early = |at: &Located| self.blend(at, 0.5, 0.5);
+            let x1 = self.trace(x, &here, dt, &late);
+            let l1 = self.locator.locate(x1);
+            let x2 = self.trace(x1, &l1, dt, &early);
+            let l2 = self.locator.locate(x2);
+            let a = self.velocity_at(&self.x, &l1);
+            let b = self.velocity_at(&self.x_prev, &l2);
+            [0.5 * (4.0 * a[0] - b[0]), 0.5 * (4.0 * a[1] - b[1])]
+        } else {
+            let now = |at: &Located| self.velocity_at(&self.x, at);
+            let x1 = self.trace(x, &here, dt, &now);
+            self.velocity_at(&self.x, &self.locator.locate(x1))
         }
     }
 

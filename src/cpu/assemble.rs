@@ -232,3 +232,51 @@ impl CpuFluid {
         pb.viscosity.max(step) / pb.epsilon
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::backend::{step, StageTimes};
+    use crate::cpu::CpuFluid;
+    use crate::scene::Scene;
+
+    /// After particles moved, the partially re-assembled matrix equals a fresh full assembly.
+    #[test]
+    fn partial_reassembly_equals_full_assembly() {
+        let text = r#"
+[mesh]
+kind = "box"
+length = 0.1
+height = 0.05
+nx = 20
+ny = 10
+[fluid]
+density = 1000.0
+viscosity = 1.0e-3
+[[particles]]
+center = [0.03, 0.025]
+radius = 0.008
+density = 3000.0
+velocity = [0.5, 0.0]
+[[particles]]
+center = [0.07, 0.02]
+radius = 0.006
+density = 500.0
+[time]
+mode = "transient"
+dt = 0.01
+steps = 4
+"#;
+        let scene = Scene::from_str(text, std::path::Path::new("t.toml")).unwrap();
+        let mut f = CpuFluid::new(scene.problem).unwrap();
+        let mut times = StageTimes::default();
+        for _ in 0..4 {
+            step(&mut f, &mut times).unwrap();
+        }
+        let partial = f.assembled.clone();
+        f.assemble_system(true, None);
+        let scale = partial.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let worst = partial.iter().zip(&f.assembled).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        assert!(worst <= 1e-13 * scale, "partial and full assembly differ by {worst} (scale {scale})");
+        assert!(f.last_reassembled_fraction < 0.5);
+    }
+}

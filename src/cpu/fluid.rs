@@ -77,6 +77,8 @@ pub struct CpuFluid {
     /// Mass factor (BDF coefficient / Δt) the current factorization was built with.
     pub(super) factorized_for: Option<f64>,
     pub(super) matrix_changed: bool,
+    /// The factorized matrix holds a nonzero outlet backflow term.
+    pub(super) backflow_in_matrix: bool,
     /// [u_x, u_y, p] at steps n and n − 1.
     pub x: Vec<f64>,
     pub(super) x_prev: Vec<f64>,
@@ -135,6 +137,7 @@ impl CpuFluid {
             pattern,
             factorized_for: None,
             matrix_changed: true,
+            backflow_in_matrix: false,
             x: vec![0.0; n],
             x_prev: vec![0.0; n],
             history: vec![[0.0; 2]; npts],
@@ -223,6 +226,9 @@ impl CpuFluid {
         self.rhs.clone_from(&self.assembled_rhs);
         if with_matrix {
             self.values.clone_from(&self.assembled);
+            if self.problem.inertia && !matches!(self.problem.mode, TimeMode::SteadyNewton { .. }) {
+                self.backflow_in_matrix = self.add_backflow_stabilization();
+            }
         }
         let mut rows = Vec::with_capacity(2 * self.boundary_nodes.len() + 1);
         for (node, roles) in &self.boundary_nodes {
@@ -336,11 +342,16 @@ impl Stages for CpuFluid {
 
     fn assemble(&mut self) -> Result<()> {
         if self.particles.is_empty() {
-            let with_matrix = self.matrix_changed;
-            if with_matrix {
+            // Outlet backflow now, or in the factorized matrix, means new matrix values.
+            let backflow = self.backflow_in_matrix || self.has_outlet_backflow();
+            let with_matrix = self.matrix_changed || backflow;
+            if self.matrix_changed {
                 self.assemble_system(true, None);
             } else {
                 self.assemble_rhs();
+            }
+            if with_matrix {
+                self.matrix_changed = true;
             }
             self.apply_boundary_conditions(self.t, with_matrix);
             if with_matrix {

@@ -2,6 +2,7 @@
 
 mod advect;
 mod assemble;
+mod backflow;
 mod bodies;
 pub mod direct;
 mod fluid;

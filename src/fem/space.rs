@@ -12,6 +12,9 @@ pub struct Space {
     /// Boundary roles touching each P2 node (empty for interior nodes).
     pub node_roles: Vec<Vec<Role>>,
     pub n_vertices: usize,
+    /// For each boundary edge of the mesh (same order): its P2 midpoint node and outward normal.
+    pub boundary_mid: Vec<usize>,
+    pub boundary_normal: Vec<[f64; 2]>,
 }
 
 impl Space {
@@ -34,6 +37,29 @@ impl Space {
             }
             elements.push(el);
         }
+        // The triangle on each edge, to orient boundary normals outwards.
+        let mut edge_triangle: HashMap<usize, usize> = HashMap::new();
+        for (t, el) in elements.iter().enumerate() {
+            for k in 0..3 {
+                edge_triangle.insert(el[3 + k], t);
+            }
+        }
+        let mut boundary_mid = Vec::with_capacity(mesh.boundary.len());
+        let mut boundary_normal = Vec::with_capacity(mesh.boundary.len());
+        for e in &mesh.boundary {
+            let (a, b) = (e.v[0], e.v[1]);
+            let mid = edge_id[&(a.min(b), a.max(b))];
+            let (pa, pb) = (mesh.points[a], mesh.points[b]);
+            let len = ((pb[0] - pa[0]).powi(2) + (pb[1] - pa[1]).powi(2)).sqrt();
+            let mut n = [(pb[1] - pa[1]) / len, -(pb[0] - pa[0]) / len];
+            let t = mesh.triangles[edge_triangle[&mid]];
+            let c = [(0..3).map(|k| mesh.points[t[k]][0]).sum::<f64>() / 3.0, (0..3).map(|k| mesh.points[t[k]][1]).sum::<f64>() / 3.0];
+            if n[0] * (c[0] - pa[0]) + n[1] * (c[1] - pa[1]) > 0.0 {
+                n = [-n[0], -n[1]];
+            }
+            boundary_mid.push(mid);
+            boundary_normal.push(n);
+        }
         let mut node_roles = vec![Vec::new(); nodes.len()];
         for e in &mesh.boundary {
             let (a, b) = (e.v[0], e.v[1]);
@@ -44,7 +70,7 @@ impl Space {
                 }
             }
         }
-        Space { mesh, elements, nodes, node_roles, n_vertices: nv }
+        Space { mesh, elements, nodes, node_roles, n_vertices: nv, boundary_mid, boundary_normal }
     }
 
     pub fn n_velocity_nodes(&self) -> usize {

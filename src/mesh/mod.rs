@@ -6,7 +6,7 @@ mod structured;
 
 pub use gmsh::read_gmsh;
 pub use locate::{barycentric, Located, PointLocator};
-pub use structured::channel;
+pub use structured::{channel, closed_box};
 
 /// What a boundary edge is, named as in the scene file.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]

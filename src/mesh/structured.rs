@@ -5,6 +5,16 @@ use super::{BoundaryEdge, Mesh, Role};
 
 /// Channel mesh: inlet at x = 0, outlet at x = L, walls at y = 0 and y = H.
 pub fn channel(length: f64, height: f64, nx: usize, ny: usize) -> Mesh {
+    rectangle(length, height, nx, ny, [Role::Inlet, Role::Outlet])
+}
+
+/// A closed box: walls on all four sides.
+pub fn closed_box(length: f64, height: f64, nx: usize, ny: usize) -> Mesh {
+    rectangle(length, height, nx, ny, [Role::Wall, Role::Wall])
+}
+
+/// The rectangle with `ends` = [left, right] roles and walls at the bottom and top.
+fn rectangle(length: f64, height: f64, nx: usize, ny: usize, ends: [Role; 2]) -> Mesh {
     let id = |i: usize, j: usize| j * (nx + 1) + i;
     let mut points = Vec::with_capacity((nx + 1) * (ny + 1));
     for j in 0..=ny {
@@ -31,10 +41,11 @@ pub fn channel(length: f64, height: f64, nx: usize, ny: usize) -> Mesh {
         boundary.push(BoundaryEdge { v: [id(i, ny), id(i + 1, ny)], role: Role::Wall });
     }
     for j in 0..ny {
-        boundary.push(BoundaryEdge { v: [id(0, j), id(0, j + 1)], role: Role::Inlet });
-        boundary.push(BoundaryEdge { v: [id(nx, j), id(nx, j + 1)], role: Role::Outlet });
+        boundary.push(BoundaryEdge { v: [id(0, j), id(0, j + 1)], role: ends[0] });
+        boundary.push(BoundaryEdge { v: [id(nx, j), id(nx, j + 1)], role: ends[1] });
     }
-    Mesh::new(points, triangles, boundary, format!("channel {length}x{height} {nx}x{ny}"))
+    let kind = if ends[0] == Role::Wall { "box" } else { "channel" };
+    Mesh::new(points, triangles, boundary, format!("{kind} {length}x{height} {nx}x{ny}"))
 }
 
 #[cfg(test)]

@@ -2,9 +2,13 @@
 //! atomically (temp file + rename) so a killed run never leaves a half-written file.
 
 mod atomic;
+mod frame;
+mod particles;
 mod vtu;
 
 pub use atomic::write_atomic;
+pub use frame::{write_frame, FrameScene};
+pub use particles::write_vtp;
 pub use vtu::{write_pvd, write_vtu, FieldSnapshot};
 
 /// A CSV table kept in memory and rewritten whole (atomically) at each flush.
@@ -20,7 +24,11 @@ impl CsvTable {
 
     pub fn row(&mut self, values: &[f64]) {
         let line: Vec<String> = values.iter().map(|v| format!("{v:.12e}")).collect();
-        self.text.push_str(&line.join(","));
+        self.row_text(&line);
+    }
+
+    pub fn row_text(&mut self, fields: &[String]) {
+        self.text.push_str(&fields.join(","));
         self.text.push('\n');
     }
 

@@ -54,11 +54,12 @@ pub fn write_vtu(path: &Path, s: &FieldSnapshot) -> std::io::Result<()> {
     write_atomic(path, x.as_bytes())
 }
 
-/// The PVD index: one entry (time, file name relative to the index) per output.
-pub fn write_pvd(path: &Path, entries: &[(f64, String)]) -> std::io::Result<()> {
+/// The PVD index: one entry (time, part, file name relative to the index) per output file;
+/// part 0 is the fluid, part 1 the particles.
+pub fn write_pvd(path: &Path, entries: &[(f64, u32, String)]) -> std::io::Result<()> {
     let mut x = String::from("<?xml version=\"1.0\"?>\n<VTKFile type=\"Collection\" version=\"0.1\" byte_order=\"LittleEndian\">\n<Collection>\n");
-    for (t, file) in entries {
-        let _ = writeln!(x, "<DataSet timestep=\"{t:.10e}\" group=\"\" part=\"0\" file=\"{file}\"/>");
+    for (t, part, file) in entries {
+        let _ = writeln!(x, "<DataSet timestep=\"{t:.10e}\" group=\"\" part=\"{part}\" file=\"{file}\"/>");
     }
     x.push_str("</Collection>\n</VTKFile>\n");
     write_atomic(path, x.as_bytes())

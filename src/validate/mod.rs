@@ -2,8 +2,10 @@
 //! reference, relative error and tolerance.
 
 
+pub mod contact;
 mod dfg;
 mod mms;
+mod particles;
 mod poiseuille;
 
 use serde::Serialize;
@@ -57,12 +59,14 @@ pub struct CaseResult {
 type CaseFn = fn(&mut Vec<Quantity>, &mut Vec<String>) -> anyhow::Result<()>;
 
 /// Every validation case, by name.
-pub const CASES: [(&str, CaseFn); 5] = [
+pub const CASES: [(&str, CaseFn); 7] = [
     ("poiseuille", poiseuille::run),
     ("mms-stokes", mms::run),
     ("dfg-2d1", dfg::steady_body_fitted),
     ("dfg-2d1-penalized", dfg::steady_penalized),
     ("dfg-2d2", dfg::periodic_body_fitted),
+    ("contact-projection", contact::run),
+    ("particle-area", particles::run),
 
 
 
