@@ -7,6 +7,8 @@ mod dfg;
 mod mms;
 mod particles;
 mod poiseuille;
+mod rotation;
+mod sediment;
 
 use serde::Serialize;
 use std::time::Instant;
@@ -59,7 +61,7 @@ pub struct CaseResult {
 type CaseFn = fn(&mut Vec<Quantity>, &mut Vec<String>) -> anyhow::Result<()>;
 
 /// Every validation case, by name.
-pub const CASES: [(&str, CaseFn); 7] = [
+pub const CASES: [(&str, CaseFn); 9] = [
     ("poiseuille", poiseuille::run),
     ("mms-stokes", mms::run),
     ("dfg-2d1", dfg::steady_body_fitted),
@@ -67,6 +69,8 @@ pub const CASES: [(&str, CaseFn); 7] = [
     ("dfg-2d2", dfg::periodic_body_fitted),
     ("contact-projection", contact::run),
     ("particle-area", particles::run),
+    ("free-rotation", rotation::run),
+    ("sediment-bed", sediment::run),
 
 
 
