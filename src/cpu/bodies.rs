@@ -53,6 +53,32 @@ impl CpuFluid {
         }
     }
 
+    /// Largest |D(u)| at the quadrature points of elements wholly inside particle k (1/s).
+    pub fn rigidity_residual(&self, k: usize) -> f64 {
+        use crate::fem::basis::{bary_gradients, p2_gradients};
+        let body = (self.problem.obstacles.len() + k) as u32;
+        let nn = self.space.n_velocity_nodes();
+        let mut worst: f64 = 0.0;
+        for &t in self.cover.covered_elements() {
+            if self.cover.is_cut(t) {
+                continue;
+            }
+            let v = self.space.mesh.triangles[t].map(|i| self.space.mesh.points[i]);
+            let (g, _) = bary_gradients(&v);
+            let el = self.space.elements[t];
+            self.cover.for_each_point(t, |q| {
+                if q.body != body {
+                    return;
+                }
+                let d = p2_gradients(q.bary, &g);
+                let grad = |c: usize, j: usize| (0..6).map(|a| d[a][j] * self.x[c * nn + el[a]]).sum::<f64>();
+                let (dxx, dyy, dxy) = (grad(0, 0), grad(1, 1), 0.5 * (grad(0, 1) + grad(1, 0)));
+                worst = worst.max((dxx * dxx + dyy * dyy + 2.0 * dxy * dxy).sqrt());
+            });
+        }
+        worst
+    }
+
     /// Walls (and the inlet) as segments, and the fixed obstacles, for the contact constraints.
     fn contact_geometry(&self) -> (Vec<WallSegment>, Vec<([f64; 2], f64)>) {
         let m = &self.space.mesh;

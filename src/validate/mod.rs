@@ -6,6 +6,7 @@ pub mod contact;
 mod dfg;
 mod mms;
 mod particles;
+mod penalty;
 mod poiseuille;
 mod rotation;
 mod sediment;
@@ -61,7 +62,7 @@ pub struct CaseResult {
 type CaseFn = fn(&mut Vec<Quantity>, &mut Vec<String>) -> anyhow::Result<()>;
 
 /// Every validation case, by name.
-pub const CASES: [(&str, CaseFn); 9] = [
+pub const CASES: [(&str, CaseFn); 10] = [
     ("poiseuille", poiseuille::run),
     ("mms-stokes", mms::run),
     ("dfg-2d1", dfg::steady_body_fitted),
@@ -71,6 +72,7 @@ pub const CASES: [(&str, CaseFn); 9] = [
     ("particle-area", particles::run),
     ("free-rotation", rotation::run),
     ("sediment-bed", sediment::run),
+    ("penalty-convergence", penalty::run),
 
 
 
