@@ -157,14 +157,16 @@ fn print_summary(s: &pipeflow::run::RunSummary) {
     if s.particles > 0 || !s.removed.is_empty() {
         let c = &s.contact;
         println!(
-            "particles: {} at the end, {} removed at the outlet; contact projection: mean {:.1} / max {} iterations, largest violation {:.2e} R_min, up to {} active constraints; re-assembled {:.1}% of the elements per step",
+            "particles: {} at the end, {} removed at the outlet; contact projection: mean {:.1} / max {} iterations, largest violation {:.2e} R_min, up to {} active constraints; re-assembled {:.1}% of the elements per step ({:.3} s per step, against {:.3} s for a full matrix assembly)",
             s.particles,
             s.removed.len(),
             c.mean_iterations,
             c.max_iterations,
             c.max_violation_over_r,
             c.max_active,
-            100.0 * c.mean_reassembled_fraction
+            100.0 * c.mean_reassembled_fraction,
+            c.partial_assembly_s,
+            c.full_assembly_s
         );
     }
     println!("output in {}: {} files", s.output_folder, s.files.len());

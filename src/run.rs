@@ -57,6 +57,9 @@ pub struct ContactSummary {
     pub max_violation_over_r: f64,
     pub max_active: usize,
     pub mean_reassembled_fraction: f64,
+    /// Seconds per step of the partial matrix re-assembly, and of one full matrix assembly.
+    pub partial_assembly_s: f64,
+    pub full_assembly_s: f64,
 }
 
 impl ContactSummary {
@@ -287,7 +290,7 @@ pub fn run_scene(scene: &Scene, opts: &RunOptions) -> Result<RunSummary> {
         output_folder: folder.display().to_string(),
         files: w.files,
         particles: f.particles.len(),
-        contact,
+        contact: ContactSummary { partial_assembly_s: f.partial_assembly_seconds / f.partial_assemblies.max(1) as f64, full_assembly_s: f.full_assembly_seconds, ..contact },
         removed: f.removed.clone(),
     })
 }

@@ -53,6 +53,7 @@ impl CpuFluid {
 
     /// The whole matrix with the fixed obstacles only, stored for partial re-assembly.
     pub(super) fn assemble_particle_free_matrix(&mut self) {
+        let t0 = std::time::Instant::now();
         self.assembled.iter_mut().for_each(|v| *v = 0.0);
         for t in 0..self.space.mesh.triangles.len() {
             let (k, _) = self.local_system(t, &self.obstacle_cover, true, None, false);
@@ -60,12 +61,14 @@ impl CpuFluid {
         }
         self.particle_free_values = Some(self.assembled.clone());
         self.previously_covered.clear();
+        self.full_assembly_seconds = t0.elapsed().as_secs_f64();
     }
 
     /// Re-assembles the matrix where particles are or were: `values` = stored particle-free
     /// matrix + Σ over covered elements of (local with particles − local without). Restoring
     /// every touched position first keeps the result a function of the current cover alone.
     pub(super) fn reassemble_particle_elements(&mut self, previously_covered: &[usize]) -> usize {
+        let t0 = std::time::Instant::now();
         let base = self.particle_free_values.take().expect("particle-free matrix stored");
         let now: Vec<usize> = self.cover.covered_elements().to_vec();
         for &t in previously_covered.iter().chain(&now) {
@@ -88,6 +91,8 @@ impl CpuFluid {
         let mut touched: Vec<usize> = previously_covered.iter().chain(&now).copied().collect();
         touched.sort_unstable();
         touched.dedup();
+        self.partial_assembly_seconds += t0.elapsed().as_secs_f64();
+        self.partial_assemblies += 1;
         touched.len()
     }
 

@@ -71,6 +71,10 @@ pub struct CpuFluid {
     /// Fraction of elements re-assembled in the last step (particle scenes).
     pub last_reassembled_fraction: f64,
     pub removed: Vec<(usize, usize, f64)>,
+    /// Seconds of the last full (particle-free) matrix assembly, and of all partial ones.
+    pub full_assembly_seconds: f64,
+    pub partial_assembly_seconds: f64,
+    pub partial_assemblies: usize,
     /// The system actually factorized: boundary rows replaced.
     pub(super) values: Vec<f64>,
     pub(super) rhs: Vec<f64>,
@@ -125,6 +129,9 @@ impl CpuFluid {
             last_contact: Default::default(),
             last_reassembled_fraction: 0.0,
             removed: Vec::new(),
+            full_assembly_seconds: 0.0,
+            partial_assembly_seconds: 0.0,
+            partial_assemblies: 0,
             particle_free_values: None,
             particle_free_for: None,
             previously_covered: Vec::new(),

@@ -78,6 +78,29 @@ pub fn constraints(particles: &[Particle], walls: &[WallSegment], fixed: &[([f64
     out
 }
 
+/// V = V̂ + Δt M⁻¹ Gᵀ λ, written into `out`.
+pub fn apply_multipliers(constraints: &[Constraint], masses: &[f64], dt: f64, v_hat: &[[f64; 2]], lambda: &[f64], out: &mut [[f64; 2]]) {
+    out.copy_from_slice(v_hat);
+    for (c, &l) in constraints.iter().zip(lambda) {
+        if l == 0.0 {
+            continue;
+        }
+        let s = dt * l;
+        match c.j {
+            Some(j) => {
+                out[c.i][0] -= s * c.n[0] / masses[c.i];
+                out[c.i][1] -= s * c.n[1] / masses[c.i];
+                out[j][0] += s * c.n[0] / masses[j];
+                out[j][1] += s * c.n[1] / masses[j];
+            }
+            None => {
+                out[c.i][0] += s * c.n[0] / masses[c.i];
+                out[c.i][1] += s * c.n[1] / masses[c.i];
+            }
+        }
+    }
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Method {
     Uzawa,
@@ -124,28 +147,7 @@ pub fn project(constraints: &[Constraint], masses: &[f64], dt: f64, v: &mut [[f6
         bound = bound.max(row);
     }
     let rho = 1.0 / (dt * dt * bound);
-    let apply = |lam: &[f64], out: &mut [[f64; 2]]| {
-        out.copy_from_slice(&v_hat);
-        for (c, &l) in constraints.iter().zip(lam) {
-            if l == 0.0 {
-                continue;
-            }
-            // V = V̂ + Δt M⁻¹ Gᵀ λ.
-            let s = dt * l;
-            match c.j {
-                Some(j) => {
-                    out[c.i][0] -= s * c.n[0] / masses[c.i];
-                    out[c.i][1] -= s * c.n[1] / masses[c.i];
-                    out[j][0] += s * c.n[0] / masses[j];
-                    out[j][1] += s * c.n[1] / masses[j];
-                }
-                None => {
-                    out[c.i][0] += s * c.n[0] / masses[c.i];
-                    out[c.i][1] += s * c.n[1] / masses[c.i];
-                }
-            }
-        }
-    };
+    let apply = |lam: &[f64], out: &mut [[f64; 2]]| apply_multipliers(constraints, masses, dt, &v_hat, lam, out);
     let residuals = |vv: &[[f64; 2]], lam: &[f64]| -> (f64, f64) {
         let (mut viol, mut comp) = (0.0f64, 0.0f64);
         for (c, &l) in constraints.iter().zip(lam) {

@@ -3,7 +3,7 @@
 //! active-set method whose equality-constrained steps are solved exactly (sparse Cholesky).
 
 use super::Quantity;
-use crate::particles::contact::{constraints, project, Constraint, Method};
+use crate::particles::contact::{apply_multipliers, constraints, project, Constraint, Method};
 use crate::particles::Particle;
 use anyhow::{bail, Result};
 use rand::{Rng, SeedableRng};
@@ -28,21 +28,7 @@ pub fn dense_configuration(nx: usize, ny: usize, seed: u64) -> (Vec<Particle>, V
 /// V = V̂ + Δt M⁻¹ Gᵀ λ.
 pub fn velocities(cs: &[Constraint], masses: &[f64], dt: f64, v_hat: &[[f64; 2]], lambda: &[f64]) -> Vec<[f64; 2]> {
     let mut v = v_hat.to_vec();
-    for (c, &l) in cs.iter().zip(lambda) {
-        let s = dt * l;
-        match c.j {
-            Some(j) => {
-                v[c.i][0] -= s * c.n[0] / masses[c.i];
-                v[c.i][1] -= s * c.n[1] / masses[c.i];
-                v[j][0] += s * c.n[0] / masses[j];
-                v[j][1] += s * c.n[1] / masses[j];
-            }
-            None => {
-                v[c.i][0] += s * c.n[0] / masses[c.i];
-                v[c.i][1] += s * c.n[1] / masses[c.i];
-            }
-        }
-    }
+    apply_multipliers(cs, masses, dt, v_hat, lambda, &mut v);
     v
 }
 

@@ -10,6 +10,7 @@ mod penalty;
 mod poiseuille;
 mod rotation;
 mod sediment;
+mod settling;
 
 use serde::Serialize;
 use std::time::Instant;
@@ -62,7 +63,7 @@ pub struct CaseResult {
 type CaseFn = fn(&mut Vec<Quantity>, &mut Vec<String>) -> anyhow::Result<()>;
 
 /// Every validation case, by name.
-pub const CASES: [(&str, CaseFn); 10] = [
+pub const CASES: [(&str, CaseFn); 11] = [
     ("poiseuille", poiseuille::run),
     ("mms-stokes", mms::run),
     ("dfg-2d1", dfg::steady_body_fitted),
@@ -72,6 +73,7 @@ pub const CASES: [(&str, CaseFn); 10] = [
     ("particle-area", particles::run),
     ("free-rotation", rotation::run),
     ("sediment-bed", sediment::run),
+    ("settling", settling::run),
     ("penalty-convergence", penalty::run),
 
 
