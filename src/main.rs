@@ -118,13 +118,13 @@ fn run() -> Result<ExitCode> {
             let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
             let info = serde_json::json!({
                 "version": env!("CARGO_PKG_VERSION"),
-                "backends": [{"name": "cpu", "precision": "f64", "solver": "faer sparse LU", "threads": threads}],
+                "backends": [{"name": "cpu", "precision": "f64", "solver": "faer sparse LU (steady Newton), LDLT with refinement (transient)", "threads": threads}],
                 "gpu": "not in this build",
             });
             if json {
                 println!("{}", serde_json::to_string_pretty(&info)?);
             } else {
-                println!("pipeflow {}\nbackend cpu: f64, faer sparse LU, {threads} threads\nbackend gpu: not in this build", env!("CARGO_PKG_VERSION"));
+                println!("pipeflow {}\nbackend cpu: f64, faer sparse LU (steady Newton) and LDLT with refinement (transient), {threads} threads\nbackend gpu: not in this build", env!("CARGO_PKG_VERSION"));
             }
             Ok(ExitCode::SUCCESS)
         }

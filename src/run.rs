@@ -267,6 +267,15 @@ pub fn run_scene(scene: &Scene, opts: &RunOptions) -> Result<RunSummary> {
         }
     }
     w.flush()?;
+    if w.particles.is_some() && !f.removed.is_empty() {
+        let name = format!("{stem}_removed.csv");
+        let mut log = CsvTable::new(folder.join(&name), &["id", "step", "t"]);
+        for (id, step, t) in &f.removed {
+            log.row_text(&[id.to_string(), step.to_string(), format!("{t:.10e}")]);
+        }
+        log.flush()?;
+        w.files.push(name);
+    }
     Ok(RunSummary {
         scene: scene.path.display().to_string(),
         backend: "cpu".into(),
