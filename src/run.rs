@@ -143,14 +143,25 @@ impl Writer {
     fn fields(&mut self, f: &CpuFluid, fractions: &[f64]) -> Result<()> {
         let name = format!("{}_{:06}.vtu", self.stem, f.step);
         let (velocity, p1) = f.fields();
-        let mut pressure = vec![0.0; f.space.n_velocity_nodes()];
-        pressure[..p1.len()].copy_from_slice(&p1);
-        for el in &f.space.elements {
+        let sp = &f.space;
+        let nn = sp.n_velocity_nodes();
+        // Output nodes are the elements' own (a periodic channel's x = L nodes are distinct).
+        let mut pressure_dof = vec![0.0; nn];
+        pressure_dof[..p1.len()].copy_from_slice(&p1);
+        for el in &sp.elements {
             for k in 0..3 {
-                pressure[el[3 + k]] = 0.5 * (p1[el[k]] + p1[el[(k + 1) % 3]]);
+                pressure_dof[el[3 + k]] = 0.5 * (p1[el[k]] + p1[el[(k + 1) % 3]]);
             }
         }
-        let snap = FieldSnapshot { nodes: &f.space.nodes, elements: &f.space.elements, velocity: &velocity, pressure: &pressure, indicator: fractions };
+        let m = sp.output_nodes.len();
+        let mut out_velocity = vec![0.0; 2 * m];
+        let mut pressure = vec![0.0; m];
+        for (a, &d) in sp.output_dof.iter().enumerate() {
+            out_velocity[a] = velocity[d];
+            out_velocity[m + a] = velocity[nn + d];
+            pressure[a] = pressure_dof[d];
+        }
+        let snap = FieldSnapshot { nodes: &sp.output_nodes, elements: &sp.output_elements, velocity: &out_velocity, pressure: &pressure, indicator: fractions };
         write_vtu(&self.folder.join(&name), &snap)?;
         self.pvd.push((f.t, 0, name.clone()));
         self.write_index()?;

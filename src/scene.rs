@@ -48,6 +48,9 @@ pub enum MeshKind {
     Channel,
     /// A closed box: walls on all four sides.
     Box,
+    /// An x-periodic channel [0, L] × [0, H], walls at y = 0 and H, driven by
+    /// `fluid.pressure_gradient`.
+    Periodic,
     Gmsh,
 }
 
@@ -83,6 +86,9 @@ pub struct Fluid {
     pub viscosity: f64,
     #[serde(default = "default_gravity")]
     pub gravity: [f64; 2],
+    /// −dp/dx (Pa/m): the mean pressure gradient that drives a periodic channel.
+    #[serde(default)]
+    pub pressure_gradient: f64,
 }
 
 fn default_gravity() -> [f64; 2] {
@@ -471,6 +477,14 @@ fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
     }
 
     let particles = build_particles(f, &mesh, &obstacles, &bad)?;
+    if f.fluid.pressure_gradient != 0.0 && mesh.period.is_none() {
+        return Err(bad("fluid.pressure_gradient", "drives periodic channels only (mesh.kind = \"periodic\")".into()));
+    }
+    if !f.fluid.pressure_gradient.is_finite() {
+        return Err(bad("fluid.pressure_gradient", format!("must be a finite number, got {}", f.fluid.pressure_gradient)));
+    }
+    let drive = f.fluid.pressure_gradient;
+    let body_force: Option<crate::problem::VectorField> = (drive != 0.0).then(|| std::sync::Arc::new(move |_x: [f64; 2], _t: f64| [drive, 0.0]) as crate::problem::VectorField);
     let c = &f.contact;
     positive("contact.tolerance", c.tolerance)?;
     if !(c.safety >= 0.0) {
@@ -529,7 +543,7 @@ fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
         inlet,
         exact_dirichlet: None,
         viscosity_field: None,
-        body_force: None,
+        body_force,
         obstacles,
         epsilon: f.penalty.epsilon,
         inertia: t.inertia,
@@ -607,7 +621,7 @@ fn build_particles(f: &SceneFile, mesh: &Mesh, obstacles: &[Disk], bad: &dyn Fn(
 
 fn build_mesh(m: &MeshSpec, scene: &Path, bad: &dyn Fn(&str, String) -> SceneError) -> Result<Mesh, SceneError> {
     match m.kind {
-        MeshKind::Channel | MeshKind::Box => {
+        MeshKind::Channel | MeshKind::Box | MeshKind::Periodic => {
             for key in ["file", "groups"] {
                 if (key == "file" && m.file.is_some()) || (key == "groups" && m.groups.is_some()) {
                     return Err(bad(&format!("mesh.{key}"), "only for kind = \"gmsh\"".into()));
@@ -625,7 +639,11 @@ fn build_mesh(m: &MeshSpec, scene: &Path, bad: &dyn Fn(&str, String) -> SceneErr
             if nx == 0 || ny == 0 {
                 return Err(bad(if nx == 0 { "mesh.nx" } else { "mesh.ny" }, "must be at least 1".into()));
             }
-            Ok(if matches!(m.kind, MeshKind::Box) { crate::mesh::closed_box(length, height, nx, ny) } else { channel(length, height, nx, ny) })
+            Ok(match m.kind {
+                MeshKind::Box => crate::mesh::closed_box(length, height, nx, ny),
+                MeshKind::Periodic => crate::mesh::periodic_channel(length, height, nx, ny),
+                _ => channel(length, height, nx, ny),
+            })
         }
         MeshKind::Gmsh => {
             for (key, set) in [("length", m.length.is_some()), ("height", m.height.is_some()), ("nx", m.nx.is_some()), ("ny", m.ny.is_some())] {

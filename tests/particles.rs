@@ -142,3 +142,57 @@ fn a_mesh_too_coarse_for_the_particles_is_warned_about() {
     assert!(scene.warnings.iter().any(|w| w.contains("coarse.toml") && w.contains("too coarse") && w.contains("R/2")), "{:?}", scene.warnings);
     assert!(Scene::from_str(SETTLING, Path::new("fine.toml")).unwrap().warnings.is_empty());
 }
+
+/// A disk carried across the ends of a periodic channel moves like the same disk half a period
+/// away (the mesh repeats every two cells, so both runs see the same discretization; they differ
+/// by round-off amplified by the penalty's conditioning, about 1e-7 relative).
+#[test]
+fn a_disk_crosses_the_periodic_ends_as_if_they_were_not_there() {
+    let text = r#"
+[mesh]
+kind = "periodic"
+length = 0.2
+height = 0.1
+nx = 40
+ny = 20
+[fluid]
+density = 1000.0
+viscosity = 1.0e-3
+gravity = [0.0, 0.0]
+pressure_gradient = 0.04
+[[particles]]
+center = [0.085, 0.05]
+radius = 0.01
+density = 1000.0
+[time]
+mode = "transient"
+dt = 0.02
+steps = 20
+"#;
+    let run = |x0: f64| {
+        let mut p = Scene::from_str(text, Path::new("periodic.toml")).unwrap().problem;
+        p.particles[0].x[0] = x0;
+        let mut f = CpuFluid::new(p).unwrap();
+        f.set_velocity(|x| [0.04 / (2.0 * 1e-3) * x[1] * (0.1 - x[1]), 0.0]);
+        let mut times = StageTimes::default();
+        let mut track = Vec::new();
+        for _ in 0..20 {
+            step(&mut f, &mut times).unwrap();
+            track.push(f.particles[0]);
+        }
+        track
+    };
+    let (inside, across) = (run(0.085), run(0.185));
+    assert!(across.last().unwrap().x[0] < 0.1, "the disk did not wrap: x = {}", across.last().unwrap().x[0]);
+    let u = inside.iter().map(|p| p.v[0]).fold(0.0, f64::max);
+    assert!(u > 0.03, "the disk is carried by the flow: V = {u}");
+    for (a, b) in inside.iter().zip(&across) {
+        let dx = (b.x[0] - a.x[0] - 0.1).rem_euclid(0.2);
+        assert!(dx.min(0.2 - dx) < 1e-6, "positions differ: {:?} vs {:?}", a.x, b.x);
+        // The streamwise motion must agree; lateral motion and rotation only grow from round-off
+        // (the centreline is an unstable equilibrium at finite Reynolds number), so both runs
+        // are held to staying on it.
+        assert!((a.v[0] - b.v[0]).abs() < 1e-4 * u, "velocities differ: {a:?} vs {b:?}");
+        assert!((a.x[1] - 0.05).abs().max((b.x[1] - 0.05).abs()) < 1e-5, "left the centreline: {a:?} vs {b:?}");
+    }
+}

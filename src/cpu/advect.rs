@@ -79,16 +79,16 @@ impl CpuFluid {
             let late = |at: &Located| self.blend(at, 1.5, -0.5);
             let early = |at: &Located| self.blend(at, 0.5, 0.5);
             let x1 = self.trace(x, &here, dt, &late);
-            let l1 = self.locator.locate(x1);
+            let l1 = self.locate(x1);
             let x2 = self.trace(x1, &l1, dt, &early);
-            let l2 = self.locator.locate(x2);
+            let l2 = self.locate(x2);
             let a = self.velocity_at(&self.x, &l1);
             let b = self.velocity_at(&self.x_prev, &l2);
             [0.5 * (4.0 * a[0] - b[0]), 0.5 * (4.0 * a[1] - b[1])]
         } else {
             let now = |at: &Located| self.velocity_at(&self.x, at);
             let x1 = self.trace(x, &here, dt, &now);
-            self.velocity_at(&self.x, &self.locator.locate(x1))
+            self.velocity_at(&self.x, &self.locate(x1))
         }
     }
 
@@ -102,7 +102,7 @@ impl CpuFluid {
     fn trace(&self, x: [f64; 2], here: &Located, dt: f64, vel: &dyn Fn(&Located) -> [f64; 2]) -> [f64; 2] {
         let u0 = vel(here);
         let xm = [x[0] - 0.5 * dt * u0[0], x[1] - 0.5 * dt * u0[1]];
-        let um = vel(&self.locator.locate(xm));
+        let um = vel(&self.locate(xm));
         [x[0] - dt * um[0], x[1] - dt * um[1]]
     }
 

@@ -36,7 +36,7 @@ impl CpuFluid {
                 let c = self.particles[k].x;
                 let x = point(&v, q.bary);
                 let u = [p2_eval(q.bary, &ux), p2_eval(q.bary, &uy)];
-                let r = [x[0] - c[0], x[1] - c[1]];
+                let r = self.space.mesh.offset(x, c);
                 let w = q.weight * q.chi;
                 acc[k][0] += w * u[0];
                 acc[k][1] += w * u[1];
@@ -98,7 +98,10 @@ impl CpuFluid {
         let v_max = self.particles.iter().map(|p| p.v[0].hypot(p.v[1])).fold(0.0, f64::max);
         let margin = 2.0 * dt * v_max + settings.safety * r_min;
         let (walls, fixed) = self.contact_geometry();
-        let cs = constraints(&self.particles, &walls, &fixed, margin);
+        let cs = match self.space.mesh.period {
+            Some(l) => periodic_constraints(&self.particles, &walls, &fixed, margin, l),
+            None => constraints(&self.particles, &walls, &fixed, margin),
+        };
         let key = |c: &Constraint| -> (usize, usize) {
             match c.j {
                 Some(j) => (self.particles[c.i].id, self.particles[j].id),
@@ -132,15 +135,24 @@ impl CpuFluid {
     /// Sets the fluid velocity at the P2 nodes inside each particle to its rigid motion.
     pub(super) fn impose_rigid_motion(&mut self) {
         let nn = self.space.n_velocity_nodes();
+        let mesh = &self.space.mesh;
+        let shifts: Vec<f64> = match mesh.period {
+            Some(l) => vec![0.0, l, -l],
+            None => vec![0.0],
+        };
         for p in &self.particles {
             let r = p.radius;
-            for t in self.locator.triangles_in_box([p.x[0] - r, p.x[1] - r], [p.x[0] + r, p.x[1] + r]) {
-                for &a in &self.space.elements[t] {
-                    let x = self.space.nodes[a];
-                    if p.contains(x) {
-                        let u = p.rigid_velocity(x);
-                        self.x[a] = u[0];
-                        self.x[nn + a] = u[1];
+            for s in &shifts {
+                let c = [p.x[0] + s, p.x[1]];
+                for t in self.locator.triangles_in_box([c[0] - r, c[1] - r], [c[0] + r, c[1] + r]) {
+                    for &a in &self.space.elements[t] {
+                        // The node's periodic offset from the centre, so x = 0 and x = L agree.
+                        let d = mesh.offset(self.space.nodes[a], p.x);
+                        if d[0] * d[0] + d[1] * d[1] < r * r {
+                            let u = p.rigid_velocity([p.x[0] + d[0], p.x[1] + d[1]]);
+                            self.x[a] = u[0];
+                            self.x[nn + a] = u[1];
+                        }
                     }
                 }
             }
@@ -150,12 +162,11 @@ impl CpuFluid {
     /// x += Δt V, θ += Δt ω; a particle whose centre passes the outlet is removed or re-injected.
     pub(super) fn advance_particles(&mut self) {
         let dt = self.problem.dt;
+        let m = &self.space.mesh;
         for p in &mut self.particles {
-            p.x[0] += dt * p.v[0];
-            p.x[1] += dt * p.v[1];
+            p.x = m.wrap([p.x[0] + dt * p.v[0], p.x[1] + dt * p.v[1]]);
             p.theta += dt * p.omega;
         }
-        let m = &self.space.mesh;
         let outlet_x: Option<f64> = m.boundary.iter().filter(|e| e.role == Role::Outlet).flat_map(|e| e.v.map(|i| m.points[i][0])).reduce(f64::min);
         let Some(outlet_x) = outlet_x else { return };
         let inlet_x = m.boundary.iter().filter(|e| e.role == Role::Inlet).flat_map(|e| e.v.map(|i| m.points[i][0])).reduce(f64::max).unwrap_or(m.bounds().0[0]);
@@ -180,5 +191,66 @@ impl CpuFluid {
             }
             self.particles.remove(k);
         }
+    }
+}
+
+/// Constraints in an x-periodic channel: particles near either end get images shifted by ∓L,
+/// pairs with an image are mapped back to the particle, and each pair is kept once.
+fn periodic_constraints(particles: &[crate::particles::Particle], walls: &[WallSegment], fixed: &[([f64; 2], f64)], margin: f64, length: f64) -> Vec<Constraint> {
+    let n = particles.len();
+    let reach = 2.0 * particles.iter().map(|p| p.radius).fold(0.0, f64::max) + margin;
+    let mut all = particles.to_vec();
+    let mut origin: Vec<usize> = (0..n).collect();
+    for (i, p) in particles.iter().enumerate() {
+        for shift in [length, -length] {
+            let x = p.x[0] + shift;
+            if x > -reach && x < length + reach {
+                let mut q = *p;
+                q.x[0] = x;
+                all.push(q);
+                origin.push(i);
+            }
+        }
+    }
+    let mut seen = std::collections::HashSet::new();
+    let mut out = Vec::new();
+    for c in constraints(&all, walls, fixed, margin) {
+        if c.i >= n && c.j.is_none_or(|j| j >= n) {
+            continue;
+        }
+        let (i, j) = (origin[c.i], c.j.map(|j| origin[j]));
+        if j == Some(i) {
+            continue;
+        }
+        let Some(j) = j else { continue };
+        // A pair across the ends shows up from both sides: keep it once.
+        if seen.insert((i.min(j), i.max(j))) {
+            out.push(Constraint { i, j: Some(j), gap: c.gap, n: c.n });
+        }
+    }
+    // Walls and fixed obstacles: from the particles themselves (images add nothing new).
+    out.extend(constraints(particles, walls, fixed, margin).into_iter().filter(|c| c.j.is_none()));
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::periodic_constraints;
+    use crate::particles::Particle;
+
+    #[test]
+    fn pairs_across_the_periodic_ends_are_found_once() {
+        let disk = |id, x: f64| Particle { id, x: [x, 0.5], theta: 0.0, v: [0.0; 2], omega: 0.0, radius: 0.1, density: 1.0 };
+        // Disks 0 and 1 are 0.17 apart across x = 0 ≡ 1 (overlapping by 0.03); disk 2 is far.
+        let ps = [disk(0, 0.05), disk(1, 0.88), disk(2, 0.5)];
+        let cs = periodic_constraints(&ps, &[], &[], 0.05, 1.0);
+        assert_eq!(cs.len(), 1, "{cs:?}");
+        let c = cs[0];
+        assert!((c.gap - (0.17 - 0.2)).abs() < 1e-12, "gap {}", c.gap);
+        // The normal points from i to the nearest image of j.
+        let (i, j) = (c.i, c.j.unwrap());
+        let dx = ps[j].x[0] - ps[i].x[0];
+        let image = dx - dx.round();
+        assert!(c.n[0] * image > 0.0 && (c.n[0].abs() - 1.0).abs() < 1e-12);
     }
 }

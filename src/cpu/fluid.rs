@@ -219,13 +219,18 @@ impl CpuFluid {
 
     /// Pressure (P1) at a point.
     pub fn pressure_at(&self, p: [f64; 2]) -> f64 {
-        let at = self.locator.locate(p);
+        let at = self.locate(p);
         let t = self.space.mesh.triangles[at.triangle];
         (0..3).map(|k| at.bary[k] * self.x[self.space.p(t[k])]).sum()
     }
 
     pub fn velocity_at_point(&self, p: [f64; 2]) -> [f64; 2] {
-        self.velocity_at(&self.x, &self.locator.locate(p))
+        self.velocity_at(&self.x, &self.locate(p))
+    }
+
+    /// Locates a point, wrapped into a periodic channel first.
+    pub(super) fn locate(&self, p: [f64; 2]) -> Located {
+        self.locator.locate(self.space.mesh.wrap(p))
     }
 
     /// Applies boundary rows and, where the pressure has no natural boundary, pins one vertex.

@@ -47,7 +47,23 @@ pub struct Cover {
 }
 
 impl Cover {
-    pub fn new(mesh: &Mesh, grid: &crate::mesh::PointLocator, disks: &[Disk], levels: usize) -> Self {
+    pub fn new(mesh: &Mesh, grid: &crate::mesh::PointLocator, bodies: &[Disk], levels: usize) -> Self {
+        // In a periodic channel a disk across x = 0 or x = L also covers the other end: its
+        // image takes part under the same body number.
+        let mut disks: Vec<Disk> = bodies.to_vec();
+        let mut body_of: Vec<u32> = (0..bodies.len() as u32).collect();
+        if let Some(l) = mesh.period {
+            for (b, d) in bodies.iter().enumerate() {
+                for shift in [l, -l] {
+                    let x = d.center[0] + shift;
+                    if x + d.radius > 0.0 && x - d.radius < l {
+                        disks.push(Disk { center: [x, d.center[1]], radius: d.radius });
+                        body_of.push(b as u32);
+                    }
+                }
+            }
+        }
+        let disks = &disks[..];
         let nt = mesh.triangles.len();
         let areas: Vec<f64> = (0..nt).map(|t| mesh.area(t)).collect();
         let mut class = vec![ElementClass::Fluid; nt];
@@ -85,6 +101,14 @@ impl Cover {
         for t in 0..nt {
             let n = if class[t] == ElementClass::Cut { cut_start[t + 1] - cut_start[t] } else { RULE7.len() };
             offsets[t + 1] = offsets[t] + n;
+        }
+        for c in &mut class {
+            if let ElementClass::Inside(b) = c {
+                *b = body_of[*b as usize];
+            }
+        }
+        for q in &mut cut_points {
+            q.body = body_of[q.body as usize];
         }
         let covered = (0..nt).filter(|&t| class[t] != ElementClass::Fluid).collect();
         Cover { class, offsets, cut_points, cut_start, areas, cut_elements, covered }

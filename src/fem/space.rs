@@ -15,6 +15,11 @@ pub struct Space {
     /// For each boundary edge of the mesh (same order): its P2 midpoint node and outward normal.
     pub boundary_mid: Vec<usize>,
     pub boundary_normal: Vec<[f64; 2]>,
+    /// Output geometry: every node of every element at its own coordinates (a periodic
+    /// channel's nodes at x = L are distinct here), six per element, and the DOF node of each.
+    pub output_nodes: Vec<[f64; 2]>,
+    pub output_elements: Vec<[usize; 6]>,
+    pub output_dof: Vec<usize>,
 }
 
 impl Space {
@@ -60,19 +65,38 @@ impl Space {
             boundary_mid.push(mid);
             boundary_normal.push(n);
         }
-        let mut node_roles = vec![Vec::new(); nodes.len()];
+        let (output_nodes, output_elements) = (nodes.clone(), elements.clone());
+        // A periodic channel identifies each node at x = L with the node at x = 0 of equal y;
+        // DOF nodes are renumbered compactly, vertices first.
+        let dof = match mesh.period {
+            Some(l) => periodic_numbering(&nodes, nv, l),
+            None => (0..nodes.len()).collect(),
+        };
+        let n_vertices = (0..nv).map(|v| dof[v] + 1).max().unwrap_or(0);
+        // A DOF node sits where its x = 0 representative is.
+        let on_right = |p: &[f64; 2]| mesh.period.is_some_and(|l| (p[0] - l).abs() < 1e-9 * l);
+        let mut dof_nodes = vec![[0.0; 2]; dof.iter().max().map_or(0, |m| m + 1)];
+        for (old, &new) in dof.iter().enumerate() {
+            if !on_right(&nodes[old]) {
+                dof_nodes[new] = nodes[old];
+            }
+        }
+        let elements: Vec<[usize; 6]> = elements.iter().map(|el| el.map(|a| dof[a])).collect();
+        let boundary_mid: Vec<usize> = boundary_mid.iter().map(|&m| dof[m]).collect();
+        let mut node_roles = vec![Vec::new(); dof_nodes.len()];
         for e in &mesh.boundary {
             let (a, b) = (e.v[0], e.v[1]);
             let mid = edge_id[&(a.min(b), a.max(b))];
-            for n in [a, b, mid] {
+            for n in [a, b, mid].map(|n| dof[n]) {
                 if !node_roles[n].contains(&e.role) {
                     node_roles[n].push(e.role);
                 }
             }
         }
-        Space { mesh, elements, nodes, node_roles, n_vertices: nv, boundary_mid, boundary_normal }
+        Space { mesh, elements, nodes: dof_nodes, node_roles, n_vertices, boundary_mid, boundary_normal, output_nodes, output_elements, output_dof: dof }
     }
 
+    /// Number of DOF nodes (P2 velocity nodes after periodic identification).
     pub fn n_velocity_nodes(&self) -> usize {
         self.nodes.len()
     }
@@ -105,4 +129,28 @@ impl Space {
         }
         d
     }
+}
+
+/// DOF numbering of an x-periodic channel on [0, L]: a node at x = L takes the number of the node
+/// at x = 0 with the same y; vertices are numbered before edge midpoints.
+fn periodic_numbering(nodes: &[[f64; 2]], n_vertices: usize, length: f64) -> Vec<usize> {
+    let tol = 1e-9 * length;
+    let key = |y: f64| (y / tol).round() as i64;
+    let left: HashMap<i64, usize> = nodes.iter().enumerate().filter(|(_, p)| p[0].abs() < tol).map(|(i, p)| (key(p[1]), i)).collect();
+    let partner: Vec<usize> = nodes
+        .iter()
+        .enumerate()
+        .map(|(i, p)| if (p[0] - length).abs() < tol { *left.get(&key(p[1])).expect("a periodic channel has matching nodes at x = 0 and x = L") } else { i })
+        .collect();
+    let mut new = vec![usize::MAX; nodes.len()];
+    let mut next = 0;
+    for range in [0..n_vertices, n_vertices..nodes.len()] {
+        for i in range {
+            if partner[i] == i {
+                new[i] = next;
+                next += 1;
+            }
+        }
+    }
+    (0..nodes.len()).map(|i| new[partner[i]]).collect()
 }

@@ -6,7 +6,7 @@ mod structured;
 
 pub use gmsh::read_gmsh;
 pub use locate::{barycentric, Located, PointLocator};
-pub use structured::{channel, closed_box};
+pub use structured::{channel, closed_box, periodic_channel};
 
 /// What a boundary edge is, named as in the scene file.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -49,6 +49,8 @@ pub struct Mesh {
     pub boundary: Vec<BoundaryEdge>,
     /// Where the mesh came from, for output headers and checkpoints.
     pub origin: String,
+    /// x-period L of a periodic channel on [0, L]: nodes at x = L are the nodes at x = 0.
+    pub period: Option<f64>,
 }
 
 impl Mesh {
@@ -59,7 +61,24 @@ impl Mesh {
                 t.swap(1, 2);
             }
         }
-        Mesh { points, triangles, boundary, origin }
+        Mesh { points, triangles, boundary, origin, period: None }
+    }
+
+    /// The periodic image of p in the domain: x wrapped into [0, L).
+    pub fn wrap(&self, p: [f64; 2]) -> [f64; 2] {
+        match self.period {
+            Some(l) => [p[0].rem_euclid(l), p[1]],
+            None => p,
+        }
+    }
+
+    /// The shortest periodic offset a − b along x (plain difference without a period).
+    pub fn offset(&self, a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
+        let mut d = [a[0] - b[0], a[1] - b[1]];
+        if let Some(l) = self.period {
+            d[0] -= l * (d[0] / l).round();
+        }
+        d
     }
 
     pub fn area(&self, t: usize) -> f64 {

@@ -8,6 +8,18 @@ pub fn channel(length: f64, height: f64, nx: usize, ny: usize) -> Mesh {
     rectangle(length, height, nx, ny, [Role::Inlet, Role::Outlet])
 }
 
+/// An x-periodic channel: walls at y = 0 and y = H; x = 0 and x = L are identified.
+pub fn periodic_channel(length: f64, height: f64, nx: usize, ny: usize) -> Mesh {
+    let mut m = rectangle(length, height, nx, ny, [Role::Wall, Role::Wall]);
+    m.boundary.retain(|e| {
+        let (a, b) = (m.points[e.v[0]], m.points[e.v[1]]);
+        !(a[0] == b[0] && (a[0] == 0.0 || a[0] == length))
+    });
+    m.period = Some(length);
+    m.origin = format!("periodic channel {length}x{height} {nx}x{ny}");
+    m
+}
+
 /// A closed box: walls on all four sides.
 pub fn closed_box(length: f64, height: f64, nx: usize, ny: usize) -> Mesh {
     rectangle(length, height, nx, ny, [Role::Wall, Role::Wall])

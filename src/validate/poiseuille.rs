@@ -71,5 +71,21 @@ pub fn run(q: &mut Vec<Quantity>, notes: &mut Vec<String>) -> Result<()> {
     notes.push(format!("10 BDF2 characteristics steps started from the exact profile: {} factorizations for {} solves", f.factorizations(), f.solves()));
     q.push(Quantity { name: "transient u max error / U_max".into(), value: eu, reference: 0.0, rel_error: eu, tolerance: 1e-9, passed: eu <= 1e-9 });
     q.push(Quantity::relative("transient dp/dx", g, exact_grad, 1e-9));
+
+    // The same flow in an x-periodic channel driven by −dp/dx = 8 μ U_max / H².
+    let text = format!(
+        "[mesh]\nkind = \"periodic\"\nlength = 2.0\nheight = 0.5\nnx = 16\nny = 6\n[fluid]\ndensity = 1.0\nviscosity = 0.01\npressure_gradient = {}\n[time]\nmode = \"transient\"\ndt = 0.05\nsteps = 10\n",
+        -exact_grad
+    );
+    let scene = crate::scene::Scene::from_str(&text, std::path::Path::new("periodic-poiseuille.toml"))?;
+    let mut f = CpuFluid::new(scene.problem)?;
+    f.set_velocity(|x| inlet.velocity(x[1], 0.0));
+    for _ in 0..10 {
+        step(&mut f, &mut times)?;
+    }
+    let nn = f.space.n_velocity_nodes();
+    let eu = f.space.nodes.iter().enumerate().map(|(a, x)| (f.x[a] - inlet.velocity(x[1], 0.0)[0]).abs().max(f.x[nn + a].abs())).fold(0.0, f64::max) / inlet.u_max;
+    notes.push(format!("periodic channel driven by -dp/dx = {}: {} DOFs after identifying x = 0 and x = L", -exact_grad, f.n_dofs()));
+    q.push(Quantity { name: "periodic u max error / U_max".into(), value: eu, reference: 0.0, rel_error: eu, tolerance: 1e-9, passed: eu <= 1e-9 });
     Ok(())
 }
