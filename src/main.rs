@@ -157,7 +157,7 @@ fn print_summary(s: &pipeflow::run::RunSummary) {
     if s.particles > 0 || !s.removed.is_empty() {
         let c = &s.contact;
         println!(
-            "particles: {} at the end, {} removed at the outlet; contact projection: mean {:.1} / max {} iterations, largest violation {:.2e} R_min, up to {} active constraints; re-assembled {:.1}% of the elements per step ({:.3} s per step, against {:.3} s for a full matrix assembly)",
+            "particles: {} at the end, {} removed at the outlet; contact projection: mean {:.1} / max {} iterations, largest violation {:.2e} R_min, up to {} active constraints; re-assembled {:.1}% of the elements per step ({:.3} s per step, against {:.3} s for a full matrix assembly with the particles)",
             s.particles,
             s.removed.len(),
             c.mean_iterations,

@@ -53,7 +53,6 @@ impl CpuFluid {
 
     /// The whole matrix with the fixed obstacles only, stored for partial re-assembly.
     pub(super) fn assemble_particle_free_matrix(&mut self) {
-        let t0 = std::time::Instant::now();
         self.assembled.iter_mut().for_each(|v| *v = 0.0);
         for t in 0..self.space.mesh.triangles.len() {
             let (k, _) = self.local_system(t, &self.obstacle_cover, true, None, false);
@@ -61,6 +60,15 @@ impl CpuFluid {
         }
         self.particle_free_values = Some(self.assembled.clone());
         self.previously_covered.clear();
+        self.particle_free_local.clear();
+        // What a full matrix re-assembly with the particles costs, measured once for the
+        // summary; the partial re-assembly that follows gives the same values.
+        let t0 = std::time::Instant::now();
+        self.assembled.iter_mut().for_each(|v| *v = 0.0);
+        for t in 0..self.space.mesh.triangles.len() {
+            let (k, _) = self.local_system(t, &self.cover, true, None, false);
+            self.scatter_add(t, &k);
+        }
         self.full_assembly_seconds = t0.elapsed().as_secs_f64();
     }
 
@@ -79,7 +87,12 @@ impl CpuFluid {
         self.particle_free_values = Some(base);
         for &t in &now {
             let (with, _) = self.local_system(t, &self.cover, true, None, false);
-            let (without, _) = self.local_system(t, &self.obstacle_cover, true, None, false);
+            // The particle-free local matrix does not change while Δt does not: cached.
+            if !self.particle_free_local.contains_key(&t) {
+                let (m, _) = self.local_system(t, &self.obstacle_cover, true, None, false);
+                self.particle_free_local.insert(t, Box::new(m));
+            }
+            let without = &self.particle_free_local[&t];
             let mut delta = with;
             for r in 0..15 {
                 for c in 0..15 {

@@ -71,7 +71,10 @@ pub struct CpuFluid {
     /// Fraction of elements re-assembled in the last step (particle scenes).
     pub last_reassembled_fraction: f64,
     pub removed: Vec<(usize, usize, f64)>,
-    /// Seconds of the last full (particle-free) matrix assembly, and of all partial ones.
+    /// Particle-free local matrices of the elements particles have covered.
+    pub(super) particle_free_local: std::collections::HashMap<usize, Box<crate::fem::element::LocalMatrix>>,
+    /// Seconds of one full assembly with the particles (matrix and load), and of all partial
+    /// matrix re-assemblies.
     pub full_assembly_seconds: f64,
     pub partial_assembly_seconds: f64,
     pub partial_assemblies: usize,
@@ -129,6 +132,7 @@ impl CpuFluid {
             last_contact: Default::default(),
             last_reassembled_fraction: 0.0,
             removed: Vec::new(),
+            particle_free_local: Default::default(),
             full_assembly_seconds: 0.0,
             partial_assembly_seconds: 0.0,
             partial_assemblies: 0,
