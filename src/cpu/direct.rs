@@ -1,8 +1,8 @@
-//! faer's sparse LU on the step matrix: the symbolic factorization once per mesh, the numeric
-//! factorization only when the matrix values change.
+//! faer's sparse direct solvers on the step matrix: the symbolic factorization once per mesh,
+//! the numeric factorization only when the matrix values change.
 //!
-//! The matrix is kept in CSR; faer reads it as the CSC matrix of Aᵀ, so A x = b is solved with
-//! faer's transpose solve.
+//! The matrix is kept in CSR; faer reads it as the CSC matrix of Aᵀ, so the LU solves A x = b
+//! with faer's transpose solve (the LDLᵀ matrix is symmetric).
 
 use crate::fem::Pattern;
 use anyhow::{anyhow, Result};
@@ -11,6 +11,44 @@ use faer::sparse::linalg::solvers::{Lu, SymbolicLu};
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
 use faer::MatMut;
 
+/// LU for steady Newton solves (the Jacobian is not symmetric); LDLᵀ with refinement for the
+/// symmetric transient step matrix.
+pub(super) enum Solver {
+    Lu(DirectSolver),
+    Ldlt(SymmetricSolver),
+}
+
+impl Solver {
+    pub(super) fn factorizations(&self) -> usize {
+        match self {
+            Solver::Lu(s) => s.factorizations,
+            Solver::Ldlt(s) => s.factorizations,
+        }
+    }
+    pub(super) fn solves(&self) -> usize {
+        match self {
+            Solver::Lu(s) => s.solves,
+            Solver::Ldlt(s) => s.solves,
+        }
+    }
+    pub(super) fn is_factorized(&self) -> bool {
+        match self {
+            Solver::Lu(s) => s.is_factorized(),
+            Solver::Ldlt(s) => s.is_factorized(),
+        }
+    }
+    pub(super) fn symmetric(&self) -> bool {
+        matches!(self, Solver::Ldlt(_))
+    }
+    pub fn describe(&self) -> String {
+        match self {
+            Solver::Lu(_) => "sparse LU".into(),
+            Solver::Ldlt(s) => format!("sparse LDLT ({} refinement steps)", s.refinement_steps),
+        }
+    }
+}
+
+/// Sparse LU with partial pivoting.
 pub struct DirectSolver {
     symbolic: SymbolicLu<usize>,
     lu: Option<Lu<usize, f64>>,

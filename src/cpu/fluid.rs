@@ -1,6 +1,6 @@
 //! State of the CPU reference backend and its fluid stages.
 
-use super::direct::{DirectSolver, SymmetricSolver};
+use super::direct::{DirectSolver, Solver, SymmetricSolver};
 use crate::backend::{SolveInfo, Stages};
 use crate::fem::basis::p2_eval;
 use crate::fem::{Cover, Pattern, Space};
@@ -9,43 +9,6 @@ use crate::particles::contact::ProjectionReport;
 use crate::particles::Particle;
 use crate::problem::{Problem, Scheme, TimeMode};
 use anyhow::{bail, Result};
-
-/// LU for steady Newton solves (the Jacobian is not symmetric); LDLᵀ with refinement for the
-/// symmetric transient step matrix.
-pub(super) enum Solver {
-    Lu(DirectSolver),
-    Ldlt(SymmetricSolver),
-}
-
-impl Solver {
-    fn factorizations(&self) -> usize {
-        match self {
-            Solver::Lu(s) => s.factorizations,
-            Solver::Ldlt(s) => s.factorizations,
-        }
-    }
-    fn solves(&self) -> usize {
-        match self {
-            Solver::Lu(s) => s.solves,
-            Solver::Ldlt(s) => s.solves,
-        }
-    }
-    fn is_factorized(&self) -> bool {
-        match self {
-            Solver::Lu(s) => s.is_factorized(),
-            Solver::Ldlt(s) => s.is_factorized(),
-        }
-    }
-    pub(super) fn symmetric(&self) -> bool {
-        matches!(self, Solver::Ldlt(_))
-    }
-    pub fn describe(&self) -> String {
-        match self {
-            Solver::Lu(_) => "sparse LU".into(),
-            Solver::Ldlt(s) => format!("sparse LDLT ({} refinement steps)", s.refinement_steps),
-        }
-    }
-}
 
 pub struct CpuFluid {
     pub problem: Problem,

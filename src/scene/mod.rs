@@ -1,0 +1,97 @@
+//! Scene files (TOML). Parsing rejects unknown keys; validation rejects bad values before
+//! anything runs, each error naming the file, the key and the problem.
+
+mod build;
+mod schema;
+
+pub use schema::*;
+
+use crate::problem::Problem;
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, thiserror::Error)]
+pub enum SceneError {
+    #[error("{file}: cannot read the scene: {problem}")]
+    Read { file: String, problem: String },
+    #[error("{file}: {problem}")]
+    Parse { file: String, problem: String },
+    #[error("{file}: key `{key}`: {problem}")]
+    Invalid { file: String, key: String, problem: String },
+}
+
+/// A validated scene: the problem to solve and where its output goes.
+pub struct Scene {
+    pub path: PathBuf,
+    pub file: SceneFile,
+    pub problem: Problem,
+    /// Accepted but doubtful settings, each naming the file and the key.
+    pub warnings: Vec<String>,
+}
+
+impl Scene {
+    pub fn load(path: &Path) -> Result<Scene, SceneError> {
+        let name = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| SceneError::Read { file: name.clone(), problem: e.to_string() })?;
+        Scene::from_str(&text, path)
+    }
+
+    /// Parses and validates `text` as if read from `path` (relative mesh paths resolve there).
+    pub fn from_str(text: &str, path: &Path) -> Result<Scene, SceneError> {
+        let name = path.display().to_string();
+        let file: SceneFile = toml::from_str(text).map_err(|e| SceneError::Parse { file: name.clone(), problem: parse_message(&e, text) })?;
+        let problem = build::build(&file, path)?;
+        let warnings = warnings(&problem, path);
+        Ok(Scene { path: path.to_path_buf(), file, problem, warnings })
+    }
+
+    /// The same scene on another Gmsh file (a mesh level study), resolved like `mesh.file`.
+    pub fn with_mesh_file(&self, mesh_file: &str) -> Result<Scene, SceneError> {
+        let mut file = self.file.clone();
+        file.mesh.file = Some(PathBuf::from(mesh_file));
+        let problem = build::build(&file, &self.path)?;
+        let warnings = warnings(&problem, &self.path);
+        Ok(Scene { path: self.path.clone(), file, problem, warnings })
+    }
+
+    pub fn output_folder(&self) -> PathBuf {
+        self.file.output.folder.clone()
+    }
+}
+
+/// A mesh coarser than R/2 cannot resolve the particles (DESIGN.md §6).
+fn warnings(p: &Problem, path: &Path) -> Vec<String> {
+    let mut w = Vec::new();
+    if let Some(r) = p.particles.iter().map(|q| q.radius).reduce(f64::min) {
+        let h = p.mesh.max_element_size();
+        if h > 0.5 * r {
+            w.push(format!("{}: key `mesh`: the mesh is too coarse for the particles: h = {h:.3e} m > R/2 = {:.3e} m (R = {r:.3e} m); rigidity and contacts will be poorly resolved", path.display(), 0.5 * r));
+        }
+    }
+    w
+}
+
+fn parse_message(e: &toml::de::Error, text: &str) -> String {
+    let msg = e.message().trim().to_string();
+    let Some(span) = e.span() else { return msg };
+    let start = span.start.min(text.len());
+    let line = text[..start].matches('\n').count() + 1;
+    // Name the key as `table.key` from the line and the last table header above it.
+    let mut table = String::new();
+    for l in text.lines().take(line) {
+        let l = l.trim();
+        if l.starts_with('[') {
+            table = l.trim_matches(|c| c == '[' || c == ']').trim().to_string();
+        }
+    }
+    let here = text.lines().nth(line - 1).unwrap_or("").trim();
+    let key = match here.split_once('=') {
+        Some((k, _)) if !here.starts_with('[') => if table.is_empty() { k.trim().to_string() } else { format!("{table}.{}", k.trim()) },
+        _ => table,
+    };
+    if key.is_empty() {
+        format!("line {line}: {msg}")
+    } else {
+        format!("line {line}, key `{key}`: {msg}")
+    }
+}
+

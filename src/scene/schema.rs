@@ -1,0 +1,340 @@
+//! The scene file's tables and keys, with their defaults (serde, unknown keys rejected).
+
+use serde::Deserialize;
+use std::path::PathBuf;
+
+#[derive(Debug, Deserialize, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct SceneFile {
+    pub mesh: MeshSpec,
+    pub fluid: Fluid,
+    pub inlet: Option<InletSpec>,
+    #[serde(default)]
+    pub obstacles: Vec<ObstacleSpec>,
+    #[serde(default)]
+    pub particles: Vec<ParticleSpec>,
+    #[serde(default)]
+    pub particle_sets: Vec<ParticleSetSpec>,
+    #[serde(default)]
+    pub contact: ContactSpec,
+    pub time: Time,
+    #[serde(default)]
+    pub penalty: Penalty,
+    #[serde(default)]
+    pub solver: Solver,
+    pub forces: Option<Forces>,
+    #[serde(default)]
+    pub output: Output,
+}
+
+#[derive(Debug, Deserialize, Clone)]
+#[serde(deny_unknown_fields, rename_all = "lowercase")]
+pub enum MeshKind {
+    Channel,
+    /// A closed box: walls on all four sides.
+    Box,
+    /// An x-periodic channel [0, L] × [0, H], walls at y = 0 and H, driven by
+    /// `fluid.pressure_gradient`.
+    Periodic,
+    Gmsh,
+}
+
+#[derive(Debug, Deserialize, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct MeshSpec {
+    pub kind: MeshKind,
+    pub length: Option<f64>,
+    pub height: Option<f64>,
+    pub nx: Option<usize>,
+    pub ny: Option<usize>,
+    pub file: Option<PathBuf>,
+    pub groups: Option<Groups>,
+}
+
+#[derive(Debug, Deserialize, Clone, Default)]
+#[serde(deny_unknown_fields)]
+pub struct Groups {
+    #[serde(default)]
+    pub inlet: Vec<String>,
+    #[serde(default)]
+    pub outlet: Vec<String>,
+    #[serde(default)]
+    pub wall: Vec<String>,
+    #[serde(default)]
+    pub obstacle: Vec<String>,
+}
+
+#[derive(Debug, Deserialize, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct Fluid {
+    pub density: f64,
+    pub viscosity: f64,
+    #[serde(default = "default_gravity")]
+    pub gravity: [f64; 2],
+    /// −dp/dx (Pa/m): the mean pressure gradient that drives a periodic channel.
+    #[serde(default)]
+    pub pressure_gradient: f64,
+}
+
+fn default_gravity() -> [f64; 2] {
+    [0.0, -9.81]
+}
+
+#[derive(Debug, Deserialize, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct InletSpec {
+    pub u_max: f64,
+    #[serde(default)]
+    pub ramp_time: f64,
+}
+
+#[derive(Debug, Deserialize, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct ObstacleSpec {
+    pub center: [f64; 2],
+    pub radius: f64,
+}
+
+#[derive(Debug, Deserialize, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct ParticleSpec {
+    pub center: [f64; 2],
+    pub radius: f64,
+    pub density: f64,
+    #[serde(default)]
+    pub velocity: [f64; 2],
+    #[serde(default)]
+    pub omega: f64,
+}
+
+/// A radius, or a [min, max] range drawn uniformly.
+#[derive(Debug, Deserialize, Clone, Copy)]
+#[serde(untagged)]
+pub enum RadiusSpec {
+    One(f64),
+    Range([f64; 2]),
+}
+
+#[derive(Debug, Deserialize, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct ParticleSetSpec {
+    pub count: usize,
+    pub radius: RadiusSpec,
+    pub density: f64,
+    /// [x0, y0, x1, y1]; default: the whole domain.
+    pub region: Option<[f64; 4]>,
+    pub seed: u64,
+    #[serde(default)]
+    pub min_gap: f64,
+    #[serde(default = "default_attempts")]
+    pub max_attempts: usize,
+}
+
+fn default_attempts() -> usize {
+    1_000_000
+}
+
+#[derive(Debug, Deserialize, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct ContactSpec {
+    #[serde(default = "default_contact_method")]
+    pub method: ContactMethod,
+    #[serde(default = "default_contact_tol")]
+    pub tolerance: f64,
+    #[serde(default = "default_contact_iter")]
+    pub max_iter: usize,
+    #[serde(default = "default_contact_safety")]
+    pub safety: f64,
+    #[serde(default = "default_outlet_rule")]
+    pub outlet: OutletSpec,
+}
+
+impl Default for ContactSpec {
+    fn default() -> Self {
+        ContactSpec { method: default_contact_method(), tolerance: default_contact_tol(), max_iter: default_contact_iter(), safety: default_contact_safety(), outlet: default_outlet_rule() }
+    }
+}
+
+#[derive(Debug, Deserialize, Clone, Copy, PartialEq)]
+#[serde(rename_all = "lowercase")]
+pub enum ContactMethod {
+    Uzawa,
+    Nesterov,
+}
+
+#[derive(Debug, Deserialize, Clone, Copy, PartialEq)]
+#[serde(rename_all = "lowercase")]
+pub enum OutletSpec {
+    Remove,
+    Reinject,
+}
+
+fn default_contact_method() -> ContactMethod {
+    ContactMethod::Nesterov
+}
+fn default_contact_tol() -> f64 {
+    1e-6
+}
+fn default_contact_iter() -> usize {
+    20_000
+}
+fn default_contact_safety() -> f64 {
+    0.1
+}
+fn default_outlet_rule() -> OutletSpec {
+    OutletSpec::Remove
+}
+
+#[derive(Debug, Deserialize, Clone, Copy, PartialEq)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    Steady,
+    Transient,
+}
+
+#[derive(Debug, Deserialize, Clone, Copy, PartialEq)]
+#[serde(rename_all = "lowercase")]
+pub enum SteadyMethod {
+    Newton,
+    March,
+}
+
+#[derive(Debug, Deserialize, Clone, Copy, PartialEq)]
+#[serde(rename_all = "lowercase")]
+pub enum SchemeSpec {
+    Bdf1,
+    Bdf2,
+}
+
+#[derive(Debug, Deserialize, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct Time {
+    pub mode: Mode,
+    #[serde(default = "default_steady_method")]
+    pub steady_method: SteadyMethod,
+    pub dt: Option<f64>,
+    pub t_end: Option<f64>,
+    pub steps: Option<usize>,
+    #[serde(default = "yes")]
+    pub inertia: bool,
+    #[serde(default = "default_scheme")]
+    pub scheme: SchemeSpec,
+    #[serde(default = "default_steady_tol")]
+    pub steady_tol: f64,
+}
+
+fn default_steady_method() -> SteadyMethod {
+    SteadyMethod::Newton
+}
+fn default_scheme() -> SchemeSpec {
+    SchemeSpec::Bdf2
+}
+fn default_steady_tol() -> f64 {
+    1e-10
+}
+fn yes() -> bool {
+    true
+}
+
+#[derive(Debug, Deserialize, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct Penalty {
+    #[serde(default = "default_epsilon")]
+    pub epsilon: f64,
+    #[serde(default = "default_cut_levels")]
+    pub cut_levels: usize,
+    #[serde(default = "default_cut_form")]
+    pub cut_form: CutForm,
+}
+
+#[derive(Debug, Deserialize, Clone, Copy, PartialEq)]
+#[serde(rename_all = "lowercase")]
+pub enum CutForm {
+    Pointwise,
+    Mean,
+}
+
+fn default_cut_form() -> CutForm {
+    CutForm::Mean
+}
+
+impl Default for Penalty {
+    fn default() -> Self {
+        Penalty { epsilon: default_epsilon(), cut_levels: default_cut_levels(), cut_form: default_cut_form() }
+    }
+}
+
+fn default_epsilon() -> f64 {
+    1e-4
+}
+fn default_cut_levels() -> usize {
+    3
+}
+
+#[derive(Debug, Deserialize, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct Solver {
+    #[serde(default = "default_newton_max")]
+    pub newton_max_iter: usize,
+    #[serde(default = "default_max_steps")]
+    pub max_steps: usize,
+}
+
+impl Default for Solver {
+    fn default() -> Self {
+        Solver { newton_max_iter: default_newton_max(), max_steps: default_max_steps() }
+    }
+}
+
+fn default_newton_max() -> usize {
+    30
+}
+fn default_max_steps() -> usize {
+    100_000
+}
+
+#[derive(Debug, Deserialize, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct Forces {
+    pub reference_velocity: f64,
+    pub reference_length: f64,
+    pub pressure_probes: Option<[[f64; 2]; 2]>,
+}
+
+#[derive(Debug, Deserialize, Clone, Copy, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum OutputKind {
+    Vtu,
+    Forces,
+    /// Particle CSV and VTP files.
+    Particles,
+    /// PNG frames.
+    Frames,
+}
+
+#[derive(Debug, Deserialize, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct Output {
+    #[serde(default = "default_kinds")]
+    pub kinds: Vec<OutputKind>,
+    #[serde(default = "default_interval")]
+    pub interval: usize,
+    #[serde(default = "default_folder")]
+    pub folder: PathBuf,
+}
+
+impl Default for Output {
+    fn default() -> Self {
+        Output { kinds: default_kinds(), interval: default_interval(), folder: default_folder() }
+    }
+}
+
+fn default_kinds() -> Vec<OutputKind> {
+    vec![OutputKind::Vtu, OutputKind::Forces]
+}
+fn default_interval() -> usize {
+    10
+}
+fn default_folder() -> PathBuf {
+    PathBuf::from("out")
+}
