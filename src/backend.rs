@@ -5,9 +5,6 @@ use anyhow::Result;
 use std::collections::BTreeMap;
 use std::time::Instant;
 
-/// Names of the stages, in the order a step runs them.
-pub const STAGES: [&str; 7] = ["advect", "assemble", "solve", "rigid", "contact", "correct", "move"];
-
 /// What a solve reports: the relative residual reached, and whether a factorization was reused.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct SolveInfo {
@@ -49,9 +46,6 @@ impl StageTimes {
         let r = f();
         *self.0.entry(stage.to_string()).or_default() += t0.elapsed().as_secs_f64();
         r
-    }
-    pub fn total(&self) -> f64 {
-        self.0.values().sum()
     }
 }
 

@@ -133,7 +133,7 @@ fn run() -> Result<ExitCode> {
 
 fn print_summary(s: &pipeflow::run::RunSummary) {
     println!("scene {}  backend {}  mesh {} ({} triangles, {} DOFs)", s.scene, s.backend, s.mesh, s.triangles, s.dofs);
-    println!("steps {}  t = {:.6e} s  wall {:.2} s", s.steps, s.t, s.wall_s);
+    println!("steps {}  t = {:.6e} s  wall {:.2} s  max CFL {:.2}", s.steps, s.t, s.wall_s, s.max_cfl);
     if let Some(n) = s.newton_iterations {
         println!("steady Newton: {n} iterations");
     }

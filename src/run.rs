@@ -34,6 +34,8 @@ pub struct RunSummary {
     pub numeric_factorizations: usize,
     pub solves: usize,
     pub last_relative_residual: f64,
+    /// Largest CFL number |u| Δt / h seen (reported, not limited: characteristics are stable).
+    pub max_cfl: f64,
     pub newton_iterations: Option<usize>,
     pub stage_seconds: std::collections::BTreeMap<String, f64>,
     /// Force coefficients [c_D, c_L] per obstacle at the end.
@@ -229,6 +231,7 @@ pub fn run_scene(scene: &Scene, opts: &RunOptions) -> Result<RunSummary> {
     let interval = scene.file.output.interval;
     let mut newton_iterations = None;
     let mut contact = ContactSummary::default();
+    let mut max_cfl: f64 = 0.0;
     match f.problem.mode {
         TimeMode::SteadyNewton { tol, max_iter } => {
             let r = times.time("solve", || f.solve_steady_newton(tol, max_iter))?;
@@ -247,6 +250,7 @@ pub fn run_scene(scene: &Scene, opts: &RunOptions) -> Result<RunSummary> {
             let mut converged = false;
             for _ in 0..steps {
                 step(&mut f, &mut times)?;
+                max_cfl = max_cfl.max(f.cfl());
                 w.forces(&f);
                 let change = f.relative_change();
                 if !f.particles.is_empty() {
@@ -302,6 +306,7 @@ pub fn run_scene(scene: &Scene, opts: &RunOptions) -> Result<RunSummary> {
         numeric_factorizations: f.factorizations(),
         solves: f.solves(),
         last_relative_residual: f.last_residual,
+        max_cfl,
         newton_iterations,
         stage_seconds: times.0,
         force_coefficients: f.force_coefficients(),

@@ -55,7 +55,6 @@ pub struct DirectSolver {
     pub factorizations: usize,
     pub solves: usize,
     pub symbolic_seconds: f64,
-    pub factorize_seconds: f64,
 }
 
 impl DirectSolver {
@@ -64,17 +63,15 @@ impl DirectSolver {
         let n = pattern.n();
         let sym = SymbolicSparseColMatRef::new_checked(n, n, &pattern.row_ptr, None, &pattern.col_idx);
         let symbolic = SymbolicLu::try_new(sym).map_err(|e| anyhow!("symbolic LU factorization failed: {e:?}"))?;
-        Ok(DirectSolver { symbolic, lu: None, factorizations: 0, solves: 0, symbolic_seconds: t0.elapsed().as_secs_f64(), factorize_seconds: 0.0 })
+        Ok(DirectSolver { symbolic, lu: None, factorizations: 0, solves: 0, symbolic_seconds: t0.elapsed().as_secs_f64() })
     }
 
     pub fn factorize(&mut self, pattern: &Pattern, values: &[f64]) -> Result<()> {
-        let t0 = std::time::Instant::now();
         let n = pattern.n();
         let sym = SymbolicSparseColMatRef::new_checked(n, n, &pattern.row_ptr, None, &pattern.col_idx);
         let mat = SparseColMatRef::new(sym, values);
         self.lu = Some(Lu::try_new_with_symbolic(self.symbolic.clone(), mat).map_err(|e| anyhow!("numeric LU factorization failed: {e:?}"))?);
         self.factorizations += 1;
-        self.factorize_seconds += t0.elapsed().as_secs_f64();
         Ok(())
     }
 
@@ -110,9 +107,7 @@ pub struct SymmetricSolver {
     pub factorizations: usize,
     pub solves: usize,
     pub refinement_steps: usize,
-    pub regularized_pivots: usize,
     pub symbolic_seconds: f64,
-    pub factorize_seconds: f64,
 }
 
 impl SymmetricSolver {
@@ -124,13 +119,12 @@ impl SymmetricSolver {
         let sym = SymbolicSparseColMatRef::new_checked(n, n, &pattern.row_ptr, None, &pattern.col_idx);
         let symbolic = factorize_symbolic_cholesky(sym, faer::Side::Lower, SymmetricOrdering::Amd, Default::default()).map_err(|e| anyhow!("symbolic LDLT factorization failed: {e:?}"))?;
         let l_values = vec![0.0; symbolic.len_val()];
-        Ok(SymmetricSolver { symbolic, l_values, scale: vec![1.0; n], scaled: vec![0.0; pattern.nnz()], signs, factorized: false, factorizations: 0, solves: 0, refinement_steps: 0, regularized_pivots: 0, symbolic_seconds: t0.elapsed().as_secs_f64(), factorize_seconds: 0.0 })
+        Ok(SymmetricSolver { symbolic, l_values, scale: vec![1.0; n], scaled: vec![0.0; pattern.nnz()], signs, factorized: false, factorizations: 0, solves: 0, refinement_steps: 0, symbolic_seconds: t0.elapsed().as_secs_f64() })
     }
 
     pub fn factorize(&mut self, pattern: &Pattern, values: &[f64]) -> Result<()> {
         use faer::dyn_stack::{MemBuffer, MemStack};
         use faer::linalg::cholesky::ldlt::factor::LdltRegularization;
-        let t0 = std::time::Instant::now();
         let n = pattern.n();
         for r in 0..n {
             let d = values[pattern.diagonal_position(r)].abs();
@@ -156,18 +150,16 @@ impl SymmetricSolver {
         }
         let sym = SymbolicSparseColMatRef::new_checked(n, n, &pattern.row_ptr, None, &pattern.col_idx);
         let mat = SparseColMatRef::new(sym, &self.scaled);
-        let scale = 1.0;
         let par = faer::get_global_parallelism();
         let mut mem = MemBuffer::try_new(self.symbolic.factorize_numeric_ldlt_scratch::<f64>(par, Default::default())).map_err(|_| anyhow!("out of memory for the LDLT workspace"))?;
-        let reg = LdltRegularization { dynamic_regularization_signs: Some(&self.signs), dynamic_regularization_delta: 1e-10 * scale, dynamic_regularization_epsilon: 1e-14 * scale };
-        let info = self
+        let reg = LdltRegularization { dynamic_regularization_signs: Some(&self.signs), dynamic_regularization_delta: 1e-10, dynamic_regularization_epsilon: 1e-14 };
+        // (Thresholds relative to the scaled matrix, whose velocity diagonal is one.)
+        self
             .symbolic
             .factorize_numeric_ldlt(&mut self.l_values, mat, faer::Side::Lower, reg, par, MemStack::new(&mut mem), Default::default())
             .map_err(|e| anyhow!("numeric LDLT factorization failed: {e:?}"))?;
-        let _ = info;
         self.factorized = true;
         self.factorizations += 1;
-        self.factorize_seconds += t0.elapsed().as_secs_f64();
         Ok(())
     }
 

@@ -108,19 +108,6 @@ impl Mesh {
         (0..self.triangles.len()).map(|t| self.element_size(t)).fold(0.0, f64::max)
     }
 
-    /// Largest edge length over the mesh.
-    pub fn max_edge_length(&self) -> f64 {
-        let mut h: f64 = 0.0;
-        for t in &self.triangles {
-            for k in 0..3 {
-                let a = self.points[t[k]];
-                let b = self.points[t[(k + 1) % 3]];
-                h = h.max(((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt());
-            }
-        }
-        h
-    }
-
     pub fn has_role(&self, role: Role) -> bool {
         self.boundary.iter().any(|e| e.role == role)
     }

@@ -15,7 +15,7 @@ fn scene_problem(file: &str) -> Result<Problem> {
     Ok(Scene::load(&cases_dir().join(file))?.problem)
 }
 
-/// Steady solve; returns (c_D, c_L, Δp, DOFs, seconds).
+/// Steady solve; returns (c_D, c_L, Δp, DOFs, seconds, Newton iterations).
 pub fn steady(problem: Problem) -> Result<(f64, f64, f64, usize, f64, usize)> {
     let t0 = Instant::now();
     let mut f = CpuFluid::new(problem)?;
