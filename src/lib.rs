@@ -5,6 +5,7 @@
 //! implements.
 
 pub mod backend;
+pub mod checkpoint;
 pub mod cpu;
 pub mod fem;
 pub mod mesh;

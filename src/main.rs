@@ -2,7 +2,8 @@
 
 use anyhow::{bail, Result};
 use clap::{Parser, Subcommand, ValueEnum};
-use pipeflow::run::{run_scene, RunOptions};
+use pipeflow::run::{run_scene, CheckpointPolicy, RunOptions, Stopped, EXIT_DIVERGED, EXIT_INTERRUPTED, STOP_REQUESTED};
+use std::sync::atomic::Ordering;
 use pipeflow::scene::Scene;
 use pipeflow::validate::{case_names, run_case, CaseResult};
 use std::path::PathBuf;
@@ -39,6 +40,18 @@ enum Command {
         /// Replace the files of an existing, non-empty output folder.
         #[arg(long)]
         overwrite: bool,
+        /// Write a checkpoint every N steps.
+        #[arg(long, value_name = "N")]
+        checkpoint_every: Option<usize>,
+        /// Write a checkpoint every S seconds of wall time.
+        #[arg(long, value_name = "S")]
+        checkpoint_every_s: Option<f64>,
+        /// Checkpoints kept (older ones are deleted).
+        #[arg(long, value_name = "K", default_value_t = 2)]
+        checkpoint_keep: usize,
+        /// Continue from a checkpoint of this scene (bit-for-bit on the CPU backend).
+        #[arg(long, value_name = "FILE")]
+        resume: Option<PathBuf>,
         /// Print the summary as JSON.
         #[arg(long)]
         json: bool,
@@ -60,8 +73,13 @@ fn main() -> ExitCode {
     match run() {
         Ok(code) => code,
         Err(e) => {
+            let code = match e.downcast_ref::<Stopped>() {
+                Some(Stopped::Diverged { .. }) => EXIT_DIVERGED,
+                Some(Stopped::Interrupted { .. }) => EXIT_INTERRUPTED,
+                None => 2,
+            };
             eprintln!("error: {e:#}");
-            ExitCode::from(2)
+            ExitCode::from(code)
         }
     }
 }
@@ -79,13 +97,21 @@ fn choose_backend(b: Backend) -> Result<&'static str> {
 
 fn run() -> Result<ExitCode> {
     match Cli::parse().command {
-        Command::Run { scene, backend, out, steps, overwrite, json } => {
+        Command::Run { scene, backend, out, steps, overwrite, checkpoint_every, checkpoint_every_s, checkpoint_keep, resume, json } => {
             choose_backend(backend)?;
+            if checkpoint_every == Some(0) {
+                bail!("--checkpoint-every: must be at least 1 step");
+            }
+            if checkpoint_every_s.is_some_and(|s| !(s > 0.0)) {
+                bail!("--checkpoint-every-s: must be a positive number of seconds");
+            }
             let scene = Scene::load(&scene)?;
             for w in &scene.warnings {
                 eprintln!("warning: {w}");
             }
-            let s = run_scene(&scene, &RunOptions { out, steps, overwrite, progress: !json })?;
+            ctrlc::set_handler(|| STOP_REQUESTED.store(true, Ordering::SeqCst))?;
+            let checkpoints = CheckpointPolicy { every_steps: checkpoint_every, every_seconds: checkpoint_every_s, keep: checkpoint_keep };
+            let s = run_scene(&scene, &RunOptions { out, steps, overwrite, progress: !json, checkpoints, resume })?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&s)?);
             } else {
@@ -170,6 +196,9 @@ fn print_summary(s: &pipeflow::run::RunSummary) {
         );
     }
     println!("output in {}: {} files", s.output_folder, s.files.len());
+    if let Some(c) = &s.last_checkpoint {
+        println!("last checkpoint: {c}");
+    }
 }
 
 fn print_table(results: &[CaseResult]) {

@@ -112,6 +112,24 @@ pub struct Problem {
     pub contact: ContactSettings,
     pub outlet: OutletRule,
     pub pressure_probes: Option<[[f64; 2]; 2]>,
+    /// Time of the initial state.
+    pub t_start: f64,
+    pub guard: GuardLimits,
+}
+
+/// When a transient run is stopped as diverging (besides NaN/Inf, which always stop it).
+#[derive(Clone, Copy, Debug)]
+pub struct GuardLimits {
+    /// Largest relative residual a solve may end with.
+    pub max_residual: f64,
+    /// Largest kinetic energy, as a multiple of ½ ρ_f |Ω| U² (U: the scene's velocity scale).
+    pub energy_limit: f64,
+}
+
+impl Default for GuardLimits {
+    fn default() -> Self {
+        GuardLimits { max_residual: 1e-6, energy_limit: 100.0 }
+    }
 }
 
 impl Problem {

@@ -118,7 +118,7 @@ impl CpuFluid {
             boundary_nodes,
             boundary_columns: Vec::new(),
             element_size,
-            t: 0.0,
+            t: problem.t_start,
             step: 0,
             last_residual: 0.0,
             problem,

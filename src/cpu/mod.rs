@@ -7,6 +7,7 @@ mod bodies;
 pub mod direct;
 mod fluid;
 mod forces;
+mod state;
 mod steady;
 
 pub use fluid::CpuFluid;

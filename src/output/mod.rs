@@ -32,6 +32,15 @@ impl CsvTable {
         self.text.push('\n');
     }
 
+    pub fn text(&self) -> &str {
+        &self.text
+    }
+
+    /// Replaces the table's content (header included), e.g. with a checkpoint's.
+    pub fn set_text(&mut self, text: String) {
+        self.text = text;
+    }
+
     pub fn flush(&self) -> std::io::Result<()> {
         write_atomic(&self.path, self.text.as_bytes())
     }

@@ -33,6 +33,9 @@ pub(super) fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
             Some(Inlet { u_max: i.u_max, ramp_time: i.ramp_time, y0, y1 })
         }
         (None, true) => return Err(bad("inlet", "the mesh has an inlet boundary but the scene has no [inlet] table".into())),
+        (Some(_), false) if mesh.period.is_some() => {
+            return Err(bad("inlet", "an x-periodic channel has no inlet: its sides x = 0 and x = L are periodic; drive it with fluid.pressure_gradient".into()))
+        }
         (Some(_), false) => return Err(bad("inlet", "the mesh has no inlet boundary".into())),
         (None, false) => None,
     };
@@ -87,8 +90,10 @@ pub(super) fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
                     (Some(_), Some(_)) => return Err(bad("time.steps", "give either time.t_end or time.steps, not both".into())),
                     (None, None) => return Err(bad("time.t_end", "a transient run needs time.t_end or time.steps".into())),
                     (Some(te), None) => {
-                        positive("time.t_end", te)?;
-                        ((te / dt) - 1e-9).ceil().max(1.0) as usize
+                        if !(te > t.t_start) || !te.is_finite() {
+                            return Err(bad("time.t_end", format!("must be after time.t_start = {} s, got {te} s", t.t_start)));
+                        }
+                        (((te - t.t_start) / dt) - 1e-9).ceil().max(1.0) as usize
                     }
                     (None, Some(0)) => return Err(bad("time.steps", "must be at least 1".into())),
                     (None, Some(s)) => s,
@@ -98,6 +103,11 @@ pub(super) fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
         }
     };
     positive("time.steady_tol", t.steady_tol)?;
+    if !t.t_start.is_finite() {
+        return Err(bad("time.t_start", format!("must be a finite number, got {}", t.t_start)));
+    }
+    positive("solver.max_residual", f.solver.max_residual)?;
+    positive("solver.energy_limit", f.solver.energy_limit)?;
     if let Some(fs) = &f.forces {
         positive("forces.reference_velocity", fs.reference_velocity)?;
         positive("forces.reference_length", fs.reference_length)?;
@@ -132,6 +142,8 @@ pub(super) fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
         cut_penalty: if f.penalty.cut_form == CutForm::Pointwise { CutPenalty::Pointwise } else { CutPenalty::Mean },
         force_scale: f.forces.as_ref().map(|s| ForceScale { velocity: s.reference_velocity, length: s.reference_length }),
         pressure_probes: f.forces.as_ref().and_then(|s| s.pressure_probes),
+        t_start: t.t_start,
+        guard: crate::problem::GuardLimits { max_residual: f.solver.max_residual, energy_limit: f.solver.energy_limit },
         particles,
         gravity: f.fluid.gravity,
         contact,

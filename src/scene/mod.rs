@@ -26,6 +26,8 @@ pub struct Scene {
     pub problem: Problem,
     /// Accepted but doubtful settings, each naming the file and the key.
     pub warnings: Vec<String>,
+    /// FNV-1a of the scene file's text: the identity checkpoints are matched against.
+    pub text_hash: u64,
 }
 
 impl Scene {
@@ -41,7 +43,7 @@ impl Scene {
         let file: SceneFile = toml::from_str(text).map_err(|e| SceneError::Parse { file: name.clone(), problem: parse_message(&e, text) })?;
         let problem = build::build(&file, path)?;
         let warnings = warnings(&problem, path);
-        Ok(Scene { path: path.to_path_buf(), file, problem, warnings })
+        Ok(Scene { path: path.to_path_buf(), file, problem, warnings, text_hash: crate::checkpoint::fnv1a(text.as_bytes()) })
     }
 
     /// The same scene on another Gmsh file (a mesh level study), resolved like `mesh.file`.
@@ -50,7 +52,7 @@ impl Scene {
         file.mesh.file = Some(PathBuf::from(mesh_file));
         let problem = build::build(&file, &self.path)?;
         let warnings = warnings(&problem, &self.path);
-        Ok(Scene { path: self.path.clone(), file, problem, warnings })
+        Ok(Scene { path: self.path.clone(), file, problem, warnings, text_hash: crate::checkpoint::fnv1a(format!("{:016x} mesh {mesh_file}", self.text_hash).as_bytes()) })
     }
 
     pub fn output_folder(&self) -> PathBuf {

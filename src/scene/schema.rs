@@ -213,6 +213,9 @@ pub struct Time {
     #[serde(default = "default_steady_method")]
     pub steady_method: SteadyMethod,
     pub dt: Option<f64>,
+    /// Time of the initial state (s).
+    #[serde(default)]
+    pub t_start: f64,
     pub t_end: Option<f64>,
     pub steps: Option<usize>,
     #[serde(default = "yes")]
@@ -278,12 +281,26 @@ pub struct Solver {
     pub newton_max_iter: usize,
     #[serde(default = "default_max_steps")]
     pub max_steps: usize,
+    /// A transient solve ending above this relative residual stops the run (divergence guard).
+    #[serde(default = "default_max_residual")]
+    pub max_residual: f64,
+    /// The run stops when the kinetic energy exceeds this multiple of ½ ρ_f |Ω| U², U the
+    /// scene's velocity scale (inlet, pressure drive, or settling speed).
+    #[serde(default = "default_energy_limit")]
+    pub energy_limit: f64,
 }
 
 impl Default for Solver {
     fn default() -> Self {
-        Solver { newton_max_iter: default_newton_max(), max_steps: default_max_steps() }
+        Solver { newton_max_iter: default_newton_max(), max_steps: default_max_steps(), max_residual: default_max_residual(), energy_limit: default_energy_limit() }
     }
+}
+
+fn default_max_residual() -> f64 {
+    1e-6
+}
+fn default_energy_limit() -> f64 {
+    100.0
 }
 
 fn default_newton_max() -> usize {

@@ -58,6 +58,8 @@ pub fn problem(n: usize) -> Problem {
         cut_penalty: crate::problem::CutPenalty::Mean,
         force_scale: None,
         pressure_probes: None,
+        t_start: 0.0,
+        guard: Default::default(),
         particles: Vec::new(),
         gravity: [0.0, 0.0],
         contact: Default::default(),

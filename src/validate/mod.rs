@@ -7,7 +7,7 @@ mod dfg;
 mod mms;
 mod particles;
 mod penalty;
-mod poiseuille;
+pub(crate) mod poiseuille;
 mod rotation;
 mod sediment;
 mod settling;

@@ -29,6 +29,8 @@ pub fn problem(mode: TimeMode) -> Problem {
         cut_penalty: crate::problem::CutPenalty::Mean,
         force_scale: None,
         pressure_probes: Some([[0.5, 0.25], [1.5, 0.25]]),
+        t_start: 0.0,
+        guard: Default::default(),
         particles: Vec::new(),
         gravity: [0.0, 0.0],
         contact: Default::default(),

@@ -1,21 +1,68 @@
-//! `pipeflow run`: drives a scene through its steps, writes the outputs, and summarizes.
+//! `pipeflow run`: drives a scene through its steps, writes the outputs and checkpoints,
+//! guards against divergence, stops cleanly on SIGINT/SIGTERM, and summarizes.
 
-use crate::backend::{step, Stages, StageTimes};
+mod guard;
+mod writer;
+
+use crate::backend::{step, StageTimes};
+use crate::checkpoint::{checkpoint_path, mesh_hash, prune, Checkpoint, Identity};
 use crate::cpu::CpuFluid;
-use crate::output::{write_frame, write_pvd, write_vtp, write_vtu, CsvTable, FieldSnapshot, FrameScene};
+use crate::output::CsvTable;
 use crate::problem::TimeMode;
-use crate::scene::{OutputKind, Scene};
+use crate::scene::Scene;
 use anyhow::{bail, Context, Result};
+use guard::Guard;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
+use writer::Writer;
+
+/// Set by the SIGINT/SIGTERM handler; the run finishes its step, checkpoints and stops.
+pub static STOP_REQUESTED: AtomicBool = AtomicBool::new(false);
+
+/// Exit codes of `pipeflow run` besides 0 (success) and 2 (bad input or other errors).
+pub const EXIT_DIVERGED: u8 = 3;
+pub const EXIT_INTERRUPTED: u8 = 4;
 
 pub struct RunOptions {
     pub out: Option<PathBuf>,
+    /// Total number of steps (counted from step 0, also when resuming).
     pub steps: Option<usize>,
     pub overwrite: bool,
     pub progress: bool,
+    pub checkpoints: CheckpointPolicy,
+    pub resume: Option<PathBuf>,
+}
+
+/// When checkpoints are written, and how many are kept.
+#[derive(Clone, Debug)]
+pub struct CheckpointPolicy {
+    pub every_steps: Option<usize>,
+    pub every_seconds: Option<f64>,
+    pub keep: usize,
+}
+
+impl Default for CheckpointPolicy {
+    fn default() -> Self {
+        CheckpointPolicy { every_steps: None, every_seconds: None, keep: 2 }
+    }
+}
+
+impl CheckpointPolicy {
+    fn enabled(&self) -> bool {
+        self.every_steps.is_some() || self.every_seconds.is_some()
+    }
+}
+
+/// Why a run stopped before its end. Outputs written so far stay complete and indexed.
+#[derive(Debug, thiserror::Error)]
+pub enum Stopped {
+    #[error("{message}; the outputs up to the last good step are complete; last good checkpoint: {}", .checkpoint.as_ref().map_or("none written (use --checkpoint-every)".to_string(), |p| p.display().to_string()))]
+    Diverged { message: String, checkpoint: Option<PathBuf> },
+    #[error("interrupted after step {step} (t = {t:.6e} s): checkpoint written to {}; resume with: pipeflow run {scene} --resume {}", .checkpoint.display(), .checkpoint.display())]
+    Interrupted { step: usize, t: f64, scene: String, checkpoint: PathBuf },
 }
 
 #[derive(Debug, Serialize)]
@@ -48,10 +95,12 @@ pub struct RunSummary {
     pub contact: ContactSummary,
     /// Particles that left through the outlet: (id, step, t).
     pub removed: Vec<(usize, usize, f64)>,
+    /// The newest checkpoint of this run, if any was written.
+    pub last_checkpoint: Option<String>,
 }
 
 /// Contact projection over a run.
-#[derive(Debug, Default, Serialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct ContactSummary {
     pub steps: usize,
     pub max_iterations: usize,
@@ -65,7 +114,7 @@ pub struct ContactSummary {
 }
 
 impl ContactSummary {
-    fn record(&mut self, f: &CpuFluid) {
+    pub(crate) fn record(&mut self, f: &CpuFluid) {
         let r_min = f.particles.iter().map(|p| p.radius).fold(f64::INFINITY, f64::min);
         let n = self.steps as f64;
         self.mean_iterations = (self.mean_iterations * n + f.last_contact.iterations as f64) / (n + 1.0);
@@ -86,112 +135,62 @@ pub fn prepare_output(folder: &Path, overwrite: bool) -> Result<()> {
         }
     }
     std::fs::create_dir_all(folder).with_context(|| format!("{}: cannot create the output folder", folder.display()))?;
+    remove_stale_temporaries(folder)?;
     let probe = folder.join(".pipeflow-write-test");
     std::fs::write(&probe, b"").with_context(|| format!("{}: the output folder is not writable", folder.display()))?;
     std::fs::remove_file(&probe)?;
     Ok(())
 }
 
-struct Writer {
-    folder: PathBuf,
-    stem: String,
-    vtu: bool,
-    frames: bool,
-    pvd: Vec<(f64, u32, String)>,
-    forces: Option<CsvTable>,
-    particles: Option<CsvTable>,
-    files: Vec<String>,
+/// Temporary files a killed run left behind (`.<name>.tmp-<pid>`, never complete outputs).
+fn remove_stale_temporaries(folder: &Path) -> Result<()> {
+    for e in std::fs::read_dir(folder)?.flatten() {
+        let name = e.file_name().to_string_lossy().to_string();
+        if name.starts_with('.') && name.contains(".tmp-") {
+            std::fs::remove_file(e.path()).with_context(|| format!("{}: cannot remove a stale temporary file", e.path().display()))?;
+        }
+    }
+    Ok(())
 }
 
-impl Writer {
-    /// Everything written at an output step: fields, particles, frame.
-    fn output(&mut self, f: &CpuFluid) -> Result<()> {
-        if self.vtu {
-            self.fields(f, &f.cover.element_fractions())?;
-        }
-        if let Some(csv) = self.particles.as_mut() {
-            for p in &f.particles {
-                csv.row_text(&[f.step.to_string(), format!("{:.10e}", f.t), p.id.to_string(), format!("{:.10e}", p.x[0]), format!("{:.10e}", p.x[1]), format!("{:.10e}", p.theta), format!("{:.10e}", p.v[0]), format!("{:.10e}", p.v[1]), format!("{:.10e}", p.omega)]);
-            }
-            let name = format!("{}_particles_{:06}.vtp", self.stem, f.step);
-            write_vtp(&self.folder.join(&name), &f.particles)?;
-            self.pvd.push((f.t, 1, name.clone()));
-            self.write_index()?;
-            self.files.push(name);
-        }
-        if self.frames {
-            let (lo, hi) = f.space.mesh.bounds();
-            let speed = |p: [f64; 2]| {
-                let u = f.velocity_at_point(p);
-                u[0].hypot(u[1])
-            };
-            let scene = FrameScene { lo, hi, speed: &speed, particles: &f.particles, obstacles: &f.problem.obstacles, time: f.t };
-            let name = format!("{}_frame_{:06}.png", self.stem, f.step);
-            write_frame(&self.folder.join(&name), &scene, 1400.0 / (hi[0] - lo[0]))?;
-            self.files.push(name);
-        }
-        self.flush()
+/// The identity a checkpoint of this run carries.
+pub fn run_identity(scene: &Scene, f: &CpuFluid) -> Identity {
+    Identity {
+        scene_path: scene.path.display().to_string(),
+        scene_hash: scene.text_hash,
+        mesh_origin: f.space.mesh.origin.clone(),
+        mesh_hash: mesh_hash(&f.space.mesh),
+        backend: "cpu".into(),
+        dofs: f.n_dofs(),
+    }
+}
+
+/// Checkpoints of one run: where they go, when they are due, the last one written.
+struct Checkpointer {
+    policy: CheckpointPolicy,
+    identity: Identity,
+    folder: PathBuf,
+    stem: String,
+    last_written: Option<PathBuf>,
+    last_at: Instant,
+}
+
+impl Checkpointer {
+    fn due(&self, step: usize) -> bool {
+        self.policy.every_steps.is_some_and(|n| step % n == 0) || self.policy.every_seconds.is_some_and(|s| self.last_at.elapsed().as_secs_f64() >= s)
     }
 
-    fn write_index(&mut self) -> Result<()> {
-        let index = format!("{}.pvd", self.stem);
-        write_pvd(&self.folder.join(&index), &self.pvd)?;
-        if !self.files.contains(&index) {
-            self.files.push(index);
-        }
-        Ok(())
-    }
-
-    fn fields(&mut self, f: &CpuFluid, fractions: &[f64]) -> Result<()> {
-        let name = format!("{}_{:06}.vtu", self.stem, f.step);
-        let (velocity, p1) = f.fields();
-        let sp = &f.space;
-        let nn = sp.n_velocity_nodes();
-        // Output nodes are the elements' own (a periodic channel's x = L nodes are distinct).
-        let mut pressure_dof = vec![0.0; nn];
-        pressure_dof[..p1.len()].copy_from_slice(&p1);
-        for el in &sp.elements {
-            for k in 0..3 {
-                pressure_dof[el[3 + k]] = 0.5 * (p1[el[k]] + p1[el[(k + 1) % 3]]);
-            }
-        }
-        let m = sp.output_nodes.len();
-        let mut out_velocity = vec![0.0; 2 * m];
-        let mut pressure = vec![0.0; m];
-        for (a, &d) in sp.output_dof.iter().enumerate() {
-            out_velocity[a] = velocity[d];
-            out_velocity[m + a] = velocity[nn + d];
-            pressure[a] = pressure_dof[d];
-        }
-        let snap = FieldSnapshot { nodes: &sp.output_nodes, elements: &sp.output_elements, velocity: &out_velocity, pressure: &pressure, indicator: fractions };
-        write_vtu(&self.folder.join(&name), &snap)?;
-        self.pvd.push((f.t, 0, name.clone()));
-        self.write_index()?;
-        self.files.push(name);
-        Ok(())
-    }
-
-    fn forces(&mut self, f: &CpuFluid) {
-        if let Some(csv) = self.forces.as_mut() {
-            let mut row = vec![f.step as f64, f.t];
-            for c in f.force_coefficients() {
-                row.extend_from_slice(&c);
-            }
-            row.push(f.pressure_drop().unwrap_or(f64::NAN));
-            csv.row(&row);
-        }
-    }
-
-    fn flush(&mut self) -> Result<()> {
-        for (csv, name) in [(&self.forces, format!("{}_forces.csv", self.stem)), (&self.particles, format!("{}_particles.csv", self.stem))] {
-            if let Some(csv) = csv {
-                csv.flush()?;
-                if !self.files.contains(&name) {
-                    self.files.push(name);
-                }
-            }
-        }
-        Ok(())
+    fn write(&mut self, f: &CpuFluid, w: &Writer, max_cfl: f64, contact: &ContactSummary) -> Result<PathBuf> {
+        let mut output = w.state();
+        output.max_cfl = max_cfl;
+        output.contact = contact.clone();
+        let ck = Checkpoint { identity: self.identity.clone(), fluid: f.snapshot(), output };
+        let path = checkpoint_path(&self.folder, &self.stem, f.step);
+        ck.write(&path).with_context(|| format!("{}: cannot write the checkpoint", path.display()))?;
+        prune(&self.folder, &self.stem, self.policy.keep.max(1)).with_context(|| format!("{}: cannot remove old checkpoints", self.folder.display()))?;
+        self.last_written = Some(path.clone());
+        self.last_at = Instant::now();
+        Ok(path)
     }
 }
 
@@ -205,33 +204,26 @@ pub fn run_scene(scene: &Scene, opts: &RunOptions) -> Result<RunSummary> {
     if let (Some(n), TimeMode::SteadyMarch { tol, .. }) = (opts.steps, problem.mode) {
         problem.mode = TimeMode::SteadyMarch { tol, max_steps: n };
     }
-    prepare_output(&folder, opts.overwrite)?;
-    let mut f = CpuFluid::new(problem)?;
-    let kinds = &scene.file.output.kinds;
-    let n_obstacles = f.force_coefficients().len();
-    let mut header = vec!["step".to_string(), "t".to_string()];
-    for k in 0..n_obstacles {
-        header.push(format!("c_D[{k}]"));
-        header.push(format!("c_L[{k}]"));
+    let steady_newton = matches!(problem.mode, TimeMode::SteadyNewton { .. });
+    if steady_newton && (opts.resume.is_some() || opts.checkpoints.enabled()) {
+        bail!("{}: key `time.mode`: a steady Newton solve is one step; checkpoints and --resume are for transient and marching runs", scene.path.display());
     }
-    header.push("dp".to_string());
-    let header_refs: Vec<&str> = header.iter().map(|s| s.as_str()).collect();
-    let stem = f.problem.name.clone();
-    let mut w = Writer {
-        folder: folder.clone(),
-        stem: stem.clone(),
-        vtu: kinds.contains(&OutputKind::Vtu),
-        frames: kinds.contains(&OutputKind::Frames),
-        particles: (kinds.contains(&OutputKind::Particles) && !f.particles.is_empty()).then(|| CsvTable::new(folder.join(format!("{stem}_particles.csv")), &["step", "t", "id", "x", "y", "theta", "Vx", "Vy", "omega"])),
-        pvd: Vec::new(),
-        forces: (kinds.contains(&OutputKind::Forces) && (n_obstacles > 0 || f.problem.pressure_probes.is_some())).then(|| CsvTable::new(folder.join(format!("{stem}_forces.csv")), &header_refs)),
-        files: Vec::new(),
-    };
+    // Read the checkpoint before anything is written, so a bad one costs nothing.
+    let resumed = opts.resume.as_ref().map(|p| Checkpoint::read(p).map(|c| (p.clone(), c))).transpose()?;
+    let mut f = CpuFluid::new(problem)?;
+    let identity = run_identity(scene, &f);
+    if let Some((path, ck)) = &resumed {
+        identity.check_matches(&ck.identity, path)?;
+    }
+    prepare_output(&folder, opts.overwrite || resumed.is_some())?;
+    let mut w = Writer::new(folder.clone(), &f, &scene.file.output.kinds);
+    let stem = w.stem.clone();
     let mut times = StageTimes::default();
     let interval = scene.file.output.interval;
     let mut newton_iterations = None;
     let mut contact = ContactSummary::default();
     let mut max_cfl: f64 = 0.0;
+    let mut checkpointer = Checkpointer { policy: opts.checkpoints.clone(), identity, folder: folder.clone(), stem: stem.clone(), last_written: None, last_at: Instant::now() };
     match f.problem.mode {
         TimeMode::SteadyNewton { tol, max_iter } => {
             let r = times.time("solve", || f.solve_steady_newton(tol, max_iter))?;
@@ -245,11 +237,27 @@ pub fn run_scene(scene: &Scene, opts: &RunOptions) -> Result<RunSummary> {
                 TimeMode::Transient { steps } => (steps, None),
                 _ => unreachable!(),
             };
+            match resumed {
+                Some((path, ck)) => {
+                    f.restore(ck.fluid).with_context(|| format!("{}: cannot resume", path.display()))?;
+                    w.restore(&ck.output)?;
+                    max_cfl = ck.output.max_cfl;
+                    contact = ck.output.contact;
+                    checkpointer.last_written = Some(path);
+                }
+                None => w.output(&f)?,
+            }
+            let guard = Guard::new(&f);
             let bar = progress_bar(steps as u64, opts.progress);
-            w.output(&f)?;
+            bar.set_position(f.step as u64);
             let mut converged = false;
-            for _ in 0..steps {
-                step(&mut f, &mut times)?;
+            while f.step < steps {
+                let checked = step(&mut f, &mut times).and_then(|info| guard.check(&f, &info));
+                if let Err(e) = checked {
+                    bar.finish_and_clear();
+                    w.flush()?;
+                    return Err(Stopped::Diverged { message: format!("{e:#}"), checkpoint: checkpointer.last_written.clone() }.into());
+                }
                 max_cfl = max_cfl.max(f.cfl());
                 w.forces(&f);
                 let change = f.relative_change();
@@ -258,6 +266,16 @@ pub fn run_scene(scene: &Scene, opts: &RunOptions) -> Result<RunSummary> {
                 }
                 if f.step % interval == 0 {
                     w.output(&f)?;
+                }
+                if checkpointer.due(f.step) {
+                    w.flush()?;
+                    checkpointer.write(&f, &w, max_cfl, &contact)?;
+                }
+                if STOP_REQUESTED.load(Ordering::SeqCst) {
+                    bar.finish_and_clear();
+                    w.flush()?;
+                    let path = checkpointer.write(&f, &w, max_cfl, &contact)?;
+                    return Err(Stopped::Interrupted { step: f.step, t: f.t, scene: scene.path.display().to_string(), checkpoint: path }.into());
                 }
                 let rate = f.step as f64 / t0.elapsed().as_secs_f64();
                 let extra = if f.particles.is_empty() { String::new() } else { format!(", contact {} it", f.last_contact.iterations) };
@@ -279,6 +297,10 @@ pub fn run_scene(scene: &Scene, opts: &RunOptions) -> Result<RunSummary> {
                     bail!("steady marching did not reach a relative change of {tol:.1e} in {} steps (last {:.3e})", f.step, f.relative_change());
                 }
             }
+            w.flush()?;
+            if checkpointer.policy.enabled() && checkpointer.last_written.as_ref() != Some(&checkpoint_path(&folder, &stem, f.step)) {
+                checkpointer.write(&f, &w, max_cfl, &contact)?;
+            }
         }
     }
     w.flush()?;
@@ -289,7 +311,9 @@ pub fn run_scene(scene: &Scene, opts: &RunOptions) -> Result<RunSummary> {
             log.row_text(&[id.to_string(), step.to_string(), format!("{t:.10e}")]);
         }
         log.flush()?;
-        w.files.push(name);
+        if !w.files.contains(&name) {
+            w.files.push(name);
+        }
     }
     Ok(RunSummary {
         scene: scene.path.display().to_string(),
@@ -317,6 +341,7 @@ pub fn run_scene(scene: &Scene, opts: &RunOptions) -> Result<RunSummary> {
         particles: f.particles.len(),
         contact: ContactSummary { partial_assembly_s: f.partial_assembly_seconds / f.partial_assemblies.max(1) as f64, full_assembly_s: f.full_assembly_seconds, ..contact },
         removed: f.removed.clone(),
+        last_checkpoint: checkpointer.last_written.map(|p| p.display().to_string()),
     })
 }
 
