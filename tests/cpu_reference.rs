@@ -64,7 +64,7 @@ fn run_writes_fields_index_and_forces() {
     let scene = coarse("dfg-2d2.toml");
     let out = std::env::temp_dir().join(format!("pipeflow-run-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
-    let s = run_scene(&scene, &RunOptions { out: Some(out.clone()), steps: Some(3), overwrite: false, progress: false }).unwrap();
+    let s = run_scene(&scene, &RunOptions { out: Some(out.clone()), steps: Some(3), overwrite: false, progress: false, ..Default::default() }).unwrap();
     assert_eq!(s.steps, 3);
     let pvd = std::fs::read_to_string(out.join("dfg-2d2.pvd")).unwrap();
     assert_eq!(pvd.matches("<DataSet").count(), 2, "{pvd}");
@@ -74,7 +74,7 @@ fn run_writes_fields_index_and_forces() {
     let vtu = std::fs::read_to_string(out.join("dfg-2d2_000003.vtu")).unwrap();
     assert!(vtu.contains("Name=\"u\"") && vtu.contains("Name=\"p\"") && vtu.contains("eta_indicator"));
     // A second run into the same folder needs --overwrite.
-    let again = run_scene(&scene, &RunOptions { out: Some(out.clone()), steps: Some(1), overwrite: false, progress: false });
+    let again = run_scene(&scene, &RunOptions { out: Some(out.clone()), steps: Some(1), overwrite: false, progress: false, ..Default::default() });
     assert!(again.unwrap_err().to_string().contains("--overwrite"));
     std::fs::remove_dir_all(&out).unwrap();
 }
@@ -105,7 +105,7 @@ folder = "unused"
     let scene = Scene::from_str(text, Path::new("march.toml")).unwrap();
     let out = std::env::temp_dir().join(format!("pipeflow-march-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
-    let s = run_scene(&scene, &RunOptions { out: Some(out.clone()), steps: None, overwrite: false, progress: false }).unwrap();
+    let s = run_scene(&scene, &RunOptions { out: Some(out.clone()), steps: None, overwrite: false, progress: false, ..Default::default() }).unwrap();
     std::fs::remove_dir_all(&out).unwrap();
     // Converged by the tolerance, long before the step cap, with one matrix per BDF order.
     assert!(s.steps > 10 && s.steps < 2000, "{} steps", s.steps);

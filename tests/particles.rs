@@ -1,5 +1,5 @@
 //! Particle tests on the CPU reference: contact projection against an exact QP solver, a disk
-//! settling onto a wall, and scene checks of particle input.
+//! settling onto a wall, and a disk crossing periodic ends (bad particle input: scene_errors.rs).
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus};
@@ -117,30 +117,6 @@ fn a_heavy_disk_settles_onto_the_wall_without_overlap() {
     assert!(lowest_gap >= -1e-6 * r, "overlap with the wall: gap {lowest_gap}");
     assert!(f.particles[0].x[1] < 0.015, "the disk did not reach the bottom: y = {}", f.particles[0].x[1]);
     assert!(f.last_reassembled_fraction > 0.0 && f.last_reassembled_fraction < 0.2);
-}
-
-#[test]
-fn overlapping_or_outside_particles_are_rejected() {
-    let two = SETTLING.replace("density = 2000.0\n", "density = 2000.0\n[[particles]]\ncenter = [0.035, 0.03]\nradius = 0.006\ndensity = 2000.0\n");
-    let e = Scene::from_str(&two, Path::new("bad.toml")).err().unwrap().to_string();
-    assert!(e.contains("bad.toml") && e.contains("particles[1].center") && e.contains("overlaps particles[0]"), "{e}");
-    let outside = SETTLING.replace("center = [0.03, 0.03]", "center = [0.003, 0.03]");
-    let e = Scene::from_str(&outside, Path::new("bad.toml")).err().unwrap().to_string();
-    assert!(e.contains("particles[0].center") && e.contains("crosses the domain boundary"), "{e}");
-    let wide = SETTLING.replace("radius = 0.006", "radius = 0.031");
-    let e = Scene::from_str(&wide, Path::new("bad.toml")).err().unwrap().to_string();
-    assert!(e.contains("particles[0].radius") && e.contains("does not fit"), "{e}");
-    let dense = SETTLING.replace("[[particles]]\ncenter = [0.03, 0.03]\nradius = 0.006\ndensity = 2000.0\n", "[[particle_sets]]\ncount = 500\nradius = 0.006\ndensity = 2000.0\nseed = 1\nmax_attempts = 20000\n");
-    let e = Scene::from_str(&dense, Path::new("bad.toml")).err().unwrap().to_string();
-    assert!(e.contains("particle_sets[0]") && e.contains("infeasible"), "{e}");
-}
-
-#[test]
-fn a_mesh_too_coarse_for_the_particles_is_warned_about() {
-    let coarse = SETTLING.replace("nx = 24\nny = 24", "nx = 6\nny = 6");
-    let scene = Scene::from_str(&coarse, Path::new("coarse.toml")).unwrap();
-    assert!(scene.warnings.iter().any(|w| w.contains("coarse.toml") && w.contains("too coarse") && w.contains("R/2")), "{:?}", scene.warnings);
-    assert!(Scene::from_str(SETTLING, Path::new("fine.toml")).unwrap().warnings.is_empty());
 }
 
 /// A disk carried across the ends of a periodic channel moves like the same disk half a period

@@ -8,83 +8,9 @@ use pipeflow::run::{run_scene, CheckpointPolicy, RunOptions, RunSummary, Stopped
 use pipeflow::scene::Scene;
 use std::path::{Path, PathBuf};
 
-/// A channel past a fixed penalized cylinder, with outlet backflow and BDF2.
-pub const OBSTACLE: &str = r#"
-[mesh]
-kind = "channel"
-length = 0.6
-height = 0.2
-nx = 24
-ny = 8
+mod common;
 
-[fluid]
-density = 1.0
-viscosity = 1.0e-3
-
-[inlet]
-u_max = 1.5
-ramp_time = 0.05
-
-[[obstacles]]
-center = [0.2, 0.1]
-radius = 0.05
-
-[forces]
-reference_velocity = 1.0
-reference_length = 0.1
-
-[time]
-mode = "transient"
-dt = 0.01
-steps = 12
-
-[output]
-kinds = ["vtu", "forces"]
-interval = 4
-"#;
-
-/// Two heavy disks stacked just above the floor of a box: contacts are active within a few steps.
-pub const CONTACTS: &str = r#"
-[mesh]
-kind = "box"
-length = 0.1
-height = 0.1
-nx = 20
-ny = 20
-
-[fluid]
-density = 1000.0
-viscosity = 1.0e-3
-
-[[particles]]
-center = [0.05, 0.01502]
-radius = 0.015
-density = 2500.0
-
-[[particles]]
-center = [0.0505, 0.045025]
-radius = 0.015
-density = 2500.0
-
-[contact]
-tolerance = 1.0e-8
-
-[time]
-mode = "transient"
-dt = 0.005
-steps = 12
-
-[output]
-kinds = ["vtu", "particles"]
-interval = 3
-"#;
-
-pub fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("pipeflow-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
+use common::{scratch, CONTACTS, OBSTACLE};
 
 fn scene_in(dir: &Path, name: &str, text: &str) -> Scene {
     let p = dir.join(format!("{name}.toml"));
@@ -146,6 +72,7 @@ fn resume_of_a_fixed_obstacle_scene_is_bit_for_bit() {
     for name in ["resume-obstacle_forces.csv", "resume-obstacle.pvd", "resume-obstacle_000012.vtu"] {
         assert_eq!(std::fs::read(a.join(name)).unwrap(), std::fs::read(b.join(name)).unwrap(), "{name} differs");
     }
+    std::fs::remove_dir_all(a.parent().unwrap()).unwrap();
 }
 
 #[test]
@@ -156,6 +83,7 @@ fn resume_of_a_particle_scene_with_active_contacts_is_bit_for_bit() {
     for name in ["resume-contacts_particles.csv", "resume-contacts.pvd"] {
         assert_eq!(std::fs::read(a.join(name)).unwrap(), std::fs::read(b.join(name)).unwrap(), "{name} differs");
     }
+    std::fs::remove_dir_all(a.parent().unwrap()).unwrap();
 }
 
 #[test]
@@ -175,6 +103,7 @@ fn checkpoints_of_another_scene_or_damaged_ones_are_refused() {
     std::fs::write(&bad, &bytes).unwrap();
     let e = run_scene(&scene, &options(&dir.join("three"), 4, None, Some(bad))).unwrap_err().to_string();
     assert!(e.contains("damaged.ckpt") && e.contains("corrupt"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -185,6 +114,7 @@ fn checkpoints_are_kept_to_the_newest_k() {
     let mut ck: Vec<String> = std::fs::read_dir(dir.join("out")).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().to_string()).filter(|n| n.ends_with(".ckpt")).collect();
     ck.sort();
     assert_eq!(ck, ["keep_step000000005.ckpt", "keep_step000000006.ckpt", "keep_step000000007.ckpt"]);
+    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -210,4 +140,5 @@ fn the_divergence_guard_names_step_stage_field_and_residual() {
     for ds in doc.descendants().filter(|n| n.has_tag_name("DataSet")) {
         assert!(dir.join("energy").join(ds.attribute("file").unwrap()).exists());
     }
+    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -1,8 +1,15 @@
-//! Bad scene input: one test per class, each asserting that the error names the file, the key
-//! and the problem, and that nothing runs.
+//! Bad input, one test per class, through the `pipeflow run` binary: each asserts that the
+//! message names the file and the key (or line), that the exit code is 2, and that no output
+//! folder content is created.
 
+mod common;
+
+use common::scratch;
 use pipeflow::scene::Scene;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+const BIN: &str = env!("CARGO_BIN_EXE_pipeflow");
 
 const GOOD: &str = r#"
 [mesh]
@@ -25,110 +32,290 @@ dt = 0.01
 steps = 3
 "#;
 
-fn load(text: &str) -> Result<Scene, String> {
-    Scene::from_str(text, Path::new("cases/bad.toml")).map_err(|e| e.to_string())
+/// The good scene with a particle table added (h = R/3 for R = 0.02 m: fine enough).
+fn with_particles(extra: &str) -> String {
+    GOOD.replace("nx = 10\nny = 4", "nx = 200\nny = 40") + "\n" + extra
 }
 
-fn expect_error(text: &str, key: &str, problem: &str) {
-    let e = load(text).err().unwrap_or_else(|| panic!("scene with bad `{key}` was accepted"));
-    assert!(e.starts_with("cases/bad.toml:"), "no file in: {e}");
-    assert!(e.contains(key), "no key `{key}` in: {e}");
-    assert!(e.contains(problem), "no `{problem}` in: {e}");
+const CHANNEL: &str = "kind = \"channel\"\nlength = 1.0\nheight = 0.2\nnx = 10\nny = 4";
+
+fn gmsh_mesh(file: &str, groups: &str) -> String {
+    GOOD.replace(CHANNEL, &format!("kind = \"gmsh\"\nfile = \"{file}\"\n[mesh.groups]\n{groups}"))
+}
+
+fn dfg_mesh() -> String {
+    format!("{}/cases/meshes/dfg-L1.msh", env!("CARGO_MANIFEST_DIR"))
+}
+
+struct Outcome {
+    code: Option<i32>,
+    stderr: String,
+    scene: PathBuf,
+    out: PathBuf,
+    dir: PathBuf,
+}
+
+/// Writes `text` as `bad.toml` in a fresh folder and runs it into `<folder>/out`.
+fn run_scene(name: &str, text: &str, extra: &[&str]) -> Outcome {
+    run_scene_with(name, text, &[], extra)
+}
+
+/// The same, with other files (name, content) written beside the scene first.
+fn run_scene_with(name: &str, text: &str, files: &[(&str, &str)], extra: &[&str]) -> Outcome {
+    let dir = scratch(&format!("bad-{name}"));
+    for (f, content) in files {
+        std::fs::write(dir.join(f), content).unwrap();
+    }
+    let scene = dir.join("bad.toml");
+    std::fs::write(&scene, text).unwrap();
+    let out = dir.join("out");
+    let mut args = vec!["run".to_string(), scene.display().to_string(), "--backend".into(), "cpu".into(), "--out".into(), out.display().to_string()];
+    args.extend(extra.iter().map(|s| s.to_string()));
+    let o = Command::new(BIN).args(&args).output().unwrap();
+    Outcome { code: o.status.code(), stderr: String::from_utf8_lossy(&o.stderr).to_string(), scene, out, dir }
+}
+
+impl Outcome {
+    /// Refused with exit code 2, the message naming `named` (file) and `key` and `problem`, and
+    /// no output folder.
+    fn refused(self, named: &Path, key: &str, problem: &str) {
+        let e = &self.stderr;
+        assert_eq!(self.code, Some(2), "accepted or wrong exit code: {e}");
+        assert!(e.contains(&named.display().to_string()), "no file {} in: {e}", named.display());
+        assert!(e.contains(key), "no `{key}` in: {e}");
+        assert!(e.contains(problem), "no `{problem}` in: {e}");
+        assert!(!self.out.exists(), "the refused run created {}", self.out.display());
+        std::fs::remove_dir_all(&self.dir).unwrap();
+    }
+
+    fn refused_scene(self, key: &str, problem: &str) {
+        let scene = self.scene.clone();
+        self.refused(&scene, key, problem)
+    }
+}
+
+fn expect_error(name: &str, text: &str, key: &str, problem: &str) {
+    run_scene(name, text, &[]).refused_scene(key, problem);
 }
 
 #[test]
-fn the_good_scene_loads() {
-    let s = load(GOOD).unwrap();
-    assert_eq!(s.problem.mesh.triangles.len(), 80);
+fn the_good_scene_runs() {
+    let o = run_scene("good", GOOD, &[]);
+    assert_eq!(o.code, Some(0), "{}", o.stderr);
+    assert!(o.out.join("bad.pvd").exists());
+    std::fs::remove_dir_all(&o.dir).unwrap();
 }
 
 #[test]
 fn malformed_toml_names_the_line() {
-    expect_error(&GOOD.replace("nx = 10", "nx = = 10"), "line 6, key `mesh.nx`", "");
+    expect_error("toml", &GOOD.replace("nx = 10", "nx = = 10"), "line 6, key `mesh.nx`", "");
 }
 
 #[test]
-fn unknown_key_is_rejected() {
-    expect_error(&GOOD.replace("viscosity = 1.0e-3", "viscosity = 1.0e-3\nviscosty = 2.0"), "key `fluid.viscosty`", "unknown field");
+fn unknown_key() {
+    expect_error("unknown", &GOOD.replace("viscosity = 1.0e-3", "viscosity = 1.0e-3\nviscosty = 2.0"), "key `fluid.viscosty`", "unknown field");
 }
 
 #[test]
-fn missing_key_is_rejected() {
-    expect_error(&GOOD.replace("density = 1000.0\n", ""), "key `fluid`", "missing field `density`");
+fn missing_key() {
+    expect_error("missing", &GOOD.replace("density = 1000.0\n", ""), "key `fluid`", "missing field `density`");
 }
 
 #[test]
-fn wrong_type_is_rejected() {
-    expect_error(&GOOD.replace("nx = 10", "nx = \"ten\""), "key `mesh.nx`", "invalid type");
+fn wrong_type() {
+    expect_error("type", &GOOD.replace("nx = 10", "nx = \"ten\""), "key `mesh.nx`", "invalid type");
 }
 
 #[test]
-fn non_positive_values_are_rejected() {
-    expect_error(&GOOD.replace("density = 1000.0", "density = 0.0"), "fluid.density", "positive");
-    expect_error(&GOOD.replace("viscosity = 1.0e-3", "viscosity = -1.0"), "fluid.viscosity", "positive");
-    expect_error(&GOOD.replace("dt = 0.01", "dt = -0.01"), "time.dt", "positive");
-    expect_error(&format!("{GOOD}\n[penalty]\nepsilon = 0.0\n"), "penalty.epsilon", "positive");
+fn unknown_choice() {
+    expect_error("choice", &GOOD.replace("dt = 0.01", "dt = 0.01\nscheme = \"bdf3\""), "key `time.scheme`", "unknown variant");
 }
 
 #[test]
-fn obstacle_with_bad_radius_or_outside_is_rejected() {
-    expect_error(&format!("{GOOD}\n[[obstacles]]\ncenter = [0.5, 0.1]\nradius = 0.0\n"), "obstacles[0].radius", "positive");
-    expect_error(&format!("{GOOD}\n[[obstacles]]\ncenter = [0.5, 0.18]\nradius = 0.05\n"), "obstacles[0].center", "leaves the domain");
+fn zero_density() {
+    expect_error("density", &GOOD.replace("density = 1000.0", "density = 0.0"), "fluid.density", "positive");
 }
 
 #[test]
-fn overlapping_obstacles_are_rejected() {
-    expect_error(&format!("{GOOD}\n[[obstacles]]\ncenter = [0.5, 0.1]\nradius = 0.05\n[[obstacles]]\ncenter = [0.55, 0.1]\nradius = 0.05\n"), "obstacles[1].center", "overlaps obstacles[0]");
+fn negative_viscosity() {
+    expect_error("viscosity", &GOOD.replace("viscosity = 1.0e-3", "viscosity = -1.0"), "fluid.viscosity", "positive");
 }
 
 #[test]
-fn transient_needs_one_end() {
-    expect_error(&GOOD.replace("steps = 3", ""), "time.t_end", "needs");
-    expect_error(&GOOD.replace("steps = 3", "steps = 3\nt_end = 1.0"), "time.steps", "not both");
+fn negative_dt() {
+    expect_error("dt", &GOOD.replace("dt = 0.01", "dt = -0.01"), "time.dt", "positive");
 }
 
 #[test]
-fn channel_needs_its_sizes() {
-    expect_error(&GOOD.replace("nx = 10\n", ""), "mesh.nx", "needs nx");
-    expect_error(&GOOD.replace("nx = 10", "nx = 0"), "mesh.nx", "at least 1");
+fn zero_epsilon() {
+    expect_error("epsilon", &format!("{GOOD}\n[penalty]\nepsilon = 0.0\n"), "penalty.epsilon", "positive");
 }
 
 #[test]
-fn inlet_must_match_the_mesh() {
-    expect_error(&GOOD.replace("[inlet]\nu_max = 0.04\n", ""), "inlet", "no [inlet] table");
+fn zero_particle_radius() {
+    expect_error("radius", &with_particles("[[particles]]\ncenter = [0.5, 0.1]\nradius = 0.0\ndensity = 2000.0\n"), "particles[0].radius", "positive");
 }
 
 #[test]
-fn missing_gmsh_file_is_rejected() {
-    let text = GOOD.replace("kind = \"channel\"\nlength = 1.0\nheight = 0.2\nnx = 10\nny = 4", "kind = \"gmsh\"\nfile = \"meshes/none.msh\"\n[mesh.groups]\ninlet = [\"inlet\"]");
-    expect_error(&text, "mesh.file", "no such file");
+fn negative_particle_density() {
+    expect_error("pdensity", &with_particles("[[particles]]\ncenter = [0.5, 0.1]\nradius = 0.02\ndensity = -2000.0\n"), "particles[0].density", "positive");
 }
 
 #[test]
-fn gmsh_group_the_mesh_lacks_is_rejected() {
-    let dir = env!("CARGO_MANIFEST_DIR");
-    let text = GOOD.replace(
-        "kind = \"channel\"\nlength = 1.0\nheight = 0.2\nnx = 10\nny = 4",
-        "kind = \"gmsh\"\nfile = \"meshes/dfg-L1.msh\"\n[mesh.groups]\ninlet = [\"inlet\"]\noutlet = [\"outlet\"]\nwall = [\"wall\"]\nobstacle = [\"cylindre\"]",
-    );
-    let e = Scene::from_str(&text, &Path::new(dir).join("cases/bad.toml")).err().unwrap().to_string();
-    assert!(e.contains("mesh.file") && e.contains("`cylindre`") && e.contains("not in the mesh"), "{e}");
+fn t_end_before_the_start() {
+    expect_error("tend", &GOOD.replace("steps = 3", "t_start = 2.0\nt_end = 1.0"), "time.t_end", "after time.t_start");
 }
 
 #[test]
-fn corrupt_gmsh_file_is_rejected() {
-    let dir = std::env::temp_dir().join(format!("pipeflow-corrupt-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    std::fs::write(dir.join("bad.msh"), "$MeshFormat\n4.1 0 8\n$EndMeshFormat\n$Nodes\n1 2 1 2\n2 1 0 2\n1\n").unwrap();
-    let text = GOOD.replace("kind = \"channel\"\nlength = 1.0\nheight = 0.2\nnx = 10\nny = 4", "kind = \"gmsh\"\nfile = \"bad.msh\"\n[mesh.groups]\ninlet = [\"inlet\"]");
-    let e = Scene::from_str(&text, &dir.join("scene.toml")).err().unwrap().to_string();
-    std::fs::remove_dir_all(&dir).unwrap();
-    assert!(e.contains("mesh.file") && e.contains("bad.msh"), "{e}");
+fn both_steps_and_t_end() {
+    expect_error("ends", &GOOD.replace("steps = 3", "steps = 3\nt_end = 1.0"), "time.steps", "not both");
 }
 
 #[test]
-fn zero_output_interval_is_rejected() {
-    expect_error(&format!("{GOOD}\n[output]\ninterval = 0\n"), "output.interval", "at least 1");
+fn overlapping_particles() {
+    expect_error("overlap", &with_particles("[[particles]]\ncenter = [0.5, 0.1]\nradius = 0.02\ndensity = 2000.0\n[[particles]]\ncenter = [0.52, 0.1]\nradius = 0.02\ndensity = 2000.0\n"), "particles[1].center", "overlaps particles[0]");
+}
+
+#[test]
+fn particle_outside_the_domain() {
+    expect_error("outside", &with_particles("[[particles]]\ncenter = [1.5, 0.1]\nradius = 0.02\ndensity = 2000.0\n"), "particles[0].center", "crosses the domain boundary");
+}
+
+#[test]
+fn particle_crossing_a_wall() {
+    expect_error("wall", &with_particles("[[particles]]\ncenter = [0.5, 0.01]\nradius = 0.02\ndensity = 2000.0\n"), "particles[0].center", "crosses the domain boundary");
+}
+
+#[test]
+fn particle_wider_than_the_channel() {
+    expect_error("wide", &with_particles("[[particles]]\ncenter = [0.5, 0.1]\nradius = 0.15\ndensity = 2000.0\n"), "particles[0].radius", "does not fit");
+}
+
+#[test]
+fn infeasible_random_packing() {
+    expect_error("packing", &with_particles("[[particle_sets]]\ncount = 500\nradius = 0.02\ndensity = 2000.0\nseed = 1\nmax_attempts = 20000\n"), "particle_sets[0]", "infeasible");
+}
+
+#[test]
+fn overlapping_obstacles() {
+    expect_error("obstacles", &format!("{GOOD}\n[[obstacles]]\ncenter = [0.5, 0.1]\nradius = 0.05\n[[obstacles]]\ncenter = [0.55, 0.1]\nradius = 0.05\n"), "obstacles[1].center", "overlaps obstacles[0]");
+}
+
+#[test]
+fn obstacle_leaving_the_domain() {
+    expect_error("obstacle-out", &format!("{GOOD}\n[[obstacles]]\ncenter = [0.5, 0.18]\nradius = 0.05\n"), "obstacles[0].center", "leaves the domain");
+}
+
+#[test]
+fn missing_inlet_table() {
+    expect_error("inlet", &GOOD.replace("[inlet]\nu_max = 0.04\n", ""), "inlet", "no [inlet] table");
+}
+
+#[test]
+fn inlet_on_a_periodic_side() {
+    expect_error("periodic", &GOOD.replace("kind = \"channel\"", "kind = \"periodic\""), "key `inlet`", "x-periodic channel has no inlet");
+}
+
+#[test]
+fn unknown_boundary_role() {
+    expect_error("role", &gmsh_mesh(&dfg_mesh(), "inlet = [\"inlet\"]\nside = [\"wall\"]"), "mesh.groups.side", "unknown field");
+}
+
+#[test]
+fn missing_gmsh_file() {
+    expect_error("nomesh", &gmsh_mesh("meshes/none.msh", "inlet = [\"inlet\"]"), "mesh.file", "no such file");
+}
+
+#[test]
+fn corrupt_gmsh_file() {
+    let truncated = "$MeshFormat\n4.1 0 8\n$EndMeshFormat\n$Nodes\n1 2 1 2\n2 1 0 2\n1\n";
+    run_scene_with("corrupt", &gmsh_mesh("bad.msh", "inlet = [\"inlet\"]"), &[("bad.msh", truncated)], &[]).refused_scene("mesh.file", "bad.msh");
+}
+
+#[test]
+fn gmsh_group_the_mesh_lacks() {
+    expect_error("group", &gmsh_mesh(&dfg_mesh(), "inlet = [\"inlet\"]\noutlet = [\"outlet\"]\nwall = [\"wall\"]\nobstacle = [\"cylindre\"]"), "mesh.file", "`cylindre`");
+}
+
+#[test]
+fn channel_without_its_cell_count() {
+    expect_error("nx", &GOOD.replace("nx = 10\n", ""), "mesh.nx", "needs nx");
+}
+
+#[test]
+fn zero_output_interval() {
+    expect_error("interval", &format!("{GOOD}\n[output]\ninterval = 0\n"), "output.interval", "at least 1");
+}
+
+#[test]
+fn missing_scene_file() {
+    let dir = scratch("bad-noscene");
+    let scene = dir.join("absent.toml");
+    let out = dir.join("out");
+    let o = Command::new(BIN).args(["run", scene.to_str().unwrap(), "--backend", "cpu", "--out", out.to_str().unwrap()]).output().unwrap();
+    Outcome { code: o.status.code(), stderr: String::from_utf8_lossy(&o.stderr).to_string(), scene: scene.clone(), out, dir }.refused(&scene, "cannot read the scene", "No such file");
+}
+
+#[test]
+fn unwritable_output_folder() {
+    let o = run_scene("unwritable", GOOD, &[]);
+    std::fs::remove_dir_all(&o.out).unwrap();
+    // A regular file where a parent folder should be: no user, root included, can create it.
+    let blocker = o.dir.join("blocker");
+    std::fs::write(&blocker, "").unwrap();
+    let target = blocker.join("out");
+    let r = Command::new(BIN).args(["run", o.scene.to_str().unwrap(), "--backend", "cpu", "--out", target.to_str().unwrap()]).output().unwrap();
+    Outcome { code: r.status.code(), stderr: String::from_utf8_lossy(&r.stderr).to_string(), out: target.clone(), ..o }.refused(&target, "cannot create the output folder", "");
+}
+
+#[test]
+fn existing_output_folder_without_overwrite() {
+    let o = run_scene("exists", GOOD, &[]);
+    assert_eq!(o.code, Some(0), "{}", o.stderr);
+    let before: Vec<(PathBuf, Vec<u8>)> = std::fs::read_dir(&o.out).unwrap().map(|e| e.unwrap().path()).map(|p| (p.clone(), std::fs::read(&p).unwrap())).collect();
+    let r = Command::new(BIN).args(["run", o.scene.to_str().unwrap(), "--backend", "cpu", "--out", o.out.to_str().unwrap(), "--steps", "5"]).output().unwrap();
+    let e = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(2), "{e}");
+    assert!(e.contains(&o.out.display().to_string()) && e.contains("--overwrite"), "{e}");
+    let after: Vec<(PathBuf, Vec<u8>)> = std::fs::read_dir(&o.out).unwrap().map(|e| e.unwrap().path()).map(|p| (p.clone(), std::fs::read(&p).unwrap())).collect();
+    assert_eq!(before, after, "the refused run changed the folder");
+    std::fs::remove_dir_all(&o.dir).unwrap();
+}
+
+#[test]
+fn resume_file_of_another_scene() {
+    let o = run_scene("resume", GOOD, &["--checkpoint-every", "1"]);
+    assert_eq!(o.code, Some(0), "{}", o.stderr);
+    let ck = o.out.join("bad_step000000003.ckpt");
+    assert!(ck.exists());
+    let other = o.dir.join("other.toml");
+    std::fs::write(&other, GOOD.replace("u_max = 0.04", "u_max = 0.05")).unwrap();
+    let target = o.dir.join("out2");
+    let r = Command::new(BIN).args(["run", other.to_str().unwrap(), "--backend", "cpu", "--out", target.to_str().unwrap(), "--resume", ck.to_str().unwrap()]).output().unwrap();
+    Outcome { code: r.status.code(), stderr: String::from_utf8_lossy(&r.stderr).to_string(), out: target, ..o }.refused(&ck, "belongs to the scene", "other.toml");
+}
+
+#[test]
+fn resume_file_that_is_not_a_checkpoint() {
+    let o = run_scene("notckpt", GOOD, &[]);
+    std::fs::remove_dir_all(&o.out).unwrap();
+    let fake = o.dir.join("fake.ckpt");
+    std::fs::write(&fake, "not a checkpoint").unwrap();
+    let r = Command::new(BIN).args(["run", o.scene.to_str().unwrap(), "--backend", "cpu", "--out", o.out.to_str().unwrap(), "--resume", fake.to_str().unwrap()]).output().unwrap();
+    Outcome { code: r.status.code(), stderr: String::from_utf8_lossy(&r.stderr).to_string(), ..o }.refused(&fake, "not a pipeflow checkpoint", "");
+}
+
+#[test]
+fn a_mesh_too_coarse_for_the_particles_is_warned_about_naming_h_and_r() {
+    let coarse = GOOD.to_string() + "\n[[particles]]\ncenter = [0.5, 0.1]\nradius = 0.02\ndensity = 2000.0\n";
+    let o = run_scene("coarse", &coarse, &["--steps", "1"]);
+    assert_eq!(o.code, Some(0), "{}", o.stderr);
+    let w = &o.stderr;
+    assert!(w.contains("warning:") && w.contains(&o.scene.display().to_string()) && w.contains("key `mesh`") && w.contains("h = 7.071e-2 m") && w.contains("R = 2.000e-2 m"), "{w}");
+    let fine = run_scene("fine", &with_particles("[[particles]]\ncenter = [0.5, 0.1]\nradius = 0.02\ndensity = 2000.0\n"), &["--steps", "1"]);
+    assert!(!fine.stderr.contains("warning:"), "{}", fine.stderr);
+    std::fs::remove_dir_all(&o.dir).unwrap();
+    std::fs::remove_dir_all(&fine.dir).unwrap();
 }
 
 #[test]

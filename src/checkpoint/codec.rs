@@ -112,6 +112,9 @@ mod tests {
         let cut = &e.0[..e.0.len() - 3];
         let mut d = Decoder::new(cut);
         d.f64s().unwrap();
-        assert!(d.str().is_err());
+        d.str().unwrap();
+        assert!(d.opt_str().is_err());
+        let mut d = Decoder::new(&e.0[..20]);
+        assert!(d.f64s().is_err(), "a length beyond the data is refused");
     }
 }

@@ -26,6 +26,7 @@ pub static STOP_REQUESTED: AtomicBool = AtomicBool::new(false);
 pub const EXIT_DIVERGED: u8 = 3;
 pub const EXIT_INTERRUPTED: u8 = 4;
 
+#[derive(Default)]
 pub struct RunOptions {
     pub out: Option<PathBuf>,
     /// Total number of steps (counted from step 0, also when resuming).

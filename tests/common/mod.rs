@@ -1,0 +1,83 @@
+//! Scenes and helpers shared by the integration tests.
+#![allow(dead_code)]
+
+use std::path::PathBuf;
+
+/// A channel past a fixed penalized cylinder, with outlet backflow and BDF2.
+pub const OBSTACLE: &str = r#"
+[mesh]
+kind = "channel"
+length = 0.6
+height = 0.2
+nx = 24
+ny = 8
+
+[fluid]
+density = 1.0
+viscosity = 1.0e-3
+
+[inlet]
+u_max = 1.5
+ramp_time = 0.05
+
+[[obstacles]]
+center = [0.2, 0.1]
+radius = 0.05
+
+[forces]
+reference_velocity = 1.0
+reference_length = 0.1
+
+[time]
+mode = "transient"
+dt = 0.01
+steps = 12
+
+[output]
+kinds = ["vtu", "forces"]
+interval = 4
+"#;
+
+/// Two heavy disks stacked just above the floor of a box: contacts are active within a few steps.
+pub const CONTACTS: &str = r#"
+[mesh]
+kind = "box"
+length = 0.1
+height = 0.1
+nx = 20
+ny = 20
+
+[fluid]
+density = 1000.0
+viscosity = 1.0e-3
+
+[[particles]]
+center = [0.05, 0.01502]
+radius = 0.015
+density = 2500.0
+
+[[particles]]
+center = [0.0505, 0.045025]
+radius = 0.015
+density = 2500.0
+
+[contact]
+tolerance = 1.0e-8
+
+[time]
+mode = "transient"
+dt = 0.005
+steps = 12
+
+[output]
+kinds = ["vtu", "particles"]
+interval = 3
+"#;
+
+pub fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("pipeflow-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
