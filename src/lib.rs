@@ -8,6 +8,7 @@ pub mod backend;
 pub mod checkpoint;
 pub mod cpu;
 pub mod fem;
+pub mod gpu;
 pub mod mesh;
 pub mod problem;
 pub mod validate;

@@ -4,6 +4,7 @@ use anyhow::{bail, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 use pipeflow::run::{run_scene, CheckpointPolicy, RunOptions, Stopped, EXIT_DIVERGED, EXIT_INTERRUPTED, STOP_REQUESTED};
 use std::sync::atomic::Ordering;
+use pipeflow::gpu::{list_adapters, AdapterChoice, Gpu};
 use pipeflow::scene::Scene;
 use pipeflow::validate::{case_names, run_case, CaseResult};
 use std::path::PathBuf;
@@ -84,14 +85,22 @@ fn main() -> ExitCode {
     }
 }
 
+/// The backend a run uses. The GPU kernels and solvers exist, the GPU time step does not yet, so
+/// runs take the CPU reference and say why.
 fn choose_backend(b: Backend) -> Result<&'static str> {
     match b {
         Backend::Cpu => Ok("cpu"),
         Backend::Auto => {
-            eprintln!("backend auto: this build has no GPU backend yet; using the CPU reference");
+            match Gpu::open(AdapterChoice::Hardware) {
+                Ok(g) => eprintln!("backend auto: found GPU `{}`, but this build has no GPU time step yet; using the CPU reference", g.adapter.name),
+                Err(_) => eprintln!("backend auto: no hardware GPU found; using the CPU reference"),
+            }
             Ok("cpu")
         }
-        Backend::Gpu => bail!("--backend gpu: this build has no GPU backend yet; use --backend cpu"),
+        Backend::Gpu => {
+            let g = Gpu::open(AdapterChoice::Any)?;
+            bail!("--backend gpu: adapter `{}` is usable, but this build has only the GPU kernels and the PCG solver, not the GPU time step; use --backend cpu", g.adapter.name)
+        }
     }
 }
 
@@ -142,15 +151,37 @@ fn run() -> Result<ExitCode> {
         }
         Command::Info { json } => {
             let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+            let adapters = list_adapters();
             let info = serde_json::json!({
                 "version": env!("CARGO_PKG_VERSION"),
                 "backends": [{"name": "cpu", "precision": "f64", "solver": "faer sparse LU (steady Newton), LDLT with refinement (transient)", "threads": threads}],
-                "gpu": "not in this build",
+                "gpu_step": "not in this build (kernels and PCG only)",
+                "adapters": adapters,
             });
             if json {
                 println!("{}", serde_json::to_string_pretty(&info)?);
             } else {
-                println!("pipeflow {}\nbackend cpu: f64, faer sparse LU (steady Newton) and LDLT with refinement (transient), {threads} threads\nbackend gpu: not in this build", env!("CARGO_PKG_VERSION"));
+                println!("pipeflow {}\nbackend cpu: f64, faer sparse LU (steady Newton) and LDLT with refinement (transient), {threads} threads\nbackend gpu: kernels and PCG solver built, GPU time step not yet", env!("CARGO_PKG_VERSION"));
+                if adapters.is_empty() {
+                    println!("adapters: none found (WGPU_BACKEND={})", std::env::var("WGPU_BACKEND").unwrap_or_default());
+                }
+                for a in &adapters {
+                    println!(
+                        "adapter `{}`: {} {}{}, driver {}; SHADER_F64 {}, TIMESTAMP_QUERY {}; max storage binding {} MiB, max buffer {} MiB, workgroup x ≤ {}, {} workgroups per dimension, {} storage buffers per stage",
+                        a.name,
+                        a.backend,
+                        a.device_type,
+                        if a.hardware { "" } else { " (software: correctness only, never a speed reference)" },
+                        a.driver,
+                        a.shader_f64,
+                        a.timestamp_query,
+                        a.max_storage_buffer_binding_size >> 20,
+                        a.max_buffer_size >> 20,
+                        a.max_compute_workgroup_size_x,
+                        a.max_compute_workgroups_per_dimension,
+                        a.max_storage_buffers_per_shader_stage
+                    );
+                }
             }
             Ok(ExitCode::SUCCESS)
         }

@@ -41,6 +41,12 @@ impl CpuFluid {
         Ok(())
     }
 
+    /// The system of the last step as factorized: pattern, values and right-hand side with the
+    /// boundary rows applied (the velocity block is symmetric positive definite).
+    pub fn step_system(&self) -> (&crate::fem::Pattern, &[f64], &[f64]) {
+        (&self.pattern, &self.values, &self.rhs)
+    }
+
     /// Kinetic energy ½ ρ_f ∫ |u|² (J/m), by the edge-midpoint rule on each element.
     pub fn kinetic_energy(&self) -> f64 {
         let nn = self.space.n_velocity_nodes();

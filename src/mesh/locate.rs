@@ -178,6 +178,12 @@ mod tests {
 }
 
 impl PointLocator {
+    /// The bucket grid: lower corner, cell size, cells per direction, and the CSR lists of
+    /// triangles per cell (row-major, x fastest), for kernels that locate points themselves.
+    pub fn grid(&self) -> ([f64; 2], [f64; 2], [usize; 2], &[u32], &[u32]) {
+        (self.lo, self.cell, self.n, &self.start, &self.items)
+    }
+
     /// Triangles whose bucket cells overlap the box [lo, hi] (a superset of those touching it).
     pub fn triangles_in_box(&self, lo: [f64; 2], hi: [f64; 2]) -> Vec<usize> {
         let (i0, i1) = (self.cell_of(lo[0], 0), self.cell_of(hi[0], 0));

@@ -1,0 +1,63 @@
+//! Device buffers: upload, zeroed storage, uniforms, and the bounded read-back used at output
+//! steps and convergence checks (never inside a solver iteration).
+
+use super::context::Gpu;
+use anyhow::{anyhow, Result};
+use wgpu::util::DeviceExt;
+
+pub const STORAGE: wgpu::BufferUsages = wgpu::BufferUsages::STORAGE.union(wgpu::BufferUsages::COPY_SRC).union(wgpu::BufferUsages::COPY_DST);
+
+impl Gpu {
+    pub fn upload<T: bytemuck::Pod>(&self, label: &str, data: &[T]) -> Result<wgpu::Buffer> {
+        let bytes: &[u8] = bytemuck::cast_slice(data);
+        self.check_size(label, bytes.len() as u64)?;
+        // Zero-length bindings are invalid: pad to one element.
+        let padded;
+        let contents = if bytes.is_empty() {
+            padded = vec![0u8; 16];
+            &padded[..]
+        } else {
+            bytes
+        };
+        Ok(self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents, usage: STORAGE }))
+    }
+
+    pub fn zeros(&self, label: &str, bytes: u64) -> Result<wgpu::Buffer> {
+        self.check_size(label, bytes)?;
+        Ok(self.device.create_buffer(&wgpu::BufferDescriptor { label: Some(label), size: bytes.max(16), usage: STORAGE, mapped_at_creation: false }))
+    }
+
+    pub fn uniform<T: bytemuck::Pod>(&self, label: &str, value: &T) -> wgpu::Buffer {
+        self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents: bytemuck::bytes_of(value), usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST })
+    }
+
+    /// Copies `count` elements of `buffer` back to the host, waiting at most DEVICE_TIMEOUT.
+    pub fn read<T: bytemuck::Pod>(&self, buffer: &wgpu::Buffer, count: usize) -> Result<Vec<T>> {
+        let bytes = (count * std::mem::size_of::<T>()) as u64;
+        if bytes == 0 {
+            return Ok(Vec::new());
+        }
+        let staging = self.device.create_buffer(&wgpu::BufferDescriptor { label: Some("read-back"), size: bytes, usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST, mapped_at_creation: false });
+        let mut enc = self.device.create_command_encoder(&Default::default());
+        enc.copy_buffer_to_buffer(buffer, 0, &staging, 0, bytes);
+        self.queue.submit([enc.finish()]);
+        let (tx, rx) = std::sync::mpsc::channel();
+        staging.map_async(wgpu::MapMode::Read, .., move |r| {
+            let _ = tx.send(r);
+        });
+        self.wait()?;
+        rx.recv_timeout(super::context::DEVICE_TIMEOUT).map_err(|_| anyhow!("GPU `{}`: a read-back did not finish", self.adapter.name))?.map_err(|e| anyhow!("GPU `{}`: read-back failed: {e}", self.adapter.name))?;
+        let view = staging.get_mapped_range(..).map_err(|e| anyhow!("GPU `{}`: read-back failed: {e}", self.adapter.name))?;
+        let out = bytemuck::cast_slice(&view).to_vec();
+        drop(view);
+        staging.unmap();
+        Ok(out)
+    }
+
+    /// Records `f` into one command buffer and submits it.
+    pub fn submit(&self, f: impl FnOnce(&mut wgpu::CommandEncoder)) {
+        let mut enc = self.device.create_command_encoder(&Default::default());
+        f(&mut enc);
+        self.queue.submit([enc.finish()]);
+    }
+}

@@ -1,0 +1,84 @@
+//! The compute pipelines of `shaders/`, one per entry point, and how they are bound and
+//! dispatched: linear indices over a 2D grid of workgroups so no dimension exceeds the adapter's
+//! limit.
+
+use super::context::Gpu;
+use anyhow::Result;
+use std::collections::HashMap;
+
+/// Each shader file and its entry points.
+pub const SHADERS: [(&str, &str, &[&str]); 6] = [
+    ("spmv", include_str!("../../shaders/spmv.wgsl"), &["spmv", "residual"]),
+    ("blas", include_str!("../../shaders/blas.wgsl"), &["axpy_scalar", "xpay_scalar", "mul", "copy"]),
+    ("reduce", include_str!("../../shaders/reduce.wgsl"), &["dot_partial", "reduce_partials"]),
+    ("pcg", include_str!("../../shaders/pcg.wgsl"), &["cg_alpha", "cg_beta"]),
+    ("assembly", include_str!("../../shaders/assembly.wgsl"), &["assemble_gather"]),
+    ("characteristics", include_str!("../../shaders/characteristics.wgsl"), &["trace_feet"]),
+];
+
+pub struct Kernels {
+    pipelines: HashMap<&'static str, wgpu::ComputePipeline>,
+    max_groups: u32,
+}
+
+impl Kernels {
+    pub fn new(gpu: &Gpu) -> Result<Kernels> {
+        let mut pipelines = HashMap::new();
+        let scope = gpu.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        for (file, source, entries) in SHADERS {
+            let module = gpu.device.create_shader_module(wgpu::ShaderModuleDescriptor { label: Some(file), source: wgpu::ShaderSource::Wgsl(source.into()) });
+            for &entry in entries {
+                let p = gpu.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                    label: Some(entry),
+                    layout: None,
+                    module: &module,
+                    entry_point: Some(entry),
+                    compilation_options: Default::default(),
+                    cache: None,
+                });
+                pipelines.insert(entry, p);
+            }
+        }
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            anyhow::bail!("GPU `{}`: a kernel failed to compile: {e}", gpu.adapter.name);
+        }
+        Ok(Kernels { pipelines, max_groups: gpu.limits.max_compute_workgroups_per_dimension })
+    }
+
+    pub fn pipeline(&self, entry: &str) -> &wgpu::ComputePipeline {
+        &self.pipelines[entry]
+    }
+
+    /// A bind group for `entry` with (binding, buffer) pairs.
+    pub fn bind(&self, gpu: &Gpu, entry: &str, buffers: &[(u32, &wgpu::Buffer)]) -> wgpu::BindGroup {
+        let layout = self.pipelines[entry].get_bind_group_layout(0);
+        let entries: Vec<wgpu::BindGroupEntry> = buffers.iter().map(|(b, buf)| wgpu::BindGroupEntry { binding: *b, resource: buf.as_entire_binding() }).collect();
+        gpu.device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some(entry), layout: &layout, entries: &entries })
+    }
+
+    /// Workgroup counts (x, y) covering `items` invocations of `size` each.
+    pub fn groups(&self, items: u32, size: u32) -> (u32, u32) {
+        let n = items.div_ceil(size).max(1);
+        if n <= self.max_groups {
+            (n, 1)
+        } else {
+            let y = n.div_ceil(self.max_groups);
+            (n.div_ceil(y), y)
+        }
+    }
+}
+
+/// One recorded dispatch: a pipeline, its bind group and its workgroup counts.
+pub struct Dispatch {
+    pub entry: &'static str,
+    pub bind: wgpu::BindGroup,
+    pub groups: (u32, u32),
+}
+
+impl Dispatch {
+    pub fn record(&self, kernels: &Kernels, pass: &mut wgpu::ComputePass) {
+        pass.set_pipeline(kernels.pipeline(self.entry));
+        pass.set_bind_group(0, &self.bind, &[]);
+        pass.dispatch_workgroups(self.groups.0, self.groups.1, 1);
+    }
+}

@@ -1,0 +1,14 @@
+//! The GPU backend's building blocks (DESIGN.md §5): the wgpu device, the WGSL kernels of
+//! `shaders/` with their CPU twins, and the solvers built from them. All per-step data stays on
+//! the device; read-backs happen at convergence checks and output steps only.
+
+pub mod buffers;
+pub mod context;
+pub mod gather;
+pub mod kernels;
+pub mod locate;
+pub mod pcg;
+pub mod twins;
+
+pub use context::{list_adapters, AdapterChoice, AdapterSummary, Gpu};
+pub use kernels::Kernels;

@@ -1,0 +1,165 @@
+//! Preconditioned conjugate gradients on the device for an SPD CSR matrix, in f32. Every
+//! iteration's scalars stay on the device (pcg.wgsl); `check_every` iterations are recorded into
+//! one command buffer, and only then is the true residual ‖b − A x‖ computed and read back (in
+//! f32 the recurrence residual keeps falling after the true one stalls, DESIGN.md §3).
+
+use super::kernels::{Dispatch, Kernels};
+use super::twins::slot;
+use super::Gpu;
+use anyhow::Result;
+
+/// Uniform of spmv.wgsl and assembly.wgsl: the item count.
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Dims {
+    pub n: u32,
+    pub pad: [u32; 3],
+}
+
+/// Uniform of blas.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Op {
+    pub n: u32,
+    pub slot: u32,
+    pub sign: f32,
+    pub pad: u32,
+}
+
+/// Uniform of reduce.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Red {
+    pub n: u32,
+    pub per_group: u32,
+    pub m: u32,
+    pub slot: u32,
+}
+
+/// Slice length per workgroup of a reduction over n entries: at least 1024, and few enough
+/// slices for one workgroup to sum the partials quickly.
+pub fn reduction_slices(n: usize) -> (u32, u32) {
+    let per = n.div_ceil(16_384).max(1024).next_multiple_of(256);
+    (per as u32, n.div_ceil(per).max(1) as u32)
+}
+
+/// A CSR matrix on the device.
+pub struct DeviceCsr {
+    pub n: usize,
+    pub row_ptr: wgpu::Buffer,
+    pub col_idx: wgpu::Buffer,
+    pub values: wgpu::Buffer,
+}
+
+impl DeviceCsr {
+    pub fn upload(gpu: &Gpu, row_ptr: &[u32], col_idx: &[u32], values: &[f32]) -> Result<DeviceCsr> {
+        Ok(DeviceCsr { n: row_ptr.len() - 1, row_ptr: gpu.upload("row_ptr", row_ptr)?, col_idx: gpu.upload("col_idx", col_idx)?, values: gpu.upload("values", values)? })
+    }
+}
+
+/// What a solve reached.
+#[derive(Clone, Copy, Debug)]
+pub struct PcgReport {
+    pub iterations: usize,
+    /// ‖b − A x‖ / ‖b‖, computed from x (not the recurrence).
+    pub true_relative_residual: f64,
+    pub converged: bool,
+}
+
+pub struct Pcg {
+    n: usize,
+    pub b: wgpu::Buffer,
+    pub x: wgpu::Buffer,
+    scalars: wgpu::Buffer,
+    setup: Vec<Dispatch>,
+    iteration: Vec<Dispatch>,
+    check: Vec<Dispatch>,
+}
+
+impl Pcg {
+    /// A Jacobi-preconditioned CG for `a`, with `inv_diag` = 1 / diag(A).
+    pub fn new(gpu: &Gpu, k: &Kernels, a: &DeviceCsr, inv_diag: &[f32]) -> Result<Pcg> {
+        let n = a.n;
+        let bytes = 4 * n as u64;
+        let vec = |name: &str| gpu.zeros(name, bytes);
+        let (b, x, r, z, p, ap, t) = (vec("b")?, vec("x")?, vec("r")?, vec("z")?, vec("p")?, vec("ap")?, vec("true residual")?);
+        let d = gpu.upload("inv_diag", inv_diag)?;
+        let scalars = gpu.zeros("cg scalars", 4 * slot::COUNT as u64)?;
+        let (per, m) = reduction_slices(n);
+        let partials = gpu.zeros("partials", 4 * m as u64)?;
+        let dims = gpu.uniform("dims", &Dims { n: n as u32, pad: [0; 3] });
+        let g = k.groups(n as u32, 256);
+        let spmv = |x: &wgpu::Buffer, y: &wgpu::Buffer| Dispatch { entry: "spmv", bind: k.bind(gpu, "spmv", &[(0, &dims), (1, &a.row_ptr), (2, &a.col_idx), (3, &a.values), (4, x), (5, y)]), groups: g };
+        let residual = |x: &wgpu::Buffer, y: &wgpu::Buffer| Dispatch { entry: "residual", bind: k.bind(gpu, "residual", &[(0, &dims), (1, &a.row_ptr), (2, &a.col_idx), (3, &a.values), (4, x), (5, y), (6, &b)]), groups: g };
+        let op = |entry: &'static str, s: usize, sign: f32, x: &wgpu::Buffer, y: &wgpu::Buffer| {
+            let u = gpu.uniform(entry, &Op { n: n as u32, slot: s as u32, sign, pad: 0 });
+            let mut binds = vec![(0, &u), (2, x), (3, y)];
+            if entry == "mul" {
+                binds.push((4, &d));
+            } else if entry != "copy" {
+                binds.push((1, &scalars));
+            }
+            Dispatch { entry, bind: k.bind(gpu, entry, &binds), groups: g }
+        };
+        let dot = |a_: &wgpu::Buffer, b_: &wgpu::Buffer, s: usize| -> [Dispatch; 2] {
+            let u = gpu.uniform("reduction", &Red { n: n as u32, per_group: per, m, slot: s as u32 });
+            [
+                Dispatch { entry: "dot_partial", bind: k.bind(gpu, "dot_partial", &[(0, &u), (1, a_), (2, b_), (3, &partials)]), groups: k.groups(m * 256, 256) },
+                Dispatch { entry: "reduce_partials", bind: k.bind(gpu, "reduce_partials", &[(0, &u), (3, &partials), (4, &scalars)]), groups: (1, 1) },
+            ]
+        };
+        let scalar = |entry: &'static str| Dispatch { entry, bind: k.bind(gpu, entry, &[(0, &scalars)]), groups: (1, 1) };
+        let mut setup = vec![residual(&x, &r), op("mul", 0, 1.0, &r, &z), op("copy", 0, 1.0, &z, &p)];
+        setup.extend(dot(&r, &z, slot::RZ));
+        setup.extend(dot(&b, &b, slot::BB));
+        let mut iteration = vec![spmv(&p, &ap)];
+        iteration.extend(dot(&p, &ap, slot::PAP));
+        iteration.push(scalar("cg_alpha"));
+        iteration.push(op("axpy_scalar", slot::ALPHA, 1.0, &p, &x));
+        iteration.push(op("axpy_scalar", slot::ALPHA, -1.0, &ap, &r));
+        iteration.push(op("mul", 0, 1.0, &r, &z));
+        iteration.extend(dot(&r, &z, slot::RZ_NEW));
+        iteration.push(scalar("cg_beta"));
+        iteration.push(op("xpay_scalar", slot::BETA, 1.0, &z, &p));
+        let mut check = vec![residual(&x, &t)];
+        check.extend(dot(&t, &t, slot::TRUE_RR));
+        Ok(Pcg { n, b, x, scalars, setup, iteration, check })
+    }
+
+    /// Solves A x = b from x0, checking the true residual every `check_every` iterations.
+    pub fn solve(&self, gpu: &Gpu, k: &Kernels, b: &[f32], x0: &[f32], tol: f64, max_iter: usize, check_every: usize) -> Result<(Vec<f32>, PcgReport)> {
+        gpu.queue.write_buffer(&self.b, 0, bytemuck::cast_slice(b));
+        gpu.queue.write_buffer(&self.x, 0, bytemuck::cast_slice(x0));
+        let record = |list: &[&[Dispatch]], times: usize| {
+            gpu.submit(|enc| {
+                let mut pass = enc.begin_compute_pass(&Default::default());
+                for _ in 0..times {
+                    for group in list {
+                        group.iter().for_each(|d| d.record(k, &mut pass));
+                    }
+                }
+            })
+        };
+        record(&[&self.setup, &self.check], 1);
+        let mut iterations = 0;
+        let mut rel = self.true_relative_residual(gpu)?;
+        while rel > tol && iterations < max_iter {
+            let batch = check_every.min(max_iter - iterations).max(1);
+            record(&[&self.iteration], batch);
+            record(&[&self.check], 1);
+            iterations += batch;
+            rel = self.true_relative_residual(gpu)?;
+            if !rel.is_finite() {
+                break;
+            }
+        }
+        let x = gpu.read(&self.x, self.n)?;
+        Ok((x, PcgReport { iterations, true_relative_residual: rel, converged: rel <= tol }))
+    }
+
+    fn true_relative_residual(&self, gpu: &Gpu) -> Result<f64> {
+        let s: Vec<f32> = gpu.read(&self.scalars, slot::COUNT)?;
+        let bb = s[slot::BB] as f64;
+        Ok(if bb > 0.0 { (s[slot::TRUE_RR] as f64 / bb).sqrt() } else { (s[slot::TRUE_RR] as f64).sqrt() })
+    }
+}

@@ -1,0 +1,231 @@
+//! CPU twins of the WGSL kernels, one function per entry point with the same name, in f32 and in
+//! the kernels' own order of operations, so tests can hold each kernel against its twin on the
+//! same input (and each twin against the f64 reference where one exists).
+
+use super::locate::{MeshTables, TraceParams};
+
+/// Workgroup size of the reductions (reduce.wgsl).
+pub const REDUCE_GROUP: usize = 256;
+
+fn row_times_x(row_ptr: &[u32], col_idx: &[u32], values: &[f32], x: &[f32], i: usize) -> f32 {
+    let mut s = 0.0f32;
+    for k in row_ptr[i] as usize..row_ptr[i + 1] as usize {
+        s += values[k] * x[col_idx[k] as usize];
+    }
+    s
+}
+
+pub fn spmv(row_ptr: &[u32], col_idx: &[u32], values: &[f32], x: &[f32]) -> Vec<f32> {
+    (0..row_ptr.len() - 1).map(|i| row_times_x(row_ptr, col_idx, values, x, i)).collect()
+}
+
+pub fn residual(row_ptr: &[u32], col_idx: &[u32], values: &[f32], x: &[f32], b: &[f32]) -> Vec<f32> {
+    (0..row_ptr.len() - 1).map(|i| b[i] - row_times_x(row_ptr, col_idx, values, x, i)).collect()
+}
+
+pub fn axpy_scalar(y: &mut [f32], sign: f32, scalar: f32, x: &[f32]) {
+    y.iter_mut().zip(x).for_each(|(y, x)| *y += sign * scalar * x);
+}
+
+pub fn xpay_scalar(y: &mut [f32], x: &[f32], scalar: f32) {
+    y.iter_mut().zip(x).for_each(|(y, x)| *y = x + scalar * *y);
+}
+
+pub fn mul(x: &[f32], d: &[f32]) -> Vec<f32> {
+    x.iter().zip(d).map(|(x, d)| x * d).collect()
+}
+
+pub fn copy(x: &[f32]) -> Vec<f32> {
+    x.to_vec()
+}
+
+/// The workgroup tree of reduce.wgsl: 256 lanes, halving strides.
+fn tree_sum(mut lanes: [f32; REDUCE_GROUP]) -> f32 {
+    let mut s = REDUCE_GROUP / 2;
+    while s > 0 {
+        for t in 0..s {
+            lanes[t] += lanes[t + s];
+        }
+        s /= 2;
+    }
+    lanes[0]
+}
+
+/// Partial sums of a·b, one per slice of `per_group` entries.
+pub fn dot_partial(a: &[f32], b: &[f32], per_group: usize) -> Vec<f32> {
+    let m = a.len().div_ceil(per_group).max(1);
+    (0..m)
+        .map(|g| {
+            let (start, end) = (g * per_group, ((g + 1) * per_group).min(a.len()));
+            let mut lanes = [0.0f32; REDUCE_GROUP];
+            for (t, lane) in lanes.iter_mut().enumerate() {
+                let mut i = start + t;
+                while i < end {
+                    *lane += a[i] * b[i];
+                    i += REDUCE_GROUP;
+                }
+            }
+            tree_sum(lanes)
+        })
+        .collect()
+}
+
+pub fn reduce_partials(partials: &[f32]) -> f32 {
+    let mut lanes = [0.0f32; REDUCE_GROUP];
+    for (t, lane) in lanes.iter_mut().enumerate() {
+        let mut i = t;
+        while i < partials.len() {
+            *lane += partials[i];
+            i += REDUCE_GROUP;
+        }
+    }
+    tree_sum(lanes)
+}
+
+/// Slots of the CG scalar buffer (pcg.wgsl).
+pub mod slot {
+    pub const RZ: usize = 0;
+    pub const PAP: usize = 1;
+    pub const ALPHA: usize = 2;
+    pub const RZ_NEW: usize = 3;
+    pub const BETA: usize = 4;
+    pub const TRUE_RR: usize = 5;
+    pub const BB: usize = 6;
+    pub const COUNT: usize = 8;
+}
+
+pub fn cg_alpha(s: &mut [f32]) {
+    let d = s[slot::PAP];
+    s[slot::ALPHA] = if d != 0.0 { s[slot::RZ] / d } else { 0.0 };
+}
+
+pub fn cg_beta(s: &mut [f32]) {
+    let d = s[slot::RZ];
+    s[slot::BETA] = if d != 0.0 { s[slot::RZ_NEW] / d } else { 0.0 };
+    s[slot::RZ] = s[slot::RZ_NEW];
+}
+
+/// values[k] = Σ local[src[j]] over j in ptr[k]..ptr[k+1], in the map's (element) order.
+pub fn assemble_gather(gather_ptr: &[u32], gather_src: &[u32], local: &[f32]) -> Vec<f32> {
+    (0..gather_ptr.len() - 1).map(|k| (gather_ptr[k]..gather_ptr[k + 1]).fold(0.0f32, |s, j| s + local[gather_src[j as usize] as usize])).collect()
+}
+
+struct Loc {
+    tri: usize,
+    bary: [f32; 3],
+}
+
+fn bary_of(m: &MeshTables, t: usize, p: [f32; 2]) -> [f32; 3] {
+    let [a, b, c] = [0, 1, 2].map(|k| m.vertices[m.tri_vertices[3 * t + k] as usize]);
+    let det = (b[0] - a[0]) * (c[1] - a[1]) - (c[0] - a[0]) * (b[1] - a[1]);
+    let l1 = ((p[0] - a[0]) * (c[1] - a[1]) - (c[0] - a[0]) * (p[1] - a[1])) / det;
+    let l2 = ((b[0] - a[0]) * (p[1] - a[1]) - (p[0] - a[0]) * (b[1] - a[1])) / det;
+    [1.0 - l1 - l2, l1, l2]
+}
+
+fn closest(m: &MeshTables, t: usize, p: [f32; 2]) -> ([f32; 3], f32) {
+    let b = bary_of(m, t, p);
+    if b.iter().all(|&x| x >= 0.0) {
+        return (b, 0.0);
+    }
+    let mut best = ([0.0; 3], 3.0e38f32);
+    for k in 0..3 {
+        let a = m.vertices[m.tri_vertices[3 * t + k] as usize];
+        let c = m.vertices[m.tri_vertices[3 * t + (k + 1) % 3] as usize];
+        let e = [c[0] - a[0], c[1] - a[1]];
+        let s = (((p[0] - a[0]) * e[0] + (p[1] - a[1]) * e[1]) / (e[0] * e[0] + e[1] * e[1])).clamp(0.0, 1.0);
+        let q = [a[0] + s * e[0], a[1] + s * e[1]];
+        let d = ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt();
+        if d < best.1 {
+            let mut bb = [0.0; 3];
+            bb[k] = 1.0 - s;
+            bb[(k + 1) % 3] = s;
+            best = (bb, d);
+        }
+    }
+    best
+}
+
+fn locate(m: &MeshTables, tp: &TraceParams, p0: [f32; 2]) -> Loc {
+    let p = if tp.period > 0.0 { [p0[0] - tp.period * (p0[0] / tp.period).floor(), p0[1]] } else { p0 };
+    let cell = |x: f32, k: usize, n: u32| ((((x - tp.lo[k]) / tp.cell[k]).floor().max(0.0)) as u32).min(n - 1);
+    let (ci, cj) = (cell(p[0], 0, tp.grid_nx), cell(p[1], 1, tp.grid_ny));
+    let inside = p[0] >= tp.lo[0] && p[1] >= tp.lo[1] && (p[0] - tp.lo[0]) / tp.cell[0] < tp.grid_nx as f32 && (p[1] - tp.lo[1]) / tp.cell[1] < tp.grid_ny as f32;
+    if inside {
+        let c = (cj * tp.grid_nx + ci) as usize;
+        for k in m.cell_start[c]..m.cell_start[c + 1] {
+            let t = m.cell_items[k as usize] as usize;
+            let b = bary_of(m, t, p);
+            if b.iter().all(|&x| x >= -1e-6) {
+                return Loc { tri: t, bary: b };
+            }
+        }
+    }
+    let (mut best, mut best_t) = (([0.0f32; 3], 3.0e38f32), 0usize);
+    let cmin = tp.cell[0].min(tp.cell[1]);
+    for ring in 0..tp.max_rings {
+        let (i0, i1) = (ci.saturating_sub(ring), (ci + ring).min(tp.grid_nx - 1));
+        let (j0, j1) = (cj.saturating_sub(ring), (cj + ring).min(tp.grid_ny - 1));
+        for j in j0..=j1 {
+            for i in i0..=i1 {
+                if ring > 0 && i != i0 && i != i1 && j != j0 && j != j1 {
+                    continue;
+                }
+                let c = (j * tp.grid_nx + i) as usize;
+                for k in m.cell_start[c]..m.cell_start[c + 1] {
+                    let t = m.cell_items[k as usize] as usize;
+                    let q = closest(m, t, p);
+                    if q.1 < best.1 {
+                        best = q;
+                        best_t = t;
+                    }
+                }
+            }
+        }
+        if best.1 <= ring as f32 * cmin {
+            break;
+        }
+    }
+    Loc { tri: best_t, bary: best.0 }
+}
+
+fn velocity(m: &MeshTables, u: &[f32], at: &Loc) -> [f32; 2] {
+    let l = at.bary;
+    let w = [l[0] * (2.0 * l[0] - 1.0), l[1] * (2.0 * l[1] - 1.0), l[2] * (2.0 * l[2] - 1.0), 4.0 * l[0] * l[1], 4.0 * l[1] * l[2], 4.0 * l[2] * l[0]];
+    let nn = m.n_nodes as usize;
+    let mut out = [0.0f32; 2];
+    for (k, wk) in w.iter().enumerate() {
+        let a = m.tri_nodes[6 * at.tri + k] as usize;
+        out[0] += wk * u[a];
+        out[1] += wk * u[nn + a];
+    }
+    out
+}
+
+/// History velocity u^n ∘ X^n (BDF1) or ½(4 u^n ∘ X¹ − u^{n−1} ∘ X²) (BDF2) at each point.
+pub fn trace_feet(tp: &TraceParams, m: &MeshTables, points: &[[f32; 2]], u_now: &[f32], u_prev: &[f32]) -> Vec<[f32; 2]> {
+    let blend = |at: &Loc, a: f32, b: f32| {
+        let (u, w) = (velocity(m, u_now, at), velocity(m, u_prev, at));
+        [a * u[0] + b * w[0], a * u[1] + b * w[1]]
+    };
+    let trace_back = |x: [f32; 2], a: f32, b: f32| {
+        let u0 = blend(&locate(m, tp, x), a, b);
+        let xm = [x[0] - 0.5 * tp.dt * u0[0], x[1] - 0.5 * tp.dt * u0[1]];
+        let um = blend(&locate(m, tp, xm), a, b);
+        [x[0] - tp.dt * um[0], x[1] - tp.dt * um[1]]
+    };
+    points
+        .iter()
+        .map(|&x| {
+            if tp.bdf2 != 0 {
+                let x1 = trace_back(x, 1.5, -0.5);
+                let x2 = trace_back(x1, 0.5, 0.5);
+                let a = velocity(m, u_now, &locate(m, tp, x1));
+                let b = velocity(m, u_prev, &locate(m, tp, x2));
+                [0.5 * (4.0 * a[0] - b[0]), 0.5 * (4.0 * a[1] - b[1])]
+            } else {
+                velocity(m, u_now, &locate(m, tp, trace_back(x, 1.0, 0.0)))
+            }
+        })
+        .collect()
+}

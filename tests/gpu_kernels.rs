@@ -1,0 +1,300 @@
+//! Each WGSL kernel against its CPU twin on the same input, on whatever adapter wgpu finds (the
+//! software Vulkan adapter in CI, where a missing adapter is a failure), and each twin against
+//! the f64 reference where one exists; then the device PCG against a direct solve.
+
+mod common;
+
+use common::OBSTACLE;
+use pipeflow::backend::{step, StageTimes};
+use pipeflow::cpu::CpuFluid;
+use pipeflow::fem::{Pattern, Space};
+use pipeflow::gpu::gather::GatherMap;
+use pipeflow::gpu::kernels::Dispatch;
+use pipeflow::gpu::locate::MeshTables;
+use pipeflow::gpu::pcg::{reduction_slices, DeviceCsr, Dims, Op, Pcg, Red};
+use pipeflow::gpu::twins;
+use pipeflow::gpu::{AdapterChoice, Gpu, Kernels};
+use pipeflow::mesh::{channel, PointLocator};
+use pipeflow::scene::Scene;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::path::Path;
+
+/// The device, or None off CI with a loud message; under CI=true a missing adapter fails.
+fn device() -> Option<(Gpu, Kernels)> {
+    match Gpu::open(AdapterChoice::Any) {
+        Ok(g) => {
+            assert_eq!(g.adapter.backend, "Vulkan", "wgpu picked {} ({}): the Vulkan driver is missing", g.adapter.name, g.adapter.backend);
+            let k = Kernels::new(&g).unwrap();
+            Some((g, k))
+        }
+        Err(e) => {
+            if std::env::var("CI").is_ok_and(|v| v == "true") {
+                panic!("CI=true but no GPU adapter: {e:#}");
+            }
+            eprintln!("\n!!!!! SKIPPING GPU TEST: no adapter ({e:#}); install mesa-vulkan-drivers for lavapipe !!!!!\n");
+            None
+        }
+    }
+}
+
+fn run(gpu: &Gpu, k: &Kernels, dispatches: &[Dispatch]) {
+    gpu.submit(|enc| {
+        let mut pass = enc.begin_compute_pass(&Default::default());
+        dispatches.iter().for_each(|d| d.record(k, &mut pass));
+    });
+    gpu.wait().unwrap();
+}
+
+fn random(n: usize, seed: u64) -> Vec<f32> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect()
+}
+
+fn rel_diff(a: &[f32], b: &[f32]) -> f64 {
+    let num: f64 = a.iter().zip(b).map(|(x, y)| (*x as f64 - *y as f64).powi(2)).sum::<f64>().sqrt();
+    let den: f64 = b.iter().map(|y| (*y as f64).powi(2)).sum::<f64>().sqrt().max(1e-30);
+    num / den
+}
+
+/// One step of the penalized-cylinder scene on the CPU: its velocity block (SPD, boundary rows
+/// applied) as f32 CSR, and the same block in f64.
+fn velocity_block() -> (Vec<u32>, Vec<u32>, Vec<f32>, Vec<f64>) {
+    let scene = Scene::from_str(OBSTACLE, Path::new("obstacle.toml")).unwrap();
+    let mut f = CpuFluid::new(scene.problem.clone()).unwrap();
+    step(&mut f, &mut StageTimes::default()).unwrap();
+    let nv = 2 * f.space.n_velocity_nodes();
+    let (pattern, values, _) = f.step_system();
+    let (mut row_ptr, mut col_idx, mut v32, mut v64) = (vec![0u32], Vec::new(), Vec::new(), Vec::new());
+    for i in 0..nv {
+        for k in pattern.row_ptr[i]..pattern.row_ptr[i + 1] {
+            if pattern.col_idx[k] < nv {
+                col_idx.push(pattern.col_idx[k] as u32);
+                v32.push(values[k] as f32);
+                v64.push(values[k]);
+            }
+        }
+        row_ptr.push(col_idx.len() as u32);
+    }
+    (row_ptr, col_idx, v32, v64)
+}
+
+#[test]
+fn spmv_and_residual_match_their_twins() {
+    let Some((gpu, k)) = device() else { return };
+    let (row_ptr, col_idx, values, _) = velocity_block();
+    let n = row_ptr.len() - 1;
+    let (x, b) = (random(n, 1), random(n, 2));
+    let a = DeviceCsr::upload(&gpu, &row_ptr, &col_idx, &values).unwrap();
+    let (xb, bb, y) = (gpu.upload("x", &x).unwrap(), gpu.upload("b", &b).unwrap(), gpu.zeros("y", 4 * n as u64).unwrap());
+    let dims = gpu.uniform("dims", &Dims { n: n as u32, pad: [0; 3] });
+    for entry in ["spmv", "residual"] {
+        let mut binds = vec![(0, &dims), (1, &a.row_ptr), (2, &a.col_idx), (3, &a.values), (4, &xb), (5, &y)];
+        if entry == "residual" {
+            binds.push((6, &bb));
+        }
+        let bind = k.bind(&gpu, entry, &binds);
+        run(&gpu, &k, &[Dispatch { entry, bind, groups: k.groups(n as u32, 256) }]);
+        let got: Vec<f32> = gpu.read(&y, n).unwrap();
+        let twin = if entry == "spmv" { twins::spmv(&row_ptr, &col_idx, &values, &x) } else { twins::residual(&row_ptr, &col_idx, &values, &x, &b) };
+        let d = rel_diff(&got, &twin);
+        assert!(d < 1e-6, "{entry}: GPU vs twin {d:.2e}");
+    }
+}
+
+#[test]
+fn blas_kernels_match_their_twins() {
+    let Some((gpu, k)) = device() else { return };
+    let n = 70_001;
+    let (x, y0, d) = (random(n, 3), random(n, 4), random(n, 5));
+    let scalars = [0.0f32, 0.0, 0.375, 0.0, -1.25, 0.0, 0.0, 0.0];
+    let sb = gpu.upload("scalars", &scalars).unwrap();
+    let (xb, db) = (gpu.upload("x", &x).unwrap(), gpu.upload("d", &d).unwrap());
+    let cases: [(&'static str, u32, f32); 4] = [("axpy_scalar", 2, -1.0), ("xpay_scalar", 4, 1.0), ("mul", 0, 1.0), ("copy", 0, 1.0)];
+    for (entry, slot, sign) in cases {
+        let yb = gpu.upload("y", &y0).unwrap();
+        let u = gpu.uniform("op", &Op { n: n as u32, slot, sign, pad: 0 });
+        let mut binds = vec![(0, &u), (2, &xb), (3, &yb)];
+        match entry {
+            "mul" => binds.push((4, &db)),
+            "copy" => {}
+            _ => binds.push((1, &sb)),
+        }
+        run(&gpu, &k, &[Dispatch { entry, bind: k.bind(&gpu, entry, &binds), groups: k.groups(n as u32, 256) }]);
+        let got: Vec<f32> = gpu.read(&yb, n).unwrap();
+        let mut twin = y0.clone();
+        match entry {
+            "axpy_scalar" => twins::axpy_scalar(&mut twin, sign, scalars[slot as usize], &x),
+            "xpay_scalar" => twins::xpay_scalar(&mut twin, &x, scalars[slot as usize]),
+            "mul" => twin = twins::mul(&x, &d),
+            _ => twin = twins::copy(&x),
+        }
+        let diff = rel_diff(&got, &twin);
+        assert!(diff < 1e-7, "{entry}: GPU vs twin {diff:.2e}");
+    }
+}
+
+#[test]
+fn dot_products_are_deterministic_and_match_twin_and_f64() {
+    let Some((gpu, k)) = device() else { return };
+    for n in [1usize, 1000, 300_001] {
+        let (a, b) = (random(n, 6), random(n, 7));
+        let (per, m) = reduction_slices(n);
+        let (ab, bb) = (gpu.upload("a", &a).unwrap(), gpu.upload("b", &b).unwrap());
+        let (partials, scalars) = (gpu.zeros("partials", 4 * m as u64).unwrap(), gpu.zeros("scalars", 32).unwrap());
+        let u = gpu.uniform("red", &Red { n: n as u32, per_group: per, m, slot: 3 });
+        let list = [
+            Dispatch { entry: "dot_partial", bind: k.bind(&gpu, "dot_partial", &[(0, &u), (1, &ab), (2, &bb), (3, &partials)]), groups: k.groups(m * 256, 256) },
+            Dispatch { entry: "reduce_partials", bind: k.bind(&gpu, "reduce_partials", &[(0, &u), (3, &partials), (4, &scalars)]), groups: (1, 1) },
+        ];
+        run(&gpu, &k, &list);
+        let first: Vec<f32> = gpu.read(&scalars, 8).unwrap();
+        run(&gpu, &k, &list);
+        let again: Vec<f32> = gpu.read(&scalars, 8).unwrap();
+        assert_eq!(first[3].to_bits(), again[3].to_bits(), "n = {n}: two runs differ");
+        let twin = twins::reduce_partials(&twins::dot_partial(&a, &b, per as usize));
+        let exact: f64 = a.iter().zip(&b).map(|(x, y)| *x as f64 * *y as f64).sum();
+        let scale: f64 = a.iter().zip(&b).map(|(x, y)| (*x as f64 * *y as f64).abs()).sum::<f64>().max(1e-30);
+        assert!(((first[3] - twin) as f64).abs() <= 1e-6 * scale, "n = {n}: GPU {} vs twin {twin}", first[3]);
+        assert!((twin as f64 - exact).abs() <= 1e-6 * scale, "n = {n}: twin {twin} vs f64 {exact}");
+    }
+}
+
+#[test]
+fn cg_scalar_kernels_match_their_twins() {
+    let Some((gpu, k)) = device() else { return };
+    let s0 = [2.0f32, 0.5, 0.0, 3.0, 0.0, 0.0, 0.0, 0.0];
+    for entry in ["cg_alpha", "cg_beta"] {
+        let sb = gpu.upload("scalars", &s0).unwrap();
+        run(&gpu, &k, &[Dispatch { entry, bind: k.bind(&gpu, entry, &[(0, &sb)]), groups: (1, 1) }]);
+        let got: Vec<f32> = gpu.read(&sb, 8).unwrap();
+        let mut twin = s0;
+        if entry == "cg_alpha" {
+            twins::cg_alpha(&mut twin);
+        } else {
+            twins::cg_beta(&mut twin);
+        }
+        assert_eq!(got, twin.to_vec(), "{entry}");
+    }
+}
+
+#[test]
+fn gather_assembly_matches_its_twin_and_the_f64_scatter() {
+    let Some((gpu, k)) = device() else { return };
+    let space = Space::new(channel(1.0, 0.2, 20, 6));
+    let pattern = Pattern::new(&space);
+    let map = GatherMap::new(&pattern);
+    let local = random(pattern.scatter.len(), 8);
+    let nnz = pattern.nnz();
+    let (pb, sb, lb, vb) = (gpu.upload("ptr", &map.ptr).unwrap(), gpu.upload("src", &map.src).unwrap(), gpu.upload("local", &local).unwrap(), gpu.zeros("values", 4 * nnz as u64).unwrap());
+    let dims = gpu.uniform("dims", &Dims { n: nnz as u32, pad: [0; 3] });
+    let bind = k.bind(&gpu, "assemble_gather", &[(0, &dims), (1, &pb), (2, &sb), (3, &lb), (4, &vb)]);
+    run(&gpu, &k, &[Dispatch { entry: "assemble_gather", bind, groups: k.groups(nnz as u32, 256) }]);
+    let got: Vec<f32> = gpu.read(&vb, nnz).unwrap();
+    let twin = twins::assemble_gather(&map.ptr, &map.src, &local);
+    assert!(rel_diff(&got, &twin) < 1e-7, "GPU vs twin {:.2e}", rel_diff(&got, &twin));
+    // The reference: scatter-add of the same local entries in f64.
+    let mut reference = vec![0.0f64; nnz];
+    for (j, &p) in pattern.scatter.iter().enumerate() {
+        reference[p as usize] += local[j] as f64;
+    }
+    let r32: Vec<f32> = reference.iter().map(|v| *v as f32).collect();
+    assert!(rel_diff(&twin, &r32) < 1e-6, "twin vs f64 scatter {:.2e}", rel_diff(&twin, &r32));
+}
+
+#[test]
+fn characteristics_match_their_twin_and_the_exact_feet() {
+    let Some((gpu, k)) = device() else { return };
+    let mesh = channel(1.0, 0.2, 40, 8);
+    let locator = PointLocator::new(&mesh);
+    let space = Space::new(mesh);
+    let tables = MeshTables::new(&space, &locator);
+    let nn = space.n_velocity_nodes();
+    // A linear field (P2 holds it exactly): u = (0.5 + x, −y) at step n, 0.8 u at step n − 1.
+    let field = |s: f64| -> Vec<f32> { (0..2 * nn).map(|i| if i < nn { s * (0.5 + space.nodes[i][0]) } else { -s * space.nodes[i - nn][1] } as f32).collect() };
+    let (u_now, u_prev) = (field(1.0), field(0.8));
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let points: Vec<[f32; 2]> = (0..5000).map(|_| [rng.random_range(0.0f32..1.0), rng.random_range(0.0f32..0.2)]).collect();
+    let dt = 0.05;
+    for bdf2 in [false, true] {
+        let tp = tables.params(points.len(), dt, bdf2);
+        let bufs = [
+            gpu.upload("points", &points).unwrap(),
+            gpu.upload("vertices", &tables.vertices).unwrap(),
+            gpu.upload("tri_vertices", &tables.tri_vertices).unwrap(),
+            gpu.upload("tri_nodes", &tables.tri_nodes).unwrap(),
+            gpu.upload("cell_start", &tables.cell_start).unwrap(),
+            gpu.upload("cell_items", &tables.cell_items).unwrap(),
+            gpu.upload("u_now", &u_now).unwrap(),
+            gpu.upload("u_prev", &u_prev).unwrap(),
+            gpu.zeros("history", 8 * points.len() as u64).unwrap(),
+        ];
+        let u = gpu.uniform("trace", &tp);
+        let mut binds = vec![(0, &u)];
+        binds.extend(bufs.iter().enumerate().map(|(i, b)| (i as u32 + 1, b)));
+        run(&gpu, &k, &[Dispatch { entry: "trace_feet", bind: k.bind(&gpu, "trace_feet", &binds), groups: k.groups(points.len() as u32, 64) }]);
+        let got: Vec<[f32; 2]> = gpu.read(&bufs[8], points.len()).unwrap();
+        let twin = twins::trace_feet(&tp, &tables, &points, &u_now, &u_prev);
+        let flat = |v: &[[f32; 2]]| v.iter().flat_map(|p| *p).collect::<Vec<f32>>();
+        let d = rel_diff(&flat(&got), &flat(&twin));
+        assert!(d < 1e-5, "bdf2 = {bdf2}: GPU vs twin {d:.2e}");
+        // Exact midpoint-rule feet of the linear field for points whose feet stay inside.
+        let vel = |p: [f64; 2], s: f64| [s * (0.5 + p[0]), -s * p[1]];
+        let inside = |p: [f64; 2]| p[0] > 0.01 && p[0] < 0.99 && p[1] > 0.002 && p[1] < 0.198;
+        let back = |x: [f64; 2], a: f64, b: f64| {
+            let v = |p: [f64; 2]| {
+                let (n, o) = (vel(p, 1.0), vel(p, 0.8));
+                [a * n[0] + b * o[0], a * n[1] + b * o[1]]
+            };
+            let u0 = v(x);
+            let xm = [x[0] - 0.5 * dt * u0[0], x[1] - 0.5 * dt * u0[1]];
+            let um = v(xm);
+            let foot = [x[0] - dt * um[0], x[1] - dt * um[1]];
+            (foot, inside(xm) && inside(foot))
+        };
+        let mut compared = 0;
+        for (p, h) in points.iter().zip(&twin) {
+            let x = [p[0] as f64, p[1] as f64];
+            let exact = if bdf2 {
+                let (x1, in1) = back(x, 1.5, -0.5);
+                let (x2, in2) = back(x1, 0.5, 0.5);
+                if !(in1 && in2) {
+                    continue;
+                }
+                let (a, b) = (vel(x1, 1.0), vel(x2, 0.8));
+                [0.5 * (4.0 * a[0] - b[0]), 0.5 * (4.0 * a[1] - b[1])]
+            } else {
+                let (x1, in1) = back(x, 1.0, 0.0);
+                if !in1 {
+                    continue;
+                }
+                vel(x1, 1.0)
+            };
+            compared += 1;
+            assert!((h[0] as f64 - exact[0]).abs() < 2e-5 && (h[1] as f64 - exact[1]).abs() < 2e-5, "bdf2 = {bdf2}: twin {h:?} vs exact {exact:?} at {p:?}");
+        }
+        assert!(compared > 3500, "only {compared} interior feet compared");
+        // Feet that left through the inlet take the boundary value (clamped onto x = 0).
+        let clamped = points.iter().zip(&twin).filter(|(p, _)| p[0] < 0.01).count();
+        assert!(clamped > 0);
+    }
+}
+
+#[test]
+fn device_pcg_solves_the_penalized_velocity_block() {
+    let Some((gpu, k)) = device() else { return };
+    let (row_ptr, col_idx, values, v64) = velocity_block();
+    let n = row_ptr.len() - 1;
+    let inv_diag: Vec<f32> = (0..n).map(|i| (row_ptr[i]..row_ptr[i + 1]).find(|&q| col_idx[q as usize] as usize == i).map(|q| 1.0 / values[q as usize]).unwrap()).collect();
+    // b = A x_true in f64, so the solution is known.
+    let x_true: Vec<f64> = random(n, 10).iter().map(|v| *v as f64).collect();
+    let b: Vec<f64> = (0..n).map(|i| (row_ptr[i]..row_ptr[i + 1]).map(|q| v64[q as usize] * x_true[col_idx[q as usize] as usize]).sum()).collect();
+    let a = DeviceCsr::upload(&gpu, &row_ptr, &col_idx, &values).unwrap();
+    let pcg = Pcg::new(&gpu, &k, &a, &inv_diag).unwrap();
+    let b32: Vec<f32> = b.iter().map(|v| *v as f32).collect();
+    let (x, report) = pcg.solve(&gpu, &k, &b32, &vec![0.0; n], 1e-5, 20_000, 25).unwrap();
+    assert!(report.converged, "{report:?}");
+    let err: f64 = x.iter().zip(&x_true).map(|(a, b)| (*a as f64 - b).powi(2)).sum::<f64>().sqrt() / x_true.iter().map(|v| v * v).sum::<f64>().sqrt();
+    assert!(err < 1e-3, "relative error {err:.2e} after {} iterations", report.iterations);
+    eprintln!("device PCG (Jacobi) on {n} velocity unknowns: {} iterations, true relative residual {:.2e}, error {err:.2e}", report.iterations, report.true_relative_residual);
+}
