@@ -33,7 +33,7 @@ pub trait Stages {
     fn time(&self) -> f64;
     fn step_index(&self) -> usize;
     /// Current velocity (u_x then u_y on the P2 nodes) and pressure (on the vertices).
-    fn fields(&self) -> (Vec<f64>, Vec<f64>);
+    fn fields(&self) -> Result<(Vec<f64>, Vec<f64>)>;
 }
 
 /// Seconds spent per stage, accumulated over a run.

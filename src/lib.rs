@@ -6,6 +6,7 @@
 
 pub mod backend;
 pub mod checkpoint;
+pub mod compare;
 pub mod cpu;
 pub mod fem;
 pub mod gpu;

@@ -63,6 +63,14 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Runs the CPU reference and the GPU step side by side and prints their differences.
+    Compare {
+        scene: PathBuf,
+        #[arg(long, default_value_t = 5)]
+        steps: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// Lists the backends this build has.
     Info {
         #[arg(long)]
@@ -85,21 +93,21 @@ fn main() -> ExitCode {
     }
 }
 
-/// The backend a run uses. The GPU kernels and solvers exist, the GPU time step does not yet, so
-/// runs take the CPU reference and say why.
+/// The backend a run uses. The GPU fluid step exists (`compare` drives it) but `run` does not
+/// write outputs from it yet, so runs take the CPU reference and say why.
 fn choose_backend(b: Backend) -> Result<&'static str> {
     match b {
         Backend::Cpu => Ok("cpu"),
         Backend::Auto => {
             match Gpu::open(AdapterChoice::Hardware) {
-                Ok(g) => eprintln!("backend auto: found GPU `{}`, but this build has no GPU time step yet; using the CPU reference", g.adapter.name),
+                Ok(g) => eprintln!("backend auto: found GPU `{}`, but `run` has no GPU output path yet (see `pipeflow compare`); using the CPU reference", g.adapter.name),
                 Err(_) => eprintln!("backend auto: no hardware GPU found; using the CPU reference"),
             }
             Ok("cpu")
         }
         Backend::Gpu => {
             let g = Gpu::open(AdapterChoice::Any)?;
-            bail!("--backend gpu: adapter `{}` is usable, but this build has only the GPU kernels and the PCG solver, not the GPU time step; use --backend cpu", g.adapter.name)
+            bail!("--backend gpu: adapter `{}` is usable and the GPU fluid step runs in `pipeflow compare SCENE` (particle-free transient scenes with an outlet), but `run` has no GPU output path yet; use --backend cpu", g.adapter.name)
         }
     }
 }
@@ -149,19 +157,41 @@ fn run() -> Result<ExitCode> {
             }
             Ok(if results.iter().all(|r| r.passed) { ExitCode::SUCCESS } else { ExitCode::FAILURE })
         }
+        Command::Compare { scene, steps, json } => {
+            let scene = Scene::load(&scene)?;
+            let gpu = Gpu::open(AdapterChoice::Any)?;
+            if !gpu.adapter.hardware {
+                eprintln!("compare: using the software adapter `{}` (correctness only; its times are no speed reference)", gpu.adapter.name);
+            }
+            let r = pipeflow::compare::compare(&scene, steps, gpu)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                println!("scene {}  GPU {}", r.scene, r.gpu_adapter);
+                println!("{:>5} {:>10} {:>10} {:>10} {:>10} {:>10} {:>7} {:>8} {:>10}", "step", "t", "u rel L2", "u rel max", "p rel L2", "p rel max", "outer", "inner", "gpu resid");
+                for s in &r.steps {
+                    println!("{:>5} {:>10.4e} {:>10.2e} {:>10.2e} {:>10.2e} {:>10.2e} {:>7} {:>8} {:>10.2e}", s.step, s.t, s.u_rel_l2, s.u_rel_max, s.p_rel_l2, s.p_rel_max, s.gpu_outer_iterations, s.gpu_inner_iterations, s.gpu_relative_residual);
+                }
+                for (backend, stages) in &r.stage_seconds {
+                    let list: Vec<String> = stages.iter().map(|(k, v)| format!("{k} {v:.3} s")).collect();
+                    println!("{backend} stages: {}", list.join(", "));
+                }
+            }
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Info { json } => {
             let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
             let adapters = list_adapters();
             let info = serde_json::json!({
                 "version": env!("CARGO_PKG_VERSION"),
                 "backends": [{"name": "cpu", "precision": "f64", "solver": "faer sparse LU (steady Newton), LDLT with refinement (transient)", "threads": threads}],
-                "gpu_step": "not in this build (kernels and PCG only)",
+                "gpu_step": "fluid stages (advect, assemble, solve) for particle-free transient scenes with an outlet, through `compare`; no particle stages",
                 "adapters": adapters,
             });
             if json {
                 println!("{}", serde_json::to_string_pretty(&info)?);
             } else {
-                println!("pipeflow {}\nbackend cpu: f64, faer sparse LU (steady Newton) and LDLT with refinement (transient), {threads} threads\nbackend gpu: kernels and PCG solver built, GPU time step not yet", env!("CARGO_PKG_VERSION"));
+                println!("pipeflow {}\nbackend cpu: f64, faer sparse LU (steady Newton) and LDLT with refinement (transient), {threads} threads\nbackend gpu: f32 fluid stages (characteristics, SpMV right-hand side, Uzawa-CG with Jacobi-PCG and Cahouet–Chabard) for particle-free transient scenes with an outlet, run by `compare`; no particle stages", env!("CARGO_PKG_VERSION"));
                 if adapters.is_empty() {
                     println!("adapters: none found (WGPU_BACKEND={})", std::env::var("WGPU_BACKEND").unwrap_or_default());
                 }

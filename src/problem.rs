@@ -20,8 +20,16 @@ pub struct Inlet {
 impl Inlet {
     pub fn velocity(&self, y: f64, t: f64) -> [f64; 2] {
         let h = self.y1 - self.y0;
-        let ramp = if self.ramp_time > 0.0 && t < self.ramp_time { (0.5 * std::f64::consts::PI * t / self.ramp_time).sin().powi(2) } else { 1.0 };
-        [ramp * 4.0 * self.u_max * (y - self.y0) * (self.y1 - y) / (h * h), 0.0]
+        [self.ramp(t) * 4.0 * self.u_max * (y - self.y0) * (self.y1 - y) / (h * h), 0.0]
+    }
+
+    /// The sin² start-up factor of the inflow at time t (1 after `ramp_time`).
+    pub fn ramp(&self, t: f64) -> f64 {
+        if self.ramp_time > 0.0 && t < self.ramp_time {
+            (0.5 * std::f64::consts::PI * t / self.ramp_time).sin().powi(2)
+        } else {
+            1.0
+        }
     }
 }
 

@@ -68,6 +68,19 @@ impl CpuFluid {
         }
     }
 
+    /// The history velocity at arbitrary points, flattened [x, y, x, y, ...] (the reference the
+    /// GPU characteristics are held against).
+    pub fn history_at_trace_points(&self, points: &[[f32; 2]]) -> Vec<f64> {
+        points
+            .iter()
+            .flat_map(|p| {
+                let at = self.locate([p[0] as f64, p[1] as f64]);
+                let v = self.space.mesh.triangles[at.triangle].map(|i| self.space.mesh.points[i]);
+                self.history_at(at.triangle, &v, at.bary)
+            })
+            .collect()
+    }
+
     /// The history velocity at the point of element `t` with barycentric coordinates `l`.
     fn history_at(&self, t: usize, v: &[[f64; 2]; 3], l: [f64; 3]) -> [f64; 2] {
         let dt = self.problem.dt;

@@ -125,6 +125,10 @@ impl CpuFluid {
         })
     }
 
+    pub fn locator(&self) -> &PointLocator {
+        &self.locator
+    }
+
     /// Sets the velocity at every P2 node (both time levels), e.g. an initial condition.
     pub fn set_velocity(&mut self, u: impl Fn([f64; 2]) -> [f64; 2]) {
         let nn = self.space.n_velocity_nodes();
@@ -385,8 +389,8 @@ impl Stages for CpuFluid {
         self.step
     }
 
-    fn fields(&self) -> (Vec<f64>, Vec<f64>) {
+    fn fields(&self) -> Result<(Vec<f64>, Vec<f64>)> {
         let nn = self.space.n_velocity_nodes();
-        (self.x[..2 * nn].to_vec(), self.x[2 * nn..].to_vec())
+        Ok((self.x[..2 * nn].to_vec(), self.x[2 * nn..].to_vec()))
     }
 }

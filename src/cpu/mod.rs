@@ -6,9 +6,11 @@ mod backflow;
 mod bodies;
 pub mod direct;
 mod fluid;
+mod export;
 mod forces;
 mod state;
 mod steady;
 
+pub use export::{Csr32, StepOperators};
 pub use fluid::CpuFluid;
 pub use steady::NewtonReport;

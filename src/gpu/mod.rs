@@ -6,7 +6,9 @@ pub mod buffers;
 pub mod context;
 pub mod gather;
 pub mod kernels;
+pub mod fluid;
 pub mod locate;
+pub mod ops;
 pub mod pcg;
 pub mod twins;
 

@@ -130,6 +130,13 @@ impl Pcg {
     pub fn solve(&self, gpu: &Gpu, k: &Kernels, b: &[f32], x0: &[f32], tol: f64, max_iter: usize, check_every: usize) -> Result<(Vec<f32>, PcgReport)> {
         gpu.queue.write_buffer(&self.b, 0, bytemuck::cast_slice(b));
         gpu.queue.write_buffer(&self.x, 0, bytemuck::cast_slice(x0));
+        let report = self.solve_device(gpu, k, tol, max_iter, check_every)?;
+        Ok((gpu.read(&self.x, self.n)?, report))
+    }
+
+    /// The same on the device: `b` and the initial `x` are already in `self.b` and `self.x`
+    /// (filled by earlier commands); only the residual scalars are read back.
+    pub fn solve_device(&self, gpu: &Gpu, k: &Kernels, tol: f64, max_iter: usize, check_every: usize) -> Result<PcgReport> {
         let record = |list: &[&[Dispatch]], times: usize| {
             gpu.submit(|enc| {
                 let mut pass = enc.begin_compute_pass(&Default::default());
@@ -143,7 +150,10 @@ impl Pcg {
         record(&[&self.setup, &self.check], 1);
         let mut iterations = 0;
         let mut rel = self.true_relative_residual(gpu)?;
-        while rel > tol && iterations < max_iter {
+        // f32 stalls: stop when the true residual has not fallen by 1% over STALL checks.
+        const STALL: usize = 10;
+        let (mut best, mut since_best) = (rel, 0);
+        while rel > tol && iterations < max_iter && since_best < STALL {
             let batch = check_every.min(max_iter - iterations).max(1);
             record(&[&self.iteration], batch);
             record(&[&self.check], 1);
@@ -152,9 +162,13 @@ impl Pcg {
             if !rel.is_finite() {
                 break;
             }
+            if rel < 0.99 * best {
+                (best, since_best) = (rel, 0);
+            } else {
+                since_best += 1;
+            }
         }
-        let x = gpu.read(&self.x, self.n)?;
-        Ok((x, PcgReport { iterations, true_relative_residual: rel, converged: rel <= tol }))
+        Ok(PcgReport { iterations, true_relative_residual: rel, converged: rel <= tol })
     }
 
     fn true_relative_residual(&self, gpu: &Gpu) -> Result<f64> {

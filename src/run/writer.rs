@@ -110,7 +110,7 @@ impl Writer {
 
     pub fn fields(&mut self, f: &CpuFluid, fractions: &[f64]) -> Result<()> {
         let name = format!("{}_{:06}.vtu", self.stem, f.step);
-        let (velocity, p1) = f.fields();
+        let (velocity, p1) = f.fields()?;
         let sp = &f.space;
         let nn = sp.n_velocity_nodes();
         // Output nodes are the elements' own (a periodic channel's x = L nodes are distinct).

@@ -1,0 +1,76 @@
+//! `pipeflow compare`: the CPU reference and the GPU backend side by side on one scene, step by
+//! step, with the relative differences of u and p and each backend's time per stage.
+
+use crate::backend::{step, Stages, StageTimes};
+use crate::cpu::CpuFluid;
+use crate::gpu::fluid::GpuFluid;
+use crate::gpu::Gpu;
+use crate::problem::TimeMode;
+use crate::scene::Scene;
+use anyhow::Result;
+use serde::Serialize;
+use std::collections::BTreeMap;
+
+#[derive(Debug, Serialize)]
+pub struct CompareStep {
+    pub step: usize,
+    pub t: f64,
+    pub u_rel_l2: f64,
+    pub u_rel_max: f64,
+    pub p_rel_l2: f64,
+    pub p_rel_max: f64,
+    /// Largest particle position difference over R (0 without particles).
+    pub pos_max_over_r: f64,
+    pub gpu_outer_iterations: usize,
+    pub gpu_inner_iterations: usize,
+    pub gpu_relative_residual: f64,
+}
+
+#[derive(Debug, Serialize)]
+pub struct CompareReport {
+    pub scene: String,
+    pub gpu_adapter: String,
+    pub steps: Vec<CompareStep>,
+    pub stage_seconds: BTreeMap<String, BTreeMap<String, f64>>,
+}
+
+/// (‖a − b‖₂ / ‖b‖₂, max|a − b| / max|b|)
+pub fn relative_differences(a: &[f64], b: &[f64]) -> (f64, f64) {
+    let d2: f64 = a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>().sqrt();
+    let n2: f64 = b.iter().map(|y| y * y).sum::<f64>().sqrt();
+    let dm = a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+    let nm = b.iter().map(|y| y.abs()).fold(0.0, f64::max);
+    (d2 / n2.max(1e-300), dm / nm.max(1e-300))
+}
+
+pub fn compare(scene: &Scene, steps: usize, gpu: Gpu) -> Result<CompareReport> {
+    let mut problem = scene.problem.clone();
+    if let TimeMode::Transient { .. } = problem.mode {
+        problem.mode = TimeMode::Transient { steps };
+    }
+    let mut cpu = CpuFluid::new(problem.clone())?;
+    let mut dev = GpuFluid::new(problem, gpu)?;
+    let (mut cpu_times, mut gpu_times) = (StageTimes::default(), StageTimes::default());
+    let mut out = Vec::new();
+    for _ in 0..steps {
+        step(&mut cpu, &mut cpu_times)?;
+        step(&mut dev, &mut gpu_times)?;
+        let ((uc, pc), (ug, pg)) = (cpu.fields()?, dev.fields()?);
+        let (u_rel_l2, u_rel_max) = relative_differences(&ug, &uc);
+        let (p_rel_l2, p_rel_max) = relative_differences(&pg, &pc);
+        out.push(CompareStep {
+            step: cpu.step,
+            t: cpu.t,
+            u_rel_l2,
+            u_rel_max,
+            p_rel_l2,
+            p_rel_max,
+            pos_max_over_r: 0.0,
+            gpu_outer_iterations: dev.last.outer_iterations,
+            gpu_inner_iterations: dev.last.inner_iterations,
+            gpu_relative_residual: dev.last.true_relative_residual,
+        });
+    }
+    let stage_seconds = BTreeMap::from([("cpu".to_string(), cpu_times.0), ("gpu".to_string(), gpu_times.0)]);
+    Ok(CompareReport { scene: scene.path.display().to_string(), gpu_adapter: dev.adapter_name().to_string(), steps: out, stage_seconds })
+}

@@ -1,0 +1,277 @@
+//! The step's operators as the GPU backend uses them, built from this backend's own assembly:
+//! the blocks A, Bᵀ, B of the saddle point with boundary rows applied, the history-to-load
+//! operator H (so the GPU's right-hand side is H · history + f₀ + s(t) · lift), the trace
+//! points of the characteristics, and the variable-coefficient Cahouet–Chabard tables.
+
+use super::CpuFluid;
+use crate::fem::basis::{bary_gradients, p2_values, point};
+use crate::problem::Inlet;
+use anyhow::{bail, Result};
+
+/// A CSR matrix in f32 with u32 indices.
+#[derive(Clone, Debug, Default)]
+pub struct Csr32 {
+    pub row_ptr: Vec<u32>,
+    pub col_idx: Vec<u32>,
+    pub values: Vec<f32>,
+}
+
+impl Csr32 {
+    /// Rows `rows` and columns `cols` of a CSR matrix, columns renumbered from `cols.start`.
+    fn block(row_ptr: &[usize], col_idx: &[usize], values: &[f64], rows: std::ops::Range<usize>, cols: std::ops::Range<usize>) -> Csr32 {
+        let mut m = Csr32 { row_ptr: vec![0], ..Default::default() };
+        for i in rows {
+            for k in row_ptr[i]..row_ptr[i + 1] {
+                let j = col_idx[k];
+                if cols.contains(&j) && values[k] != 0.0 {
+                    m.col_idx.push((j - cols.start) as u32);
+                    m.values.push(values[k] as f32);
+                }
+            }
+            m.row_ptr.push(m.col_idx.len() as u32);
+        }
+        m
+    }
+
+    /// From (row, column, value) triplets, duplicates summed.
+    fn from_triplets(n_rows: usize, mut t: Vec<(u32, u32, f64)>) -> Csr32 {
+        t.sort_unstable_by_key(|e| (e.0, e.1));
+        let mut m = Csr32 { row_ptr: vec![0; n_rows + 1], ..Default::default() };
+        let mut sums: Vec<(u32, u32, f64)> = Vec::with_capacity(t.len());
+        for e in t {
+            match sums.last_mut() {
+                Some(l) if l.0 == e.0 && l.1 == e.1 => l.2 += e.2,
+                _ => sums.push(e),
+            }
+        }
+        for &(r, c, v) in &sums {
+            m.row_ptr[r as usize + 1] += 1;
+            m.col_idx.push(c);
+            m.values.push(v as f32);
+        }
+        for i in 0..n_rows {
+            m.row_ptr[i + 1] += m.row_ptr[i];
+        }
+        m
+    }
+
+    pub fn n_rows(&self) -> usize {
+        self.row_ptr.len() - 1
+    }
+
+    /// 1 / diagonal (1 where a row has no diagonal entry).
+    pub fn inverse_diagonal(&self) -> Vec<f32> {
+        (0..self.n_rows()).map(|i| (self.row_ptr[i]..self.row_ptr[i + 1]).find(|&k| self.col_idx[k as usize] as usize == i).map_or(1.0, |k| 1.0 / self.values[k as usize])).collect()
+    }
+}
+
+/// Everything the GPU step needs for one mass factor (BDF coefficient / Δt).
+pub struct StepOperators {
+    pub mass_factor: f64,
+    /// The whole system with boundary rows (for the true residual), and its blocks.
+    pub system: Csr32,
+    pub a: Csr32,
+    pub bt: Csr32,
+    pub b: Csr32,
+    /// Velocity rows × (2 × trace points): the load of the history values.
+    pub history_load: Csr32,
+    /// Right-hand side without history and with zero inflow, and the lift of the inflow at full
+    /// strength (inflow ramp factor 1): rhs = H h + f₀ + s(t) lift.
+    pub rhs_fixed: Vec<f32>,
+    pub inflow_lift: Vec<f32>,
+    /// Where the characteristics start: non-cut elements' quadrature points, cut elements' six
+    /// P2 nodes (whose history the CPU interpolates there too).
+    pub trace_points: Vec<[f32; 2]>,
+    /// Cahouet–Chabard: 1 / (lumped P1 mass weighted by 1/η), and the P1 Laplacian weighted by
+    /// 1/(ρ c/Δt + κ χ), Dirichlet rows at outlet vertices.
+    pub pressure_mass_inverse: Vec<f32>,
+    pub pressure_laplacian: Option<Csr32>,
+    pub n_velocity: usize,
+    pub n_pressure: usize,
+}
+
+const P2_NODES: [[f64; 3]; 6] = [[1., 0., 0.], [0., 1., 0.], [0., 0., 1.], [0.5, 0.5, 0.], [0., 0.5, 0.5], [0.5, 0., 0.5]];
+
+impl CpuFluid {
+    /// Builds the operators of the step after `step` (which fixes the BDF coefficient).
+    pub fn step_operators(&mut self, step: usize) -> Result<StepOperators> {
+        if !self.particles.is_empty() {
+            bail!("the GPU step has no particle stages yet; use --backend cpu for particle scenes");
+        }
+        if self.problem.pressure_is_pinned() {
+            bail!("the GPU step needs a do-nothing outlet (it fixes the pressure level); use --backend cpu for closed or periodic domains");
+        }
+        if self.problem.viscosity_field.is_some() || self.problem.exact_dirichlet.is_some() {
+            bail!("the GPU step supports scene problems only (no manufactured coefficients)");
+        }
+        let saved = (self.step, self.t, self.x.clone(), self.x_prev.clone(), std::mem::take(&mut self.history), self.problem.inlet);
+        self.step = step;
+        let mass_factor = self.mass_factor();
+        self.history = vec![[0.0; 2]; self.cover.total_points()];
+        self.x.iter_mut().for_each(|v| *v = 0.0);
+        // f₀: no history, no inflow; the lift: full inflow minus f₀.
+        let late = 1e30;
+        self.problem.inlet = saved.5.map(|i| Inlet { u_max: 0.0, ..i });
+        self.assemble_system(true, None);
+        self.apply_boundary_conditions(late, true);
+        let rhs_fixed = self.rhs.clone();
+        self.problem.inlet = saved.5;
+        self.apply_boundary_conditions(late, false);
+        let inflow_lift: Vec<f32> = self.rhs.iter().zip(&rhs_fixed).map(|(a, b)| (a - b) as f32).collect();
+        let nv = 2 * self.space.n_velocity_nodes();
+        let n = self.n_dofs();
+        let (rp, ci, vals) = (&self.pattern.row_ptr, &self.pattern.col_idx, &self.values);
+        let system = Csr32::block(rp, ci, vals, 0..n, 0..n);
+        let a = Csr32::block(rp, ci, vals, 0..nv, 0..nv);
+        let bt = Csr32::block(rp, ci, vals, 0..nv, nv..n);
+        let b = Csr32::block(rp, ci, vals, nv..n, 0..nv);
+        let dirichlet: Vec<bool> = {
+            let mut d = vec![false; nv];
+            for (node, roles) in &self.boundary_nodes {
+                if self.problem.dirichlet(roles, self.space.nodes[*node], late).is_some() {
+                    d[self.space.ux(*node)] = true;
+                    d[self.space.uy(*node)] = true;
+                }
+            }
+            d
+        };
+        let (history_load, trace_points) = self.history_operator(mass_factor, &dirichlet);
+        let (pressure_mass_inverse, pressure_laplacian) = self.cahouet_chabard(mass_factor);
+        (self.step, self.t, self.x, self.x_prev, self.history) = (saved.0, saved.1, saved.2, saved.3, saved.4);
+        self.matrix_changed = true;
+        self.factorized_for = None;
+        Ok(StepOperators {
+            mass_factor,
+            system,
+            a,
+            bt,
+            b,
+            history_load,
+            rhs_fixed: rhs_fixed.iter().map(|v| *v as f32).collect(),
+            inflow_lift,
+            trace_points,
+            pressure_mass_inverse,
+            pressure_laplacian,
+            n_velocity: nv,
+            n_pressure: n - nv,
+        })
+    }
+
+    /// H with rows at Dirichlet velocity unknowns left empty, and the trace points.
+    fn history_operator(&self, mass_factor: f64, dirichlet: &[bool]) -> (Csr32, Vec<[f32; 2]>) {
+        let scale = if mass_factor > 0.0 { self.problem.density / self.problem.dt } else { 0.0 };
+        let nn = self.space.n_velocity_nodes();
+        let mut triplets = Vec::new();
+        let mut points = Vec::with_capacity(self.cover.total_points());
+        for t in 0..self.space.mesh.triangles.len() {
+            let v = self.space.mesh.triangles[t].map(|i| self.space.mesh.points[i]);
+            let el = self.space.elements[t];
+            let cut = self.cover.is_cut(t);
+            let first = points.len() as u32;
+            if cut {
+                points.extend(P2_NODES.iter().map(|&l| point(&v, l)));
+            }
+            self.cover.for_each_point(t, |qp| {
+                let n = p2_values(qp.bary);
+                let c = scale * qp.weight;
+                if !cut {
+                    let q = points.len() as u32;
+                    points.push(point(&v, qp.bary));
+                    for a in 0..6 {
+                        triplets.push((el[a] as u32, 2 * q, c * n[a]));
+                        triplets.push(((nn + el[a]) as u32, 2 * q + 1, c * n[a]));
+                    }
+                } else {
+                    for a in 0..6 {
+                        for (b, nb) in n.iter().enumerate() {
+                            let col = 2 * (first + b as u32);
+                            triplets.push((el[a] as u32, col, c * n[a] * nb));
+                            triplets.push(((nn + el[a]) as u32, col + 1, c * n[a] * nb));
+                        }
+                    }
+                }
+            });
+        }
+        triplets.retain(|e| !dirichlet[e.0 as usize] && e.2 != 0.0);
+        let h = Csr32::from_triplets(2 * nn, triplets);
+        (h, points.iter().map(|p| [p[0] as f32, p[1] as f32]).collect())
+    }
+
+    /// The Cahouet–Chabard tables for the pressure Schur complement (DESIGN.md §3).
+    fn cahouet_chabard(&self, mass_factor: f64) -> (Vec<f32>, Option<Csr32>) {
+        let np = self.n_dofs() - 2 * self.space.n_velocity_nodes();
+        let mu = self.problem.viscosity;
+        let mut lumped = vec![0.0f64; np];
+        let mut triplets = Vec::new();
+        let fractions = self.cover.element_fractions();
+        for t in 0..self.space.mesh.triangles.len() {
+            let v = self.space.mesh.triangles[t].map(|i| self.space.mesh.points[i]);
+            let el = self.space.elements[t];
+            let (g, area) = bary_gradients(&v);
+            let kappa = if self.cover.is_covered(t) { self.problem.penalty(self.element_size[t]) } else { 0.0 };
+            let w = 1.0 / (self.problem.density * mass_factor + kappa * fractions[t]);
+            for i in 0..3 {
+                lumped[el[i]] += area / 3.0 / mu;
+                for j in 0..3 {
+                    triplets.push((el[i] as u32, el[j] as u32, w * area * (g[i][0] * g[j][0] + g[i][1] * g[j][1])));
+                }
+            }
+        }
+        let mass_inverse = lumped.iter().map(|m| (1.0 / m) as f32).collect();
+        if mass_factor == 0.0 {
+            return (mass_inverse, None);
+        }
+        // Outlet vertices: p = 0 in the Laplacian (the do-nothing outlet fixes the level there).
+        let mut outlet = vec![false; np];
+        for e in self.space.mesh.boundary.iter().filter(|e| e.role == crate::mesh::Role::Outlet) {
+            for &vtx in &e.v {
+                if let Some(t) = self.space.mesh.triangles.iter().position(|tri| tri.contains(&vtx)) {
+                    let k = self.space.mesh.triangles[t].iter().position(|&x| x == vtx).unwrap();
+                    outlet[self.space.elements[t][k]] = true;
+                }
+            }
+        }
+        triplets.retain(|e| !outlet[e.0 as usize] && !outlet[e.1 as usize]);
+        triplets.extend((0..np).filter(|&i| outlet[i]).map(|i| (i as u32, i as u32, 1.0)));
+        (mass_inverse, Some(Csr32::from_triplets(np, triplets)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::backend::{step, Stages, StageTimes};
+    use crate::cpu::CpuFluid;
+    use crate::scene::Scene;
+
+    /// The affine right-hand side H h + f₀ + s lift equals the CPU's assembled one.
+    #[test]
+    fn the_exported_rhs_reproduces_the_cpu_rhs() {
+        let text = "[mesh]\nkind = \"channel\"\nlength = 0.6\nheight = 0.2\nnx = 24\nny = 8\n[fluid]\ndensity = 1.0\nviscosity = 1.0e-3\n[inlet]\nu_max = 1.5\nramp_time = 0.05\n[[obstacles]]\ncenter = [0.2, 0.1]\nradius = 0.05\n[time]\nmode = \"transient\"\ndt = 0.01\nsteps = 3\n";
+        let scene = Scene::from_str(text, std::path::Path::new("t.toml")).unwrap();
+        let mut f = CpuFluid::new(scene.problem.clone()).unwrap();
+        let mut times = StageTimes::default();
+        step(&mut f, &mut times).unwrap();
+        let ops = f.step_operators(2).unwrap();
+        // The CPU's own step 2 up to its right-hand side.
+        f.begin_step().unwrap();
+        f.advect().unwrap();
+        f.assemble().unwrap();
+        let (_, _, rhs) = f.step_system();
+        let s = (0.5 * std::f64::consts::PI * f.t / 0.05).sin().powi(2);
+        let traced = f.history_at_trace_points(&ops.trace_points);
+        let h = &ops.history_load;
+        let nv = ops.n_velocity;
+        let mut max_rel: f64 = 0.0;
+        let scale = rhs.iter().map(|v| v.abs()).fold(0.0, f64::max);
+        for i in 0..rhs.len() {
+            let mut r = ops.rhs_fixed[i] as f64 + s * ops.inflow_lift[i] as f64;
+            if i < nv {
+                for k in h.row_ptr[i]..h.row_ptr[i + 1] {
+                    r += h.values[k as usize] as f64 * traced[h.col_idx[k as usize] as usize];
+                }
+            }
+            max_rel = max_rel.max((r - rhs[i]).abs() / scale);
+        }
+        assert!(max_rel < 1e-5, "exported rhs differs from the CPU's by {max_rel:.2e} of its largest entry");
+    }
+}

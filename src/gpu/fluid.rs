@@ -1,0 +1,334 @@
+//! The fluid stages on the GPU (DESIGN.md §2, §3, §5), behind the same stage interface as the
+//! CPU reference: characteristics (`trace_feet`), the right-hand side H·history + f₀ + s(t)·lift
+//! by SpMV, and the saddle point by Uzawa-CG on the pressure Schur complement with inner
+//! Jacobi-PCG solves of A and the variable-coefficient Cahouet–Chabard preconditioner. The
+//! matrices come from the CPU's assembly when the BDF coefficient changes (twice per run);
+//! everything per step stays on the device, and only convergence scalars are read back.
+
+use super::kernels::Dispatch;
+use super::locate::MeshTables;
+use super::ops::{run, Ops};
+use super::pcg::{reduction_slices, DeviceCsr, Pcg};
+use super::twins::slot;
+use super::{Gpu, Kernels};
+use crate::backend::{SolveInfo, Stages};
+use crate::cpu::{CpuFluid, Csr32};
+use crate::problem::{Problem, TimeMode};
+use anyhow::{bail, Result};
+
+/// Slots of the outer scalar buffer beyond CG's own (twins::slot).
+const RAMP: usize = 6;
+const ONE: usize = 7;
+
+/// Solver settings of the GPU step.
+#[derive(Clone, Copy, Debug)]
+pub struct GpuSolverSettings {
+    /// Inner A solves: true relative residual. In f32 the direction solves stall near 1e-4 on
+    /// penalized scenes; a stalled solve ends there (pcg.rs) and the outer iteration goes on.
+    pub inner_tol: f64,
+    /// Outer Uzawa-CG: continuity residual relative to its initial size.
+    pub outer_tol: f64,
+    pub inner_max_iter: usize,
+    pub outer_max_iter: usize,
+    /// Iterations between convergence read-backs of the inner solves.
+    pub check_every: usize,
+}
+
+impl Default for GpuSolverSettings {
+    fn default() -> Self {
+        GpuSolverSettings { inner_tol: 1e-6, outer_tol: 1e-4, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 20 }
+    }
+}
+
+/// What the last solve did.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct UzawaReport {
+    pub outer_iterations: usize,
+    pub inner_iterations: usize,
+    pub laplacian_iterations: usize,
+    /// ‖rhs − K x‖ / ‖rhs‖ of the whole saddle point, from x.
+    pub true_relative_residual: f64,
+}
+
+/// The device operators and dispatch lists of one BDF coefficient.
+struct DeviceStep {
+    mass_factor: f64,
+    pcg_a: Pcg,
+    pcg_l: Option<Pcg>,
+    outer: wgpu::Buffer,
+    check: wgpu::Buffer,
+    advect: Vec<Dispatch>,
+    assemble: Vec<Dispatch>,
+    start: Vec<Dispatch>,
+    after_first_solve: Vec<Dispatch>,
+    first_direction: Vec<Dispatch>,
+    direction_rhs: Vec<Dispatch>,
+    update: Vec<Dispatch>,
+    next_direction: Vec<Dispatch>,
+    precondition_before: Vec<Dispatch>,
+    precondition_after: Vec<Dispatch>,
+    finish: Vec<Dispatch>,
+}
+
+pub struct GpuFluid {
+    pub gpu: Gpu,
+    pub kernels: Kernels,
+    pub settings: GpuSolverSettings,
+    host: CpuFluid,
+    nv: usize,
+    np: usize,
+    u: wgpu::Buffer,
+    u_prev: wgpu::Buffer,
+    p: wgpu::Buffer,
+    tables: MeshTables,
+    device_step: Option<DeviceStep>,
+    pub step: usize,
+    pub t: f64,
+    pub last: UzawaReport,
+}
+
+fn upload_csr(gpu: &Gpu, m: &Csr32) -> Result<DeviceCsr> {
+    DeviceCsr::upload(gpu, &m.row_ptr, &m.col_idx, &m.values)
+}
+
+impl GpuFluid {
+    pub fn new(problem: Problem, gpu: Gpu) -> Result<GpuFluid> {
+        if !matches!(problem.mode, TimeMode::Transient { .. }) {
+            bail!("the GPU step runs transient scenes only; use --backend cpu for steady solves");
+        }
+        let kernels = Kernels::new(&gpu)?;
+        let host = CpuFluid::new(problem)?;
+        let nv = 2 * host.space.n_velocity_nodes();
+        let np = host.n_dofs() - nv;
+        let tables = MeshTables::new(&host.space, host.locator());
+        let t = host.t;
+        Ok(GpuFluid {
+            u: gpu.zeros("u", 4 * nv as u64)?,
+            u_prev: gpu.zeros("u_prev", 4 * nv as u64)?,
+            p: gpu.zeros("p", 4 * np as u64)?,
+            gpu,
+            kernels,
+            settings: GpuSolverSettings::default(),
+            host,
+            nv,
+            np,
+            tables,
+            device_step: None,
+            step: 0,
+            t,
+            last: UzawaReport::default(),
+        })
+    }
+
+    pub fn adapter_name(&self) -> &str {
+        &self.gpu.adapter.name
+    }
+
+    /// The BDF coefficient over Δt of the step about to be solved (as the CPU's).
+    fn mass_factor(&self) -> f64 {
+        let p = &self.host.problem;
+        if !p.inertia {
+            0.0
+        } else if p.scheme == crate::problem::Scheme::Bdf2 && self.step >= 2 {
+            1.5 / p.dt
+        } else {
+            1.0 / p.dt
+        }
+    }
+
+    /// Builds the device operators when the step's BDF coefficient changes.
+    fn prepare(&mut self) -> Result<()> {
+        if self.device_step.as_ref().is_some_and(|d| d.mass_factor == self.mass_factor()) {
+            return Ok(());
+        }
+        let ops = self.host.step_operators(self.step)?;
+        let (gpu, k) = (&self.gpu, &self.kernels);
+        let (nv, np) = (self.nv, self.np);
+        let vec = |name: &str, n: usize| gpu.zeros(name, 4 * n as u64);
+        let a = upload_csr(gpu, &ops.a)?;
+        let bt = upload_csr(gpu, &ops.bt)?;
+        let b = upload_csr(gpu, &ops.b)?;
+        let h = upload_csr(gpu, &ops.history_load)?;
+        let pcg_a = Pcg::new(gpu, k, &a, &ops.a.inverse_diagonal())?;
+        let pcg_l = match &ops.pressure_laplacian {
+            Some(l) => Some(Pcg::new(gpu, k, &upload_csr(gpu, l)?, &l.inverse_diagonal())?),
+            None => None,
+        };
+        let mut outer_init = [0.0f32; slot::COUNT];
+        outer_init[ONE] = 1.0;
+        let outer = gpu.upload("uzawa scalars", &outer_init)?;
+        let check = gpu.upload("check scalars", &outer_init)?;
+        let (_, m) = reduction_slices(nv.max(np));
+        let partials = gpu.zeros("partials", 4 * m as u64)?;
+        let o = Ops { gpu, k, scalars: &outer, partials: &partials };
+        let c = Ops { gpu, k, scalars: &check, partials: &partials };
+        let points = gpu.upload("trace points", &ops.trace_points)?;
+        let hist = vec("history", 2 * ops.trace_points.len())?;
+        let tp = self.tables.params(ops.trace_points.len(), self.host.problem.dt, self.host.problem.scheme == crate::problem::Scheme::Bdf2 && self.step >= 2);
+        let tu = gpu.uniform("trace", &tp);
+        let mesh = [
+            &points,
+            &gpu.upload("vertices", &self.tables.vertices)?,
+            &gpu.upload("tri_vertices", &self.tables.tri_vertices)?,
+            &gpu.upload("tri_nodes", &self.tables.tri_nodes)?,
+            &gpu.upload("cell_start", &self.tables.cell_start)?,
+            &gpu.upload("cell_items", &self.tables.cell_items)?,
+            &self.u,
+            &self.u_prev,
+            &hist,
+        ];
+        let mut binds = vec![(0, &tu)];
+        binds.extend(mesh.iter().enumerate().map(|(i, b)| (i as u32 + 1, *b)));
+        let advect = vec![Dispatch { entry: "trace_feet", bind: k.bind(gpu, "trace_feet", &binds), groups: k.groups(ops.trace_points.len() as u32, 64) }];
+        let fixed_v = gpu.upload("rhs fixed v", &ops.rhs_fixed[..nv])?;
+        let fixed_p = gpu.upload("rhs fixed p", &ops.rhs_fixed[nv..])?;
+        let lift_v = gpu.upload("lift v", &ops.inflow_lift[..nv])?;
+        let lift_p = gpu.upload("lift p", &ops.inflow_lift[nv..])?;
+        let (rhs_v, rhs_p) = (vec("rhs v", nv)?, vec("rhs p", np)?);
+        let assemble = vec![o.spmv(&h, &hist, &rhs_v), o.axpy(nv, ONE, 1.0, &fixed_v, &rhs_v), o.axpy(nv, RAMP, 1.0, &lift_v, &rhs_v), o.copy(np, &fixed_p, &rhs_p), o.axpy(np, RAMP, 1.0, &lift_p, &rhs_p)];
+        let (tmp_v, u_new, r, z, d, sd) = (vec("tmp v", nv)?, vec("u new", nv)?, vec("r", np)?, vec("z", np)?, vec("d", np)?, vec("Sd", np)?);
+        let zeros = vec("zeros", nv.max(np))?;
+        let minv = gpu.upload("pressure mass inverse", &ops.pressure_mass_inverse)?;
+        let start = vec![o.spmv(&bt, &self.p, &tmp_v), o.copy(nv, &rhs_v, &pcg_a.b), o.axpy(nv, ONE, -1.0, &tmp_v, &pcg_a.b), o.copy(nv, &self.u, &pcg_a.x)];
+        let after_first_solve = vec![o.copy(nv, &pcg_a.x, &u_new), o.spmv(&b, &u_new, &r), o.axpy(np, ONE, -1.0, &rhs_p, &r)];
+        let mut precondition_before = vec![o.mul(np, &r, &minv, &z)];
+        let mut precondition_after = Vec::new();
+        if let Some(l) = &pcg_l {
+            precondition_before.extend([o.copy(np, &r, &l.b), o.copy(np, &zeros, &l.x)]);
+            precondition_after.push(o.axpy(np, ONE, 1.0, &l.x, &z));
+        }
+        let mut first_direction = vec![o.copy(np, &z, &d)];
+        first_direction.extend(o.dot(np, &r, &z, slot::RZ));
+        first_direction.extend(o.dot(np, &r, &r, slot::TRUE_RR));
+        let direction_rhs = vec![o.spmv(&bt, &d, &tmp_v), o.copy(nv, &tmp_v, &pcg_a.b), o.copy(nv, &zeros, &pcg_a.x)];
+        let mut update = vec![o.spmv(&b, &pcg_a.x, &sd)];
+        update.extend(o.dot(np, &d, &sd, slot::PAP));
+        update.extend([o.scalar("cg_alpha"), o.axpy(np, slot::ALPHA, 1.0, &d, &self.p), o.axpy(nv, slot::ALPHA, -1.0, &pcg_a.x, &u_new), o.axpy(np, slot::ALPHA, -1.0, &sd, &r)]);
+        let mut next_direction = Vec::new();
+        next_direction.extend(o.dot(np, &r, &z, slot::RZ_NEW));
+        next_direction.extend(o.dot(np, &r, &r, slot::TRUE_RR));
+        next_direction.extend([o.scalar("cg_beta"), o.xpay(np, slot::BETA, &z, &d)]);
+        let (res_v, res_p) = (vec("residual v", nv)?, vec("residual p", np)?);
+        let mut finish = vec![o.copy(nv, &self.u, &self.u_prev), o.copy(nv, &u_new, &self.u), c.residual(&a, &self.u, &rhs_v, &res_v), c.spmv(&bt, &self.p, &tmp_v), c.axpy(nv, ONE, -1.0, &tmp_v, &res_v), c.residual(&b, &self.u, &rhs_p, &res_p)];
+        finish.extend(c.dot(nv, &res_v, &res_v, 0));
+        finish.extend(c.dot(np, &res_p, &res_p, 1));
+        finish.extend(c.dot(nv, &rhs_v, &rhs_v, 2));
+        finish.extend(c.dot(np, &rhs_p, &rhs_p, 3));
+        self.device_step = Some(DeviceStep { mass_factor: ops.mass_factor, pcg_a, pcg_l, outer, check, advect, assemble, start, after_first_solve, first_direction, direction_rhs, update, next_direction, precondition_before, precondition_after, finish });
+        Ok(())
+    }
+
+    fn precondition(&self, d: &DeviceStep, report: &mut UzawaReport) -> Result<()> {
+        run(&self.gpu, &self.kernels, &[&d.precondition_before]);
+        if let Some(l) = &d.pcg_l {
+            let s = &self.settings;
+            let r = l.solve_device(&self.gpu, &self.kernels, 1e-3, s.inner_max_iter, s.check_every)?;
+            report.laplacian_iterations += r.iterations;
+            run(&self.gpu, &self.kernels, &[&d.precondition_after]);
+        }
+        Ok(())
+    }
+
+    fn inner_solve(&self, d: &DeviceStep, report: &mut UzawaReport, what: &str) -> Result<()> {
+        let s = &self.settings;
+        let r = d.pcg_a.solve_device(&self.gpu, &self.kernels, s.inner_tol, s.inner_max_iter, s.check_every)?;
+        report.inner_iterations += r.iterations;
+        if !r.true_relative_residual.is_finite() || r.true_relative_residual > 1e3 * s.inner_tol {
+            bail!("step {}, t = {:.6e} s, stage solve, field velocity: the inner PCG ({what}) stalled at true relative residual {:.3e} after {} iterations", self.step, self.t, r.true_relative_residual, r.iterations);
+        }
+        Ok(())
+    }
+
+    fn uzawa(&mut self) -> Result<UzawaReport> {
+        let d = self.device_step.as_ref().expect("prepared");
+        let (gpu, k) = (&self.gpu, &self.kernels);
+        let mut report = UzawaReport::default();
+        run(gpu, k, &[&d.start]);
+        self.inner_solve(d, &mut report, "initial velocity")?;
+        run(gpu, k, &[&d.after_first_solve]);
+        self.precondition(d, &mut report)?;
+        run(gpu, k, &[&d.first_direction]);
+        let rr0 = gpu.read::<f32>(&d.outer, slot::COUNT)?[slot::TRUE_RR] as f64;
+        let mut rr = rr0;
+        while rr > (self.settings.outer_tol * self.settings.outer_tol) * rr0 && rr > 0.0 && report.outer_iterations < self.settings.outer_max_iter {
+            run(gpu, k, &[&d.direction_rhs]);
+            self.inner_solve(d, &mut report, "Schur direction")?;
+            run(gpu, k, &[&d.update]);
+            self.precondition(d, &mut report)?;
+            run(gpu, k, &[&d.next_direction]);
+            report.outer_iterations += 1;
+            rr = gpu.read::<f32>(&d.outer, slot::COUNT)?[slot::TRUE_RR] as f64;
+            if !rr.is_finite() {
+                bail!("step {}, t = {:.6e} s, stage solve, field pressure: Uzawa-CG produced a non-finite residual after {} iterations", self.step, self.t, report.outer_iterations);
+            }
+        }
+        run(gpu, k, &[&d.finish]);
+        let c: Vec<f32> = gpu.read(&d.check, slot::COUNT)?;
+        report.true_relative_residual = ((c[0] + c[1]) as f64 / ((c[2] + c[3]) as f64).max(1e-300)).sqrt();
+        Ok(report)
+    }
+}
+
+impl Stages for GpuFluid {
+    fn backend_name(&self) -> &'static str {
+        "gpu"
+    }
+
+    fn begin_step(&mut self) -> Result<()> {
+        self.step += 1;
+        self.t += self.host.problem.dt;
+        self.prepare()
+    }
+
+    fn advect(&mut self) -> Result<()> {
+        if self.host.problem.inertia {
+            let d = self.device_step.as_ref().expect("prepared");
+            run(&self.gpu, &self.kernels, &[&d.advect]);
+        }
+        Ok(())
+    }
+
+    fn assemble(&mut self) -> Result<()> {
+        let d = self.device_step.as_ref().expect("prepared");
+        let ramp = self.host.problem.inlet.map_or(0.0, |i| i.ramp(self.t));
+        self.gpu.queue.write_buffer(&d.outer, (4 * RAMP) as u64, bytemuck::bytes_of(&(ramp as f32)));
+        run(&self.gpu, &self.kernels, &[&d.assemble]);
+        Ok(())
+    }
+
+    fn solve(&mut self) -> Result<SolveInfo> {
+        self.last = self.uzawa()?;
+        self.gpu.check()?;
+        Ok(SolveInfo { relative_residual: self.last.true_relative_residual, factorized: false })
+    }
+
+    fn rigid(&mut self) -> Result<()> {
+        Ok(())
+    }
+
+    fn contact(&mut self) -> Result<()> {
+        Ok(())
+    }
+
+    fn correct(&mut self) -> Result<()> {
+        Ok(())
+    }
+
+    fn move_bodies(&mut self) -> Result<()> {
+        Ok(())
+    }
+
+    fn time(&self) -> f64 {
+        self.t
+    }
+
+    fn step_index(&self) -> usize {
+        self.step
+    }
+
+    fn fields(&self) -> Result<(Vec<f64>, Vec<f64>)> {
+        let u: Vec<f32> = self.gpu.read(&self.u, self.nv)?;
+        let p: Vec<f32> = self.gpu.read(&self.p, self.np)?;
+        Ok((u.iter().map(|v| *v as f64).collect(), p.iter().map(|v| *v as f64).collect()))
+    }
+}

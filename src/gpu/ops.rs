@@ -1,0 +1,83 @@
+//! Recording helpers: each returns the dispatch of one kernel on given device buffers, with its
+//! uniform, so solvers are written as lists of named vector operations built once.
+
+use super::kernels::{Dispatch, Kernels};
+use super::pcg::{reduction_slices, DeviceCsr, Dims, Op, Red};
+use super::Gpu;
+
+pub struct Ops<'a> {
+    pub gpu: &'a Gpu,
+    pub k: &'a Kernels,
+    /// Device scalars the BLAS kernels read and the reductions write.
+    pub scalars: &'a wgpu::Buffer,
+    /// Scratch for reduction partials, sized for the longest vector.
+    pub partials: &'a wgpu::Buffer,
+}
+
+impl Ops<'_> {
+    pub fn spmv(&self, a: &DeviceCsr, x: &wgpu::Buffer, y: &wgpu::Buffer) -> Dispatch {
+        let dims = self.gpu.uniform("dims", &Dims { n: a.n as u32, pad: [0; 3] });
+        Dispatch { entry: "spmv", bind: self.k.bind(self.gpu, "spmv", &[(0, &dims), (1, &a.row_ptr), (2, &a.col_idx), (3, &a.values), (4, x), (5, y)]), groups: self.k.groups(a.n as u32, 256) }
+    }
+
+    /// y = b − A x
+    pub fn residual(&self, a: &DeviceCsr, x: &wgpu::Buffer, b: &wgpu::Buffer, y: &wgpu::Buffer) -> Dispatch {
+        let dims = self.gpu.uniform("dims", &Dims { n: a.n as u32, pad: [0; 3] });
+        Dispatch { entry: "residual", bind: self.k.bind(self.gpu, "residual", &[(0, &dims), (1, &a.row_ptr), (2, &a.col_idx), (3, &a.values), (4, x), (5, y), (6, b)]), groups: self.k.groups(a.n as u32, 256) }
+    }
+
+    fn blas(&self, entry: &'static str, n: usize, slot: usize, sign: f32, x: &wgpu::Buffer, y: &wgpu::Buffer, d: Option<&wgpu::Buffer>) -> Dispatch {
+        let u = self.gpu.uniform(entry, &Op { n: n as u32, slot: slot as u32, sign, pad: 0 });
+        let mut binds = vec![(0, &u), (2, x), (3, y)];
+        match (entry, d) {
+            ("mul", Some(d)) => binds.push((4, d)),
+            ("copy", _) => {}
+            _ => binds.push((1, self.scalars)),
+        }
+        Dispatch { entry, bind: self.k.bind(self.gpu, entry, &binds), groups: self.k.groups(n as u32, 256) }
+    }
+
+    /// y += sign · s[slot] · x
+    pub fn axpy(&self, n: usize, slot: usize, sign: f32, x: &wgpu::Buffer, y: &wgpu::Buffer) -> Dispatch {
+        self.blas("axpy_scalar", n, slot, sign, x, y, None)
+    }
+
+    /// y = x + s[slot] · y
+    pub fn xpay(&self, n: usize, slot: usize, x: &wgpu::Buffer, y: &wgpu::Buffer) -> Dispatch {
+        self.blas("xpay_scalar", n, slot, 1.0, x, y, None)
+    }
+
+    /// y = x ⊙ d
+    pub fn mul(&self, n: usize, x: &wgpu::Buffer, d: &wgpu::Buffer, y: &wgpu::Buffer) -> Dispatch {
+        self.blas("mul", n, 0, 1.0, x, y, Some(d))
+    }
+
+    pub fn copy(&self, n: usize, x: &wgpu::Buffer, y: &wgpu::Buffer) -> Dispatch {
+        self.blas("copy", n, 0, 1.0, x, y, None)
+    }
+
+    /// s[slot] = a · b
+    pub fn dot(&self, n: usize, a: &wgpu::Buffer, b: &wgpu::Buffer, slot: usize) -> [Dispatch; 2] {
+        let (per, m) = reduction_slices(n);
+        let u = self.gpu.uniform("reduction", &Red { n: n as u32, per_group: per, m, slot: slot as u32 });
+        [
+            Dispatch { entry: "dot_partial", bind: self.k.bind(self.gpu, "dot_partial", &[(0, &u), (1, a), (2, b), (3, self.partials)]), groups: self.k.groups(m * 256, 256) },
+            Dispatch { entry: "reduce_partials", bind: self.k.bind(self.gpu, "reduce_partials", &[(0, &u), (3, self.partials), (4, self.scalars)]), groups: (1, 1) },
+        ]
+    }
+
+    /// One of pcg.wgsl's scalar kernels on this scalar buffer.
+    pub fn scalar(&self, entry: &'static str) -> Dispatch {
+        Dispatch { entry, bind: self.k.bind(self.gpu, entry, &[(0, self.scalars)]), groups: (1, 1) }
+    }
+}
+
+/// Records dispatch lists into one command buffer, one compute pass.
+pub fn run(gpu: &Gpu, k: &Kernels, lists: &[&[Dispatch]]) {
+    gpu.submit(|enc| {
+        let mut pass = enc.begin_compute_pass(&Default::default());
+        for list in lists {
+            list.iter().for_each(|d| d.record(k, &mut pass));
+        }
+    });
+}
