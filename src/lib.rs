@@ -5,6 +5,7 @@
 //! implements.
 
 pub mod backend;
+pub mod bench;
 pub mod checkpoint;
 pub mod compare;
 pub mod cpu;

@@ -26,6 +26,22 @@ enum Backend {
 }
 
 #[derive(Subcommand)]
+enum BenchMode {
+    /// Kernel throughput at three sizes: median time, bytes, GB/s, fraction of copy bandwidth.
+    Kernels {
+        #[arg(long, value_enum, default_value = "auto")]
+        backend: Backend,
+        /// Tiny meshes (for tests).
+        #[arg(long)]
+        small: bool,
+        #[arg(long, default_value_t = 7)]
+        repeats: usize,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Subcommand)]
 enum Command {
     /// Runs a scene file and writes its outputs.
     Run {
@@ -70,6 +86,11 @@ enum Command {
         steps: usize,
         #[arg(long)]
         json: bool,
+    },
+    /// Benchmarks (only `kernels` so far).
+    Bench {
+        #[command(subcommand)]
+        what: BenchMode,
     },
     /// Lists the backends this build has.
     Info {
@@ -175,6 +196,34 @@ fn run() -> Result<ExitCode> {
                 for (backend, stages) in &r.stage_seconds {
                     let list: Vec<String> = stages.iter().map(|(k, v)| format!("{k} {v:.3} s")).collect();
                     println!("{backend} stages: {}", list.join(", "));
+                }
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Bench { what: BenchMode::Kernels { backend, small, repeats, json } } => {
+            let sizes = pipeflow::bench::kernel_sizes(small);
+            let reps = repeats.max(1);
+            let report = match backend {
+                Backend::Cpu => pipeflow::bench::kernels::bench_cpu(&sizes, reps)?,
+                Backend::Gpu => pipeflow::bench::kernels::bench_gpu(&Gpu::open(AdapterChoice::Any)?, &sizes, reps)?,
+                Backend::Auto => match Gpu::open(AdapterChoice::Hardware) {
+                    Ok(g) => pipeflow::bench::kernels::bench_gpu(&g, &sizes, reps)?,
+                    Err(_) => {
+                        eprintln!("bench: no hardware GPU; benchmarking the CPU reference (--backend gpu takes the software adapter)");
+                        pipeflow::bench::kernels::bench_cpu(&sizes, reps)?
+                    }
+                },
+            };
+            if json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            } else {
+                println!("device {} ({}): copy bandwidth {:.2} GB/s; {}", report.device, report.backend, report.copy_gbps, report.timing);
+                println!("{:<20} {:>10} {:<18} {:>12} {:>12} {:>8} {:>9}", "kernel", "size", "unit", "median s", "bytes", "GB/s", "of copy");
+                for t in &report.kernels {
+                    println!("{:<20} {:>10} {:<18} {:>12.3e} {:>12.3e} {:>8.2} {:>8.1}%", t.name, t.size, t.unit, t.median_s, t.bytes, t.gbps, 100.0 * t.fraction_of_copy);
+                }
+                for n in &report.not_measured {
+                    println!("not measured: {n}");
                 }
             }
             Ok(ExitCode::SUCCESS)

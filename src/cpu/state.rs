@@ -47,6 +47,12 @@ impl CpuFluid {
         (&self.pattern, &self.values, &self.rhs)
     }
 
+    /// One full assembly of matrix and load (what `bench` times as the CPU's assembly kernel).
+    pub fn assemble_everything(&mut self) {
+        self.assemble_system(true, None);
+        self.matrix_changed = true;
+    }
+
     /// Kinetic energy ½ ρ_f ∫ |u|² (J/m), by the edge-midpoint rule on each element.
     pub fn kinetic_energy(&self) -> f64 {
         let nn = self.space.n_velocity_nodes();

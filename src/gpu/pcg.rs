@@ -171,6 +171,21 @@ impl Pcg {
         Ok(PcgReport { iterations, true_relative_residual: rel, converged: rel <= tol })
     }
 
+    /// Seconds of `n` iterations recorded into one command buffer, after a device wait (for
+    /// `bench`; the iterate is whatever b and x hold).
+    pub fn time_iterations(&self, gpu: &Gpu, k: &Kernels, n: usize) -> Result<f64> {
+        gpu.wait()?;
+        let t0 = std::time::Instant::now();
+        gpu.submit(|enc| {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            for _ in 0..n {
+                self.iteration.iter().for_each(|d| d.record(k, &mut pass));
+            }
+        });
+        gpu.wait()?;
+        Ok(t0.elapsed().as_secs_f64())
+    }
+
     fn true_relative_residual(&self, gpu: &Gpu) -> Result<f64> {
         let s: Vec<f32> = gpu.read(&self.scalars, slot::COUNT)?;
         let bb = s[slot::BB] as f64;

@@ -1,0 +1,237 @@
+//! `pipeflow bench kernels`: each kernel at three problem sizes, median time over repeated runs,
+//! the bytes it moves (a model of its compulsory traffic, stated per kernel), GB/s, and that as a
+//! fraction of the same device's copy bandwidth measured in the same run.
+
+use crate::backend::{step, Stages, StageTimes};
+use crate::cpu::CpuFluid;
+use crate::gpu::kernels::Dispatch;
+use crate::gpu::ops::{run, Ops};
+use crate::gpu::pcg::{reduction_slices, DeviceCsr, Pcg};
+use crate::gpu::{Gpu, Kernels};
+use crate::particles::contact::{constraints, project, Method};
+use crate::scene::Scene;
+use crate::validate::contact::dense_configuration;
+use anyhow::Result;
+use serde::Serialize;
+use std::path::Path;
+use std::time::Instant;
+
+#[derive(Debug, Serialize)]
+pub struct KernelTiming {
+    pub name: String,
+    /// Items the kernel works on (rows, nonzeros, points or particles: see `unit`).
+    pub size: usize,
+    pub unit: String,
+    pub median_s: f64,
+    pub bytes: f64,
+    pub gbps: f64,
+    pub fraction_of_copy: f64,
+}
+
+#[derive(Debug, Serialize)]
+pub struct KernelReport {
+    pub device: String,
+    pub backend: String,
+    pub timing: String,
+    pub copy_gbps: f64,
+    pub kernels: Vec<KernelTiming>,
+    /// Kernels of the issue list this backend does not have, with the reason.
+    pub not_measured: Vec<String>,
+}
+
+/// The pipe-100 channel without particles, one penalized cylinder, at nx × ny cells.
+fn scene(nx: usize, ny: usize) -> Result<Scene> {
+    let text = format!(
+        "[mesh]\nkind = \"channel\"\nlength = 1.4\nheight = 0.24\nnx = {nx}\nny = {ny}\n[fluid]\ndensity = 1000.0\nviscosity = 1.0e-3\n[inlet]\nu_max = 0.04\n[[obstacles]]\ncenter = [0.3, 0.12]\nradius = 0.05\n[time]\nmode = \"transient\"\ndt = 0.005\nsteps = 3\n"
+    );
+    Ok(Scene::from_str(&text, Path::new("bench-kernels.toml"))?)
+}
+
+/// Median of `reps` timings of `f`, each running it `batch` times, per call.
+fn median(reps: usize, batch: usize, mut f: impl FnMut() -> Result<f64>) -> Result<f64> {
+    let mut t: Vec<f64> = (0..reps).map(|_| f().map(|s| s / batch as f64)).collect::<Result<_>>()?;
+    t.sort_by(|a, b| a.total_cmp(b));
+    Ok(t[t.len() / 2])
+}
+
+fn wall(batch: usize, mut f: impl FnMut()) -> f64 {
+    let t0 = Instant::now();
+    for _ in 0..batch {
+        f();
+    }
+    t0.elapsed().as_secs_f64()
+}
+
+fn batch_for(bytes: f64) -> usize {
+    ((2e8 / bytes.max(1.0)) as usize).clamp(1, 2000)
+}
+
+fn push(out: &mut Vec<KernelTiming>, copy_gbps: f64, name: &str, size: usize, unit: &str, median_s: f64, bytes: f64) {
+    let gbps = bytes / median_s / 1e9;
+    out.push(KernelTiming { name: name.into(), size, unit: unit.into(), median_s, bytes, gbps, fraction_of_copy: gbps / copy_gbps });
+}
+
+/// Host memory-copy bandwidth (read + write) over 64 MiB.
+fn cpu_copy_gbps() -> f64 {
+    let n = 8 << 20;
+    let src = vec![1.0f64; n];
+    let mut dst = vec![0.0f64; n];
+    let t = (0..5)
+        .map(|_| {
+            let t0 = Instant::now();
+            dst.copy_from_slice(&src);
+            std::hint::black_box(&dst);
+            t0.elapsed().as_secs_f64()
+        })
+        .fold(f64::INFINITY, f64::min);
+    2.0 * 8.0 * n as f64 / t / 1e9
+}
+
+pub fn bench_cpu(sizes: &[(usize, usize)], reps: usize) -> Result<KernelReport> {
+    let copy = cpu_copy_gbps();
+    let mut out = Vec::new();
+    for &(nx, ny) in sizes {
+        let mut f = CpuFluid::new(scene(nx, ny)?.problem)?;
+        step(&mut f, &mut StageTimes::default())?;
+        let (pattern, values, rhs) = f.step_system();
+        let (values, rhs) = (values.to_vec(), rhs.to_vec());
+        let (n, nnz) = (pattern.n(), pattern.nnz());
+        let mut y = vec![0.0; n];
+        let spmv_bytes = (nnz * 16 + (n + 1) * 8 + 2 * n * 8) as f64;
+        let b = batch_for(spmv_bytes);
+        push(&mut out, copy, "spmv", nnz, "nonzeros", median(reps, b, || Ok(wall(b, || pattern.spmv(&values, &rhs, &mut y))))?, spmv_bytes);
+        let (x, mut z) = (rhs.clone(), rhs.clone());
+        let b = batch_for(16.0 * n as f64);
+        push(&mut out, copy, "dot", n, "entries", median(reps, b, || Ok(wall(b, || { std::hint::black_box(x.iter().zip(&z).map(|(a, c)| a * c).sum::<f64>()); })))?, 16.0 * n as f64);
+        push(&mut out, copy, "axpy", n, "entries", median(reps, b, || Ok(wall(b, || z.iter_mut().zip(&x).for_each(|(zi, xi)| *zi += 0.5 * xi))))?, 24.0 * n as f64);
+        let ne = f.space.mesh.triangles.len();
+        let assembly_bytes = (225 * ne * 8 + nnz * 8) as f64;
+        push(&mut out, copy, "assembly", ne, "elements", median(reps, 1, || Ok(wall(1, || f.assemble_everything())))?, assembly_bytes);
+        let points = f.cover.total_points();
+        push(&mut out, copy, "characteristics", points, "points", median(reps, 1, || Ok(wall(1, || f.advect().expect("advect"))))?, 400.0 * points as f64);
+    }
+    for count in [100usize, 1000, 10_000] {
+        let side = (count as f64).sqrt().ceil() as usize;
+        let (ps, v_hat) = dense_configuration(side, count.div_ceil(side), 3);
+        let margin = 0.1;
+        let bytes = 56.0 * ps.len() as f64;
+        push(&mut out, copy, "broad_phase", ps.len(), "particles", median(reps, 1, || Ok(wall(1, || { std::hint::black_box(constraints(&ps, &[], &[], margin)); })))?, bytes);
+        let cs = constraints(&ps, &[], &[], margin);
+        let masses: Vec<f64> = ps.iter().map(|p| p.mass()).collect();
+        let t = median(reps, 1, || {
+            let (mut v, mut l) = (v_hat.clone(), vec![0.0; cs.len()]);
+            Ok(wall(1, || { project(&cs, &masses, 0.1, &mut v, &mut l, 0.0, 1, Method::Uzawa); }))
+        })?;
+        push(&mut out, copy, "contact_iteration", ps.len(), "particles", t, 48.0 * cs.len() as f64 + 32.0 * ps.len() as f64);
+    }
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    Ok(KernelReport {
+        device: format!("CPU, {threads} threads"),
+        backend: "cpu".into(),
+        timing: "wall time; bytes are each kernel's compulsory traffic (f64 values, 8-byte indices)".into(),
+        copy_gbps: copy,
+        kernels: out,
+        not_measured: vec!["pcg_iteration, pressure_uzawa_iteration: the CPU reference solves each step directly (LDLT), it has no iterations".into(), "rigid: measured inside `run` (stage times), not as a kernel".into()],
+    })
+}
+
+/// Device copy bandwidth (read + write) with copy_buffer_to_buffer.
+fn gpu_copy_gbps(gpu: &Gpu) -> Result<f64> {
+    let bytes = (64u64 << 20).min(gpu.limits.max_buffer_size / 2).min(gpu.limits.max_storage_buffer_binding_size as u64);
+    let (a, b) = (gpu.zeros("copy a", bytes)?, gpu.zeros("copy b", bytes)?);
+    let t = median(5, 4, || {
+        gpu.wait()?;
+        let t0 = Instant::now();
+        gpu.submit(|enc| (0..4).for_each(|_| enc.copy_buffer_to_buffer(&a, 0, &b, 0, bytes)));
+        gpu.wait()?;
+        Ok(t0.elapsed().as_secs_f64())
+    })?;
+    Ok(2.0 * bytes as f64 / t / 1e9)
+}
+
+fn time_list(gpu: &Gpu, k: &Kernels, list: &[Dispatch], batch: usize) -> Result<f64> {
+    gpu.wait()?;
+    let t0 = Instant::now();
+    let lists: Vec<&[Dispatch]> = (0..batch).map(|_| list).collect();
+    run(gpu, k, &lists);
+    gpu.wait()?;
+    Ok(t0.elapsed().as_secs_f64())
+}
+
+pub fn bench_gpu(gpu: &Gpu, sizes: &[(usize, usize)], reps: usize) -> Result<KernelReport> {
+    let k = Kernels::new(gpu)?;
+    let copy = gpu_copy_gbps(gpu)?;
+    let mut out = Vec::new();
+    for &(nx, ny) in sizes {
+        let mut host = CpuFluid::new(scene(nx, ny)?.problem)?;
+        let ops = host.step_operators(2)?;
+        let sys = DeviceCsr::upload(gpu, &ops.system.row_ptr, &ops.system.col_idx, &ops.system.values)?;
+        let (n, nnz) = (ops.system.n_rows(), ops.system.values.len());
+        let x = gpu.upload("x", &vec![1.0f32; n])?;
+        let y = gpu.zeros("y", 4 * n as u64)?;
+        let scalars = gpu.upload("scalars", &[0.5f32; 8])?;
+        let (_, m) = reduction_slices(n);
+        let partials = gpu.zeros("partials", 4 * m as u64)?;
+        let o = Ops { gpu, k: &k, scalars: &scalars, partials: &partials };
+        let spmv_bytes = (nnz * 8 + (n + 1) * 4 + 2 * n * 4) as f64;
+        let b = batch_for(spmv_bytes);
+        let list = [o.spmv(&sys, &x, &y)];
+        push(&mut out, copy, "spmv", nnz, "nonzeros", median(reps, b, || time_list(gpu, &k, &list, b))?, spmv_bytes);
+        let b = batch_for(8.0 * n as f64);
+        let list = o.dot(n, &x, &y, 0);
+        push(&mut out, copy, "dot", n, "entries", median(reps, b, || time_list(gpu, &k, &list, b))?, 8.0 * n as f64);
+        let list = [o.axpy(n, 0, 1.0, &x, &y)];
+        push(&mut out, copy, "axpy", n, "entries", median(reps, b, || time_list(gpu, &k, &list, b))?, 12.0 * n as f64);
+        // Assembly through the gather map, of every element's local matrix.
+        let map = crate::gpu::gather::GatherMap::new(&host.pattern);
+        let local = vec![1.0f32; host.pattern.scatter.len()];
+        let (pb, sb, lb, vb) = (gpu.upload("ptr", &map.ptr)?, gpu.upload("src", &map.src)?, gpu.upload("local", &local)?, gpu.zeros("values", 4 * host.pattern.nnz() as u64)?);
+        let full_nnz = host.pattern.nnz();
+        let dims = gpu.uniform("dims", &crate::gpu::pcg::Dims { n: full_nnz as u32, pad: [0; 3] });
+        let list = [Dispatch { entry: "assemble_gather", bind: k.bind(gpu, "assemble_gather", &[(0, &dims), (1, &pb), (2, &sb), (3, &lb), (4, &vb)]), groups: k.groups(full_nnz as u32, 256) }];
+        let bytes = ((full_nnz + 1) * 4 + 2 * local.len() * 4 + full_nnz * 4) as f64;
+        let b = batch_for(bytes);
+        push(&mut out, copy, "assembly", host.space.mesh.triangles.len(), "elements", median(reps, b, || time_list(gpu, &k, &list, b))?, bytes);
+        // One Jacobi-PCG iteration on the velocity block.
+        let a = DeviceCsr::upload(gpu, &ops.a.row_ptr, &ops.a.col_idx, &ops.a.values)?;
+        let pcg = Pcg::new(gpu, &k, &a, &ops.a.inverse_diagonal())?;
+        let (nv, annz) = (ops.a.n_rows(), ops.a.values.len());
+        let bytes = (annz * 8 + (nv + 1) * 4 + 13 * nv * 4) as f64;
+        let b = batch_for(bytes);
+        push(&mut out, copy, "pcg_iteration", nv, "velocity unknowns", median(reps, b, || pcg.time_iterations(gpu, &k, b))?, bytes);
+        // Characteristics at every trace point.
+        let tables = crate::gpu::locate::MeshTables::new(&host.space, host.locator());
+        let np = ops.trace_points.len();
+        let tp = tables.params(np, 0.005, true);
+        let u = gpu.upload("u", &vec![0.01f32; ops.n_velocity])?;
+        let bufs = [
+            gpu.upload("points", &ops.trace_points)?,
+            gpu.upload("vertices", &tables.vertices)?,
+            gpu.upload("tri_vertices", &tables.tri_vertices)?,
+            gpu.upload("tri_nodes", &tables.tri_nodes)?,
+            gpu.upload("cell_start", &tables.cell_start)?,
+            gpu.upload("cell_items", &tables.cell_items)?,
+        ];
+        let hist = gpu.zeros("history", 8 * np as u64)?;
+        let tu = gpu.uniform("trace", &tp);
+        let mut binds = vec![(0, &tu)];
+        binds.extend(bufs.iter().enumerate().map(|(i, b)| (i as u32 + 1, b)));
+        binds.extend([(7, &u), (8, &u), (9, &hist)]);
+        let list = [Dispatch { entry: "trace_feet", bind: k.bind(gpu, "trace_feet", &binds), groups: k.groups(np as u32, 64) }];
+        let bytes = 400.0 * np as f64;
+        let b = batch_for(bytes);
+        push(&mut out, copy, "characteristics", np, "points", median(reps, b, || time_list(gpu, &k, &list, b))?, bytes);
+    }
+    let timing = if gpu.adapter.hardware { "wall time after a device wait, batches in one command buffer" } else { "wall time after a device wait on a SOFTWARE adapter: correctness only, never a speed reference" };
+    Ok(KernelReport {
+        device: format!("{} ({}, {})", gpu.adapter.name, gpu.adapter.backend, gpu.adapter.device_type),
+        backend: "gpu".into(),
+        timing: timing.into(),
+        copy_gbps: copy,
+        kernels: out,
+        not_measured: vec![
+            "pressure_uzawa_iteration: one outer iteration contains a full inner solve; see `compare` for its counts and stage times".into(),
+            "rigid, broad_phase, contact_iteration: the particle kernels are not on the GPU yet".into(),
+        ],
+    })
+}
