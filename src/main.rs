@@ -2,7 +2,7 @@
 
 use anyhow::{bail, Result};
 use clap::{Parser, Subcommand, ValueEnum};
-use pipeflow::run::{run_scene, CheckpointPolicy, RunOptions, Stopped, EXIT_DIVERGED, EXIT_INTERRUPTED, STOP_REQUESTED};
+use pipeflow::run::{run_scene_on, CheckpointPolicy, RunOptions, Stopped, EXIT_DIVERGED, EXIT_INTERRUPTED, STOP_REQUESTED};
 use std::sync::atomic::Ordering;
 use pipeflow::gpu::{list_adapters, AdapterChoice, Gpu};
 use pipeflow::scene::Scene;
@@ -114,21 +114,36 @@ fn main() -> ExitCode {
     }
 }
 
-/// The backend a run uses. The GPU fluid step exists (`compare` drives it) but `run` does not
-/// write outputs from it yet, so runs take the CPU reference and say why.
-fn choose_backend(b: Backend) -> Result<&'static str> {
+/// The device a run uses: `gpu` takes any adapter (the software one included) and fails for a
+/// scene the GPU step cannot run; `auto` takes a hardware GPU for scenes it can run and the CPU
+/// reference otherwise, and says which and why.
+fn choose_backend(b: Backend, scene: &Scene) -> Result<Option<Gpu>> {
     match b {
-        Backend::Cpu => Ok("cpu"),
-        Backend::Auto => {
-            match Gpu::open(AdapterChoice::Hardware) {
-                Ok(g) => eprintln!("backend auto: found GPU `{}`, but `run` has no GPU output path yet (see `pipeflow compare`); using the CPU reference", g.adapter.name),
-                Err(_) => eprintln!("backend auto: no hardware GPU found; using the CPU reference"),
-            }
-            Ok("cpu")
-        }
+        Backend::Cpu => Ok(None),
         Backend::Gpu => {
+            pipeflow::gpu::fluid::supports(&scene.problem).map_err(|e| anyhow::anyhow!("--backend gpu: {}: {e:#}", scene.path.display()))?;
             let g = Gpu::open(AdapterChoice::Any)?;
-            bail!("--backend gpu: adapter `{}` is usable and the GPU fluid step runs in `pipeflow compare SCENE` (particle-free transient scenes with an outlet), but `run` has no GPU output path yet; use --backend cpu", g.adapter.name)
+            if !g.adapter.hardware {
+                eprintln!("backend gpu: software adapter `{}` (correctness only, slower than the CPU reference)", g.adapter.name);
+            }
+            Ok(Some(g))
+        }
+        Backend::Auto => {
+            let fits = pipeflow::gpu::fluid::supports(&scene.problem);
+            match (Gpu::open(AdapterChoice::Hardware), fits) {
+                (Ok(g), Ok(())) => {
+                    eprintln!("backend auto: GPU `{}`", g.adapter.name);
+                    Ok(Some(g))
+                }
+                (Ok(g), Err(e)) => {
+                    eprintln!("backend auto: found GPU `{}`, but {e:#}; using the CPU reference", g.adapter.name);
+                    Ok(None)
+                }
+                (Err(_), _) => {
+                    eprintln!("backend auto: no hardware GPU found; using the CPU reference");
+                    Ok(None)
+                }
+            }
         }
     }
 }
@@ -136,7 +151,6 @@ fn choose_backend(b: Backend) -> Result<&'static str> {
 fn run() -> Result<ExitCode> {
     match Cli::parse().command {
         Command::Run { scene, backend, out, steps, overwrite, checkpoint_every, checkpoint_every_s, checkpoint_keep, resume, json } => {
-            choose_backend(backend)?;
             if checkpoint_every == Some(0) {
                 bail!("--checkpoint-every: must be at least 1 step");
             }
@@ -147,9 +161,10 @@ fn run() -> Result<ExitCode> {
             for w in &scene.warnings {
                 eprintln!("warning: {w}");
             }
+            let gpu = choose_backend(backend, &scene)?;
             ctrlc::set_handler(|| STOP_REQUESTED.store(true, Ordering::SeqCst))?;
             let checkpoints = CheckpointPolicy { every_steps: checkpoint_every, every_seconds: checkpoint_every_s, keep: checkpoint_keep };
-            let s = run_scene(&scene, &RunOptions { out, steps, overwrite, progress: !json, checkpoints, resume })?;
+            let s = run_scene_on(&scene, &RunOptions { out, steps, overwrite, progress: !json, checkpoints, resume }, gpu)?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&s)?);
             } else {
@@ -234,13 +249,13 @@ fn run() -> Result<ExitCode> {
             let info = serde_json::json!({
                 "version": env!("CARGO_PKG_VERSION"),
                 "backends": [{"name": "cpu", "precision": "f64", "solver": "faer sparse LU (steady Newton), LDLT with refinement (transient)", "threads": threads}],
-                "gpu_step": "fluid stages (advect, assemble, solve) for particle-free transient scenes with an outlet, through `compare`; no particle stages",
+                "gpu_step": "fluid stages (advect, assemble, solve) for particle-free transient scenes with an outlet; no particle stages",
                 "adapters": adapters,
             });
             if json {
                 println!("{}", serde_json::to_string_pretty(&info)?);
             } else {
-                println!("pipeflow {}\nbackend cpu: f64, faer sparse LU (steady Newton) and LDLT with refinement (transient), {threads} threads\nbackend gpu: f32 fluid stages (characteristics, SpMV right-hand side, Uzawa-CG with Jacobi-PCG and Cahouet–Chabard) for particle-free transient scenes with an outlet, run by `compare`; no particle stages", env!("CARGO_PKG_VERSION"));
+                println!("pipeflow {}\nbackend cpu: f64, faer sparse LU (steady Newton) and LDLT with refinement (transient), {threads} threads\nbackend gpu: f32 fluid stages (characteristics, SpMV right-hand side, Uzawa-CG with Jacobi-PCG and Cahouet–Chabard) for particle-free transient scenes with an outlet (run --backend gpu, compare); no particle stages", env!("CARGO_PKG_VERSION"));
                 if adapters.is_empty() {
                     println!("adapters: none found (WGPU_BACKEND={})", std::env::var("WGPU_BACKEND").unwrap_or_default());
                 }
@@ -273,7 +288,10 @@ fn print_summary(s: &pipeflow::run::RunSummary) {
     if let Some(n) = s.newton_iterations {
         println!("steady Newton: {n} iterations");
     }
-    println!(
+    if s.backend.starts_with("gpu") {
+        println!("linear algebra: {}, last true relative residual {:.2e}", s.solver, s.last_relative_residual);
+    } else {
+        println!(
         "linear algebra: {}, symbolic factorization once ({:.2} s), {} numeric factorizations for {} solves ({} reused), last relative residual {:.2e}",
         s.solver,
         s.symbolic_s,
@@ -281,7 +299,8 @@ fn print_summary(s: &pipeflow::run::RunSummary) {
         s.solves,
         s.solves.saturating_sub(s.numeric_factorizations),
         s.last_relative_residual
-    );
+        );
+    }
     let stages: Vec<String> = s.stage_seconds.iter().map(|(k, v)| format!("{k} {v:.2} s")).collect();
     println!("stages: {}", stages.join(", "));
     for (k, c) in s.force_coefficients.iter().enumerate() {

@@ -37,3 +37,30 @@ fn gpu_steps_match_the_cpu_reference() {
         assert!(s.p_rel_l2 < 1e-3, "step {}: p differs by {:.2e} (relative L2)", s.step, s.p_rel_l2);
     }
 }
+
+/// `run` on the GPU: 2 steps straight, and 1 step + checkpoint + resume for the second, agree
+/// within 1e-6 relative (the bound for the GPU backend).
+#[test]
+fn gpu_run_resumes_from_a_checkpoint() {
+    use pipeflow::checkpoint::Checkpoint;
+    use pipeflow::run::{run_scene_on, CheckpointPolicy, RunOptions};
+    let Some(first_gpu) = device() else { return };
+    let dir = std::env::temp_dir().join(format!("pipeflow-gpu-resume-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("obstacle.toml");
+    std::fs::write(&path, OBSTACLE).unwrap();
+    let scene = Scene::load(&path).unwrap();
+    let opts = |out: &str, steps: usize, resume: Option<std::path::PathBuf>| RunOptions { out: Some(dir.join(out)), steps: Some(steps), checkpoints: CheckpointPolicy { every_steps: Some(1), every_seconds: None, keep: 4 }, resume, ..Default::default() };
+    let straight = run_scene_on(&scene, &opts("straight", 2, None), Some(first_gpu)).unwrap();
+    assert!(straight.backend.starts_with("gpu"));
+    let first = run_scene_on(&scene, &opts("resumed", 1, None), device()).unwrap();
+    let ck = std::path::PathBuf::from(first.last_checkpoint.unwrap());
+    let resumed = run_scene_on(&scene, &opts("resumed", 2, Some(ck)), device()).unwrap();
+    let (a, b) = (Checkpoint::read(std::path::Path::new(&straight.last_checkpoint.unwrap())).unwrap(), Checkpoint::read(std::path::Path::new(&resumed.last_checkpoint.unwrap())).unwrap());
+    assert_eq!((a.fluid.step, b.fluid.step), (2, 2));
+    let (d, _) = pipeflow::compare::relative_differences(&b.fluid.x, &a.fluid.x);
+    assert!(d <= 1e-6, "resumed GPU state differs by {d:.2e}");
+    assert_eq!(a.identity.backend, "gpu");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -53,6 +53,11 @@ impl CpuFluid {
         self.matrix_changed = true;
     }
 
+    /// Replaces the state at step n − 1 (a GPU read-back into this host mirror).
+    pub fn set_previous(&mut self, x_prev: Vec<f64>) {
+        self.x_prev = x_prev;
+    }
+
     /// Kinetic energy ½ ρ_f ∫ |u|² (J/m), by the edge-midpoint rule on each element.
     pub fn kinetic_energy(&self) -> f64 {
         let nn = self.space.n_velocity_nodes();

@@ -91,11 +91,23 @@ fn upload_csr(gpu: &Gpu, m: &Csr32) -> Result<DeviceCsr> {
     DeviceCsr::upload(gpu, &m.row_ptr, &m.col_idx, &m.values)
 }
 
+/// Whether the GPU step can run this problem, and why not.
+pub fn supports(problem: &Problem) -> Result<()> {
+    if !matches!(problem.mode, TimeMode::Transient { .. }) {
+        bail!("the GPU step runs transient scenes only; use --backend cpu for steady solves");
+    }
+    if !problem.particles.is_empty() {
+        bail!("the GPU step has no particle stages yet; use --backend cpu for particle scenes");
+    }
+    if problem.pressure_is_pinned() {
+        bail!("the GPU step needs a do-nothing outlet (it fixes the pressure level); use --backend cpu for closed or periodic domains");
+    }
+    Ok(())
+}
+
 impl GpuFluid {
     pub fn new(problem: Problem, gpu: Gpu) -> Result<GpuFluid> {
-        if !matches!(problem.mode, TimeMode::Transient { .. }) {
-            bail!("the GPU step runs transient scenes only; use --backend cpu for steady solves");
-        }
+        supports(&problem)?;
         let kernels = Kernels::new(&gpu)?;
         let host = CpuFluid::new(problem)?;
         let nv = 2 * host.space.n_velocity_nodes();
@@ -118,6 +130,47 @@ impl GpuFluid {
             t,
             last: UzawaReport::default(),
         })
+    }
+
+    pub fn host(&self) -> &CpuFluid {
+        &self.host
+    }
+
+    pub fn host_mut(&mut self) -> &mut CpuFluid {
+        &mut self.host
+    }
+
+    /// Reads u^n, u^{n−1} and p back into the host mirror, with step and time.
+    pub fn sync_host(&mut self) -> Result<()> {
+        let u: Vec<f32> = self.gpu.read(&self.u, self.nv)?;
+        let u_prev: Vec<f32> = self.gpu.read(&self.u_prev, self.nv)?;
+        let p: Vec<f32> = self.gpu.read(&self.p, self.np)?;
+        let h = &mut self.host;
+        for (i, v) in u.iter().chain(&p).enumerate() {
+            h.x[i] = *v as f64;
+        }
+        let mut prev: Vec<f64> = u_prev.iter().map(|v| *v as f64).collect();
+        prev.extend(p.iter().map(|v| *v as f64));
+        h.set_previous(prev);
+        h.step = self.step;
+        h.t = self.t;
+        h.last_residual = self.last.true_relative_residual;
+        Ok(())
+    }
+
+    /// Continues from a saved state: fields uploaded, operators rebuilt at the next step.
+    pub fn restore(&mut self, s: crate::checkpoint::FluidState) -> Result<()> {
+        if s.x.len() != self.nv + self.np || s.x_prev.len() != s.x.len() {
+            bail!("the saved state has {} unknowns, this problem {}", s.x.len(), self.nv + self.np);
+        }
+        let f32s = |v: &[f64]| -> Vec<f32> { v.iter().map(|x| *x as f32).collect() };
+        self.gpu.queue.write_buffer(&self.u, 0, bytemuck::cast_slice(&f32s(&s.x[..self.nv])));
+        self.gpu.queue.write_buffer(&self.u_prev, 0, bytemuck::cast_slice(&f32s(&s.x_prev[..self.nv])));
+        self.gpu.queue.write_buffer(&self.p, 0, bytemuck::cast_slice(&f32s(&s.x[self.nv..])));
+        self.step = s.step;
+        self.t = s.t;
+        self.device_step = None;
+        self.host.restore(s)
     }
 
     pub fn adapter_name(&self) -> &str {

@@ -10,13 +10,18 @@ pub(super) struct Guard {
     pub energy_bound: f64,
     /// The velocity scale the bound is built on (m/s).
     pub velocity_scale: f64,
+    /// Largest relative residual a solve may end with.
+    pub residual_limit: f64,
 }
+
+/// The f32 GPU step ends near 1e-5; its residual limit is at least this.
+pub const GPU_RESIDUAL_FLOOR: f64 = 1e-4;
 
 impl Guard {
     /// The bound: `energy_limit` × ½ ρ_f |Ω| U², where U is the largest of the inflow speed, the
     /// Poiseuille speed of a pressure drive, the initial fluid and particle speeds, and the
     /// free-fall speed √(|g| D |ρ_p/ρ_f − 1|) of a particle across the domain's diameter D.
-    pub fn new(f: &CpuFluid) -> Guard {
+    pub fn new(f: &CpuFluid, gpu: bool) -> Guard {
         let p = &f.problem;
         let (lo, hi) = p.mesh.bounds();
         let (width, height) = (hi[0] - lo[0], hi[1] - lo[1]);
@@ -32,7 +37,18 @@ impl Guard {
         let settling = p.particles.iter().map(|q| (g * diameter * (q.density / p.density - 1.0).abs()).sqrt() + q.v[0].hypot(q.v[1]) + q.omega.abs() * q.radius).fold(0.0, f64::max);
         let u = inflow.max(drive).max(initial).max(settling).max(f64::MIN_POSITIVE.sqrt());
         let area: f64 = (0..p.mesh.triangles.len()).map(|t| p.mesh.area(t)).sum();
-        Guard { energy_bound: p.guard.energy_limit * 0.5 * p.density * area * u * u, velocity_scale: u }
+        let residual_limit = if gpu { p.guard.max_residual.max(GPU_RESIDUAL_FLOOR) } else { p.guard.max_residual };
+        Guard { energy_bound: p.guard.energy_limit * 0.5 * p.density * area * u * u, velocity_scale: u, residual_limit }
+    }
+
+    /// The solve's residual against its limit (every step, on any backend).
+    pub fn check_solve(&self, f: &CpuFluid, step: usize, solve: &SolveInfo) -> Result<()> {
+        let t = f.problem.t_start + step as f64 * f.problem.dt;
+        let limit = self.residual_limit;
+        if !(solve.relative_residual <= limit) {
+            bail!("step {step}, t = {t:.6e} s, stage solve, field velocity/pressure: the linear solve ended at relative residual {:.3e}, above solver.max_residual = {limit:.1e}", solve.relative_residual);
+        }
+        Ok(())
     }
 
     /// Checks the state after a step; the error names step, time, stage, field and residual.
@@ -41,10 +57,7 @@ impl Guard {
         if let Some(field) = f.first_non_finite() {
             bail!("step {step}, t = {t:.6e} s, stage move: the {field} is not finite (last solve's relative residual {:.3e})", solve.relative_residual);
         }
-        let limit = f.problem.guard.max_residual;
-        if !(solve.relative_residual <= limit) {
-            bail!("step {step}, t = {t:.6e} s, stage solve, field velocity/pressure: the linear solve ended at relative residual {:.3e}, above solver.max_residual = {limit:.1e}", solve.relative_residual);
-        }
+        self.check_solve(f, step, solve)?;
         let energy = f.kinetic_energy();
         if !(energy <= self.energy_bound) {
             bail!(
@@ -67,7 +80,7 @@ mod tests {
     #[test]
     fn a_non_finite_value_stops_the_run_naming_the_field() {
         let mut f = CpuFluid::new(crate::validate::poiseuille::problem(TimeMode::Transient { steps: 1 })).unwrap();
-        let guard = Guard::new(&f);
+        let guard = Guard::new(&f, false);
         let ok = SolveInfo { relative_residual: 1e-15, factorized: true };
         assert!(guard.check(&f, &ok).is_ok());
         let p0 = 2 * f.space.n_velocity_nodes();

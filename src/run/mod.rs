@@ -1,12 +1,16 @@
 //! `pipeflow run`: drives a scene through its steps, writes the outputs and checkpoints,
 //! guards against divergence, stops cleanly on SIGINT/SIGTERM, and summarizes.
 
+mod engine;
 mod guard;
 mod writer;
 
 use crate::backend::{step, StageTimes};
 use crate::checkpoint::{checkpoint_path, mesh_hash, prune, Checkpoint, Identity};
 use crate::cpu::CpuFluid;
+use crate::gpu::fluid::GpuFluid;
+use crate::gpu::Gpu;
+use engine::Engine;
 use crate::output::CsvTable;
 use crate::problem::TimeMode;
 use crate::scene::Scene;
@@ -196,6 +200,11 @@ impl Checkpointer {
 }
 
 pub fn run_scene(scene: &Scene, opts: &RunOptions) -> Result<RunSummary> {
+    run_scene_on(scene, opts, None)
+}
+
+/// Runs on the GPU step when a device is given (particle-free transient scenes with an outlet).
+pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Result<RunSummary> {
     let t0 = Instant::now();
     let folder = opts.out.clone().unwrap_or_else(|| scene.output_folder());
     let mut problem = scene.problem.clone();
@@ -211,13 +220,19 @@ pub fn run_scene(scene: &Scene, opts: &RunOptions) -> Result<RunSummary> {
     }
     // Read the checkpoint before anything is written, so a bad one costs nothing.
     let resumed = opts.resume.as_ref().map(|p| Checkpoint::read(p).map(|c| (p.clone(), c))).transpose()?;
-    let mut f = CpuFluid::new(problem)?;
-    let identity = run_identity(scene, &f);
+    let mut engine = match gpu {
+        None => Engine::Cpu(Box::new(CpuFluid::new(problem)?)),
+        Some(g) => Engine::Gpu(Box::new(GpuFluid::new(problem, g)?)),
+    };
+    let mut identity = run_identity(scene, engine.host());
+    if engine.is_gpu() {
+        identity.backend = "gpu".into();
+    }
     if let Some((path, ck)) = &resumed {
         identity.check_matches(&ck.identity, path)?;
     }
     prepare_output(&folder, opts.overwrite || resumed.is_some())?;
-    let mut w = Writer::new(folder.clone(), &f, &scene.file.output.kinds);
+    let mut w = Writer::new(folder.clone(), engine.host(), &scene.file.output.kinds);
     let stem = w.stem.clone();
     let mut times = StageTimes::default();
     let interval = scene.file.output.interval;
@@ -225,57 +240,74 @@ pub fn run_scene(scene: &Scene, opts: &RunOptions) -> Result<RunSummary> {
     let mut contact = ContactSummary::default();
     let mut max_cfl: f64 = 0.0;
     let mut checkpointer = Checkpointer { policy: opts.checkpoints.clone(), identity, folder: folder.clone(), stem: stem.clone(), last_written: None, last_at: Instant::now() };
-    match f.problem.mode {
+    let mode = engine.host().problem.mode;
+    match mode {
         TimeMode::SteadyNewton { tol, max_iter } => {
+            let f = engine.host_mut();
             let r = times.time("solve", || f.solve_steady_newton(tol, max_iter))?;
             newton_iterations = Some(r.iterations);
-            w.forces(&f);
-            w.output(&f)?;
+            w.forces(f);
+            w.output(f)?;
         }
         TimeMode::SteadyMarch { .. } | TimeMode::Transient { .. } => {
-            let (steps, tol) = match f.problem.mode {
+            let (steps, tol) = match mode {
                 TimeMode::SteadyMarch { tol, max_steps } => (max_steps, Some(tol)),
                 TimeMode::Transient { steps } => (steps, None),
                 _ => unreachable!(),
             };
             match resumed {
                 Some((path, ck)) => {
-                    f.restore(ck.fluid).with_context(|| format!("{}: cannot resume", path.display()))?;
+                    engine.restore(ck.fluid).with_context(|| format!("{}: cannot resume", path.display()))?;
                     w.restore(&ck.output)?;
                     max_cfl = ck.output.max_cfl;
                     contact = ck.output.contact;
                     checkpointer.last_written = Some(path);
                 }
-                None => w.output(&f)?,
+                None => w.output(engine.host())?,
             }
-            let guard = Guard::new(&f);
+            let guard = Guard::new(engine.host(), engine.is_gpu());
             let bar = progress_bar(steps as u64, opts.progress);
-            bar.set_position(f.step as u64);
+            bar.set_position(engine.step() as u64);
             let mut converged = false;
-            while f.step < steps {
-                let checked = step(&mut f, &mut times).and_then(|info| guard.check(&f, &info));
+            while engine.step() < steps {
+                // The GPU's fields come back only when something reads them.
+                let next = engine.step() + 1;
+                let read = !engine.is_gpu() || w.forces.is_some() || next % interval == 0 || checkpointer.due(next) || next == steps || STOP_REQUESTED.load(Ordering::SeqCst);
+                let checked = step(engine.stages(), &mut times).and_then(|info| {
+                    guard.check_solve(engine.host(), engine.step(), &info)?;
+                    if read {
+                        engine.sync()?;
+                        guard.check(engine.host(), &info)?;
+                    }
+                    Ok(())
+                });
                 if let Err(e) = checked {
                     bar.finish_and_clear();
                     w.flush()?;
                     return Err(Stopped::Diverged { message: format!("{e:#}"), checkpoint: checkpointer.last_written.clone() }.into());
                 }
-                max_cfl = max_cfl.max(f.cfl());
-                w.forces(&f);
-                let change = f.relative_change();
+                let f = engine.host();
+                if read {
+                    max_cfl = max_cfl.max(f.cfl());
+                }
+                w.forces(f);
+                let change = if read { f.relative_change() } else { f64::NAN };
                 if !f.particles.is_empty() {
-                    contact.record(&f);
+                    contact.record(f);
                 }
                 if f.step % interval == 0 {
-                    w.output(&f)?;
+                    w.output(f)?;
                 }
-                if checkpointer.due(f.step) {
+                if read && checkpointer.due(f.step) {
                     w.flush()?;
-                    checkpointer.write(&f, &w, max_cfl, &contact)?;
+                    checkpointer.write(f, &w, max_cfl, &contact)?;
                 }
                 if STOP_REQUESTED.load(Ordering::SeqCst) {
                     bar.finish_and_clear();
+                    engine.sync()?;
+                    let f = engine.host();
                     w.flush()?;
-                    let path = checkpointer.write(&f, &w, max_cfl, &contact)?;
+                    let path = checkpointer.write(f, &w, max_cfl, &contact)?;
                     return Err(Stopped::Interrupted { step: f.step, t: f.t, scene: scene.path.display().to_string(), checkpoint: path }.into());
                 }
                 let rate = f.step as f64 / t0.elapsed().as_secs_f64();
@@ -290,8 +322,10 @@ pub fn run_scene(scene: &Scene, opts: &RunOptions) -> Result<RunSummary> {
                 }
             }
             bar.finish_and_clear();
+            engine.sync()?;
+            let f = engine.host();
             if f.step % interval != 0 {
-                w.output(&f)?;
+                w.output(f)?;
             }
             if let Some(tol) = tol {
                 if !converged {
@@ -300,10 +334,12 @@ pub fn run_scene(scene: &Scene, opts: &RunOptions) -> Result<RunSummary> {
             }
             w.flush()?;
             if checkpointer.policy.enabled() && checkpointer.last_written.as_ref() != Some(&checkpoint_path(&folder, &stem, f.step)) {
-                checkpointer.write(&f, &w, max_cfl, &contact)?;
+                checkpointer.write(f, &w, max_cfl, &contact)?;
             }
         }
     }
+    let backend = engine.name();
+    let f = engine.host();
     w.flush()?;
     if w.particles.is_some() && !f.removed.is_empty() {
         let name = format!("{stem}_removed.csv");
@@ -318,14 +354,14 @@ pub fn run_scene(scene: &Scene, opts: &RunOptions) -> Result<RunSummary> {
     }
     Ok(RunSummary {
         scene: scene.path.display().to_string(),
-        backend: "cpu".into(),
+        backend,
         mesh: f.space.mesh.origin.clone(),
         triangles: f.space.mesh.triangles.len(),
         dofs: f.n_dofs(),
         steps: f.step,
         t: f.t,
         wall_s: t0.elapsed().as_secs_f64(),
-        solver: f.solver_description(),
+        solver: if let Engine::Gpu(_) = engine { "Uzawa-CG on the pressure (Cahouet–Chabard) with Jacobi-PCG for A, f32".into() } else { f.solver_description() },
         symbolic_factorizations: 1,
         symbolic_s: f.symbolic_seconds(),
         numeric_factorizations: f.factorizations(),

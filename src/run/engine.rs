@@ -1,0 +1,71 @@
+//! The backend a run drives: the CPU reference, or the GPU step with a host mirror that the
+//! outputs, forces, checkpoints and the guard read after a read-back (at output steps only,
+//! plus every step when the scene writes forces).
+
+use crate::backend::Stages;
+use crate::checkpoint::FluidState;
+use crate::cpu::CpuFluid;
+use crate::gpu::fluid::GpuFluid;
+use anyhow::Result;
+
+pub(super) enum Engine {
+    Cpu(Box<CpuFluid>),
+    Gpu(Box<GpuFluid>),
+}
+
+impl Engine {
+    pub fn stages(&mut self) -> &mut dyn Stages {
+        match self {
+            Engine::Cpu(f) => f.as_mut(),
+            Engine::Gpu(g) => g.as_mut(),
+        }
+    }
+
+    /// The state as the CPU types hold it; on the GPU valid after `sync`.
+    pub fn host(&self) -> &CpuFluid {
+        match self {
+            Engine::Cpu(f) => f,
+            Engine::Gpu(g) => g.host(),
+        }
+    }
+
+    pub fn host_mut(&mut self) -> &mut CpuFluid {
+        match self {
+            Engine::Cpu(f) => f,
+            Engine::Gpu(g) => g.host_mut(),
+        }
+    }
+
+    /// Brings the host mirror up to date (a read-back on the GPU).
+    pub fn sync(&mut self) -> Result<()> {
+        match self {
+            Engine::Cpu(_) => Ok(()),
+            Engine::Gpu(g) => g.sync_host(),
+        }
+    }
+
+    pub fn restore(&mut self, s: FluidState) -> Result<()> {
+        match self {
+            Engine::Cpu(f) => f.restore(s),
+            Engine::Gpu(g) => g.restore(s),
+        }
+    }
+
+    pub fn is_gpu(&self) -> bool {
+        matches!(self, Engine::Gpu(_))
+    }
+
+    pub fn name(&self) -> String {
+        match self {
+            Engine::Cpu(_) => "cpu".into(),
+            Engine::Gpu(g) => format!("gpu ({})", g.adapter_name()),
+        }
+    }
+
+    pub fn step(&self) -> usize {
+        match self {
+            Engine::Cpu(f) => f.step,
+            Engine::Gpu(g) => g.step,
+        }
+    }
+}
