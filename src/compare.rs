@@ -44,12 +44,17 @@ pub fn relative_differences(a: &[f64], b: &[f64]) -> (f64, f64) {
 }
 
 pub fn compare(scene: &Scene, steps: usize, gpu: Gpu) -> Result<CompareReport> {
+    compare_with(scene, steps, gpu, Default::default())
+}
+
+pub fn compare_with(scene: &Scene, steps: usize, gpu: Gpu, settings: crate::gpu::fluid::GpuSolverSettings) -> Result<CompareReport> {
     let mut problem = scene.problem.clone();
     if let TimeMode::Transient { .. } = problem.mode {
         problem.mode = TimeMode::Transient { steps };
     }
     let mut cpu = CpuFluid::new(problem.clone())?;
     let mut dev = GpuFluid::new(problem, gpu)?;
+    dev.settings = settings;
     let (mut cpu_times, mut gpu_times) = (StageTimes::default(), StageTimes::default());
     let mut out = Vec::new();
     for _ in 0..steps {

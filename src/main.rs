@@ -27,6 +27,13 @@ enum Backend {
 
 #[derive(Subcommand)]
 enum BenchMode {
+    /// Inner PCG iterations (Jacobi vs block Jacobi) against ε and h on the GPU.
+    Solver {
+        #[arg(long)]
+        small: bool,
+        #[arg(long)]
+        json: bool,
+    },
     /// Kernel throughput at three sizes: median time, bytes, GB/s, fraction of copy bandwidth.
     Kernels {
         #[arg(long, value_enum, default_value = "auto")]
@@ -211,6 +218,20 @@ fn run() -> Result<ExitCode> {
                 for (backend, stages) in &r.stage_seconds {
                     let list: Vec<String> = stages.iter().map(|(k, v)| format!("{k} {v:.3} s")).collect();
                     println!("{backend} stages: {}", list.join(", "));
+                }
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Bench { what: BenchMode::Solver { small, json } } => {
+            let gpu = Gpu::open(AdapterChoice::Any)?;
+            let r = pipeflow::bench::solver::bench_solver(&gpu, small)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                println!("device {}; {}; tolerance {:.0e} (true residual)", r.device, r.scene, r.tolerance);
+                println!("{:>8} {:>6} {:>9} {:>7} {:>9} {:<14} {:>10} {:>12} {:>5}", "epsilon", "h/R", "unknowns", "blocks", "largest", "precond", "iterations", "true resid", "conv");
+                for row in &r.rows {
+                    println!("{:>8.0e} {:>6.3} {:>9} {:>7} {:>9} {:<14} {:>10} {:>12.2e} {:>5}", row.epsilon, row.h_over_r, row.unknowns, row.blocks, row.largest_block, row.preconditioner, row.iterations, row.true_relative_residual, if row.converged { "yes" } else { "NO" });
                 }
             }
             Ok(ExitCode::SUCCESS)

@@ -298,3 +298,28 @@ fn device_pcg_solves_the_penalized_velocity_block() {
     assert!(err < 1e-3, "relative error {err:.2e} after {} iterations", report.iterations);
     eprintln!("device PCG (Jacobi) on {n} velocity unknowns: {} iterations, true relative residual {:.2e}, error {err:.2e}", report.iterations, report.true_relative_residual);
 }
+
+#[test]
+fn block_jacobi_matches_its_twin() {
+    let Some((gpu, k)) = device() else { return };
+    // Two blocks (3 and 2 unknowns) inside a vector of 8; the rest keeps its earlier value.
+    let blocks = vec![(vec![1u32, 4, 6], random(9, 11)), (vec![0u32, 7], random(4, 12))];
+    let t = twins::BlockTables::new(&blocks);
+    let (r, z0) = (random(8, 13), random(8, 14));
+    let u = gpu.uniform("blocks", &Dims { n: t.rows() as u32, pad: [0; 3] });
+    let bufs = [gpu.upload("row_block", &t.row_block).unwrap(), gpu.upload("row_local", &t.row_local).unwrap(), gpu.upload("block_start", &t.block_start).unwrap(), gpu.upload("block_entries", &t.block_entries).unwrap(), gpu.upload("block_dofs", &t.block_dofs).unwrap(), gpu.upload("inverses", &t.inverses).unwrap(), gpu.upload("r", &r).unwrap(), gpu.upload("z", &z0).unwrap()];
+    let mut binds = vec![(0, &u)];
+    binds.extend(bufs.iter().enumerate().map(|(i, b)| (i as u32 + 1, b)));
+    run(&gpu, &k, &[Dispatch { entry: "block_jacobi", bind: k.bind(&gpu, "block_jacobi", &binds), groups: k.groups(t.rows() as u32, 64) }]);
+    let got: Vec<f32> = gpu.read(&bufs[7], 8).unwrap();
+    let mut twin = z0.clone();
+    twins::block_jacobi(&t, &r, &mut twin);
+    assert!(rel_diff(&got, &twin) < 1e-6, "GPU {got:?} vs twin {twin:?}");
+    for i in [2usize, 3, 5] {
+        assert_eq!(got[i], z0[i], "row {i} outside the blocks changed");
+    }
+    // The twin against the f64 definition on block 1: z[0], z[7] = inv · (r[0], r[7]).
+    let inv = &blocks[1].1;
+    let z7 = inv[2] as f64 * r[0] as f64 + inv[3] as f64 * r[7] as f64;
+    assert!((twin[7] as f64 - z7).abs() < 1e-6);
+}

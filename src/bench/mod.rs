@@ -1,6 +1,8 @@
-//! `pipeflow bench`: what kernels cost on each backend (issue 6; only the kernel mode exists).
+//! `pipeflow bench`: what kernels cost on each backend, and how the GPU's inner solver's
+//! iteration count behaves as ε and h fall.
 
 pub mod kernels;
+pub mod solver;
 
 /// Mesh sizes of `bench kernels`: pipe-100's channel at a quarter, half and full resolution,
 /// or tiny ones for tests.

@@ -86,8 +86,47 @@ pub struct StepOperators {
     /// 1/(ρ c/Δt + κ χ), Dirichlet rows at outlet vertices.
     pub pressure_mass_inverse: Vec<f32>,
     pub pressure_laplacian: Option<Csr32>,
+    /// Block-Jacobi blocks of A: (unknowns, row-major dense inverse) per connected cluster of
+    /// penalized elements, split into chunks of at most MAX_BLOCK unknowns.
+    pub blocks: Vec<(Vec<u32>, Vec<f32>)>,
     pub n_velocity: usize,
     pub n_pressure: usize,
+}
+
+/// Largest dense block (unknowns): bigger clusters are split into chunks along x.
+pub const MAX_BLOCK: usize = 1536;
+
+/// The inverse of a symmetric positive-definite dense matrix (row-major), by Cholesky.
+fn spd_inverse(a: &[f64], m: usize) -> Option<Vec<f64>> {
+    let mut l = vec![0.0; m * m];
+    for j in 0..m {
+        let d = a[j * m + j] - (0..j).map(|k| l[j * m + k] * l[j * m + k]).sum::<f64>();
+        if !(d > 0.0) {
+            return None;
+        }
+        let d = d.sqrt();
+        l[j * m + j] = d;
+        for i in j + 1..m {
+            l[i * m + j] = (a[i * m + j] - (0..j).map(|k| l[i * m + k] * l[j * m + k]).sum::<f64>()) / d;
+        }
+    }
+    // Columns of L⁻¹, then A⁻¹ = L⁻ᵀ L⁻¹.
+    let mut linv = vec![0.0; m * m];
+    for c in 0..m {
+        for i in c..m {
+            let s: f64 = if i == c { 1.0 } else { 0.0 } - (c..i).map(|k| l[i * m + k] * linv[k * m + c]).sum::<f64>();
+            linv[i * m + c] = s / l[i * m + i];
+        }
+    }
+    let mut inv = vec![0.0; m * m];
+    for i in 0..m {
+        for j in 0..=i {
+            let s: f64 = (i.max(j)..m).map(|k| linv[k * m + i] * linv[k * m + j]).sum();
+            inv[i * m + j] = s;
+            inv[j * m + i] = s;
+        }
+    }
+    Some(inv)
 }
 
 const P2_NODES: [[f64; 3]; 6] = [[1., 0., 0.], [0., 1., 0.], [0., 0., 1.], [0.5, 0.5, 0.], [0., 0.5, 0.5], [0.5, 0., 0.5]];
@@ -137,6 +176,7 @@ impl CpuFluid {
         };
         let (history_load, trace_points) = self.history_operator(mass_factor, &dirichlet);
         let (pressure_mass_inverse, pressure_laplacian) = self.cahouet_chabard(mass_factor);
+        let blocks = self.penalized_blocks(&dirichlet);
         (self.step, self.t, self.x, self.x_prev, self.history) = (saved.0, saved.1, saved.2, saved.3, saved.4);
         self.matrix_changed = true;
         self.factorized_for = None;
@@ -152,9 +192,83 @@ impl CpuFluid {
             trace_points,
             pressure_mass_inverse,
             pressure_laplacian,
+            blocks,
             n_velocity: nv,
             n_pressure: n - nv,
         })
+    }
+
+    /// The velocity block A of the last assembled step (boundary rows applied) and its
+    /// block-Jacobi blocks: what the GPU's inner solver works on, for any scene, particles
+    /// included (for the solver benchmark).
+    pub fn velocity_operator(&self) -> (Csr32, Vec<(Vec<u32>, Vec<f32>)>) {
+        let nv = 2 * self.space.n_velocity_nodes();
+        let a = Csr32::block(&self.pattern.row_ptr, &self.pattern.col_idx, &self.values, 0..nv, 0..nv);
+        let mut dirichlet = vec![false; nv];
+        for (node, roles) in &self.boundary_nodes {
+            if self.problem.dirichlet(roles, self.space.nodes[*node], self.t).is_some() {
+                dirichlet[self.space.ux(*node)] = true;
+                dirichlet[self.space.uy(*node)] = true;
+            }
+        }
+        (a, self.penalized_blocks(&dirichlet))
+    }
+
+    /// Connected clusters of covered elements (sharing a P2 node), their free velocity
+    /// unknowns, and the dense inverse of A on each (A as last assembled, boundary rows applied).
+    fn penalized_blocks(&self, dirichlet: &[bool]) -> Vec<(Vec<u32>, Vec<f32>)> {
+        let nt = self.space.mesh.triangles.len();
+        let covered: Vec<usize> = (0..nt).filter(|&t| self.cover.is_covered(t)).collect();
+        let mut parent: Vec<usize> = (0..nt).collect();
+        fn root(p: &mut [usize], mut x: usize) -> usize {
+            while p[x] != x {
+                p[x] = p[p[x]];
+                x = p[x];
+            }
+            x
+        }
+        let mut owner = std::collections::HashMap::new();
+        for &t in &covered {
+            for &a in &self.space.elements[t] {
+                match owner.get(&a) {
+                    Some(&o) => {
+                        let (ra, rb) = (root(&mut parent, o), root(&mut parent, t));
+                        parent[ra] = rb;
+                    }
+                    None => {
+                        owner.insert(a, t);
+                    }
+                }
+            }
+        }
+        let mut clusters: std::collections::BTreeMap<usize, std::collections::BTreeSet<usize>> = Default::default();
+        for &t in &covered {
+            let r = root(&mut parent, t);
+            clusters.entry(r).or_default().extend(self.space.elements[t]);
+        }
+        let nn = self.space.n_velocity_nodes();
+        let mut out = Vec::new();
+        for nodes in clusters.values() {
+            let mut nodes: Vec<usize> = nodes.iter().copied().collect();
+            nodes.sort_by(|a, b| self.space.nodes[*a][0].total_cmp(&self.space.nodes[*b][0]).then(self.space.nodes[*a][1].total_cmp(&self.space.nodes[*b][1])));
+            let dofs: Vec<usize> = nodes.iter().flat_map(|&a| [a, nn + a]).filter(|&d| !dirichlet[d]).collect();
+            for chunk in dofs.chunks(MAX_BLOCK) {
+                let m = chunk.len();
+                let local: std::collections::HashMap<usize, usize> = chunk.iter().enumerate().map(|(i, &d)| (d, i)).collect();
+                let mut dense = vec![0.0; m * m];
+                for (i, &d) in chunk.iter().enumerate() {
+                    for k in self.pattern.row_ptr[d]..self.pattern.row_ptr[d + 1] {
+                        if let Some(&j) = local.get(&self.pattern.col_idx[k]) {
+                            dense[i * m + j] = self.values[k];
+                        }
+                    }
+                }
+                if let Some(inv) = spd_inverse(&dense, m) {
+                    out.push((chunk.iter().map(|&d| d as u32).collect(), inv.iter().map(|&v| v as f32).collect()));
+                }
+            }
+        }
+        out
     }
 
     /// H with rows at Dirichlet velocity unknowns left empty, and the trace points.

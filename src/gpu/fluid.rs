@@ -32,11 +32,13 @@ pub struct GpuSolverSettings {
     pub outer_max_iter: usize,
     /// Iterations between convergence read-backs of the inner solves.
     pub check_every: usize,
+    /// Block Jacobi over connected clusters of penalized elements for A (else point Jacobi).
+    pub block_jacobi: bool,
 }
 
 impl Default for GpuSolverSettings {
     fn default() -> Self {
-        GpuSolverSettings { inner_tol: 1e-6, outer_tol: 1e-4, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 20 }
+        GpuSolverSettings { inner_tol: 1e-6, outer_tol: 1e-4, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 20, block_jacobi: true }
     }
 }
 
@@ -202,7 +204,8 @@ impl GpuFluid {
         let bt = upload_csr(gpu, &ops.bt)?;
         let b = upload_csr(gpu, &ops.b)?;
         let h = upload_csr(gpu, &ops.history_load)?;
-        let pcg_a = Pcg::new(gpu, k, &a, &ops.a.inverse_diagonal())?;
+        let blocks = crate::gpu::twins::BlockTables::new(&ops.blocks);
+        let pcg_a = Pcg::with_blocks(gpu, k, &a, &ops.a.inverse_diagonal(), self.settings.block_jacobi.then_some(&blocks))?;
         let pcg_l = match &ops.pressure_laplacian {
             Some(l) => Some(Pcg::new(gpu, k, &upload_csr(gpu, l)?, &l.inverse_diagonal())?),
             None => None,

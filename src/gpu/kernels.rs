@@ -7,13 +7,14 @@ use anyhow::Result;
 use std::collections::HashMap;
 
 /// Each shader file and its entry points.
-pub const SHADERS: [(&str, &str, &[&str]); 6] = [
+pub const SHADERS: [(&str, &str, &[&str]); 7] = [
     ("spmv", include_str!("../../shaders/spmv.wgsl"), &["spmv", "residual"]),
     ("blas", include_str!("../../shaders/blas.wgsl"), &["axpy_scalar", "xpay_scalar", "mul", "copy"]),
     ("reduce", include_str!("../../shaders/reduce.wgsl"), &["dot_partial", "reduce_partials"]),
     ("pcg", include_str!("../../shaders/pcg.wgsl"), &["cg_alpha", "cg_beta"]),
     ("assembly", include_str!("../../shaders/assembly.wgsl"), &["assemble_gather"]),
     ("characteristics", include_str!("../../shaders/characteristics.wgsl"), &["trace_feet"]),
+    ("precond", include_str!("../../shaders/precond.wgsl"), &["block_jacobi"]),
 ];
 
 pub struct Kernels {

@@ -4,7 +4,7 @@
 //! f32 the recurrence residual keeps falling after the true one stalls, DESIGN.md §3).
 
 use super::kernels::{Dispatch, Kernels};
-use super::twins::slot;
+use super::twins::{slot, BlockTables};
 use super::Gpu;
 use anyhow::Result;
 
@@ -79,6 +79,11 @@ pub struct Pcg {
 impl Pcg {
     /// A Jacobi-preconditioned CG for `a`, with `inv_diag` = 1 / diag(A).
     pub fn new(gpu: &Gpu, k: &Kernels, a: &DeviceCsr, inv_diag: &[f32]) -> Result<Pcg> {
+        Pcg::with_blocks(gpu, k, a, inv_diag, None)
+    }
+
+    /// The same with dense blocks overriding Jacobi on their rows (block Jacobi).
+    pub fn with_blocks(gpu: &Gpu, k: &Kernels, a: &DeviceCsr, inv_diag: &[f32], blocks: Option<&BlockTables>) -> Result<Pcg> {
         let n = a.n;
         let bytes = 4 * n as u64;
         let vec = |name: &str| gpu.zeros(name, bytes);
@@ -109,7 +114,26 @@ impl Pcg {
             ]
         };
         let scalar = |entry: &'static str| Dispatch { entry, bind: k.bind(gpu, entry, &[(0, &scalars)]), groups: (1, 1) };
-        let mut setup = vec![residual(&x, &r), op("mul", 0, 1.0, &r, &z), op("copy", 0, 1.0, &z, &p)];
+        let block = match blocks.filter(|b| b.rows() > 0) {
+            Some(t) => {
+                let u = gpu.uniform("blocks", &Dims { n: t.rows() as u32, pad: [0; 3] });
+                let bufs = [gpu.upload("row_block", &t.row_block)?, gpu.upload("row_local", &t.row_local)?, gpu.upload("block_start", &t.block_start)?, gpu.upload("block_entries", &t.block_entries)?, gpu.upload("block_dofs", &t.block_dofs)?, gpu.upload("inverses", &t.inverses)?];
+                let mut binds = vec![(0, &u)];
+                binds.extend(bufs.iter().enumerate().map(|(i, b)| (i as u32 + 1, b)));
+                binds.extend([(7, &r), (8, &z)]);
+                Some(Dispatch { entry: "block_jacobi", bind: k.bind(gpu, "block_jacobi", &binds), groups: k.groups(t.rows() as u32, 64) })
+            }
+            None => None,
+        };
+        let precondition = |list: &mut Vec<Dispatch>| {
+            list.push(op("mul", 0, 1.0, &r, &z));
+            if let Some(b) = &block {
+                list.push(Dispatch { entry: b.entry, bind: b.bind.clone(), groups: b.groups });
+            }
+        };
+        let mut setup = vec![residual(&x, &r)];
+        precondition(&mut setup);
+        setup.push(op("copy", 0, 1.0, &z, &p));
         setup.extend(dot(&r, &z, slot::RZ));
         setup.extend(dot(&b, &b, slot::BB));
         let mut iteration = vec![spmv(&p, &ap)];
@@ -117,7 +141,7 @@ impl Pcg {
         iteration.push(scalar("cg_alpha"));
         iteration.push(op("axpy_scalar", slot::ALPHA, 1.0, &p, &x));
         iteration.push(op("axpy_scalar", slot::ALPHA, -1.0, &ap, &r));
-        iteration.push(op("mul", 0, 1.0, &r, &z));
+        precondition(&mut iteration);
         iteration.extend(dot(&r, &z, slot::RZ_NEW));
         iteration.push(scalar("cg_beta"));
         iteration.push(op("xpay_scalar", slot::BETA, 1.0, &z, &p));
@@ -150,10 +174,12 @@ impl Pcg {
         record(&[&self.setup, &self.check], 1);
         let mut iterations = 0;
         let mut rel = self.true_relative_residual(gpu)?;
-        // f32 stalls: stop when the true residual has not fallen by 1% over STALL checks.
-        const STALL: usize = 10;
+        // f32 stalls: stop when the true residual, already below 1e-2, has not fallen by 1% over
+        // four checks, or has not fallen at all over fifty (early CG residuals can plateau on
+        // penalized matrices, so a stall is only believed near round-off levels).
+        let stalled = |best: f64, since: usize| (since >= 4 && best < 1e-2) || since >= 50;
         let (mut best, mut since_best) = (rel, 0);
-        while rel > tol && iterations < max_iter && since_best < STALL {
+        while rel > tol && iterations < max_iter && !stalled(best, since_best) {
             let batch = check_every.min(max_iter - iterations).max(1);
             record(&[&self.iteration], batch);
             record(&[&self.check], 1);

@@ -229,3 +229,52 @@ pub fn trace_feet(tp: &TraceParams, m: &MeshTables, points: &[[f32; 2]], u_now: 
         })
         .collect()
 }
+
+/// Dense blocks of a block-Jacobi preconditioner, in the layout precond.wgsl reads.
+#[derive(Clone, Debug, Default)]
+pub struct BlockTables {
+    pub row_block: Vec<u32>,
+    pub row_local: Vec<u32>,
+    pub block_start: Vec<u32>,
+    pub block_entries: Vec<u32>,
+    pub block_dofs: Vec<u32>,
+    pub inverses: Vec<f32>,
+}
+
+impl BlockTables {
+    /// From (unknowns, row-major dense inverse) per block.
+    pub fn new(blocks: &[(Vec<u32>, Vec<f32>)]) -> BlockTables {
+        let mut t = BlockTables { block_start: vec![0], block_entries: vec![0], ..Default::default() };
+        for (b, (dofs, inv)) in blocks.iter().enumerate() {
+            assert_eq!(inv.len(), dofs.len() * dofs.len());
+            for i in 0..dofs.len() {
+                t.row_block.push(b as u32);
+                t.row_local.push(i as u32);
+            }
+            t.block_dofs.extend(dofs);
+            t.inverses.extend(inv);
+            t.block_start.push(t.block_dofs.len() as u32);
+            t.block_entries.push(t.inverses.len() as u32);
+        }
+        t
+    }
+
+    pub fn rows(&self) -> usize {
+        self.row_block.len()
+    }
+}
+
+/// z at the block rows = the block inverse times r on the block (z elsewhere unchanged).
+pub fn block_jacobi(t: &BlockTables, r: &[f32], z: &mut [f32]) {
+    for q in 0..t.rows() {
+        let (b, i) = (t.row_block[q] as usize, t.row_local[q] as usize);
+        let first = t.block_start[b] as usize;
+        let m = t.block_start[b + 1] as usize - first;
+        let row = t.block_entries[b] as usize + i * m;
+        let mut s = 0.0f32;
+        for j in 0..m {
+            s += t.inverses[row + j] * r[t.block_dofs[first + j] as usize];
+        }
+        z[t.block_dofs[q] as usize] = s;
+    }
+}

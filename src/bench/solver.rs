@@ -1,0 +1,81 @@
+//! `pipeflow bench solver`: iterations of the GPU's inner PCG on the step matrix A of a particle
+//! scene (point Jacobi against block Jacobi over penalized clusters, DESIGN.md §3) as ε and h
+//! fall, and the true residual f32 reaches.
+
+use crate::backend::{step, StageTimes};
+use crate::cpu::CpuFluid;
+use crate::gpu::pcg::{DeviceCsr, Pcg};
+use crate::gpu::twins::BlockTables;
+use crate::gpu::{Gpu, Kernels};
+use crate::scene::Scene;
+use anyhow::Result;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use std::path::Path;
+
+#[derive(Debug, Serialize)]
+pub struct SolverRow {
+    pub epsilon: f64,
+    pub h_over_r: f64,
+    pub unknowns: usize,
+    pub blocks: usize,
+    pub largest_block: usize,
+    pub preconditioner: String,
+    pub iterations: usize,
+    pub true_relative_residual: f64,
+    pub converged: bool,
+}
+
+#[derive(Debug, Serialize)]
+pub struct SolverReport {
+    pub device: String,
+    pub scene: String,
+    pub tolerance: f64,
+    pub rows: Vec<SolverRow>,
+}
+
+/// A quarter of the pipe-100 scene: 0.35 m × 0.24 m, 25 disks of R = 0.015 m, one step.
+fn scene(cells_per_r: f64, epsilon: f64) -> Result<Scene> {
+    let h = 0.015 / cells_per_r;
+    let (nx, ny) = ((0.35 / h).round() as usize, (0.24 / h).round() as usize);
+    let text = format!(
+        "[mesh]\nkind = \"channel\"\nlength = 0.35\nheight = 0.24\nnx = {nx}\nny = {ny}\n[fluid]\ndensity = 1000.0\nviscosity = 1.0e-3\n[inlet]\nu_max = 0.04\n[[particle_sets]]\ncount = 25\nradius = 0.015\ndensity = 2250.0\nregion = [0.0, 0.0, 0.35, 0.24]\nseed = 2024\nmin_gap = 0.006\n[penalty]\nepsilon = {epsilon:e}\n[time]\nmode = \"transient\"\ndt = 0.005\nsteps = 1\n"
+    );
+    Ok(Scene::from_str(&text, Path::new("bench-solver.toml"))?)
+}
+
+pub fn bench_solver(gpu: &Gpu, small: bool) -> Result<SolverReport> {
+    let k = Kernels::new(gpu)?;
+    let tol = 1e-6;
+    let (epsilons, resolutions): (&[f64], &[f64]) = if small { (&[1e-2, 1e-6], &[2.0]) } else { (&[1e-2, 1e-4, 1e-6, 1e-8], &[2.0, 3.0]) };
+    let mut rows = Vec::new();
+    for &cells in resolutions {
+        for &eps in epsilons {
+            let mut f = CpuFluid::new(scene(cells, eps)?.problem)?;
+            step(&mut f, &mut StageTimes::default())?;
+            let (a, blocks) = f.velocity_operator();
+            let n = a.n_rows();
+            let mut rng = ChaCha8Rng::seed_from_u64(1);
+            let b: Vec<f32> = (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+            let dev = DeviceCsr::upload(gpu, &a.row_ptr, &a.col_idx, &a.values)?;
+            let tables = BlockTables::new(&blocks);
+            for (name, t) in [("jacobi", None), ("block-jacobi", Some(&tables))] {
+                let pcg = Pcg::with_blocks(gpu, &k, &dev, &a.inverse_diagonal(), t)?;
+                let (_, r) = pcg.solve(gpu, &k, &b, &vec![0.0; n], tol, 20_000, 10)?;
+                rows.push(SolverRow {
+                    epsilon: eps,
+                    h_over_r: 1.0 / cells,
+                    unknowns: n,
+                    blocks: blocks.len(),
+                    largest_block: blocks.iter().map(|b| b.0.len()).max().unwrap_or(0),
+                    preconditioner: name.into(),
+                    iterations: r.iterations,
+                    true_relative_residual: r.true_relative_residual,
+                    converged: r.converged,
+                });
+            }
+        }
+    }
+    Ok(SolverReport { device: gpu.adapter.name.clone(), scene: "0.35 m x 0.24 m channel, 25 disks of R = 0.015 m, one step; random right-hand side".into(), tolerance: tol, rows })
+}
