@@ -229,9 +229,9 @@ fn run() -> Result<ExitCode> {
                 println!("{}", serde_json::to_string_pretty(&r)?);
             } else {
                 println!("device {}; {}; tolerance {:.0e} (true residual)", r.device, r.scene, r.tolerance);
-                println!("{:>8} {:>6} {:>9} {:>7} {:>9} {:<14} {:>10} {:>12} {:>5}", "epsilon", "h/R", "unknowns", "blocks", "largest", "precond", "iterations", "true resid", "conv");
+                println!("{:>8} {:>6} {:>9} {:>7} {:>9} {:<28} {:>10} {:>7} {:>12} {:>5}", "epsilon", "h/R", "unknowns", "blocks", "largest", "precond", "iterations", "refine", "true resid", "conv");
                 for row in &r.rows {
-                    println!("{:>8.0e} {:>6.3} {:>9} {:>7} {:>9} {:<14} {:>10} {:>12.2e} {:>5}", row.epsilon, row.h_over_r, row.unknowns, row.blocks, row.largest_block, row.preconditioner, row.iterations, row.true_relative_residual, if row.converged { "yes" } else { "NO" });
+                    println!("{:>8.0e} {:>6.3} {:>9} {:>7} {:>9} {:<28} {:>10} {:>7} {:>12.2e} {:>5}", row.epsilon, row.h_over_r, row.unknowns, row.blocks, row.largest_block, row.preconditioner, row.iterations, row.refinements, row.true_relative_residual, if row.converged { "yes" } else { "NO" });
                 }
             }
             Ok(ExitCode::SUCCESS)

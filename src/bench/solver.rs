@@ -23,8 +23,17 @@ pub struct SolverRow {
     pub largest_block: usize,
     pub preconditioner: String,
     pub iterations: usize,
+    /// f64 refinement steps (0: plain f32 PCG).
+    pub refinements: usize,
     pub true_relative_residual: f64,
     pub converged: bool,
+}
+
+/// ‖b − A x‖ / ‖b‖ in f64 with the f64 matrix.
+fn residual_f64(rp: &[usize], ci: &[usize], v: &[f64], rows: &[usize], x: &[f64], b: &[f64]) -> (Vec<f64>, f64) {
+    let r: Vec<f64> = rows.iter().enumerate().map(|(i, &row)| b[i] - (rp[row]..rp[row + 1]).filter(|&k| ci[k] < x.len()).map(|k| v[k] * x[ci[k]]).sum::<f64>()).collect();
+    let rel = r.iter().map(|e| e * e).sum::<f64>().sqrt() / b.iter().map(|e| e * e).sum::<f64>().sqrt();
+    (r, rel)
 }
 
 #[derive(Debug, Serialize)]
@@ -60,21 +69,46 @@ pub fn bench_solver(gpu: &Gpu, small: bool) -> Result<SolverReport> {
             let b: Vec<f32> = (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect();
             let dev = DeviceCsr::upload(gpu, &a.row_ptr, &a.col_idx, &a.values)?;
             let tables = BlockTables::new(&blocks);
+            let row = |name: &str, iterations, refinements, rel: f64| SolverRow {
+                epsilon: eps,
+                h_over_r: 1.0 / cells,
+                unknowns: n,
+                blocks: blocks.len(),
+                largest_block: blocks.iter().map(|b| b.0.len()).max().unwrap_or(0),
+                preconditioner: name.into(),
+                iterations,
+                refinements,
+                true_relative_residual: rel,
+                converged: rel <= tol,
+            };
             for (name, t) in [("jacobi", None), ("block-jacobi", Some(&tables))] {
                 let pcg = Pcg::with_blocks(gpu, &k, &dev, &a.inverse_diagonal(), t)?;
                 let (_, r) = pcg.solve(gpu, &k, &b, &vec![0.0; n], tol, 20_000, 10)?;
-                rows.push(SolverRow {
-                    epsilon: eps,
-                    h_over_r: 1.0 / cells,
-                    unknowns: n,
-                    blocks: blocks.len(),
-                    largest_block: blocks.iter().map(|b| b.0.len()).max().unwrap_or(0),
-                    preconditioner: name.into(),
-                    iterations: r.iterations,
-                    true_relative_residual: r.true_relative_residual,
-                    converged: r.converged,
-                });
+                rows.push(row(name, r.iterations, 0, r.true_relative_residual));
             }
+            // Iterative refinement: residual in f64 on the host (a read-back per refinement
+            // step, never inside the f32 PCG), correction by block-Jacobi PCG in f32.
+            let (pattern, values, _) = f.step_system();
+            let vrows: Vec<usize> = (0..n).collect();
+            let b64: Vec<f64> = b.iter().map(|v| *v as f64).collect();
+            let pcg = Pcg::with_blocks(gpu, &k, &dev, &a.inverse_diagonal(), Some(&tables))?;
+            let mut x = vec![0.0f64; n];
+            let (mut total, mut steps) = (0, 0);
+            let (mut r, mut rel) = residual_f64(&pattern.row_ptr, &pattern.col_idx, values, &vrows, &x, &b64);
+            while rel > tol && steps < 10 {
+                let scale = r.iter().map(|e| e.abs()).fold(0.0, f64::max).max(1e-300);
+                let r32: Vec<f32> = r.iter().map(|e| (e / scale) as f32).collect();
+                let (d, rep) = pcg.solve(gpu, &k, &r32, &vec![0.0; n], 1e-3, 20_000, 10)?;
+                total += rep.iterations;
+                steps += 1;
+                x.iter_mut().zip(&d).for_each(|(xi, di)| *xi += scale * *di as f64);
+                let next = residual_f64(&pattern.row_ptr, &pattern.col_idx, values, &vrows, &x, &b64);
+                if !(next.1 < rel) {
+                    break;
+                }
+                (r, rel) = next;
+            }
+            rows.push(row("block-jacobi+f64 refinement", total, steps, rel));
         }
     }
     Ok(SolverReport { device: gpu.adapter.name.clone(), scene: "0.35 m x 0.24 m channel, 25 disks of R = 0.015 m, one step; random right-hand side".into(), tolerance: tol, rows })
