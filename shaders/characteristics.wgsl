@@ -131,6 +131,7 @@ fn p2_weights(l: vec3<f32>) -> array<f32, 6> {
     return array<f32, 6>(l.x * (2.0 * l.x - 1.0), l.y * (2.0 * l.y - 1.0), l.z * (2.0 * l.z - 1.0), 4.0 * l.x * l.y, 4.0 * l.y * l.z, 4.0 * l.z * l.x);
 }
 
+// Two copies, one per field: WGSL functions cannot take storage arrays as arguments.
 fn velocity_now(at: Loc) -> vec2<f32> {
     let w = p2_weights(at.bary);
     var u = vec2<f32>(0.0, 0.0);

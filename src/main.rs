@@ -27,6 +27,13 @@ enum Backend {
 
 #[derive(Subcommand)]
 enum BenchMode {
+    /// Time per stage against particle count, with fitted log-log slopes (CPU).
+    Scale {
+        #[arg(long)]
+        small: bool,
+        #[arg(long)]
+        json: bool,
+    },
     /// Inner PCG iterations (Jacobi vs block Jacobi) against ε and h on the GPU.
     Solver {
         #[arg(long)]
@@ -218,6 +225,24 @@ fn run() -> Result<ExitCode> {
                 for (backend, stages) in &r.stage_seconds {
                     let list: Vec<String> = stages.iter().map(|(k, v)| format!("{k} {v:.3} s")).collect();
                     println!("{backend} stages: {}", list.join(", "));
+                }
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Bench { what: BenchMode::Scale { small, json } } => {
+            let r = pipeflow::bench::scale::bench_scale(small)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                println!("{}", r.note);
+                for (title, points, slopes) in [("contact stages", &r.contact, &r.contact_slopes), ("full steps", &r.full_step, &r.full_step_slopes)] {
+                    println!("{title}:");
+                    for p in points.iter() {
+                        let list: Vec<String> = p.seconds.iter().map(|(k, v)| format!("{k} {v:.3e}")).collect();
+                        println!("  {:>7} particles {:>9} unknowns: {}", p.particles, p.unknowns, list.join(", "));
+                    }
+                    let list: Vec<String> = slopes.iter().map(|(k, v)| format!("{k} {v:.2}")).collect();
+                    println!("  log-log slopes: {}", list.join(", "));
                 }
             }
             Ok(ExitCode::SUCCESS)

@@ -48,3 +48,38 @@ fn gpu_kernel_bench_writes_its_json() {
     assert_eq!(v["backend"], "gpu");
     check(&v, &["spmv", "dot", "axpy", "assembly", "pcg_iteration", "characteristics"]);
 }
+
+#[test]
+fn scale_bench_writes_its_json_with_slopes() {
+    let out = Command::new(BIN).args(["bench", "scale", "--small", "--json"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for series in ["contact", "full_step"] {
+        let points = v[series].as_array().unwrap();
+        assert!(points.len() >= 2);
+        let slopes = v[format!("{series}_slopes")].as_object().unwrap();
+        assert!(!slopes.is_empty());
+        assert!(slopes.values().all(|s| s.as_f64().is_some_and(f64::is_finite)), "{slopes:?}");
+    }
+    assert!(v["contact_slopes"]["broad_phase"].as_f64().is_some());
+}
+
+#[test]
+fn solver_bench_writes_its_json() {
+    let out = Command::new(BIN).args(["bench", "solver", "--small", "--json"]).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    if !out.status.success() && !std::env::var("CI").is_ok_and(|v| v == "true") && stderr.contains("no adapter fits") {
+        eprintln!("\n!!!!! SKIPPING GPU SOLVER BENCH TEST: {stderr} !!!!!\n");
+        return;
+    }
+    assert!(out.status.success(), "{stderr}");
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let rows = v["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 3);
+    for r in rows {
+        assert!(r["iterations"].as_u64().unwrap() > 0);
+        assert!(r["true_relative_residual"].as_f64().unwrap().is_finite());
+    }
+    // With f64 refinement the block-Jacobi solve reaches the tolerance at eps = 1e-2.
+    assert_eq!(rows[2]["converged"], true, "{rows:?}");
+}

@@ -2,6 +2,7 @@
 //! iteration count behaves as ε and h fall.
 
 pub mod kernels;
+pub mod scale;
 pub mod solver;
 
 /// Mesh sizes of `bench kernels`: pipe-100's channel at a quarter, half and full resolution,

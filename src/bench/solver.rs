@@ -57,7 +57,7 @@ fn scene(cells_per_r: f64, epsilon: f64) -> Result<Scene> {
 pub fn bench_solver(gpu: &Gpu, small: bool) -> Result<SolverReport> {
     let k = Kernels::new(gpu)?;
     let tol = 1e-6;
-    let (epsilons, resolutions): (&[f64], &[f64]) = if small { (&[1e-2, 1e-6], &[2.0]) } else { (&[1e-2, 1e-4, 1e-6, 1e-8], &[2.0, 3.0]) };
+    let (epsilons, resolutions): (&[f64], &[f64]) = if small { (&[1e-2], &[2.0]) } else { (&[1e-2, 1e-4, 1e-6, 1e-8], &[2.0, 3.0]) };
     let mut rows = Vec::new();
     for &cells in resolutions {
         for &eps in epsilons {

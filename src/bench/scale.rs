@@ -1,0 +1,112 @@
+//! `pipeflow bench scale`: time per stage as the particle count grows, with the fitted log–log
+//! slope per stage (linear is the target). Contact stages alone from 100 to 100,000 disks;
+//! full CPU steps of the pipe-100 physics at a fixed number of mesh cells per particle.
+
+use crate::backend::{step, StageTimes};
+use crate::cpu::CpuFluid;
+use crate::particles::contact::{constraints, project, Method};
+use crate::scene::Scene;
+use crate::validate::contact::dense_configuration;
+use anyhow::Result;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::time::Instant;
+
+#[derive(Debug, Serialize)]
+pub struct ScalePoint {
+    pub particles: usize,
+    /// Velocity + pressure unknowns (0 for the contact-only series).
+    pub unknowns: usize,
+    pub seconds: BTreeMap<String, f64>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct ScaleReport {
+    pub contact: Vec<ScalePoint>,
+    pub contact_slopes: BTreeMap<String, f64>,
+    pub full_step: Vec<ScalePoint>,
+    pub full_step_slopes: BTreeMap<String, f64>,
+    pub note: String,
+}
+
+/// Least-squares slope of log(y) against log(x).
+pub fn loglog_slope(x: &[f64], y: &[f64]) -> f64 {
+    let (lx, ly): (Vec<f64>, Vec<f64>) = x.iter().zip(y).filter(|(a, b)| **a > 0.0 && **b > 0.0).map(|(a, b)| (a.ln(), b.ln())).unzip();
+    let n = lx.len() as f64;
+    let (mx, my) = (lx.iter().sum::<f64>() / n, ly.iter().sum::<f64>() / n);
+    let sxy: f64 = lx.iter().zip(&ly).map(|(a, b)| (a - mx) * (b - my)).sum();
+    let sxx: f64 = lx.iter().map(|a| (a - mx) * (a - mx)).sum();
+    sxy / sxx
+}
+
+fn slopes(points: &[ScalePoint]) -> BTreeMap<String, f64> {
+    let x: Vec<f64> = points.iter().map(|p| p.particles as f64).collect();
+    let stages: Vec<String> = points.first().map(|p| p.seconds.keys().cloned().collect()).unwrap_or_default();
+    stages.into_iter().map(|s| {
+        let y: Vec<f64> = points.iter().map(|p| p.seconds[&s]).collect();
+        let slope = loglog_slope(&x, &y);
+        (s, slope)
+    }).collect()
+}
+
+/// Best of three: broad phase (candidate constraints) and the projection to tolerance.
+fn contact_point(count: usize) -> ScalePoint {
+    let side = (count as f64).sqrt().ceil() as usize;
+    let (ps, v_hat) = dense_configuration(side, count.div_ceil(side), 7);
+    let masses: Vec<f64> = ps.iter().map(|p| p.mass()).collect();
+    let (dt, margin) = (0.1, 2.0 * 0.1 * 1.5 + 0.042);
+    let best = |f: &mut dyn FnMut()| (0..3).map(|_| {
+        let t0 = Instant::now();
+        f();
+        t0.elapsed().as_secs_f64()
+    }).fold(f64::INFINITY, f64::min);
+    let mut cs = Vec::new();
+    let broad = best(&mut || cs = constraints(&ps, &[], &[], margin));
+    let r_min = ps.iter().map(|p| p.radius).fold(f64::INFINITY, f64::min);
+    let mut iterations = 0;
+    let projection = best(&mut || {
+        let (mut v, mut l) = (v_hat.clone(), vec![0.0; cs.len()]);
+        iterations = project(&cs, &masses, dt, &mut v, &mut l, 1e-6 * r_min, 100_000, Method::Nesterov).iterations;
+    });
+    let one = best(&mut || {
+        let (mut v, mut l) = (v_hat.clone(), vec![0.0; cs.len()]);
+        project(&cs, &masses, dt, &mut v, &mut l, 0.0, 1, Method::Uzawa);
+    });
+    ScalePoint {
+        particles: ps.len(),
+        unknowns: 0,
+        seconds: BTreeMap::from([("broad_phase".into(), broad), ("projection_to_tolerance".into(), projection), ("contact_iteration".into(), one), ("projection_iterations".into(), iterations as f64)]),
+    }
+}
+
+/// The pipe-100 physics in a channel holding `count` disks at the same density of disks and
+/// the same h = R/3 (about 1230 velocity + pressure unknowns per disk): one CPU step after a
+/// first one, per stage.
+fn full_step_point(count: usize) -> Result<ScalePoint> {
+    let length = 1.4 * count as f64 / 100.0;
+    let nx = (280.0 * count as f64 / 100.0).round() as usize;
+    let text = format!(
+        "[mesh]\nkind = \"channel\"\nlength = {length}\nheight = 0.24\nnx = {nx}\nny = 48\n[fluid]\ndensity = 1000.0\nviscosity = 1.0e-3\n[inlet]\nu_max = 0.04\n[[particle_sets]]\ncount = {count}\nradius = 0.015\ndensity = 2250.0\nregion = [0.0, 0.0, {x1}, 0.24]\nseed = 2024\nmin_gap = 0.006\n[time]\nmode = \"transient\"\ndt = 0.005\nsteps = 2\n", x1 = length * (1.0 - 1e-9)
+    );
+    let scene = Scene::from_str(&text, Path::new("bench-scale.toml"))?;
+    let mut f = CpuFluid::new(scene.problem)?;
+    step(&mut f, &mut StageTimes::default())?;
+    let mut times = StageTimes::default();
+    step(&mut f, &mut times)?;
+    Ok(ScalePoint { particles: count, unknowns: f.n_dofs(), seconds: times.0 })
+}
+
+pub fn bench_scale(small: bool) -> Result<ScaleReport> {
+    let counts: &[usize] = if small { &[100, 400, 1600] } else { &[100, 1000, 10_000, 100_000] };
+    let contact: Vec<ScalePoint> = counts.iter().map(|&n| contact_point(n)).collect();
+    let steps: &[usize] = if small { &[4, 8] } else { &[25, 50, 100, 200] };
+    let full_step: Vec<ScalePoint> = steps.iter().map(|&n| full_step_point(n)).collect::<Result<_>>()?;
+    Ok(ScaleReport {
+        contact_slopes: slopes(&contact),
+        full_step_slopes: slopes(&full_step),
+        contact,
+        full_step,
+        note: "CPU reference backend; the GPU has no particle stages yet. Contact series: dense hexagonal packings with random velocities (validate contact-projection's generator), best of three. Full steps: second step of each run, per stage.".into(),
+    })
+}
