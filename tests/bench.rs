@@ -82,4 +82,7 @@ fn solver_bench_writes_its_json() {
     }
     // With f64 refinement the block-Jacobi solve reaches the tolerance at eps = 1e-2.
     assert_eq!(rows[2]["converged"], true, "{rows:?}");
+    let uzawa = v["uzawa"].as_array().unwrap();
+    assert_eq!(uzawa.len(), 1);
+    assert!(uzawa[0]["outer_iterations"].as_u64().unwrap() > 0 && uzawa[0]["u_rel_l2_vs_cpu"].as_f64().unwrap() < 1e-3, "{uzawa:?}");
 }

@@ -36,12 +36,35 @@ fn residual_f64(rp: &[usize], ci: &[usize], v: &[f64], rows: &[usize], x: &[f64]
     (r, rel)
 }
 
+/// One GPU step of a fixed-obstacle channel against the CPU reference.
+#[derive(Debug, Serialize)]
+pub struct UzawaRow {
+    pub epsilon: f64,
+    pub cells: [usize; 2],
+    pub unknowns: usize,
+    pub outer_iterations: usize,
+    pub inner_iterations: usize,
+    pub gpu_relative_residual: f64,
+    pub u_rel_l2_vs_cpu: f64,
+    pub p_rel_l2_vs_cpu: f64,
+}
+
 #[derive(Debug, Serialize)]
 pub struct SolverReport {
     pub device: String,
     pub scene: String,
     pub tolerance: f64,
     pub rows: Vec<SolverRow>,
+    pub uzawa_scene: String,
+    pub uzawa: Vec<UzawaRow>,
+}
+
+/// The tests' channel past a penalized cylinder (0.6 m × 0.2 m, R = 0.05 m) at nx × ny cells.
+fn obstacle_scene(nx: usize, ny: usize, epsilon: f64) -> Result<Scene> {
+    let text = format!(
+        "[mesh]\nkind = \"channel\"\nlength = 0.6\nheight = 0.2\nnx = {nx}\nny = {ny}\n[fluid]\ndensity = 1.0\nviscosity = 1.0e-3\n[inlet]\nu_max = 1.5\nramp_time = 0.05\n[[obstacles]]\ncenter = [0.2, 0.1]\nradius = 0.05\n[penalty]\nepsilon = {epsilon:e}\n[time]\nmode = \"transient\"\ndt = 0.01\nsteps = 1\n"
+    );
+    Ok(Scene::from_str(&text, Path::new("bench-uzawa.toml"))?)
 }
 
 /// A quarter of the pipe-100 scene: 0.35 m × 0.24 m, 25 disks of R = 0.015 m, one step.
@@ -111,5 +134,24 @@ pub fn bench_solver(gpu: &Gpu, small: bool) -> Result<SolverReport> {
             rows.push(row("block-jacobi+f64 refinement", total, steps, rel));
         }
     }
-    Ok(SolverReport { device: gpu.adapter.name.clone(), scene: "0.35 m x 0.24 m channel, 25 disks of R = 0.015 m, one step; random right-hand side".into(), tolerance: tol, rows })
+    let mut uzawa = Vec::new();
+    let meshes: &[[usize; 2]] = if small { &[[24, 8]] } else { &[[24, 8], [48, 16]] };
+    for &cells in meshes {
+        for &eps in epsilons {
+            let scene = obstacle_scene(cells[0], cells[1], eps)?;
+            let g = Gpu::open(crate::gpu::AdapterChoice::Any)?;
+            let r = crate::compare::compare(&scene, 1, g)?;
+            let s = &r.steps[0];
+            let unknowns = CpuFluid::new(scene.problem.clone())?.n_dofs();
+            uzawa.push(UzawaRow { epsilon: eps, cells, unknowns, outer_iterations: s.gpu_outer_iterations, inner_iterations: s.gpu_inner_iterations, gpu_relative_residual: s.gpu_relative_residual, u_rel_l2_vs_cpu: s.u_rel_l2, p_rel_l2_vs_cpu: s.p_rel_l2 });
+        }
+    }
+    Ok(SolverReport {
+        device: gpu.adapter.name.clone(),
+        scene: "0.35 m x 0.24 m channel, 25 disks of R = 0.015 m, one step; random right-hand side".into(),
+        tolerance: tol,
+        rows,
+        uzawa_scene: "0.6 m x 0.2 m channel past a penalized cylinder (R = 0.05 m), first step (BDF1, dt = 0.01 s)".into(),
+        uzawa,
+    })
 }
