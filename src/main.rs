@@ -261,7 +261,11 @@ fn run() -> Result<ExitCode> {
                 println!("GPU step (Uzawa-CG, Cahouet–Chabard, block-Jacobi PCG) on {}:", r.uzawa_scene);
                 println!("{:>8} {:>8} {:>9} {:>7} {:>8} {:>12} {:>12} {:>12}", "epsilon", "cells", "unknowns", "outer", "inner", "gpu resid", "u vs cpu", "p vs cpu");
                 for u in &r.uzawa {
-                    println!("{:>8.0e} {:>8} {:>9} {:>7} {:>8} {:>12.2e} {:>12.2e} {:>12.2e}", u.epsilon, format!("{}x{}", u.cells[0], u.cells[1]), u.unknowns, u.outer_iterations, u.inner_iterations, u.gpu_relative_residual, u.u_rel_l2_vs_cpu, u.p_rel_l2_vs_cpu);
+                    let cells = format!("{}x{}", u.cells[0], u.cells[1]);
+                    match &u.failure {
+                        None => println!("{:>8.0e} {:>8} {:>9} {:>7} {:>8} {:>12.2e} {:>12.2e} {:>12.2e}", u.epsilon, cells, u.unknowns, u.outer_iterations, u.inner_iterations, u.gpu_relative_residual, u.u_rel_l2_vs_cpu, u.p_rel_l2_vs_cpu),
+                        Some(f) => println!("{:>8.0e} {:>8} {:>9}   stopped: {f}", u.epsilon, cells, u.unknowns),
+                    }
                 }
             }
             Ok(ExitCode::SUCCESS)

@@ -47,6 +47,8 @@ pub struct UzawaRow {
     pub gpu_relative_residual: f64,
     pub u_rel_l2_vs_cpu: f64,
     pub p_rel_l2_vs_cpu: f64,
+    /// Why the step stopped, when it did (the other fields are then NaN or 0).
+    pub failure: Option<String>,
 }
 
 #[derive(Debug, Serialize)]
@@ -140,10 +142,14 @@ pub fn bench_solver(gpu: &Gpu, small: bool) -> Result<SolverReport> {
         for &eps in epsilons {
             let scene = obstacle_scene(cells[0], cells[1], eps)?;
             let g = Gpu::open(crate::gpu::AdapterChoice::Any)?;
-            let r = crate::compare::compare(&scene, 1, g)?;
-            let s = &r.steps[0];
             let unknowns = CpuFluid::new(scene.problem.clone())?.n_dofs();
-            uzawa.push(UzawaRow { epsilon: eps, cells, unknowns, outer_iterations: s.gpu_outer_iterations, inner_iterations: s.gpu_inner_iterations, gpu_relative_residual: s.gpu_relative_residual, u_rel_l2_vs_cpu: s.u_rel_l2, p_rel_l2_vs_cpu: s.p_rel_l2 });
+            uzawa.push(match crate::compare::compare(&scene, 1, g) {
+                Ok(r) => {
+                    let s = &r.steps[0];
+                    UzawaRow { epsilon: eps, cells, unknowns, outer_iterations: s.gpu_outer_iterations, inner_iterations: s.gpu_inner_iterations, gpu_relative_residual: s.gpu_relative_residual, u_rel_l2_vs_cpu: s.u_rel_l2, p_rel_l2_vs_cpu: s.p_rel_l2, failure: None }
+                }
+                Err(e) => UzawaRow { epsilon: eps, cells, unknowns, outer_iterations: 0, inner_iterations: 0, gpu_relative_residual: f64::NAN, u_rel_l2_vs_cpu: f64::NAN, p_rel_l2_vs_cpu: f64::NAN, failure: Some(format!("{e:#}")) },
+            });
         }
     }
     Ok(SolverReport {
