@@ -27,6 +27,13 @@ enum Backend {
 
 #[derive(Subcommand)]
 enum BenchMode {
+    /// What each shortcut saves: time ratio without and with it (CPU).
+    Skips {
+        #[arg(long)]
+        small: bool,
+        #[arg(long)]
+        json: bool,
+    },
     /// Time per stage against particle count, with fitted log-log slopes (CPU).
     Scale {
         #[arg(long)]
@@ -225,6 +232,18 @@ fn run() -> Result<ExitCode> {
                 for (backend, stages) in &r.stage_seconds {
                     let list: Vec<String> = stages.iter().map(|(k, v)| format!("{k} {v:.3} s")).collect();
                     println!("{backend} stages: {}", list.join(", "));
+                }
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Bench { what: BenchMode::Skips { small, json } } => {
+            let r = pipeflow::bench::skips::bench_skips(small)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "skips": r }))?);
+            } else {
+                println!("{:<62} {:>11} {:>11} {:>8}", "skip", "with s", "without s", "ratio");
+                for s in &r {
+                    println!("{:<62} {:>11.3e} {:>11.3e} {:>7.1}x  ({})", s.name, s.with_s, s.without_s, s.ratio, s.how);
                 }
             }
             Ok(ExitCode::SUCCESS)

@@ -86,3 +86,18 @@ fn solver_bench_writes_its_json() {
     assert_eq!(uzawa.len(), 1);
     assert!(uzawa[0]["outer_iterations"].as_u64().unwrap() > 0 && uzawa[0]["u_rel_l2_vs_cpu"].as_f64().unwrap() < 1e-3, "{uzawa:?}");
 }
+
+#[test]
+fn skips_bench_writes_its_json() {
+    let out = Command::new(BIN).args(["bench", "skips", "--small", "--json"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let skips = v["skips"].as_array().unwrap();
+    assert_eq!(skips.len(), 5);
+    for s in skips {
+        for key in ["with_s", "without_s", "ratio"] {
+            let x = s[key].as_f64().unwrap();
+            assert!(x > 0.0 && x.is_finite(), "{s}");
+        }
+    }
+}

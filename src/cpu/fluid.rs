@@ -61,6 +61,9 @@ pub struct CpuFluid {
     pub t: f64,
     pub step: usize,
     pub last_residual: f64,
+    /// Refactorize at every solve even when the matrix did not change (`bench skips` measures
+    /// what the reuse saves).
+    pub always_refactorize: bool,
 }
 
 /// Obstacles first, then particles: the body numbering of the cover.
@@ -121,6 +124,7 @@ impl CpuFluid {
             t: problem.t_start,
             step: 0,
             last_residual: 0.0,
+            always_refactorize: false,
             problem,
         })
     }
@@ -267,7 +271,7 @@ impl CpuFluid {
 
     /// Factorizes if the matrix changed, solves, and checks the result.
     pub(super) fn solve_system(&mut self) -> Result<SolveInfo> {
-        let factorized = self.matrix_changed || !self.solver.is_factorized();
+        let factorized = self.matrix_changed || self.always_refactorize || !self.solver.is_factorized();
         let (sol, rel) = match &mut self.solver {
             Solver::Lu(s) => {
                 if factorized {
