@@ -27,6 +27,13 @@ enum Backend {
 
 #[derive(Subcommand)]
 enum BenchMode {
+    /// The numerical stability stress suite (CPU).
+    Stability {
+        #[arg(long)]
+        small: bool,
+        #[arg(long)]
+        json: bool,
+    },
     /// What each shortcut saves: time ratio without and with it (CPU).
     Skips {
         #[arg(long)]
@@ -232,6 +239,24 @@ fn run() -> Result<ExitCode> {
                 for (backend, stages) in &r.stage_seconds {
                     let list: Vec<String> = stages.iter().map(|(k, v)| format!("{k} {v:.3} s")).collect();
                     println!("{backend} stages: {}", list.join(", "));
+                }
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Bench { what: BenchMode::Stability { small, json } } => {
+            let rows = pipeflow::bench::stability::bench_stability(small)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "runs": rows }))?);
+            } else {
+                println!("{:<58} {:>3} {:>5} {:>9} {:>9} {:>7} {:>9} {:>6} {:>9} {:>7} {:>8} {:>6} {:>8}", "setting", "N", "steps", "overlap/R", "KE/ref", "bounded", "resid", "cont.it", "rigidity", "CFL", "Re_p", "stable", "accurate");
+                for r in &rows {
+                    println!(
+                        "{:<58} {:>3} {:>5} {:>9.1e} {:>9.2e} {:>7} {:>9.1e} {:>6} {:>9.1e} {:>7.2} {:>8.1} {:>6} {:>8}",
+                        r.setting, r.particles, r.steps_done, r.max_overlap_over_r, r.max_kinetic_energy_over_ref, r.energy_bounded, r.max_relative_residual, r.max_contact_iterations, r.rigidity_residual, r.max_cfl, r.max_particle_reynolds, r.stable, r.accurate
+                    );
+                    if let Some(e) = &r.error {
+                        println!("    stopped: {e}");
+                    }
                 }
             }
             Ok(ExitCode::SUCCESS)

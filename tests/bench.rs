@@ -101,3 +101,19 @@ fn skips_bench_writes_its_json() {
         }
     }
 }
+
+#[test]
+fn stability_bench_writes_its_json() {
+    let out = Command::new(BIN).args(["bench", "stability", "--small", "--json"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let runs = v["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 3);
+    for r in runs {
+        assert!(r["completed"].is_boolean() && r["stable"].is_boolean() && r["accurate"].is_boolean());
+        assert!(r["max_overlap_over_r"].as_f64().unwrap() >= 0.0);
+    }
+    // The baseline (the shipped scenes' settings) is stable and accurate.
+    assert_eq!(runs[0]["stable"], true);
+    assert_eq!(runs[0]["accurate"], true);
+}

@@ -325,9 +325,22 @@ fn every_shipped_scene_loads() {
     for e in std::fs::read_dir(&dir).unwrap() {
         let p = e.unwrap().path();
         if p.extension().is_some_and(|x| x == "toml") {
-            Scene::load(&p).unwrap_or_else(|e| panic!("{e}"));
+            let scene = Scene::load(&p).unwrap_or_else(|e| panic!("{e}"));
+            // Shipped defaults lie inside the measured stable, accurate region: no warnings.
+            assert!(scene.warnings.is_empty(), "{}: {:?}", p.display(), scene.warnings);
             n += 1;
         }
     }
     assert!(n >= 3);
+}
+
+#[test]
+fn a_penalty_outside_the_accurate_region_is_warned_about() {
+    let obstacle = "\n[[obstacles]]\ncenter = [0.5, 0.1]\nradius = 0.05\n";
+    for (eps, says) in [("1.0e-2", "not rigid to 1%"), ("1.0e-9", "round-off dominates")] {
+        let o = run_scene("eps-warning", &format!("{GOOD}{obstacle}\n[penalty]\nepsilon = {eps}\n"), &["--steps", "1"]);
+        assert_eq!(o.code, Some(0), "{}", o.stderr);
+        assert!(o.stderr.contains("warning:") && o.stderr.contains("key `penalty.epsilon`") && o.stderr.contains(says), "{}", o.stderr);
+        std::fs::remove_dir_all(&o.dir).unwrap();
+    }
 }

@@ -4,6 +4,7 @@
 pub mod kernels;
 pub mod scale;
 pub mod skips;
+pub mod stability;
 pub mod solver;
 
 /// Mesh sizes of `bench kernels`: pipe-100's channel at a quarter, half and full resolution,

@@ -79,6 +79,26 @@ impl CpuFluid {
         worst
     }
 
+    /// Largest |D(u)| at the quadrature points of elements no body covers (1/s): the scale the
+    /// rigidity residual is measured against.
+    pub fn max_strain_outside(&self) -> f64 {
+        use crate::fem::basis::{bary_gradients, p2_gradients};
+        let nn = self.space.n_velocity_nodes();
+        let mut worst: f64 = 0.0;
+        for t in (0..self.space.mesh.triangles.len()).filter(|&t| !self.cover.is_covered(t)) {
+            let v = self.space.mesh.triangles[t].map(|i| self.space.mesh.points[i]);
+            let (g, _) = bary_gradients(&v);
+            let el = self.space.elements[t];
+            self.cover.for_each_point(t, |q| {
+                let d = p2_gradients(q.bary, &g);
+                let grad = |c: usize, j: usize| (0..6).map(|a| d[a][j] * self.x[c * nn + el[a]]).sum::<f64>();
+                let (dxx, dyy, dxy) = (grad(0, 0), grad(1, 1), 0.5 * (grad(0, 1) + grad(1, 0)));
+                worst = worst.max((dxx * dxx + dyy * dyy + 2.0 * dxy * dxy).sqrt());
+            });
+        }
+        worst
+    }
+
     /// Walls (and the inlet) as segments, and the fixed obstacles, for the contact constraints.
     fn contact_geometry(&self) -> (Vec<WallSegment>, Vec<([f64; 2], f64)>) {
         let m = &self.space.mesh;

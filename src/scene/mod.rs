@@ -60,12 +60,26 @@ impl Scene {
     }
 }
 
-/// A mesh coarser than R/2 cannot resolve the particles (DESIGN.md §6).
+/// Step-scaled ε outside [EPSILON_ACCURATE_MIN, EPSILON_ACCURATE_MAX] left the stable, accurate
+/// region of `pipeflow bench stability`: above it the rigidity residual exceeds 1% (1.4e-2 at
+/// ε = 1e-2), below it the solves end above 1e-8 relative residual (1.8e-7 at ε = 1e-8).
+pub const EPSILON_ACCURATE_MAX: f64 = 1e-3;
+pub const EPSILON_ACCURATE_MIN: f64 = 1e-7;
+
+/// A mesh coarser than R/2 cannot resolve the particles (DESIGN.md §6); a penalty outside the
+/// measured accurate region is flagged.
 fn warnings(p: &Problem, path: &Path) -> Vec<String> {
     let mut w = Vec::new();
+    let has_bodies = !p.particles.is_empty() || !p.obstacles.is_empty();
+    if has_bodies && p.epsilon > EPSILON_ACCURATE_MAX {
+        w.push(format!("{}: key `penalty.epsilon`: {:e} is above {EPSILON_ACCURATE_MAX:e}: the bodies are not rigid to 1% (`pipeflow bench stability` measured a rigidity residual of 1.4e-2 at 1e-2)", path.display(), p.epsilon));
+    }
+    if has_bodies && p.epsilon < EPSILON_ACCURATE_MIN {
+        w.push(format!("{}: key `penalty.epsilon`: {:e} is below {EPSILON_ACCURATE_MIN:e}: round-off dominates (solves end at 1.8e-7 relative residual at 1e-8, 1.8e-5 at 1e-10)", path.display(), p.epsilon));
+    }
     if let Some(r) = p.particles.iter().map(|q| q.radius).reduce(f64::min) {
         let h = p.mesh.max_element_size();
-        if h > 0.5 * r {
+        if h > 0.5 * r * (1.0 + 1e-9) {
             w.push(format!("{}: key `mesh`: the mesh is too coarse for the particles: h = {h:.3e} m > R/2 = {:.3e} m (R = {r:.3e} m); rigidity and contacts will be poorly resolved", path.display(), 0.5 * r));
         }
     }

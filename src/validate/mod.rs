@@ -9,7 +9,7 @@ mod particles;
 mod penalty;
 pub(crate) mod poiseuille;
 mod rotation;
-mod sediment;
+pub mod sediment;
 mod settling;
 
 use serde::Serialize;

@@ -1,0 +1,179 @@
+//! `pipeflow bench stability`: the stress suite. Disks settling in a closed water box, one
+//! setting varied at a time from a baseline: ε, density ratio, viscosity (particle Reynolds
+//! number), Δt (CFL), area fraction, disks touching each other and the walls at the start. Each
+//! run reports whether it completed or stopped with a clear error, the largest overlap, whether
+//! the kinetic energy stayed bounded, solver figures, and the rigidity residual.
+
+use crate::backend::Stages;
+use crate::cpu::CpuFluid;
+use crate::scene::Scene;
+use crate::validate::sediment::smallest_gap_over_r;
+use anyhow::Result;
+use serde::Serialize;
+use std::path::Path;
+
+const R: f64 = 0.015;
+
+#[derive(Clone, Debug)]
+struct Setting {
+    label: String,
+    epsilon: f64,
+    density: f64,
+    viscosity: f64,
+    dt: f64,
+    fraction: f64,
+    touching: bool,
+}
+
+#[derive(Debug, Serialize)]
+pub struct StabilityRow {
+    pub setting: String,
+    pub particles: usize,
+    pub steps_done: usize,
+    pub completed: bool,
+    pub error: Option<String>,
+    pub max_overlap_over_r: f64,
+    pub max_kinetic_energy_over_ref: f64,
+    pub energy_bounded: bool,
+    pub max_relative_residual: f64,
+    pub max_contact_iterations: usize,
+    /// max |D(u)| inside the particles over max |D(u)| in the fluid, of the solved field
+    /// (before `correct`), largest over the steps.
+    pub rigidity_residual: f64,
+    pub max_cfl: f64,
+    pub max_particle_reynolds: f64,
+    pub stable: bool,
+    pub accurate: bool,
+}
+
+/// Hexagonal rows of disks at area fraction φ in the box, from the bottom wall up.
+fn lattice(side: f64, fraction: f64, touching: bool) -> Vec<[f64; 2]> {
+    let gap = if touching { 1e-9 } else { 0.1 * R };
+    let a = (R * (2.0 * std::f64::consts::PI / (3f64.sqrt() * fraction)).sqrt()).max(2.0 * R + gap);
+    let (mut out, mut row) = (Vec::new(), 0);
+    let mut y = R + gap;
+    while y + R + gap <= side {
+        let mut x = R + gap + if row % 2 == 1 { 0.5 * a } else { 0.0 };
+        while x + R + gap <= side {
+            out.push([x, y]);
+            x += a;
+        }
+        y += a * 3f64.sqrt() / 2.0;
+        row += 1;
+    }
+    out
+}
+
+fn scene(s: &Setting, side: f64, cells: usize, steps: usize) -> Result<Scene> {
+    let mut text = format!(
+        "[mesh]\nkind = \"box\"\nlength = {side}\nheight = {side}\nnx = {cells}\nny = {cells}\n[fluid]\ndensity = 1000.0\nviscosity = {:e}\n[penalty]\nepsilon = {:e}\n[time]\nmode = \"transient\"\ndt = {:e}\nsteps = {steps}\n",
+        s.viscosity, s.epsilon, s.dt
+    );
+    for c in lattice(side, s.fraction, s.touching) {
+        text.push_str(&format!("[[particles]]\ncenter = [{:e}, {:e}]\nradius = {R}\ndensity = {:e}\n", c[0], c[1], s.density));
+    }
+    Ok(Scene::from_str(&text, Path::new("bench-stability.toml"))?)
+}
+
+fn run_one(s: &Setting, side: f64, cells: usize, steps: usize) -> Result<StabilityRow> {
+    let sc = scene(s, side, cells, steps)?;
+    let mut f = CpuFluid::new(sc.problem)?;
+    let u_ref = (9.81 * side * (s.density / 1000.0 - 1.0).abs()).sqrt().max(1e-3);
+    let e_ref = 0.5 * 1000.0 * side * side * u_ref * u_ref;
+    let mut row = StabilityRow {
+        setting: s.label.clone(),
+        particles: f.particles.len(),
+        steps_done: 0,
+        completed: false,
+        error: None,
+        max_overlap_over_r: 0.0,
+        max_kinetic_energy_over_ref: 0.0,
+        energy_bounded: false,
+        max_relative_residual: 0.0,
+        max_contact_iterations: 0,
+        rigidity_residual: f64::NAN,
+        max_cfl: 0.0,
+        max_particle_reynolds: 0.0,
+        stable: false,
+        accurate: false,
+    };
+    let mut rigidity: f64 = 0.0;
+    for _ in 0..steps {
+        // The stages by hand, to read the rigidity of the solved field before `correct` resets
+        // the velocity inside the particles to their rigid motion.
+        let solved = (|| -> Result<()> {
+            f.begin_step()?;
+            f.advect()?;
+            f.assemble()?;
+            f.solve()?;
+            let inside = (0..f.particles.len()).map(|k| f.rigidity_residual(k)).fold(0.0, f64::max);
+            rigidity = rigidity.max(inside / f.max_strain_outside().max(1e-300));
+            f.rigid()?;
+            f.contact()?;
+            f.correct()?;
+            f.move_bodies()
+        })();
+        if let Err(e) = solved {
+            row.error = Some(format!("{e:#}"));
+            break;
+        }
+        if let Some(field) = f.first_non_finite() {
+            row.error = Some(format!("step {}: the {field} is not finite", f.step));
+            break;
+        }
+        row.steps_done += 1;
+        row.max_overlap_over_r = row.max_overlap_over_r.max(-smallest_gap_over_r(&f));
+        row.max_kinetic_energy_over_ref = row.max_kinetic_energy_over_ref.max(f.kinetic_energy() / e_ref);
+        row.max_relative_residual = row.max_relative_residual.max(f.last_residual);
+        row.max_contact_iterations = row.max_contact_iterations.max(f.last_contact.iterations);
+        row.max_cfl = row.max_cfl.max(f.cfl());
+        let v = f.particles.iter().map(|p| p.v[0].hypot(p.v[1])).fold(0.0, f64::max);
+        row.max_particle_reynolds = row.max_particle_reynolds.max(1000.0 * v * 2.0 * R / s.viscosity);
+    }
+    row.max_overlap_over_r = row.max_overlap_over_r.max(0.0);
+    row.completed = row.error.is_none();
+    row.energy_bounded = row.completed && row.max_kinetic_energy_over_ref <= 100.0;
+    if row.completed {
+        row.rigidity_residual = rigidity;
+    }
+    row.stable = row.completed && row.energy_bounded && row.max_overlap_over_r <= 1e-6;
+    row.accurate = row.stable && row.rigidity_residual <= 1e-2 && row.max_relative_residual <= 1e-8;
+    Ok(row)
+}
+
+pub fn bench_stability(small: bool) -> Result<Vec<StabilityRow>> {
+    let base = Setting { label: "baseline (eps 1e-4, rho_p/rho_f 2.25, mu 1e-3, dt 5e-3, phi 0.1)".into(), epsilon: 1e-4, density: 2250.0, viscosity: 1e-3, dt: 0.005, fraction: 0.1, touching: false };
+    let with = |label: String, f: &dyn Fn(&mut Setting)| {
+        let mut s = base.clone();
+        f(&mut s);
+        s.label = label;
+        s
+    };
+    let mut settings = vec![base.clone()];
+    let (side, cells, steps) = if small { (0.12, 24, 3) } else { (0.24, 48, 20) };
+    if small {
+        settings.push(with("eps 1e-8".into(), &|s| s.epsilon = 1e-8));
+        settings.push(with("touching at the start".into(), &|s| s.touching = true));
+    } else {
+        for e in [1e-2, 1e-6, 1e-8, 1e-10] {
+            settings.push(with(format!("eps {e:.0e}"), &|s| s.epsilon = e));
+        }
+        for d in [100.0, 1000.0, 10_000.0] {
+            settings.push(with(format!("rho_p/rho_f {}", d / 1000.0), &|s| s.density = d));
+        }
+        for m in [1e-1, 1e-2, 1e-4, 1e-5] {
+            settings.push(with(format!("mu {m:.0e}"), &|s| s.viscosity = m));
+        }
+        for dt in [0.0025, 0.02, 0.05, 0.5] {
+            settings.push(with(format!("dt {dt}"), &|s| s.dt = dt));
+        }
+        for phi in [0.3, 0.5, 0.6] {
+            settings.push(with(format!("phi {phi}"), &|s| s.fraction = phi));
+        }
+        settings.push(with("touching at the start (phi 0.6)".into(), &|s| {
+            s.touching = true;
+            s.fraction = 0.6
+        }));
+    }
+    settings.iter().map(|s| run_one(s, side, cells, steps)).collect()
+}
