@@ -27,6 +27,17 @@ enum Backend {
 
 #[derive(Subcommand)]
 enum BenchMode {
+    /// Run time against error for dfg-2d1-penalized, free-rotation (settling: not swept), or all.
+    Accuracy {
+        case: String,
+        #[arg(long)]
+        small: bool,
+        /// Folder for accuracy.csv and accuracy.png.
+        #[arg(long, default_value = "out/bench-accuracy")]
+        out: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
     /// The numerical stability stress suite (CPU).
     Stability {
         #[arg(long)]
@@ -240,6 +251,28 @@ fn run() -> Result<ExitCode> {
                     let list: Vec<String> = stages.iter().map(|(k, v)| format!("{k} {v:.3} s")).collect();
                     println!("{backend} stages: {}", list.join(", "));
                 }
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Bench { what: BenchMode::Accuracy { case, small, out, json } } => {
+            let r = pipeflow::bench::accuracy::bench_accuracy(&case, small, &out)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                println!("{:<18} {:<40} {:>8} {:>10} {:>9} {:>6}", "case", "setting", "DOFs", "error", "wall s", "pareto");
+                for p in &r.points {
+                    println!("{:<18} {:<40} {:>8} {:>10.2e} {:>9.2} {:>6}", p.case, p.setting, p.dofs, p.error, p.wall_s, if p.pareto { "*" } else { "" });
+                }
+                for c in &r.cheapest {
+                    match (&c.setting, c.wall_s) {
+                        (Some(s), Some(t)) => println!("{}: cheapest setting reaching {:.1}%: {s} ({t:.2} s)", c.case, 100.0 * c.target),
+                        _ => println!("{}: no swept setting reaches {:.1}%", c.case, 100.0 * c.target),
+                    }
+                }
+                for n in &r.not_swept {
+                    println!("not swept: {n}");
+                }
+                println!("wrote {}", r.files.join(", "));
             }
             Ok(ExitCode::SUCCESS)
         }

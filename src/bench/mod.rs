@@ -1,6 +1,7 @@
 //! `pipeflow bench`: what kernels cost on each backend, and how the GPU's inner solver's
 //! iteration count behaves as ε and h fall.
 
+pub mod accuracy;
 pub mod kernels;
 pub mod scale;
 pub mod skips;

@@ -2,6 +2,7 @@
 //! shaded by |u|, particles as filled disks with an orientation mark, a colour bar, and the time.
 //! Text uses a built-in 3×5 pixel font: no system font and no display are needed.
 
+use super::canvas::Canvas;
 use super::write_atomic;
 use crate::fem::Disk;
 use crate::particles::Particle;
@@ -15,71 +16,6 @@ pub struct FrameScene<'a> {
     pub particles: &'a [Particle],
     pub obstacles: &'a [Disk],
     pub time: f64,
-}
-
-struct Canvas {
-    w: usize,
-    h: usize,
-    rgb: Vec<u8>,
-}
-
-impl Canvas {
-    fn set(&mut self, x: usize, y: usize, c: [u8; 3]) {
-        if x < self.w && y < self.h {
-            let k = 3 * (y * self.w + x);
-            self.rgb[k..k + 3].copy_from_slice(&c);
-        }
-    }
-    fn rect(&mut self, x0: usize, y0: usize, w: usize, h: usize, c: [u8; 3]) {
-        for y in y0..y0 + h {
-            for x in x0..x0 + w {
-                self.set(x, y, c);
-            }
-        }
-    }
-    fn text(&mut self, x0: usize, y0: usize, s: &str, scale: usize, c: [u8; 3]) {
-        let mut x = x0;
-        for ch in s.chars() {
-            if let Some(g) = glyph(ch) {
-                for (row, bits) in g.iter().enumerate() {
-                    for col in 0..3 {
-                        if bits & (0b100 >> col) != 0 {
-                            self.rect(x + col * scale, y0 + row * scale, scale, scale, c);
-                        }
-                    }
-                }
-            }
-            x += 4 * scale;
-        }
-    }
-}
-
-/// 3×5 glyphs, one row per entry, bits left to right.
-fn glyph(c: char) -> Option<[u8; 5]> {
-    Some(match c {
-        '0' => [0b111, 0b101, 0b101, 0b101, 0b111],
-        '1' => [0b010, 0b110, 0b010, 0b010, 0b111],
-        '2' => [0b111, 0b001, 0b111, 0b100, 0b111],
-        '3' => [0b111, 0b001, 0b111, 0b001, 0b111],
-        '4' => [0b101, 0b101, 0b111, 0b001, 0b001],
-        '5' => [0b111, 0b100, 0b111, 0b001, 0b111],
-        '6' => [0b111, 0b100, 0b111, 0b101, 0b111],
-        '7' => [0b111, 0b001, 0b010, 0b010, 0b010],
-        '8' => [0b111, 0b101, 0b111, 0b101, 0b111],
-        '9' => [0b111, 0b101, 0b111, 0b001, 0b111],
-        '.' => [0b000, 0b000, 0b000, 0b000, 0b010],
-        '-' => [0b000, 0b000, 0b111, 0b000, 0b000],
-        '=' => [0b000, 0b111, 0b000, 0b111, 0b000],
-        '/' => [0b001, 0b001, 0b010, 0b100, 0b100],
-        '|' => [0b010, 0b010, 0b010, 0b010, 0b010],
-        'e' => [0b000, 0b111, 0b111, 0b100, 0b111],
-        'm' => [0b000, 0b110, 0b111, 0b101, 0b101],
-        's' => [0b000, 0b011, 0b110, 0b011, 0b110],
-        't' => [0b010, 0b111, 0b010, 0b010, 0b011],
-        'u' => [0b000, 0b101, 0b101, 0b101, 0b111],
-        ' ' => [0; 5],
-        _ => return None,
-    })
 }
 
 /// A perceptually ordered map (viridis control points), t ∈ [0, 1].
@@ -98,7 +34,7 @@ pub fn write_frame(path: &Path, s: &FrameScene, px_per_m: f64) -> std::io::Resul
     let (margin, top, bar) = (12, 28, 16);
     let label_w = 4 * 2 * 7;
     let (w, h) = (margin + cw + margin + bar + 6 + label_w + margin, top + ch + margin);
-    let mut cv = Canvas { w, h, rgb: vec![255; 3 * w * h] };
+    let mut cv = Canvas::new(w, h);
     // Background |u|, pixel centres; the range is this frame's maximum.
     let mut speeds = vec![0.0; cw * ch];
     for j in 0..ch {
@@ -158,13 +94,5 @@ pub fn write_frame(path: &Path, s: &FrameScene, px_per_m: f64) -> std::io::Resul
     cv.text(bx + bar + 6, top, &format!("{u_max:.3e}"), 2, black);
     cv.text(bx + bar + 6, top + ch - 10, "0", 2, black);
     cv.text(margin, 6, &format!("t = {:.3} s   |u| m/s", s.time), 3, black);
-    let mut bytes = Vec::new();
-    {
-        let mut enc = png::Encoder::new(&mut bytes, w as u32, h as u32);
-        enc.set_color(png::ColorType::Rgb);
-        enc.set_depth(png::BitDepth::Eight);
-        let mut wr = enc.write_header().map_err(std::io::Error::other)?;
-        wr.write_image_data(&cv.rgb).map_err(std::io::Error::other)?;
-    }
-    write_atomic(path, &bytes)
+    write_atomic(path, &cv.png()?)
 }

@@ -2,12 +2,15 @@
 //! atomically (temp file + rename) so a killed run never leaves a half-written file.
 
 mod atomic;
+mod canvas;
+mod plot;
 mod frame;
 mod particles;
 mod vtu;
 
 pub use atomic::write_atomic;
 pub use frame::{write_frame, FrameScene};
+pub use plot::{write_loglog_plot, PlotPoint};
 pub use particles::write_vtp;
 pub use vtu::{write_pvd, write_vtu, FieldSnapshot};
 

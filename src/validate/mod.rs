@@ -3,12 +3,12 @@
 
 
 pub mod contact;
-mod dfg;
+pub mod dfg;
 mod mms;
 mod particles;
 mod penalty;
 pub(crate) mod poiseuille;
-mod rotation;
+pub mod rotation;
 pub mod sediment;
 mod settling;
 

@@ -1,0 +1,121 @@
+//! `pipeflow bench accuracy`: run time against error. Each case is swept over mesh size, ε and
+//! solver tolerance; each point gives its error against the reference and its wall time on the
+//! CPU reference (the GPU step runs neither case: one is steady, the other has a particle). The
+//! sweep is written as CSV and as a log–log PNG with the Pareto front ringed, and the cheapest
+//! setting reaching 10%, 1% and 0.1% is printed.
+
+use crate::output::{write_atomic, write_loglog_plot, PlotPoint};
+use crate::scene::Scene;
+use crate::validate::{cases_dir, dfg, rotation};
+use anyhow::{bail, Context, Result};
+use serde::Serialize;
+use std::path::Path;
+
+#[derive(Debug, Serialize)]
+pub struct AccuracyPoint {
+    pub case: String,
+    pub setting: String,
+    pub dofs: usize,
+    pub error: f64,
+    pub wall_s: f64,
+    pub pareto: bool,
+}
+
+#[derive(Debug, Serialize)]
+pub struct Cheapest {
+    pub case: String,
+    pub target: f64,
+    /// The fastest setting with error ≤ target, if any reached it.
+    pub setting: Option<String>,
+    pub wall_s: Option<f64>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct AccuracyReport {
+    pub points: Vec<AccuracyPoint>,
+    pub cheapest: Vec<Cheapest>,
+    pub files: Vec<String>,
+    pub not_swept: Vec<String>,
+}
+
+pub const CASES: [&str; 3] = ["dfg-2d1-penalized", "free-rotation", "settling"];
+
+/// The penalized DFG 2D-1 cylinder: band-refined meshes × ε, and the Newton tolerance on L2.
+fn dfg_points(small: bool) -> Result<Vec<AccuracyPoint>> {
+    let scene = Scene::load(&cases_dir().join("dfg-2d1-penalized.toml"))?;
+    let levels: &[usize] = if small { &[1] } else { &[1, 2, 3] };
+    let epsilons: &[f64] = if small { &[1e-2, 1e-4] } else { &[1e-2, 1e-4, 1e-6] };
+    let mut out = Vec::new();
+    for &level in levels {
+        let mesh = scene.with_mesh_file(&format!("meshes/dfg-box-L{level}.msh"))?.problem.mesh;
+        for &eps in epsilons {
+            let tols: &[f64] = if level == 2 { &[1e-10, 1e-5] } else { &[1e-10] };
+            for &tol in tols {
+                let mut p = scene.problem.clone();
+                p.mesh = mesh.clone();
+                p.epsilon = eps;
+                let t0 = std::time::Instant::now();
+                let mut f = crate::cpu::CpuFluid::new(p)?;
+                f.solve_steady_newton(tol, 30)?;
+                let cd = f.force_coefficients()[0][0];
+                out.push(AccuracyPoint { case: "dfg-2d1-penalized".into(), setting: format!("mesh L{level}, eps {eps:.0e}, Newton tol {tol:.0e}"), dofs: f.n_dofs(), error: (cd / dfg::CD - 1.0).abs(), wall_s: t0.elapsed().as_secs_f64(), pareto: false });
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// The freely rotating disk in shear: cells per radius × ε.
+fn rotation_points(small: bool) -> Result<Vec<AccuracyPoint>> {
+    let cells: &[usize] = if small { &[4] } else { &[4, 8, 12] };
+    let epsilons: &[f64] = if small { &[1e-4] } else { &[1e-2, 1e-4, 1e-6] };
+    let mut out = Vec::new();
+    for &c in cells {
+        for &eps in epsilons {
+            let (ratio, _, dofs, secs) = rotation::rotation(c, eps)?;
+            out.push(AccuracyPoint { case: "free-rotation".into(), setting: format!("h = R/{c}, eps {eps:.0e}"), dofs, error: (ratio / rotation::OMEGA_RATIO - 1.0).abs(), wall_s: secs, pareto: false });
+        }
+    }
+    Ok(out)
+}
+
+/// Marks each case's points that no other point beats in both time and error.
+fn mark_pareto(points: &mut [AccuracyPoint]) {
+    let snapshot: Vec<(String, f64, f64)> = points.iter().map(|p| (p.case.clone(), p.wall_s, p.error)).collect();
+    for p in points.iter_mut() {
+        p.pareto = !snapshot.iter().any(|(c, t, e)| *c == p.case && *t <= p.wall_s && *e <= p.error && (*t < p.wall_s || *e < p.error));
+    }
+}
+
+pub fn bench_accuracy(case: &str, small: bool, out_dir: &Path) -> Result<AccuracyReport> {
+    let wanted: Vec<&str> = if case == "all" { CASES.to_vec() } else if CASES.contains(&case) { vec![case] } else { bail!("unknown accuracy case `{case}`; known: {}, all", CASES.join(", ")) };
+    let mut points = Vec::new();
+    let mut not_swept = Vec::new();
+    for c in &wanted {
+        match *c {
+            "dfg-2d1-penalized" => points.extend(dfg_points(small)?),
+            "free-rotation" => points.extend(rotation_points(small)?),
+            _ => not_swept.push("settling: each point is a full settling run of several minutes on 2 cores; not swept in this version (`pipeflow validate settling` gives the shipped setting's errors)".to_string()),
+        }
+    }
+    mark_pareto(&mut points);
+    let mut cheapest = Vec::new();
+    for c in wanted.iter().filter(|c| points.iter().any(|p| p.case == **c)) {
+        for target in [0.1, 0.01, 0.001] {
+            let best = points.iter().filter(|p| p.case == *c && p.error <= target).min_by(|a, b| a.wall_s.total_cmp(&b.wall_s));
+            cheapest.push(Cheapest { case: c.to_string(), target, setting: best.map(|p| p.setting.clone()), wall_s: best.map(|p| p.wall_s) });
+        }
+    }
+    std::fs::create_dir_all(out_dir).with_context(|| format!("{}: cannot create the output folder", out_dir.display()))?;
+    let mut csv = String::from("case,setting,dofs,error,wall_s,pareto\n");
+    for p in &points {
+        csv.push_str(&format!("{},\"{}\",{},{:.6e},{:.6e},{}\n", p.case, p.setting, p.dofs, p.error, p.wall_s, p.pareto));
+    }
+    let csv_path = out_dir.join("accuracy.csv");
+    write_atomic(&csv_path, csv.as_bytes())?;
+    let series: Vec<&str> = wanted.iter().copied().filter(|c| points.iter().any(|p| p.case == *c)).collect();
+    let plot: Vec<PlotPoint> = points.iter().map(|p| PlotPoint { x: p.wall_s, y: p.error, series: series.iter().position(|s| *s == p.case).unwrap_or(0), highlighted: p.pareto }).collect();
+    let png_path = out_dir.join("accuracy.png");
+    write_loglog_plot(&png_path, &plot, "wall time s (cpu, 2 cores)", "relative error", &series)?;
+    Ok(AccuracyReport { points, cheapest, files: vec![csv_path.display().to_string(), png_path.display().to_string()], not_swept })
+}
