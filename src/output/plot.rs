@@ -16,7 +16,7 @@ const COLOURS: [[u8; 3]; 4] = [[31, 119, 180], [214, 39, 40], [44, 160, 44], [14
 
 /// Writes the plot of `points` (positive x and y) with axis titles and a legend of `series`.
 pub fn write_loglog_plot(path: &Path, points: &[PlotPoint], x_title: &str, y_title: &str, series: &[&str]) -> std::io::Result<()> {
-    let (w, h, left, right, top, bottom) = (900usize, 600usize, 90usize, 30usize, 40usize, 70usize);
+    let (w, h, left, right, top, bottom) = (900usize, 640usize, 90usize, 30usize, 80usize, 70usize);
     let mut cv = Canvas::new(w, h);
     let good: Vec<&PlotPoint> = points.iter().filter(|p| p.x > 0.0 && p.y > 0.0 && p.x.is_finite() && p.y.is_finite()).collect();
     let range = |f: &dyn Fn(&PlotPoint) -> f64| {
@@ -61,11 +61,12 @@ pub fn write_loglog_plot(path: &Path, points: &[PlotPoint], x_title: &str, y_tit
             }
         }
     }
+    // The legend sits above the plot area, clear of the data.
     for (k, name) in series.iter().enumerate() {
-        let y = top + 10 + 18 * k;
-        cv.rect(left + pw - 260, y, 10, 10, COLOURS[k % COLOURS.len()]);
-        cv.text(left + pw - 244, y, name, 2, black);
+        let y = 8 + 18 * k;
+        cv.rect(left + pw - 300, y, 10, 10, COLOURS[k % COLOURS.len()]);
+        cv.text(left + pw - 284, y, name, 2, black);
     }
-    cv.text(left + pw - 260, top + 10 + 18 * series.len(), "ringed: pareto front", 2, black);
+    cv.text(left + pw - 300, 8 + 18 * series.len(), "ringed: pareto front", 2, black);
     write_atomic(path, &cv.png()?)
 }
