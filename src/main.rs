@@ -466,7 +466,7 @@ fn print_table(results: &[CaseResult]) {
     println!("{:<18} {:<32} {:>14} {:>14} {:>10} {:>9} {:>5} {:>8}", "case", "quantity", "value", "reference", "rel.error", "tolerance", "pass", "wall s");
     for r in results {
         for q in &r.quantities {
-            let fmt = |v: f64| if v.is_nan() { "-".to_string() } else if v.is_infinite() { "-".to_string() } else { format!("{v:.6e}") };
+            let fmt = |v: f64| if v.is_finite() { format!("{v:.6e}") } else { "-".to_string() };
             let short = |v: f64| if v.is_nan() || v.is_infinite() { "-".to_string() } else { format!("{v:.2e}") };
             println!(
                 "{:<18} {:<32} {:>14} {:>14} {:>10} {:>9} {:>5} {:>8.1}",

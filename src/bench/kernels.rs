@@ -137,7 +137,7 @@ pub fn bench_cpu(sizes: &[(usize, usize)], reps: usize) -> Result<KernelReport> 
 
 /// Device copy bandwidth (read + write) with copy_buffer_to_buffer.
 fn gpu_copy_gbps(gpu: &Gpu) -> Result<f64> {
-    let bytes = (64u64 << 20).min(gpu.limits.max_buffer_size / 2).min(gpu.limits.max_storage_buffer_binding_size as u64);
+    let bytes = (64u64 << 20).min(gpu.limits.max_buffer_size / 2).min(gpu.limits.max_storage_buffer_binding_size);
     let (a, b) = (gpu.zeros("copy a", bytes)?, gpu.zeros("copy b", bytes)?);
     let t = median(5, 4, || {
         gpu.wait()?;

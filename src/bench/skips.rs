@@ -52,8 +52,7 @@ pub fn bench_skips(small: bool) -> Result<Vec<Skip>> {
     let refactor = per_step(&mut g, steps)?;
     out.push(skip("reused factorization (no moving bodies)", reuse, refactor, "seconds per step of a fixed-obstacle channel, numeric factorization reused vs redone every step"));
 
-    let stokes_text = format!("{obstacle}");
-    let mut s = CpuFluid::new(channel(nx, ny, &stokes_text)?.problem)?;
+    let mut s = CpuFluid::new(channel(nx, ny, obstacle)?.problem)?;
     s.problem.inertia = false;
     let mut times = StageTimes::default();
     step(&mut s, &mut times)?;

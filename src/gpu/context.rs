@@ -46,7 +46,7 @@ fn summarize(a: &wgpu::Adapter) -> AdapterSummary {
         hardware: is_hardware(&info),
         shader_f64: features.contains(wgpu::Features::SHADER_F64),
         timestamp_query: features.contains(wgpu::Features::TIMESTAMP_QUERY),
-        max_storage_buffer_binding_size: limits.max_storage_buffer_binding_size as u64,
+        max_storage_buffer_binding_size: limits.max_storage_buffer_binding_size,
         max_buffer_size: limits.max_buffer_size,
         max_compute_workgroup_size_x: limits.max_compute_workgroup_size_x,
         max_compute_workgroups_per_dimension: limits.max_compute_workgroups_per_dimension,
@@ -137,7 +137,7 @@ impl Gpu {
 
     /// Refuses a buffer beyond the adapter's limits before wgpu would fail on it.
     pub fn check_size(&self, what: &str, bytes: u64) -> Result<()> {
-        let max = (self.limits.max_storage_buffer_binding_size as u64).min(self.limits.max_buffer_size);
+        let max = self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size);
         if bytes > max {
             bail!("GPU `{}`: {what} needs {bytes} bytes, above the adapter's storage-buffer limit of {max} bytes; use a smaller mesh or --backend cpu", self.adapter.name);
         }

@@ -106,7 +106,7 @@ impl PointLocator {
                     let c = j * self.n[0] + i;
                     for &t in &self.items[self.start[c] as usize..self.start[c + 1] as usize] {
                         let (d, b) = closest_on_triangle(&self.vertices[t as usize], p);
-                        if best.map_or(true, |(bd, _, _)| d < bd) {
+                        if best.is_none_or(|(bd, _, _)| d < bd) {
                             best = Some((d, t as usize, b));
                         }
                     }
@@ -154,29 +154,6 @@ fn closest_on_triangle(v: &[[f64; 2]; 3], p: [f64; 2]) -> (f64, [f64; 3]) {
     best
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::mesh::channel;
-
-    #[test]
-    fn locates_inside_and_clamps_outside() {
-        let m = channel(1.0, 0.5, 10, 5);
-        let loc = PointLocator::new(&m);
-        let l = loc.locate([0.33, 0.21]);
-        assert!(!l.clamped);
-        let t = m.triangles[l.triangle].map(|i| m.points[i]);
-        let x: f64 = (0..3).map(|k| l.bary[k] * t[k][0]).sum();
-        assert!((x - 0.33).abs() < 1e-14);
-        let out = loc.locate([-0.2, 0.25]);
-        assert!(out.clamped);
-        let t = m.triangles[out.triangle].map(|i| m.points[i]);
-        let x: f64 = (0..3).map(|k| out.bary[k] * t[k][0]).sum();
-        let y: f64 = (0..3).map(|k| out.bary[k] * t[k][1]).sum();
-        assert!(x.abs() < 1e-14 && (y - 0.25).abs() < 1e-12);
-    }
-}
-
 impl PointLocator {
     /// The bucket grid: lower corner, cell size, cells per direction, and the CSR lists of
     /// triangles per cell (row-major, x fastest), for kernels that locate points themselves.
@@ -198,5 +175,28 @@ impl PointLocator {
         out.sort_unstable();
         out.dedup();
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::channel;
+
+    #[test]
+    fn locates_inside_and_clamps_outside() {
+        let m = channel(1.0, 0.5, 10, 5);
+        let loc = PointLocator::new(&m);
+        let l = loc.locate([0.33, 0.21]);
+        assert!(!l.clamped);
+        let t = m.triangles[l.triangle].map(|i| m.points[i]);
+        let x: f64 = (0..3).map(|k| l.bary[k] * t[k][0]).sum();
+        assert!((x - 0.33).abs() < 1e-14);
+        let out = loc.locate([-0.2, 0.25]);
+        assert!(out.clamped);
+        let t = m.triangles[out.triangle].map(|i| m.points[i]);
+        let x: f64 = (0..3).map(|k| out.bary[k] * t[k][0]).sum();
+        let y: f64 = (0..3).map(|k| out.bary[k] * t[k][1]).sum();
+        assert!(x.abs() < 1e-14 && (y - 0.25).abs() < 1e-12);
     }
 }

@@ -182,7 +182,7 @@ struct Checkpointer {
 
 impl Checkpointer {
     fn due(&self, step: usize) -> bool {
-        self.policy.every_steps.is_some_and(|n| step % n == 0) || self.policy.every_seconds.is_some_and(|s| self.last_at.elapsed().as_secs_f64() >= s)
+        self.policy.every_steps.is_some_and(|n| step.is_multiple_of(n)) || self.policy.every_seconds.is_some_and(|s| self.last_at.elapsed().as_secs_f64() >= s)
     }
 
     fn write(&mut self, f: &CpuFluid, w: &Writer, max_cfl: f64, contact: &ContactSummary) -> Result<PathBuf> {

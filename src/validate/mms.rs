@@ -12,7 +12,7 @@ use anyhow::Result;
 use std::f64::consts::PI;
 use std::sync::Arc;
 
-const K: f64 = 2.302_585_092_994_046; // ln(100)/2
+const K: f64 = std::f64::consts::LN_10; // ln(100)/2
 
 fn eta(x: [f64; 2]) -> f64 {
     (K * (x[0] + x[1])).exp()
