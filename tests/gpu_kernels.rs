@@ -323,3 +323,11 @@ fn block_jacobi_matches_its_twin() {
     let z7 = inv[2] as f64 * r[0] as f64 + inv[3] as f64 * r[7] as f64;
     assert!((twin[7] as f64 - z7).abs() < 1e-6);
 }
+
+#[test]
+fn a_buffer_beyond_the_adapter_limits_is_a_clear_error() {
+    let Some((gpu, _)) = device() else { return };
+    let too_big = gpu.limits.max_storage_buffer_binding_size + 4;
+    let e = gpu.zeros("velocity", too_big).err().expect("a buffer beyond the limit was accepted").to_string();
+    assert!(e.contains("velocity") && e.contains("smaller mesh") && e.contains("--backend cpu"), "{e}");
+}

@@ -64,3 +64,22 @@ fn gpu_run_resumes_from_a_checkpoint() {
     assert_eq!(a.identity.backend, "gpu");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// An adapter name that matches nothing: `--backend gpu` fails, listing what it found.
+#[test]
+fn backend_gpu_without_a_fitting_adapter_says_what_it_found() {
+    let dir = std::env::temp_dir().join(format!("pipeflow-noadapter-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("obstacle.toml");
+    std::fs::write(&path, OBSTACLE).unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_pipeflow"))
+        .args(["run", path.to_str().unwrap(), "--backend", "gpu", "--out", dir.join("out").to_str().unwrap()])
+        .env("WGPU_ADAPTER_NAME", "no-such-adapter-anywhere")
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{e}");
+    assert!(e.contains("no adapter fits") && e.contains("no-such-adapter-anywhere") && e.contains("found") && e.contains("--backend cpu"), "{e}");
+    assert!(!dir.join("out").exists());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
