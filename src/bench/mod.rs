@@ -1,12 +1,13 @@
-//! `pipeflow bench`: what kernels cost on each backend, and how the GPU's inner solver's
-//! iteration count behaves as ε and h fall.
+//! `pipeflow bench`: what settings cost and what they buy. Kernel throughput per backend, the
+//! GPU solver's iterations against ε and h, scaling with particle count, the stability stress
+//! suite, run time against error, and what each shortcut saves.
 
 pub mod accuracy;
 pub mod kernels;
 pub mod scale;
 pub mod skips;
-pub mod stability;
 pub mod solver;
+pub mod stability;
 
 /// Mesh sizes of `bench kernels`: pipe-100's channel at a quarter, half and full resolution,
 /// or tiny ones for tests.
