@@ -5,7 +5,7 @@
 use crate::backend::{step, Stages, StageTimes};
 use crate::cpu::CpuFluid;
 use crate::gpu::kernels::Dispatch;
-use crate::gpu::ops::{run, Ops};
+use crate::gpu::ops::{run_repeated, Ops};
 use crate::gpu::pcg::{reduction_slices, DeviceCsr, Pcg};
 use crate::gpu::{Gpu, Kernels};
 use crate::particles::contact::{constraints, project, Method};
@@ -152,8 +152,7 @@ fn gpu_copy_gbps(gpu: &Gpu) -> Result<f64> {
 fn time_list(gpu: &Gpu, k: &Kernels, list: &[Dispatch], batch: usize) -> Result<f64> {
     gpu.wait()?;
     let t0 = Instant::now();
-    let lists: Vec<&[Dispatch]> = (0..batch).map(|_| list).collect();
-    run(gpu, k, &lists);
+    run_repeated(gpu, k, &[list], batch);
     gpu.wait()?;
     Ok(t0.elapsed().as_secs_f64())
 }

@@ -31,23 +31,34 @@ impl Gpu {
         self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents: bytemuck::bytes_of(value), usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST })
     }
 
+    /// A host-mappable buffer for repeated read-backs of up to `bytes` (convergence scalars).
+    pub fn staging(&self, bytes: u64) -> wgpu::Buffer {
+        self.device.create_buffer(&wgpu::BufferDescriptor { label: Some("read-back"), size: bytes.max(16), usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST, mapped_at_creation: false })
+    }
+
     /// Copies `count` elements of `buffer` back to the host, waiting at most DEVICE_TIMEOUT.
     pub fn read<T: bytemuck::Pod>(&self, buffer: &wgpu::Buffer, count: usize) -> Result<Vec<T>> {
         let bytes = (count * std::mem::size_of::<T>()) as u64;
         if bytes == 0 {
             return Ok(Vec::new());
         }
-        let staging = self.device.create_buffer(&wgpu::BufferDescriptor { label: Some("read-back"), size: bytes, usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST, mapped_at_creation: false });
+        self.read_via(&self.staging(bytes), buffer, count)
+    }
+
+    /// The same through a caller's staging buffer (at least as large), so checks repeated every
+    /// few iterations allocate nothing.
+    pub fn read_via<T: bytemuck::Pod>(&self, staging: &wgpu::Buffer, buffer: &wgpu::Buffer, count: usize) -> Result<Vec<T>> {
+        let bytes = (count * std::mem::size_of::<T>()) as u64;
         let mut enc = self.device.create_command_encoder(&Default::default());
-        enc.copy_buffer_to_buffer(buffer, 0, &staging, 0, bytes);
+        enc.copy_buffer_to_buffer(buffer, 0, staging, 0, bytes);
         self.queue.submit([enc.finish()]);
         let (tx, rx) = std::sync::mpsc::channel();
-        staging.map_async(wgpu::MapMode::Read, .., move |r| {
+        staging.map_async(wgpu::MapMode::Read, ..bytes, move |r| {
             let _ = tx.send(r);
         });
         self.wait()?;
         rx.recv_timeout(super::context::DEVICE_TIMEOUT).map_err(|_| anyhow!("GPU `{}`: a read-back did not finish", self.adapter.name))?.map_err(|e| anyhow!("GPU `{}`: read-back failed: {e}", self.adapter.name))?;
-        let view = staging.get_mapped_range(..).map_err(|e| anyhow!("GPU `{}`: read-back failed: {e}", self.adapter.name))?;
+        let view = staging.get_mapped_range(..bytes).map_err(|e| anyhow!("GPU `{}`: read-back failed: {e}", self.adapter.name))?;
         let out = bytemuck::cast_slice(&view).to_vec();
         drop(view);
         staging.unmap();

@@ -59,6 +59,8 @@ struct DeviceStep {
     pcg_l: Option<Pcg>,
     outer: wgpu::Buffer,
     check: wgpu::Buffer,
+    /// Where the outer and check scalars come back, reused by every outer iteration.
+    staging: wgpu::Buffer,
     advect: Vec<Dispatch>,
     assemble: Vec<Dispatch>,
     start: Vec<Dispatch>,
@@ -270,7 +272,7 @@ impl GpuFluid {
         finish.extend(c.dot(np, &res_p, &res_p, 1));
         finish.extend(c.dot(nv, &rhs_v, &rhs_v, 2));
         finish.extend(c.dot(np, &rhs_p, &rhs_p, 3));
-        self.device_step = Some(DeviceStep { mass_factor: ops.mass_factor, pcg_a, pcg_l, outer, check, advect, assemble, start, after_first_solve, first_direction, direction_rhs, update, next_direction, precondition_before, precondition_after, finish });
+        self.device_step = Some(DeviceStep { mass_factor: ops.mass_factor, pcg_a, pcg_l, outer, check, staging: gpu.staging(4 * slot::COUNT as u64), advect, assemble, start, after_first_solve, first_direction, direction_rhs, update, next_direction, precondition_before, precondition_after, finish });
         Ok(())
     }
 
@@ -304,7 +306,7 @@ impl GpuFluid {
         run(gpu, k, &[&d.after_first_solve]);
         self.precondition(d, &mut report)?;
         run(gpu, k, &[&d.first_direction]);
-        let rr0 = gpu.read::<f32>(&d.outer, slot::COUNT)?[slot::TRUE_RR] as f64;
+        let rr0 = gpu.read_via::<f32>(&d.staging, &d.outer, slot::COUNT)?[slot::TRUE_RR] as f64;
         let mut rr = rr0;
         while rr > (self.settings.outer_tol * self.settings.outer_tol) * rr0 && rr > 0.0 && report.outer_iterations < self.settings.outer_max_iter {
             run(gpu, k, &[&d.direction_rhs]);
@@ -313,13 +315,13 @@ impl GpuFluid {
             self.precondition(d, &mut report)?;
             run(gpu, k, &[&d.next_direction]);
             report.outer_iterations += 1;
-            rr = gpu.read::<f32>(&d.outer, slot::COUNT)?[slot::TRUE_RR] as f64;
+            rr = gpu.read_via::<f32>(&d.staging, &d.outer, slot::COUNT)?[slot::TRUE_RR] as f64;
             if !rr.is_finite() {
                 bail!("step {}, t = {:.6e} s, stage solve, field pressure: Uzawa-CG produced a non-finite residual after {} iterations", self.step, self.t, report.outer_iterations);
             }
         }
         run(gpu, k, &[&d.finish]);
-        let c: Vec<f32> = gpu.read(&d.check, slot::COUNT)?;
+        let c: Vec<f32> = gpu.read_via(&d.staging, &d.check, slot::COUNT)?;
         report.true_relative_residual = ((c[0] + c[1]) as f64 / ((c[2] + c[3]) as f64).max(1e-300)).sqrt();
         Ok(report)
     }

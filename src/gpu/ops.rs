@@ -74,10 +74,17 @@ impl Ops<'_> {
 
 /// Records dispatch lists into one command buffer, one compute pass.
 pub fn run(gpu: &Gpu, k: &Kernels, lists: &[&[Dispatch]]) {
+    run_repeated(gpu, k, lists, 1);
+}
+
+/// Records the lists `times` times over into one command buffer (a batch of iterations).
+pub fn run_repeated(gpu: &Gpu, k: &Kernels, lists: &[&[Dispatch]], times: usize) {
     gpu.submit(|enc| {
         let mut pass = enc.begin_compute_pass(&Default::default());
-        for list in lists {
-            list.iter().for_each(|d| d.record(k, &mut pass));
+        for _ in 0..times {
+            for list in lists {
+                list.iter().for_each(|d| d.record(k, &mut pass));
+            }
         }
     });
 }

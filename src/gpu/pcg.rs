@@ -4,6 +4,7 @@
 //! f32 the recurrence residual keeps falling after the true one stalls, DESIGN.md §3).
 
 use super::kernels::{Dispatch, Kernels};
+use super::ops::{run, run_repeated, Ops};
 use super::twins::{slot, BlockTables};
 use super::Gpu;
 use anyhow::Result;
@@ -71,6 +72,8 @@ pub struct Pcg {
     pub b: wgpu::Buffer,
     pub x: wgpu::Buffer,
     scalars: wgpu::Buffer,
+    /// Where the convergence scalars come back, reused by every check.
+    staging: wgpu::Buffer,
     setup: Vec<Dispatch>,
     iteration: Vec<Dispatch>,
     check: Vec<Dispatch>,
@@ -90,30 +93,9 @@ impl Pcg {
         let (b, x, r, z, p, ap, t) = (vec("b")?, vec("x")?, vec("r")?, vec("z")?, vec("p")?, vec("ap")?, vec("true residual")?);
         let d = gpu.upload("inv_diag", inv_diag)?;
         let scalars = gpu.zeros("cg scalars", 4 * slot::COUNT as u64)?;
-        let (per, m) = reduction_slices(n);
+        let (_, m) = reduction_slices(n);
         let partials = gpu.zeros("partials", 4 * m as u64)?;
-        let dims = gpu.uniform("dims", &Dims { n: n as u32, pad: [0; 3] });
-        let g = k.groups(n as u32, 256);
-        let spmv = |x: &wgpu::Buffer, y: &wgpu::Buffer| Dispatch { entry: "spmv", bind: k.bind(gpu, "spmv", &[(0, &dims), (1, &a.row_ptr), (2, &a.col_idx), (3, &a.values), (4, x), (5, y)]), groups: g };
-        let residual = |x: &wgpu::Buffer, y: &wgpu::Buffer| Dispatch { entry: "residual", bind: k.bind(gpu, "residual", &[(0, &dims), (1, &a.row_ptr), (2, &a.col_idx), (3, &a.values), (4, x), (5, y), (6, &b)]), groups: g };
-        let op = |entry: &'static str, s: usize, sign: f32, x: &wgpu::Buffer, y: &wgpu::Buffer| {
-            let u = gpu.uniform(entry, &Op { n: n as u32, slot: s as u32, sign, pad: 0 });
-            let mut binds = vec![(0, &u), (2, x), (3, y)];
-            if entry == "mul" {
-                binds.push((4, &d));
-            } else if entry != "copy" {
-                binds.push((1, &scalars));
-            }
-            Dispatch { entry, bind: k.bind(gpu, entry, &binds), groups: g }
-        };
-        let dot = |a_: &wgpu::Buffer, b_: &wgpu::Buffer, s: usize| -> [Dispatch; 2] {
-            let u = gpu.uniform("reduction", &Red { n: n as u32, per_group: per, m, slot: s as u32 });
-            [
-                Dispatch { entry: "dot_partial", bind: k.bind(gpu, "dot_partial", &[(0, &u), (1, a_), (2, b_), (3, &partials)]), groups: k.groups(m * 256, 256) },
-                Dispatch { entry: "reduce_partials", bind: k.bind(gpu, "reduce_partials", &[(0, &u), (3, &partials), (4, &scalars)]), groups: (1, 1) },
-            ]
-        };
-        let scalar = |entry: &'static str| Dispatch { entry, bind: k.bind(gpu, entry, &[(0, &scalars)]), groups: (1, 1) };
+        let o = Ops { gpu, k, scalars: &scalars, partials: &partials };
         let block = match blocks.filter(|b| b.rows() > 0) {
             Some(t) => {
                 let u = gpu.uniform("blocks", &Dims { n: t.rows() as u32, pad: [0; 3] });
@@ -126,28 +108,29 @@ impl Pcg {
             None => None,
         };
         let precondition = |list: &mut Vec<Dispatch>| {
-            list.push(op("mul", 0, 1.0, &r, &z));
+            list.push(o.mul(n, &r, &d, &z));
             if let Some(b) = &block {
                 list.push(Dispatch { entry: b.entry, bind: b.bind.clone(), groups: b.groups });
             }
         };
-        let mut setup = vec![residual(&x, &r)];
+        let mut setup = vec![o.residual(a, &x, &b, &r)];
         precondition(&mut setup);
-        setup.push(op("copy", 0, 1.0, &z, &p));
-        setup.extend(dot(&r, &z, slot::RZ));
-        setup.extend(dot(&b, &b, slot::BB));
-        let mut iteration = vec![spmv(&p, &ap)];
-        iteration.extend(dot(&p, &ap, slot::PAP));
-        iteration.push(scalar("cg_alpha"));
-        iteration.push(op("axpy_scalar", slot::ALPHA, 1.0, &p, &x));
-        iteration.push(op("axpy_scalar", slot::ALPHA, -1.0, &ap, &r));
+        setup.push(o.copy(n, &z, &p));
+        setup.extend(o.dot(n, &r, &z, slot::RZ));
+        setup.extend(o.dot(n, &b, &b, slot::BB));
+        let mut iteration = vec![o.spmv(a, &p, &ap)];
+        iteration.extend(o.dot(n, &p, &ap, slot::PAP));
+        iteration.push(o.scalar("cg_alpha"));
+        iteration.push(o.axpy(n, slot::ALPHA, 1.0, &p, &x));
+        iteration.push(o.axpy(n, slot::ALPHA, -1.0, &ap, &r));
         precondition(&mut iteration);
-        iteration.extend(dot(&r, &z, slot::RZ_NEW));
-        iteration.push(scalar("cg_beta"));
-        iteration.push(op("xpay_scalar", slot::BETA, 1.0, &z, &p));
-        let mut check = vec![residual(&x, &t)];
-        check.extend(dot(&t, &t, slot::TRUE_RR));
-        Ok(Pcg { n, b, x, scalars, setup, iteration, check })
+        iteration.extend(o.dot(n, &r, &z, slot::RZ_NEW));
+        iteration.push(o.scalar("cg_beta"));
+        iteration.push(o.xpay(n, slot::BETA, &z, &p));
+        let mut check = vec![o.residual(a, &x, &b, &t)];
+        check.extend(o.dot(n, &t, &t, slot::TRUE_RR));
+        let staging = gpu.staging(4 * slot::COUNT as u64);
+        Ok(Pcg { n, b, x, scalars, staging, setup, iteration, check })
     }
 
     /// Solves A x = b from x0, checking the true residual every `check_every` iterations.
@@ -161,17 +144,7 @@ impl Pcg {
     /// The same on the device: `b` and the initial `x` are already in `self.b` and `self.x`
     /// (filled by earlier commands); only the residual scalars are read back.
     pub fn solve_device(&self, gpu: &Gpu, k: &Kernels, tol: f64, max_iter: usize, check_every: usize) -> Result<PcgReport> {
-        let record = |list: &[&[Dispatch]], times: usize| {
-            gpu.submit(|enc| {
-                let mut pass = enc.begin_compute_pass(&Default::default());
-                for _ in 0..times {
-                    for group in list {
-                        group.iter().for_each(|d| d.record(k, &mut pass));
-                    }
-                }
-            })
-        };
-        record(&[&self.setup, &self.check], 1);
+        run(gpu, k, &[&self.setup, &self.check]);
         let mut iterations = 0;
         let mut rel = self.true_relative_residual(gpu)?;
         // f32 stalls: stop when the true residual, already below 1e-2, has not fallen by 1% over
@@ -181,8 +154,8 @@ impl Pcg {
         let (mut best, mut since_best) = (rel, 0);
         while rel > tol && iterations < max_iter && !stalled(best, since_best) {
             let batch = check_every.min(max_iter - iterations).max(1);
-            record(&[&self.iteration], batch);
-            record(&[&self.check], 1);
+            run_repeated(gpu, k, &[&self.iteration], batch);
+            run(gpu, k, &[&self.check]);
             iterations += batch;
             rel = self.true_relative_residual(gpu)?;
             if !rel.is_finite() {
@@ -202,18 +175,13 @@ impl Pcg {
     pub fn time_iterations(&self, gpu: &Gpu, k: &Kernels, n: usize) -> Result<f64> {
         gpu.wait()?;
         let t0 = std::time::Instant::now();
-        gpu.submit(|enc| {
-            let mut pass = enc.begin_compute_pass(&Default::default());
-            for _ in 0..n {
-                self.iteration.iter().for_each(|d| d.record(k, &mut pass));
-            }
-        });
+        run_repeated(gpu, k, &[&self.iteration], n);
         gpu.wait()?;
         Ok(t0.elapsed().as_secs_f64())
     }
 
     fn true_relative_residual(&self, gpu: &Gpu) -> Result<f64> {
-        let s: Vec<f32> = gpu.read(&self.scalars, slot::COUNT)?;
+        let s: Vec<f32> = gpu.read_via(&self.staging, &self.scalars, slot::COUNT)?;
         let bb = s[slot::BB] as f64;
         Ok(if bb > 0.0 { (s[slot::TRUE_RR] as f64 / bb).sqrt() } else { (s[slot::TRUE_RR] as f64).sqrt() })
     }
