@@ -218,22 +218,11 @@ fn characteristics_match_their_twin_and_the_exact_feet() {
     let dt = 0.05;
     for bdf2 in [false, true] {
         let tp = tables.params(points.len(), dt, bdf2);
-        let bufs = [
-            gpu.upload("points", &points).unwrap(),
-            gpu.upload("vertices", &tables.vertices).unwrap(),
-            gpu.upload("tri_vertices", &tables.tri_vertices).unwrap(),
-            gpu.upload("tri_nodes", &tables.tri_nodes).unwrap(),
-            gpu.upload("cell_start", &tables.cell_start).unwrap(),
-            gpu.upload("cell_items", &tables.cell_items).unwrap(),
-            gpu.upload("u_now", &u_now).unwrap(),
-            gpu.upload("u_prev", &u_prev).unwrap(),
-            gpu.zeros("history", 8 * points.len() as u64).unwrap(),
-        ];
-        let u = gpu.uniform("trace", &tp);
-        let mut binds = vec![(0, &u)];
-        binds.extend(bufs.iter().enumerate().map(|(i, b)| (i as u32 + 1, b)));
-        run(&gpu, &k, &[Dispatch { entry: "trace_feet", bind: k.bind(&gpu, "trace_feet", &binds), groups: k.groups(points.len() as u32, 64) }]);
-        let got: Vec<[f32; 2]> = gpu.read(&bufs[8], points.len()).unwrap();
+        let mesh = tables.upload(&gpu).unwrap();
+        let (pb, now, prev) = (gpu.upload("points", &points).unwrap(), gpu.upload("u_now", &u_now).unwrap(), gpu.upload("u_prev", &u_prev).unwrap());
+        let hist = gpu.zeros("history", 8 * points.len() as u64).unwrap();
+        run(&gpu, &k, &[mesh.trace_dispatch(&gpu, &k, &tp, &pb, &now, &prev, &hist)]);
+        let got: Vec<[f32; 2]> = gpu.read(&hist, points.len()).unwrap();
         let twin = twins::trace_feet(&tp, &tables, &points, &u_now, &u_prev);
         let flat = |v: &[[f32; 2]]| v.iter().flat_map(|p| *p).collect::<Vec<f32>>();
         let d = rel_diff(&flat(&got), &flat(&twin));

@@ -203,20 +203,8 @@ pub fn bench_gpu(gpu: &Gpu, sizes: &[(usize, usize)], reps: usize) -> Result<Ker
         let np = ops.trace_points.len();
         let tp = tables.params(np, 0.005, true);
         let u = gpu.upload("u", &vec![0.01f32; ops.n_velocity])?;
-        let bufs = [
-            gpu.upload("points", &ops.trace_points)?,
-            gpu.upload("vertices", &tables.vertices)?,
-            gpu.upload("tri_vertices", &tables.tri_vertices)?,
-            gpu.upload("tri_nodes", &tables.tri_nodes)?,
-            gpu.upload("cell_start", &tables.cell_start)?,
-            gpu.upload("cell_items", &tables.cell_items)?,
-        ];
-        let hist = gpu.zeros("history", 8 * np as u64)?;
-        let tu = gpu.uniform("trace", &tp);
-        let mut binds = vec![(0, &tu)];
-        binds.extend(bufs.iter().enumerate().map(|(i, b)| (i as u32 + 1, b)));
-        binds.extend([(7, &u), (8, &u), (9, &hist)]);
-        let list = [Dispatch { entry: "trace_feet", bind: k.bind(gpu, "trace_feet", &binds), groups: k.groups(np as u32, 64) }];
+        let (points, hist) = (gpu.upload("points", &ops.trace_points)?, gpu.zeros("history", 8 * np as u64)?);
+        let list = [tables.upload(gpu)?.trace_dispatch(gpu, &k, &tp, &points, &u, &u, &hist)];
         let bytes = 400.0 * np as f64;
         let b = batch_for(bytes);
         push(&mut out, copy, "characteristics", np, "points", median(reps, b, || time_list(gpu, &k, &list, b))?, bytes);

@@ -6,7 +6,7 @@
 //! everything per step stays on the device, and only convergence scalars are read back.
 
 use super::kernels::Dispatch;
-use super::locate::MeshTables;
+use super::locate::{MeshBuffers, MeshTables};
 use super::ops::{run, Ops};
 use super::pcg::{reduction_slices, DeviceCsr, Pcg};
 use super::twins::slot;
@@ -85,6 +85,7 @@ pub struct GpuFluid {
     u_prev: wgpu::Buffer,
     p: wgpu::Buffer,
     tables: MeshTables,
+    mesh: MeshBuffers,
     device_step: Option<DeviceStep>,
     pub step: usize,
     pub t: f64,
@@ -117,6 +118,7 @@ impl GpuFluid {
         let nv = 2 * host.space.n_velocity_nodes();
         let np = host.n_dofs() - nv;
         let tables = MeshTables::new(&host.space, host.locator());
+        let mesh = tables.upload(&gpu)?;
         let t = host.t;
         Ok(GpuFluid {
             u: gpu.zeros("u", 4 * nv as u64)?,
@@ -129,6 +131,7 @@ impl GpuFluid {
             nv,
             np,
             tables,
+            mesh,
             device_step: None,
             step: 0,
             t,
@@ -223,21 +226,7 @@ impl GpuFluid {
         let points = gpu.upload("trace points", &ops.trace_points)?;
         let hist = vec("history", 2 * ops.trace_points.len())?;
         let tp = self.tables.params(ops.trace_points.len(), self.host.problem.dt, self.host.problem.scheme == crate::problem::Scheme::Bdf2 && self.step >= 2);
-        let tu = gpu.uniform("trace", &tp);
-        let mesh = [
-            &points,
-            &gpu.upload("vertices", &self.tables.vertices)?,
-            &gpu.upload("tri_vertices", &self.tables.tri_vertices)?,
-            &gpu.upload("tri_nodes", &self.tables.tri_nodes)?,
-            &gpu.upload("cell_start", &self.tables.cell_start)?,
-            &gpu.upload("cell_items", &self.tables.cell_items)?,
-            &self.u,
-            &self.u_prev,
-            &hist,
-        ];
-        let mut binds = vec![(0, &tu)];
-        binds.extend(mesh.iter().enumerate().map(|(i, b)| (i as u32 + 1, *b)));
-        let advect = vec![Dispatch { entry: "trace_feet", bind: k.bind(gpu, "trace_feet", &binds), groups: k.groups(ops.trace_points.len() as u32, 64) }];
+        let advect = vec![self.mesh.trace_dispatch(gpu, k, &tp, &points, &self.u, &self.u_prev, &hist)];
         let fixed_v = gpu.upload("rhs fixed v", &ops.rhs_fixed[..nv])?;
         let fixed_p = gpu.upload("rhs fixed p", &ops.rhs_fixed[nv..])?;
         let lift_v = gpu.upload("lift v", &ops.inflow_lift[..nv])?;

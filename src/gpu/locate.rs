@@ -1,8 +1,11 @@
 //! The mesh as the characteristics kernel reads it: f32 vertices, triangle vertex and P2 node
 //! lists, the bucket grid of the CPU locator, and the kernel's parameter block.
 
+use super::kernels::{Dispatch, Kernels};
+use super::Gpu;
 use crate::fem::Space;
 use crate::mesh::PointLocator;
+use anyhow::Result;
 
 /// Uniform block of `trace_feet` (layout of `struct Trace` in characteristics.wgsl).
 #[repr(C)]
@@ -70,5 +73,36 @@ impl MeshTables {
             bdf2: bdf2 as u32,
             max_rings: MAX_RINGS,
         }
+    }
+}
+
+/// The mesh tables on the device, uploaded once per mesh.
+pub struct MeshBuffers {
+    vertices: wgpu::Buffer,
+    tri_vertices: wgpu::Buffer,
+    tri_nodes: wgpu::Buffer,
+    cell_start: wgpu::Buffer,
+    cell_items: wgpu::Buffer,
+}
+
+impl MeshTables {
+    pub fn upload(&self, gpu: &Gpu) -> Result<MeshBuffers> {
+        Ok(MeshBuffers {
+            vertices: gpu.upload("vertices", &self.vertices)?,
+            tri_vertices: gpu.upload("tri_vertices", &self.tri_vertices)?,
+            tri_nodes: gpu.upload("tri_nodes", &self.tri_nodes)?,
+            cell_start: gpu.upload("cell_start", &self.cell_start)?,
+            cell_items: gpu.upload("cell_items", &self.cell_items)?,
+        })
+    }
+}
+
+impl MeshBuffers {
+    /// `trace_feet` over `params.n_points` points, writing `history`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn trace_dispatch(&self, gpu: &Gpu, k: &Kernels, params: &TraceParams, points: &wgpu::Buffer, u_now: &wgpu::Buffer, u_prev: &wgpu::Buffer, history: &wgpu::Buffer) -> Dispatch {
+        let u = gpu.uniform("trace", params);
+        let binds = [(0, &u), (1, points), (2, &self.vertices), (3, &self.tri_vertices), (4, &self.tri_nodes), (5, &self.cell_start), (6, &self.cell_items), (7, u_now), (8, u_prev), (9, history)];
+        Dispatch { entry: "trace_feet", bind: k.bind(gpu, "trace_feet", &binds), groups: k.groups(params.n_points, 64) }
     }
 }
