@@ -93,6 +93,23 @@ pub struct StepOperators {
     pub n_pressure: usize,
 }
 
+impl StepOperators {
+    /// Whether a problem's step has this form: no particles, a do-nothing outlet fixing the
+    /// pressure level, scene coefficients (no manufactured ones).
+    pub fn check_problem(p: &crate::problem::Problem) -> Result<()> {
+        if !p.particles.is_empty() {
+            bail!("the GPU step has no particle stages yet; use --backend cpu for particle scenes");
+        }
+        if p.pressure_is_pinned() {
+            bail!("the GPU step needs a do-nothing outlet (it fixes the pressure level); use --backend cpu for closed or periodic domains");
+        }
+        if p.viscosity_field.is_some() || p.exact_dirichlet.is_some() {
+            bail!("the GPU step supports scene problems only (no manufactured coefficients)");
+        }
+        Ok(())
+    }
+}
+
 /// Largest dense block (unknowns): bigger clusters are split into chunks along x.
 pub const MAX_BLOCK: usize = 1536;
 
@@ -134,15 +151,7 @@ const P2_NODES: [[f64; 3]; 6] = [[1., 0., 0.], [0., 1., 0.], [0., 0., 1.], [0.5,
 impl CpuFluid {
     /// Builds the operators of the step after `step` (which fixes the BDF coefficient).
     pub fn step_operators(&mut self, step: usize) -> Result<StepOperators> {
-        if !self.particles.is_empty() {
-            bail!("the GPU step has no particle stages yet; use --backend cpu for particle scenes");
-        }
-        if self.problem.pressure_is_pinned() {
-            bail!("the GPU step needs a do-nothing outlet (it fixes the pressure level); use --backend cpu for closed or periodic domains");
-        }
-        if self.problem.viscosity_field.is_some() || self.problem.exact_dirichlet.is_some() {
-            bail!("the GPU step supports scene problems only (no manufactured coefficients)");
-        }
+        StepOperators::check_problem(&self.problem)?;
         let saved = (self.step, self.t, self.x.clone(), self.x_prev.clone(), std::mem::take(&mut self.history), self.problem.inlet);
         self.step = step;
         let mass_factor = self.mass_factor();

@@ -101,13 +101,7 @@ pub fn supports(problem: &Problem) -> Result<()> {
     if !matches!(problem.mode, TimeMode::Transient { .. }) {
         bail!("the GPU step runs transient scenes only; use --backend cpu for steady solves");
     }
-    if !problem.particles.is_empty() {
-        bail!("the GPU step has no particle stages yet; use --backend cpu for particle scenes");
-    }
-    if problem.pressure_is_pinned() {
-        bail!("the GPU step needs a do-nothing outlet (it fixes the pressure level); use --backend cpu for closed or periodic domains");
-    }
-    Ok(())
+    crate::cpu::StepOperators::check_problem(problem)
 }
 
 impl GpuFluid {

@@ -51,13 +51,13 @@ impl Guard {
         Ok(())
     }
 
-    /// Checks the state after a step; the error names step, time, stage, field and residual.
+    /// Checks the state after a step (the solve's residual is `check_solve`'s); the error names
+    /// step, time, stage, field and residual.
     pub fn check(&self, f: &CpuFluid, solve: &SolveInfo) -> Result<()> {
         let (step, t) = (f.step, f.t);
         if let Some(field) = f.first_non_finite() {
             bail!("step {step}, t = {t:.6e} s, stage move: the {field} is not finite (last solve's relative residual {:.3e})", solve.relative_residual);
         }
-        self.check_solve(f, step, solve)?;
         let energy = f.kinetic_energy();
         if !(energy <= self.energy_bound) {
             bail!(
