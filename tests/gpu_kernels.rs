@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::OBSTACLE;
+use common::{gpu_or_skip, OBSTACLE};
 use pipeflow::backend::{step, StageTimes};
 use pipeflow::cpu::CpuFluid;
 use pipeflow::fem::{Pattern, Space};
@@ -13,29 +13,18 @@ use pipeflow::gpu::kernels::Dispatch;
 use pipeflow::gpu::locate::MeshTables;
 use pipeflow::gpu::pcg::{reduction_slices, DeviceCsr, Dims, Op, Pcg, Red};
 use pipeflow::gpu::twins;
-use pipeflow::gpu::{AdapterChoice, Gpu, Kernels};
+use pipeflow::gpu::{Gpu, Kernels};
 use pipeflow::mesh::{channel, PointLocator};
 use pipeflow::scene::Scene;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::path::Path;
 
-/// The device, or None off CI with a loud message; under CI=true a missing adapter fails.
+/// The device and its kernels (see `common::gpu_or_skip`).
 fn device() -> Option<(Gpu, Kernels)> {
-    match Gpu::open(AdapterChoice::Any) {
-        Ok(g) => {
-            assert_eq!(g.adapter.backend, "Vulkan", "wgpu picked {} ({}): the Vulkan driver is missing", g.adapter.name, g.adapter.backend);
-            let k = Kernels::new(&g).unwrap();
-            Some((g, k))
-        }
-        Err(e) => {
-            if std::env::var("CI").is_ok_and(|v| v == "true") {
-                panic!("CI=true but no GPU adapter: {e:#}");
-            }
-            eprintln!("\n!!!!! SKIPPING GPU TEST: no adapter ({e:#}); install mesa-vulkan-drivers for lavapipe !!!!!\n");
-            None
-        }
-    }
+    let g = gpu_or_skip()?;
+    let k = Kernels::new(&g).unwrap();
+    Some((g, k))
 }
 
 fn run(gpu: &Gpu, k: &Kernels, dispatches: &[Dispatch]) {

@@ -3,28 +3,14 @@
 
 mod common;
 
-use common::OBSTACLE;
+use common::{gpu_or_skip, OBSTACLE};
 use pipeflow::compare::compare;
-use pipeflow::gpu::{AdapterChoice, Gpu};
 use pipeflow::scene::Scene;
 use std::path::Path;
 
-fn device() -> Option<Gpu> {
-    match Gpu::open(AdapterChoice::Any) {
-        Ok(g) => Some(g),
-        Err(e) => {
-            if std::env::var("CI").is_ok_and(|v| v == "true") {
-                panic!("CI=true but no GPU adapter: {e:#}");
-            }
-            eprintln!("\n!!!!! SKIPPING GPU TEST: no adapter ({e:#}) !!!!!\n");
-            None
-        }
-    }
-}
-
 #[test]
 fn gpu_steps_match_the_cpu_reference() {
-    let Some(gpu) = device() else { return };
+    let Some(gpu) = gpu_or_skip() else { return };
     let scene = Scene::from_str(OBSTACLE, Path::new("obstacle.toml")).unwrap();
     let report = compare(&scene, 3, gpu).unwrap();
     for s in &report.steps {
@@ -44,7 +30,7 @@ fn gpu_steps_match_the_cpu_reference() {
 fn gpu_run_resumes_from_a_checkpoint() {
     use pipeflow::checkpoint::Checkpoint;
     use pipeflow::run::{run_scene_on, CheckpointPolicy, RunOptions};
-    let Some(first_gpu) = device() else { return };
+    let Some(first_gpu) = gpu_or_skip() else { return };
     let dir = std::env::temp_dir().join(format!("pipeflow-gpu-resume-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
@@ -54,9 +40,9 @@ fn gpu_run_resumes_from_a_checkpoint() {
     let opts = |out: &str, steps: usize, resume: Option<std::path::PathBuf>| RunOptions { out: Some(dir.join(out)), steps: Some(steps), checkpoints: CheckpointPolicy { every_steps: Some(1), every_seconds: None, keep: 4 }, resume, ..Default::default() };
     let straight = run_scene_on(&scene, &opts("straight", 2, None), Some(first_gpu)).unwrap();
     assert!(straight.backend.starts_with("gpu"));
-    let first = run_scene_on(&scene, &opts("resumed", 1, None), device()).unwrap();
+    let first = run_scene_on(&scene, &opts("resumed", 1, None), gpu_or_skip()).unwrap();
     let ck = std::path::PathBuf::from(first.last_checkpoint.unwrap());
-    let resumed = run_scene_on(&scene, &opts("resumed", 2, Some(ck)), device()).unwrap();
+    let resumed = run_scene_on(&scene, &opts("resumed", 2, Some(ck)), gpu_or_skip()).unwrap();
     let (a, b) = (Checkpoint::read(std::path::Path::new(&straight.last_checkpoint.unwrap())).unwrap(), Checkpoint::read(std::path::Path::new(&resumed.last_checkpoint.unwrap())).unwrap());
     assert_eq!((a.fluid.step, b.fluid.step), (2, 2));
     let (d, _) = pipeflow::compare::relative_differences(&b.fluid.x, &a.fluid.x);

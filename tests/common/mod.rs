@@ -81,3 +81,21 @@ pub fn scratch(name: &str) -> PathBuf {
     d
 }
 
+
+/// The GPU adapter, or None off CI with a loud message; under CI=true a missing adapter fails.
+/// The adapter must be Vulkan: without the Vulkan driver wgpu would fall back to GL.
+pub fn gpu_or_skip() -> Option<pipeflow::gpu::Gpu> {
+    match pipeflow::gpu::Gpu::open(pipeflow::gpu::AdapterChoice::Any) {
+        Ok(g) => {
+            assert_eq!(g.adapter.backend, "Vulkan", "wgpu picked {} ({}): the Vulkan driver is missing", g.adapter.name, g.adapter.backend);
+            Some(g)
+        }
+        Err(e) => {
+            if std::env::var("CI").is_ok_and(|v| v == "true") {
+                panic!("CI=true but no GPU adapter: {e:#}");
+            }
+            eprintln!("\n!!!!! SKIPPING GPU TEST: no adapter ({e:#}); install mesa-vulkan-drivers for lavapipe !!!!!\n");
+            None
+        }
+    }
+}
