@@ -167,6 +167,21 @@ fn t_end_before_the_start() {
 }
 
 #[test]
+fn transient_without_an_end() {
+    expect_error("noend", &GOOD.replace("steps = 3", ""), "time.t_end", "needs");
+}
+
+#[test]
+fn zero_obstacle_radius() {
+    expect_error("obstacle-radius", &format!("{GOOD}\n[[obstacles]]\ncenter = [0.5, 0.1]\nradius = 0.0\n"), "obstacles[0].radius", "positive");
+}
+
+#[test]
+fn zero_cell_count() {
+    expect_error("nx0", &GOOD.replace("nx = 10", "nx = 0"), "mesh.nx", "at least 1");
+}
+
+#[test]
 fn both_steps_and_t_end() {
     expect_error("ends", &GOOD.replace("steps = 3", "steps = 3\nt_end = 1.0"), "time.steps", "not both");
 }
@@ -311,7 +326,7 @@ fn a_mesh_too_coarse_for_the_particles_is_warned_about_naming_h_and_r() {
     let o = run_scene("coarse", &coarse, &["--steps", "1"]);
     assert_eq!(o.code, Some(0), "{}", o.stderr);
     let w = &o.stderr;
-    assert!(w.contains("warning:") && w.contains(&o.scene.display().to_string()) && w.contains("key `mesh`") && w.contains("h = 7.071e-2 m") && w.contains("R = 2.000e-2 m"), "{w}");
+    assert!(w.contains("warning:") && w.contains(&o.scene.display().to_string()) && w.contains("key `mesh`") && w.contains("too coarse") && w.contains("R/2") && w.contains("h = 7.071e-2 m") && w.contains("R = 2.000e-2 m"), "{w}");
     let fine = run_scene("fine", &with_particles("[[particles]]\ncenter = [0.5, 0.1]\nradius = 0.02\ndensity = 2000.0\n"), &["--steps", "1"]);
     assert!(!fine.stderr.contains("warning:"), "{}", fine.stderr);
     std::fs::remove_dir_all(&o.dir).unwrap();
