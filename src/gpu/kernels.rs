@@ -7,14 +7,21 @@ use anyhow::Result;
 use std::collections::HashMap;
 
 /// Each shader file and its entry points.
-pub const SHADERS: [(&str, &str, &[&str]); 7] = [
+pub const SHADERS: [(&str, &str, &[&str]); 10] = [
     ("spmv", include_str!("../../shaders/spmv.wgsl"), &["spmv", "residual"]),
     ("blas", include_str!("../../shaders/blas.wgsl"), &["axpy_scalar", "xpay_scalar", "mul", "copy"]),
-    ("reduce", include_str!("../../shaders/reduce.wgsl"), &["dot_partial", "reduce_partials"]),
+    ("reduce", include_str!("../../shaders/reduce.wgsl"), &["dot_partial", "reduce_partials", "max_partial", "reduce_max"]),
+    ("scan", include_str!("../../shaders/scan.wgsl"), &["exclusive_scan"]),
     ("pcg", include_str!("../../shaders/pcg.wgsl"), &["cg_alpha", "cg_beta"]),
     ("assembly", include_str!("../../shaders/assembly.wgsl"), &["assemble_gather"]),
     ("characteristics", include_str!("../../shaders/characteristics.wgsl"), &["trace_feet"]),
     ("precond", include_str!("../../shaders/precond.wgsl"), &["block_jacobi"]),
+    ("broad_phase", include_str!("../../shaders/broad_phase.wgsl"), &["grid_clear", "grid_count", "grid_fill", "grid_sort", "constraints_count", "constraints_fill"]),
+    (
+        "contact",
+        include_str!("../../shaders/contact.wgsl"),
+        &["adjacency_clear", "adjacency_count", "adjacency_fill", "adjacency_sort", "particle_speed", "contact_bound", "contact_setup", "contact_velocity", "contact_dual", "nesterov_momentum", "contact_extrapolate", "contact_residual"],
+    ),
 ];
 
 pub struct Kernels {

@@ -3,6 +3,8 @@
 //! the device; read-backs happen at convergence checks and output steps only.
 
 pub mod buffers;
+pub mod contact;
+pub mod contact_twins;
 pub mod context;
 pub mod gather;
 pub mod kernels;

@@ -66,6 +66,22 @@ impl Ops<'_> {
         ]
     }
 
+    /// s[slot] = max of a (entries ≥ 0)
+    pub fn max(&self, n: usize, a: &wgpu::Buffer, slot: usize) -> [Dispatch; 2] {
+        let (per, m) = reduction_slices(n);
+        let u = self.gpu.uniform("reduction", &Red { n: n as u32, per_group: per, m, slot: slot as u32 });
+        [
+            Dispatch { entry: "max_partial", bind: self.k.bind(self.gpu, "max_partial", &[(0, &u), (1, a), (3, self.partials)]), groups: self.k.groups(m * 256, 256) },
+            Dispatch { entry: "reduce_max", bind: self.k.bind(self.gpu, "reduce_max", &[(0, &u), (3, self.partials), (4, self.scalars)]), groups: (1, 1) },
+        ]
+    }
+
+    /// offsets[0..=n] = exclusive prefix sum of counts[0..n] (scan.wgsl).
+    pub fn scan(&self, n: usize, counts: &wgpu::Buffer, offsets: &wgpu::Buffer) -> Dispatch {
+        let dims = self.gpu.uniform("scan", &Dims { n: n as u32, pad: [0; 3] });
+        Dispatch { entry: "exclusive_scan", bind: self.k.bind(self.gpu, "exclusive_scan", &[(0, &dims), (1, counts), (2, offsets)]), groups: (1, 1) }
+    }
+
     /// One of pcg.wgsl's scalar kernels on this scalar buffer.
     pub fn scalar(&self, entry: &'static str) -> Dispatch {
         Dispatch { entry, bind: self.k.bind(self.gpu, entry, &[(0, self.scalars)]), groups: (1, 1) }

@@ -82,6 +82,15 @@ pub fn reduce_partials(partials: &[f32]) -> f32 {
     tree_sum(lanes)
 }
 
+/// Maxima of non-negative values, one per slice of `per_group` entries (the same tree as sums).
+pub fn max_partial(a: &[f32], per_group: usize) -> Vec<f32> {
+    (0..a.len().div_ceil(per_group).max(1)).map(|g| a[g * per_group..((g + 1) * per_group).min(a.len())].iter().fold(0.0f32, |m, &x| m.max(x))).collect()
+}
+
+pub fn reduce_max(partials: &[f32]) -> f32 {
+    partials.iter().fold(0.0f32, |m, &x| m.max(x))
+}
+
 /// Slots of the CG scalar buffer (pcg.wgsl).
 pub mod slot {
     pub const RZ: usize = 0;
