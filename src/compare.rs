@@ -43,6 +43,19 @@ pub fn relative_differences(a: &[f64], b: &[f64]) -> (f64, f64) {
     (d2 / n2.max(1e-300), dm / nm.max(1e-300))
 }
 
+/// Largest |x_a − x_b| / R over the particles both hold (matched by id); a particle only one
+/// of them still holds counts as infinitely far.
+pub fn position_difference(a: &[crate::particles::Particle], b: &[crate::particles::Particle]) -> f64 {
+    let mut worst: f64 = if a.len() == b.len() { 0.0 } else { f64::INFINITY };
+    for p in b {
+        match a.iter().find(|q| q.id == p.id) {
+            Some(q) => worst = worst.max((q.x[0] - p.x[0]).hypot(q.x[1] - p.x[1]) / p.radius),
+            None => worst = f64::INFINITY,
+        }
+    }
+    worst
+}
+
 pub fn compare(scene: &Scene, steps: usize, gpu: Gpu) -> Result<CompareReport> {
     compare_with(scene, steps, gpu, Default::default())
 }
@@ -63,6 +76,12 @@ pub fn compare_with(scene: &Scene, steps: usize, gpu: Gpu, settings: crate::gpu:
         let ((uc, pc), (ug, pg)) = (cpu.fields()?, dev.fields()?);
         let (u_rel_l2, u_rel_max) = relative_differences(&ug, &uc);
         let (p_rel_l2, p_rel_max) = relative_differences(&pg, &pc);
+        let pos_max_over_r = if cpu.particles.is_empty() {
+            0.0
+        } else {
+            dev.sync_host()?;
+            position_difference(&dev.host().particles, &cpu.particles)
+        };
         out.push(CompareStep {
             step: cpu.step,
             t: cpu.t,
@@ -70,7 +89,7 @@ pub fn compare_with(scene: &Scene, steps: usize, gpu: Gpu, settings: crate::gpu:
             u_rel_max,
             p_rel_l2,
             p_rel_max,
-            pos_max_over_r: 0.0,
+            pos_max_over_r,
             gpu_outer_iterations: dev.last.outer_iterations,
             gpu_inner_iterations: dev.last.inner_iterations,
             gpu_relative_residual: dev.last.true_relative_residual,

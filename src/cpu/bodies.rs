@@ -11,7 +11,7 @@ use anyhow::{bail, Result};
 
 impl CpuFluid {
     /// The cover of obstacles and particles at the current positions.
-    pub(super) fn cover_particles(&mut self) {
+    pub fn cover_particles(&mut self) {
         self.cover = Cover::new(&self.space.mesh, &self.locator, &bodies(&self.problem.obstacles, &self.particles), self.problem.cut_levels);
         self.history.resize(self.cover.total_points(), [0.0; 2]);
     }
@@ -51,6 +51,22 @@ impl CpuFluid {
                 p.omega = a[3] / a[4];
             }
         }
+    }
+
+    /// The quadrature points rigid extraction integrates over, per particle: (element,
+    /// barycentric coordinates, weight × χ, position).
+    pub fn rigid_points(&self) -> Vec<Vec<(usize, [f64; 3], f64, [f64; 2])>> {
+        let n_obstacles = self.problem.obstacles.len() as u32;
+        let mut out = vec![Vec::new(); self.particles.len()];
+        for &t in self.cover.covered_elements() {
+            let v = self.space.mesh.triangles[t].map(|i| self.space.mesh.points[i]);
+            self.cover.for_each_point(t, |q| {
+                if q.chi > 0.0 && q.body >= n_obstacles {
+                    out[(q.body - n_obstacles) as usize].push((t, q.bary, q.weight * q.chi, point(&v, q.bary)));
+                }
+            });
+        }
+        out
     }
 
     /// Largest |D(u)| at the quadrature points of elements wholly inside particle k (1/s).
@@ -100,7 +116,7 @@ impl CpuFluid {
     }
 
     /// Walls (and the inlet) as segments, and the fixed obstacles, for the contact constraints.
-    fn contact_geometry(&self) -> (Vec<WallSegment>, Vec<([f64; 2], f64)>) {
+    pub fn contact_geometry(&self) -> (Vec<WallSegment>, Vec<([f64; 2], f64)>) {
         let m = &self.space.mesh;
         let walls = m.boundary.iter().filter(|e| matches!(e.role, Role::Wall | Role::Inlet | Role::Obstacle)).map(|e| WallSegment { a: m.points[e.v[0]], b: m.points[e.v[1]] }).collect();
         let fixed = self.problem.obstacles.iter().map(|d| (d.center, d.radius)).collect();

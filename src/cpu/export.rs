@@ -94,11 +94,11 @@ pub struct StepOperators {
 }
 
 impl StepOperators {
-    /// Whether a problem's step has this form: no particles, a do-nothing outlet fixing the
-    /// pressure level, scene coefficients (no manufactured ones).
+    /// Whether a problem's step has this form: a do-nothing outlet fixing the pressure level,
+    /// particles removed (not re-injected) there, scene coefficients (no manufactured ones).
     pub fn check_problem(p: &crate::problem::Problem) -> Result<()> {
-        if !p.particles.is_empty() {
-            bail!("the GPU step has no particle stages yet; use --backend cpu for particle scenes");
+        if !p.particles.is_empty() && p.outlet == crate::problem::OutletRule::Reinject {
+            bail!("the GPU step removes particles at the outlet but does not re-inject them; use --backend cpu or contact.outlet = \"remove\"");
         }
         if p.pressure_is_pinned() {
             bail!("the GPU step needs a do-nothing outlet (it fixes the pressure level); use --backend cpu for closed or periodic domains");

@@ -4,7 +4,15 @@
 //! Jacobi-PCG solves of A and the variable-coefficient Cahouet–Chabard preconditioner. The
 //! matrices come from the CPU's assembly when the BDF coefficient changes (twice per run);
 //! everything per step stays on the device, and only convergence scalars are read back.
+//!
+//! With particles, rigid extraction, contact, correction and move run on the device
+//! (bodies.rs), but the penalized operators still come from the host's assembly: every step
+//! the particle state (a few floats per particle) is read back, the host covers and assembles,
+//! and the operators are uploaded again. Device assembly of the penalized elements and device
+//! cluster factorizations are what is missing for the step to stay wholly on the device.
 
+use super::bodies::{DeviceBodies, RigidPoints};
+use super::contact::DeviceProjection;
 use super::kernels::Dispatch;
 use super::locate::{MeshBuffers, MeshTables};
 use super::ops::{run, Ops};
@@ -87,6 +95,9 @@ pub struct GpuFluid {
     tables: MeshTables,
     mesh: MeshBuffers,
     device_step: Option<DeviceStep>,
+    /// The particle stages, and each slot's particle as it started (id, radius, density).
+    bodies: Option<DeviceBodies>,
+    initial: Vec<crate::particles::Particle>,
     pub step: usize,
     pub t: f64,
     pub last: UzawaReport,
@@ -114,7 +125,16 @@ impl GpuFluid {
         let tables = MeshTables::new(&host.space, host.locator());
         let mesh = tables.upload(&gpu)?;
         let t = host.t;
-        Ok(GpuFluid {
+        let initial = host.particles.clone();
+        let bodies = match initial.is_empty() {
+            true => None,
+            false => {
+                let c = host.problem.contact;
+                let r_min = initial.iter().map(|p| p.radius).fold(f64::INFINITY, f64::min);
+                Some(DeviceBodies::new(&gpu, &kernels, &host, DeviceProjection { method: c.method, tolerance: c.tolerance * r_min, max_iter: c.max_iter, check_every: 20 })?)
+            }
+        };
+        let mut g = GpuFluid {
             u: gpu.zeros("u", 4 * nv as u64)?,
             u_prev: gpu.zeros("u_prev", 4 * nv as u64)?,
             p: gpu.zeros("p", 4 * np as u64)?,
@@ -127,10 +147,41 @@ impl GpuFluid {
             tables,
             mesh,
             device_step: None,
+            bodies,
+            initial,
             step: 0,
             t,
             last: UzawaReport::default(),
-        })
+        };
+        if let Some(b) = g.bodies.as_mut() {
+            b.bind_fluid(&g.gpu, &g.kernels, &g.u);
+        }
+        Ok(g)
+    }
+
+    /// The host's particles from the device: those still present, in slot order, and the
+    /// removals not yet logged.
+    fn pull_particles(&mut self) -> Result<()> {
+        let Some(b) = &self.bodies else { return Ok(()) };
+        let d = b.read(&self.gpu)?;
+        let dt = self.host.problem.dt;
+        let h = &mut self.host;
+        h.particles.clear();
+        for (s, p0) in self.initial.iter().enumerate() {
+            if d.shape[s][2] > 0.0 {
+                let v = |a: f32| a as f64;
+                h.particles.push(crate::particles::Particle { x: [v(d.shape[s][0]), v(d.shape[s][1])], v: [v(d.v[s][0]), v(d.v[s][1])], omega: v(d.omega[s]), theta: v(d.theta[s]), ..*p0 });
+            } else if d.removed[s] > 0 && !h.removed.iter().any(|r| r.0 == p0.id) {
+                let step = d.removed[s] as usize;
+                h.removed.push((p0.id, step, self.t - (self.step - step) as f64 * dt));
+            }
+        }
+        Ok(())
+    }
+
+    /// Device slot of each host particle.
+    fn slots(&self) -> Vec<usize> {
+        self.host.particles.iter().map(|p| self.initial.iter().position(|q| q.id == p.id).expect("a particle of this run")).collect()
     }
 
     pub fn host(&self) -> &CpuFluid {
@@ -156,7 +207,7 @@ impl GpuFluid {
         h.step = self.step;
         h.t = self.t;
         h.last_residual = self.last.true_relative_residual;
-        Ok(())
+        self.pull_particles()
     }
 
     /// Continues from a saved state: fields uploaded, operators rebuilt at the next step.
@@ -171,7 +222,12 @@ impl GpuFluid {
         self.step = s.step;
         self.t = s.t;
         self.device_step = None;
-        self.host.restore(s)
+        self.host.restore(s)?;
+        if let Some(b) = &self.bodies {
+            let slots = self.slots();
+            b.restore(&self.gpu, &self.host.particles, &slots, self.step.max(1) as u32);
+        }
+        Ok(())
     }
 
     pub fn adapter_name(&self) -> &str {
@@ -318,7 +374,19 @@ impl Stages for GpuFluid {
     fn begin_step(&mut self) -> Result<()> {
         self.step += 1;
         self.t += self.host.problem.dt;
-        self.prepare()
+        if self.bodies.is_some() {
+            // The penalized operators follow the particles: covered and assembled on the host.
+            self.pull_particles()?;
+            self.host.cover_particles();
+            self.device_step = None;
+        }
+        self.prepare()?;
+        if self.bodies.is_some() {
+            let points = RigidPoints::from_host(&self.host, &self.slots(), self.initial.len());
+            let b = self.bodies.as_mut().expect("particles");
+            b.set_points(&self.gpu, &self.kernels, &points, &self.u, &self.mesh.tri_nodes)?;
+        }
+        Ok(())
     }
 
     fn advect(&mut self) -> Result<()> {
@@ -344,18 +412,42 @@ impl Stages for GpuFluid {
     }
 
     fn rigid(&mut self) -> Result<()> {
+        if let Some(b) = &self.bodies {
+            b.rigid(&self.gpu, &self.kernels);
+        }
         Ok(())
     }
 
     fn contact(&mut self) -> Result<()> {
+        let Some(b) = self.bodies.as_mut() else { return Ok(()) };
+        let report = b.project(&self.gpu, &self.kernels)?;
+        if !report.converged {
+            let r_min = self.initial.iter().map(|p| p.radius).fold(f64::INFINITY, f64::min);
+            bail!(
+                "step {}, t = {:.6e} s, stage contact: the device projection did not converge in {} iterations (largest violation {:.3e} m = {:.2e} R_min, {} constraints)",
+                self.step,
+                self.t,
+                report.iterations,
+                report.max_violation,
+                report.max_violation / r_min,
+                report.constraints
+            );
+        }
+        self.host.last_contact = report;
         Ok(())
     }
 
     fn correct(&mut self) -> Result<()> {
+        if let Some(b) = &self.bodies {
+            b.correct(&self.gpu, &self.kernels);
+        }
         Ok(())
     }
 
     fn move_bodies(&mut self) -> Result<()> {
+        if let Some(b) = self.bodies.as_mut() {
+            b.advance(&self.gpu, &self.kernels, self.step);
+        }
         Ok(())
     }
 

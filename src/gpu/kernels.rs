@@ -7,7 +7,7 @@ use anyhow::Result;
 use std::collections::HashMap;
 
 /// Each shader file and its entry points.
-pub const SHADERS: [(&str, &str, &[&str]); 10] = [
+pub const SHADERS: [(&str, &str, &[&str]); 11] = [
     ("spmv", include_str!("../../shaders/spmv.wgsl"), &["spmv", "residual"]),
     ("blas", include_str!("../../shaders/blas.wgsl"), &["axpy_scalar", "xpay_scalar", "mul", "copy"]),
     ("reduce", include_str!("../../shaders/reduce.wgsl"), &["dot_partial", "reduce_partials", "max_partial", "reduce_max"]),
@@ -16,6 +16,7 @@ pub const SHADERS: [(&str, &str, &[&str]); 10] = [
     ("assembly", include_str!("../../shaders/assembly.wgsl"), &["assemble_gather"]),
     ("characteristics", include_str!("../../shaders/characteristics.wgsl"), &["trace_feet"]),
     ("precond", include_str!("../../shaders/precond.wgsl"), &["block_jacobi"]),
+    ("bodies", include_str!("../../shaders/bodies.wgsl"), &["rigid_extract", "correct_velocity", "move_bodies"]),
     ("broad_phase", include_str!("../../shaders/broad_phase.wgsl"), &["grid_clear", "grid_count", "grid_fill", "grid_sort", "constraints_count", "constraints_fill"]),
     (
         "contact",

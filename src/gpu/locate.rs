@@ -78,9 +78,9 @@ impl MeshTables {
 
 /// The mesh tables on the device, uploaded once per mesh.
 pub struct MeshBuffers {
-    vertices: wgpu::Buffer,
-    tri_vertices: wgpu::Buffer,
-    tri_nodes: wgpu::Buffer,
+    pub vertices: wgpu::Buffer,
+    pub tri_vertices: wgpu::Buffer,
+    pub tri_nodes: wgpu::Buffer,
     cell_start: wgpu::Buffer,
     cell_items: wgpu::Buffer,
 }

@@ -1,0 +1,131 @@
+// The particle stages after the solve (DESIGN.md §4): rigid extraction (each particle's V̂ and
+// ω as volume averages of u over its quadrature points, one workgroup per particle with a fixed
+// tree, so no float atomics), the correction of u at the P2 nodes inside each particle to its
+// projected rigid motion (one invocation per node, particles found through the contact grid),
+// and the move x += Δt V, θ += Δt ω with removal past the outlet. CPU twins:
+// gpu::bodies_twins.
+
+struct Bodies {
+    n_particles: u32,
+    n_nodes: u32,
+    grid_nx: u32,
+    grid_ny: u32,
+    lo: vec2<f32>,
+    cell: f32,
+    dt: f32,
+    // Particles whose centre passes this x are removed (3e38 without an outlet).
+    outlet_x: f32,
+    step: u32,
+    r_max: f32,
+    pad: u32,
+}
+
+@group(0) @binding(0) var<uniform> bp: Bodies;
+// x, y, radius (0 once removed), 1 / mass
+@group(0) @binding(1) var<storage, read_write> shape: array<vec4<f32>>;
+@group(0) @binding(2) var<storage, read> cell_start: array<u32>;
+@group(0) @binding(3) var<storage, read> sorted: array<u32>;
+@group(0) @binding(4) var<storage, read> point_start: array<u32>;
+@group(0) @binding(5) var<storage, read> point_elem: array<u32>;
+// barycentric coordinates and weight × χ of each quadrature point inside a particle
+@group(0) @binding(6) var<storage, read> point_bary: array<vec4<f32>>;
+@group(0) @binding(7) var<storage, read> point_x: array<vec2<f32>>;
+@group(0) @binding(8) var<storage, read> tri_nodes: array<u32>;
+@group(0) @binding(9) var<storage, read_write> u: array<f32>;
+@group(0) @binding(10) var<storage, read_write> v_hat: array<vec2<f32>>;
+@group(0) @binding(11) var<storage, read_write> omega: array<f32>;
+@group(0) @binding(12) var<storage, read> v: array<vec2<f32>>;
+@group(0) @binding(13) var<storage, read_write> theta: array<f32>;
+@group(0) @binding(14) var<storage, read_write> removed: array<u32>;
+@group(0) @binding(15) var<storage, read> nodes: array<vec2<f32>>;
+
+var<workgroup> sums: array<array<f32, 5>, 64>;
+
+fn p2_weights(l: vec3<f32>) -> array<f32, 6> {
+    return array<f32, 6>(l.x * (2.0 * l.x - 1.0), l.y * (2.0 * l.y - 1.0), l.z * (2.0 * l.z - 1.0), 4.0 * l.x * l.y, 4.0 * l.y * l.z, 4.0 * l.z * l.x);
+}
+
+// V̂_i = ∫_B u / |B|, ω_i = ∫_B (x − x_i)^⊥·u / ∫_B |x − x_i|²
+@compute @workgroup_size(64)
+fn rigid_extract(@builtin(local_invocation_id) l: vec3<u32>, @builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
+    let i = wg.x + wg.y * w.x;
+    var acc = array<f32, 5>(0.0, 0.0, 0.0, 0.0, 0.0);
+    if (i < bp.n_particles) {
+        let c = shape[i].xy;
+        for (var q = point_start[i] + l.x; q < point_start[i + 1u]; q = q + 64u) {
+            let b = point_bary[q];
+            let wt = p2_weights(b.xyz);
+            let t = point_elem[q];
+            var uq = vec2<f32>(0.0, 0.0);
+            for (var k = 0u; k < 6u; k = k + 1u) {
+                let a = tri_nodes[6u * t + k];
+                uq = uq + wt[k] * vec2<f32>(u[a], u[bp.n_nodes + a]);
+            }
+            let r = point_x[q] - c;
+            acc[0] = acc[0] + b.w * uq.x;
+            acc[1] = acc[1] + b.w * uq.y;
+            acc[2] = acc[2] + b.w;
+            acc[3] = acc[3] + b.w * (-r.y * uq.x + r.x * uq.y);
+            acc[4] = acc[4] + b.w * (r.x * r.x + r.y * r.y);
+        }
+    }
+    sums[l.x] = acc;
+    workgroupBarrier();
+    for (var s = 32u; s > 0u; s = s >> 1u) {
+        if (l.x < s) {
+            for (var k = 0u; k < 5u; k = k + 1u) {
+                sums[l.x][k] = sums[l.x][k] + sums[l.x + s][k];
+            }
+        }
+        workgroupBarrier();
+    }
+    if (l.x == 0u && i < bp.n_particles && sums[0][2] > 0.0) {
+        v_hat[i] = vec2<f32>(sums[0][0], sums[0][1]) / sums[0][2];
+        omega[i] = sums[0][3] / sums[0][4];
+    }
+}
+
+fn index(g: vec3<u32>, w: vec3<u32>) -> u32 {
+    return g.x + g.y * w.x * 64u;
+}
+
+@compute @workgroup_size(64)
+fn correct_velocity(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
+    let a = index(g, w);
+    if (a >= bp.n_nodes) {
+        return;
+    }
+    let p = nodes[a];
+    let k = i32(ceil(bp.r_max / bp.cell));
+    let cx = i32(min(u32(max(floor((p.x - bp.lo.x) / bp.cell), 0.0)), bp.grid_nx - 1u));
+    let cy = i32(min(u32(max(floor((p.y - bp.lo.y) / bp.cell), 0.0)), bp.grid_ny - 1u));
+    for (var y = max(cy - k, 0); y <= min(cy + k, i32(bp.grid_ny) - 1); y = y + 1) {
+        for (var x = max(cx - k, 0); x <= min(cx + k, i32(bp.grid_nx) - 1); x = x + 1) {
+            let c = u32(y) * bp.grid_nx + u32(x);
+            for (var s = cell_start[c]; s < cell_start[c + 1u]; s = s + 1u) {
+                let j = sorted[s];
+                let b = shape[j];
+                let d = p - b.xy;
+                if (b.z > 0.0 && d.x * d.x + d.y * d.y < b.z * b.z) {
+                    u[a] = v[j].x - omega[j] * d.y;
+                    u[bp.n_nodes + a] = v[j].y + omega[j] * d.x;
+                }
+            }
+        }
+    }
+}
+
+@compute @workgroup_size(64)
+fn move_bodies(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
+    let i = index(g, w);
+    if (i >= bp.n_particles || shape[i].z <= 0.0) {
+        return;
+    }
+    let x = shape[i].xy + bp.dt * v[i];
+    theta[i] = theta[i] + bp.dt * omega[i];
+    shape[i] = vec4<f32>(x, shape[i].zw);
+    if (x.x > bp.outlet_x) {
+        shape[i].z = 0.0;
+        removed[i] = bp.step;
+    }
+}

@@ -1,0 +1,206 @@
+//! The particle stages on the device (DESIGN.md §4, §5): rigid extraction, the contact
+//! projection (contact.rs), the correction of u inside the particles and the move, on particle
+//! state that lives on the device. Particles keep their slot for the whole run; a removed one
+//! keeps its slot with radius 0 and the step it left in `removed`.
+
+use super::contact::{shape_of, ContactLayout, DeviceContact, DeviceProjection};
+use super::kernels::{Dispatch, Kernels};
+use super::Gpu;
+use crate::cpu::CpuFluid;
+use crate::mesh::Role;
+use crate::particles::contact::ProjectionReport;
+use crate::particles::Particle;
+use anyhow::Result;
+
+/// Uniform of bodies.wgsl (`struct Bodies`).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct BodyParams {
+    pub n_particles: u32,
+    pub n_nodes: u32,
+    pub grid_nx: u32,
+    pub grid_ny: u32,
+    pub lo: [f32; 2],
+    pub cell: f32,
+    pub dt: f32,
+    pub outlet_x: f32,
+    pub step: u32,
+    pub r_max: f32,
+    pub pad: u32,
+}
+
+/// Rigid extraction's quadrature points, grouped by particle slot.
+#[derive(Clone, Debug, Default)]
+pub struct RigidPoints {
+    pub start: Vec<u32>,
+    pub elem: Vec<u32>,
+    /// Barycentric coordinates and weight × χ.
+    pub bary: Vec<[f32; 4]>,
+    pub x: Vec<[f32; 2]>,
+}
+
+impl RigidPoints {
+    /// From the host's cover; `slots[k]` is the device slot of host particle k.
+    pub fn from_host(f: &CpuFluid, slots: &[usize], n_slots: usize) -> RigidPoints {
+        let mut by_slot = vec![Vec::new(); n_slots];
+        for (k, list) in f.rigid_points().into_iter().enumerate() {
+            by_slot[slots[k]] = list;
+        }
+        let mut r = RigidPoints { start: vec![0], ..Default::default() };
+        for list in by_slot {
+            for (t, b, w, x) in list {
+                r.elem.push(t as u32);
+                r.bary.push([b[0] as f32, b[1] as f32, b[2] as f32, w as f32]);
+                r.x.push([x[0] as f32, x[1] as f32]);
+            }
+            r.start.push(r.elem.len() as u32);
+        }
+        r
+    }
+}
+
+/// Where a particle is removed: the smallest x of the outlet, if there is one.
+pub fn outlet_x(f: &CpuFluid) -> Option<f64> {
+    let m = &f.space.mesh;
+    m.boundary.iter().filter(|e| e.role == Role::Outlet).flat_map(|e| e.v.map(|i| m.points[i][0])).reduce(f64::min)
+}
+
+pub struct DeviceBodies {
+    pub contact: DeviceContact,
+    pub params: BodyParams,
+    uniform: wgpu::Buffer,
+    pub omega: wgpu::Buffer,
+    pub theta: wgpu::Buffer,
+    pub removed: wgpu::Buffer,
+    nodes: wgpu::Buffer,
+    rigid: Option<Dispatch>,
+    correct: Option<Dispatch>,
+    movement: Option<Dispatch>,
+}
+
+impl DeviceBodies {
+    /// The particles of `f` in slots 0..n, their contact layout, and the P2 nodes.
+    pub fn new(gpu: &Gpu, k: &Kernels, f: &CpuFluid, projection: DeviceProjection) -> Result<DeviceBodies> {
+        let ps = &f.particles;
+        let (walls, fixed) = f.contact_geometry();
+        let layout = ContactLayout::new(f.space.mesh.bounds(), &walls, &fixed, ps, f.problem.dt, f.problem.contact.safety);
+        let contact = DeviceContact::new(gpu, k, layout, projection)?;
+        let v_hat: Vec<[f32; 2]> = ps.iter().map(|p| [p.v[0] as f32, p.v[1] as f32]).collect();
+        contact.upload(gpu, &shape_of(ps), &v_hat);
+        gpu.queue.write_buffer(&contact.buffers.v, 0, bytemuck::cast_slice(&v_hat));
+        let prm = contact.layout.prm;
+        let params = BodyParams {
+            n_particles: ps.len() as u32,
+            n_nodes: f.space.n_velocity_nodes() as u32,
+            grid_nx: prm.grid_nx,
+            grid_ny: prm.grid_ny,
+            lo: prm.lo,
+            cell: prm.cell,
+            dt: prm.dt,
+            outlet_x: outlet_x(f).map_or(3.0e38, |x| x as f32),
+            step: 0,
+            r_max: prm.r_max,
+            pad: 0,
+        };
+        let nodes: Vec<[f32; 2]> = f.space.nodes.iter().map(|p| [p[0] as f32, p[1] as f32]).collect();
+        Ok(DeviceBodies {
+            uniform: gpu.uniform("bodies", &params),
+            omega: gpu.upload("omega", &ps.iter().map(|p| p.omega as f32).collect::<Vec<f32>>())?,
+            theta: gpu.upload("theta", &ps.iter().map(|p| p.theta as f32).collect::<Vec<f32>>())?,
+            removed: gpu.zeros("removed", 4 * ps.len() as u64)?,
+            nodes: gpu.upload("nodes", &nodes)?,
+            contact,
+            params,
+            rigid: None,
+            correct: None,
+            movement: None,
+        })
+    }
+
+    pub fn n(&self) -> usize {
+        self.params.n_particles as usize
+    }
+
+    /// Records the correction and the move on the fluid velocity `u`.
+    pub fn bind_fluid(&mut self, gpu: &Gpu, k: &Kernels, u: &wgpu::Buffer) {
+        let b = &self.contact.buffers;
+        let correct = [(0, &self.uniform), (1, &b.shape), (2, &b.cell_start), (3, &b.sorted), (9, u), (11, &self.omega), (12, &b.v), (15, &self.nodes)];
+        self.correct = Some(Dispatch { entry: "correct_velocity", bind: k.bind(gpu, "correct_velocity", &correct), groups: k.groups(self.params.n_nodes, 64) });
+        let movement = [(0, &self.uniform), (1, &b.shape), (11, &self.omega), (12, &b.v), (13, &self.theta), (14, &self.removed)];
+        self.movement = Some(Dispatch { entry: "move_bodies", bind: k.bind(gpu, "move_bodies", &movement), groups: k.groups(self.params.n_particles, 64) });
+    }
+
+    /// Uploads this step's rigid-extraction points and records the extraction from `u`.
+    pub fn set_points(&mut self, gpu: &Gpu, k: &Kernels, points: &RigidPoints, u: &wgpu::Buffer, tri_nodes: &wgpu::Buffer) -> Result<()> {
+        let (start, elem, bary, x) = (gpu.upload("point_start", &points.start)?, gpu.upload("point_elem", &points.elem)?, gpu.upload("point_bary", &points.bary)?, gpu.upload("point_x", &points.x)?);
+        let b = &self.contact.buffers;
+        let binds = [(0, &self.uniform), (1, &b.shape), (4, &start), (5, &elem), (6, &bary), (7, &x), (8, tri_nodes), (9, u), (10, &b.v_hat), (11, &self.omega)];
+        self.rigid = Some(Dispatch { entry: "rigid_extract", bind: k.bind(gpu, "rigid_extract", &binds), groups: k.groups(self.params.n_particles, 1) });
+        Ok(())
+    }
+
+    fn run_one(gpu: &Gpu, k: &Kernels, d: &Option<Dispatch>) {
+        let d = d.as_ref().expect("recorded");
+        gpu.submit(|enc| {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            d.record(k, &mut pass);
+        });
+    }
+
+    pub fn rigid(&self, gpu: &Gpu, k: &Kernels) {
+        Self::run_one(gpu, k, &self.rigid);
+    }
+
+    pub fn project(&mut self, gpu: &Gpu, k: &Kernels) -> Result<ProjectionReport> {
+        self.contact.project(gpu, k)
+    }
+
+    pub fn correct(&self, gpu: &Gpu, k: &Kernels) {
+        Self::run_one(gpu, k, &self.correct);
+    }
+
+    /// Moves the particles; those past the outlet are marked removed at `step`.
+    pub fn advance(&mut self, gpu: &Gpu, k: &Kernels, step: usize) {
+        self.params.step = step as u32;
+        gpu.queue.write_buffer(&self.uniform, 0, bytemuck::bytes_of(&self.params));
+        Self::run_one(gpu, k, &self.movement);
+    }
+
+    /// The particle state: (shape, projected V, ω, θ, removal step) per slot.
+    pub fn read(&self, gpu: &Gpu) -> Result<DeviceParticles> {
+        let n = self.n();
+        let b = &self.contact.buffers;
+        Ok(DeviceParticles { shape: gpu.read(&b.shape, n)?, v: gpu.read(&b.v, n)?, omega: gpu.read(&self.omega, n)?, theta: gpu.read(&self.theta, n)?, removed: gpu.read(&self.removed, n)? })
+    }
+
+    /// Writes a saved particle state into the slots (`slots[k]` for saved particle k; the other
+    /// slots are marked removed).
+    pub fn restore(&self, gpu: &Gpu, particles: &[Particle], slots: &[usize], removed_step: u32) {
+        let n = self.n();
+        let mut shape = vec![[0.0f32; 4]; n];
+        let (mut v, mut omega, mut theta, mut removed) = (vec![[0.0f32; 2]; n], vec![0.0f32; n], vec![0.0f32; n], vec![removed_step; n]);
+        for (p, &s) in particles.iter().zip(slots) {
+            shape[s] = shape_of(std::slice::from_ref(p))[0];
+            v[s] = [p.v[0] as f32, p.v[1] as f32];
+            omega[s] = p.omega as f32;
+            theta[s] = p.theta as f32;
+            removed[s] = 0;
+        }
+        let b = &self.contact.buffers;
+        gpu.queue.write_buffer(&b.shape, 0, bytemuck::cast_slice(&shape));
+        gpu.queue.write_buffer(&b.v, 0, bytemuck::cast_slice(&v));
+        gpu.queue.write_buffer(&b.v_hat, 0, bytemuck::cast_slice(&v));
+        gpu.queue.write_buffer(&self.omega, 0, bytemuck::cast_slice(&omega));
+        gpu.queue.write_buffer(&self.theta, 0, bytemuck::cast_slice(&theta));
+        gpu.queue.write_buffer(&self.removed, 0, bytemuck::cast_slice(&removed));
+    }
+}
+
+/// The particle state read back from the device.
+pub struct DeviceParticles {
+    pub shape: Vec<[f32; 4]>,
+    pub v: Vec<[f32; 2]>,
+    pub omega: Vec<f32>,
+    pub theta: Vec<f32>,
+    pub removed: Vec<u32>,
+}

@@ -1,0 +1,91 @@
+//! CPU twins of bodies.wgsl, in f32 and in the kernels' order.
+
+use super::bodies::{BodyParams, RigidPoints};
+use super::contact_twins::Grid;
+
+fn p2_weights(l: [f32; 3]) -> [f32; 6] {
+    [l[0] * (2.0 * l[0] - 1.0), l[1] * (2.0 * l[1] - 1.0), l[2] * (2.0 * l[2] - 1.0), 4.0 * l[0] * l[1], 4.0 * l[1] * l[2], 4.0 * l[2] * l[0]]
+}
+
+/// Twin of rigid_extract: (V̂, ω) per slot, None where a particle has no points (unchanged).
+pub fn rigid_extract(bp: &BodyParams, shape: &[[f32; 4]], points: &RigidPoints, tri_nodes: &[u32], u: &[f32]) -> Vec<Option<([f32; 2], f32)>> {
+    let nn = bp.n_nodes as usize;
+    (0..bp.n_particles as usize)
+        .map(|i| {
+            let mut lanes = [[0.0f32; 5]; 64];
+            let c = [shape[i][0], shape[i][1]];
+            for (l, lane) in lanes.iter_mut().enumerate() {
+                let mut q = points.start[i] as usize + l;
+                while q < points.start[i + 1] as usize {
+                    let b = points.bary[q];
+                    let wt = p2_weights([b[0], b[1], b[2]]);
+                    let t = points.elem[q] as usize;
+                    let mut uq = [0.0f32; 2];
+                    for k in 0..6 {
+                        let a = tri_nodes[6 * t + k] as usize;
+                        uq[0] += wt[k] * u[a];
+                        uq[1] += wt[k] * u[nn + a];
+                    }
+                    let r = [points.x[q][0] - c[0], points.x[q][1] - c[1]];
+                    lane[0] += b[3] * uq[0];
+                    lane[1] += b[3] * uq[1];
+                    lane[2] += b[3];
+                    lane[3] += b[3] * (-r[1] * uq[0] + r[0] * uq[1]);
+                    lane[4] += b[3] * (r[0] * r[0] + r[1] * r[1]);
+                    q += 64;
+                }
+            }
+            let mut s = 32;
+            while s > 0 {
+                for l in 0..s {
+                    for k in 0..5 {
+                        lanes[l][k] += lanes[l + s][k];
+                    }
+                }
+                s /= 2;
+            }
+            let a = lanes[0];
+            (a[2] > 0.0).then(|| ([a[0] / a[2], a[1] / a[2]], a[3] / a[4]))
+        })
+        .collect()
+}
+
+/// Twin of correct_velocity: u at the nodes inside a particle set to its rigid motion.
+pub fn correct_velocity(bp: &BodyParams, shape: &[[f32; 4]], grid: &Grid, v: &[[f32; 2]], omega: &[f32], nodes: &[[f32; 2]], u: &mut [f32]) {
+    let nn = bp.n_nodes as usize;
+    let k = (bp.r_max / bp.cell).ceil() as i32;
+    for (a, p) in nodes.iter().enumerate() {
+        let cx = (((p[0] - bp.lo[0]) / bp.cell).floor().max(0.0) as u32).min(bp.grid_nx - 1) as i32;
+        let cy = (((p[1] - bp.lo[1]) / bp.cell).floor().max(0.0) as u32).min(bp.grid_ny - 1) as i32;
+        for y in (cy - k).max(0)..=(cy + k).min(bp.grid_ny as i32 - 1) {
+            for x in (cx - k).max(0)..=(cx + k).min(bp.grid_nx as i32 - 1) {
+                let c = (y as u32 * bp.grid_nx + x as u32) as usize;
+                for &j in &grid.sorted[grid.cell_start[c] as usize..grid.cell_start[c + 1] as usize] {
+                    let (j, b) = (j as usize, shape[j as usize]);
+                    let d = [p[0] - b[0], p[1] - b[1]];
+                    if b[2] > 0.0 && d[0] * d[0] + d[1] * d[1] < b[2] * b[2] {
+                        u[a] = v[j][0] - omega[j] * d[1];
+                        u[nn + a] = v[j][1] + omega[j] * d[0];
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Twin of move_bodies.
+pub fn move_bodies(bp: &BodyParams, shape: &mut [[f32; 4]], v: &[[f32; 2]], omega: &[f32], theta: &mut [f32], removed: &mut [u32]) {
+    for i in 0..bp.n_particles as usize {
+        if shape[i][2] <= 0.0 {
+            continue;
+        }
+        let x = [shape[i][0] + bp.dt * v[i][0], shape[i][1] + bp.dt * v[i][1]];
+        theta[i] += bp.dt * omega[i];
+        shape[i][0] = x[0];
+        shape[i][1] = x[1];
+        if x[0] > bp.outlet_x {
+            shape[i][2] = 0.0;
+            removed[i] = bp.step;
+        }
+    }
+}

@@ -1,0 +1,207 @@
+//! The particle stages on the device: rigid extraction, correction and move against their CPU
+//! twins, and whole GPU steps of a 20-particle settling scene against the CPU reference.
+
+mod common;
+
+use common::gpu_or_skip;
+use pipeflow::backend::{step, StageTimes, Stages};
+use pipeflow::cpu::CpuFluid;
+use pipeflow::gpu::bodies::{DeviceBodies, RigidPoints};
+use pipeflow::gpu::bodies_twins as twin;
+use pipeflow::gpu::contact::{shape_of, DeviceProjection};
+use pipeflow::gpu::contact_twins;
+use pipeflow::gpu::fluid::GpuFluid;
+use pipeflow::gpu::locate::MeshTables;
+use pipeflow::gpu::Kernels;
+use pipeflow::particles::contact::Method;
+use pipeflow::scene::Scene;
+use std::path::Path;
+
+/// Twenty heavy disks settling in a channel with a slow inflow: some reach the floor.
+const SETTLING_20: &str = r#"
+[mesh]
+kind = "channel"
+length = 0.3
+height = 0.12
+nx = 25
+ny = 10
+
+[fluid]
+density = 1000.0
+viscosity = 1.0e-3
+gravity = [0.0, -9.81]
+
+[inlet]
+u_max = 0.01
+
+[[particle_sets]]
+count = 20
+radius = 0.011
+density = 2500.0
+region = [0.02, 0.0, 0.28, 0.12]
+seed = 5
+min_gap = 0.002
+
+[penalty]
+epsilon = 1.0e-2
+
+[contact]
+tolerance = 1.0e-6
+
+[time]
+mode = "transient"
+dt = 0.005
+steps = 50
+
+[output]
+kinds = []
+interval = 50
+"#;
+
+fn problem() -> pipeflow::problem::Problem {
+    Scene::from_str(SETTLING_20, Path::new("settling-20.toml")).unwrap().problem
+}
+
+fn rel_l2(a: &[f64], b: &[f64]) -> f64 {
+    let num: f64 = a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum();
+    let den: f64 = b.iter().map(|y| y * y).sum();
+    (num / den).sqrt()
+}
+
+#[test]
+fn rigid_extraction_correction_and_move_match_their_twins() {
+    let Some(gpu) = gpu_or_skip() else { return };
+    let k = Kernels::new(&gpu).unwrap();
+    let mut f = CpuFluid::new(problem()).unwrap();
+    step(&mut f, &mut StageTimes::default()).unwrap();
+    f.cover_particles();
+    let n = f.particles.len();
+    let nv = f.space.n_velocity_nodes();
+    let u: Vec<f32> = f.x[..2 * nv].iter().map(|v| *v as f32).collect();
+    let u_buf = gpu.upload("u", &u).unwrap();
+    let tables = MeshTables::new(&f.space, f.locator());
+    let mesh = tables.upload(&gpu).unwrap();
+    let mut b = DeviceBodies::new(&gpu, &k, &f, DeviceProjection { method: Method::Nesterov, tolerance: 1e-6 * 0.011, max_iter: 20_000, check_every: 20 }).unwrap();
+    b.bind_fluid(&gpu, &k, &u_buf);
+    let slots: Vec<usize> = (0..n).collect();
+    let points = RigidPoints::from_host(&f, &slots, n);
+    assert!(points.elem.len() > 20 * n, "{} rigid points", points.elem.len());
+    b.set_points(&gpu, &k, &points, &u_buf, &mesh.tri_nodes).unwrap();
+    let shape = shape_of(&f.particles);
+
+    b.rigid(&gpu, &k);
+    let want = twin::rigid_extract(&b.params, &shape, &points, &tables.tri_nodes, &u);
+    let v_hat: Vec<[f32; 2]> = gpu.read(&b.contact.buffers.v_hat, n).unwrap();
+    let omega: Vec<f32> = gpu.read(&b.omega, n).unwrap();
+    let scale = v_hat.iter().fold(0.0f32, |m, v| m.max(v[0].abs()).max(v[1].abs()));
+    for i in 0..n {
+        let (wv, wo) = want[i].unwrap();
+        assert!((0..2).all(|c| (v_hat[i][c] - wv[c]).abs() <= 1e-5 * scale), "rigid_extract V̂ {i}: {:?} vs {wv:?}", v_hat[i]);
+        assert!((omega[i] - wo).abs() <= 1e-5 * wo.abs().max(scale / 0.011), "rigid_extract ω {i}: {} vs {wo}", omega[i]);
+    }
+    // The f32 twin agrees with the f64 reference's extraction.
+    f.rigid().unwrap();
+    for (i, p) in f.particles.iter().enumerate() {
+        assert!((v_hat[i][1] as f64 - p.v[1]).abs() <= 1e-5 * scale as f64, "V̂_y {i}: {} vs f64 {}", v_hat[i][1], p.v[1]);
+    }
+
+    let report = b.project(&gpu, &k).unwrap();
+    assert!(report.converged, "{report:?}");
+    let d = b.read(&gpu).unwrap();
+    let grid = contact_twins::Grid {
+        cell_of: gpu.read(&b.contact.buffers.cell_of, n).unwrap(),
+        cell_start: gpu.read(&b.contact.buffers.cell_start, b.contact.layout.n_cells() + 1).unwrap(),
+        sorted: gpu.read(&b.contact.buffers.sorted, n).unwrap(),
+    };
+    b.correct(&gpu, &k);
+    let mut u_twin = u.clone();
+    let nodes: Vec<[f32; 2]> = f.space.nodes.iter().map(|p| [p[0] as f32, p[1] as f32]).collect();
+    twin::correct_velocity(&b.params, &shape, &grid, &d.v, &d.omega, &nodes, &mut u_twin);
+    let u_gpu: Vec<f32> = gpu.read(&u_buf, 2 * nv).unwrap();
+    let changed = u_twin.iter().zip(&u).filter(|(a, b)| a != b).count();
+    assert!(changed > 10 * n, "the correction sets the nodes inside the particles ({changed})");
+    let worst = u_gpu.iter().zip(&u_twin).fold(0.0f32, |m, (a, b)| m.max((a - b).abs()));
+    assert!(worst <= 1e-6 * scale.max(1e-3), "correct_velocity differs by {worst:.2e}");
+
+    b.advance(&gpu, &k, 1);
+    let (mut s_twin, mut th, mut rm) = (shape.clone(), d.theta.clone(), d.removed.clone());
+    twin::move_bodies(&b.params, &mut s_twin, &d.v, &d.omega, &mut th, &mut rm);
+    let moved = b.read(&gpu).unwrap();
+    assert_eq!(moved.shape, s_twin, "move_bodies positions");
+    assert_eq!(moved.theta, th, "move_bodies angles");
+}
+
+#[test]
+fn a_gpu_step_of_twenty_particles_matches_the_cpu_reference() {
+    let Some(gpu) = gpu_or_skip() else { return };
+    let mut cpu = CpuFluid::new(problem()).unwrap();
+    let mut g = GpuFluid::new(problem(), gpu).unwrap();
+    let (mut tc, mut tg) = (StageTimes::default(), StageTimes::default());
+    step(&mut cpu, &mut tc).unwrap();
+    step(&mut g, &mut tg).unwrap();
+    let (u_cpu, _) = cpu.fields().unwrap();
+    let (u_gpu, _) = g.fields().unwrap();
+    let d = rel_l2(&u_gpu, &u_cpu);
+    eprintln!("one step: |u_gpu − u_cpu| / |u_cpu| = {d:.3e}; uzawa {:?}; gpu stages {:?}; cpu stages {:?}", g.last, tg.0, tc.0);
+    assert!(d <= 1e-4, "u differs by {d:.3e}");
+}
+
+#[test]
+fn fifty_steps_of_device_contact_and_move_track_the_cpu_reference() {
+    // Dry settling: V̂ = V + Δt g each step, projected and moved, on both backends; the
+    // twenty disks fall about their own height and pile on the floor.
+    let Some(gpu) = gpu_or_skip() else { return };
+    let k = Kernels::new(&gpu).unwrap();
+    let f = CpuFluid::new(problem()).unwrap();
+    let (dt, g) = (f.problem.dt, -9.81 * 0.4);
+    let settings = f.problem.contact;
+    let r_min = f.particles.iter().map(|p| p.radius).fold(f64::INFINITY, f64::min);
+    let mut b = DeviceBodies::new(&gpu, &k, &f, DeviceProjection { method: Method::Nesterov, tolerance: settings.tolerance * r_min, max_iter: settings.max_iter, check_every: 20 }).unwrap();
+    let u = gpu.zeros("u", 8 * f.space.n_velocity_nodes() as u64).unwrap();
+    b.bind_fluid(&gpu, &k, &u);
+    let (walls, fixed) = f.contact_geometry();
+    let mut cpu = f.particles.clone();
+    let masses: Vec<f64> = cpu.iter().map(|p| p.mass()).collect();
+    let mut active = 0;
+    for step in 1..=50 {
+        for p in cpu.iter_mut() {
+            p.v[1] += dt * g;
+        }
+        let v_max = cpu.iter().map(|p| p.v[0].hypot(p.v[1])).fold(0.0, f64::max);
+        let cs = pipeflow::particles::contact::constraints(&cpu, &walls, &fixed, 2.0 * dt * v_max + settings.safety * r_min);
+        let mut v: Vec<[f64; 2]> = cpu.iter().map(|p| p.v).collect();
+        let mut lam = vec![0.0; cs.len()];
+        let r = pipeflow::particles::contact::project(&cs, &masses, dt, &mut v, &mut lam, 1e-9 * r_min, 1_000_000, Method::Nesterov);
+        assert!(r.converged);
+        for (p, vi) in cpu.iter_mut().zip(v) {
+            p.v = vi;
+            p.x = [p.x[0] + dt * p.v[0], p.x[1] + dt * p.v[1]];
+        }
+        let d = b.read(&gpu).unwrap();
+        let v_hat: Vec<[f32; 2]> = d.v.iter().map(|v| [v[0], v[1] + (dt * g) as f32]).collect();
+        gpu.queue.write_buffer(&b.contact.buffers.v_hat, 0, bytemuck::cast_slice(&v_hat));
+        let report = b.project(&gpu, &k).unwrap();
+        assert!(report.converged, "step {step}: {report:?}");
+        active = active.max(report.active);
+        b.advance(&gpu, &k, step);
+    }
+    assert!(active >= 10, "the pile must load its contacts ({active} active at most)");
+    let d = b.read(&gpu).unwrap();
+    let mut worst: f64 = 0.0;
+    for (i, p) in cpu.iter().enumerate() {
+        worst = worst.max((d.shape[i][0] as f64 - p.x[0]).hypot(d.shape[i][1] as f64 - p.x[1]) / p.radius);
+    }
+    assert!(cpu.iter().map(|p| p.x[1]).fold(f64::INFINITY, f64::min) < 0.0125, "the lowest disk reached the floor");
+    assert!(worst <= 1e-3, "positions differ by {worst:.2e} R after 50 steps");
+    let mut overlap: f64 = 0.0;
+    for i in 0..d.shape.len() {
+        overlap = overlap.max(d.shape[i][2] as f64 - d.shape[i][1] as f64);
+        for j in i + 1..d.shape.len() {
+            let (a, c) = (d.shape[i], d.shape[j]);
+            let gap = ((a[0] - c[0]) as f64).hypot((a[1] - c[1]) as f64) - (a[2] + c[2]) as f64;
+            overlap = overlap.max(-gap);
+        }
+    }
+    eprintln!("50 dry steps: positions within {worst:.2e} R of the CPU, largest overlap {:.2e} R, {active} active contacts at most", overlap / r_min);
+    assert!(overlap <= 1e-5 * r_min, "overlap {:.2e} R", overlap / r_min);
+}
