@@ -56,6 +56,9 @@ enum BenchMode {
     Scale {
         #[arg(long)]
         small: bool,
+        /// Also time the contact stages on the device (any adapter, the software one included).
+        #[arg(long)]
+        gpu: bool,
         #[arg(long)]
         json: bool,
     },
@@ -306,13 +309,15 @@ fn run() -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        Command::Bench { what: BenchMode::Scale { small, json } } => {
-            let r = pipeflow::bench::scale::bench_scale(small)?;
+        Command::Bench { what: BenchMode::Scale { small, gpu, json } } => {
+            let device = if gpu { Some(Gpu::open(AdapterChoice::Any)?) } else { None };
+            let r = pipeflow::bench::scale::bench_scale(small, device.as_ref())?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&r)?);
             } else {
                 println!("{}", r.note);
-                for (title, points, slopes) in [("contact stages", &r.contact, &r.contact_slopes), ("full steps", &r.full_step, &r.full_step_slopes)] {
+                let gpu_title = format!("contact stages on the device ({})", r.gpu_adapter.as_deref().unwrap_or("none: add --gpu"));
+                for (title, points, slopes) in [("contact stages (CPU)", &r.contact, &r.contact_slopes), (gpu_title.as_str(), &r.gpu_contact, &r.gpu_contact_slopes), ("full steps (CPU)", &r.full_step, &r.full_step_slopes)] {
                     println!("{title}:");
                     for p in points.iter() {
                         let list: Vec<String> = p.seconds.iter().map(|(k, v)| format!("{k} {v:.3e}")).collect();
@@ -381,13 +386,13 @@ fn run() -> Result<ExitCode> {
             let info = serde_json::json!({
                 "version": env!("CARGO_PKG_VERSION"),
                 "backends": [{"name": "cpu", "precision": "f64", "solver": "faer sparse LU (steady Newton), LDLT with refinement (transient)", "threads": threads}],
-                "gpu_step": "fluid stages (advect, assemble, solve) for particle-free transient scenes with an outlet; no particle stages",
+                "gpu_step": "all stages for transient scenes with a do-nothing outlet: fluid (advect, right-hand side, solve) and particles (rigid, contact, correct, move) on the device; with particles the penalized operators are re-assembled on the host each step",
                 "adapters": adapters,
             });
             if json {
                 println!("{}", serde_json::to_string_pretty(&info)?);
             } else {
-                println!("pipeflow {}\nbackend cpu: f64, faer sparse LU (steady Newton) and LDLT with refinement (transient), {threads} threads\nbackend gpu: f32 fluid stages (characteristics, SpMV right-hand side, Uzawa-CG with Jacobi-PCG and Cahouet–Chabard) for particle-free transient scenes with an outlet (run --backend gpu, compare); no particle stages", env!("CARGO_PKG_VERSION"));
+                println!("pipeflow {}\nbackend cpu: f64, faer sparse LU (steady Newton) and LDLT with refinement (transient), {threads} threads\nbackend gpu: f32 fluid stages (characteristics, SpMV right-hand side, Uzawa-CG with Jacobi-PCG and Cahouet–Chabard) and the particle stages (rigid extraction, contact projection, correction, move) for transient scenes with an outlet (run --backend gpu, compare); with particles the penalized operators are re-assembled on the host each step", env!("CARGO_PKG_VERSION"));
                 if adapters.is_empty() {
                     println!("adapters: none found (WGPU_BACKEND={})", std::env::var("WGPU_BACKEND").unwrap_or_default());
                 }

@@ -19,5 +19,5 @@ fn every_shader_validates_with_naga() {
         names.push(p.file_name().unwrap().to_string_lossy().to_string());
     }
     names.sort();
-    assert_eq!(names, ["assembly.wgsl", "blas.wgsl", "broad_phase.wgsl", "characteristics.wgsl", "contact.wgsl", "pcg.wgsl", "precond.wgsl", "reduce.wgsl", "scan.wgsl", "spmv.wgsl"]);
+    assert_eq!(names, ["assembly.wgsl", "blas.wgsl", "bodies.wgsl", "broad_phase.wgsl", "characteristics.wgsl", "contact.wgsl", "pcg.wgsl", "precond.wgsl", "reduce.wgsl", "scan.wgsl", "spmv.wgsl"]);
 }

@@ -4,6 +4,8 @@
 
 use crate::backend::{step, StageTimes};
 use crate::cpu::CpuFluid;
+use crate::gpu::contact::{shape_of, ContactLayout, DeviceContact, DeviceProjection};
+use crate::gpu::{Gpu, Kernels};
 use crate::particles::contact::{constraints, project, Method};
 use crate::scene::Scene;
 use crate::validate::contact::dense_configuration;
@@ -25,6 +27,10 @@ pub struct ScalePoint {
 pub struct ScaleReport {
     pub contact: Vec<ScalePoint>,
     pub contact_slopes: BTreeMap<String, f64>,
+    /// The same contact series on the device (with `--gpu`), and its adapter.
+    pub gpu_contact: Vec<ScalePoint>,
+    pub gpu_contact_slopes: BTreeMap<String, f64>,
+    pub gpu_adapter: Option<String>,
     pub full_step: Vec<ScalePoint>,
     pub full_step_slopes: BTreeMap<String, f64>,
     pub note: String,
@@ -80,6 +86,43 @@ fn contact_point(count: usize) -> ScalePoint {
     }
 }
 
+/// The contact series on the device: the projection to tolerance from a cold start (constraint
+/// build included) and the time per dual iteration, best of three, wall time after device waits.
+fn gpu_contact_point(gpu: &Gpu, k: &Kernels, count: usize) -> Result<ScalePoint> {
+    let side = (count as f64).sqrt().ceil() as usize;
+    let (ps, v_hat) = dense_configuration(side, count.div_ceil(side), 7);
+    let r_min = ps.iter().map(|p| p.radius).fold(f64::INFINITY, f64::min);
+    let lo = [-1.0, -1.0];
+    let hi = [side as f64 + 1.0, count.div_ceil(side) as f64 + 1.0];
+    // The CPU series' margin: 2 Δt max|V̂| + 0.042 (v_hat is uniform in [-1, 1]²).
+    let layout = ContactLayout::new((lo, hi), &[], &[], &ps, 0.1, 0.042 / r_min);
+    let shape = shape_of(&ps);
+    let v32: Vec<[f32; 2]> = v_hat.iter().map(|v| [v[0] as f32, v[1] as f32]).collect();
+    let timed = |method: Method, tolerance: f64, max_iter: usize, check_every: usize| -> Result<(f64, usize)> {
+        let mut best = (f64::INFINITY, 0);
+        for _ in 0..3 {
+            let mut dc = DeviceContact::new(gpu, k, layout.clone(), DeviceProjection { method, tolerance, max_iter, check_every })?;
+            dc.upload(gpu, &shape, &v32);
+            gpu.wait()?;
+            let t0 = Instant::now();
+            let r = dc.project(gpu, k)?;
+            let s = t0.elapsed().as_secs_f64();
+            if s < best.0 {
+                best = (s, r.iterations);
+            }
+        }
+        Ok(best)
+    };
+    let (projection, iterations) = timed(Method::Nesterov, 1e-6 * r_min, 100_000, 20)?;
+    let (build, _) = timed(Method::Uzawa, 0.0, 0, 1)?;
+    let (forty, _) = timed(Method::Uzawa, 0.0, 40, 40)?;
+    Ok(ScalePoint {
+        particles: ps.len(),
+        unknowns: 0,
+        seconds: BTreeMap::from([("broad_phase".into(), build), ("projection_to_tolerance".into(), projection), ("contact_iteration".into(), ((forty - build) / 40.0).max(0.0)), ("projection_iterations".into(), iterations as f64)]),
+    })
+}
+
 /// The pipe-100 physics in a channel holding `count` disks at the same density of disks and
 /// the same h = R/3 (about 1230 velocity + pressure unknowns per disk): one CPU step after a
 /// first one, per stage.
@@ -97,16 +140,26 @@ fn full_step_point(count: usize) -> Result<ScalePoint> {
     Ok(ScalePoint { particles: count, unknowns: f.n_dofs(), seconds: times.0 })
 }
 
-pub fn bench_scale(small: bool) -> Result<ScaleReport> {
+pub fn bench_scale(small: bool, gpu: Option<&Gpu>) -> Result<ScaleReport> {
     let counts: &[usize] = if small { &[100, 400, 1600] } else { &[100, 1000, 10_000, 100_000] };
     let contact: Vec<ScalePoint> = counts.iter().map(|&n| contact_point(n)).collect();
+    let gpu_contact: Vec<ScalePoint> = match gpu {
+        Some(g) => {
+            let k = Kernels::new(g)?;
+            counts.iter().map(|&n| gpu_contact_point(g, &k, n)).collect::<Result<_>>()?
+        }
+        None => Vec::new(),
+    };
     let steps: &[usize] = if small { &[4, 8] } else { &[25, 50, 100, 200] };
     let full_step: Vec<ScalePoint> = steps.iter().map(|&n| full_step_point(n)).collect::<Result<_>>()?;
     Ok(ScaleReport {
         contact_slopes: slopes(&contact),
+        gpu_contact_slopes: slopes(&gpu_contact),
+        gpu_contact,
+        gpu_adapter: gpu.map(|g| g.adapter.name.clone()),
         full_step_slopes: slopes(&full_step),
         contact,
         full_step,
-        note: "CPU reference backend; the GPU has no particle stages yet. Contact series: dense hexagonal packings with random velocities (validate contact-projection's generator), best of three. Full steps: second step of each run, per stage.".into(),
+        note: "Contact series: dense hexagonal packings with random velocities (validate contact-projection's generator), best of three; on the CPU reference and, with --gpu, on the device (broad_phase there is the whole constraint build: grid, constraints, adjacency lists). Full steps: CPU reference, second step of each run, per stage.".into(),
     })
 }
