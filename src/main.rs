@@ -157,8 +157,8 @@ fn main() -> ExitCode {
 }
 
 /// The device a run uses: `gpu` takes any adapter (the software one included) and fails for a
-/// scene the GPU step cannot run; `auto` takes a hardware GPU for scenes it can run and the CPU
-/// reference otherwise, and says which and why.
+/// scene the GPU step cannot run; `auto` takes a hardware GPU for particle-free scenes it can
+/// run and the CPU reference otherwise, and says which and why.
 fn choose_backend(b: Backend, scene: &Scene) -> Result<Option<Gpu>> {
     match b {
         Backend::Cpu => Ok(None),
@@ -171,7 +171,10 @@ fn choose_backend(b: Backend, scene: &Scene) -> Result<Option<Gpu>> {
             Ok(Some(g))
         }
         Backend::Auto => {
-            let fits = pipeflow::gpu::fluid::supports(&scene.problem);
+            let fits = pipeflow::gpu::fluid::supports(&scene.problem).and_then(|()| match scene.problem.particles.is_empty() {
+                true => Ok(()),
+                false => Err(anyhow::anyhow!("the GPU particle step still assembles its penalized operators on the host and its f32 solve stalls for ε < 1e-2 (--backend gpu runs it anyway)")),
+            });
             match (Gpu::open(AdapterChoice::Hardware), fits) {
                 (Ok(g), Ok(())) => {
                     eprintln!("backend auto: GPU `{}`", g.adapter.name);

@@ -7,7 +7,7 @@ use crate::fem::Cover;
 use crate::mesh::Role;
 use crate::particles::contact::{constraints, project, Constraint, WallSegment};
 use crate::problem::OutletRule;
-use anyhow::{bail, Result};
+use anyhow::Result;
 
 impl CpuFluid {
     /// The cover of obstacles and particles at the current positions.
@@ -150,15 +150,7 @@ impl CpuFluid {
         let mut v: Vec<[f64; 2]> = self.particles.iter().map(|p| p.v).collect();
         let report = project(&cs, &masses, dt, &mut v, &mut lambda, settings.tolerance * r_min, settings.max_iter, settings.method);
         if !report.converged {
-            bail!(
-                "step {}, t = {:.6e} s, stage contact: the projection did not converge in {} iterations (largest violation {:.3e} m = {:.2e} R_min, {} constraints)",
-                self.step,
-                self.t,
-                report.iterations,
-                report.max_violation,
-                report.max_violation / r_min,
-                report.constraints
-            );
+            return Err(report.not_converged(self.step, self.t, r_min));
         }
         self.contact_multipliers = cs.iter().zip(&lambda).filter(|(_, l)| **l > 0.0).map(|(c, l)| (key(c), *l)).collect();
         for (p, vi) in self.particles.iter_mut().zip(v) {

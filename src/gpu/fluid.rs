@@ -423,15 +423,7 @@ impl Stages for GpuFluid {
         let report = b.project(&self.gpu, &self.kernels)?;
         if !report.converged {
             let r_min = self.initial.iter().map(|p| p.radius).fold(f64::INFINITY, f64::min);
-            bail!(
-                "step {}, t = {:.6e} s, stage contact: the device projection did not converge in {} iterations (largest violation {:.3e} m = {:.2e} R_min, {} constraints)",
-                self.step,
-                self.t,
-                report.iterations,
-                report.max_violation,
-                report.max_violation / r_min,
-                report.constraints
-            );
+            return Err(report.not_converged(self.step, self.t, r_min));
         }
         self.host.last_contact = report;
         Ok(())

@@ -119,6 +119,19 @@ pub struct ProjectionReport {
     pub converged: bool,
 }
 
+impl ProjectionReport {
+    /// The error that stops a run whose projection missed its tolerance.
+    pub fn not_converged(&self, step: usize, t: f64, r_min: f64) -> anyhow::Error {
+        anyhow::anyhow!(
+            "step {step}, t = {t:.6e} s, stage contact: the projection did not converge in {} iterations (largest violation {:.3e} m = {:.2e} R_min, {} constraints)",
+            self.iterations,
+            self.max_violation,
+            self.max_violation / r_min,
+            self.constraints
+        )
+    }
+}
+
 /// Projects `v` (a-priori velocities, overwritten) with multipliers `lambda` (warm start in,
 /// result out; one per constraint). Stops when the largest violation and the largest
 /// complementarity defect (|D + Δt G·V| where λ > 0) fall below `tol`.
