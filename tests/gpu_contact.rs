@@ -153,7 +153,10 @@ fn the_device_projection_equals_the_f64_reference_and_warm_starts() {
     for method in [Method::Uzawa, Method::Nesterov] {
         let mut dc = DeviceContact::new(&gpu, &k, layout.clone(), settings(method, 1e-6 * r_min)).unwrap();
         dc.upload(&gpu, &shape, &f32v(&v_hat));
+        let particle_buffers = [dc.buffers.shape.clone(), dc.buffers.v_hat.clone(), dc.buffers.v.clone()];
         let report = dc.project(&gpu, &k).unwrap();
+        assert!(dc.buffers.capacity() > 16, "{method:?}: the capacity grew");
+        assert_eq!([dc.buffers.shape.clone(), dc.buffers.v_hat.clone(), dc.buffers.v.clone()], particle_buffers, "{method:?}: growth keeps the particle buffers the body kernels are bound to");
         assert!(report.converged, "{method:?}: {report:?}");
         assert!(report.active > 50, "{method:?}: contacts must act ({} active)", report.active);
         // The CPU reference with the same margin, to a much tighter tolerance.

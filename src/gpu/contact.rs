@@ -217,7 +217,7 @@ impl ContactBuffers {
         })
     }
 
-    fn capacity(&self) -> usize {
+    pub fn capacity(&self) -> usize {
         self.prm.capacity as usize
     }
 }
@@ -325,15 +325,18 @@ impl DeviceContact {
         gpu.queue.write_buffer(&self.buffers.v_hat, 0, bytemuck::cast_slice(v_hat));
     }
 
-    /// Doubles the capacity past `needed`, keeping the previous step's multipliers.
+    /// Doubles the capacity past `needed`, keeping the previous step's multipliers. The
+    /// per-particle buffers move over unchanged, so kernels bound to them elsewhere (the body
+    /// stages) stay valid.
     fn grow(&mut self, gpu: &Gpu, k: &Kernels, needed: usize) -> Result<()> {
-        let new = ContactBuffers::new(gpu, &self.layout, (2 * needed) as u32)?;
-        let (old, n) = (&self.buffers, self.layout.prm.n_particles as u64);
+        let mut new = ContactBuffers::new(gpu, &self.layout, (2 * needed) as u32)?;
+        let old = &mut self.buffers;
+        std::mem::swap(&mut new.shape, &mut old.shape);
+        std::mem::swap(&mut new.v_hat, &mut old.v_hat);
+        std::mem::swap(&mut new.v, &mut old.v);
+        std::mem::swap(&mut new.prev_start, &mut old.prev_start);
         let cap = old.capacity() as u64;
         gpu.submit(|enc| {
-            enc.copy_buffer_to_buffer(&old.shape, 0, &new.shape, 0, 16 * n);
-            enc.copy_buffer_to_buffer(&old.v_hat, 0, &new.v_hat, 0, 8 * n);
-            enc.copy_buffer_to_buffer(&old.prev_start, 0, &new.prev_start, 0, 4 * (n + 1));
             enc.copy_buffer_to_buffer(&old.prev_pairs, 0, &new.prev_pairs, 0, 8 * cap);
             enc.copy_buffer_to_buffer(&old.prev_lambda, 0, &new.prev_lambda, 0, 4 * cap);
         });
