@@ -98,6 +98,9 @@ pub struct GpuFluid {
     /// The particle stages, and each slot's particle as it started (id, radius, density).
     bodies: Option<DeviceBodies>,
     initial: Vec<crate::particles::Particle>,
+    /// The device slot of each host particle, and which slots' removals are logged.
+    slots: Vec<usize>,
+    logged: Vec<bool>,
     pub step: usize,
     pub t: f64,
     pub last: UzawaReport,
@@ -148,6 +151,8 @@ impl GpuFluid {
             mesh,
             device_step: None,
             bodies,
+            slots: (0..initial.len()).collect(),
+            logged: vec![false; initial.len()],
             initial,
             step: 0,
             t,
@@ -167,21 +172,19 @@ impl GpuFluid {
         let dt = self.host.problem.dt;
         let h = &mut self.host;
         h.particles.clear();
+        self.slots.clear();
         for (s, p0) in self.initial.iter().enumerate() {
             if d.shape[s][2] > 0.0 {
                 let v = |a: f32| a as f64;
                 h.particles.push(crate::particles::Particle { x: [v(d.shape[s][0]), v(d.shape[s][1])], v: [v(d.v[s][0]), v(d.v[s][1])], omega: v(d.omega[s]), theta: v(d.theta[s]), ..*p0 });
-            } else if d.removed[s] > 0 && !h.removed.iter().any(|r| r.0 == p0.id) {
+                self.slots.push(s);
+            } else if d.removed[s] > 0 && !self.logged[s] {
                 let step = d.removed[s] as usize;
                 h.removed.push((p0.id, step, self.t - (self.step - step) as f64 * dt));
+                self.logged[s] = true;
             }
         }
         Ok(())
-    }
-
-    /// Device slot of each host particle.
-    fn slots(&self) -> Vec<usize> {
-        self.host.particles.iter().map(|p| self.initial.iter().position(|q| q.id == p.id).expect("a particle of this run")).collect()
     }
 
     pub fn host(&self) -> &CpuFluid {
@@ -224,8 +227,12 @@ impl GpuFluid {
         self.device_step = None;
         self.host.restore(s)?;
         if let Some(b) = &self.bodies {
-            let slots = self.slots();
-            b.restore(&self.gpu, &self.host.particles, &slots, self.step.max(1) as u32);
+            let slot_of: std::collections::HashMap<usize, usize> = self.initial.iter().enumerate().map(|(s, p)| (p.id, s)).collect();
+            self.slots = self.host.particles.iter().map(|p| slot_of[&p.id]).collect();
+            // Slots the saved state no longer holds were removed, and logged, before it.
+            self.logged = vec![true; self.initial.len()];
+            self.slots.iter().for_each(|&s| self.logged[s] = false);
+            b.restore(&self.gpu, &self.host.particles, &self.slots, self.step.max(1) as u32);
         }
         Ok(())
     }
@@ -382,7 +389,7 @@ impl Stages for GpuFluid {
         }
         self.prepare()?;
         if self.bodies.is_some() {
-            let points = RigidPoints::from_host(&self.host, &self.slots(), self.initial.len());
+            let points = RigidPoints::from_host(&self.host, &self.slots, self.initial.len());
             let b = self.bodies.as_mut().expect("particles");
             b.set_points(&self.gpu, &self.kernels, &points, &self.u, &self.mesh.tri_nodes)?;
         }
