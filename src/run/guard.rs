@@ -16,9 +16,6 @@ pub(super) struct Guard {
 
 /// The f32 GPU step ends near 1e-5; its residual limit is at least this.
 pub const GPU_RESIDUAL_FLOOR: f64 = 1e-4;
-/// With particles the f32 inner solves stall near 1e-4 (viscosity contrast ~1e6) and the saddle
-/// point ends at 2e-4 to 5e-4, with u still within 1e-4 of the f64 reference (tests/gpu_particles.rs).
-pub const GPU_PARTICLE_RESIDUAL_FLOOR: f64 = 1e-3;
 
 impl Guard {
     /// The bound: `energy_limit` × ½ ρ_f |Ω| U², where U is the largest of the inflow speed, the
@@ -40,8 +37,7 @@ impl Guard {
         let settling = p.particles.iter().map(|q| (g * diameter * (q.density / p.density - 1.0).abs()).sqrt() + q.v[0].hypot(q.v[1]) + q.omega.abs() * q.radius).fold(0.0, f64::max);
         let u = inflow.max(drive).max(initial).max(settling).max(f64::MIN_POSITIVE.sqrt());
         let area: f64 = (0..p.mesh.triangles.len()).map(|t| p.mesh.area(t)).sum();
-        let floor = if p.particles.is_empty() { GPU_RESIDUAL_FLOOR } else { GPU_PARTICLE_RESIDUAL_FLOOR };
-        let residual_limit = if gpu { p.guard.max_residual.max(floor) } else { p.guard.max_residual };
+        let residual_limit = if gpu { p.guard.max_residual.max(GPU_RESIDUAL_FLOOR) } else { p.guard.max_residual };
         Guard { energy_bound: p.guard.energy_limit * 0.5 * p.density * area * u * u, velocity_scale: u, residual_limit }
     }
 
