@@ -4,25 +4,11 @@
 // index, walls (segments binned in the same grid; collinear segments give one constraint, the
 // nearest) and fixed obstacles, for gaps below the margin 2Δt max|V̂| + safety·R_min.
 // Constraints are grouped by their first particle; each takes its multiplier from the previous
-// step's constraint with the same key (warm start). CPU twins: gpu::contact_twins.
-
-struct Params {
-    n_particles: u32,
-    grid_nx: u32,
-    grid_ny: u32,
-    n_walls: u32,
-    lo: vec2<f32>,
-    cell: f32,
-    dt: f32,
-    n_obstacles: u32,
-    capacity: u32,
-    safety_rmin: f32,
-    r_max: f32,
-}
+// step's constraint with the same key (warm start). Compiled after contact_common.wgsl
+// (Params, FIRST_WALL_KEY, index). CPU twins: gpu::contact_twins.
 
 // Second index of a constraint against a wall or obstacle: NO_PARTNER - sector of its normal.
 const NO_PARTNER: u32 = 0xFFFFFFFFu;
-const FIRST_WALL_KEY: u32 = 0xFFFFFF00u;
 const VMAX: u32 = 0u;
 const MAX_WALLS: u32 = 8u;
 
@@ -48,10 +34,6 @@ const MAX_WALLS: u32 = 8u;
 @group(0) @binding(15) var<storage, read> prev_start: array<u32>;
 @group(0) @binding(16) var<storage, read> prev_pairs: array<vec2<u32>>;
 @group(0) @binding(17) var<storage, read> prev_lambda: array<f32>;
-
-fn index(g: vec3<u32>, w: vec3<u32>) -> u32 {
-    return g.x + g.y * w.x * 64u;
-}
 
 fn n_cells() -> u32 {
     return prm.grid_nx * prm.grid_ny;

@@ -4,23 +4,9 @@
 // one invocation per constraint for λ and one per particle gathering its own constraints for V:
 // no float atomics, so every run gives the same bits. Uzawa keeps y = λ; the Nesterov variant
 // extrapolates y with gradient restart. ρ = 1 / (Δt² · Gershgorin bound of G M⁻¹ Gᵀ).
-// CPU twins: gpu::contact_twins.
+// Compiled after contact_common.wgsl (Params, FIRST_WALL_KEY, index). CPU twins:
+// gpu::contact_twins.
 
-struct Params {
-    n_particles: u32,
-    grid_nx: u32,
-    grid_ny: u32,
-    n_walls: u32,
-    lo: vec2<f32>,
-    cell: f32,
-    dt: f32,
-    n_obstacles: u32,
-    capacity: u32,
-    safety_rmin: f32,
-    r_max: f32,
-}
-
-const FIRST_WALL_KEY: u32 = 0xFFFFFF00u;
 const BOUND: u32 = 1u;
 const RHO: u32 = 2u;
 const T_K: u32 = 3u;
@@ -48,10 +34,6 @@ const TOTAL: u32 = 9u;
 @group(0) @binding(17) var<storage, read_write> work: array<f32>;
 @group(0) @binding(18) var<storage, read_write> work2: array<f32>;
 @group(0) @binding(19) var<storage, read_write> is_active: array<f32>;
-
-fn index(g: vec3<u32>, w: vec3<u32>) -> u32 {
-    return g.x + g.y * w.x * 64u;
-}
 
 fn total() -> u32 {
     return min(owned_start[prm.n_particles], prm.capacity);

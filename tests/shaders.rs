@@ -1,23 +1,32 @@
-//! Every WGSL kernel parses and validates with naga: a shader error fails here without a GPU.
+//! Every WGSL kernel parses and validates with naga, as the device compiles it (with the
+//! snippets it is compiled after): a shader error fails here without a GPU.
 
+use pipeflow::gpu::kernels::SHADERS;
 use std::path::Path;
+
+/// Files compiled in front of others rather than on their own.
+const SNIPPETS: [&str; 1] = ["contact_common.wgsl"];
 
 #[test]
 fn every_shader_validates_with_naga() {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
-    let mut names = Vec::new();
-    for e in std::fs::read_dir(&dir).unwrap() {
-        let p = e.unwrap().path();
-        if p.extension().is_none_or(|x| x != "wgsl") {
-            continue;
-        }
-        let src = std::fs::read_to_string(&p).unwrap();
-        let module = naga::front::wgsl::parse_str(&src).unwrap_or_else(|e| panic!("{}: {}", p.display(), e.emit_to_string(&src)));
+    for (file, src, entries) in SHADERS {
+        let module = naga::front::wgsl::parse_str(src).unwrap_or_else(|e| panic!("{file}.wgsl: {}", e.emit_to_string(src)));
         let mut v = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::default());
-        v.validate(&module).unwrap_or_else(|e| panic!("{}: {}", p.display(), e.emit_to_string(&src)));
-        assert!(!module.entry_points.is_empty(), "{} has no entry point", p.display());
-        names.push(p.file_name().unwrap().to_string_lossy().to_string());
+        v.validate(&module).unwrap_or_else(|e| panic!("{file}.wgsl: {}", e.emit_to_string(src)));
+        let found: Vec<&str> = module.entry_points.iter().map(|e| e.name.as_str()).collect();
+        for entry in entries {
+            assert!(found.contains(entry), "{file}.wgsl has no entry point `{entry}` (found {found:?})");
+        }
+        assert_eq!(found.len(), entries.len(), "{file}.wgsl: entry points {found:?}, the pipelines {entries:?}");
     }
-    names.sort();
-    assert_eq!(names, ["assembly.wgsl", "blas.wgsl", "bodies.wgsl", "broad_phase.wgsl", "characteristics.wgsl", "contact.wgsl", "pcg.wgsl", "precond.wgsl", "reduce.wgsl", "scan.wgsl", "spmv.wgsl"]);
+}
+
+#[test]
+fn every_file_in_shaders_is_compiled() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
+    let mut on_disk: Vec<String> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().to_string()).filter(|n| n.ends_with(".wgsl")).collect();
+    on_disk.sort();
+    let mut known: Vec<String> = SHADERS.iter().map(|(f, _, _)| format!("{f}.wgsl")).chain(SNIPPETS.iter().map(|s| s.to_string())).collect();
+    known.sort();
+    assert_eq!(on_disk, known);
 }

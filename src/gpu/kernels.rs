@@ -6,7 +6,7 @@ use super::context::Gpu;
 use anyhow::Result;
 use std::collections::HashMap;
 
-/// Each shader file and its entry points.
+/// Each shader file (with the snippets it is compiled after) and its entry points.
 pub const SHADERS: [(&str, &str, &[&str]); 11] = [
     ("spmv", include_str!("../../shaders/spmv.wgsl"), &["spmv", "residual"]),
     ("blas", include_str!("../../shaders/blas.wgsl"), &["axpy_scalar", "xpay_scalar", "mul", "copy"]),
@@ -17,10 +17,10 @@ pub const SHADERS: [(&str, &str, &[&str]); 11] = [
     ("characteristics", include_str!("../../shaders/characteristics.wgsl"), &["trace_feet"]),
     ("precond", include_str!("../../shaders/precond.wgsl"), &["block_jacobi"]),
     ("bodies", include_str!("../../shaders/bodies.wgsl"), &["rigid_extract", "correct_velocity", "move_bodies"]),
-    ("broad_phase", include_str!("../../shaders/broad_phase.wgsl"), &["grid_clear", "grid_count", "grid_fill", "grid_sort", "constraints_count", "constraints_fill"]),
+    ("broad_phase", concat!(include_str!("../../shaders/contact_common.wgsl"), include_str!("../../shaders/broad_phase.wgsl")), &["grid_clear", "grid_count", "grid_fill", "grid_sort", "constraints_count", "constraints_fill"]),
     (
         "contact",
-        include_str!("../../shaders/contact.wgsl"),
+        concat!(include_str!("../../shaders/contact_common.wgsl"), include_str!("../../shaders/contact.wgsl")),
         &["adjacency_clear", "adjacency_count", "adjacency_fill", "adjacency_sort", "particle_speed", "contact_bound", "contact_setup", "contact_velocity", "contact_dual", "nesterov_momentum", "contact_extrapolate", "contact_residual"],
     ),
 ];
