@@ -23,6 +23,10 @@ pub struct CompareStep {
     pub pos_max_over_r: f64,
     pub gpu_outer_iterations: usize,
     pub gpu_inner_iterations: usize,
+    /// f32 correction solves of the GPU's iterative refinement, and where its f64 residual ran
+    /// ("device" with SHADER_F64, else "host").
+    pub gpu_refinements: usize,
+    pub gpu_refinement_place: &'static str,
     pub gpu_relative_residual: f64,
 }
 
@@ -92,6 +96,8 @@ pub fn compare_with(scene: &Scene, steps: usize, gpu: Gpu, settings: crate::gpu:
             pos_max_over_r,
             gpu_outer_iterations: dev.last.outer_iterations,
             gpu_inner_iterations: dev.last.inner_iterations,
+            gpu_refinements: dev.last.refinements,
+            gpu_refinement_place: if dev.last.on_device { "device" } else { "host" },
             gpu_relative_residual: dev.last.true_relative_residual,
         });
     }

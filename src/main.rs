@@ -249,9 +249,10 @@ fn run() -> Result<ExitCode> {
                 println!("{}", serde_json::to_string_pretty(&r)?);
             } else {
                 println!("scene {}  GPU {}", r.scene, r.gpu_adapter);
-                println!("{:>5} {:>10} {:>10} {:>10} {:>10} {:>10} {:>7} {:>8} {:>10}", "step", "t", "u rel L2", "u rel max", "p rel L2", "p rel max", "outer", "inner", "gpu resid");
+                println!("{:>5} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>7} {:>8} {:>7} {:>10}", "step", "t", "u rel L2", "u rel max", "p rel L2", "p rel max", "pos / R", "outer", "inner", "refine", "gpu resid");
                 for s in &r.steps {
-                    println!("{:>5} {:>10.4e} {:>10.2e} {:>10.2e} {:>10.2e} {:>10.2e} {:>7} {:>8} {:>10.2e}", s.step, s.t, s.u_rel_l2, s.u_rel_max, s.p_rel_l2, s.p_rel_max, s.gpu_outer_iterations, s.gpu_inner_iterations, s.gpu_relative_residual);
+                    let refine = format!("{} {}", s.gpu_refinements, s.gpu_refinement_place);
+                    println!("{:>5} {:>10.4e} {:>10.2e} {:>10.2e} {:>10.2e} {:>10.2e} {:>10.2e} {:>7} {:>8} {:>7} {:>10.2e}", s.step, s.t, s.u_rel_l2, s.u_rel_max, s.p_rel_l2, s.p_rel_max, s.pos_max_over_r, s.gpu_outer_iterations, s.gpu_inner_iterations, refine, s.gpu_relative_residual);
                 }
                 for (backend, stages) in &r.stage_seconds {
                     let list: Vec<String> = stages.iter().map(|(k, v)| format!("{k} {v:.3} s")).collect();

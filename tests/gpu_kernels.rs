@@ -309,3 +309,71 @@ fn a_buffer_beyond_the_adapter_limits_is_a_clear_error() {
     let e = gpu.zeros("velocity", too_big).err().expect("a buffer beyond the limit was accepted").to_string();
     assert!(e.contains("velocity") && e.contains("smaller mesh") && e.contains("--backend cpu"), "{e}");
 }
+
+/// refine.wgsl against its twins (on a device with SHADER_F64, which the software adapter has):
+/// the first half of the velocity block's rows stand in for velocity rows, the rest for
+/// pressure rows.
+#[test]
+fn refinement_kernels_match_their_twins() {
+    let Some((gpu, k)) = device() else { return };
+    assert_eq!(gpu.has_f64(), gpu.adapter.shader_f64, "SHADER_F64 is requested whenever the adapter has it");
+    if !gpu.has_f64() {
+        eprintln!("\n!!!!! `{}` has no SHADER_F64: the refinement runs on the host (its twins); device kernels not tested !!!!!\n", gpu.adapter.name);
+        return;
+    }
+    use pipeflow::gpu::refine_twins as rt;
+    let (row_ptr, col_idx, _, values) = velocity_block();
+    let n = row_ptr.len() - 1;
+    let nv = n / 2;
+    let (u, p) = (random(nv, 3), random(n - nv, 4));
+    let (rhs_v, rhs_p) = (random(nv, 5), random(n - nv, 6));
+    let (du, dp) = (random(nv, 7), random(n - nv, 8));
+    let up = |name: &str, v: &[f32]| gpu.upload(name, v).unwrap();
+    let (ub, pb, rvb, rpb, dub, dpb) = (up("u", &u), up("p", &p), up("rhs v", &rhs_v), up("rhs p", &rhs_p), up("du", &du), up("dp", &dp));
+    let (cv, cp) = (gpu.zeros("corr v", 4 * nv as u64).unwrap(), gpu.zeros("corr p", 4 * (n - nv) as u64).unwrap());
+    let (rp, ci, vals) = (gpu.upload("rp", &row_ptr).unwrap(), gpu.upload("ci", &col_idx).unwrap(), gpu.upload("vals", &values).unwrap());
+    let x = gpu.zeros("x", 8 * n as u64).unwrap();
+    let scale = 0.37f32;
+    #[repr(C)]
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct Params {
+        n: u32,
+        nv: u32,
+        scale: f32,
+        pad: u32,
+    }
+    let params = gpu.uniform("refine", &Params { n: n as u32, nv: nv as u32, scale, pad: 0 });
+    let dispatch = |entry: &'static str, extra: &[(u32, &wgpu::Buffer)]| {
+        let mut binds = vec![(0, &params), (4, &x)];
+        binds.extend_from_slice(extra);
+        run(&gpu, &k, &[Dispatch { entry, bind: k.bind(&gpu, entry, &binds), groups: k.groups(n as u32, 256) }]);
+    };
+    let x_of = || -> Vec<f64> { gpu.read(&x, n).unwrap() };
+
+    dispatch("refine_widen", &[(5, &ub), (6, &pb)]);
+    let mut want = rt::refine_widen(&u, &p);
+    assert_eq!(x_of(), want, "refine_widen");
+
+    dispatch("refine_update", &[(5, &dub), (6, &dpb)]);
+    rt::refine_update(&mut want, &du, &dp, scale);
+    let got = x_of();
+    let worst = got.iter().zip(&want).map(|(a, b)| (a - b).abs() / b.abs().max(1e-300)).fold(0.0, f64::max);
+    assert!(worst <= 1e-15, "refine_update: {worst:.2e}");
+    assert!(got.iter().zip(&u).any(|(a, b)| *a != *b as f64 && *a as f32 != *b), "the update keeps digits beyond f32");
+
+    dispatch("refine_residual", &[(1, &rp), (2, &ci), (3, &vals), (5, &rvb), (6, &rpb), (7, &cv), (8, &cp)]);
+    let (tv, tp) = rt::refine_residual(&row_ptr, &col_idx, &values, &want, &rhs_v, &rhs_p, scale);
+    let (gv, gp): (Vec<f32>, Vec<f32>) = (gpu.read(&cv, nv).unwrap(), gpu.read(&cp, n - nv).unwrap());
+    let d = rel_diff(&[gv, gp].concat(), &[tv.clone(), tp.clone()].concat());
+    assert!(d <= 1e-7, "refine_residual: {d:.2e}");
+    // The twin's residual is the f64 one (up to f32 rounding of r / s).
+    let exact: Vec<f64> = (0..n).map(|i| (if i < nv { rhs_v[i] } else { rhs_p[i - nv] }) as f64 - (row_ptr[i] as usize..row_ptr[i + 1] as usize).map(|k| values[k] * want[col_idx[k] as usize]).sum::<f64>()).collect();
+    let worst = tv.iter().chain(&tp).zip(&exact).map(|(a, e)| (*a as f64 * scale as f64 - e).abs()).fold(0.0, f64::max);
+    let size = exact.iter().fold(0.0f64, |m, e| m.max(e.abs()));
+    assert!(worst <= 1e-6 * size, "twin residual vs f64: {worst:.2e} of {size:.2e}");
+
+    dispatch("refine_narrow", &[(7, &ub), (8, &pb)]);
+    let (nu, np) = rt::refine_narrow(&want, nv);
+    assert_eq!(gpu.read::<f32>(&ub, nv).unwrap(), nu, "refine_narrow u");
+    assert_eq!(gpu.read::<f32>(&pb, n - nv).unwrap(), np, "refine_narrow p");
+}

@@ -143,7 +143,9 @@ fn a_gpu_step_of_twenty_particles_matches_the_cpu_reference() {
     let (u_gpu, _) = g.fields().unwrap();
     let d = rel_l2(&u_gpu, &u_cpu);
     eprintln!("one step: |u_gpu − u_cpu| / |u_cpu| = {d:.3e}; uzawa {:?}; gpu stages {:?}; cpu stages {:?}", g.last, tg.0, tc.0);
-    assert!(d <= 1e-4, "u differs by {d:.3e}");
+    // Iterative refinement: f64 residual of the whole saddle point; f32 corrections.
+    assert!(g.last.refinements >= 1 && g.last.true_relative_residual <= 1e-9, "{:?}", g.last);
+    assert!(d <= 1e-5, "u differs by {d:.3e}");
 }
 
 #[test]

@@ -4,24 +4,49 @@
 mod common;
 
 use common::{gpu_or_skip, OBSTACLE};
-use pipeflow::compare::compare;
+use pipeflow::compare::{compare, compare_with};
+use pipeflow::gpu::fluid::GpuSolverSettings;
 use pipeflow::scene::Scene;
 use std::path::Path;
 
+fn print(s: &pipeflow::compare::CompareStep) {
+    eprintln!(
+        "step {} t {:.3}: u {:.2e} (max {:.2e}), p {:.2e} (max {:.2e}); Uzawa {} outer / {} inner, {} refinements ({}), residual {:.2e}",
+        s.step, s.t, s.u_rel_l2, s.u_rel_max, s.p_rel_l2, s.p_rel_max, s.gpu_outer_iterations, s.gpu_inner_iterations, s.gpu_refinements, s.gpu_refinement_place, s.gpu_relative_residual
+    );
+}
+
+/// With iterative refinement (f64 residuals, f32 corrections) the f32 GPU step reaches f64
+/// quality: the residual of the whole saddle point below 1e-9 and u within 1e-6 of the CPU's
+/// direct solve (plain f32 Uzawa-CG stopped near 1e-5).
 #[test]
 fn gpu_steps_match_the_cpu_reference() {
     let Some(gpu) = gpu_or_skip() else { return };
+    let on_device = gpu.has_f64();
     let scene = Scene::from_str(OBSTACLE, Path::new("obstacle.toml")).unwrap();
     let report = compare(&scene, 3, gpu).unwrap();
-    for s in &report.steps {
-        eprintln!("step {} t {:.3}: u {:.2e} (max {:.2e}), p {:.2e} (max {:.2e}); Uzawa {} outer / {} inner, residual {:.2e}", s.step, s.t, s.u_rel_l2, s.u_rel_max, s.p_rel_l2, s.p_rel_max, s.gpu_outer_iterations, s.gpu_inner_iterations, s.gpu_relative_residual);
-    }
+    report.steps.iter().for_each(print);
     assert_eq!(report.steps.len(), 3);
     for s in &report.steps {
-        assert!(s.gpu_outer_iterations > 0 && s.gpu_relative_residual < 1e-4, "step {}: {s:?}", s.step);
-        assert!(s.u_rel_l2 < 1e-4, "step {}: u differs by {:.2e} (relative L2)", s.step, s.u_rel_l2);
-        assert!(s.p_rel_l2 < 1e-3, "step {}: p differs by {:.2e} (relative L2)", s.step, s.p_rel_l2);
+        assert_eq!(s.gpu_refinement_place, if on_device { "device" } else { "host" });
+        assert!(s.gpu_refinements >= 1 && s.gpu_relative_residual < 1e-9, "step {}: {s:?}", s.step);
+        assert!(s.u_rel_l2 < 1e-6, "step {}: u differs by {:.2e} (relative L2)", s.step, s.u_rel_l2);
+        assert!(s.p_rel_l2 < 1e-5, "step {}: p differs by {:.2e} (relative L2)", s.step, s.p_rel_l2);
     }
+}
+
+/// The host fallback of the refinement (for adapters without SHADER_F64) reaches the same.
+#[test]
+fn gpu_step_refined_on_the_host_matches_the_cpu_reference() {
+    let Some(gpu) = gpu_or_skip() else { return };
+    let scene = Scene::from_str(OBSTACLE, Path::new("obstacle.toml")).unwrap();
+    let settings = GpuSolverSettings { device_refinement: false, ..Default::default() };
+    let report = compare_with(&scene, 1, gpu, settings).unwrap();
+    let s = &report.steps[0];
+    print(s);
+    assert_eq!(s.gpu_refinement_place, "host");
+    assert!(s.gpu_refinements >= 1 && s.gpu_relative_residual < 1e-9, "{s:?}");
+    assert!(s.u_rel_l2 < 1e-6 && s.p_rel_l2 < 1e-5, "{s:?}");
 }
 
 /// `run` on the GPU: 2 steps straight, and 1 step + checkpoint + resume for the second, agree

@@ -1,7 +1,7 @@
 //! Every WGSL kernel parses and validates with naga, as the device compiles it (with the
 //! snippets it is compiled after): a shader error fails here without a GPU.
 
-use pipeflow::gpu::kernels::SHADERS;
+use pipeflow::gpu::kernels::{F64_SHADERS, SHADERS};
 use std::path::Path;
 
 /// Files compiled in front of others rather than on their own.
@@ -9,9 +9,10 @@ const SNIPPETS: [&str; 1] = ["contact_common.wgsl"];
 
 #[test]
 fn every_shader_validates_with_naga() {
-    for (file, src, entries) in SHADERS {
+    let plain = SHADERS.iter().map(|s| (s, naga::valid::Capabilities::default()));
+    for (&(file, src, entries), caps) in plain.chain(F64_SHADERS.iter().map(|s| (s, naga::valid::Capabilities::FLOAT64))) {
         let module = naga::front::wgsl::parse_str(src).unwrap_or_else(|e| panic!("{file}.wgsl: {}", e.emit_to_string(src)));
-        let mut v = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::default());
+        let mut v = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), caps);
         v.validate(&module).unwrap_or_else(|e| panic!("{file}.wgsl: {}", e.emit_to_string(src)));
         let found: Vec<&str> = module.entry_points.iter().map(|e| e.name.as_str()).collect();
         for entry in entries {
@@ -26,7 +27,7 @@ fn every_file_in_shaders_is_compiled() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
     let mut on_disk: Vec<String> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().to_string()).filter(|n| n.ends_with(".wgsl")).collect();
     on_disk.sort();
-    let mut known: Vec<String> = SHADERS.iter().map(|(f, _, _)| format!("{f}.wgsl")).chain(SNIPPETS.iter().map(|s| s.to_string())).collect();
+    let mut known: Vec<String> = SHADERS.iter().chain(&F64_SHADERS).map(|(f, _, _)| format!("{f}.wgsl")).chain(SNIPPETS.iter().map(|s| s.to_string())).collect();
     known.sort();
     assert_eq!(on_disk, known);
 }

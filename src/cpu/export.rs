@@ -68,8 +68,10 @@ impl Csr32 {
 /// Everything the GPU step needs for one mass factor (BDF coefficient / Δt).
 pub struct StepOperators {
     pub mass_factor: f64,
-    /// The whole system with boundary rows (for the true residual), and its blocks.
+    /// The whole system with boundary rows, its nonzeros again in f64 (for the f64 residual of
+    /// the iterative refinement), and its blocks.
     pub system: Csr32,
+    pub system_f64: Vec<f64>,
     pub a: Csr32,
     pub bt: Csr32,
     pub b: Csr32,
@@ -170,6 +172,7 @@ impl CpuFluid {
         let n = self.n_dofs();
         let (rp, ci, vals) = (&self.pattern.row_ptr, &self.pattern.col_idx, &self.values);
         let system = Csr32::block(rp, ci, vals, 0..n, 0..n);
+        let system_f64: Vec<f64> = (0..n).flat_map(|i| rp[i]..rp[i + 1]).map(|k| vals[k]).filter(|v| *v != 0.0).collect();
         let a = Csr32::block(rp, ci, vals, 0..nv, 0..nv);
         let bt = Csr32::block(rp, ci, vals, 0..nv, nv..n);
         let b = Csr32::block(rp, ci, vals, nv..n, 0..nv);
@@ -192,6 +195,7 @@ impl CpuFluid {
         Ok(StepOperators {
             mass_factor,
             system,
+            system_f64,
             a,
             bt,
             b,

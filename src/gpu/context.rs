@@ -106,7 +106,8 @@ impl Gpu {
         let limits = adapter.limits();
         let desc = wgpu::DeviceDescriptor {
             label: Some("pipeflow"),
-            required_features: wgpu::Features::empty(),
+            // f64 only where the adapter has it; the refinement falls back to the host otherwise.
+            required_features: adapter.features() & wgpu::Features::SHADER_F64,
             required_limits: limits.clone(),
             experimental_features: wgpu::ExperimentalFeatures::disabled(),
             memory_hints: wgpu::MemoryHints::Performance,
@@ -119,6 +120,11 @@ impl Gpu {
         let f = failures.clone();
         device.set_device_lost_callback(move |reason, msg| f.lock().unwrap().push(format!("device lost ({reason:?}): {msg}")));
         Ok(Gpu { device, queue, adapter: summary, limits, failures })
+    }
+
+    /// Whether the device runs f64 in WGSL (SHADER_F64, requested whenever the adapter has it).
+    pub fn has_f64(&self) -> bool {
+        self.device.features().contains(wgpu::Features::SHADER_F64)
     }
 
     /// Waits for submitted work, at most DEVICE_TIMEOUT, and surfaces device errors.

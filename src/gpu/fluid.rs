@@ -17,6 +17,7 @@ use super::kernels::Dispatch;
 use super::locate::{MeshBuffers, MeshTables};
 use super::ops::{run, Ops};
 use super::pcg::{reduction_slices, DeviceCsr, Pcg};
+use super::refine::{RefineBuffers, Refinement};
 use super::twins::slot;
 use super::{Gpu, Kernels};
 use crate::backend::{SolveInfo, Stages};
@@ -42,11 +43,17 @@ pub struct GpuSolverSettings {
     pub check_every: usize,
     /// Block Jacobi over connected clusters of penalized elements for A (else point Jacobi).
     pub block_jacobi: bool,
+    /// Iterative refinement: the f64 residual target relative to the right-hand side, the most
+    /// f32 correction solves per step, and whether the f64 residual runs on the device where it
+    /// has SHADER_F64 (else on the host, with a read-back per refinement).
+    pub refine_tol: f64,
+    pub max_refinements: usize,
+    pub device_refinement: bool,
 }
 
 impl Default for GpuSolverSettings {
     fn default() -> Self {
-        GpuSolverSettings { inner_tol: 1e-6, outer_tol: 1e-4, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 20, block_jacobi: true }
+        GpuSolverSettings { inner_tol: 1e-4, outer_tol: 1e-3, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 20, block_jacobi: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true }
     }
 }
 
@@ -56,7 +63,11 @@ pub struct UzawaReport {
     pub outer_iterations: usize,
     pub inner_iterations: usize,
     pub laplacian_iterations: usize,
-    /// ‖rhs − K x‖ / ‖rhs‖ of the whole saddle point, from x.
+    /// f32 correction solves of the iterative refinement, and whether its f64 residual ran on
+    /// the device (SHADER_F64) or on the host.
+    pub refinements: usize,
+    pub on_device: bool,
+    /// ‖rhs − K x‖ / ‖rhs‖ of the whole saddle point, from the f64 iterate and matrix.
     pub true_relative_residual: f64,
 }
 
@@ -79,7 +90,10 @@ struct DeviceStep {
     next_direction: Vec<Dispatch>,
     precondition_before: Vec<Dispatch>,
     precondition_after: Vec<Dispatch>,
-    finish: Vec<Dispatch>,
+    /// ‖rhs‖² into check slots 2 + 3, ‖corr‖² into 0 + 1.
+    rhs_norm: Vec<Dispatch>,
+    correction_norm: Vec<Dispatch>,
+    keep_previous: Vec<Dispatch>,
 }
 
 pub struct GpuFluid {
@@ -95,6 +109,7 @@ pub struct GpuFluid {
     tables: MeshTables,
     mesh: MeshBuffers,
     device_step: Option<DeviceStep>,
+    refinement: Option<Refinement>,
     /// The particle stages, and each slot's particle as it started (id, radius, density).
     bodies: Option<DeviceBodies>,
     initial: Vec<crate::particles::Particle>,
@@ -150,6 +165,7 @@ impl GpuFluid {
             tables,
             mesh,
             device_step: None,
+            refinement: None,
             bodies,
             slots: (0..initial.len()).collect(),
             logged: vec![false; initial.len()],
@@ -225,6 +241,7 @@ impl GpuFluid {
         self.step = s.step;
         self.t = s.t;
         self.device_step = None;
+        self.refinement = None;
         self.host.restore(s)?;
         if let Some(b) = &self.bodies {
             let slot_of: std::collections::HashMap<usize, usize> = self.initial.iter().enumerate().map(|(s, p)| (p.id, s)).collect();
@@ -290,11 +307,13 @@ impl GpuFluid {
         let lift_p = gpu.upload("lift p", &ops.inflow_lift[nv..])?;
         let (rhs_v, rhs_p) = (vec("rhs v", nv)?, vec("rhs p", np)?);
         let assemble = vec![o.spmv(&h, &hist, &rhs_v), o.axpy(nv, ONE, 1.0, &fixed_v, &rhs_v), o.axpy(nv, RAMP, 1.0, &lift_v, &rhs_v), o.copy(np, &fixed_p, &rhs_p), o.axpy(np, RAMP, 1.0, &lift_p, &rhs_p)];
-        let (tmp_v, u_new, r, z, d, sd) = (vec("tmp v", nv)?, vec("u new", nv)?, vec("r", np)?, vec("z", np)?, vec("d", np)?, vec("Sd", np)?);
+        let (tmp_v, du, dp, r, z, d, sd) = (vec("tmp v", nv)?, vec("du", nv)?, vec("dp", np)?, vec("r", np)?, vec("z", np)?, vec("d", np)?, vec("Sd", np)?);
+        let (corr_v, corr_p) = (vec("correction rhs v", nv)?, vec("correction rhs p", np)?);
         let zeros = vec("zeros", nv.max(np))?;
         let minv = gpu.upload("pressure mass inverse", &ops.pressure_mass_inverse)?;
-        let start = vec![o.spmv(&bt, &self.p, &tmp_v), o.copy(nv, &rhs_v, &pcg_a.b), o.axpy(nv, ONE, -1.0, &tmp_v, &pcg_a.b), o.copy(nv, &self.u, &pcg_a.x)];
-        let after_first_solve = vec![o.copy(nv, &pcg_a.x, &u_new), o.spmv(&b, &u_new, &r), o.axpy(np, ONE, -1.0, &rhs_p, &r)];
+        // The Uzawa-CG solves the refinement's correction K [δu; δp] = [corr_v; corr_p] from 0.
+        let start = vec![o.copy(nv, &corr_v, &pcg_a.b), o.copy(nv, &zeros, &pcg_a.x), o.copy(np, &zeros, &dp)];
+        let after_first_solve = vec![o.copy(nv, &pcg_a.x, &du), o.spmv(&b, &du, &r), o.axpy(np, ONE, -1.0, &corr_p, &r)];
         let mut precondition_before = vec![o.mul(np, &r, &minv, &z)];
         let mut precondition_after = Vec::new();
         if let Some(l) = &pcg_l {
@@ -307,18 +326,22 @@ impl GpuFluid {
         let direction_rhs = vec![o.spmv(&bt, &d, &tmp_v), o.copy(nv, &tmp_v, &pcg_a.b), o.copy(nv, &zeros, &pcg_a.x)];
         let mut update = vec![o.spmv(&b, &pcg_a.x, &sd)];
         update.extend(o.dot(np, &d, &sd, slot::PAP));
-        update.extend([o.scalar("cg_alpha"), o.axpy(np, slot::ALPHA, 1.0, &d, &self.p), o.axpy(nv, slot::ALPHA, -1.0, &pcg_a.x, &u_new), o.axpy(np, slot::ALPHA, -1.0, &sd, &r)]);
+        update.extend([o.scalar("cg_alpha"), o.axpy(np, slot::ALPHA, 1.0, &d, &dp), o.axpy(nv, slot::ALPHA, -1.0, &pcg_a.x, &du), o.axpy(np, slot::ALPHA, -1.0, &sd, &r)]);
         let mut next_direction = Vec::new();
         next_direction.extend(o.dot(np, &r, &z, slot::RZ_NEW));
         next_direction.extend(o.dot(np, &r, &r, slot::TRUE_RR));
         next_direction.extend([o.scalar("cg_beta"), o.xpay(np, slot::BETA, &z, &d)]);
-        let (res_v, res_p) = (vec("residual v", nv)?, vec("residual p", np)?);
-        let mut finish = vec![o.copy(nv, &self.u, &self.u_prev), o.copy(nv, &u_new, &self.u), c.residual(&a, &self.u, &rhs_v, &res_v), c.spmv(&bt, &self.p, &tmp_v), c.axpy(nv, ONE, -1.0, &tmp_v, &res_v), c.residual(&b, &self.u, &rhs_p, &res_p)];
-        finish.extend(c.dot(nv, &res_v, &res_v, 0));
-        finish.extend(c.dot(np, &res_p, &res_p, 1));
-        finish.extend(c.dot(nv, &rhs_v, &rhs_v, 2));
-        finish.extend(c.dot(np, &rhs_p, &rhs_p, 3));
-        self.device_step = Some(DeviceStep { mass_factor: ops.mass_factor, pcg_a, pcg_l, outer, check, staging: gpu.staging(4 * slot::COUNT as u64), advect, assemble, start, after_first_solve, first_direction, direction_rhs, update, next_direction, precondition_before, precondition_after, finish });
+        let mut rhs_norm = Vec::new();
+        rhs_norm.extend(c.dot(nv, &rhs_v, &rhs_v, 2));
+        rhs_norm.extend(c.dot(np, &rhs_p, &rhs_p, 3));
+        let mut correction_norm = Vec::new();
+        correction_norm.extend(c.dot(nv, &corr_v, &corr_v, 0));
+        correction_norm.extend(c.dot(np, &corr_p, &corr_p, 1));
+        let keep_previous = vec![o.copy(nv, &self.u, &self.u_prev)];
+        let buffers = RefineBuffers { u: &self.u, p: &self.p, rhs_v: &rhs_v, rhs_p: &rhs_p, corr_v: &corr_v, corr_p: &corr_p, du: &du, dp: &dp };
+        let refinement = Refinement::new(gpu, k, &ops.system.row_ptr, &ops.system.col_idx, &ops.system_f64, nv, buffers, self.settings.device_refinement)?;
+        self.device_step = Some(DeviceStep { mass_factor: ops.mass_factor, pcg_a, pcg_l, outer, check, staging: gpu.staging(4 * slot::COUNT as u64), advect, assemble, start, after_first_solve, first_direction, direction_rhs, update, next_direction, precondition_before, precondition_after, rhs_norm, correction_norm, keep_previous });
+        self.refinement = Some(refinement);
         Ok(())
     }
 
@@ -343,32 +366,81 @@ impl GpuFluid {
         Ok(())
     }
 
-    fn uzawa(&mut self) -> Result<UzawaReport> {
+    /// The f32 Uzawa-CG on the correction K [δu; δp] = [corr_v; corr_p], from zero.
+    fn correction_solve(&self, report: &mut UzawaReport) -> Result<()> {
         let d = self.device_step.as_ref().expect("prepared");
         let (gpu, k) = (&self.gpu, &self.kernels);
-        let mut report = UzawaReport::default();
         run(gpu, k, &[&d.start]);
-        self.inner_solve(d, &mut report, "initial velocity")?;
+        self.inner_solve(d, report, "initial velocity")?;
         run(gpu, k, &[&d.after_first_solve]);
-        self.precondition(d, &mut report)?;
+        self.precondition(d, report)?;
         run(gpu, k, &[&d.first_direction]);
         let rr0 = gpu.read_via::<f32>(&d.staging, &d.outer, slot::COUNT)?[slot::TRUE_RR] as f64;
         let mut rr = rr0;
-        while rr > (self.settings.outer_tol * self.settings.outer_tol) * rr0 && rr > 0.0 && report.outer_iterations < self.settings.outer_max_iter {
+        let mut iterations = 0;
+        while rr > (self.settings.outer_tol * self.settings.outer_tol) * rr0 && rr > 0.0 && iterations < self.settings.outer_max_iter {
             run(gpu, k, &[&d.direction_rhs]);
-            self.inner_solve(d, &mut report, "Schur direction")?;
+            self.inner_solve(d, report, "Schur direction")?;
             run(gpu, k, &[&d.update]);
-            self.precondition(d, &mut report)?;
+            self.precondition(d, report)?;
             run(gpu, k, &[&d.next_direction]);
-            report.outer_iterations += 1;
+            iterations += 1;
             rr = gpu.read_via::<f32>(&d.staging, &d.outer, slot::COUNT)?[slot::TRUE_RR] as f64;
             if !rr.is_finite() {
-                bail!("step {}, t = {:.6e} s, stage solve, field pressure: Uzawa-CG produced a non-finite residual after {} iterations", self.step, self.t, report.outer_iterations);
+                bail!("step {}, t = {:.6e} s, stage solve, field pressure: Uzawa-CG produced a non-finite residual after {} iterations", self.step, self.t, report.outer_iterations + iterations);
             }
         }
-        run(gpu, k, &[&d.finish]);
-        let c: Vec<f32> = gpu.read_via(&d.staging, &d.check, slot::COUNT)?;
-        report.true_relative_residual = ((c[0] + c[1]) as f64 / ((c[2] + c[3]) as f64).max(1e-300)).sqrt();
+        report.outer_iterations += iterations;
+        Ok(())
+    }
+
+    /// Runs `list` and reads the sum of check slots `slots` back.
+    fn check_sum(&self, list: &[Dispatch], slots: [usize; 2]) -> Result<f64> {
+        let d = self.device_step.as_ref().expect("prepared");
+        run(&self.gpu, &self.kernels, &[list]);
+        let c: Vec<f32> = self.gpu.read_via(&d.staging, &d.check, slot::COUNT)?;
+        Ok(c[slots[0]] as f64 + c[slots[1]] as f64)
+    }
+
+    /// The step's saddle point by mixed-precision iterative refinement (refine.rs): the residual
+    /// of the f64 iterate, scaled by the previous residual's norm, is corrected by the f32
+    /// Uzawa-CG until it is below `refine_tol` of the right-hand side or stops falling.
+    fn solve_refined(&mut self) -> Result<UzawaReport> {
+        let mut refine = self.refinement.take().expect("prepared");
+        let result = self.refinement_loop(&mut refine);
+        self.refinement = Some(refine);
+        result
+    }
+
+    fn refinement_loop(&self, refine: &mut Refinement) -> Result<UzawaReport> {
+        let d = self.device_step.as_ref().expect("prepared");
+        let (gpu, k, s) = (&self.gpu, &self.kernels, &self.settings);
+        let mut report = UzawaReport { on_device: refine.on_device(), ..Default::default() };
+        refine.begin(gpu, k)?;
+        let norm_b = self.check_sum(&d.rhs_norm, [2, 3])?.sqrt();
+        let mut scale = if norm_b > 0.0 { norm_b as f32 } else { 1.0 };
+        let mut previous = f64::INFINITY;
+        loop {
+            refine.residual(gpu, k, scale);
+            let norm_r = scale as f64 * self.check_sum(&d.correction_norm, [0, 1])?.sqrt();
+            let rel = if norm_b > 0.0 { norm_r / norm_b } else { norm_r };
+            if !rel.is_finite() {
+                bail!("step {}, t = {:.6e} s, stage solve, field velocity/pressure: the refinement's residual is not finite after {} refinements", self.step, self.t, report.refinements);
+            }
+            report.true_relative_residual = rel;
+            // Stop at the target, or when a correction no longer halves the residual (f32
+            // cannot resolve this matrix any further).
+            if rel <= s.refine_tol || report.refinements >= s.max_refinements || rel > 0.5 * previous || norm_r == 0.0 {
+                break;
+            }
+            previous = rel;
+            self.correction_solve(&mut report)?;
+            refine.update(gpu, k, scale)?;
+            scale = norm_r as f32;
+            report.refinements += 1;
+        }
+        run(gpu, k, &[&d.keep_previous]);
+        refine.finish(gpu, k);
         Ok(report)
     }
 }
@@ -386,6 +458,7 @@ impl Stages for GpuFluid {
             self.pull_particles()?;
             self.host.cover_particles();
             self.device_step = None;
+            self.refinement = None;
         }
         self.prepare()?;
         if self.bodies.is_some() {
@@ -413,7 +486,7 @@ impl Stages for GpuFluid {
     }
 
     fn solve(&mut self) -> Result<SolveInfo> {
-        self.last = self.uzawa()?;
+        self.last = self.solve_refined()?;
         self.gpu.check()?;
         Ok(SolveInfo { relative_residual: self.last.true_relative_residual, factorized: false })
     }

@@ -25,6 +25,9 @@ pub const SHADERS: [(&str, &str, &[&str]); 11] = [
     ),
 ];
 
+/// Shaders that use f64 (refine.wgsl): compiled only on a device with SHADER_F64.
+pub const F64_SHADERS: [(&str, &str, &[&str]); 1] = [("refine", include_str!("../../shaders/refine.wgsl"), &["refine_widen", "refine_residual", "refine_update", "refine_narrow"])];
+
 pub struct Kernels {
     pipelines: HashMap<&'static str, wgpu::ComputePipeline>,
     max_groups: u32,
@@ -34,7 +37,8 @@ impl Kernels {
     pub fn new(gpu: &Gpu) -> Result<Kernels> {
         let mut pipelines = HashMap::new();
         let scope = gpu.device.push_error_scope(wgpu::ErrorFilter::Validation);
-        for (file, source, entries) in SHADERS {
+        let f64_shaders: &[_] = if gpu.has_f64() { &F64_SHADERS } else { &[] };
+        for &(file, source, entries) in SHADERS.iter().chain(f64_shaders) {
             let module = gpu.device.create_shader_module(wgpu::ShaderModuleDescriptor { label: Some(file), source: wgpu::ShaderSource::Wgsl(source.into()) });
             for &entry in entries {
                 let p = gpu.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
@@ -52,6 +56,11 @@ impl Kernels {
             anyhow::bail!("GPU `{}`: a kernel failed to compile: {e}", gpu.adapter.name);
         }
         Ok(Kernels { pipelines, max_groups: gpu.limits.max_compute_workgroups_per_dimension })
+    }
+
+    /// Whether `entry` was compiled (the f64 kernels only with SHADER_F64).
+    pub fn has(&self, entry: &str) -> bool {
+        self.pipelines.contains_key(entry)
     }
 
     pub fn pipeline(&self, entry: &str) -> &wgpu::ComputePipeline {

@@ -14,6 +14,8 @@ pub mod fluid;
 pub mod locate;
 pub mod ops;
 pub mod pcg;
+pub mod refine;
+pub mod refine_twins;
 pub mod twins;
 
 pub use context::{list_adapters, AdapterChoice, AdapterSummary, Gpu};

@@ -14,14 +14,13 @@ pub(super) struct Guard {
     pub residual_limit: f64,
 }
 
-/// The f32 GPU step ends near 1e-5; its residual limit is at least this.
-pub const GPU_RESIDUAL_FLOOR: f64 = 1e-4;
-
 impl Guard {
     /// The bound: `energy_limit` × ½ ρ_f |Ω| U², where U is the largest of the inflow speed, the
     /// Poiseuille speed of a pressure drive, the initial fluid and particle speeds, and the
     /// free-fall speed √(|g| D |ρ_p/ρ_f − 1|) of a particle across the domain's diameter D.
-    pub fn new(f: &CpuFluid, gpu: bool) -> Guard {
+    /// The residual limit is the scene's on both backends: the GPU step's iterative refinement
+    /// reaches f64-quality residuals.
+    pub fn new(f: &CpuFluid) -> Guard {
         let p = &f.problem;
         let (lo, hi) = p.mesh.bounds();
         let (width, height) = (hi[0] - lo[0], hi[1] - lo[1]);
@@ -37,7 +36,7 @@ impl Guard {
         let settling = p.particles.iter().map(|q| (g * diameter * (q.density / p.density - 1.0).abs()).sqrt() + q.v[0].hypot(q.v[1]) + q.omega.abs() * q.radius).fold(0.0, f64::max);
         let u = inflow.max(drive).max(initial).max(settling).max(f64::MIN_POSITIVE.sqrt());
         let area: f64 = (0..p.mesh.triangles.len()).map(|t| p.mesh.area(t)).sum();
-        let residual_limit = if gpu { p.guard.max_residual.max(GPU_RESIDUAL_FLOOR) } else { p.guard.max_residual };
+        let residual_limit = p.guard.max_residual;
         Guard { energy_bound: p.guard.energy_limit * 0.5 * p.density * area * u * u, velocity_scale: u, residual_limit }
     }
 
@@ -80,7 +79,7 @@ mod tests {
     #[test]
     fn a_non_finite_value_stops_the_run_naming_the_field() {
         let mut f = CpuFluid::new(crate::validate::poiseuille::problem(TimeMode::Transient { steps: 1 })).unwrap();
-        let guard = Guard::new(&f, false);
+        let guard = Guard::new(&f);
         let ok = SolveInfo { relative_residual: 1e-15, factorized: true };
         assert!(guard.check(&f, &ok).is_ok());
         let p0 = 2 * f.space.n_velocity_nodes();

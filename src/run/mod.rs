@@ -265,7 +265,7 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
                 }
                 None => w.output(engine.host())?,
             }
-            let guard = Guard::new(engine.host(), engine.is_gpu());
+            let guard = Guard::new(engine.host());
             let bar = progress_bar(steps as u64, opts.progress);
             bar.set_position(engine.step() as u64);
             let mut converged = false;

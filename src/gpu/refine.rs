@@ -1,0 +1,151 @@
+//! Mixed-precision iterative refinement of the step's saddle point (DESIGN.md §3): f32 CG's
+//! true residual stalls far above f64 round-off on penalized matrices, so the iterate
+//! x = [u; p] is kept in f64, its residual is computed with the f64 matrix, and only the
+//! correction K δ = r / s is solved in f32 (by the Uzawa-CG of fluid.rs).
+//!
+//! Where the device has SHADER_F64, x, the f64 matrix and the four kernels of refine.wgsl live
+//! on the device and each refinement step reads back nothing. Elsewhere the same steps run on
+//! the host with the kernels' twins: each refinement step then uploads the residual and reads
+//! the correction back (between f32 solves, never inside one).
+
+use super::kernels::{Dispatch, Kernels};
+use super::ops::run;
+use super::refine_twins::{refine_narrow, refine_residual, refine_update, refine_widen};
+use super::Gpu;
+use anyhow::Result;
+
+/// Uniform of refine.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct RefineParams {
+    n: u32,
+    nv: u32,
+    scale: f32,
+    pad: u32,
+}
+
+/// The f32 device vectors the refinement reads and writes.
+pub struct RefineBuffers<'a> {
+    /// The step's state, read at the start and written at the end.
+    pub u: &'a wgpu::Buffer,
+    pub p: &'a wgpu::Buffer,
+    pub rhs_v: &'a wgpu::Buffer,
+    pub rhs_p: &'a wgpu::Buffer,
+    /// The scaled residual handed to the f32 solve, and the correction it returns.
+    pub corr_v: &'a wgpu::Buffer,
+    pub corr_p: &'a wgpu::Buffer,
+    pub du: &'a wgpu::Buffer,
+    pub dp: &'a wgpu::Buffer,
+}
+
+enum Place {
+    Device { params: wgpu::Buffer, widen: Dispatch, residual: Dispatch, update: Dispatch, narrow: Dispatch },
+    Host { row_ptr: Vec<u32>, col_idx: Vec<u32>, values: Vec<f64>, x: Vec<f64>, rhs_v: Vec<f32>, rhs_p: Vec<f32> },
+}
+
+pub struct Refinement {
+    n: usize,
+    nv: usize,
+    place: Place,
+    /// Device copies of the buffers the host place reads and writes.
+    u: wgpu::Buffer,
+    p: wgpu::Buffer,
+    rhs_v: wgpu::Buffer,
+    rhs_p: wgpu::Buffer,
+    corr_v: wgpu::Buffer,
+    corr_p: wgpu::Buffer,
+    du: wgpu::Buffer,
+    dp: wgpu::Buffer,
+}
+
+impl Refinement {
+    /// For the whole system K in CSR with f64 values (the first `nv` rows are velocity rows),
+    /// on the device when `on_device` and the device has the f64 kernels.
+    pub fn new(gpu: &Gpu, k: &Kernels, row_ptr: &[u32], col_idx: &[u32], values: &[f64], nv: usize, b: RefineBuffers, on_device: bool) -> Result<Refinement> {
+        let n = row_ptr.len() - 1;
+        let place = if on_device && k.has("refine_residual") {
+            let params = gpu.uniform("refine", &RefineParams { n: n as u32, nv: nv as u32, scale: 1.0, pad: 0 });
+            let (rp, ci, vals) = (gpu.upload("system row_ptr", row_ptr)?, gpu.upload("system col_idx", col_idx)?, gpu.upload("system f64", values)?);
+            gpu.check_size("the f64 iterate", 8 * n as u64)?;
+            let x = gpu.zeros("x f64", 8 * n as u64)?;
+            let groups = k.groups(n as u32, 256);
+            let bind = |entry: &'static str, extra: &[(u32, &wgpu::Buffer)]| {
+                let mut binds = vec![(0, &params), (4, &x)];
+                binds.extend_from_slice(extra);
+                Dispatch { entry, bind: k.bind(gpu, entry, &binds), groups }
+            };
+            let widen = bind("refine_widen", &[(5, b.u), (6, b.p)]);
+            let residual = bind("refine_residual", &[(1, &rp), (2, &ci), (3, &vals), (5, b.rhs_v), (6, b.rhs_p), (7, b.corr_v), (8, b.corr_p)]);
+            let update = bind("refine_update", &[(5, b.du), (6, b.dp)]);
+            let narrow = bind("refine_narrow", &[(7, b.u), (8, b.p)]);
+            Place::Device { params, widen, residual, update, narrow }
+        } else {
+            Place::Host { row_ptr: row_ptr.to_vec(), col_idx: col_idx.to_vec(), values: values.to_vec(), x: Vec::new(), rhs_v: Vec::new(), rhs_p: Vec::new() }
+        };
+        Ok(Refinement { n, nv, place, u: b.u.clone(), p: b.p.clone(), rhs_v: b.rhs_v.clone(), rhs_p: b.rhs_p.clone(), corr_v: b.corr_v.clone(), corr_p: b.corr_p.clone(), du: b.du.clone(), dp: b.dp.clone() })
+    }
+
+    pub fn on_device(&self) -> bool {
+        matches!(self.place, Place::Device { .. })
+    }
+
+    fn set_scale(gpu: &Gpu, params: &wgpu::Buffer, scale: f32) {
+        gpu.queue.write_buffer(params, 8, bytemuck::bytes_of(&scale));
+    }
+
+    /// x = [u; p] (and, on the host, the step's right-hand side).
+    pub fn begin(&mut self, gpu: &Gpu, k: &Kernels) -> Result<()> {
+        let np = self.n - self.nv;
+        match &mut self.place {
+            Place::Device { widen, .. } => run(gpu, k, &[std::slice::from_ref(widen)]),
+            Place::Host { x, rhs_v, rhs_p, .. } => {
+                *x = refine_widen(&gpu.read(&self.u, self.nv)?, &gpu.read(&self.p, np)?);
+                *rhs_v = gpu.read(&self.rhs_v, self.nv)?;
+                *rhs_p = gpu.read(&self.rhs_p, np)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// corr = (rhs − K x) / s
+    pub fn residual(&mut self, gpu: &Gpu, k: &Kernels, scale: f32) {
+        match &mut self.place {
+            Place::Device { params, residual, .. } => {
+                Self::set_scale(gpu, params, scale);
+                run(gpu, k, &[std::slice::from_ref(residual)]);
+            }
+            Place::Host { row_ptr, col_idx, values, x, rhs_v, rhs_p } => {
+                let (cv, cp) = refine_residual(row_ptr, col_idx, values, x, rhs_v, rhs_p, scale);
+                gpu.queue.write_buffer(&self.corr_v, 0, bytemuck::cast_slice(&cv));
+                gpu.queue.write_buffer(&self.corr_p, 0, bytemuck::cast_slice(&cp));
+            }
+        }
+    }
+
+    /// x += s · [δu; δp]
+    pub fn update(&mut self, gpu: &Gpu, k: &Kernels, scale: f32) -> Result<()> {
+        match &mut self.place {
+            Place::Device { params, update, .. } => {
+                Self::set_scale(gpu, params, scale);
+                run(gpu, k, &[std::slice::from_ref(update)]);
+            }
+            Place::Host { x, .. } => {
+                let (du, dp) = (gpu.read(&self.du, self.nv)?, gpu.read(&self.dp, self.n - self.nv)?);
+                refine_update(x, &du, &dp, scale);
+            }
+        }
+        Ok(())
+    }
+
+    /// (u, p) = x in f32.
+    pub fn finish(&mut self, gpu: &Gpu, k: &Kernels) {
+        match &mut self.place {
+            Place::Device { narrow, .. } => run(gpu, k, &[std::slice::from_ref(narrow)]),
+            Place::Host { x, .. } => {
+                let (u, p) = refine_narrow(x, self.nv);
+                gpu.queue.write_buffer(&self.u, 0, bytemuck::cast_slice(&u));
+                gpu.queue.write_buffer(&self.p, 0, bytemuck::cast_slice(&p));
+            }
+        }
+    }
+}
