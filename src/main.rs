@@ -396,7 +396,7 @@ fn run() -> Result<ExitCode> {
             if json {
                 println!("{}", serde_json::to_string_pretty(&info)?);
             } else {
-                println!("pipeflow {}\nbackend cpu: f64, faer sparse LU (steady Newton) and LDLT with refinement (transient), {threads} threads\nbackend gpu: f32 fluid stages (characteristics, SpMV right-hand side, Uzawa-CG with Jacobi-PCG and Cahouet–Chabard) and the particle stages (rigid extraction, contact projection, correction, move) for transient scenes with an outlet (run --backend gpu, compare); with particles the penalized operators are re-assembled on the host each step", env!("CARGO_PKG_VERSION"));
+                println!("pipeflow {}\nbackend cpu: f64, faer sparse LU (steady Newton) and LDLT with refinement (transient), {threads} threads\nbackend gpu: f32 fluid stages (characteristics, SpMV right-hand side, Uzawa-CG with block-Jacobi PCG and Cahouet–Chabard inside f64 iterative refinement: on the device with SHADER_F64, else on the host) and the particle stages (rigid extraction, contact projection, correction, move) for transient scenes with an outlet (run --backend gpu, compare); with particles the penalized operators are re-assembled on the host each step", env!("CARGO_PKG_VERSION"));
                 if adapters.is_empty() {
                     println!("adapters: none found (WGPU_BACKEND={})", std::env::var("WGPU_BACKEND").unwrap_or_default());
                 }

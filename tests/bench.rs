@@ -46,7 +46,13 @@ fn cpu_kernel_bench_writes_its_json() {
 fn gpu_kernel_bench_writes_its_json() {
     let Some(v) = bench_json("gpu") else { return };
     assert_eq!(v["backend"], "gpu");
-    check(&v, &["spmv", "dot", "axpy", "assembly", "pcg_iteration", "characteristics"]);
+    check(&v, &["spmv", "dot", "axpy", "assembly", "pcg_iteration", "characteristics", "broad_phase"]);
+    // The refinement's f64 residual where the device has SHADER_F64 (the software adapter does).
+    let kernels = v["kernels"].as_array().unwrap();
+    if kernels.iter().any(|k| k["name"] == "refine_residual (f64)") {
+        check(&v, &["refine_residual (f64)"]);
+    }
+    assert!(v["timing"].as_str().unwrap().contains("time"), "{}", v["timing"]);
 }
 
 #[test]

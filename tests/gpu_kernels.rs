@@ -377,3 +377,24 @@ fn refinement_kernels_match_their_twins() {
     assert_eq!(gpu.read::<f32>(&ub, nv).unwrap(), nu, "refine_narrow u");
     assert_eq!(gpu.read::<f32>(&pb, n - nv).unwrap(), np, "refine_narrow p");
 }
+
+/// The bench timer: timestamp queries where the device has them, positive and growing with the
+/// work recorded.
+#[test]
+fn the_bench_timer_measures_recorded_work() {
+    let Some((gpu, k)) = device() else { return };
+    let timer = pipeflow::gpu::timer::Timer::new(&gpu);
+    if gpu.adapter.timestamp_query {
+        assert!(timer.method().contains("timestamp"), "{}", timer.method());
+    }
+    let (row_ptr, col_idx, values, _) = velocity_block();
+    let n = row_ptr.len() - 1;
+    let a = DeviceCsr::upload(&gpu, &row_ptr, &col_idx, &values).unwrap();
+    let (x, y) = (gpu.upload("x", &random(n, 1)).unwrap(), gpu.zeros("y", 4 * n as u64).unwrap());
+    let dims = gpu.uniform("dims", &Dims { n: n as u32, pad: [0; 3] });
+    let list = [Dispatch { entry: "spmv", bind: k.bind(&gpu, "spmv", &[(0, &dims), (1, &a.row_ptr), (2, &a.col_idx), (3, &a.values), (4, &x), (5, &y)]), groups: k.groups(n as u32, 256) }];
+    let best = |times: usize| (0..5).map(|_| timer.seconds(&gpu, &k, &[&list], times).unwrap()).fold(f64::INFINITY, f64::min);
+    let (one, many) = (best(1), best(200));
+    assert!(one > 0.0 && one.is_finite(), "{one}");
+    assert!(many > 10.0 * one, "200 SpMVs took {many:.3e} s, one {one:.3e} s");
+}

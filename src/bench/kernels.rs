@@ -5,7 +5,7 @@
 use crate::backend::{step, Stages, StageTimes};
 use crate::cpu::CpuFluid;
 use crate::gpu::kernels::Dispatch;
-use crate::gpu::ops::{run_repeated, Ops};
+use crate::gpu::ops::Ops;
 use crate::gpu::pcg::{reduction_slices, DeviceCsr, Pcg};
 use crate::gpu::{Gpu, Kernels};
 use crate::particles::contact::{constraints, project, Method};
@@ -15,6 +15,7 @@ use anyhow::Result;
 use serde::Serialize;
 use std::path::Path;
 use std::time::Instant;
+use crate::gpu::timer::Timer;
 
 #[derive(Debug, Serialize)]
 pub struct KernelTiming {
@@ -149,16 +150,10 @@ fn gpu_copy_gbps(gpu: &Gpu) -> Result<f64> {
     Ok(2.0 * bytes as f64 / t / 1e9)
 }
 
-fn time_list(gpu: &Gpu, k: &Kernels, list: &[Dispatch], batch: usize) -> Result<f64> {
-    gpu.wait()?;
-    let t0 = Instant::now();
-    run_repeated(gpu, k, &[list], batch);
-    gpu.wait()?;
-    Ok(t0.elapsed().as_secs_f64())
-}
-
 pub fn bench_gpu(gpu: &Gpu, sizes: &[(usize, usize)], reps: usize) -> Result<KernelReport> {
     let k = Kernels::new(gpu)?;
+    let timer = Timer::new(gpu);
+    let time_list = |gpu: &Gpu, k: &Kernels, list: &[Dispatch], batch: usize| timer.seconds(gpu, k, &[list], batch);
     let copy = gpu_copy_gbps(gpu)?;
     let mut out = Vec::new();
     for &(nx, ny) in sizes {
@@ -197,7 +192,7 @@ pub fn bench_gpu(gpu: &Gpu, sizes: &[(usize, usize)], reps: usize) -> Result<Ker
         let (nv, annz) = (ops.a.n_rows(), ops.a.values.len());
         let bytes = (annz * 8 + (nv + 1) * 4 + 13 * nv * 4) as f64;
         let b = batch_for(bytes);
-        push(&mut out, copy, "pcg_iteration", nv, "velocity unknowns", median(reps, b, || pcg.time_iterations(gpu, &k, b))?, bytes);
+        push(&mut out, copy, "pcg_iteration", nv, "velocity unknowns", median(reps, b, || time_list(gpu, &k, pcg.iteration(), b))?, bytes);
         // Characteristics at every trace point.
         let tables = crate::gpu::locate::MeshTables::new(&host.space, host.locator());
         let np = ops.trace_points.len();
@@ -208,17 +203,41 @@ pub fn bench_gpu(gpu: &Gpu, sizes: &[(usize, usize)], reps: usize) -> Result<Ker
         let bytes = 400.0 * np as f64;
         let b = batch_for(bytes);
         push(&mut out, copy, "characteristics", np, "points", median(reps, b, || time_list(gpu, &k, &list, b))?, bytes);
+        if k.has("refine_residual") {
+            let list = [refine_residual_dispatch(gpu, &k, &ops)?];
+            let bytes = (ops.system_f64.len() * 12 + (n + 1) * 4 + n * 8 + 2 * n * 4) as f64;
+            let b = batch_for(bytes);
+            push(&mut out, copy, "refine_residual (f64)", n, "unknowns", median(reps, b, || time_list(gpu, &k, &list, b))?, bytes);
+        }
     }
-    let timing = if gpu.adapter.hardware { "wall time after a device wait, batches in one command buffer" } else { "wall time after a device wait on a SOFTWARE adapter: correctness only, never a speed reference" };
+    // The particle kernels, as `bench scale --gpu` times them (wall time around a projection).
+    for count in [100usize, 1000, 10_000] {
+        let p = crate::bench::scale::gpu_contact_point(gpu, &k, count)?;
+        push(&mut out, copy, "broad_phase", p.particles, "particles", p.seconds["broad_phase"], 56.0 * p.particles as f64);
+        push(&mut out, copy, "contact_iteration", p.particles, "particles", p.seconds["contact_iteration"], 48.0 * p.seconds["constraints"] + 32.0 * p.particles as f64);
+    }
+    let timing = format!("{}; batches in one compute pass; broad_phase and contact_iteration by wall time around a device projection{}", timer.method(), if gpu.adapter.hardware { "" } else { "; a SOFTWARE adapter: correctness only, never a speed reference" });
     Ok(KernelReport {
         device: format!("{} ({}, {})", gpu.adapter.name, gpu.adapter.backend, gpu.adapter.device_type),
         backend: "gpu".into(),
-        timing: timing.into(),
+        timing,
         copy_gbps: copy,
         kernels: out,
         not_measured: vec![
             "pressure_uzawa_iteration: one outer iteration contains a full inner solve; see `compare` for its counts and stage times".into(),
-            "rigid, broad_phase, contact_iteration: the particle kernels are not on the GPU yet".into(),
+            "rigid: measured inside `run --backend gpu` and `compare` (stage times), not as a kernel".into(),
         ],
     })
+}
+
+/// The f64 residual of the refinement (refine.wgsl) on the whole system.
+fn refine_residual_dispatch(gpu: &Gpu, k: &Kernels, ops: &crate::cpu::StepOperators) -> Result<Dispatch> {
+    let (n, nv) = (ops.system.n_rows(), ops.n_velocity);
+    let params = gpu.uniform("refine", &[n as u32, nv as u32, 1.0f32.to_bits(), 0]);
+    let (rp, ci, vals) = (gpu.upload("row_ptr", &ops.system.row_ptr)?, gpu.upload("col_idx", &ops.system.col_idx)?, gpu.upload("values f64", &ops.system_f64)?);
+    let x = gpu.zeros("x f64", 8 * n as u64)?;
+    let (rv, rq) = (gpu.upload("rhs v", &vec![1.0f32; nv])?, gpu.upload("rhs p", &vec![1.0f32; n - nv])?);
+    let (cv, cq) = (gpu.zeros("corr v", 4 * nv as u64)?, gpu.zeros("corr p", 4 * (n - nv) as u64)?);
+    let binds = [(0, &params), (1, &rp), (2, &ci), (3, &vals), (4, &x), (5, &rv), (6, &rq), (7, &cv), (8, &cq)];
+    Ok(Dispatch { entry: "refine_residual", bind: k.bind(gpu, "refine_residual", &binds), groups: k.groups(n as u32, 256) })
 }

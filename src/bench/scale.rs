@@ -82,13 +82,13 @@ fn contact_point(count: usize) -> ScalePoint {
     ScalePoint {
         particles: ps.len(),
         unknowns: 0,
-        seconds: BTreeMap::from([("broad_phase".into(), broad), ("projection_to_tolerance".into(), projection), ("contact_iteration".into(), one), ("projection_iterations".into(), iterations as f64)]),
+        seconds: BTreeMap::from([("broad_phase".into(), broad), ("projection_to_tolerance".into(), projection), ("contact_iteration".into(), one), ("projection_iterations".into(), iterations as f64), ("constraints".into(), cs.len() as f64)]),
     }
 }
 
 /// The contact series on the device: the projection to tolerance from a cold start (constraint
 /// build included) and the time per dual iteration, best of three, wall time after device waits.
-fn gpu_contact_point(gpu: &Gpu, k: &Kernels, count: usize) -> Result<ScalePoint> {
+pub(crate) fn gpu_contact_point(gpu: &Gpu, k: &Kernels, count: usize) -> Result<ScalePoint> {
     let side = (count as f64).sqrt().ceil() as usize;
     let (ps, v_hat) = dense_configuration(side, count.div_ceil(side), 7);
     let r_min = ps.iter().map(|p| p.radius).fold(f64::INFINITY, f64::min);
@@ -98,8 +98,8 @@ fn gpu_contact_point(gpu: &Gpu, k: &Kernels, count: usize) -> Result<ScalePoint>
     let layout = ContactLayout::new((lo, hi), &[], &[], &ps, 0.1, 0.042 / r_min);
     let shape = shape_of(&ps);
     let v32: Vec<[f32; 2]> = v_hat.iter().map(|v| [v[0] as f32, v[1] as f32]).collect();
-    let timed = |method: Method, tolerance: f64, max_iter: usize, check_every: usize| -> Result<(f64, usize)> {
-        let mut best = (f64::INFINITY, 0);
+    let timed = |method: Method, tolerance: f64, max_iter: usize, check_every: usize| -> Result<(f64, usize, usize)> {
+        let mut best = (f64::INFINITY, 0, 0);
         for _ in 0..3 {
             let mut dc = DeviceContact::new(gpu, k, layout.clone(), DeviceProjection { method, tolerance, max_iter, check_every })?;
             dc.upload(gpu, &shape, &v32);
@@ -108,18 +108,18 @@ fn gpu_contact_point(gpu: &Gpu, k: &Kernels, count: usize) -> Result<ScalePoint>
             let r = dc.project(gpu, k)?;
             let s = t0.elapsed().as_secs_f64();
             if s < best.0 {
-                best = (s, r.iterations);
+                best = (s, r.iterations, r.constraints);
             }
         }
         Ok(best)
     };
-    let (projection, iterations) = timed(Method::Nesterov, 1e-6 * r_min, 100_000, 20)?;
-    let (build, _) = timed(Method::Uzawa, 0.0, 0, 1)?;
-    let (forty, _) = timed(Method::Uzawa, 0.0, 40, 40)?;
+    let (projection, iterations, constraints) = timed(Method::Nesterov, 1e-6 * r_min, 100_000, 20)?;
+    let (build, _, _) = timed(Method::Uzawa, 0.0, 0, 1)?;
+    let (forty, _, _) = timed(Method::Uzawa, 0.0, 40, 40)?;
     Ok(ScalePoint {
         particles: ps.len(),
         unknowns: 0,
-        seconds: BTreeMap::from([("broad_phase".into(), build), ("projection_to_tolerance".into(), projection), ("contact_iteration".into(), ((forty - build) / 40.0).max(0.0)), ("projection_iterations".into(), iterations as f64)]),
+        seconds: BTreeMap::from([("broad_phase".into(), build), ("projection_to_tolerance".into(), projection), ("contact_iteration".into(), ((forty - build) / 40.0).max(0.0)), ("projection_iterations".into(), iterations as f64), ("constraints".into(), constraints as f64)]),
     })
 }
 

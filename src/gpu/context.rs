@@ -106,8 +106,9 @@ impl Gpu {
         let limits = adapter.limits();
         let desc = wgpu::DeviceDescriptor {
             label: Some("pipeflow"),
-            // f64 only where the adapter has it; the refinement falls back to the host otherwise.
-            required_features: adapter.features() & wgpu::Features::SHADER_F64,
+            // Only where the adapter has them: f64 (else the refinement runs on the host) and
+            // timestamps (else `bench` times by wall clock).
+            required_features: adapter.features() & (wgpu::Features::SHADER_F64 | wgpu::Features::TIMESTAMP_QUERY),
             required_limits: limits.clone(),
             experimental_features: wgpu::ExperimentalFeatures::disabled(),
             memory_hints: wgpu::MemoryHints::Performance,

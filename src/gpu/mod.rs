@@ -16,6 +16,7 @@ pub mod ops;
 pub mod pcg;
 pub mod refine;
 pub mod refine_twins;
+pub mod timer;
 pub mod twins;
 
 pub use context::{list_adapters, AdapterChoice, AdapterSummary, Gpu};

@@ -170,14 +170,9 @@ impl Pcg {
         Ok(PcgReport { iterations, true_relative_residual: rel, converged: rel <= tol })
     }
 
-    /// Seconds of `n` iterations recorded into one command buffer, after a device wait (for
-    /// `bench`; the iterate is whatever b and x hold).
-    pub fn time_iterations(&self, gpu: &Gpu, k: &Kernels, n: usize) -> Result<f64> {
-        gpu.wait()?;
-        let t0 = std::time::Instant::now();
-        run_repeated(gpu, k, &[&self.iteration], n);
-        gpu.wait()?;
-        Ok(t0.elapsed().as_secs_f64())
+    /// One iteration's dispatches (for `bench`; the iterate is whatever b and x hold).
+    pub fn iteration(&self) -> &[Dispatch] {
+        &self.iteration
     }
 
     fn true_relative_residual(&self, gpu: &Gpu) -> Result<f64> {
