@@ -27,6 +27,10 @@ pub struct CompareStep {
     /// ("device" with SHADER_F64, else "host").
     pub gpu_refinements: usize,
     pub gpu_refinement_place: &'static str,
+    /// Seconds of the step's refinement work (f64 residuals, norms, updates) and of its f32
+    /// correction solves.
+    pub gpu_refinement_seconds: f64,
+    pub gpu_correction_seconds: f64,
     pub gpu_relative_residual: f64,
 }
 
@@ -98,6 +102,8 @@ pub fn compare_with(scene: &Scene, steps: usize, gpu: Gpu, settings: crate::gpu:
             gpu_inner_iterations: dev.last.inner_iterations,
             gpu_refinements: dev.last.refinements,
             gpu_refinement_place: if dev.last.on_device { "device" } else { "host" },
+            gpu_refinement_seconds: dev.last.refinement_seconds,
+            gpu_correction_seconds: dev.last.correction_seconds,
             gpu_relative_residual: dev.last.true_relative_residual,
         });
     }

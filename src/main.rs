@@ -249,10 +249,10 @@ fn run() -> Result<ExitCode> {
                 println!("{}", serde_json::to_string_pretty(&r)?);
             } else {
                 println!("scene {}  GPU {}", r.scene, r.gpu_adapter);
-                println!("{:>5} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>7} {:>8} {:>7} {:>10}", "step", "t", "u rel L2", "u rel max", "p rel L2", "p rel max", "pos / R", "outer", "inner", "refine", "gpu resid");
+                println!("{:>5} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>7} {:>8} {:>7} {:>10} {:>9} {:>9}", "step", "t", "u rel L2", "u rel max", "p rel L2", "p rel max", "pos / R", "outer", "inner", "refine", "gpu resid", "refine s", "correct s");
                 for s in &r.steps {
                     let refine = format!("{} {}", s.gpu_refinements, s.gpu_refinement_place);
-                    println!("{:>5} {:>10.4e} {:>10.2e} {:>10.2e} {:>10.2e} {:>10.2e} {:>10.2e} {:>7} {:>8} {:>7} {:>10.2e}", s.step, s.t, s.u_rel_l2, s.u_rel_max, s.p_rel_l2, s.p_rel_max, s.pos_max_over_r, s.gpu_outer_iterations, s.gpu_inner_iterations, refine, s.gpu_relative_residual);
+                    println!("{:>5} {:>10.4e} {:>10.2e} {:>10.2e} {:>10.2e} {:>10.2e} {:>10.2e} {:>7} {:>8} {:>7} {:>10.2e} {:>9.3} {:>9.3}", s.step, s.t, s.u_rel_l2, s.u_rel_max, s.p_rel_l2, s.p_rel_max, s.pos_max_over_r, s.gpu_outer_iterations, s.gpu_inner_iterations, refine, s.gpu_relative_residual, s.gpu_refinement_seconds, s.gpu_correction_seconds);
                 }
                 for (backend, stages) in &r.stage_seconds {
                     let list: Vec<String> = stages.iter().map(|(k, v)| format!("{k} {v:.3} s")).collect();
@@ -344,12 +344,12 @@ fn run() -> Result<ExitCode> {
                 for row in &r.rows {
                     println!("{:>8.0e} {:>6.3} {:>9} {:>7} {:>9} {:<28} {:>10} {:>7} {:>12.2e} {:>5}", row.epsilon, row.h_over_r, row.unknowns, row.blocks, row.largest_block, row.preconditioner, row.iterations, row.refinements, row.true_relative_residual, if row.converged { "yes" } else { "NO" });
                 }
-                println!("GPU step (Uzawa-CG, Cahouet–Chabard, block-Jacobi PCG) on {}:", r.uzawa_scene);
-                println!("{:>8} {:>8} {:>9} {:>7} {:>8} {:>12} {:>12} {:>12}", "epsilon", "cells", "unknowns", "outer", "inner", "gpu resid", "u vs cpu", "p vs cpu");
+                println!("GPU step (f64 refinement of Uzawa-CG corrections, Cahouet–Chabard, block-Jacobi PCG) on {}:", r.uzawa_scene);
+                println!("{:>8} {:>8} {:>9} {:>7} {:>8} {:>7} {:>12} {:>12} {:>12}", "epsilon", "cells", "unknowns", "outer", "inner", "refine", "gpu resid", "u vs cpu", "p vs cpu");
                 for u in &r.uzawa {
                     let cells = format!("{}x{}", u.cells[0], u.cells[1]);
                     match &u.failure {
-                        None => println!("{:>8.0e} {:>8} {:>9} {:>7} {:>8} {:>12.2e} {:>12.2e} {:>12.2e}", u.epsilon, cells, u.unknowns, u.outer_iterations, u.inner_iterations, u.gpu_relative_residual, u.u_rel_l2_vs_cpu, u.p_rel_l2_vs_cpu),
+                        None => println!("{:>8.0e} {:>8} {:>9} {:>7} {:>8} {:>7} {:>12.2e} {:>12.2e} {:>12.2e}", u.epsilon, cells, u.unknowns, u.outer_iterations, u.inner_iterations, u.refinements, u.gpu_relative_residual, u.u_rel_l2_vs_cpu, u.p_rel_l2_vs_cpu),
                         Some(f) => println!("{:>8.0e} {:>8} {:>9}   stopped: {f}", u.epsilon, cells, u.unknowns),
                     }
                 }

@@ -343,6 +343,15 @@ fn every_shipped_scene_loads() {
             let scene = Scene::load(&p).unwrap_or_else(|e| panic!("{e}"));
             // Shipped defaults lie inside the measured stable, accurate region: no warnings.
             assert!(scene.warnings.is_empty(), "{}: {:?}", p.display(), scene.warnings);
+            if p.ends_with("pipe-10k.toml") {
+                // Issue 5's scale case: 10,000 disks at an area fraction of 0.2, h = R/3.
+                let ps = &scene.problem.particles;
+                let (lo, hi) = scene.problem.mesh.bounds();
+                let fraction = ps.iter().map(|q| std::f64::consts::PI * q.radius * q.radius).sum::<f64>() / ((hi[0] - lo[0]) * (hi[1] - lo[1]));
+                assert_eq!(ps.len(), 10_000);
+                assert!((fraction - 0.2).abs() < 0.01, "area fraction {fraction}");
+                assert_eq!(scene.problem.mesh.triangles.len(), 2 * 2940 * 480);
+            }
             n += 1;
         }
     }

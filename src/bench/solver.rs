@@ -44,6 +44,8 @@ pub struct UzawaRow {
     pub unknowns: usize,
     pub outer_iterations: usize,
     pub inner_iterations: usize,
+    /// f32 correction solves of the iterative refinement.
+    pub refinements: usize,
     pub gpu_relative_residual: f64,
     pub u_rel_l2_vs_cpu: f64,
     pub p_rel_l2_vs_cpu: f64,
@@ -146,9 +148,9 @@ pub fn bench_solver(gpu: &Gpu, small: bool) -> Result<SolverReport> {
             uzawa.push(match crate::compare::compare(&scene, 1, g) {
                 Ok(r) => {
                     let s = &r.steps[0];
-                    UzawaRow { epsilon: eps, cells, unknowns, outer_iterations: s.gpu_outer_iterations, inner_iterations: s.gpu_inner_iterations, gpu_relative_residual: s.gpu_relative_residual, u_rel_l2_vs_cpu: s.u_rel_l2, p_rel_l2_vs_cpu: s.p_rel_l2, failure: None }
+                    UzawaRow { epsilon: eps, cells, unknowns, outer_iterations: s.gpu_outer_iterations, inner_iterations: s.gpu_inner_iterations, refinements: s.gpu_refinements, gpu_relative_residual: s.gpu_relative_residual, u_rel_l2_vs_cpu: s.u_rel_l2, p_rel_l2_vs_cpu: s.p_rel_l2, failure: None }
                 }
-                Err(e) => UzawaRow { epsilon: eps, cells, unknowns, outer_iterations: 0, inner_iterations: 0, gpu_relative_residual: f64::NAN, u_rel_l2_vs_cpu: f64::NAN, p_rel_l2_vs_cpu: f64::NAN, failure: Some(format!("{e:#}")) },
+                Err(e) => UzawaRow { epsilon: eps, cells, unknowns, outer_iterations: 0, inner_iterations: 0, refinements: 0, gpu_relative_residual: f64::NAN, u_rel_l2_vs_cpu: f64::NAN, p_rel_l2_vs_cpu: f64::NAN, failure: Some(format!("{e:#}")) },
             });
         }
     }

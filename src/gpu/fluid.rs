@@ -67,6 +67,10 @@ pub struct UzawaReport {
     /// the device (SHADER_F64) or on the host.
     pub refinements: usize,
     pub on_device: bool,
+    /// Wall seconds in the refinement's own work (f64 residuals, their norms, updates) and in
+    /// the f32 correction solves.
+    pub refinement_seconds: f64,
+    pub correction_seconds: f64,
     /// ‖rhs − K x‖ / ‖rhs‖ of the whole saddle point, from the f64 iterate and matrix.
     pub true_relative_residual: f64,
 }
@@ -420,6 +424,8 @@ impl GpuFluid {
         let norm_b = self.check_sum(&d.rhs_norm, [2, 3])?.sqrt();
         let mut scale = if norm_b > 0.0 { norm_b as f32 } else { 1.0 };
         let mut previous = f64::INFINITY;
+        let clock = std::time::Instant::now();
+        let mut correcting = 0.0;
         loop {
             refine.residual(gpu, k, scale);
             let norm_r = scale as f64 * self.check_sum(&d.correction_norm, [0, 1])?.sqrt();
@@ -434,13 +440,18 @@ impl GpuFluid {
                 break;
             }
             previous = rel;
+            let t0 = std::time::Instant::now();
             self.correction_solve(&mut report)?;
+            correcting += t0.elapsed().as_secs_f64();
             refine.update(gpu, k, scale)?;
             scale = norm_r as f32;
             report.refinements += 1;
         }
         run(gpu, k, &[&d.keep_previous]);
         refine.finish(gpu, k);
+        gpu.wait()?;
+        report.correction_seconds = correcting;
+        report.refinement_seconds = clock.elapsed().as_secs_f64() - correcting;
         Ok(report)
     }
 }
