@@ -276,9 +276,6 @@ fn run() -> Result<ExitCode> {
                         _ => println!("{}: no swept setting reaches {:.1}%", c.case, 100.0 * c.target),
                     }
                 }
-                for n in &r.not_swept {
-                    println!("not swept: {n}");
-                }
                 println!("wrote {}", r.files.join(", "));
             }
             Ok(ExitCode::SUCCESS)

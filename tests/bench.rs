@@ -126,16 +126,19 @@ fn stability_bench_writes_its_json() {
 
 #[test]
 fn accuracy_bench_writes_csv_png_and_json() {
-    let dir = std::env::temp_dir().join(format!("pipeflow-accuracy-{}", std::process::id()));
-    let out = Command::new(BIN).args(["bench", "accuracy", "free-rotation", "--small", "--json", "--out", dir.to_str().unwrap()]).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    let points = v["points"].as_array().unwrap();
-    assert!(!points.is_empty() && points.iter().any(|p| p["pareto"] == true));
-    assert_eq!(v["cheapest"].as_array().unwrap().len(), 3);
-    let csv = std::fs::read_to_string(dir.join("accuracy.csv")).unwrap();
-    assert_eq!(csv.lines().count(), points.len() + 1);
-    let png = std::fs::File::open(dir.join("accuracy.png")).unwrap();
-    png::Decoder::new(std::io::BufReader::new(png)).read_info().unwrap();
-    std::fs::remove_dir_all(&dir).unwrap();
+    for case in ["free-rotation", "settling"] {
+        let dir = std::env::temp_dir().join(format!("pipeflow-accuracy-{case}-{}", std::process::id()));
+        let out = Command::new(BIN).args(["bench", "accuracy", case, "--small", "--json", "--out", dir.to_str().unwrap()]).output().unwrap();
+        assert!(out.status.success(), "{case}: {}", String::from_utf8_lossy(&out.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let points = v["points"].as_array().unwrap();
+        assert!(!points.is_empty() && points.iter().all(|p| p["case"] == case) && points.iter().any(|p| p["pareto"] == true), "{case}");
+        assert!(points.iter().all(|p| p["error"].as_f64().is_some_and(|e| e.is_finite()) && p["wall_s"].as_f64().unwrap() > 0.0), "{case}: {points:?}");
+        assert_eq!(v["cheapest"].as_array().unwrap().len(), 3);
+        let csv = std::fs::read_to_string(dir.join("accuracy.csv")).unwrap();
+        assert_eq!(csv.lines().count(), points.len() + 1);
+        let png = std::fs::File::open(dir.join("accuracy.png")).unwrap();
+        png::Decoder::new(std::io::BufReader::new(png)).read_info().unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

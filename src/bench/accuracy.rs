@@ -1,12 +1,13 @@
-//! `pipeflow bench accuracy`: run time against error. Each case is swept over mesh size, ε and
-//! solver tolerance; each point gives its error against the reference and its wall time on the
-//! CPU reference (the GPU step runs neither case: one is steady, the other has a particle). The
+//! `pipeflow bench accuracy`: run time against error. Each case is swept over mesh size and ε,
+//! and over the solver tolerance (DFG) or Δt (settling); each point gives its error against the reference and its wall time on the
+//! CPU reference (the GPU step runs none of them: DFG is steady, free rotation is Stokes in a closed shear
+//! channel, and settling is a closed box). The
 //! sweep is written as CSV and as a log–log PNG with the Pareto front ringed, and the cheapest
 //! setting reaching 10%, 1% and 0.1% is printed.
 
 use crate::output::{write_atomic, write_loglog_plot, PlotPoint};
 use crate::scene::Scene;
-use crate::validate::{cases_dir, dfg, rotation};
+use crate::validate::{cases_dir, dfg, rotation, settling};
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
 use std::path::Path;
@@ -35,7 +36,6 @@ pub struct AccuracyReport {
     pub points: Vec<AccuracyPoint>,
     pub cheapest: Vec<Cheapest>,
     pub files: Vec<String>,
-    pub not_swept: Vec<String>,
 }
 
 pub const CASES: [&str; 3] = ["dfg-2d1-penalized", "free-rotation", "settling"];
@@ -79,6 +79,24 @@ fn rotation_points(small: bool) -> Result<Vec<AccuracyPoint>> {
     Ok(out)
 }
 
+/// The confined settling disk: cells per diameter, ε and Δt (error: the larger of Re's and
+/// C_D's relative errors against REFERENCES.md). Small: one short run, for the tests.
+fn settling_points(small: bool) -> Result<Vec<AccuracyPoint>> {
+    let runs: Vec<(usize, f64, f64, Option<f64>)> = if small {
+        vec![(4, 1e-4, 0.2, Some(2.0))]
+    } else {
+        // Δt and ε at h = d/8, Δt at d/12, and the coarse step at d/16 (the shipped d/16,
+        // Δt = 0.04 run is `validate settling`'s, 9 minutes on 2 cores).
+        [(8, 1e-4, 0.08), (8, 1e-4, 0.04), (8, 1e-2, 0.04), (12, 1e-4, 0.08), (12, 1e-4, 0.04), (16, 1e-4, 0.08)].into_iter().map(|(c, e, dt)| (c, e, dt, None)).collect()
+    };
+    let mut out = Vec::new();
+    for (cells, eps, dt, t_end) in runs {
+        let s = settling::settle(settling::settling_problem(cells, eps, dt, t_end)?)?;
+        out.push(AccuracyPoint { case: "settling".into(), setting: format!("h = d/{cells}, eps {eps:.0e}, dt {dt}"), dofs: s.dofs, error: s.error(), wall_s: s.seconds, pareto: false });
+    }
+    Ok(out)
+}
+
 /// Marks each case's points that no other point beats in both time and error.
 fn mark_pareto(points: &mut [AccuracyPoint]) {
     let snapshot: Vec<(String, f64, f64)> = points.iter().map(|p| (p.case.clone(), p.wall_s, p.error)).collect();
@@ -90,12 +108,11 @@ fn mark_pareto(points: &mut [AccuracyPoint]) {
 pub fn bench_accuracy(case: &str, small: bool, out_dir: &Path) -> Result<AccuracyReport> {
     let wanted: Vec<&str> = if case == "all" { CASES.to_vec() } else if CASES.contains(&case) { vec![case] } else { bail!("unknown accuracy case `{case}`; known: {}, all", CASES.join(", ")) };
     let mut points = Vec::new();
-    let mut not_swept = Vec::new();
     for c in &wanted {
         match *c {
             "dfg-2d1-penalized" => points.extend(dfg_points(small)?),
             "free-rotation" => points.extend(rotation_points(small)?),
-            _ => not_swept.push("settling: each point is a full settling run of several minutes on 2 cores; not swept in this version (`pipeflow validate settling` gives the shipped setting's errors)".to_string()),
+            _ => points.extend(settling_points(small)?),
         }
     }
     mark_pareto(&mut points);
@@ -117,5 +134,5 @@ pub fn bench_accuracy(case: &str, small: bool, out_dir: &Path) -> Result<Accurac
     let plot: Vec<PlotPoint> = points.iter().map(|p| PlotPoint { x: p.wall_s, y: p.error, series: series.iter().position(|s| *s == p.case).unwrap_or(0), highlighted: p.pareto }).collect();
     let png_path = out_dir.join("accuracy.png");
     write_loglog_plot(&png_path, &plot, "wall time s (cpu, 2 cores)", "relative error", &series)?;
-    Ok(AccuracyReport { points, cheapest, files: vec![csv_path.display().to_string(), png_path.display().to_string()], not_swept })
+    Ok(AccuracyReport { points, cheapest, files: vec![csv_path.display().to_string(), png_path.display().to_string()] })
 }

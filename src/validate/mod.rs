@@ -10,7 +10,7 @@ mod penalty;
 pub(crate) mod poiseuille;
 pub mod rotation;
 pub mod sediment;
-mod settling;
+pub mod settling;
 
 use serde::Serialize;
 use std::time::Instant;
