@@ -334,15 +334,7 @@ fn refinement_kernels_match_their_twins() {
     let (rp, ci, vals) = (gpu.upload("rp", &row_ptr).unwrap(), gpu.upload("ci", &col_idx).unwrap(), gpu.upload("vals", &values).unwrap());
     let x = gpu.zeros("x", 8 * n as u64).unwrap();
     let scale = 0.37f32;
-    #[repr(C)]
-    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-    struct Params {
-        n: u32,
-        nv: u32,
-        scale: f32,
-        pad: u32,
-    }
-    let params = gpu.uniform("refine", &Params { n: n as u32, nv: nv as u32, scale, pad: 0 });
+    let params = gpu.uniform("refine", &pipeflow::gpu::refine::RefineParams { n: n as u32, nv: nv as u32, scale, pad: 0 });
     let dispatch = |entry: &'static str, extra: &[(u32, &wgpu::Buffer)]| {
         let mut binds = vec![(0, &params), (4, &x)];
         binds.extend_from_slice(extra);

@@ -233,7 +233,7 @@ pub fn bench_gpu(gpu: &Gpu, sizes: &[(usize, usize)], reps: usize) -> Result<Ker
 /// The f64 residual of the refinement (refine.wgsl) on the whole system.
 fn refine_residual_dispatch(gpu: &Gpu, k: &Kernels, ops: &crate::cpu::StepOperators) -> Result<Dispatch> {
     let (n, nv) = (ops.system.n_rows(), ops.n_velocity);
-    let params = gpu.uniform("refine", &[n as u32, nv as u32, 1.0f32.to_bits(), 0]);
+    let params = gpu.uniform("refine", &crate::gpu::refine::RefineParams { n: n as u32, nv: nv as u32, scale: 1.0, pad: 0 });
     let (rp, ci, vals) = (gpu.upload("row_ptr", &ops.system.row_ptr)?, gpu.upload("col_idx", &ops.system.col_idx)?, gpu.upload("values f64", &ops.system_f64)?);
     let x = gpu.zeros("x f64", 8 * n as u64)?;
     let (rv, rq) = (gpu.upload("rhs v", &vec![1.0f32; nv])?, gpu.upload("rhs p", &vec![1.0f32; n - nv])?);

@@ -17,11 +17,11 @@ use anyhow::Result;
 /// Uniform of refine.wgsl.
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct RefineParams {
-    n: u32,
-    nv: u32,
-    scale: f32,
-    pad: u32,
+pub struct RefineParams {
+    pub n: u32,
+    pub nv: u32,
+    pub scale: f32,
+    pub pad: u32,
 }
 
 /// The f32 device vectors the refinement reads and writes.
