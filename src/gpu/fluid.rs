@@ -258,6 +258,13 @@ impl GpuFluid {
         Ok(())
     }
 
+    /// The solver, and what its last solve did (for the run summary).
+    pub fn solver_description(&self) -> String {
+        let place = if self.last.on_device { "device" } else { "host" };
+        let a = if self.settings.block_jacobi { "block-Jacobi" } else { "Jacobi" };
+        format!("f64 iterative refinement (residuals on the {place}) of f32 Uzawa-CG corrections on the pressure (Cahouet–Chabard) with {a}-PCG for A; last step {} refinements, {} Uzawa iterations", self.last.refinements, self.last.outer_iterations)
+    }
+
     pub fn adapter_name(&self) -> &str {
         &self.gpu.adapter.name
     }

@@ -361,7 +361,7 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
         steps: f.step,
         t: f.t,
         wall_s: t0.elapsed().as_secs_f64(),
-        solver: if let Engine::Gpu(_) = engine { "Uzawa-CG on the pressure (Cahouet–Chabard) with Jacobi-PCG for A, f32".into() } else { f.solver_description() },
+        solver: if let Engine::Gpu(g) = &engine { g.solver_description() } else { f.solver_description() },
         symbolic_factorizations: 1,
         symbolic_s: f.symbolic_seconds(),
         numeric_factorizations: f.factorizations(),
