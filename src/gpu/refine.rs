@@ -60,10 +60,13 @@ pub struct Refinement {
 
 impl Refinement {
     /// For the whole system K in CSR with f64 values (the first `nv` rows are velocity rows),
-    /// on the device when `on_device` and the device has the f64 kernels.
+    /// on the device when `on_device`, the device has the f64 kernels and the f64 matrix fits
+    /// one storage binding.
     pub fn new(gpu: &Gpu, k: &Kernels, row_ptr: &[u32], col_idx: &[u32], values: &[f64], nv: usize, b: RefineBuffers, on_device: bool) -> Result<Refinement> {
         let n = row_ptr.len() - 1;
-        let place = if on_device && k.has("refine_residual") {
+        // The f64 matrix can outgrow a storage binding on large meshes: the host then refines.
+        let fits = gpu.check_size("the f64 system matrix", 8 * values.len() as u64).is_ok();
+        let place = if on_device && k.has("refine_residual") && fits {
             let params = gpu.uniform("refine", &RefineParams { n: n as u32, nv: nv as u32, scale: 1.0, pad: 0 });
             let (rp, ci, vals) = (gpu.upload("system row_ptr", row_ptr)?, gpu.upload("system col_idx", col_idx)?, gpu.upload("system f64", values)?);
             gpu.check_size("the f64 iterate", 8 * n as u64)?;
