@@ -38,16 +38,8 @@ pub struct RefineBuffers<'a> {
     pub dp: &'a wgpu::Buffer,
 }
 
-enum Place {
-    Device { params: wgpu::Buffer, widen: Dispatch, residual: Dispatch, update: Dispatch, narrow: Dispatch },
-    Host { row_ptr: Vec<u32>, col_idx: Vec<u32>, values: Vec<f64>, x: Vec<f64>, rhs_v: Vec<f32>, rhs_p: Vec<f32> },
-}
-
-pub struct Refinement {
-    n: usize,
-    nv: usize,
-    place: Place,
-    /// Device copies of the buffers the host place reads and writes.
+/// The device vectors the host place reads and writes.
+struct Linked {
     u: wgpu::Buffer,
     p: wgpu::Buffer,
     rhs_v: wgpu::Buffer,
@@ -56,6 +48,17 @@ pub struct Refinement {
     corr_p: wgpu::Buffer,
     du: wgpu::Buffer,
     dp: wgpu::Buffer,
+}
+
+enum Place {
+    Device { params: wgpu::Buffer, widen: Dispatch, residual: Dispatch, update: Dispatch, narrow: Dispatch },
+    Host { row_ptr: Vec<u32>, col_idx: Vec<u32>, values: Vec<f64>, x: Vec<f64>, rhs_v: Vec<f32>, rhs_p: Vec<f32>, dev: Linked },
+}
+
+pub struct Refinement {
+    n: usize,
+    nv: usize,
+    place: Place,
 }
 
 impl Refinement {
@@ -69,7 +72,6 @@ impl Refinement {
         let place = if on_device && k.has("refine_residual") && fits {
             let params = gpu.uniform("refine", &RefineParams { n: n as u32, nv: nv as u32, scale: 1.0, pad: 0 });
             let (rp, ci, vals) = (gpu.upload("system row_ptr", row_ptr)?, gpu.upload("system col_idx", col_idx)?, gpu.upload("system f64", values)?);
-            gpu.check_size("the f64 iterate", 8 * n as u64)?;
             let x = gpu.zeros("x f64", 8 * n as u64)?;
             let groups = k.groups(n as u32, 256);
             let bind = |entry: &'static str, extra: &[(u32, &wgpu::Buffer)]| {
@@ -83,9 +85,10 @@ impl Refinement {
             let narrow = bind("refine_narrow", &[(7, b.u), (8, b.p)]);
             Place::Device { params, widen, residual, update, narrow }
         } else {
-            Place::Host { row_ptr: row_ptr.to_vec(), col_idx: col_idx.to_vec(), values: values.to_vec(), x: Vec::new(), rhs_v: Vec::new(), rhs_p: Vec::new() }
+            let dev = Linked { u: b.u.clone(), p: b.p.clone(), rhs_v: b.rhs_v.clone(), rhs_p: b.rhs_p.clone(), corr_v: b.corr_v.clone(), corr_p: b.corr_p.clone(), du: b.du.clone(), dp: b.dp.clone() };
+            Place::Host { row_ptr: row_ptr.to_vec(), col_idx: col_idx.to_vec(), values: values.to_vec(), x: Vec::new(), rhs_v: Vec::new(), rhs_p: Vec::new(), dev }
         };
-        Ok(Refinement { n, nv, place, u: b.u.clone(), p: b.p.clone(), rhs_v: b.rhs_v.clone(), rhs_p: b.rhs_p.clone(), corr_v: b.corr_v.clone(), corr_p: b.corr_p.clone(), du: b.du.clone(), dp: b.dp.clone() })
+        Ok(Refinement { n, nv, place })
     }
 
     pub fn on_device(&self) -> bool {
@@ -101,10 +104,10 @@ impl Refinement {
         let np = self.n - self.nv;
         match &mut self.place {
             Place::Device { widen, .. } => run(gpu, k, &[std::slice::from_ref(widen)]),
-            Place::Host { x, rhs_v, rhs_p, .. } => {
-                *x = refine_widen(&gpu.read(&self.u, self.nv)?, &gpu.read(&self.p, np)?);
-                *rhs_v = gpu.read(&self.rhs_v, self.nv)?;
-                *rhs_p = gpu.read(&self.rhs_p, np)?;
+            Place::Host { x, rhs_v, rhs_p, dev, .. } => {
+                *x = refine_widen(&gpu.read(&dev.u, self.nv)?, &gpu.read(&dev.p, np)?);
+                *rhs_v = gpu.read(&dev.rhs_v, self.nv)?;
+                *rhs_p = gpu.read(&dev.rhs_p, np)?;
             }
         }
         Ok(())
@@ -117,10 +120,10 @@ impl Refinement {
                 Self::set_scale(gpu, params, scale);
                 run(gpu, k, &[std::slice::from_ref(residual)]);
             }
-            Place::Host { row_ptr, col_idx, values, x, rhs_v, rhs_p } => {
+            Place::Host { row_ptr, col_idx, values, x, rhs_v, rhs_p, dev } => {
                 let (cv, cp) = refine_residual(row_ptr, col_idx, values, x, rhs_v, rhs_p, scale);
-                gpu.queue.write_buffer(&self.corr_v, 0, bytemuck::cast_slice(&cv));
-                gpu.queue.write_buffer(&self.corr_p, 0, bytemuck::cast_slice(&cp));
+                gpu.queue.write_buffer(&dev.corr_v, 0, bytemuck::cast_slice(&cv));
+                gpu.queue.write_buffer(&dev.corr_p, 0, bytemuck::cast_slice(&cp));
             }
         }
     }
@@ -132,8 +135,8 @@ impl Refinement {
                 Self::set_scale(gpu, params, scale);
                 run(gpu, k, &[std::slice::from_ref(update)]);
             }
-            Place::Host { x, .. } => {
-                let (du, dp) = (gpu.read(&self.du, self.nv)?, gpu.read(&self.dp, self.n - self.nv)?);
+            Place::Host { x, dev, .. } => {
+                let (du, dp) = (gpu.read(&dev.du, self.nv)?, gpu.read(&dev.dp, self.n - self.nv)?);
                 refine_update(x, &du, &dp, scale);
             }
         }
@@ -144,10 +147,10 @@ impl Refinement {
     pub fn finish(&mut self, gpu: &Gpu, k: &Kernels) {
         match &mut self.place {
             Place::Device { narrow, .. } => run(gpu, k, &[std::slice::from_ref(narrow)]),
-            Place::Host { x, .. } => {
+            Place::Host { x, dev, .. } => {
                 let (u, p) = refine_narrow(x, self.nv);
-                gpu.queue.write_buffer(&self.u, 0, bytemuck::cast_slice(&u));
-                gpu.queue.write_buffer(&self.p, 0, bytemuck::cast_slice(&p));
+                gpu.queue.write_buffer(&dev.u, 0, bytemuck::cast_slice(&u));
+                gpu.queue.write_buffer(&dev.p, 0, bytemuck::cast_slice(&p));
             }
         }
     }

@@ -59,17 +59,17 @@ pub fn settling_problem(cells: usize, epsilon: f64, dt: f64, t_end: Option<f64>)
     let path = cases_dir().join("settling.toml");
     let text = std::fs::read_to_string(&path).with_context(|| format!("{}: cannot read", path.display()))?;
     let mut t: toml::Table = text.parse().with_context(|| format!("{}: not TOML", path.display()))?;
-    let d = 1.0; // the case's disk diameter
-    let table = |t: &mut toml::Table, k: &str| -> Result<toml::Table> { Ok(t.get(k).and_then(|v| v.as_table()).cloned().with_context(|| format!("settling.toml has no [{k}]"))?) };
-    let mut mesh = table(&mut t, "mesh")?;
+    let table = |t: &toml::Table, k: &str| -> Result<toml::Table> { t.get(k).and_then(|v| v.as_table()).cloned().with_context(|| format!("settling.toml has no [{k}]")) };
+    let d = 2.0 * t.get("particles").and_then(|p| p.as_array()?.first()?.get("radius")?.as_float()).context("settling.toml has no [[particles]] radius")?;
+    let mut mesh = table(&t, "mesh")?;
     let (w, h) = (mesh["length"].as_float().unwrap_or(4.0), mesh["height"].as_float().unwrap_or(30.0));
     mesh.insert("nx".into(), toml::Value::Integer((w / d * cells as f64).round() as i64));
     mesh.insert("ny".into(), toml::Value::Integer((h / d * cells as f64).round() as i64));
     t.insert("mesh".into(), toml::Value::Table(mesh));
-    let mut penalty = table(&mut t, "penalty")?;
+    let mut penalty = table(&t, "penalty")?;
     penalty.insert("epsilon".into(), toml::Value::Float(epsilon));
     t.insert("penalty".into(), toml::Value::Table(penalty));
-    let mut time = table(&mut t, "time")?;
+    let mut time = table(&t, "time")?;
     time.insert("dt".into(), toml::Value::Float(dt));
     if let Some(end) = t_end {
         time.insert("t_end".into(), toml::Value::Float(end));
