@@ -84,8 +84,9 @@ pub struct StepOperators {
     /// Where the characteristics start: non-cut elements' quadrature points, cut elements' six
     /// P2 nodes (whose history the CPU interpolates there too).
     pub trace_points: Vec<[f32; 2]>,
-    /// Cahouet–Chabard: 1 / (lumped P1 mass weighted by 1/η), and the P1 Laplacian weighted by
-    /// 1/(ρ c/Δt + κ χ), Dirichlet rows at outlet vertices.
+    /// Cahouet–Chabard: μ / (lumped P1 mass), 1/ŝ at vertices of penalized elements (ŝ: the
+    /// block-Jacobi estimate of the Schur diagonal), and the P1 Laplacian weighted by
+    /// 1/(ρ̃ c/Δt + κ χ_obstacle), Dirichlet rows at outlet vertices with diagonal ŝ.
     pub pressure_mass_inverse: Vec<f32>,
     pub pressure_laplacian: Option<Csr32>,
     /// Block-Jacobi blocks of A: (unknowns, row-major dense inverse) per connected cluster of
@@ -109,6 +110,19 @@ impl StepOperators {
             bail!("the GPU step supports scene problems only (no manufactured coefficients)");
         }
         Ok(())
+    }
+}
+
+/// A block of the inner solves' block-Jacobi preconditioner: free velocity unknowns of one
+/// cluster (chunk) of penalized elements and the dense inverse of A on them.
+struct PenalizedBlock {
+    dofs: Vec<usize>,
+    inverse: Vec<f64>,
+}
+
+impl PenalizedBlock {
+    fn narrow(&self) -> (Vec<u32>, Vec<f32>) {
+        (self.dofs.iter().map(|&d| d as u32).collect(), self.inverse.iter().map(|&v| v as f32).collect())
     }
 }
 
@@ -187,8 +201,8 @@ impl CpuFluid {
             d
         };
         let (history_load, trace_points) = self.history_operator(mass_factor, &dirichlet);
-        let (pressure_mass_inverse, pressure_laplacian) = self.cahouet_chabard(mass_factor);
         let blocks = self.penalized_blocks(&dirichlet);
+        let (pressure_mass_inverse, pressure_laplacian) = self.cahouet_chabard(mass_factor, &self.schur_diagonal(&blocks, &dirichlet));
         (self.step, self.t, self.x, self.x_prev, self.history) = (saved.0, saved.1, saved.2, saved.3, saved.4);
         self.matrix_changed = true;
         self.factorized_for = None;
@@ -205,7 +219,7 @@ impl CpuFluid {
             trace_points,
             pressure_mass_inverse,
             pressure_laplacian,
-            blocks,
+            blocks: blocks.iter().map(PenalizedBlock::narrow).collect(),
             n_velocity: nv,
             n_pressure: n - nv,
         })
@@ -224,12 +238,12 @@ impl CpuFluid {
                 dirichlet[self.space.uy(*node)] = true;
             }
         }
-        (a, self.penalized_blocks(&dirichlet))
+        (a, self.penalized_blocks(&dirichlet).iter().map(PenalizedBlock::narrow).collect())
     }
 
     /// Connected clusters of covered elements (sharing a P2 node), their free velocity
     /// unknowns, and the dense inverse of A on each (A as last assembled, boundary rows applied).
-    fn penalized_blocks(&self, dirichlet: &[bool]) -> Vec<(Vec<u32>, Vec<f32>)> {
+    fn penalized_blocks(&self, dirichlet: &[bool]) -> Vec<PenalizedBlock> {
         let nt = self.space.mesh.triangles.len();
         let covered: Vec<usize> = (0..nt).filter(|&t| self.cover.is_covered(t)).collect();
         let mut parent: Vec<usize> = (0..nt).collect();
@@ -276,15 +290,26 @@ impl CpuFluid {
                         }
                     }
                 }
-                if let Some(inv) = spd_inverse(&dense, m) {
-                    out.push((chunk.iter().map(|&d| d as u32).collect(), inv.iter().map(|&v| v as f32).collect()));
+                if let Some(inverse) = spd_inverse(&dense, m) {
+                    out.push(PenalizedBlock { dofs: chunk.to_vec(), inverse });
                 }
             }
         }
         out
     }
 
-    /// H with rows at Dirichlet velocity unknowns left empty, and the trace points.
+    /// ρ̃ at a quadrature point: the fluid's density, blended with a particle's by its cover χ.
+    fn density_at(&self, qp: &crate::fem::cover::QuadPoint) -> f64 {
+        let (rho, n_obstacles) = (self.problem.density, self.problem.obstacles.len() as u32);
+        if qp.chi > 0.0 && qp.body >= n_obstacles {
+            rho + qp.chi * (self.particles[(qp.body - n_obstacles) as usize].density - rho)
+        } else {
+            rho
+        }
+    }
+
+    /// H (the history's load, ρ̃/Δt ∫ h·v) with rows at Dirichlet velocity unknowns left
+    /// empty, and the trace points.
     fn history_operator(&self, mass_factor: f64, dirichlet: &[bool]) -> (Csr32, Vec<[f32; 2]>) {
         let scale = if mass_factor > 0.0 { self.problem.density / self.problem.dt } else { 0.0 };
         let nn = self.space.n_velocity_nodes();
@@ -300,7 +325,7 @@ impl CpuFluid {
             }
             self.cover.for_each_point(t, |qp| {
                 let n = p2_values(qp.bary);
-                let c = scale * qp.weight;
+                let c = scale * qp.weight * self.density_at(qp) / self.problem.density;
                 if !cut {
                     let q = points.len() as u32;
                     points.push(point(&v, qp.bary));
@@ -324,27 +349,32 @@ impl CpuFluid {
         (h, points.iter().map(|p| [p[0] as f32, p[1] as f32]).collect())
     }
 
-    /// The Cahouet–Chabard tables for the pressure Schur complement (DESIGN.md §3).
-    fn cahouet_chabard(&self, mass_factor: f64) -> (Vec<f32>, Option<Csr32>) {
+    /// The Cahouet–Chabard tables for the pressure Schur complement (DESIGN.md §3), given the
+    /// block-Jacobi estimate ŝ of the Schur diagonal. Where a pressure vertex touches a
+    /// penalized element, the μ-scaled mass term would miss the body's stiffness by orders of
+    /// magnitude, so it is 1/ŝ there; at the outlet, where the Laplacian's rows are Dirichlet
+    /// rows, their diagonal is ŝ (a unit diagonal there stalls the iteration on outlet modes).
+    fn cahouet_chabard(&self, mass_factor: f64, schur_diagonal: &[f64]) -> (Vec<f32>, Option<Csr32>) {
         let np = self.n_dofs() - 2 * self.space.n_velocity_nodes();
         let mu = self.problem.viscosity;
         let mut lumped = vec![0.0f64; np];
+        let mut penalized = vec![false; np];
         let mut triplets = Vec::new();
-        let fractions = self.cover.element_fractions();
         for t in 0..self.space.mesh.triangles.len() {
             let v = self.space.mesh.triangles[t].map(|i| self.space.mesh.points[i]);
             let el = self.space.elements[t];
             let (g, area) = bary_gradients(&v);
-            let kappa = if self.cover.is_covered(t) { self.problem.penalty(self.element_size[t]) } else { 0.0 };
-            let w = 1.0 / (self.problem.density * mass_factor + kappa * fractions[t]);
+            let covered = self.cover.is_covered(t);
+            let mass = self.schur_mass(t, area, mass_factor);
             for i in 0..3 {
                 lumped[el[i]] += area / 3.0 / mu;
-                for j in 0..3 {
-                    triplets.push((el[i] as u32, el[j] as u32, w * area * (g[i][0] * g[j][0] + g[i][1] * g[j][1])));
+                penalized[el[i]] |= covered;
+                for j in (0..3).filter(|_| mass_factor > 0.0) {
+                    triplets.push((el[i] as u32, el[j] as u32, area * (g[i][0] * g[j][0] + g[i][1] * g[j][1]) / mass));
                 }
             }
         }
-        let mass_inverse = lumped.iter().map(|m| (1.0 / m) as f32).collect();
+        let mass_inverse = (0..np).map(|i| if penalized[i] { 1.0 / schur_diagonal[i] } else { 1.0 / lumped[i] } as f32).collect();
         if mass_factor == 0.0 {
             return (mass_inverse, None);
         }
@@ -352,15 +382,69 @@ impl CpuFluid {
         let mut outlet = vec![false; np];
         for e in self.space.mesh.boundary.iter().filter(|e| e.role == crate::mesh::Role::Outlet) {
             for &vtx in &e.v {
-                if let Some(t) = self.space.mesh.triangles.iter().position(|tri| tri.contains(&vtx)) {
-                    let k = self.space.mesh.triangles[t].iter().position(|&x| x == vtx).unwrap();
-                    outlet[self.space.elements[t][k]] = true;
-                }
+                outlet[self.space.p(vtx) - 2 * self.space.n_velocity_nodes()] = true;
             }
         }
         triplets.retain(|e| !outlet[e.0 as usize] && !outlet[e.1 as usize]);
-        triplets.extend((0..np).filter(|&i| outlet[i]).map(|i| (i as u32, i as u32, 1.0)));
+        triplets.extend((0..np).filter(|&i| outlet[i]).map(|i| (i as u32, i as u32, schur_diagonal[i])));
         (mass_inverse, Some(Csr32::from_triplets(np, triplets)))
+    }
+
+    /// The element mean of A's mass coefficient as the pressure Laplacian sees it: ρ̃ c/Δt plus
+    /// an obstacle's velocity penalty (a particle's rigidity penalty acts on D(u), not on u).
+    fn schur_mass(&self, t: usize, area: f64, mass_factor: f64) -> f64 {
+        let pb = &self.problem;
+        let n_obstacles = pb.obstacles.len() as u32;
+        let mut mass = pb.density * mass_factor;
+        if !self.cover.is_covered(t) {
+            return mass;
+        }
+        let kappa = pb.penalty(self.element_size[t]);
+        self.cover.for_each_point(t, |qp| {
+            let w = qp.chi * qp.weight / area;
+            if qp.body < n_obstacles {
+                mass += w * kappa;
+            } else if w > 0.0 {
+                mass += w * (self.particles[(qp.body - n_obstacles) as usize].density - pb.density) * mass_factor;
+            }
+        });
+        mass
+    }
+
+    /// ŝ_i = b_iᵀ Â⁻¹ b_i, b_i = Bᵀe_i: the diagonal of B Â⁻¹ Bᵀ, Â⁻¹ the inner solves'
+    /// block-Jacobi preconditioner (dense block inverses, point Jacobi elsewhere).
+    fn schur_diagonal(&self, blocks: &[PenalizedBlock], dirichlet: &[bool]) -> Vec<f64> {
+        let nv = dirichlet.len();
+        let (rp, ci, vals) = (&self.pattern.row_ptr, &self.pattern.col_idx, &self.values);
+        let mut place = vec![None; nv];
+        for (b, block) in blocks.iter().enumerate() {
+            for (l, &d) in block.dofs.iter().enumerate() {
+                place[d] = Some((b, l));
+            }
+        }
+        let diagonal: Vec<f64> = (0..nv).map(|k| (rp[k]..rp[k + 1]).find(|&e| ci[e] == k).map_or(0.0, |e| vals[e])).collect();
+        let mut in_blocks: Vec<(usize, usize, f64)> = Vec::new();
+        (nv..self.n_dofs())
+            .map(|row| {
+                in_blocks.clear();
+                let mut s = 0.0;
+                for e in rp[row]..rp[row + 1] {
+                    let (k, b) = (ci[e], vals[e]);
+                    if k >= nv || dirichlet[k] || b == 0.0 {
+                        continue;
+                    }
+                    match place[k] {
+                        Some((blk, l)) => in_blocks.push((blk, l, b)),
+                        None => s += b * b / diagonal[k],
+                    }
+                }
+                for &(blk, l, b) in &in_blocks {
+                    let (m, inv) = (blocks[blk].dofs.len(), &blocks[blk].inverse);
+                    s += in_blocks.iter().filter(|e| e.0 == blk).map(|&(_, l2, b2)| b * inv[l * m + l2] * b2).sum::<f64>();
+                }
+                s
+            })
+            .collect()
     }
 }
 
@@ -374,17 +458,32 @@ mod tests {
     #[test]
     fn the_exported_rhs_reproduces_the_cpu_rhs() {
         let text = "[mesh]\nkind = \"channel\"\nlength = 0.6\nheight = 0.2\nnx = 24\nny = 8\n[fluid]\ndensity = 1.0\nviscosity = 1.0e-3\n[inlet]\nu_max = 1.5\nramp_time = 0.05\n[[obstacles]]\ncenter = [0.2, 0.1]\nradius = 0.05\n[time]\nmode = \"transient\"\ndt = 0.01\nsteps = 3\n";
+        exported_rhs_matches(text, 0.05);
+    }
+
+    /// Heavy particles carry their density into the history's load (ρ̃/Δt ∫ h·v).
+    #[test]
+    fn the_exported_rhs_of_a_particle_step_reproduces_the_cpu_rhs() {
+        let text = "[mesh]\nkind = \"channel\"\nlength = 0.3\nheight = 0.12\nnx = 25\nny = 10\n[fluid]\ndensity = 1000.0\nviscosity = 1.0e-3\ngravity = [0.0, -9.81]\n[inlet]\nu_max = 0.01\nramp_time = 0.05\n[[particle_sets]]\ncount = 6\nradius = 0.011\ndensity = 2500.0\nregion = [0.02, 0.0, 0.28, 0.12]\nseed = 5\nmin_gap = 0.002\n[penalty]\nepsilon = 1.0e-2\n[time]\nmode = \"transient\"\ndt = 0.005\nsteps = 3\n";
+        exported_rhs_matches(text, 0.05);
+    }
+
+    /// The affine right-hand side H h + f₀ + s(t) lift of step 2 equals the CPU's own.
+    fn exported_rhs_matches(text: &str, ramp_time: f64) {
         let scene = Scene::from_str(text, std::path::Path::new("t.toml")).unwrap();
         let mut f = CpuFluid::new(scene.problem.clone()).unwrap();
         let mut times = StageTimes::default();
         step(&mut f, &mut times).unwrap();
+        if !f.particles.is_empty() {
+            f.cover_particles();
+        }
         let ops = f.step_operators(2).unwrap();
         // The CPU's own step 2 up to its right-hand side.
         f.begin_step().unwrap();
         f.advect().unwrap();
         f.assemble().unwrap();
         let (_, _, rhs) = f.step_system();
-        let s = (0.5 * std::f64::consts::PI * f.t / 0.05).sin().powi(2);
+        let s = (0.5 * std::f64::consts::PI * f.t / ramp_time).sin().powi(2);
         let traced = f.history_at_trace_points(&ops.trace_points);
         let h = &ops.history_load;
         let nv = ops.n_velocity;

@@ -1,0 +1,98 @@
+//! The GPU's Schur-complement preconditioner (Cahouet–Chabard tables exported by the CPU) on a
+//! particle step: preconditioned CG on the exact pressure Schur complement S = B A⁻¹ Bᵀ (dense,
+//! f64) must converge in a number of iterations that stays flat in the penalty ε.
+
+use nalgebra::{DMatrix, DVector};
+use pipeflow::backend::{step, StageTimes};
+use pipeflow::cpu::CpuFluid;
+use pipeflow::scene::Scene;
+use std::path::Path;
+
+const SETTLING: &str = r#"
+[mesh]
+kind = "channel"
+length = 0.3
+height = 0.12
+nx = 25
+ny = 10
+[fluid]
+density = 1000.0
+viscosity = 1.0e-3
+gravity = [0.0, -9.81]
+[inlet]
+u_max = 0.01
+[[particle_sets]]
+count = 20
+radius = 0.011
+density = 2500.0
+region = [0.02, 0.0, 0.28, 0.12]
+seed = 5
+min_gap = 0.002
+[penalty]
+epsilon = EPSILON
+[time]
+mode = "transient"
+dt = 0.005
+steps = 2
+"#;
+
+/// PCG iterations on S to a relative residual of 1e-8 with the exported preconditioner.
+fn schur_iterations(epsilon: &str) -> usize {
+    let text = SETTLING.replace("EPSILON", epsilon);
+    let problem = Scene::from_str(&text, Path::new("settling.toml")).unwrap().problem;
+    let mut f = CpuFluid::new(problem).unwrap();
+    step(&mut f, &mut StageTimes::default()).unwrap();
+    f.cover_particles();
+    let ops = f.step_operators(2).unwrap();
+    let (nv, np) = (ops.n_velocity, ops.n_pressure);
+    let sys = &ops.system;
+    let mut k = DMatrix::<f64>::zeros(nv + np, nv + np);
+    let mut e = 0;
+    for i in 0..nv + np {
+        for c in sys.row_ptr[i]..sys.row_ptr[i + 1] {
+            k[(i, sys.col_idx[c as usize] as usize)] = ops.system_f64[e];
+            e += 1;
+        }
+    }
+    let a = k.view((0, 0), (nv, nv)).into_owned();
+    let bt = k.view((0, nv), (nv, np)).into_owned();
+    let b = k.view((nv, 0), (np, nv)).into_owned();
+    let s = &b * a.lu().solve(&bt).expect("A is invertible");
+    let lap = ops.pressure_laplacian.as_ref().expect("a transient step has the Laplacian part");
+    let mut l = DMatrix::<f64>::zeros(np, np);
+    for i in 0..np {
+        for c in lap.row_ptr[i]..lap.row_ptr[i + 1] {
+            l[(i, lap.col_idx[c as usize] as usize)] = lap.values[c as usize] as f64;
+        }
+    }
+    let p = l.try_inverse().expect("the pressure Laplacian is invertible") + DMatrix::from_diagonal(&DVector::from_iterator(np, ops.pressure_mass_inverse.iter().map(|v| *v as f64)));
+    let rhs = &s * DVector::from_iterator(np, (0..np).map(|i| ((i * 7919) % 101) as f64 / 50.0 - 1.0));
+    let (mut r, mut x) = (rhs.clone(), DVector::<f64>::zeros(np));
+    let mut z = &p * &r;
+    let mut d = z.clone();
+    let mut rz = r.dot(&z);
+    for it in 1..=1000 {
+        let sd = &s * &d;
+        let alpha = rz / d.dot(&sd);
+        x += alpha * &d;
+        r -= alpha * &sd;
+        if r.norm() < 1e-8 * rhs.norm() {
+            return it;
+        }
+        z = &p * &r;
+        let rz_new = r.dot(&z);
+        d = &z + (rz_new / rz) * &d;
+        rz = rz_new;
+    }
+    1000
+}
+
+/// Measured: 21 and 27 iterations (the μ-scaled mass term with a unit outlet diagonal took
+/// 234 and 241).
+#[test]
+fn schur_iterations_stay_flat_in_the_penalty() {
+    let loose = schur_iterations("1.0e-2");
+    let stiff = schur_iterations("1.0e-4");
+    println!("PCG iterations on S to 1e-8: {loose} at eps 1e-2, {stiff} at eps 1e-4");
+    assert!(loose <= 35 && stiff <= 45, "Schur PCG took {loose} (eps 1e-2) and {stiff} (eps 1e-4) iterations");
+}
