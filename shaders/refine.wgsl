@@ -83,3 +83,26 @@ fn refine_narrow(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workg
         output(i, f32(x[i]));
     }
 }
+
+// A term computed in f32 each step (the outlet's backflow), added to the f64 system at the
+// entries it touches: system[index[e]] = base[e] + term[e].
+struct Patch {
+    n_entries: u32,
+    pad0: u32,
+    pad1: u32,
+    pad2: u32,
+}
+
+@group(0) @binding(9) var<uniform> pp: Patch;
+@group(0) @binding(10) var<storage, read> patch_index: array<u32>;
+@group(0) @binding(11) var<storage, read> patch_base: array<f64>;
+@group(0) @binding(12) var<storage, read> patch_term: array<f32>;
+@group(0) @binding(13) var<storage, read_write> patched: array<f64>;
+
+@compute @workgroup_size(64)
+fn refine_patch(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
+    let e = g.x + g.y * w.x * 64u;
+    if (e < pp.n_entries) {
+        patched[patch_index[e]] = patch_base[e] + f64(patch_term[e]);
+    }
+}

@@ -368,6 +368,18 @@ fn refinement_kernels_match_their_twins() {
     let (nu, np) = rt::refine_narrow(&want, nv);
     assert_eq!(gpu.read::<f32>(&ub, nv).unwrap(), nu, "refine_narrow u");
     assert_eq!(gpu.read::<f32>(&pb, n - nv).unwrap(), np, "refine_narrow p");
+
+    // refine_patch: every third entry of K replaced by an f64 base plus an f32 term.
+    let index: Vec<u32> = (0..values.len() as u32).step_by(3).collect();
+    let base: Vec<f64> = random(index.len(), 9).iter().map(|v| *v as f64 * (1.0 + 1e-9)).collect();
+    let term = random(index.len(), 10);
+    let pp = gpu.uniform("patch", &pipeflow::gpu::refine::PatchParams { n_entries: index.len() as u32, pad: [0; 3] });
+    let (ib, bb, tb) = (gpu.upload("index", &index).unwrap(), gpu.upload("base", &base).unwrap(), gpu.upload("term", &term).unwrap());
+    let bind = k.bind(&gpu, "refine_patch", &[(9, &pp), (10, &ib), (11, &bb), (12, &tb), (13, &vals)]);
+    run(&gpu, &k, &[Dispatch { entry: "refine_patch", bind, groups: k.groups(index.len() as u32, 64) }]);
+    let mut want_values = values.clone();
+    rt::refine_patch(&mut want_values, &index, &base, &term);
+    assert_eq!(gpu.read::<f64>(&vals, values.len()).unwrap(), want_values, "refine_patch");
 }
 
 /// The bench timer: timestamp queries where the device has them, positive and growing with the
@@ -389,4 +401,47 @@ fn the_bench_timer_measures_recorded_work() {
     let (one, many) = (best(1), best(200));
     assert!(one > 0.0 && one.is_finite(), "{one}");
     assert!(many > 10.0 * one, "200 SpMVs took {many:.3e} s, one {one:.3e} s");
+}
+
+/// The outlet's backflow term on the device equals its twin, and the exported A plus the term
+/// equals the CPU's own matrix for a velocity that re-enters through the outlet.
+#[test]
+fn outlet_backflow_matches_its_twin_and_the_cpu_matrix() {
+    use pipeflow::backend::Stages;
+    let Some((gpu, k)) = device() else { return };
+    let scene = Scene::from_str(OBSTACLE, Path::new("obstacle.toml")).unwrap();
+    let mut f = CpuFluid::new(scene.problem).unwrap();
+    // Out through the outlet's upper half, back in through its lower half.
+    f.set_velocity(|p| [10.0 * (p[1] - 0.1), 0.3 * p[0]]);
+    let ops = f.step_operators(1).unwrap();
+    let table = ops.backflow.as_ref().expect("a transient step with an outlet has the table");
+    f.begin_step().unwrap();
+    f.advect().unwrap();
+    f.assemble().unwrap();
+    let (a_cpu, _) = f.velocity_operator();
+    let nn = f.space.n_velocity_nodes();
+    let u: Vec<f32> = f.x[..2 * nn].iter().map(|v| *v as f32).collect();
+    let (ab, ub) = (gpu.upload("a values", &ops.a.values).unwrap(), gpu.upload("u", &u).unwrap());
+    let dev = pipeflow::gpu::backflow::DeviceBackflow::new(&gpu, &k, table, &ops.a, &ab, &ub, nn).unwrap().expect("the term touches the outlet rows");
+    run(&gpu, &k, &[dev.dispatch]);
+    let base: Vec<f32> = table.a_index.iter().map(|&i| ops.a.values[i as usize]).collect();
+    let (want_term, want_values) = twins::outlet_backflow(table, &base, &u, nn);
+    let got_term: Vec<f32> = gpu.read(&dev.term, want_term.len()).unwrap();
+    assert!(rel_diff(&got_term, &want_term) <= 1e-6, "outlet_backflow term: {:.2e}", rel_diff(&got_term, &want_term));
+    assert!(want_term.iter().any(|t| *t > 0.0) && want_term.iter().any(|t| *t == 0.0), "the term is on where fluid re-enters and off where it leaves");
+    let got_a: Vec<f32> = gpu.read(&ab, ops.a.values.len()).unwrap();
+    let got_values: Vec<f32> = table.a_index.iter().map(|&i| got_a[i as usize]).collect();
+    assert!(rel_diff(&got_values, &want_values) <= 1e-6, "outlet_backflow values");
+    // Device A against the CPU's A with its own backflow term, entry by entry.
+    let scale = a_cpu.values.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    let mut worst = 0.0f32;
+    for row in 0..a_cpu.n_rows() {
+        let cpu_row = a_cpu.row_ptr[row] as usize..a_cpu.row_ptr[row + 1] as usize;
+        let dev_row = ops.a.row_ptr[row] as usize..ops.a.row_ptr[row + 1] as usize;
+        assert_eq!(&a_cpu.col_idx[cpu_row.clone()], &ops.a.col_idx[dev_row.clone()], "row {row}: same pattern");
+        for (c, d) in cpu_row.zip(dev_row) {
+            worst = worst.max((a_cpu.values[c] - got_a[d]).abs());
+        }
+    }
+    assert!(worst <= 1e-6 * scale, "device A with backflow vs the CPU's: {:.2e} of {scale:.2e}", worst);
 }

@@ -207,3 +207,45 @@ fn fifty_steps_of_device_contact_and_move_track_the_cpu_reference() {
     eprintln!("50 dry steps: positions within {worst:.2e} R of the CPU, largest overlap {:.2e} R, {active} active contacts at most", overlap / r_min);
     assert!(overlap <= 1e-5 * r_min, "overlap {:.2e} R", overlap / r_min);
 }
+
+#[test]
+fn fifty_fluid_coupled_gpu_steps_track_the_cpu_reference() {
+    let Some(gpu) = gpu_or_skip() else { return };
+    // The mean cut form jumps when an element turns from cut to fully covered (moving the disks
+    // by 1e-6 R changes u by 1.6 % at such a step on the CPU alone), so f32 positions cannot
+    // follow f64 ones through it; the pointwise form is continuous in the positions.
+    let text = SETTLING_20.replace("epsilon = 1.0e-2", "epsilon = 1.0e-2\ncut_form = \"pointwise\"");
+    let problem = Scene::from_str(&text, Path::new("settling-20-pointwise.toml")).unwrap().problem;
+    let r = problem.particles.iter().map(|p| p.radius).fold(f64::INFINITY, f64::min);
+    let mut cpu = CpuFluid::new(problem.clone()).unwrap();
+    let mut g = GpuFluid::new(problem, gpu).unwrap();
+    let (mut tc, mut tg) = (StageTimes::default(), StageTimes::default());
+    let (mut worst_residual, mut outer) = (0.0f64, 0);
+    for _ in 0..50 {
+        step(&mut cpu, &mut tc).unwrap();
+        step(&mut g, &mut tg).unwrap();
+        worst_residual = worst_residual.max(g.last.true_relative_residual);
+        outer += g.last.outer_iterations;
+    }
+    g.sync_host().unwrap();
+    let dev = &g.host().particles;
+    assert_eq!(dev.len(), cpu.particles.len(), "no disk left the channel");
+    let pos = pipeflow::compare::position_difference(&cpu.particles, dev);
+    let (u_cpu, _) = cpu.fields().unwrap();
+    let (u_gpu, _) = g.fields().unwrap();
+    let du = rel_l2(&u_gpu, &u_cpu);
+    let fell = cpu.particles.iter().zip(&pipeflow::scene::Scene::from_str(&text, Path::new("s.toml")).unwrap().problem.particles).map(|(p, q)| q.x[1] - p.x[1]).fold(0.0, f64::max);
+    let mut overlap = f64::NEG_INFINITY;
+    for (i, a) in dev.iter().enumerate() {
+        overlap = overlap.max(a.radius - a.x[1]).max(a.x[1] + a.radius - 0.12);
+        for b in &dev[i + 1..] {
+            overlap = overlap.max(a.radius + b.radius - (a.x[0] - b.x[0]).hypot(a.x[1] - b.x[1]));
+        }
+    }
+    eprintln!("50 coupled steps: positions within {pos:.2e} R, u within {du:.2e}, largest residual {worst_residual:.2e}, {outer} Uzawa iterations, deepest fall {:.2e} R, smallest gap {:.2e} R", fell / r, -overlap / r);
+    assert!(fell > 0.1 * r, "the disks settle ({:.2e} R)", fell / r);
+    assert!(worst_residual <= 1e-8, "every GPU step converged ({worst_residual:.2e})");
+    assert!(pos <= 1e-3, "positions differ by {pos:.2e} R after 50 steps");
+    assert!(overlap < 0.0, "no disk overlaps another or a wall ({:.2e} R)", overlap / r);
+    assert!(du <= 1e-3, "u differs by {du:.2e} after 50 steps");
+}

@@ -92,6 +92,9 @@ pub struct StepOperators {
     /// Block-Jacobi blocks of A: (unknowns, row-major dense inverse) per connected cluster of
     /// penalized elements, split into chunks of at most MAX_BLOCK unknowns.
     pub blocks: Vec<(Vec<u32>, Vec<f32>)>,
+    /// The outlet's backflow stabilization, which depends on u^n: not in `a` or `system`, added
+    /// on the device each step.
+    pub backflow: Option<super::BackflowTable>,
     pub n_velocity: usize,
     pub n_pressure: usize,
 }
@@ -202,6 +205,7 @@ impl CpuFluid {
         };
         let (history_load, trace_points) = self.history_operator(mass_factor, &dirichlet);
         let blocks = self.penalized_blocks(&dirichlet);
+        let backflow = self.backflow_table(&a, &system, &dirichlet);
         let (pressure_mass_inverse, pressure_laplacian) = self.cahouet_chabard(mass_factor, &self.schur_diagonal(&blocks, &dirichlet));
         (self.step, self.t, self.x, self.x_prev, self.history) = (saved.0, saved.1, saved.2, saved.3, saved.4);
         self.matrix_changed = true;
@@ -220,6 +224,7 @@ impl CpuFluid {
             pressure_mass_inverse,
             pressure_laplacian,
             blocks: blocks.iter().map(PenalizedBlock::narrow).collect(),
+            backflow,
             n_velocity: nv,
             n_pressure: n - nv,
         })

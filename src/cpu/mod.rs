@@ -11,6 +11,7 @@ mod forces;
 mod state;
 mod steady;
 
+pub use backflow::{BackflowPoint, BackflowTable};
 pub use export::{Csr32, StepOperators};
 pub use fluid::CpuFluid;
 pub use steady::NewtonReport;

@@ -11,6 +11,7 @@
 //! and the operators are uploaded again. Device assembly of the penalized elements and device
 //! cluster factorizations are what is missing for the step to stay wholly on the device.
 
+use super::backflow::DeviceBackflow;
 use super::bodies::{DeviceBodies, RigidPoints};
 use super::contact::DeviceProjection;
 use super::kernels::Dispatch;
@@ -317,7 +318,11 @@ impl GpuFluid {
         let lift_v = gpu.upload("lift v", &ops.inflow_lift[..nv])?;
         let lift_p = gpu.upload("lift p", &ops.inflow_lift[nv..])?;
         let (rhs_v, rhs_p) = (vec("rhs v", nv)?, vec("rhs p", np)?);
-        let assemble = vec![o.spmv(&h, &hist, &rhs_v), o.axpy(nv, ONE, 1.0, &fixed_v, &rhs_v), o.axpy(nv, RAMP, 1.0, &lift_v, &rhs_v), o.copy(np, &fixed_p, &rhs_p), o.axpy(np, RAMP, 1.0, &lift_p, &rhs_p)];
+        let mut assemble = vec![o.spmv(&h, &hist, &rhs_v), o.axpy(nv, ONE, 1.0, &fixed_v, &rhs_v), o.axpy(nv, RAMP, 1.0, &lift_v, &rhs_v), o.copy(np, &fixed_p, &rhs_p), o.axpy(np, RAMP, 1.0, &lift_p, &rhs_p)];
+        let backflow = match &ops.backflow {
+            Some(table) => DeviceBackflow::new(gpu, k, table, &ops.a, &a.values, &self.u, nv / 2)?,
+            None => None,
+        };
         let (tmp_v, du, dp, r, z, d, sd) = (vec("tmp v", nv)?, vec("du", nv)?, vec("dp", np)?, vec("r", np)?, vec("z", np)?, vec("d", np)?, vec("Sd", np)?);
         let (corr_v, corr_p) = (vec("correction rhs v", nv)?, vec("correction rhs p", np)?);
         let zeros = vec("zeros", nv.max(np))?;
@@ -350,7 +355,13 @@ impl GpuFluid {
         correction_norm.extend(c.dot(np, &corr_p, &corr_p, 1));
         let keep_previous = vec![o.copy(nv, &self.u, &self.u_prev)];
         let buffers = RefineBuffers { u: &self.u, p: &self.p, rhs_v: &rhs_v, rhs_p: &rhs_p, corr_v: &corr_v, corr_p: &corr_p, du: &du, dp: &dp };
-        let refinement = Refinement::new(gpu, k, &ops.system.row_ptr, &ops.system.col_idx, &ops.system_f64, nv, buffers, self.settings.device_refinement)?;
+        let mut refinement = Refinement::new(gpu, k, &ops.system.row_ptr, &ops.system.col_idx, &ops.system_f64, nv, buffers, self.settings.device_refinement)?;
+        if let (Some(b), Some(table)) = (backflow, &ops.backflow) {
+            // u^n is the device's u until the solve overwrites it: the term goes with the load.
+            let base = table.system_index.iter().map(|&i| ops.system_f64[i as usize]).collect();
+            refinement.set_patch(gpu, k, &table.system_index, base, &b.term)?;
+            assemble.push(b.dispatch);
+        }
         self.device_step = Some(DeviceStep { mass_factor: ops.mass_factor, pcg_a, pcg_l, outer, check, staging: gpu.staging(4 * slot::COUNT as u64), advect, assemble, start, after_first_solve, first_direction, direction_rhs, update, next_direction, precondition_before, precondition_after, rhs_norm, correction_norm, keep_previous });
         self.refinement = Some(refinement);
         Ok(())

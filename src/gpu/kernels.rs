@@ -7,7 +7,7 @@ use anyhow::Result;
 use std::collections::HashMap;
 
 /// Each shader file (with the snippets it is compiled after) and its entry points.
-pub const SHADERS: [(&str, &str, &[&str]); 11] = [
+pub const SHADERS: [(&str, &str, &[&str]); 12] = [
     ("spmv", include_str!("../../shaders/spmv.wgsl"), &["spmv", "residual"]),
     ("blas", include_str!("../../shaders/blas.wgsl"), &["axpy_scalar", "xpay_scalar", "mul", "copy"]),
     ("reduce", include_str!("../../shaders/reduce.wgsl"), &["dot_partial", "reduce_partials", "max_partial", "reduce_max"]),
@@ -16,6 +16,7 @@ pub const SHADERS: [(&str, &str, &[&str]); 11] = [
     ("assembly", include_str!("../../shaders/assembly.wgsl"), &["assemble_gather"]),
     ("characteristics", include_str!("../../shaders/characteristics.wgsl"), &["trace_feet"]),
     ("precond", include_str!("../../shaders/precond.wgsl"), &["block_jacobi"]),
+    ("backflow", include_str!("../../shaders/backflow.wgsl"), &["outlet_backflow"]),
     ("bodies", include_str!("../../shaders/bodies.wgsl"), &["rigid_extract", "correct_velocity", "move_bodies"]),
     ("broad_phase", concat!(include_str!("../../shaders/contact_common.wgsl"), include_str!("../../shaders/broad_phase.wgsl")), &["grid_clear", "grid_count", "grid_fill", "grid_sort", "constraints_count", "constraints_fill"]),
     (
@@ -26,7 +27,7 @@ pub const SHADERS: [(&str, &str, &[&str]); 11] = [
 ];
 
 /// Shaders that use f64 (refine.wgsl): compiled only on a device with SHADER_F64.
-pub const F64_SHADERS: [(&str, &str, &[&str]); 1] = [("refine", include_str!("../../shaders/refine.wgsl"), &["refine_widen", "refine_residual", "refine_update", "refine_narrow"])];
+pub const F64_SHADERS: [(&str, &str, &[&str]); 1] = [("refine", include_str!("../../shaders/refine.wgsl"), &["refine_widen", "refine_residual", "refine_update", "refine_narrow", "refine_patch"])];
 
 pub struct Kernels {
     pipelines: HashMap<&'static str, wgpu::ComputePipeline>,

@@ -2,6 +2,7 @@
 //! `shaders/` with their CPU twins, and the solvers built from them. All per-step data stays on
 //! the device; read-backs happen at convergence checks and output steps only.
 
+pub mod backflow;
 pub mod bodies;
 pub mod bodies_twins;
 pub mod buffers;

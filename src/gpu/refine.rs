@@ -10,7 +10,7 @@
 
 use super::kernels::{Dispatch, Kernels};
 use super::ops::run;
-use super::refine_twins::{refine_narrow, refine_residual, refine_update, refine_widen};
+use super::refine_twins::{refine_narrow, refine_patch, refine_residual, refine_update, refine_widen};
 use super::Gpu;
 use anyhow::Result;
 
@@ -50,9 +50,24 @@ struct Linked {
     dp: wgpu::Buffer,
 }
 
+/// An f32 term added to the f64 system before each solve (the outlet's backflow).
+struct HostPatch {
+    index: Vec<u32>,
+    base: Vec<f64>,
+    term: wgpu::Buffer,
+}
+
+/// Uniform of refine_patch.
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct PatchParams {
+    pub n_entries: u32,
+    pub pad: [u32; 3],
+}
+
 enum Place {
-    Device { params: wgpu::Buffer, widen: Dispatch, residual: Dispatch, update: Dispatch, narrow: Dispatch },
-    Host { row_ptr: Vec<u32>, col_idx: Vec<u32>, values: Vec<f64>, x: Vec<f64>, rhs_v: Vec<f32>, rhs_p: Vec<f32>, dev: Linked },
+    Device { params: wgpu::Buffer, values: wgpu::Buffer, widen: Dispatch, residual: Dispatch, update: Dispatch, narrow: Dispatch, patch: Option<Dispatch> },
+    Host { row_ptr: Vec<u32>, col_idx: Vec<u32>, values: Vec<f64>, x: Vec<f64>, rhs_v: Vec<f32>, rhs_p: Vec<f32>, dev: Linked, patch: Option<HostPatch> },
 }
 
 pub struct Refinement {
@@ -83,10 +98,10 @@ impl Refinement {
             let residual = bind("refine_residual", &[(1, &rp), (2, &ci), (3, &vals), (5, b.rhs_v), (6, b.rhs_p), (7, b.corr_v), (8, b.corr_p)]);
             let update = bind("refine_update", &[(5, b.du), (6, b.dp)]);
             let narrow = bind("refine_narrow", &[(7, b.u), (8, b.p)]);
-            Place::Device { params, widen, residual, update, narrow }
+            Place::Device { params, values: vals, widen, residual, update, narrow, patch: None }
         } else {
             let dev = Linked { u: b.u.clone(), p: b.p.clone(), rhs_v: b.rhs_v.clone(), rhs_p: b.rhs_p.clone(), corr_v: b.corr_v.clone(), corr_p: b.corr_p.clone(), du: b.du.clone(), dp: b.dp.clone() };
-            Place::Host { row_ptr: row_ptr.to_vec(), col_idx: col_idx.to_vec(), values: values.to_vec(), x: Vec::new(), rhs_v: Vec::new(), rhs_p: Vec::new(), dev }
+            Place::Host { row_ptr: row_ptr.to_vec(), col_idx: col_idx.to_vec(), values: values.to_vec(), x: Vec::new(), rhs_v: Vec::new(), rhs_p: Vec::new(), dev, patch: None }
         };
         Ok(Refinement { n, nv, place })
     }
@@ -99,12 +114,32 @@ impl Refinement {
         gpu.queue.write_buffer(params, 8, bytemuck::bytes_of(&scale));
     }
 
-    /// x = [u; p] (and, on the host, the step's right-hand side).
+    /// From each solve on, K's values at `index` are `base` plus the device's f32 `term`.
+    pub fn set_patch(&mut self, gpu: &Gpu, k: &Kernels, index: &[u32], base: Vec<f64>, term: &wgpu::Buffer) -> Result<()> {
+        match &mut self.place {
+            Place::Device { values, patch, .. } => {
+                let params = gpu.uniform("refine patch", &PatchParams { n_entries: index.len() as u32, pad: [0; 3] });
+                let (index_buf, base_buf) = (gpu.upload("patch index", index)?, gpu.upload("patch base", &base)?);
+                let bind = k.bind(gpu, "refine_patch", &[(9, &params), (10, &index_buf), (11, &base_buf), (12, term), (13, values)]);
+                *patch = Some(Dispatch { entry: "refine_patch", bind, groups: k.groups(index.len() as u32, 64) });
+            }
+            Place::Host { patch, .. } => *patch = Some(HostPatch { index: index.to_vec(), base, term: term.clone() }),
+        }
+        Ok(())
+    }
+
+    /// x = [u; p] (and, on the host, the step's right-hand side), after the patch.
     pub fn begin(&mut self, gpu: &Gpu, k: &Kernels) -> Result<()> {
         let np = self.n - self.nv;
         match &mut self.place {
-            Place::Device { widen, .. } => run(gpu, k, &[std::slice::from_ref(widen)]),
-            Place::Host { x, rhs_v, rhs_p, dev, .. } => {
+            Place::Device { widen, patch, .. } => match patch {
+                Some(patch) => run(gpu, k, &[std::slice::from_ref(patch), std::slice::from_ref(widen)]),
+                None => run(gpu, k, &[std::slice::from_ref(widen)]),
+            },
+            Place::Host { x, rhs_v, rhs_p, dev, values, patch, .. } => {
+                if let Some(p) = patch {
+                    refine_patch(values, &p.index, &p.base, &gpu.read(&p.term, p.index.len())?);
+                }
                 *x = refine_widen(&gpu.read(&dev.u, self.nv)?, &gpu.read(&dev.p, np)?);
                 *rhs_v = gpu.read(&dev.rhs_v, self.nv)?;
                 *rhs_p = gpu.read(&dev.rhs_p, np)?;
@@ -120,7 +155,7 @@ impl Refinement {
                 Self::set_scale(gpu, params, scale);
                 run(gpu, k, &[std::slice::from_ref(residual)]);
             }
-            Place::Host { row_ptr, col_idx, values, x, rhs_v, rhs_p, dev } => {
+            Place::Host { row_ptr, col_idx, values, x, rhs_v, rhs_p, dev, .. } => {
                 let (cv, cp) = refine_residual(row_ptr, col_idx, values, x, rhs_v, rhs_p, scale);
                 gpu.queue.write_buffer(&dev.corr_v, 0, bytemuck::cast_slice(&cv));
                 gpu.queue.write_buffer(&dev.corr_p, 0, bytemuck::cast_slice(&cp));

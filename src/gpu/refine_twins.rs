@@ -31,3 +31,10 @@ pub fn refine_update(x: &mut [f64], du: &[f32], dp: &[f32], scale: f32) {
 pub fn refine_narrow(x: &[f64], nv: usize) -> (Vec<f32>, Vec<f32>) {
     (x[..nv].iter().map(|v| *v as f32).collect(), x[nv..].iter().map(|v| *v as f32).collect())
 }
+
+/// system[index[e]] = base[e] + term[e]: an f32 term (the outlet's backflow) in the f64 system.
+pub fn refine_patch(values: &mut [f64], index: &[u32], base: &[f64], term: &[f32]) {
+    for ((&i, &b), &t) in index.iter().zip(base).zip(term) {
+        values[i as usize] = b + t as f64;
+    }
+}

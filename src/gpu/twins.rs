@@ -287,3 +287,26 @@ pub fn block_jacobi(t: &BlockTables, r: &[f32], z: &mut [f32]) {
         z[t.block_dofs[q] as usize] = s;
     }
 }
+
+/// outlet_backflow: each entry's term Σ coef · (u^n·n)⁻ in table order, and A's value there.
+pub fn outlet_backflow(table: &crate::cpu::BackflowTable, base: &[f32], u: &[f32], n_nodes: usize) -> (Vec<f32>, Vec<f32>) {
+    let inflow = |p: &crate::cpu::BackflowPoint| {
+        let mut un = 0.0f32;
+        for a in 0..3 {
+            let node = p.nodes[a] as usize;
+            un += p.phi[a] * (u[node] * p.normal[0] + u[n_nodes + node] * p.normal[1]);
+        }
+        (-un).max(0.0)
+    };
+    let term: Vec<f32> = (0..table.a_index.len())
+        .map(|e| {
+            let mut s = 0.0f32;
+            for t in table.term_ptr[e] as usize..table.term_ptr[e + 1] as usize {
+                s += table.term_coef[t] * inflow(&table.points[table.term_point[t] as usize]);
+            }
+            s
+        })
+        .collect();
+    let values = base.iter().zip(&term).map(|(b, t)| b + t).collect();
+    (term, values)
+}
