@@ -341,13 +341,15 @@ fn run() -> Result<ExitCode> {
                 for row in &r.rows {
                     println!("{:>8.0e} {:>6.3} {:>9} {:>7} {:>9} {:<28} {:>10} {:>7} {:>12.2e} {:>5}", row.epsilon, row.h_over_r, row.unknowns, row.blocks, row.largest_block, row.preconditioner, row.iterations, row.refinements, row.true_relative_residual, if row.converged { "yes" } else { "NO" });
                 }
-                println!("GPU step (f64 refinement of Uzawa-CG corrections, Cahouet–Chabard, block-Jacobi PCG) on {}:", r.uzawa_scene);
-                println!("{:>8} {:>8} {:>9} {:>7} {:>8} {:>7} {:>12} {:>12} {:>12}", "epsilon", "cells", "unknowns", "outer", "inner", "refine", "gpu resid", "u vs cpu", "p vs cpu");
-                for u in &r.uzawa {
-                    let cells = format!("{}x{}", u.cells[0], u.cells[1]);
-                    match &u.failure {
-                        None => println!("{:>8.0e} {:>8} {:>9} {:>7} {:>8} {:>7} {:>12.2e} {:>12.2e} {:>12.2e}", u.epsilon, cells, u.unknowns, u.outer_iterations, u.inner_iterations, u.refinements, u.gpu_relative_residual, u.u_rel_l2_vs_cpu, u.p_rel_l2_vs_cpu),
-                        Some(f) => println!("{:>8.0e} {:>8} {:>9}   stopped: {f}", u.epsilon, cells, u.unknowns),
+                for (scene, rows) in [(&r.uzawa_scene, &r.uzawa), (&r.particle_uzawa_scene, &r.particle_uzawa)] {
+                    println!("GPU step (f64 refinement of Uzawa-CG corrections, Cahouet–Chabard, block-Jacobi PCG) on {scene}:");
+                    println!("{:>8} {:>8} {:>9} {:>7} {:>8} {:>7} {:>12} {:>12} {:>12}", "epsilon", "cells", "unknowns", "outer", "inner", "refine", "gpu resid", "u vs cpu", "p vs cpu");
+                    for u in rows {
+                        let cells = format!("{}x{}", u.cells[0], u.cells[1]);
+                        match &u.failure {
+                            None => println!("{:>8.0e} {:>8} {:>9} {:>7} {:>8} {:>7} {:>12.2e} {:>12.2e} {:>12.2e}", u.epsilon, cells, u.unknowns, u.outer_iterations, u.inner_iterations, u.refinements, u.gpu_relative_residual, u.u_rel_l2_vs_cpu, u.p_rel_l2_vs_cpu),
+                            Some(f) => println!("{:>8.0e} {:>8} {:>9}   stopped: {f}", u.epsilon, cells, u.unknowns),
+                        }
                     }
                 }
             }

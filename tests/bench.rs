@@ -91,6 +91,9 @@ fn solver_bench_writes_its_json() {
     let uzawa = v["uzawa"].as_array().unwrap();
     assert_eq!(uzawa.len(), 1);
     assert!(uzawa[0]["outer_iterations"].as_u64().unwrap() > 0 && uzawa[0]["u_rel_l2_vs_cpu"].as_f64().unwrap() < 1e-3, "{uzawa:?}");
+    let particles = v["particle_uzawa"].as_array().unwrap();
+    assert_eq!(particles.len(), 1);
+    assert!(particles[0]["failure"].is_null() && particles[0]["u_rel_l2_vs_cpu"].as_f64().unwrap() < 1e-4 && particles[0]["gpu_relative_residual"].as_f64().unwrap() <= 1e-8, "{particles:?}");
 }
 
 #[test]

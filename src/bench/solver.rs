@@ -61,6 +61,8 @@ pub struct SolverReport {
     pub rows: Vec<SolverRow>,
     pub uzawa_scene: String,
     pub uzawa: Vec<UzawaRow>,
+    pub particle_uzawa_scene: String,
+    pub particle_uzawa: Vec<UzawaRow>,
 }
 
 /// The tests' channel past a penalized cylinder (0.6 m × 0.2 m, R = 0.05 m) at nx × ny cells.
@@ -69,6 +71,27 @@ fn obstacle_scene(nx: usize, ny: usize, epsilon: f64) -> Result<Scene> {
         "[mesh]\nkind = \"channel\"\nlength = 0.6\nheight = 0.2\nnx = {nx}\nny = {ny}\n[fluid]\ndensity = 1.0\nviscosity = 1.0e-3\n[inlet]\nu_max = 1.5\nramp_time = 0.05\n[[obstacles]]\ncenter = [0.2, 0.1]\nradius = 0.05\n[penalty]\nepsilon = {epsilon:e}\n[time]\nmode = \"transient\"\ndt = 0.01\nsteps = 1\n"
     );
     Ok(Scene::from_str(&text, Path::new("bench-uzawa.toml"))?)
+}
+
+/// The tests' 20 heavy disks (R = 0.011 m) settling in a 0.3 m × 0.12 m channel, first step.
+fn settling_scene(nx: usize, ny: usize, epsilon: f64) -> Result<Scene> {
+    let text = format!(
+        "[mesh]\nkind = \"channel\"\nlength = 0.3\nheight = 0.12\nnx = {nx}\nny = {ny}\n[fluid]\ndensity = 1000.0\nviscosity = 1.0e-3\ngravity = [0.0, -9.81]\n[inlet]\nu_max = 0.01\n[[particle_sets]]\ncount = 20\nradius = 0.011\ndensity = 2500.0\nregion = [0.02, 0.0, 0.28, 0.12]\nseed = 5\nmin_gap = 0.002\n[penalty]\nepsilon = {epsilon:e}\n[time]\nmode = \"transient\"\ndt = 0.005\nsteps = 1\n"
+    );
+    Ok(Scene::from_str(&text, Path::new("bench-uzawa-particles.toml"))?)
+}
+
+/// One GPU step of `scene` against the CPU reference, or why it stopped.
+fn uzawa_row(scene: &Scene, epsilon: f64, cells: [usize; 2]) -> Result<UzawaRow> {
+    let g = Gpu::open(crate::gpu::AdapterChoice::Any)?;
+    let unknowns = CpuFluid::new(scene.problem.clone())?.n_dofs();
+    Ok(match crate::compare::compare(scene, 1, g) {
+        Ok(r) => {
+            let s = &r.steps[0];
+            UzawaRow { epsilon, cells, unknowns, outer_iterations: s.gpu_outer_iterations, inner_iterations: s.gpu_inner_iterations, refinements: s.gpu_refinements, gpu_relative_residual: s.gpu_relative_residual, u_rel_l2_vs_cpu: s.u_rel_l2, p_rel_l2_vs_cpu: s.p_rel_l2, failure: None }
+        }
+        Err(e) => UzawaRow { epsilon, cells, unknowns, outer_iterations: 0, inner_iterations: 0, refinements: 0, gpu_relative_residual: f64::NAN, u_rel_l2_vs_cpu: f64::NAN, p_rel_l2_vs_cpu: f64::NAN, failure: Some(format!("{e:#}")) },
+    })
 }
 
 /// A quarter of the pipe-100 scene: 0.35 m × 0.24 m, 25 disks of R = 0.015 m, one step.
@@ -142,16 +165,14 @@ pub fn bench_solver(gpu: &Gpu, small: bool) -> Result<SolverReport> {
     let meshes: &[[usize; 2]] = if small { &[[24, 8]] } else { &[[24, 8], [48, 16]] };
     for &cells in meshes {
         for &eps in epsilons {
-            let scene = obstacle_scene(cells[0], cells[1], eps)?;
-            let g = Gpu::open(crate::gpu::AdapterChoice::Any)?;
-            let unknowns = CpuFluid::new(scene.problem.clone())?.n_dofs();
-            uzawa.push(match crate::compare::compare(&scene, 1, g) {
-                Ok(r) => {
-                    let s = &r.steps[0];
-                    UzawaRow { epsilon: eps, cells, unknowns, outer_iterations: s.gpu_outer_iterations, inner_iterations: s.gpu_inner_iterations, refinements: s.gpu_refinements, gpu_relative_residual: s.gpu_relative_residual, u_rel_l2_vs_cpu: s.u_rel_l2, p_rel_l2_vs_cpu: s.p_rel_l2, failure: None }
-                }
-                Err(e) => UzawaRow { epsilon: eps, cells, unknowns, outer_iterations: 0, inner_iterations: 0, refinements: 0, gpu_relative_residual: f64::NAN, u_rel_l2_vs_cpu: f64::NAN, p_rel_l2_vs_cpu: f64::NAN, failure: Some(format!("{e:#}")) },
-            });
+            uzawa.push(uzawa_row(&obstacle_scene(cells[0], cells[1], eps)?, eps, cells)?);
+        }
+    }
+    let mut particle_uzawa = Vec::new();
+    let (meshes, particle_epsilons): (&[[usize; 2]], &[f64]) = if small { (&[[25, 10]], &[1e-2]) } else { (&[[25, 10], [50, 20]], &[1e-2, 1e-4]) };
+    for &cells in meshes {
+        for &eps in particle_epsilons {
+            particle_uzawa.push(uzawa_row(&settling_scene(cells[0], cells[1], eps)?, eps, cells)?);
         }
     }
     Ok(SolverReport {
@@ -161,5 +182,7 @@ pub fn bench_solver(gpu: &Gpu, small: bool) -> Result<SolverReport> {
         rows,
         uzawa_scene: "0.6 m x 0.2 m channel past a penalized cylinder (R = 0.05 m), first step (BDF1, dt = 0.01 s)".into(),
         uzawa,
+        particle_uzawa_scene: "0.3 m x 0.12 m channel, 20 settling disks of R = 0.011 m (h = 1.1 R and 0.55 R), first step (BDF1, dt = 0.005 s)".into(),
+        particle_uzawa,
     })
 }

@@ -54,7 +54,7 @@ pub struct GpuSolverSettings {
 
 impl Default for GpuSolverSettings {
     fn default() -> Self {
-        GpuSolverSettings { inner_tol: 1e-4, outer_tol: 1e-3, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 20, block_jacobi: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true }
+        GpuSolverSettings { inner_tol: 1e-4, outer_tol: 1e-3, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true }
     }
 }
 

@@ -150,7 +150,7 @@ impl Pcg {
         // f32 stalls: stop when the true residual, already below 1e-2, has not fallen by 1% over
         // four checks, or has not fallen at all over fifty (early CG residuals can plateau on
         // penalized matrices, so a stall is only believed near round-off levels).
-        let stalled = |best: f64, since: usize| (since >= 4 && best < 1e-2) || since >= 50;
+        let stalled = |best: f64, since: usize| (since >= 3 && best < 1e-2) || since >= 100;
         let (mut best, mut since_best) = (rel, 0);
         while rel > tol && iterations < max_iter && !stalled(best, since_best) {
             let batch = check_every.min(max_iter - iterations).max(1);
