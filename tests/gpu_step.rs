@@ -1,5 +1,6 @@
 //! The GPU fluid step against the CPU reference on the software adapter: a channel past a
-//! penalized cylinder, BDF1 then BDF2 steps, u and p compared after every step.
+//! penalized cylinder and a closed box with a settling disk, BDF1 then BDF2 steps, u and p
+//! compared after every step.
 
 mod common;
 
@@ -32,6 +33,23 @@ fn gpu_steps_match_the_cpu_reference() {
         assert!(s.gpu_refinements >= 1 && s.gpu_relative_residual < 1e-9, "step {}: {s:?}", s.step);
         assert!(s.u_rel_l2 < 1e-6, "step {}: u differs by {:.2e} (relative L2)", s.step, s.u_rel_l2);
         assert!(s.p_rel_l2 < 1e-5, "step {}: p differs by {:.2e} (relative L2)", s.step, s.p_rel_l2);
+    }
+}
+
+/// A closed box (walls all round, the pressure pinned at one vertex as on the CPU) with a
+/// settling disk: BDF1 then BDF2 steps on the GPU follow the CPU reference.
+#[test]
+fn gpu_steps_in_a_closed_box_match_the_cpu_reference() {
+    let Some(gpu) = gpu_or_skip() else { return };
+    let text = "[mesh]\nkind = \"box\"\nlength = 4.0\nheight = 8.0\nnx = 16\nny = 32\n[fluid]\ndensity = 1.0\nviscosity = 0.008088\ngravity = [0.0, -10.0]\n[[particles]]\ncenter = [2.0, 6.0]\nradius = 0.5\ndensity = 1.5\n[penalty]\nepsilon = 1.0e-2\n[time]\nmode = \"transient\"\ndt = 0.04\nsteps = 3\nscheme = \"bdf2\"\n";
+    let scene = Scene::from_str(text, Path::new("box.toml")).unwrap();
+    assert!(scene.problem.pressure_is_pinned());
+    let report = compare(&scene, 3, gpu).unwrap();
+    report.steps.iter().for_each(print);
+    for s in &report.steps {
+        assert!(s.gpu_relative_residual < 1e-9, "step {}: {s:?}", s.step);
+        assert!(s.u_rel_l2 < 1e-5 && s.p_rel_l2 < 1e-5, "step {}: u {:.2e}, p {:.2e}", s.step, s.u_rel_l2, s.p_rel_l2);
+        assert!(s.pos_max_over_r < 1e-5, "step {}: positions differ by {:.2e} R", s.step, s.pos_max_over_r);
     }
 }
 

@@ -100,14 +100,14 @@ pub struct StepOperators {
 }
 
 impl StepOperators {
-    /// Whether a problem's step has this form: a do-nothing outlet fixing the pressure level,
-    /// particles removed (not re-injected) there, scene coefficients (no manufactured ones).
+    /// Whether a problem's step has this form: not periodic, particles removed (not
+    /// re-injected) at an outlet, scene coefficients (no manufactured ones).
     pub fn check_problem(p: &crate::problem::Problem) -> Result<()> {
         if !p.particles.is_empty() && p.outlet == crate::problem::OutletRule::Reinject {
             bail!("the GPU step removes particles at the outlet but does not re-inject them; use --backend cpu or contact.outlet = \"remove\"");
         }
-        if p.pressure_is_pinned() {
-            bail!("the GPU step needs a do-nothing outlet (it fixes the pressure level); use --backend cpu for closed or periodic domains");
+        if p.mesh.period.is_some() {
+            bail!("the GPU step does not wrap the characteristics or the mesh across a periodic channel; use --backend cpu for periodic domains");
         }
         if p.viscosity_field.is_some() || p.exact_dirichlet.is_some() {
             bail!("the GPU step supports scene problems only (no manufactured coefficients)");
@@ -379,19 +379,28 @@ impl CpuFluid {
                 }
             }
         }
-        let mass_inverse = (0..np).map(|i| if penalized[i] { 1.0 / schur_diagonal[i] } else { 1.0 / lumped[i] } as f32).collect();
+        let mut mass_inverse: Vec<f32> = (0..np).map(|i| if penalized[i] { 1.0 / schur_diagonal[i] } else { 1.0 / lumped[i] } as f32).collect();
+        if self.problem.pressure_is_pinned() {
+            // The pinned vertex's row is p = 0: its Uzawa residual is 0 and must stay so.
+            mass_inverse[self.space.p(0) - 2 * self.space.n_velocity_nodes()] = 0.0;
+        }
         if mass_factor == 0.0 {
             return (mass_inverse, None);
         }
-        // Outlet vertices: p = 0 in the Laplacian (the do-nothing outlet fixes the level there).
+        // Outlet vertices: p = 0 in the Laplacian (the do-nothing outlet fixes the level there);
+        // without an outlet the pinned vertex (whose residual stays 0) is the Dirichlet row.
         let mut outlet = vec![false; np];
         for e in self.space.mesh.boundary.iter().filter(|e| e.role == crate::mesh::Role::Outlet) {
             for &vtx in &e.v {
                 outlet[self.space.p(vtx) - 2 * self.space.n_velocity_nodes()] = true;
             }
         }
+        if self.problem.pressure_is_pinned() {
+            outlet[self.space.p(0) - 2 * self.space.n_velocity_nodes()] = true;
+        }
         triplets.retain(|e| !outlet[e.0 as usize] && !outlet[e.1 as usize]);
-        triplets.extend((0..np).filter(|&i| outlet[i]).map(|i| (i as u32, i as u32, schur_diagonal[i])));
+        // The pinned vertex has no velocity coupling (ŝ = 0) and a residual of 0: any diagonal.
+        triplets.extend((0..np).filter(|&i| outlet[i]).map(|i| (i as u32, i as u32, if schur_diagonal[i] > 0.0 { schur_diagonal[i] } else { 1.0 })));
         (mass_inverse, Some(Csr32::from_triplets(np, triplets)))
     }
 
