@@ -84,7 +84,7 @@ pub struct StepOperators {
     /// Where the characteristics start: non-cut elements' quadrature points, cut elements' six
     /// P2 nodes (whose history the CPU interpolates there too).
     pub trace_points: Vec<[f32; 2]>,
-    /// Cahouet–Chabard: μ / (lumped P1 mass), 1/ŝ at vertices of penalized elements (ŝ: the
+    /// Cahouet–Chabard: μ / (lumped P1 mass), 1/ŝ at vertices of particle-covered elements (ŝ: the
     /// block-Jacobi estimate of the Schur diagonal), and the P1 Laplacian weighted by
     /// 1/(ρ̃ c/Δt + κ χ_obstacle), Dirichlet rows at outlet vertices with diagonal ŝ.
     pub pressure_mass_inverse: Vec<f32>,
@@ -355,9 +355,10 @@ impl CpuFluid {
     }
 
     /// The Cahouet–Chabard tables for the pressure Schur complement (DESIGN.md §3), given the
-    /// block-Jacobi estimate ŝ of the Schur diagonal. Where a pressure vertex touches a
-    /// penalized element, the μ-scaled mass term would miss the body's stiffness by orders of
-    /// magnitude, so it is 1/ŝ there; at the outlet, where the Laplacian's rows are Dirichlet
+    /// block-Jacobi estimate ŝ of the Schur diagonal. Where a pressure vertex touches an element
+    /// a particle covers, the μ-scaled mass term would miss the rigidity penalty (a viscosity)
+    /// by orders of magnitude, so it is 1/ŝ there (an obstacle's velocity penalty is a mass,
+    /// which the Laplacian's weight carries); at the outlet, where the Laplacian's rows are Dirichlet
     /// rows, their diagonal is ŝ (a unit diagonal there stalls the iteration on outlet modes).
     fn cahouet_chabard(&self, mass_factor: f64, schur_diagonal: &[f64]) -> (Vec<f32>, Option<Csr32>) {
         let np = self.n_dofs() - 2 * self.space.n_velocity_nodes();
@@ -369,7 +370,7 @@ impl CpuFluid {
             let v = self.space.mesh.triangles[t].map(|i| self.space.mesh.points[i]);
             let el = self.space.elements[t];
             let (g, area) = bary_gradients(&v);
-            let covered = self.cover.is_covered(t);
+            let covered = self.covered_by_particle(t);
             let mass = self.schur_mass(t, area, mass_factor);
             for i in 0..3 {
                 lumped[el[i]] += area / 3.0 / mu;
@@ -402,6 +403,16 @@ impl CpuFluid {
         // The pinned vertex has no velocity coupling (ŝ = 0) and a residual of 0: any diagonal.
         triplets.extend((0..np).filter(|&i| outlet[i]).map(|i| (i as u32, i as u32, if schur_diagonal[i] > 0.0 { schur_diagonal[i] } else { 1.0 })));
         (mass_inverse, Some(Csr32::from_triplets(np, triplets)))
+    }
+
+    /// Whether a particle (not a fixed obstacle) covers part of element `t`.
+    fn covered_by_particle(&self, t: usize) -> bool {
+        let n_obstacles = self.problem.obstacles.len() as u32;
+        let mut any = false;
+        if self.cover.is_covered(t) {
+            self.cover.for_each_point(t, |qp| any |= qp.chi > 0.0 && qp.body >= n_obstacles);
+        }
+        any
     }
 
     /// The element mean of A's mass coefficient as the pressure Laplacian sees it: ρ̃ c/Δt plus
