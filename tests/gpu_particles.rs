@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::gpu_or_skip;
+use common::{gpu_or_skip, SETTLING_20};
 use pipeflow::backend::{step, StageTimes, Stages};
 use pipeflow::cpu::CpuFluid;
 use pipeflow::gpu::bodies::{DeviceBodies, RigidPoints};
@@ -17,46 +17,6 @@ use pipeflow::particles::contact::Method;
 use pipeflow::scene::Scene;
 use std::path::Path;
 
-/// Twenty heavy disks settling in a channel with a slow inflow: some reach the floor.
-const SETTLING_20: &str = r#"
-[mesh]
-kind = "channel"
-length = 0.3
-height = 0.12
-nx = 25
-ny = 10
-
-[fluid]
-density = 1000.0
-viscosity = 1.0e-3
-gravity = [0.0, -9.81]
-
-[inlet]
-u_max = 0.01
-
-[[particle_sets]]
-count = 20
-radius = 0.011
-density = 2500.0
-region = [0.02, 0.0, 0.28, 0.12]
-seed = 5
-min_gap = 0.002
-
-[penalty]
-epsilon = 1.0e-2
-
-[contact]
-tolerance = 1.0e-6
-
-[time]
-mode = "transient"
-dt = 0.005
-steps = 50
-
-[output]
-kinds = []
-interval = 50
-"#;
 
 fn problem() -> pipeflow::problem::Problem {
     Scene::from_str(SETTLING_20, Path::new("settling-20.toml")).unwrap().problem

@@ -2,43 +2,18 @@
 //! particle step: preconditioned CG on the exact pressure Schur complement S = B A⁻¹ Bᵀ (dense,
 //! f64) must converge in a number of iterations that stays flat in the penalty ε.
 
+mod common;
+
 use nalgebra::{DMatrix, DVector};
 use pipeflow::backend::{step, StageTimes};
 use pipeflow::cpu::CpuFluid;
 use pipeflow::scene::Scene;
 use std::path::Path;
 
-const SETTLING: &str = r#"
-[mesh]
-kind = "channel"
-length = 0.3
-height = 0.12
-nx = 25
-ny = 10
-[fluid]
-density = 1000.0
-viscosity = 1.0e-3
-gravity = [0.0, -9.81]
-[inlet]
-u_max = 0.01
-[[particle_sets]]
-count = 20
-radius = 0.011
-density = 2500.0
-region = [0.02, 0.0, 0.28, 0.12]
-seed = 5
-min_gap = 0.002
-[penalty]
-epsilon = EPSILON
-[time]
-mode = "transient"
-dt = 0.005
-steps = 2
-"#;
 
 /// PCG iterations on S to a relative residual of 1e-8 with the exported preconditioner.
 fn schur_iterations(epsilon: &str) -> usize {
-    let text = SETTLING.replace("EPSILON", epsilon);
+    let text = common::SETTLING_20.replace("epsilon = 1.0e-2", &format!("epsilon = {epsilon}"));
     let problem = Scene::from_str(&text, Path::new("settling.toml")).unwrap().problem;
     let mut f = CpuFluid::new(problem).unwrap();
     step(&mut f, &mut StageTimes::default()).unwrap();

@@ -74,6 +74,48 @@ kinds = ["vtu", "particles"]
 interval = 3
 "#;
 
+/// Twenty heavy disks settling in a channel with a slow inflow (h ≈ R; none reaches the floor in
+/// its 50 steps: a gap under one element ties a disk to the no-slip wall).
+pub const SETTLING_20: &str = r#"
+[mesh]
+kind = "channel"
+length = 0.3
+height = 0.12
+nx = 25
+ny = 10
+
+[fluid]
+density = 1000.0
+viscosity = 1.0e-3
+gravity = [0.0, -9.81]
+
+[inlet]
+u_max = 0.01
+
+[[particle_sets]]
+count = 20
+radius = 0.011
+density = 2500.0
+region = [0.02, 0.0, 0.28, 0.12]
+seed = 5
+min_gap = 0.002
+
+[penalty]
+epsilon = 1.0e-2
+
+[contact]
+tolerance = 1.0e-6
+
+[time]
+mode = "transient"
+dt = 0.005
+steps = 50
+
+[output]
+kinds = []
+interval = 50
+"#;
+
 pub fn scratch(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("pipeflow-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
