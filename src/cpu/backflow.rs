@@ -11,7 +11,20 @@ use std::collections::BTreeMap;
 /// Three-point Gauss rule on [0, 1].
 const GAUSS3: [(f64, f64); 3] = [(0.112_701_665_379_258_3, 5.0 / 18.0), (0.5, 8.0 / 18.0), (0.887_298_334_620_741_7, 5.0 / 18.0)];
 
+/// The quadratic basis of an edge's three P2 nodes (start, middle, end) at parameter s.
+fn edge_basis(s: f64) -> [f64; 3] {
+    [(1.0 - s) * (1.0 - 2.0 * s), 4.0 * s * (1.0 - s), s * (2.0 * s - 1.0)]
+}
+
 impl CpuFluid {
+    /// Boundary edge k's three P2 nodes and its length.
+    fn edge_nodes(&self, k: usize) -> ([usize; 3], f64) {
+        let e = &self.space.mesh.boundary[k];
+        let nodes = [e.v[0], self.space.boundary_mid[k], e.v[1]];
+        let (pa, pb) = (self.space.nodes[nodes[0]], self.space.nodes[nodes[2]]);
+        (nodes, ((pb[0] - pa[0]).powi(2) + (pb[1] - pa[1]).powi(2)).sqrt())
+    }
+
     /// Whether u^n flows into the domain anywhere on the outlet.
     pub(super) fn has_outlet_backflow(&self) -> bool {
         if !self.problem.inertia {
@@ -23,10 +36,9 @@ impl CpuFluid {
     /// u^n·n at parameter s of outlet edge k.
     fn outlet_normal_velocity(&self, k: usize, s: f64) -> f64 {
         let nn = self.space.n_velocity_nodes();
-        let e = &self.space.mesh.boundary[k];
-        let nodes = [e.v[0], self.space.boundary_mid[k], e.v[1]];
+        let (nodes, _) = self.edge_nodes(k);
         let n = self.space.boundary_normal[k];
-        let phi = [(1.0 - s) * (1.0 - 2.0 * s), 4.0 * s * (1.0 - s), s * (2.0 * s - 1.0)];
+        let phi = edge_basis(s);
         (0..3).map(|a| phi[a] * (self.x[nodes[a]] * n[0] + self.x[nn + nodes[a]] * n[1])).sum()
     }
 
@@ -39,12 +51,10 @@ impl CpuFluid {
             if e.role != Role::Outlet {
                 continue;
             }
-            let nodes = [e.v[0], self.space.boundary_mid[k], e.v[1]];
-            let (pa, pb) = (self.space.nodes[nodes[0]], self.space.nodes[nodes[2]]);
-            let len = ((pb[0] - pa[0]).powi(2) + (pb[1] - pa[1]).powi(2)).sqrt();
+            let (nodes, len) = self.edge_nodes(k);
             let mut local = [[0.0; 3]; 3];
             for (s, w) in GAUSS3 {
-                let phi = [(1.0 - s) * (1.0 - 2.0 * s), 4.0 * s * (1.0 - s), s * (2.0 * s - 1.0)];
+                let phi = edge_basis(s);
                 let un = self.outlet_normal_velocity(k, s);
                 if un >= 0.0 {
                     continue;
@@ -83,13 +93,11 @@ impl CpuFluid {
         let rho = self.problem.density;
         let mut points = Vec::new();
         let mut terms: BTreeMap<(usize, usize), Vec<(u32, f32)>> = BTreeMap::new();
-        for (k, e) in self.space.mesh.boundary.iter().enumerate().filter(|(_, e)| e.role == Role::Outlet) {
-            let nodes = [e.v[0], self.space.boundary_mid[k], e.v[1]];
-            let (pa, pb) = (self.space.nodes[nodes[0]], self.space.nodes[nodes[2]]);
-            let len = ((pb[0] - pa[0]).powi(2) + (pb[1] - pa[1]).powi(2)).sqrt();
+        for (k, _) in self.space.mesh.boundary.iter().enumerate().filter(|(_, e)| e.role == Role::Outlet) {
+            let (nodes, len) = self.edge_nodes(k);
             let n = self.space.boundary_normal[k];
             for (s, w) in GAUSS3 {
-                let phi = [(1.0 - s) * (1.0 - 2.0 * s), 4.0 * s * (1.0 - s), s * (2.0 * s - 1.0)];
+                let phi = edge_basis(s);
                 let id = points.len() as u32;
                 points.push(BackflowPoint { nodes: [nodes[0] as u32, nodes[1] as u32, nodes[2] as u32, 0], phi: [phi[0] as f32, phi[1] as f32, phi[2] as f32, 0.0], normal: [n[0] as f32, n[1] as f32, 0.0, 0.0] });
                 for comp in 0..2 {

@@ -116,6 +116,12 @@ impl StepOperators {
     }
 }
 
+/// Of one element, for the Schur tables: see `CpuFluid::schur_coefficients`.
+struct SchurCoefficients {
+    mass: f64,
+    particle: bool,
+}
+
 /// A block of the inner solves' block-Jacobi preconditioner: free velocity unknowns of one
 /// cluster (chunk) of penalized elements and the dense inverse of A on them.
 struct PenalizedBlock {
@@ -361,79 +367,75 @@ impl CpuFluid {
     /// which the Laplacian's weight carries); at the outlet, where the Laplacian's rows are Dirichlet
     /// rows, their diagonal is ŝ (a unit diagonal there stalls the iteration on outlet modes).
     fn cahouet_chabard(&self, mass_factor: f64, schur_diagonal: &[f64]) -> (Vec<f32>, Option<Csr32>) {
-        let np = self.n_dofs() - 2 * self.space.n_velocity_nodes();
+        let nv = 2 * self.space.n_velocity_nodes();
+        let np = self.n_dofs() - nv;
         let mu = self.problem.viscosity;
+        // The pinned vertex's row is p = 0: its Uzawa residual is 0 and must stay so.
+        let pinned = self.problem.pressure_is_pinned().then(|| self.space.p(0) - nv);
         let mut lumped = vec![0.0f64; np];
-        let mut penalized = vec![false; np];
+        let mut by_particle = vec![false; np];
         let mut triplets = Vec::new();
         for t in 0..self.space.mesh.triangles.len() {
             let v = self.space.mesh.triangles[t].map(|i| self.space.mesh.points[i]);
             let el = self.space.elements[t];
             let (g, area) = bary_gradients(&v);
-            let covered = self.covered_by_particle(t);
-            let mass = self.schur_mass(t, area, mass_factor);
+            let c = self.schur_coefficients(t, area, mass_factor);
             for i in 0..3 {
                 lumped[el[i]] += area / 3.0 / mu;
-                penalized[el[i]] |= covered;
+                by_particle[el[i]] |= c.particle;
                 for j in (0..3).filter(|_| mass_factor > 0.0) {
-                    triplets.push((el[i] as u32, el[j] as u32, area * (g[i][0] * g[j][0] + g[i][1] * g[j][1]) / mass));
+                    triplets.push((el[i] as u32, el[j] as u32, area * (g[i][0] * g[j][0] + g[i][1] * g[j][1]) / c.mass));
                 }
             }
         }
-        let mut mass_inverse: Vec<f32> = (0..np).map(|i| if penalized[i] { 1.0 / schur_diagonal[i] } else { 1.0 / lumped[i] } as f32).collect();
-        if self.problem.pressure_is_pinned() {
-            // The pinned vertex's row is p = 0: its Uzawa residual is 0 and must stay so.
-            mass_inverse[self.space.p(0) - 2 * self.space.n_velocity_nodes()] = 0.0;
+        let mut mass_inverse: Vec<f32> = (0..np).map(|i| if by_particle[i] { 1.0 / schur_diagonal[i] } else { 1.0 / lumped[i] } as f32).collect();
+        if let Some(i) = pinned {
+            mass_inverse[i] = 0.0;
         }
         if mass_factor == 0.0 {
             return (mass_inverse, None);
         }
-        // Outlet vertices: p = 0 in the Laplacian (the do-nothing outlet fixes the level there);
-        // without an outlet the pinned vertex (whose residual stays 0) is the Dirichlet row.
-        let mut outlet = vec![false; np];
+        // Outlet vertices: p = 0 in the Laplacian (the do-nothing outlet fixes the level there),
+        // with diagonal ŝ; the pinned vertex (no velocity coupling, ŝ = 0) with diagonal 1.
+        let mut diagonal: Vec<Option<f64>> = vec![None; np];
         for e in self.space.mesh.boundary.iter().filter(|e| e.role == crate::mesh::Role::Outlet) {
             for &vtx in &e.v {
-                outlet[self.space.p(vtx) - 2 * self.space.n_velocity_nodes()] = true;
+                let i = self.space.p(vtx) - nv;
+                diagonal[i] = Some(schur_diagonal[i]);
             }
         }
-        if self.problem.pressure_is_pinned() {
-            outlet[self.space.p(0) - 2 * self.space.n_velocity_nodes()] = true;
+        if let Some(i) = pinned {
+            diagonal[i] = Some(1.0);
         }
-        triplets.retain(|e| !outlet[e.0 as usize] && !outlet[e.1 as usize]);
-        // The pinned vertex has no velocity coupling (ŝ = 0) and a residual of 0: any diagonal.
-        triplets.extend((0..np).filter(|&i| outlet[i]).map(|i| (i as u32, i as u32, if schur_diagonal[i] > 0.0 { schur_diagonal[i] } else { 1.0 })));
+        triplets.retain(|e| diagonal[e.0 as usize].is_none() && diagonal[e.1 as usize].is_none());
+        triplets.extend(diagonal.iter().enumerate().filter_map(|(i, d)| d.map(|d| (i as u32, i as u32, d))));
         (mass_inverse, Some(Csr32::from_triplets(np, triplets)))
     }
 
-    /// Whether a particle (not a fixed obstacle) covers part of element `t`.
-    fn covered_by_particle(&self, t: usize) -> bool {
-        let n_obstacles = self.problem.obstacles.len() as u32;
-        let mut any = false;
-        if self.cover.is_covered(t) {
-            self.cover.for_each_point(t, |qp| any |= qp.chi > 0.0 && qp.body >= n_obstacles);
-        }
-        any
-    }
-
-    /// The element mean of A's mass coefficient as the pressure Laplacian sees it: ρ̃ c/Δt plus
-    /// an obstacle's velocity penalty (a particle's rigidity penalty acts on D(u), not on u).
-    fn schur_mass(&self, t: usize, area: f64, mass_factor: f64) -> f64 {
+    /// What the Schur tables need of element `t`: the mean of A's mass coefficient as the
+    /// pressure Laplacian sees it (ρ̃ c/Δt plus an obstacle's velocity penalty; a particle's
+    /// rigidity penalty acts on D(u), not on u), and whether a particle covers part of it.
+    fn schur_coefficients(&self, t: usize, area: f64, mass_factor: f64) -> SchurCoefficients {
         let pb = &self.problem;
         let n_obstacles = pb.obstacles.len() as u32;
-        let mut mass = pb.density * mass_factor;
+        let mut c = SchurCoefficients { mass: pb.density * mass_factor, particle: false };
         if !self.cover.is_covered(t) {
-            return mass;
+            return c;
         }
         let kappa = pb.penalty(self.element_size[t]);
         self.cover.for_each_point(t, |qp| {
-            let w = qp.chi * qp.weight / area;
+            if qp.chi == 0.0 {
+                return;
+            }
+            let w = qp.weight / area;
             if qp.body < n_obstacles {
-                mass += w * kappa;
-            } else if w > 0.0 {
-                mass += w * (self.particles[(qp.body - n_obstacles) as usize].density - pb.density) * mass_factor;
+                c.mass += w * qp.chi * kappa;
+            } else {
+                c.mass += w * (self.density_at(qp) - pb.density) * mass_factor;
+                c.particle = true;
             }
         });
-        mass
+        c
     }
 
     /// ŝ_i = b_iᵀ Â⁻¹ b_i, b_i = Bᵀe_i: the diagonal of B Â⁻¹ Bᵀ, Â⁻¹ the inner solves'

@@ -148,7 +148,7 @@ impl Pcg {
         let mut iterations = 0;
         let mut rel = self.true_relative_residual(gpu)?;
         // f32 stalls: stop when the true residual, already below 1e-2, has not fallen by 1% over
-        // four checks, or has not fallen at all over fifty (early CG residuals can plateau on
+        // three checks, or by 1% over a hundred (early CG residuals can plateau on
         // penalized matrices, so a stall is only believed near round-off levels).
         let stalled = |best: f64, since: usize| (since >= 3 && best < 1e-2) || since >= 100;
         let (mut best, mut since_best) = (rel, 0);
