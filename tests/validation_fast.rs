@@ -22,3 +22,8 @@ fn poiseuille_is_exact() {
 fn mms_stokes_converges_at_the_taylor_hood_rates() {
     assert_case("mms-stokes");
 }
+
+#[test]
+fn the_rigid_velocity_converges_as_o_eps_with_the_penalty() {
+    assert_case("penalty-convergence");
+}
