@@ -2,7 +2,8 @@
 // ω as volume averages of u over its quadrature points, one workgroup per particle with a fixed
 // tree, so no float atomics), the correction of u at the P2 nodes inside each particle to its
 // projected rigid motion (one invocation per node, particles found through the contact grid),
-// and the move x += Δt V, θ += Δt ω with removal past the outlet. CPU twins:
+// the move x += Δt V, θ += Δt ω with removal past the outlet, and the re-injection at the inlet
+// of the particles that left (in slot order, as the CPU reference does). CPU twins:
 // gpu::bodies_twins.
 
 struct Bodies {
@@ -17,7 +18,8 @@ struct Bodies {
     outlet_x: f32,
     step: u32,
     r_max: f32,
-    pad: u32,
+    // Particles past the outlet come back at x = inlet_x + 1.05 R (-3e38: they are removed).
+    inlet_x: f32,
 }
 
 @group(0) @binding(0) var<uniform> bp: Bodies;
@@ -38,6 +40,10 @@ struct Bodies {
 @group(0) @binding(13) var<storage, read_write> theta: array<f32>;
 @group(0) @binding(14) var<storage, read_write> removed: array<u32>;
 @group(0) @binding(15) var<storage, read> nodes: array<vec2<f32>>;
+// The slots that left through the outlet this step, in slot order (re-injection's work list).
+@group(0) @binding(16) var<storage, read_write> exits: array<u32>;
+// The projected velocities, written by the re-injection only (binding 12 is read-only).
+@group(0) @binding(17) var<storage, read_write> v_out: array<vec2<f32>>;
 
 var<workgroup> sums: array<array<f32, 5>, 64>;
 
@@ -125,7 +131,91 @@ fn move_bodies(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgro
     theta[i] = theta[i] + bp.dt * omega[i];
     shape[i] = vec4<f32>(x, shape[i].zw);
     if (x.x > bp.outlet_x) {
-        shape[i].z = 0.0;
         removed[i] = bp.step;
+        // A negative radius marks it for reinject_bodies, which runs next.
+        shape[i].z = select(0.0, -shape[i].z, bp.inlet_x > -1.0e38);
+    }
+}
+
+const REINJECT_LANES: u32 = 256u;
+var<workgroup> lane_exits: array<u32, 256>;
+var<workgroup> n_exits: u32;
+
+fn reinject_is_free(i: u32, c: vec2<f32>, r: f32, upto: u32) -> bool {
+    // Particles that stayed, through the contact grid (binned before the move, so two cells
+    // each way cover a move of up to a cell), and those re-injected before this one.
+    let cx = i32(min(u32(max(floor((c.x - bp.lo.x) / bp.cell), 0.0)), bp.grid_nx - 1u));
+    let cy = i32(min(u32(max(floor((c.y - bp.lo.y) / bp.cell), 0.0)), bp.grid_ny - 1u));
+    for (var y = max(cy - 2, 0); y <= min(cy + 2, i32(bp.grid_ny) - 1); y = y + 1) {
+        for (var x = max(cx - 2, 0); x <= min(cx + 2, i32(bp.grid_nx) - 1); x = x + 1) {
+            let cell = u32(y) * bp.grid_nx + u32(x);
+            for (var s = cell_start[cell]; s < cell_start[cell + 1u]; s = s + 1u) {
+                let b = shape[sorted[s]];
+                let d = c - b.xy;
+                if (sorted[s] != i && b.z > 0.0 && sqrt(d.x * d.x + d.y * d.y) <= r + b.z) {
+                    return false;
+                }
+            }
+        }
+    }
+    for (var e = 0u; e < upto; e = e + 1u) {
+        let b = shape[exits[e]];
+        let d = c - b.xy;
+        if (b.z > 0.0 && sqrt(d.x * d.x + d.y * d.y) <= r + b.z) {
+            return false;
+        }
+    }
+    return true;
+}
+
+// One workgroup: the lanes list the marked slots of their chunks, a prefix sum puts the lists
+// in slot order, and lane 0 re-injects them one after the other (few per step), each where it
+// overlaps nothing, else removes it. No atomics, the same result for any lane timing.
+@compute @workgroup_size(256)
+fn reinject_bodies(@builtin(local_invocation_id) l: vec3<u32>) {
+    let chunk = (bp.n_particles + REINJECT_LANES - 1u) / REINJECT_LANES;
+    let begin = min(l.x * chunk, bp.n_particles);
+    let end = min(begin + chunk, bp.n_particles);
+    var count = 0u;
+    for (var i = begin; i < end; i = i + 1u) {
+        if (shape[i].z < 0.0) {
+            count = count + 1u;
+        }
+    }
+    lane_exits[l.x] = count;
+    workgroupBarrier();
+    if (l.x == 0u) {
+        var total = 0u;
+        for (var k = 0u; k < REINJECT_LANES; k = k + 1u) {
+            let c = lane_exits[k];
+            lane_exits[k] = total;
+            total = total + c;
+        }
+        n_exits = total;
+    }
+    workgroupBarrier();
+    var at = lane_exits[l.x];
+    for (var i = begin; i < end; i = i + 1u) {
+        if (shape[i].z < 0.0) {
+            exits[at] = i;
+            at = at + 1u;
+        }
+    }
+    storageBarrier();
+    workgroupBarrier();
+    if (l.x != 0u) {
+        return;
+    }
+    for (var e = 0u; e < n_exits; e = e + 1u) {
+        let i = exits[e];
+        let r = -shape[i].z;
+        let c = vec2<f32>(bp.inlet_x + 1.05 * r, shape[i].y);
+        if (reinject_is_free(i, c, r, e)) {
+            shape[i] = vec4<f32>(c, r, shape[i].w);
+            v_out[i] = vec2<f32>(0.0, 0.0);
+            omega[i] = 0.0;
+        } else {
+            shape[i].z = 0.0;
+        }
     }
 }

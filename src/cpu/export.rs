@@ -100,12 +100,9 @@ pub struct StepOperators {
 }
 
 impl StepOperators {
-    /// Whether a problem's step has this form: not periodic, particles removed (not
-    /// re-injected) at an outlet, scene coefficients (no manufactured ones).
+    /// Whether a problem's step has this form: not periodic, scene coefficients (no
+    /// manufactured ones).
     pub fn check_problem(p: &crate::problem::Problem) -> Result<()> {
-        if !p.particles.is_empty() && p.outlet == crate::problem::OutletRule::Reinject {
-            bail!("the GPU step removes particles at the outlet but does not re-inject them; use --backend cpu or contact.outlet = \"remove\"");
-        }
         if p.mesh.period.is_some() {
             bail!("the GPU step does not wrap the characteristics or the mesh across a periodic channel; use --backend cpu for periodic domains");
         }

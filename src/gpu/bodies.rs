@@ -10,6 +10,7 @@ use crate::cpu::CpuFluid;
 use crate::mesh::Role;
 use crate::particles::contact::ProjectionReport;
 use crate::particles::Particle;
+use crate::problem::OutletRule;
 use anyhow::Result;
 
 /// Uniform of bodies.wgsl (`struct Bodies`).
@@ -26,7 +27,8 @@ pub struct BodyParams {
     pub outlet_x: f32,
     pub step: u32,
     pub r_max: f32,
-    pub pad: u32,
+    /// Where particles past the outlet come back (x = inlet_x + 1.05 R); -3e38: removed.
+    pub inlet_x: f32,
 }
 
 /// Rigid extraction's quadrature points, grouped by particle slot.
@@ -65,6 +67,13 @@ pub fn outlet_x(f: &CpuFluid) -> Option<f64> {
     m.boundary.iter().filter(|e| e.role == Role::Outlet).flat_map(|e| e.v.map(|i| m.points[i][0])).reduce(f64::min)
 }
 
+/// Where a re-injected particle comes back: the largest x of the inlet, else the domain's left
+/// end, as the CPU reference.
+pub fn inlet_x(f: &CpuFluid) -> f64 {
+    let m = &f.space.mesh;
+    m.boundary.iter().filter(|e| e.role == Role::Inlet).flat_map(|e| e.v.map(|i| m.points[i][0])).reduce(f64::max).unwrap_or(m.bounds().0[0])
+}
+
 pub struct DeviceBodies {
     pub contact: DeviceContact,
     pub params: BodyParams,
@@ -73,9 +82,11 @@ pub struct DeviceBodies {
     pub theta: wgpu::Buffer,
     pub removed: wgpu::Buffer,
     nodes: wgpu::Buffer,
+    exits: wgpu::Buffer,
     rigid: Option<Dispatch>,
     correct: Option<Dispatch>,
     movement: Option<Dispatch>,
+    reinjection: Option<Dispatch>,
 }
 
 impl DeviceBodies {
@@ -100,7 +111,7 @@ impl DeviceBodies {
             outlet_x: outlet_x(f).map_or(3.0e38, |x| x as f32),
             step: 0,
             r_max: prm.r_max,
-            pad: 0,
+            inlet_x: if f.problem.outlet == OutletRule::Reinject { inlet_x(f) as f32 } else { -3.0e38 },
         };
         let nodes: Vec<[f32; 2]> = f.space.nodes.iter().map(|p| [p[0] as f32, p[1] as f32]).collect();
         Ok(DeviceBodies {
@@ -109,11 +120,13 @@ impl DeviceBodies {
             theta: gpu.upload("theta", &ps.iter().map(|p| p.theta as f32).collect::<Vec<f32>>())?,
             removed: gpu.zeros("removed", 4 * ps.len() as u64)?,
             nodes: gpu.upload("nodes", &nodes)?,
+            exits: gpu.zeros("exits", 4 * ps.len() as u64)?,
             contact,
             params,
             rigid: None,
             correct: None,
             movement: None,
+            reinjection: None,
         })
     }
 
@@ -128,6 +141,10 @@ impl DeviceBodies {
         self.correct = Some(Dispatch { entry: "correct_velocity", bind: k.bind(gpu, "correct_velocity", &correct), groups: k.groups(self.params.n_nodes, 64) });
         let movement = [(0, &self.uniform), (1, &b.shape), (11, &self.omega), (12, &b.v), (13, &self.theta), (14, &self.removed)];
         self.movement = Some(Dispatch { entry: "move_bodies", bind: k.bind(gpu, "move_bodies", &movement), groups: k.groups(self.params.n_particles, 64) });
+        if self.params.inlet_x > -1.0e38 {
+            let reinjection = [(0, &self.uniform), (1, &b.shape), (2, &b.cell_start), (3, &b.sorted), (11, &self.omega), (16, &self.exits), (17, &b.v)];
+            self.reinjection = Some(Dispatch { entry: "reinject_bodies", bind: k.bind(gpu, "reinject_bodies", &reinjection), groups: (1, 1) });
+        }
     }
 
     /// Uploads this step's rigid-extraction points and records the extraction from `u`.
@@ -159,11 +176,15 @@ impl DeviceBodies {
         Self::run_one(gpu, k, &self.correct);
     }
 
-    /// Moves the particles; those past the outlet are marked removed at `step`.
+    /// Moves the particles; those past the outlet are marked removed at `step`, and re-injected
+    /// at the inlet where the scene asks for it and there is room.
     pub fn advance(&mut self, gpu: &Gpu, k: &Kernels, step: usize) {
         self.params.step = step as u32;
         gpu.queue.write_buffer(&self.uniform, 0, bytemuck::bytes_of(&self.params));
         Self::run_one(gpu, k, &self.movement);
+        if self.reinjection.is_some() {
+            Self::run_one(gpu, k, &self.reinjection);
+        }
     }
 
     /// The particle state: (shape, projected V, ω, θ, removal step) per slot.

@@ -335,6 +335,11 @@ impl DeviceContact {
         std::mem::swap(&mut new.v_hat, &mut old.v_hat);
         std::mem::swap(&mut new.v, &mut old.v);
         std::mem::swap(&mut new.prev_start, &mut old.prev_start);
+        // The grid does not depend on the capacity, and correct_velocity and reinject_bodies
+        // are bound to it.
+        std::mem::swap(&mut new.cell_of, &mut old.cell_of);
+        std::mem::swap(&mut new.cell_start, &mut old.cell_start);
+        std::mem::swap(&mut new.sorted, &mut old.sorted);
         let cap = old.capacity() as u64;
         gpu.submit(|enc| {
             enc.copy_buffer_to_buffer(&old.prev_pairs, 0, &new.prev_pairs, 0, 8 * cap);

@@ -118,9 +118,10 @@ pub struct GpuFluid {
     /// The particle stages, and each slot's particle as it started (id, radius, density).
     bodies: Option<DeviceBodies>,
     initial: Vec<crate::particles::Particle>,
-    /// The device slot of each host particle, and which slots' removals are logged.
+    /// The device slot of each host particle, and the step of each slot's last logged removal
+    /// (a re-injected particle leaves again later: 0 until its first).
     slots: Vec<usize>,
-    logged: Vec<bool>,
+    logged: Vec<u32>,
     pub step: usize,
     pub t: f64,
     pub last: UzawaReport,
@@ -173,7 +174,7 @@ impl GpuFluid {
             refinement: None,
             bodies,
             slots: (0..initial.len()).collect(),
-            logged: vec![false; initial.len()],
+            logged: vec![0; initial.len()],
             initial,
             step: 0,
             t,
@@ -195,14 +196,15 @@ impl GpuFluid {
         h.particles.clear();
         self.slots.clear();
         for (s, p0) in self.initial.iter().enumerate() {
+            if d.removed[s] > self.logged[s] {
+                let step = d.removed[s] as usize;
+                h.removed.push((p0.id, step, self.t - (self.step - step) as f64 * dt));
+                self.logged[s] = d.removed[s];
+            }
             if d.shape[s][2] > 0.0 {
                 let v = |a: f32| a as f64;
                 h.particles.push(crate::particles::Particle { x: [v(d.shape[s][0]), v(d.shape[s][1])], v: [v(d.v[s][0]), v(d.v[s][1])], omega: v(d.omega[s]), theta: v(d.theta[s]), ..*p0 });
                 self.slots.push(s);
-            } else if d.removed[s] > 0 && !self.logged[s] {
-                let step = d.removed[s] as usize;
-                h.removed.push((p0.id, step, self.t - (self.step - step) as f64 * dt));
-                self.logged[s] = true;
             }
         }
         Ok(())
@@ -251,10 +253,11 @@ impl GpuFluid {
         if let Some(b) = &self.bodies {
             let slot_of: std::collections::HashMap<usize, usize> = self.initial.iter().enumerate().map(|(s, p)| (p.id, s)).collect();
             self.slots = self.host.particles.iter().map(|p| slot_of[&p.id]).collect();
-            // Slots the saved state no longer holds were removed, and logged, before it.
-            self.logged = vec![true; self.initial.len()];
-            self.slots.iter().for_each(|&s| self.logged[s] = false);
-            b.restore(&self.gpu, &self.host.particles, &self.slots, self.step.max(1) as u32);
+            // Slots the saved state no longer holds were removed, and logged, before it; the
+            // removals of the others before it are logged too.
+            let before = self.step.max(1) as u32;
+            self.logged = vec![before; self.initial.len()];
+            b.restore(&self.gpu, &self.host.particles, &self.slots, before);
         }
         Ok(())
     }

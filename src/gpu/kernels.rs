@@ -17,7 +17,7 @@ pub const SHADERS: [(&str, &str, &[&str]); 12] = [
     ("characteristics", include_str!("../../shaders/characteristics.wgsl"), &["trace_feet"]),
     ("precond", include_str!("../../shaders/precond.wgsl"), &["block_jacobi"]),
     ("backflow", include_str!("../../shaders/backflow.wgsl"), &["outlet_backflow"]),
-    ("bodies", include_str!("../../shaders/bodies.wgsl"), &["rigid_extract", "correct_velocity", "move_bodies"]),
+    ("bodies", include_str!("../../shaders/bodies.wgsl"), &["rigid_extract", "correct_velocity", "move_bodies", "reinject_bodies"]),
     ("broad_phase", concat!(include_str!("../../shaders/contact_common.wgsl"), include_str!("../../shaders/broad_phase.wgsl")), &["grid_clear", "grid_count", "grid_fill", "grid_sort", "constraints_count", "constraints_fill"]),
     (
         "contact",
