@@ -20,6 +20,11 @@ struct Bodies {
     r_max: f32,
     // Particles past the outlet come back at x = inlet_x + 1.05 R (-3e38: they are removed).
     inlet_x: f32,
+    // x-period of a periodic channel (0 without one): positions wrap into [0, L).
+    period: f32,
+    pad0: u32,
+    pad1: u32,
+    pad2: u32,
 }
 
 @group(0) @binding(0) var<uniform> bp: Bodies;
@@ -91,10 +96,6 @@ fn rigid_extract(@builtin(local_invocation_id) l: vec3<u32>, @builtin(workgroup_
     }
 }
 
-fn index(g: vec3<u32>, w: vec3<u32>) -> u32 {
-    return g.x + g.y * w.x * 64u;
-}
-
 @compute @workgroup_size(64)
 fn correct_velocity(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
     let a = index(g, w);
@@ -105,13 +106,14 @@ fn correct_velocity(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_wo
     let k = i32(ceil(bp.r_max / bp.cell));
     let cx = i32(min(u32(max(floor((p.x - bp.lo.x) / bp.cell), 0.0)), bp.grid_nx - 1u));
     let cy = i32(min(u32(max(floor((p.y - bp.lo.y) / bp.cell), 0.0)), bp.grid_ny - 1u));
+    let xs = column_span(cx, k, bp.grid_nx, bp.period);
     for (var y = max(cy - k, 0); y <= min(cy + k, i32(bp.grid_ny) - 1); y = y + 1) {
-        for (var x = max(cx - k, 0); x <= min(cx + k, i32(bp.grid_nx) - 1); x = x + 1) {
-            let c = u32(y) * bp.grid_nx + u32(x);
+        for (var dx = 0; dx < xs.y; dx = dx + 1) {
+            let c = u32(y) * bp.grid_nx + column(xs.x + dx, bp.grid_nx);
             for (var s = cell_start[c]; s < cell_start[c + 1u]; s = s + 1u) {
                 let j = sorted[s];
                 let b = shape[j];
-                let d = p - b.xy;
+                let d = vec2<f32>(periodic_dx(p.x - b.x, bp.period), p.y - b.y);
                 if (b.z > 0.0 && d.x * d.x + d.y * d.y < b.z * b.z) {
                     u[a] = v[j].x - omega[j] * d.y;
                     u[bp.n_nodes + a] = v[j].y + omega[j] * d.x;
@@ -127,7 +129,10 @@ fn move_bodies(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgro
     if (i >= bp.n_particles || shape[i].z <= 0.0) {
         return;
     }
-    let x = shape[i].xy + bp.dt * v[i];
+    var x = shape[i].xy + bp.dt * v[i];
+    if (bp.period > 0.0) {
+        x.x = x.x - bp.period * floor(x.x / bp.period);
+    }
     theta[i] = theta[i] + bp.dt * omega[i];
     shape[i] = vec4<f32>(x, shape[i].zw);
     if (x.x > bp.outlet_x) {

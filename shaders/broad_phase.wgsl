@@ -2,7 +2,8 @@
 // counting sort (integer atomics only; each cell's list is then sorted, so the order does not
 // depend on scheduling), and the candidate constraints of each particle: pairs with a larger
 // index, walls (segments binned in the same grid; collinear segments give one constraint, the
-// nearest) and fixed obstacles, for gaps below the margin 2Δt max|V̂| + safety·R_min.
+// nearest) and fixed obstacles, for gaps below the margin 2Δt max|V̂| + safety·R_min. In an
+// x-periodic channel the grid's columns wrap and pair offsets are the shortest periodic ones.
 // Constraints are grouped by their first particle; each takes its multiplier from the previous
 // step's constraint with the same key (warm start). Compiled after contact_common.wgsl
 // (Params, FIRST_WALL_KEY, index). CPU twins: gpu::contact_twins.
@@ -135,8 +136,7 @@ fn visit(i: u32, write: bool) -> u32 {
     let k = i32(ceil((2.0 * prm.r_max + m) / prm.cell));
     let cx = i32(cell_of[i] % prm.grid_nx);
     let cy = i32(cell_of[i] / prm.grid_nx);
-    let x0 = max(cx - k, 0);
-    let x1 = min(cx + k, i32(prm.grid_nx) - 1);
+    let xs = column_span(cx, k, prm.grid_nx, prm.period);
     let y0 = max(cy - k, 0);
     let y1 = min(cy + k, i32(prm.grid_ny) - 1);
     var base = 0u;
@@ -145,15 +145,15 @@ fn visit(i: u32, write: bool) -> u32 {
     }
     var count = 0u;
     for (var y = y0; y <= y1; y = y + 1) {
-        for (var x = x0; x <= x1; x = x + 1) {
-            let c = u32(y) * prm.grid_nx + u32(x);
+        for (var dx = 0; dx < xs.y; dx = dx + 1) {
+            let c = u32(y) * prm.grid_nx + column(xs.x + dx, prm.grid_nx);
             for (var a = cell_start[c]; a < cell_start[c + 1u]; a = a + 1u) {
                 let j = sorted[a];
                 if (j <= i) {
                     continue;
                 }
                 let q = shape[j];
-                let d = q.xy - s.xy;
+                let d = vec2<f32>(periodic_dx(q.x - s.x, prm.period), q.y - s.y);
                 let len = max(sqrt(d.x * d.x + d.y * d.y), 1e-30);
                 let gap = len - s.z - q.z;
                 if (gap < m) {
@@ -168,8 +168,8 @@ fn visit(i: u32, write: bool) -> u32 {
     var walls: array<vec3<f32>, MAX_WALLS>;
     var nw = 0u;
     for (var y = y0; y <= y1; y = y + 1) {
-        for (var x = x0; x <= x1; x = x + 1) {
-            let c = u32(y) * prm.grid_nx + u32(x);
+        for (var dx = 0; dx < xs.y; dx = dx + 1) {
+            let c = u32(y) * prm.grid_nx + column(xs.x + dx, prm.grid_nx);
             for (var a = wall_cells[c]; a < wall_cells[c + 1u]; a = a + 1u) {
                 let seg = solids[wall_cells[a]];
                 let e = seg.zw - seg.xy;

@@ -1,7 +1,6 @@
 // Shared by broad_phase.wgsl and contact.wgsl, which are compiled with this file in front
-// (gpu::kernels::SHADERS): their uniform block (gpu::contact::ContactParams), the key that marks
-// a wall or obstacle constraint, and the linear invocation index over a 2D grid of 64-wide
-// workgroups.
+// (gpu::kernels::SHADERS), after grid_common.wgsl: their uniform block
+// (gpu::contact::ContactParams) and the key that marks a wall or obstacle constraint.
 
 struct Params {
     n_particles: u32,
@@ -15,11 +14,12 @@ struct Params {
     capacity: u32,
     safety_rmin: f32,
     r_max: f32,
+    // x-period (0 without one): the columns tile [0, L) exactly and wrap.
+    period: f32,
+    pad0: u32,
+    pad1: u32,
+    pad2: u32,
 }
 
 // Second index of a constraint at or above this: a wall or obstacle, keyed by its normal's sector.
 const FIRST_WALL_KEY: u32 = 0xFFFFFF00u;
-
-fn index(g: vec3<u32>, w: vec3<u32>) -> u32 {
-    return g.x + g.y * w.x * 64u;
-}

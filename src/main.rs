@@ -389,7 +389,7 @@ fn run() -> Result<ExitCode> {
             let info = serde_json::json!({
                 "version": env!("CARGO_PKG_VERSION"),
                 "backends": [{"name": "cpu", "precision": "f64", "solver": "faer sparse LU (steady Newton), LDLT with refinement (transient)", "threads": threads}],
-                "gpu_step": "all stages for transient scenes that are not periodic (a do-nothing outlet or a pinned pressure vertex): fluid (advect, right-hand side, solve) and particles (rigid, contact, correct, move) on the device; with particles the penalized operators are re-assembled on the host each step",
+                "gpu_step": "all stages for transient scenes (a do-nothing outlet, or a pinned pressure vertex in a closed box or periodic channel): fluid (advect, right-hand side, solve) and particles (rigid, contact, correct, move) on the device; with particles the penalized operators are re-assembled on the host each step",
                 "adapters": adapters,
             });
             if json {

@@ -60,7 +60,7 @@ fn rel_l2(a: &[[f32; 2]], b: &[[f64; 2]]) -> f64 {
 fn broad_phase_and_adjacency_kernels_match_their_twins_and_the_cpu_pairs() {
     let Some((gpu, k)) = device() else { return };
     let (ps, v_hat, walls) = scene(24, 14, 7);
-    let layout = ContactLayout::new(bounds(&ps), &walls, &[([12.0, 20.0], 1.0)], &ps, DT, SAFETY);
+    let layout = ContactLayout::new(bounds(&ps), &walls, &[([12.0, 20.0], 1.0)], &ps, DT, SAFETY, None);
     let mut dc = DeviceContact::new(&gpu, &k, layout.clone(), settings(Method::Uzawa, 1e-6)).unwrap();
     let shape = shape_of(&ps);
     let v32 = f32v(&v_hat);
@@ -108,7 +108,7 @@ fn broad_phase_and_adjacency_kernels_match_their_twins_and_the_cpu_pairs() {
 fn the_dual_iterations_match_their_twins() {
     let Some((gpu, k)) = device() else { return };
     let (ps, v_hat, walls) = scene(16, 10, 3);
-    let layout = ContactLayout::new(bounds(&ps), &walls, &[], &ps, DT, SAFETY);
+    let layout = ContactLayout::new(bounds(&ps), &walls, &[], &ps, DT, SAFETY, None);
     let shape = shape_of(&ps);
     let v32 = f32v(&v_hat);
     for method in [Method::Uzawa, Method::Nesterov] {
@@ -145,7 +145,7 @@ fn the_device_projection_equals_the_f64_reference_and_warm_starts() {
     let Some((gpu, k)) = device() else { return };
     let (ps, v_hat, walls) = scene(30, 20, 11);
     let r_min = ps.iter().map(|p| p.radius).fold(f64::INFINITY, f64::min);
-    let mut layout = ContactLayout::new(bounds(&ps), &walls, &[], &ps, DT, SAFETY);
+    let mut layout = ContactLayout::new(bounds(&ps), &walls, &[], &ps, DT, SAFETY, None);
     // Start far too small, so the first call also exercises the capacity growth.
     layout.prm.capacity = 16;
     let shape = shape_of(&ps);

@@ -1,5 +1,6 @@
 //! Particle tests on the CPU reference: contact projection against an exact QP solver, a disk
-//! settling onto a wall, and a disk crossing periodic ends (bad particle input: scene_errors.rs).
+//! settling onto a wall, a disk crossing periodic ends, and a disk's initial motion (bad particle
+//! input: scene_errors.rs).
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus};
@@ -171,4 +172,43 @@ steps = 20
         assert!((a.v[0] - b.v[0]).abs() < 1e-4 * u, "velocities differ: {a:?} vs {b:?}");
         assert!((a.x[1] - 0.05).abs().max((b.x[1] - 0.05).abs()) < 1e-5, "left the centreline: {a:?} vs {b:?}");
     }
+}
+
+#[test]
+fn a_particles_initial_velocity_is_the_fluids_motion_inside_it() {
+    let text = r#"
+[mesh]
+kind = "box"
+length = 0.1
+height = 0.1
+nx = 20
+ny = 20
+[fluid]
+density = 1000.0
+viscosity = 1.0e-3
+gravity = [0.0, 0.0]
+[[particles]]
+center = [0.05, 0.05]
+radius = 0.0155
+density = 2000.0
+velocity = [0.1, 0.0]
+omega = 2.0
+[time]
+mode = "transient"
+dt = 0.01
+steps = 1
+"#;
+    let mut f = CpuFluid::new(Scene::from_str(text, Path::new("initial-velocity.toml")).unwrap().problem).unwrap();
+    let nn = f.space.n_velocity_nodes();
+    let p = f.particles[0];
+    let inside: Vec<usize> = (0..nn).filter(|&a| (f.space.nodes[a][0] - 0.05).hypot(f.space.nodes[a][1] - 0.05) < p.radius).collect();
+    assert!(inside.len() > 20, "{} nodes inside", inside.len());
+    for &a in &inside {
+        let want = p.rigid_velocity(f.space.nodes[a]);
+        assert!((f.x[a] - want[0]).abs() < 1e-15 && (f.x[nn + a] - want[1]).abs() < 1e-15, "node {a}");
+    }
+    step(&mut f, &mut StageTimes::default()).unwrap();
+    // A heavy disk in still water keeps most of its motion over one step.
+    let q = f.particles[0];
+    assert!(q.v[0] > 0.05 && q.omega > 0.5, "V = {:?}, ω = {}", q.v, q.omega);
 }

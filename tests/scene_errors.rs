@@ -197,6 +197,17 @@ fn particle_outside_the_domain() {
 }
 
 #[test]
+fn periodic_particles_may_lie_across_the_ends_but_not_outside() {
+    let periodic = with_particles("").replace("kind = \"channel\"", "kind = \"periodic\"").replace("[inlet]\nu_max = 0.04\n", "") + "[[particles]]\ncenter = [0.99, 0.1]\nradius = 0.02\ndensity = 2000.0\n";
+    pipeflow::scene::Scene::from_str(&periodic, std::path::Path::new("across.toml")).expect("a disk across x = L is valid in a periodic channel");
+    // Disk 1 overlaps disk 0 through the ends (0.03 apart across x = 0 ≡ L).
+    let overlap = periodic.clone() + "[[particles]]\ncenter = [0.02, 0.1]\nradius = 0.02\ndensity = 2000.0\n";
+    expect_error("periodic-overlap", &overlap, "particles[1].center", "overlaps particles[0]");
+    let outside = periodic.replace("center = [0.99, 0.1]", "center = [1.01, 0.1]");
+    expect_error("periodic-outside", &outside, "particles[0].center", "outside the periodic channel");
+}
+
+#[test]
 fn particle_crossing_a_wall() {
     expect_error("wall", &with_particles("[[particles]]\ncenter = [0.5, 0.01]\nradius = 0.02\ndensity = 2000.0\n"), "particles[0].center", "crosses the domain boundary");
 }

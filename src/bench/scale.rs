@@ -95,7 +95,7 @@ pub(crate) fn gpu_contact_point(gpu: &Gpu, k: &Kernels, count: usize) -> Result<
     let lo = [-1.0, -1.0];
     let hi = [side as f64 + 1.0, count.div_ceil(side) as f64 + 1.0];
     // The CPU series' margin: 2 Δt max|V̂| + 0.042 (v_hat is uniform in [-1, 1]²).
-    let layout = ContactLayout::new((lo, hi), &[], &[], &ps, 0.1, 0.042 / r_min);
+    let layout = ContactLayout::new((lo, hi), &[], &[], &ps, 0.1, 0.042 / r_min, None);
     let shape = shape_of(&ps);
     let v32: Vec<[f32; 2]> = v_hat.iter().map(|v| [v[0] as f32, v[1] as f32]).collect();
     let timed = |method: Method, tolerance: f64, max_iter: usize, check_every: usize| -> Result<(f64, usize, usize)> {

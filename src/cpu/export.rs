@@ -100,12 +100,8 @@ pub struct StepOperators {
 }
 
 impl StepOperators {
-    /// Whether a problem's step has this form: not periodic, scene coefficients (no
-    /// manufactured ones).
+    /// Whether a problem's step has this form: scene coefficients (no manufactured ones).
     pub fn check_problem(p: &crate::problem::Problem) -> Result<()> {
-        if p.mesh.period.is_some() {
-            bail!("the GPU step does not wrap the characteristics or the mesh across a periodic channel; use --backend cpu for periodic domains");
-        }
         if p.viscosity_field.is_some() || p.exact_dirichlet.is_some() {
             bail!("the GPU step supports scene problems only (no manufactured coefficients)");
         }

@@ -89,7 +89,7 @@ impl CpuFluid {
         let boundary_nodes = space.node_roles.iter().enumerate().filter(|(_, r)| !r.is_empty()).map(|(i, r)| (i, r.clone())).collect();
         let element_size = (0..space.mesh.triangles.len()).map(|t| space.mesh.element_size(t)).collect();
         let npts = cover.total_points();
-        Ok(CpuFluid {
+        let mut f = CpuFluid {
             space,
             cover,
             obstacle_cover,
@@ -126,7 +126,13 @@ impl CpuFluid {
             last_residual: 0.0,
             always_refactorize: false,
             problem,
-        })
+        };
+        // A particle's initial V and ω are the fluid's motion inside it at t = 0.
+        if f.particles.iter().any(|p| p.v != [0.0; 2] || p.omega != 0.0) {
+            f.impose_rigid_motion();
+            f.x_prev.clone_from(&f.x);
+        }
+        Ok(f)
     }
 
     pub fn locator(&self) -> &PointLocator {

@@ -29,6 +29,9 @@ pub struct BodyParams {
     pub r_max: f32,
     /// Where particles past the outlet come back (x = inlet_x + 1.05 R); -3e38: removed.
     pub inlet_x: f32,
+    /// x-period of a periodic channel (0 without one).
+    pub period: f32,
+    pub pad: [u32; 3],
 }
 
 /// Rigid extraction's quadrature points, grouped by particle slot.
@@ -48,9 +51,17 @@ impl RigidPoints {
         for (k, list) in f.rigid_points().into_iter().enumerate() {
             by_slot[slots[k]] = list;
         }
+        // A disk across the ends of a periodic channel has points at both: each is taken at its
+        // image beside the centre, where the kernel measures x − x_i.
+        let mut centre = vec![[0.0; 2]; n_slots];
+        for (k, p) in f.particles.iter().enumerate() {
+            centre[slots[k]] = p.x;
+        }
+        let mesh = &f.space.mesh;
         let mut r = RigidPoints { start: vec![0], ..Default::default() };
-        for list in by_slot {
+        for (list, c) in by_slot.into_iter().zip(centre) {
             for (t, b, w, x) in list {
+                let x = [c[0] + mesh.offset(x, c)[0], x[1]];
                 r.elem.push(t as u32);
                 r.bary.push([b[0] as f32, b[1] as f32, b[2] as f32, w as f32]);
                 r.x.push([x[0] as f32, x[1] as f32]);
@@ -94,7 +105,7 @@ impl DeviceBodies {
     pub fn new(gpu: &Gpu, k: &Kernels, f: &CpuFluid, projection: DeviceProjection) -> Result<DeviceBodies> {
         let ps = &f.particles;
         let (walls, fixed) = f.contact_geometry();
-        let layout = ContactLayout::new(f.space.mesh.bounds(), &walls, &fixed, ps, f.problem.dt, f.problem.contact.safety);
+        let layout = ContactLayout::new(f.space.mesh.bounds(), &walls, &fixed, ps, f.problem.dt, f.problem.contact.safety, f.space.mesh.period);
         let contact = DeviceContact::new(gpu, k, layout, projection)?;
         let v_hat: Vec<[f32; 2]> = ps.iter().map(|p| [p.v[0] as f32, p.v[1] as f32]).collect();
         contact.upload(gpu, &shape_of(ps), &v_hat);
@@ -112,6 +123,8 @@ impl DeviceBodies {
             step: 0,
             r_max: prm.r_max,
             inlet_x: if f.problem.outlet == OutletRule::Reinject { inlet_x(f) as f32 } else { -3.0e38 },
+            period: prm.period,
+            pad: [0; 3],
         };
         let nodes: Vec<[f32; 2]> = f.space.nodes.iter().map(|p| [p[0] as f32, p[1] as f32]).collect();
         Ok(DeviceBodies {

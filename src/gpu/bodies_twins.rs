@@ -1,7 +1,7 @@
 //! CPU twins of bodies.wgsl, in f32 and in the kernels' order.
 
 use super::bodies::{BodyParams, RigidPoints};
-use super::contact_twins::Grid;
+use super::contact_twins::{column, column_span, periodic_dx, Grid};
 
 fn p2_weights(l: [f32; 3]) -> [f32; 6] {
     [l[0] * (2.0 * l[0] - 1.0), l[1] * (2.0 * l[1] - 1.0), l[2] * (2.0 * l[2] - 1.0), 4.0 * l[0] * l[1], 4.0 * l[1] * l[2], 4.0 * l[2] * l[0]]
@@ -57,12 +57,13 @@ pub fn correct_velocity(bp: &BodyParams, shape: &[[f32; 4]], grid: &Grid, v: &[[
     for (a, p) in nodes.iter().enumerate() {
         let cx = (((p[0] - bp.lo[0]) / bp.cell).floor().max(0.0) as u32).min(bp.grid_nx - 1) as i32;
         let cy = (((p[1] - bp.lo[1]) / bp.cell).floor().max(0.0) as u32).min(bp.grid_ny - 1) as i32;
+        let (x_first, x_count) = column_span(cx, k, bp.grid_nx, bp.period);
         for y in (cy - k).max(0)..=(cy + k).min(bp.grid_ny as i32 - 1) {
-            for x in (cx - k).max(0)..=(cx + k).min(bp.grid_nx as i32 - 1) {
-                let c = (y as u32 * bp.grid_nx + x as u32) as usize;
+            for dx in 0..x_count {
+                let c = (y as u32 * bp.grid_nx + column(x_first + dx, bp.grid_nx)) as usize;
                 for &j in &grid.sorted[grid.cell_start[c] as usize..grid.cell_start[c + 1] as usize] {
                     let (j, b) = (j as usize, shape[j as usize]);
-                    let d = [p[0] - b[0], p[1] - b[1]];
+                    let d = [periodic_dx(p[0] - b[0], bp.period), p[1] - b[1]];
                     if b[2] > 0.0 && d[0] * d[0] + d[1] * d[1] < b[2] * b[2] {
                         u[a] = v[j][0] - omega[j] * d[1];
                         u[nn + a] = v[j][1] + omega[j] * d[0];
@@ -79,7 +80,10 @@ pub fn move_bodies(bp: &BodyParams, shape: &mut [[f32; 4]], v: &[[f32; 2]], omeg
         if shape[i][2] <= 0.0 {
             continue;
         }
-        let x = [shape[i][0] + bp.dt * v[i][0], shape[i][1] + bp.dt * v[i][1]];
+        let mut x = [shape[i][0] + bp.dt * v[i][0], shape[i][1] + bp.dt * v[i][1]];
+        if bp.period > 0.0 {
+            x[0] -= bp.period * (x[0] / bp.period).floor();
+        }
         theta[i] += bp.dt * omega[i];
         shape[i][0] = x[0];
         shape[i][1] = x[1];

@@ -51,6 +51,10 @@ pub struct ContactParams {
     pub capacity: u32,
     pub safety_rmin: f32,
     pub r_max: f32,
+    /// x-period of a periodic channel (0 without one): the grid's columns then tile [0, L)
+    /// exactly, and pairs are found across the ends.
+    pub period: f32,
+    pub pad: [u32; 3],
 }
 
 /// What stays fixed through a run: the grid over the domain (cells of 2 R_max + safety R_min),
@@ -68,13 +72,19 @@ pub struct ContactLayout {
 const MAX_CELLS: f64 = 16.0e6;
 
 impl ContactLayout {
-    pub fn new(bounds: ([f64; 2], [f64; 2]), walls: &[WallSegment], obstacles: &[([f64; 2], f64)], particles: &[Particle], dt: f64, safety: f64) -> ContactLayout {
+    pub fn new(bounds: ([f64; 2], [f64; 2]), walls: &[WallSegment], obstacles: &[([f64; 2], f64)], particles: &[Particle], dt: f64, safety: f64, period: Option<f64>) -> ContactLayout {
         let r_max = particles.iter().map(|p| p.radius).fold(0.0, f64::max);
         let r_min = particles.iter().map(|p| p.radius).fold(f64::INFINITY, f64::min);
         let (lo, hi) = bounds;
         let (w, h) = ((hi[0] - lo[0]).max(1e-12), (hi[1] - lo[1]).max(1e-12));
-        let cell = (2.0 * r_max + safety * r_min).max((w * h / MAX_CELLS).sqrt());
-        let (nx, ny) = ((w / cell).ceil().max(1.0) as u32, (h / cell).ceil().max(1.0) as u32);
+        let mut cell = (2.0 * r_max + safety * r_min).max((w * h / MAX_CELLS).sqrt());
+        if let Some(l) = period {
+            cell = l / (l / cell).floor().max(1.0);
+        }
+        let (nx, ny) = match period {
+            Some(l) => ((l / cell).round().max(1.0) as u32, (h / cell).ceil().max(1.0) as u32),
+            None => ((w / cell).ceil().max(1.0) as u32, (h / cell).ceil().max(1.0) as u32),
+        };
         let prm = ContactParams {
             n_particles: particles.len() as u32,
             grid_nx: nx,
@@ -87,6 +97,8 @@ impl ContactLayout {
             capacity: 8 * particles.len() as u32 + 64,
             safety_rmin: (safety * r_min) as f32,
             r_max: r_max as f32,
+            period: period.unwrap_or(0.0) as f32,
+            pad: [0; 3],
         };
         let mut solids: Vec<[f32; 4]> = walls.iter().map(|w| [w.a[0], w.a[1], w.b[0], w.b[1]].map(|v| v as f32)).collect();
         solids.extend(obstacles.iter().map(|(c, r)| [c[0] as f32, c[1] as f32, *r as f32, 0.0]));

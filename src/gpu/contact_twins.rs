@@ -78,6 +78,29 @@ fn len2(d: [f32; 2]) -> f32 {
     (d[0] * d[0] + d[1] * d[1]).sqrt()
 }
 
+/// Twin of contact_common.wgsl's periodic_dx: the shortest offset along x.
+pub fn periodic_dx(dx: f32, period: f32) -> f32 {
+    if period > 0.0 {
+        dx - period * (dx / period + 0.5).floor()
+    } else {
+        dx
+    }
+}
+
+/// Twin of contact_common.wgsl's column_span: the first column within k of cx and how many.
+pub fn column_span(cx: i32, k: i32, nx: u32, period: f32) -> (i32, i32) {
+    if period > 0.0 {
+        return if 2 * k + 1 >= nx as i32 { (0, nx as i32) } else { (cx - k, 2 * k + 1) };
+    }
+    let x0 = (cx - k).max(0);
+    (x0, (cx + k).min(nx as i32 - 1) - x0 + 1)
+}
+
+/// Twin of contact_common.wgsl's column: a column index wrapped into the grid.
+pub fn column(x: i32, nx: u32) -> u32 {
+    x.rem_euclid(nx as i32) as u32
+}
+
 /// Particle i's constraints (key, gap, normal), in the kernel's order.
 fn visit(t: &ConstraintInputs, i: usize) -> Vec<(u32, f32, [f32; 2])> {
     let (prm, s) = (t.prm, t.shape[i]);
@@ -89,16 +112,16 @@ fn visit(t: &ConstraintInputs, i: usize) -> Vec<(u32, f32, [f32; 2])> {
     let k = ((2.0 * prm.r_max + m) / prm.cell).ceil() as i32;
     let c = t.grid.cell_of[i];
     let (cx, cy) = ((c % prm.grid_nx) as i32, (c / prm.grid_nx) as i32);
-    let xs = (cx - k).max(0)..=(cx + k).min(prm.grid_nx as i32 - 1);
+    let (x_first, x_count) = column_span(cx, k, prm.grid_nx, prm.period);
     let ys = (cy - k).max(0)..=(cy + k).min(prm.grid_ny as i32 - 1);
-    let cells = || ys.clone().flat_map(|y| xs.clone().map(move |x| (y as u32 * prm.grid_nx + x as u32) as usize));
+    let cells = || ys.clone().flat_map(move |y| (0..x_count).map(move |dx| (y as u32 * prm.grid_nx + column(x_first + dx, prm.grid_nx)) as usize));
     for c in cells() {
         for &j in &t.grid.sorted[t.grid.cell_start[c] as usize..t.grid.cell_start[c + 1] as usize] {
             if j as usize <= i {
                 continue;
             }
             let q = t.shape[j as usize];
-            let d = [q[0] - s[0], q[1] - s[1]];
+            let d = [periodic_dx(q[0] - s[0], prm.period), q[1] - s[1]];
             let len = len2(d).max(1e-30);
             let gap = len - s[2] - q[2];
             if gap < m {

@@ -180,6 +180,10 @@ impl GpuFluid {
             t,
             last: UzawaReport::default(),
         };
+        // The initial field (the particles' initial motion inside them).
+        let u0: Vec<f32> = g.host.x[..nv].iter().map(|v| *v as f32).collect();
+        g.gpu.queue.write_buffer(&g.u, 0, bytemuck::cast_slice(&u0));
+        g.gpu.queue.write_buffer(&g.u_prev, 0, bytemuck::cast_slice(&u0));
         if let Some(b) = g.bodies.as_mut() {
             b.bind_fluid(&g.gpu, &g.kernels, &g.u);
         }

@@ -17,11 +17,11 @@ pub const SHADERS: [(&str, &str, &[&str]); 12] = [
     ("characteristics", include_str!("../../shaders/characteristics.wgsl"), &["trace_feet"]),
     ("precond", include_str!("../../shaders/precond.wgsl"), &["block_jacobi"]),
     ("backflow", include_str!("../../shaders/backflow.wgsl"), &["outlet_backflow"]),
-    ("bodies", include_str!("../../shaders/bodies.wgsl"), &["rigid_extract", "correct_velocity", "move_bodies", "reinject_bodies"]),
-    ("broad_phase", concat!(include_str!("../../shaders/contact_common.wgsl"), include_str!("../../shaders/broad_phase.wgsl")), &["grid_clear", "grid_count", "grid_fill", "grid_sort", "constraints_count", "constraints_fill"]),
+    ("bodies", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/bodies.wgsl")), &["rigid_extract", "correct_velocity", "move_bodies", "reinject_bodies"]),
+    ("broad_phase", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/contact_common.wgsl"), include_str!("../../shaders/broad_phase.wgsl")), &["grid_clear", "grid_count", "grid_fill", "grid_sort", "constraints_count", "constraints_fill"]),
     (
         "contact",
-        concat!(include_str!("../../shaders/contact_common.wgsl"), include_str!("../../shaders/contact.wgsl")),
+        concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/contact_common.wgsl"), include_str!("../../shaders/contact.wgsl")),
         &["adjacency_clear", "adjacency_count", "adjacency_fill", "adjacency_sort", "particle_speed", "contact_bound", "contact_setup", "contact_velocity", "contact_dual", "nesterov_momentum", "contact_extrapolate", "contact_residual"],
     ),
 ];

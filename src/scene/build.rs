@@ -157,7 +157,12 @@ fn build_particles(f: &SceneFile, mesh: &Mesh, obstacles: &[Disk], bad: &dyn Fn(
     use crate::particles::Particle;
     let (lo, hi) = mesh.bounds();
     let mut out: Vec<Particle> = Vec::new();
-    let fits = |c: [f64; 2], r: f64| c[0] - r >= lo[0] && c[0] + r <= hi[0] && c[1] - r >= lo[1] && c[1] + r <= hi[1];
+    // In an x-periodic channel a disk may lie across the ends: its centre must be in [0, L).
+    let fits_x = |c: [f64; 2], r: f64| match mesh.period {
+        Some(l) => c[0] >= 0.0 && c[0] < l,
+        None => c[0] - r >= lo[0] && c[0] + r <= hi[0],
+    };
+    let fits = |c: [f64; 2], r: f64| fits_x(c, r) && c[1] - r >= lo[1] && c[1] + r <= hi[1];
     let clear_of_obstacles = |c: [f64; 2], r: f64| obstacles.iter().position(|o| (o.center[0] - c[0]).hypot(o.center[1] - c[1]) < o.radius + r);
     for (k, p) in f.particles.iter().enumerate() {
         let key = format!("particles[{k}]");
@@ -170,12 +175,13 @@ fn build_particles(f: &SceneFile, mesh: &Mesh, obstacles: &[Disk], bad: &dyn Fn(
             return Err(bad(&format!("{key}.radius"), format!("a disk of diameter {} does not fit in a channel of height {}", 2.0 * p.radius, hi[1] - lo[1])));
         }
         if !fits(p.center, p.radius) {
-            return Err(bad(&format!("{key}.center"), format!("the disk of radius {} at ({}, {}) crosses the domain boundary", p.radius, p.center[0], p.center[1])));
+            let what = if mesh.period.is_some() { "lies outside the periodic channel (centre x in [0, L), clear of the walls)" } else { "crosses the domain boundary" };
+            return Err(bad(&format!("{key}.center"), format!("the disk of radius {} at ({}, {}) {what}", p.radius, p.center[0], p.center[1])));
         }
         if let Some(o) = clear_of_obstacles(p.center, p.radius) {
             return Err(bad(&format!("{key}.center"), format!("overlaps obstacles[{o}]")));
         }
-        if let Some(j) = out.iter().position(|q| (q.x[0] - p.center[0]).hypot(q.x[1] - p.center[1]) < q.radius + p.radius) {
+        if let Some(j) = out.iter().position(|q| { let d = mesh.offset(q.x, p.center); d[0].hypot(d[1]) < q.radius + p.radius }) {
             return Err(bad(&format!("{key}.center"), format!("overlaps particles[{j}]")));
         }
         out.push(Particle { id: out.len(), x: p.center, theta: 0.0, v: p.velocity, omega: p.omega, radius: p.radius, density: p.density });
