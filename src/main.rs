@@ -38,10 +38,13 @@ enum BenchMode {
         #[arg(long)]
         json: bool,
     },
-    /// The numerical stability stress suite (CPU).
+    /// The numerical stability stress suite (CPU; with --gpu also on the device).
     Stability {
         #[arg(long)]
         small: bool,
+        /// Also run every setting on the GPU step (any adapter, the software one included).
+        #[arg(long)]
+        gpu: bool,
         #[arg(long)]
         json: bool,
     },
@@ -280,16 +283,16 @@ fn run() -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        Command::Bench { what: BenchMode::Stability { small, json } } => {
-            let rows = pipeflow::bench::stability::bench_stability(small)?;
+        Command::Bench { what: BenchMode::Stability { small, gpu, json } } => {
+            let rows = pipeflow::bench::stability::bench_stability(small, gpu)?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "runs": rows }))?);
             } else {
-                println!("{:<58} {:>3} {:>5} {:>9} {:>9} {:>7} {:>9} {:>6} {:>9} {:>7} {:>8} {:>6} {:>8}", "setting", "N", "steps", "overlap/R", "KE/ref", "bounded", "resid", "cont.it", "rigidity", "CFL", "Re_p", "stable", "accurate");
+                println!("{:<58} {:<8} {:>3} {:>5} {:>9} {:>9} {:>7} {:>9} {:>6} {:>9} {:>7} {:>8} {:>6} {:>8}", "setting", "backend", "N", "steps", "overlap/R", "KE/ref", "bounded", "resid", "cont.it", "rigidity", "CFL", "Re_p", "stable", "accurate");
                 for r in &rows {
                     println!(
-                        "{:<58} {:>3} {:>5} {:>9.1e} {:>9.2e} {:>7} {:>9.1e} {:>6} {:>9.1e} {:>7.2} {:>8.1} {:>6} {:>8}",
-                        r.setting, r.particles, r.steps_done, r.max_overlap_over_r, r.max_kinetic_energy_over_ref, r.energy_bounded, r.max_relative_residual, r.max_contact_iterations, r.rigidity_residual, r.max_cfl, r.max_particle_reynolds, r.stable, r.accurate
+                        "{:<58} {:<8} {:>3} {:>5} {:>9.1e} {:>9.2e} {:>7} {:>9.1e} {:>6} {:>9.1e} {:>7.2} {:>8.1} {:>6} {:>8}",
+                        r.setting, r.backend.split(' ').next().unwrap_or(""), r.particles, r.steps_done, r.max_overlap_over_r, r.max_kinetic_energy_over_ref, r.energy_bounded, r.max_relative_residual, r.max_contact_iterations, r.rigidity_residual, r.max_cfl, r.max_particle_reynolds, r.stable, r.accurate
                     );
                     if let Some(e) = &r.error {
                         println!("    stopped: {e}");

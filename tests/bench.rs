@@ -1,4 +1,4 @@
-//! `bench kernels` runs at tiny sizes and writes well-formed JSON with the documented keys.
+//! Every `bench` mode runs at tiny sizes and writes well-formed JSON with the documented keys.
 
 use std::process::Command;
 
@@ -125,6 +125,31 @@ fn stability_bench_writes_its_json() {
     // The baseline (the shipped scenes' settings) is stable and accurate.
     assert_eq!(runs[0]["stable"], true);
     assert_eq!(runs[0]["accurate"], true);
+}
+
+#[test]
+fn stability_bench_runs_each_setting_on_both_backends() {
+    let out = Command::new(BIN).args(["bench", "stability", "--small", "--gpu", "--json"]).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    if !out.status.success() && !std::env::var("CI").is_ok_and(|v| v == "true") && stderr.contains("no adapter fits") {
+        eprintln!("\n!!!!! SKIPPING GPU STABILITY BENCH TEST: {stderr} !!!!!\n");
+        return;
+    }
+    assert!(out.status.success(), "{stderr}");
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let runs = v["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 6);
+    for pair in runs.chunks(2) {
+        assert_eq!(pair[0]["setting"], pair[1]["setting"]);
+        assert_eq!(pair[0]["backend"], "cpu");
+        assert!(pair[1]["backend"].as_str().unwrap().starts_with("gpu ("), "{}", pair[1]["backend"]);
+        for r in pair {
+            // Each run completes or stops with a message; nothing non-finite is reported.
+            assert!(r["completed"] == true || r["error"].as_str().is_some_and(|e| e.contains("step ")), "{r}");
+            assert!(r["max_overlap_over_r"].as_f64().is_some_and(|o| o.is_finite() && o >= 0.0), "{r}");
+        }
+    }
+    assert_eq!((&runs[1]["stable"], &runs[1]["accurate"]), (&serde_json::Value::Bool(true), &serde_json::Value::Bool(true)), "the baseline on the GPU: {}", runs[1]);
 }
 
 #[test]

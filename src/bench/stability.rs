@@ -2,10 +2,14 @@
 //! setting varied at a time from a baseline: ε, density ratio, viscosity (particle Reynolds
 //! number), Δt (CFL), area fraction, disks touching each other and the walls at the start. Each
 //! run reports whether it completed or stopped with a clear error, the largest overlap, whether
-//! the kinetic energy stayed bounded, solver figures, and the rigidity residual.
+//! the kinetic energy stayed bounded, solver figures, and the rigidity residual. With `--gpu`
+//! each setting also runs on the GPU step (f32 with f64 refinement), whose stable region differs
+//! where f32 cannot resolve the penalized operator.
 
 use crate::backend::Stages;
 use crate::cpu::CpuFluid;
+use crate::gpu::fluid::GpuFluid;
+use crate::gpu::{AdapterChoice, Gpu};
 use crate::scene::Scene;
 use crate::validate::sediment::smallest_gap_over_r;
 use anyhow::Result;
@@ -28,6 +32,8 @@ struct Setting {
 #[derive(Debug, Serialize)]
 pub struct StabilityRow {
     pub setting: String,
+    /// "cpu", or "gpu" with the adapter's name.
+    pub backend: String,
     pub particles: usize,
     pub steps_done: usize,
     pub completed: bool,
@@ -75,14 +81,66 @@ fn scene(s: &Setting, side: f64, cells: usize, steps: usize) -> Result<Scene> {
     Ok(Scene::from_str(&text, Path::new("bench-stability.toml"))?)
 }
 
-fn run_one(s: &Setting, side: f64, cells: usize, steps: usize) -> Result<StabilityRow> {
+/// A stability run's backend: the CPU reference, or the GPU step with its host mirror read back
+/// where the suite measures.
+enum Runner {
+    Cpu(Box<CpuFluid>),
+    Gpu(Box<GpuFluid>),
+}
+
+impl Runner {
+    fn stages(&mut self) -> &mut dyn Stages {
+        match self {
+            Runner::Cpu(f) => f.as_mut(),
+            Runner::Gpu(g) => g.as_mut(),
+        }
+    }
+
+    /// The current state on the host (read back from the device first).
+    fn host(&mut self) -> Result<&CpuFluid> {
+        match self {
+            Runner::Cpu(f) => Ok(f),
+            Runner::Gpu(g) => {
+                g.sync_host()?;
+                Ok(g.host())
+            }
+        }
+    }
+}
+
+/// One step by stages, with the rigidity of the solved field read before `correct` resets the
+/// velocity inside the particles to their rigid motion.
+fn stress_step(r: &mut Runner, rigidity: &mut f64) -> Result<()> {
+    let b = r.stages();
+    b.begin_step()?;
+    b.advect()?;
+    b.assemble()?;
+    b.solve()?;
+    let h = r.host()?;
+    let inside = (0..h.particles.len()).map(|k| h.rigidity_residual(k)).fold(0.0, f64::max);
+    *rigidity = rigidity.max(inside / h.max_strain_outside().max(1e-300));
+    let b = r.stages();
+    b.rigid()?;
+    b.contact()?;
+    b.correct()?;
+    b.move_bodies()
+}
+
+fn run_one(s: &Setting, side: f64, cells: usize, steps: usize, on_gpu: bool) -> Result<StabilityRow> {
     let sc = scene(s, side, cells, steps)?;
-    let mut f = CpuFluid::new(sc.problem)?;
+    let (mut r, backend) = if on_gpu {
+        let g = GpuFluid::new(sc.problem, Gpu::open(AdapterChoice::Any)?)?;
+        let name = format!("gpu ({})", g.adapter_name());
+        (Runner::Gpu(Box::new(g)), name)
+    } else {
+        (Runner::Cpu(Box::new(CpuFluid::new(sc.problem)?)), "cpu".to_string())
+    };
     let u_ref = (9.81 * side * (s.density / 1000.0 - 1.0).abs()).sqrt().max(1e-3);
     let e_ref = 0.5 * 1000.0 * side * side * u_ref * u_ref;
     let mut row = StabilityRow {
         setting: s.label.clone(),
-        particles: f.particles.len(),
+        backend,
+        particles: r.host()?.particles.len(),
         steps_done: 0,
         completed: false,
         error: None,
@@ -99,30 +157,17 @@ fn run_one(s: &Setting, side: f64, cells: usize, steps: usize) -> Result<Stabili
     };
     let mut rigidity: f64 = 0.0;
     for _ in 0..steps {
-        // The stages by hand, to read the rigidity of the solved field before `correct` resets
-        // the velocity inside the particles to their rigid motion.
-        let solved = (|| -> Result<()> {
-            f.begin_step()?;
-            f.advect()?;
-            f.assemble()?;
-            f.solve()?;
-            let inside = (0..f.particles.len()).map(|k| f.rigidity_residual(k)).fold(0.0, f64::max);
-            rigidity = rigidity.max(inside / f.max_strain_outside().max(1e-300));
-            f.rigid()?;
-            f.contact()?;
-            f.correct()?;
-            f.move_bodies()
-        })();
-        if let Err(e) = solved {
+        if let Err(e) = stress_step(&mut r, &mut rigidity) {
             row.error = Some(format!("{e:#}"));
             break;
         }
+        let f = r.host()?;
         if let Some(field) = f.first_non_finite() {
             row.error = Some(format!("step {}: the {field} is not finite", f.step));
             break;
         }
         row.steps_done += 1;
-        row.max_overlap_over_r = row.max_overlap_over_r.max(-smallest_gap_over_r(&f));
+        row.max_overlap_over_r = row.max_overlap_over_r.max(-smallest_gap_over_r(f));
         row.max_kinetic_energy_over_ref = row.max_kinetic_energy_over_ref.max(f.kinetic_energy() / e_ref);
         row.max_relative_residual = row.max_relative_residual.max(f.last_residual);
         row.max_contact_iterations = row.max_contact_iterations.max(f.last_contact.iterations);
@@ -141,7 +186,8 @@ fn run_one(s: &Setting, side: f64, cells: usize, steps: usize) -> Result<Stabili
     Ok(row)
 }
 
-pub fn bench_stability(small: bool) -> Result<Vec<StabilityRow>> {
+/// The suite on the CPU reference and, with `gpu`, each setting again on the GPU step.
+pub fn bench_stability(small: bool, gpu: bool) -> Result<Vec<StabilityRow>> {
     let base = Setting { label: "baseline (eps 1e-4, rho_p/rho_f 2.25, mu 1e-3, dt 5e-3, phi 0.1)".into(), epsilon: 1e-4, density: 2250.0, viscosity: 1e-3, dt: 0.005, fraction: 0.1, touching: false };
     let with = |label: String, f: &dyn Fn(&mut Setting)| {
         let mut s = base.clone();
@@ -175,5 +221,6 @@ pub fn bench_stability(small: bool) -> Result<Vec<StabilityRow>> {
             s.fraction = 0.6
         }));
     }
-    settings.iter().map(|s| run_one(s, side, cells, steps)).collect()
+    let backends: &[bool] = if gpu { &[false, true] } else { &[false] };
+    settings.iter().flat_map(|s| backends.iter().map(move |&g| run_one(s, side, cells, steps, g))).collect()
 }
