@@ -14,35 +14,60 @@ use faer::MatMut;
 /// LU for steady Newton solves (the Jacobian is not symmetric); LDLᵀ with refinement for the
 /// symmetric transient step matrix.
 pub(super) enum Solver {
+    /// Not analysed yet: the symbolic factorization runs before the first numeric one, so a
+    /// problem that is never solved on the CPU (the GPU step's host mirror) never pays for it.
+    Pending { symmetric: bool },
     Lu(DirectSolver),
     Ldlt(SymmetricSolver),
 }
 
 impl Solver {
+    /// The symbolic factorization of the pattern, if it is not done yet; `n_velocity` unknowns
+    /// come first (the LDLT's positive pivots).
+    pub(super) fn analyse(&mut self, pattern: &Pattern, n_velocity: usize) -> Result<()> {
+        if let Solver::Pending { symmetric } = *self {
+            *self = match symmetric {
+                true => Solver::Ldlt(SymmetricSolver::new(pattern, (0..pattern.n()).map(|i| if i < n_velocity { 1 } else { -1 }).collect())?),
+                false => Solver::Lu(DirectSolver::new(pattern)?),
+            };
+        }
+        Ok(())
+    }
     pub(super) fn factorizations(&self) -> usize {
         match self {
+            Solver::Pending { .. } => 0,
             Solver::Lu(s) => s.factorizations,
             Solver::Ldlt(s) => s.factorizations,
         }
     }
     pub(super) fn solves(&self) -> usize {
         match self {
+            Solver::Pending { .. } => 0,
             Solver::Lu(s) => s.solves,
             Solver::Ldlt(s) => s.solves,
         }
     }
     pub(super) fn is_factorized(&self) -> bool {
         match self {
+            Solver::Pending { .. } => false,
             Solver::Lu(s) => s.is_factorized(),
             Solver::Ldlt(s) => s.is_factorized(),
         }
     }
     pub(super) fn symmetric(&self) -> bool {
-        matches!(self, Solver::Ldlt(_))
+        matches!(self, Solver::Ldlt(_) | Solver::Pending { symmetric: true })
+    }
+    pub(super) fn symbolic_seconds(&self) -> f64 {
+        match self {
+            Solver::Pending { .. } => 0.0,
+            Solver::Lu(s) => s.symbolic_seconds,
+            Solver::Ldlt(s) => s.symbolic_seconds,
+        }
     }
     pub fn describe(&self) -> String {
         match self {
-            Solver::Lu(_) => "sparse LU".into(),
+            Solver::Pending { symmetric: false } | Solver::Lu(_) => "sparse LU".into(),
+            Solver::Pending { symmetric: true } => "sparse LDLT (0 refinement steps)".into(),
             Solver::Ldlt(s) => format!("sparse LDLT ({} refinement steps)", s.refinement_steps),
         }
     }

@@ -1,6 +1,6 @@
 //! State of the CPU reference backend and its fluid stages.
 
-use super::direct::{DirectSolver, Solver, SymmetricSolver};
+use super::direct::Solver;
 use crate::backend::{SolveInfo, Stages};
 use crate::fem::basis::p2_eval;
 use crate::fem::{Cover, Pattern, Space};
@@ -79,12 +79,7 @@ impl CpuFluid {
         let obstacle_cover = Cover::new(&space.mesh, &locator, &problem.obstacles, problem.cut_levels);
         let particles = problem.particles.clone();
         let cover = Cover::new(&space.mesh, &locator, &bodies(&problem.obstacles, &particles), problem.cut_levels);
-        let solver = if matches!(problem.mode, TimeMode::SteadyNewton { .. }) {
-            Solver::Lu(DirectSolver::new(&pattern)?)
-        } else {
-            let nn = space.n_velocity_nodes();
-            Solver::Ldlt(SymmetricSolver::new(&pattern, (0..space.n_dofs()).map(|i| if i < 2 * nn { 1 } else { -1 }).collect())?)
-        };
+        let solver = Solver::Pending { symmetric: !matches!(problem.mode, TimeMode::SteadyNewton { .. }) };
         let n = space.n_dofs();
         let boundary_nodes = space.node_roles.iter().enumerate().filter(|(_, r)| !r.is_empty()).map(|(i, r)| (i, r.clone())).collect();
         let element_size = (0..space.mesh.triangles.len()).map(|t| space.mesh.element_size(t)).collect();
@@ -174,10 +169,7 @@ impl CpuFluid {
     }
 
     pub fn symbolic_seconds(&self) -> f64 {
-        match &self.solver {
-            Solver::Lu(s) => s.symbolic_seconds,
-            Solver::Ldlt(s) => s.symbolic_seconds,
-        }
+        self.solver.symbolic_seconds()
     }
 
     /// The BDF mass factor of the step being solved (0 for Stokes and steady Newton solves).
@@ -277,8 +269,10 @@ impl CpuFluid {
 
     /// Factorizes if the matrix changed, solves, and checks the result.
     pub(super) fn solve_system(&mut self) -> Result<SolveInfo> {
+        self.solver.analyse(&self.pattern, 2 * self.space.n_velocity_nodes())?;
         let factorized = self.matrix_changed || self.always_refactorize || !self.solver.is_factorized();
         let (sol, rel) = match &mut self.solver {
+            Solver::Pending { .. } => unreachable!("analysed above"),
             Solver::Lu(s) => {
                 if factorized {
                     s.factorize(&self.pattern, &self.values)?;
