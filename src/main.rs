@@ -55,11 +55,13 @@ enum BenchMode {
         #[arg(long)]
         json: bool,
     },
-    /// Time per stage against particle count, with fitted log-log slopes (CPU).
+    /// Time per stage against particle count, with fitted log-log slopes (CPU; with --gpu also on
+    /// the device).
     Scale {
         #[arg(long)]
         small: bool,
-        /// Also time the contact stages on the device (any adapter, the software one included).
+        /// Also time the contact stages and full steps on the device (any adapter, the software one
+        /// included).
         #[arg(long)]
         gpu: bool,
         #[arg(long)]
@@ -321,7 +323,7 @@ fn run() -> Result<ExitCode> {
             } else {
                 println!("{}", r.note);
                 let gpu_title = format!("contact stages on the device ({})", r.gpu_adapter.as_deref().unwrap_or("none: add --gpu"));
-                for (title, points, slopes) in [("contact stages (CPU)", &r.contact, &r.contact_slopes), (gpu_title.as_str(), &r.gpu_contact, &r.gpu_contact_slopes), ("full steps (CPU)", &r.full_step, &r.full_step_slopes)] {
+                for (title, points, slopes) in [("contact stages (CPU)", &r.contact, &r.contact_slopes), (gpu_title.as_str(), &r.gpu_contact, &r.gpu_contact_slopes), ("full steps (CPU)", &r.full_step, &r.full_step_slopes), ("full steps on the device", &r.gpu_full_step, &r.gpu_full_step_slopes)] {
                     println!("{title}:");
                     for p in points.iter() {
                         let list: Vec<String> = p.seconds.iter().map(|(k, v)| format!("{k} {v:.3e}")).collect();

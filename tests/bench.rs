@@ -71,6 +71,25 @@ fn scale_bench_writes_its_json_with_slopes() {
 }
 
 #[test]
+fn scale_bench_times_full_steps_on_the_device_too() {
+    let out = Command::new(BIN).args(["bench", "scale", "--small", "--gpu", "--json"]).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    if !out.status.success() && !std::env::var("CI").is_ok_and(|v| v == "true") && stderr.contains("no adapter fits") {
+        eprintln!("\n!!!!! SKIPPING GPU SCALE BENCH TEST: {stderr} !!!!!\n");
+        return;
+    }
+    assert!(out.status.success(), "{stderr}");
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for series in ["gpu_contact", "gpu_full_step"] {
+        let points = v[series].as_array().unwrap();
+        assert!(points.len() >= 2, "{series}");
+        assert!(v[format!("{series}_slopes")].as_object().unwrap().values().all(|s| s.as_f64().is_some_and(f64::is_finite)), "{series}");
+    }
+    let first = &v["gpu_full_step"][0];
+    assert!(first["unknowns"].as_u64().unwrap() > 1000 && first["seconds"]["solve"].as_f64().unwrap() > 0.0, "{first}");
+}
+
+#[test]
 fn solver_bench_writes_its_json() {
     let out = Command::new(BIN).args(["bench", "solver", "--small", "--json"]).output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);

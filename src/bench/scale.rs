@@ -1,11 +1,13 @@
 //! `pipeflow bench scale`: time per stage as the particle count grows, with the fitted log–log
 //! slope per stage (linear is the target). Contact stages alone from 100 to 100,000 disks;
-//! full CPU steps of the pipe-100 physics at a fixed number of mesh cells per particle.
+//! full steps of the pipe-100 physics at a fixed number of mesh cells per particle, on the CPU
+//! reference (25 to 200 disks) and, with `--gpu`, on the GPU step (100 to 10,000 disks).
 
-use crate::backend::{step, StageTimes};
+use crate::backend::{step, StageTimes, Stages};
 use crate::cpu::CpuFluid;
 use crate::gpu::contact::{shape_of, ContactLayout, DeviceContact, DeviceProjection};
-use crate::gpu::{Gpu, Kernels};
+use crate::gpu::fluid::GpuFluid;
+use crate::gpu::{AdapterChoice, Gpu, Kernels};
 use crate::particles::contact::{constraints, project, Method};
 use crate::scene::Scene;
 use crate::validate::contact::dense_configuration;
@@ -33,6 +35,9 @@ pub struct ScaleReport {
     pub gpu_adapter: Option<String>,
     pub full_step: Vec<ScalePoint>,
     pub full_step_slopes: BTreeMap<String, f64>,
+    /// The same full steps on the device (with `--gpu`).
+    pub gpu_full_step: Vec<ScalePoint>,
+    pub gpu_full_step_slopes: BTreeMap<String, f64>,
     pub note: String,
 }
 
@@ -124,20 +129,36 @@ pub(crate) fn gpu_contact_point(gpu: &Gpu, k: &Kernels, count: usize) -> Result<
 }
 
 /// The pipe-100 physics in a channel holding `count` disks at the same density of disks and
-/// the same h = R/3 (about 1230 velocity + pressure unknowns per disk): one CPU step after a
-/// first one, per stage.
-fn full_step_point(count: usize) -> Result<ScalePoint> {
+/// the same h = R/3 (about 1230 velocity + pressure unknowns per disk).
+fn pipe_scene(count: usize) -> Result<Scene> {
     let length = 1.4 * count as f64 / 100.0;
     let nx = (280.0 * count as f64 / 100.0).round() as usize;
     let text = format!(
         "[mesh]\nkind = \"channel\"\nlength = {length}\nheight = 0.24\nnx = {nx}\nny = 48\n[fluid]\ndensity = 1000.0\nviscosity = 1.0e-3\n[inlet]\nu_max = 0.04\n[[particle_sets]]\ncount = {count}\nradius = 0.015\ndensity = 2250.0\nregion = [0.0, 0.0, {x1}, 0.24]\nseed = 2024\nmin_gap = 0.006\n[time]\nmode = \"transient\"\ndt = 0.005\nsteps = 2\n", x1 = length * (1.0 - 1e-9)
     );
-    let scene = Scene::from_str(&text, Path::new("bench-scale.toml"))?;
-    let mut f = CpuFluid::new(scene.problem)?;
-    step(&mut f, &mut StageTimes::default())?;
+    Ok(Scene::from_str(&text, Path::new("bench-scale.toml"))?)
+}
+
+/// One step of `pipe_scene(count)` after a first one, per stage, on `backend`.
+fn timed_second_step(backend: &mut dyn Stages) -> Result<BTreeMap<String, f64>> {
+    step(backend, &mut StageTimes::default())?;
     let mut times = StageTimes::default();
-    step(&mut f, &mut times)?;
-    Ok(ScalePoint { particles: count, unknowns: f.n_dofs(), seconds: times.0 })
+    step(backend, &mut times)?;
+    Ok(times.0)
+}
+
+fn full_step_point(count: usize) -> Result<ScalePoint> {
+    let mut f = CpuFluid::new(pipe_scene(count)?.problem)?;
+    let seconds = timed_second_step(&mut f)?;
+    Ok(ScalePoint { particles: count, unknowns: f.n_dofs(), seconds })
+}
+
+/// The GPU step on a device of its own (the adapter `--gpu` picks); the host's share of a
+/// particle step (covering and exporting the penalized operators) is in `assemble`.
+fn gpu_full_step_point(count: usize) -> Result<ScalePoint> {
+    let mut g = GpuFluid::new(pipe_scene(count)?.problem, Gpu::open(AdapterChoice::Any)?)?;
+    let seconds = timed_second_step(&mut g)?;
+    Ok(ScalePoint { particles: count, unknowns: g.host().n_dofs(), seconds })
 }
 
 pub fn bench_scale(small: bool, gpu: Option<&Gpu>) -> Result<ScaleReport> {
@@ -152,14 +173,21 @@ pub fn bench_scale(small: bool, gpu: Option<&Gpu>) -> Result<ScaleReport> {
     };
     let steps: &[usize] = if small { &[4, 8] } else { &[25, 50, 100, 200] };
     let full_step: Vec<ScalePoint> = steps.iter().map(|&n| full_step_point(n)).collect::<Result<_>>()?;
+    let gpu_steps: &[usize] = if small { &[4, 8] } else { &[100, 1000, 10_000] };
+    let gpu_full_step: Vec<ScalePoint> = match gpu {
+        Some(_) => gpu_steps.iter().map(|&n| gpu_full_step_point(n)).collect::<Result<_>>()?,
+        None => Vec::new(),
+    };
     Ok(ScaleReport {
         contact_slopes: slopes(&contact),
         gpu_contact_slopes: slopes(&gpu_contact),
         gpu_contact,
         gpu_adapter: gpu.map(|g| g.adapter.name.clone()),
         full_step_slopes: slopes(&full_step),
+        gpu_full_step_slopes: slopes(&gpu_full_step),
         contact,
         full_step,
-        note: "Contact series: dense hexagonal packings with random velocities (validate contact-projection's generator), best of three; on the CPU reference and, with --gpu, on the device (broad_phase there is the whole constraint build: grid, constraints, adjacency lists). Full steps: CPU reference, second step of each run, per stage.".into(),
+        gpu_full_step,
+        note: "Contact series: dense hexagonal packings with random velocities (validate contact-projection's generator), best of three; on the CPU reference and, with --gpu, on the device (broad_phase there is the whole constraint build: grid, constraints, adjacency lists). Full steps: second step of each run, per stage, on the CPU reference and, with --gpu, on the GPU step (its assemble stage holds the host's covering and operator export).".into(),
     })
 }
