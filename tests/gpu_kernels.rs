@@ -303,6 +303,29 @@ fn block_jacobi_matches_its_twin() {
 }
 
 #[test]
+fn block_jacobi_in_binding_sized_groups_equals_one_table() {
+    let Some((gpu, k)) = device() else { return };
+    let blocks = vec![(vec![1u32, 4, 6], random(9, 21)), (vec![0u32, 7], random(4, 22)), (vec![2u32, 3], random(4, 23))];
+    // 36 + 16 + 16 bytes of inverses, at most 40 per group: [0], [1, 2].
+    let groups = twins::BlockTables::groups(&blocks, 40);
+    assert_eq!(groups.iter().map(|g| g.block_start.len() - 1).collect::<Vec<_>>(), [1, 2]);
+    let (r, z0) = (random(8, 24), random(8, 25));
+    let apply = |tables: &[twins::BlockTables]| -> Vec<f32> {
+        let (rb, zb) = (gpu.upload("r", &r).unwrap(), gpu.upload("z", &z0).unwrap());
+        for t in tables {
+            let u = gpu.uniform("blocks", &Dims { n: t.rows() as u32, pad: [0; 3] });
+            let bufs = [gpu.upload("row_block", &t.row_block).unwrap(), gpu.upload("row_local", &t.row_local).unwrap(), gpu.upload("block_start", &t.block_start).unwrap(), gpu.upload("block_entries", &t.block_entries).unwrap(), gpu.upload("block_dofs", &t.block_dofs).unwrap(), gpu.upload("inverses", &t.inverses).unwrap()];
+            let mut binds = vec![(0, &u)];
+            binds.extend(bufs.iter().enumerate().map(|(i, b)| (i as u32 + 1, b)));
+            binds.extend([(7, &rb), (8, &zb)]);
+            run(&gpu, &k, &[Dispatch { entry: "block_jacobi", bind: k.bind(&gpu, "block_jacobi", &binds), groups: k.groups(t.rows() as u32, 64) }]);
+        }
+        gpu.read(&zb, 8).unwrap()
+    };
+    assert_eq!(apply(&groups), apply(&[twins::BlockTables::new(&blocks)]));
+}
+
+#[test]
 fn a_buffer_beyond_the_adapter_limits_is_a_clear_error() {
     let Some((gpu, _)) = device() else { return };
     let too_big = gpu.limits.max_storage_buffer_binding_size + 4;

@@ -118,7 +118,7 @@ pub fn bench_solver(gpu: &Gpu, small: bool) -> Result<SolverReport> {
             let mut rng = ChaCha8Rng::seed_from_u64(1);
             let b: Vec<f32> = (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect();
             let dev = DeviceCsr::upload(gpu, &a.row_ptr, &a.col_idx, &a.values)?;
-            let tables = BlockTables::new(&blocks);
+            let tables = BlockTables::groups(&blocks, gpu.max_binding_bytes());
             let row = |name: &str, iterations, refinements, rel: f64| SolverRow {
                 epsilon: eps,
                 h_over_r: 1.0 / cells,
@@ -131,7 +131,7 @@ pub fn bench_solver(gpu: &Gpu, small: bool) -> Result<SolverReport> {
                 true_relative_residual: rel,
                 converged: rel <= tol,
             };
-            for (name, t) in [("jacobi", None), ("block-jacobi", Some(&tables))] {
+            for (name, t) in [("jacobi", &[][..]), ("block-jacobi", &tables[..])] {
                 let pcg = Pcg::with_blocks(gpu, &k, &dev, &a.inverse_diagonal(), t)?;
                 let (_, r) = pcg.solve(gpu, &k, &b, &vec![0.0; n], tol, 20_000, 10)?;
                 rows.push(row(name, r.iterations, 0, r.true_relative_residual));
@@ -141,7 +141,7 @@ pub fn bench_solver(gpu: &Gpu, small: bool) -> Result<SolverReport> {
             let (pattern, values, _) = f.step_system();
             let vrows: Vec<usize> = (0..n).collect();
             let b64: Vec<f64> = b.iter().map(|v| *v as f64).collect();
-            let pcg = Pcg::with_blocks(gpu, &k, &dev, &a.inverse_diagonal(), Some(&tables))?;
+            let pcg = Pcg::with_blocks(gpu, &k, &dev, &a.inverse_diagonal(), &tables)?;
             let mut x = vec![0.0f64; n];
             let (mut total, mut steps) = (0, 0);
             let (mut r, mut rel) = residual_f64(&pattern.row_ptr, &pattern.col_idx, values, &vrows, &x, &b64);

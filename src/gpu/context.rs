@@ -143,8 +143,13 @@ impl Gpu {
     }
 
     /// Refuses a buffer beyond the adapter's limits before wgpu would fail on it.
+    /// The largest buffer one storage binding may hold on this adapter.
+    pub fn max_binding_bytes(&self) -> u64 {
+        (self.limits.max_storage_buffer_binding_size as u64).min(self.limits.max_buffer_size)
+    }
+
     pub fn check_size(&self, what: &str, bytes: u64) -> Result<()> {
-        let max = self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size);
+        let max = self.max_binding_bytes();
         if bytes > max {
             bail!("GPU `{}`: {what} needs {bytes} bytes, above the adapter's storage-buffer limit of {max} bytes; use a smaller mesh or --backend cpu", self.adapter.name);
         }

@@ -302,8 +302,11 @@ impl GpuFluid {
         let bt = upload_csr(gpu, &ops.bt)?;
         let b = upload_csr(gpu, &ops.b)?;
         let h = upload_csr(gpu, &ops.history_load)?;
-        let blocks = crate::gpu::twins::BlockTables::new(&ops.blocks);
-        let pcg_a = Pcg::with_blocks(gpu, k, &a, &ops.a.inverse_diagonal(), self.settings.block_jacobi.then_some(&blocks))?;
+        let groups = match self.settings.block_jacobi {
+            true => crate::gpu::twins::BlockTables::groups(&ops.blocks, gpu.max_binding_bytes()),
+            false => Vec::new(),
+        };
+        let pcg_a = Pcg::with_blocks(gpu, k, &a, &ops.a.inverse_diagonal(), &groups)?;
         let pcg_l = match &ops.pressure_laplacian {
             Some(l) => Some(Pcg::new(gpu, k, &upload_csr(gpu, l)?, &l.inverse_diagonal())?),
             None => None,

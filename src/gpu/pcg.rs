@@ -82,11 +82,12 @@ pub struct Pcg {
 impl Pcg {
     /// A Jacobi-preconditioned CG for `a`, with `inv_diag` = 1 / diag(A).
     pub fn new(gpu: &Gpu, k: &Kernels, a: &DeviceCsr, inv_diag: &[f32]) -> Result<Pcg> {
-        Pcg::with_blocks(gpu, k, a, inv_diag, None)
+        Pcg::with_blocks(gpu, k, a, inv_diag, &[])
     }
 
-    /// The same with dense blocks overriding Jacobi on their rows (block Jacobi).
-    pub fn with_blocks(gpu: &Gpu, k: &Kernels, a: &DeviceCsr, inv_diag: &[f32], blocks: Option<&BlockTables>) -> Result<Pcg> {
+    /// The same with dense blocks overriding Jacobi on their rows (block Jacobi), in groups of
+    /// one storage binding each (BlockTables::groups).
+    pub fn with_blocks(gpu: &Gpu, k: &Kernels, a: &DeviceCsr, inv_diag: &[f32], groups: &[BlockTables]) -> Result<Pcg> {
         let n = a.n;
         let bytes = 4 * n as u64;
         let vec = |name: &str| gpu.zeros(name, bytes);
@@ -96,22 +97,18 @@ impl Pcg {
         let (_, m) = reduction_slices(n);
         let partials = gpu.zeros("partials", 4 * m as u64)?;
         let o = Ops { gpu, k, scalars: &scalars, partials: &partials };
-        let block = match blocks.filter(|b| b.rows() > 0) {
-            Some(t) => {
-                let u = gpu.uniform("blocks", &Dims { n: t.rows() as u32, pad: [0; 3] });
-                let bufs = [gpu.upload("row_block", &t.row_block)?, gpu.upload("row_local", &t.row_local)?, gpu.upload("block_start", &t.block_start)?, gpu.upload("block_entries", &t.block_entries)?, gpu.upload("block_dofs", &t.block_dofs)?, gpu.upload("inverses", &t.inverses)?];
-                let mut binds = vec![(0, &u)];
-                binds.extend(bufs.iter().enumerate().map(|(i, b)| (i as u32 + 1, b)));
-                binds.extend([(7, &r), (8, &z)]);
-                Some(Dispatch { entry: "block_jacobi", bind: k.bind(gpu, "block_jacobi", &binds), groups: k.groups(t.rows() as u32, 64) })
-            }
-            None => None,
-        };
+        let mut blocks = Vec::new();
+        for t in groups.iter().filter(|t| t.rows() > 0) {
+            let u = gpu.uniform("blocks", &Dims { n: t.rows() as u32, pad: [0; 3] });
+            let bufs = [gpu.upload("row_block", &t.row_block)?, gpu.upload("row_local", &t.row_local)?, gpu.upload("block_start", &t.block_start)?, gpu.upload("block_entries", &t.block_entries)?, gpu.upload("block_dofs", &t.block_dofs)?, gpu.upload("inverses", &t.inverses)?];
+            let mut binds = vec![(0, &u)];
+            binds.extend(bufs.iter().enumerate().map(|(i, b)| (i as u32 + 1, b)));
+            binds.extend([(7, &r), (8, &z)]);
+            blocks.push(Dispatch { entry: "block_jacobi", bind: k.bind(gpu, "block_jacobi", &binds), groups: k.groups(t.rows() as u32, 64) });
+        }
         let precondition = |list: &mut Vec<Dispatch>| {
             list.push(o.mul(n, &r, &d, &z));
-            if let Some(b) = &block {
-                list.push(Dispatch { entry: b.entry, bind: b.bind.clone(), groups: b.groups });
-            }
+            list.extend(blocks.iter().map(|b| Dispatch { entry: b.entry, bind: b.bind.clone(), groups: b.groups }));
         };
         let mut setup = vec![o.residual(a, &x, &b, &r)];
         precondition(&mut setup);

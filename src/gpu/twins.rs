@@ -271,6 +271,26 @@ impl BlockTables {
     pub fn rows(&self) -> usize {
         self.row_block.len()
     }
+
+    /// The blocks in consecutive groups whose inverses each fit `max_bytes` (one storage
+    /// binding): pipe-10k's inverses are about 7 GB, more than any binding holds. The groups
+    /// cover disjoint rows, so their dispatches run in any order.
+    pub fn groups(blocks: &[(Vec<u32>, Vec<f32>)], max_bytes: u64) -> Vec<BlockTables> {
+        let mut out = Vec::new();
+        let (mut start, mut bytes) = (0, 0u64);
+        for (k, (_, inv)) in blocks.iter().enumerate() {
+            let b = 4 * inv.len() as u64;
+            if bytes + b > max_bytes && k > start {
+                out.push(BlockTables::new(&blocks[start..k]));
+                (start, bytes) = (k, 0);
+            }
+            bytes += b;
+        }
+        if start < blocks.len() {
+            out.push(BlockTables::new(&blocks[start..]));
+        }
+        out
+    }
 }
 
 /// z at the block rows = the block inverse times r on the block (z elsewhere unchanged).
