@@ -17,6 +17,18 @@ fn bench_json(backend: &str) -> Option<serde_json::Value> {
     Some(serde_json::from_slice(&out.stdout).expect("well-formed JSON"))
 }
 
+/// A bench mode that needs an adapter, as JSON; None (loudly) where there is none off CI.
+fn device_bench_json(args: &[&str]) -> Option<serde_json::Value> {
+    let out = Command::new(BIN).args(args).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    if !out.status.success() && !std::env::var("CI").is_ok_and(|v| v == "true") && stderr.contains("no adapter fits") {
+        eprintln!("\n!!!!! SKIPPING GPU BENCH TEST ({}): {stderr} !!!!!\n", args.join(" "));
+        return None;
+    }
+    assert!(out.status.success(), "{}: {stderr}", args.join(" "));
+    Some(serde_json::from_slice(&out.stdout).expect("well-formed JSON"))
+}
+
 fn check(v: &serde_json::Value, expected: &[&str]) {
     assert!(v["device"].is_string());
     let copy = v["copy_gbps"].as_f64().unwrap();
@@ -72,14 +84,7 @@ fn scale_bench_writes_its_json_with_slopes() {
 
 #[test]
 fn scale_bench_times_full_steps_on_the_device_too() {
-    let out = Command::new(BIN).args(["bench", "scale", "--small", "--gpu", "--json"]).output().unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    if !out.status.success() && !std::env::var("CI").is_ok_and(|v| v == "true") && stderr.contains("no adapter fits") {
-        eprintln!("\n!!!!! SKIPPING GPU SCALE BENCH TEST: {stderr} !!!!!\n");
-        return;
-    }
-    assert!(out.status.success(), "{stderr}");
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let Some(v) = device_bench_json(&["bench", "scale", "--small", "--gpu", "--json"]) else { return };
     for series in ["gpu_contact", "gpu_full_step"] {
         let points = v[series].as_array().unwrap();
         assert!(points.len() >= 2, "{series}");
@@ -91,14 +96,7 @@ fn scale_bench_times_full_steps_on_the_device_too() {
 
 #[test]
 fn solver_bench_writes_its_json() {
-    let out = Command::new(BIN).args(["bench", "solver", "--small", "--json"]).output().unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    if !out.status.success() && !std::env::var("CI").is_ok_and(|v| v == "true") && stderr.contains("no adapter fits") {
-        eprintln!("\n!!!!! SKIPPING GPU SOLVER BENCH TEST: {stderr} !!!!!\n");
-        return;
-    }
-    assert!(out.status.success(), "{stderr}");
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let Some(v) = device_bench_json(&["bench", "solver", "--small", "--json"]) else { return };
     let rows = v["rows"].as_array().unwrap();
     assert_eq!(rows.len(), 3);
     for r in rows {
@@ -148,14 +146,7 @@ fn stability_bench_writes_its_json() {
 
 #[test]
 fn stability_bench_runs_each_setting_on_both_backends() {
-    let out = Command::new(BIN).args(["bench", "stability", "--small", "--gpu", "--json"]).output().unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    if !out.status.success() && !std::env::var("CI").is_ok_and(|v| v == "true") && stderr.contains("no adapter fits") {
-        eprintln!("\n!!!!! SKIPPING GPU STABILITY BENCH TEST: {stderr} !!!!!\n");
-        return;
-    }
-    assert!(out.status.success(), "{stderr}");
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let Some(v) = device_bench_json(&["bench", "stability", "--small", "--gpu", "--json"]) else { return };
     let runs = v["runs"].as_array().unwrap();
     assert_eq!(runs.len(), 6);
     for pair in runs.chunks(2) {
