@@ -205,7 +205,7 @@ fn visit(i: u32, write: bool) -> u32 {
     }
     for (var o = 0u; o < prm.n_obstacles; o = o + 1u) {
         let ob = solids[prm.n_walls + o];
-        let d = s.xy - ob.xy;
+        let d = vec2<f32>(periodic_dx(s.x - ob.x, prm.period), s.y - ob.y);
         let dist = max(sqrt(d.x * d.x + d.y * d.y), 1e-30);
         let gap = dist - ob.z - s.z;
         if (gap < m) {

@@ -28,7 +28,9 @@ fn the_broad_phase_finds_the_pairs_across_the_periodic_ends_once() {
     ps.iter_mut().for_each(|p| p.x[0] += 0.25);
     let period = nx as f64;
     let (dt, safety) = (0.1, 0.1);
-    let layout = ContactLayout::new(([0.0, -1.0], [period, ny as f64]), &[], &[], &ps, dt, safety, Some(period));
+    // A fixed obstacle near x = L, met by the first column through the ends.
+    let obstacle = ([period - 0.2, 1.732], 0.3);
+    let layout = ContactLayout::new(([0.0, -1.0], [period, ny as f64]), &[], &[obstacle], &ps, dt, safety, Some(period));
     assert!((layout.prm.cell * layout.prm.grid_nx as f32 - period as f32).abs() < 1e-4, "the columns tile the period");
     let mut dc = DeviceContact::new(&gpu, &k, layout.clone(), DeviceProjection { method: Method::Uzawa, tolerance: 1e-6, max_iter: 0, check_every: 1 }).unwrap();
     let shape = shape_of(&ps);
@@ -65,6 +67,8 @@ fn the_broad_phase_finds_the_pairs_across_the_periodic_ends_once() {
     assert_eq!(found.into_iter().collect::<BTreeSet<_>>(), brute);
     let across = brute.iter().filter(|&&(i, j)| (ps[j as usize].x[0] - ps[i as usize].x[0]).abs() > 0.5 * period).count();
     assert!(across >= 2 * ny - 1, "pairs across the ends: {across}");
+    let through = pairs.iter().filter(|c| c[1] >= FIRST_WALL_KEY && ps[c[0] as usize].x[0] < 1.0).count();
+    assert!(through >= 1, "the obstacle near x = L is met from x ≈ 0");
 }
 
 const CHANNEL: &str = r#"

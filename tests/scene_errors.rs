@@ -205,6 +205,18 @@ fn periodic_particles_may_lie_across_the_ends_but_not_outside() {
     expect_error("periodic-overlap", &overlap, "particles[1].center", "overlaps particles[0]");
     let outside = periodic.replace("center = [0.99, 0.1]", "center = [1.01, 0.1]");
     expect_error("periodic-outside", &outside, "particles[0].center", "outside the periodic channel");
+    // An obstacle 0.04 from disk 0 through the ends, closer than their radii.
+    let obstacle = periodic.clone() + "[[obstacles]]\ncenter = [0.03, 0.1]\nradius = 0.025\n";
+    expect_error("periodic-obstacle", &obstacle, "particles[0].center", "overlaps obstacles[0]");
+    // A random set keeps clear of disk 0 through the ends too.
+    let set = periodic + "[[particle_sets]]\ncount = 30\nradius = 0.02\ndensity = 2000.0\nseed = 4\nmin_gap = 0.001\n";
+    let ps = pipeflow::scene::Scene::from_str(&set, std::path::Path::new("set.toml")).unwrap().problem.particles;
+    for (i, p) in ps.iter().enumerate() {
+        for q in &ps[i + 1..] {
+            let dx = (q.x[0] - p.x[0]) - (q.x[0] - p.x[0]).round();
+            assert!(dx.hypot(q.x[1] - p.x[1]) >= p.radius + q.radius, "disks {} and {} overlap through the ends", p.id, q.id);
+        }
+    }
 }
 
 #[test]

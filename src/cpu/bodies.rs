@@ -222,6 +222,11 @@ impl CpuFluid {
     }
 }
 
+/// The shortest periodic offset along x.
+fn periodic_offset(dx: f64, length: f64) -> f64 {
+    dx - length * (dx / length).round()
+}
+
 /// Constraints in an x-periodic channel: particles near either end get images shifted by ∓L,
 /// pairs with an image are mapped back to the particle, and each pair is kept once.
 fn periodic_constraints(particles: &[crate::particles::Particle], walls: &[WallSegment], fixed: &[([f64; 2], f64)], margin: f64, length: f64) -> Vec<Constraint> {
@@ -256,8 +261,13 @@ fn periodic_constraints(particles: &[crate::particles::Particle], walls: &[WallS
             out.push(Constraint { i, j: Some(j), gap: c.gap, n: c.n });
         }
     }
-    // Walls and fixed obstacles: from the particles themselves (images add nothing new).
-    out.extend(constraints(particles, walls, fixed, margin).into_iter().filter(|c| c.j.is_none()));
+    // Walls: from the particles themselves (the walls span the period). Fixed obstacles: from
+    // the nearest image of each particle (one across the ends is nearer through them).
+    out.extend(constraints(particles, walls, &[], margin).into_iter().filter(|c| c.j.is_none()));
+    for obstacle in fixed {
+        let nearest: Vec<crate::particles::Particle> = particles.iter().map(|p| crate::particles::Particle { x: [obstacle.0[0] + periodic_offset(p.x[0] - obstacle.0[0], length), p.x[1]], ..*p }).collect();
+        out.extend(constraints(&nearest, &[], std::slice::from_ref(obstacle), margin).into_iter().filter(|c| c.j.is_none()));
+    }
     out
 }
 
@@ -265,6 +275,16 @@ fn periodic_constraints(particles: &[crate::particles::Particle], walls: &[WallS
 mod tests {
     use super::periodic_constraints;
     use crate::particles::Particle;
+
+    #[test]
+    fn a_fixed_obstacle_is_met_across_the_periodic_ends() {
+        let disk = Particle { id: 0, x: [0.02, 0.5], theta: 0.0, v: [0.0; 2], omega: 0.0, radius: 0.05, density: 1.0 };
+        // The obstacle at x = 0.9 is 0.12 away through x = 0 ≡ 1, 0.88 the other way.
+        let cs = periodic_constraints(&[disk], &[], &[([0.9, 0.5], 0.05)], 0.05, 1.0);
+        assert_eq!(cs.len(), 1, "{cs:?}");
+        assert!((cs[0].gap - (0.12 - 0.1)).abs() < 1e-12 && cs[0].j.is_none(), "{:?}", cs[0]);
+        assert!(cs[0].n[0] > 0.99, "the normal points from the obstacle through the ends: {:?}", cs[0].n);
+    }
 
     #[test]
     fn pairs_across_the_periodic_ends_are_found_once() {

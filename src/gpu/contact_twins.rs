@@ -155,7 +155,7 @@ fn visit(t: &ConstraintInputs, i: usize) -> Vec<(u32, f32, [f32; 2])> {
     out.extend(walls.iter().map(|&(gap, n)| (wall_key(n), gap, n)));
     for o in 0..prm.n_obstacles as usize {
         let ob = t.solids[prm.n_walls as usize + o];
-        let d = [s[0] - ob[0], s[1] - ob[1]];
+        let d = [periodic_dx(s[0] - ob[0], prm.period), s[1] - ob[1]];
         let dist = len2(d).max(1e-30);
         let gap = dist - ob[2] - s[2];
         if gap < m {

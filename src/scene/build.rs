@@ -163,7 +163,7 @@ fn build_particles(f: &SceneFile, mesh: &Mesh, obstacles: &[Disk], bad: &dyn Fn(
         None => c[0] - r >= lo[0] && c[0] + r <= hi[0],
     };
     let fits = |c: [f64; 2], r: f64| fits_x(c, r) && c[1] - r >= lo[1] && c[1] + r <= hi[1];
-    let clear_of_obstacles = |c: [f64; 2], r: f64| obstacles.iter().position(|o| (o.center[0] - c[0]).hypot(o.center[1] - c[1]) < o.radius + r);
+    let clear_of_obstacles = |c: [f64; 2], r: f64| obstacles.iter().position(|o| { let d = mesh.offset(o.center, c); d[0].hypot(d[1]) < o.radius + r });
     for (k, p) in f.particles.iter().enumerate() {
         let key = format!("particles[{k}]");
         for (name, v) in [("radius", p.radius), ("density", p.density)] {
@@ -209,6 +209,11 @@ fn build_particles(f: &SceneFile, mesh: &Mesh, obstacles: &[Disk], bad: &dyn Fn(
         // Obstacles take part in the placement as immovable disks.
         let mut placed = out.clone();
         placed.extend(obstacles.iter().map(|o| Particle { id: usize::MAX, x: o.center, theta: 0.0, v: [0.0; 2], omega: 0.0, radius: o.radius, density: 1.0 }));
+        // Across the ends of a periodic channel the disks already there also stand at x ± L.
+        if let Some(l) = mesh.period {
+            let images: Vec<Particle> = placed.iter().flat_map(|p| [-l, l].map(|s| Particle { x: [p.x[0] + s, p.x[1]], ..*p })).collect();
+            placed.extend(images);
+        }
         let new = place(&set, &placed, out.len(), s.max_attempts).map_err(|e| bad(&key, e))?;
         out.extend(new);
     }
