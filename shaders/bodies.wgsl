@@ -49,6 +49,8 @@ struct Bodies {
 @group(0) @binding(16) var<storage, read_write> exits: array<u32>;
 // The projected velocities, written by the re-injection only (binding 12 is read-only).
 @group(0) @binding(17) var<storage, read_write> v_out: array<vec2<f32>>;
+// The contact stage's scalars: [0] is this step's max |V̂| (gpu::contact::cslot::VMAX).
+@group(0) @binding(18) var<storage, read> contact_scalars: array<f32>;
 
 var<workgroup> sums: array<array<f32, 5>, 64>;
 
@@ -146,13 +148,20 @@ const REINJECT_LANES: u32 = 256u;
 var<workgroup> lane_exits: array<u32, 256>;
 var<workgroup> n_exits: u32;
 
+// Cells each way that hold every particle overlapping a disk re-injected at the inlet: they
+// were binned before the move, which took them up to Δt max|V| (twice the a-priori maximum,
+// as the contact margin allows) from their cells.
+fn reinject_reach() -> i32 {
+    return 2 + i32(ceil(2.0 * bp.dt * contact_scalars[0] / bp.cell));
+}
+
 fn reinject_is_free(i: u32, c: vec2<f32>, r: f32, upto: u32) -> bool {
-    // Particles that stayed, through the contact grid (binned before the move, so two cells
-    // each way cover a move of up to a cell), and those re-injected before this one.
+    // Particles that stayed, through the contact grid, and those re-injected before this one.
     let cx = i32(min(u32(max(floor((c.x - bp.lo.x) / bp.cell), 0.0)), bp.grid_nx - 1u));
     let cy = i32(min(u32(max(floor((c.y - bp.lo.y) / bp.cell), 0.0)), bp.grid_ny - 1u));
-    for (var y = max(cy - 2, 0); y <= min(cy + 2, i32(bp.grid_ny) - 1); y = y + 1) {
-        for (var x = max(cx - 2, 0); x <= min(cx + 2, i32(bp.grid_nx) - 1); x = x + 1) {
+    let k = reinject_reach();
+    for (var y = max(cy - k, 0); y <= min(cy + k, i32(bp.grid_ny) - 1); y = y + 1) {
+        for (var x = max(cx - k, 0); x <= min(cx + k, i32(bp.grid_nx) - 1); x = x + 1) {
             let cell = u32(y) * bp.grid_nx + u32(x);
             for (var s = cell_start[cell]; s < cell_start[cell + 1u]; s = s + 1u) {
                 let b = shape[sorted[s]];

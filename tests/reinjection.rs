@@ -120,7 +120,8 @@ fn reinject_bodies_matches_its_twin() {
     let moved = b.read(&gpu).unwrap();
     let (mut shape, mut theta, mut removed, mut vt, mut omega) = (shape_of(&f.particles), d.theta.clone(), d.removed.clone(), d.v.clone(), d.omega.clone());
     twin::move_bodies(&b.params, &mut shape, &d.v, &d.omega, &mut theta, &mut removed);
-    twin::reinject_bodies(&b.params, &mut shape, &grid, &mut vt, &mut omega);
+    let vmax = gpu.read::<f32>(&b.contact.buffers.scalars, 1).unwrap()[0];
+    twin::reinject_bodies(&b.params, &mut shape, &grid, vmax, &mut vt, &mut omega);
     assert_eq!(moved.shape, shape, "positions and radii");
     assert_eq!((moved.v, moved.omega, moved.removed.clone()), (vt, omega, removed), "velocities and removal steps");
     // Disk 0 comes back; 1 finds disk 2 there, 3 finds disk 0 there: both removed.

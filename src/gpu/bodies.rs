@@ -155,7 +155,7 @@ impl DeviceBodies {
         let movement = [(0, &self.uniform), (1, &b.shape), (11, &self.omega), (12, &b.v), (13, &self.theta), (14, &self.removed)];
         self.movement = Some(Dispatch { entry: "move_bodies", bind: k.bind(gpu, "move_bodies", &movement), groups: k.groups(self.params.n_particles, 64) });
         if self.params.inlet_x > -1.0e38 {
-            let reinjection = [(0, &self.uniform), (1, &b.shape), (2, &b.cell_start), (3, &b.sorted), (11, &self.omega), (16, &self.exits), (17, &b.v)];
+            let reinjection = [(0, &self.uniform), (1, &b.shape), (2, &b.cell_start), (3, &b.sorted), (11, &self.omega), (16, &self.exits), (17, &b.v), (18, &b.scalars)];
             self.reinjection = Some(Dispatch { entry: "reinject_bodies", bind: k.bind(gpu, "reinject_bodies", &reinjection), groups: (1, 1) });
         }
     }

@@ -95,9 +95,10 @@ pub fn move_bodies(bp: &BodyParams, shape: &mut [[f32; 4]], v: &[[f32; 2]], omeg
 }
 
 /// Twin of reinject_bodies: the marked slots in slot order, each back at the inlet where it
-/// overlaps nothing (found through the contact grid, and among those re-injected before it),
-/// else removed.
-pub fn reinject_bodies(bp: &BodyParams, shape: &mut [[f32; 4]], grid: &Grid, v: &mut [[f32; 2]], omega: &mut [f32]) {
+/// overlaps nothing (found through the contact grid, `vmax` being the contact stage's max |V̂|,
+/// and among those re-injected before it), else removed.
+pub fn reinject_bodies(bp: &BodyParams, shape: &mut [[f32; 4]], grid: &Grid, vmax: f32, v: &mut [[f32; 2]], omega: &mut [f32]) {
+    let k = 2 + (2.0 * bp.dt * vmax / bp.cell).ceil() as i32;
     let exits: Vec<usize> = (0..bp.n_particles as usize).filter(|&i| shape[i][2] < 0.0).collect();
     let overlaps = |c: [f32; 2], r: f32, b: [f32; 4]| {
         let d = [c[0] - b[0], c[1] - b[1]];
@@ -109,8 +110,8 @@ pub fn reinject_bodies(bp: &BodyParams, shape: &mut [[f32; 4]], grid: &Grid, v: 
         let cx = (((c[0] - bp.lo[0]) / bp.cell).floor().max(0.0) as u32).min(bp.grid_nx - 1) as i32;
         let cy = (((c[1] - bp.lo[1]) / bp.cell).floor().max(0.0) as u32).min(bp.grid_ny - 1) as i32;
         let mut free = true;
-        for y in (cy - 2).max(0)..=(cy + 2).min(bp.grid_ny as i32 - 1) {
-            for x in (cx - 2).max(0)..=(cx + 2).min(bp.grid_nx as i32 - 1) {
+        for y in (cy - k).max(0)..=(cy + k).min(bp.grid_ny as i32 - 1) {
+            for x in (cx - k).max(0)..=(cx + k).min(bp.grid_nx as i32 - 1) {
                 let cell = (y as u32 * bp.grid_nx + x as u32) as usize;
                 for &j in &grid.sorted[grid.cell_start[cell] as usize..grid.cell_start[cell + 1] as usize] {
                     free &= j as usize == i || !overlaps(c, r, shape[j as usize]);

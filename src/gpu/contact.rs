@@ -347,8 +347,9 @@ impl DeviceContact {
         std::mem::swap(&mut new.v_hat, &mut old.v_hat);
         std::mem::swap(&mut new.v, &mut old.v);
         std::mem::swap(&mut new.prev_start, &mut old.prev_start);
-        // The grid does not depend on the capacity, and correct_velocity and reinject_bodies
-        // are bound to it.
+        // The grid and the scalars do not depend on the capacity, and correct_velocity and
+        // reinject_bodies are bound to them.
+        std::mem::swap(&mut new.scalars, &mut old.scalars);
         std::mem::swap(&mut new.cell_of, &mut old.cell_of);
         std::mem::swap(&mut new.cell_start, &mut old.cell_start);
         std::mem::swap(&mut new.sorted, &mut old.sorted);
