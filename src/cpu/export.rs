@@ -133,12 +133,18 @@ pub const MAX_BLOCK: usize = 1536;
 
 /// The inverse of a symmetric positive-definite dense matrix (row-major), by Cholesky.
 fn spd_inverse(a: &[f64], m: usize) -> Option<Vec<f64>> {
-    use faer::linalg::solvers::DenseSolveCore;
-    // faer's blocked Cholesky and inverse: 30× faster than a plain triple loop on the
-    // clusters of pipe-100 (up to 1,092 unknowns).
-    let llt = faer::MatRef::from_row_major_slice(a, m, m).llt(faer::Side::Lower).ok()?;
-    let inv = llt.inverse();
-    let out: Vec<f64> = (0..m).flat_map(|i| (0..m).map(move |j| (i, j))).map(|(i, j)| 0.5 * (inv[(i, j)] + inv[(j, i)])).collect();
+    use faer::dyn_stack::{MemBuffer, MemStack};
+    use faer::linalg::cholesky::llt::{factor, inverse};
+    // faer's blocked Cholesky and inverse, one thread each: penalized_blocks shares the blocks
+    // out across threads (faer would not split one of this size).
+    let par = faer::Par::Seq;
+    let mut l = faer::Mat::from_fn(m, m, |i, j| a[i * m + j]);
+    let mut mem = MemBuffer::try_new(factor::cholesky_in_place_scratch::<f64>(m, par, Default::default()).or(inverse::inverse_scratch::<f64>(m, par))).ok()?;
+    factor::cholesky_in_place(l.as_mut(), Default::default(), par, MemStack::new(&mut mem), Default::default()).ok()?;
+    let mut inv = faer::Mat::<f64>::zeros(m, m);
+    inverse::inverse(inv.as_mut(), l.as_ref(), par, MemStack::new(&mut mem));
+    // Only the lower triangle is written.
+    let out: Vec<f64> = (0..m).flat_map(|i| (0..m).map(move |j| (i, j))).map(|(i, j)| inv[(i.max(j), i.min(j))]).collect();
     out.iter().all(|v| v.is_finite()).then_some(out)
 }
 
@@ -256,28 +262,44 @@ impl CpuFluid {
             clusters.entry(r).or_default().extend(self.space.elements[t]);
         }
         let nn = self.space.n_velocity_nodes();
-        let mut out = Vec::new();
+        let mut chunks: Vec<Vec<usize>> = Vec::new();
         for nodes in clusters.values() {
             let mut nodes: Vec<usize> = nodes.iter().copied().collect();
             nodes.sort_by(|a, b| self.space.nodes[*a][0].total_cmp(&self.space.nodes[*b][0]).then(self.space.nodes[*a][1].total_cmp(&self.space.nodes[*b][1])));
             let dofs: Vec<usize> = nodes.iter().flat_map(|&a| [a, nn + a]).filter(|&d| !dirichlet[d]).collect();
-            for chunk in dofs.chunks(MAX_BLOCK) {
-                let m = chunk.len();
-                let local: std::collections::HashMap<usize, usize> = chunk.iter().enumerate().map(|(i, &d)| (d, i)).collect();
-                let mut dense = vec![0.0; m * m];
-                for (i, &d) in chunk.iter().enumerate() {
-                    for k in self.pattern.row_ptr[d]..self.pattern.row_ptr[d + 1] {
-                        if let Some(&j) = local.get(&self.pattern.col_idx[k]) {
-                            dense[i * m + j] = self.values[k];
-                        }
+            chunks.extend(dofs.chunks(MAX_BLOCK).map(<[usize]>::to_vec));
+        }
+        // The inverses dominate the export (pipe-100: 80 blocks of up to 1,092 unknowns): the
+        // blocks are shared out across threads.
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(chunks.len()).max(1);
+        let mut inverses: Vec<Option<Vec<f64>>> = vec![None; chunks.len()];
+        std::thread::scope(|s| {
+            for (t, out) in inverses.chunks_mut(chunks.len().div_ceil(threads)).enumerate() {
+                let first = t * chunks.len().div_ceil(threads);
+                let chunks = &chunks;
+                s.spawn(move || {
+                    for (k, slot) in out.iter_mut().enumerate() {
+                        *slot = self.block_inverse(&chunks[first + k]);
                     }
-                }
-                if let Some(inverse) = spd_inverse(&dense, m) {
-                    out.push(PenalizedBlock { dofs: chunk.to_vec(), inverse });
+                });
+            }
+        });
+        chunks.into_iter().zip(inverses).filter_map(|(dofs, inverse)| inverse.map(|inverse| PenalizedBlock { dofs, inverse })).collect()
+    }
+
+    /// The inverse of A's principal submatrix on `dofs`, if it is positive definite.
+    fn block_inverse(&self, dofs: &[usize]) -> Option<Vec<f64>> {
+        let m = dofs.len();
+        let local: std::collections::HashMap<usize, usize> = dofs.iter().enumerate().map(|(i, &d)| (d, i)).collect();
+        let mut dense = vec![0.0; m * m];
+        for (i, &d) in dofs.iter().enumerate() {
+            for k in self.pattern.row_ptr[d]..self.pattern.row_ptr[d + 1] {
+                if let Some(&j) = local.get(&self.pattern.col_idx[k]) {
+                    dense[i * m + j] = self.values[k];
                 }
             }
         }
-        out
+        spd_inverse(&dense, m)
     }
 
     /// ρ̃ at a quadrature point: the fluid's density, blended with a particle's by its cover χ.
