@@ -55,6 +55,27 @@ impl Csr32 {
         m
     }
 
+    /// From triplets pushed in increasing column order with no (row, column) twice: a stable
+    /// counting sort by row, in linear time (the history load has tens of millions at scale).
+    fn from_column_ordered(n_rows: usize, t: &[(u32, u32, f64)]) -> Csr32 {
+        let mut row_ptr = vec![0u32; n_rows + 1];
+        for e in t {
+            row_ptr[e.0 as usize + 1] += 1;
+        }
+        for i in 0..n_rows {
+            row_ptr[i + 1] += row_ptr[i];
+        }
+        let mut fill = row_ptr[..n_rows].to_vec();
+        let (mut col_idx, mut values) = (vec![0u32; t.len()], vec![0.0f32; t.len()]);
+        for &(r, c, v) in t {
+            let at = &mut fill[r as usize];
+            col_idx[*at as usize] = c;
+            values[*at as usize] = v as f32;
+            *at += 1;
+        }
+        Csr32 { row_ptr, col_idx, values }
+    }
+
     pub fn n_rows(&self) -> usize {
         self.row_ptr.len() - 1
     }
@@ -359,7 +380,8 @@ impl CpuFluid {
             }
         }
         triplets.retain(|e| !dirichlet[e.0 as usize] && e.2 != 0.0);
-        let h = Csr32::from_triplets(2 * nn, triplets);
+        // Columns grow with the points, and each element's nodes are distinct.
+        let h = Csr32::from_column_ordered(2 * nn, &triplets);
         (h, points.iter().map(|p| [p[0] as f32, p[1] as f32]).collect())
     }
 
