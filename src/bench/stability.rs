@@ -6,10 +6,10 @@
 //! each setting also runs on the GPU step (f32 with f64 refinement), whose stable region differs
 //! where f32 cannot resolve the penalized operator.
 
-use crate::backend::Stages;
 use crate::cpu::CpuFluid;
 use crate::gpu::fluid::GpuFluid;
 use crate::gpu::{AdapterChoice, Gpu};
+use crate::run::engine::Engine;
 use crate::scene::Scene;
 use crate::validate::sediment::smallest_gap_over_r;
 use anyhow::Result;
@@ -81,42 +81,16 @@ fn scene(s: &Setting, side: f64, cells: usize, steps: usize) -> Result<Scene> {
     Ok(Scene::from_str(&text, Path::new("bench-stability.toml"))?)
 }
 
-/// A stability run's backend: the CPU reference, or the GPU step with its host mirror read back
-/// where the suite measures.
-enum Runner {
-    Cpu(Box<CpuFluid>),
-    Gpu(Box<GpuFluid>),
-}
-
-impl Runner {
-    fn stages(&mut self) -> &mut dyn Stages {
-        match self {
-            Runner::Cpu(f) => f.as_mut(),
-            Runner::Gpu(g) => g.as_mut(),
-        }
-    }
-
-    /// The current state on the host (read back from the device first).
-    fn host(&mut self) -> Result<&CpuFluid> {
-        match self {
-            Runner::Cpu(f) => Ok(f),
-            Runner::Gpu(g) => {
-                g.sync_host()?;
-                Ok(g.host())
-            }
-        }
-    }
-}
-
 /// One step by stages, with the rigidity of the solved field read before `correct` resets the
 /// velocity inside the particles to their rigid motion.
-fn stress_step(r: &mut Runner, rigidity: &mut f64) -> Result<()> {
+fn stress_step(r: &mut Engine, rigidity: &mut f64) -> Result<()> {
     let b = r.stages();
     b.begin_step()?;
     b.advect()?;
     b.assemble()?;
     b.solve()?;
-    let h = r.host()?;
+    r.sync()?;
+    let h = r.host();
     let inside = (0..h.particles.len()).map(|k| h.rigidity_residual(k)).fold(0.0, f64::max);
     *rigidity = rigidity.max(inside / h.max_strain_outside().max(1e-300));
     let b = r.stages();
@@ -128,19 +102,16 @@ fn stress_step(r: &mut Runner, rigidity: &mut f64) -> Result<()> {
 
 fn run_one(s: &Setting, side: f64, cells: usize, steps: usize, on_gpu: bool) -> Result<StabilityRow> {
     let sc = scene(s, side, cells, steps)?;
-    let (mut r, backend) = if on_gpu {
-        let g = GpuFluid::new(sc.problem, Gpu::open(AdapterChoice::Any)?)?;
-        let name = format!("gpu ({})", g.adapter_name());
-        (Runner::Gpu(Box::new(g)), name)
-    } else {
-        (Runner::Cpu(Box::new(CpuFluid::new(sc.problem)?)), "cpu".to_string())
+    let mut r = match on_gpu {
+        true => Engine::Gpu(Box::new(GpuFluid::new(sc.problem, Gpu::open(AdapterChoice::Any)?)?)),
+        false => Engine::Cpu(Box::new(CpuFluid::new(sc.problem)?)),
     };
     let u_ref = (9.81 * side * (s.density / 1000.0 - 1.0).abs()).sqrt().max(1e-3);
     let e_ref = 0.5 * 1000.0 * side * side * u_ref * u_ref;
     let mut row = StabilityRow {
         setting: s.label.clone(),
-        backend,
-        particles: r.host()?.particles.len(),
+        backend: r.name(),
+        particles: r.host().particles.len(),
         steps_done: 0,
         completed: false,
         error: None,
@@ -161,7 +132,8 @@ fn run_one(s: &Setting, side: f64, cells: usize, steps: usize, on_gpu: bool) -> 
             row.error = Some(format!("{e:#}"));
             break;
         }
-        let f = r.host()?;
+        r.sync()?;
+        let f = r.host();
         if let Some(field) = f.first_non_finite() {
             row.error = Some(format!("step {}: the {field} is not finite", f.step));
             break;

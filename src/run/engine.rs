@@ -1,6 +1,7 @@
 //! The backend a run drives: the CPU reference, or the GPU step with a host mirror that the
 //! outputs, forces, checkpoints and the guard read after a read-back (at output steps only,
-//! plus every step when the scene writes forces).
+//! plus every step when the scene writes forces). The benches that measure both backends drive
+//! it too.
 
 use crate::backend::Stages;
 use crate::checkpoint::FluidState;
@@ -8,7 +9,7 @@ use crate::cpu::CpuFluid;
 use crate::gpu::fluid::GpuFluid;
 use anyhow::Result;
 
-pub(super) enum Engine {
+pub(crate) enum Engine {
     Cpu(Box<CpuFluid>),
     Gpu(Box<GpuFluid>),
 }

@@ -1,7 +1,7 @@
 //! `pipeflow run`: drives a scene through its steps, writes the outputs and checkpoints,
 //! guards against divergence, stops cleanly on SIGINT/SIGTERM, and summarizes.
 
-mod engine;
+pub(crate) mod engine;
 mod guard;
 mod writer;
 
