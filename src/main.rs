@@ -32,6 +32,9 @@ enum BenchMode {
         case: String,
         #[arg(long)]
         small: bool,
+        /// Also run the settling points on the GPU step (any adapter, the software one included).
+        #[arg(long)]
+        gpu: bool,
         /// Folder for accuracy.csv and accuracy.png.
         #[arg(long, default_value = "out/bench-accuracy")]
         out: PathBuf,
@@ -266,8 +269,8 @@ fn run() -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        Command::Bench { what: BenchMode::Accuracy { case, small, out, json } } => {
-            let r = pipeflow::bench::accuracy::bench_accuracy(&case, small, &out)?;
+        Command::Bench { what: BenchMode::Accuracy { case, small, gpu, out, json } } => {
+            let r = pipeflow::bench::accuracy::bench_accuracy(&case, small, gpu, &out)?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&r)?);
             } else {

@@ -163,6 +163,18 @@ fn stability_bench_runs_each_setting_on_both_backends() {
 }
 
 #[test]
+fn accuracy_bench_runs_the_settling_points_on_both_backends() {
+    let dir = std::env::temp_dir().join(format!("pipeflow-accuracy-gpu-{}", std::process::id()));
+    let Some(v) = device_bench_json(&["bench", "accuracy", "settling", "--small", "--gpu", "--json", "--out", dir.to_str().unwrap()]) else { return };
+    let points = v["points"].as_array().unwrap();
+    let backends: Vec<&str> = points.iter().map(|p| p["backend"].as_str().unwrap()).collect();
+    assert_eq!(backends, ["cpu", "gpu"]);
+    assert!(points.iter().all(|p| p["error"].as_f64().is_some_and(f64::is_finite) && p["wall_s"].as_f64().unwrap() > 0.0), "{points:?}");
+    assert!(v["gpu_adapter"].is_string());
+    assert!(std::fs::read_to_string(dir.join("accuracy.csv")).unwrap().starts_with("case,backend,setting"));
+}
+
+#[test]
 fn accuracy_bench_writes_csv_png_and_json() {
     for case in ["free-rotation", "settling"] {
         let dir = std::env::temp_dir().join(format!("pipeflow-accuracy-{case}-{}", std::process::id()));

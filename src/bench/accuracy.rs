@@ -1,10 +1,11 @@
 //! `pipeflow bench accuracy`: run time against error. Each case is swept over mesh size and ε,
-//! and over the solver tolerance (DFG) or Δt (settling); each point gives its error against the reference and its wall time on the
-//! CPU reference (the GPU step runs none of them: DFG is steady, free rotation is Stokes in a closed shear
-//! channel, and settling is a closed box). The
+//! and over the solver tolerance (DFG) or Δt (settling); each point gives its error against the
+//! reference and its wall time on the CPU reference and, with `--gpu`, the settling points on the
+//! GPU step too (DFG is steady and free rotation a Stokes shear solve: CPU only). The
 //! sweep is written as CSV and as a log–log PNG with the Pareto front ringed, and the cheapest
 //! setting reaching 10%, 1% and 0.1% is printed.
 
+use crate::gpu::{AdapterChoice, Gpu};
 use crate::output::{write_atomic, write_loglog_plot, PlotPoint};
 use crate::scene::Scene;
 use crate::validate::{cases_dir, dfg, rotation, settling};
@@ -16,6 +17,8 @@ use std::path::Path;
 pub struct AccuracyPoint {
     pub case: String,
     pub setting: String,
+    /// "cpu", or "gpu" (the adapter is in the report).
+    pub backend: String,
     pub dofs: usize,
     pub error: f64,
     pub wall_s: f64,
@@ -33,6 +36,8 @@ pub struct Cheapest {
 
 #[derive(Debug, Serialize)]
 pub struct AccuracyReport {
+    /// The adapter of the GPU points (with `--gpu`).
+    pub gpu_adapter: Option<String>,
     pub points: Vec<AccuracyPoint>,
     pub cheapest: Vec<Cheapest>,
     pub files: Vec<String>,
@@ -58,7 +63,7 @@ fn dfg_points(small: bool) -> Result<Vec<AccuracyPoint>> {
                 let mut f = crate::cpu::CpuFluid::new(p)?;
                 f.solve_steady_newton(tol, 30)?;
                 let cd = f.force_coefficients()[0][0];
-                out.push(AccuracyPoint { case: "dfg-2d1-penalized".into(), setting: format!("mesh L{level}, eps {eps:.0e}, Newton tol {tol:.0e}"), dofs: f.n_dofs(), error: (cd / dfg::CD - 1.0).abs(), wall_s: t0.elapsed().as_secs_f64(), pareto: false });
+                out.push(AccuracyPoint { case: "dfg-2d1-penalized".into(), backend: "cpu".into(), setting: format!("mesh L{level}, eps {eps:.0e}, Newton tol {tol:.0e}"), dofs: f.n_dofs(), error: (cd / dfg::CD - 1.0).abs(), wall_s: t0.elapsed().as_secs_f64(), pareto: false });
             }
         }
     }
@@ -73,15 +78,16 @@ fn rotation_points(small: bool) -> Result<Vec<AccuracyPoint>> {
     for &c in cells {
         for &eps in epsilons {
             let (ratio, _, dofs, secs) = rotation::rotation(c, eps)?;
-            out.push(AccuracyPoint { case: "free-rotation".into(), setting: format!("h = R/{c}, eps {eps:.0e}"), dofs, error: (ratio / rotation::OMEGA_RATIO - 1.0).abs(), wall_s: secs, pareto: false });
+            out.push(AccuracyPoint { case: "free-rotation".into(), backend: "cpu".into(), setting: format!("h = R/{c}, eps {eps:.0e}"), dofs, error: (ratio / rotation::OMEGA_RATIO - 1.0).abs(), wall_s: secs, pareto: false });
         }
     }
     Ok(out)
 }
 
 /// The confined settling disk: cells per diameter, ε and Δt (error: the larger of Re's and
-/// C_D's relative errors against REFERENCES.md). Small: one short run, for the tests.
-fn settling_points(small: bool) -> Result<Vec<AccuracyPoint>> {
+/// C_D's relative errors against REFERENCES.md), on the CPU and, with `gpu`, on the GPU step.
+/// Small: one short run, for the tests.
+fn settling_points(small: bool, gpu: bool) -> Result<Vec<AccuracyPoint>> {
     let runs: Vec<(usize, f64, f64, Option<f64>)> = if small {
         vec![(4, 1e-4, 0.2, Some(2.0))]
     } else {
@@ -90,9 +96,13 @@ fn settling_points(small: bool) -> Result<Vec<AccuracyPoint>> {
         [(8, 1e-4, 0.08), (8, 1e-4, 0.04), (8, 1e-2, 0.04), (12, 1e-4, 0.08), (12, 1e-4, 0.04), (16, 1e-4, 0.08)].into_iter().map(|(c, e, dt)| (c, e, dt, None)).collect()
     };
     let mut out = Vec::new();
+    let backends: &[bool] = if gpu { &[false, true] } else { &[false] };
     for (cells, eps, dt, t_end) in runs {
-        let s = settling::settle(settling::settling_problem(cells, eps, dt, t_end)?)?;
-        out.push(AccuracyPoint { case: "settling".into(), setting: format!("h = d/{cells}, eps {eps:.0e}, dt {dt}"), dofs: s.dofs, error: s.error(), wall_s: s.seconds, pareto: false });
+        for &on_gpu in backends {
+            let s = settling::settle_on(settling::settling_problem(cells, eps, dt, t_end)?, on_gpu)?;
+            let backend = if on_gpu { "gpu" } else { "cpu" };
+            out.push(AccuracyPoint { case: "settling".into(), backend: backend.into(), setting: format!("h = d/{cells}, eps {eps:.0e}, dt {dt}, {backend}"), dofs: s.dofs, error: s.error(), wall_s: s.seconds, pareto: false });
+        }
     }
     Ok(out)
 }
@@ -105,14 +115,14 @@ fn mark_pareto(points: &mut [AccuracyPoint]) {
     }
 }
 
-pub fn bench_accuracy(case: &str, small: bool, out_dir: &Path) -> Result<AccuracyReport> {
+pub fn bench_accuracy(case: &str, small: bool, gpu: bool, out_dir: &Path) -> Result<AccuracyReport> {
     let wanted: Vec<&str> = if case == "all" { CASES.to_vec() } else if CASES.contains(&case) { vec![case] } else { bail!("unknown accuracy case `{case}`; known: {}, all", CASES.join(", ")) };
     let mut points = Vec::new();
     for c in &wanted {
         match *c {
             "dfg-2d1-penalized" => points.extend(dfg_points(small)?),
             "free-rotation" => points.extend(rotation_points(small)?),
-            _ => points.extend(settling_points(small)?),
+            _ => points.extend(settling_points(small, gpu)?),
         }
     }
     mark_pareto(&mut points);
@@ -124,9 +134,9 @@ pub fn bench_accuracy(case: &str, small: bool, out_dir: &Path) -> Result<Accurac
         }
     }
     std::fs::create_dir_all(out_dir).with_context(|| format!("{}: cannot create the output folder", out_dir.display()))?;
-    let mut csv = String::from("case,setting,dofs,error,wall_s,pareto\n");
+    let mut csv = String::from("case,backend,setting,dofs,error,wall_s,pareto\n");
     for p in &points {
-        csv.push_str(&format!("{},\"{}\",{},{:.6e},{:.6e},{}\n", p.case, p.setting, p.dofs, p.error, p.wall_s, p.pareto));
+        csv.push_str(&format!("{},{},\"{}\",{},{:.6e},{:.6e},{}\n", p.case, p.backend, p.setting, p.dofs, p.error, p.wall_s, p.pareto));
     }
     let csv_path = out_dir.join("accuracy.csv");
     write_atomic(&csv_path, csv.as_bytes())?;
@@ -134,5 +144,9 @@ pub fn bench_accuracy(case: &str, small: bool, out_dir: &Path) -> Result<Accurac
     let plot: Vec<PlotPoint> = points.iter().map(|p| PlotPoint { x: p.wall_s, y: p.error, series: series.iter().position(|s| *s == p.case).unwrap_or(0), highlighted: p.pareto }).collect();
     let png_path = out_dir.join("accuracy.png");
     write_loglog_plot(&png_path, &plot, "wall time s (cpu, 2 cores)", "relative error", &series)?;
-    Ok(AccuracyReport { points, cheapest, files: vec![csv_path.display().to_string(), png_path.display().to_string()] })
+    let gpu_adapter = match gpu && points.iter().any(|p| p.backend == "gpu") {
+        true => Some(Gpu::open(AdapterChoice::Any)?.adapter.name),
+        false => None,
+    };
+    Ok(AccuracyReport { gpu_adapter, points, cheapest, files: vec![csv_path.display().to_string(), png_path.display().to_string()] })
 }

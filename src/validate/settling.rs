@@ -5,6 +5,9 @@
 use super::{cases_dir, Quantity};
 use crate::backend::{step, StageTimes};
 use crate::cpu::CpuFluid;
+use crate::gpu::fluid::GpuFluid;
+use crate::gpu::{AdapterChoice, Gpu};
+use crate::run::engine::Engine;
 use crate::problem::{Problem, TimeMode};
 use crate::scene::Scene;
 use anyhow::{Context, Result};
@@ -33,19 +36,30 @@ impl Settled {
     }
 }
 
-/// Runs a settling problem to its end.
+/// Runs a settling problem to its end on the CPU reference.
 pub fn settle(problem: Problem) -> Result<Settled> {
+    settle_on(problem, false)
+}
+
+/// Runs a settling problem to its end on the CPU reference or, with `gpu`, on the GPU step (the
+/// disk's velocity read back every step).
+pub fn settle_on(problem: Problem, gpu: bool) -> Result<Settled> {
     let TimeMode::Transient { steps } = problem.mode else { anyhow::bail!("the settling case must be transient") };
     let (nu, g, d) = (problem.viscosity / problem.density, -problem.gravity[1], 2.0 * problem.particles[0].radius);
     let r = problem.particles[0].density / problem.density;
     let t0 = Instant::now();
-    let mut f = CpuFluid::new(problem)?;
+    let mut f = match gpu {
+        true => Engine::Gpu(Box::new(GpuFluid::new(problem, Gpu::open(AdapterChoice::Any)?)?)),
+        false => Engine::Cpu(Box::new(CpuFluid::new(problem)?)),
+    };
     let mut times = StageTimes::default();
     let mut vy = Vec::with_capacity(steps);
     for _ in 0..steps {
-        step(&mut f, &mut times)?;
-        vy.push(-f.particles[0].v[1]);
+        step(f.stages(), &mut times)?;
+        f.sync()?;
+        vy.push(-f.host().particles[0].v[1]);
     }
+    let f = f.host();
     let tail = &vy[2 * steps / 3..];
     let u_t = tail.iter().sum::<f64>() / tail.len() as f64;
     let spread = (tail.iter().cloned().fold(f64::NEG_INFINITY, f64::max) - tail.iter().cloned().fold(f64::INFINITY, f64::min)) / u_t;
