@@ -117,6 +117,11 @@ fn mark_pareto(points: &mut [AccuracyPoint]) {
 
 pub fn bench_accuracy(case: &str, small: bool, gpu: bool, out_dir: &Path) -> Result<AccuracyReport> {
     let wanted: Vec<&str> = if case == "all" { CASES.to_vec() } else if CASES.contains(&case) { vec![case] } else { bail!("unknown accuracy case `{case}`; known: {}, all", CASES.join(", ")) };
+    // The adapter first: without one a --gpu sweep fails before its CPU runs.
+    let gpu_adapter = match gpu && wanted.contains(&"settling") {
+        true => Some(Gpu::open(AdapterChoice::Any)?.adapter.name),
+        false => None,
+    };
     let mut points = Vec::new();
     for c in &wanted {
         match *c {
@@ -144,9 +149,5 @@ pub fn bench_accuracy(case: &str, small: bool, gpu: bool, out_dir: &Path) -> Res
     let plot: Vec<PlotPoint> = points.iter().map(|p| PlotPoint { x: p.wall_s, y: p.error, series: series.iter().position(|s| *s == p.case).unwrap_or(0), highlighted: p.pareto }).collect();
     let png_path = out_dir.join("accuracy.png");
     write_loglog_plot(&png_path, &plot, "wall time s (cpu, 2 cores)", "relative error", &series)?;
-    let gpu_adapter = match gpu && points.iter().any(|p| p.backend == "gpu") {
-        true => Some(Gpu::open(AdapterChoice::Any)?.adapter.name),
-        false => None,
-    };
     Ok(AccuracyReport { gpu_adapter, points, cheapest, files: vec![csv_path.display().to_string(), png_path.display().to_string()] })
 }

@@ -6,8 +6,6 @@
 //! each setting also runs on the GPU step (f32 with f64 refinement), whose stable region differs
 //! where f32 cannot resolve the penalized operator.
 
-use crate::cpu::CpuFluid;
-use crate::gpu::fluid::GpuFluid;
 use crate::gpu::{AdapterChoice, Gpu};
 use crate::run::engine::Engine;
 use crate::scene::Scene;
@@ -102,10 +100,7 @@ fn stress_step(r: &mut Engine, rigidity: &mut f64) -> Result<()> {
 
 fn run_one(s: &Setting, side: f64, cells: usize, steps: usize, on_gpu: bool) -> Result<StabilityRow> {
     let sc = scene(s, side, cells, steps)?;
-    let mut r = match on_gpu {
-        true => Engine::Gpu(Box::new(GpuFluid::new(sc.problem, Gpu::open(AdapterChoice::Any)?)?)),
-        false => Engine::Cpu(Box::new(CpuFluid::new(sc.problem)?)),
-    };
+    let mut r = Engine::new(sc.problem, on_gpu.then(|| Gpu::open(AdapterChoice::Any)).transpose()?)?;
     let u_ref = (9.81 * side * (s.density / 1000.0 - 1.0).abs()).sqrt().max(1e-3);
     let e_ref = 0.5 * 1000.0 * side * side * u_ref * u_ref;
     let mut row = StabilityRow {

@@ -187,6 +187,19 @@ impl CpuFluid {
         }
     }
 
+    /// Where a particle is removed: the smallest x of the outlet, if there is one.
+    pub fn outlet_x(&self) -> Option<f64> {
+        let m = &self.space.mesh;
+        m.boundary.iter().filter(|e| e.role == Role::Outlet).flat_map(|e| e.v.map(|i| m.points[i][0])).reduce(f64::min)
+    }
+
+    /// Where a re-injected particle comes back: the largest x of the inlet, else the domain's
+    /// left end.
+    pub fn inlet_x(&self) -> f64 {
+        let m = &self.space.mesh;
+        m.boundary.iter().filter(|e| e.role == Role::Inlet).flat_map(|e| e.v.map(|i| m.points[i][0])).reduce(f64::max).unwrap_or(m.bounds().0[0])
+    }
+
     /// x += Δt V, θ += Δt ω; a particle whose centre passes the outlet is removed or re-injected.
     pub(super) fn advance_particles(&mut self) {
         let dt = self.problem.dt;
@@ -195,9 +208,8 @@ impl CpuFluid {
             p.x = m.wrap([p.x[0] + dt * p.v[0], p.x[1] + dt * p.v[1]]);
             p.theta += dt * p.omega;
         }
-        let outlet_x: Option<f64> = m.boundary.iter().filter(|e| e.role == Role::Outlet).flat_map(|e| e.v.map(|i| m.points[i][0])).reduce(f64::min);
-        let Some(outlet_x) = outlet_x else { return };
-        let inlet_x = m.boundary.iter().filter(|e| e.role == Role::Inlet).flat_map(|e| e.v.map(|i| m.points[i][0])).reduce(f64::max).unwrap_or(m.bounds().0[0]);
+        let Some(outlet_x) = self.outlet_x() else { return };
+        let inlet_x = self.inlet_x();
         let mut k = 0;
         while k < self.particles.len() {
             if self.particles[k].x[0] <= outlet_x {
@@ -220,11 +232,6 @@ impl CpuFluid {
             self.particles.remove(k);
         }
     }
-}
-
-/// The shortest periodic offset along x.
-fn periodic_offset(dx: f64, length: f64) -> f64 {
-    dx - length * (dx / length).round()
 }
 
 /// Constraints in an x-periodic channel: particles near either end get images shifted by ∓L,
@@ -265,7 +272,7 @@ fn periodic_constraints(particles: &[crate::particles::Particle], walls: &[WallS
     // the nearest image of each particle (one across the ends is nearer through them).
     out.extend(constraints(particles, walls, &[], margin).into_iter().filter(|c| c.j.is_none()));
     for obstacle in fixed {
-        let nearest: Vec<crate::particles::Particle> = particles.iter().map(|p| crate::particles::Particle { x: [obstacle.0[0] + periodic_offset(p.x[0] - obstacle.0[0], length), p.x[1]], ..*p }).collect();
+        let nearest: Vec<crate::particles::Particle> = particles.iter().map(|p| crate::particles::Particle { x: [obstacle.0[0] + crate::mesh::periodic_dx(p.x[0] - obstacle.0[0], length), p.x[1]], ..*p }).collect();
         out.extend(constraints(&nearest, &[], std::slice::from_ref(obstacle), margin).into_iter().filter(|c| c.j.is_none()));
     }
     out

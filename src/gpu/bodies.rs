@@ -7,7 +7,6 @@ use super::contact::{shape_of, ContactLayout, DeviceContact, DeviceProjection};
 use super::kernels::{Dispatch, Kernels};
 use super::Gpu;
 use crate::cpu::CpuFluid;
-use crate::mesh::Role;
 use crate::particles::contact::ProjectionReport;
 use crate::particles::Particle;
 use crate::problem::OutletRule;
@@ -72,19 +71,6 @@ impl RigidPoints {
     }
 }
 
-/// Where a particle is removed: the smallest x of the outlet, if there is one.
-pub fn outlet_x(f: &CpuFluid) -> Option<f64> {
-    let m = &f.space.mesh;
-    m.boundary.iter().filter(|e| e.role == Role::Outlet).flat_map(|e| e.v.map(|i| m.points[i][0])).reduce(f64::min)
-}
-
-/// Where a re-injected particle comes back: the largest x of the inlet, else the domain's left
-/// end, as the CPU reference.
-pub fn inlet_x(f: &CpuFluid) -> f64 {
-    let m = &f.space.mesh;
-    m.boundary.iter().filter(|e| e.role == Role::Inlet).flat_map(|e| e.v.map(|i| m.points[i][0])).reduce(f64::max).unwrap_or(m.bounds().0[0])
-}
-
 pub struct DeviceBodies {
     pub contact: DeviceContact,
     pub params: BodyParams,
@@ -119,10 +105,10 @@ impl DeviceBodies {
             lo: prm.lo,
             cell: prm.cell,
             dt: prm.dt,
-            outlet_x: outlet_x(f).map_or(3.0e38, |x| x as f32),
+            outlet_x: f.outlet_x().map_or(3.0e38, |x| x as f32),
             step: 0,
             r_max: prm.r_max,
-            inlet_x: if f.problem.outlet == OutletRule::Reinject { inlet_x(f) as f32 } else { -3.0e38 },
+            inlet_x: if f.problem.outlet == OutletRule::Reinject { f.inlet_x() as f32 } else { -3.0e38 },
             period: prm.period,
             pad: [0; 3],
         };

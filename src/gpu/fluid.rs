@@ -158,9 +158,11 @@ impl GpuFluid {
                 Some(DeviceBodies::new(&gpu, &kernels, &host, DeviceProjection { method: c.method, tolerance: c.tolerance * r_min, max_iter: c.max_iter, check_every: 20 })?)
             }
         };
+        // The initial field (the particles' initial motion inside them).
+        let u0: Vec<f32> = host.x[..nv].iter().map(|v| *v as f32).collect();
         let mut g = GpuFluid {
-            u: gpu.zeros("u", 4 * nv as u64)?,
-            u_prev: gpu.zeros("u_prev", 4 * nv as u64)?,
+            u: gpu.upload("u", &u0)?,
+            u_prev: gpu.upload("u_prev", &u0)?,
             p: gpu.zeros("p", 4 * np as u64)?,
             gpu,
             kernels,
@@ -180,10 +182,6 @@ impl GpuFluid {
             t,
             last: UzawaReport::default(),
         };
-        // The initial field (the particles' initial motion inside them).
-        let u0: Vec<f32> = g.host.x[..nv].iter().map(|v| *v as f32).collect();
-        g.gpu.queue.write_buffer(&g.u, 0, bytemuck::cast_slice(&u0));
-        g.gpu.queue.write_buffer(&g.u_prev, 0, bytemuck::cast_slice(&u0));
         if let Some(b) = g.bodies.as_mut() {
             b.bind_fluid(&g.gpu, &g.kernels, &g.u);
         }

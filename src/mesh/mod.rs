@@ -53,6 +53,11 @@ pub struct Mesh {
     pub period: Option<f64>,
 }
 
+/// The shortest of the offsets dx + kL.
+pub fn periodic_dx(dx: f64, length: f64) -> f64 {
+    dx - length * (dx / length).round()
+}
+
 impl Mesh {
     /// Builds a mesh, orienting every triangle counter-clockwise.
     pub fn new(points: Vec<[f64; 2]>, mut triangles: Vec<[usize; 3]>, boundary: Vec<BoundaryEdge>, origin: String) -> Self {
@@ -74,11 +79,8 @@ impl Mesh {
 
     /// The shortest periodic offset a − b along x (plain difference without a period).
     pub fn offset(&self, a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
-        let mut d = [a[0] - b[0], a[1] - b[1]];
-        if let Some(l) = self.period {
-            d[0] -= l * (d[0] / l).round();
-        }
-        d
+        let dx = a[0] - b[0];
+        [self.period.map_or(dx, |l| periodic_dx(dx, l)), a[1] - b[1]]
     }
 
     pub fn area(&self, t: usize) -> f64 {

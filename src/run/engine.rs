@@ -7,6 +7,8 @@ use crate::backend::Stages;
 use crate::checkpoint::FluidState;
 use crate::cpu::CpuFluid;
 use crate::gpu::fluid::GpuFluid;
+use crate::gpu::Gpu;
+use crate::problem::Problem;
 use anyhow::Result;
 
 pub(crate) enum Engine {
@@ -15,6 +17,14 @@ pub(crate) enum Engine {
 }
 
 impl Engine {
+    /// The CPU reference, or the GPU step on `gpu`.
+    pub fn new(problem: Problem, gpu: Option<Gpu>) -> Result<Engine> {
+        Ok(match gpu {
+            None => Engine::Cpu(Box::new(CpuFluid::new(problem)?)),
+            Some(g) => Engine::Gpu(Box::new(GpuFluid::new(problem, g)?)),
+        })
+    }
+
     pub fn stages(&mut self) -> &mut dyn Stages {
         match self {
             Engine::Cpu(f) => f.as_mut(),

@@ -8,7 +8,6 @@ mod writer;
 use crate::backend::{step, StageTimes};
 use crate::checkpoint::{checkpoint_path, mesh_hash, prune, Checkpoint, Identity};
 use crate::cpu::CpuFluid;
-use crate::gpu::fluid::GpuFluid;
 use crate::gpu::Gpu;
 use engine::Engine;
 use crate::output::CsvTable;
@@ -220,10 +219,7 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
     }
     // Read the checkpoint before anything is written, so a bad one costs nothing.
     let resumed = opts.resume.as_ref().map(|p| Checkpoint::read(p).map(|c| (p.clone(), c))).transpose()?;
-    let mut engine = match gpu {
-        None => Engine::Cpu(Box::new(CpuFluid::new(problem)?)),
-        Some(g) => Engine::Gpu(Box::new(GpuFluid::new(problem, g)?)),
-    };
+    let mut engine = Engine::new(problem, gpu)?;
     let mut identity = run_identity(scene, engine.host());
     if engine.is_gpu() {
         identity.backend = "gpu".into();

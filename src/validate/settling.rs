@@ -4,8 +4,6 @@
 
 use super::{cases_dir, Quantity};
 use crate::backend::{step, StageTimes};
-use crate::cpu::CpuFluid;
-use crate::gpu::fluid::GpuFluid;
 use crate::gpu::{AdapterChoice, Gpu};
 use crate::run::engine::Engine;
 use crate::problem::{Problem, TimeMode};
@@ -48,10 +46,7 @@ pub fn settle_on(problem: Problem, gpu: bool) -> Result<Settled> {
     let (nu, g, d) = (problem.viscosity / problem.density, -problem.gravity[1], 2.0 * problem.particles[0].radius);
     let r = problem.particles[0].density / problem.density;
     let t0 = Instant::now();
-    let mut f = match gpu {
-        true => Engine::Gpu(Box::new(GpuFluid::new(problem, Gpu::open(AdapterChoice::Any)?)?)),
-        false => Engine::Cpu(Box::new(CpuFluid::new(problem)?)),
-    };
+    let mut f = Engine::new(problem, gpu.then(|| Gpu::open(AdapterChoice::Any)).transpose()?)?;
     let mut times = StageTimes::default();
     let mut vy = Vec::with_capacity(steps);
     for _ in 0..steps {
