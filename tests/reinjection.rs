@@ -4,7 +4,7 @@
 mod common;
 
 use common::gpu_or_skip;
-use pipeflow::backend::{step, StageTimes};
+use pipeflow::backend::{step, StageTimes, Stages};
 use pipeflow::cpu::CpuFluid;
 use pipeflow::gpu::bodies::DeviceBodies;
 use pipeflow::gpu::bodies_twins as twin;
@@ -83,10 +83,19 @@ fn ids(f: &CpuFluid) -> Vec<usize> {
 #[test]
 fn the_cpu_reference_reinjects_where_there_is_room_and_removes_otherwise() {
     let mut f = CpuFluid::new(problem()).unwrap();
-    step(&mut f, &mut StageTimes::default()).unwrap();
+    // The first step by stages, to know where disk 0 leaves: it comes back at the same height.
+    f.begin_step().unwrap();
+    f.advect().unwrap();
+    f.assemble().unwrap();
+    f.solve().unwrap();
+    f.rigid().unwrap();
+    f.contact().unwrap();
+    f.correct().unwrap();
+    let y_left = f.particles[0].x[1] + f.problem.dt * f.particles[0].v[1];
+    f.move_bodies().unwrap();
     assert_eq!(ids(&f), [0, 2, 3], "disk 1 has no room at the inlet");
     let back = f.particles[0];
-    assert!((back.x[0] - 1.05 * R).abs() < 1e-15 && (back.x[1] - 0.015).abs() < 1e-3, "disk 0 back at {:?}", back.x);
+    assert!((back.x[0] - 1.05 * R).abs() < 1e-15 && (back.x[1] - y_left).abs() < 1e-15, "disk 0 back at {:?}, left at y = {y_left}", back.x);
     assert_eq!((back.v, back.omega), ([0.0; 2], 0.0));
     assert_eq!(f.removed.iter().map(|r| (r.0, r.1)).collect::<Vec<_>>(), [(0, 1), (1, 1)]);
     step(&mut f, &mut StageTimes::default()).unwrap();
