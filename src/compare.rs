@@ -78,9 +78,23 @@ pub fn compare_with(scene: &Scene, steps: usize, gpu: Gpu, settings: crate::gpu:
     dev.settings = settings;
     let (mut cpu_times, mut gpu_times) = (StageTimes::default(), StageTimes::default());
     let mut out = Vec::new();
-    for _ in 0..steps {
-        step(&mut cpu, &mut cpu_times)?;
-        step(&mut dev, &mut gpu_times)?;
+    // A steady scene is one solve on each: Newton on the CPU, Picard–Anderson on the GPU.
+    let steady = match cpu.problem.mode {
+        TimeMode::SteadyNewton { tol, max_iter } => Some((tol, max_iter)),
+        _ => None,
+    };
+    let rounds = if steady.is_some() { 1 } else { steps };
+    for _ in 0..rounds {
+        match steady {
+            Some((tol, max_iter)) => {
+                cpu_times.time("solve", || cpu.solve_steady_newton(tol, max_iter))?;
+                gpu_times.time("solve", || dev.solve_steady(tol, max_iter))?;
+            }
+            None => {
+                step(&mut cpu, &mut cpu_times)?;
+                step(&mut dev, &mut gpu_times)?;
+            }
+        }
         let ((uc, pc), (ug, pg)) = (cpu.fields()?, dev.fields()?);
         let (u_rel_l2, u_rel_max) = relative_differences(&ug, &uc);
         let (p_rel_l2, p_rel_max) = relative_differences(&pg, &pc);

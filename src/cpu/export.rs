@@ -197,16 +197,7 @@ impl CpuFluid {
         let a = Csr32::block(rp, ci, vals, 0..nv, 0..nv);
         let bt = Csr32::block(rp, ci, vals, 0..nv, nv..n);
         let b = Csr32::block(rp, ci, vals, nv..n, 0..nv);
-        let dirichlet: Vec<bool> = {
-            let mut d = vec![false; nv];
-            for (node, roles) in &self.boundary_nodes {
-                if self.problem.dirichlet(roles, self.space.nodes[*node], late).is_some() {
-                    d[self.space.ux(*node)] = true;
-                    d[self.space.uy(*node)] = true;
-                }
-            }
-            d
-        };
+        let dirichlet = self.dirichlet_rows(late);
         let (history_load, trace_points) = self.history_operator(mass_factor, &dirichlet);
         let blocks = self.penalized_blocks(&dirichlet);
         let backflow = self.backflow_table(&a, &system, &dirichlet);
@@ -234,19 +225,32 @@ impl CpuFluid {
         })
     }
 
+    /// Exports (step_operators) with the boundary columns eliminated, as the symmetric solver
+    /// does: the GPU's steady solve works on the symmetric Stokes operator and adds the
+    /// convection as a load, where this mirror's own Newton solve would be nonsymmetric.
+    pub fn export_symmetric(&mut self) {
+        self.solver = super::direct::Solver::Pending { symmetric: true };
+    }
+
+    /// Which velocity rows carry a Dirichlet condition at time `t`.
+    pub fn dirichlet_rows(&self, t: f64) -> Vec<bool> {
+        let mut d = vec![false; 2 * self.space.n_velocity_nodes()];
+        for (node, roles) in &self.boundary_nodes {
+            if self.problem.dirichlet(roles, self.space.nodes[*node], t).is_some() {
+                d[self.space.ux(*node)] = true;
+                d[self.space.uy(*node)] = true;
+            }
+        }
+        d
+    }
+
     /// The velocity block A of the last assembled step (boundary rows applied) and its
     /// block-Jacobi blocks: what the GPU's inner solver works on, for any scene, particles
     /// included (for the solver benchmark).
     pub fn velocity_operator(&self) -> (Csr32, Vec<(Vec<u32>, Vec<f32>)>) {
         let nv = 2 * self.space.n_velocity_nodes();
         let a = Csr32::block(&self.pattern.row_ptr, &self.pattern.col_idx, &self.values, 0..nv, 0..nv);
-        let mut dirichlet = vec![false; nv];
-        for (node, roles) in &self.boundary_nodes {
-            if self.problem.dirichlet(roles, self.space.nodes[*node], self.t).is_some() {
-                dirichlet[self.space.ux(*node)] = true;
-                dirichlet[self.space.uy(*node)] = true;
-            }
-        }
+        let dirichlet = self.dirichlet_rows(self.t);
         (a, self.penalized_blocks(&dirichlet).iter().map(PenalizedBlock::narrow).collect())
     }
 

@@ -61,6 +61,9 @@ pub struct CpuFluid {
     pub t: f64,
     pub step: usize,
     pub last_residual: f64,
+    /// Set while exporting the pseudo-time preconditioner ρ/Δτ M + S of the GPU's steady solve:
+    /// the mass factor 1/Δτ in place of the scheme's.
+    pub pseudo_mass_factor: Option<f64>,
     /// Refactorize at every solve even when the matrix did not change (`bench skips` measures
     /// what the reuse saves).
     pub always_refactorize: bool,
@@ -119,6 +122,7 @@ impl CpuFluid {
             t: problem.t_start,
             step: 0,
             last_residual: 0.0,
+            pseudo_mass_factor: None,
             always_refactorize: false,
             problem,
         };
@@ -174,6 +178,9 @@ impl CpuFluid {
 
     /// The BDF mass factor of the step being solved (0 for Stokes and steady Newton solves).
     pub(super) fn mass_factor(&self) -> f64 {
+        if let Some(m) = self.pseudo_mass_factor {
+            return m;
+        }
         if !self.problem.inertia || matches!(self.problem.mode, TimeMode::SteadyNewton { .. }) {
             return 0.0;
         }

@@ -13,6 +13,18 @@ pub struct NewtonReport {
 }
 
 impl CpuFluid {
+    /// The convection load N(w) = ∫ ρ (w·∇)w·v at every velocity row, by this backend's own
+    /// assembly (the load of a Newton step about w): the oracle of the GPU's convection kernel.
+    pub fn convection_load(&mut self, w: &[f64]) -> Vec<f64> {
+        let kept = self.assembled_rhs.clone();
+        self.assemble_system(false, None);
+        let without = self.assembled_rhs.clone();
+        self.assemble_system(false, Some(w));
+        let load = self.assembled_rhs.iter().zip(&without).take(2 * self.space.n_velocity_nodes()).map(|(a, b)| a - b).collect();
+        self.assembled_rhs = kept;
+        load
+    }
+
     /// Solves the steady problem; every iteration refactorizes (the Jacobian changes).
     pub fn solve_steady_newton(&mut self, tol: f64, max_iter: usize) -> Result<NewtonReport> {
         let nn = self.space.n_velocity_nodes();
@@ -37,3 +49,4 @@ impl CpuFluid {
         bail!("steady Newton did not converge in {max_iter} iterations: last relative change {:.3e} (tolerance {tol:.1e})", changes.last().unwrap())
     }
 }
+

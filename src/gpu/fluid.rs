@@ -27,7 +27,7 @@ use crate::problem::{Problem, TimeMode};
 use anyhow::{bail, Result};
 
 /// Slots of the outer scalar buffer beyond CG's own (twins::slot).
-const RAMP: usize = 6;
+pub(super) const RAMP: usize = 6;
 const ONE: usize = 7;
 
 /// Solver settings of the GPU step.
@@ -50,11 +50,20 @@ pub struct GpuSolverSettings {
     pub refine_tol: f64,
     pub max_refinements: usize,
     pub device_refinement: bool,
+    /// Steady solves: the smallest relative nonlinear residual asked for (N(u) is f32), the
+    /// pseudo-time step of the preconditioner in cells at the inflow speed, and the most
+    /// iterations (each one f32 solve; the scene's Newton limit is for Newton's method).
+    pub steady_floor: f64,
+    pub steady_cfl: f64,
+    pub steady_max_iter: usize,
+    /// Steady solves: the tolerances of each correction's Uzawa-CG and inner PCG.
+    pub steady_outer_tol: f64,
+    pub steady_inner_tol: f64,
 }
 
 impl Default for GpuSolverSettings {
     fn default() -> Self {
-        GpuSolverSettings { inner_tol: 1e-4, outer_tol: 1e-3, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true }
+        GpuSolverSettings { inner_tol: 1e-4, outer_tol: 1e-3, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true, steady_floor: 1e-7, steady_cfl: 4.0, steady_max_iter: 400, steady_outer_tol: 1e-2, steady_inner_tol: 1e-3 }
     }
 }
 
@@ -77,16 +86,18 @@ pub struct UzawaReport {
 }
 
 /// The device operators and dispatch lists of one BDF coefficient.
-struct DeviceStep {
+pub(super) struct DeviceStep {
     mass_factor: f64,
     pcg_a: Pcg,
     pcg_l: Option<Pcg>,
-    outer: wgpu::Buffer,
+    pub(super) outer: wgpu::Buffer,
     check: wgpu::Buffer,
     /// Where the outer and check scalars come back, reused by every outer iteration.
     staging: wgpu::Buffer,
     advect: Vec<Dispatch>,
-    assemble: Vec<Dispatch>,
+    pub(super) assemble: Vec<Dispatch>,
+    /// The velocity part of the right-hand side the assembly writes.
+    pub(super) rhs_v: wgpu::Buffer,
     start: Vec<Dispatch>,
     after_first_solve: Vec<Dispatch>,
     first_direction: Vec<Dispatch>,
@@ -96,8 +107,8 @@ struct DeviceStep {
     precondition_before: Vec<Dispatch>,
     precondition_after: Vec<Dispatch>,
     /// ‖rhs‖² into check slots 2 + 3, ‖corr‖² into 0 + 1.
-    rhs_norm: Vec<Dispatch>,
-    correction_norm: Vec<Dispatch>,
+    pub(super) rhs_norm: Vec<Dispatch>,
+    pub(super) correction_norm: Vec<Dispatch>,
     keep_previous: Vec<Dispatch>,
 }
 
@@ -105,16 +116,16 @@ pub struct GpuFluid {
     pub gpu: Gpu,
     pub kernels: Kernels,
     pub settings: GpuSolverSettings,
-    host: CpuFluid,
-    nv: usize,
-    np: usize,
-    u: wgpu::Buffer,
+    pub(super) host: CpuFluid,
+    pub(super) nv: usize,
+    pub(super) np: usize,
+    pub(super) u: wgpu::Buffer,
     u_prev: wgpu::Buffer,
-    p: wgpu::Buffer,
+    pub(super) p: wgpu::Buffer,
     tables: MeshTables,
     mesh: MeshBuffers,
-    device_step: Option<DeviceStep>,
-    refinement: Option<Refinement>,
+    pub(super) device_step: Option<DeviceStep>,
+    pub(super) refinement: Option<Refinement>,
     /// The particle stages, and each slot's particle as it started (id, radius, density).
     bodies: Option<DeviceBodies>,
     initial: Vec<crate::particles::Particle>,
@@ -133,8 +144,8 @@ fn upload_csr(gpu: &Gpu, m: &Csr32) -> Result<DeviceCsr> {
 
 /// Whether the GPU step can run this problem, and why not.
 pub fn supports(problem: &Problem) -> Result<()> {
-    if !matches!(problem.mode, TimeMode::Transient { .. }) {
-        bail!("the GPU step runs transient scenes only; use --backend cpu for steady solves");
+    if matches!(problem.mode, TimeMode::SteadyNewton { .. }) && !problem.particles.is_empty() {
+        bail!("the GPU's steady solve has no particles (they move); use a transient scene or --backend cpu");
     }
     crate::cpu::StepOperators::check_problem(problem)
 }
@@ -143,7 +154,11 @@ impl GpuFluid {
     pub fn new(problem: Problem, gpu: Gpu) -> Result<GpuFluid> {
         supports(&problem)?;
         let kernels = Kernels::new(&gpu)?;
-        let host = CpuFluid::new(problem)?;
+        let mut host = CpuFluid::new(problem)?;
+        if matches!(host.problem.mode, TimeMode::SteadyNewton { .. }) {
+            // The steady solve (steady.rs) lags the convection: its operator is Stokes.
+            host.export_symmetric();
+        }
         let nv = 2 * host.space.n_velocity_nodes();
         let np = host.n_dofs() - nv;
         let tables = MeshTables::new(&host.space, host.locator());
@@ -278,7 +293,7 @@ impl GpuFluid {
     /// The BDF coefficient over Δt of the step about to be solved (as the CPU's).
     fn mass_factor(&self) -> f64 {
         let p = &self.host.problem;
-        if !p.inertia {
+        if !p.inertia || matches!(p.mode, TimeMode::SteadyNewton { .. }) {
             0.0
         } else if p.scheme == crate::problem::Scheme::Bdf2 && self.step >= 2 {
             1.5 / p.dt
@@ -288,24 +303,33 @@ impl GpuFluid {
     }
 
     /// Builds the device operators when the step's BDF coefficient changes.
-    fn prepare(&mut self) -> Result<()> {
+    pub(super) fn prepare(&mut self) -> Result<()> {
         if self.device_step.as_ref().is_some_and(|d| d.mass_factor == self.mass_factor()) {
             return Ok(());
         }
         let ops = self.host.step_operators(self.step)?;
+        self.build_device_step(&ops, &ops)
+    }
+
+    /// The device step that corrects with the saddle point of `solve` (its A, Bᵀ, B and
+    /// preconditioners) the residual of `residual` (its f64 system, right-hand side and
+    /// history load): the same operators for a transient step, the pseudo-time preconditioner
+    /// and the steady operator for a steady solve.
+    pub(super) fn build_device_step(&mut self, solve: &crate::cpu::StepOperators, residual: &crate::cpu::StepOperators) -> Result<()> {
+        let ops = residual;
         let (gpu, k) = (&self.gpu, &self.kernels);
         let (nv, np) = (self.nv, self.np);
         let vec = |name: &str, n: usize| gpu.zeros(name, 4 * n as u64);
-        let a = upload_csr(gpu, &ops.a)?;
-        let bt = upload_csr(gpu, &ops.bt)?;
-        let b = upload_csr(gpu, &ops.b)?;
+        let a = upload_csr(gpu, &solve.a)?;
+        let bt = upload_csr(gpu, &solve.bt)?;
+        let b = upload_csr(gpu, &solve.b)?;
         let h = upload_csr(gpu, &ops.history_load)?;
         let groups = match self.settings.block_jacobi {
-            true => crate::gpu::twins::BlockTables::groups(&ops.blocks, gpu.max_binding_bytes()),
+            true => crate::gpu::twins::BlockTables::groups(&solve.blocks, gpu.max_binding_bytes()),
             false => Vec::new(),
         };
-        let pcg_a = Pcg::with_blocks(gpu, k, &a, &ops.a.inverse_diagonal(), &groups)?;
-        let pcg_l = match &ops.pressure_laplacian {
+        let pcg_a = Pcg::with_blocks(gpu, k, &a, &solve.a.inverse_diagonal(), &groups)?;
+        let pcg_l = match &solve.pressure_laplacian {
             Some(l) => Some(Pcg::new(gpu, k, &upload_csr(gpu, l)?, &l.inverse_diagonal())?),
             None => None,
         };
@@ -328,13 +352,13 @@ impl GpuFluid {
         let (rhs_v, rhs_p) = (vec("rhs v", nv)?, vec("rhs p", np)?);
         let mut assemble = vec![o.spmv(&h, &hist, &rhs_v), o.axpy(nv, ONE, 1.0, &fixed_v, &rhs_v), o.axpy(nv, RAMP, 1.0, &lift_v, &rhs_v), o.copy(np, &fixed_p, &rhs_p), o.axpy(np, RAMP, 1.0, &lift_p, &rhs_p)];
         let backflow = match &ops.backflow {
-            Some(table) => DeviceBackflow::new(gpu, k, table, &ops.a, &a.values, &self.u, nv / 2)?,
+            Some(table) => DeviceBackflow::new(gpu, k, table, &solve.a, &a.values, &self.u, nv / 2)?,
             None => None,
         };
         let (tmp_v, du, dp, r, z, d, sd) = (vec("tmp v", nv)?, vec("du", nv)?, vec("dp", np)?, vec("r", np)?, vec("z", np)?, vec("d", np)?, vec("Sd", np)?);
         let (corr_v, corr_p) = (vec("correction rhs v", nv)?, vec("correction rhs p", np)?);
         let zeros = vec("zeros", nv.max(np))?;
-        let minv = gpu.upload("pressure mass inverse", &ops.pressure_mass_inverse)?;
+        let minv = gpu.upload("pressure mass inverse", &solve.pressure_mass_inverse)?;
         // The Uzawa-CG solves the refinement's correction K [δu; δp] = [corr_v; corr_p] from 0.
         let start = vec![o.copy(nv, &corr_v, &pcg_a.b), o.copy(nv, &zeros, &pcg_a.x), o.copy(np, &zeros, &dp)];
         let after_first_solve = vec![o.copy(nv, &pcg_a.x, &du), o.spmv(&b, &du, &r), o.axpy(np, ONE, -1.0, &corr_p, &r)];
@@ -370,7 +394,7 @@ impl GpuFluid {
             refinement.set_patch(gpu, k, &table.system_index, base, &b.term)?;
             assemble.push(b.dispatch);
         }
-        self.device_step = Some(DeviceStep { mass_factor: ops.mass_factor, pcg_a, pcg_l, outer, check, staging: gpu.staging(4 * slot::COUNT as u64), advect, assemble, start, after_first_solve, first_direction, direction_rhs, update, next_direction, precondition_before, precondition_after, rhs_norm, correction_norm, keep_previous });
+        self.device_step = Some(DeviceStep { mass_factor: ops.mass_factor, pcg_a, pcg_l, outer, check, staging: gpu.staging(4 * slot::COUNT as u64), advect, assemble, rhs_v: rhs_v.clone(), start, after_first_solve, first_direction, direction_rhs, update, next_direction, precondition_before, precondition_after, rhs_norm, correction_norm, keep_previous });
         self.refinement = Some(refinement);
         Ok(())
     }
@@ -397,7 +421,7 @@ impl GpuFluid {
     }
 
     /// The f32 Uzawa-CG on the correction K [δu; δp] = [corr_v; corr_p], from zero.
-    fn correction_solve(&self, report: &mut UzawaReport) -> Result<()> {
+    pub(super) fn correction_solve(&self, report: &mut UzawaReport) -> Result<()> {
         let d = self.device_step.as_ref().expect("prepared");
         let (gpu, k) = (&self.gpu, &self.kernels);
         run(gpu, k, &[&d.start]);
@@ -425,7 +449,7 @@ impl GpuFluid {
     }
 
     /// Runs `list` and reads the sum of check slots `slots` back.
-    fn check_sum(&self, list: &[Dispatch], slots: [usize; 2]) -> Result<f64> {
+    pub(super) fn check_sum(&self, list: &[Dispatch], slots: [usize; 2]) -> Result<f64> {
         let d = self.device_step.as_ref().expect("prepared");
         run(&self.gpu, &self.kernels, &[list]);
         let c: Vec<f32> = self.gpu.read_via(&d.staging, &d.check, slot::COUNT)?;

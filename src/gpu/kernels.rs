@@ -7,7 +7,7 @@ use anyhow::Result;
 use std::collections::HashMap;
 
 /// Each shader file (with the snippets it is compiled after) and its entry points.
-pub const SHADERS: [(&str, &str, &[&str]); 12] = [
+pub const SHADERS: [(&str, &str, &[&str]); 13] = [
     ("spmv", include_str!("../../shaders/spmv.wgsl"), &["spmv", "residual"]),
     ("blas", include_str!("../../shaders/blas.wgsl"), &["axpy_scalar", "xpay_scalar", "mul", "copy"]),
     ("reduce", include_str!("../../shaders/reduce.wgsl"), &["dot_partial", "reduce_partials", "max_partial", "reduce_max"]),
@@ -17,6 +17,7 @@ pub const SHADERS: [(&str, &str, &[&str]); 12] = [
     ("characteristics", include_str!("../../shaders/characteristics.wgsl"), &["trace_feet"]),
     ("precond", include_str!("../../shaders/precond.wgsl"), &["block_jacobi"]),
     ("backflow", include_str!("../../shaders/backflow.wgsl"), &["outlet_backflow"]),
+    ("convection", include_str!("../../shaders/convection.wgsl"), &["convection_load"]),
     ("bodies", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/bodies.wgsl")), &["rigid_extract", "correct_velocity", "move_bodies", "reinject_bodies"]),
     ("broad_phase", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/contact_common.wgsl"), include_str!("../../shaders/broad_phase.wgsl")), &["grid_clear", "grid_count", "grid_fill", "grid_sort", "constraints_count", "constraints_fill"]),
     (
@@ -88,6 +89,7 @@ impl Kernels {
 }
 
 /// One recorded dispatch: a pipeline, its bind group and its workgroup counts.
+#[derive(Clone)]
 pub struct Dispatch {
     pub entry: &'static str,
     pub bind: wgpu::BindGroup,

@@ -9,6 +9,8 @@ pub mod buffers;
 pub mod contact;
 pub mod contact_twins;
 pub mod context;
+pub mod convection;
+pub mod convection_twins;
 pub mod gather;
 pub mod kernels;
 pub mod fluid;
@@ -17,6 +19,7 @@ pub mod ops;
 pub mod pcg;
 pub mod refine;
 pub mod refine_twins;
+pub mod steady;
 pub mod timer;
 pub mod twins;
 

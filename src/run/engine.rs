@@ -40,13 +40,6 @@ impl Engine {
         }
     }
 
-    pub fn host_mut(&mut self) -> &mut CpuFluid {
-        match self {
-            Engine::Cpu(f) => f,
-            Engine::Gpu(g) => g.host_mut(),
-        }
-    }
-
     /// Brings the host mirror up to date (a read-back on the GPU).
     pub fn sync(&mut self) -> Result<()> {
         match self {
@@ -59,6 +52,15 @@ impl Engine {
         match self {
             Engine::Cpu(f) => f.restore(s),
             Engine::Gpu(g) => g.restore(s),
+        }
+    }
+
+    /// A steady solve (CPU: Newton's method; GPU: Picard–Anderson), its iteration count, and the
+    /// host mirror holding the solution after.
+    pub fn solve_steady(&mut self, tol: f64, max_iter: usize) -> Result<usize> {
+        match self {
+            Engine::Cpu(f) => Ok(f.solve_steady_newton(tol, max_iter)?.iterations),
+            Engine::Gpu(g) => Ok(g.solve_steady(tol, max_iter)?.iterations),
         }
     }
 

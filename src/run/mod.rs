@@ -239,9 +239,8 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
     let mode = engine.host().problem.mode;
     match mode {
         TimeMode::SteadyNewton { tol, max_iter } => {
-            let f = engine.host_mut();
-            let r = times.time("solve", || f.solve_steady_newton(tol, max_iter))?;
-            newton_iterations = Some(r.iterations);
+            newton_iterations = Some(times.time("solve", || engine.solve_steady(tol, max_iter))?);
+            let f = engine.host();
             w.forces(f);
             w.output(f)?;
         }
@@ -268,7 +267,7 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
             while engine.step() < steps {
                 // The GPU's fields come back only when something reads them.
                 let next = engine.step() + 1;
-                let read = !engine.is_gpu() || w.forces.is_some() || next % interval == 0 || checkpointer.due(next) || next == steps || STOP_REQUESTED.load(Ordering::SeqCst);
+                let read = !engine.is_gpu() || tol.is_some() || w.forces.is_some() || next % interval == 0 || checkpointer.due(next) || next == steps || STOP_REQUESTED.load(Ordering::SeqCst);
                 let checked = step(engine.stages(), &mut times).and_then(|info| {
                     guard.check_solve(engine.host(), engine.step(), &info)?;
                     if read {
