@@ -397,13 +397,13 @@ fn run() -> Result<ExitCode> {
             let info = serde_json::json!({
                 "version": env!("CARGO_PKG_VERSION"),
                 "backends": [{"name": "cpu", "precision": "f64", "solver": "faer sparse LU (steady Newton), LDLT with refinement (transient)", "threads": threads}],
-                "gpu_step": "all stages for transient scenes (a do-nothing outlet, or a pinned pressure vertex in a closed box or periodic channel): fluid (advect, right-hand side, solve) and particles (rigid, contact, correct, move) on the device; with particles the penalized operators are re-assembled on the host each step",
+                "gpu_step": "all stages for transient scenes (a do-nothing outlet, or a pinned pressure vertex in a closed box or periodic channel): fluid (advect, right-hand side, solve) and particles (rigid, contact, correct, move) on the device; with particles the penalized operators are re-assembled on the host each step; steady scenes without particles by Anderson-accelerated defect correction (convection load on the device, f32 corrections with ρ/Δτ M + S)",
                 "adapters": adapters,
             });
             if json {
                 println!("{}", serde_json::to_string_pretty(&info)?);
             } else {
-                println!("pipeflow {}\nbackend cpu: f64, faer sparse LU (steady Newton) and LDLT with refinement (transient), {threads} threads\nbackend gpu: f32 fluid stages (characteristics, SpMV right-hand side, Uzawa-CG with block-Jacobi PCG and Cahouet–Chabard inside f64 iterative refinement: on the device with SHADER_F64, else on the host) and the particle stages (rigid extraction, contact projection, correction, move) for transient scenes with an outlet (run --backend gpu, compare); with particles the penalized operators are re-assembled on the host each step", env!("CARGO_PKG_VERSION"));
+                println!("pipeflow {}\nbackend cpu: f64, faer sparse LU (steady Newton) and LDLT with refinement (transient), {threads} threads\nbackend gpu: f32 fluid stages (characteristics, SpMV right-hand side, Uzawa-CG with block-Jacobi PCG and Cahouet–Chabard inside f64 iterative refinement: on the device with SHADER_F64, else on the host) and the particle stages (rigid extraction, contact projection, correction, move) for transient scenes with an outlet (run --backend gpu, compare); with particles the penalized operators are re-assembled on the host each step; steady scenes without particles by Anderson-accelerated defect correction (convection load on the device, f32 corrections with ρ/Δτ M + S)", env!("CARGO_PKG_VERSION"));
                 if adapters.is_empty() {
                     println!("adapters: none found (WGPU_BACKEND={})", std::env::var("WGPU_BACKEND").unwrap_or_default());
                 }
@@ -434,7 +434,8 @@ fn print_summary(s: &pipeflow::run::RunSummary) {
     println!("scene {}  backend {}  mesh {} ({} triangles, {} DOFs)", s.scene, s.backend, s.mesh, s.triangles, s.dofs);
     println!("steps {}  t = {:.6e} s  wall {:.2} s  max CFL {:.2}", s.steps, s.t, s.wall_s, s.max_cfl);
     if let Some(n) = s.newton_iterations {
-        println!("steady Newton: {n} iterations");
+        let method = if s.backend.starts_with("gpu") { "Picard–Anderson (convection lagged, pseudo-time preconditioner)" } else { "Newton" };
+        println!("steady {method}: {n} iterations");
     }
     if s.backend.starts_with("gpu") {
         println!("linear algebra: {}, last true relative residual {:.2e}", s.solver, s.last_relative_residual);

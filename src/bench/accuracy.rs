@@ -1,7 +1,7 @@
 //! `pipeflow bench accuracy`: run time against error. Each case is swept over mesh size and ε,
 //! and over the solver tolerance (DFG) or Δt (settling); each point gives its error against the
-//! reference and its wall time on the CPU reference and, with `--gpu`, the settling points on the
-//! GPU step too (DFG is steady and free rotation a Stokes shear solve: CPU only). The
+//! reference and its wall time on the CPU reference and, with `--gpu`, the DFG and settling
+//! points on the GPU too (free rotation, a Stokes shear solve with a particle, is CPU only). The
 //! sweep is written as CSV and as a log–log PNG with the Pareto front ringed, and the cheapest
 //! setting reaching 10%, 1% and 0.1% is printed.
 
@@ -45,8 +45,10 @@ pub struct AccuracyReport {
 
 pub const CASES: [&str; 3] = ["dfg-2d1-penalized", "free-rotation", "settling"];
 
-/// The penalized DFG 2D-1 cylinder: band-refined meshes × ε, and the Newton tolerance on L2.
-fn dfg_points(small: bool) -> Result<Vec<AccuracyPoint>> {
+/// The penalized DFG 2D-1 cylinder: band-refined meshes × ε, and the Newton tolerance on L2;
+/// with `gpu` each point's steady solve on the GPU too (Picard–Anderson to the same tolerance
+/// or its f32 floor).
+fn dfg_points(small: bool, gpu: bool) -> Result<Vec<AccuracyPoint>> {
     let scene = Scene::load(&cases_dir().join("dfg-2d1-penalized.toml"))?;
     let levels: &[usize] = if small { &[1] } else { &[1, 2, 3] };
     let epsilons: &[f64] = if small { &[1e-2, 1e-4] } else { &[1e-2, 1e-4, 1e-6] };
@@ -64,6 +66,14 @@ fn dfg_points(small: bool) -> Result<Vec<AccuracyPoint>> {
                 f.solve_steady_newton(tol, 30)?;
                 let cd = f.force_coefficients()[0][0];
                 out.push(AccuracyPoint { case: "dfg-2d1-penalized".into(), backend: "cpu".into(), setting: format!("mesh L{level}, eps {eps:.0e}, Newton tol {tol:.0e}"), dofs: f.n_dofs(), error: (cd / dfg::CD - 1.0).abs(), wall_s: t0.elapsed().as_secs_f64(), pareto: false });
+                if gpu {
+                    let t0 = std::time::Instant::now();
+                    let mut g = crate::gpu::fluid::GpuFluid::new(f.problem.clone(), Gpu::open(AdapterChoice::Any)?)?;
+                    let tol = tol.max(g.settings.steady_floor);
+                    g.solve_steady(tol, 30)?;
+                    let cd = g.host().force_coefficients()[0][0];
+                    out.push(AccuracyPoint { case: "dfg-2d1-penalized".into(), backend: "gpu".into(), setting: format!("mesh L{level}, eps {eps:.0e}, residual tol {tol:.0e}, gpu"), dofs: f.n_dofs(), error: (cd / dfg::CD - 1.0).abs(), wall_s: t0.elapsed().as_secs_f64(), pareto: false });
+                }
             }
         }
     }
@@ -118,14 +128,14 @@ fn mark_pareto(points: &mut [AccuracyPoint]) {
 pub fn bench_accuracy(case: &str, small: bool, gpu: bool, out_dir: &Path) -> Result<AccuracyReport> {
     let wanted: Vec<&str> = if case == "all" { CASES.to_vec() } else if CASES.contains(&case) { vec![case] } else { bail!("unknown accuracy case `{case}`; known: {}, all", CASES.join(", ")) };
     // The adapter first: without one a --gpu sweep fails before its CPU runs.
-    let gpu_adapter = match gpu && wanted.contains(&"settling") {
+    let gpu_adapter = match gpu && (wanted.contains(&"settling") || wanted.contains(&"dfg-2d1-penalized")) {
         true => Some(Gpu::open(AdapterChoice::Any)?.adapter.name),
         false => None,
     };
     let mut points = Vec::new();
     for c in &wanted {
         match *c {
-            "dfg-2d1-penalized" => points.extend(dfg_points(small)?),
+            "dfg-2d1-penalized" => points.extend(dfg_points(small, gpu)?),
             "free-rotation" => points.extend(rotation_points(small)?),
             _ => points.extend(settling_points(small, gpu)?),
         }

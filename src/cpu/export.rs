@@ -298,9 +298,11 @@ impl CpuFluid {
         // blocks are shared out across threads.
         let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(chunks.len()).max(1);
         let mut inverses: Vec<Option<Vec<f64>>> = vec![None; chunks.len()];
+        // At least one per thread: a scene with nothing penalized has no blocks.
+        let per_thread = chunks.len().div_ceil(threads).max(1);
         std::thread::scope(|s| {
-            for (t, out) in inverses.chunks_mut(chunks.len().div_ceil(threads)).enumerate() {
-                let first = t * chunks.len().div_ceil(threads);
+            for (t, out) in inverses.chunks_mut(per_thread).enumerate() {
+                let first = t * per_thread;
                 let chunks = &chunks;
                 s.spawn(move || {
                     for (k, slot) in out.iter_mut().enumerate() {
@@ -515,6 +517,17 @@ mod tests {
     fn the_exported_rhs_reproduces_the_cpu_rhs() {
         let text = "[mesh]\nkind = \"channel\"\nlength = 0.6\nheight = 0.2\nnx = 24\nny = 8\n[fluid]\ndensity = 1.0\nviscosity = 1.0e-3\n[inlet]\nu_max = 1.5\nramp_time = 0.05\n[[obstacles]]\ncenter = [0.2, 0.1]\nradius = 0.05\n[time]\nmode = \"transient\"\ndt = 0.01\nsteps = 3\n";
         exported_rhs_matches(text, 0.05);
+    }
+
+    /// Nothing penalized, no blocks (the block inverses were shared out over zero chunks).
+    #[test]
+    fn a_scene_with_nothing_penalized_exports_no_blocks() {
+        let text = "[mesh]\nkind = \"channel\"\nlength = 0.6\nheight = 0.2\nnx = 12\nny = 4\n[fluid]\ndensity = 1.0\nviscosity = 1.0e-3\n[inlet]\nu_max = 1.5\n[time]\nmode = \"transient\"\ndt = 0.01\nsteps = 3\n";
+        let scene = crate::scene::Scene::from_str(text, std::path::Path::new("plain.toml")).unwrap();
+        let mut f = CpuFluid::new(scene.problem).unwrap();
+        let ops = f.step_operators(0).unwrap();
+        assert!(ops.blocks.is_empty());
+        assert_eq!(ops.a.n_rows(), ops.n_velocity);
     }
 
     /// Heavy particles carry their density into the history's load (ρ̃/Δt ∫ h·v).

@@ -54,6 +54,11 @@ impl GpuFluid {
     /// `settings.steady_floor`), in at most `max_iter` iterations (at least
     /// `settings.steady_max_iter`: a Newton limit is too few); the host mirror holds it after.
     pub fn solve_steady(&mut self, tol: f64, max_iter: usize) -> Result<SteadyReport> {
+        self.solve_steady_reporting(tol, max_iter, &mut |_, _| {})
+    }
+
+    /// As `solve_steady`, calling `progress(iteration, residual)` at every iterate.
+    pub fn solve_steady_reporting(&mut self, tol: f64, max_iter: usize, progress: &mut dyn FnMut(usize, f64)) -> Result<SteadyReport> {
         let residual = self.host.step_operators(self.step)?;
         self.host.pseudo_mass_factor = Some(1.0 / self.pseudo_time_step());
         let preconditioner = self.host.step_operators(self.step);
@@ -64,7 +69,7 @@ impl GpuFluid {
         // transient step's solve.
         let transient = self.settings;
         (self.settings.outer_tol, self.settings.inner_tol) = (transient.steady_outer_tol, transient.steady_inner_tol);
-        let result = self.picard_anderson(&mut refine, tol.max(self.settings.steady_floor), max_iter.max(self.settings.steady_max_iter));
+        let result = self.picard_anderson(&mut refine, tol.max(self.settings.steady_floor), max_iter.max(self.settings.steady_max_iter), progress);
         self.refinement = Some(refine);
         self.settings = transient;
         let report = result?;
@@ -87,7 +92,7 @@ impl GpuFluid {
         }
     }
 
-    fn picard_anderson(&self, refine: &mut Refinement, tol: f64, max_iter: usize) -> Result<SteadyReport> {
+    fn picard_anderson(&self, refine: &mut Refinement, tol: f64, max_iter: usize, progress: &mut dyn FnMut(usize, f64)) -> Result<SteadyReport> {
         let d = self.device_step.as_ref().expect("prepared");
         let (gpu, k) = (&self.gpu, &self.kernels);
         let (nv, np) = (self.nv, self.np);
@@ -124,6 +129,7 @@ impl GpuFluid {
         let restore_best = vec![o.copy(nv, &best.v, &self.u), o.copy(np, &best.p, &self.p)];
         let mut gram = [[0.0f64; DEPTH]; DEPTH];
         let (mut best_rel, mut best_it) = (f64::INFINITY, 0);
+        let clock = std::time::Instant::now();
         for it in 0..max_iter {
             run(gpu, k, &[&assemble]);
             refine.begin(gpu, k)?;
@@ -136,6 +142,7 @@ impl GpuFluid {
                 bail!("steady solve on the GPU, Picard–Anderson iteration {it}, field velocity/pressure: the nonlinear residual is {rel:.3e} (diverged)");
             }
             report.residuals.push(rel);
+            progress(it, rel);
             if rel < best_rel {
                 (best_rel, best_it) = (rel, it);
                 run(gpu, k, &[&keep_best]);
@@ -151,9 +158,12 @@ impl GpuFluid {
                 report.iterations = best_it;
                 report.solver.true_relative_residual = best_rel;
                 gpu.wait()?;
+                report.solver.refinement_seconds = clock.elapsed().as_secs_f64() - report.solver.correction_seconds;
                 return Ok(report);
             }
+            let t0 = std::time::Instant::now();
             self.correction_solve(&mut report.solver)?;
+            report.solver.correction_seconds += t0.elapsed().as_secs_f64();
             refine.update(gpu, k, scale)?;
             refine.finish(gpu, k);
             report.solver.refinements += 1;

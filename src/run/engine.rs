@@ -57,10 +57,11 @@ impl Engine {
 
     /// A steady solve (CPU: Newton's method; GPU: Picard–Anderson), its iteration count, and the
     /// host mirror holding the solution after.
-    pub fn solve_steady(&mut self, tol: f64, max_iter: usize) -> Result<usize> {
+    /// The GPU's iterations are many (about a hundred) and report to `progress`.
+    pub fn solve_steady(&mut self, tol: f64, max_iter: usize, progress: &mut dyn FnMut(usize, f64)) -> Result<usize> {
         match self {
             Engine::Cpu(f) => Ok(f.solve_steady_newton(tol, max_iter)?.iterations),
-            Engine::Gpu(g) => Ok(g.solve_steady(tol, max_iter)?.iterations),
+            Engine::Gpu(g) => Ok(g.solve_steady_reporting(tol, max_iter, progress)?.iterations),
         }
     }
 

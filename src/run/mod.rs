@@ -239,7 +239,17 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
     let mode = engine.host().problem.mode;
     match mode {
         TimeMode::SteadyNewton { tol, max_iter } => {
-            newton_iterations = Some(times.time("solve", || engine.solve_steady(tol, max_iter))?);
+            let spinner = match opts.progress && engine.is_gpu() {
+                true => ProgressBar::new_spinner(),
+                false => ProgressBar::hidden(),
+            };
+            let mut show = |it: usize, residual: f64| {
+                spinner.set_message(format!("steady iteration {it}, relative nonlinear residual {residual:.2e}"));
+                spinner.tick();
+            };
+            let solved = times.time("solve", || engine.solve_steady(tol, max_iter, &mut show));
+            spinner.finish_and_clear();
+            newton_iterations = Some(solved?);
             let f = engine.host();
             w.forces(f);
             w.output(f)?;
