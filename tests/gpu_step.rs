@@ -36,6 +36,21 @@ fn gpu_steps_match_the_cpu_reference() {
     }
 }
 
+/// Flow starting in a plain channel, nothing penalized (no blocks for the preconditioner; the
+/// host export panicked on it): the GPU steps follow the CPU reference.
+#[test]
+fn gpu_steps_of_a_plain_channel_match_the_cpu_reference() {
+    let Some(gpu) = gpu_or_skip() else { return };
+    let text = "[mesh]\nkind = \"channel\"\nlength = 0.6\nheight = 0.2\nnx = 12\nny = 4\n[fluid]\ndensity = 1.0\nviscosity = 1.0e-3\n[inlet]\nu_max = 0.5\nramp_time = 0.0\n[time]\nmode = \"transient\"\ndt = 0.01\nsteps = 2\n";
+    let scene = Scene::from_str(text, Path::new("plain.toml")).unwrap();
+    let report = compare(&scene, 2, gpu).unwrap();
+    report.steps.iter().for_each(print);
+    for s in &report.steps {
+        assert!(s.gpu_relative_residual < 1e-9, "step {}: {s:?}", s.step);
+        assert!(s.u_rel_l2 < 1e-6 && s.p_rel_l2 < 1e-5, "step {}: u {:.2e}, p {:.2e}", s.step, s.u_rel_l2, s.p_rel_l2);
+    }
+}
+
 /// A closed box (walls all round, the pressure pinned at one vertex as on the CPU) with a
 /// settling disk: BDF1 then BDF2 steps on the GPU follow the CPU reference.
 #[test]

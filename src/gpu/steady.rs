@@ -152,7 +152,7 @@ impl GpuFluid {
             let stalled = it >= best_it + STALL;
             if rel <= tol || norm_r == 0.0 || stalled {
                 if stalled && best_rel > 10.0 * tol {
-                    bail!("steady solve on the GPU: Picard–Anderson stalled at a relative nonlinear residual of {best_rel:.3e} (target {tol:.1e}; f32 cannot resolve this problem further, use --backend cpu)");
+                    bail!("steady solve on the GPU: Picard–Anderson stalled at a relative nonlinear residual of {best_rel:.3e} after {it} iterations (no smaller one in the last {STALL}; target {tol:.1e}); use --backend cpu");
                 }
                 run(gpu, k, &[&restore_best]);
                 report.iterations = best_it;
