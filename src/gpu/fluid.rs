@@ -56,14 +56,17 @@ pub struct GpuSolverSettings {
     pub steady_floor: f64,
     pub steady_cfl: f64,
     pub steady_max_iter: usize,
-    /// Steady solves: the tolerances of each correction's Uzawa-CG and inner PCG.
+    /// Steady solves: the tolerances of each correction's Uzawa-CG and inner PCG. Loose: the
+    /// next iterate's residual is exact, and on the DFG channel at 44×8 cells 1e-1 / 1e-2 took
+    /// 134 corrections and 8,560 PCG iterations where 1e-2 / 1e-3 took 130 and 27,950
+    /// (3e-1 / 1e-2: 168 and 8,540).
     pub steady_outer_tol: f64,
     pub steady_inner_tol: f64,
 }
 
 impl Default for GpuSolverSettings {
     fn default() -> Self {
-        GpuSolverSettings { inner_tol: 1e-4, outer_tol: 1e-3, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true, steady_floor: 1e-7, steady_cfl: 4.0, steady_max_iter: 400, steady_outer_tol: 1e-2, steady_inner_tol: 1e-3 }
+        GpuSolverSettings { inner_tol: 1e-4, outer_tol: 1e-3, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true, steady_floor: 1e-7, steady_cfl: 4.0, steady_max_iter: 400, steady_outer_tol: 1e-1, steady_inner_tol: 1e-2 }
     }
 }
 
