@@ -54,11 +54,12 @@ impl GpuFluid {
     /// `settings.steady_floor`), in at most `max_iter` iterations (at least
     /// `settings.steady_max_iter`: a Newton limit is too few); the host mirror holds it after.
     pub fn solve_steady(&mut self, tol: f64, max_iter: usize) -> Result<SteadyReport> {
-        self.solve_steady_reporting(tol, max_iter, &mut |_, _| {})
+        self.solve_steady_reporting(tol, max_iter, &mut |_, _| true)
     }
 
-    /// As `solve_steady`, calling `progress(iteration, residual)` at every iterate.
-    pub fn solve_steady_reporting(&mut self, tol: f64, max_iter: usize, progress: &mut dyn FnMut(usize, f64)) -> Result<SteadyReport> {
+    /// As `solve_steady`, calling `progress(iteration, residual)` at every iterate; the solve
+    /// stops with an error when it returns false (an interrupt).
+    pub fn solve_steady_reporting(&mut self, tol: f64, max_iter: usize, progress: &mut dyn FnMut(usize, f64) -> bool) -> Result<SteadyReport> {
         let residual = self.host.step_operators(self.step)?;
         self.host.pseudo_mass_factor = Some(1.0 / self.pseudo_time_step());
         let preconditioner = self.host.step_operators(self.step);
@@ -92,7 +93,7 @@ impl GpuFluid {
         }
     }
 
-    fn picard_anderson(&self, refine: &mut Refinement, tol: f64, max_iter: usize, progress: &mut dyn FnMut(usize, f64)) -> Result<SteadyReport> {
+    fn picard_anderson(&self, refine: &mut Refinement, tol: f64, max_iter: usize, progress: &mut dyn FnMut(usize, f64) -> bool) -> Result<SteadyReport> {
         let d = self.device_step.as_ref().expect("prepared");
         let (gpu, k) = (&self.gpu, &self.kernels);
         let (nv, np) = (self.nv, self.np);
@@ -142,7 +143,9 @@ impl GpuFluid {
                 bail!("steady solve on the GPU, Picard–Anderson iteration {it}, field velocity/pressure: the nonlinear residual is {rel:.3e} (diverged)");
             }
             report.residuals.push(rel);
-            progress(it, rel);
+            if !progress(it, rel) {
+                bail!("steady solve on the GPU: interrupted at Picard–Anderson iteration {it} (relative nonlinear residual {rel:.3e}); no output was written");
+            }
             if rel < best_rel {
                 (best_rel, best_it) = (rel, it);
                 run(gpu, k, &[&keep_best]);

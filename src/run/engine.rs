@@ -57,8 +57,9 @@ impl Engine {
 
     /// A steady solve (CPU: Newton's method; GPU: Picard–Anderson), its iteration count, and the
     /// host mirror holding the solution after.
-    /// The GPU's iterations are many (about a hundred) and report to `progress`.
-    pub fn solve_steady(&mut self, tol: f64, max_iter: usize, progress: &mut dyn FnMut(usize, f64)) -> Result<usize> {
+    /// The GPU's iterations are many (about a hundred) and report to `progress`, which stops
+    /// the solve by returning false.
+    pub fn solve_steady(&mut self, tol: f64, max_iter: usize, progress: &mut dyn FnMut(usize, f64) -> bool) -> Result<usize> {
         match self {
             Engine::Cpu(f) => Ok(f.solve_steady_newton(tol, max_iter)?.iterations),
             Engine::Gpu(g) => Ok(g.solve_steady_reporting(tol, max_iter, progress)?.iterations),

@@ -243,9 +243,11 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
                 true => ProgressBar::new_spinner(),
                 false => ProgressBar::hidden(),
             };
+            // A GPU steady solve takes minutes: an interrupt (Ctrl-C, SIGTERM) ends it.
             let mut show = |it: usize, residual: f64| {
                 spinner.set_message(format!("steady iteration {it}, relative nonlinear residual {residual:.2e}"));
                 spinner.tick();
+                !STOP_REQUESTED.load(Ordering::SeqCst)
             };
             let solved = times.time("solve", || engine.solve_steady(tol, max_iter, &mut show));
             spinner.finish_and_clear();
