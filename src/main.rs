@@ -32,7 +32,7 @@ enum BenchMode {
         case: String,
         #[arg(long)]
         small: bool,
-        /// Also run the settling points on the GPU step (any adapter, the software one included).
+        /// Also run the DFG and settling points on the GPU (any adapter, the software one included).
         #[arg(long)]
         gpu: bool,
         /// Folder for accuracy.csv and accuracy.png.

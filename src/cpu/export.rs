@@ -225,6 +225,15 @@ impl CpuFluid {
         })
     }
 
+    /// The operators of the step after `step` with the mass factor `mass_factor` in place of the
+    /// scheme's: the GPU steady solve's preconditioner ρ/Δτ M + S (mass_factor = 1/Δτ).
+    pub fn pseudo_time_operators(&mut self, step: usize, mass_factor: f64) -> Result<StepOperators> {
+        self.pseudo_mass_factor = Some(mass_factor);
+        let ops = self.step_operators(step);
+        self.pseudo_mass_factor = None;
+        ops
+    }
+
     /// Exports (step_operators) with the boundary columns eliminated, as the symmetric solver
     /// does: the GPU's steady solve works on the symmetric Stokes operator and adds the
     /// convection as a load, where this mirror's own Newton solve would be nonsymmetric.

@@ -61,9 +61,9 @@ pub struct CpuFluid {
     pub t: f64,
     pub step: usize,
     pub last_residual: f64,
-    /// Set while exporting the pseudo-time preconditioner ρ/Δτ M + S of the GPU's steady solve:
-    /// the mass factor 1/Δτ in place of the scheme's.
-    pub pseudo_mass_factor: Option<f64>,
+    /// Set while exporting the pseudo-time preconditioner ρ/Δτ M + S of the GPU's steady solve
+    /// (`pseudo_time_operators`): the mass factor 1/Δτ in place of the scheme's.
+    pub(super) pseudo_mass_factor: Option<f64>,
     /// Refactorize at every solve even when the matrix did not change (`bench skips` measures
     /// what the reuse saves).
     pub always_refactorize: bool,

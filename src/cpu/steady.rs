@@ -49,4 +49,3 @@ impl CpuFluid {
         bail!("steady Newton did not converge in {max_iter} iterations: last relative change {:.3e} (tolerance {tol:.1e})", changes.last().unwrap())
     }
 }
-

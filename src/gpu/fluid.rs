@@ -27,7 +27,7 @@ use crate::problem::{Problem, TimeMode};
 use anyhow::{bail, Result};
 
 /// Slots of the outer scalar buffer beyond CG's own (twins::slot).
-pub(super) const RAMP: usize = 6;
+const RAMP: usize = 6;
 const ONE: usize = 7;
 
 /// Solver settings of the GPU step.
@@ -319,14 +319,13 @@ impl GpuFluid {
     /// history load): the same operators for a transient step, the pseudo-time preconditioner
     /// and the steady operator for a steady solve.
     pub(super) fn build_device_step(&mut self, solve: &crate::cpu::StepOperators, residual: &crate::cpu::StepOperators) -> Result<()> {
-        let ops = residual;
         let (gpu, k) = (&self.gpu, &self.kernels);
         let (nv, np) = (self.nv, self.np);
         let vec = |name: &str, n: usize| gpu.zeros(name, 4 * n as u64);
         let a = upload_csr(gpu, &solve.a)?;
         let bt = upload_csr(gpu, &solve.bt)?;
         let b = upload_csr(gpu, &solve.b)?;
-        let h = upload_csr(gpu, &ops.history_load)?;
+        let h = upload_csr(gpu, &residual.history_load)?;
         let groups = match self.settings.block_jacobi {
             true => crate::gpu::twins::BlockTables::groups(&solve.blocks, gpu.max_binding_bytes()),
             false => Vec::new(),
@@ -344,17 +343,17 @@ impl GpuFluid {
         let partials = gpu.zeros("partials", 4 * m as u64)?;
         let o = Ops { gpu, k, scalars: &outer, partials: &partials };
         let c = Ops { gpu, k, scalars: &check, partials: &partials };
-        let points = gpu.upload("trace points", &ops.trace_points)?;
-        let hist = vec("history", 2 * ops.trace_points.len())?;
-        let tp = self.tables.params(ops.trace_points.len(), self.host.problem.dt, self.host.problem.scheme == crate::problem::Scheme::Bdf2 && self.step >= 2);
+        let points = gpu.upload("trace points", &residual.trace_points)?;
+        let hist = vec("history", 2 * residual.trace_points.len())?;
+        let tp = self.tables.params(residual.trace_points.len(), self.host.problem.dt, self.host.problem.scheme == crate::problem::Scheme::Bdf2 && self.step >= 2);
         let advect = vec![self.mesh.trace_dispatch(gpu, k, &tp, &points, &self.u, &self.u_prev, &hist)];
-        let fixed_v = gpu.upload("rhs fixed v", &ops.rhs_fixed[..nv])?;
-        let fixed_p = gpu.upload("rhs fixed p", &ops.rhs_fixed[nv..])?;
-        let lift_v = gpu.upload("lift v", &ops.inflow_lift[..nv])?;
-        let lift_p = gpu.upload("lift p", &ops.inflow_lift[nv..])?;
+        let fixed_v = gpu.upload("rhs fixed v", &residual.rhs_fixed[..nv])?;
+        let fixed_p = gpu.upload("rhs fixed p", &residual.rhs_fixed[nv..])?;
+        let lift_v = gpu.upload("lift v", &residual.inflow_lift[..nv])?;
+        let lift_p = gpu.upload("lift p", &residual.inflow_lift[nv..])?;
         let (rhs_v, rhs_p) = (vec("rhs v", nv)?, vec("rhs p", np)?);
         let mut assemble = vec![o.spmv(&h, &hist, &rhs_v), o.axpy(nv, ONE, 1.0, &fixed_v, &rhs_v), o.axpy(nv, RAMP, 1.0, &lift_v, &rhs_v), o.copy(np, &fixed_p, &rhs_p), o.axpy(np, RAMP, 1.0, &lift_p, &rhs_p)];
-        let backflow = match &ops.backflow {
+        let backflow = match &residual.backflow {
             Some(table) => DeviceBackflow::new(gpu, k, table, &solve.a, &a.values, &self.u, nv / 2)?,
             None => None,
         };
@@ -390,14 +389,14 @@ impl GpuFluid {
         correction_norm.extend(c.dot(np, &corr_p, &corr_p, 1));
         let keep_previous = vec![o.copy(nv, &self.u, &self.u_prev)];
         let buffers = RefineBuffers { u: &self.u, p: &self.p, rhs_v: &rhs_v, rhs_p: &rhs_p, corr_v: &corr_v, corr_p: &corr_p, du: &du, dp: &dp };
-        let mut refinement = Refinement::new(gpu, k, &ops.system.row_ptr, &ops.system.col_idx, &ops.system_f64, nv, buffers, self.settings.device_refinement)?;
-        if let (Some(b), Some(table)) = (backflow, &ops.backflow) {
+        let mut refinement = Refinement::new(gpu, k, &residual.system.row_ptr, &residual.system.col_idx, &residual.system_f64, nv, buffers, self.settings.device_refinement)?;
+        if let (Some(b), Some(table)) = (backflow, &residual.backflow) {
             // u^n is the device's u until the solve overwrites it: the term goes with the load.
-            let base = table.system_index.iter().map(|&i| ops.system_f64[i as usize]).collect();
+            let base = table.system_index.iter().map(|&i| residual.system_f64[i as usize]).collect();
             refinement.set_patch(gpu, k, &table.system_index, base, &b.term)?;
             assemble.push(b.dispatch);
         }
-        self.device_step = Some(DeviceStep { mass_factor: ops.mass_factor, pcg_a, pcg_l, outer, check, staging: gpu.staging(4 * slot::COUNT as u64), advect, assemble, rhs_v: rhs_v.clone(), start, after_first_solve, first_direction, direction_rhs, update, next_direction, precondition_before, precondition_after, rhs_norm, correction_norm, keep_previous });
+        self.device_step = Some(DeviceStep { mass_factor: residual.mass_factor, pcg_a, pcg_l, outer, check, staging: gpu.staging(4 * slot::COUNT as u64), advect, assemble, rhs_v: rhs_v.clone(), start, after_first_solve, first_direction, direction_rhs, update, next_direction, precondition_before, precondition_after, rhs_norm, correction_norm, keep_previous });
         self.refinement = Some(refinement);
         Ok(())
     }
@@ -421,6 +420,13 @@ impl GpuFluid {
             bail!("step {}, t = {:.6e} s, stage solve, field velocity: the inner PCG ({what}) stalled at true relative residual {:.3e} after {} iterations", self.step, self.t, r.true_relative_residual, r.iterations);
         }
         Ok(())
+    }
+
+    /// The inflow ramp s(t) of the right-hand side H·history + f₀ + s(t)·lift, for the assembly.
+    pub(super) fn write_inflow_ramp(&self) {
+        let d = self.device_step.as_ref().expect("prepared");
+        let ramp = self.host.problem.inlet.map_or(0.0, |i| i.ramp(self.t)) as f32;
+        self.gpu.queue.write_buffer(&d.outer, (4 * RAMP) as u64, bytemuck::bytes_of(&ramp));
     }
 
     /// The f32 Uzawa-CG on the correction K [δu; δp] = [corr_v; corr_p], from zero.
@@ -542,9 +548,8 @@ impl Stages for GpuFluid {
     }
 
     fn assemble(&mut self) -> Result<()> {
+        self.write_inflow_ramp();
         let d = self.device_step.as_ref().expect("prepared");
-        let ramp = self.host.problem.inlet.map_or(0.0, |i| i.ramp(self.t));
-        self.gpu.queue.write_buffer(&d.outer, (4 * RAMP) as u64, bytemuck::bytes_of(&(ramp as f32)));
         run(&self.gpu, &self.kernels, &[&d.assemble]);
         Ok(())
     }

@@ -14,7 +14,7 @@
 //! norms and dot products per iteration, none inside a linear solve.
 
 use super::convection::ConvectionTables;
-use super::fluid::{GpuFluid, UzawaReport, RAMP};
+use super::fluid::{GpuFluid, UzawaReport};
 use super::ops::{run, Ops};
 use super::pcg::reduction_slices;
 use super::refine::Refinement;
@@ -61,10 +61,8 @@ impl GpuFluid {
     /// stops with an error when it returns false (an interrupt).
     pub fn solve_steady_reporting(&mut self, tol: f64, max_iter: usize, progress: &mut dyn FnMut(usize, f64) -> bool) -> Result<SteadyReport> {
         let residual = self.host.step_operators(self.step)?;
-        self.host.pseudo_mass_factor = Some(1.0 / self.pseudo_time_step());
-        let preconditioner = self.host.step_operators(self.step);
-        self.host.pseudo_mass_factor = None;
-        self.build_device_step(&preconditioner?, &residual)?;
+        let preconditioner = self.host.pseudo_time_operators(self.step, 1.0 / self.pseudo_time_step())?;
+        self.build_device_step(&preconditioner, &residual)?;
         let mut refine = self.refinement.take().expect("prepared");
         // A correction only needs to be good to the next iterate's residual: looser than a
         // transient step's solve.
@@ -106,8 +104,7 @@ impl GpuFluid {
         let o = Ops { gpu, k, scalars: &scalars, partials: &partials };
         let convection = gpu.zeros("convection load", 4 * nv as u64)?;
         let load = ConvectionTables::new(&self.host, self.t).dispatch(gpu, k, &self.u, &convection)?;
-        let ramp = self.host.problem.inlet.map_or(0.0, |i| i.ramp(self.t)) as f32;
-        gpu.queue.write_buffer(&d.outer, (4 * RAMP) as u64, bytemuck::bytes_of(&ramp));
+        self.write_inflow_ramp();
         let (x_k, g, g_prev, xt_prev, best) = (pair("x_k")?, pair("g")?, pair("g_prev")?, pair("x~_prev")?, pair("best")?);
         let mut dg = Vec::with_capacity(DEPTH);
         let mut e = Vec::with_capacity(DEPTH);

@@ -55,10 +55,9 @@ impl Engine {
         }
     }
 
-    /// A steady solve (CPU: Newton's method; GPU: Picard–Anderson), its iteration count, and the
-    /// host mirror holding the solution after.
-    /// The GPU's iterations are many (about a hundred) and report to `progress`, which stops
-    /// the solve by returning false.
+    /// A steady solve (CPU: Newton's method; GPU: Picard–Anderson) and its iteration count; the
+    /// host mirror holds the solution after. The GPU's iterations (about a hundred) report to
+    /// `progress`, which stops the solve by returning false.
     pub fn solve_steady(&mut self, tol: f64, max_iter: usize, progress: &mut dyn FnMut(usize, f64) -> bool) -> Result<usize> {
         match self {
             Engine::Cpu(f) => Ok(f.solve_steady_newton(tol, max_iter)?.iterations),
