@@ -35,6 +35,11 @@ fn run(gpu: &Gpu, k: &Kernels, dispatches: &[Dispatch]) {
     gpu.wait().unwrap();
 }
 
+/// A block-Jacobi block with a given inverse (its band is not read by block_jacobi).
+fn block(dofs: Vec<u32>, inverse: Vec<f32>) -> pipeflow::cpu::Block {
+    pipeflow::cpu::Block { band: dofs.len() as u32, dofs, inverse }
+}
+
 fn random(n: usize, seed: u64) -> Vec<f32> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect()
@@ -301,7 +306,7 @@ fn device_pcg_stops_at_the_f32_floor_of_a_stiff_block() {
 fn block_jacobi_matches_its_twin() {
     let Some((gpu, k)) = device() else { return };
     // Two blocks (3 and 2 unknowns) inside a vector of 8; the rest keeps its earlier value.
-    let blocks = vec![(vec![1u32, 4, 6], random(9, 11)), (vec![0u32, 7], random(4, 12))];
+    let blocks = vec![block(vec![1u32, 4, 6], random(9, 11)), block(vec![0u32, 7], random(4, 12))];
     let t = twins::BlockTables::new(&blocks);
     let (r, z0) = (random(8, 13), random(8, 14));
     let u = gpu.uniform("blocks", &Dims { n: t.rows() as u32, pad: [0; 3] });
@@ -317,7 +322,7 @@ fn block_jacobi_matches_its_twin() {
         assert_eq!(got[i], z0[i], "row {i} outside the blocks changed");
     }
     // The twin against the f64 definition on block 1: z[0], z[7] = inv · (r[0], r[7]).
-    let inv = &blocks[1].1;
+    let inv = &blocks[1].inverse;
     let z7 = inv[2] as f64 * r[0] as f64 + inv[3] as f64 * r[7] as f64;
     assert!((twin[7] as f64 - z7).abs() < 1e-6);
 }
@@ -325,7 +330,7 @@ fn block_jacobi_matches_its_twin() {
 #[test]
 fn block_jacobi_in_binding_sized_groups_equals_one_table() {
     let Some((gpu, k)) = device() else { return };
-    let blocks = vec![(vec![1u32, 4, 6], random(9, 21)), (vec![0u32, 7], random(4, 22)), (vec![2u32, 3], random(4, 23))];
+    let blocks = vec![block(vec![1u32, 4, 6], random(9, 21)), block(vec![0u32, 7], random(4, 22)), block(vec![2u32, 3], random(4, 23))];
     // 36 + 16 + 16 bytes of inverses, at most 40 per group: [0], [1, 2].
     let groups = twins::BlockTables::groups(&blocks, 40);
     assert_eq!(groups.iter().map(|g| g.block_start.len() - 1).collect::<Vec<_>>(), [1, 2]);

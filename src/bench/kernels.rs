@@ -216,7 +216,13 @@ pub fn bench_gpu(gpu: &Gpu, sizes: &[(usize, usize)], reps: usize) -> Result<Ker
         push(&mut out, copy, "broad_phase", p.particles, "particles", p.seconds["broad_phase"], 56.0 * p.particles as f64);
         push(&mut out, copy, "contact_iteration", p.particles, "particles", p.seconds["contact_iteration"], 48.0 * p.seconds["constraints"] + 32.0 * p.particles as f64);
     }
-    let timing = format!("{}; batches in one compute pass; broad_phase and contact_iteration by wall time around a device projection{}", timer.method(), if gpu.adapter.hardware { "" } else { "; a SOFTWARE adapter: correctness only, never a speed reference" });
+    if k.has("cluster_factor") {
+        // pipe-100's physics in the largest size's channel length (pipe-100 itself at full size).
+        let count = ((sizes.iter().map(|s| s.0).max().unwrap_or(280) as f64 / 2.8).round() as usize).max(4);
+        let (unknowns, seconds, bytes) = cluster_setup_point(gpu, &k, count, reps)?;
+        push(&mut out, copy, "cluster_setup (f64)", unknowns, "block unknowns", seconds, bytes);
+    }
+    let timing = format!("{}; batches in one compute pass; broad_phase and contact_iteration by wall time around a device projection; cluster_setup by wall time around its dispatches and read-back, bytes = the f32 inverses it writes{}", timer.method(), if gpu.adapter.hardware { "" } else { "; a SOFTWARE adapter: correctness only, never a speed reference" });
     Ok(KernelReport {
         device: format!("{} ({}, {})", gpu.adapter.name, gpu.adapter.backend, gpu.adapter.device_type),
         backend: "gpu".into(),
@@ -228,6 +234,35 @@ pub fn bench_gpu(gpu: &Gpu, sizes: &[(usize, usize)], reps: usize) -> Result<Ker
             "rigid: measured inside `run --backend gpu` and `compare` (stage times), not as a kernel".into(),
         ],
     })
+}
+
+/// The device factorization of the block-Jacobi blocks and the Schur diagonal from them
+/// (cluster.wgsl, schur.wgsl) on the first step of `count` disks at pipe-100's h = R/3: the
+/// unknowns in blocks, the median wall seconds of one setup, and the inverses' bytes.
+fn cluster_setup_point(gpu: &Gpu, k: &Kernels, count: usize, reps: usize) -> Result<(usize, f64, f64)> {
+    use crate::gpu::cluster::{DeviceSchur, SchurTargets};
+    use crate::gpu::pcg::DeviceBlocks;
+    use crate::gpu::twins::BlockTables;
+    let mut host = CpuFluid::new(crate::bench::scale::pipe_scene(count)?.problem)?;
+    host.device_blocks = true;
+    let ops = host.step_operators(1)?;
+    let groups = BlockTables::groups(&ops.blocks, gpu.max_binding_bytes());
+    let blocks = groups.iter().map(|t| DeviceBlocks::upload(gpu, t)).collect::<Result<Vec<_>>>()?;
+    let csr = |m: &crate::cpu::Csr32| DeviceCsr::upload(gpu, &m.row_ptr, &m.col_idx, &m.values);
+    let (a, b) = (csr(&ops.a)?, csr(&ops.b)?);
+    let a_diag = gpu.upload("a inverse diagonal", &ops.a.inverse_diagonal())?;
+    let minv = gpu.upload("pressure mass inverse", &ops.pressure_mass_inverse)?;
+    let laplacian = ops.pressure_laplacian.as_ref().map(|l| Ok::<_, anyhow::Error>((csr(l)?, gpu.upload("laplacian inverse diagonal", &l.inverse_diagonal())?))).transpose()?;
+    let patch = ops.schur_patch.as_ref().expect("exported for the device");
+    let targets = SchurTargets { mass_inverse: &minv, laplacian: laplacian.as_ref().map(|(l, d)| (&l.values, d)) };
+    let setup = DeviceSchur::new(gpu, k, &a, &a_diag, &b, &groups, &blocks, patch, targets)?;
+    let seconds = median(reps, 1, || {
+        let t0 = Instant::now();
+        setup.run(gpu, k)?;
+        Ok(t0.elapsed().as_secs_f64())
+    })?;
+    let unknowns = groups.iter().map(|t| t.rows()).sum();
+    Ok((unknowns, seconds, 4.0 * groups.iter().map(|t| t.entries()).sum::<usize>() as f64))
 }
 
 /// The f64 residual of the refinement (refine.wgsl) on the whole system.

@@ -130,7 +130,7 @@ pub(crate) fn gpu_contact_point(gpu: &Gpu, k: &Kernels, count: usize) -> Result<
 
 /// The pipe-100 physics in a channel holding `count` disks at the same density of disks and
 /// the same h = R/3 (about 1230 velocity + pressure unknowns per disk).
-fn pipe_scene(count: usize) -> Result<Scene> {
+pub(crate) fn pipe_scene(count: usize) -> Result<Scene> {
     let length = 1.4 * count as f64 / 100.0;
     let nx = (280.0 * count as f64 / 100.0).round() as usize;
     let text = format!(

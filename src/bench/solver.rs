@@ -124,7 +124,7 @@ pub fn bench_solver(gpu: &Gpu, small: bool) -> Result<SolverReport> {
                 h_over_r: 1.0 / cells,
                 unknowns: n,
                 blocks: blocks.len(),
-                largest_block: blocks.iter().map(|b| b.0.len()).max().unwrap_or(0),
+                largest_block: blocks.iter().map(|b| b.dofs.len()).max().unwrap_or(0),
                 preconditioner: name.into(),
                 iterations,
                 refinements,

@@ -111,9 +111,11 @@ pub struct StepOperators {
     /// Dirichlet rows at outlet vertices with diagonal ŝ.
     pub pressure_mass_inverse: Vec<f32>,
     pub pressure_laplacian: Option<Csr32>,
-    /// Block-Jacobi blocks of A: (unknowns, row-major dense inverse) per connected cluster of
-    /// penalized elements, split into chunks of at most MAX_BLOCK unknowns.
-    pub blocks: Vec<(Vec<u32>, Vec<f32>)>,
+    /// Block-Jacobi blocks of A, one per connected cluster of penalized elements (split into
+    /// chunks of at most MAX_BLOCK unknowns); without inverses where the device factorizes.
+    pub blocks: Vec<Block>,
+    /// Where the device writes its ŝ into the Cahouet–Chabard tables (with `device_blocks`).
+    pub schur_patch: Option<SchurPatch>,
     /// The outlet's backflow stabilization, which depends on u^n: not in `a` or `system`, added
     /// on the device each step.
     pub backflow: Option<super::BackflowTable>,
@@ -156,22 +158,42 @@ fn p2_mass(area: f64) -> Vec<f64> {
     mass
 }
 
+/// A block of the inner solves' block-Jacobi preconditioner: free velocity unknowns of one
+/// cluster (chunk) of penalized elements, in the order of its dense inverse, the half band of A
+/// on them in that order, and the inverse (row-major f32; empty where the device computes it).
+#[derive(Clone, Debug)]
+pub struct Block {
+    pub dofs: Vec<u32>,
+    pub band: u32,
+    pub inverse: Vec<f32>,
+}
+
+/// The entries of the Cahouet–Chabard tables that take the block-Jacobi ŝ: `mass_inverse`
+/// (pressure index, 1/ŝ there) and `laplacian_diagonal` (nonzero of the pressure Laplacian,
+/// pressure index whose ŝ goes there); and per velocity unknown whether it is a Dirichlet row.
+#[derive(Clone, Debug, Default)]
+pub struct SchurPatch {
+    pub mass_inverse: Vec<[u32; 2]>,
+    pub laplacian_diagonal: Vec<[u32; 2]>,
+    pub dirichlet: Vec<bool>,
+}
+
 /// Of one element, for the Schur tables: see `CpuFluid::schur_coefficients`.
 struct SchurCoefficients {
     mass: f64,
     particle: bool,
 }
 
-/// A block of the inner solves' block-Jacobi preconditioner: free velocity unknowns of one
-/// cluster (chunk) of penalized elements and the dense inverse of A on them.
+/// A block as the host builds it: the inverse in f64 where the host computes it.
 struct PenalizedBlock {
     dofs: Vec<usize>,
-    inverse: Vec<f64>,
+    band: u32,
+    inverse: Option<Vec<f64>>,
 }
 
 impl PenalizedBlock {
-    fn narrow(&self) -> (Vec<u32>, Vec<f32>) {
-        (self.dofs.iter().map(|&d| d as u32).collect(), self.inverse.iter().map(|&v| v as f32).collect())
+    fn narrow(&self) -> Block {
+        Block { dofs: self.dofs.iter().map(|&d| d as u32).collect(), band: self.band, inverse: self.inverse.iter().flatten().map(|&v| v as f32).collect() }
     }
 }
 
@@ -225,9 +247,10 @@ impl CpuFluid {
         let b = Csr32::block(rp, ci, vals, nv..n, 0..nv);
         let dirichlet = self.dirichlet_rows(late);
         let (history_load, trace_points) = self.history_operator(mass_factor, &dirichlet);
-        let blocks = self.penalized_blocks(&dirichlet);
+        let blocks = self.penalized_blocks(&dirichlet, &a, !self.device_blocks);
         let backflow = self.backflow_table(&a, &system, &dirichlet);
-        let (pressure_mass_inverse, pressure_laplacian) = self.cahouet_chabard(mass_factor, &self.schur_diagonal(&blocks, &dirichlet));
+        let (pressure_mass_inverse, pressure_laplacian, mut schur_patch) = self.cahouet_chabard(mass_factor, &self.schur_diagonal(&blocks, &dirichlet));
+        schur_patch.dirichlet = dirichlet;
         (self.step, self.t, self.x, self.x_prev, self.history) = (saved.0, saved.1, saved.2, saved.3, saved.4);
         self.matrix_changed = true;
         self.factorized_for = None;
@@ -245,6 +268,7 @@ impl CpuFluid {
             pressure_mass_inverse,
             pressure_laplacian,
             blocks: blocks.iter().map(PenalizedBlock::narrow).collect(),
+            schur_patch: self.device_blocks.then_some(schur_patch),
             backflow,
             n_velocity: nv,
             n_pressure: n - nv,
@@ -282,16 +306,18 @@ impl CpuFluid {
     /// The velocity block A of the last assembled step (boundary rows applied) and its
     /// block-Jacobi blocks: what the GPU's inner solver works on, for any scene, particles
     /// included (for the solver benchmark).
-    pub fn velocity_operator(&self) -> (Csr32, Vec<(Vec<u32>, Vec<f32>)>) {
+    pub fn velocity_operator(&self) -> (Csr32, Vec<Block>) {
         let nv = 2 * self.space.n_velocity_nodes();
         let a = Csr32::block(&self.pattern.row_ptr, &self.pattern.col_idx, &self.values, 0..nv, 0..nv);
         let dirichlet = self.dirichlet_rows(self.t);
-        (a, self.penalized_blocks(&dirichlet).iter().map(PenalizedBlock::narrow).collect())
+        let blocks = self.penalized_blocks(&dirichlet, &a, true).iter().map(PenalizedBlock::narrow).collect();
+        (a, blocks)
     }
 
     /// Connected clusters of covered elements (sharing a P2 node), their free velocity
-    /// unknowns, and the dense inverse of A on each (A as last assembled, boundary rows applied).
-    fn penalized_blocks(&self, dirichlet: &[bool]) -> Vec<PenalizedBlock> {
+    /// unknowns, the half band of `a` (A's f32 copy) on them, and with `inverses` the dense
+    /// inverse of A on each (A as last assembled, boundary rows applied).
+    fn penalized_blocks(&self, dirichlet: &[bool], a: &Csr32, inverses: bool) -> Vec<PenalizedBlock> {
         let nt = self.space.mesh.triangles.len();
         let covered: Vec<usize> = (0..nt).filter(|&t| self.cover.is_covered(t)).collect();
         let mut parent: Vec<usize> = (0..nt).collect();
@@ -329,24 +355,43 @@ impl CpuFluid {
             let dofs: Vec<usize> = nodes.iter().flat_map(|&a| [a, nn + a]).filter(|&d| !dirichlet[d]).collect();
             chunks.extend(dofs.chunks(MAX_BLOCK).map(<[usize]>::to_vec));
         }
-        // The inverses dominate the export (pipe-100: 80 blocks of up to 1,092 unknowns): the
-        // blocks are shared out across threads.
-        let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(chunks.len()).max(1);
-        let mut inverses: Vec<Option<Vec<f64>>> = vec![None; chunks.len()];
-        // At least one per thread: a scene with nothing penalized has no blocks.
-        let per_thread = chunks.len().div_ceil(threads).max(1);
-        std::thread::scope(|s| {
-            for (t, out) in inverses.chunks_mut(per_thread).enumerate() {
-                let first = t * per_thread;
-                let chunks = &chunks;
-                s.spawn(move || {
-                    for (k, slot) in out.iter_mut().enumerate() {
-                        *slot = self.block_inverse(&chunks[first + k]);
-                    }
-                });
-            }
-        });
-        chunks.into_iter().zip(inverses).filter_map(|(dofs, inverse)| inverse.map(|inverse| PenalizedBlock { dofs, inverse })).collect()
+        let mut local = vec![u32::MAX; a.n_rows()];
+        let bands: Vec<u32> = chunks
+            .iter()
+            .map(|dofs| {
+                dofs.iter().enumerate().for_each(|(i, &d)| local[d] = i as u32);
+                let band = crate::gpu::cluster_twins::block_band(&a.row_ptr, &a.col_idx, &dofs.iter().map(|&d| d as u32).collect::<Vec<_>>(), |c| Some(local[c as usize]).filter(|&l| l != u32::MAX));
+                dofs.iter().for_each(|&d| local[d] = u32::MAX);
+                band
+            })
+            .collect();
+        let mut inverses_f64: Vec<Option<Vec<f64>>> = vec![None; chunks.len()];
+        if inverses {
+            // The inverses dominate the host's export (pipe-100: 80 blocks of up to 1,092
+            // unknowns): the blocks are shared out across threads.
+            let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(chunks.len()).max(1);
+            // At least one per thread: a scene with nothing penalized has no blocks.
+            let per_thread = chunks.len().div_ceil(threads).max(1);
+            std::thread::scope(|s| {
+                for (t, out) in inverses_f64.chunks_mut(per_thread).enumerate() {
+                    let first = t * per_thread;
+                    let chunks = &chunks;
+                    s.spawn(move || {
+                        for (k, slot) in out.iter_mut().enumerate() {
+                            *slot = self.block_inverse(&chunks[first + k]);
+                        }
+                    });
+                }
+            });
+        }
+        // A block the host could not invert is left to point Jacobi.
+        chunks
+            .into_iter()
+            .zip(bands)
+            .zip(inverses_f64)
+            .filter(|(_, inverse)| !inverses || inverse.is_some())
+            .map(|((dofs, band), inverse)| PenalizedBlock { dofs, band, inverse })
+            .collect()
     }
 
     /// The inverse of A's principal submatrix on `dofs`, if it is positive definite.
@@ -432,7 +477,7 @@ impl CpuFluid {
     /// by orders of magnitude, so it is 1/ŝ there (an obstacle's velocity penalty is a mass,
     /// which the Laplacian's weight carries); at the outlet, where the Laplacian's rows are Dirichlet
     /// rows, their diagonal is ŝ (a unit diagonal there stalls the iteration on outlet modes).
-    fn cahouet_chabard(&self, mass_factor: f64, schur_diagonal: &[f64]) -> (Vec<f32>, Option<Csr32>) {
+    fn cahouet_chabard(&self, mass_factor: f64, schur_diagonal: &[f64]) -> (Vec<f32>, Option<Csr32>, SchurPatch) {
         let nv = 2 * self.space.n_velocity_nodes();
         let np = self.n_dofs() - nv;
         let mu = self.problem.viscosity;
@@ -458,8 +503,9 @@ impl CpuFluid {
         if let Some(i) = pinned {
             mass_inverse[i] = 0.0;
         }
+        let mut patch = SchurPatch { mass_inverse: (0..np).filter(|&i| by_particle[i] && Some(i) != pinned).map(|i| [i as u32; 2]).collect(), ..Default::default() };
         if mass_factor == 0.0 {
-            return (mass_inverse, None);
+            return (mass_inverse, None, patch);
         }
         // Outlet vertices: p = 0 in the Laplacian (the do-nothing outlet fixes the level there),
         // with diagonal ŝ; the pinned vertex (no velocity coupling, ŝ = 0) with diagonal 1.
@@ -475,7 +521,12 @@ impl CpuFluid {
         }
         triplets.retain(|e| diagonal[e.0 as usize].is_none() && diagonal[e.1 as usize].is_none());
         triplets.extend(diagonal.iter().enumerate().filter_map(|(i, d)| d.map(|d| (i as u32, i as u32, d))));
-        (mass_inverse, Some(Csr32::from_triplets(np, triplets)))
+        let laplacian = Csr32::from_triplets(np, triplets);
+        for (i, _) in diagonal.iter().enumerate().filter(|(i, d)| d.is_some() && Some(*i) != pinned) {
+            let at = (laplacian.row_ptr[i]..laplacian.row_ptr[i + 1]).find(|&e| laplacian.col_idx[e as usize] == i as u32).expect("Dirichlet rows keep their diagonal");
+            patch.laplacian_diagonal.push([at, i as u32]);
+        }
+        (mass_inverse, Some(laplacian), patch)
     }
 
     /// What the Schur tables need of element `t`: the mean of A's mass coefficient as the
@@ -520,7 +571,7 @@ impl CpuFluid {
         let nv = dirichlet.len();
         let (rp, ci, vals) = (&self.pattern.row_ptr, &self.pattern.col_idx, &self.values);
         let mut place = vec![None; nv];
-        for (b, block) in blocks.iter().enumerate() {
+        for (b, block) in blocks.iter().enumerate().filter(|(_, b)| b.inverse.is_some()) {
             for (l, &d) in block.dofs.iter().enumerate() {
                 place[d] = Some((b, l));
             }
@@ -542,7 +593,7 @@ impl CpuFluid {
                     }
                 }
                 for &(blk, l, b) in &in_blocks {
-                    let (m, inv) = (blocks[blk].dofs.len(), &blocks[blk].inverse);
+                    let (m, inv) = (blocks[blk].dofs.len(), blocks[blk].inverse.as_ref().expect("placed blocks have inverses"));
                     s += in_blocks.iter().filter(|e| e.0 == blk).map(|&(_, l2, b2)| b * inv[l * m + l2] * b2).sum::<f64>();
                 }
                 s

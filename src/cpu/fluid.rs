@@ -67,6 +67,9 @@ pub struct CpuFluid {
     /// Refactorize at every solve even when the matrix did not change (`bench skips` measures
     /// what the reuse saves).
     pub always_refactorize: bool,
+    /// The GPU factorizes the inner PCG's blocks (`cluster_inverse`) and computes the Schur
+    /// diagonal from them: the export leaves both out and lists where ŝ goes instead.
+    pub device_blocks: bool,
 }
 
 /// Obstacles first, then particles: the body numbering of the cover.
@@ -124,6 +127,7 @@ impl CpuFluid {
             last_residual: 0.0,
             pseudo_mass_factor: None,
             always_refactorize: false,
+            device_blocks: false,
             problem,
         };
         // A particle's initial V and ω are the fluid's motion inside it at t = 0.

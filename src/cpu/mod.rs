@@ -12,6 +12,6 @@ mod state;
 mod steady;
 
 pub use backflow::{BackflowPoint, BackflowTable};
-pub use export::{Csr32, StepOperators};
+pub use export::{Block, Csr32, SchurPatch, StepOperators};
 pub use fluid::CpuFluid;
 pub use steady::NewtonReport;

@@ -8,16 +8,19 @@
 //! With particles, rigid extraction, contact, correction and move run on the device
 //! (bodies.rs), but the penalized operators still come from the host's assembly: every step
 //! the particle state (a few floats per particle) is read back, the host covers and assembles,
-//! and the operators are uploaded again. Device assembly of the penalized elements and device
-//! cluster factorizations are what is missing for the step to stay wholly on the device.
+//! and the operators are uploaded again. Where the device has SHADER_F64 it factorizes the
+//! inner PCG's cluster blocks and computes the Schur diagonal from them itself (cluster.rs);
+//! the host lists each block's unknowns and band. Device assembly of the penalized elements is
+//! what is missing for the step to stay wholly on the device.
 
 use super::backflow::DeviceBackflow;
 use super::bodies::{DeviceBodies, RigidPoints};
+use super::cluster::{DeviceSchur, SchurTargets};
 use super::contact::DeviceProjection;
 use super::kernels::Dispatch;
 use super::locate::{MeshBuffers, MeshTables};
 use super::ops::{run, Ops};
-use super::pcg::{reduction_slices, DeviceCsr, Pcg};
+use super::pcg::{reduction_slices, DeviceBlocks, DeviceCsr, Pcg};
 use super::refine::{RefineBuffers, Refinement};
 use super::twins::slot;
 use super::{Gpu, Kernels};
@@ -49,6 +52,9 @@ pub struct GpuSolverSettings {
     pub check_every: usize,
     /// Block Jacobi over connected clusters of penalized elements for A (else point Jacobi).
     pub block_jacobi: bool,
+    /// The blocks' inverses and the Schur diagonal from them computed on the device
+    /// (cluster.wgsl, where it has SHADER_F64), else on the host and uploaded.
+    pub device_blocks: bool,
     /// Iterative refinement: the f64 residual target relative to the right-hand side, the most
     /// f32 correction solves per step, and whether the f64 residual runs on the device where it
     /// has SHADER_F64 (else on the host, with a read-back per refinement).
@@ -71,7 +77,7 @@ pub struct GpuSolverSettings {
 
 impl Default for GpuSolverSettings {
     fn default() -> Self {
-        GpuSolverSettings { inner_tol: 1e-3, outer_tol: 1e-2, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true, steady_floor: 1e-7, steady_cfl: 4.0, steady_max_iter: 400, steady_outer_tol: 1e-1, steady_inner_tol: 1e-2 }
+        GpuSolverSettings { inner_tol: 1e-3, outer_tol: 1e-2, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, device_blocks: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true, steady_floor: 1e-7, steady_cfl: 4.0, steady_max_iter: 400, steady_outer_tol: 1e-1, steady_inner_tol: 1e-2 }
     }
 }
 
@@ -144,6 +150,9 @@ pub struct GpuFluid {
     pub step: usize,
     pub t: f64,
     pub last: UzawaReport,
+    /// Blocks of the last device factorization that were not positive definite (point Jacobi
+    /// on their rows instead).
+    pub last_block_failures: u32,
 }
 
 fn upload_csr(gpu: &Gpu, m: &Csr32) -> Result<DeviceCsr> {
@@ -214,6 +223,7 @@ impl GpuFluid {
             step: 0,
             t,
             last: UzawaReport::default(),
+            last_block_failures: 0,
         };
         if let Some(b) = g.bodies.as_mut() {
             b.bind_fluid(&g.gpu, &g.kernels, &g.u);
@@ -325,8 +335,14 @@ impl GpuFluid {
         if self.device_step.as_ref().is_some_and(|d| d.mass_factor == self.mass_factor()) {
             return Ok(());
         }
+        self.choose_block_export();
         let ops = self.host.step_operators(self.step)?;
         self.build_device_step(&ops, &ops)
+    }
+
+    /// Whether the host leaves the blocks' inverses and ŝ to the device.
+    pub(super) fn choose_block_export(&mut self) {
+        self.host.device_blocks = self.settings.device_blocks && self.settings.block_jacobi && self.kernels.has("cluster_factor");
     }
 
     /// The device step that corrects with the saddle point of `solve` (its A, Bᵀ, B and
@@ -345,11 +361,18 @@ impl GpuFluid {
             true => crate::gpu::twins::BlockTables::groups(&solve.blocks, gpu.max_binding_bytes()),
             false => Vec::new(),
         };
-        let pcg_a = Pcg::with_blocks(gpu, k, &a, &solve.a.inverse_diagonal(), &groups)?;
-        let pcg_l = match &solve.pressure_laplacian {
-            Some(l) => Some(Pcg::new(gpu, k, &upload_csr(gpu, l)?, &l.inverse_diagonal())?),
-            None => None,
+        let device_blocks = groups.iter().map(|t| DeviceBlocks::upload(gpu, t)).collect::<Result<Vec<_>>>()?;
+        let pcg_a = Pcg::with_device_blocks(gpu, k, &a, &solve.a.inverse_diagonal(), &device_blocks)?;
+        let laplacian = solve.pressure_laplacian.as_ref().map(|l| upload_csr(gpu, l)).transpose()?;
+        let pcg_l = match (&solve.pressure_laplacian, &laplacian) {
+            (Some(l), Some(dev)) => Some(Pcg::new(gpu, k, dev, &l.inverse_diagonal())?),
+            _ => None,
         };
+        let minv = gpu.upload("pressure mass inverse", &solve.pressure_mass_inverse)?;
+        if let Some(patch) = &solve.schur_patch {
+            let targets = SchurTargets { mass_inverse: &minv, laplacian: laplacian.as_ref().zip(pcg_l.as_ref()).map(|(l, p)| (&l.values, &p.inv_diag)) };
+            self.last_block_failures = DeviceSchur::new(gpu, k, &a, &pcg_a.inv_diag, &b, &groups, &device_blocks, patch, targets)?.run(gpu, k)?;
+        }
         let mut outer_init = [0.0f32; slot::COUNT];
         outer_init[ONE] = 1.0;
         let outer = gpu.upload("uzawa scalars", &outer_init)?;
@@ -375,7 +398,6 @@ impl GpuFluid {
         let (tmp_v, du, dp, r, z, d, sd) = (vec("tmp v", nv)?, vec("du", nv)?, vec("dp", np)?, vec("r", np)?, vec("z", np)?, vec("d", np)?, vec("Sd", np)?);
         let (corr_v, corr_p) = (vec("correction rhs v", nv)?, vec("correction rhs p", np)?);
         let zeros = vec("zeros", nv.max(np))?;
-        let minv = gpu.upload("pressure mass inverse", &solve.pressure_mass_inverse)?;
         // The Uzawa-CG solves the refinement's correction K [δu; δp] = [corr_v; corr_p] from 0.
         let start = vec![o.copy(nv, &corr_v, &pcg_a.b), o.copy(nv, &zeros, &pcg_a.x), o.copy(np, &zeros, &dp)];
         let after_first_solve = vec![o.copy(nv, &pcg_a.x, &du), o.spmv(&b, &du, &r), o.axpy(np, ONE, -1.0, &corr_p, &r)];

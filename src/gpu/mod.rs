@@ -5,6 +5,8 @@
 pub mod backflow;
 pub mod bodies;
 pub mod bodies_twins;
+pub mod cluster;
+pub mod cluster_twins;
 pub mod buffers;
 pub mod contact;
 pub mod contact_twins;

@@ -58,6 +58,36 @@ impl DeviceCsr {
     }
 }
 
+/// A group of block-Jacobi blocks on the device (BlockTables' layout); the inverses are
+/// zeros where the device computes them (cluster::DeviceSchur).
+pub struct DeviceBlocks {
+    pub rows: usize,
+    pub row_block: wgpu::Buffer,
+    pub row_local: wgpu::Buffer,
+    pub block_start: wgpu::Buffer,
+    pub block_entries: wgpu::Buffer,
+    pub block_dofs: wgpu::Buffer,
+    pub inverses: wgpu::Buffer,
+}
+
+impl DeviceBlocks {
+    pub fn upload(gpu: &Gpu, t: &BlockTables) -> Result<DeviceBlocks> {
+        let inverses = match t.inverses.is_empty() {
+            true => gpu.zeros("inverses", 4 * t.entries() as u64)?,
+            false => gpu.upload("inverses", &t.inverses)?,
+        };
+        Ok(DeviceBlocks {
+            rows: t.rows(),
+            row_block: gpu.upload("row_block", &t.row_block)?,
+            row_local: gpu.upload("row_local", &t.row_local)?,
+            block_start: gpu.upload("block_start", &t.block_start)?,
+            block_entries: gpu.upload("block_entries", &t.block_entries)?,
+            block_dofs: gpu.upload("block_dofs", &t.block_dofs)?,
+            inverses,
+        })
+    }
+}
+
 /// What a solve reached.
 #[derive(Clone, Copy, Debug)]
 pub struct PcgReport {
@@ -71,6 +101,8 @@ pub struct Pcg {
     n: usize,
     pub b: wgpu::Buffer,
     pub x: wgpu::Buffer,
+    /// 1 / diag(A), the point-Jacobi part of the preconditioner.
+    pub inv_diag: wgpu::Buffer,
     scalars: wgpu::Buffer,
     /// Where the convergence scalars come back, reused by every check.
     staging: wgpu::Buffer,
@@ -88,6 +120,12 @@ impl Pcg {
     /// The same with dense blocks overriding Jacobi on their rows (block Jacobi), in groups of
     /// one storage binding each (BlockTables::groups).
     pub fn with_blocks(gpu: &Gpu, k: &Kernels, a: &DeviceCsr, inv_diag: &[f32], groups: &[BlockTables]) -> Result<Pcg> {
+        let blocks = groups.iter().map(|t| DeviceBlocks::upload(gpu, t)).collect::<Result<Vec<_>>>()?;
+        Pcg::with_device_blocks(gpu, k, a, inv_diag, &blocks)
+    }
+
+    /// The same with the groups already on the device.
+    pub fn with_device_blocks(gpu: &Gpu, k: &Kernels, a: &DeviceCsr, inv_diag: &[f32], groups: &[DeviceBlocks]) -> Result<Pcg> {
         let n = a.n;
         let bytes = 4 * n as u64;
         let vec = |name: &str| gpu.zeros(name, bytes);
@@ -98,13 +136,10 @@ impl Pcg {
         let partials = gpu.zeros("partials", 4 * m as u64)?;
         let o = Ops { gpu, k, scalars: &scalars, partials: &partials };
         let mut blocks = Vec::new();
-        for t in groups.iter().filter(|t| t.rows() > 0) {
-            let u = gpu.uniform("blocks", &Dims { n: t.rows() as u32, pad: [0; 3] });
-            let bufs = [gpu.upload("row_block", &t.row_block)?, gpu.upload("row_local", &t.row_local)?, gpu.upload("block_start", &t.block_start)?, gpu.upload("block_entries", &t.block_entries)?, gpu.upload("block_dofs", &t.block_dofs)?, gpu.upload("inverses", &t.inverses)?];
-            let mut binds = vec![(0, &u)];
-            binds.extend(bufs.iter().enumerate().map(|(i, b)| (i as u32 + 1, b)));
-            binds.extend([(7, &r), (8, &z)]);
-            blocks.push(Dispatch { entry: "block_jacobi", bind: k.bind(gpu, "block_jacobi", &binds), groups: k.groups(t.rows() as u32, 64) });
+        for t in groups.iter().filter(|t| t.rows > 0) {
+            let u = gpu.uniform("blocks", &Dims { n: t.rows as u32, pad: [0; 3] });
+            let binds = [(0, &u), (1, &t.row_block), (2, &t.row_local), (3, &t.block_start), (4, &t.block_entries), (5, &t.block_dofs), (6, &t.inverses), (7, &r), (8, &z)];
+            blocks.push(Dispatch { entry: "block_jacobi", bind: k.bind(gpu, "block_jacobi", &binds), groups: k.groups(t.rows as u32, 64) });
         }
         let precondition = |list: &mut Vec<Dispatch>| {
             list.push(o.mul(n, &r, &d, &z));
@@ -128,7 +163,7 @@ impl Pcg {
         check.extend(o.dot(n, &t, &t, slot::TRUE_RR));
         check.extend(o.dot(n, &r, &r, slot::RECURRENCE_RR));
         let staging = gpu.staging(4 * slot::COUNT as u64);
-        Ok(Pcg { n, b, x, scalars, staging, setup, iteration, check })
+        Ok(Pcg { n, b, x, inv_diag: d, scalars, staging, setup, iteration, check })
     }
 
     /// Solves A x = b from x0, checking the true residual every `check_every` iterations.

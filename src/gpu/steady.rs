@@ -60,6 +60,7 @@ impl GpuFluid {
     /// As `solve_steady`, calling `progress(iteration, residual)` at every iterate; the solve
     /// stops with an error when it returns false (an interrupt).
     pub fn solve_steady_reporting(&mut self, tol: f64, max_iter: usize, progress: &mut dyn FnMut(usize, f64) -> bool) -> Result<SteadyReport> {
+        self.choose_block_export();
         let residual = self.host.step_operators(self.step)?;
         let preconditioner = self.host.pseudo_time_operators(self.step, 1.0 / self.pseudo_time_step())?;
         self.build_device_step(&preconditioner, &residual)?;

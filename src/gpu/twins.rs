@@ -241,7 +241,8 @@ pub fn trace_feet(tp: &TraceParams, m: &MeshTables, points: &[[f32; 2]], u_now: 
         .collect()
 }
 
-/// Dense blocks of a block-Jacobi preconditioner, in the layout precond.wgsl reads.
+/// Dense blocks of a block-Jacobi preconditioner, in the layout precond.wgsl reads (and
+/// cluster.wgsl writes: `inverses` is empty where the device computes them).
 #[derive(Clone, Debug, Default)]
 pub struct BlockTables {
     pub row_block: Vec<u32>,
@@ -249,25 +250,34 @@ pub struct BlockTables {
     pub block_start: Vec<u32>,
     pub block_entries: Vec<u32>,
     pub block_dofs: Vec<u32>,
+    pub block_band: Vec<u32>,
     pub inverses: Vec<f32>,
 }
 
 impl BlockTables {
-    /// From (unknowns, row-major dense inverse) per block.
-    pub fn new(blocks: &[(Vec<u32>, Vec<f32>)]) -> BlockTables {
+    /// From the blocks, all with inverses or all without.
+    pub fn new(blocks: &[crate::cpu::Block]) -> BlockTables {
         let mut t = BlockTables { block_start: vec![0], block_entries: vec![0], ..Default::default() };
-        for (b, (dofs, inv)) in blocks.iter().enumerate() {
-            assert_eq!(inv.len(), dofs.len() * dofs.len());
-            for i in 0..dofs.len() {
+        let with_inverses = blocks.iter().any(|b| !b.inverse.is_empty());
+        for (b, block) in blocks.iter().enumerate() {
+            let m = block.dofs.len();
+            assert_eq!(block.inverse.len(), if with_inverses { m * m } else { 0 });
+            for i in 0..m {
                 t.row_block.push(b as u32);
                 t.row_local.push(i as u32);
             }
-            t.block_dofs.extend(dofs);
-            t.inverses.extend(inv);
+            t.block_dofs.extend(&block.dofs);
+            t.block_band.push(block.band);
+            t.inverses.extend(&block.inverse);
             t.block_start.push(t.block_dofs.len() as u32);
-            t.block_entries.push(t.inverses.len() as u32);
+            t.block_entries.push(t.block_entries[b] + (m * m) as u32);
         }
         t
+    }
+
+    /// Entries of all the dense inverses.
+    pub fn entries(&self) -> usize {
+        *self.block_entries.last().expect("block_entries ends with the total") as usize
     }
 
     pub fn rows(&self) -> usize {
@@ -277,11 +287,11 @@ impl BlockTables {
     /// The blocks in consecutive groups whose inverses each fit `max_bytes` (one storage
     /// binding): pipe-10k's inverses are about 7 GB, more than any binding holds. The groups
     /// cover disjoint rows, so their dispatches run in any order.
-    pub fn groups(blocks: &[(Vec<u32>, Vec<f32>)], max_bytes: u64) -> Vec<BlockTables> {
+    pub fn groups(blocks: &[crate::cpu::Block], max_bytes: u64) -> Vec<BlockTables> {
         let mut out = Vec::new();
         let (mut start, mut bytes) = (0, 0u64);
-        for (k, (_, inv)) in blocks.iter().enumerate() {
-            let b = 4 * inv.len() as u64;
+        for (k, block) in blocks.iter().enumerate() {
+            let b = 4 * (block.dofs.len() * block.dofs.len()) as u64;
             if bytes + b > max_bytes && k > start {
                 out.push(BlockTables::new(&blocks[start..k]));
                 (start, bytes) = (k, 0);

@@ -1,0 +1,247 @@
+// The inner PCG's block-Jacobi blocks, factorized on the device (DESIGN.md §3), all blocks of a
+// group at once: `cluster_gather` copies A's f32 entries on each block's unknowns into band
+// storage (one workgroup per block), `cluster_factor` runs `steps` columns of a right-looking
+// banded Cholesky in f64 per dispatch (one workgroup per block), and `cluster_forward` and
+// `cluster_back` solve L Lᵀ x = e_c for every column c of every block, `steps` rows per
+// dispatch (one invocation per column), into the f32 inverse, whose row c holds first L⁻¹e_c
+// and then the column of A⁻¹ (A is symmetric). `cluster_advance` moves the shared row counter
+// on between dispatches, so no invocation loops long (llvmpipe ends any invocation's loops after
+// 65,535 iterations in all). A block with a pivot that is not positive gets 1 / diag(A) on its
+// diagonal (`cluster_fallback`, counted in `failures` by an integer atomic). Compiled only where
+// the device has SHADER_F64. CPU twins: gpu::cluster_twins, same names, composed by
+// cluster_inverse.
+
+struct Factor {
+    blocks: u32,
+    // Rows of all blocks of the group (the invocations of cluster_forward, cluster_back).
+    rows: u32,
+    // This group of blocks (one storage binding of inverses), and columns or rows per dispatch.
+    group: u32,
+    steps: u32,
+}
+
+@group(0) @binding(0) var<uniform> prm: Factor;
+@group(0) @binding(1) var<storage, read> row_ptr: array<u32>;
+@group(0) @binding(2) var<storage, read> col_idx: array<u32>;
+@group(0) @binding(3) var<storage, read> values: array<f32>;
+// Per block: first row into block_dofs (one extra end), first entry of its inverse, half band,
+// first entry of its band in `work`, and 1 once a pivot was not positive.
+@group(0) @binding(4) var<storage, read> block_start: array<u32>;
+@group(0) @binding(5) var<storage, read> block_entries: array<u32>;
+@group(0) @binding(6) var<storage, read> block_dofs: array<u32>;
+@group(0) @binding(7) var<storage, read> block_band: array<u32>;
+@group(0) @binding(8) var<storage, read> band_offset: array<u32>;
+@group(0) @binding(9) var<storage, read_write> block_failed: array<u32>;
+// Per velocity unknown: its group and its row in the group's block_dofs; per row its block.
+@group(0) @binding(10) var<storage, read> dof_group: array<u32>;
+@group(0) @binding(11) var<storage, read> dof_row: array<u32>;
+@group(0) @binding(12) var<storage, read> row_block: array<u32>;
+@group(0) @binding(13) var<storage, read_write> work: array<f64>;
+@group(0) @binding(14) var<storage, read_write> inverses: array<f32>;
+// [0]: the first column (factor) or row (solves) of the next dispatch.
+@group(0) @binding(15) var<storage, read_write> counter: array<u32>;
+@group(0) @binding(16) var<storage, read_write> failures: array<atomic<u32>>;
+
+const LANES: u32 = 64u;
+
+var<workgroup> block_rows: u32;
+var<workgroup> half_band: u32;
+var<workgroup> first_column: u32;
+
+fn block_index(wg: vec3<u32>, nw: vec3<u32>) -> u32 {
+    return wg.x + wg.y * nw.x;
+}
+
+fn row_index(g: vec3<u32>, w: vec3<u32>) -> u32 {
+    return g.x + g.y * w.x * 64u;
+}
+
+// Lane 0 publishes the block's size (0 past the last block) and band to the workgroup.
+fn load_block(lane: u32, blk: u32) {
+    if (lane == 0u) {
+        block_rows = 0u;
+        if (blk < prm.blocks) {
+            block_rows = block_start[blk + 1u] - block_start[blk];
+            half_band = block_band[blk];
+        }
+        first_column = counter[0];
+    }
+}
+
+@compute @workgroup_size(64)
+fn cluster_gather(@builtin(local_invocation_index) lane: u32, @builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nw: vec3<u32>) {
+    let blk = block_index(wg, nw);
+    load_block(lane, blk);
+    let m = workgroupUniformLoad(&block_rows);
+    if (m == 0u) {
+        return;
+    }
+    let band = workgroupUniformLoad(&half_band);
+    let w = band + 1u;
+    let first = block_start[blk];
+    let base = band_offset[blk];
+    for (var e = lane; e < m * w; e = e + LANES) {
+        work[base + e] = 0.0;
+    }
+    storageBarrier();
+    for (var i = lane; i < m; i = i + LANES) {
+        let d = block_dofs[first + i];
+        for (var k = row_ptr[d]; k < row_ptr[d + 1u]; k = k + 1u) {
+            let c = col_idx[k];
+            let q = dof_row[c];
+            if (dof_group[c] == prm.group && q >= first && q < first + m) {
+                let j = q - first;
+                if (j <= i && i - j <= band) {
+                    work[base + i * w + (i - j)] = f64(values[k]);
+                }
+            }
+        }
+    }
+    if (lane == 0u) {
+        block_failed[blk] = 0u;
+    }
+}
+
+@compute @workgroup_size(64)
+fn cluster_factor(@builtin(local_invocation_index) lane: u32, @builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nw: vec3<u32>) {
+    let blk = block_index(wg, nw);
+    load_block(lane, blk);
+    let m = workgroupUniformLoad(&block_rows);
+    let j0 = workgroupUniformLoad(&first_column);
+    if (j0 >= m) {
+        return;
+    }
+    let band = workgroupUniformLoad(&half_band);
+    let w = band + 1u;
+    let base = band_offset[blk];
+    let end = min(j0 + prm.steps, m);
+    for (var j = j0; j < end; j = j + 1u) {
+        let pivot = work[base + j * w];
+        var d = f64(1.0);
+        if (pivot > 0.0) {
+            d = sqrt(pivot);
+        } else if (lane == 0u) {
+            block_failed[blk] = 1u;
+        }
+        let last = min(j + band, m - 1u);
+        for (var i = j + 1u + lane; i <= last; i = i + LANES) {
+            work[base + i * w + (i - j)] = work[base + i * w + (i - j)] / d;
+        }
+        storageBarrier();
+        if (lane == 0u) {
+            work[base + j * w] = d;
+        }
+        for (var i = j + 1u + lane; i <= last; i = i + LANES) {
+            let lij = work[base + i * w + (i - j)];
+            for (var l = j + 1u; l <= i; l = l + 1u) {
+                work[base + i * w + (i - l)] = work[base + i * w + (i - l)] - lij * work[base + l * w + (l - j)];
+            }
+        }
+        storageBarrier();
+    }
+}
+
+// Row i of y = L⁻¹ e_c, for rows counter..counter+steps (0 above the diagonal).
+@compute @workgroup_size(64)
+fn cluster_forward(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) nw: vec3<u32>) {
+    let q = row_index(g, nw);
+    if (q >= prm.rows) {
+        return;
+    }
+    let blk = row_block[q];
+    let first = block_start[blk];
+    let m = block_start[blk + 1u] - first;
+    let c = q - first;
+    let band = block_band[blk];
+    let w = band + 1u;
+    let base = band_offset[blk];
+    let out = block_entries[blk] + c * m;
+    let i0 = counter[0];
+    let end = min(i0 + prm.steps, m);
+    for (var i = i0; i < end; i = i + 1u) {
+        if (i < c) {
+            inverses[out + i] = 0.0;
+            continue;
+        }
+        var t = select(f64(0.0), f64(1.0), i == c);
+        var k = c;
+        if (i > band && i - band > c) {
+            k = i - band;
+        }
+        for (; k < i; k = k + 1u) {
+            t = t - work[base + i * w + (i - k)] * f64(inverses[out + k]);
+        }
+        inverses[out + i] = f32(t / work[base + i * w]);
+    }
+}
+
+// Row m − 1 − t of x = L⁻ᵀ y, for t = counter..counter+steps.
+@compute @workgroup_size(64)
+fn cluster_back(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) nw: vec3<u32>) {
+    let q = row_index(g, nw);
+    if (q >= prm.rows) {
+        return;
+    }
+    let blk = row_block[q];
+    let first = block_start[blk];
+    let m = block_start[blk + 1u] - first;
+    let c = q - first;
+    let band = block_band[blk];
+    let w = band + 1u;
+    let base = band_offset[blk];
+    let out = block_entries[blk] + c * m;
+    let t0 = counter[0];
+    let end = min(t0 + prm.steps, m);
+    for (var t = t0; t < end; t = t + 1u) {
+        let i = m - 1u - t;
+        var s = f64(inverses[out + i]);
+        let last = min(i + band, m - 1u);
+        for (var k = i + 1u; k <= last; k = k + 1u) {
+            s = s - work[base + k * w + (k - i)] * f64(inverses[out + k]);
+        }
+        inverses[out + i] = f32(s / work[base + i * w]);
+    }
+}
+
+fn diagonal(d: u32) -> f32 {
+    for (var k = row_ptr[d]; k < row_ptr[d + 1u]; k = k + 1u) {
+        if (col_idx[k] == d) {
+            return values[k];
+        }
+    }
+    return 1.0;
+}
+
+// Rows of blocks whose factorization failed: 1 / diag(A) on the diagonal, zeros elsewhere.
+@compute @workgroup_size(64)
+fn cluster_fallback(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) nw: vec3<u32>) {
+    let q = row_index(g, nw);
+    if (q >= prm.rows) {
+        return;
+    }
+    let blk = row_block[q];
+    if (block_failed[blk] == 0u) {
+        return;
+    }
+    let first = block_start[blk];
+    let m = block_start[blk + 1u] - first;
+    let c = q - first;
+    let out = block_entries[blk] + c * m;
+    for (var i = 0u; i < m; i = i + 1u) {
+        inverses[out + i] = 0.0;
+    }
+    inverses[out + c] = 1.0 / diagonal(block_dofs[q]);
+    if (c == 0u) {
+        atomicAdd(&failures[0], 1u);
+    }
+}
+
+@compute @workgroup_size(1)
+fn cluster_advance() {
+    counter[0] = counter[0] + prm.steps;
+}
+
+@compute @workgroup_size(1)
+fn cluster_reset() {
+    counter[0] = 0u;
+}

@@ -1,0 +1,246 @@
+//! CPU twins of cluster.wgsl and schur.wgsl. `cluster_inverse`: the dense inverse of A on one
+//! block of penalized unknowns, from A's f32 CSR values, by a banded Cholesky factorization in
+//! f64 (the block's condition grows as 1/ε: f32 pivots would lose its soft modes) and one
+//! forward and back substitution per column, stored in f32 between rows as the kernels do.
+//! The block's unknowns are ordered along x, so its band is narrow: a lone disk at h = R/3 has
+//! about 450 unknowns and a band of about 60.
+
+/// Half bandwidth of A restricted to `dofs` (local order): the largest i − j over entries A_ij,
+/// j ≤ i, with both unknowns in the block. `local` maps a global unknown to its local index.
+pub fn block_band(row_ptr: &[u32], col_idx: &[u32], dofs: &[u32], local: impl Fn(u32) -> Option<u32>) -> u32 {
+    let mut band = 0;
+    for (i, &d) in dofs.iter().enumerate() {
+        for k in row_ptr[d as usize] as usize..row_ptr[d as usize + 1] as usize {
+            if let Some(j) = local(col_idx[k]) {
+                band = band.max((i as u32).saturating_sub(j));
+            }
+        }
+    }
+    band
+}
+
+/// The block's entries of A in band storage: row i holds columns i − b ..= i, the diagonal first
+/// (entry i·(b+1) + (i − j)).
+pub fn cluster_gather(row_ptr: &[u32], col_idx: &[u32], values: &[f32], dofs: &[u32], band: usize, local: &impl Fn(u32) -> Option<u32>) -> Vec<f64> {
+    let w = band + 1;
+    let mut s = vec![0.0f64; dofs.len() * w];
+    for (i, &d) in dofs.iter().enumerate() {
+        for k in row_ptr[d as usize] as usize..row_ptr[d as usize + 1] as usize {
+            if let Some(j) = local(col_idx[k]) {
+                let j = j as usize;
+                if j <= i && i - j <= band {
+                    s[i * w + (i - j)] = values[k] as f64;
+                }
+            }
+        }
+    }
+    s
+}
+
+/// Right-looking banded Cholesky in place (A = L Lᵀ, L in the same band storage), column by
+/// column as the kernel's workgroup does it. False at the first pivot that is not positive.
+pub fn cluster_factor(s: &mut [f64], m: usize, band: usize) -> bool {
+    let w = band + 1;
+    for j in 0..m {
+        let pivot = s[j * w];
+        if !(pivot > 0.0) {
+            return false;
+        }
+        let d = pivot.sqrt();
+        let last = (j + band).min(m - 1);
+        for i in j + 1..=last {
+            s[i * w + (i - j)] /= d;
+        }
+        s[j * w] = d;
+        for i in j + 1..=last {
+            for l in j + 1..=i {
+                s[i * w + (i - l)] -= s[i * w + (i - j)] * s[l * w + (l - j)];
+            }
+        }
+    }
+    true
+}
+
+/// Row c of y = L⁻¹ e_c into `row` (zeros before c), as cluster_forward computes it: the f64
+/// sums read the f32 values stored before.
+pub fn cluster_forward(s: &[f64], m: usize, band: usize, c: usize, row: &mut [f32]) {
+    let w = band + 1;
+    row.iter_mut().take(c).for_each(|v| *v = 0.0);
+    for i in c..m {
+        let mut t = if i == c { 1.0 } else { 0.0 };
+        for k in i.saturating_sub(band).max(c)..i {
+            t -= s[i * w + (i - k)] * row[k] as f64;
+        }
+        row[i] = (t / s[i * w]) as f32;
+    }
+}
+
+/// Then x = L⁻ᵀ y in place, from the last row up: row c of A⁻¹ (its column c: A is symmetric).
+pub fn cluster_back(s: &[f64], m: usize, band: usize, row: &mut [f32]) {
+    let w = band + 1;
+    for i in (0..m).rev() {
+        let mut t = row[i] as f64;
+        for k in i + 1..=(i + band).min(m - 1) {
+            t -= s[k * w + (k - i)] * row[k] as f64;
+        }
+        row[i] = (t / s[i * w]) as f32;
+    }
+}
+
+/// A block whose factorization failed: 1 / diag(A) on its diagonal (`diagonal`: A's, in f32).
+pub fn cluster_fallback(diagonal: &[f32]) -> Vec<f32> {
+    let m = diagonal.len();
+    let mut out = vec![0.0f32; m * m];
+    (0..m).for_each(|i| out[i * m + i] = 1.0 / diagonal[i]);
+    out
+}
+
+/// The row-major dense inverse of A on `dofs`, in f32, and whether the factorization
+/// succeeded, by the twins above in the kernels' order (their loops stand for the row counter
+/// that cluster_advance and cluster_reset move). A block that is not positive definite gets
+/// 1 / diag(A) on its diagonal instead (point Jacobi on its rows).
+pub fn cluster_inverse(row_ptr: &[u32], col_idx: &[u32], values: &[f32], dofs: &[u32], band: u32, local: impl Fn(u32) -> Option<u32>) -> (Vec<f32>, bool) {
+    let (m, band) = (dofs.len(), band as usize);
+    let mut s = cluster_gather(row_ptr, col_idx, values, dofs, band, &local);
+    if !cluster_factor(&mut s, m, band) {
+        let s = cluster_gather(row_ptr, col_idx, values, dofs, band, &local);
+        return (cluster_fallback(&(0..m).map(|i| s[i * (band + 1)] as f32).collect::<Vec<_>>()), false);
+    }
+    let mut out = vec![0.0f32; m * m];
+    for (c, row) in out.chunks_mut(m).enumerate() {
+        cluster_forward(&s, m, band, c, row);
+        cluster_back(&s, m, band, row);
+    }
+    (out, true)
+}
+
+/// Marks of schur.wgsl's per-unknown group table: outside every block, or a Dirichlet row.
+pub const NO_GROUP: u32 = u32::MAX;
+pub const DIRICHLET: u32 = u32::MAX - 1;
+
+/// ŝ_i = b_iᵀ Â⁻¹ b_i, first pass: the point-Jacobi part, Σ b² / A_kk over the row's unknowns
+/// outside every block (Dirichlet unknowns skipped).
+pub fn schur_jacobi(b: &crate::cpu::Csr32, inv_diag: &[f32], dof_group: &[u32]) -> Vec<f32> {
+    (0..b.n_rows())
+        .map(|r| {
+            let mut s = 0.0f32;
+            for e in b.row_ptr[r] as usize..b.row_ptr[r + 1] as usize {
+                let k = b.col_idx[e] as usize;
+                if dof_group[k] == NO_GROUP {
+                    s += b.values[e] * b.values[e] * inv_diag[k];
+                }
+            }
+            s
+        })
+        .collect()
+}
+
+/// Then one pass per group of blocks: ŝ_i += Σ b_k inv[l][l'] b_k' over the pairs of the row's
+/// unknowns in one block of `group`, in the row's order.
+pub fn schur_blocks(b: &crate::cpu::Csr32, group: u32, dof_group: &[u32], dof_row: &[u32], t: &super::twins::BlockTables, s_hat: &mut [f32]) {
+    for r in 0..b.n_rows() {
+        let (lo, hi) = (b.row_ptr[r] as usize, b.row_ptr[r + 1] as usize);
+        let mut s = 0.0f32;
+        for e in lo..hi {
+            let k = b.col_idx[e] as usize;
+            if dof_group[k] != group {
+                continue;
+            }
+            let q = dof_row[k] as usize;
+            let blk = t.row_block[q] as usize;
+            let (first, m) = (t.block_start[blk] as usize, (t.block_start[blk + 1] - t.block_start[blk]) as usize);
+            let row = t.block_entries[blk] as usize + (q - first) * m;
+            for e2 in lo..hi {
+                let k2 = b.col_idx[e2] as usize;
+                if dof_group[k2] != group {
+                    continue;
+                }
+                let q2 = dof_row[k2] as usize;
+                if q2 >= first && q2 < first + m {
+                    s += b.values[e] * t.inverses[row + q2 - first] * b.values[e2];
+                }
+            }
+        }
+        s_hat[r] += s;
+    }
+}
+
+/// out[target] = ŝ[source] or 1 / ŝ[source] for each (target, source) pair.
+pub fn schur_patch(s_hat: &[f32], pairs: &[[u32; 2]], invert: bool, out: &mut [f32]) {
+    for &[target, source] in pairs {
+        let s = s_hat[source as usize];
+        out[target as usize] = if invert { 1.0 / s } else { s };
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A chain whose links to the next and second-next unknown are 1e4 times stiffer in the
+    /// middle third, plus 0.1 I: positive definite with half band 2, in CSR.
+    fn stiff_chain(m: usize) -> (Vec<u32>, Vec<u32>, Vec<f32>) {
+        let mut dense = vec![0.0f64; m * m];
+        for i in 0..m {
+            dense[i * m + i] += 0.1;
+            let k = if (m / 3..2 * m / 3).contains(&i) { 1e4 } else { 1.0 };
+            for (j, w) in [(i + 1, k), (i + 2, 0.5 * k)].into_iter().filter(|e| e.0 < m) {
+                dense[i * m + i] += w;
+                dense[j * m + j] += w;
+                dense[i * m + j] -= w;
+                dense[j * m + i] -= w;
+            }
+        }
+        let (mut rp, mut ci, mut v) = (vec![0u32], Vec::new(), Vec::new());
+        for i in 0..m {
+            for j in (0..m).filter(|&j| dense[i * m + j] != 0.0) {
+                ci.push(j as u32);
+                v.push(dense[i * m + j] as f32);
+            }
+            rp.push(ci.len() as u32);
+        }
+        (rp, ci, v)
+    }
+
+    #[test]
+    fn the_band_inverse_equals_the_dense_f64_inverse() {
+        let m = 40;
+        let (rp, ci, v) = stiff_chain(m);
+        let dofs: Vec<u32> = (0..m as u32).collect();
+        let band = block_band(&rp, &ci, &dofs, Some);
+        assert_eq!(band, 2);
+        let (inv, ok) = cluster_inverse(&rp, &ci, &v, &dofs, band, Some);
+        assert!(ok);
+        // Against the f64 inverse by Gauss–Jordan on the dense matrix.
+        let mut g: Vec<f64> = vec![0.0; m * 2 * m];
+        for i in 0..m {
+            for e in rp[i] as usize..rp[i + 1] as usize {
+                g[i * 2 * m + ci[e] as usize] = v[e] as f64;
+            }
+            g[i * 2 * m + m + i] = 1.0;
+        }
+        for c in 0..m {
+            let p = g[c * 2 * m + c];
+            (0..2 * m).for_each(|j| g[c * 2 * m + j] /= p);
+            for r in (0..m).filter(|&r| r != c) {
+                let f = g[r * 2 * m + c];
+                (0..2 * m).for_each(|j| g[r * 2 * m + j] -= f * g[c * 2 * m + j]);
+            }
+        }
+        let exact = |i: usize, j: usize| g[i * 2 * m + m + j];
+        let scale = (0..m).map(|i| exact(i, i).abs()).fold(0.0, f64::max);
+        let worst = (0..m * m).map(|e| (inv[e] as f64 - exact(e / m, e % m)).abs()).fold(0.0, f64::max) / scale;
+        // The soft entries are 1e4 times the stiff ones; f32 storage between rows costs digits.
+        assert!(worst < 1e-5, "max |inverse − exact| / max |exact| = {worst:e}");
+        assert!((0..m).all(|i| (0..m).all(|j| inv[i * m + j] == inv[j * m + i] || (inv[i * m + j] - inv[j * m + i]).abs() < 1e-6 * inv[i * m + i].abs())));
+    }
+
+    #[test]
+    fn a_block_that_is_not_positive_definite_falls_back_to_its_diagonal() {
+        let (rp, ci) = (vec![0u32, 2, 4], vec![0u32, 1, 0, 1]);
+        let v = [1.0f32, 2.0, 2.0, 1.0];
+        let (inv, ok) = cluster_inverse(&rp, &ci, &v, &[0, 1], 1, Some);
+        assert!(!ok);
+        assert_eq!(inv, vec![1.0, 0.0, 0.0, 1.0]);
+    }
+}

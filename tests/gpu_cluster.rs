@@ -1,0 +1,119 @@
+//! The inner PCG's block inverses and the Schur diagonal ŝ computed on the device
+//! (cluster.wgsl, schur.wgsl) against their CPU twins, and the twins against the host's f64
+//! export, on the tests' 20 settling disks.
+
+mod common;
+
+use common::gpu_or_skip;
+use pipeflow::backend::{step, StageTimes};
+use pipeflow::cpu::{CpuFluid, Csr32, StepOperators};
+use pipeflow::gpu::cluster::{dof_tables, DeviceSchur, SchurTargets};
+use pipeflow::gpu::cluster_twins::{cluster_inverse, schur_blocks, schur_jacobi, schur_patch};
+use pipeflow::gpu::pcg::{DeviceBlocks, DeviceCsr};
+use pipeflow::gpu::twins::BlockTables;
+use pipeflow::gpu::Kernels;
+use pipeflow::scene::Scene;
+use std::path::Path;
+
+/// The operators of the second step of the 20-disk scene at 50×20 cells at `epsilon`, exported for the device
+/// (`device`: no inverses, ŝ patch lists) or with the host's inverses and ŝ.
+fn operators(epsilon: &str, device: bool) -> StepOperators {
+    // At 50×20 cells (h = R/2) the disks form several clusters; at 25×10 they merge into one.
+    let text = common::SETTLING_20.replace("epsilon = 1.0e-2", &format!("epsilon = {epsilon}")).replace("nx = 25", "nx = 50").replace("ny = 10", "ny = 20");
+    let mut f = CpuFluid::new(Scene::from_str(&text, Path::new("settling.toml")).unwrap().problem).unwrap();
+    step(&mut f, &mut StageTimes::default()).unwrap();
+    f.device_blocks = device;
+    f.step_operators(2).unwrap()
+}
+
+fn upload(gpu: &pipeflow::gpu::Gpu, m: &Csr32) -> DeviceCsr {
+    DeviceCsr::upload(gpu, &m.row_ptr, &m.col_idx, &m.values).unwrap()
+}
+
+fn max_rel(a: &[f32], b: &[f32]) -> f64 {
+    let scale = b.iter().map(|v| v.abs()).fold(0.0f32, f32::max) as f64;
+    a.iter().zip(b).map(|(x, y)| (x - y).abs() as f64).fold(0.0, f64::max) / scale
+}
+
+/// The twins of the device setup: every block's inverse, then ŝ into the tables.
+fn twin_tables(ops: &StepOperators, groups: &mut [BlockTables]) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let patch = ops.schur_patch.as_ref().unwrap();
+    let (dof_group, dof_row) = dof_tables(groups, &patch.dirichlet);
+    for (g, t) in groups.iter_mut().enumerate() {
+        t.inverses = vec![0.0; t.entries()];
+        for blk in 0..t.block_band.len() {
+            let (first, end) = (t.block_start[blk] as usize, t.block_start[blk + 1] as usize);
+            let local = |c: u32| (dof_group[c as usize] == g as u32 && (first..end).contains(&(dof_row[c as usize] as usize))).then(|| dof_row[c as usize] - first as u32);
+            let (inv, ok) = cluster_inverse(&ops.a.row_ptr, &ops.a.col_idx, &ops.a.values, &t.block_dofs[first..end], t.block_band[blk], local);
+            assert!(ok, "block {blk} of group {g} is positive definite");
+            let at = t.block_entries[blk] as usize;
+            t.inverses[at..at + inv.len()].copy_from_slice(&inv);
+        }
+    }
+    let mut s_hat = schur_jacobi(&ops.b, &ops.a.inverse_diagonal(), &dof_group);
+    for (g, t) in groups.iter().enumerate() {
+        schur_blocks(&ops.b, g as u32, &dof_group, &dof_row, t, &mut s_hat);
+    }
+    let l = ops.pressure_laplacian.as_ref().unwrap();
+    let (mut minv, mut lap, mut lap_diag) = (ops.pressure_mass_inverse.clone(), l.values.clone(), l.inverse_diagonal());
+    schur_patch(&s_hat, &patch.mass_inverse, true, &mut minv);
+    schur_patch(&s_hat, &patch.laplacian_diagonal, false, &mut lap);
+    let rows: Vec<[u32; 2]> = patch.laplacian_diagonal.iter().map(|&[_, i]| [i, i]).collect();
+    schur_patch(&s_hat, &rows, true, &mut lap_diag);
+    (minv, lap, lap_diag)
+}
+
+#[test]
+fn the_device_block_inverses_and_schur_tables_match_their_twins_and_the_host() {
+    let Some(gpu) = gpu_or_skip() else { return };
+    let k = Kernels::new(&gpu).unwrap();
+    if !k.has("cluster_factor") {
+        assert!(std::env::var("CI").is_err(), "CI's software adapter has SHADER_F64: cluster.wgsl must compile there");
+        eprintln!("SKIPPED: `{}` has no SHADER_F64, so the host inverts the blocks", gpu.adapter.name);
+        return;
+    }
+    for epsilon in ["1.0e-2", "1.0e-4"] {
+        let ops = operators(epsilon, true);
+        assert!(ops.blocks.iter().all(|b| b.inverse.is_empty()) && !ops.blocks.is_empty());
+        let patch = ops.schur_patch.as_ref().unwrap();
+        assert!(!patch.mass_inverse.is_empty() && !patch.laplacian_diagonal.is_empty(), "the scene has particle vertices and an outlet");
+        let mut groups = BlockTables::groups(&ops.blocks, 1 << 22);
+        assert!(groups.len() > 1, "several groups, so the per-group passes are exercised");
+        let blocks: Vec<DeviceBlocks> = groups.iter().map(|t| DeviceBlocks::upload(&gpu, t).unwrap()).collect();
+        let (a, b) = (upload(&gpu, &ops.a), upload(&gpu, &ops.b));
+        let l = upload(&gpu, ops.pressure_laplacian.as_ref().unwrap());
+        let a_diag = gpu.upload("a inv diag", &ops.a.inverse_diagonal()).unwrap();
+        let l_diag = gpu.upload("l inv diag", &ops.pressure_laplacian.as_ref().unwrap().inverse_diagonal()).unwrap();
+        let minv = gpu.upload("minv", &ops.pressure_mass_inverse).unwrap();
+        let setup = DeviceSchur::new(&gpu, &k, &a, &a_diag, &b, &groups, &blocks, patch, SchurTargets { mass_inverse: &minv, laplacian: Some((&l.values, &l_diag)) }).unwrap();
+        assert_eq!(setup.run(&gpu, &k).unwrap(), 0, "no block fell back to point Jacobi");
+        let (twin_minv, twin_lap, twin_lap_diag) = twin_tables(&ops, &mut groups);
+        for (t, d) in groups.iter().zip(&blocks) {
+            let got: Vec<f32> = gpu.read(&d.inverses, t.entries()).unwrap();
+            let diff = max_rel(&got, &t.inverses);
+            eprintln!("eps {epsilon}: {} blocks, device inverses within {diff:.1e} of the twin", t.block_band.len());
+            assert!(diff < 1e-6, "eps {epsilon}: device inverses differ from the twin by {diff:e}");
+        }
+        let got_minv: Vec<f32> = gpu.read(&minv, twin_minv.len()).unwrap();
+        let got_lap: Vec<f32> = gpu.read(&l.values, twin_lap.len()).unwrap();
+        let got_lap_diag: Vec<f32> = gpu.read(&l_diag, twin_lap_diag.len()).unwrap();
+        for (what, got, twin) in [("mass inverse", &got_minv, &twin_minv), ("laplacian", &got_lap, &twin_lap), ("laplacian diagonal", &got_lap_diag, &twin_lap_diag)] {
+            let diff = max_rel(got, twin);
+            assert!(diff < 1e-5, "eps {epsilon}: {what} differs from the twin by {diff:e}");
+        }
+        // The twins against the host's f64 export: its inverses and ŝ (blocks in one order).
+        let host = operators(epsilon, false);
+        let host_tables = BlockTables::new(&host.blocks);
+        let all = BlockTables::new(&ops.blocks.iter().cloned().collect::<Vec<_>>());
+        assert_eq!(host_tables.block_dofs, all.block_dofs);
+        let twin_all: Vec<f32> = groups.iter().flat_map(|t| t.inverses.iter().copied()).collect();
+        let inv_diff = max_rel(&twin_all, &host_tables.inverses);
+        let minv_diff = max_rel(&twin_minv, &host.pressure_mass_inverse);
+        let lap_diff = max_rel(&twin_lap, &host.pressure_laplacian.as_ref().unwrap().values);
+        eprintln!("eps {epsilon}: twin vs host f64: inverses {inv_diff:.1e}, mass inverse {minv_diff:.1e}, laplacian {lap_diff:.1e}");
+        // The twin inverts A's f32 copy, the host A itself: they differ in A's soft modes by
+        // about cond(A) times f32's rounding.
+        assert!(inv_diff < 2e-2 && minv_diff < 1e-2 && lap_diff < 1e-2, "eps {epsilon}: {inv_diff:e} {minv_diff:e} {lap_diff:e}");
+    }
+}
+
