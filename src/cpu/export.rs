@@ -3,6 +3,7 @@
 //! operator H (so the GPU's right-hand side is H · history + f₀ + s(t) · lift), the trace
 //! points of the characteristics, and the variable-coefficient Cahouet–Chabard tables.
 
+use super::blocks::{Block, PenalizedBlock};
 use super::CpuFluid;
 use crate::fem::basis::{bary_gradients, p2_values, point};
 use crate::problem::{CutPenalty, Inlet};
@@ -158,16 +159,6 @@ fn p2_mass(area: f64) -> Vec<f64> {
     mass
 }
 
-/// A block of the inner solves' block-Jacobi preconditioner: free velocity unknowns of one
-/// cluster (chunk) of penalized elements, in the order of its dense inverse, the half band of A
-/// on them in that order, and the inverse (row-major f32; empty where the device computes it).
-#[derive(Clone, Debug)]
-pub struct Block {
-    pub dofs: Vec<u32>,
-    pub band: u32,
-    pub inverse: Vec<f32>,
-}
-
 /// The entries of the Cahouet–Chabard tables that take the block-Jacobi ŝ: `mass_inverse`
 /// (pressure index, 1/ŝ there) and `laplacian_diagonal` (nonzero of the pressure Laplacian,
 /// pressure index whose ŝ goes there); and per velocity unknown whether it is a Dirichlet row.
@@ -184,24 +175,8 @@ struct SchurCoefficients {
     particle: bool,
 }
 
-/// A block as the host builds it: the inverse in f64 where the host computes it.
-struct PenalizedBlock {
-    dofs: Vec<usize>,
-    band: u32,
-    inverse: Option<Vec<f64>>,
-}
-
-impl PenalizedBlock {
-    fn narrow(&self) -> Block {
-        Block { dofs: self.dofs.iter().map(|&d| d as u32).collect(), band: self.band, inverse: self.inverse.iter().flatten().map(|&v| v as f32).collect() }
-    }
-}
-
-/// Largest dense block (unknowns): bigger clusters are split into chunks along x.
-pub const MAX_BLOCK: usize = 1536;
-
 /// The inverse of a symmetric positive-definite dense matrix (row-major), by Cholesky.
-fn spd_inverse(a: &[f64], m: usize) -> Option<Vec<f64>> {
+pub(super) fn spd_inverse(a: &[f64], m: usize) -> Option<Vec<f64>> {
     use faer::dyn_stack::{MemBuffer, MemStack};
     use faer::linalg::cholesky::llt::{factor, inverse};
     // faer's blocked Cholesky and inverse, one thread each: penalized_blocks shares the blocks
@@ -312,101 +287,6 @@ impl CpuFluid {
         let dirichlet = self.dirichlet_rows(self.t);
         let blocks = self.penalized_blocks(&dirichlet, &a, true).iter().map(PenalizedBlock::narrow).collect();
         (a, blocks)
-    }
-
-    /// Connected clusters of covered elements (sharing a P2 node), their free velocity
-    /// unknowns, the half band of `a` (A's f32 copy) on them, and with `inverses` the dense
-    /// inverse of A on each (A as last assembled, boundary rows applied).
-    fn penalized_blocks(&self, dirichlet: &[bool], a: &Csr32, inverses: bool) -> Vec<PenalizedBlock> {
-        let nt = self.space.mesh.triangles.len();
-        let covered: Vec<usize> = (0..nt).filter(|&t| self.cover.is_covered(t)).collect();
-        let mut parent: Vec<usize> = (0..nt).collect();
-        fn root(p: &mut [usize], mut x: usize) -> usize {
-            while p[x] != x {
-                p[x] = p[p[x]];
-                x = p[x];
-            }
-            x
-        }
-        let mut owner = std::collections::HashMap::new();
-        for &t in &covered {
-            for &a in &self.space.elements[t] {
-                match owner.get(&a) {
-                    Some(&o) => {
-                        let (ra, rb) = (root(&mut parent, o), root(&mut parent, t));
-                        parent[ra] = rb;
-                    }
-                    None => {
-                        owner.insert(a, t);
-                    }
-                }
-            }
-        }
-        let mut clusters: std::collections::BTreeMap<usize, std::collections::BTreeSet<usize>> = Default::default();
-        for &t in &covered {
-            let r = root(&mut parent, t);
-            clusters.entry(r).or_default().extend(self.space.elements[t]);
-        }
-        let nn = self.space.n_velocity_nodes();
-        let mut chunks: Vec<Vec<usize>> = Vec::new();
-        for nodes in clusters.values() {
-            let mut nodes: Vec<usize> = nodes.iter().copied().collect();
-            nodes.sort_by(|a, b| self.space.nodes[*a][0].total_cmp(&self.space.nodes[*b][0]).then(self.space.nodes[*a][1].total_cmp(&self.space.nodes[*b][1])));
-            let dofs: Vec<usize> = nodes.iter().flat_map(|&a| [a, nn + a]).filter(|&d| !dirichlet[d]).collect();
-            chunks.extend(dofs.chunks(MAX_BLOCK).map(<[usize]>::to_vec));
-        }
-        let mut local = vec![u32::MAX; a.n_rows()];
-        let bands: Vec<u32> = chunks
-            .iter()
-            .map(|dofs| {
-                dofs.iter().enumerate().for_each(|(i, &d)| local[d] = i as u32);
-                let band = crate::gpu::cluster_twins::block_band(&a.row_ptr, &a.col_idx, &dofs.iter().map(|&d| d as u32).collect::<Vec<_>>(), |c| Some(local[c as usize]).filter(|&l| l != u32::MAX));
-                dofs.iter().for_each(|&d| local[d] = u32::MAX);
-                band
-            })
-            .collect();
-        let mut inverses_f64: Vec<Option<Vec<f64>>> = vec![None; chunks.len()];
-        if inverses {
-            // The inverses dominate the host's export (pipe-100: 80 blocks of up to 1,092
-            // unknowns): the blocks are shared out across threads.
-            let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(chunks.len()).max(1);
-            // At least one per thread: a scene with nothing penalized has no blocks.
-            let per_thread = chunks.len().div_ceil(threads).max(1);
-            std::thread::scope(|s| {
-                for (t, out) in inverses_f64.chunks_mut(per_thread).enumerate() {
-                    let first = t * per_thread;
-                    let chunks = &chunks;
-                    s.spawn(move || {
-                        for (k, slot) in out.iter_mut().enumerate() {
-                            *slot = self.block_inverse(&chunks[first + k]);
-                        }
-                    });
-                }
-            });
-        }
-        // A block the host could not invert is left to point Jacobi.
-        chunks
-            .into_iter()
-            .zip(bands)
-            .zip(inverses_f64)
-            .filter(|(_, inverse)| !inverses || inverse.is_some())
-            .map(|((dofs, band), inverse)| PenalizedBlock { dofs, band, inverse })
-            .collect()
-    }
-
-    /// The inverse of A's principal submatrix on `dofs`, if it is positive definite.
-    fn block_inverse(&self, dofs: &[usize]) -> Option<Vec<f64>> {
-        let m = dofs.len();
-        let local: std::collections::HashMap<usize, usize> = dofs.iter().enumerate().map(|(i, &d)| (d, i)).collect();
-        let mut dense = vec![0.0; m * m];
-        for (i, &d) in dofs.iter().enumerate() {
-            for k in self.pattern.row_ptr[d]..self.pattern.row_ptr[d + 1] {
-                if let Some(&j) = local.get(&self.pattern.col_idx[k]) {
-                    dense[i * m + j] = self.values[k];
-                }
-            }
-        }
-        spd_inverse(&dense, m)
     }
 
     /// ρ̃ at a quadrature point: the fluid's density, blended with a particle's by its cover χ.

@@ -3,6 +3,7 @@
 mod advect;
 mod assemble;
 mod backflow;
+mod blocks;
 mod bodies;
 pub mod direct;
 mod fluid;
@@ -12,6 +13,7 @@ mod state;
 mod steady;
 
 pub use backflow::{BackflowPoint, BackflowTable};
-pub use export::{Block, Csr32, SchurPatch, StepOperators};
+pub use blocks::Block;
+pub use export::{Csr32, SchurPatch, StepOperators};
 pub use fluid::CpuFluid;
 pub use steady::NewtonReport;
