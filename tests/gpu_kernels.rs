@@ -35,9 +35,9 @@ fn run(gpu: &Gpu, k: &Kernels, dispatches: &[Dispatch]) {
     gpu.wait().unwrap();
 }
 
-/// A block-Jacobi block with a given inverse (its band is not read by block_jacobi).
+/// A block-Jacobi block with a given inverse (block_jacobi does not read its band).
 fn block(dofs: Vec<u32>, inverse: Vec<f32>) -> pipeflow::cpu::Block {
-    pipeflow::cpu::Block { band: dofs.len() as u32, dofs, inverse }
+    pipeflow::cpu::Block { band: 0, dofs, inverse }
 }
 
 fn random(n: usize, seed: u64) -> Vec<f32> {

@@ -284,14 +284,16 @@ impl BlockTables {
         self.row_block.len()
     }
 
-    /// The blocks in consecutive groups whose inverses each fit `max_bytes` (one storage
-    /// binding): pipe-10k's inverses are about 7 GB, more than any binding holds. The groups
-    /// cover disjoint rows, so their dispatches run in any order.
+    /// The blocks in consecutive groups whose inverses, and the f64 bands the device factorizes
+    /// them in, each fit `max_bytes` (one storage binding): pipe-10k's inverses are about 7 GB,
+    /// more than any binding holds. The groups cover disjoint rows, so their dispatches run in
+    /// any order.
     pub fn groups(blocks: &[crate::cpu::Block], max_bytes: u64) -> Vec<BlockTables> {
         let mut out = Vec::new();
         let (mut start, mut bytes) = (0, 0u64);
         for (k, block) in blocks.iter().enumerate() {
-            let b = 4 * (block.dofs.len() * block.dofs.len()) as u64;
+            let m = block.dofs.len() as u64;
+            let b = (4 * m * m).max(8 * m * (block.band as u64 + 1));
             if bytes + b > max_bytes && k > start {
                 out.push(BlockTables::new(&blocks[start..k]));
                 (start, bytes) = (k, 0);
