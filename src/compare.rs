@@ -32,6 +32,10 @@ pub struct CompareStep {
     pub gpu_refinement_seconds: f64,
     pub gpu_correction_seconds: f64,
     pub gpu_relative_residual: f64,
+    /// Where the inner PCG's block inverses were computed ("device" with SHADER_F64, else
+    /// "host"), and how many blocks the device left to point Jacobi (a pivot not positive).
+    pub gpu_blocks_place: &'static str,
+    pub gpu_block_fallbacks: u32,
 }
 
 #[derive(Debug, Serialize)]
@@ -119,6 +123,8 @@ pub fn compare_with(scene: &Scene, steps: usize, gpu: Gpu, settings: crate::gpu:
             gpu_refinement_seconds: dev.last.refinement_seconds,
             gpu_correction_seconds: dev.last.correction_seconds,
             gpu_relative_residual: dev.last.true_relative_residual,
+            gpu_blocks_place: if dev.host().device_blocks { "device" } else { "host" },
+            gpu_block_fallbacks: dev.last_block_failures,
         });
     }
     let stage_seconds = BTreeMap::from([("cpu".to_string(), cpu_times.0), ("gpu".to_string(), gpu_times.0)]);

@@ -117,3 +117,20 @@ fn the_device_block_inverses_and_schur_tables_match_their_twins_and_the_host() {
     }
 }
 
+
+/// The GPU step takes its blocks from the device factorization and stays at the CPU's answer.
+#[test]
+fn the_gpu_particle_step_factorizes_its_blocks_on_the_device() {
+    let Some(gpu) = gpu_or_skip() else { return };
+    if !gpu.has_f64() {
+        assert!(std::env::var("CI").is_err(), "CI's software adapter has SHADER_F64");
+        eprintln!("SKIPPED: `{}` has no SHADER_F64, so the host inverts the blocks", gpu.adapter.name);
+        return;
+    }
+    let scene = Scene::from_str(common::SETTLING_20, Path::new("settling.toml")).unwrap();
+    let r = pipeflow::compare::compare(&scene, 1, gpu).unwrap();
+    let s = &r.steps[0];
+    eprintln!("20 disks, one step: blocks on the {}, {} fallbacks, u within {:.1e}, {} Uzawa / {} PCG iterations", s.gpu_blocks_place, s.gpu_block_fallbacks, s.u_rel_l2, s.gpu_outer_iterations, s.gpu_inner_iterations);
+    assert_eq!((s.gpu_blocks_place, s.gpu_block_fallbacks), ("device", 0));
+    assert!(s.u_rel_l2 < 1e-4 && s.gpu_relative_residual <= 1e-9, "{s:?}");
+}
