@@ -134,3 +134,35 @@ fn the_gpu_particle_step_factorizes_its_blocks_on_the_device() {
     assert_eq!((s.gpu_blocks_place, s.gpu_block_fallbacks), ("device", 0));
     assert!(s.u_rel_l2 < 1e-4 && s.gpu_relative_residual <= 1e-9, "{s:?}");
 }
+
+/// A block whose pivot is not positive gets 1 / diag(A) on its diagonal and is counted, as its
+/// twin does; the other block is inverted.
+#[test]
+fn a_block_that_is_not_positive_definite_falls_back_to_point_jacobi_on_the_device() {
+    let Some(gpu) = gpu_or_skip() else { return };
+    let k = Kernels::new(&gpu).unwrap();
+    if !k.has("cluster_factor") {
+        assert!(std::env::var("CI").is_err(), "CI's software adapter has SHADER_F64");
+        return;
+    }
+    // Unknowns 0, 1: [[1, 2], [2, 1]] (indefinite); 2, 3: [[4, 1], [1, 3]].
+    let a = Csr32 { row_ptr: vec![0, 2, 4, 6, 8], col_idx: vec![0, 1, 0, 1, 2, 3, 2, 3], values: vec![1.0, 2.0, 2.0, 1.0, 4.0, 1.0, 1.0, 3.0] };
+    let blocks = vec![pipeflow::cpu::Block { dofs: vec![0, 1], band: 1, inverse: vec![] }, pipeflow::cpu::Block { dofs: vec![2, 3], band: 1, inverse: vec![] }];
+    let groups = BlockTables::groups(&blocks, 1 << 20);
+    let device: Vec<DeviceBlocks> = groups.iter().map(|t| DeviceBlocks::upload(&gpu, t).unwrap()).collect();
+    let b = Csr32 { row_ptr: vec![0, 0], col_idx: vec![], values: vec![] };
+    let (ad, bd) = (upload(&gpu, &a), upload(&gpu, &b));
+    let diag = gpu.upload("a inv diag", &a.inverse_diagonal()).unwrap();
+    let minv = gpu.upload("minv", &[0.0f32]).unwrap();
+    let patch = pipeflow::cpu::SchurPatch { dirichlet: vec![false; 4], ..Default::default() };
+    let setup = DeviceSchur::new(&gpu, &k, &ad, &diag, &bd, &groups, &device, &patch, SchurTargets { mass_inverse: &minv, laplacian: None }).unwrap();
+    assert_eq!(setup.run(&gpu, &k).unwrap(), 1);
+    let got: Vec<f32> = gpu.read(&device[0].inverses, 8).unwrap();
+    let local = |c: u32| Some(c % 2);
+    let (twin_bad, ok_bad) = cluster_inverse(&a.row_ptr, &a.col_idx, &a.values, &[0, 1], 1, local);
+    let (twin_good, ok_good) = cluster_inverse(&a.row_ptr, &a.col_idx, &a.values, &[2, 3], 1, local);
+    assert!(!ok_bad && ok_good);
+    assert_eq!(&got[..4], &twin_bad[..], "point Jacobi on the indefinite block");
+    assert!(max_rel(&got[4..], &twin_good) < 1e-6, "{:?} vs {twin_good:?}", &got[4..]);
+    assert!(max_rel(&twin_good, &[3.0 / 11.0, -1.0 / 11.0, -1.0 / 11.0, 4.0 / 11.0]) < 1e-6);
+}
