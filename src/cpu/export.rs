@@ -34,6 +34,42 @@ impl Csr32 {
         m
     }
 
+    /// The whole system (its nonzeros again in f64) and its blocks A, Bᵀ, B (`nv` velocity
+    /// rows and columns first), in one pass over the rows.
+    fn split(row_ptr: &[usize], col_idx: &[usize], values: &[f64], nv: usize) -> (Csr32, Vec<f64>, Csr32, Csr32, Csr32) {
+        let n = row_ptr.len() - 1;
+        let nnz = row_ptr[n];
+        let empty = |rows: usize, entries: usize| Csr32 { row_ptr: Vec::with_capacity(rows + 1), col_idx: Vec::with_capacity(entries), values: Vec::with_capacity(entries) };
+        let (mut system, mut a, mut bt, mut b) = (empty(n, nnz), empty(nv, row_ptr[nv]), empty(nv, row_ptr[nv] / 4), empty(n - nv, nnz - row_ptr[nv]));
+        let mut wide = Vec::with_capacity(nnz);
+        for m in [&mut system, &mut a, &mut bt, &mut b] {
+            m.row_ptr.push(0);
+        }
+        for i in 0..n {
+            for k in row_ptr[i]..row_ptr[i + 1] {
+                let (j, v) = (col_idx[k], values[k]);
+                if v == 0.0 {
+                    continue;
+                }
+                system.col_idx.push(j as u32);
+                system.values.push(v as f32);
+                wide.push(v);
+                let (block, col) = match (i < nv, j < nv) {
+                    (true, true) => (&mut a, j),
+                    (true, false) => (&mut bt, j - nv),
+                    (false, true) => (&mut b, j),
+                    (false, false) => continue,
+                };
+                block.col_idx.push(col as u32);
+                block.values.push(v as f32);
+            }
+            system.row_ptr.push(system.col_idx.len() as u32);
+            let ends: &mut [&mut Csr32] = if i < nv { &mut [&mut a, &mut bt] } else { &mut [&mut b] };
+            ends.iter_mut().for_each(|m| m.row_ptr.push(m.col_idx.len() as u32));
+        }
+        (system, wide, a, bt, b)
+    }
+
     /// From (row, column, value) triplets, duplicates summed.
     fn from_triplets(n_rows: usize, mut t: Vec<(u32, u32, f64)>) -> Csr32 {
         t.sort_unstable_by_key(|e| (e.0, e.1));
@@ -215,11 +251,7 @@ impl CpuFluid {
         let nv = 2 * self.space.n_velocity_nodes();
         let n = self.n_dofs();
         let (rp, ci, vals) = (&self.pattern.row_ptr, &self.pattern.col_idx, &self.values);
-        let system = Csr32::block(rp, ci, vals, 0..n, 0..n);
-        let system_f64: Vec<f64> = (0..n).flat_map(|i| rp[i]..rp[i + 1]).map(|k| vals[k]).filter(|v| *v != 0.0).collect();
-        let a = Csr32::block(rp, ci, vals, 0..nv, 0..nv);
-        let bt = Csr32::block(rp, ci, vals, 0..nv, nv..n);
-        let b = Csr32::block(rp, ci, vals, nv..n, 0..nv);
+        let (system, system_f64, a, bt, b) = Csr32::split(rp, ci, vals, nv);
         let dirichlet = self.dirichlet_rows(late);
         let (history_load, trace_points) = self.history_operator(mass_factor, &dirichlet);
         let blocks = self.penalized_blocks(&dirichlet, &a, !self.device_blocks);
