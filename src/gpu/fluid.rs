@@ -310,8 +310,13 @@ impl GpuFluid {
     /// The solver, and what its last solve did (for the run summary).
     pub fn solver_description(&self) -> String {
         let place = if self.last.on_device { "device" } else { "host" };
-        let a = if self.settings.block_jacobi { "block-Jacobi" } else { "Jacobi" };
-        format!("f64 iterative refinement (residuals on the {place}) of f32 Uzawa-CG corrections on the pressure (Cahouet–Chabard) with {a}-PCG for A; last step {} refinements, {} Uzawa iterations", self.last.refinements, self.last.outer_iterations)
+        let a = match (self.settings.block_jacobi, self.host.device_blocks) {
+            (false, _) => "Jacobi-PCG".to_string(),
+            (true, false) => "block-Jacobi-PCG (blocks inverted on the host)".to_string(),
+            (true, true) if self.last_block_failures > 0 => format!("block-Jacobi-PCG (blocks factorized on the device, {} left to point Jacobi)", self.last_block_failures),
+            (true, true) => "block-Jacobi-PCG (blocks factorized on the device)".to_string(),
+        };
+        format!("f64 iterative refinement (residuals on the {place}) of f32 Uzawa-CG corrections on the pressure (Cahouet–Chabard) with {a} for A; last step {} refinements, {} Uzawa iterations", self.last.refinements, self.last.outer_iterations)
     }
 
     pub fn adapter_name(&self) -> &str {
