@@ -250,13 +250,19 @@ impl CpuFluid {
         let inflow_lift: Vec<f32> = self.rhs.iter().zip(&rhs_fixed).map(|(a, b)| (a - b) as f32).collect();
         let nv = 2 * self.space.n_velocity_nodes();
         let n = self.n_dofs();
-        let (rp, ci, vals) = (&self.pattern.row_ptr, &self.pattern.col_idx, &self.values);
-        let (system, system_f64, a, bt, b) = Csr32::split(rp, ci, vals, nv);
         let dirichlet = self.dirichlet_rows(late);
-        let (history_load, trace_points) = self.history_operator(mass_factor, &dirichlet);
-        let blocks = self.penalized_blocks(&dirichlet, &a, !self.device_blocks);
-        let backflow = self.backflow_table(&a, &system, &dirichlet);
-        let (pressure_mass_inverse, pressure_laplacian, mut schur_patch) = self.cahouet_chabard(mass_factor, &self.schur_diagonal(&blocks, &dirichlet));
+        // The history load and everything built from the matrix read the assembly only: two
+        // threads, each part computed as on one (the same values on any machine).
+        let this = &*self;
+        let ((history_load, trace_points), (system, system_f64, a, bt, b, blocks, backflow, tables)) = std::thread::scope(|s| {
+            let history = s.spawn(|| this.history_operator(mass_factor, &dirichlet));
+            let (system, system_f64, a, bt, b) = Csr32::split(&this.pattern.row_ptr, &this.pattern.col_idx, &this.values, nv);
+            let blocks = this.penalized_blocks(&dirichlet, &a, !this.device_blocks);
+            let backflow = this.backflow_table(&a, &system, &dirichlet);
+            let tables = this.cahouet_chabard(mass_factor, &this.schur_diagonal(&blocks, &dirichlet));
+            (history.join().expect("the history load's thread"), (system, system_f64, a, bt, b, blocks, backflow, tables))
+        });
+        let (pressure_mass_inverse, pressure_laplacian, mut schur_patch) = tables;
         schur_patch.dirichlet = dirichlet;
         (self.step, self.t, self.x, self.x_prev, self.history) = (saved.0, saved.1, saved.2, saved.3, saved.4);
         self.matrix_changed = true;
