@@ -11,6 +11,10 @@ use crate::fem::element::{element_system, Convection, LocalMatrix, PointCoeffici
 use crate::fem::Cover;
 use crate::problem::CutPenalty;
 
+/// Elements whose local systems are computed together across threads before they are summed
+/// (1.8 KB each).
+const ASSEMBLY_BATCH: usize = 8192;
+
 /// Per-body accumulators of the mean-form penalty on one cut element.
 #[derive(Clone, Copy, Default)]
 struct CutMoments {
@@ -30,14 +34,34 @@ impl CpuFluid {
             self.assembled.iter_mut().for_each(|v| *v = 0.0);
         }
         self.assembled_rhs.iter_mut().for_each(|v| *v = 0.0);
-        for t in 0..self.space.mesh.triangles.len() {
-            let (k, f) = self.local_system(t, &self.cover, with_matrix, newton_about, true);
-            let dofs = self.space.local_dofs(t);
-            for r in 0..15 {
-                self.assembled_rhs[dofs[r]] += f[r];
-            }
-            if with_matrix {
-                self.scatter_add(t, &k);
+        // Local systems of a batch of elements on all threads, then summed in element order:
+        // the same values as one thread gives, on any machine.
+        let nt = self.space.mesh.triangles.len();
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let mut locals = Vec::with_capacity(ASSEMBLY_BATCH.min(nt));
+        for first in (0..nt).step_by(ASSEMBLY_BATCH) {
+            let batch = first..(first + ASSEMBLY_BATCH).min(nt);
+            locals.clear();
+            locals.resize(batch.len(), (LocalMatrix::default(), [0.0; 15]));
+            let per_thread = batch.len().div_ceil(threads);
+            let this = &*self;
+            std::thread::scope(|s| {
+                for (c, out) in locals.chunks_mut(per_thread).enumerate() {
+                    s.spawn(move || {
+                        for (i, slot) in out.iter_mut().enumerate() {
+                            *slot = this.local_system(first + c * per_thread + i, &this.cover, with_matrix, newton_about, true);
+                        }
+                    });
+                }
+            });
+            for (t, (k, f)) in batch.zip(&locals) {
+                let dofs = self.space.local_dofs(t);
+                for r in 0..15 {
+                    self.assembled_rhs[dofs[r]] += f[r];
+                }
+                if with_matrix {
+                    self.scatter_add(t, k);
+                }
             }
         }
     }
