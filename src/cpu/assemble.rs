@@ -37,24 +37,10 @@ impl CpuFluid {
         // Local systems of a batch of elements on all threads, then summed in element order:
         // the same values as one thread gives, on any machine.
         let nt = self.space.mesh.triangles.len();
-        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-        let mut locals = Vec::with_capacity(ASSEMBLY_BATCH.min(nt));
         for first in (0..nt).step_by(ASSEMBLY_BATCH) {
-            let batch = first..(first + ASSEMBLY_BATCH).min(nt);
-            locals.clear();
-            locals.resize(batch.len(), (LocalMatrix::default(), [0.0; 15]));
-            let per_thread = batch.len().div_ceil(threads);
-            let this = &*self;
-            std::thread::scope(|s| {
-                for (c, out) in locals.chunks_mut(per_thread).enumerate() {
-                    s.spawn(move || {
-                        for (i, slot) in out.iter_mut().enumerate() {
-                            *slot = this.local_system(first + c * per_thread + i, &this.cover, with_matrix, newton_about, true);
-                        }
-                    });
-                }
-            });
-            for (t, (k, f)) in batch.zip(&locals) {
+            let batch: Vec<usize> = (first..(first + ASSEMBLY_BATCH).min(nt)).collect();
+            let locals = self.local_systems(&batch, false, with_matrix, newton_about, true);
+            for (&t, (k, f)) in batch.iter().zip(&locals) {
                 let dofs = self.space.local_dofs(t);
                 for r in 0..15 {
                     self.assembled_rhs[dofs[r]] += f[r];
@@ -64,6 +50,25 @@ impl CpuFluid {
                 }
             }
         }
+    }
+
+    /// `local_system` of each element of `elements` (with the particle-free cover when
+    /// `particle_free`), computed on all threads.
+    fn local_systems(&self, elements: &[usize], particle_free: bool, with_matrix: bool, newton_about: Option<&[f64]>, with_load: bool) -> Vec<(LocalMatrix, [f64; 15])> {
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let cover = if particle_free { &self.obstacle_cover } else { &self.cover };
+        let mut out = vec![(LocalMatrix::default(), [0.0; 15]); elements.len()];
+        let per_thread = elements.len().div_ceil(threads).max(1);
+        std::thread::scope(|s| {
+            for (slots, ts) in out.chunks_mut(per_thread).zip(elements.chunks(per_thread)) {
+                s.spawn(move || {
+                    for (slot, &t) in slots.iter_mut().zip(ts) {
+                        *slot = self.local_system(t, cover, with_matrix, newton_about, with_load);
+                    }
+                });
+            }
+        });
+        out
     }
 
     fn scatter_add(&mut self, t: usize, k: &LocalMatrix) {
@@ -109,21 +114,22 @@ impl CpuFluid {
             }
         }
         self.particle_free_values = Some(base);
-        for &t in &now {
-            let (with, _) = self.local_system(t, &self.cover, true, None, false);
-            // The particle-free local matrix does not change while Δt does not: cached.
-            if !self.particle_free_local.contains_key(&t) {
-                let (m, _) = self.local_system(t, &self.obstacle_cover, true, None, false);
-                self.particle_free_local.insert(t, Box::new(m));
-            }
-            let without = &self.particle_free_local[&t];
-            let mut delta = with;
-            for r in 0..15 {
-                for c in 0..15 {
-                    delta[r][c] -= without[r][c];
+        // The particle-free local matrix does not change while Δt does not: cached.
+        let missing: Vec<usize> = now.iter().copied().filter(|t| !self.particle_free_local.contains_key(t)).collect();
+        for (t, (m, _)) in missing.iter().zip(self.local_systems(&missing, true, true, None, false)) {
+            self.particle_free_local.insert(*t, Box::new(m));
+        }
+        for batch in now.chunks(ASSEMBLY_BATCH) {
+            for (&t, (with, _)) in batch.iter().zip(self.local_systems(batch, false, true, None, false)) {
+                let without = &self.particle_free_local[&t];
+                let mut delta = with;
+                for r in 0..15 {
+                    for c in 0..15 {
+                        delta[r][c] -= without[r][c];
+                    }
                 }
+                self.scatter_add(t, &delta);
             }
-            self.scatter_add(t, &delta);
         }
         let mut touched: Vec<usize> = previously_covered.iter().chain(&now).copied().collect();
         touched.sort_unstable();
@@ -135,14 +141,7 @@ impl CpuFluid {
 
     /// Right-hand side only (the matrix is current).
     pub(super) fn assemble_rhs(&mut self) {
-        self.assembled_rhs.iter_mut().for_each(|v| *v = 0.0);
-        for t in 0..self.space.mesh.triangles.len() {
-            let (_, f) = self.local_system(t, &self.cover, false, None, true);
-            let dofs = self.space.local_dofs(t);
-            for r in 0..15 {
-                self.assembled_rhs[dofs[r]] += f[r];
-            }
-        }
+        self.assemble_system(false, None);
     }
 
     /// Local matrix and load of element `t` with the bodies of `cover`.
