@@ -141,6 +141,24 @@ fn cluster_factor(@builtin(local_invocation_index) lane: u32, @builtin(workgroup
     }
 }
 
+// Group row q as column c of its block: the block's size and half band, where its band starts
+// in `work`, and where row c of its inverse starts.
+struct Column {
+    m: u32,
+    c: u32,
+    band: u32,
+    base: u32,
+    out: u32,
+}
+
+fn column_of(q: u32) -> Column {
+    let blk = row_block[q];
+    let first = block_start[blk];
+    let m = block_start[blk + 1u] - first;
+    let c = q - first;
+    return Column(m, c, block_band[blk], band_offset[blk], block_entries[blk] + c * m);
+}
+
 // Row i of y = L⁻¹ e_c, for rows counter..counter+steps (0 above the diagonal).
 @compute @workgroup_size(64)
 fn cluster_forward(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) nw: vec3<u32>) {
@@ -148,14 +166,13 @@ fn cluster_forward(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_wor
     if (q >= prm.rows) {
         return;
     }
-    let blk = row_block[q];
-    let first = block_start[blk];
-    let m = block_start[blk + 1u] - first;
-    let c = q - first;
-    let band = block_band[blk];
+    let col = column_of(q);
+    let m = col.m;
+    let c = col.c;
+    let band = col.band;
     let w = band + 1u;
-    let base = band_offset[blk];
-    let out = block_entries[blk] + c * m;
+    let base = col.base;
+    let out = col.out;
     let i0 = counter[0];
     let end = min(i0 + prm.steps, m);
     for (var i = i0; i < end; i = i + 1u) {
@@ -182,14 +199,13 @@ fn cluster_back(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgr
     if (q >= prm.rows) {
         return;
     }
-    let blk = row_block[q];
-    let first = block_start[blk];
-    let m = block_start[blk + 1u] - first;
-    let c = q - first;
-    let band = block_band[blk];
+    let col = column_of(q);
+    let m = col.m;
+    let c = col.c;
+    let band = col.band;
     let w = band + 1u;
-    let base = band_offset[blk];
-    let out = block_entries[blk] + c * m;
+    let base = col.base;
+    let out = col.out;
     let t0 = counter[0];
     let end = min(t0 + prm.steps, m);
     for (var t = t0; t < end; t = t + 1u) {

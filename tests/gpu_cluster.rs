@@ -26,6 +26,19 @@ fn operators(epsilon: &str, device: bool) -> StepOperators {
     f.step_operators(2).unwrap()
 }
 
+/// The device and its kernels where it has SHADER_F64 (CI's software adapter has: there a
+/// device without it is a failure; elsewhere the test skips, loudly).
+fn device_with_f64() -> Option<(pipeflow::gpu::Gpu, Kernels)> {
+    let gpu = gpu_or_skip()?;
+    let k = Kernels::new(&gpu).unwrap();
+    if !k.has("cluster_factor") {
+        assert!(std::env::var("CI").is_err(), "CI's software adapter has SHADER_F64: cluster.wgsl must compile there");
+        eprintln!("SKIPPED: `{}` has no SHADER_F64, so the host inverts the blocks", gpu.adapter.name);
+        return None;
+    }
+    Some((gpu, k))
+}
+
 fn upload(gpu: &pipeflow::gpu::Gpu, m: &Csr32) -> DeviceCsr {
     DeviceCsr::upload(gpu, &m.row_ptr, &m.col_idx, &m.values).unwrap()
 }
@@ -65,13 +78,7 @@ fn twin_tables(ops: &StepOperators, groups: &mut [BlockTables]) -> (Vec<f32>, Ve
 
 #[test]
 fn the_device_block_inverses_and_schur_tables_match_their_twins_and_the_host() {
-    let Some(gpu) = gpu_or_skip() else { return };
-    let k = Kernels::new(&gpu).unwrap();
-    if !k.has("cluster_factor") {
-        assert!(std::env::var("CI").is_err(), "CI's software adapter has SHADER_F64: cluster.wgsl must compile there");
-        eprintln!("SKIPPED: `{}` has no SHADER_F64, so the host inverts the blocks", gpu.adapter.name);
-        return;
-    }
+    let Some((gpu, k)) = device_with_f64() else { return };
     for epsilon in ["1.0e-2", "1.0e-4"] {
         let ops = operators(epsilon, true);
         assert!(ops.blocks.iter().all(|b| b.inverse.is_empty()) && !ops.blocks.is_empty());
@@ -121,12 +128,7 @@ fn the_device_block_inverses_and_schur_tables_match_their_twins_and_the_host() {
 /// The GPU step takes its blocks from the device factorization and stays at the CPU's answer.
 #[test]
 fn the_gpu_particle_step_factorizes_its_blocks_on_the_device() {
-    let Some(gpu) = gpu_or_skip() else { return };
-    if !gpu.has_f64() {
-        assert!(std::env::var("CI").is_err(), "CI's software adapter has SHADER_F64");
-        eprintln!("SKIPPED: `{}` has no SHADER_F64, so the host inverts the blocks", gpu.adapter.name);
-        return;
-    }
+    let Some((gpu, _)) = device_with_f64() else { return };
     let scene = Scene::from_str(common::SETTLING_20, Path::new("settling.toml")).unwrap();
     let r = pipeflow::compare::compare(&scene, 1, gpu).unwrap();
     let s = &r.steps[0];
@@ -139,12 +141,7 @@ fn the_gpu_particle_step_factorizes_its_blocks_on_the_device() {
 /// twin does; the other block is inverted.
 #[test]
 fn a_block_that_is_not_positive_definite_falls_back_to_point_jacobi_on_the_device() {
-    let Some(gpu) = gpu_or_skip() else { return };
-    let k = Kernels::new(&gpu).unwrap();
-    if !k.has("cluster_factor") {
-        assert!(std::env::var("CI").is_err(), "CI's software adapter has SHADER_F64");
-        return;
-    }
+    let Some((gpu, k)) = device_with_f64() else { return };
     // Unknowns 0, 1: [[1, 2], [2, 1]] (indefinite); 2, 3: [[4, 1], [1, 3]].
     let a = Csr32 { row_ptr: vec![0, 2, 4, 6, 8], col_idx: vec![0, 1, 0, 1, 2, 3, 2, 3], values: vec![1.0, 2.0, 2.0, 1.0, 4.0, 1.0, 1.0, 3.0] };
     let blocks = vec![pipeflow::cpu::Block { dofs: vec![0, 1], band: 1, inverse: vec![] }, pipeflow::cpu::Block { dofs: vec![2, 3], band: 1, inverse: vec![] }];
