@@ -76,27 +76,49 @@ impl Cover {
                 }
             }
         }
-        let mut cut_points = Vec::new();
-        let mut cut_start = vec![0; nt + 1];
-        let mut cut_elements = 0;
-        for t in 0..nt {
-            let v: Tri = mesh.triangles[t].map(|i| mesh.points[i]);
-            let mut any_cut = false;
-            for &b in &near[t] {
-                match classify(disks[b as usize].center, disks[b as usize].radius, &v) {
-                    Side::Inside => class[t] = ElementClass::Inside(b),
-                    Side::Cut => any_cut = true,
-                    Side::Outside => {}
+        // Elements in consecutive ranges on all threads, their cut points joined in element
+        // order: the same cover as one thread makes.
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let per_thread = nt.div_ceil(threads).max(1);
+        let classify_range = |range: std::ops::Range<usize>, class: &mut [ElementClass]| {
+            let (mut points, mut ends) = (Vec::new(), Vec::with_capacity(range.len()));
+            for (t, c) in range.zip(class.iter_mut()) {
+                let v: Tri = mesh.triangles[t].map(|i| mesh.points[i]);
+                let mut any_cut = false;
+                for &b in &near[t] {
+                    match classify(disks[b as usize].center, disks[b as usize].radius, &v) {
+                        Side::Inside => *c = ElementClass::Inside(b),
+                        Side::Cut => any_cut = true,
+                        Side::Outside => {}
+                    }
                 }
+                if any_cut && !matches!(*c, ElementClass::Inside(_)) {
+                    *c = ElementClass::Cut;
+                    refine(&v, [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], areas[t], levels, disks, &near[t], &mut points);
+                }
+                ends.push(points.len());
             }
-            if any_cut && !matches!(class[t], ElementClass::Inside(_)) {
-                class[t] = ElementClass::Cut;
-                cut_elements += 1;
-                let bodies: Vec<u32> = near[t].clone();
-                refine(&v, [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], areas[t], levels, disks, &bodies, &mut cut_points);
+            (points, ends)
+        };
+        let parts: Vec<(Vec<QuadPoint>, Vec<usize>)> = std::thread::scope(|s| {
+            let handles: Vec<_> = class.chunks_mut(per_thread).enumerate().map(|(k, chunk)| {
+                let range = k * per_thread..(k * per_thread + chunk.len());
+                s.spawn(move || classify_range(range, chunk))
+            }).collect();
+            handles.into_iter().map(|h| h.join().expect("a cover thread")).collect()
+        });
+        let mut cut_points = Vec::with_capacity(parts.iter().map(|p| p.0.len()).sum());
+        let mut cut_start = vec![0; nt + 1];
+        let mut t = 0;
+        for (points, ends) in parts {
+            let offset = cut_points.len();
+            for end in ends {
+                cut_start[t + 1] = offset + end;
+                t += 1;
             }
-            cut_start[t + 1] = cut_points.len();
+            cut_points.extend(points);
         }
+        let cut_elements = class.iter().filter(|c| **c == ElementClass::Cut).count();
         let mut offsets = vec![0; nt + 1];
         for t in 0..nt {
             let n = if class[t] == ElementClass::Cut { cut_start[t + 1] - cut_start[t] } else { RULE7.len() };
