@@ -52,10 +52,6 @@ fn block_index(wg: vec3<u32>, nw: vec3<u32>) -> u32 {
     return wg.x + wg.y * nw.x;
 }
 
-fn row_index(g: vec3<u32>, w: vec3<u32>) -> u32 {
-    return g.x + g.y * w.x * 64u;
-}
-
 // Lane 0 publishes the block's size (0 past the last block) and band to the workgroup.
 fn load_block(lane: u32, blk: u32) {
     if (lane == 0u) {
@@ -162,7 +158,7 @@ fn column_of(q: u32) -> Column {
 // Row i of y = L⁻¹ e_c, for rows counter..counter+steps (0 above the diagonal).
 @compute @workgroup_size(64)
 fn cluster_forward(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) nw: vec3<u32>) {
-    let q = row_index(g, nw);
+    let q = index(g, nw);
     if (q >= prm.rows) {
         return;
     }
@@ -195,7 +191,7 @@ fn cluster_forward(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_wor
 // Row m − 1 − t of x = L⁻ᵀ y, for t = counter..counter+steps.
 @compute @workgroup_size(64)
 fn cluster_back(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) nw: vec3<u32>) {
-    let q = row_index(g, nw);
+    let q = index(g, nw);
     if (q >= prm.rows) {
         return;
     }
@@ -231,7 +227,7 @@ fn diagonal(d: u32) -> f32 {
 // Rows of blocks whose factorization failed: 1 / diag(A) on the diagonal, zeros elsewhere.
 @compute @workgroup_size(64)
 fn cluster_fallback(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) nw: vec3<u32>) {
-    let q = row_index(g, nw);
+    let q = index(g, nw);
     if (q >= prm.rows) {
         return;
     }

@@ -31,10 +31,6 @@ struct Rows {
 
 const NO_GROUP: u32 = 0xffffffffu;
 
-fn index(g: vec3<u32>, w: vec3<u32>) -> u32 {
-    return g.x + g.y * w.x * 64u;
-}
-
 @compute @workgroup_size(64)
 fn schur_jacobi(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
     let r = index(g, w);

@@ -67,7 +67,7 @@ pub struct CpuFluid {
     /// Refactorize at every solve even when the matrix did not change (`bench skips` measures
     /// what the reuse saves).
     pub always_refactorize: bool,
-    /// The GPU factorizes the inner PCG's blocks (`cluster_inverse`) and computes the Schur
+    /// The GPU factorizes the inner PCG's blocks (cluster.wgsl) and computes the Schur
     /// diagonal from them: the export leaves both out and lists where ŝ goes instead.
     pub device_blocks: bool,
 }

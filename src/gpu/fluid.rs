@@ -369,10 +369,7 @@ impl GpuFluid {
         let device_blocks = groups.iter().map(|t| DeviceBlocks::upload(gpu, t)).collect::<Result<Vec<_>>>()?;
         let pcg_a = Pcg::with_device_blocks(gpu, k, &a, &solve.a.inverse_diagonal(), &device_blocks)?;
         let laplacian = solve.pressure_laplacian.as_ref().map(|l| upload_csr(gpu, l)).transpose()?;
-        let pcg_l = match (&solve.pressure_laplacian, &laplacian) {
-            (Some(l), Some(dev)) => Some(Pcg::new(gpu, k, dev, &l.inverse_diagonal())?),
-            _ => None,
-        };
+        let pcg_l = solve.pressure_laplacian.as_ref().zip(laplacian.as_ref()).map(|(l, dev)| Pcg::new(gpu, k, dev, &l.inverse_diagonal())).transpose()?;
         let minv = gpu.upload("pressure mass inverse", &solve.pressure_mass_inverse)?;
         if let Some(patch) = &solve.schur_patch {
             let targets = SchurTargets { mass_inverse: &minv, laplacian: laplacian.as_ref().zip(pcg_l.as_ref()).map(|(l, p)| (&l.values, &p.inv_diag)) };

@@ -16,7 +16,7 @@ pub const SHADERS: [(&str, &str, &[&str]); 14] = [
     ("assembly", include_str!("../../shaders/assembly.wgsl"), &["assemble_gather"]),
     ("characteristics", include_str!("../../shaders/characteristics.wgsl"), &["trace_feet"]),
     ("precond", include_str!("../../shaders/precond.wgsl"), &["block_jacobi"]),
-    ("schur", include_str!("../../shaders/schur.wgsl"), &["schur_jacobi", "schur_blocks", "schur_patch"]),
+    ("schur", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/schur.wgsl")), &["schur_jacobi", "schur_blocks", "schur_patch"]),
     ("backflow", include_str!("../../shaders/backflow.wgsl"), &["outlet_backflow"]),
     ("convection", include_str!("../../shaders/convection.wgsl"), &["convection_load"]),
     ("bodies", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/bodies.wgsl")), &["rigid_extract", "correct_velocity", "move_bodies", "reinject_bodies"]),
@@ -31,7 +31,7 @@ pub const SHADERS: [(&str, &str, &[&str]); 14] = [
 /// Shaders that use f64 (refine.wgsl, cluster.wgsl): compiled only on a device with SHADER_F64.
 pub const F64_SHADERS: [(&str, &str, &[&str]); 2] = [
     ("refine", include_str!("../../shaders/refine.wgsl"), &["refine_widen", "refine_residual", "refine_update", "refine_narrow", "refine_patch"]),
-    ("cluster", include_str!("../../shaders/cluster.wgsl"), &["cluster_gather", "cluster_factor", "cluster_forward", "cluster_back", "cluster_fallback", "cluster_advance", "cluster_reset"]),
+    ("cluster", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/cluster.wgsl")), &["cluster_gather", "cluster_factor", "cluster_forward", "cluster_back", "cluster_fallback", "cluster_advance", "cluster_reset"]),
 ];
 
 pub struct Kernels {
