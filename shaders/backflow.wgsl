@@ -2,6 +2,7 @@
 // one invocation per nonzero of A the term touches, summing its Gauss-point terms in table
 // order (no atomics). It writes A's value (base + term) and the term itself, which the f64
 // refinement adds to its copy of the system. CPU twin: gpu::twins::outlet_backflow.
+// `backflow_rebase` takes each entry's base from A's values where the device assembled them.
 
 struct Backflow {
     n_entries: u32,
@@ -32,7 +33,7 @@ struct Entry {
 @group(0) @binding(1) var<storage, read> points: array<OutletPoint>;
 @group(0) @binding(2) var<storage, read> term_ptr: array<u32>;
 @group(0) @binding(3) var<storage, read> terms: array<Term>;
-@group(0) @binding(4) var<storage, read> entries: array<Entry>;
+@group(0) @binding(4) var<storage, read_write> entries: array<Entry>;
 @group(0) @binding(5) var<storage, read> u: array<f32>;
 @group(0) @binding(6) var<storage, read_write> a_values: array<f32>;
 @group(0) @binding(7) var<storage, read_write> term: array<f32>;
@@ -58,4 +59,12 @@ fn outlet_backflow(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_wor
     }
     term[e] = s;
     a_values[entries[e].index] = entries[e].base + s;
+}
+
+@compute @workgroup_size(64)
+fn backflow_rebase(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
+    let e = g.x + g.y * w.x * 64u;
+    if (e < bf.n_entries) {
+        entries[e].base = a_values[entries[e].index];
+    }
 }

@@ -95,7 +95,7 @@ struct Patch {
 
 @group(0) @binding(9) var<uniform> pp: Patch;
 @group(0) @binding(10) var<storage, read> patch_index: array<u32>;
-@group(0) @binding(11) var<storage, read> patch_base: array<f64>;
+@group(0) @binding(11) var<storage, read_write> patch_base: array<f64>;
 @group(0) @binding(12) var<storage, read> patch_term: array<f32>;
 @group(0) @binding(13) var<storage, read_write> patched: array<f64>;
 
@@ -104,5 +104,14 @@ fn refine_patch(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgr
     let e = g.x + g.y * w.x * 64u;
     if (e < pp.n_entries) {
         patched[patch_index[e]] = patch_base[e] + f64(patch_term[e]);
+    }
+}
+
+// The patch's base from the system's values where the device assembled them.
+@compute @workgroup_size(64)
+fn refine_rebase(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
+    let e = g.x + g.y * w.x * 64u;
+    if (e < pp.n_entries) {
+        patch_base[e] = patched[patch_index[e]];
     }
 }

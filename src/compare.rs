@@ -36,6 +36,9 @@ pub struct CompareStep {
     /// "host"), and how many blocks the device left to point Jacobi (a pivot not positive).
     pub gpu_blocks_place: &'static str,
     pub gpu_block_fallbacks: u32,
+    /// Covered elements whose particle terms the device assembled (penalized.wgsl) in this
+    /// step; 0 where the host assembled the whole matrix.
+    pub gpu_assembled_elements: usize,
 }
 
 #[derive(Debug, Serialize)]
@@ -125,6 +128,7 @@ pub fn compare_with(scene: &Scene, steps: usize, gpu: Gpu, settings: crate::gpu:
             gpu_relative_residual: dev.last.true_relative_residual,
             gpu_blocks_place: if dev.host().device_blocks { "device" } else { "host" },
             gpu_block_fallbacks: dev.last_block_failures,
+            gpu_assembled_elements: dev.last_penalized_elements,
         });
     }
     let stage_seconds = BTreeMap::from([("cpu".to_string(), cpu_times.0), ("gpu".to_string(), gpu_times.0)]);

@@ -470,7 +470,7 @@ fn outlet_backflow_matches_its_twin_and_the_cpu_matrix() {
     let nn = f.space.n_velocity_nodes();
     let u: Vec<f32> = f.x[..2 * nn].iter().map(|v| *v as f32).collect();
     let (ab, ub) = (gpu.upload("a values", &ops.a.values).unwrap(), gpu.upload("u", &u).unwrap());
-    let dev = pipeflow::gpu::backflow::DeviceBackflow::new(&gpu, &k, table, &ops.a, &ab, &ub, nn).unwrap().expect("the term touches the outlet rows");
+    let dev = pipeflow::gpu::backflow::DeviceBackflow::new(&gpu, &k, table, &ops.a, &ab, &ub, nn, false).unwrap().expect("the term touches the outlet rows");
     run(&gpu, &k, &[dev.dispatch]);
     let base: Vec<f32> = table.a_index.iter().map(|&i| ops.a.values[i as usize]).collect();
     let (want_term, want_values) = twins::outlet_backflow(table, &base, &u, nn);

@@ -13,7 +13,7 @@ use crate::problem::CutPenalty;
 
 /// Elements whose local systems are computed together across threads before they are summed
 /// (1.8 KB each).
-const ASSEMBLY_BATCH: usize = 8192;
+pub(super) const ASSEMBLY_BATCH: usize = 8192;
 
 /// Per-body accumulators of the mean-form penalty on one cut element.
 #[derive(Clone, Copy, Default)]
@@ -54,7 +54,7 @@ impl CpuFluid {
 
     /// `local_system` of each element of `elements` (with the particle-free cover when
     /// `particle_free`), computed on all threads.
-    fn local_systems(&self, elements: &[usize], particle_free: bool, with_matrix: bool, newton_about: Option<&[f64]>, with_load: bool) -> Vec<(LocalMatrix, [f64; 15])> {
+    pub(super) fn local_systems(&self, elements: &[usize], particle_free: bool, with_matrix: bool, newton_about: Option<&[f64]>, with_load: bool) -> Vec<(LocalMatrix, [f64; 15])> {
         let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
         let cover = if particle_free { &self.obstacle_cover } else { &self.cover };
         let mut out = vec![(LocalMatrix::default(), [0.0; 15]); elements.len()];
@@ -71,7 +71,7 @@ impl CpuFluid {
         out
     }
 
-    fn scatter_add(&mut self, t: usize, k: &LocalMatrix) {
+    pub(super) fn scatter_add(&mut self, t: usize, k: &LocalMatrix) {
         let map = &self.pattern.scatter[225 * t..225 * (t + 1)];
         for r in 0..15 {
             for c in 0..15 {

@@ -4,6 +4,7 @@
 //! points of the characteristics, and the variable-coefficient Cahouet–Chabard tables.
 
 use super::blocks::{Block, PenalizedBlock};
+use super::penalized::PenalizedElements;
 use super::CpuFluid;
 use crate::fem::basis::{bary_gradients, p2_values, point};
 use crate::problem::{CutPenalty, Inlet};
@@ -35,8 +36,9 @@ impl Csr32 {
     }
 
     /// The whole system (its nonzeros again in f64) and its blocks A, Bᵀ, B (`nv` velocity
-    /// rows and columns first), in one pass over the rows.
-    fn split(row_ptr: &[usize], col_idx: &[usize], values: &[f64], nv: usize) -> (Csr32, Vec<f64>, Csr32, Csr32, Csr32) {
+    /// rows and columns first), in one pass over the rows. With `keep`, the velocity rows not
+    /// in it keep their zero velocity entries too: a fixed structure the device assembles into.
+    fn split(row_ptr: &[usize], col_idx: &[usize], values: &[f64], nv: usize, keep: Option<&[bool]>) -> (Csr32, Vec<f64>, Csr32, Csr32, Csr32) {
         let n = row_ptr.len() - 1;
         let nnz = row_ptr[n];
         let empty = |rows: usize, entries: usize| Csr32 { row_ptr: Vec::with_capacity(rows + 1), col_idx: Vec::with_capacity(entries), values: Vec::with_capacity(entries) };
@@ -46,9 +48,10 @@ impl Csr32 {
             m.row_ptr.push(0);
         }
         for i in 0..n {
+            let structural = keep.is_some_and(|dirichlet| i < nv && !dirichlet[i]);
             for k in row_ptr[i]..row_ptr[i + 1] {
                 let (j, v) = (col_idx[k], values[k]);
-                if v == 0.0 {
+                if v == 0.0 && !(structural && j < nv) {
                     continue;
                 }
                 system.col_idx.push(j as u32);
@@ -124,6 +127,18 @@ impl Csr32 {
 }
 
 /// Everything the GPU step needs for one mass factor (BDF coefficient / Δt).
+/// The particle-free system and its blocks, split once per mass factor for the device's
+/// assembly.
+#[derive(Clone)]
+pub(super) struct ParticleFreeSplit {
+    mass_factor: f64,
+    system: Csr32,
+    system_f64: Vec<f64>,
+    a: Csr32,
+    bt: Csr32,
+    b: Csr32,
+}
+
 pub struct StepOperators {
     pub mass_factor: f64,
     /// The whole system with boundary rows, its nonzeros again in f64 (for the f64 residual of
@@ -153,6 +168,9 @@ pub struct StepOperators {
     pub blocks: Vec<Block>,
     /// Where the device writes its ŝ into the Cahouet–Chabard tables (with `device_blocks`).
     pub schur_patch: Option<SchurPatch>,
+    /// With the device's assembly: `system` and `a` are particle-free (velocity rows keep their
+    /// zeros, so the structure is fixed) and the particles' share comes as their points.
+    pub penalized: Option<PenalizedElements>,
     /// The outlet's backflow stabilization, which depends on u^n: not in `a` or `system`, added
     /// on the device each step.
     pub backflow: Option<super::BackflowTable>,
@@ -241,27 +259,57 @@ impl CpuFluid {
         self.x.iter_mut().for_each(|v| *v = 0.0);
         // f₀: no history, no inflow; the lift: full inflow minus f₀.
         let late = 1e30;
+        let nv = 2 * self.space.n_velocity_nodes();
+        let n = self.n_dofs();
+        let dirichlet = self.dirichlet_rows(late);
+        // On the device's assembly the matrix is the particle-free one, split once per mass
+        // factor, and the particles' share goes out as their points.
+        let on_device = self.device_assembly && self.device_blocks && self.penalized_assembly_applies();
+        let fresh_split = !on_device || self.particle_free_split.as_ref().is_none_or(|c| c.mass_factor != mass_factor);
         self.problem.inlet = saved.5.map(|i| Inlet { u_max: 0.0, ..i });
-        self.assemble_system(true, None);
-        self.apply_boundary_conditions(late, true);
+        match on_device {
+            true if fresh_split => self.assemble_particle_free(),
+            true => {}
+            false => self.assemble_system(true, None),
+        }
+        if on_device {
+            self.assemble_rhs();
+        }
+        self.apply_boundary_conditions(late, fresh_split);
         let rhs_fixed = self.rhs.clone();
         self.problem.inlet = saved.5;
         self.apply_boundary_conditions(late, false);
         let inflow_lift: Vec<f32> = self.rhs.iter().zip(&rhs_fixed).map(|(a, b)| (a - b) as f32).collect();
-        let nv = 2 * self.space.n_velocity_nodes();
-        let n = self.n_dofs();
-        let dirichlet = self.dirichlet_rows(late);
+        let keep = on_device.then_some(&dirichlet[..]);
+        if on_device && fresh_split {
+            let (system, system_f64, a, bt, b) = Csr32::split(&self.pattern.row_ptr, &self.pattern.col_idx, &self.values, nv, keep);
+            self.particle_free_split = Some(Box::new(ParticleFreeSplit { mass_factor, system, system_f64, a, bt, b }));
+        }
         // The history load and everything built from the matrix read the assembly only: two
         // threads, each part computed as on one (the same values on any machine).
         let this = &*self;
-        let ((history_load, trace_points), (system, system_f64, a, bt, b, blocks, backflow, tables)) = std::thread::scope(|s| {
+        let ((history_load, trace_points), (system, system_f64, a, bt, b, blocks, backflow, tables, penalized)) = std::thread::scope(|s| {
             let history = s.spawn(|| this.history_operator(mass_factor, &dirichlet));
-            let (system, system_f64, a, bt, b) = Csr32::split(&this.pattern.row_ptr, &this.pattern.col_idx, &this.values, nv);
+            let (system, system_f64, a, bt, b) = match &this.particle_free_split {
+                Some(c) if on_device => (c.system.clone(), c.system_f64.clone(), c.a.clone(), c.bt.clone(), c.b.clone()),
+                _ => Csr32::split(&this.pattern.row_ptr, &this.pattern.col_idx, &this.values, nv, None),
+            };
             let blocks = this.penalized_blocks(&dirichlet, &a, !this.device_blocks);
             let backflow = this.backflow_table(&a, &system, &dirichlet);
-            let tables = this.cahouet_chabard(mass_factor, &this.schur_diagonal(&blocks, &dirichlet));
-            (history.join().expect("the history load's thread"), (system, system_f64, a, bt, b, blocks, backflow, tables))
+            // The device writes ŝ wherever the tables use it: the host's estimate (from a
+            // matrix it no longer has, on the device's assembly) is left out there.
+            let schur_diagonal = match on_device {
+                true => vec![0.0; n - nv],
+                false => this.schur_diagonal(&blocks, &dirichlet),
+            };
+            let tables = this.cahouet_chabard(mass_factor, &schur_diagonal);
+            let penalized = on_device.then(|| this.penalized_elements(mass_factor));
+            (history.join().expect("the history load's thread"), (system, system_f64, a, bt, b, blocks, backflow, tables, penalized))
         });
+        let mut inflow_lift = inflow_lift;
+        if let Some(pen) = &penalized {
+            self.add_penalized_lift(pen, &dirichlet, late, &mut inflow_lift);
+        }
         let (pressure_mass_inverse, pressure_laplacian, mut schur_patch) = tables;
         schur_patch.dirichlet = dirichlet;
         (self.step, self.t, self.x, self.x_prev, self.history) = (saved.0, saved.1, saved.2, saved.3, saved.4);
@@ -282,6 +330,7 @@ impl CpuFluid {
             pressure_laplacian,
             blocks: blocks.iter().map(PenalizedBlock::narrow).collect(),
             schur_patch: self.device_blocks.then_some(schur_patch),
+            penalized,
             backflow,
             n_velocity: nv,
             n_pressure: n - nv,

@@ -70,6 +70,10 @@ pub struct CpuFluid {
     /// The GPU factorizes the inner PCG's blocks (cluster.wgsl) and computes the Schur
     /// diagonal from them: the export leaves both out and lists where ŝ goes instead.
     pub device_blocks: bool,
+    /// The GPU adds the particles' share of the matrix (penalized.wgsl): the export sends the
+    /// particle-free matrix (`particle_free_split`) and the covered elements' points instead.
+    pub device_assembly: bool,
+    pub(super) particle_free_split: Option<Box<super::export::ParticleFreeSplit>>,
 }
 
 /// Obstacles first, then particles: the body numbering of the cover.
@@ -128,6 +132,8 @@ impl CpuFluid {
             pseudo_mass_factor: None,
             always_refactorize: false,
             device_blocks: false,
+            device_assembly: false,
+            particle_free_split: None,
             problem,
         };
         // A particle's initial V and ω are the fluid's motion inside it at t = 0.

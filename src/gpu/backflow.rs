@@ -39,7 +39,9 @@ pub struct DeviceBackflow {
 impl DeviceBackflow {
     /// For the table of the exported `a` (whose device values are `a_values`) and the device
     /// velocity `u` of `n_nodes` P2 nodes; None where the term touches nothing.
-    pub fn new(gpu: &Gpu, k: &Kernels, table: &BackflowTable, a: &Csr32, a_values: &wgpu::Buffer, u: &wgpu::Buffer, n_nodes: usize) -> Result<Option<DeviceBackflow>> {
+    /// With `rebase`, each entry's base is taken from the device's `a_values` (where the device
+    /// assembled them) instead of the exported `a`.
+    pub fn new(gpu: &Gpu, k: &Kernels, table: &BackflowTable, a: &Csr32, a_values: &wgpu::Buffer, u: &wgpu::Buffer, n_nodes: usize, rebase: bool) -> Result<Option<DeviceBackflow>> {
         let n = table.a_index.len();
         if n == 0 {
             return Ok(None);
@@ -52,7 +54,12 @@ impl DeviceBackflow {
         let terms = gpu.upload("backflow terms", &terms)?;
         let entries = gpu.upload("backflow entries", &entries)?;
         let term = gpu.zeros("backflow term", 4 * n as u64)?;
+        let groups = k.groups(n as u32, 64);
+        if rebase {
+            let bind = k.bind(gpu, "backflow_rebase", &[(0, &params), (4, &entries), (6, a_values)]);
+            super::ops::run(gpu, k, &[&[Dispatch { entry: "backflow_rebase", bind, groups }]]);
+        }
         let bind = k.bind(gpu, "outlet_backflow", &[(0, &params), (1, &points), (2, &term_ptr), (3, &terms), (4, &entries), (5, u), (6, a_values), (7, &term)]);
-        Ok(Some(DeviceBackflow { dispatch: Dispatch { entry: "outlet_backflow", bind, groups: k.groups(n as u32, 64) }, term }))
+        Ok(Some(DeviceBackflow { dispatch: Dispatch { entry: "outlet_backflow", bind, groups }, term }))
     }
 }

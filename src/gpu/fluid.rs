@@ -21,13 +21,14 @@ use super::kernels::Dispatch;
 use super::locate::{MeshBuffers, MeshTables};
 use super::ops::{run, Ops};
 use super::pcg::{reduction_slices, DeviceBlocks, DeviceCsr, Pcg};
+use super::penalized::{assemble_penalized, PenalizedMesh, PenalizedTargets};
 use super::refine::{RefineBuffers, Refinement};
 use super::twins::slot;
 use super::{Gpu, Kernels};
 use crate::backend::{SolveInfo, Stages};
 use crate::cpu::{CpuFluid, Csr32};
 use crate::problem::{Problem, TimeMode};
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 
 /// Slots of the outer scalar buffer beyond CG's own (twins::slot).
 const RAMP: usize = 6;
@@ -55,6 +56,9 @@ pub struct GpuSolverSettings {
     /// The blocks' inverses and the Schur diagonal from them computed on the device
     /// (cluster.wgsl, where it has SHADER_F64), else on the host and uploaded.
     pub device_blocks: bool,
+    /// The particles' share of A and K assembled on the device (penalized.wgsl) onto the
+    /// particle-free matrix, where it factorizes the blocks and refines on the device.
+    pub device_assembly: bool,
     /// Iterative refinement: the f64 residual target relative to the right-hand side, the most
     /// f32 correction solves per step, and whether the f64 residual runs on the device where it
     /// has SHADER_F64 (else on the host, with a read-back per refinement).
@@ -77,7 +81,7 @@ pub struct GpuSolverSettings {
 
 impl Default for GpuSolverSettings {
     fn default() -> Self {
-        GpuSolverSettings { inner_tol: 1e-3, outer_tol: 1e-2, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, device_blocks: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true, steady_floor: 1e-7, steady_cfl: 4.0, steady_max_iter: 400, steady_outer_tol: 1e-1, steady_inner_tol: 1e-2 }
+        GpuSolverSettings { inner_tol: 1e-3, outer_tol: 1e-2, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, device_blocks: true, device_assembly: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true, steady_floor: 1e-7, steady_cfl: 4.0, steady_max_iter: 400, steady_outer_tol: 1e-1, steady_inner_tol: 1e-2 }
     }
 }
 
@@ -153,6 +157,10 @@ pub struct GpuFluid {
     /// Blocks of the last device factorization that were not positive definite (point Jacobi
     /// on their rows instead).
     pub last_block_failures: u32,
+    /// The fixed tables of the device's assembly of the particles' share, made at its first use,
+    /// and how many covered elements it assembled last.
+    penalized_mesh: Option<PenalizedMesh>,
+    pub last_penalized_elements: usize,
 }
 
 fn upload_csr(gpu: &Gpu, m: &Csr32) -> Result<DeviceCsr> {
@@ -224,6 +232,8 @@ impl GpuFluid {
             t,
             last: UzawaReport::default(),
             last_block_failures: 0,
+            penalized_mesh: None,
+            last_penalized_elements: 0,
         };
         if let Some(b) = g.bodies.as_mut() {
             b.bind_fluid(&g.gpu, &g.kernels, &g.u);
@@ -345,9 +355,14 @@ impl GpuFluid {
         self.build_device_step(&ops, &ops)
     }
 
-    /// Whether the host leaves the blocks' inverses and ŝ to the device.
+    /// Whether the host leaves the blocks' inverses and ŝ to the device, and the particles'
+    /// share of the matrix (which needs the device's f64 copy of K, and its blocks: the host
+    /// no longer sees that matrix).
     pub(super) fn choose_block_export(&mut self) {
-        self.host.device_blocks = self.settings.device_blocks && self.settings.block_jacobi && self.kernels.has("cluster_factor");
+        let s = &self.settings;
+        self.host.device_blocks = s.device_blocks && s.block_jacobi && self.kernels.has("cluster_factor");
+        let k_fits = self.gpu.check_size("the f64 system matrix", 8 * self.host.pattern.col_idx.len() as u64).is_ok();
+        self.host.device_assembly = self.host.device_blocks && s.device_assembly && s.device_refinement && k_fits && self.kernels.has("penalized_local");
     }
 
     /// The device step that corrects with the saddle point of `solve` (its A, Bᵀ, B and
@@ -368,6 +383,25 @@ impl GpuFluid {
         };
         let device_blocks = groups.iter().map(|t| DeviceBlocks::upload(gpu, t)).collect::<Result<Vec<_>>>()?;
         let pcg_a = Pcg::with_device_blocks(gpu, k, &a, &solve.a.inverse_diagonal(), &device_blocks)?;
+        let (rhs_v, rhs_p) = (vec("rhs v", nv)?, vec("rhs p", np)?);
+        let (tmp_v, du, dp, r, z, d, sd) = (vec("tmp v", nv)?, vec("du", nv)?, vec("dp", np)?, vec("r", np)?, vec("z", np)?, vec("d", np)?, vec("Sd", np)?);
+        let (corr_v, corr_p) = (vec("correction rhs v", nv)?, vec("correction rhs p", np)?);
+        let buffers = RefineBuffers { u: &self.u, p: &self.p, rhs_v: &rhs_v, rhs_p: &rhs_p, corr_v: &corr_v, corr_p: &corr_p, du: &du, dp: &dp };
+        let mut refinement = Refinement::new(gpu, k, &residual.system.row_ptr, &residual.system.col_idx, &residual.system_f64, nv, buffers, self.settings.device_refinement)?;
+        // The particles' share of A and K, on the device, before anything reads them.
+        let assembled_here = match &solve.penalized {
+            Some(pen) => {
+                let (rp, ci, values) = refinement.device_system().context("the device's assembly needs the device's f64 refinement")?;
+                let mesh = match &self.penalized_mesh {
+                    Some(m) => m,
+                    None => self.penalized_mesh.insert(PenalizedMesh::new(gpu, &self.host.space.elements.iter().flat_map(|e| e.map(|n| n as u32)).collect::<Vec<_>>(), nv / 2, &solve.schur_patch.as_ref().context("the device's assembly goes with the device's blocks")?.dirichlet)?),
+                };
+                let targets = PenalizedTargets { system_row_ptr: rp, system_col_idx: ci, system_values: values, a: &a, inv_diag: &pcg_a.inv_diag };
+                self.last_penalized_elements = assemble_penalized(gpu, k, pen, mesh, &self.mesh.tri_nodes, targets)?;
+                true
+            }
+            None => false,
+        };
         let laplacian = solve.pressure_laplacian.as_ref().map(|l| upload_csr(gpu, l)).transpose()?;
         let pcg_l = solve.pressure_laplacian.as_ref().zip(laplacian.as_ref()).map(|(l, dev)| Pcg::new(gpu, k, dev, &l.inverse_diagonal())).transpose()?;
         let minv = gpu.upload("pressure mass inverse", &solve.pressure_mass_inverse)?;
@@ -391,14 +425,11 @@ impl GpuFluid {
         let fixed_p = gpu.upload("rhs fixed p", &residual.rhs_fixed[nv..])?;
         let lift_v = gpu.upload("lift v", &residual.inflow_lift[..nv])?;
         let lift_p = gpu.upload("lift p", &residual.inflow_lift[nv..])?;
-        let (rhs_v, rhs_p) = (vec("rhs v", nv)?, vec("rhs p", np)?);
         let mut assemble = vec![o.spmv(&h, &hist, &rhs_v), o.axpy(nv, ONE, 1.0, &fixed_v, &rhs_v), o.axpy(nv, RAMP, 1.0, &lift_v, &rhs_v), o.copy(np, &fixed_p, &rhs_p), o.axpy(np, RAMP, 1.0, &lift_p, &rhs_p)];
         let backflow = match &residual.backflow {
-            Some(table) => DeviceBackflow::new(gpu, k, table, &solve.a, &a.values, &self.u, nv / 2)?,
+            Some(table) => DeviceBackflow::new(gpu, k, table, &solve.a, &a.values, &self.u, nv / 2, assembled_here)?,
             None => None,
         };
-        let (tmp_v, du, dp, r, z, d, sd) = (vec("tmp v", nv)?, vec("du", nv)?, vec("dp", np)?, vec("r", np)?, vec("z", np)?, vec("d", np)?, vec("Sd", np)?);
-        let (corr_v, corr_p) = (vec("correction rhs v", nv)?, vec("correction rhs p", np)?);
         let zeros = vec("zeros", nv.max(np))?;
         // The Uzawa-CG solves the refinement's correction K [δu; δp] = [corr_v; corr_p] from 0.
         let start = vec![o.copy(nv, &corr_v, &pcg_a.b), o.copy(nv, &zeros, &pcg_a.x), o.copy(np, &zeros, &dp)];
@@ -427,12 +458,10 @@ impl GpuFluid {
         correction_norm.extend(c.dot(nv, &corr_v, &corr_v, 0));
         correction_norm.extend(c.dot(np, &corr_p, &corr_p, 1));
         let keep_previous = vec![o.copy(nv, &self.u, &self.u_prev)];
-        let buffers = RefineBuffers { u: &self.u, p: &self.p, rhs_v: &rhs_v, rhs_p: &rhs_p, corr_v: &corr_v, corr_p: &corr_p, du: &du, dp: &dp };
-        let mut refinement = Refinement::new(gpu, k, &residual.system.row_ptr, &residual.system.col_idx, &residual.system_f64, nv, buffers, self.settings.device_refinement)?;
         if let (Some(b), Some(table)) = (backflow, &residual.backflow) {
             // u^n is the device's u until the solve overwrites it: the term goes with the load.
             let base = table.system_index.iter().map(|&i| residual.system_f64[i as usize]).collect();
-            refinement.set_patch(gpu, k, &table.system_index, base, &b.term)?;
+            refinement.set_patch(gpu, k, &table.system_index, base, &b.term, assembled_here)?;
             assemble.push(b.dispatch);
         }
         self.device_step = Some(DeviceStep { mass_factor: residual.mass_factor, pcg_a, pcg_l, outer, check, staging: gpu.staging(4 * slot::COUNT as u64), advect, assemble, rhs_v: rhs_v.clone(), start, after_first_solve, first_direction, direction_rhs, update, next_direction, precondition_before, precondition_after, rhs_norm, correction_norm, keep_previous });

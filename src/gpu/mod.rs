@@ -19,6 +19,8 @@ pub mod fluid;
 pub mod locate;
 pub mod ops;
 pub mod pcg;
+pub mod penalized;
+pub mod penalized_twins;
 pub mod refine;
 pub mod refine_twins;
 pub mod steady;

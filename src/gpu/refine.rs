@@ -66,7 +66,7 @@ pub struct PatchParams {
 }
 
 enum Place {
-    Device { params: wgpu::Buffer, values: wgpu::Buffer, widen: Dispatch, residual: Dispatch, update: Dispatch, narrow: Dispatch, patch: Option<Dispatch> },
+    Device { params: wgpu::Buffer, row_ptr: wgpu::Buffer, col_idx: wgpu::Buffer, values: wgpu::Buffer, widen: Dispatch, residual: Dispatch, update: Dispatch, narrow: Dispatch, patch: Option<Dispatch> },
     Host { row_ptr: Vec<u32>, col_idx: Vec<u32>, values: Vec<f64>, x: Vec<f64>, rhs_v: Vec<f32>, rhs_p: Vec<f32>, dev: Linked, patch: Option<HostPatch> },
 }
 
@@ -98,7 +98,7 @@ impl Refinement {
             let residual = bind("refine_residual", &[(1, &rp), (2, &ci), (3, &vals), (5, b.rhs_v), (6, b.rhs_p), (7, b.corr_v), (8, b.corr_p)]);
             let update = bind("refine_update", &[(5, b.du), (6, b.dp)]);
             let narrow = bind("refine_narrow", &[(7, b.u), (8, b.p)]);
-            Place::Device { params, values: vals, widen, residual, update, narrow, patch: None }
+            Place::Device { params, row_ptr: rp, col_idx: ci, values: vals, widen, residual, update, narrow, patch: None }
         } else {
             let dev = Linked { u: b.u.clone(), p: b.p.clone(), rhs_v: b.rhs_v.clone(), rhs_p: b.rhs_p.clone(), corr_v: b.corr_v.clone(), corr_p: b.corr_p.clone(), du: b.du.clone(), dp: b.dp.clone() };
             Place::Host { row_ptr: row_ptr.to_vec(), col_idx: col_idx.to_vec(), values: values.to_vec(), x: Vec::new(), rhs_v: Vec::new(), rhs_p: Vec::new(), dev, patch: None }
@@ -110,20 +110,37 @@ impl Refinement {
         matches!(self.place, Place::Device { .. })
     }
 
+    /// The device's copy of K (row_ptr, col_idx, f64 values), where it refines on the device.
+    pub fn device_system(&self) -> Option<(&wgpu::Buffer, &wgpu::Buffer, &wgpu::Buffer)> {
+        match &self.place {
+            Place::Device { row_ptr, col_idx, values, .. } => Some((row_ptr, col_idx, values)),
+            Place::Host { .. } => None,
+        }
+    }
+
     fn set_scale(gpu: &Gpu, params: &wgpu::Buffer, scale: f32) {
         gpu.queue.write_buffer(params, 8, bytemuck::bytes_of(&scale));
     }
 
-    /// From each solve on, K's values at `index` are `base` plus the device's f32 `term`.
-    pub fn set_patch(&mut self, gpu: &Gpu, k: &Kernels, index: &[u32], base: Vec<f64>, term: &wgpu::Buffer) -> Result<()> {
+    /// From each solve on, K's values at `index` are `base` plus the device's f32 `term`; with
+    /// `rebase`, the base is K's device values there now (where the device assembled them).
+    pub fn set_patch(&mut self, gpu: &Gpu, k: &Kernels, index: &[u32], base: Vec<f64>, term: &wgpu::Buffer, rebase: bool) -> Result<()> {
         match &mut self.place {
             Place::Device { values, patch, .. } => {
                 let params = gpu.uniform("refine patch", &PatchParams { n_entries: index.len() as u32, pad: [0; 3] });
                 let (index_buf, base_buf) = (gpu.upload("patch index", index)?, gpu.upload("patch base", &base)?);
+                let groups = k.groups(index.len() as u32, 64);
+                if rebase {
+                    let bind = k.bind(gpu, "refine_rebase", &[(9, &params), (10, &index_buf), (11, &base_buf), (13, values)]);
+                    run(gpu, k, &[&[Dispatch { entry: "refine_rebase", bind, groups }]]);
+                }
                 let bind = k.bind(gpu, "refine_patch", &[(9, &params), (10, &index_buf), (11, &base_buf), (12, term), (13, values)]);
-                *patch = Some(Dispatch { entry: "refine_patch", bind, groups: k.groups(index.len() as u32, 64) });
+                *patch = Some(Dispatch { entry: "refine_patch", bind, groups });
             }
-            Place::Host { patch, .. } => *patch = Some(HostPatch { index: index.to_vec(), base, term: term.clone() }),
+            Place::Host { patch, .. } => {
+                anyhow::ensure!(!rebase, "the host's refinement has no device values to rebase on");
+                *patch = Some(HostPatch { index: index.to_vec(), base, term: term.clone() });
+            }
         }
         Ok(())
     }

@@ -1,0 +1,95 @@
+//! The particles' share of the velocity block assembled on the device (shaders/penalized.wgsl)
+//! onto the particle-free system the host exported: the covered elements' local matrices, then
+//! the velocity rows that touch them, into the f64 system of the refinement, A's f32 values and
+//! A's Jacobi diagonal.
+
+use super::kernels::{Dispatch, Kernels};
+use super::ops::run;
+use super::pcg::DeviceCsr;
+use super::penalized_twins::{node_elements, LOCAL};
+use super::Gpu;
+use crate::cpu::PenalizedElements;
+use anyhow::Result;
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct LocalParams {
+    slots: u32,
+    pad: [u32; 3],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct GatherParams {
+    rows: u32,
+    nodes: u32,
+    pad: [u32; 2],
+}
+
+/// What does not change from step to step: each node's elements, the P2 connectivity and
+/// the Dirichlet rows.
+pub struct PenalizedMesh {
+    n_nodes: usize,
+    node_ptr: wgpu::Buffer,
+    node_elements: wgpu::Buffer,
+    dirichlet: wgpu::Buffer,
+}
+
+impl PenalizedMesh {
+    pub fn new(gpu: &Gpu, tri_nodes: &[u32], n_nodes: usize, dirichlet: &[bool]) -> Result<PenalizedMesh> {
+        let (ptr, elements) = node_elements(tri_nodes, n_nodes);
+        let flags: Vec<u32> = dirichlet.iter().map(|&d| d as u32).collect();
+        Ok(PenalizedMesh { n_nodes, node_ptr: gpu.upload("node_ptr", &ptr)?, node_elements: gpu.upload("node elements", &elements)?, dirichlet: gpu.upload("dirichlet rows", &flags)? })
+    }
+}
+
+/// Where the assembly writes: the system's structure and f64 values, and A (same rows, its
+/// velocity columns first in each system row) with its inverse diagonal.
+pub struct PenalizedTargets<'a> {
+    pub system_row_ptr: &'a wgpu::Buffer,
+    pub system_col_idx: &'a wgpu::Buffer,
+    pub system_values: &'a wgpu::Buffer,
+    pub a: &'a DeviceCsr,
+    pub inv_diag: &'a wgpu::Buffer,
+}
+
+/// Adds the particles' share to the targets, once, and returns the covered elements' count.
+pub fn assemble_penalized(gpu: &Gpu, k: &Kernels, pen: &PenalizedElements, mesh: &PenalizedMesh, tri_nodes: &wgpu::Buffer, t: PenalizedTargets) -> Result<usize> {
+    let slots = pen.elements.len();
+    if slots == 0 {
+        return Ok(0);
+    }
+    let local = gpu.uniform("penalized local", &LocalParams { slots: slots as u32, pad: [0; 3] });
+    let gradients = gpu.upload("penalized gradients", &pen.gradients)?;
+    let point_start = gpu.upload("penalized point_start", &pen.point_start)?;
+    let points = gpu.upload("penalized points", &pen.points)?;
+    let run_start = gpu.upload("penalized run_start", &pen.run_start)?;
+    let runs = gpu.upload("penalized runs", &pen.runs)?;
+    let delta = gpu.zeros("penalized local matrices", (8 * LOCAL * slots) as u64)?;
+    let slot_of = gpu.upload("slot_of", &pen.slot_of)?;
+    let rows = 2 * mesh.n_nodes;
+    let gather = gpu.uniform("penalized gather", &GatherParams { rows: rows as u32, nodes: mesh.n_nodes as u32, pad: [0; 2] });
+    let local_dispatch = Dispatch {
+        entry: "penalized_local",
+        bind: k.bind(gpu, "penalized_local", &[(0, &local), (1, &gradients), (2, &point_start), (3, &points), (4, &run_start), (5, &runs), (6, &delta)]),
+        groups: k.groups(slots as u32, 1),
+    };
+    let gather_binds = [
+        (6, &delta),
+        (7, &gather),
+        (8, &mesh.dirichlet),
+        (9, &mesh.node_ptr),
+        (10, &mesh.node_elements),
+        (11, tri_nodes),
+        (12, &slot_of),
+        (13, t.system_row_ptr),
+        (14, t.system_col_idx),
+        (15, &t.a.row_ptr),
+        (16, t.system_values),
+        (17, &t.a.values),
+        (18, t.inv_diag),
+    ];
+    let gather_dispatch = Dispatch { entry: "penalized_gather", bind: k.bind(gpu, "penalized_gather", &gather_binds), groups: k.groups(rows as u32, 64) };
+    run(gpu, k, &[std::slice::from_ref(&local_dispatch), std::slice::from_ref(&gather_dispatch)]);
+    Ok(slots)
+}

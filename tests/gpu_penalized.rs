@@ -1,0 +1,121 @@
+//! The particles' share of the velocity block assembled on the device (penalized.wgsl) onto
+//! the particle-free matrix, against its CPU twins and the host's full f64 assembly, on the
+//! tests' 20 settling disks; and a GPU particle step that assembles it so.
+
+mod common;
+
+use common::gpu_or_skip;
+use pipeflow::backend::{step, StageTimes};
+use pipeflow::cpu::{CpuFluid, Csr32, StepOperators};
+use pipeflow::gpu::pcg::DeviceCsr;
+use pipeflow::gpu::penalized::{assemble_penalized, PenalizedMesh, PenalizedTargets};
+use pipeflow::gpu::penalized_twins::{node_elements, penalized_gather, penalized_local, GatherTables};
+use pipeflow::gpu::Kernels;
+use pipeflow::scene::Scene;
+use std::path::Path;
+
+/// The second step's operators of the 20-disk scene at 50×20 cells and ε = 1e-4, exported for
+/// the device's assembly (`device`) or fully assembled on the host; and the host's P2 elements.
+fn operators(device: bool) -> (StepOperators, Vec<u32>) {
+    let text = common::SETTLING_20.replace("epsilon = 1.0e-2", "epsilon = 1.0e-4").replace("region = [0.02,", "region = [0.0,").replace("nx = 25", "nx = 50").replace("ny = 10", "ny = 20");
+    let mut f = CpuFluid::new(Scene::from_str(&text, Path::new("settling.toml")).unwrap().problem).unwrap();
+    step(&mut f, &mut StageTimes::default()).unwrap();
+    f.device_blocks = true;
+    f.device_assembly = device;
+    let tri_nodes = f.space.elements.iter().flat_map(|e| e.map(|n| n as u32)).collect();
+    (f.step_operators(2).unwrap(), tri_nodes)
+}
+
+/// The largest difference between `got` (on the structure of `got_m`) and `want` (on its own,
+/// missing entries being zero) in each row, relative to that row's largest `want`.
+fn row_difference<T: Copy + Into<f64>>(got_m: &Csr32, got: &[T], want_m: &Csr32, want: &[T]) -> f64 {
+    let mut worst = 0.0f64;
+    for r in 0..want_m.n_rows() {
+        let want_row: std::collections::HashMap<u32, f64> = (want_m.row_ptr[r]..want_m.row_ptr[r + 1]).map(|k| (want_m.col_idx[k as usize], want[k as usize].into())).collect();
+        let scale = want_row.values().fold(0.0f64, |m, v| m.max(v.abs()));
+        let got_row: Vec<(u32, f64)> = (got_m.row_ptr[r]..got_m.row_ptr[r + 1]).map(|k| (got_m.col_idx[k as usize], got[k as usize].into())).collect();
+        assert!(want_row.keys().all(|c| got_row.iter().any(|g| g.0 == *c)), "row {r}: the fixed structure lacks an entry of the host's");
+        for (c, v) in got_row {
+            let d = (v - want_row.get(&c).copied().unwrap_or(0.0)).abs() / scale.max(f64::MIN_POSITIVE);
+            worst = worst.max(d);
+        }
+    }
+    worst
+}
+
+fn max_rel(a: &[f32], b: &[f32]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| ((x - y).abs() / y.abs().max(f32::MIN_POSITIVE)) as f64).fold(0.0, f64::max)
+}
+
+/// The twins on the particle-free export give the host's full assembly; the kernels give the
+/// twins (f64 system, f32 A and its inverse diagonal).
+#[test]
+fn the_device_assembly_of_the_particles_share_matches_its_twins_and_the_host() {
+    let (full, tri_nodes) = operators(false);
+    let (dev, _) = operators(true);
+    let pen = dev.penalized.as_ref().expect("the export leaves the particles' share to the device");
+    assert!(full.penalized.is_none());
+    let runs = pen.runs.len();
+    let cut_points = pen.points.len();
+    assert!(runs > 0 && pen.elements.len() > 100, "{} covered elements, {runs} mean-form runs", pen.elements.len());
+    let dirichlet = &dev.schur_patch.as_ref().unwrap().dirichlet;
+    let nn = dev.n_velocity / 2;
+    let (node_ptr, node_elems) = node_elements(&tri_nodes, nn);
+    let tables = GatherTables { n_nodes: nn, dirichlet, node_ptr: &node_ptr, node_elements: &node_elems, tri_nodes: &tri_nodes, system_row_ptr: &dev.system.row_ptr, system_col_idx: &dev.system.col_idx, a_row_ptr: &dev.a.row_ptr };
+    let delta: Vec<f64> = (0..pen.elements.len()).flat_map(|s| penalized_local(pen, s)).collect();
+    let (mut k_twin, mut a_twin, mut inv_twin) = (dev.system_f64.clone(), dev.a.values.clone(), dev.a.inverse_diagonal());
+    penalized_gather(&tables, &pen.slot_of, &delta, &mut k_twin, &mut a_twin, &mut inv_twin);
+    let k_vs_host = row_difference(&dev.system, &k_twin, &full.system, &full.system_f64);
+    let a_vs_host = row_difference(&dev.a, &a_twin, &full.a, &full.a.values);
+    let inv_vs_host = max_rel(&inv_twin, &full.a.inverse_diagonal());
+    eprintln!("twins vs host ({} covered elements, {cut_points} points, {runs} mean-form runs): K {k_vs_host:.1e}, A {a_vs_host:.1e}, 1/diag(A) {inv_vs_host:.1e}", pen.elements.len());
+    assert!(k_vs_host < 1e-12 && a_vs_host < 3e-7 && inv_vs_host < 3e-7);
+    // The particles' share of the eliminated inflow columns goes into the lift on the host.
+    let lift_scale = full.inflow_lift.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    let lift = dev.inflow_lift.iter().zip(&full.inflow_lift).map(|(x, y)| (x - y).abs() / lift_scale).fold(0.0, f32::max);
+    let rhs = dev.rhs_fixed.iter().zip(&full.rhs_fixed).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max) / full.rhs_fixed.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    eprintln!("exported right-hand side: f₀ within {rhs:.1e}, inflow lift within {lift:.1e}");
+    assert!(rhs < 1e-6 && lift < 1e-6);
+
+    let Some(gpu) = gpu_or_skip() else { return };
+    let k = Kernels::new(&gpu).unwrap();
+    if !k.has("penalized_local") {
+        assert!(std::env::var("CI").is_err(), "CI's software adapter has SHADER_F64: penalized.wgsl must compile there");
+        eprintln!("SKIPPED: `{}` has no SHADER_F64, so the host assembles the particles' share", gpu.adapter.name);
+        return;
+    }
+    let a = DeviceCsr::upload(&gpu, &dev.a.row_ptr, &dev.a.col_idx, &dev.a.values).unwrap();
+    let (rp, ci, values) = (gpu.upload("rp", &dev.system.row_ptr).unwrap(), gpu.upload("ci", &dev.system.col_idx).unwrap(), gpu.upload("k", &dev.system_f64).unwrap());
+    let inv = gpu.upload("inv", &dev.a.inverse_diagonal()).unwrap();
+    let tri = gpu.upload("tri", &tri_nodes).unwrap();
+    let mesh = PenalizedMesh::new(&gpu, &tri_nodes, nn, dirichlet).unwrap();
+    let targets = PenalizedTargets { system_row_ptr: &rp, system_col_idx: &ci, system_values: &values, a: &a, inv_diag: &inv };
+    assert_eq!(assemble_penalized(&gpu, &k, pen, &mesh, &tri, targets).unwrap(), pen.elements.len());
+    let k_dev: Vec<f64> = gpu.read(&values, k_twin.len()).unwrap();
+    let a_dev: Vec<f32> = gpu.read(&a.values, a_twin.len()).unwrap();
+    let inv_dev: Vec<f32> = gpu.read(&inv, inv_twin.len()).unwrap();
+    let k_vs_twin = k_dev.iter().zip(&k_twin).map(|(x, y)| (x - y).abs() / y.abs().max(f64::MIN_POSITIVE)).fold(0.0, f64::max);
+    let a_vs_twin = max_rel(&a_dev, &a_twin);
+    let inv_vs_twin = max_rel(&inv_dev, &inv_twin);
+    eprintln!("kernels vs twins on `{}`: K {k_vs_twin:.1e}, A {a_vs_twin:.1e}, 1/diag(A) {inv_vs_twin:.1e}", gpu.adapter.name);
+    assert!(k_vs_twin < 1e-13 && a_vs_twin < 3e-7 && inv_vs_twin < 3e-7);
+}
+
+/// GPU steps that assemble the particles' share on the device (BDF1, then BDF2 with the
+/// particle-free matrix split again) stay at the CPU's answer.
+#[test]
+fn the_gpu_particle_step_assembles_the_particles_share_on_the_device() {
+    let Some(gpu) = gpu_or_skip() else { return };
+    if !Kernels::new(&gpu).unwrap().has("penalized_local") {
+        assert!(std::env::var("CI").is_err(), "CI's software adapter has SHADER_F64");
+        eprintln!("SKIPPED: `{}` has no SHADER_F64", gpu.adapter.name);
+        return;
+    }
+    let scene = Scene::from_str(common::SETTLING_20, Path::new("settling.toml")).unwrap();
+    let r = pipeflow::compare::compare(&scene, 3, gpu).unwrap();
+    for s in &r.steps {
+        eprintln!("step {}: {} elements assembled on the device, u within {:.1e}, positions within {:.1e} R, {} Uzawa / {} PCG iterations", s.step, s.gpu_assembled_elements, s.u_rel_l2, s.pos_max_over_r, s.gpu_outer_iterations, s.gpu_inner_iterations);
+        assert!(s.gpu_assembled_elements > 0, "{s:?}");
+        assert!(s.u_rel_l2 < 1e-4 && s.gpu_relative_residual <= 1e-9, "{s:?}");
+    }
+}
