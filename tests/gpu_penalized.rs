@@ -63,7 +63,7 @@ fn the_device_assembly_of_the_particles_share_matches_its_twins_and_the_host() {
     let (node_ptr, node_elems) = node_elements(&tri_nodes, nn);
     let tables = GatherTables { n_nodes: nn, dirichlet, node_ptr: &node_ptr, node_elements: &node_elems, tri_nodes: &tri_nodes, system_row_ptr: &dev.system.row_ptr, system_col_idx: &dev.system.col_idx, a_row_ptr: &dev.a.row_ptr };
     let delta: Vec<f64> = (0..pen.elements.len()).flat_map(|s| penalized_local(pen, s)).collect();
-    let (mut k_twin, mut a_twin, mut inv_twin) = (dev.system_f64.clone(), dev.a.values.clone(), dev.a.inverse_diagonal());
+    let (mut k_twin, mut a_twin, mut inv_twin) = (dev.system_f64.to_vec(), dev.a.values.clone(), dev.a.inverse_diagonal());
     penalized_gather(&tables, &pen.slot_of, &delta, &mut k_twin, &mut a_twin, &mut inv_twin);
     let k_vs_host = row_difference(&dev.system, &k_twin, &full.system, &full.system_f64);
     let a_vs_host = row_difference(&dev.a, &a_twin, &full.a, &full.a.values);

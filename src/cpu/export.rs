@@ -9,6 +9,7 @@ use super::CpuFluid;
 use crate::fem::basis::{bary_gradients, p2_values, point};
 use crate::problem::{CutPenalty, Inlet};
 use anyhow::{bail, Result};
+use std::sync::Arc;
 
 /// A CSR matrix in f32 with u32 indices.
 #[derive(Clone, Debug, Default)]
@@ -128,26 +129,26 @@ impl Csr32 {
 
 /// Everything the GPU step needs for one mass factor (BDF coefficient / Δt).
 /// The particle-free system and its blocks, split once per mass factor for the device's
-/// assembly.
+/// assembly (shared with each step's export, not copied).
 #[derive(Clone)]
 pub(super) struct ParticleFreeSplit {
     mass_factor: f64,
-    system: Csr32,
-    system_f64: Vec<f64>,
-    a: Csr32,
-    bt: Csr32,
-    b: Csr32,
+    system: Arc<Csr32>,
+    system_f64: Arc<Vec<f64>>,
+    a: Arc<Csr32>,
+    bt: Arc<Csr32>,
+    b: Arc<Csr32>,
 }
 
 pub struct StepOperators {
     pub mass_factor: f64,
     /// The whole system with boundary rows, its nonzeros again in f64 (for the f64 residual of
     /// the iterative refinement), and its blocks.
-    pub system: Csr32,
-    pub system_f64: Vec<f64>,
-    pub a: Csr32,
-    pub bt: Csr32,
-    pub b: Csr32,
+    pub system: Arc<Csr32>,
+    pub system_f64: Arc<Vec<f64>>,
+    pub a: Arc<Csr32>,
+    pub bt: Arc<Csr32>,
+    pub b: Arc<Csr32>,
     /// Velocity rows × (2 × trace points): the load of the history values.
     pub history_load: Csr32,
     /// Right-hand side without history and with zero inflow, and the lift of the inflow at full
@@ -283,7 +284,7 @@ impl CpuFluid {
         let keep = on_device.then_some(&dirichlet[..]);
         if on_device && fresh_split {
             let (system, system_f64, a, bt, b) = Csr32::split(&self.pattern.row_ptr, &self.pattern.col_idx, &self.values, nv, keep);
-            self.particle_free_split = Some(Box::new(ParticleFreeSplit { mass_factor, system, system_f64, a, bt, b }));
+            self.particle_free_split = Some(Box::new(ParticleFreeSplit { mass_factor, system: Arc::new(system), system_f64: Arc::new(system_f64), a: Arc::new(a), bt: Arc::new(bt), b: Arc::new(b) }));
         }
         // The history load and everything built from the matrix read the assembly only: two
         // threads, each part computed as on one (the same values on any machine).
@@ -292,7 +293,10 @@ impl CpuFluid {
             let history = s.spawn(|| this.history_operator(mass_factor, &dirichlet));
             let (system, system_f64, a, bt, b) = match &this.particle_free_split {
                 Some(c) if on_device => (c.system.clone(), c.system_f64.clone(), c.a.clone(), c.bt.clone(), c.b.clone()),
-                _ => Csr32::split(&this.pattern.row_ptr, &this.pattern.col_idx, &this.values, nv, None),
+                _ => {
+                    let (system, system_f64, a, bt, b) = Csr32::split(&this.pattern.row_ptr, &this.pattern.col_idx, &this.values, nv, None);
+                    (Arc::new(system), Arc::new(system_f64), Arc::new(a), Arc::new(bt), Arc::new(b))
+                }
             };
             let blocks = this.penalized_blocks(&dirichlet, &a, !this.device_blocks);
             let backflow = this.backflow_table(&a, &system, &dirichlet);
