@@ -5,7 +5,8 @@
 // with g = ∫_{B∩T} ∇N. `penalized_gather`: one invocation per velocity row touching a covered
 // element, which sums the local entries of its elements onto the particle-free system (f64) in
 // its columns that are not boundary rows (eliminated symmetrically, as on the host), and writes
-// A's f32 copy and its Jacobi diagonal (no atomics; elements in increasing order).
+// A's f32 copy and its Jacobi diagonal (no atomics; elements in increasing order). The excess
+// mass alone goes to `mass_local` for the history's load (history.wgsl).
 // Compiled only where the device has SHADER_F64. CPU twins: gpu::penalized_twins, same names.
 
 const NO_SLOT: u32 = 0xffffffffu;
@@ -52,6 +53,8 @@ struct Run {
 @group(0) @binding(16) var<storage, read_write> system_values: array<f64>;
 @group(0) @binding(17) var<storage, read_write> a_values: array<f32>;
 @group(0) @binding(18) var<storage, read_write> inv_diag: array<f32>;
+// Per slot the 6×6 excess mass Σ w mass N_a N_b alone (the history's ρ̃ mass, history.wgsl).
+@group(0) @binding(19) var<storage, read_write> mass_local: array<f64>;
 
 fn bary_at(p: u32) -> vec3<f64> {
     return vec3<f64>(points[7u * p], points[7u * p + 1u], points[7u * p + 2u]);
@@ -95,6 +98,7 @@ fn penalized_local(@builtin(local_invocation_index) e: u32, @builtin(workgroup_i
     let j = c / 6u;
     let b = c % 6u;
     var sum = f64(0.0);
+    var mass_sum = f64(0.0);
     for (var p = point_start[s]; p < point_start[s + 1u]; p++) {
         let l = bary_at(p);
         let w = points[7u * p + 3u];
@@ -103,10 +107,15 @@ fn penalized_local(@builtin(local_invocation_index) e: u32, @builtin(workgroup_i
         let da = p2_gradient(a, l, s);
         let db = p2_gradient(b, l, s);
         var term = excess * da[j] * db[i];
+        let mass_term = mass * p2_value(a, l) * p2_value(b, l);
         if (i == j) {
-            term = term + mass * p2_value(a, l) * p2_value(b, l) + excess * (da.x * db.x + da.y * db.y);
+            term = term + mass_term + excess * (da.x * db.x + da.y * db.y);
         }
         sum = sum + w * term;
+        mass_sum = mass_sum + w * mass_term;
+    }
+    if (i == 0u && j == 0u) {
+        mass_local[36u * s + 6u * a + b] = mass_sum;
     }
     for (var k = run_start[s]; k < run_start[s + 1u]; k++) {
         let run = runs[k];

@@ -179,11 +179,16 @@ fn choose_backend(b: Backend, scene: &Scene) -> Result<Option<Gpu>> {
             Ok(Some(g))
         }
         Backend::Auto => {
-            let fits = pipeflow::gpu::fluid::supports(&scene.problem).and_then(|()| match scene.problem.particles.is_empty() {
-                true => Ok(()),
-                false => Err(anyhow::anyhow!("the GPU particle step still builds its penalized operators and cluster inverses on the host every step (for pipe-100 that export alone takes 0.64 s against 0.75 s for a whole CPU step), so the CPU reference is the faster choice (--backend gpu runs it anyway)")),
+            let hardware = Gpu::open(AdapterChoice::Hardware);
+            let pb = &scene.problem;
+            let fits = pipeflow::gpu::fluid::supports(pb).and_then(|()| match (pb.particles.is_empty(), &hardware) {
+                (true, _) => Ok(()),
+                // The device assembles the particles' share and factorizes the blocks: the host
+                // keeps about 0.05 s per pipe-100 step (cover and export, 2 cores).
+                (false, Ok(g)) if g.has_f64() && pb.obstacles.is_empty() && pb.viscosity_field.is_none() => Ok(()),
+                (false, _) => Err(anyhow::anyhow!("without SHADER_F64 (or with fixed obstacles beside the particles) the GPU particle step assembles its penalized operators on the host every step (for pipe-100 0.16 s of host work with the device's blocks, 0.70 s without, against 0.75 s for a whole CPU step), so the CPU reference is the faster choice (--backend gpu runs it anyway)")),
             });
-            match (Gpu::open(AdapterChoice::Hardware), fits) {
+            match (hardware, fits) {
                 (Ok(g), Ok(())) => {
                     eprintln!("backend auto: GPU `{}`", g.adapter.name);
                     Ok(Some(g))
@@ -401,13 +406,13 @@ fn run() -> Result<ExitCode> {
             let info = serde_json::json!({
                 "version": env!("CARGO_PKG_VERSION"),
                 "backends": [{"name": "cpu", "precision": "f64", "solver": "faer sparse LU (steady Newton), LDLT with refinement (transient)", "threads": threads}],
-                "gpu_step": "all stages for transient scenes (a do-nothing outlet, or a pinned pressure vertex in a closed box or periodic channel): fluid (advect, right-hand side, solve) and particles (rigid, contact, correct, move) on the device; with particles the penalized operators are re-assembled on the host each step (the block-Jacobi blocks are factorized on the device with SHADER_F64); steady scenes without particles by Anderson-accelerated defect correction (convection load on the device, f32 corrections with ρ/Δτ M + S)",
+                "gpu_step": "all stages for transient scenes (a do-nothing outlet, or a pinned pressure vertex in a closed box or periodic channel): fluid (advect, right-hand side, solve) and particles (rigid, contact, correct, move) on the device; with particles the host covers them each step, and with SHADER_F64 the device assembles their share of the operators and the history load and factorizes the block-Jacobi blocks (else the host assembles and inverts); steady scenes without particles by Anderson-accelerated defect correction (convection load on the device, f32 corrections with ρ/Δτ M + S)",
                 "adapters": adapters,
             });
             if json {
                 println!("{}", serde_json::to_string_pretty(&info)?);
             } else {
-                println!("pipeflow {}\nbackend cpu: f64, faer sparse LU (steady Newton) and LDLT with refinement (transient), {threads} threads\nbackend gpu: f32 fluid stages (characteristics, SpMV right-hand side, Uzawa-CG with block-Jacobi PCG and Cahouet–Chabard inside f64 iterative refinement: on the device with SHADER_F64, else on the host) and the particle stages (rigid extraction, contact projection, correction, move) for transient scenes with an outlet (run --backend gpu, compare); with particles the penalized operators are re-assembled on the host each step (the block-Jacobi blocks are factorized on the device with SHADER_F64); steady scenes without particles by Anderson-accelerated defect correction (convection load on the device, f32 corrections with ρ/Δτ M + S)", env!("CARGO_PKG_VERSION"));
+                println!("pipeflow {}\nbackend cpu: f64, faer sparse LU (steady Newton) and LDLT with refinement (transient), {threads} threads\nbackend gpu: f32 fluid stages (characteristics, SpMV right-hand side, Uzawa-CG with block-Jacobi PCG and Cahouet–Chabard inside f64 iterative refinement: on the device with SHADER_F64, else on the host) and the particle stages (rigid extraction, contact projection, correction, move) for transient scenes with an outlet (run --backend gpu, compare); with particles the host covers them each step, and with SHADER_F64 the device assembles their share of the operators and the history load and factorizes the block-Jacobi blocks (else the host assembles and inverts); steady scenes without particles by Anderson-accelerated defect correction (convection load on the device, f32 corrections with ρ/Δτ M + S)", env!("CARGO_PKG_VERSION"));
                 if adapters.is_empty() {
                     println!("adapters: none found (WGPU_BACKEND={})", std::env::var("WGPU_BACKEND").unwrap_or_default());
                 }

@@ -1,6 +1,7 @@
 //! The particles' share of the velocity block assembled on the device (penalized.wgsl) onto
 //! the particle-free matrix, against its CPU twins and the host's full f64 assembly, on the
-//! tests' 20 settling disks; and a GPU particle step that assembles it so.
+//! tests' 20 settling disks; the history's load on the device against its twins and the host's
+//! operator; and GPU particle steps that assemble both so.
 
 mod common;
 
@@ -9,21 +10,28 @@ use pipeflow::backend::{step, StageTimes};
 use pipeflow::cpu::{CpuFluid, Csr32, StepOperators};
 use pipeflow::gpu::pcg::DeviceCsr;
 use pipeflow::gpu::penalized::{assemble_penalized, PenalizedMesh, PenalizedTargets};
-use pipeflow::gpu::penalized_twins::{node_elements, penalized_gather, penalized_local, GatherTables};
+use pipeflow::gpu::history::{DeviceHistory, HistoryMesh, HistoryScales};
+use pipeflow::gpu::history_twins::{history_load, history_points, rule_table, HistoryTables};
+use pipeflow::gpu::penalized_twins::{node_elements, penalized_gather, penalized_local, penalized_mass, GatherTables};
 use pipeflow::gpu::Kernels;
 use pipeflow::scene::Scene;
 use std::path::Path;
 
 /// The second step's operators of the 20-disk scene at 50×20 cells and ε = 1e-4, exported for
 /// the device's assembly (`device`) or fully assembled on the host; and the host's P2 elements.
-fn operators(device: bool) -> (StepOperators, Vec<u32>) {
+fn operators(device: bool) -> (StepOperators, Vec<u32>, CpuFluid) {
     let text = common::SETTLING_20.replace("epsilon = 1.0e-2", "epsilon = 1.0e-4").replace("region = [0.02,", "region = [0.0,").replace("nx = 25", "nx = 50").replace("ny = 10", "ny = 20");
     let mut f = CpuFluid::new(Scene::from_str(&text, Path::new("settling.toml")).unwrap().problem).unwrap();
     step(&mut f, &mut StageTimes::default()).unwrap();
     f.device_blocks = true;
     f.device_assembly = device;
     let tri_nodes = f.space.elements.iter().flat_map(|e| e.map(|n| n as u32)).collect();
-    (f.step_operators(2).unwrap(), tri_nodes)
+    (f.step_operators(2).unwrap(), tri_nodes, f)
+}
+
+/// A smooth history field at a point.
+fn history_at(p: [f32; 2]) -> [f32; 2] {
+    [(40.0 * p[0]).sin() + p[1], (30.0 * p[1]).cos() - 2.0 * p[0]]
 }
 
 /// The largest difference between `got` (on the structure of `got_m`) and `want` (on its own,
@@ -51,8 +59,8 @@ fn max_rel(a: &[f32], b: &[f32]) -> f64 {
 /// twins (f64 system, f32 A and its inverse diagonal).
 #[test]
 fn the_device_assembly_of_the_particles_share_matches_its_twins_and_the_host() {
-    let (full, tri_nodes) = operators(false);
-    let (dev, _) = operators(true);
+    let (full, tri_nodes, _) = operators(false);
+    let (dev, _, host) = operators(true);
     let pen = dev.penalized.as_ref().expect("the export leaves the particles' share to the device");
     assert!(full.penalized.is_none());
     let runs = pen.runs.len();
@@ -77,6 +85,27 @@ fn the_device_assembly_of_the_particles_share_matches_its_twins_and_the_host() {
     eprintln!("exported right-hand side: f₀ within {rhs:.1e}, inflow lift within {lift:.1e}");
     assert!(rhs < 1e-6 && lift < 1e-6);
 
+    // The history's load: the host's operator on its compact points, the twins on seven points
+    // per element, the same smooth history at each.
+    assert!(dev.history_on_device && dev.trace_points.is_empty() && !full.history_on_device);
+    let hist_host: Vec<[f32; 2]> = full.trace_points.iter().map(|&p| history_at(p)).collect();
+    let h = &full.history_load;
+    let load_host: Vec<f32> = (0..h.n_rows()).map(|r| (h.row_ptr[r]..h.row_ptr[r + 1]).map(|k| h.values[k as usize] as f64 * hist_host[h.col_idx[k as usize] as usize / 2][h.col_idx[k as usize] as usize % 2] as f64).sum::<f64>() as f32).collect();
+    let mass_local: Vec<f64> = (0..pen.elements.len()).flat_map(|s| penalized_mass(pen, s)).collect();
+    let mesh_of = &host.space.mesh;
+    let corners: Vec<f64> = mesh_of.triangles.iter().flat_map(|t| t.iter().flat_map(|&i| mesh_of.points[i])).collect();
+    let areas: Vec<f64> = (0..mesh_of.triangles.len()).map(|t| mesh_of.area(t)).collect();
+    let rule = rule_table();
+    let pb = &host.problem;
+    let history_tables = HistoryTables { rule: &rule, corners: &corners, areas: &areas, slot_of: &pen.slot_of, slot_density: &pen.density, mass_local: &mass_local, dirichlet, node_ptr: &node_ptr, node_elements: &node_elems, tri_nodes: &tri_nodes, n_nodes: nn, rho: pb.density, inv_dt: 1.0 / pb.dt, excess_scale: 1.0 / dev.mass_factor };
+    let points_twin = history_points(&history_tables);
+    let hist_twin: Vec<[f32; 2]> = points_twin.iter().map(|&p| history_at(p)).collect();
+    let load_twin = history_load(&history_tables, &hist_twin);
+    let load_scale = load_host.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    let load_vs_host = load_twin.iter().zip(&load_host).map(|(x, y)| (x - y).abs() / load_scale).fold(0.0, f32::max);
+    eprintln!("history load: twins ({} points) vs host ({} points) within {load_vs_host:.1e}", points_twin.len(), full.trace_points.len());
+    assert!(load_vs_host < 1e-6);
+
     let Some(gpu) = gpu_or_skip() else { return };
     let k = Kernels::new(&gpu).unwrap();
     if !k.has("penalized_local") {
@@ -90,7 +119,8 @@ fn the_device_assembly_of_the_particles_share_matches_its_twins_and_the_host() {
     let tri = gpu.upload("tri", &tri_nodes).unwrap();
     let mesh = PenalizedMesh::new(&gpu, &tri_nodes, nn, dirichlet).unwrap();
     let targets = PenalizedTargets { system_row_ptr: &rp, system_col_idx: &ci, system_values: &values, a: &a, inv_diag: &inv };
-    assert_eq!(assemble_penalized(&gpu, &k, pen, &mesh, &tri, targets).unwrap(), pen.elements.len());
+    let slots = assemble_penalized(&gpu, &k, pen, &mesh, &tri, targets).unwrap();
+    assert_eq!(slots.count, pen.elements.len());
     let k_dev: Vec<f64> = gpu.read(&values, k_twin.len()).unwrap();
     let a_dev: Vec<f32> = gpu.read(&a.values, a_twin.len()).unwrap();
     let inv_dev: Vec<f32> = gpu.read(&inv, inv_twin.len()).unwrap();
@@ -99,6 +129,18 @@ fn the_device_assembly_of_the_particles_share_matches_its_twins_and_the_host() {
     let inv_vs_twin = max_rel(&inv_dev, &inv_twin);
     eprintln!("kernels vs twins on `{}`: K {k_vs_twin:.1e}, A {a_vs_twin:.1e}, 1/diag(A) {inv_vs_twin:.1e}", gpu.adapter.name);
     assert!(k_vs_twin < 1e-13 && a_vs_twin < 3e-7 && inv_vs_twin < 3e-7);
+
+    let scales = HistoryScales { rho: pb.density, dt: pb.dt, mass_factor: dev.mass_factor };
+    let rhs_v = gpu.zeros("rhs v", 4 * nn as u64 * 2).unwrap();
+    let dh = DeviceHistory::new(&gpu, &k, &HistoryMesh::new(&gpu, &host.space).unwrap(), &mesh, &slots, &tri, scales, &rhs_v).unwrap();
+    let points_dev: Vec<[f32; 2]> = gpu.read(&dh.points, dh.n_points).unwrap();
+    gpu.queue.write_buffer(&dh.history, 0, bytemuck::cast_slice(&hist_twin));
+    pipeflow::gpu::ops::run(&gpu, &k, &[std::slice::from_ref(&dh.load)]);
+    let load_dev: Vec<f32> = gpu.read(&rhs_v, 2 * nn).unwrap();
+    let mass_dev: Vec<f64> = gpu.read(&slots.mass_local, mass_local.len()).unwrap();
+    let load_vs_twin = load_dev.iter().zip(&load_twin).map(|(x, y)| (x - y).abs() / load_scale).fold(0.0, f32::max);
+    eprintln!("history kernels vs twins: points equal {}, excess mass equal {}, load within {load_vs_twin:.1e}", points_dev == points_twin, mass_dev == mass_local);
+    assert!(points_dev == points_twin && mass_dev == mass_local && load_vs_twin < 1e-6);
 }
 
 /// GPU steps that assemble the particles' share on the device (BDF1, then BDF2 with the

@@ -144,6 +144,20 @@ impl CpuFluid {
         self.assemble_system(false, None);
     }
 
+    /// The right-hand side from the loads of `elements` alone (in increasing order): the whole
+    /// load where every other element's vanishes.
+    pub(super) fn assemble_rhs_of(&mut self, elements: &[usize]) {
+        self.assembled_rhs.iter_mut().for_each(|v| *v = 0.0);
+        for batch in elements.chunks(ASSEMBLY_BATCH) {
+            for (&t, (_, f)) in batch.iter().zip(self.local_systems(batch, false, false, None, true)) {
+                let dofs = self.space.local_dofs(t);
+                for r in 0..15 {
+                    self.assembled_rhs[dofs[r]] += f[r];
+                }
+            }
+        }
+    }
+
     /// Local matrix and load of element `t` with the bodies of `cover`.
     fn local_system(&self, t: usize, cover: &Cover, with_matrix: bool, newton_about: Option<&[f64]>, with_load: bool) -> (LocalMatrix, [f64; 15]) {
         let pb = &self.problem;

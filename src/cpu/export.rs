@@ -172,6 +172,9 @@ pub struct StepOperators {
     /// With the device's assembly: `system` and `a` are particle-free (velocity rows keep their
     /// zeros, so the structure is fixed) and the particles' share comes as their points.
     pub penalized: Option<PenalizedElements>,
+    /// With the device's assembly of a transient step: the device places the trace points and
+    /// loads the history (history.wgsl); `history_load` and `trace_points` are empty.
+    pub history_on_device: bool,
     /// The outlet's backflow stabilization, which depends on u^n: not in `a` or `system`, added
     /// on the device each step.
     pub backflow: Option<super::BackflowTable>,
@@ -274,7 +277,12 @@ impl CpuFluid {
             false => self.assemble_system(true, None),
         }
         if on_device {
-            self.assemble_rhs();
+            // The history is zero here: without a body force only the particles' buoyancy
+            // loads, on the elements they cover.
+            match self.problem.body_force.is_none() {
+                true => self.assemble_rhs_of(&self.cover.covered_elements().to_vec()),
+                false => self.assemble_rhs(),
+            }
         }
         self.apply_boundary_conditions(late, fresh_split);
         let rhs_fixed = self.rhs.clone();
@@ -282,6 +290,8 @@ impl CpuFluid {
         self.apply_boundary_conditions(late, false);
         let inflow_lift: Vec<f32> = self.rhs.iter().zip(&rhs_fixed).map(|(a, b)| (a - b) as f32).collect();
         let keep = on_device.then_some(&dirichlet[..]);
+        // The device's history load reads the covered elements the device assembles.
+        let history_on_device = on_device && mass_factor > 0.0;
         if on_device && fresh_split {
             let (system, system_f64, a, bt, b) = Csr32::split(&self.pattern.row_ptr, &self.pattern.col_idx, &self.values, nv, keep);
             self.particle_free_split = Some(Box::new(ParticleFreeSplit { mass_factor, system: Arc::new(system), system_f64: Arc::new(system_f64), a: Arc::new(a), bt: Arc::new(bt), b: Arc::new(b) }));
@@ -290,7 +300,11 @@ impl CpuFluid {
         // threads, each part computed as on one (the same values on any machine).
         let this = &*self;
         let ((history_load, trace_points), (system, system_f64, a, bt, b, blocks, backflow, tables, penalized)) = std::thread::scope(|s| {
-            let history = s.spawn(|| this.history_operator(mass_factor, &dirichlet));
+            let penalized = on_device.then(|| s.spawn(|| this.penalized_elements(mass_factor)));
+            let history = s.spawn(|| match history_on_device {
+                true => (Csr32 { row_ptr: vec![0; nv + 1], ..Default::default() }, Vec::new()),
+                false => this.history_operator(mass_factor, &dirichlet),
+            });
             let (system, system_f64, a, bt, b) = match &this.particle_free_split {
                 Some(c) if on_device => (c.system.clone(), c.system_f64.clone(), c.a.clone(), c.bt.clone(), c.b.clone()),
                 _ => {
@@ -307,7 +321,7 @@ impl CpuFluid {
                 false => this.schur_diagonal(&blocks, &dirichlet),
             };
             let tables = this.cahouet_chabard(mass_factor, &schur_diagonal);
-            let penalized = on_device.then(|| this.penalized_elements(mass_factor));
+            let penalized = penalized.map(|p| p.join().expect("the covered points' thread"));
             (history.join().expect("the history load's thread"), (system, system_f64, a, bt, b, blocks, backflow, tables, penalized))
         });
         let mut inflow_lift = inflow_lift;
@@ -335,6 +349,7 @@ impl CpuFluid {
             blocks: blocks.iter().map(PenalizedBlock::narrow).collect(),
             schur_patch: self.device_blocks.then_some(schur_patch),
             penalized,
+            history_on_device,
             backflow,
             n_velocity: nv,
             n_pressure: n - nv,

@@ -40,6 +40,8 @@ pub struct PenalizedElements {
     pub slot_of: Vec<u32>,
     /// Per slot: ∂λ_k/∂x_c at [2k + c].
     pub gradients: Vec<[f64; 6]>,
+    /// Per slot: ρ of the body the element lies inside, 0 on a cut element.
+    pub density: Vec<f64>,
     pub point_start: Vec<u32>,
     pub points: Vec<PenalizedPoint>,
     pub run_start: Vec<u32>,
@@ -100,6 +102,10 @@ impl CpuFluid {
             out.slot_of[t] = out.elements.len() as u32;
             out.elements.push(t as u32);
             out.gradients.push([g[0][0], g[0][1], g[1][0], g[1][1], g[2][0], g[2][1]]);
+            out.density.push(match self.cover.is_cut(t) {
+                true => 0.0,
+                false => self.particles[(body_of[0] - n_obstacles) as usize].density,
+            });
             out.point_start.push(out.points.len() as u32);
             out.run_start.push(out.runs.len() as u32);
         }

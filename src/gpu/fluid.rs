@@ -6,12 +6,14 @@
 //! everything per step stays on the device, and only convergence scalars are read back.
 //!
 //! With particles, rigid extraction, contact, correction and move run on the device
-//! (bodies.rs), but the penalized operators still come from the host's assembly: every step
-//! the particle state (a few floats per particle) is read back, the host covers and assembles,
-//! and the operators are uploaded again. Where the device has SHADER_F64 it factorizes the
-//! inner PCG's cluster blocks and computes the Schur diagonal from them itself (cluster.rs);
-//! the host lists each block's unknowns and band. Device assembly of the penalized elements is
-//! what is missing for the step to stay wholly on the device.
+//! (bodies.rs). Every step the particle state (a few floats per particle) is read back and the
+//! host covers the particles; where the device has SHADER_F64 it adds the particles' share of
+//! A and K onto the particle-free matrix itself (penalized.rs), loads the history in a fixed
+//! layout of trace points (history.rs), factorizes the inner PCG's cluster blocks and computes
+//! the Schur diagonal from them (cluster.rs); the host lists the covered elements' points, each
+//! block's unknowns and band, and the Cahouet–Chabard tables. Elsewhere the host assembles and
+//! uploads the step's operators. The cover on the device is what is missing for the step to
+//! stay wholly on the device.
 
 use super::backflow::DeviceBackflow;
 use super::bodies::{DeviceBodies, RigidPoints};
@@ -22,6 +24,7 @@ use super::locate::{MeshBuffers, MeshTables};
 use super::ops::{run, Ops};
 use super::pcg::{reduction_slices, DeviceBlocks, DeviceCsr, Pcg};
 use super::penalized::{assemble_penalized, PenalizedMesh, PenalizedTargets};
+use super::history::{DeviceHistory, HistoryMesh, HistoryScales};
 use super::refine::{RefineBuffers, Refinement};
 use super::twins::slot;
 use super::{Gpu, Kernels};
@@ -160,6 +163,7 @@ pub struct GpuFluid {
     /// The fixed tables of the device's assembly of the particles' share, made at its first use,
     /// and how many covered elements it assembled last.
     penalized_mesh: Option<PenalizedMesh>,
+    history_mesh: Option<HistoryMesh>,
     pub last_penalized_elements: usize,
 }
 
@@ -233,6 +237,7 @@ impl GpuFluid {
             last: UzawaReport::default(),
             last_block_failures: 0,
             penalized_mesh: None,
+            history_mesh: None,
             last_penalized_elements: 0,
         };
         if let Some(b) = g.bodies.as_mut() {
@@ -326,7 +331,11 @@ impl GpuFluid {
             (true, true) if self.last_block_failures > 0 => format!("block-Jacobi-PCG (blocks factorized on the device, {} left to point Jacobi)", self.last_block_failures),
             (true, true) => "block-Jacobi-PCG (blocks factorized on the device)".to_string(),
         };
-        format!("f64 iterative refinement (residuals on the {place}) of f32 Uzawa-CG corrections on the pressure (Cahouet–Chabard) with {a} for A; last step {} refinements, {} Uzawa iterations", self.last.refinements, self.last.outer_iterations)
+        let assembly = match self.last_penalized_elements {
+            0 => String::new(),
+            n => format!("; the particles' share of A and K and the history load assembled on the device ({n} covered elements last step)"),
+        };
+        format!("f64 iterative refinement (residuals on the {place}) of f32 Uzawa-CG corrections on the pressure (Cahouet–Chabard) with {a} for A; last step {} refinements, {} Uzawa iterations{assembly}", self.last.refinements, self.last.outer_iterations)
     }
 
     pub fn adapter_name(&self) -> &str {
@@ -376,7 +385,6 @@ impl GpuFluid {
         let a = upload_csr(gpu, &solve.a)?;
         let bt = upload_csr(gpu, &solve.bt)?;
         let b = upload_csr(gpu, &solve.b)?;
-        let h = upload_csr(gpu, &residual.history_load)?;
         let groups = match self.settings.block_jacobi {
             true => crate::gpu::twins::BlockTables::groups(&solve.blocks, gpu.max_binding_bytes()),
             false => Vec::new(),
@@ -389,7 +397,7 @@ impl GpuFluid {
         let buffers = RefineBuffers { u: &self.u, p: &self.p, rhs_v: &rhs_v, rhs_p: &rhs_p, corr_v: &corr_v, corr_p: &corr_p, du: &du, dp: &dp };
         let mut refinement = Refinement::new(gpu, k, &residual.system.row_ptr, &residual.system.col_idx, &residual.system_f64, nv, buffers, self.settings.device_refinement)?;
         // The particles' share of A and K, on the device, before anything reads them.
-        let assembled_here = match &solve.penalized {
+        let slots = match &solve.penalized {
             Some(pen) => {
                 let (rp, ci, values) = refinement.device_system().context("the device's assembly needs the device's f64 refinement")?;
                 let mesh = match &self.penalized_mesh {
@@ -397,11 +405,13 @@ impl GpuFluid {
                     None => self.penalized_mesh.insert(PenalizedMesh::new(gpu, &self.host.space.elements.iter().flat_map(|e| e.map(|n| n as u32)).collect::<Vec<_>>(), nv / 2, &solve.schur_patch.as_ref().context("the device's assembly goes with the device's blocks")?.dirichlet)?),
                 };
                 let targets = PenalizedTargets { system_row_ptr: rp, system_col_idx: ci, system_values: values, a: &a, inv_diag: &pcg_a.inv_diag };
-                self.last_penalized_elements = assemble_penalized(gpu, k, pen, mesh, &self.mesh.tri_nodes, targets)?;
-                true
+                let slots = assemble_penalized(gpu, k, pen, mesh, &self.mesh.tri_nodes, targets)?;
+                self.last_penalized_elements = slots.count;
+                Some(slots)
             }
-            None => false,
+            None => None,
         };
+        let assembled_here = slots.is_some();
         let laplacian = solve.pressure_laplacian.as_ref().map(|l| upload_csr(gpu, l)).transpose()?;
         let pcg_l = solve.pressure_laplacian.as_ref().zip(laplacian.as_ref()).map(|(l, dev)| Pcg::new(gpu, k, dev, &l.inverse_diagonal())).transpose()?;
         let minv = gpu.upload("pressure mass inverse", &solve.pressure_mass_inverse)?;
@@ -417,15 +427,34 @@ impl GpuFluid {
         let partials = gpu.zeros("partials", 4 * m as u64)?;
         let o = Ops { gpu, k, scalars: &outer, partials: &partials };
         let c = Ops { gpu, k, scalars: &check, partials: &partials };
-        let points = gpu.upload("trace points", &residual.trace_points)?;
-        let hist = vec("history", 2 * residual.trace_points.len())?;
-        let tp = self.tables.params(residual.trace_points.len(), self.host.problem.dt, self.host.problem.scheme == crate::problem::Scheme::Bdf2 && self.step >= 2);
-        let advect = vec![self.mesh.trace_dispatch(gpu, k, &tp, &points, &self.u, &self.u_prev, &hist)];
+        let bdf2 = self.host.problem.scheme == crate::problem::Scheme::Bdf2 && self.step >= 2;
+        let (advect, load) = match (&slots, residual.history_on_device) {
+            (Some(slots), true) => {
+                let hm = match &self.history_mesh {
+                    Some(m) => m,
+                    None => self.history_mesh.insert(HistoryMesh::new(gpu, &self.host.space)?),
+                };
+                let pm = self.penalized_mesh.as_ref().expect("made by the assembly");
+                let pb = &self.host.problem;
+                let scales = HistoryScales { rho: pb.density, dt: pb.dt, mass_factor: residual.mass_factor };
+                let dh = DeviceHistory::new(gpu, k, hm, pm, slots, &self.mesh.tri_nodes, scales, &rhs_v)?;
+                let tp = self.tables.params(dh.n_points, pb.dt, bdf2);
+                (self.mesh.trace_dispatch(gpu, k, &tp, &dh.points, &self.u, &self.u_prev, &dh.history), dh.load)
+            }
+            _ => {
+                let h = upload_csr(gpu, &residual.history_load)?;
+                let points = gpu.upload("trace points", &residual.trace_points)?;
+                let hist = vec("history", 2 * residual.trace_points.len())?;
+                let tp = self.tables.params(residual.trace_points.len(), self.host.problem.dt, bdf2);
+                (self.mesh.trace_dispatch(gpu, k, &tp, &points, &self.u, &self.u_prev, &hist), o.spmv(&h, &hist, &rhs_v))
+            }
+        };
+        let advect = vec![advect];
         let fixed_v = gpu.upload("rhs fixed v", &residual.rhs_fixed[..nv])?;
         let fixed_p = gpu.upload("rhs fixed p", &residual.rhs_fixed[nv..])?;
         let lift_v = gpu.upload("lift v", &residual.inflow_lift[..nv])?;
         let lift_p = gpu.upload("lift p", &residual.inflow_lift[nv..])?;
-        let mut assemble = vec![o.spmv(&h, &hist, &rhs_v), o.axpy(nv, ONE, 1.0, &fixed_v, &rhs_v), o.axpy(nv, RAMP, 1.0, &lift_v, &rhs_v), o.copy(np, &fixed_p, &rhs_p), o.axpy(np, RAMP, 1.0, &lift_p, &rhs_p)];
+        let mut assemble = vec![load, o.axpy(nv, ONE, 1.0, &fixed_v, &rhs_v), o.axpy(nv, RAMP, 1.0, &lift_v, &rhs_v), o.copy(np, &fixed_p, &rhs_p), o.axpy(np, RAMP, 1.0, &lift_p, &rhs_p)];
         let backflow = match &residual.backflow {
             Some(table) => DeviceBackflow::new(gpu, k, table, &solve.a, &a.values, &self.u, nv / 2, assembled_here)?,
             None => None,
@@ -592,7 +621,8 @@ impl Stages for GpuFluid {
         self.step += 1;
         self.t += self.host.problem.dt;
         if self.bodies.is_some() {
-            // The penalized operators follow the particles: covered and assembled on the host.
+            // The penalized operators follow the particles: covered on the host, their share
+            // assembled on the device where it can (prepare).
             self.pull_particles()?;
             self.host.cover_particles();
             self.device_step = None;

@@ -14,6 +14,8 @@ pub mod context;
 pub mod convection;
 pub mod convection_twins;
 pub mod gather;
+pub mod history;
+pub mod history_twins;
 pub mod kernels;
 pub mod fluid;
 pub mod locate;

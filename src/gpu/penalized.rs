@@ -29,10 +29,10 @@ struct GatherParams {
 /// What does not change from step to step: each node's elements, the P2 connectivity and
 /// the Dirichlet rows.
 pub struct PenalizedMesh {
-    n_nodes: usize,
-    node_ptr: wgpu::Buffer,
-    node_elements: wgpu::Buffer,
-    dirichlet: wgpu::Buffer,
+    pub(super) n_nodes: usize,
+    pub(super) node_ptr: wgpu::Buffer,
+    pub(super) node_elements: wgpu::Buffer,
+    pub(super) dirichlet: wgpu::Buffer,
 }
 
 impl PenalizedMesh {
@@ -53,11 +53,24 @@ pub struct PenalizedTargets<'a> {
     pub inv_diag: &'a wgpu::Buffer,
 }
 
-/// Adds the particles' share to the targets, once, and returns the covered elements' count.
-pub fn assemble_penalized(gpu: &Gpu, k: &Kernels, pen: &PenalizedElements, mesh: &PenalizedMesh, tri_nodes: &wgpu::Buffer, t: PenalizedTargets) -> Result<usize> {
+/// The step's covered elements on the device, as the history's load reads them.
+pub struct PenalizedSlots {
+    pub count: usize,
+    pub slot_of: wgpu::Buffer,
+    /// Per slot: ρ of the body inside which the element lies, 0 on a cut element.
+    pub density: wgpu::Buffer,
+    /// Per slot: the 6×6 excess mass Σ w χ(ρ_i − ρ) c/Δt N_a N_b.
+    pub mass_local: wgpu::Buffer,
+}
+
+/// Adds the particles' share to the targets, once.
+pub fn assemble_penalized(gpu: &Gpu, k: &Kernels, pen: &PenalizedElements, mesh: &PenalizedMesh, tri_nodes: &wgpu::Buffer, t: PenalizedTargets) -> Result<PenalizedSlots> {
     let slots = pen.elements.len();
+    let slot_of = gpu.upload("slot_of", &pen.slot_of)?;
+    let density = gpu.upload("slot density", &pen.density)?;
+    let mass_local = gpu.zeros("excess mass", (8 * 36 * slots) as u64)?;
     if slots == 0 {
-        return Ok(0);
+        return Ok(PenalizedSlots { count: 0, slot_of, density, mass_local });
     }
     let local = gpu.uniform("penalized local", &LocalParams { slots: slots as u32, pad: [0; 3] });
     let gradients = gpu.upload("penalized gradients", &pen.gradients)?;
@@ -66,12 +79,11 @@ pub fn assemble_penalized(gpu: &Gpu, k: &Kernels, pen: &PenalizedElements, mesh:
     let run_start = gpu.upload("penalized run_start", &pen.run_start)?;
     let runs = gpu.upload("penalized runs", &pen.runs)?;
     let delta = gpu.zeros("penalized local matrices", (8 * LOCAL * slots) as u64)?;
-    let slot_of = gpu.upload("slot_of", &pen.slot_of)?;
     let rows = 2 * mesh.n_nodes;
     let gather = gpu.uniform("penalized gather", &GatherParams { rows: rows as u32, nodes: mesh.n_nodes as u32, pad: [0; 2] });
     let local_dispatch = Dispatch {
         entry: "penalized_local",
-        bind: k.bind(gpu, "penalized_local", &[(0, &local), (1, &gradients), (2, &point_start), (3, &points), (4, &run_start), (5, &runs), (6, &delta)]),
+        bind: k.bind(gpu, "penalized_local", &[(0, &local), (1, &gradients), (2, &point_start), (3, &points), (4, &run_start), (5, &runs), (6, &delta), (19, &mass_local)]),
         groups: k.groups(slots as u32, 1),
     };
     let gather_binds = [
@@ -91,5 +103,5 @@ pub fn assemble_penalized(gpu: &Gpu, k: &Kernels, pen: &PenalizedElements, mesh:
     ];
     let gather_dispatch = Dispatch { entry: "penalized_gather", bind: k.bind(gpu, "penalized_gather", &gather_binds), groups: k.groups(rows as u32, 64) };
     run(gpu, k, &[std::slice::from_ref(&local_dispatch), std::slice::from_ref(&gather_dispatch)]);
-    Ok(slots)
+    Ok(PenalizedSlots { count: slots, slot_of, density, mass_local })
 }

@@ -5,7 +5,7 @@ use crate::cpu::{PenalizedElements, NO_SLOT};
 /// Entries of a covered element's local velocity matrix (u_x at the six nodes, then u_y).
 pub const LOCAL: usize = 144;
 
-fn p2_value(a: usize, l: [f64; 3]) -> f64 {
+pub(super) fn p2_value(a: usize, l: [f64; 3]) -> f64 {
     match a {
         0 => l[0] * (2.0 * l[0] - 1.0),
         1 => l[1] * (2.0 * l[1] - 1.0),
@@ -42,8 +42,9 @@ pub fn penalized_local(pen: &PenalizedElements, s: usize) -> [f64; LOCAL] {
         for p in &points[pen.point_start[s] as usize..pen.point_start[s + 1] as usize] {
             let (da, db) = (p2_gradient(a, p.bary, g), p2_gradient(b, p.bary, g));
             let mut term = p.excess * da[j] * db[i];
+            let mass_term = p.mass * p2_value(a, p.bary) * p2_value(b, p.bary);
             if i == j {
-                term = term + p.mass * p2_value(a, p.bary) * p2_value(b, p.bary) + p.excess * (da[0] * db[0] + da[1] * db[1]);
+                term = term + mass_term + p.excess * (da[0] * db[0] + da[1] * db[1]);
             }
             sum += p.weight * term;
         }
@@ -64,6 +65,17 @@ pub fn penalized_local(pen: &PenalizedElements, s: usize) -> [f64; LOCAL] {
             }
         }
         *slot = sum;
+    }
+    out
+}
+
+/// The excess mass alone of slot `s`: Σ w mass N_a N_b at 6a + b (penalized_local's
+/// `mass_local`).
+pub fn penalized_mass(pen: &PenalizedElements, s: usize) -> [f64; 36] {
+    let mut out = [0.0; 36];
+    for (e, slot) in out.iter_mut().enumerate() {
+        let (a, b) = (e / 6, e % 6);
+        *slot = pen.points[pen.point_start[s] as usize..pen.point_start[s + 1] as usize].iter().fold(0.0, |m, p| m + p.weight * (p.mass * p2_value(a, p.bary) * p2_value(b, p.bary)));
     }
     out
 }
