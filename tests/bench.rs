@@ -58,11 +58,13 @@ fn cpu_kernel_bench_writes_its_json() {
 fn gpu_kernel_bench_writes_its_json() {
     let Some(v) = bench_json("gpu") else { return };
     assert_eq!(v["backend"], "gpu");
-    check(&v, &["spmv", "dot", "axpy", "assembly", "pcg_iteration", "characteristics", "broad_phase"]);
-    // The refinement's f64 residual where the device has SHADER_F64 (the software adapter does).
+    check(&v, &["spmv", "dot", "axpy", "pcg_iteration", "characteristics", "broad_phase"]);
+    // The f64 kernels where the device has SHADER_F64 (CI's software adapter has).
     let kernels = v["kernels"].as_array().unwrap();
-    if kernels.iter().any(|k| k["name"] == "refine_residual (f64)") {
-        check(&v, &["refine_residual (f64)"]);
+    let f64_rows = ["refine_residual (f64)", "penalized_assembly (f64)", "history_load (f64)"];
+    match kernels.iter().any(|k| k["name"] == f64_rows[0]) {
+        true => check(&v, &f64_rows),
+        false => assert!(std::env::var("CI").is_err(), "CI's software adapter has SHADER_F64"),
     }
     assert!(v["timing"].as_str().unwrap().contains("time"), "{}", v["timing"]);
 }

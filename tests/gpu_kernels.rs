@@ -7,8 +7,7 @@ mod common;
 use common::{gpu_or_skip, OBSTACLE};
 use pipeflow::backend::{step, StageTimes};
 use pipeflow::cpu::CpuFluid;
-use pipeflow::fem::{Pattern, Space};
-use pipeflow::gpu::gather::GatherMap;
+use pipeflow::fem::Space;
 use pipeflow::gpu::kernels::Dispatch;
 use pipeflow::gpu::locate::MeshTables;
 use pipeflow::gpu::pcg::{reduction_slices, DeviceCsr, Dims, Op, Pcg, Red};
@@ -170,30 +169,6 @@ fn cg_scalar_kernels_match_their_twins() {
         }
         assert_eq!(got, twin.to_vec(), "{entry}");
     }
-}
-
-#[test]
-fn gather_assembly_matches_its_twin_and_the_f64_scatter() {
-    let Some((gpu, k)) = device() else { return };
-    let space = Space::new(channel(1.0, 0.2, 20, 6));
-    let pattern = Pattern::new(&space);
-    let map = GatherMap::new(&pattern);
-    let local = random(pattern.scatter.len(), 8);
-    let nnz = pattern.nnz();
-    let (pb, sb, lb, vb) = (gpu.upload("ptr", &map.ptr).unwrap(), gpu.upload("src", &map.src).unwrap(), gpu.upload("local", &local).unwrap(), gpu.zeros("values", 4 * nnz as u64).unwrap());
-    let dims = gpu.uniform("dims", &Dims { n: nnz as u32, pad: [0; 3] });
-    let bind = k.bind(&gpu, "assemble_gather", &[(0, &dims), (1, &pb), (2, &sb), (3, &lb), (4, &vb)]);
-    run(&gpu, &k, &[Dispatch { entry: "assemble_gather", bind, groups: k.groups(nnz as u32, 256) }]);
-    let got: Vec<f32> = gpu.read(&vb, nnz).unwrap();
-    let twin = twins::assemble_gather(&map.ptr, &map.src, &local);
-    assert!(rel_diff(&got, &twin) < 1e-7, "GPU vs twin {:.2e}", rel_diff(&got, &twin));
-    // The reference: scatter-add of the same local entries in f64.
-    let mut reference = vec![0.0f64; nnz];
-    for (j, &p) in pattern.scatter.iter().enumerate() {
-        reference[p as usize] += local[j] as f64;
-    }
-    let r32: Vec<f32> = reference.iter().map(|v| *v as f32).collect();
-    assert!(rel_diff(&twin, &r32) < 1e-6, "twin vs f64 scatter {:.2e}", rel_diff(&twin, &r32));
 }
 
 #[test]

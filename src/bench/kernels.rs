@@ -176,16 +176,16 @@ pub fn bench_gpu(gpu: &Gpu, sizes: &[(usize, usize)], reps: usize) -> Result<Ker
         push(&mut out, copy, "dot", n, "entries", median(reps, b, || time_list(gpu, &k, &list, b))?, 8.0 * n as f64);
         let list = [o.axpy(n, 0, 1.0, &x, &y)];
         push(&mut out, copy, "axpy", n, "entries", median(reps, b, || time_list(gpu, &k, &list, b))?, 12.0 * n as f64);
-        // Assembly through the gather map, of every element's local matrix.
-        let map = crate::gpu::gather::GatherMap::new(&host.pattern);
-        let local = vec![1.0f32; host.pattern.scatter.len()];
-        let (pb, sb, lb, vb) = (gpu.upload("ptr", &map.ptr)?, gpu.upload("src", &map.src)?, gpu.upload("local", &local)?, gpu.zeros("values", 4 * host.pattern.nnz() as u64)?);
-        let full_nnz = host.pattern.nnz();
-        let dims = gpu.uniform("dims", &crate::gpu::pcg::Dims { n: full_nnz as u32, pad: [0; 3] });
-        let list = [Dispatch { entry: "assemble_gather", bind: k.bind(gpu, "assemble_gather", &[(0, &dims), (1, &pb), (2, &sb), (3, &lb), (4, &vb)]), groups: k.groups(full_nnz as u32, 256) }];
-        let bytes = ((full_nnz + 1) * 4 + 2 * local.len() * 4 + full_nnz * 4) as f64;
-        let b = batch_for(bytes);
-        push(&mut out, copy, "assembly", host.space.mesh.triangles.len(), "elements", median(reps, b, || time_list(gpu, &k, &list, b))?, bytes);
+        // The step's assembly on the device: the particles' share and the history load, on
+        // pipe-100's physics with the disks this channel length holds.
+        if k.has("penalized_local") {
+            let count = ((nx as f64 / 2.8).round() as usize).max(4);
+            let (assembly, history) = assembly_lists(gpu, &k, count)?;
+            let b = batch_for(assembly.2);
+            push(&mut out, copy, "penalized_assembly (f64)", assembly.1, "covered elements", median(reps, b, || time_list(gpu, &k, &assembly.0, b))?, assembly.2);
+            let b = batch_for(history.2);
+            push(&mut out, copy, "history_load (f64)", history.1, "velocity rows", median(reps, b, || time_list(gpu, &k, &history.0, b))?, history.2);
+        }
         // One Jacobi-PCG iteration on the velocity block.
         let a = DeviceCsr::upload(gpu, &ops.a.row_ptr, &ops.a.col_idx, &ops.a.values)?;
         let pcg = Pcg::new(gpu, &k, &a, &ops.a.inverse_diagonal())?;
@@ -263,6 +263,48 @@ fn cluster_setup_point(gpu: &Gpu, k: &Kernels, count: usize, reps: usize) -> Res
     })?;
     let unknowns = groups.iter().map(|t| t.rows()).sum();
     Ok((unknowns, seconds, 4.0 * groups.iter().map(|t| t.entries()).sum::<usize>() as f64))
+}
+
+/// The dispatches of the device's assembly (penalized_local, penalized_gather) and of its
+/// history load on the second step of `count` disks at pipe-100's h = R/3, each with its size
+/// and compulsory bytes (points, local matrices written and read, the touched rows' values
+/// read and written in f64 and f32; the history at seven points per element, the connectivity
+/// and the load).
+type Timed = (Vec<Dispatch>, usize, f64);
+fn assembly_lists(gpu: &Gpu, k: &Kernels, count: usize) -> Result<(Timed, Timed)> {
+    use crate::gpu::history::{DeviceHistory, HistoryMesh, HistoryScales};
+    use crate::gpu::penalized::{DevicePenalized, PenalizedMesh, PenalizedTargets};
+    let mut host = CpuFluid::new(crate::bench::scale::pipe_scene(count)?.problem)?;
+    (host.device_blocks, host.device_assembly) = (true, true);
+    let ops = host.step_operators(2)?;
+    let pen = ops.penalized.as_ref().expect("a particle scene exports its covered elements");
+    let dirichlet = &ops.schur_patch.as_ref().expect("exported with the device's blocks").dirichlet;
+    let (nv, nn) = (ops.n_velocity, ops.n_velocity / 2);
+    let tri: Vec<u32> = host.space.elements.iter().flat_map(|e| e.map(|n| n as u32)).collect();
+    let a = DeviceCsr::upload(gpu, &ops.a.row_ptr, &ops.a.col_idx, &ops.a.values)?;
+    let (rp, ci, values) = (gpu.upload("row_ptr", &ops.system.row_ptr)?, gpu.upload("col_idx", &ops.system.col_idx)?, gpu.upload("values f64", &ops.system_f64)?);
+    let inv = gpu.upload("inverse diagonal", &ops.a.inverse_diagonal())?;
+    let tri_nodes = gpu.upload("tri_nodes", &tri)?;
+    let mesh = PenalizedMesh::new(gpu, &tri, nn, dirichlet)?;
+    let targets = PenalizedTargets { system_row_ptr: &rp, system_col_idx: &ci, system_values: &values, a: &a, inv_diag: &inv };
+    let assembly = DevicePenalized::new(gpu, k, pen, &mesh, &tri_nodes, targets)?;
+    let mut touched = vec![false; nv];
+    for &t in &pen.elements {
+        for n in host.space.elements[t as usize] {
+            touched[n] = !dirichlet[n];
+            touched[nn + n] = !dirichlet[nn + n];
+        }
+    }
+    let touched_entries: usize = (0..nv).filter(|&r| touched[r]).map(|r| (ops.a.row_ptr[r + 1] - ops.a.row_ptr[r]) as usize).sum();
+    let slots = pen.elements.len();
+    let assembly_bytes = (56 * pen.points.len() + 48 * slots + 2 * 8 * 144 * slots + 20 * touched_entries) as f64;
+    let pb = &host.problem;
+    let rhs_v = gpu.zeros("rhs v", 4 * nv as u64)?;
+    let scales = HistoryScales { rho: pb.density, dt: pb.dt, mass_factor: ops.mass_factor };
+    let history = DeviceHistory::new(gpu, k, &HistoryMesh::new(gpu, &host.space)?, &mesh, &assembly.slots, &tri_nodes, scales, &rhs_v)?;
+    let nt = host.space.mesh.triangles.len();
+    let history_bytes = (56 * nt + 24 * nt + 8 * nt + 4 * nv + 4 * (nn + 6 * nt)) as f64;
+    Ok(((assembly.dispatches().to_vec(), slots, assembly_bytes), (vec![history.load], nv, history_bytes)))
 }
 
 /// The f64 residual of the refinement (refine.wgsl) on the whole system.

@@ -23,7 +23,7 @@ use super::kernels::Dispatch;
 use super::locate::{MeshBuffers, MeshTables};
 use super::ops::{run, Ops};
 use super::pcg::{reduction_slices, DeviceBlocks, DeviceCsr, Pcg};
-use super::penalized::{assemble_penalized, PenalizedMesh, PenalizedTargets};
+use super::penalized::{DevicePenalized, PenalizedMesh, PenalizedTargets};
 use super::history::{DeviceHistory, HistoryMesh, HistoryScales};
 use super::refine::{RefineBuffers, Refinement};
 use super::twins::slot;
@@ -405,9 +405,10 @@ impl GpuFluid {
                     None => self.penalized_mesh.insert(PenalizedMesh::new(gpu, &self.host.space.elements.iter().flat_map(|e| e.map(|n| n as u32)).collect::<Vec<_>>(), nv / 2, &solve.schur_patch.as_ref().context("the device's assembly goes with the device's blocks")?.dirichlet)?),
                 };
                 let targets = PenalizedTargets { system_row_ptr: rp, system_col_idx: ci, system_values: values, a: &a, inv_diag: &pcg_a.inv_diag };
-                let slots = assemble_penalized(gpu, k, pen, mesh, &self.mesh.tri_nodes, targets)?;
-                self.last_penalized_elements = slots.count;
-                Some(slots)
+                let assembly = DevicePenalized::new(gpu, k, pen, mesh, &self.mesh.tri_nodes, targets)?;
+                assembly.run(gpu, k);
+                self.last_penalized_elements = assembly.slots.count;
+                Some(assembly.slots)
             }
             None => None,
         };

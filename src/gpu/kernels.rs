@@ -7,13 +7,12 @@ use anyhow::Result;
 use std::collections::HashMap;
 
 /// Each shader file (with the snippets it is compiled after) and its entry points.
-pub const SHADERS: [(&str, &str, &[&str]); 14] = [
+pub const SHADERS: [(&str, &str, &[&str]); 13] = [
     ("spmv", include_str!("../../shaders/spmv.wgsl"), &["spmv", "residual"]),
     ("blas", include_str!("../../shaders/blas.wgsl"), &["axpy_scalar", "xpay_scalar", "mul", "copy"]),
     ("reduce", include_str!("../../shaders/reduce.wgsl"), &["dot_partial", "reduce_partials", "max_partial", "reduce_max"]),
     ("scan", include_str!("../../shaders/scan.wgsl"), &["exclusive_scan"]),
     ("pcg", include_str!("../../shaders/pcg.wgsl"), &["cg_alpha", "cg_beta"]),
-    ("assembly", include_str!("../../shaders/assembly.wgsl"), &["assemble_gather"]),
     ("characteristics", include_str!("../../shaders/characteristics.wgsl"), &["trace_feet"]),
     ("precond", include_str!("../../shaders/precond.wgsl"), &["block_jacobi"]),
     ("schur", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/schur.wgsl")), &["schur_jacobi", "schur_blocks", "schur_patch"]),

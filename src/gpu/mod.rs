@@ -13,7 +13,6 @@ pub mod contact_twins;
 pub mod context;
 pub mod convection;
 pub mod convection_twins;
-pub mod gather;
 pub mod history;
 pub mod history_twins;
 pub mod kernels;

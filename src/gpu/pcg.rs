@@ -9,7 +9,7 @@ use super::twins::{slot, BlockTables};
 use super::Gpu;
 use anyhow::Result;
 
-/// Uniform of spmv.wgsl and assembly.wgsl: the item count.
+/// Uniform of spmv.wgsl: the item count.
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct Dims {

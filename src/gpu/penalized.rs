@@ -63,45 +63,60 @@ pub struct PenalizedSlots {
     pub mass_local: wgpu::Buffer,
 }
 
-/// Adds the particles' share to the targets, once.
-pub fn assemble_penalized(gpu: &Gpu, k: &Kernels, pen: &PenalizedElements, mesh: &PenalizedMesh, tri_nodes: &wgpu::Buffer, t: PenalizedTargets) -> Result<PenalizedSlots> {
-    let slots = pen.elements.len();
-    let slot_of = gpu.upload("slot_of", &pen.slot_of)?;
-    let density = gpu.upload("slot density", &pen.density)?;
-    let mass_local = gpu.zeros("excess mass", (8 * 36 * slots) as u64)?;
-    if slots == 0 {
-        return Ok(PenalizedSlots { count: 0, slot_of, density, mass_local });
+/// The dispatches that add the particles' share to the targets: local matrices, then rows.
+pub struct DevicePenalized {
+    pub slots: PenalizedSlots,
+    dispatches: Vec<Dispatch>,
+}
+
+impl DevicePenalized {
+    pub fn new(gpu: &Gpu, k: &Kernels, pen: &PenalizedElements, mesh: &PenalizedMesh, tri_nodes: &wgpu::Buffer, t: PenalizedTargets) -> Result<DevicePenalized> {
+        let count = pen.elements.len();
+        let slot_of = gpu.upload("slot_of", &pen.slot_of)?;
+        let density = gpu.upload("slot density", &pen.density)?;
+        let mass_local = gpu.zeros("excess mass", (8 * 36 * count) as u64)?;
+        let slots = PenalizedSlots { count, slot_of, density, mass_local };
+        if count == 0 {
+            return Ok(DevicePenalized { slots, dispatches: Vec::new() });
+        }
+        let local = gpu.uniform("penalized local", &LocalParams { slots: count as u32, pad: [0; 3] });
+        let gradients = gpu.upload("penalized gradients", &pen.gradients)?;
+        let point_start = gpu.upload("penalized point_start", &pen.point_start)?;
+        let points = gpu.upload("penalized points", &pen.points)?;
+        let run_start = gpu.upload("penalized run_start", &pen.run_start)?;
+        let runs = gpu.upload("penalized runs", &pen.runs)?;
+        let delta = gpu.zeros("penalized local matrices", (8 * LOCAL * count) as u64)?;
+        let rows = 2 * mesh.n_nodes;
+        let gather = gpu.uniform("penalized gather", &GatherParams { rows: rows as u32, nodes: mesh.n_nodes as u32, pad: [0; 2] });
+        let local_binds = [(0, &local), (1, &gradients), (2, &point_start), (3, &points), (4, &run_start), (5, &runs), (6, &delta), (19, &slots.mass_local)];
+        let local_dispatch = Dispatch { entry: "penalized_local", bind: k.bind(gpu, "penalized_local", &local_binds), groups: k.groups(count as u32, 1) };
+        let gather_binds = [
+            (6, &delta),
+            (7, &gather),
+            (8, &mesh.dirichlet),
+            (9, &mesh.node_ptr),
+            (10, &mesh.node_elements),
+            (11, tri_nodes),
+            (12, &slots.slot_of),
+            (13, t.system_row_ptr),
+            (14, t.system_col_idx),
+            (15, &t.a.row_ptr),
+            (16, t.system_values),
+            (17, &t.a.values),
+            (18, t.inv_diag),
+        ];
+        let gather_dispatch = Dispatch { entry: "penalized_gather", bind: k.bind(gpu, "penalized_gather", &gather_binds), groups: k.groups(rows as u32, 64) };
+        Ok(DevicePenalized { slots, dispatches: vec![local_dispatch, gather_dispatch] })
     }
-    let local = gpu.uniform("penalized local", &LocalParams { slots: slots as u32, pad: [0; 3] });
-    let gradients = gpu.upload("penalized gradients", &pen.gradients)?;
-    let point_start = gpu.upload("penalized point_start", &pen.point_start)?;
-    let points = gpu.upload("penalized points", &pen.points)?;
-    let run_start = gpu.upload("penalized run_start", &pen.run_start)?;
-    let runs = gpu.upload("penalized runs", &pen.runs)?;
-    let delta = gpu.zeros("penalized local matrices", (8 * LOCAL * slots) as u64)?;
-    let rows = 2 * mesh.n_nodes;
-    let gather = gpu.uniform("penalized gather", &GatherParams { rows: rows as u32, nodes: mesh.n_nodes as u32, pad: [0; 2] });
-    let local_dispatch = Dispatch {
-        entry: "penalized_local",
-        bind: k.bind(gpu, "penalized_local", &[(0, &local), (1, &gradients), (2, &point_start), (3, &points), (4, &run_start), (5, &runs), (6, &delta), (19, &mass_local)]),
-        groups: k.groups(slots as u32, 1),
-    };
-    let gather_binds = [
-        (6, &delta),
-        (7, &gather),
-        (8, &mesh.dirichlet),
-        (9, &mesh.node_ptr),
-        (10, &mesh.node_elements),
-        (11, tri_nodes),
-        (12, &slot_of),
-        (13, t.system_row_ptr),
-        (14, t.system_col_idx),
-        (15, &t.a.row_ptr),
-        (16, t.system_values),
-        (17, &t.a.values),
-        (18, t.inv_diag),
-    ];
-    let gather_dispatch = Dispatch { entry: "penalized_gather", bind: k.bind(gpu, "penalized_gather", &gather_binds), groups: k.groups(rows as u32, 64) };
-    run(gpu, k, &[std::slice::from_ref(&local_dispatch), std::slice::from_ref(&gather_dispatch)]);
-    Ok(PenalizedSlots { count: slots, slot_of, density, mass_local })
+
+    /// Adds the share once more to the targets (once per step: they start particle-free).
+    pub fn run(&self, gpu: &Gpu, k: &Kernels) {
+        if !self.dispatches.is_empty() {
+            run(gpu, k, &[&self.dispatches]);
+        }
+    }
+
+    pub fn dispatches(&self) -> &[Dispatch] {
+        &self.dispatches
+    }
 }

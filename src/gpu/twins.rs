@@ -116,11 +116,6 @@ pub fn cg_beta(s: &mut [f32]) {
     s[slot::RZ] = s[slot::RZ_NEW];
 }
 
-/// values[k] = Σ local[src[j]] over j in ptr[k]..ptr[k+1], in the map's (element) order.
-pub fn assemble_gather(gather_ptr: &[u32], gather_src: &[u32], local: &[f32]) -> Vec<f32> {
-    (0..gather_ptr.len() - 1).map(|k| (gather_ptr[k]..gather_ptr[k + 1]).fold(0.0f32, |s, j| s + local[gather_src[j as usize] as usize])).collect()
-}
-
 struct Loc {
     tri: usize,
     bary: [f32; 3],
