@@ -22,6 +22,13 @@ impl Gpu {
         Ok(self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents, usage: STORAGE }))
     }
 
+    /// A new buffer with `source`'s contents, copied on the device.
+    pub fn duplicate(&self, label: &str, source: &wgpu::Buffer) -> Result<wgpu::Buffer> {
+        let copy = self.zeros(label, source.size())?;
+        self.submit(|enc| enc.copy_buffer_to_buffer(source, 0, &copy, 0, source.size()));
+        Ok(copy)
+    }
+
     pub fn zeros(&self, label: &str, bytes: u64) -> Result<wgpu::Buffer> {
         self.check_size(label, bytes)?;
         Ok(self.device.create_buffer(&wgpu::BufferDescriptor { label: Some(label), size: bytes.max(16), usage: STORAGE, mapped_at_creation: false }))

@@ -32,6 +32,7 @@ use crate::backend::{SolveInfo, Stages};
 use crate::cpu::{CpuFluid, Csr32};
 use crate::problem::{Problem, TimeMode};
 use anyhow::{bail, Context, Result};
+use std::sync::Arc;
 
 /// Slots of the outer scalar buffer beyond CG's own (twins::slot).
 const RAMP: usize = 6;
@@ -163,8 +164,27 @@ pub struct GpuFluid {
     /// The fixed tables of the device's assembly of the particles' share, made at its first use,
     /// and how many covered elements it assembled last.
     penalized_mesh: Option<PenalizedMesh>,
+    base: Option<DeviceBase>,
     history_mesh: Option<HistoryMesh>,
     pub last_penalized_elements: usize,
+}
+
+/// The particle-free system (structure and f64 values) and its blocks A, Bᵀ, B on the device,
+/// for the host's split `system` of them.
+struct DeviceBase {
+    system: Arc<Csr32>,
+    a: DeviceCsr,
+    bt: DeviceCsr,
+    b: DeviceCsr,
+    /// K's row_ptr, col_idx and f64 values.
+    k: [wgpu::Buffer; 3],
+}
+
+impl DeviceBase {
+    fn upload(gpu: &Gpu, ops: &crate::cpu::StepOperators) -> Result<DeviceBase> {
+        let k = [gpu.upload("system row_ptr", &ops.system.row_ptr)?, gpu.upload("system col_idx", &ops.system.col_idx)?, gpu.upload("system f64", &ops.system_f64)?];
+        Ok(DeviceBase { system: ops.system.clone(), a: upload_csr(gpu, &ops.a)?, bt: upload_csr(gpu, &ops.bt)?, b: upload_csr(gpu, &ops.b)?, k })
+    }
 }
 
 fn upload_csr(gpu: &Gpu, m: &Csr32) -> Result<DeviceCsr> {
@@ -237,6 +257,7 @@ impl GpuFluid {
             last: UzawaReport::default(),
             last_block_failures: 0,
             penalized_mesh: None,
+            base: None,
             history_mesh: None,
             last_penalized_elements: 0,
         };
@@ -382,9 +403,20 @@ impl GpuFluid {
         let (gpu, k) = (&self.gpu, &self.kernels);
         let (nv, np) = (self.nv, self.np);
         let vec = |name: &str, n: usize| gpu.zeros(name, 4 * n as u64);
-        let a = upload_csr(gpu, &solve.a)?;
-        let bt = upload_csr(gpu, &solve.bt)?;
-        let b = upload_csr(gpu, &solve.b)?;
+        // The device's assembly starts each step from the particle-free matrices, which stay
+        // on the device while the host's split is the same: A and K are copied there.
+        let (a, bt, b, device_system) = match &solve.penalized {
+            Some(_) => {
+                if !self.base.as_ref().is_some_and(|d| Arc::ptr_eq(&d.system, &solve.system)) {
+                    self.base = Some(DeviceBase::upload(gpu, solve)?);
+                }
+                let base = self.base.as_ref().expect("uploaded");
+                let a = DeviceCsr { values: gpu.duplicate("A values", &base.a.values)?, ..base.a.clone() };
+                let [rp, ci, values] = &base.k;
+                (a, base.bt.clone(), base.b.clone(), Some([rp.clone(), ci.clone(), gpu.duplicate("system f64", values)?]))
+            }
+            None => (upload_csr(gpu, &solve.a)?, upload_csr(gpu, &solve.bt)?, upload_csr(gpu, &solve.b)?, None),
+        };
         let groups = match self.settings.block_jacobi {
             true => crate::gpu::twins::BlockTables::groups(&solve.blocks, gpu.max_binding_bytes()),
             false => Vec::new(),
@@ -395,7 +427,10 @@ impl GpuFluid {
         let (tmp_v, du, dp, r, z, d, sd) = (vec("tmp v", nv)?, vec("du", nv)?, vec("dp", np)?, vec("r", np)?, vec("z", np)?, vec("d", np)?, vec("Sd", np)?);
         let (corr_v, corr_p) = (vec("correction rhs v", nv)?, vec("correction rhs p", np)?);
         let buffers = RefineBuffers { u: &self.u, p: &self.p, rhs_v: &rhs_v, rhs_p: &rhs_p, corr_v: &corr_v, corr_p: &corr_p, du: &du, dp: &dp };
-        let mut refinement = Refinement::new(gpu, k, &residual.system.row_ptr, &residual.system.col_idx, &residual.system_f64, nv, buffers, self.settings.device_refinement)?;
+        let mut refinement = match device_system {
+            Some(system) => Refinement::with_device_system(gpu, k, residual.system.n_rows(), nv, system, buffers)?,
+            None => Refinement::new(gpu, k, &residual.system.row_ptr, &residual.system.col_idx, &residual.system_f64, nv, buffers, self.settings.device_refinement)?,
+        };
         // The particles' share of A and K, on the device, before anything reads them.
         let slots = match &solve.penalized {
             Some(pen) => {

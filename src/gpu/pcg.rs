@@ -45,6 +45,7 @@ pub fn reduction_slices(n: usize) -> (u32, u32) {
 }
 
 /// A CSR matrix on the device.
+#[derive(Clone)]
 pub struct DeviceCsr {
     pub n: usize,
     pub row_ptr: wgpu::Buffer,

@@ -84,25 +84,31 @@ impl Refinement {
         let n = row_ptr.len() - 1;
         // The f64 matrix can outgrow a storage binding on large meshes: the host then refines.
         let fits = gpu.check_size("the f64 system matrix", 8 * values.len() as u64).is_ok();
-        let place = if on_device && k.has("refine_residual") && fits {
-            let params = gpu.uniform("refine", &RefineParams { n: n as u32, nv: nv as u32, scale: 1.0, pad: 0 });
+        if on_device && k.has("refine_residual") && fits {
             let (rp, ci, vals) = (gpu.upload("system row_ptr", row_ptr)?, gpu.upload("system col_idx", col_idx)?, gpu.upload("system f64", values)?);
-            let x = gpu.zeros("x f64", 8 * n as u64)?;
-            let groups = k.groups(n as u32, 256);
-            let bind = |entry: &'static str, extra: &[(u32, &wgpu::Buffer)]| {
-                let mut binds = vec![(0, &params), (4, &x)];
-                binds.extend_from_slice(extra);
-                Dispatch { entry, bind: k.bind(gpu, entry, &binds), groups }
-            };
-            let widen = bind("refine_widen", &[(5, b.u), (6, b.p)]);
-            let residual = bind("refine_residual", &[(1, &rp), (2, &ci), (3, &vals), (5, b.rhs_v), (6, b.rhs_p), (7, b.corr_v), (8, b.corr_p)]);
-            let update = bind("refine_update", &[(5, b.du), (6, b.dp)]);
-            let narrow = bind("refine_narrow", &[(7, b.u), (8, b.p)]);
-            Place::Device { params, row_ptr: rp, col_idx: ci, values: vals, widen, residual, update, narrow, patch: None }
-        } else {
-            let dev = Linked { u: b.u.clone(), p: b.p.clone(), rhs_v: b.rhs_v.clone(), rhs_p: b.rhs_p.clone(), corr_v: b.corr_v.clone(), corr_p: b.corr_p.clone(), du: b.du.clone(), dp: b.dp.clone() };
-            Place::Host { row_ptr: row_ptr.to_vec(), col_idx: col_idx.to_vec(), values: values.to_vec(), x: Vec::new(), rhs_v: Vec::new(), rhs_p: Vec::new(), dev, patch: None }
+            return Refinement::with_device_system(gpu, k, n, nv, [rp, ci, vals], b);
+        }
+        let dev = Linked { u: b.u.clone(), p: b.p.clone(), rhs_v: b.rhs_v.clone(), rhs_p: b.rhs_p.clone(), corr_v: b.corr_v.clone(), corr_p: b.corr_p.clone(), du: b.du.clone(), dp: b.dp.clone() };
+        let place = Place::Host { row_ptr: row_ptr.to_vec(), col_idx: col_idx.to_vec(), values: values.to_vec(), x: Vec::new(), rhs_v: Vec::new(), rhs_p: Vec::new(), dev, patch: None };
+        Ok(Refinement { n, nv, place })
+    }
+
+    /// On the device, with K (`n` rows) already there: [row_ptr, col_idx, f64 values].
+    pub fn with_device_system(gpu: &Gpu, k: &Kernels, n: usize, nv: usize, system: [wgpu::Buffer; 3], b: RefineBuffers) -> Result<Refinement> {
+        let [rp, ci, vals] = system;
+        let params = gpu.uniform("refine", &RefineParams { n: n as u32, nv: nv as u32, scale: 1.0, pad: 0 });
+        let x = gpu.zeros("x f64", 8 * n as u64)?;
+        let groups = k.groups(n as u32, 256);
+        let bind = |entry: &'static str, extra: &[(u32, &wgpu::Buffer)]| {
+            let mut binds = vec![(0, &params), (4, &x)];
+            binds.extend_from_slice(extra);
+            Dispatch { entry, bind: k.bind(gpu, entry, &binds), groups }
         };
+        let widen = bind("refine_widen", &[(5, b.u), (6, b.p)]);
+        let residual = bind("refine_residual", &[(1, &rp), (2, &ci), (3, &vals), (5, b.rhs_v), (6, b.rhs_p), (7, b.corr_v), (8, b.corr_p)]);
+        let update = bind("refine_update", &[(5, b.du), (6, b.dp)]);
+        let narrow = bind("refine_narrow", &[(7, b.u), (8, b.p)]);
+        let place = Place::Device { params, row_ptr: rp, col_idx: ci, values: vals, widen, residual, update, narrow, patch: None };
         Ok(Refinement { n, nv, place })
     }
 
