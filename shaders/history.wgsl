@@ -62,17 +62,6 @@ fn node_point(q: u32) -> vec3<f64> {
     }
 }
 
-fn p2_value(a: u32, l: vec3<f64>) -> f64 {
-    switch a {
-        case 0u: { return l.x * (f64(2.0) * l.x - f64(1.0)); }
-        case 1u: { return l.y * (f64(2.0) * l.y - f64(1.0)); }
-        case 2u: { return l.z * (f64(2.0) * l.z - f64(1.0)); }
-        case 3u: { return f64(4.0) * l.x * l.y; }
-        case 4u: { return f64(4.0) * l.y * l.z; }
-        default: { return f64(4.0) * l.z * l.x; }
-    }
-}
-
 @compute @workgroup_size(64)
 fn history_points(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
     let k = g.x + g.y * w.x * 64u;

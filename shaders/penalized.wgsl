@@ -60,17 +60,6 @@ fn bary_at(p: u32) -> vec3<f64> {
     return vec3<f64>(points[7u * p], points[7u * p + 1u], points[7u * p + 2u]);
 }
 
-fn p2_value(a: u32, l: vec3<f64>) -> f64 {
-    switch a {
-        case 0u: { return l.x * (f64(2.0) * l.x - f64(1.0)); }
-        case 1u: { return l.y * (f64(2.0) * l.y - f64(1.0)); }
-        case 2u: { return l.z * (f64(2.0) * l.z - f64(1.0)); }
-        case 3u: { return f64(4.0) * l.x * l.y; }
-        case 4u: { return f64(4.0) * l.y * l.z; }
-        default: { return f64(4.0) * l.z * l.x; }
-    }
-}
-
 fn p2_gradient(a: u32, l: vec3<f64>, s: u32) -> vec2<f64> {
     let g0 = vec2<f64>(gradients[6u * s], gradients[6u * s + 1u]);
     let g1 = vec2<f64>(gradients[6u * s + 2u], gradients[6u * s + 3u]);

@@ -31,8 +31,8 @@ pub const SHADERS: [(&str, &str, &[&str]); 13] = [
 /// on a device with SHADER_F64.
 pub const F64_SHADERS: [(&str, &str, &[&str]); 4] = [
     ("refine", include_str!("../../shaders/refine.wgsl"), &["refine_widen", "refine_residual", "refine_update", "refine_narrow", "refine_patch", "refine_rebase"]),
-    ("penalized", include_str!("../../shaders/penalized.wgsl"), &["penalized_local", "penalized_gather"]),
-    ("history", include_str!("../../shaders/history.wgsl"), &["history_points", "history_load"]),
+    ("penalized", concat!(include_str!("../../shaders/p2_common.wgsl"), include_str!("../../shaders/penalized.wgsl")), &["penalized_local", "penalized_gather"]),
+    ("history", concat!(include_str!("../../shaders/p2_common.wgsl"), include_str!("../../shaders/history.wgsl")), &["history_points", "history_load"]),
     ("cluster", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/cluster.wgsl")), &["cluster_gather", "cluster_factor", "cluster_forward", "cluster_back", "cluster_fallback", "cluster_advance", "cluster_reset"]),
 ];
 
