@@ -4,8 +4,10 @@
 // its centroid, which nothing reads. `history_points` places them from the step's cover;
 // `history_load`, one invocation per velocity row, sums over the row's elements in increasing
 // order: on an uncut element ρ_T/Δt Σ_q w_q N_a h_q (ρ_T the fluid's or the covering body's),
-// on a cut element 1/Δt Σ_b (ρ M_ab + the particles' excess mass) h_b. f64 sums of the f32
-// history. Compiled only with SHADER_F64. CPU twins: gpu::history_twins, same names.
+// on a cut element 1/Δt Σ_b (ρ M_ab + the particles' excess mass) h_b; and on every covered
+// element the buoyancy ∫ χ(ρ_i − ρ) g N_a, which is g Σ_b of the excess mass (Σ_b N_b = 1).
+// f64 sums of the f32 history. Compiled only with SHADER_F64. CPU twins: gpu::history_twins,
+// same names.
 
 const NO_SLOT: u32 = 0xffffffffu;
 
@@ -19,6 +21,7 @@ struct History {
     // 1 / the BDF mass factor: penalized_local's excess mass carries it, the history does not.
     excess_scale: f64,
     pad2: f64,
+    gravity: vec2<f64>,
 }
 
 @group(0) @binding(0) var<uniform> hp: History;
@@ -103,6 +106,13 @@ fn history_load(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgr
         }
         let area = areas[t];
         let s = slot_of[t];
+        if (s != NO_SLOT) {
+            var excess = f64(0.0);
+            for (var b = 0u; b < 6u; b++) {
+                excess = excess + mass_local[36u * s + 6u * la + b];
+            }
+            sum = sum + hp.gravity[ci] * hp.excess_scale * excess;
+        }
         if (is_cut(t)) {
             for (var b = 0u; b < 6u; b++) {
                 var m = f64(0.0);

@@ -81,9 +81,11 @@ fn the_device_assembly_of_the_particles_share_matches_its_twins_and_the_host() {
     // The particles' share of the eliminated inflow columns goes into the lift on the host.
     let lift_scale = full.inflow_lift.iter().fold(0.0f32, |m, v| m.max(v.abs()));
     let lift = dev.inflow_lift.iter().zip(&full.inflow_lift).map(|(x, y)| (x - y).abs() / lift_scale).fold(0.0, f32::max);
-    let rhs = dev.rhs_fixed.iter().zip(&full.rhs_fixed).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max) / full.rhs_fixed.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-    eprintln!("exported right-hand side: f₀ within {rhs:.1e}, inflow lift within {lift:.1e}");
-    assert!(rhs < 1e-6 && lift < 1e-6);
+    // f₀'s velocity load (the buoyancy) is the device's (below); the rest is the host's.
+    let nv = dev.n_velocity;
+    assert!(dev.rhs_fixed[..nv].iter().all(|&v| v == 0.0) && dev.rhs_fixed[nv..] == full.rhs_fixed[nv..]);
+    eprintln!("exported right-hand side: inflow lift within {lift:.1e}");
+    assert!(lift < 1e-6);
 
     // The history's load: the host's operator on its compact points, the twins on seven points
     // per element, the same smooth history at each.
@@ -97,14 +99,19 @@ fn the_device_assembly_of_the_particles_share_matches_its_twins_and_the_host() {
     let areas: Vec<f64> = (0..mesh_of.triangles.len()).map(|t| mesh_of.area(t)).collect();
     let rule = rule_table();
     let pb = &host.problem;
-    let history_tables = HistoryTables { rule: &rule, corners: &corners, areas: &areas, slot_of: &pen.slot_of, slot_density: &pen.density, mass_local: &mass_local, dirichlet, node_ptr: &node_ptr, node_elements: &node_elems, tri_nodes: &tri_nodes, n_nodes: nn, rho: pb.density, inv_dt: 1.0 / pb.dt, excess_scale: 1.0 / dev.mass_factor };
+    let history_tables = HistoryTables { rule: &rule, corners: &corners, areas: &areas, slot_of: &pen.slot_of, slot_density: &pen.density, mass_local: &mass_local, dirichlet, node_ptr: &node_ptr, node_elements: &node_elems, tri_nodes: &tri_nodes, n_nodes: nn, rho: pb.density, inv_dt: 1.0 / pb.dt, excess_scale: 1.0 / dev.mass_factor, gravity: pb.gravity };
     let points_twin = history_points(&history_tables);
     let hist_twin: Vec<[f32; 2]> = points_twin.iter().map(|&p| history_at(p)).collect();
     let load_twin = history_load(&history_tables, &hist_twin);
-    let load_scale = load_host.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-    let load_vs_host = load_twin.iter().zip(&load_host).map(|(x, y)| (x - y).abs() / load_scale).fold(0.0, f32::max);
-    eprintln!("history load: twins ({} points) vs host ({} points) within {load_vs_host:.1e}", points_twin.len(), full.trace_points.len());
-    assert!(load_vs_host < 1e-6);
+    let relative = |a: &[f32], b: &[f32]| {
+        let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        a.iter().zip(b).map(|(x, y)| (x - y).abs() / scale).fold(0.0, f32::max)
+    };
+    let buoyancy_vs_host = relative(&history_load(&history_tables, &vec![[0.0; 2]; hist_twin.len()]), &full.rhs_fixed[..nv]);
+    let with_f0: Vec<f32> = load_host.iter().zip(&full.rhs_fixed).map(|(h, f)| h + f).collect();
+    let load_vs_host = relative(&load_twin, &with_f0);
+    eprintln!("history load with buoyancy: twins ({} points) vs host ({} points) within {load_vs_host:.1e}; the buoyancy alone within {buoyancy_vs_host:.1e}", points_twin.len(), full.trace_points.len());
+    assert!(load_vs_host < 1e-6 && buoyancy_vs_host < 1e-6);
 
     let Some(gpu) = gpu_or_skip() else { return };
     let k = Kernels::new(&gpu).unwrap();
@@ -132,7 +139,7 @@ fn the_device_assembly_of_the_particles_share_matches_its_twins_and_the_host() {
     eprintln!("kernels vs twins on `{}`: K {k_vs_twin:.1e}, A {a_vs_twin:.1e}, 1/diag(A) {inv_vs_twin:.1e}", gpu.adapter.name);
     assert!(k_vs_twin < 1e-13 && a_vs_twin < 3e-7 && inv_vs_twin < 3e-7);
 
-    let scales = HistoryScales { rho: pb.density, dt: pb.dt, mass_factor: dev.mass_factor };
+    let scales = HistoryScales { rho: pb.density, dt: pb.dt, mass_factor: dev.mass_factor, gravity: pb.gravity };
     let rhs_v = gpu.zeros("rhs v", 4 * nn as u64 * 2).unwrap();
     let dh = DeviceHistory::new(&gpu, &k, &HistoryMesh::new(&gpu, &host.space).unwrap(), &mesh, &slots, &tri, scales, &rhs_v).unwrap();
     let points_dev: Vec<[f32; 2]> = gpu.read(&dh.points, dh.n_points).unwrap();
@@ -140,7 +147,7 @@ fn the_device_assembly_of_the_particles_share_matches_its_twins_and_the_host() {
     pipeflow::gpu::ops::run(&gpu, &k, &[std::slice::from_ref(&dh.load)]);
     let load_dev: Vec<f32> = gpu.read(&rhs_v, 2 * nn).unwrap();
     let mass_dev: Vec<f64> = gpu.read(&slots.mass_local, mass_local.len()).unwrap();
-    let load_vs_twin = load_dev.iter().zip(&load_twin).map(|(x, y)| (x - y).abs() / load_scale).fold(0.0, f32::max);
+    let load_vs_twin = relative(&load_dev, &load_twin);
     eprintln!("history kernels vs twins: points equal {}, excess mass equal {}, load within {load_vs_twin:.1e}", points_dev == points_twin, mass_dev == mass_local);
     assert!(points_dev == points_twin && mass_dev == mass_local && load_vs_twin < 1e-6);
 }

@@ -300,7 +300,7 @@ fn assembly_lists(gpu: &Gpu, k: &Kernels, count: usize) -> Result<(Timed, Timed)
     let assembly_bytes = (56 * pen.points.len() + 48 * slots + 2 * 8 * 144 * slots + 20 * touched_entries) as f64;
     let pb = &host.problem;
     let rhs_v = gpu.zeros("rhs v", 4 * nv as u64)?;
-    let scales = HistoryScales { rho: pb.density, dt: pb.dt, mass_factor: ops.mass_factor };
+    let scales = HistoryScales { rho: pb.density, dt: pb.dt, mass_factor: ops.mass_factor, gravity: pb.gravity };
     let history = DeviceHistory::new(gpu, k, &HistoryMesh::new(gpu, &host.space)?, &mesh, &assembly.slots, &tri_nodes, scales, &rhs_v)?;
     let nt = host.space.mesh.triangles.len();
     let history_bytes = (56 * nt + 24 * nt + 8 * nt + 4 * nv + 4 * (nn + 6 * nt)) as f64;

@@ -172,8 +172,9 @@ pub struct StepOperators {
     /// With the device's assembly: `system` and `a` are particle-free (velocity rows keep their
     /// zeros, so the structure is fixed) and the particles' share comes as their points.
     pub penalized: Option<PenalizedElements>,
-    /// With the device's assembly of a transient step: the device places the trace points and
-    /// loads the history (history.wgsl); `history_load` and `trace_points` are empty.
+    /// With the device's assembly of a transient step without a body force: the device places
+    /// the trace points and loads the history and the buoyancy (history.wgsl); `history_load`
+    /// and `trace_points` are empty and `rhs_fixed` has no load.
     pub history_on_device: bool,
     /// The outlet's backflow stabilization, which depends on u^n: not in `a` or `system`, added
     /// on the device each step.
@@ -276,13 +277,15 @@ impl CpuFluid {
             true => {}
             false => self.assemble_system(true, None),
         }
-        if on_device {
-            // The history is zero here: without a body force only the particles' buoyancy
-            // loads, on the elements they cover.
-            match self.problem.body_force.is_none() {
-                true => self.assemble_rhs_of(&self.cover.covered_elements().to_vec()),
-                false => self.assemble_rhs(),
-            }
+        // The device's history load reads the covered elements the device assembles, and adds
+        // their buoyancy: without a body force that is all of f₀'s load (the history is zero
+        // here).
+        let history_on_device = on_device && mass_factor > 0.0 && self.problem.body_force.is_none();
+        match (on_device, history_on_device, self.problem.body_force.is_none()) {
+            (false, _, _) => {}
+            (true, true, _) => self.assembled_rhs.iter_mut().for_each(|v| *v = 0.0),
+            (true, false, true) => self.assemble_rhs_of(&self.cover.covered_elements().to_vec()),
+            (true, false, false) => self.assemble_rhs(),
         }
         self.apply_boundary_conditions(late, fresh_split);
         let rhs_fixed = self.rhs.clone();
@@ -290,8 +293,6 @@ impl CpuFluid {
         self.apply_boundary_conditions(late, false);
         let inflow_lift: Vec<f32> = self.rhs.iter().zip(&rhs_fixed).map(|(a, b)| (a - b) as f32).collect();
         let keep = on_device.then_some(&dirichlet[..]);
-        // The device's history load reads the covered elements the device assembles.
-        let history_on_device = on_device && mass_factor > 0.0;
         if on_device && fresh_split {
             let (system, system_f64, a, bt, b) = Csr32::split(&self.pattern.row_ptr, &self.pattern.col_idx, &self.values, nv, keep);
             self.particle_free_split = Some(Box::new(ParticleFreeSplit { mass_factor, system: Arc::new(system), system_f64: Arc::new(system_f64), a: Arc::new(a), bt: Arc::new(bt), b: Arc::new(b) }));

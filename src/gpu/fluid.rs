@@ -472,7 +472,7 @@ impl GpuFluid {
                 };
                 let pm = self.penalized_mesh.as_ref().expect("made by the assembly");
                 let pb = &self.host.problem;
-                let scales = HistoryScales { rho: pb.density, dt: pb.dt, mass_factor: residual.mass_factor };
+                let scales = HistoryScales { rho: pb.density, dt: pb.dt, mass_factor: residual.mass_factor, gravity: pb.gravity };
                 let dh = DeviceHistory::new(gpu, k, hm, pm, slots, &self.mesh.tri_nodes, scales, &rhs_v)?;
                 let tp = self.tables.params(dh.n_points, pb.dt, bdf2);
                 (self.mesh.trace_dispatch(gpu, k, &tp, &dh.points, &self.u, &self.u_prev, &dh.history), dh.load)

@@ -1,7 +1,7 @@
 //! The history's load on the device (shaders/history.wgsl) for the steps whose covered
 //! elements the device assembles: trace points in a fixed layout of seven per element, placed
-//! from the step's cover, and the load summed per velocity row, in place of the host's history
-//! operator and its upload.
+//! from the step's cover, and the load summed per velocity row with the particles' buoyancy, in
+//! place of the host's history operator, its buoyancy load and their upload.
 
 use super::history_twins::rule_table;
 use super::kernels::{Dispatch, Kernels};
@@ -22,6 +22,7 @@ struct HistoryParams {
     inv_dt: f64,
     excess_scale: f64,
     pad2: f64,
+    gravity: [f64; 2],
 }
 
 /// The mesh's corners, areas and rule (fixed).
@@ -49,11 +50,12 @@ pub struct DeviceHistory {
     pub load: Dispatch,
 }
 
-/// ρ, Δt and the BDF mass factor of the step.
+/// ρ, Δt, the BDF mass factor of the step and gravity.
 pub struct HistoryScales {
     pub rho: f64,
     pub dt: f64,
     pub mass_factor: f64,
+    pub gravity: [f64; 2],
 }
 
 impl DeviceHistory {
@@ -62,7 +64,7 @@ impl DeviceHistory {
     pub fn new(gpu: &Gpu, k: &Kernels, hm: &HistoryMesh, pm: &PenalizedMesh, slots: &PenalizedSlots, tri_nodes: &wgpu::Buffer, scales: HistoryScales, rhs_v: &wgpu::Buffer) -> Result<DeviceHistory> {
         let n_points = 7 * hm.elements;
         let rows = 2 * pm.n_nodes;
-        let params = gpu.uniform("history", &HistoryParams { elements: hm.elements as u32, rows: rows as u32, nodes: pm.n_nodes as u32, pad: 0, rho: scales.rho, inv_dt: 1.0 / scales.dt, excess_scale: 1.0 / scales.mass_factor, pad2: 0.0 });
+        let params = gpu.uniform("history", &HistoryParams { elements: hm.elements as u32, rows: rows as u32, nodes: pm.n_nodes as u32, pad: 0, rho: scales.rho, inv_dt: 1.0 / scales.dt, excess_scale: 1.0 / scales.mass_factor, pad2: 0.0, gravity: scales.gravity });
         let points = gpu.zeros("trace points", 8 * n_points as u64)?;
         let history = gpu.zeros("history", 8 * n_points as u64)?;
         let common = [(0, &params), (1, &hm.rule), (4, &slots.slot_of), (5, &slots.density)];

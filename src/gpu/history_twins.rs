@@ -20,6 +20,7 @@ pub struct HistoryTables<'a> {
     pub rho: f64,
     pub inv_dt: f64,
     pub excess_scale: f64,
+    pub gravity: [f64; 2],
 }
 
 const NODES: [[f64; 3]; 6] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.5, 0.5, 0.0], [0.0, 0.5, 0.5], [0.5, 0.0, 0.5]];
@@ -58,7 +59,8 @@ pub fn history_points(t: &HistoryTables) -> Vec<[f32; 2]> {
         .collect()
 }
 
-/// The velocity rows' history load from the history at the seven points per element.
+/// The velocity rows' history load from the history at the seven points per element, and the
+/// particles' buoyancy.
 pub fn history_load(t: &HistoryTables, history: &[[f32; 2]]) -> Vec<f32> {
     (0..t.dirichlet.len())
         .map(|r| {
@@ -71,6 +73,10 @@ pub fn history_load(t: &HistoryTables, history: &[[f32; 2]]) -> Vec<f32> {
                 let e = e as usize;
                 let la = t.tri_nodes[6 * e..6 * e + 6].iter().position(|&n| n as usize == node).expect("the node's element holds it");
                 let (area, s) = (t.areas[e], t.slot_of[e]);
+                if s != NO_SLOT {
+                    let excess = (0..6).fold(0.0, |m, b| m + t.mass_local[36 * s as usize + 6 * la + b]);
+                    sum += t.gravity[ci] * t.excess_scale * excess;
+                }
                 if t.is_cut(e) {
                     for b in 0..6 {
                         let m = (0..7).fold(0.0, |m, q| m + t.rule[4 * q + 3] * p2_value(la, t.rule_point(q)) * p2_value(b, t.rule_point(q)));
