@@ -20,7 +20,12 @@ use std::path::Path;
 /// The second step's operators of the 20-disk scene at 50×20 cells and ε = 1e-4, exported for
 /// the device's assembly (`device`) or fully assembled on the host; and the host's P2 elements.
 fn operators(device: bool) -> (StepOperators, Vec<u32>, CpuFluid) {
-    let text = common::SETTLING_20.replace("epsilon = 1.0e-2", "epsilon = 1.0e-4").replace("region = [0.02,", "region = [0.0,").replace("nx = 25", "nx = 50").replace("ny = 10", "ny = 20");
+    operators_with(device, "epsilon = 1.0e-4")
+}
+
+/// The same with `penalty` in place of the scene's penalty line.
+fn operators_with(device: bool, penalty: &str) -> (StepOperators, Vec<u32>, CpuFluid) {
+    let text = common::SETTLING_20.replace("epsilon = 1.0e-2", penalty).replace("region = [0.02,", "region = [0.0,").replace("nx = 25", "nx = 50").replace("ny = 10", "ny = 20");
     let mut f = CpuFluid::new(Scene::from_str(&text, Path::new("settling.toml")).unwrap().problem).unwrap();
     step(&mut f, &mut StageTimes::default()).unwrap();
     f.device_blocks = true;
@@ -150,6 +155,26 @@ fn the_device_assembly_of_the_particles_share_matches_its_twins_and_the_host() {
     let load_vs_twin = relative(&load_dev, &load_twin);
     eprintln!("history kernels vs twins: points equal {}, excess mass equal {}, load within {load_vs_twin:.1e}", points_dev == points_twin, mass_dev == mass_local);
     assert!(points_dev == points_twin && mass_dev == mass_local && load_vs_twin < 1e-6);
+}
+
+/// The pointwise cut form (χ η_in on every point of a cut element, no runs) through the twins
+/// gives the host's full assembly too.
+#[test]
+fn the_pointwise_cut_form_assembles_as_on_the_host() {
+    let (full, tri_nodes, _) = operators_with(false, "epsilon = 1.0e-4\ncut_form = \"pointwise\"");
+    let (dev, _, _) = operators_with(true, "epsilon = 1.0e-4\ncut_form = \"pointwise\"");
+    let pen = dev.penalized.as_ref().unwrap();
+    assert!(pen.runs.is_empty() && pen.points.iter().any(|p| p.excess > 0.0));
+    let dirichlet = &dev.schur_patch.as_ref().unwrap().dirichlet;
+    let nn = dev.n_velocity / 2;
+    let (node_ptr, node_elems) = node_elements(&tri_nodes, nn);
+    let tables = GatherTables { n_nodes: nn, dirichlet, node_ptr: &node_ptr, node_elements: &node_elems, tri_nodes: &tri_nodes, system_row_ptr: &dev.system.row_ptr, system_col_idx: &dev.system.col_idx, a_row_ptr: &dev.a.row_ptr };
+    let delta: Vec<f64> = (0..pen.elements.len()).flat_map(|s| penalized_local(pen, s)).collect();
+    let (mut k_twin, mut a_twin, mut inv_twin) = (dev.system_f64.to_vec(), dev.a.values.clone(), dev.a.inverse_diagonal());
+    penalized_gather(&tables, &pen.slot_of, &delta, &mut k_twin, &mut a_twin, &mut inv_twin);
+    let k_vs_host = row_difference(&dev.system, &k_twin, &full.system, &full.system_f64);
+    eprintln!("pointwise cut form: twins vs host K {k_vs_host:.1e}");
+    assert!(k_vs_host < 1e-12);
 }
 
 /// GPU steps that assemble the particles' share on the device (BDF1, then BDF2 with the
