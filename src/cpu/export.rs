@@ -229,9 +229,9 @@ pub struct SchurPatch {
 }
 
 /// Of one element, for the Schur tables: see `CpuFluid::schur_coefficients`.
-struct SchurCoefficients {
-    mass: f64,
-    particle: bool,
+pub(super) struct SchurCoefficients {
+    pub(super) mass: f64,
+    pub(super) particle: bool,
 }
 
 /// The inverse of a symmetric positive-definite dense matrix (row-major), by Cholesky.
@@ -293,6 +293,11 @@ impl CpuFluid {
         self.apply_boundary_conditions(late, false);
         let inflow_lift: Vec<f32> = self.rhs.iter().zip(&rhs_fixed).map(|(a, b)| (a - b) as f32).collect();
         let keep = on_device.then_some(&dirichlet[..]);
+        // The Cahouet–Chabard tables change only on covered elements there.
+        let tables_from_layout = on_device && mass_factor > 0.0;
+        if tables_from_layout {
+            self.refresh_laplacian_layout(mass_factor);
+        }
         if on_device && fresh_split {
             let (system, system_f64, a, bt, b) = Csr32::split(&self.pattern.row_ptr, &self.pattern.col_idx, &self.values, nv, keep);
             self.particle_free_split = Some(Box::new(ParticleFreeSplit { mass_factor, system: Arc::new(system), system_f64: Arc::new(system_f64), a: Arc::new(a), bt: Arc::new(bt), b: Arc::new(b) }));
@@ -317,11 +322,11 @@ impl CpuFluid {
             let backflow = this.backflow_table(&a, &system, &dirichlet);
             // The device writes ŝ wherever the tables use it: the host's estimate (from a
             // matrix it no longer has, on the device's assembly) is left out there.
-            let schur_diagonal = match on_device {
-                true => vec![0.0; n - nv],
-                false => this.schur_diagonal(&blocks, &dirichlet),
+            let tables = match (tables_from_layout, on_device) {
+                (true, _) => this.cahouet_chabard_from_layout(mass_factor),
+                (false, true) => this.cahouet_chabard(mass_factor, &vec![0.0; n - nv]),
+                (false, false) => this.cahouet_chabard(mass_factor, &this.schur_diagonal(&blocks, &dirichlet)),
             };
-            let tables = this.cahouet_chabard(mass_factor, &schur_diagonal);
             let penalized = penalized.map(|p| p.join().expect("the covered points' thread"));
             (history.join().expect("the history load's thread"), (system, system_f64, a, bt, b, blocks, backflow, tables, penalized))
         });
@@ -464,7 +469,7 @@ impl CpuFluid {
     /// by orders of magnitude, so it is 1/ŝ there (an obstacle's velocity penalty is a mass,
     /// which the Laplacian's weight carries); at the outlet, where the Laplacian's rows are Dirichlet
     /// rows, their diagonal is ŝ (a unit diagonal there stalls the iteration on outlet modes).
-    fn cahouet_chabard(&self, mass_factor: f64, schur_diagonal: &[f64]) -> (Vec<f32>, Option<Csr32>, SchurPatch) {
+    pub(super) fn cahouet_chabard(&self, mass_factor: f64, schur_diagonal: &[f64]) -> (Vec<f32>, Option<Csr32>, SchurPatch) {
         let nv = 2 * self.space.n_velocity_nodes();
         let np = self.n_dofs() - nv;
         let mu = self.problem.viscosity;
@@ -519,7 +524,7 @@ impl CpuFluid {
     /// What the Schur tables need of element `t`: the mean of A's mass coefficient as the
     /// pressure Laplacian sees it (ρ̃ c/Δt plus an obstacle's velocity penalty; a particle's
     /// rigidity penalty acts on D(u), not on u), and whether a particle covers part of it.
-    fn schur_coefficients(&self, t: usize, area: f64, mass_factor: f64) -> SchurCoefficients {
+    pub(super) fn schur_coefficients(&self, t: usize, area: f64, mass_factor: f64) -> SchurCoefficients {
         let pb = &self.problem;
         let n_obstacles = pb.obstacles.len() as u32;
         let mut c = SchurCoefficients { mass: pb.density * mass_factor, particle: false };

@@ -74,6 +74,7 @@ pub struct CpuFluid {
     /// particle-free matrix (`particle_free_split`) and the covered elements' points instead.
     pub device_assembly: bool,
     pub(super) particle_free_split: Option<Box<super::export::ParticleFreeSplit>>,
+    pub(super) laplacian_layout: Option<Box<super::laplacian_layout::LaplacianLayout>>,
 }
 
 /// Obstacles first, then particles: the body numbering of the cover.
@@ -134,6 +135,7 @@ impl CpuFluid {
             device_blocks: false,
             device_assembly: false,
             particle_free_split: None,
+            laplacian_layout: None,
             problem,
         };
         // A particle's initial V and ω are the fluid's motion inside it at t = 0.

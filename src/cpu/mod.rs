@@ -8,6 +8,7 @@ mod bodies;
 pub mod direct;
 mod fluid;
 mod export;
+mod laplacian_layout;
 mod penalized;
 mod forces;
 mod state;
