@@ -39,8 +39,10 @@ pub struct Cover {
     class: Vec<ElementClass>,
     /// Offsets of each element's points in the point-indexed arrays (characteristics feet).
     pub offsets: Vec<usize>,
-    cut_points: Vec<QuadPoint>,
-    cut_start: Vec<usize>,
+    /// Cut elements' points, one chunk per range of elements the threads made (never joined
+    /// into one: at 1,000 disks they are 4.5M), and each element's [chunk, start, end].
+    cut_chunks: Vec<Vec<QuadPoint>>,
+    cut_span: Vec<[u32; 3]>,
     areas: Vec<f64>,
     covered: Vec<usize>,
     pub cut_elements: usize,
@@ -81,8 +83,9 @@ impl Cover {
         let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
         let per_thread = nt.div_ceil(threads).max(1);
         let classify_range = |range: std::ops::Range<usize>, class: &mut [ElementClass]| {
-            let (mut points, mut ends) = (Vec::new(), Vec::with_capacity(range.len()));
+            let (mut points, mut spans) = (Vec::new(), Vec::with_capacity(range.len()));
             for (t, c) in range.zip(class.iter_mut()) {
+                let start = points.len() as u32;
                 let v: Tri = mesh.triangles[t].map(|i| mesh.points[i]);
                 let mut any_cut = false;
                 for &b in &near[t] {
@@ -96,44 +99,38 @@ impl Cover {
                     *c = ElementClass::Cut;
                     refine(&v, [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], areas[t], levels, disks, &near[t], &mut points);
                 }
-                ends.push(points.len());
+                spans.push([start, points.len() as u32]);
             }
-            (points, ends)
+            // Periodic images count as their body.
+            points.iter_mut().for_each(|q| q.body = body_of[q.body as usize]);
+            for c in class.iter_mut() {
+                if let ElementClass::Inside(b) = c {
+                    *b = body_of[*b as usize];
+                }
+            }
+            (points, spans)
         };
-        let parts: Vec<(Vec<QuadPoint>, Vec<usize>)> = std::thread::scope(|s| {
+        let parts: Vec<(Vec<QuadPoint>, Vec<[u32; 2]>)> = std::thread::scope(|s| {
             let handles: Vec<_> = class.chunks_mut(per_thread).enumerate().map(|(k, chunk)| {
                 let range = k * per_thread..(k * per_thread + chunk.len());
                 s.spawn(move || classify_range(range, chunk))
             }).collect();
             handles.into_iter().map(|h| h.join().expect("a cover thread")).collect()
         });
-        let mut cut_points = Vec::with_capacity(parts.iter().map(|p| p.0.len()).sum());
-        let mut cut_start = vec![0; nt + 1];
-        let mut t = 0;
-        for (points, ends) in parts {
-            let offset = cut_points.len();
-            for end in ends {
-                cut_start[t + 1] = offset + end;
-                t += 1;
-            }
-            cut_points.extend(points);
+        let mut cut_span = Vec::with_capacity(nt);
+        let mut cut_chunks = Vec::with_capacity(parts.len());
+        for (k, (points, spans)) in parts.into_iter().enumerate() {
+            cut_span.extend(spans.into_iter().map(|[a, b]| [k as u32, a, b]));
+            cut_chunks.push(points);
         }
         let cut_elements = class.iter().filter(|c| **c == ElementClass::Cut).count();
         let mut offsets = vec![0; nt + 1];
         for t in 0..nt {
-            let n = if class[t] == ElementClass::Cut { cut_start[t + 1] - cut_start[t] } else { RULE7.len() };
+            let n = if class[t] == ElementClass::Cut { (cut_span[t][2] - cut_span[t][1]) as usize } else { RULE7.len() };
             offsets[t + 1] = offsets[t] + n;
         }
-        for c in &mut class {
-            if let ElementClass::Inside(b) = c {
-                *b = body_of[*b as usize];
-            }
-        }
-        for q in &mut cut_points {
-            q.body = body_of[q.body as usize];
-        }
         let covered = (0..nt).filter(|&t| class[t] != ElementClass::Fluid).collect();
-        Cover { class, offsets, cut_points, cut_start, areas, cut_elements, covered }
+        Cover { class, offsets, cut_chunks, cut_span, areas, cut_elements, covered }
     }
 
     /// Elements a body covers, wholly or in part, in increasing order.
@@ -152,7 +149,10 @@ impl Cover {
     /// Calls `f` for every quadrature point of element `t`.
     pub fn for_each_point(&self, t: usize, mut f: impl FnMut(&QuadPoint)) {
         match self.class[t] {
-            ElementClass::Cut => self.cut_points[self.cut_start[t]..self.cut_start[t + 1]].iter().for_each(f),
+            ElementClass::Cut => {
+                let [chunk, start, end] = self.cut_span[t];
+                self.cut_chunks[chunk as usize][start as usize..end as usize].iter().for_each(f)
+            }
             c => {
                 let (chi, body) = match c {
                     ElementClass::Inside(b) => (1.0, b),
