@@ -56,6 +56,19 @@ fn row_difference<T: Copy + Into<f64>>(got_m: &Csr32, got: &[T], want_m: &Csr32,
     worst
 }
 
+/// The twins' assembly onto the device export `dev`: K in f64, A and its inverse diagonal.
+fn twin_assembly(dev: &StepOperators, tri_nodes: &[u32]) -> (Vec<f64>, Vec<f32>, Vec<f32>) {
+    let pen = dev.penalized.as_ref().expect("exported for the device's assembly");
+    let nn = dev.n_velocity / 2;
+    let (node_ptr, node_elems) = node_elements(tri_nodes, nn);
+    let dirichlet = &dev.schur_patch.as_ref().expect("exported with the device's blocks").dirichlet;
+    let tables = GatherTables { n_nodes: nn, dirichlet, node_ptr: &node_ptr, node_elements: &node_elems, tri_nodes, system_row_ptr: &dev.system.row_ptr, system_col_idx: &dev.system.col_idx, a_row_ptr: &dev.a.row_ptr };
+    let delta: Vec<f64> = (0..pen.elements.len()).flat_map(|s| penalized_local(pen, s)).collect();
+    let (mut k, mut a, mut inv) = (dev.system_f64.to_vec(), dev.a.values.clone(), dev.a.inverse_diagonal());
+    penalized_gather(&tables, &pen.slot_of, &delta, &mut k, &mut a, &mut inv);
+    (k, a, inv)
+}
+
 fn max_rel(a: &[f32], b: &[f32]) -> f64 {
     a.iter().zip(b).map(|(x, y)| ((x - y).abs() / y.abs().max(f32::MIN_POSITIVE)) as f64).fold(0.0, f64::max)
 }
@@ -74,10 +87,7 @@ fn the_device_assembly_of_the_particles_share_matches_its_twins_and_the_host() {
     let dirichlet = &dev.schur_patch.as_ref().unwrap().dirichlet;
     let nn = dev.n_velocity / 2;
     let (node_ptr, node_elems) = node_elements(&tri_nodes, nn);
-    let tables = GatherTables { n_nodes: nn, dirichlet, node_ptr: &node_ptr, node_elements: &node_elems, tri_nodes: &tri_nodes, system_row_ptr: &dev.system.row_ptr, system_col_idx: &dev.system.col_idx, a_row_ptr: &dev.a.row_ptr };
-    let delta: Vec<f64> = (0..pen.elements.len()).flat_map(|s| penalized_local(pen, s)).collect();
-    let (mut k_twin, mut a_twin, mut inv_twin) = (dev.system_f64.to_vec(), dev.a.values.clone(), dev.a.inverse_diagonal());
-    penalized_gather(&tables, &pen.slot_of, &delta, &mut k_twin, &mut a_twin, &mut inv_twin);
+    let (k_twin, a_twin, inv_twin) = twin_assembly(&dev, &tri_nodes);
     let k_vs_host = row_difference(&dev.system, &k_twin, &full.system, &full.system_f64);
     let a_vs_host = row_difference(&dev.a, &a_twin, &full.a, &full.a.values);
     let inv_vs_host = max_rel(&inv_twin, &full.a.inverse_diagonal());
@@ -165,13 +175,7 @@ fn the_pointwise_cut_form_assembles_as_on_the_host() {
     let (dev, _, _) = operators_with(true, "epsilon = 1.0e-4\ncut_form = \"pointwise\"");
     let pen = dev.penalized.as_ref().unwrap();
     assert!(pen.runs.is_empty() && pen.points.iter().any(|p| p.excess > 0.0));
-    let dirichlet = &dev.schur_patch.as_ref().unwrap().dirichlet;
-    let nn = dev.n_velocity / 2;
-    let (node_ptr, node_elems) = node_elements(&tri_nodes, nn);
-    let tables = GatherTables { n_nodes: nn, dirichlet, node_ptr: &node_ptr, node_elements: &node_elems, tri_nodes: &tri_nodes, system_row_ptr: &dev.system.row_ptr, system_col_idx: &dev.system.col_idx, a_row_ptr: &dev.a.row_ptr };
-    let delta: Vec<f64> = (0..pen.elements.len()).flat_map(|s| penalized_local(pen, s)).collect();
-    let (mut k_twin, mut a_twin, mut inv_twin) = (dev.system_f64.to_vec(), dev.a.values.clone(), dev.a.inverse_diagonal());
-    penalized_gather(&tables, &pen.slot_of, &delta, &mut k_twin, &mut a_twin, &mut inv_twin);
+    let (k_twin, _, _) = twin_assembly(&dev, &tri_nodes);
     let k_vs_host = row_difference(&dev.system, &k_twin, &full.system, &full.system_f64);
     eprintln!("pointwise cut form: twins vs host K {k_vs_host:.1e}");
     assert!(k_vs_host < 1e-12);

@@ -82,11 +82,7 @@ impl CpuFluid {
 
     /// The whole matrix with the fixed obstacles only, stored for partial re-assembly.
     pub(super) fn assemble_particle_free_matrix(&mut self) {
-        self.assembled.iter_mut().for_each(|v| *v = 0.0);
-        for t in 0..self.space.mesh.triangles.len() {
-            let (k, _) = self.local_system(t, &self.obstacle_cover, true, None, false);
-            self.scatter_add(t, &k);
-        }
+        self.assemble_particle_free();
         self.particle_free_values = Some(self.assembled.clone());
         self.previously_covered.clear();
         self.particle_free_local.clear();

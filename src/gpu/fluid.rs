@@ -161,11 +161,12 @@ pub struct GpuFluid {
     /// Blocks of the last device factorization that were not positive definite (point Jacobi
     /// on their rows instead).
     pub last_block_failures: u32,
-    /// The fixed tables of the device's assembly of the particles' share, made at its first use,
-    /// and how many covered elements it assembled last.
+    /// The fixed tables of the device's assembly of the particles' share and of its history
+    /// load, made at their first use, and the particle-free matrices it starts from.
     penalized_mesh: Option<PenalizedMesh>,
-    base: Option<DeviceBase>,
     history_mesh: Option<HistoryMesh>,
+    base: Option<DeviceBase>,
+    /// Covered elements the device assembled in the last step (0: the host assembled).
     pub last_penalized_elements: usize,
 }
 
@@ -257,8 +258,8 @@ impl GpuFluid {
             last: UzawaReport::default(),
             last_block_failures: 0,
             penalized_mesh: None,
-            base: None,
             history_mesh: None,
+            base: None,
             last_penalized_elements: 0,
         };
         if let Some(b) = g.bodies.as_mut() {
@@ -437,7 +438,7 @@ impl GpuFluid {
                 let (rp, ci, values) = refinement.device_system().context("the device's assembly needs the device's f64 refinement")?;
                 let mesh = match &self.penalized_mesh {
                     Some(m) => m,
-                    None => self.penalized_mesh.insert(PenalizedMesh::new(gpu, &self.host.space.elements.iter().flat_map(|e| e.map(|n| n as u32)).collect::<Vec<_>>(), nv / 2, &solve.schur_patch.as_ref().context("the device's assembly goes with the device's blocks")?.dirichlet)?),
+                    None => self.penalized_mesh.insert(PenalizedMesh::new(gpu, &self.tables.tri_nodes, nv / 2, &solve.schur_patch.as_ref().context("the device's assembly goes with the device's blocks")?.dirichlet)?),
                 };
                 let targets = PenalizedTargets { system_row_ptr: rp, system_col_idx: ci, system_values: values, a: &a, inv_diag: &pcg_a.inv_diag };
                 let assembly = DevicePenalized::new(gpu, k, pen, mesh, &self.mesh.tri_nodes, targets)?;
