@@ -1,12 +1,12 @@
 // The particles' share of the velocity block (cpu::penalized) assembled on the device in f64.
 // `penalized_local`: one workgroup per covered element, one invocation per entry (i a, j b) of
-// its 12×12 local matrix: Σ_points w (excess ∂_j N_a ∂_i N_b + δ_ij (mass N_a N_b + excess
-// ∇N_a·∇N_b)), plus per body run of a mean-form cut element η/|B∩T| (g_a,j g_b,i + δ_ij g_a·g_b)
-// with g = ∫_{B∩T} ∇N. `penalized_gather`: one invocation per velocity row touching a covered
-// element, which sums the local entries of its elements onto the particle-free system (f64) in
-// its columns that are not boundary rows (eliminated symmetrically, as on the host), and writes
-// A's f32 copy and its Jacobi diagonal (no atomics; elements in increasing order). The excess
-// mass alone goes to `mass_local` for the history's load (history.wgsl).
+// its 12×12 local matrix from each body's χ-weighted moments (a part): excess ∫χ ∂_j N_a ∂_i N_b
+// + δ_ij (mass ∫χ N_a N_b + excess ∫χ ∇N_a·∇N_b), and on a mean-form part η/|B∩T| (g_a,j g_b,i
+// + δ_ij g_a·g_b) with g = ∫χ ∇N. `penalized_gather`: one invocation per velocity row touching
+// a covered element, which sums the local entries of its elements onto the particle-free system
+// (f64) in its columns that are not boundary rows (eliminated symmetrically, as on the host), and
+// writes A's f32 copy and its Jacobi diagonal (no atomics; elements in increasing order). The
+// excess mass alone goes to `mass_local` for the history's load (history.wgsl).
 // Compiled only where the device has SHADER_F64. CPU twins: gpu::penalized_twins, same names.
 
 const NO_SLOT: u32 = 0xffffffffu;
@@ -26,19 +26,12 @@ struct Gather {
     pad1: u32,
 }
 
-struct Run {
-    start: u32,
-    end: u32,
-    eta: f64,
-}
-
 @group(0) @binding(0) var<uniform> lp: Local;
-// Per slot ∂λ_k/∂x_c at [6 slot + 2k + c]; per point (λ0, λ1, λ2, weight, mass, excess, moment).
+// Per slot ∂λ_k/∂x_c at [6 slot + 2k + c]; per part (fem::moments) its fifteen moments
+// ∫_T χ λ^β, then mass, excess and eta: PART values at [PART p].
 @group(0) @binding(1) var<storage, read> gradients: array<f64>;
-@group(0) @binding(2) var<storage, read> point_start: array<u32>;
-@group(0) @binding(3) var<storage, read> points: array<f64>;
-@group(0) @binding(4) var<storage, read> run_start: array<u32>;
-@group(0) @binding(5) var<storage, read> runs: array<Run>;
+@group(0) @binding(2) var<storage, read> part_start: array<u32>;
+@group(0) @binding(3) var<storage, read> parts: array<f64>;
 @group(0) @binding(6) var<storage, read_write> delta: array<f64>;
 @group(0) @binding(7) var<uniform> gp: Gather;
 @group(0) @binding(8) var<storage, read> dirichlet: array<u32>;
@@ -53,25 +46,53 @@ struct Run {
 @group(0) @binding(16) var<storage, read_write> system_values: array<f64>;
 @group(0) @binding(17) var<storage, read_write> a_values: array<f32>;
 @group(0) @binding(18) var<storage, read_write> inv_diag: array<f32>;
-// Per slot the 6×6 excess mass Σ w mass N_a N_b alone (the history's ρ̃ mass, history.wgsl).
+// Per slot the 6×6 excess mass Σ mass ∫χ N_a N_b alone (the history's ρ̃ mass, history.wgsl).
 @group(0) @binding(19) var<storage, read_write> mass_local: array<f64>;
 
-fn bary_at(p: u32) -> vec3<f64> {
-    return vec3<f64>(points[7u * p], points[7u * p + 1u], points[7u * p + 2u]);
+const PART: u32 = 18u;
+
+// fem::moments: monomial (j, k) of λ1, λ2 is numbered s (s + 1) / 2 + k, s = j + k; the six of
+// degree ≤ 2 by number; the P2 basis as quadratics over them; ∂N_a/∂λ_k over λ0, λ1, λ2 at
+// 9a + 3k (integers, exact in f32).
+var<private> EXP_J: array<u32, 6> = array<u32, 6>(0u, 1u, 0u, 2u, 1u, 0u);
+var<private> EXP_K: array<u32, 6> = array<u32, 6>(0u, 0u, 1u, 0u, 1u, 2u);
+var<private> P2_QUADRATIC: array<f32, 36> = array<f32, 36>(
+    1.0, -1.0, -1.0, 0.0, 0.0, 0.0,
+    0.0, -1.0, 0.0, 1.0, -1.0, 0.0,
+    0.0, 0.0, -1.0, 0.0, -1.0, 1.0,
+    0.0, 4.0, 0.0, 0.0, 0.0, 0.0,
+    0.0, 0.0, 0.0, 0.0, 4.0, 0.0,
+    0.0, 0.0, 4.0, 0.0, 0.0, 0.0);
+var<private> P2_DERIVATIVE: array<f32, 54> = array<f32, 54>(
+    3.0, -1.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+    0.0, 0.0, 0.0, -1.0, 3.0, -1.0, 0.0, 0.0, 0.0,
+    0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0, -1.0, 3.0,
+    0.0, 4.0, 0.0, 4.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+    0.0, 0.0, 0.0, 0.0, 0.0, 4.0, 0.0, 4.0, 0.0,
+    0.0, 0.0, 4.0, 0.0, 0.0, 0.0, 4.0, 0.0, 0.0);
+
+fn monomial(j: u32, k: u32) -> u32 {
+    let s = j + k;
+    return s * (s + 1u) / 2u + k;
 }
 
-fn p2_gradient(a: u32, l: vec3<f64>, s: u32) -> vec2<f64> {
-    let g0 = vec2<f64>(gradients[6u * s], gradients[6u * s + 1u]);
-    let g1 = vec2<f64>(gradients[6u * s + 2u], gradients[6u * s + 3u]);
-    let g2 = vec2<f64>(gradients[6u * s + 4u], gradients[6u * s + 5u]);
-    switch a {
-        case 0u: { return (f64(4.0) * l.x - f64(1.0)) * g0; }
-        case 1u: { return (f64(4.0) * l.y - f64(1.0)) * g1; }
-        case 2u: { return (f64(4.0) * l.z - f64(1.0)) * g2; }
-        case 3u: { return f64(4.0) * (l.y * g0 + l.x * g1); }
-        case 4u: { return f64(4.0) * (l.z * g1 + l.y * g2); }
-        default: { return f64(4.0) * (l.x * g2 + l.z * g0); }
+fn product(p: u32, q: u32) -> u32 {
+    return monomial(EXP_J[p] + EXP_J[q], EXP_K[p] + EXP_K[q]);
+}
+
+fn derivative(a: u32, k: u32, x: u32) -> f64 {
+    return f64(P2_DERIVATIVE[9u * a + 3u * k + x]);
+}
+
+// ∫χ N_a N_b of the part at `base`.
+fn mass_moment(base: u32, a: u32, b: u32) -> f64 {
+    var sum = f64(0.0);
+    for (var p = 0u; p < 6u; p++) {
+        for (var q = 0u; q < 6u; q++) {
+            sum = sum + f64(P2_QUADRATIC[6u * a + p]) * f64(P2_QUADRATIC[6u * b + q]) * parts[base + product(p, q)];
+        }
     }
+    return sum;
 }
 
 @compute @workgroup_size(144)
@@ -86,45 +107,75 @@ fn penalized_local(@builtin(local_invocation_index) e: u32, @builtin(workgroup_i
     let a = r % 6u;
     let j = c / 6u;
     let b = c % 6u;
+    var g: array<f64, 6>;
+    for (var q = 0u; q < 6u; q++) {
+        g[q] = gradients[6u * s + q];
+    }
     var sum = f64(0.0);
     var mass_sum = f64(0.0);
-    for (var p = point_start[s]; p < point_start[s + 1u]; p++) {
-        let l = bary_at(p);
-        let w = points[7u * p + 3u];
-        let mass = points[7u * p + 4u];
-        let excess = points[7u * p + 5u];
-        let da = p2_gradient(a, l, s);
-        let db = p2_gradient(b, l, s);
-        var term = excess * da[j] * db[i];
-        let mass_term = mass * p2_value(a, l) * p2_value(b, l);
+    for (var p = part_start[s]; p < part_start[s + 1u]; p++) {
+        let base = PART * p;
+        let mass = parts[base + 15u];
+        let excess = parts[base + 16u];
+        let eta = parts[base + 17u];
+        // The degree-2, 1 and 0 moments from the degree-4 ones, by Σλ = 1.
+        var m3: array<f64, 10>;
+        for (var d = 0u; d < 4u; d++) {
+            for (var k = 0u; k <= d; k++) {
+                let jj = d - k;
+                m3[monomial(jj, k)] = parts[base + monomial(jj, k)] + parts[base + monomial(jj + 1u, k)] + parts[base + monomial(jj, k + 1u)];
+            }
+        }
+        var m2: array<f64, 6>;
+        for (var d = 0u; d < 3u; d++) {
+            for (var k = 0u; k <= d; k++) {
+                let jj = d - k;
+                m2[monomial(jj, k)] = m3[monomial(jj, k)] + m3[monomial(jj + 1u, k)] + m3[monomial(jj, k + 1u)];
+            }
+        }
+        let m1 = array<f64, 3>(m2[0] + m2[1] + m2[2], m2[1] + m2[3] + m2[4], m2[2] + m2[4] + m2[5]);
+        let m0 = m1[0] + m1[1] + m1[2];
+        // ∫χ ∂N_a/∂λ_k ∂N_b/∂λ_m, contracted with the gradients of λ.
+        var cross = f64(0.0);
+        var dot = f64(0.0);
+        for (var km = 0u; km < 9u; km++) {
+            let k = km / 3u;
+            let m = km % 3u;
+            var dd = f64(0.0);
+            for (var x = 0u; x < 3u; x++) {
+                for (var y = 0u; y < 3u; y++) {
+                    dd = dd + derivative(a, k, x) * derivative(b, m, y) * m2[product(x, y)];
+                }
+            }
+            cross = cross + g[2u * k + j] * g[2u * m + i] * dd;
+            dot = dot + (g[2u * k] * g[2u * m] + g[2u * k + 1u] * g[2u * m + 1u]) * dd;
+        }
+        var term = excess * cross;
+        let mass_ab = mass_moment(base, a, b);
         if (i == j) {
-            term = term + mass_term + excess * (da.x * db.x + da.y * db.y);
+            term = term + mass * mass_ab + excess * dot;
         }
-        sum = sum + w * term;
-        mass_sum = mass_sum + w * mass_term;
-    }
-    if (i == 0u && j == 0u) {
-        mass_local[36u * s + 6u * a + b] = mass_sum;
-    }
-    for (var k = run_start[s]; k < run_start[s + 1u]; k++) {
-        let run = runs[k];
-        var area = f64(0.0);
-        var ga = vec2<f64>(f64(0.0), f64(0.0));
-        var gb = vec2<f64>(f64(0.0), f64(0.0));
-        for (var p = run.start; p < run.end; p++) {
-            let l = bary_at(p);
-            let m = points[7u * p + 6u];
-            area = area + m;
-            ga = ga + m * p2_gradient(a, l, s);
-            gb = gb + m * p2_gradient(b, l, s);
-        }
-        if (area > f64(0.0)) {
+        sum = sum + term;
+        mass_sum = mass_sum + mass * mass_ab;
+        if (eta > f64(0.0) && m0 > f64(0.0)) {
+            var ga = vec2<f64>(f64(0.0), f64(0.0));
+            var gb = vec2<f64>(f64(0.0), f64(0.0));
+            for (var k = 0u; k < 3u; k++) {
+                let da = derivative(a, k, 0u) * m1[0] + derivative(a, k, 1u) * m1[1] + derivative(a, k, 2u) * m1[2];
+                let db = derivative(b, k, 0u) * m1[0] + derivative(b, k, 1u) * m1[1] + derivative(b, k, 2u) * m1[2];
+                let gk = vec2<f64>(g[2u * k], g[2u * k + 1u]);
+                ga = vec2<f64>(ga.x + da * gk.x, ga.y + da * gk.y);
+                gb = vec2<f64>(gb.x + db * gk.x, gb.y + db * gk.y);
+            }
             var t = ga[j] * gb[i];
             if (i == j) {
                 t = t + (ga.x * gb.x + ga.y * gb.y);
             }
-            sum = sum + run.eta / area * t;
+            sum = sum + eta / m0 * t;
         }
+    }
+    if (i == 0u && j == 0u) {
+        mass_local[36u * s + 6u * a + b] = mass_sum;
     }
     delta[144u * s + e] = sum;
 }

@@ -81,9 +81,9 @@ fn the_device_assembly_of_the_particles_share_matches_its_twins_and_the_host() {
     let (dev, _, host) = operators(true);
     let pen = dev.penalized.as_ref().expect("the export leaves the particles' share to the device");
     assert!(full.penalized.is_none());
-    let runs = pen.runs.len();
-    let cut_points = pen.points.len();
-    assert!(runs > 0 && pen.elements.len() > 100, "{} covered elements, {runs} mean-form runs", pen.elements.len());
+    let runs = pen.parts.iter().filter(|p| p.eta > 0.0).count();
+    let parts = pen.parts.len();
+    assert!(runs > 0 && pen.elements.len() > 100, "{} covered elements, {runs} mean-form parts", pen.elements.len());
     let dirichlet = &dev.schur_patch.as_ref().unwrap().dirichlet;
     let nn = dev.n_velocity / 2;
     let (node_ptr, node_elems) = node_elements(&tri_nodes, nn);
@@ -91,7 +91,7 @@ fn the_device_assembly_of_the_particles_share_matches_its_twins_and_the_host() {
     let k_vs_host = row_difference(&dev.system, &k_twin, &full.system, &full.system_f64);
     let a_vs_host = row_difference(&dev.a, &a_twin, &full.a, &full.a.values);
     let inv_vs_host = max_rel(&inv_twin, &full.a.inverse_diagonal());
-    eprintln!("twins vs host ({} covered elements, {cut_points} points, {runs} mean-form runs): K {k_vs_host:.1e}, A {a_vs_host:.1e}, 1/diag(A) {inv_vs_host:.1e}", pen.elements.len());
+    eprintln!("twins vs host ({} covered elements, {parts} parts, {runs} of the mean form): K {k_vs_host:.1e}, A {a_vs_host:.1e}, 1/diag(A) {inv_vs_host:.1e}", pen.elements.len());
     assert!(k_vs_host < 1e-12 && a_vs_host < 3e-7 && inv_vs_host < 3e-7);
     // The particles' share of the eliminated inflow columns goes into the lift on the host.
     let lift_scale = full.inflow_lift.iter().fold(0.0f32, |m, v| m.max(v.abs()));
@@ -174,7 +174,7 @@ fn the_pointwise_cut_form_assembles_as_on_the_host() {
     let (full, tri_nodes, _) = operators_with(false, "epsilon = 1.0e-4\ncut_form = \"pointwise\"");
     let (dev, _, _) = operators_with(true, "epsilon = 1.0e-4\ncut_form = \"pointwise\"");
     let pen = dev.penalized.as_ref().unwrap();
-    assert!(pen.runs.is_empty() && pen.points.iter().any(|p| p.excess > 0.0));
+    assert!(pen.parts.iter().all(|p| p.eta == 0.0) && pen.parts.iter().any(|p| p.excess > 0.0));
     let (k_twin, _, _) = twin_assembly(&dev, &tri_nodes);
     let k_vs_host = row_difference(&dev.system, &k_twin, &full.system, &full.system_f64);
     eprintln!("pointwise cut form: twins vs host K {k_vs_host:.1e}");

@@ -297,7 +297,7 @@ fn assembly_lists(gpu: &Gpu, k: &Kernels, count: usize) -> Result<(Timed, Timed)
     }
     let touched_entries: usize = (0..nv).filter(|&r| touched[r]).map(|r| (ops.a.row_ptr[r + 1] - ops.a.row_ptr[r]) as usize).sum();
     let slots = pen.elements.len();
-    let assembly_bytes = (56 * pen.points.len() + 48 * slots + 2 * 8 * 144 * slots + 20 * touched_entries) as f64;
+    let assembly_bytes = (std::mem::size_of::<crate::cpu::PenalizedPart>() * pen.parts.len() + 48 * slots + 2 * 8 * 144 * slots + 20 * touched_entries) as f64;
     let pb = &host.problem;
     let rhs_v = gpu.zeros("rhs v", 4 * nv as u64)?;
     let scales = HistoryScales { rho: pb.density, dt: pb.dt, mass_factor: ops.mass_factor, gravity: pb.gravity };

@@ -18,5 +18,5 @@ pub use backflow::{BackflowPoint, BackflowTable};
 pub use blocks::Block;
 pub use export::{Csr32, SchurPatch, StepOperators};
 pub use fluid::CpuFluid;
-pub use penalized::{PenalizedElements, PenalizedPoint, PenalizedRun, NO_SLOT};
+pub use penalized::{PenalizedElements, PenalizedPart, NO_SLOT};
 pub use steady::NewtonReport;

@@ -1,38 +1,31 @@
 //! The particles' share of the velocity block, exported for the device's assembly
 //! (shaders/penalized.wgsl): the matrix is the particle-free one, and each element a particle
 //! covers adds the local matrix of its particle terms (the excess mass χ(ρ_i − ρ) c/Δt, the
-//! rigidity penalty η_in on D(u), or on a cut element of the mean form η_in/|B∩T| (∫D(u)):(∫D(v))).
+//! rigidity penalty η_in on D(u), or on a cut element of the mean form η_in/|B∩T| (∫D(u)):(∫D(v))),
+//! from each body's χ-weighted moments (fem::moments).
 //! The fluid's own terms are the same on any exact rule, so they cancel from the difference.
 
 use super::fluid::CpuFluid;
 use crate::fem::basis::bary_gradients;
+use crate::fem::moments::{monomials, whole_element, MOMENTS};
 use crate::problem::CutPenalty;
 
 /// Marks an element no particle covers in `PenalizedElements::slot_of`.
 pub const NO_SLOT: u32 = u32::MAX;
 
-/// A quadrature point of a covered element where χ > 0: barycentric coordinates, weight, the
-/// excess mass and rigidity coefficients, and its weight w χ in its body's mean-form moments.
+/// One body's part of a covered element: its χ-weighted moments ∫_T χ_b λ^β (fem::moments),
+/// its excess mass coefficient (ρ_i − ρ) c/Δt, and its rigidity penalty η_in, on every point
+/// (`excess`) or, on a cut element of the mean form, on the element's mean of D(u) (`eta`).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct PenalizedPoint {
-    pub bary: [f64; 3],
-    pub weight: f64,
+pub struct PenalizedPart {
+    pub moments: [f64; MOMENTS],
     pub mass: f64,
     pub excess: f64,
-    pub moment: f64,
-}
-
-/// The points `start..end` of one body in a cut element of the mean form, and its η_in.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct PenalizedRun {
-    pub start: u32,
-    pub end: u32,
     pub eta: f64,
 }
 
-/// The covered elements (one slot each, in increasing element order) and their points.
+/// The covered elements (one slot each, in increasing element order) and their bodies' parts.
 #[derive(Clone, Debug, Default)]
 pub struct PenalizedElements {
     pub elements: Vec<u32>,
@@ -42,10 +35,9 @@ pub struct PenalizedElements {
     pub gradients: Vec<[f64; 6]>,
     /// Per slot: ρ of the body the element lies inside, 0 on a cut element.
     pub density: Vec<f64>,
-    pub point_start: Vec<u32>,
-    pub points: Vec<PenalizedPoint>,
-    pub run_start: Vec<u32>,
-    pub runs: Vec<PenalizedRun>,
+    /// Per slot: its parts at part_start[s]..part_start[s + 1], bodies in increasing order.
+    pub part_start: Vec<u32>,
+    pub parts: Vec<PenalizedPart>,
 }
 
 impl CpuFluid {
@@ -56,58 +48,54 @@ impl CpuFluid {
         !self.particles.is_empty() && self.problem.obstacles.is_empty() && self.problem.viscosity_field.is_none()
     }
 
-    /// The particles' points of every covered element, with `mass_factor` the BDF coefficient.
+    /// The particles' parts of every covered element, with `mass_factor` the BDF coefficient.
     pub(super) fn penalized_elements(&self, mass_factor: f64) -> PenalizedElements {
         let pb = &self.problem;
         let n_obstacles = pb.obstacles.len() as u32;
-        let mut out = PenalizedElements { slot_of: vec![NO_SLOT; self.space.mesh.triangles.len()], point_start: vec![0], run_start: vec![0], ..Default::default() };
-        let mut body_of = Vec::new();
+        let mut out = PenalizedElements { slot_of: vec![NO_SLOT; self.space.mesh.triangles.len()], part_start: vec![0], ..Default::default() };
+        let mut by_body: Vec<(u32, [f64; MOMENTS])> = Vec::new();
         for &t in self.cover.covered_elements() {
             let v = self.space.mesh.triangles[t].map(|i| self.space.mesh.points[i]);
-            let (g, _) = bary_gradients(&v);
+            let (g, area) = bary_gradients(&v);
             let h = self.element_size[t];
-            let mean_form = self.cover.is_cut(t) && pb.cut_penalty == CutPenalty::Mean;
-            let first = out.points.len();
-            body_of.clear();
-            self.cover.for_each_point(t, |qp| {
-                if qp.chi <= 0.0 || qp.body < n_obstacles {
-                    return;
-                }
-                let p = &self.particles[(qp.body - n_obstacles) as usize];
-                out.points.push(PenalizedPoint {
-                    bary: qp.bary,
-                    weight: qp.weight,
-                    mass: qp.chi * (p.density - pb.density) * mass_factor,
-                    excess: if mean_form { 0.0 } else { qp.chi * self.rigidity_penalty(p.density, h) },
-                    moment: if mean_form { qp.weight * qp.chi } else { 0.0 },
+            let cut = self.cover.is_cut(t);
+            let mean_form = cut && pb.cut_penalty == CutPenalty::Mean;
+            by_body.clear();
+            if cut {
+                self.cover.for_each_point(t, |qp| {
+                    if qp.chi <= 0.0 || qp.body < n_obstacles {
+                        return;
+                    }
+                    let at = match by_body.iter().position(|e| e.0 == qp.body) {
+                        Some(at) => at,
+                        None => {
+                            by_body.push((qp.body, [0.0; MOMENTS]));
+                            by_body.len() - 1
+                        }
+                    };
+                    let w = qp.weight * qp.chi;
+                    by_body[at].1.iter_mut().zip(monomials(qp.bary)).for_each(|(m, x)| *m += w * x);
                 });
-                body_of.push(qp.body);
-            });
-            if mean_form {
-                // Each body's points together, in their order: one run per body.
-                let mut order: Vec<usize> = (0..body_of.len()).collect();
-                order.sort_by_key(|&k| body_of[k]);
-                let sorted: Vec<PenalizedPoint> = order.iter().map(|&k| out.points[first + k]).collect();
-                out.points.truncate(first);
-                out.points.extend(sorted);
-                let mut k = 0;
-                while k < order.len() {
-                    let body = body_of[order[k]];
-                    let end = k + order[k..].iter().take_while(|&&o| body_of[o] == body).count();
-                    let p = &self.particles[(body - n_obstacles) as usize];
-                    out.runs.push(PenalizedRun { start: (first + k) as u32, end: (first + end) as u32, eta: self.rigidity_penalty(p.density, h) });
-                    k = end;
-                }
+                by_body.sort_by_key(|e| e.0);
+            } else {
+                let mut body = None;
+                self.cover.for_each_point(t, |qp| body = Some(qp.body));
+                by_body.extend(body.filter(|&b| b >= n_obstacles).map(|b| (b, whole_element(area))));
+            }
+            for (body, moments) in &by_body {
+                let p = &self.particles[(body - n_obstacles) as usize];
+                let eta = self.rigidity_penalty(p.density, h);
+                let (excess, eta) = if mean_form { (0.0, eta) } else { (eta, 0.0) };
+                out.parts.push(PenalizedPart { moments: *moments, mass: (p.density - pb.density) * mass_factor, excess, eta });
             }
             out.slot_of[t] = out.elements.len() as u32;
             out.elements.push(t as u32);
             out.gradients.push([g[0][0], g[0][1], g[1][0], g[1][1], g[2][0], g[2][1]]);
-            out.density.push(match self.cover.is_cut(t) {
+            out.density.push(match cut {
                 true => 0.0,
-                false => self.particles[(body_of[0] - n_obstacles) as usize].density,
+                false => self.particles[(by_body[0].0 - n_obstacles) as usize].density,
             });
-            out.point_start.push(out.points.len() as u32);
-            out.run_start.push(out.runs.len() as u32);
+            out.part_start.push(out.parts.len() as u32);
         }
         out
     }

@@ -5,6 +5,7 @@ pub mod basis;
 pub mod cover;
 pub mod element;
 pub mod geometry;
+pub mod moments;
 pub mod pattern;
 pub mod quadrature;
 pub mod space;

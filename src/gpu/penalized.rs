@@ -81,14 +81,12 @@ impl DevicePenalized {
         }
         let local = gpu.uniform("penalized local", &LocalParams { slots: count as u32, pad: [0; 3] });
         let gradients = gpu.upload("penalized gradients", &pen.gradients)?;
-        let point_start = gpu.upload("penalized point_start", &pen.point_start)?;
-        let points = gpu.upload("penalized points", &pen.points)?;
-        let run_start = gpu.upload("penalized run_start", &pen.run_start)?;
-        let runs = gpu.upload("penalized runs", &pen.runs)?;
+        let part_start = gpu.upload("penalized part_start", &pen.part_start)?;
+        let parts = gpu.upload("penalized parts", &pen.parts)?;
         let delta = gpu.zeros("penalized local matrices", (8 * LOCAL * count) as u64)?;
         let rows = 2 * mesh.n_nodes;
         let gather = gpu.uniform("penalized gather", &GatherParams { rows: rows as u32, nodes: mesh.n_nodes as u32, pad: [0; 2] });
-        let local_binds = [(0, &local), (1, &gradients), (2, &point_start), (3, &points), (4, &run_start), (5, &runs), (6, &delta), (19, &slots.mass_local)];
+        let local_binds = [(0, &local), (1, &gradients), (2, &part_start), (3, &parts), (6, &delta), (19, &slots.mass_local)];
         let local_dispatch = Dispatch { entry: "penalized_local", bind: k.bind(gpu, "penalized_local", &local_binds), groups: k.groups(count as u32, 1) };
         let gather_binds = [
             (6, &delta),

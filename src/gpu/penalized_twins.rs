@@ -1,6 +1,7 @@
 //! CPU twins of shaders/penalized.wgsl, same names and the same order of operations.
 
 use crate::cpu::{PenalizedElements, NO_SLOT};
+use crate::fem::moments::{index, product, MOMENTS, P2_DERIVATIVE, P2_QUADRATIC};
 
 /// Entries of a covered element's local velocity matrix (u_x at the six nodes, then u_y).
 pub const LOCAL: usize = 144;
@@ -16,52 +17,46 @@ pub(super) fn p2_value(a: usize, l: [f64; 3]) -> f64 {
     }
 }
 
-fn p2_gradient(a: usize, l: [f64; 3], g: &[f64; 6]) -> [f64; 2] {
-    let gk = |k: usize| [g[2 * k], g[2 * k + 1]];
-    let lin = |s: f64, v: [f64; 2]| [s * v[0], s * v[1]];
-    let pair = |s: f64, v: [f64; 2], t: f64, u: [f64; 2]| [4.0 * (s * v[0] + t * u[0]), 4.0 * (s * v[1] + t * u[1])];
-    match a {
-        0 => lin(4.0 * l[0] - 1.0, gk(0)),
-        1 => lin(4.0 * l[1] - 1.0, gk(1)),
-        2 => lin(4.0 * l[2] - 1.0, gk(2)),
-        3 => pair(l[1], gk(0), l[0], gk(1)),
-        4 => pair(l[2], gk(1), l[1], gk(2)),
-        _ => pair(l[0], gk(2), l[2], gk(0)),
+/// A part's moments of degrees 2, 1 and 0 from its degree-4 ones (fem::moments::lower).
+fn lowered(m4: &[f64; MOMENTS]) -> ([f64; 6], [f64; 3], f64) {
+    let mut m3 = [0.0; 10];
+    for s in 0..4 {
+        for k in 0..=s {
+            let j = s - k;
+            m3[index(j, k)] = m4[index(j, k)] + m4[index(j + 1, k)] + m4[index(j, k + 1)];
+        }
     }
+    let mut m2 = [0.0; 6];
+    for s in 0..3 {
+        for k in 0..=s {
+            let j = s - k;
+            m2[index(j, k)] = m3[index(j, k)] + m3[index(j + 1, k)] + m3[index(j, k + 1)];
+        }
+    }
+    let m1 = [m2[0] + m2[1] + m2[2], m2[1] + m2[3] + m2[4], m2[2] + m2[4] + m2[5]];
+    (m2, m1, m1[0] + m1[1] + m1[2])
 }
 
-/// The local matrix of slot `s`, entry (6i + a, 6j + b) at 12 (6i + a) + 6j + b.
-pub fn penalized_local(pen: &PenalizedElements, s: usize) -> [f64; LOCAL] {
-    let g = &pen.gradients[s];
-    let points = &pen.points;
-    let mut out = [0.0; LOCAL];
-    for (e, slot) in out.iter_mut().enumerate() {
-        let (r, c) = (e / 12, e % 12);
-        let (i, a, j, b) = (r / 6, r % 6, c / 6, c % 6);
-        let mut sum = 0.0;
-        for p in &points[pen.point_start[s] as usize..pen.point_start[s + 1] as usize] {
-            let (da, db) = (p2_gradient(a, p.bary, g), p2_gradient(b, p.bary, g));
-            let mut term = p.excess * da[j] * db[i];
-            let mass_term = p.mass * p2_value(a, p.bary) * p2_value(b, p.bary);
-            if i == j {
-                term = term + mass_term + p.excess * (da[0] * db[0] + da[1] * db[1]);
-            }
-            sum += p.weight * term;
+/// ∫χ N_a N_b of a part.
+fn mass_moment(m4: &[f64; MOMENTS], a: usize, b: usize) -> f64 {
+    let mut sum = 0.0;
+    for p in 0..6 {
+        for q in 0..6 {
+            sum += P2_QUADRATIC[a][p] * P2_QUADRATIC[b][q] * m4[product(p, q)];
         }
-        for run in &pen.runs[pen.run_start[s] as usize..pen.run_start[s + 1] as usize] {
-            let (mut area, mut ga, mut gb) = (0.0, [0.0; 2], [0.0; 2]);
-            for p in &points[run.start as usize..run.end as usize] {
-                let (da, db) = (p2_gradient(a, p.bary, g), p2_gradient(b, p.bary, g));
-                area += p.moment;
-                ga = [ga[0] + p.moment * da[0], ga[1] + p.moment * da[1]];
-                gb = [gb[0] + p.moment * db[0], gb[1] + p.moment * db[1]];
-            }
-            if area > 0.0 {
-                let mut t = ga[j] * gb[i];
-                if i == j {
-                    t += ga[0] * gb[0] + ga[1] * gb[1];
-                }
-                sum += run.eta / area * t;
+    }
+    sum
+}
+
+/// ∫χ ∂N_a/∂λ_k ∂N_b/∂λ_m of a part at [3k + m].
+fn derivative_moments(m2: &[f64; 6], a: usize, b: usize) -> [f64; 9] {
+    let mut out = [0.0; 9];
+    for (km, slot) in out.iter_mut().enumerate() {
+        let (k, m) = (km / 3, km % 3);
+        let mut sum = 0.0;
+        for x in 0..3 {
+            for y in 0..3 {
+                sum += P2_DERIVATIVE[a][k][x] * P2_DERIVATIVE[b][m][y] * m2[product(x, y)];
             }
         }
         *slot = sum;
@@ -69,13 +64,63 @@ pub fn penalized_local(pen: &PenalizedElements, s: usize) -> [f64; LOCAL] {
     out
 }
 
-/// The excess mass alone of slot `s`: Σ w mass N_a N_b at 6a + b (penalized_local's
+/// ∫χ ∇N_a of a part, `g` the element's ∂λ_k/∂x_c.
+fn gradient_moment(m1: &[f64; 3], a: usize, g: &[f64; 6]) -> [f64; 2] {
+    let mut out = [0.0; 2];
+    for k in 0..3 {
+        let d = P2_DERIVATIVE[a][k][0] * m1[0] + P2_DERIVATIVE[a][k][1] * m1[1] + P2_DERIVATIVE[a][k][2] * m1[2];
+        out = [out[0] + d * g[2 * k], out[1] + d * g[2 * k + 1]];
+    }
+    out
+}
+
+/// The local matrix of slot `s`, entry (6i + a, 6j + b) at 12 (6i + a) + 6j + b: per part,
+/// excess ∫χ ∂_j N_a ∂_i N_b + δ_ij (mass ∫χ N_a N_b + excess ∫χ ∇N_a·∇N_b), and on a mean-form
+/// part η/|B∩T| (g_a,j g_b,i + δ_ij g_a·g_b) with g = ∫χ ∇N.
+pub fn penalized_local(pen: &PenalizedElements, s: usize) -> [f64; LOCAL] {
+    let g = &pen.gradients[s];
+    let parts = &pen.parts[pen.part_start[s] as usize..pen.part_start[s + 1] as usize];
+    let mut out = [0.0; LOCAL];
+    for (e, slot) in out.iter_mut().enumerate() {
+        let (r, c) = (e / 12, e % 12);
+        let (i, a, j, b) = (r / 6, r % 6, c / 6, c % 6);
+        let mut sum = 0.0;
+        for part in parts {
+            let (m2, m1, m0) = lowered(&part.moments);
+            let dd = derivative_moments(&m2, a, b);
+            let (mut cross, mut dot) = (0.0, 0.0);
+            for km in 0..9 {
+                let (k, m) = (km / 3, km % 3);
+                cross += g[2 * k + j] * g[2 * m + i] * dd[km];
+                dot += (g[2 * k] * g[2 * m] + g[2 * k + 1] * g[2 * m + 1]) * dd[km];
+            }
+            let mut term = part.excess * cross;
+            if i == j {
+                term = term + part.mass * mass_moment(&part.moments, a, b) + part.excess * dot;
+            }
+            sum += term;
+            if part.eta > 0.0 && m0 > 0.0 {
+                let (ga, gb) = (gradient_moment(&m1, a, g), gradient_moment(&m1, b, g));
+                let mut t = ga[j] * gb[i];
+                if i == j {
+                    t += ga[0] * gb[0] + ga[1] * gb[1];
+                }
+                sum += part.eta / m0 * t;
+            }
+        }
+        *slot = sum;
+    }
+    out
+}
+
+/// The excess mass alone of slot `s`: Σ_parts mass ∫χ N_a N_b at 6a + b (penalized_local's
 /// `mass_local`).
 pub fn penalized_mass(pen: &PenalizedElements, s: usize) -> [f64; 36] {
+    let parts = &pen.parts[pen.part_start[s] as usize..pen.part_start[s + 1] as usize];
     let mut out = [0.0; 36];
     for (e, slot) in out.iter_mut().enumerate() {
         let (a, b) = (e / 6, e % 6);
-        *slot = pen.points[pen.point_start[s] as usize..pen.point_start[s + 1] as usize].iter().fold(0.0, |m, p| m + p.weight * (p.mass * p2_value(a, p.bary) * p2_value(b, p.bary)));
+        *slot = parts.iter().fold(0.0, |sum, p| sum + p.mass * mass_moment(&p.moments, a, b));
     }
     out
 }
