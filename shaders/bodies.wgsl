@@ -1,5 +1,5 @@
 // The particle stages after the solve (DESIGN.md §4): rigid extraction (each particle's V̂ and
-// ω as volume averages of u over its quadrature points, one workgroup per particle with a fixed
+// ω as volume averages of u over the elements it covers, one workgroup per particle with a fixed
 // tree, so no float atomics), the correction of u at the P2 nodes inside each particle to its
 // projected rigid motion (one invocation per node, particles found through the contact grid),
 // the move x += Δt V, θ += Δt ω with removal past the outlet, and the re-injection at the inlet
@@ -32,11 +32,12 @@ struct Bodies {
 @group(0) @binding(1) var<storage, read_write> shape: array<vec4<f32>>;
 @group(0) @binding(2) var<storage, read> cell_start: array<u32>;
 @group(0) @binding(3) var<storage, read> sorted: array<u32>;
-@group(0) @binding(4) var<storage, read> point_start: array<u32>;
-@group(0) @binding(5) var<storage, read> point_elem: array<u32>;
-// barycentric coordinates and weight × χ of each quadrature point inside a particle
-@group(0) @binding(6) var<storage, read> point_bary: array<vec4<f32>>;
-@group(0) @binding(7) var<storage, read> point_x: array<vec2<f32>>;
+// Each particle's parts (an element it covers): the element, its moments ∫_T χ λ^β of degree 4
+// (16 per part, moments_common.wgsl) and its corners relative to the particle's centre.
+@group(0) @binding(4) var<storage, read> part_start: array<u32>;
+@group(0) @binding(5) var<storage, read> part_elem: array<u32>;
+@group(0) @binding(6) var<storage, read> part_moments: array<f32>;
+@group(0) @binding(7) var<storage, read> part_corners: array<f32>;
 @group(0) @binding(8) var<storage, read> tri_nodes: array<u32>;
 @group(0) @binding(9) var<storage, read_write> u: array<f32>;
 @group(0) @binding(10) var<storage, read_write> v_hat: array<vec2<f32>>;
@@ -54,32 +55,64 @@ struct Bodies {
 
 var<workgroup> sums: array<array<f32, 5>, 64>;
 
-fn p2_weights(l: vec3<f32>) -> array<f32, 6> {
-    return array<f32, 6>(l.x * (2.0 * l.x - 1.0), l.y * (2.0 * l.y - 1.0), l.z * (2.0 * l.z - 1.0), 4.0 * l.x * l.y, 4.0 * l.y * l.z, 4.0 * l.z * l.x);
-}
-
-// V̂_i = ∫_B u / |B|, ω_i = ∫_B (x − x_i)^⊥·u / ∫_B |x − x_i|²
+// V̂_i = ∫_B u / |B|, ω_i = ∫_B (x − x_i)^⊥·u / ∫_B |x − x_i|², each part's integrals from its
+// moments: ∫χ N_a, ∫χ λ_k N_a, ∫χ λ_k λ_l (x − x_i = Σ_k λ_k r_k).
 @compute @workgroup_size(64)
 fn rigid_extract(@builtin(local_invocation_id) l: vec3<u32>, @builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
     let i = wg.x + wg.y * w.x;
     var acc = array<f32, 5>(0.0, 0.0, 0.0, 0.0, 0.0);
     if (i < bp.n_particles) {
-        let c = shape[i].xy;
-        for (var q = point_start[i] + l.x; q < point_start[i + 1u]; q = q + 64u) {
-            let b = point_bary[q];
-            let wt = p2_weights(b.xyz);
-            let t = point_elem[q];
-            var uq = vec2<f32>(0.0, 0.0);
-            for (var k = 0u; k < 6u; k = k + 1u) {
-                let a = tri_nodes[6u * t + k];
-                uq = uq + wt[k] * vec2<f32>(u[a], u[bp.n_nodes + a]);
+        for (var q = part_start[i] + l.x; q < part_start[i + 1u]; q = q + 64u) {
+            let mb = 16u * q;
+            var m3: array<f32, 10>;
+            for (var d = 0u; d < 4u; d++) {
+                for (var k = 0u; k <= d; k++) {
+                    let j = d - k;
+                    m3[monomial(j, k)] = part_moments[mb + monomial(j, k)] + part_moments[mb + monomial(j + 1u, k)] + part_moments[mb + monomial(j, k + 1u)];
+                }
             }
-            let r = point_x[q] - c;
-            acc[0] = acc[0] + b.w * uq.x;
-            acc[1] = acc[1] + b.w * uq.y;
-            acc[2] = acc[2] + b.w;
-            acc[3] = acc[3] + b.w * (-r.y * uq.x + r.x * uq.y);
-            acc[4] = acc[4] + b.w * (r.x * r.x + r.y * r.y);
+            var m2: array<f32, 6>;
+            for (var d = 0u; d < 3u; d++) {
+                for (var k = 0u; k <= d; k++) {
+                    let j = d - k;
+                    m2[monomial(j, k)] = m3[monomial(j, k)] + m3[monomial(j + 1u, k)] + m3[monomial(j, k + 1u)];
+                }
+            }
+            let m0 = (m2[0] + m2[1] + m2[2]) + (m2[1] + m2[3] + m2[4]) + (m2[2] + m2[4] + m2[5]);
+            var r: array<vec2<f32>, 3>;
+            for (var k = 0u; k < 3u; k++) {
+                r[k] = vec2<f32>(part_corners[6u * q + 2u * k], part_corners[6u * q + 2u * k + 1u]);
+            }
+            let t = part_elem[q];
+            var uq = vec2<f32>(0.0, 0.0);
+            var torque = 0.0;
+            for (var a = 0u; a < 6u; a++) {
+                let node = tri_nodes[6u * t + a];
+                let ua = vec2<f32>(u[node], u[bp.n_nodes + node]);
+                var na = 0.0;
+                for (var p = 0u; p < 6u; p++) {
+                    na = na + p2_quadratic(a, p) * m2[p];
+                }
+                uq = uq + na * ua;
+                for (var k = 0u; k < 3u; k++) {
+                    var nk = 0.0;
+                    for (var p = 0u; p < 6u; p++) {
+                        nk = nk + p2_quadratic(a, p) * m3[product(k, p)];
+                    }
+                    torque = torque + nk * (-r[k].y * ua.x + r[k].x * ua.y);
+                }
+            }
+            var inertia = 0.0;
+            for (var k = 0u; k < 3u; k++) {
+                for (var m = 0u; m < 3u; m++) {
+                    inertia = inertia + (r[k].x * r[m].x + r[k].y * r[m].y) * m2[product(k, m)];
+                }
+            }
+            acc[0] = acc[0] + uq.x;
+            acc[1] = acc[1] + uq.y;
+            acc[2] = acc[2] + m0;
+            acc[3] = acc[3] + torque;
+            acc[4] = acc[4] + inertia;
         }
     }
     sums[l.x] = acc;

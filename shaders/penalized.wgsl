@@ -51,37 +51,8 @@ struct Gather {
 
 const PART: u32 = 18u;
 
-// fem::moments: monomial (j, k) of λ1, λ2 is numbered s (s + 1) / 2 + k, s = j + k; the six of
-// degree ≤ 2 by number; the P2 basis as quadratics over them; ∂N_a/∂λ_k over λ0, λ1, λ2 at
-// 9a + 3k (integers, exact in f32).
-var<private> EXP_J: array<u32, 6> = array<u32, 6>(0u, 1u, 0u, 2u, 1u, 0u);
-var<private> EXP_K: array<u32, 6> = array<u32, 6>(0u, 0u, 1u, 0u, 1u, 2u);
-var<private> P2_QUADRATIC: array<f32, 36> = array<f32, 36>(
-    1.0, -1.0, -1.0, 0.0, 0.0, 0.0,
-    0.0, -1.0, 0.0, 1.0, -1.0, 0.0,
-    0.0, 0.0, -1.0, 0.0, -1.0, 1.0,
-    0.0, 4.0, 0.0, 0.0, 0.0, 0.0,
-    0.0, 0.0, 0.0, 0.0, 4.0, 0.0,
-    0.0, 0.0, 4.0, 0.0, 0.0, 0.0);
-var<private> P2_DERIVATIVE: array<f32, 54> = array<f32, 54>(
-    3.0, -1.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-    0.0, 0.0, 0.0, -1.0, 3.0, -1.0, 0.0, 0.0, 0.0,
-    0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0, -1.0, 3.0,
-    0.0, 4.0, 0.0, 4.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-    0.0, 0.0, 0.0, 0.0, 0.0, 4.0, 0.0, 4.0, 0.0,
-    0.0, 0.0, 4.0, 0.0, 0.0, 0.0, 4.0, 0.0, 0.0);
-
-fn monomial(j: u32, k: u32) -> u32 {
-    let s = j + k;
-    return s * (s + 1u) / 2u + k;
-}
-
-fn product(p: u32, q: u32) -> u32 {
-    return monomial(EXP_J[p] + EXP_J[q], EXP_K[p] + EXP_K[q]);
-}
-
 fn derivative(a: u32, k: u32, x: u32) -> f64 {
-    return f64(P2_DERIVATIVE[9u * a + 3u * k + x]);
+    return f64(p2_derivative(a, k, x));
 }
 
 // ∫χ N_a N_b of the part at `base`.
@@ -89,7 +60,7 @@ fn mass_moment(base: u32, a: u32, b: u32) -> f64 {
     var sum = f64(0.0);
     for (var p = 0u; p < 6u; p++) {
         for (var q = 0u; q < 6u; q++) {
-            sum = sum + f64(P2_QUADRATIC[6u * a + p]) * f64(P2_QUADRATIC[6u * b + q]) * parts[base + product(p, q)];
+            sum = sum + f64(p2_quadratic(a, p)) * f64(p2_quadratic(b, q)) * parts[base + product(p, q)];
         }
     }
     return sum;

@@ -6,7 +6,7 @@ mod common;
 use common::{gpu_or_skip, SETTLING_20};
 use pipeflow::backend::{step, StageTimes, Stages};
 use pipeflow::cpu::CpuFluid;
-use pipeflow::gpu::bodies::{DeviceBodies, RigidPoints};
+use pipeflow::gpu::bodies::{DeviceBodies, RigidParts};
 use pipeflow::gpu::bodies_twins as twin;
 use pipeflow::gpu::contact::{shape_of, DeviceProjection};
 use pipeflow::gpu::contact_twins;
@@ -44,13 +44,13 @@ fn rigid_extraction_correction_and_move_match_their_twins() {
     let mut b = DeviceBodies::new(&gpu, &k, &f, DeviceProjection { method: Method::Nesterov, tolerance: 1e-6 * 0.011, max_iter: 20_000, check_every: 20 }).unwrap();
     b.bind_fluid(&gpu, &k, &u_buf);
     let slots: Vec<usize> = (0..n).collect();
-    let points = RigidPoints::from_host(&f, &slots, n);
-    assert!(points.elem.len() > 20 * n, "{} rigid points", points.elem.len());
-    b.set_points(&gpu, &k, &points, &u_buf, &mesh.tri_nodes).unwrap();
+    let parts = RigidParts::from_host(&f, &slots, n);
+    assert!(parts.elem.len() > 5 * n, "{} rigid parts", parts.elem.len());
+    b.set_parts(&gpu, &k, &parts, &u_buf, &mesh.tri_nodes).unwrap();
     let shape = shape_of(&f.particles);
 
     b.rigid(&gpu, &k);
-    let want = twin::rigid_extract(&b.params, &shape, &points, &tables.tri_nodes, &u);
+    let want = twin::rigid_extract(&b.params, &parts, &tables.tri_nodes, &u);
     let v_hat: Vec<[f32; 2]> = gpu.read(&b.contact.buffers.v_hat, n).unwrap();
     let omega: Vec<f32> = gpu.read(&b.omega, n).unwrap();
     let scale = v_hat.iter().fold(0.0f32, |m, v| m.max(v[0].abs()).max(v[1].abs()));
@@ -59,11 +59,15 @@ fn rigid_extraction_correction_and_move_match_their_twins() {
         assert!((0..2).all(|c| (v_hat[i][c] - wv[c]).abs() <= 1e-5 * scale), "rigid_extract V̂ {i}: {:?} vs {wv:?}", v_hat[i]);
         assert!((omega[i] - wo).abs() <= 1e-5 * wo.abs().max(scale / 0.011), "rigid_extract ω {i}: {} vs {wo}", omega[i]);
     }
-    // The f32 twin agrees with the f64 reference's extraction.
+    // The kernel's moments give the f64 reference's extraction over its quadrature points.
     f.rigid().unwrap();
+    let (mut dv, mut domega) = (0.0f64, 0.0f64);
     for (i, p) in f.particles.iter().enumerate() {
-        assert!((v_hat[i][1] as f64 - p.v[1]).abs() <= 1e-5 * scale as f64, "V̂_y {i}: {} vs f64 {}", v_hat[i][1], p.v[1]);
+        dv = dv.max((0..2).map(|c| (v_hat[i][c] as f64 - p.v[c]).abs()).fold(0.0, f64::max) / scale as f64);
+        domega = domega.max((omega[i] as f64 - p.omega).abs() / (scale as f64 / 0.011));
     }
+    eprintln!("rigid_extract ({} parts) vs the f64 reference: V̂ within {dv:.1e} of max |V̂|, ω within {domega:.1e} of max |V̂| / R", parts.elem.len());
+    assert!(dv <= 1e-5 && domega <= 1e-5, "V̂ {dv:.1e}, ω {domega:.1e}");
 
     let report = b.project(&gpu, &k).unwrap();
     assert!(report.converged, "{report:?}");

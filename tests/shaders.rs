@@ -5,7 +5,7 @@ use pipeflow::gpu::kernels::{F64_SHADERS, SHADERS};
 use std::path::Path;
 
 /// Files compiled in front of others rather than on their own.
-const SNIPPETS: [&str; 3] = ["contact_common.wgsl", "grid_common.wgsl", "p2_common.wgsl"];
+const SNIPPETS: [&str; 4] = ["contact_common.wgsl", "grid_common.wgsl", "moments_common.wgsl", "p2_common.wgsl"];
 
 #[test]
 fn every_shader_validates_with_naga() {

@@ -3,6 +3,7 @@
 
 use super::fluid::{bodies, CpuFluid};
 use crate::fem::basis::{p2_eval, point};
+use crate::fem::moments::MOMENTS;
 use crate::fem::Cover;
 use crate::mesh::Role;
 use crate::particles::contact::{constraints, project, Constraint, WallSegment};
@@ -53,18 +54,20 @@ impl CpuFluid {
         }
     }
 
-    /// The quadrature points rigid extraction integrates over, per particle: (element,
-    /// barycentric coordinates, weight × χ, position).
-    pub fn rigid_points(&self) -> Vec<Vec<(usize, [f64; 3], f64, [f64; 2])>> {
+    /// What rigid extraction integrates, per particle: each element it covers, with its
+    /// moments ∫_T χ λ^β (fem::moments) and its corners relative to the particle's centre.
+    pub fn rigid_parts(&self) -> Vec<Vec<(usize, [f64; MOMENTS], [[f64; 2]; 3])>> {
         let n_obstacles = self.problem.obstacles.len() as u32;
+        let mesh = &self.space.mesh;
         let mut out = vec![Vec::new(); self.particles.len()];
+        let mut by_body = Vec::new();
         for &t in self.cover.covered_elements() {
-            let v = self.space.mesh.triangles[t].map(|i| self.space.mesh.points[i]);
-            self.cover.for_each_point(t, |q| {
-                if q.chi > 0.0 && q.body >= n_obstacles {
-                    out[(q.body - n_obstacles) as usize].push((t, q.bary, q.weight * q.chi, point(&v, q.bary)));
-                }
-            });
+            self.cover.body_moments(t, &mut by_body);
+            for &(b, m) in by_body.iter().filter(|e| e.0 >= n_obstacles) {
+                let k = (b - n_obstacles) as usize;
+                let c = self.particles[k].x;
+                out[k].push((t, m, mesh.triangles[t].map(|i| mesh.offset(mesh.points[i], c))));
+            }
         }
         out
     }

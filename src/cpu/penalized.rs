@@ -7,7 +7,7 @@
 
 use super::fluid::CpuFluid;
 use crate::fem::basis::bary_gradients;
-use crate::fem::moments::{monomials, whole_element, MOMENTS};
+use crate::fem::moments::MOMENTS;
 use crate::problem::CutPenalty;
 
 /// Marks an element no particle covers in `PenalizedElements::slot_of`.
@@ -56,32 +56,12 @@ impl CpuFluid {
         let mut by_body: Vec<(u32, [f64; MOMENTS])> = Vec::new();
         for &t in self.cover.covered_elements() {
             let v = self.space.mesh.triangles[t].map(|i| self.space.mesh.points[i]);
-            let (g, area) = bary_gradients(&v);
+            let (g, _) = bary_gradients(&v);
             let h = self.element_size[t];
             let cut = self.cover.is_cut(t);
             let mean_form = cut && pb.cut_penalty == CutPenalty::Mean;
-            by_body.clear();
-            if cut {
-                self.cover.for_each_point(t, |qp| {
-                    if qp.chi <= 0.0 || qp.body < n_obstacles {
-                        return;
-                    }
-                    let at = match by_body.iter().position(|e| e.0 == qp.body) {
-                        Some(at) => at,
-                        None => {
-                            by_body.push((qp.body, [0.0; MOMENTS]));
-                            by_body.len() - 1
-                        }
-                    };
-                    let w = qp.weight * qp.chi;
-                    by_body[at].1.iter_mut().zip(monomials(qp.bary)).for_each(|(m, x)| *m += w * x);
-                });
-                by_body.sort_by_key(|e| e.0);
-            } else {
-                let mut body = None;
-                self.cover.for_each_point(t, |qp| body = Some(qp.body));
-                by_body.extend(body.filter(|&b| b >= n_obstacles).map(|b| (b, whole_element(area))));
-            }
+            self.cover.body_moments(t, &mut by_body);
+            by_body.retain(|e| e.0 >= n_obstacles);
             for (body, moments) in &by_body {
                 let p = &self.particles[(body - n_obstacles) as usize];
                 let eta = self.rigidity_penalty(p.density, h);

@@ -8,6 +8,7 @@
 
 use super::basis::{point, Tri};
 use super::geometry::{classify, disk_triangle_area, Side};
+use super::moments::{monomials, whole_element, MOMENTS};
 use super::quadrature::RULE7;
 use crate::mesh::Mesh;
 
@@ -161,6 +162,34 @@ impl Cover {
                 for (l, w) in RULE7 {
                     f(&QuadPoint { bary: l, weight: w * self.areas[t], chi, body });
                 }
+            }
+        }
+    }
+
+    /// Each body's χ-weighted moments ∫_T χ_b λ^β on element `t` (fem::moments), bodies in
+    /// increasing order, into `out` (cleared): summed over the leaves' points on a cut element,
+    /// in closed form on an element inside one body, none on a fluid element.
+    pub fn body_moments(&self, t: usize, out: &mut Vec<(u32, [f64; MOMENTS])>) {
+        out.clear();
+        match self.class[t] {
+            ElementClass::Fluid => {}
+            ElementClass::Inside(b) => out.push((b, whole_element(self.areas[t]))),
+            ElementClass::Cut => {
+                self.for_each_point(t, |q| {
+                    if q.chi <= 0.0 {
+                        return;
+                    }
+                    let at = match out.iter().position(|e| e.0 == q.body) {
+                        Some(at) => at,
+                        None => {
+                            out.push((q.body, [0.0; MOMENTS]));
+                            out.len() - 1
+                        }
+                    };
+                    let w = q.weight * q.chi;
+                    out[at].1.iter_mut().zip(monomials(q.bary)).for_each(|(m, x)| *m += w * x);
+                });
+                out.sort_by_key(|e| e.0);
             }
         }
     }

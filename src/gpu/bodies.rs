@@ -33,37 +33,32 @@ pub struct BodyParams {
     pub pad: [u32; 3],
 }
 
-/// Rigid extraction's quadrature points, grouped by particle slot.
+/// What rigid extraction integrates, grouped by particle slot: one part per element a particle
+/// covers, with its moments ∫_T χ λ^β (fem::moments, padded to 16) and its corners relative to
+/// the particle's centre (a periodic image beside the centre).
 #[derive(Clone, Debug, Default)]
-pub struct RigidPoints {
+pub struct RigidParts {
     pub start: Vec<u32>,
     pub elem: Vec<u32>,
-    /// Barycentric coordinates and weight × χ.
-    pub bary: Vec<[f32; 4]>,
-    pub x: Vec<[f32; 2]>,
+    pub moments: Vec<[f32; 16]>,
+    pub corners: Vec<[f32; 6]>,
 }
 
-impl RigidPoints {
+impl RigidParts {
     /// From the host's cover; `slots[k]` is the device slot of host particle k.
-    pub fn from_host(f: &CpuFluid, slots: &[usize], n_slots: usize) -> RigidPoints {
+    pub fn from_host(f: &CpuFluid, slots: &[usize], n_slots: usize) -> RigidParts {
         let mut by_slot = vec![Vec::new(); n_slots];
-        for (k, list) in f.rigid_points().into_iter().enumerate() {
+        for (k, list) in f.rigid_parts().into_iter().enumerate() {
             by_slot[slots[k]] = list;
         }
-        // A disk across the ends of a periodic channel has points at both: each is taken at its
-        // image beside the centre, where the kernel measures x − x_i.
-        let mut centre = vec![[0.0; 2]; n_slots];
-        for (k, p) in f.particles.iter().enumerate() {
-            centre[slots[k]] = p.x;
-        }
-        let mesh = &f.space.mesh;
-        let mut r = RigidPoints { start: vec![0], ..Default::default() };
-        for (list, c) in by_slot.into_iter().zip(centre) {
-            for (t, b, w, x) in list {
-                let x = [c[0] + mesh.offset(x, c)[0], x[1]];
+        let mut r = RigidParts { start: vec![0], ..Default::default() };
+        for list in by_slot {
+            for (t, m, corners) in list {
+                let mut padded = [0.0f32; 16];
+                padded.iter_mut().zip(m).for_each(|(p, v)| *p = v as f32);
                 r.elem.push(t as u32);
-                r.bary.push([b[0] as f32, b[1] as f32, b[2] as f32, w as f32]);
-                r.x.push([x[0] as f32, x[1] as f32]);
+                r.moments.push(padded);
+                r.corners.push([0, 1, 2, 3, 4, 5].map(|c| corners[c / 2][c % 2] as f32));
             }
             r.start.push(r.elem.len() as u32);
         }
@@ -146,11 +141,11 @@ impl DeviceBodies {
         }
     }
 
-    /// Uploads this step's rigid-extraction points and records the extraction from `u`.
-    pub fn set_points(&mut self, gpu: &Gpu, k: &Kernels, points: &RigidPoints, u: &wgpu::Buffer, tri_nodes: &wgpu::Buffer) -> Result<()> {
-        let (start, elem, bary, x) = (gpu.upload("point_start", &points.start)?, gpu.upload("point_elem", &points.elem)?, gpu.upload("point_bary", &points.bary)?, gpu.upload("point_x", &points.x)?);
+    /// Uploads this step's rigid-extraction parts and records the extraction from `u`.
+    pub fn set_parts(&mut self, gpu: &Gpu, k: &Kernels, parts: &RigidParts, u: &wgpu::Buffer, tri_nodes: &wgpu::Buffer) -> Result<()> {
+        let (start, elem, bary, x) = (gpu.upload("part_start", &parts.start)?, gpu.upload("part_elem", &parts.elem)?, gpu.upload("part_moments", &parts.moments)?, gpu.upload("part_corners", &parts.corners)?);
         let b = &self.contact.buffers;
-        let binds = [(0, &self.uniform), (1, &b.shape), (4, &start), (5, &elem), (6, &bary), (7, &x), (8, tri_nodes), (9, u), (10, &b.v_hat), (11, &self.omega)];
+        let binds = [(0, &self.uniform), (4, &start), (5, &elem), (6, &bary), (7, &x), (8, tri_nodes), (9, u), (10, &b.v_hat), (11, &self.omega)];
         self.rigid = Some(Dispatch { entry: "rigid_extract", bind: k.bind(gpu, "rigid_extract", &binds), groups: k.groups(self.params.n_particles, 1) });
         Ok(())
     }

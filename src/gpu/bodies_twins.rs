@@ -1,37 +1,66 @@
 //! CPU twins of bodies.wgsl, in f32 and in the kernels' order.
 
-use super::bodies::{BodyParams, RigidPoints};
+use super::bodies::{BodyParams, RigidParts};
+use crate::fem::moments::{index, product, P2_QUADRATIC};
 use super::contact_twins::{column, column_span, periodic_dx, Grid};
 
-fn p2_weights(l: [f32; 3]) -> [f32; 6] {
-    [l[0] * (2.0 * l[0] - 1.0), l[1] * (2.0 * l[1] - 1.0), l[2] * (2.0 * l[2] - 1.0), 4.0 * l[0] * l[1], 4.0 * l[1] * l[2], 4.0 * l[2] * l[0]]
-}
-
-/// Twin of rigid_extract: (V̂, ω) per slot, None where a particle has no points (unchanged).
-pub fn rigid_extract(bp: &BodyParams, shape: &[[f32; 4]], points: &RigidPoints, tri_nodes: &[u32], u: &[f32]) -> Vec<Option<([f32; 2], f32)>> {
+/// Twin of rigid_extract: (V̂, ω) per slot, None where a particle covers nothing (unchanged).
+pub fn rigid_extract(bp: &BodyParams, parts: &RigidParts, tri_nodes: &[u32], u: &[f32]) -> Vec<Option<([f32; 2], f32)>> {
     let nn = bp.n_nodes as usize;
+    let quad = |a: usize, p: usize| P2_QUADRATIC[a][p] as f32;
     (0..bp.n_particles as usize)
         .map(|i| {
             let mut lanes = [[0.0f32; 5]; 64];
-            let c = [shape[i][0], shape[i][1]];
             for (l, lane) in lanes.iter_mut().enumerate() {
-                let mut q = points.start[i] as usize + l;
-                while q < points.start[i + 1] as usize {
-                    let b = points.bary[q];
-                    let wt = p2_weights([b[0], b[1], b[2]]);
-                    let t = points.elem[q] as usize;
-                    let mut uq = [0.0f32; 2];
-                    for k in 0..6 {
-                        let a = tri_nodes[6 * t + k] as usize;
-                        uq[0] += wt[k] * u[a];
-                        uq[1] += wt[k] * u[nn + a];
+                let mut q = parts.start[i] as usize + l;
+                while q < parts.start[i + 1] as usize {
+                    let m4 = &parts.moments[q];
+                    let mut m3 = [0.0f32; 10];
+                    for s in 0..4 {
+                        for k in 0..=s {
+                            let j = s - k;
+                            m3[index(j, k)] = m4[index(j, k)] + m4[index(j + 1, k)] + m4[index(j, k + 1)];
+                        }
                     }
-                    let r = [points.x[q][0] - c[0], points.x[q][1] - c[1]];
-                    lane[0] += b[3] * uq[0];
-                    lane[1] += b[3] * uq[1];
-                    lane[2] += b[3];
-                    lane[3] += b[3] * (-r[1] * uq[0] + r[0] * uq[1]);
-                    lane[4] += b[3] * (r[0] * r[0] + r[1] * r[1]);
+                    let mut m2 = [0.0f32; 6];
+                    for s in 0..3 {
+                        for k in 0..=s {
+                            let j = s - k;
+                            m2[index(j, k)] = m3[index(j, k)] + m3[index(j + 1, k)] + m3[index(j, k + 1)];
+                        }
+                    }
+                    let m0 = (m2[0] + m2[1] + m2[2]) + (m2[1] + m2[3] + m2[4]) + (m2[2] + m2[4] + m2[5]);
+                    let c = &parts.corners[q];
+                    let r = [[c[0], c[1]], [c[2], c[3]], [c[4], c[5]]];
+                    let t = parts.elem[q] as usize;
+                    let (mut uq, mut torque) = ([0.0f32; 2], 0.0f32);
+                    for a in 0..6 {
+                        let node = tri_nodes[6 * t + a] as usize;
+                        let ua = [u[node], u[nn + node]];
+                        let mut na = 0.0f32;
+                        for p in 0..6 {
+                            na += quad(a, p) * m2[p];
+                        }
+                        uq = [uq[0] + na * ua[0], uq[1] + na * ua[1]];
+                        for (k, rk) in r.iter().enumerate() {
+                            let mut nk = 0.0f32;
+                            for p in 0..6 {
+                                nk += quad(a, p) * m3[product(k, p)];
+                            }
+                            torque += nk * (-rk[1] * ua[0] + rk[0] * ua[1]);
+                        }
+                    }
+                    let mut inertia = 0.0f32;
+                    for k in 0..3 {
+                        for m in 0..3 {
+                            inertia += (r[k][0] * r[m][0] + r[k][1] * r[m][1]) * m2[product(k, m)];
+                        }
+                    }
+                    lane[0] += uq[0];
+                    lane[1] += uq[1];
+                    lane[2] += m0;
+                    lane[3] += torque;
+                    lane[4] += inertia;
                     q += 64;
                 }
             }

@@ -16,7 +16,7 @@
 //! stay wholly on the device.
 
 use super::backflow::DeviceBackflow;
-use super::bodies::{DeviceBodies, RigidPoints};
+use super::bodies::{DeviceBodies, RigidParts};
 use super::cluster::{DeviceSchur, SchurTargets};
 use super::contact::DeviceProjection;
 use super::kernels::Dispatch;
@@ -667,9 +667,9 @@ impl Stages for GpuFluid {
         }
         self.prepare()?;
         if self.bodies.is_some() {
-            let points = RigidPoints::from_host(&self.host, &self.slots, self.initial.len());
+            let parts = RigidParts::from_host(&self.host, &self.slots, self.initial.len());
             let b = self.bodies.as_mut().expect("particles");
-            b.set_points(&self.gpu, &self.kernels, &points, &self.u, &self.mesh.tri_nodes)?;
+            b.set_parts(&self.gpu, &self.kernels, &parts, &self.u, &self.mesh.tri_nodes)?;
         }
         Ok(())
     }

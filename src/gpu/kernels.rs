@@ -18,7 +18,7 @@ pub const SHADERS: [(&str, &str, &[&str]); 13] = [
     ("schur", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/schur.wgsl")), &["schur_jacobi", "schur_blocks", "schur_patch"]),
     ("backflow", include_str!("../../shaders/backflow.wgsl"), &["outlet_backflow", "backflow_rebase"]),
     ("convection", include_str!("../../shaders/convection.wgsl"), &["convection_load"]),
-    ("bodies", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/bodies.wgsl")), &["rigid_extract", "correct_velocity", "move_bodies", "reinject_bodies"]),
+    ("bodies", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/moments_common.wgsl"), include_str!("../../shaders/bodies.wgsl")), &["rigid_extract", "correct_velocity", "move_bodies", "reinject_bodies"]),
     ("broad_phase", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/contact_common.wgsl"), include_str!("../../shaders/broad_phase.wgsl")), &["grid_clear", "grid_count", "grid_fill", "grid_sort", "constraints_count", "constraints_fill"]),
     (
         "contact",
@@ -31,7 +31,7 @@ pub const SHADERS: [(&str, &str, &[&str]); 13] = [
 /// on a device with SHADER_F64.
 pub const F64_SHADERS: [(&str, &str, &[&str]); 4] = [
     ("refine", include_str!("../../shaders/refine.wgsl"), &["refine_widen", "refine_residual", "refine_update", "refine_narrow", "refine_patch", "refine_rebase"]),
-    ("penalized", concat!(include_str!("../../shaders/p2_common.wgsl"), include_str!("../../shaders/penalized.wgsl")), &["penalized_local", "penalized_gather"]),
+    ("penalized", concat!(include_str!("../../shaders/p2_common.wgsl"), include_str!("../../shaders/moments_common.wgsl"), include_str!("../../shaders/penalized.wgsl")), &["penalized_local", "penalized_gather"]),
     ("history", concat!(include_str!("../../shaders/p2_common.wgsl"), include_str!("../../shaders/history.wgsl")), &["history_points", "history_load"]),
     ("cluster", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/cluster.wgsl")), &["cluster_gather", "cluster_factor", "cluster_forward", "cluster_back", "cluster_fallback", "cluster_advance", "cluster_reset"]),
 ];
