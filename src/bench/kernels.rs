@@ -110,6 +110,12 @@ pub fn bench_cpu(sizes: &[(usize, usize)], reps: usize) -> Result<KernelReport> 
         push(&mut out, copy, "assembly", ne, "elements", median(reps, 1, || Ok(wall(1, || f.assemble_everything())))?, assembly_bytes);
         let points = f.cover.total_points();
         push(&mut out, copy, "characteristics", points, "points", median(reps, 1, || Ok(wall(1, || f.advect().expect("advect"))))?, 400.0 * points as f64);
+        // Rigid extraction over the points inside pipe-100's disks in this channel length.
+        let mut p = CpuFluid::new(crate::bench::scale::pipe_scene(disks_for(nx))?.problem)?;
+        p.cover_particles();
+        let mut covered = 0;
+        p.cover.covered_elements().iter().for_each(|&t| p.cover.for_each_point(t, |q| covered += usize::from(q.chi > 0.0)));
+        push(&mut out, copy, "rigid_extraction", covered, "points", median(reps, 1, || Ok(wall(1, || p.rigid().expect("rigid"))))?, (32 + 6 * 24) as f64 * covered as f64);
     }
     for count in [100usize, 1000, 10_000] {
         let side = (count as f64).sqrt().ceil() as usize;
@@ -132,7 +138,7 @@ pub fn bench_cpu(sizes: &[(usize, usize)], reps: usize) -> Result<KernelReport> 
         timing: "wall time; bytes are each kernel's compulsory traffic (f64 values, 8-byte indices)".into(),
         copy_gbps: copy,
         kernels: out,
-        not_measured: vec!["pcg_iteration, pressure_uzawa_iteration: the CPU reference solves each step directly (LDLT), it has no iterations".into(), "rigid: measured inside `run` (stage times), not as a kernel".into()],
+        not_measured: vec!["pcg_iteration, pressure_uzawa_iteration: the CPU reference solves each step directly (LDLT), it has no iterations".into()],
     })
 }
 
@@ -179,13 +185,15 @@ pub fn bench_gpu(gpu: &Gpu, sizes: &[(usize, usize)], reps: usize) -> Result<Ker
         // The step's assembly on the device: the particles' share and the history load, on
         // pipe-100's physics with the disks this channel length holds.
         if k.has("penalized_local") {
-            let count = ((nx as f64 / 2.8).round() as usize).max(4);
-            let (assembly, history) = assembly_lists(gpu, &k, count)?;
+            let (assembly, history) = assembly_lists(gpu, &k, disks_for(nx))?;
             let b = batch_for(assembly.2);
             push(&mut out, copy, "penalized_assembly (f64)", assembly.1, "covered elements", median(reps, b, || time_list(gpu, &k, &assembly.0, b))?, assembly.2);
             let b = batch_for(history.2);
             push(&mut out, copy, "history_load (f64)", history.1, "velocity rows", median(reps, b, || time_list(gpu, &k, &history.0, b))?, history.2);
         }
+        let rigid = rigid_list(gpu, &k, disks_for(nx))?;
+        let b = batch_for(rigid.2);
+        push(&mut out, copy, "rigid_extraction", rigid.1, "covered elements", median(reps, b, || time_list(gpu, &k, &rigid.0, b))?, rigid.2);
         // One Jacobi-PCG iteration on the velocity block.
         let a = DeviceCsr::upload(gpu, &ops.a.row_ptr, &ops.a.col_idx, &ops.a.values)?;
         let pcg = Pcg::new(gpu, &k, &a, &ops.a.inverse_diagonal())?;
@@ -231,7 +239,6 @@ pub fn bench_gpu(gpu: &Gpu, sizes: &[(usize, usize)], reps: usize) -> Result<Ker
         kernels: out,
         not_measured: vec![
             "pressure_uzawa_iteration: one outer iteration contains a full inner solve; see `compare` for its counts and stage times".into(),
-            "rigid: measured inside `run --backend gpu` and `compare` (stage times), not as a kernel".into(),
         ],
     })
 }
@@ -263,6 +270,31 @@ fn cluster_setup_point(gpu: &Gpu, k: &Kernels, count: usize, reps: usize) -> Res
     })?;
     let unknowns = groups.iter().map(|t| t.rows()).sum();
     Ok((unknowns, seconds, 4.0 * groups.iter().map(|t| t.entries()).sum::<usize>() as f64))
+}
+
+/// pipe-100's disks in a channel of `nx` cells at its resolution (pipe-100 itself at 280).
+fn disks_for(nx: usize) -> usize {
+    ((nx as f64 / 2.8).round() as usize).max(4)
+}
+
+/// Rigid extraction on the device (rigid_extract) over the covered elements of `count` disks at
+/// pipe-100's h = R/3, with its compulsory bytes (each part's element, moments and corners, its
+/// six nodes and their velocities, and each particle's result).
+fn rigid_list(gpu: &Gpu, k: &Kernels, count: usize) -> Result<Timed> {
+    use crate::gpu::bodies::{DeviceBodies, RigidParts};
+    use crate::gpu::contact::DeviceProjection;
+    let mut host = CpuFluid::new(crate::bench::scale::pipe_scene(count)?.problem)?;
+    host.cover_particles();
+    let n = host.particles.len();
+    let tri: Vec<u32> = host.space.elements.iter().flat_map(|e| e.map(|n| n as u32)).collect();
+    let tri_nodes = gpu.upload("tri_nodes", &tri)?;
+    let u = gpu.upload("u", &vec![0.01f32; 2 * host.space.n_velocity_nodes()])?;
+    let mut bodies = DeviceBodies::new(gpu, k, &host, DeviceProjection { method: Method::Nesterov, tolerance: 1e-6, max_iter: 100, check_every: 20 })?;
+    bodies.bind_fluid(gpu, k, &u);
+    let parts = RigidParts::from_host(&host, &(0..n).collect::<Vec<_>>(), n);
+    bodies.set_parts(gpu, k, &parts, &u, &tri_nodes)?;
+    let m = parts.elem.len();
+    Ok((vec![bodies.rigid_dispatch().clone()], m, ((4 + 64 + 24 + 6 * 4 + 6 * 8) * m + 12 * n) as f64))
 }
 
 /// The dispatches of the device's assembly (penalized_local, penalized_gather) and of its

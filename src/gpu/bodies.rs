@@ -158,6 +158,11 @@ impl DeviceBodies {
         });
     }
 
+    /// The recorded rigid extraction (set_parts), for the bench.
+    pub fn rigid_dispatch(&self) -> &Dispatch {
+        self.rigid.as_ref().expect("set_parts recorded it")
+    }
+
     pub fn rigid(&self, gpu: &Gpu, k: &Kernels) {
         Self::run_one(gpu, k, &self.rigid);
     }
