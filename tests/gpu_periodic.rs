@@ -71,46 +71,11 @@ fn the_broad_phase_finds_the_pairs_across_the_periodic_ends_once() {
     assert!(through >= 1, "the obstacle near x = L is met from x ≈ 0");
 }
 
-const CHANNEL: &str = r#"
-[mesh]
-kind = "periodic"
-length = 0.1
-height = 0.05
-nx = 20
-ny = 10
-
-[fluid]
-density = 1000.0
-viscosity = 1.0e-3
-gravity = [0.0, -9.81]
-pressure_gradient = 0.08
-
-# Across the ends from the start, and carried over them by the flow. (R is not a multiple of h:
-# a circle through mesh vertices would make the cover flip with the f32 rounding of the
-# positions, the mean cut form's discontinuity, README.)
-[[particles]]
-center = [0.0985, 0.025]
-radius = 0.0045
-density = 1200.0
-
-[[particles]]
-center = [0.05, 0.03]
-radius = 0.0045
-density = 1200.0
-
-[penalty]
-epsilon = 1.0e-2
-
-[time]
-mode = "transient"
-dt = 0.02
-steps = 4
-"#;
 
 #[test]
 fn gpu_steps_of_a_periodic_channel_track_the_cpu_reference() {
     let Some(gpu) = gpu_or_skip() else { return };
-    let problem = || Scene::from_str(CHANNEL, Path::new("periodic.toml")).unwrap().problem;
+    let problem = || Scene::from_str(common::PERIODIC_2, Path::new("periodic.toml")).unwrap().problem;
     let mut cpu = CpuFluid::new(problem()).unwrap();
     // Poiseuille flow of the drive, U_max = 0.08 H² / (8 μ) = 0.025 m/s.
     cpu.set_velocity(|x| [0.08 / (2.0 * 1e-3) * x[1] * (0.05 - x[1]), 0.0]);

@@ -146,6 +146,11 @@ impl CpuFluid {
         Ok(f)
     }
 
+    /// Each element's size h (the rigidity penalty's and the obstacles' scale).
+    pub fn element_sizes(&self) -> &[f64] {
+        &self.element_size
+    }
+
     pub fn locator(&self) -> &PointLocator {
         &self.locator
     }

@@ -13,6 +13,8 @@ pub mod contact_twins;
 pub mod context;
 pub mod convection;
 pub mod convection_twins;
+pub mod cover;
+pub mod cover_twins;
 pub mod history;
 pub mod history_twins;
 pub mod kernels;

@@ -78,8 +78,7 @@ impl Ops<'_> {
 
     /// offsets[0..=n] = exclusive prefix sum of counts[0..n] (scan.wgsl).
     pub fn scan(&self, n: usize, counts: &wgpu::Buffer, offsets: &wgpu::Buffer) -> Dispatch {
-        let dims = self.gpu.uniform("scan", &Dims { n: n as u32, pad: [0; 3] });
-        Dispatch { entry: "exclusive_scan", bind: self.k.bind(self.gpu, "exclusive_scan", &[(0, &dims), (1, counts), (2, offsets)]), groups: (1, 1) }
+        scan(self.gpu, self.k, n, counts, offsets)
     }
 
     /// One of pcg.wgsl's scalar kernels on this scalar buffer.
@@ -103,4 +102,10 @@ pub fn run_repeated(gpu: &Gpu, k: &Kernels, lists: &[&[Dispatch]], times: usize)
             }
         }
     });
+}
+
+/// offsets[0..=n] = exclusive prefix sum of counts[0..n] (scan.wgsl).
+pub fn scan(gpu: &Gpu, k: &Kernels, n: usize, counts: &wgpu::Buffer, offsets: &wgpu::Buffer) -> Dispatch {
+    let dims = gpu.uniform("scan", &Dims { n: n as u32, pad: [0; 3] });
+    Dispatch { entry: "exclusive_scan", bind: k.bind(gpu, "exclusive_scan", &[(0, &dims), (1, counts), (2, offsets)]), groups: (1, 1) }
 }

@@ -141,3 +141,41 @@ pub fn gpu_or_skip() -> Option<pipeflow::gpu::Gpu> {
         }
     }
 }
+
+/// Two disks in an x-periodic channel, one across the ends.
+pub const PERIODIC_2: &str = r#"
+[mesh]
+kind = "periodic"
+length = 0.1
+height = 0.05
+nx = 20
+ny = 10
+
+[fluid]
+density = 1000.0
+viscosity = 1.0e-3
+gravity = [0.0, -9.81]
+pressure_gradient = 0.08
+
+# Across the ends from the start, and carried over them by the flow. (R is not a multiple of h:
+# a circle through mesh vertices would make the cover flip with the f32 rounding of the
+# positions, the mean cut form's discontinuity, README.)
+[[particles]]
+center = [0.0985, 0.025]
+radius = 0.0045
+density = 1200.0
+
+[[particles]]
+center = [0.05, 0.03]
+radius = 0.0045
+density = 1200.0
+
+[penalty]
+epsilon = 1.0e-2
+
+[time]
+mode = "transient"
+dt = 0.02
+steps = 4
+"#;
+
