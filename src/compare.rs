@@ -39,6 +39,9 @@ pub struct CompareStep {
     /// Covered elements whose particle terms the device assembled (penalized.wgsl) in this
     /// step; 0 where the host assembled the whole matrix.
     pub gpu_assembled_elements: usize,
+    /// Where those elements were covered: "device" (cover.wgsl, from the device's positions)
+    /// or "host" (the host's cover, exported); "" where the host assembled.
+    pub gpu_cover_place: &'static str,
 }
 
 #[derive(Debug, Serialize)]
@@ -129,6 +132,11 @@ pub fn compare_with(scene: &Scene, steps: usize, gpu: Gpu, settings: crate::gpu:
             gpu_blocks_place: if dev.host().device_blocks { "device" } else { "host" },
             gpu_block_fallbacks: dev.last_block_failures,
             gpu_assembled_elements: dev.last_penalized_elements,
+            gpu_cover_place: match (dev.last_penalized_elements, dev.last_cover_on_device) {
+                (0, _) => "",
+                (_, true) => "device",
+                (_, false) => "host",
+            },
         });
     }
     let stage_seconds = BTreeMap::from([("cpu".to_string(), cpu_times.0), ("gpu".to_string(), gpu_times.0)]);

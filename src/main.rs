@@ -262,14 +262,14 @@ fn run() -> Result<ExitCode> {
                 println!("{}", serde_json::to_string_pretty(&r)?);
             } else {
                 println!("scene {}  GPU {}", r.scene, r.gpu_adapter);
-                println!("{:>5} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>7} {:>8} {:>7} {:>10} {:>9} {:>9} {:>8} {:>8}", "step", "t", "u rel L2", "u rel max", "p rel L2", "p rel max", "pos / R", "outer", "inner", "refine", "gpu resid", "refine s", "correct s", "blocks", "dev asm");
+                println!("{:>5} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>7} {:>8} {:>7} {:>10} {:>9} {:>9} {:>8} {:>8} {:>6}", "step", "t", "u rel L2", "u rel max", "p rel L2", "p rel max", "pos / R", "outer", "inner", "refine", "gpu resid", "refine s", "correct s", "blocks", "dev asm", "cover");
                 for s in &r.steps {
                     let refine = format!("{} {}", s.gpu_refinements, s.gpu_refinement_place);
                     let blocks = match s.gpu_block_fallbacks {
                         0 => s.gpu_blocks_place.to_string(),
                         n => format!("{} ({n} Jacobi)", s.gpu_blocks_place),
                     };
-                    println!("{:>5} {:>10.4e} {:>10.2e} {:>10.2e} {:>10.2e} {:>10.2e} {:>10.2e} {:>7} {:>8} {:>7} {:>10.2e} {:>9.3} {:>9.3} {:>8} {:>8}", s.step, s.t, s.u_rel_l2, s.u_rel_max, s.p_rel_l2, s.p_rel_max, s.pos_max_over_r, s.gpu_outer_iterations, s.gpu_inner_iterations, refine, s.gpu_relative_residual, s.gpu_refinement_seconds, s.gpu_correction_seconds, blocks, s.gpu_assembled_elements);
+                    println!("{:>5} {:>10.4e} {:>10.2e} {:>10.2e} {:>10.2e} {:>10.2e} {:>10.2e} {:>7} {:>8} {:>7} {:>10.2e} {:>9.3} {:>9.3} {:>8} {:>8} {:>6}", s.step, s.t, s.u_rel_l2, s.u_rel_max, s.p_rel_l2, s.p_rel_max, s.pos_max_over_r, s.gpu_outer_iterations, s.gpu_inner_iterations, refine, s.gpu_relative_residual, s.gpu_refinement_seconds, s.gpu_correction_seconds, blocks, s.gpu_assembled_elements, s.gpu_cover_place);
                 }
                 for (backend, stages) in &r.stage_seconds {
                     let list: Vec<String> = stages.iter().map(|(k, v)| format!("{k} {v:.3} s")).collect();
@@ -406,13 +406,13 @@ fn run() -> Result<ExitCode> {
             let info = serde_json::json!({
                 "version": env!("CARGO_PKG_VERSION"),
                 "backends": [{"name": "cpu", "precision": "f64", "solver": "faer sparse LU (steady Newton), LDLT with refinement (transient)", "threads": threads}],
-                "gpu_step": "all stages for transient scenes (a do-nothing outlet, or a pinned pressure vertex in a closed box or periodic channel): fluid (advect, right-hand side, solve) and particles (rigid, contact, correct, move) on the device; with particles the host covers them each step, and with SHADER_F64 the device assembles their share of the operators and the history load and factorizes the block-Jacobi blocks (else the host assembles and inverts); steady scenes without particles by Anderson-accelerated defect correction (convection load on the device, f32 corrections with ρ/Δτ M + S)",
+                "gpu_step": "all stages for transient scenes (a do-nothing outlet, or a pinned pressure vertex in a closed box or periodic channel): fluid (advect, right-hand side, solve) and particles (rigid, contact, correct, move) on the device; with particles the host covers them each step for the preconditioners' tables, the clusters and rigid extraction, and with SHADER_F64 the device covers them too (cover.wgsl) and assembles their share of the operators and the history load from its own cover, and factorizes the block-Jacobi blocks (else the host assembles and inverts); steady scenes without particles by Anderson-accelerated defect correction (convection load on the device, f32 corrections with ρ/Δτ M + S)",
                 "adapters": adapters,
             });
             if json {
                 println!("{}", serde_json::to_string_pretty(&info)?);
             } else {
-                println!("pipeflow {}\nbackend cpu: f64, faer sparse LU (steady Newton) and LDLT with refinement (transient), {threads} threads\nbackend gpu: f32 fluid stages (characteristics, SpMV right-hand side, Uzawa-CG with block-Jacobi PCG and Cahouet–Chabard inside f64 iterative refinement: on the device with SHADER_F64, else on the host) and the particle stages (rigid extraction, contact projection, correction, move) for transient scenes with an outlet (run --backend gpu, compare); with particles the host covers them each step, and with SHADER_F64 the device assembles their share of the operators and the history load and factorizes the block-Jacobi blocks (else the host assembles and inverts); steady scenes without particles by Anderson-accelerated defect correction (convection load on the device, f32 corrections with ρ/Δτ M + S)", env!("CARGO_PKG_VERSION"));
+                println!("pipeflow {}\nbackend cpu: f64, faer sparse LU (steady Newton) and LDLT with refinement (transient), {threads} threads\nbackend gpu: f32 fluid stages (characteristics, SpMV right-hand side, Uzawa-CG with block-Jacobi PCG and Cahouet–Chabard inside f64 iterative refinement: on the device with SHADER_F64, else on the host) and the particle stages (rigid extraction, contact projection, correction, move) for transient scenes with an outlet (run --backend gpu, compare); with particles the host covers them each step for the preconditioners' tables, the clusters and rigid extraction, and with SHADER_F64 the device covers them too (cover.wgsl) and assembles their share of the operators and the history load from its own cover, and factorizes the block-Jacobi blocks (else the host assembles and inverts); steady scenes without particles by Anderson-accelerated defect correction (convection load on the device, f32 corrections with ρ/Δτ M + S)", env!("CARGO_PKG_VERSION"));
                 if adapters.is_empty() {
                     println!("adapters: none found (WGPU_BACKEND={})", std::env::var("WGPU_BACKEND").unwrap_or_default());
                 }

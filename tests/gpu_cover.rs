@@ -66,10 +66,11 @@ fn check_cover(gpu: &Gpu, f: &mut CpuFluid) -> (usize, usize, usize, f64) {
     bodies.project(gpu, &k).unwrap();
     let covered = f.cover.covered_elements().len();
     let mass_factor = ops.mass_factor;
-    let setup = CoverSetup::new(f, &bodies.contact.layout.prm, mass_factor, 3 * covered).unwrap();
+    let setup = CoverSetup::new(f, &f.particles, &bodies.contact.layout.prm, mass_factor, 3 * covered).unwrap();
     let b = &bodies.contact.buffers;
-    let cover = DeviceCover::new(gpu, &k, &setup, CoverParticles { shape: &b.shape, cell_start: &b.cell_start, sorted: &b.sorted }).unwrap();
-    cover.run(gpu, &k);
+    let mut cover = DeviceCover::new(gpu, &k, &setup, CoverParticles { shape: &b.shape, cell_start: &b.cell_start, sorted: &b.sorted }).unwrap();
+    cover.run(gpu, &k, mass_factor);
+    assert_eq!(cover.totals(gpu).unwrap().0, covered);
     let dev = read_outputs(gpu, &cover);
 
     let n_cells = bodies.contact.layout.n_cells();

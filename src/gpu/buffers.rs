@@ -55,9 +55,22 @@ impl Gpu {
     /// The same through a caller's staging buffer (at least as large), so checks repeated every
     /// few iterations allocate nothing.
     pub fn read_via<T: bytemuck::Pod>(&self, staging: &wgpu::Buffer, buffer: &wgpu::Buffer, count: usize) -> Result<Vec<T>> {
+        self.read_range(staging, buffer, 0, count)
+    }
+
+    /// `count` values from value `first` on (its byte offset a multiple of 4).
+    pub fn read_at<T: bytemuck::Pod>(&self, buffer: &wgpu::Buffer, first: usize, count: usize) -> Result<Vec<T>> {
+        let bytes = (count * std::mem::size_of::<T>()) as u64;
+        if bytes == 0 {
+            return Ok(Vec::new());
+        }
+        self.read_range(&self.staging(bytes), buffer, (first * std::mem::size_of::<T>()) as u64, count)
+    }
+
+    fn read_range<T: bytemuck::Pod>(&self, staging: &wgpu::Buffer, buffer: &wgpu::Buffer, offset: u64, count: usize) -> Result<Vec<T>> {
         let bytes = (count * std::mem::size_of::<T>()) as u64;
         let mut enc = self.device.create_command_encoder(&Default::default());
-        enc.copy_buffer_to_buffer(buffer, 0, staging, 0, bytes);
+        enc.copy_buffer_to_buffer(buffer, offset, staging, 0, bytes);
         self.queue.submit([enc.finish()]);
         let (tx, rx) = std::sync::mpsc::channel();
         staging.map_async(wgpu::MapMode::Read, ..bytes, move |r| {

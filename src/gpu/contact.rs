@@ -236,6 +236,8 @@ impl ContactBuffers {
 
 /// The recorded dispatch lists of one set of buffers.
 struct Lists {
+    /// The particle grid alone (the first dispatches of `build`), for the cover.
+    grid: Vec<Dispatch>,
     build: Vec<Dispatch>,
     iterate: Vec<Dispatch>,
     check: Vec<Dispatch>,
@@ -276,6 +278,7 @@ fn lists(gpu: &Gpu, k: &Kernels, b: &ContactBuffers, cells: usize, method: Metho
         d("grid_sort", cells, &[(5, &b.cell_start), (6, &b.sorted)]),
         d("particle_speed", n, &[(1, &b.shape), (10, &b.v_hat), (17, &b.work)]),
     ];
+    let grid = build[..5].to_vec();
     build.extend(o.max(n, &b.work, cslot::VMAX));
     build.extend([
         d("constraints_count", n, &count_binds),
@@ -307,7 +310,7 @@ fn lists(gpu: &Gpu, k: &Kernels, b: &ContactBuffers, cells: usize, method: Metho
     check.extend(o.max(cap, &b.work, cslot::VIOL));
     check.extend(o.max(cap, &b.work2, cslot::COMP));
     check.extend(o.dot(cap, &b.active, &b.ones, cslot::ACTIVE));
-    Lists { build, iterate, check }
+    Lists { grid, build, iterate, check }
 }
 
 /// The projection on the device for one set of particles (indices stay fixed through a run;
@@ -404,6 +407,11 @@ impl DeviceContact {
             constraints: s[cslot::TOTAL] as usize,
             converged: s[cslot::VIOL] <= tol && s[cslot::COMP] <= tol,
         })
+    }
+
+    /// Sorts the uploaded positions into the particle grid (cell_start, sorted).
+    pub fn build_grid(&self, gpu: &Gpu, k: &Kernels) {
+        run(gpu, k, &[&self.lists.grid]);
     }
 
     pub fn velocities(&self, gpu: &Gpu) -> Result<Vec<[f32; 2]>> {

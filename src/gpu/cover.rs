@@ -12,6 +12,7 @@ use super::Gpu;
 use crate::cpu::CpuFluid;
 use crate::fem::moments::{monomials, MOMENTS};
 use crate::fem::quadrature::RULE7;
+use crate::particles::Particle;
 use crate::problem::CutPenalty;
 use anyhow::{bail, Result};
 
@@ -75,9 +76,10 @@ pub struct CoverSetup {
 }
 
 impl CoverSetup {
-    /// For the host's particles (slot k = particle k) on the contact's grid, with `mass_factor`
-    /// the BDF coefficient and room for `capacity` parts.
-    pub fn new(f: &CpuFluid, grid: &ContactParams, mass_factor: f64, capacity: usize) -> Result<CoverSetup> {
+    /// For the host's mesh and physics, the particle of each device slot (its radius and
+    /// density), on the contact's grid, with `mass_factor` the BDF coefficient and room for
+    /// `capacity` parts.
+    pub fn new(f: &CpuFluid, slots: &[Particle], grid: &ContactParams, mass_factor: f64, capacity: usize) -> Result<CoverSetup> {
         let pb = &f.problem;
         if pb.cut_levels > MAX_LEVELS {
             bail!("the device's cover takes at most {MAX_LEVELS} cut levels, the scene has {}", pb.cut_levels);
@@ -85,7 +87,7 @@ impl CoverSetup {
         let m = &f.space.mesh;
         let params = CoverParams {
             n_elements: m.triangles.len() as u32,
-            n_particles: f.particles.len() as u32,
+            n_particles: slots.len() as u32,
             grid_nx: grid.grid_nx,
             grid_ny: grid.grid_ny,
             lo: grid.lo,
@@ -101,7 +103,7 @@ impl CoverSetup {
             corners: m.triangles.iter().flat_map(|t| t.iter().flat_map(|&i| m.points[i])).collect(),
             areas: (0..m.triangles.len()).map(|t| m.area(t)).collect(),
             element_size: f.element_sizes().to_vec(),
-            bodies: f.particles.iter().flat_map(|p| [p.radius, p.density]).collect(),
+            bodies: slots.iter().flat_map(|p| [p.radius, p.density]).collect(),
             leaves: leaf_table(pb.cut_levels),
             physics: vec![m.period.unwrap_or(0.0), pb.density, mass_factor, pb.viscosity, pb.dt, pb.epsilon, 0.25f64.powi(pb.cut_levels as i32)],
         })
@@ -124,6 +126,8 @@ pub struct DeviceCover {
     pub gradients: wgpu::Buffer,
     pub slot_density: wgpu::Buffer,
     pub overflow: wgpu::Buffer,
+    physics: wgpu::Buffer,
+    physics_values: Vec<f64>,
     dispatches: Vec<Dispatch>,
 }
 
@@ -160,9 +164,11 @@ impl DeviceCover {
             gradients: gpu.zeros("slot gradients", 8 * 6 * n)?,
             slot_density: gpu.zeros("slot density", 8 * n)?,
             overflow: gpu.zeros("cover overflow", 4)?,
+            physics,
+            physics_values: setup.physics.clone(),
             dispatches: Vec::new(),
         };
-        let classify = [(0, &uniform), (1, &corners), (4, particles.shape), (5, &bodies), (6, particles.cell_start), (7, particles.sorted), (9, &physics), (10, &c.element_parts), (11, &c.element_inside), (12, &c.element_covered), (22, &c.overflow)];
+        let classify = [(0, &uniform), (1, &corners), (4, particles.shape), (5, &bodies), (6, particles.cell_start), (7, particles.sorted), (9, &c.physics), (10, &c.element_parts), (11, &c.element_inside), (12, &c.element_covered), (22, &c.overflow)];
         let slots = [(0, &uniform), (12, &c.element_covered), (13, &c.slot_offset), (14, &c.part_offset), (15, &c.slot_of), (16, &c.slot_elements), (17, &c.part_start), (22, &c.overflow)];
         let moments = [
             (0, &uniform),
@@ -174,7 +180,7 @@ impl DeviceCover {
             (6, particles.cell_start),
             (7, particles.sorted),
             (8, &leaves),
-            (9, &physics),
+            (9, &c.physics),
             (11, &c.element_inside),
             (14, &c.part_offset),
             (15, &c.slot_of),
@@ -195,10 +201,25 @@ impl DeviceCover {
         Ok(DeviceCover { dispatches, ..c })
     }
 
-    /// Covers the particles where they are now (the grid must be current).
-    pub fn run(&self, gpu: &Gpu, k: &Kernels) {
+    /// Covers the particles where they are now (the grid must be current), with `mass_factor`
+    /// the BDF coefficient of the parts' excess mass.
+    pub fn run(&mut self, gpu: &Gpu, k: &Kernels, mass_factor: f64) {
+        self.physics_values[2] = mass_factor;
+        gpu.queue.write_buffer(&self.physics, 0, bytemuck::cast_slice(&self.physics_values));
         gpu.queue.write_buffer(&self.overflow, 0, bytemuck::bytes_of(&0u32));
         run(gpu, k, &[&self.dispatches]);
+    }
+
+    /// After `run`: the covered elements and the parts, or why the buffers did not hold them.
+    pub fn totals(&self, gpu: &Gpu) -> Result<(usize, usize)> {
+        let n = self.params.n_elements as usize;
+        let overflow: u32 = gpu.read(&self.overflow, 1)?[0];
+        if overflow & 1 != 0 {
+            bail!("more than 8 disks touch one element: the device's cover cannot hold them (use --backend cpu)");
+        }
+        let slots: u32 = gpu.read_at(&self.slot_offset, n, 1)?[0];
+        let parts: u32 = gpu.read_at(&self.part_offset, n, 1)?[0];
+        Ok((slots as usize, parts as usize))
     }
 
     pub fn dispatches(&self) -> &[Dispatch] {

@@ -17,6 +17,7 @@
 
 use super::backflow::DeviceBackflow;
 use super::bodies::{DeviceBodies, RigidParts};
+use super::cover::{CoverParticles, CoverSetup, DeviceCover};
 use super::cluster::{DeviceSchur, SchurTargets};
 use super::contact::DeviceProjection;
 use super::kernels::Dispatch;
@@ -63,6 +64,9 @@ pub struct GpuSolverSettings {
     /// The particles' share of A and K assembled on the device (penalized.wgsl) onto the
     /// particle-free matrix, where it factorizes the blocks and refines on the device.
     pub device_assembly: bool,
+    /// With the device's assembly, the particles covered on the device too (cover.wgsl), from
+    /// its own positions, for the assembly and the history's load.
+    pub device_cover: bool,
     /// Iterative refinement: the f64 residual target relative to the right-hand side, the most
     /// f32 correction solves per step, and whether the f64 residual runs on the device where it
     /// has SHADER_F64 (else on the host, with a read-back per refinement).
@@ -85,7 +89,7 @@ pub struct GpuSolverSettings {
 
 impl Default for GpuSolverSettings {
     fn default() -> Self {
-        GpuSolverSettings { inner_tol: 1e-3, outer_tol: 1e-2, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, device_blocks: true, device_assembly: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true, steady_floor: 1e-7, steady_cfl: 4.0, steady_max_iter: 400, steady_outer_tol: 1e-1, steady_inner_tol: 1e-2 }
+        GpuSolverSettings { inner_tol: 1e-3, outer_tol: 1e-2, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, device_blocks: true, device_assembly: true, device_cover: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true, steady_floor: 1e-7, steady_cfl: 4.0, steady_max_iter: 400, steady_outer_tol: 1e-1, steady_inner_tol: 1e-2 }
     }
 }
 
@@ -168,6 +172,10 @@ pub struct GpuFluid {
     base: Option<DeviceBase>,
     /// Covered elements the device assembled in the last step (0: the host assembled).
     pub last_penalized_elements: usize,
+    /// The device's cover of the particles, made at its first use, and whether the last step's
+    /// assembly read it (else the host's export).
+    cover: Option<DeviceCover>,
+    pub last_cover_on_device: bool,
 }
 
 /// The particle-free system (structure and f64 values) and its blocks A, Bᵀ, B on the device,
@@ -261,6 +269,8 @@ impl GpuFluid {
             history_mesh: None,
             base: None,
             last_penalized_elements: 0,
+            cover: None,
+            last_cover_on_device: false,
         };
         if let Some(b) = g.bodies.as_mut() {
             b.bind_fluid(&g.gpu, &g.kernels, &g.u);
@@ -355,7 +365,7 @@ impl GpuFluid {
         };
         let assembly = match self.last_penalized_elements {
             0 => String::new(),
-            n => format!("; the particles' share of A and K and the history load assembled on the device ({n} covered elements last step)"),
+            n => format!("; the particles' share of A and K and the history load assembled on the device ({n} covered elements last step, covered on the {})", if self.last_cover_on_device { "device" } else { "host" }),
         };
         format!("f64 iterative refinement (residuals on the {place}) of f32 Uzawa-CG corrections on the pressure (Cahouet–Chabard) with {a} for A; last step {} refinements, {} Uzawa iterations{assembly}", self.last.refinements, self.last.outer_iterations)
     }
@@ -435,13 +445,22 @@ impl GpuFluid {
         // The particles' share of A and K, on the device, before anything reads them.
         let slots = match &solve.penalized {
             Some(pen) => {
+                let on_device = self.settings.device_cover && !pen.elements.is_empty() && self.kernels.has("cover_moments") && self.host.problem.cut_levels <= crate::gpu::cover::MAX_LEVELS;
+                if on_device {
+                    let bodies = self.bodies.as_ref().context("a particle scene has device bodies")?;
+                    cover_on_device(&mut self.cover, gpu, k, &self.host, &self.initial, bodies, pen, solve.mass_factor)?;
+                }
+                self.last_cover_on_device = on_device;
                 let (rp, ci, values) = refinement.device_system().context("the device's assembly needs the device's f64 refinement")?;
                 let mesh = match &self.penalized_mesh {
                     Some(m) => m,
                     None => self.penalized_mesh.insert(PenalizedMesh::new(gpu, &self.tables.tri_nodes, nv / 2, &solve.schur_patch.as_ref().context("the device's assembly goes with the device's blocks")?.dirichlet)?),
                 };
                 let targets = PenalizedTargets { system_row_ptr: rp, system_col_idx: ci, system_values: values, a: &a, inv_diag: &pcg_a.inv_diag };
-                let assembly = DevicePenalized::new(gpu, k, pen, mesh, &self.mesh.tri_nodes, targets)?;
+                let assembly = match (on_device, &self.cover) {
+                    (true, Some(cover)) => DevicePenalized::from_cover(gpu, k, cover, pen.elements.len(), mesh, &self.mesh.tri_nodes, targets)?,
+                    _ => DevicePenalized::new(gpu, k, pen, mesh, &self.mesh.tri_nodes, targets)?,
+                };
                 assembly.run(gpu, k);
                 self.last_penalized_elements = assembly.slots.count;
                 Some(assembly.slots)
@@ -739,5 +758,32 @@ impl Stages for GpuFluid {
         let u: Vec<f32> = self.gpu.read(&self.u, self.nv)?;
         let p: Vec<f32> = self.gpu.read(&self.p, self.np)?;
         Ok((u.iter().map(|v| *v as f64).collect(), p.iter().map(|v| *v as f64).collect()))
+    }
+}
+
+/// Covers the particles on the device where they are now (the contact's grid rebuilt first),
+/// in `slot` (made, or remade larger, as the parts need), and checks it against the host's
+/// export `pen` of the same positions: the same covered elements.
+#[allow(clippy::too_many_arguments)]
+fn cover_on_device(slot: &mut Option<DeviceCover>, gpu: &Gpu, k: &Kernels, host: &crate::cpu::CpuFluid, initial: &[crate::particles::Particle], bodies: &DeviceBodies, pen: &crate::cpu::PenalizedElements, mass_factor: f64) -> Result<()> {
+    bodies.contact.build_grid(gpu, k);
+    let mut needed = 2 * pen.parts.len() + 64;
+    loop {
+        if slot.as_ref().is_none_or(|c| (c.params.capacity as usize) < needed) {
+            let setup = CoverSetup::new(host, initial, &bodies.contact.layout.prm, mass_factor, needed)?;
+            let b = &bodies.contact.buffers;
+            *slot = Some(DeviceCover::new(gpu, k, &setup, CoverParticles { shape: &b.shape, cell_start: &b.cell_start, sorted: &b.sorted })?);
+        }
+        let cover = slot.as_mut().expect("made");
+        cover.run(gpu, k, mass_factor);
+        let (covered, parts) = cover.totals(gpu)?;
+        if parts > cover.params.capacity as usize {
+            needed = 2 * parts;
+            continue;
+        }
+        if covered != pen.elements.len() {
+            bail!("the device's cover found {covered} covered elements where the host's found {} (step positions in f32 on both)", pen.elements.len());
+        }
+        return Ok(());
     }
 }

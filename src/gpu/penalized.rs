@@ -3,6 +3,7 @@
 //! the velocity rows that touch them, into the f64 system of the refinement, A's f32 values and
 //! A's Jacobi diagonal.
 
+use super::cover::DeviceCover;
 use super::kernels::{Dispatch, Kernels};
 use super::ops::run;
 use super::pcg::DeviceCsr;
@@ -63,6 +64,13 @@ pub struct PenalizedSlots {
     pub mass_local: wgpu::Buffer,
 }
 
+/// Where penalized_local reads each slot's gradients and parts.
+struct CoverParts<'a> {
+    gradients: &'a wgpu::Buffer,
+    part_start: &'a wgpu::Buffer,
+    parts: &'a wgpu::Buffer,
+}
+
 /// The dispatches that add the particles' share to the targets: local matrices, then rows.
 pub struct DevicePenalized {
     pub slots: PenalizedSlots,
@@ -79,14 +87,23 @@ impl DevicePenalized {
         if count == 0 {
             return Ok(DevicePenalized { slots, dispatches: Vec::new() });
         }
-        let local = gpu.uniform("penalized local", &LocalParams { slots: count as u32, pad: [0; 3] });
         let gradients = gpu.upload("penalized gradients", &pen.gradients)?;
         let part_start = gpu.upload("penalized part_start", &pen.part_start)?;
         let parts = gpu.upload("penalized parts", &pen.parts)?;
+        Self::record(gpu, k, slots, CoverParts { gradients: &gradients, part_start: &part_start, parts: &parts }, mesh, tri_nodes, t)
+    }
+
+    fn record(gpu: &Gpu, k: &Kernels, slots: PenalizedSlots, parts: CoverParts, mesh: &PenalizedMesh, tri_nodes: &wgpu::Buffer, t: PenalizedTargets) -> Result<DevicePenalized> {
+        let count = slots.count;
+        if count == 0 {
+            return Ok(DevicePenalized { slots, dispatches: Vec::new() });
+        }
+        let local = gpu.uniform("penalized local", &LocalParams { slots: count as u32, pad: [0; 3] });
+        let (gradients, part_start, parts) = (parts.gradients, parts.part_start, parts.parts);
         let delta = gpu.zeros("penalized local matrices", (8 * LOCAL * count) as u64)?;
         let rows = 2 * mesh.n_nodes;
         let gather = gpu.uniform("penalized gather", &GatherParams { rows: rows as u32, nodes: mesh.n_nodes as u32, pad: [0; 2] });
-        let local_binds = [(0, &local), (1, &gradients), (2, &part_start), (3, &parts), (6, &delta), (19, &slots.mass_local)];
+        let local_binds = [(0, &local), (1, gradients), (2, part_start), (3, parts), (6, &delta), (19, &slots.mass_local)];
         let local_dispatch = Dispatch { entry: "penalized_local", bind: k.bind(gpu, "penalized_local", &local_binds), groups: k.groups(count as u32, 1) };
         let gather_binds = [
             (6, &delta),
@@ -105,6 +122,15 @@ impl DevicePenalized {
         ];
         let gather_dispatch = Dispatch { entry: "penalized_gather", bind: k.bind(gpu, "penalized_gather", &gather_binds), groups: k.groups(rows as u32, 64) };
         Ok(DevicePenalized { slots, dispatches: vec![local_dispatch, gather_dispatch] })
+    }
+
+    /// The same from the device's cover (cover.wgsl): its slots, gradients, densities and
+    /// parts, for its `count` covered elements.
+    pub fn from_cover(gpu: &Gpu, k: &Kernels, cover: &DeviceCover, count: usize, mesh: &PenalizedMesh, tri_nodes: &wgpu::Buffer, t: PenalizedTargets) -> Result<DevicePenalized> {
+        let mass_local = gpu.zeros("excess mass", (8 * 36 * count.max(1)) as u64)?;
+        let slots = PenalizedSlots { count, slot_of: cover.slot_of.clone(), density: cover.slot_density.clone(), mass_local };
+        let parts = CoverParts { gradients: &cover.gradients, part_start: &cover.part_start, parts: &cover.parts };
+        Self::record(gpu, k, slots, parts, mesh, tri_nodes, t)
     }
 
     /// Adds the share once more to the targets (once per step: they start particle-free).
