@@ -9,7 +9,8 @@
 // subdivision (fem::cover, uniform here) gets χ = the clipped area fraction and the body of the
 // largest share, as the host's last level does; each part's moments are then the sum over its
 // leaves, in leaf order, of χ times the leaf's moments (exact: χ is constant on a leaf and the
-// integrands are polynomials). No atomics on floats; f64 throughout (no f64 trigonometry in
+// integrands are polynomials). `rigid_*`: the parts grouped by particle for rigid extraction.
+// No atomics on floats; f64 throughout (no f64 trigonometry in
 // WGSL: atan2 is a reduced series, the same in the twin). CPU twins: gpu::cover_twins.
 
 struct Cover {
@@ -56,6 +57,17 @@ struct Cover {
 @group(0) @binding(21) var<storage, read_write> slot_density: array<f64>;
 // 1: an element had more candidate disks than MAX_CANDIDATES; 2: more parts than capacity.
 @group(0) @binding(22) var<storage, read_write> overflow: atomic<u32>;
+// Each part's element; rigid extraction's lists (bodies.wgsl): per particle its parts in
+// increasing order (a counting sort with integer atomics, then each list sorted), and per entry
+// the element, the moments and the corners relative to the particle's centre in f32.
+@group(0) @binding(23) var<storage, read_write> part_element: array<u32>;
+@group(0) @binding(24) var<storage, read_write> rigid_count: array<atomic<u32>>;
+@group(0) @binding(25) var<storage, read_write> rigid_fill: array<atomic<u32>>;
+@group(0) @binding(26) var<storage, read> rigid_start: array<u32>;
+@group(0) @binding(27) var<storage, read_write> rigid_list: array<u32>;
+@group(0) @binding(28) var<storage, read_write> rigid_elem: array<u32>;
+@group(0) @binding(29) var<storage, read_write> rigid_moments: array<f32>;
+@group(0) @binding(30) var<storage, read_write> rigid_corners: array<f32>;
 
 const NONE: u32 = 0xffffffffu;
 const MAX_CANDIDATES: u32 = 8u;
@@ -330,7 +342,7 @@ fn cover_slots(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgro
 
 // A part's mass, excess and eta (cpu::penalized): (ρ_b − ρ) c/Δt, and the rigidity penalty
 // max(μ, ρ_b h²/Δt) / ε on every point, or on the mean of D(u) on a cut element of the mean form.
-fn write_coefficients(at: u32, body: u32, h: f64, cut: bool) {
+fn write_coefficients(at: u32, element: u32, body: u32, h: f64, cut: bool) {
     let density = bodies[2u * body + 1u];
     var step = f64(0.0);
     if (cp.inertia != 0u) {
@@ -338,6 +350,7 @@ fn write_coefficients(at: u32, body: u32, h: f64, cut: bool) {
     }
     let eta = max(physics[3], step) / physics[5];
     parts[PART * at + 15u] = (density - physics[1]) * physics[2];
+    part_element[at] = element;
     if (cut && cp.mean_form != 0u) {
         parts[PART * at + 16u] = f64(0.0);
         parts[PART * at + 17u] = eta;
@@ -389,7 +402,7 @@ fn cover_moments(@builtin(local_invocation_index) l: u32, @builtin(workgroup_id)
                     parts[PART * base + s * (s + 1u) / 2u + k] = f64(2.0) * area * fact[4u - s] * fact[s - k] * fact[k] / f64(720.0);
                 }
             }
-            write_coefficients(base, body, h, false);
+            write_coefficients(base, t, body, h, false);
             slot_density[slot] = bodies[2u * body + 1u];
         }
         return;
@@ -470,10 +483,85 @@ fn cover_moments(@builtin(local_invocation_index) l: u32, @builtin(workgroup_id)
     }
     for (var p = l; p < k_cut; p += 64u) {
         if (base + p < cp.capacity) {
-            write_coefficients(base + p, cand[cut[p]].body, h, true);
+            write_coefficients(base + p, t, cand[cut[p]].body, h, true);
         }
     }
     if (l == 0u) {
         slot_density[slot] = f64(0.0);
+    }
+}
+
+fn total_parts() -> u32 {
+    return min(part_offset[cp.n_elements], cp.capacity);
+}
+
+@compute @workgroup_size(64)
+fn rigid_clear(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
+    let i = index(g, w);
+    if (i < cp.n_particles) {
+        atomicStore(&rigid_count[i], 0u);
+        atomicStore(&rigid_fill[i], 0u);
+    }
+}
+
+@compute @workgroup_size(64)
+fn rigid_count_parts(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
+    let p = index(g, w);
+    if (p < total_parts()) {
+        atomicAdd(&rigid_count[part_body[p]], 1u);
+    }
+}
+
+@compute @workgroup_size(64)
+fn rigid_fill_parts(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
+    let p = index(g, w);
+    if (p < total_parts()) {
+        let b = part_body[p];
+        rigid_list[rigid_start[b] + atomicAdd(&rigid_fill[b], 1u)] = p;
+    }
+}
+
+// Each particle's list in increasing part order (the element order): the same sums on every run.
+@compute @workgroup_size(64)
+fn rigid_sort(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
+    let i = index(g, w);
+    if (i >= cp.n_particles) {
+        return;
+    }
+    for (var a = rigid_start[i] + 1u; a < rigid_start[i + 1u]; a++) {
+        let x = rigid_list[a];
+        var b = a;
+        while (b > rigid_start[i] && rigid_list[b - 1u] > x) {
+            rigid_list[b] = rigid_list[b - 1u];
+            b = b - 1u;
+        }
+        rigid_list[b] = x;
+    }
+}
+
+@compute @workgroup_size(64)
+fn rigid_gather(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
+    let q = index(g, w);
+    if (q >= total_parts()) {
+        return;
+    }
+    let p = rigid_list[q];
+    let t = part_element[p];
+    rigid_elem[q] = t;
+    for (var beta = 0u; beta < 15u; beta++) {
+        rigid_moments[16u * q + beta] = f32(parts[PART * p + beta]);
+    }
+    rigid_moments[16u * q + 15u] = 0.0;
+    let s = shape[part_body[p]];
+    let c = vec2<f64>(f64(s.x), f64(s.y));
+    let period = physics[0];
+    let v = element_corners(t);
+    for (var k = 0u; k < 3u; k++) {
+        var dx = v[k].x - c.x;
+        if (period > f64(0.0)) {
+            dx = dx - period * floor(dx / period + f64(0.5));
+        }
+        rigid_corners[6u * q + 2u * k] = f32(dx);
+        rigid_corners[6u * q + 2u * k + 1u] = f32(v[k].y - c.y);
     }
 }

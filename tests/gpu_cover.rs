@@ -11,7 +11,9 @@ use pipeflow::cpu::CpuFluid;
 use pipeflow::gpu::bodies::DeviceBodies;
 use pipeflow::gpu::contact::DeviceProjection;
 use pipeflow::gpu::cover::{CoverParticles, CoverSetup, DeviceCover};
-use pipeflow::gpu::cover_twins::{cover_classify, cover_moments, cover_slots, CoverInputs, CoverOutputs, NONE};
+use pipeflow::gpu::bodies::RigidParts;
+use pipeflow::gpu::bodies_twins::rigid_extract;
+use pipeflow::gpu::cover_twins::{cover_classify, cover_moments, cover_slots, rigid_gather, rigid_lists, CoverInputs, CoverOutputs, NONE};
 use pipeflow::gpu::{Gpu, Kernels};
 use pipeflow::particles::contact::Method;
 use pipeflow::scene::Scene;
@@ -48,6 +50,12 @@ fn read_outputs(gpu: &Gpu, c: &DeviceCover) -> CoverOutputs {
         gradients: gpu.read(&c.gradients, 6 * n).unwrap(),
         slot_density: gpu.read(&c.slot_density, n).unwrap(),
         overflow: gpu.read::<u32>(&c.overflow, 1).unwrap()[0],
+        part_element: gpu.read(&c.part_element, cap).unwrap(),
+        rigid_start: gpu.read(&c.rigid_start, c.params.n_particles as usize + 1).unwrap(),
+        rigid_list: gpu.read(&c.rigid_list, cap).unwrap(),
+        rigid_elem: gpu.read(&c.rigid_elem, cap).unwrap(),
+        rigid_moments: gpu.read(&c.rigid_moments, 16 * cap).unwrap(),
+        rigid_corners: gpu.read(&c.rigid_corners, 6 * cap).unwrap(),
     }
 }
 
@@ -80,6 +88,8 @@ fn check_cover(gpu: &Gpu, f: &mut CpuFluid) -> (usize, usize, usize, f64) {
     cover_classify(&inp, &mut twin);
     cover_slots(&inp, &mut twin);
     cover_moments(&inp, &mut twin);
+    rigid_lists(&inp, &mut twin);
+    rigid_gather(&inp, &mut twin);
     assert_eq!(dev.overflow, 0, "the device's cover overflowed");
     assert!(dev == twin, "the kernels differ from their twins");
 
@@ -122,6 +132,22 @@ fn check_cover(gpu: &Gpu, f: &mut CpuFluid) -> (usize, usize, usize, f64) {
         assert_eq!(dev.slot_density[s], want_density);
     }
     let parts = dev.part_offset[nt] as usize;
+    // Rigid extraction over the device's lists gives the host's over its own parts.
+    let n = f.particles.len();
+    let host_rigid = RigidParts::from_host(f, &(0..n).collect::<Vec<_>>(), n);
+    let dev_rigid = RigidParts {
+        start: dev.rigid_start.clone(),
+        elem: dev.rigid_elem[..parts].to_vec(),
+        moments: dev.rigid_moments[..16 * parts].chunks(16).map(|c| c.try_into().unwrap()).collect(),
+        corners: dev.rigid_corners[..6 * parts].chunks(6).map(|c| c.try_into().unwrap()).collect(),
+    };
+    let tri: Vec<u32> = f.space.elements.iter().flat_map(|e| e.map(|a| a as u32)).collect();
+    let u: Vec<f32> = f.space.nodes.iter().map(|x| (0.01 + 0.3 * x[1]) as f32).chain(f.space.nodes.iter().map(|x| (-0.2 * x[0]) as f32)).collect();
+    let (want, got) = (rigid_extract(&bodies.params, &host_rigid, &tri, &u), rigid_extract(&bodies.params, &dev_rigid, &tri, &u));
+    for (i, (w, g)) in want.iter().zip(&got).enumerate() {
+        let ((wv, wo), (gv, go)) = (w.unwrap(), g.unwrap());
+        assert!((0..2).all(|c| (wv[c] - gv[c]).abs() <= 1e-6 * wv[0].abs().max(wv[1].abs())) && (wo - go).abs() <= 1e-5 * wo.abs(), "particle {i}: V̂ {gv:?} ω {go} from the device's lists, {wv:?} {wo} from the host's");
+    }
     (covered, cut_elements, parts, worst)
 }
 
@@ -136,7 +162,7 @@ fn the_device_cover_matches_its_twins_and_the_host_cover() {
     let text = common::SETTLING_20.replace("region = [0.02,", "region = [0.0,").replace("nx = 25", "nx = 50").replace("ny = 10", "ny = 20");
     let mut f = settled(&text);
     let (covered, cut, parts, worst) = check_cover(&gpu, &mut f);
-    eprintln!("20 disks: {covered} covered elements ({cut} cut), {parts} parts; kernels = twins; moments within {worst:.1e} of the host's (relative to the element's area)");
+    eprintln!("20 disks: {covered} covered elements ({cut} cut), {parts} parts; kernels = twins (rigid lists included); moments within {worst:.1e} of the host's (relative to the element's area)");
     assert!(cut > 100 && worst < 1e-13, "{worst:.1e}");
     // A disk across the ends of a periodic channel: its image covers the elements at x ≈ 0.
     let mut f = settled(common::PERIODIC_2);

@@ -143,11 +143,17 @@ impl DeviceBodies {
 
     /// Uploads this step's rigid-extraction parts and records the extraction from `u`.
     pub fn set_parts(&mut self, gpu: &Gpu, k: &Kernels, parts: &RigidParts, u: &wgpu::Buffer, tri_nodes: &wgpu::Buffer) -> Result<()> {
-        let (start, elem, bary, x) = (gpu.upload("part_start", &parts.start)?, gpu.upload("part_elem", &parts.elem)?, gpu.upload("part_moments", &parts.moments)?, gpu.upload("part_corners", &parts.corners)?);
-        let b = &self.contact.buffers;
-        let binds = [(0, &self.uniform), (4, &start), (5, &elem), (6, &bary), (7, &x), (8, tri_nodes), (9, u), (10, &b.v_hat), (11, &self.omega)];
-        self.rigid = Some(Dispatch { entry: "rigid_extract", bind: k.bind(gpu, "rigid_extract", &binds), groups: k.groups(self.params.n_particles, 1) });
+        let (start, elem, moments, corners) = (gpu.upload("part_start", &parts.start)?, gpu.upload("part_elem", &parts.elem)?, gpu.upload("part_moments", &parts.moments)?, gpu.upload("part_corners", &parts.corners)?);
+        self.bind_parts(gpu, k, [&start, &elem, &moments, &corners], u, tri_nodes);
         Ok(())
+    }
+
+    /// Records the extraction from `u` over parts already on the device (the device's cover):
+    /// per slot the start, then per part its element, moments and corners (RigidParts' layout).
+    pub fn bind_parts(&mut self, gpu: &Gpu, k: &Kernels, [start, elem, moments, corners]: [&wgpu::Buffer; 4], u: &wgpu::Buffer, tri_nodes: &wgpu::Buffer) {
+        let b = &self.contact.buffers;
+        let binds = [(0, &self.uniform), (4, start), (5, elem), (6, moments), (7, corners), (8, tri_nodes), (9, u), (10, &b.v_hat), (11, &self.omega)];
+        self.rigid = Some(Dispatch { entry: "rigid_extract", bind: k.bind(gpu, "rigid_extract", &binds), groups: k.groups(self.params.n_particles, 1) });
     }
 
     fn run_one(gpu: &Gpu, k: &Kernels, d: &Option<Dispatch>) {

@@ -126,6 +126,15 @@ pub struct DeviceCover {
     pub gradients: wgpu::Buffer,
     pub slot_density: wgpu::Buffer,
     pub overflow: wgpu::Buffer,
+    pub part_element: wgpu::Buffer,
+    /// Rigid extraction's lists (cover.wgsl's rigid_*), per particle in increasing part order.
+    pub rigid_start: wgpu::Buffer,
+    pub rigid_list: wgpu::Buffer,
+    pub rigid_elem: wgpu::Buffer,
+    pub rigid_moments: wgpu::Buffer,
+    pub rigid_corners: wgpu::Buffer,
+    rigid_count: wgpu::Buffer,
+    rigid_fill: wgpu::Buffer,
     physics: wgpu::Buffer,
     physics_values: Vec<f64>,
     dispatches: Vec<Dispatch>,
@@ -164,6 +173,14 @@ impl DeviceCover {
             gradients: gpu.zeros("slot gradients", 8 * 6 * n)?,
             slot_density: gpu.zeros("slot density", 8 * n)?,
             overflow: gpu.zeros("cover overflow", 4)?,
+            part_element: gpu.zeros("part elements", 4 * cap)?,
+            rigid_start: gpu.zeros("rigid starts", 4 * (p.n_particles as u64 + 1))?,
+            rigid_list: gpu.zeros("rigid lists", 4 * cap)?,
+            rigid_elem: gpu.zeros("rigid elements", 4 * cap)?,
+            rigid_moments: gpu.zeros("rigid moments", 4 * 16 * cap)?,
+            rigid_corners: gpu.zeros("rigid corners", 4 * 6 * cap)?,
+            rigid_count: gpu.zeros("rigid counts", 4 * p.n_particles.max(1) as u64)?,
+            rigid_fill: gpu.zeros("rigid fill", 4 * p.n_particles.max(1) as u64)?,
             physics,
             physics_values: setup.physics.clone(),
             dispatches: Vec::new(),
@@ -189,8 +206,23 @@ impl DeviceCover {
             (20, &c.gradients),
             (21, &c.slot_density),
             (22, &c.overflow),
+            (23, &c.part_element),
         ];
         let nt = p.n_elements;
+        let (np, cap32) = (p.n_particles, p.capacity.max(1));
+        let rigid = |entry: &'static str, items: u32, binds: &[(u32, &wgpu::Buffer)]| {
+            let mut all = vec![(0, &uniform)];
+            all.extend_from_slice(binds);
+            Dispatch { entry, bind: k.bind(gpu, entry, &all), groups: k.groups(items, 64) }
+        };
+        let grouping = [
+            rigid("rigid_clear", np, &[(24, &c.rigid_count), (25, &c.rigid_fill)]),
+            rigid("rigid_count_parts", cap32, &[(14, &c.part_offset), (19, &c.part_body), (24, &c.rigid_count)]),
+            scan(gpu, k, np as usize, &c.rigid_count, &c.rigid_start),
+            rigid("rigid_fill_parts", cap32, &[(14, &c.part_offset), (19, &c.part_body), (25, &c.rigid_fill), (26, &c.rigid_start), (27, &c.rigid_list)]),
+            rigid("rigid_sort", np, &[(26, &c.rigid_start), (27, &c.rigid_list)]),
+            rigid("rigid_gather", cap32, &[(1, &corners), (4, particles.shape), (9, &c.physics), (14, &c.part_offset), (18, &c.parts), (19, &c.part_body), (23, &c.part_element), (27, &c.rigid_list), (28, &c.rigid_elem), (29, &c.rigid_moments), (30, &c.rigid_corners)]),
+        ];
         let dispatches = vec![
             Dispatch { entry: "cover_classify", bind: k.bind(gpu, "cover_classify", &classify), groups: k.groups(nt, 64) },
             scan(gpu, k, nt as usize, &c.element_covered, &c.slot_offset),
@@ -198,6 +230,7 @@ impl DeviceCover {
             Dispatch { entry: "cover_slots", bind: k.bind(gpu, "cover_slots", &slots), groups: k.groups(nt, 64) },
             Dispatch { entry: "cover_moments", bind: k.bind(gpu, "cover_moments", &moments), groups: k.groups(nt, 1) },
         ];
+        let dispatches = dispatches.into_iter().chain(grouping).collect();
         Ok(DeviceCover { dispatches, ..c })
     }
 

@@ -43,6 +43,14 @@ pub struct CoverOutputs {
     pub gradients: Vec<f64>,
     pub slot_density: Vec<f64>,
     pub overflow: u32,
+    pub part_element: Vec<u32>,
+    /// Rigid extraction's lists: per particle its parts' start, the parts in increasing order,
+    /// and per entry the element, the moments (16) and the corners relative to the centre.
+    pub rigid_start: Vec<u32>,
+    pub rigid_list: Vec<u32>,
+    pub rigid_elem: Vec<u32>,
+    pub rigid_moments: Vec<f32>,
+    pub rigid_corners: Vec<f32>,
 }
 
 #[derive(Clone, Copy, Default)]
@@ -267,12 +275,13 @@ pub fn cover_slots(inp: &CoverInputs, out: &mut CoverOutputs) {
     }
 }
 
-fn write_coefficients(inp: &CoverInputs, out: &mut CoverOutputs, at: usize, body: u32, h: f64, cut: bool) {
+fn write_coefficients(inp: &CoverInputs, out: &mut CoverOutputs, at: usize, element: usize, body: u32, h: f64, cut: bool) {
     let ph = inp.physics;
     let density = inp.bodies[2 * body as usize + 1];
     let step = if inp.params.inertia != 0 { density * h * h / ph[4] } else { 0.0 };
     let eta = ph[3].max(step) / ph[5];
     out.parts[PART * at + 15] = (density - ph[1]) * ph[2];
+    out.part_element[at] = element as u32;
     let (excess, mean) = if cut && inp.params.mean_form != 0 { (0.0, eta) } else { (eta, 0.0) };
     out.parts[PART * at + 16] = excess;
     out.parts[PART * at + 17] = mean;
@@ -283,7 +292,7 @@ fn write_coefficients(inp: &CoverInputs, out: &mut CoverOutputs, at: usize, body
 pub fn cover_moments(inp: &CoverInputs, out: &mut CoverOutputs) {
     let cp = &inp.params;
     let (n, cap) = (cp.n_elements as usize, cp.capacity as usize);
-    (out.parts, out.part_body, out.gradients, out.slot_density) = (vec![0.0; PART * cap], vec![0; cap], vec![0.0; 6 * n], vec![0.0; n]);
+    (out.parts, out.part_body, out.gradients, out.slot_density, out.part_element) = (vec![0.0; PART * cap], vec![0; cap], vec![0.0; 6 * n], vec![0.0; n], vec![0; cap]);
     let n_leaves = (cp.n_leaves as usize).min(MAX_LEAVES);
     for t in 0..n {
         if out.slot_of[t] == NONE {
@@ -305,7 +314,7 @@ pub fn cover_moments(inp: &CoverInputs, out: &mut CoverOutputs) {
                         out.parts[PART * base + s * (s + 1) / 2 + k] = 2.0 * area * fact[4 - s] * fact[s - k] * fact[k] / 720.0;
                     }
                 }
-                write_coefficients(inp, out, base, body, h, false);
+                write_coefficients(inp, out, base, t, body, h, false);
                 out.slot_density[slot] = inp.bodies[2 * body as usize + 1];
             }
             continue;
@@ -357,9 +366,52 @@ pub fn cover_moments(inp: &CoverInputs, out: &mut CoverOutputs) {
         }
         for (p, d) in cut.iter().enumerate() {
             if base + p < cap {
-                write_coefficients(inp, out, base + p, d.body, h, true);
+                write_coefficients(inp, out, base + p, t, d.body, h, true);
             }
         }
         out.slot_density[slot] = 0.0;
+    }
+}
+
+/// Twin of rigid_clear, rigid_count_parts, the scan, rigid_fill_parts and rigid_sort: each
+/// particle's parts in increasing order.
+pub fn rigid_lists(inp: &CoverInputs, out: &mut CoverOutputs) {
+    let total = (out.part_offset[inp.params.n_elements as usize] as usize).min(inp.params.capacity as usize);
+    let mut count = vec![0u32; inp.params.n_particles as usize];
+    out.part_body[..total].iter().for_each(|&b| count[b as usize] += 1);
+    out.rigid_start = exclusive_scan(&count);
+    let mut fill = out.rigid_start.clone();
+    out.rigid_list = vec![0; inp.params.capacity as usize];
+    for p in 0..total {
+        let b = out.part_body[p] as usize;
+        out.rigid_list[fill[b] as usize] = p as u32;
+        fill[b] += 1;
+    }
+}
+
+/// Twin of rigid_gather.
+pub fn rigid_gather(inp: &CoverInputs, out: &mut CoverOutputs) {
+    let cap = inp.params.capacity as usize;
+    let total = (out.part_offset[inp.params.n_elements as usize] as usize).min(cap);
+    (out.rigid_elem, out.rigid_moments, out.rigid_corners) = (vec![0; cap], vec![0.0; 16 * cap], vec![0.0; 6 * cap]);
+    let period = inp.physics[0];
+    for q in 0..total {
+        let p = out.rigid_list[q] as usize;
+        let t = out.part_element[p] as usize;
+        out.rigid_elem[q] = t as u32;
+        for beta in 0..15 {
+            out.rigid_moments[16 * q + beta] = out.parts[PART * p + beta] as f32;
+        }
+        let s = inp.shape[out.part_body[p] as usize];
+        let c = [s[0] as f64, s[1] as f64];
+        let v = element_corners(inp, t);
+        for k in 0..3 {
+            let mut dx = v[k][0] - c[0];
+            if period > 0.0 {
+                dx = dx - period * (dx / period + 0.5).floor();
+            }
+            out.rigid_corners[6 * q + 2 * k] = dx as f32;
+            out.rigid_corners[6 * q + 2 * k + 1] = (v[k][1] - c[1]) as f32;
+        }
     }
 }

@@ -465,7 +465,10 @@ impl GpuFluid {
                 self.last_penalized_elements = assembly.slots.count;
                 Some(assembly.slots)
             }
-            None => None,
+            None => {
+                self.last_cover_on_device = false;
+                None
+            }
         };
         let assembled_here = slots.is_some();
         let laplacian = solve.pressure_laplacian.as_ref().map(|l| upload_csr(gpu, l)).transpose()?;
@@ -677,18 +680,19 @@ impl Stages for GpuFluid {
         self.step += 1;
         self.t += self.host.problem.dt;
         if self.bodies.is_some() {
-            // The penalized operators follow the particles: covered on the host, their share
-            // assembled on the device where it can (prepare).
+            // The penalized operators follow the particles: covered on the host (and on the
+            // device where it can, for its assembly and rigid extraction: prepare).
             self.pull_particles()?;
             self.host.cover_particles();
             self.device_step = None;
             self.refinement = None;
         }
         self.prepare()?;
-        if self.bodies.is_some() {
-            let parts = RigidParts::from_host(&self.host, &self.slots, self.initial.len());
-            let b = self.bodies.as_mut().expect("particles");
-            b.set_parts(&self.gpu, &self.kernels, &parts, &self.u, &self.mesh.tri_nodes)?;
+        if let Some(b) = self.bodies.as_mut() {
+            match (self.last_cover_on_device, &self.cover) {
+                (true, Some(c)) => b.bind_parts(&self.gpu, &self.kernels, [&c.rigid_start, &c.rigid_elem, &c.rigid_moments, &c.rigid_corners], &self.u, &self.mesh.tri_nodes),
+                _ => b.set_parts(&self.gpu, &self.kernels, &RigidParts::from_host(&self.host, &self.slots, self.initial.len()), &self.u, &self.mesh.tri_nodes)?,
+            }
         }
         Ok(())
     }
