@@ -101,6 +101,17 @@ fn the_device_assembly_of_the_particles_share_matches_its_twins_and_the_host() {
     assert!(dev.rhs_fixed[..nv].iter().all(|&v| v == 0.0) && dev.rhs_fixed[nv..] == full.rhs_fixed[nv..]);
     eprintln!("exported right-hand side: inflow lift within {lift:.1e}");
     assert!(lift < 1e-6);
+    // Where the device covers the particles, the export lists only the inflow's covered
+    // elements: the same lift, the same count.
+    let text = common::SETTLING_20.replace("epsilon = 1.0e-2", "epsilon = 1.0e-4").replace("region = [0.02,", "region = [0.0,").replace("nx = 25", "nx = 50").replace("ny = 10", "ny = 20");
+    let mut f = CpuFluid::new(Scene::from_str(&text, Path::new("settling.toml")).unwrap().problem).unwrap();
+    step(&mut f, &mut StageTimes::default()).unwrap();
+    (f.device_blocks, f.device_assembly, f.device_cover) = (true, true, true);
+    let inflow_only = f.step_operators(2).unwrap();
+    let listed = inflow_only.penalized.as_ref().unwrap();
+    eprintln!("with the device's cover the export lists {} of {} covered elements (those at the inflow)", listed.elements.len(), listed.covered);
+    assert!(listed.covered == pen.elements.len() && !listed.elements.is_empty() && listed.elements.len() < pen.elements.len() / 4);
+    assert_eq!(inflow_only.inflow_lift, dev.inflow_lift);
 
     // The history's load: the host's operator on its compact points, the twins on seven points
     // per element, the same smooth history at each.

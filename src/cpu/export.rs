@@ -170,7 +170,7 @@ pub struct StepOperators {
     /// Where the device writes its ŝ into the Cahouet–Chabard tables (with `device_blocks`).
     pub schur_patch: Option<SchurPatch>,
     /// With the device's assembly: `system` and `a` are particle-free (velocity rows keep their
-    /// zeros, so the structure is fixed) and the particles' share comes as their points.
+    /// zeros, so the structure is fixed) and the particles' share comes as their parts.
     pub penalized: Option<PenalizedElements>,
     /// With the device's assembly of a transient step without a body force: the device places
     /// the trace points and loads the history and the buoyancy (history.wgsl); `history_load`
@@ -304,9 +304,10 @@ impl CpuFluid {
         }
         // The history load and everything built from the matrix read the assembly only: two
         // threads, each part computed as on one (the same values on any machine).
+        let inflow = self.nonzero_dirichlet(late);
         let this = &*self;
         let ((history_load, trace_points), (system, system_f64, a, bt, b, blocks, backflow, tables, penalized)) = std::thread::scope(|s| {
-            let penalized = on_device.then(|| s.spawn(|| this.penalized_elements(mass_factor)));
+            let penalized = on_device.then(|| s.spawn(|| this.penalized_elements(mass_factor, &inflow)));
             let history = s.spawn(|| match history_on_device {
                 true => (Csr32 { row_ptr: vec![0; nv + 1], ..Default::default() }, Vec::new()),
                 false => this.history_operator(mass_factor, &dirichlet),
@@ -332,7 +333,7 @@ impl CpuFluid {
         });
         let mut inflow_lift = inflow_lift;
         if let Some(pen) = &penalized {
-            self.add_penalized_lift(pen, &dirichlet, late, &mut inflow_lift);
+            self.add_penalized_lift(pen, &dirichlet, &inflow, &mut inflow_lift);
         }
         let (pressure_mass_inverse, pressure_laplacian, mut schur_patch) = tables;
         schur_patch.dirichlet = dirichlet;

@@ -73,6 +73,9 @@ pub struct CpuFluid {
     /// The GPU adds the particles' share of the matrix (penalized.wgsl): the export sends the
     /// particle-free matrix (`particle_free_split`) and the covered elements' points instead.
     pub device_assembly: bool,
+    /// With `device_assembly`, the device covers the particles itself (gpu::cover): the export
+    /// lists only the covered elements at the inflow, whose share goes into the lift.
+    pub device_cover: bool,
     pub(super) particle_free_split: Option<Box<super::export::ParticleFreeSplit>>,
     pub(super) laplacian_layout: Option<Box<super::laplacian_layout::LaplacianLayout>>,
 }
@@ -134,6 +137,7 @@ impl CpuFluid {
             always_refactorize: false,
             device_blocks: false,
             device_assembly: false,
+            device_cover: false,
             particle_free_split: None,
             laplacian_layout: None,
             problem,

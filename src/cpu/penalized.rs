@@ -9,6 +9,7 @@ use super::fluid::CpuFluid;
 use crate::fem::basis::bary_gradients;
 use crate::fem::moments::MOMENTS;
 use crate::problem::CutPenalty;
+use std::collections::HashMap;
 
 /// Marks an element no particle covers in `PenalizedElements::slot_of`.
 pub const NO_SLOT: u32 = u32::MAX;
@@ -38,6 +39,9 @@ pub struct PenalizedElements {
     /// Per slot: its parts at part_start[s]..part_start[s + 1], bodies in increasing order.
     pub part_start: Vec<u32>,
     pub parts: Vec<PenalizedPart>,
+    /// Elements the particles cover: all of `elements`, or more where the device covers them
+    /// itself and the export lists only those that touch the inflow (for the lift).
+    pub covered: usize,
 }
 
 impl CpuFluid {
@@ -48,13 +52,18 @@ impl CpuFluid {
         !self.particles.is_empty() && self.problem.obstacles.is_empty() && self.problem.viscosity_field.is_none()
     }
 
-    /// The particles' parts of every covered element, with `mass_factor` the BDF coefficient.
-    pub(super) fn penalized_elements(&self, mass_factor: f64) -> PenalizedElements {
+    /// The particles' parts of every covered element, with `mass_factor` the BDF coefficient;
+    /// only of those with a node in `inflow` where the device covers the particles itself.
+    pub(super) fn penalized_elements(&self, mass_factor: f64, inflow: &HashMap<usize, [f64; 2]>) -> PenalizedElements {
         let pb = &self.problem;
         let n_obstacles = pb.obstacles.len() as u32;
-        let mut out = PenalizedElements { slot_of: vec![NO_SLOT; self.space.mesh.triangles.len()], part_start: vec![0], ..Default::default() };
+        let covered = self.cover.covered_elements();
+        let mut out = PenalizedElements { slot_of: vec![NO_SLOT; self.space.mesh.triangles.len()], part_start: vec![0], covered: covered.len(), ..Default::default() };
         let mut by_body: Vec<(u32, [f64; MOMENTS])> = Vec::new();
-        for &t in self.cover.covered_elements() {
+        for &t in covered {
+            if self.device_cover && !self.space.elements[t].iter().any(|n| inflow.contains_key(n)) {
+                continue;
+            }
             let v = self.space.mesh.triangles[t].map(|i| self.space.mesh.points[i]);
             let (g, _) = bary_gradients(&v);
             let h = self.element_size[t];
@@ -84,9 +93,8 @@ impl CpuFluid {
     /// −K_jr g_r of each boundary column r into the right-hand side, and the particle-free
     /// columns lack the particles' part. The few covered elements with a nonzero boundary
     /// value take their local matrices from the kernel's twin.
-    pub(super) fn add_penalized_lift(&self, pen: &PenalizedElements, dirichlet: &[bool], late: f64, lift: &mut [f32]) {
+    pub(super) fn add_penalized_lift(&self, pen: &PenalizedElements, dirichlet: &[bool], given: &HashMap<usize, [f64; 2]>, lift: &mut [f32]) {
         let nn = self.space.n_velocity_nodes();
-        let given: std::collections::HashMap<usize, [f64; 2]> = self.boundary_nodes.iter().filter_map(|(node, roles)| self.problem.dirichlet(roles, self.space.nodes[*node], late).filter(|g| *g != [0.0; 2]).map(|g| (*node, g))).collect();
         for (s, &t) in pen.elements.iter().enumerate() {
             let el = self.space.elements[t as usize];
             if !el.iter().any(|n| given.contains_key(n)) {
@@ -102,6 +110,11 @@ impl CpuFluid {
                 lift[row] = (lift[row] as f64 - moved) as f32;
             }
         }
+    }
+
+    /// The boundary nodes with a nonzero velocity at time `late`, and that velocity.
+    pub(super) fn nonzero_dirichlet(&self, late: f64) -> HashMap<usize, [f64; 2]> {
+        self.boundary_nodes.iter().filter_map(|(node, roles)| self.problem.dirichlet(roles, self.space.nodes[*node], late).filter(|g| *g != [0.0; 2]).map(|g| (*node, g))).collect()
     }
 
     /// The assembled matrix without the particles (`assembled`), for the device to add them.

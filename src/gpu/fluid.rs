@@ -404,6 +404,7 @@ impl GpuFluid {
         self.host.device_blocks = s.device_blocks && s.block_jacobi && self.kernels.has("cluster_factor");
         let k_fits = self.gpu.check_size("the f64 system matrix", 8 * self.host.pattern.col_idx.len() as u64).is_ok();
         self.host.device_assembly = self.host.device_blocks && s.device_assembly && s.device_refinement && k_fits && self.kernels.has("penalized_local");
+        self.host.device_cover = self.host.device_assembly && s.device_cover && self.bodies.is_some() && self.kernels.has("cover_moments") && self.host.problem.cut_levels <= crate::gpu::cover::MAX_LEVELS;
     }
 
     /// The device step that corrects with the saddle point of `solve` (its A, Bᵀ, B and
@@ -445,7 +446,7 @@ impl GpuFluid {
         // The particles' share of A and K, on the device, before anything reads them.
         let slots = match &solve.penalized {
             Some(pen) => {
-                let on_device = self.settings.device_cover && !pen.elements.is_empty() && self.kernels.has("cover_moments") && self.host.problem.cut_levels <= crate::gpu::cover::MAX_LEVELS;
+                let on_device = self.host.device_cover && pen.covered > 0;
                 if on_device {
                     let bodies = self.bodies.as_ref().context("a particle scene has device bodies")?;
                     cover_on_device(&mut self.cover, gpu, k, &self.host, &self.initial, bodies, pen, solve.mass_factor)?;
@@ -458,7 +459,7 @@ impl GpuFluid {
                 };
                 let targets = PenalizedTargets { system_row_ptr: rp, system_col_idx: ci, system_values: values, a: &a, inv_diag: &pcg_a.inv_diag };
                 let assembly = match (on_device, &self.cover) {
-                    (true, Some(cover)) => DevicePenalized::from_cover(gpu, k, cover, pen.elements.len(), mesh, &self.mesh.tri_nodes, targets)?,
+                    (true, Some(cover)) => DevicePenalized::from_cover(gpu, k, cover, pen.covered, mesh, &self.mesh.tri_nodes, targets)?,
                     _ => DevicePenalized::new(gpu, k, pen, mesh, &self.mesh.tri_nodes, targets)?,
                 };
                 assembly.run(gpu, k);
@@ -771,7 +772,7 @@ impl Stages for GpuFluid {
 #[allow(clippy::too_many_arguments)]
 fn cover_on_device(slot: &mut Option<DeviceCover>, gpu: &Gpu, k: &Kernels, host: &crate::cpu::CpuFluid, initial: &[crate::particles::Particle], bodies: &DeviceBodies, pen: &crate::cpu::PenalizedElements, mass_factor: f64) -> Result<()> {
     bodies.contact.build_grid(gpu, k);
-    let mut needed = 2 * pen.parts.len() + 64;
+    let mut needed = 2 * pen.covered + 64;
     loop {
         if slot.as_ref().is_none_or(|c| (c.params.capacity as usize) < needed) {
             let setup = CoverSetup::new(host, initial, &bodies.contact.layout.prm, mass_factor, needed)?;
@@ -785,8 +786,8 @@ fn cover_on_device(slot: &mut Option<DeviceCover>, gpu: &Gpu, k: &Kernels, host:
             needed = 2 * parts;
             continue;
         }
-        if covered != pen.elements.len() {
-            bail!("the device's cover found {covered} covered elements where the host's found {} (step positions in f32 on both)", pen.elements.len());
+        if covered != pen.covered {
+            bail!("the device's cover found {covered} covered elements where the host's found {} (step positions in f32 on both)", pen.covered);
         }
         return Ok(());
     }
