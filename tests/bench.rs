@@ -61,7 +61,7 @@ fn gpu_kernel_bench_writes_its_json() {
     check(&v, &["spmv", "dot", "axpy", "pcg_iteration", "characteristics", "rigid_extraction", "broad_phase"]);
     // The f64 kernels where the device has SHADER_F64 (CI's software adapter has).
     let kernels = v["kernels"].as_array().unwrap();
-    let f64_rows = ["refine_residual (f64)", "penalized_assembly (f64)", "history_load (f64)"];
+    let f64_rows = ["refine_residual (f64)", "penalized_assembly (f64)", "history_load (f64)", "cover (f64)"];
     match kernels.iter().any(|k| k["name"] == f64_rows[0]) {
         true => check(&v, &f64_rows),
         false => assert!(std::env::var("CI").is_err(), "CI's software adapter has SHADER_F64"),

@@ -190,6 +190,9 @@ pub fn bench_gpu(gpu: &Gpu, sizes: &[(usize, usize)], reps: usize) -> Result<Ker
             push(&mut out, copy, "penalized_assembly (f64)", assembly.1, "covered elements", median(reps, b, || time_list(gpu, &k, &assembly.0, b))?, assembly.2);
             let b = batch_for(history.2);
             push(&mut out, copy, "history_load (f64)", history.1, "velocity rows", median(reps, b, || time_list(gpu, &k, &history.0, b))?, history.2);
+            let cover = cover_list(gpu, &k, disks_for(nx))?;
+            let b = batch_for(cover.2);
+            push(&mut out, copy, "cover (f64)", cover.1, "elements", median(reps, b, || time_list(gpu, &k, &cover.0, b))?, cover.2);
         }
         let rigid = rigid_list(gpu, &k, disks_for(nx))?;
         let b = batch_for(rigid.2);
@@ -295,6 +298,29 @@ fn rigid_list(gpu: &Gpu, k: &Kernels, count: usize) -> Result<Timed> {
     bodies.set_parts(gpu, k, &parts, &u, &tri_nodes)?;
     let m = parts.elem.len();
     Ok((vec![bodies.rigid_dispatch().clone()], m, ((4 + 64 + 24 + 6 * 4 + 6 * 8) * m + 12 * n) as f64))
+}
+
+/// The device's cover of `count` disks at pipe-100's h = R/3 (cover.wgsl: classification
+/// through the particle grid, the scans, the parts' moments and rigid extraction's lists), with
+/// its compulsory bytes (each element's corners, area, size and tables; each part's moments,
+/// coefficients and rigid entry).
+fn cover_list(gpu: &Gpu, k: &Kernels, count: usize) -> Result<Timed> {
+    use crate::gpu::bodies::DeviceBodies;
+    use crate::gpu::contact::DeviceProjection;
+    use crate::gpu::cover::{CoverParticles, CoverSetup, DeviceCover};
+    let mut host = CpuFluid::new(crate::bench::scale::pipe_scene(count)?.problem)?;
+    host.cover_particles();
+    let bodies = DeviceBodies::new(gpu, k, &host, DeviceProjection { method: Method::Nesterov, tolerance: 1e-6, max_iter: 100, check_every: 20 })?;
+    bodies.contact.build_grid(gpu, k);
+    let covered = host.cover.covered_elements().len();
+    let setup = CoverSetup::new(&host, &host.particles, &bodies.contact.layout.prm, 1.0 / host.problem.dt, 2 * covered + 64)?;
+    let b = &bodies.contact.buffers;
+    let mut cover = DeviceCover::new(gpu, k, &setup, CoverParticles { shape: &b.shape, cell_start: &b.cell_start, sorted: &b.sorted })?;
+    cover.run(gpu, k, 1.0 / host.problem.dt);
+    let (slots, parts) = cover.totals(gpu)?;
+    anyhow::ensure!(slots == covered, "the device's cover found {slots} covered elements, the host's {covered}");
+    let nt = host.space.mesh.triangles.len();
+    Ok((cover.dispatches().to_vec(), nt, (100 * nt + 250 * parts) as f64))
 }
 
 /// The dispatches of the device's assembly (penalized_local, penalized_gather) and of its
