@@ -1,7 +1,7 @@
 //! CPU twins of bodies.wgsl, in f32 and in the kernels' order.
 
 use super::bodies::{BodyParams, RigidParts};
-use crate::fem::moments::{index, product, P2_QUADRATIC};
+use crate::fem::moments::{lower_twice, product, P2_QUADRATIC};
 use super::contact_twins::{column, column_span, periodic_dx, Grid};
 
 /// Twin of rigid_extract: (V̂, ω) per slot, None where a particle covers nothing (unchanged).
@@ -14,21 +14,7 @@ pub fn rigid_extract(bp: &BodyParams, parts: &RigidParts, tri_nodes: &[u32], u: 
             for (l, lane) in lanes.iter_mut().enumerate() {
                 let mut q = parts.start[i] as usize + l;
                 while q < parts.start[i + 1] as usize {
-                    let m4 = &parts.moments[q];
-                    let mut m3 = [0.0f32; 10];
-                    for s in 0..4 {
-                        for k in 0..=s {
-                            let j = s - k;
-                            m3[index(j, k)] = m4[index(j, k)] + m4[index(j + 1, k)] + m4[index(j, k + 1)];
-                        }
-                    }
-                    let mut m2 = [0.0f32; 6];
-                    for s in 0..3 {
-                        for k in 0..=s {
-                            let j = s - k;
-                            m2[index(j, k)] = m3[index(j, k)] + m3[index(j + 1, k)] + m3[index(j, k + 1)];
-                        }
-                    }
+                    let (m3, m2) = lower_twice(&parts.moments[q]);
                     let m0 = (m2[0] + m2[1] + m2[2]) + (m2[1] + m2[3] + m2[4]) + (m2[2] + m2[4] + m2[5]);
                     let c = &parts.corners[q];
                     let r = [[c[0], c[1]], [c[2], c[3]], [c[4], c[5]]];

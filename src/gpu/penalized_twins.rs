@@ -1,7 +1,7 @@
 //! CPU twins of shaders/penalized.wgsl, same names and the same order of operations.
 
 use crate::cpu::{PenalizedElements, NO_SLOT};
-use crate::fem::moments::{index, product, MOMENTS, P2_DERIVATIVE, P2_QUADRATIC};
+use crate::fem::moments::{lower_twice, product, MOMENTS, P2_DERIVATIVE, P2_QUADRATIC};
 
 /// Entries of a covered element's local velocity matrix (u_x at the six nodes, then u_y).
 pub const LOCAL: usize = 144;
@@ -19,20 +19,7 @@ pub(super) fn p2_value(a: usize, l: [f64; 3]) -> f64 {
 
 /// A part's moments of degrees 2, 1 and 0 from its degree-4 ones (fem::moments::lower).
 fn lowered(m4: &[f64; MOMENTS]) -> ([f64; 6], [f64; 3], f64) {
-    let mut m3 = [0.0; 10];
-    for s in 0..4 {
-        for k in 0..=s {
-            let j = s - k;
-            m3[index(j, k)] = m4[index(j, k)] + m4[index(j + 1, k)] + m4[index(j, k + 1)];
-        }
-    }
-    let mut m2 = [0.0; 6];
-    for s in 0..3 {
-        for k in 0..=s {
-            let j = s - k;
-            m2[index(j, k)] = m3[index(j, k)] + m3[index(j + 1, k)] + m3[index(j, k + 1)];
-        }
-    }
+    let (_, m2) = lower_twice(m4);
     let m1 = [m2[0] + m2[1] + m2[2], m2[1] + m2[3] + m2[4], m2[2] + m2[4] + m2[5]];
     (m2, m1, m1[0] + m1[1] + m1[2])
 }
