@@ -10,6 +10,10 @@ use crate::particles::contact::{constraints, project, Constraint, WallSegment};
 use crate::problem::OutletRule;
 use anyhow::Result;
 
+/// An element a particle covers: its index, its moments ∫_T χ λ^β and its corners relative to
+/// the particle's centre.
+pub type RigidPart = (usize, [f64; MOMENTS], [[f64; 2]; 3]);
+
 impl CpuFluid {
     /// The cover of obstacles and particles at the current positions.
     pub fn cover_particles(&mut self) {
@@ -56,7 +60,7 @@ impl CpuFluid {
 
     /// What rigid extraction integrates, per particle: each element it covers, with its
     /// moments ∫_T χ λ^β (fem::moments) and its corners relative to the particle's centre.
-    pub fn rigid_parts(&self) -> Vec<Vec<(usize, [f64; MOMENTS], [[f64; 2]; 3])>> {
+    pub fn rigid_parts(&self) -> Vec<Vec<RigidPart>> {
         let n_obstacles = self.problem.obstacles.len() as u32;
         let mesh = &self.space.mesh;
         let mut out = vec![Vec::new(); self.particles.len()];

@@ -245,7 +245,7 @@ pub fn cover_classify(inp: &CoverInputs, out: &mut CoverOutputs) {
     (out.element_parts, out.element_inside, out.element_covered) = (vec![0; n], vec![NONE; n], vec![0; n]);
     for t in 0..n {
         let cand = gather(inp, &element_corners(inp, t), &mut out.overflow);
-        let inside = cand.iter().filter(|c| c.side == INSIDE).last().map_or(NONE, |c| c.body);
+        let inside = cand.iter().rev().find(|c| c.side == INSIDE).map_or(NONE, |c| c.body);
         let cut = cand.iter().filter(|c| c.side != INSIDE).count() as u32;
         out.element_parts[t] = if inside != NONE { 1 } else { cut };
         out.element_inside[t] = inside;
