@@ -6,14 +6,15 @@
 //! everything per step stays on the device, and only convergence scalars are read back.
 //!
 //! With particles, rigid extraction, contact, correction and move run on the device
-//! (bodies.rs). Every step the particle state (a few floats per particle) is read back and the
-//! host covers the particles; where the device has SHADER_F64 it adds the particles' share of
-//! A and K onto the particle-free matrix itself (penalized.rs), loads the history in a fixed
-//! layout of trace points (history.rs), factorizes the inner PCG's cluster blocks and computes
-//! the Schur diagonal from them (cluster.rs); the host lists the covered elements' points, each
-//! block's unknowns and band, and the Cahouet–Chabard tables. Elsewhere the host assembles and
-//! uploads the step's operators. The cover on the device is what is missing for the step to
-//! stay wholly on the device.
+//! (bodies.rs). Where the device has SHADER_F64 it also covers the particles from its own
+//! positions (cover.rs), adds their share of A and K onto the particle-free matrix from that
+//! cover (penalized.rs), loads the history in a fixed layout of trace points (history.rs),
+//! extracts the rigid motions from the cover's parts, factorizes the inner PCG's cluster blocks
+//! and computes the Schur diagonal from them (cluster.rs). The host still covers the particles
+//! too, from the particle state it reads back each step (a few floats per particle), for each
+//! block's unknowns and band, the Cahouet–Chabard tables and the inflow lift: what is missing
+//! for the step to stay wholly on the device. Elsewhere the host assembles and uploads the
+//! step's operators.
 
 use super::backflow::DeviceBackflow;
 use super::bodies::{DeviceBodies, RigidParts};
