@@ -11,9 +11,9 @@
 //! cover (penalized.rs), loads the history in a fixed layout of trace points (history.rs),
 //! extracts the rigid motions from the cover's parts, factorizes the inner PCG's cluster blocks
 //! and computes the Schur diagonal from them (cluster.rs). The host still covers the particles
-//! too (without subdivision), from the particle state it reads back each step (a few floats per
-//! particle), for each block's unknowns and band and the Cahouet–Chabard tables: what is
-//! missing for the step to stay wholly on the device. Elsewhere the host assembles and uploads the
+//! too, from the particle state it reads back each step (a few floats per particle), for each
+//! block's unknowns and band, the Cahouet–Chabard tables and the inflow lift: what is missing
+//! for the step to stay wholly on the device. Elsewhere the host assembles and uploads the
 //! step's operators.
 
 use super::backflow::DeviceBackflow;
@@ -405,9 +405,7 @@ impl GpuFluid {
         self.host.device_blocks = s.device_blocks && s.block_jacobi && self.kernels.has("cluster_factor");
         let k_fits = self.gpu.check_size("the f64 system matrix", 8 * self.host.pattern.col_idx.len() as u64).is_ok();
         self.host.device_assembly = self.host.device_blocks && s.device_assembly && s.device_refinement && k_fits && self.kernels.has("penalized_local");
-        // With a body force the host keeps the history load, on its own (subdivided) cover.
-        let pb = &self.host.problem;
-        self.host.device_cover = self.host.device_assembly && s.device_cover && self.bodies.is_some() && pb.body_force.is_none() && self.kernels.has("cover_moments") && pb.cut_levels <= crate::gpu::cover::MAX_LEVELS;
+        self.host.device_cover = self.host.device_assembly && s.device_cover && self.bodies.is_some() && self.kernels.has("cover_moments") && self.host.problem.cut_levels <= crate::gpu::cover::MAX_LEVELS;
     }
 
     /// The device step that corrects with the saddle point of `solve` (its A, Bᵀ, B and
@@ -458,7 +456,7 @@ impl GpuFluid {
                 let (rp, ci, values) = refinement.device_system().context("the device's assembly needs the device's f64 refinement")?;
                 let mesh = match &self.penalized_mesh {
                     Some(m) => m,
-                    None => self.penalized_mesh.insert(PenalizedMesh::new(gpu, &self.tables.tri_nodes, nv / 2, &solve.schur_patch.as_ref().context("the device's assembly goes with the device's blocks")?.dirichlet, &self.host.inflow_values())?),
+                    None => self.penalized_mesh.insert(PenalizedMesh::new(gpu, &self.tables.tri_nodes, nv / 2, &solve.schur_patch.as_ref().context("the device's assembly goes with the device's blocks")?.dirichlet)?),
                 };
                 let targets = PenalizedTargets { system_row_ptr: rp, system_col_idx: ci, system_values: values, a: &a, inv_diag: &pcg_a.inv_diag };
                 let assembly = match (on_device, &self.cover) {
@@ -467,7 +465,7 @@ impl GpuFluid {
                 };
                 assembly.run(gpu, k);
                 self.last_penalized_elements = assembly.slots.count;
-                Some((assembly.slots, assembly.lift))
+                Some(assembly.slots)
             }
             None => {
                 self.last_cover_on_device = false;
@@ -491,7 +489,6 @@ impl GpuFluid {
         let o = Ops { gpu, k, scalars: &outer, partials: &partials };
         let c = Ops { gpu, k, scalars: &check, partials: &partials };
         let bdf2 = self.host.problem.scheme == crate::problem::Scheme::Bdf2 && self.step >= 2;
-        let (slots, penalized_lift) = slots.unzip();
         let (advect, load) = match (&slots, residual.history_on_device) {
             (Some(slots), true) => {
                 let hm = match &self.history_mesh {
@@ -519,8 +516,6 @@ impl GpuFluid {
         let lift_v = gpu.upload("lift v", &residual.inflow_lift[..nv])?;
         let lift_p = gpu.upload("lift p", &residual.inflow_lift[nv..])?;
         let mut assemble = vec![load, o.axpy(nv, ONE, 1.0, &fixed_v, &rhs_v), o.axpy(nv, RAMP, 1.0, &lift_v, &rhs_v), o.copy(np, &fixed_p, &rhs_p), o.axpy(np, RAMP, 1.0, &lift_p, &rhs_p)];
-        // The particles' share of the inflow lift, from the device's assembly.
-        assemble.extend(penalized_lift.as_ref().map(|l| o.axpy(nv, RAMP, 1.0, l, &rhs_v)));
         let backflow = match &residual.backflow {
             Some(table) => DeviceBackflow::new(gpu, k, table, &solve.a, &a.values, &self.u, nv / 2, assembled_here)?,
             None => None,

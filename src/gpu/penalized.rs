@@ -27,21 +27,20 @@ struct GatherParams {
     pad: [u32; 2],
 }
 
-/// What does not change from step to step: each node's elements, the P2 connectivity, the
-/// Dirichlet rows and their values at full inflow (cpu::CpuFluid::inflow_values).
+/// What does not change from step to step: each node's elements, the P2 connectivity and
+/// the Dirichlet rows.
 pub struct PenalizedMesh {
     pub(super) n_nodes: usize,
     pub(super) node_ptr: wgpu::Buffer,
     pub(super) node_elements: wgpu::Buffer,
     pub(super) dirichlet: wgpu::Buffer,
-    inflow: wgpu::Buffer,
 }
 
 impl PenalizedMesh {
-    pub fn new(gpu: &Gpu, tri_nodes: &[u32], n_nodes: usize, dirichlet: &[bool], inflow: &[f64]) -> Result<PenalizedMesh> {
+    pub fn new(gpu: &Gpu, tri_nodes: &[u32], n_nodes: usize, dirichlet: &[bool]) -> Result<PenalizedMesh> {
         let (ptr, elements) = node_elements(tri_nodes, n_nodes);
         let flags: Vec<u32> = dirichlet.iter().map(|&d| d as u32).collect();
-        Ok(PenalizedMesh { n_nodes, node_ptr: gpu.upload("node_ptr", &ptr)?, node_elements: gpu.upload("node elements", &elements)?, dirichlet: gpu.upload("dirichlet rows", &flags)?, inflow: gpu.upload("inflow values", inflow)? })
+        Ok(PenalizedMesh { n_nodes, node_ptr: gpu.upload("node_ptr", &ptr)?, node_elements: gpu.upload("node elements", &elements)?, dirichlet: gpu.upload("dirichlet rows", &flags)? })
     }
 }
 
@@ -75,8 +74,6 @@ struct CoverParts<'a> {
 /// The dispatches that add the particles' share to the targets: local matrices, then rows.
 pub struct DevicePenalized {
     pub slots: PenalizedSlots,
-    /// The particles' share of the inflow lift per velocity row (f32), to add with the ramp.
-    pub lift: wgpu::Buffer,
     dispatches: Vec<Dispatch>,
 }
 
@@ -88,7 +85,7 @@ impl DevicePenalized {
         let mass_local = gpu.zeros("excess mass", (8 * 36 * count) as u64)?;
         let slots = PenalizedSlots { count, slot_of, density, mass_local };
         if count == 0 {
-            return Ok(DevicePenalized { slots, lift: gpu.zeros("penalized lift", 8 * mesh.n_nodes as u64)?, dispatches: Vec::new() });
+            return Ok(DevicePenalized { slots, dispatches: Vec::new() });
         }
         let gradients = gpu.upload("penalized gradients", &pen.gradients)?;
         let part_start = gpu.upload("penalized part_start", &pen.part_start)?;
@@ -98,9 +95,8 @@ impl DevicePenalized {
 
     fn record(gpu: &Gpu, k: &Kernels, slots: PenalizedSlots, parts: CoverParts, mesh: &PenalizedMesh, tri_nodes: &wgpu::Buffer, t: PenalizedTargets) -> Result<DevicePenalized> {
         let count = slots.count;
-        let lift = gpu.zeros("penalized lift", 8 * mesh.n_nodes as u64)?;
         if count == 0 {
-            return Ok(DevicePenalized { slots, lift, dispatches: Vec::new() });
+            return Ok(DevicePenalized { slots, dispatches: Vec::new() });
         }
         let local = gpu.uniform("penalized local", &LocalParams { slots: count as u32, pad: [0; 3] });
         let (gradients, part_start, parts) = (parts.gradients, parts.part_start, parts.parts);
@@ -123,11 +119,9 @@ impl DevicePenalized {
             (16, t.system_values),
             (17, &t.a.values),
             (18, t.inv_diag),
-            (20, &mesh.inflow),
-            (21, &lift),
         ];
         let gather_dispatch = Dispatch { entry: "penalized_gather", bind: k.bind(gpu, "penalized_gather", &gather_binds), groups: k.groups(rows as u32, 64) };
-        Ok(DevicePenalized { slots, lift, dispatches: vec![local_dispatch, gather_dispatch] })
+        Ok(DevicePenalized { slots, dispatches: vec![local_dispatch, gather_dispatch] })
     }
 
     /// The same from the device's cover (cover.wgsl): its slots, gradients, densities and

@@ -138,15 +138,11 @@ pub struct GatherTables<'a> {
     pub system_row_ptr: &'a [u32],
     pub system_col_idx: &'a [u32],
     pub a_row_ptr: &'a [u32],
-    /// Per velocity row its boundary value at full inflow (0 off the inflow).
-    pub inflow: &'a [f64],
 }
 
 /// Adds the local matrices `delta` (LOCAL per slot) onto `system_values` (f64) at every
 /// velocity row touching a covered element, and writes A's values and Jacobi diagonal there.
-/// The inflow columns' share goes into `lift` (−Σ_c δK_rc g_c) at the rows it touches.
-#[allow(clippy::too_many_arguments)]
-pub fn penalized_gather(t: &GatherTables, slot_of: &[u32], delta: &[f64], system_values: &mut [f64], a_values: &mut [f32], inv_diag: &mut [f32], lift: &mut [f32]) {
+pub fn penalized_gather(t: &GatherTables, slot_of: &[u32], delta: &[f64], system_values: &mut [f64], a_values: &mut [f32], inv_diag: &mut [f32]) {
     let nn = t.n_nodes;
     for r in (0..t.dirichlet.len()).filter(|&r| !t.dirichlet[r]) {
         let (ci, node) = (r / nn, r % nn);
@@ -155,11 +151,9 @@ pub fn penalized_gather(t: &GatherTables, slot_of: &[u32], delta: &[f64], system
             continue;
         }
         let (first, first_a) = (t.system_row_ptr[r] as usize, t.a_row_ptr[r] as usize);
-        let mut moved = 0.0;
         for q in 0..(t.a_row_ptr[r + 1] as usize - first_a) {
             let col = t.system_col_idx[first + q] as usize;
-            let boundary = t.dirichlet[col];
-            if boundary && t.inflow[col] == 0.0 {
+            if t.dirichlet[col] {
                 continue;
             }
             let (cj, m) = (col / nn, col % nn);
@@ -175,10 +169,6 @@ pub fn penalized_gather(t: &GatherTables, slot_of: &[u32], delta: &[f64], system
                     sum += delta[LOCAL * s as usize + (6 * ci + la) * 12 + 6 * cj + lb];
                 }
             }
-            if boundary {
-                moved += sum * t.inflow[col];
-                continue;
-            }
             let v = system_values[first + q] + sum;
             system_values[first + q] = v;
             a_values[first_a + q] = v as f32;
@@ -186,6 +176,5 @@ pub fn penalized_gather(t: &GatherTables, slot_of: &[u32], delta: &[f64], system
                 inv_diag[r] = 1.0 / v as f32;
             }
         }
-        lift[r] = -moved as f32;
     }
 }
