@@ -48,6 +48,11 @@ struct Gather {
 @group(0) @binding(18) var<storage, read_write> inv_diag: array<f32>;
 // Per slot the 6×6 excess mass Σ mass ∫χ N_a N_b alone (the history's ρ̃ mass, history.wgsl).
 @group(0) @binding(19) var<storage, read_write> mass_local: array<f64>;
+// Per velocity row its boundary value at full inflow (0 off the inflow), and the inflow lift,
+// particle-free as exported, to which the particles' share −Σ_c δK_rc g_c over the eliminated
+// inflow columns c is added in f64 (the share and the fluid's lift can nearly cancel).
+@group(0) @binding(20) var<storage, read> inflow: array<f64>;
+@group(0) @binding(21) var<storage, read_write> lift: array<f32>;
 
 const PART: u32 = 18u;
 
@@ -174,10 +179,12 @@ fn penalized_gather(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_wo
     let first = system_row_ptr[r];
     let first_a = a_row_ptr[r];
     let len = a_row_ptr[r + 1u] - first_a;
+    var moved = f64(0.0);
     for (var q = 0u; q < len; q++) {
         let col = system_col_idx[first + q];
-        // Boundary columns are eliminated (the inflow's share is in the lift).
-        if (dirichlet[col] != 0u) {
+        // Boundary columns are eliminated: the inflow's go into the lift.
+        let boundary = dirichlet[col] != 0u;
+        if (boundary && inflow[col] == f64(0.0)) {
             continue;
         }
         let cj = col / gp.nodes;
@@ -204,6 +211,10 @@ fn penalized_gather(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_wo
                 sum = sum + delta[144u * s + (6u * ci + la) * 12u + 6u * cj + lb];
             }
         }
+        if (boundary) {
+            moved = moved + sum * inflow[col];
+            continue;
+        }
         let v = system_values[first + q] + sum;
         system_values[first + q] = v;
         a_values[first_a + q] = f32(v);
@@ -211,4 +222,5 @@ fn penalized_gather(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_wo
             inv_diag[r] = 1.0 / f32(v);
         }
     }
+    lift[r] = f32(f64(lift[r]) - moved);
 }

@@ -56,17 +56,20 @@ fn row_difference<T: Copy + Into<f64>>(got_m: &Csr32, got: &[T], want_m: &Csr32,
     worst
 }
 
-/// The twins' assembly onto the device export `dev`: K in f64, A and its inverse diagonal.
-fn twin_assembly(dev: &StepOperators, tri_nodes: &[u32]) -> (Vec<f64>, Vec<f32>, Vec<f32>) {
+/// The twins' assembly onto the device export `dev`: K in f64, A and its inverse diagonal, and
+/// the velocity rows' inflow lift with the particles' share (`inflow`: each velocity row's value
+/// at full inflow).
+type TwinAssembly = (Vec<f64>, Vec<f32>, Vec<f32>, Vec<f32>);
+fn twin_assembly(dev: &StepOperators, tri_nodes: &[u32], inflow: &[f64]) -> TwinAssembly {
     let pen = dev.penalized.as_ref().expect("exported for the device's assembly");
     let nn = dev.n_velocity / 2;
     let (node_ptr, node_elems) = node_elements(tri_nodes, nn);
     let dirichlet = &dev.schur_patch.as_ref().expect("exported with the device's blocks").dirichlet;
-    let tables = GatherTables { n_nodes: nn, dirichlet, node_ptr: &node_ptr, node_elements: &node_elems, tri_nodes, system_row_ptr: &dev.system.row_ptr, system_col_idx: &dev.system.col_idx, a_row_ptr: &dev.a.row_ptr };
+    let tables = GatherTables { n_nodes: nn, dirichlet, node_ptr: &node_ptr, node_elements: &node_elems, tri_nodes, system_row_ptr: &dev.system.row_ptr, system_col_idx: &dev.system.col_idx, a_row_ptr: &dev.a.row_ptr, inflow };
     let delta: Vec<f64> = (0..pen.elements.len()).flat_map(|s| penalized_local(pen, s)).collect();
-    let (mut k, mut a, mut inv) = (dev.system_f64.to_vec(), dev.a.values.clone(), dev.a.inverse_diagonal());
-    penalized_gather(&tables, &pen.slot_of, &delta, &mut k, &mut a, &mut inv);
-    (k, a, inv)
+    let (mut k, mut a, mut inv, mut lift) = (dev.system_f64.to_vec(), dev.a.values.clone(), dev.a.inverse_diagonal(), dev.inflow_lift[..dev.n_velocity].to_vec());
+    penalized_gather(&tables, &pen.slot_of, &delta, &mut k, &mut a, &mut inv, &mut lift);
+    (k, a, inv, lift)
 }
 
 fn max_rel(a: &[f32], b: &[f32]) -> f64 {
@@ -87,30 +90,34 @@ fn the_device_assembly_of_the_particles_share_matches_its_twins_and_the_host() {
     let dirichlet = &dev.schur_patch.as_ref().unwrap().dirichlet;
     let nn = dev.n_velocity / 2;
     let (node_ptr, node_elems) = node_elements(&tri_nodes, nn);
-    let (k_twin, a_twin, inv_twin) = twin_assembly(&dev, &tri_nodes);
+    let inflow = host.inflow_values();
+    let (k_twin, a_twin, inv_twin, lift_twin) = twin_assembly(&dev, &tri_nodes, &inflow);
     let k_vs_host = row_difference(&dev.system, &k_twin, &full.system, &full.system_f64);
     let a_vs_host = row_difference(&dev.a, &a_twin, &full.a, &full.a.values);
     let inv_vs_host = max_rel(&inv_twin, &full.a.inverse_diagonal());
     eprintln!("twins vs host ({} covered elements, {parts} parts, {runs} of the mean form): K {k_vs_host:.1e}, A {a_vs_host:.1e}, 1/diag(A) {inv_vs_host:.1e}", pen.elements.len());
     assert!(k_vs_host < 1e-12 && a_vs_host < 3e-7 && inv_vs_host < 3e-7);
-    // The particles' share of the eliminated inflow columns goes into the lift on the host.
+    // The particles' share of the eliminated inflow columns goes into the lift on the device;
+    // without it the export's lift is the particle-free one.
     let lift_scale = full.inflow_lift.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-    let lift = dev.inflow_lift.iter().zip(&full.inflow_lift).map(|(x, y)| (x - y).abs() / lift_scale).fold(0.0, f32::max);
-    // f₀'s velocity load (the buoyancy) is the device's (below); the rest is the host's.
     let nv = dev.n_velocity;
+    let lift = lift_twin.iter().zip(&full.inflow_lift[..nv]).map(|(x, y)| (x - y).abs() / lift_scale).fold(0.0, f32::max);
+    assert!(dev.inflow_lift[nv..] == full.inflow_lift[nv..], "the pressure rows' lift has no particle share");
+    let without = dev.inflow_lift.iter().zip(&full.inflow_lift).map(|(x, y)| (x - y).abs() / lift_scale).fold(0.0, f32::max);
+    assert!(without > 1e-2, "the particles' share of the lift is {without:.1e}: the test would not see it missing");
+    // f₀'s velocity load (the buoyancy) is the device's (below); the rest is the host's.
     assert!(dev.rhs_fixed[..nv].iter().all(|&v| v == 0.0) && dev.rhs_fixed[nv..] == full.rhs_fixed[nv..]);
-    eprintln!("exported right-hand side: inflow lift within {lift:.1e}");
+    eprintln!("exported right-hand side with the twins' share of the inflow lift: within {lift:.1e} ({without:.1e} without it)");
     assert!(lift < 1e-6);
-    // Where the device covers the particles, the export lists only the inflow's covered
-    // elements: the same lift, the same count.
+    // Where the device covers the particles, the export lists none of them, only their count,
+    // and the same particle-free lift.
     let text = common::SETTLING_20.replace("epsilon = 1.0e-2", "epsilon = 1.0e-4").replace("region = [0.02,", "region = [0.0,").replace("nx = 25", "nx = 50").replace("ny = 10", "ny = 20");
     let mut f = CpuFluid::new(Scene::from_str(&text, Path::new("settling.toml")).unwrap().problem).unwrap();
     step(&mut f, &mut StageTimes::default()).unwrap();
     (f.device_blocks, f.device_assembly, f.device_cover) = (true, true, true);
     let inflow_only = f.step_operators(2).unwrap();
     let listed = inflow_only.penalized.as_ref().unwrap();
-    eprintln!("with the device's cover the export lists {} of {} covered elements (those at the inflow)", listed.elements.len(), listed.covered);
-    assert!(listed.covered == pen.elements.len() && !listed.elements.is_empty() && listed.elements.len() < pen.elements.len() / 4);
+    assert!(listed.covered == pen.elements.len() && listed.elements.is_empty() && listed.parts.is_empty());
     assert_eq!(inflow_only.inflow_lift, dev.inflow_lift);
 
     // The history's load: the host's operator on its compact points, the twins on seven points
@@ -150,8 +157,9 @@ fn the_device_assembly_of_the_particles_share_matches_its_twins_and_the_host() {
     let (rp, ci, values) = (gpu.upload("rp", &dev.system.row_ptr).unwrap(), gpu.upload("ci", &dev.system.col_idx).unwrap(), gpu.upload("k", &dev.system_f64).unwrap());
     let inv = gpu.upload("inv", &dev.a.inverse_diagonal()).unwrap();
     let tri = gpu.upload("tri", &tri_nodes).unwrap();
-    let mesh = PenalizedMesh::new(&gpu, &tri_nodes, nn, dirichlet).unwrap();
-    let targets = PenalizedTargets { system_row_ptr: &rp, system_col_idx: &ci, system_values: &values, a: &a, inv_diag: &inv };
+    let mesh = PenalizedMesh::new(&gpu, &tri_nodes, nn, dirichlet, &inflow).unwrap();
+    let lift_buf = gpu.upload("lift", &dev.inflow_lift[..dev.n_velocity]).unwrap();
+    let targets = PenalizedTargets { system_row_ptr: &rp, system_col_idx: &ci, system_values: &values, a: &a, inv_diag: &inv, lift: &lift_buf };
     let assembly = DevicePenalized::new(&gpu, &k, pen, &mesh, &tri, targets).unwrap();
     assembly.run(&gpu, &k);
     let slots = assembly.slots;
@@ -159,6 +167,8 @@ fn the_device_assembly_of_the_particles_share_matches_its_twins_and_the_host() {
     let k_dev: Vec<f64> = gpu.read(&values, k_twin.len()).unwrap();
     let a_dev: Vec<f32> = gpu.read(&a.values, a_twin.len()).unwrap();
     let inv_dev: Vec<f32> = gpu.read(&inv, inv_twin.len()).unwrap();
+    let lift_dev: Vec<f32> = gpu.read(&lift_buf, lift_twin.len()).unwrap();
+    assert!(lift_dev == lift_twin, "penalized_gather's share of the lift differs from its twin's");
     let k_vs_twin = k_dev.iter().zip(&k_twin).map(|(x, y)| (x - y).abs() / y.abs().max(f64::MIN_POSITIVE)).fold(0.0, f64::max);
     let a_vs_twin = max_rel(&a_dev, &a_twin);
     let inv_vs_twin = max_rel(&inv_dev, &inv_twin);
@@ -183,10 +193,10 @@ fn the_device_assembly_of_the_particles_share_matches_its_twins_and_the_host() {
 #[test]
 fn the_pointwise_cut_form_assembles_as_on_the_host() {
     let (full, tri_nodes, _) = operators_with(false, "epsilon = 1.0e-4\ncut_form = \"pointwise\"");
-    let (dev, _, _) = operators_with(true, "epsilon = 1.0e-4\ncut_form = \"pointwise\"");
+    let (dev, _, host) = operators_with(true, "epsilon = 1.0e-4\ncut_form = \"pointwise\"");
     let pen = dev.penalized.as_ref().unwrap();
     assert!(pen.parts.iter().all(|p| p.eta == 0.0) && pen.parts.iter().any(|p| p.excess > 0.0));
-    let (k_twin, _, _) = twin_assembly(&dev, &tri_nodes);
+    let (k_twin, _, _, _) = twin_assembly(&dev, &tri_nodes, &host.inflow_values());
     let k_vs_host = row_difference(&dev.system, &k_twin, &full.system, &full.system_f64);
     eprintln!("pointwise cut form: twins vs host K {k_vs_host:.1e}");
     assert!(k_vs_host < 1e-12);

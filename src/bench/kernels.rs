@@ -343,8 +343,9 @@ fn assembly_lists(gpu: &Gpu, k: &Kernels, count: usize) -> Result<(Timed, Timed)
     let (rp, ci, values) = (gpu.upload("row_ptr", &ops.system.row_ptr)?, gpu.upload("col_idx", &ops.system.col_idx)?, gpu.upload("values f64", &ops.system_f64)?);
     let inv = gpu.upload("inverse diagonal", &ops.a.inverse_diagonal())?;
     let tri_nodes = gpu.upload("tri_nodes", &tri)?;
-    let mesh = PenalizedMesh::new(gpu, &tri, nn, dirichlet)?;
-    let targets = PenalizedTargets { system_row_ptr: &rp, system_col_idx: &ci, system_values: &values, a: &a, inv_diag: &inv };
+    let mesh = PenalizedMesh::new(gpu, &tri, nn, dirichlet, &host.inflow_values())?;
+    let lift = gpu.upload("lift v", &ops.inflow_lift[..nv])?;
+    let targets = PenalizedTargets { system_row_ptr: &rp, system_col_idx: &ci, system_values: &values, a: &a, inv_diag: &inv, lift: &lift };
     let assembly = DevicePenalized::new(gpu, k, pen, &mesh, &tri_nodes, targets)?;
     let mut touched = vec![false; nv];
     for &t in &pen.elements {

@@ -17,7 +17,11 @@ pub type RigidPart = (usize, [f64; MOMENTS], [[f64; 2]; 3]);
 impl CpuFluid {
     /// The cover of obstacles and particles at the current positions.
     pub fn cover_particles(&mut self) {
-        self.cover = Cover::new(&self.space.mesh, &self.locator, &bodies(&self.problem.obstacles, &self.particles), self.problem.cut_levels);
+        // Where the device covers the particles itself, the host's cover only serves the
+        // preconditioners' tables and the clusters, which need each element's covered area
+        // (exact at any level): no subdivision.
+        let levels = if self.device_cover { 0 } else { self.problem.cut_levels };
+        self.cover = Cover::new(&self.space.mesh, &self.locator, &bodies(&self.problem.obstacles, &self.particles), levels);
         self.history.resize(self.cover.total_points(), [0.0; 2]);
     }
 

@@ -152,7 +152,8 @@ pub struct StepOperators {
     /// Velocity rows × (2 × trace points): the load of the history values.
     pub history_load: Csr32,
     /// Right-hand side without history and with zero inflow, and the lift of the inflow at full
-    /// strength (inflow ramp factor 1): rhs = H h + f₀ + s(t) lift.
+    /// strength (inflow ramp factor 1): rhs = H h + f₀ + s(t) lift. With the device's assembly
+    /// the lift lacks the particles' share, which the device adds (penalized_gather).
     pub rhs_fixed: Vec<f32>,
     pub inflow_lift: Vec<f32>,
     /// Where the characteristics start: non-cut elements' quadrature points, cut elements' six
@@ -304,10 +305,9 @@ impl CpuFluid {
         }
         // The history load and everything built from the matrix read the assembly only: two
         // threads, each part computed as on one (the same values on any machine).
-        let inflow = self.nonzero_dirichlet(late);
         let this = &*self;
         let ((history_load, trace_points), (system, system_f64, a, bt, b, blocks, backflow, tables, penalized)) = std::thread::scope(|s| {
-            let penalized = on_device.then(|| s.spawn(|| this.penalized_elements(mass_factor, &inflow)));
+            let penalized = on_device.then(|| s.spawn(|| this.penalized_elements(mass_factor)));
             let history = s.spawn(|| match history_on_device {
                 true => (Csr32 { row_ptr: vec![0; nv + 1], ..Default::default() }, Vec::new()),
                 false => this.history_operator(mass_factor, &dirichlet),
@@ -331,10 +331,6 @@ impl CpuFluid {
             let penalized = penalized.map(|p| p.join().expect("the covered points' thread"));
             (history.join().expect("the history load's thread"), (system, system_f64, a, bt, b, blocks, backflow, tables, penalized))
         });
-        let mut inflow_lift = inflow_lift;
-        if let Some(pen) = &penalized {
-            self.add_penalized_lift(pen, &dirichlet, &inflow, &mut inflow_lift);
-        }
         let (pressure_mass_inverse, pressure_laplacian, mut schur_patch) = tables;
         schur_patch.dirichlet = dirichlet;
         (self.step, self.t, self.x, self.x_prev, self.history) = (saved.0, saved.1, saved.2, saved.3, saved.4);

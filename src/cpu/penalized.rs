@@ -9,7 +9,6 @@ use super::fluid::CpuFluid;
 use crate::fem::basis::bary_gradients;
 use crate::fem::moments::MOMENTS;
 use crate::problem::CutPenalty;
-use std::collections::HashMap;
 
 /// Marks an element no particle covers in `PenalizedElements::slot_of`.
 pub const NO_SLOT: u32 = u32::MAX;
@@ -40,7 +39,7 @@ pub struct PenalizedElements {
     pub part_start: Vec<u32>,
     pub parts: Vec<PenalizedPart>,
     /// Elements the particles cover: all of `elements`, or more where the device covers them
-    /// itself and the export lists only those that touch the inflow (for the lift).
+    /// itself and the export lists none.
     pub covered: usize,
 }
 
@@ -53,17 +52,14 @@ impl CpuFluid {
     }
 
     /// The particles' parts of every covered element, with `mass_factor` the BDF coefficient;
-    /// only of those with a node in `inflow` where the device covers the particles itself.
-    pub(super) fn penalized_elements(&self, mass_factor: f64, inflow: &HashMap<usize, [f64; 2]>) -> PenalizedElements {
+    /// none where the device covers the particles itself (only their count).
+    pub(super) fn penalized_elements(&self, mass_factor: f64) -> PenalizedElements {
         let pb = &self.problem;
         let n_obstacles = pb.obstacles.len() as u32;
         let covered = self.cover.covered_elements();
         let mut out = PenalizedElements { slot_of: vec![NO_SLOT; self.space.mesh.triangles.len()], part_start: vec![0], covered: covered.len(), ..Default::default() };
         let mut by_body: Vec<(u32, [f64; MOMENTS])> = Vec::new();
-        for &t in covered {
-            if self.device_cover && !self.space.elements[t].iter().any(|n| inflow.contains_key(n)) {
-                continue;
-            }
+        for &t in covered.iter().filter(|_| !self.device_cover) {
             let v = self.space.mesh.triangles[t].map(|i| self.space.mesh.points[i]);
             let (g, _) = bary_gradients(&v);
             let h = self.element_size[t];
@@ -89,32 +85,18 @@ impl CpuFluid {
         out
     }
 
-    /// Adds the particles' share to the inflow `lift`: the symmetric elimination moves
-    /// −K_jr g_r of each boundary column r into the right-hand side, and the particle-free
-    /// columns lack the particles' part. The few covered elements with a nonzero boundary
-    /// value take their local matrices from the kernel's twin.
-    pub(super) fn add_penalized_lift(&self, pen: &PenalizedElements, dirichlet: &[bool], given: &HashMap<usize, [f64; 2]>, lift: &mut [f32]) {
+    /// Per velocity row (u_x of every node, then u_y) its boundary value at full inflow, 0 off
+    /// the boundary: the columns whose particle share the device's assembly moves into the lift
+    /// (the symmetric elimination moves −K_jr g_r of each boundary column r there).
+    pub fn inflow_values(&self) -> Vec<f64> {
         let nn = self.space.n_velocity_nodes();
-        for (s, &t) in pen.elements.iter().enumerate() {
-            let el = self.space.elements[t as usize];
-            if !el.iter().any(|n| given.contains_key(n)) {
-                continue;
-            }
-            let local = crate::gpu::penalized_twins::penalized_local(pen, s);
-            for (i, a) in (0..2).flat_map(|i| (0..6).map(move |a| (i, a))) {
-                let row = i * nn + el[a];
-                if dirichlet[row] {
-                    continue;
-                }
-                let moved: f64 = (0..2).flat_map(|j| (0..6).map(move |b| (j, b))).filter_map(|(j, b)| given.get(&el[b]).map(|g| local[(6 * i + a) * 12 + 6 * j + b] * g[j])).sum();
-                lift[row] = (lift[row] as f64 - moved) as f32;
+        let mut out = vec![0.0; 2 * nn];
+        for (node, roles) in &self.boundary_nodes {
+            if let Some(g) = self.problem.dirichlet(roles, self.space.nodes[*node], 1e30) {
+                (out[*node], out[nn + *node]) = (g[0], g[1]);
             }
         }
-    }
-
-    /// The boundary nodes with a nonzero velocity at time `late`, and that velocity.
-    pub(super) fn nonzero_dirichlet(&self, late: f64) -> HashMap<usize, [f64; 2]> {
-        self.boundary_nodes.iter().filter_map(|(node, roles)| self.problem.dirichlet(roles, self.space.nodes[*node], late).filter(|g| *g != [0.0; 2]).map(|g| (*node, g))).collect()
+        out
     }
 
     /// The assembled matrix without the particles (`assembled`), for the device to add them.

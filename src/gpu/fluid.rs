@@ -11,9 +11,9 @@
 //! cover (penalized.rs), loads the history in a fixed layout of trace points (history.rs),
 //! extracts the rigid motions from the cover's parts, factorizes the inner PCG's cluster blocks
 //! and computes the Schur diagonal from them (cluster.rs). The host still covers the particles
-//! too, from the particle state it reads back each step (a few floats per particle), for each
-//! block's unknowns and band, the Cahouet–Chabard tables and the inflow lift: what is missing
-//! for the step to stay wholly on the device. Elsewhere the host assembles and uploads the
+//! too (without subdivision), from the particle state it reads back each step (a few floats per
+//! particle), for each block's unknowns and band and the Cahouet–Chabard tables: what is
+//! missing for the step to stay wholly on the device. Elsewhere the host assembles and uploads the
 //! step's operators.
 
 use super::backflow::DeviceBackflow;
@@ -405,7 +405,9 @@ impl GpuFluid {
         self.host.device_blocks = s.device_blocks && s.block_jacobi && self.kernels.has("cluster_factor");
         let k_fits = self.gpu.check_size("the f64 system matrix", 8 * self.host.pattern.col_idx.len() as u64).is_ok();
         self.host.device_assembly = self.host.device_blocks && s.device_assembly && s.device_refinement && k_fits && self.kernels.has("penalized_local");
-        self.host.device_cover = self.host.device_assembly && s.device_cover && self.bodies.is_some() && self.kernels.has("cover_moments") && self.host.problem.cut_levels <= crate::gpu::cover::MAX_LEVELS;
+        // With a body force the host keeps the history load, on its own (subdivided) cover.
+        let pb = &self.host.problem;
+        self.host.device_cover = self.host.device_assembly && s.device_cover && self.bodies.is_some() && pb.body_force.is_none() && self.kernels.has("cover_moments") && pb.cut_levels <= crate::gpu::cover::MAX_LEVELS;
     }
 
     /// The device step that corrects with the saddle point of `solve` (its A, Bᵀ, B and
@@ -444,6 +446,8 @@ impl GpuFluid {
             Some(system) => Refinement::with_device_system(gpu, k, residual.system.n_rows(), nv, system, buffers)?,
             None => Refinement::new(gpu, k, &residual.system.row_ptr, &residual.system.col_idx, &residual.system_f64, nv, buffers, self.settings.device_refinement)?,
         };
+        // The inflow lift: the device's assembly adds the particles' share to it.
+        let lift_v = gpu.upload("lift v", &residual.inflow_lift[..nv])?;
         // The particles' share of A and K, on the device, before anything reads them.
         let slots = match &solve.penalized {
             Some(pen) => {
@@ -456,9 +460,9 @@ impl GpuFluid {
                 let (rp, ci, values) = refinement.device_system().context("the device's assembly needs the device's f64 refinement")?;
                 let mesh = match &self.penalized_mesh {
                     Some(m) => m,
-                    None => self.penalized_mesh.insert(PenalizedMesh::new(gpu, &self.tables.tri_nodes, nv / 2, &solve.schur_patch.as_ref().context("the device's assembly goes with the device's blocks")?.dirichlet)?),
+                    None => self.penalized_mesh.insert(PenalizedMesh::new(gpu, &self.tables.tri_nodes, nv / 2, &solve.schur_patch.as_ref().context("the device's assembly goes with the device's blocks")?.dirichlet, &self.host.inflow_values())?),
                 };
-                let targets = PenalizedTargets { system_row_ptr: rp, system_col_idx: ci, system_values: values, a: &a, inv_diag: &pcg_a.inv_diag };
+                let targets = PenalizedTargets { system_row_ptr: rp, system_col_idx: ci, system_values: values, a: &a, inv_diag: &pcg_a.inv_diag, lift: &lift_v };
                 let assembly = match (on_device, &self.cover) {
                     (true, Some(cover)) => DevicePenalized::from_cover(gpu, k, cover, pen.covered, mesh, &self.mesh.tri_nodes, targets)?,
                     _ => DevicePenalized::new(gpu, k, pen, mesh, &self.mesh.tri_nodes, targets)?,
@@ -513,7 +517,6 @@ impl GpuFluid {
         let advect = vec![advect];
         let fixed_v = gpu.upload("rhs fixed v", &residual.rhs_fixed[..nv])?;
         let fixed_p = gpu.upload("rhs fixed p", &residual.rhs_fixed[nv..])?;
-        let lift_v = gpu.upload("lift v", &residual.inflow_lift[..nv])?;
         let lift_p = gpu.upload("lift p", &residual.inflow_lift[nv..])?;
         let mut assemble = vec![load, o.axpy(nv, ONE, 1.0, &fixed_v, &rhs_v), o.axpy(nv, RAMP, 1.0, &lift_v, &rhs_v), o.copy(np, &fixed_p, &rhs_p), o.axpy(np, RAMP, 1.0, &lift_p, &rhs_p)];
         let backflow = match &residual.backflow {

@@ -27,20 +27,21 @@ struct GatherParams {
     pad: [u32; 2],
 }
 
-/// What does not change from step to step: each node's elements, the P2 connectivity and
-/// the Dirichlet rows.
+/// What does not change from step to step: each node's elements, the P2 connectivity, the
+/// Dirichlet rows and their values at full inflow (cpu::CpuFluid::inflow_values).
 pub struct PenalizedMesh {
     pub(super) n_nodes: usize,
     pub(super) node_ptr: wgpu::Buffer,
     pub(super) node_elements: wgpu::Buffer,
     pub(super) dirichlet: wgpu::Buffer,
+    inflow: wgpu::Buffer,
 }
 
 impl PenalizedMesh {
-    pub fn new(gpu: &Gpu, tri_nodes: &[u32], n_nodes: usize, dirichlet: &[bool]) -> Result<PenalizedMesh> {
+    pub fn new(gpu: &Gpu, tri_nodes: &[u32], n_nodes: usize, dirichlet: &[bool], inflow: &[f64]) -> Result<PenalizedMesh> {
         let (ptr, elements) = node_elements(tri_nodes, n_nodes);
         let flags: Vec<u32> = dirichlet.iter().map(|&d| d as u32).collect();
-        Ok(PenalizedMesh { n_nodes, node_ptr: gpu.upload("node_ptr", &ptr)?, node_elements: gpu.upload("node elements", &elements)?, dirichlet: gpu.upload("dirichlet rows", &flags)? })
+        Ok(PenalizedMesh { n_nodes, node_ptr: gpu.upload("node_ptr", &ptr)?, node_elements: gpu.upload("node elements", &elements)?, dirichlet: gpu.upload("dirichlet rows", &flags)?, inflow: gpu.upload("inflow values", inflow)? })
     }
 }
 
@@ -52,6 +53,8 @@ pub struct PenalizedTargets<'a> {
     pub system_values: &'a wgpu::Buffer,
     pub a: &'a DeviceCsr,
     pub inv_diag: &'a wgpu::Buffer,
+    /// The velocity rows' inflow lift (f32), particle-free: the particles' share is added.
+    pub lift: &'a wgpu::Buffer,
 }
 
 /// The step's covered elements on the device, as the history's load reads them.
@@ -119,6 +122,8 @@ impl DevicePenalized {
             (16, t.system_values),
             (17, &t.a.values),
             (18, t.inv_diag),
+            (20, &mesh.inflow),
+            (21, t.lift),
         ];
         let gather_dispatch = Dispatch { entry: "penalized_gather", bind: k.bind(gpu, "penalized_gather", &gather_binds), groups: k.groups(rows as u32, 64) };
         Ok(DevicePenalized { slots, dispatches: vec![local_dispatch, gather_dispatch] })

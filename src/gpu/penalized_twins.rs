@@ -138,11 +138,16 @@ pub struct GatherTables<'a> {
     pub system_row_ptr: &'a [u32],
     pub system_col_idx: &'a [u32],
     pub a_row_ptr: &'a [u32],
+    /// Per velocity row its boundary value at full inflow (0 off the inflow).
+    pub inflow: &'a [f64],
 }
 
 /// Adds the local matrices `delta` (LOCAL per slot) onto `system_values` (f64) at every
 /// velocity row touching a covered element, and writes A's values and Jacobi diagonal there.
-pub fn penalized_gather(t: &GatherTables, slot_of: &[u32], delta: &[f64], system_values: &mut [f64], a_values: &mut [f32], inv_diag: &mut [f32]) {
+/// The inflow columns' share, −Σ_c δK_rc g_c, is added in f64 to `lift` (the particle-free
+/// inflow lift) at the rows it touches.
+#[allow(clippy::too_many_arguments)]
+pub fn penalized_gather(t: &GatherTables, slot_of: &[u32], delta: &[f64], system_values: &mut [f64], a_values: &mut [f32], inv_diag: &mut [f32], lift: &mut [f32]) {
     let nn = t.n_nodes;
     for r in (0..t.dirichlet.len()).filter(|&r| !t.dirichlet[r]) {
         let (ci, node) = (r / nn, r % nn);
@@ -151,9 +156,11 @@ pub fn penalized_gather(t: &GatherTables, slot_of: &[u32], delta: &[f64], system
             continue;
         }
         let (first, first_a) = (t.system_row_ptr[r] as usize, t.a_row_ptr[r] as usize);
+        let mut moved = 0.0;
         for q in 0..(t.a_row_ptr[r + 1] as usize - first_a) {
             let col = t.system_col_idx[first + q] as usize;
-            if t.dirichlet[col] {
+            let boundary = t.dirichlet[col];
+            if boundary && t.inflow[col] == 0.0 {
                 continue;
             }
             let (cj, m) = (col / nn, col % nn);
@@ -169,6 +176,10 @@ pub fn penalized_gather(t: &GatherTables, slot_of: &[u32], delta: &[f64], system
                     sum += delta[LOCAL * s as usize + (6 * ci + la) * 12 + 6 * cj + lb];
                 }
             }
+            if boundary {
+                moved += sum * t.inflow[col];
+                continue;
+            }
             let v = system_values[first + q] + sum;
             system_values[first + q] = v;
             a_values[first_a + q] = v as f32;
@@ -176,5 +187,6 @@ pub fn penalized_gather(t: &GatherTables, slot_of: &[u32], delta: &[f64], system
                 inv_diag[r] = 1.0 / v as f32;
             }
         }
+        lift[r] = (lift[r] as f64 - moved) as f32;
     }
 }
