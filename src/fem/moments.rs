@@ -76,27 +76,15 @@ pub fn whole_element(area: f64) -> [f64; MOMENTS] {
 /// The moments of degrees 3 and 2 from those of degree 4 (the first 15 of `m4`), by Σλ = 1, in
 /// the kernels' order of additions (penalized.wgsl in f64, bodies.wgsl in f32).
 pub fn lower_twice<T: Copy + Default + std::ops::Add<Output = T>>(m4: &[T]) -> ([T; 10], [T; 6]) {
-    let mut m3 = [T::default(); 10];
-    for s in 0..4 {
-        for k in 0..=s {
-            let j = s - k;
-            m3[index(j, k)] = m4[index(j, k)] + m4[index(j + 1, k)] + m4[index(j, k + 1)];
-        }
-    }
-    let mut m2 = [T::default(); 6];
-    for s in 0..3 {
-        for k in 0..=s {
-            let j = s - k;
-            m2[index(j, k)] = m3[index(j, k)] + m3[index(j + 1, k)] + m3[index(j, k + 1)];
-        }
-    }
-    (m3, m2)
+    let m3 = lower(m4, 4);
+    let m2 = lower(&m3, 3);
+    (m3.try_into().unwrap_or_else(|_| unreachable!("10 moments of degree 3")), m2.try_into().unwrap_or_else(|_| unreachable!("6 moments of degree 2")))
 }
 
 /// The moments of degree `degree − 1` from those of `degree`, by Σλ = 1.
-pub fn lower(m: &[f64], degree: usize) -> Vec<f64> {
+pub fn lower<T: Copy + Default + std::ops::Add<Output = T>>(m: &[T], degree: usize) -> Vec<T> {
     let n = degree * (degree + 1) / 2;
-    let mut out = vec![0.0; n];
+    let mut out = vec![T::default(); n];
     for s in 0..degree {
         for k in 0..=s {
             let j = s - k;
