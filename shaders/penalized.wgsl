@@ -22,8 +22,9 @@ struct Gather {
     // Velocity rows, and P2 nodes (u_y of node a is row nodes + a).
     rows: u32,
     nodes: u32,
+    // The system's values from this index on are in system_values_hi (above one binding).
+    split: u32,
     pad0: u32,
-    pad1: u32,
 }
 
 @group(0) @binding(0) var<uniform> lp: Local;
@@ -44,6 +45,7 @@ struct Gather {
 @group(0) @binding(14) var<storage, read> system_col_idx: array<u32>;
 @group(0) @binding(15) var<storage, read> a_row_ptr: array<u32>;
 @group(0) @binding(16) var<storage, read_write> system_values: array<f64>;
+@group(0) @binding(22) var<storage, read_write> system_values_hi: array<f64>;
 @group(0) @binding(17) var<storage, read_write> a_values: array<f32>;
 @group(0) @binding(18) var<storage, read_write> inv_diag: array<f32>;
 // Per slot the 6×6 excess mass Σ mass ∫χ N_a N_b alone (the history's ρ̃ mass, history.wgsl).
@@ -55,6 +57,21 @@ struct Gather {
 @group(0) @binding(21) var<storage, read_write> lift: array<f32>;
 
 const PART: u32 = 18u;
+
+fn system_value(k: u32) -> f64 {
+    if (k < gp.split) {
+        return system_values[k];
+    }
+    return system_values_hi[k - gp.split];
+}
+
+fn set_system_value(k: u32, v: f64) {
+    if (k < gp.split) {
+        system_values[k] = v;
+    } else {
+        system_values_hi[k - gp.split] = v;
+    }
+}
 
 fn derivative(a: u32, k: u32, x: u32) -> f64 {
     return f64(p2_derivative(a, k, x));
@@ -215,8 +232,8 @@ fn penalized_gather(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_wo
             moved = moved + sum * inflow[col];
             continue;
         }
-        let v = system_values[first + q] + sum;
-        system_values[first + q] = v;
+        let v = system_value(first + q) + sum;
+        set_system_value(first + q, v);
         a_values[first_a + q] = f32(v);
         if (col == r) {
             inv_diag[r] = 1.0 / f32(v);

@@ -9,13 +9,15 @@ struct Refine {
     nv: u32,
     // The correction's scale s: the residual is handed to f32 as r / s, and x += s · δ.
     scale: f32,
-    pad: u32,
+    // K's values from this index on are in values_hi (K above one storage binding).
+    split: u32,
 }
 
 @group(0) @binding(0) var<uniform> refine: Refine;
 @group(0) @binding(1) var<storage, read> row_ptr: array<u32>;
 @group(0) @binding(2) var<storage, read> col_idx: array<u32>;
 @group(0) @binding(3) var<storage, read> values: array<f64>;
+@group(0) @binding(14) var<storage, read> values_hi: array<f64>;
 @group(0) @binding(4) var<storage, read_write> x: array<f64>;
 // f32 inputs, velocity part and pressure part: the right-hand side, the correction or the state.
 @group(0) @binding(5) var<storage, read> in_v: array<f32>;
@@ -26,6 +28,13 @@ struct Refine {
 
 fn row(g: vec3<u32>, w: vec3<u32>) -> u32 {
     return g.x + g.y * w.x * 256u;
+}
+
+fn value(k: u32) -> f64 {
+    if (k < refine.split) {
+        return values[k];
+    }
+    return values_hi[k - refine.split];
 }
 
 fn input(i: u32) -> f32 {
@@ -61,7 +70,7 @@ fn refine_residual(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_wor
     }
     var r = f64(input(i));
     for (var k = row_ptr[i]; k < row_ptr[i + 1u]; k = k + 1u) {
-        r = r - values[k] * x[col_idx[k]];
+        r = r - value(k) * x[col_idx[k]];
     }
     output(i, f32(r / f64(refine.scale)));
 }
@@ -88,7 +97,8 @@ fn refine_narrow(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workg
 // entries it touches: system[index[e]] = base[e] + term[e].
 struct Patch {
     n_entries: u32,
-    pad0: u32,
+    // K's values from this index on are in patched_hi.
+    split: u32,
     pad1: u32,
     pad2: u32,
 }
@@ -98,12 +108,28 @@ struct Patch {
 @group(0) @binding(11) var<storage, read_write> patch_base: array<f64>;
 @group(0) @binding(12) var<storage, read> patch_term: array<f32>;
 @group(0) @binding(13) var<storage, read_write> patched: array<f64>;
+@group(0) @binding(15) var<storage, read_write> patched_hi: array<f64>;
+
+fn patched_value(k: u32) -> f64 {
+    if (k < pp.split) {
+        return patched[k];
+    }
+    return patched_hi[k - pp.split];
+}
+
+fn set_patched(k: u32, v: f64) {
+    if (k < pp.split) {
+        patched[k] = v;
+    } else {
+        patched_hi[k - pp.split] = v;
+    }
+}
 
 @compute @workgroup_size(64)
 fn refine_patch(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
     let e = g.x + g.y * w.x * 64u;
     if (e < pp.n_entries) {
-        patched[patch_index[e]] = patch_base[e] + f64(patch_term[e]);
+        set_patched(patch_index[e], patch_base[e] + f64(patch_term[e]));
     }
 }
 
@@ -112,6 +138,6 @@ fn refine_patch(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgr
 fn refine_rebase(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
     let e = g.x + g.y * w.x * 64u;
     if (e < pp.n_entries) {
-        patch_base[e] = patched[patch_index[e]];
+        patch_base[e] = patched_value(patch_index[e]);
     }
 }

@@ -335,7 +335,7 @@ fn a_buffer_beyond_the_adapter_limits_is_a_clear_error() {
 
 /// refine.wgsl against its twins (on a device with SHADER_F64, which the software adapter has):
 /// the first half of the velocity block's rows stand in for velocity rows, the rest for
-/// pressure rows.
+/// pressure rows. The f64 values are split over two bindings, as on meshes above one binding.
 #[test]
 fn refinement_kernels_match_their_twins() {
     let Some((gpu, k)) = device() else { return };
@@ -354,10 +354,12 @@ fn refinement_kernels_match_their_twins() {
     let up = |name: &str, v: &[f32]| gpu.upload(name, v).unwrap();
     let (ub, pb, rvb, rpb, dub, dpb) = (up("u", &u), up("p", &p), up("rhs v", &rhs_v), up("rhs p", &rhs_p), up("du", &du), up("dp", &dp));
     let (cv, cp) = (gpu.zeros("corr v", 4 * nv as u64).unwrap(), gpu.zeros("corr p", 4 * (n - nv) as u64).unwrap());
-    let (rp, ci, vals) = (gpu.upload("rp", &row_ptr).unwrap(), gpu.upload("ci", &col_idx).unwrap(), gpu.upload("vals", &values).unwrap());
+    let (rp, ci) = (gpu.upload("rp", &row_ptr).unwrap(), gpu.upload("ci", &col_idx).unwrap());
+    let vals = pipeflow::gpu::buffers::SplitValues::upload(&gpu, "vals", &values, values.len().div_ceil(2) + 1).unwrap();
+    assert!(vals.split > 0 && (vals.split as usize) < values.len());
     let x = gpu.zeros("x", 8 * n as u64).unwrap();
     let scale = 0.37f32;
-    let params = gpu.uniform("refine", &pipeflow::gpu::refine::RefineParams { n: n as u32, nv: nv as u32, scale, pad: 0 });
+    let params = gpu.uniform("refine", &pipeflow::gpu::refine::RefineParams { n: n as u32, nv: nv as u32, scale, split: vals.split });
     let dispatch = |entry: &'static str, extra: &[(u32, &wgpu::Buffer)]| {
         let mut binds = vec![(0, &params), (4, &x)];
         binds.extend_from_slice(extra);
@@ -376,7 +378,7 @@ fn refinement_kernels_match_their_twins() {
     assert!(worst <= 1e-15, "refine_update: {worst:.2e}");
     assert!(got.iter().zip(&u).any(|(a, b)| *a != *b as f64 && *a as f32 != *b), "the update keeps digits beyond f32");
 
-    dispatch("refine_residual", &[(1, &rp), (2, &ci), (3, &vals), (5, &rvb), (6, &rpb), (7, &cv), (8, &cp)]);
+    dispatch("refine_residual", &[(1, &rp), (2, &ci), (3, &vals.lo), (14, &vals.hi), (5, &rvb), (6, &rpb), (7, &cv), (8, &cp)]);
     let (tv, tp) = rt::refine_residual(&row_ptr, &col_idx, &values, &want, &rhs_v, &rhs_p, scale);
     let (gv, gp): (Vec<f32>, Vec<f32>) = (gpu.read(&cv, nv).unwrap(), gpu.read(&cp, n - nv).unwrap());
     let d = rel_diff(&[gv, gp].concat(), &[tv.clone(), tp.clone()].concat());
@@ -396,13 +398,19 @@ fn refinement_kernels_match_their_twins() {
     let index: Vec<u32> = (0..values.len() as u32).step_by(3).collect();
     let base: Vec<f64> = random(index.len(), 9).iter().map(|v| *v as f64 * (1.0 + 1e-9)).collect();
     let term = random(index.len(), 10);
-    let pp = gpu.uniform("patch", &pipeflow::gpu::refine::PatchParams { n_entries: index.len() as u32, pad: [0; 3] });
+    let pp = gpu.uniform("patch", &pipeflow::gpu::refine::PatchParams { n_entries: index.len() as u32, split: vals.split, pad: [0; 2] });
     let (ib, bb, tb) = (gpu.upload("index", &index).unwrap(), gpu.upload("base", &base).unwrap(), gpu.upload("term", &term).unwrap());
-    let bind = k.bind(&gpu, "refine_patch", &[(9, &pp), (10, &ib), (11, &bb), (12, &tb), (13, &vals)]);
+    let bind = k.bind(&gpu, "refine_patch", &[(9, &pp), (10, &ib), (11, &bb), (12, &tb), (13, &vals.lo), (15, &vals.hi)]);
     run(&gpu, &k, &[Dispatch { entry: "refine_patch", bind, groups: k.groups(index.len() as u32, 64) }]);
     let mut want_values = values.clone();
     rt::refine_patch(&mut want_values, &index, &base, &term);
-    assert_eq!(gpu.read::<f64>(&vals, values.len()).unwrap(), want_values, "refine_patch");
+    assert_eq!(vals.read(&gpu).unwrap(), want_values, "refine_patch");
+    // refine_rebase: the base read back from K's values at the index, on both sides of the split.
+    let rebased = gpu.zeros("rebased", 8 * index.len() as u64).unwrap();
+    let bind = k.bind(&gpu, "refine_rebase", &[(9, &pp), (10, &ib), (11, &rebased), (13, &vals.lo), (15, &vals.hi)]);
+    run(&gpu, &k, &[Dispatch { entry: "refine_rebase", bind, groups: k.groups(index.len() as u32, 64) }]);
+    let want_base: Vec<f64> = index.iter().map(|&i| want_values[i as usize]).collect();
+    assert_eq!(gpu.read::<f64>(&rebased, index.len()).unwrap(), want_base, "refine_rebase");
 }
 
 /// The bench timer: timestamp queries where the device has them, positive and growing with the

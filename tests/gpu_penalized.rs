@@ -9,6 +9,7 @@ use common::gpu_or_skip;
 use pipeflow::backend::{step, StageTimes};
 use pipeflow::cpu::{CpuFluid, Csr32, StepOperators};
 use pipeflow::gpu::pcg::DeviceCsr;
+use pipeflow::gpu::refine::DeviceSystem;
 use pipeflow::gpu::penalized::{DevicePenalized, PenalizedMesh, PenalizedTargets};
 use pipeflow::gpu::history::{DeviceHistory, HistoryMesh, HistoryScales};
 use pipeflow::gpu::history_twins::{history_load, history_points, rule_table, HistoryTables};
@@ -153,26 +154,30 @@ fn the_device_assembly_of_the_particles_share_matches_its_twins_and_the_host() {
         eprintln!("SKIPPED: `{}` has no SHADER_F64, so the host assembles the particles' share", gpu.adapter.name);
         return;
     }
-    let a = DeviceCsr::upload(&gpu, &dev.a.row_ptr, &dev.a.col_idx, &dev.a.values).unwrap();
-    let (rp, ci, values) = (gpu.upload("rp", &dev.system.row_ptr).unwrap(), gpu.upload("ci", &dev.system.col_idx).unwrap(), gpu.upload("k", &dev.system_f64).unwrap());
-    let inv = gpu.upload("inv", &dev.a.inverse_diagonal()).unwrap();
+    // Once with K in one storage binding, once split over two (as on meshes above 4 GiB).
     let tri = gpu.upload("tri", &tri_nodes).unwrap();
     let mesh = PenalizedMesh::new(&gpu, &tri_nodes, nn, dirichlet, &inflow).unwrap();
-    let lift_buf = gpu.upload("lift", &dev.inflow_lift[..dev.n_velocity]).unwrap();
-    let targets = PenalizedTargets { system_row_ptr: &rp, system_col_idx: &ci, system_values: &values, a: &a, inv_diag: &inv, lift: &lift_buf };
-    let assembly = DevicePenalized::new(&gpu, &k, pen, &mesh, &tri, targets).unwrap();
-    assembly.run(&gpu, &k);
-    let slots = assembly.slots;
+    let assemble = |per_binding: usize| {
+        let a = DeviceCsr::upload(&gpu, &dev.a.row_ptr, &dev.a.col_idx, &dev.a.values).unwrap();
+        let system = DeviceSystem::upload(&gpu, &dev.system.row_ptr, &dev.system.col_idx, &dev.system_f64, per_binding).unwrap();
+        let inv = gpu.upload("inv", &dev.a.inverse_diagonal()).unwrap();
+        let lift_buf = gpu.upload("lift", &dev.inflow_lift[..dev.n_velocity]).unwrap();
+        let targets = PenalizedTargets { system_row_ptr: &system.row_ptr, system_col_idx: &system.col_idx, system_values: &system.values, a: &a, inv_diag: &inv, lift: &lift_buf };
+        let assembly = DevicePenalized::new(&gpu, &k, pen, &mesh, &tri, targets).unwrap();
+        assembly.run(&gpu, &k);
+        let read = (system.values.read(&gpu).unwrap(), gpu.read::<f32>(&a.values, a_twin.len()).unwrap(), gpu.read::<f32>(&inv, inv_twin.len()).unwrap(), gpu.read::<f32>(&lift_buf, lift_twin.len()).unwrap());
+        (assembly.slots, system.values.split as usize, read)
+    };
+    let (slots, whole_split, (k_dev, a_dev, inv_dev, lift_dev)) = assemble(usize::MAX);
+    let (_, half_split, split_read) = assemble(k_twin.len().div_ceil(2));
+    assert!(whole_split == k_twin.len() && half_split < k_twin.len(), "splits {whole_split} and {half_split} of {}", k_twin.len());
+    assert!(split_read == (k_dev.clone(), a_dev.clone(), inv_dev.clone(), lift_dev.clone()), "K split over two bindings assembles differently");
     assert_eq!(slots.count, pen.elements.len());
-    let k_dev: Vec<f64> = gpu.read(&values, k_twin.len()).unwrap();
-    let a_dev: Vec<f32> = gpu.read(&a.values, a_twin.len()).unwrap();
-    let inv_dev: Vec<f32> = gpu.read(&inv, inv_twin.len()).unwrap();
-    let lift_dev: Vec<f32> = gpu.read(&lift_buf, lift_twin.len()).unwrap();
     assert!(lift_dev == lift_twin, "penalized_gather's share of the lift differs from its twin's");
     let k_vs_twin = k_dev.iter().zip(&k_twin).map(|(x, y)| (x - y).abs() / y.abs().max(f64::MIN_POSITIVE)).fold(0.0, f64::max);
     let a_vs_twin = max_rel(&a_dev, &a_twin);
     let inv_vs_twin = max_rel(&inv_dev, &inv_twin);
-    eprintln!("kernels vs twins on `{}`: K {k_vs_twin:.1e}, A {a_vs_twin:.1e}, 1/diag(A) {inv_vs_twin:.1e}", gpu.adapter.name);
+    eprintln!("kernels vs twins on `{}`: K {k_vs_twin:.1e}, A {a_vs_twin:.1e}, 1/diag(A) {inv_vs_twin:.1e}; K split at {half_split} of {} values: the same bit for bit", gpu.adapter.name, k_twin.len());
     assert!(k_vs_twin < 1e-13 && a_vs_twin < 3e-7 && inv_vs_twin < 3e-7);
 
     let scales = HistoryScales { rho: pb.density, dt: pb.dt, mass_factor: dev.mass_factor, gravity: pb.gravity };
@@ -219,4 +224,38 @@ fn the_gpu_particle_step_assembles_the_particles_share_on_the_device() {
         assert!(s.gpu_assembled_elements > 0 && s.gpu_cover_place == "device", "{s:?}");
         assert!(s.u_rel_l2 < 1e-4 && s.gpu_relative_residual <= 1e-9, "{s:?}");
     }
+}
+
+/// With the f64 system split over two storage bindings (as pipe-10k's 4.4 GB must be), the GPU
+/// particle steps are the same bit for bit: the assembly onto the split values and the refinement from them.
+#[test]
+fn a_system_split_over_two_bindings_steps_as_one() {
+    use pipeflow::backend::Stages;
+    use pipeflow::gpu::fluid::{GpuFluid, GpuSolverSettings};
+    let Some(gpu) = gpu_or_skip() else { return };
+    if !Kernels::new(&gpu).unwrap().has("penalized_local") {
+        assert!(std::env::var("CI").is_err(), "CI's software adapter has SHADER_F64");
+        eprintln!("SKIPPED: `{}` has no SHADER_F64", gpu.adapter.name);
+        return;
+    }
+    let scene = Scene::from_str(common::SETTLING_20, Path::new("settling.toml")).unwrap();
+    let steps = |gpu, per_binding: Option<usize>| {
+        let mut g = GpuFluid::new(scene.problem.clone(), gpu).unwrap();
+        g.settings = GpuSolverSettings { system_binding_values: per_binding, ..Default::default() };
+        for _ in 0..2 {
+            step(&mut g, &mut StageTimes::default()).unwrap();
+            assert!(g.last.on_device && g.last_penalized_elements > 0 && g.last_cover_on_device, "{}", g.solver_description());
+        }
+        g.sync_host().unwrap();
+        let (first, nnz) = g.system_split().expect("refined on the device");
+        assert_eq!(first, per_binding.map_or(nnz, |c| c.min(nnz)), "values in K's first binding");
+        (g.fields().unwrap(), g.host().particles.iter().map(|p| p.x).collect::<Vec<_>>(), nnz, g.host().pattern.col_idx.len())
+    };
+    let (whole, whole_positions, nnz, pattern) = steps(gpu, None);
+    // The device assembles where the whole pattern (K's bound) fits the two bindings.
+    let cap = pattern.div_ceil(2);
+    assert!(cap < nnz, "the cap {cap} splits K's {nnz} values");
+    let (split, split_positions, _, _) = steps(gpu_or_skip().unwrap(), Some(cap));
+    eprintln!("2 GPU steps with K's {nnz} f64 values in one binding and split at {cap}: u equal {}, p equal {}, positions equal {}", whole.0 == split.0, whole.1 == split.1, whole_positions == split_positions);
+    assert!(whole == split && whole_positions == split_positions);
 }

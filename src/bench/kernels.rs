@@ -340,12 +340,12 @@ fn assembly_lists(gpu: &Gpu, k: &Kernels, count: usize) -> Result<(Timed, Timed)
     let (nv, nn) = (ops.n_velocity, ops.n_velocity / 2);
     let tri: Vec<u32> = host.space.elements.iter().flat_map(|e| e.map(|n| n as u32)).collect();
     let a = DeviceCsr::upload(gpu, &ops.a.row_ptr, &ops.a.col_idx, &ops.a.values)?;
-    let (rp, ci, values) = (gpu.upload("row_ptr", &ops.system.row_ptr)?, gpu.upload("col_idx", &ops.system.col_idx)?, gpu.upload("values f64", &ops.system_f64)?);
+    let system = crate::gpu::refine::DeviceSystem::upload(gpu, &ops.system.row_ptr, &ops.system.col_idx, &ops.system_f64, crate::gpu::buffers::f64_per_binding(gpu, None))?;
     let inv = gpu.upload("inverse diagonal", &ops.a.inverse_diagonal())?;
     let tri_nodes = gpu.upload("tri_nodes", &tri)?;
     let mesh = PenalizedMesh::new(gpu, &tri, nn, dirichlet, &host.inflow_values())?;
     let lift = gpu.upload("lift v", &ops.inflow_lift[..nv])?;
-    let targets = PenalizedTargets { system_row_ptr: &rp, system_col_idx: &ci, system_values: &values, a: &a, inv_diag: &inv, lift: &lift };
+    let targets = PenalizedTargets { system_row_ptr: &system.row_ptr, system_col_idx: &system.col_idx, system_values: &system.values, a: &a, inv_diag: &inv, lift: &lift };
     let assembly = DevicePenalized::new(gpu, k, pen, &mesh, &tri_nodes, targets)?;
     let mut touched = vec![false; nv];
     for &t in &pen.elements {
@@ -369,11 +369,11 @@ fn assembly_lists(gpu: &Gpu, k: &Kernels, count: usize) -> Result<(Timed, Timed)
 /// The f64 residual of the refinement (refine.wgsl) on the whole system.
 fn refine_residual_dispatch(gpu: &Gpu, k: &Kernels, ops: &crate::cpu::StepOperators) -> Result<Dispatch> {
     let (n, nv) = (ops.system.n_rows(), ops.n_velocity);
-    let params = gpu.uniform("refine", &crate::gpu::refine::RefineParams { n: n as u32, nv: nv as u32, scale: 1.0, pad: 0 });
-    let (rp, ci, vals) = (gpu.upload("row_ptr", &ops.system.row_ptr)?, gpu.upload("col_idx", &ops.system.col_idx)?, gpu.upload("values f64", &ops.system_f64)?);
+    let system = crate::gpu::refine::DeviceSystem::upload(gpu, &ops.system.row_ptr, &ops.system.col_idx, &ops.system_f64, crate::gpu::buffers::f64_per_binding(gpu, None))?;
+    let params = gpu.uniform("refine", &crate::gpu::refine::RefineParams { n: n as u32, nv: nv as u32, scale: 1.0, split: system.values.split });
     let x = gpu.zeros("x f64", 8 * n as u64)?;
     let (rv, rq) = (gpu.upload("rhs v", &vec![1.0f32; nv])?, gpu.upload("rhs p", &vec![1.0f32; n - nv])?);
     let (cv, cq) = (gpu.zeros("corr v", 4 * nv as u64)?, gpu.zeros("corr p", 4 * (n - nv) as u64)?);
-    let binds = [(0, &params), (1, &rp), (2, &ci), (3, &vals), (4, &x), (5, &rv), (6, &rq), (7, &cv), (8, &cq)];
+    let binds = [(0, &params), (1, &system.row_ptr), (2, &system.col_idx), (3, &system.values.lo), (14, &system.values.hi), (4, &x), (5, &rv), (6, &rq), (7, &cv), (8, &cq)];
     Ok(Dispatch { entry: "refine_residual", bind: k.bind(gpu, "refine_residual", &binds), groups: k.groups(n as u32, 256) })
 }

@@ -7,6 +7,50 @@ use wgpu::util::DeviceExt;
 
 pub const STORAGE: wgpu::BufferUsages = wgpu::BufferUsages::STORAGE.union(wgpu::BufferUsages::COPY_SRC).union(wgpu::BufferUsages::COPY_DST);
 
+/// f64 values that may outgrow one storage binding (the system matrix on large meshes:
+/// pipe-10k's is 4.4 GB where bindings stop at 4 GiB), in two buffers: values [0, split) in
+/// `lo`, [split, len) in `hi`. Kernels pick the buffer by index; where the values fit one
+/// binding `hi` is a 16-byte stand-in (never the same buffer: both may be written).
+pub struct SplitValues {
+    pub lo: wgpu::Buffer,
+    pub hi: wgpu::Buffer,
+    pub split: u32,
+    pub len: usize,
+}
+
+impl SplitValues {
+    /// At most `per_binding` values in each buffer.
+    pub fn upload(gpu: &Gpu, label: &str, values: &[f64], per_binding: usize) -> Result<SplitValues> {
+        let per_binding = per_binding.max(1);
+        if values.len() > per_binding.saturating_mul(2) || values.len() > u32::MAX as usize {
+            anyhow::bail!("GPU `{}`: {label} has {} f64 values, above two storage bindings of {per_binding}; use a smaller mesh or --backend cpu", gpu.adapter.name, values.len());
+        }
+        let split = values.len().min(per_binding);
+        let (lo, hi) = values.split_at(split);
+        Ok(SplitValues { lo: gpu.upload(label, lo)?, hi: gpu.upload(label, hi)?, split: split as u32, len: values.len() })
+    }
+
+    /// A copy made on the device.
+    pub fn duplicate(&self, gpu: &Gpu, label: &str) -> Result<SplitValues> {
+        Ok(SplitValues { lo: gpu.duplicate(label, &self.lo)?, hi: gpu.duplicate(label, &self.hi)?, split: self.split, len: self.len })
+    }
+
+    /// All the values, read back (tests and checks; never inside a solve).
+    pub fn read(&self, gpu: &Gpu) -> Result<Vec<f64>> {
+        let split = self.split as usize;
+        let mut out = gpu.read(&self.lo, split)?;
+        out.extend(gpu.read::<f64>(&self.hi, self.len - split)?);
+        Ok(out)
+    }
+}
+
+/// How many f64 values one storage binding of `gpu` holds, or `cap` where it is smaller (tests
+/// split small systems with it).
+pub fn f64_per_binding(gpu: &Gpu, cap: Option<usize>) -> usize {
+    let limit = (gpu.max_binding_bytes() / 8) as usize;
+    cap.map_or(limit, |c| c.min(limit))
+}
+
 impl Gpu {
     pub fn upload<T: bytemuck::Pod>(&self, label: &str, data: &[T]) -> Result<wgpu::Buffer> {
         let bytes: &[u8] = bytemuck::cast_slice(data);

@@ -27,7 +27,8 @@ use super::ops::{run, Ops};
 use super::pcg::{reduction_slices, DeviceBlocks, DeviceCsr, Pcg};
 use super::penalized::{DevicePenalized, PenalizedMesh, PenalizedTargets};
 use super::history::{DeviceHistory, HistoryMesh, HistoryScales};
-use super::refine::{RefineBuffers, Refinement};
+use super::buffers::f64_per_binding;
+use super::refine::{DeviceSystem, RefineBuffers, Refinement};
 use super::twins::slot;
 use super::{Gpu, Kernels};
 use crate::backend::{SolveInfo, Stages};
@@ -74,6 +75,9 @@ pub struct GpuSolverSettings {
     pub refine_tol: f64,
     pub max_refinements: usize,
     pub device_refinement: bool,
+    /// The most f64 values of the system matrix in one storage binding (None: as many as the
+    /// adapter's limit allows; tests set a few to split a small system over two bindings).
+    pub system_binding_values: Option<usize>,
     /// Steady solves: the smallest relative nonlinear residual asked for (N(u) is f32), the
     /// pseudo-time step of the preconditioner in cells at the inflow speed, and the most
     /// iterations (each one f32 solve; the scene's Newton limit is for Newton's method).
@@ -90,7 +94,7 @@ pub struct GpuSolverSettings {
 
 impl Default for GpuSolverSettings {
     fn default() -> Self {
-        GpuSolverSettings { inner_tol: 1e-3, outer_tol: 1e-2, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, device_blocks: true, device_assembly: true, device_cover: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true, steady_floor: 1e-7, steady_cfl: 4.0, steady_max_iter: 400, steady_outer_tol: 1e-1, steady_inner_tol: 1e-2 }
+        GpuSolverSettings { inner_tol: 1e-3, outer_tol: 1e-2, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, device_blocks: true, device_assembly: true, device_cover: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true, system_binding_values: None, steady_floor: 1e-7, steady_cfl: 4.0, steady_max_iter: 400, steady_outer_tol: 1e-1, steady_inner_tol: 1e-2 }
     }
 }
 
@@ -186,13 +190,12 @@ struct DeviceBase {
     a: DeviceCsr,
     bt: DeviceCsr,
     b: DeviceCsr,
-    /// K's row_ptr, col_idx and f64 values.
-    k: [wgpu::Buffer; 3],
+    k: DeviceSystem,
 }
 
 impl DeviceBase {
-    fn upload(gpu: &Gpu, ops: &crate::cpu::StepOperators) -> Result<DeviceBase> {
-        let k = [gpu.upload("system row_ptr", &ops.system.row_ptr)?, gpu.upload("system col_idx", &ops.system.col_idx)?, gpu.upload("system f64", &ops.system_f64)?];
+    fn upload(gpu: &Gpu, ops: &crate::cpu::StepOperators, per_binding: usize) -> Result<DeviceBase> {
+        let k = DeviceSystem::upload(gpu, &ops.system.row_ptr, &ops.system.col_idx, &ops.system_f64, per_binding)?;
         Ok(DeviceBase { system: ops.system.clone(), a: upload_csr(gpu, &ops.a)?, bt: upload_csr(gpu, &ops.bt)?, b: upload_csr(gpu, &ops.b)?, k })
     }
 }
@@ -371,6 +374,13 @@ impl GpuFluid {
         format!("f64 iterative refinement (residuals on the {place}) of f32 Uzawa-CG corrections on the pressure (Cahouet–Chabard) with {a} for A; last step {} refinements, {} Uzawa iterations{assembly}", self.last.refinements, self.last.outer_iterations)
     }
 
+    /// Where the device holds K's f64 values: how many are in the first of the two bindings,
+    /// of how many (None: the host refines).
+    pub fn system_split(&self) -> Option<(usize, usize)> {
+        let values = &self.refinement.as_ref()?.device_system()?.values;
+        Some((values.split as usize, values.len))
+    }
+
     pub fn adapter_name(&self) -> &str {
         &self.gpu.adapter.name
     }
@@ -403,7 +413,8 @@ impl GpuFluid {
     pub(super) fn choose_block_export(&mut self) {
         let s = &self.settings;
         self.host.device_blocks = s.device_blocks && s.block_jacobi && self.kernels.has("cluster_factor");
-        let k_fits = self.gpu.check_size("the f64 system matrix", 8 * self.host.pattern.col_idx.len() as u64).is_ok();
+        // The f64 system may take two storage bindings (SplitValues), not more.
+        let k_fits = self.host.pattern.col_idx.len() <= f64_per_binding(&self.gpu, s.system_binding_values).saturating_mul(2);
         self.host.device_assembly = self.host.device_blocks && s.device_assembly && s.device_refinement && k_fits && self.kernels.has("penalized_local");
         // With a body force the host keeps the history load, on its own (subdivided) cover.
         let pb = &self.host.problem;
@@ -418,17 +429,17 @@ impl GpuFluid {
         let (gpu, k) = (&self.gpu, &self.kernels);
         let (nv, np) = (self.nv, self.np);
         let vec = |name: &str, n: usize| gpu.zeros(name, 4 * n as u64);
+        let per_binding = f64_per_binding(gpu, self.settings.system_binding_values);
         // The device's assembly starts each step from the particle-free matrices, which stay
         // on the device while the host's split is the same: A and K are copied there.
         let (a, bt, b, device_system) = match &solve.penalized {
             Some(_) => {
                 if !self.base.as_ref().is_some_and(|d| Arc::ptr_eq(&d.system, &solve.system)) {
-                    self.base = Some(DeviceBase::upload(gpu, solve)?);
+                    self.base = Some(DeviceBase::upload(gpu, solve, per_binding)?);
                 }
                 let base = self.base.as_ref().expect("uploaded");
                 let a = DeviceCsr { values: gpu.duplicate("A values", &base.a.values)?, ..base.a.clone() };
-                let [rp, ci, values] = &base.k;
-                (a, base.bt.clone(), base.b.clone(), Some([rp.clone(), ci.clone(), gpu.duplicate("system f64", values)?]))
+                (a, base.bt.clone(), base.b.clone(), Some(base.k.duplicate(gpu)?))
             }
             None => (upload_csr(gpu, &solve.a)?, upload_csr(gpu, &solve.bt)?, upload_csr(gpu, &solve.b)?, None),
         };
@@ -444,7 +455,7 @@ impl GpuFluid {
         let buffers = RefineBuffers { u: &self.u, p: &self.p, rhs_v: &rhs_v, rhs_p: &rhs_p, corr_v: &corr_v, corr_p: &corr_p, du: &du, dp: &dp };
         let mut refinement = match device_system {
             Some(system) => Refinement::with_device_system(gpu, k, residual.system.n_rows(), nv, system, buffers)?,
-            None => Refinement::new(gpu, k, &residual.system.row_ptr, &residual.system.col_idx, &residual.system_f64, nv, buffers, self.settings.device_refinement)?,
+            None => Refinement::new(gpu, k, &residual.system.row_ptr, &residual.system.col_idx, &residual.system_f64, nv, buffers, self.settings.device_refinement, per_binding)?,
         };
         // The inflow lift: the device's assembly adds the particles' share to it.
         let lift_v = gpu.upload("lift v", &residual.inflow_lift[..nv])?;
@@ -457,12 +468,12 @@ impl GpuFluid {
                     cover_on_device(&mut self.cover, gpu, k, &self.host, &self.initial, bodies, pen, solve.mass_factor)?;
                 }
                 self.last_cover_on_device = on_device;
-                let (rp, ci, values) = refinement.device_system().context("the device's assembly needs the device's f64 refinement")?;
+                let system = refinement.device_system().context("the device's assembly needs the device's f64 refinement")?;
                 let mesh = match &self.penalized_mesh {
                     Some(m) => m,
                     None => self.penalized_mesh.insert(PenalizedMesh::new(gpu, &self.tables.tri_nodes, nv / 2, &solve.schur_patch.as_ref().context("the device's assembly goes with the device's blocks")?.dirichlet, &self.host.inflow_values())?),
                 };
-                let targets = PenalizedTargets { system_row_ptr: rp, system_col_idx: ci, system_values: values, a: &a, inv_diag: &pcg_a.inv_diag, lift: &lift_v };
+                let targets = PenalizedTargets { system_row_ptr: &system.row_ptr, system_col_idx: &system.col_idx, system_values: &system.values, a: &a, inv_diag: &pcg_a.inv_diag, lift: &lift_v };
                 let assembly = match (on_device, &self.cover) {
                     (true, Some(cover)) => DevicePenalized::from_cover(gpu, k, cover, pen.covered, mesh, &self.mesh.tri_nodes, targets)?,
                     _ => DevicePenalized::new(gpu, k, pen, mesh, &self.mesh.tri_nodes, targets)?,

@@ -3,6 +3,7 @@
 //! the velocity rows that touch them, into the f64 system of the refinement, A's f32 values and
 //! A's Jacobi diagonal.
 
+use super::buffers::SplitValues;
 use super::cover::DeviceCover;
 use super::kernels::{Dispatch, Kernels};
 use super::ops::run;
@@ -24,7 +25,8 @@ struct LocalParams {
 struct GatherParams {
     rows: u32,
     nodes: u32,
-    pad: [u32; 2],
+    split: u32,
+    pad: u32,
 }
 
 /// What does not change from step to step: each node's elements, the P2 connectivity, the
@@ -50,7 +52,7 @@ impl PenalizedMesh {
 pub struct PenalizedTargets<'a> {
     pub system_row_ptr: &'a wgpu::Buffer,
     pub system_col_idx: &'a wgpu::Buffer,
-    pub system_values: &'a wgpu::Buffer,
+    pub system_values: &'a SplitValues,
     pub a: &'a DeviceCsr,
     pub inv_diag: &'a wgpu::Buffer,
     /// The velocity rows' inflow lift (f32), particle-free: the particles' share is added.
@@ -105,7 +107,7 @@ impl DevicePenalized {
         let (gradients, part_start, parts) = (parts.gradients, parts.part_start, parts.parts);
         let delta = gpu.zeros("penalized local matrices", (8 * LOCAL * count) as u64)?;
         let rows = 2 * mesh.n_nodes;
-        let gather = gpu.uniform("penalized gather", &GatherParams { rows: rows as u32, nodes: mesh.n_nodes as u32, pad: [0; 2] });
+        let gather = gpu.uniform("penalized gather", &GatherParams { rows: rows as u32, nodes: mesh.n_nodes as u32, split: t.system_values.split, pad: 0 });
         let local_binds = [(0, &local), (1, gradients), (2, part_start), (3, parts), (6, &delta), (19, &slots.mass_local)];
         let local_dispatch = Dispatch { entry: "penalized_local", bind: k.bind(gpu, "penalized_local", &local_binds), groups: k.groups(count as u32, 1) };
         let gather_binds = [
@@ -119,7 +121,8 @@ impl DevicePenalized {
             (13, t.system_row_ptr),
             (14, t.system_col_idx),
             (15, &t.a.row_ptr),
-            (16, t.system_values),
+            (16, &t.system_values.lo),
+            (22, &t.system_values.hi),
             (17, &t.a.values),
             (18, t.inv_diag),
             (20, &mesh.inflow),

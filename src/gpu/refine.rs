@@ -10,6 +10,7 @@
 
 use super::kernels::{Dispatch, Kernels};
 use super::ops::run;
+use super::buffers::SplitValues;
 use super::refine_twins::{refine_narrow, refine_patch, refine_residual, refine_update, refine_widen};
 use super::Gpu;
 use anyhow::Result;
@@ -21,7 +22,26 @@ pub struct RefineParams {
     pub n: u32,
     pub nv: u32,
     pub scale: f32,
-    pub pad: u32,
+    pub split: u32,
+}
+
+/// K on the device: its structure and its f64 values (split over two bindings where large).
+pub struct DeviceSystem {
+    pub row_ptr: wgpu::Buffer,
+    pub col_idx: wgpu::Buffer,
+    pub values: SplitValues,
+}
+
+impl DeviceSystem {
+    /// At most `per_binding` values in each of the values' two buffers.
+    pub fn upload(gpu: &Gpu, row_ptr: &[u32], col_idx: &[u32], values: &[f64], per_binding: usize) -> Result<DeviceSystem> {
+        Ok(DeviceSystem { row_ptr: gpu.upload("system row_ptr", row_ptr)?, col_idx: gpu.upload("system col_idx", col_idx)?, values: SplitValues::upload(gpu, "system f64", values, per_binding)? })
+    }
+
+    /// The same structure with a device copy of the values.
+    pub fn duplicate(&self, gpu: &Gpu) -> Result<DeviceSystem> {
+        Ok(DeviceSystem { row_ptr: self.row_ptr.clone(), col_idx: self.col_idx.clone(), values: self.values.duplicate(gpu, "system f64")? })
+    }
 }
 
 /// The f32 device vectors the refinement reads and writes.
@@ -62,11 +82,12 @@ struct HostPatch {
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct PatchParams {
     pub n_entries: u32,
-    pub pad: [u32; 3],
+    pub split: u32,
+    pub pad: [u32; 2],
 }
 
 enum Place {
-    Device { params: wgpu::Buffer, row_ptr: wgpu::Buffer, col_idx: wgpu::Buffer, values: wgpu::Buffer, widen: Dispatch, residual: Dispatch, update: Dispatch, narrow: Dispatch, patch: Option<Dispatch> },
+    Device { params: wgpu::Buffer, system: DeviceSystem, widen: Dispatch, residual: Dispatch, update: Dispatch, narrow: Dispatch, patch: Option<Dispatch> },
     Host { row_ptr: Vec<u32>, col_idx: Vec<u32>, values: Vec<f64>, x: Vec<f64>, rhs_v: Vec<f32>, rhs_p: Vec<f32>, dev: Linked, patch: Option<HostPatch> },
 }
 
@@ -79,24 +100,23 @@ pub struct Refinement {
 impl Refinement {
     /// For the whole system K in CSR with f64 values (the first `nv` rows are velocity rows),
     /// on the device when `on_device`, the device has the f64 kernels and the f64 matrix fits
-    /// one storage binding.
-    pub fn new(gpu: &Gpu, k: &Kernels, row_ptr: &[u32], col_idx: &[u32], values: &[f64], nv: usize, b: RefineBuffers, on_device: bool) -> Result<Refinement> {
+    /// two storage bindings of `per_binding` values.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(gpu: &Gpu, k: &Kernels, row_ptr: &[u32], col_idx: &[u32], values: &[f64], nv: usize, b: RefineBuffers, on_device: bool, per_binding: usize) -> Result<Refinement> {
         let n = row_ptr.len() - 1;
-        // The f64 matrix can outgrow a storage binding on large meshes: the host then refines.
-        let fits = gpu.check_size("the f64 system matrix", 8 * values.len() as u64).is_ok();
+        // Beyond two bindings the host refines.
+        let fits = values.len() <= per_binding.saturating_mul(2);
         if on_device && k.has("refine_residual") && fits {
-            let (rp, ci, vals) = (gpu.upload("system row_ptr", row_ptr)?, gpu.upload("system col_idx", col_idx)?, gpu.upload("system f64", values)?);
-            return Refinement::with_device_system(gpu, k, n, nv, [rp, ci, vals], b);
+            return Refinement::with_device_system(gpu, k, n, nv, DeviceSystem::upload(gpu, row_ptr, col_idx, values, per_binding)?, b);
         }
         let dev = Linked { u: b.u.clone(), p: b.p.clone(), rhs_v: b.rhs_v.clone(), rhs_p: b.rhs_p.clone(), corr_v: b.corr_v.clone(), corr_p: b.corr_p.clone(), du: b.du.clone(), dp: b.dp.clone() };
         let place = Place::Host { row_ptr: row_ptr.to_vec(), col_idx: col_idx.to_vec(), values: values.to_vec(), x: Vec::new(), rhs_v: Vec::new(), rhs_p: Vec::new(), dev, patch: None };
         Ok(Refinement { n, nv, place })
     }
 
-    /// On the device, with K (`n` rows) already there: [row_ptr, col_idx, f64 values].
-    pub fn with_device_system(gpu: &Gpu, k: &Kernels, n: usize, nv: usize, system: [wgpu::Buffer; 3], b: RefineBuffers) -> Result<Refinement> {
-        let [rp, ci, vals] = system;
-        let params = gpu.uniform("refine", &RefineParams { n: n as u32, nv: nv as u32, scale: 1.0, pad: 0 });
+    /// On the device, with K (`n` rows) already there.
+    pub fn with_device_system(gpu: &Gpu, k: &Kernels, n: usize, nv: usize, system: DeviceSystem, b: RefineBuffers) -> Result<Refinement> {
+        let params = gpu.uniform("refine", &RefineParams { n: n as u32, nv: nv as u32, scale: 1.0, split: system.values.split });
         let x = gpu.zeros("x f64", 8 * n as u64)?;
         let groups = k.groups(n as u32, 256);
         let bind = |entry: &'static str, extra: &[(u32, &wgpu::Buffer)]| {
@@ -105,10 +125,10 @@ impl Refinement {
             Dispatch { entry, bind: k.bind(gpu, entry, &binds), groups }
         };
         let widen = bind("refine_widen", &[(5, b.u), (6, b.p)]);
-        let residual = bind("refine_residual", &[(1, &rp), (2, &ci), (3, &vals), (5, b.rhs_v), (6, b.rhs_p), (7, b.corr_v), (8, b.corr_p)]);
+        let residual = bind("refine_residual", &[(1, &system.row_ptr), (2, &system.col_idx), (3, &system.values.lo), (14, &system.values.hi), (5, b.rhs_v), (6, b.rhs_p), (7, b.corr_v), (8, b.corr_p)]);
         let update = bind("refine_update", &[(5, b.du), (6, b.dp)]);
         let narrow = bind("refine_narrow", &[(7, b.u), (8, b.p)]);
-        let place = Place::Device { params, row_ptr: rp, col_idx: ci, values: vals, widen, residual, update, narrow, patch: None };
+        let place = Place::Device { params, system, widen, residual, update, narrow, patch: None };
         Ok(Refinement { n, nv, place })
     }
 
@@ -116,10 +136,10 @@ impl Refinement {
         matches!(self.place, Place::Device { .. })
     }
 
-    /// The device's copy of K (row_ptr, col_idx, f64 values), where it refines on the device.
-    pub fn device_system(&self) -> Option<(&wgpu::Buffer, &wgpu::Buffer, &wgpu::Buffer)> {
+    /// The device's copy of K, where it refines on the device.
+    pub fn device_system(&self) -> Option<&DeviceSystem> {
         match &self.place {
-            Place::Device { row_ptr, col_idx, values, .. } => Some((row_ptr, col_idx, values)),
+            Place::Device { system, .. } => Some(system),
             Place::Host { .. } => None,
         }
     }
@@ -132,15 +152,16 @@ impl Refinement {
     /// `rebase`, the base is K's device values there now (where the device assembled them).
     pub fn set_patch(&mut self, gpu: &Gpu, k: &Kernels, index: &[u32], base: Vec<f64>, term: &wgpu::Buffer, rebase: bool) -> Result<()> {
         match &mut self.place {
-            Place::Device { values, patch, .. } => {
-                let params = gpu.uniform("refine patch", &PatchParams { n_entries: index.len() as u32, pad: [0; 3] });
+            Place::Device { system, patch, .. } => {
+                let values = &system.values;
+                let params = gpu.uniform("refine patch", &PatchParams { n_entries: index.len() as u32, split: values.split, pad: [0; 2] });
                 let (index_buf, base_buf) = (gpu.upload("patch index", index)?, gpu.upload("patch base", &base)?);
                 let groups = k.groups(index.len() as u32, 64);
                 if rebase {
-                    let bind = k.bind(gpu, "refine_rebase", &[(9, &params), (10, &index_buf), (11, &base_buf), (13, values)]);
+                    let bind = k.bind(gpu, "refine_rebase", &[(9, &params), (10, &index_buf), (11, &base_buf), (13, &values.lo), (15, &values.hi)]);
                     run(gpu, k, &[&[Dispatch { entry: "refine_rebase", bind, groups }]]);
                 }
-                let bind = k.bind(gpu, "refine_patch", &[(9, &params), (10, &index_buf), (11, &base_buf), (12, term), (13, values)]);
+                let bind = k.bind(gpu, "refine_patch", &[(9, &params), (10, &index_buf), (11, &base_buf), (12, term), (13, &values.lo), (15, &values.hi)]);
                 *patch = Some(Dispatch { entry: "refine_patch", bind, groups });
             }
             Place::Host { patch, .. } => {
