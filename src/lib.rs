@@ -11,6 +11,7 @@ pub mod compare;
 pub mod cpu;
 pub mod fem;
 pub mod gpu;
+pub mod memory;
 pub mod mesh;
 pub mod problem;
 pub mod validate;

@@ -338,7 +338,8 @@ fn run() -> Result<ExitCode> {
                 for (title, points, slopes) in [("contact stages (CPU)", &r.contact, &r.contact_slopes), (gpu_title.as_str(), &r.gpu_contact, &r.gpu_contact_slopes), ("full steps (CPU)", &r.full_step, &r.full_step_slopes), ("full steps on the device", &r.gpu_full_step, &r.gpu_full_step_slopes)] {
                     println!("{title}:");
                     for p in points.iter() {
-                        let list: Vec<String> = p.seconds.iter().map(|(k, v)| format!("{k} {v:.3e}")).collect();
+                        let mut list: Vec<String> = p.seconds.iter().map(|(k, v)| format!("{k} {v:.3e}")).collect();
+                        list.extend(p.device_peak_bytes.map(|b| format!("device buffers peak {}", pipeflow::memory::gigabytes(b))));
                         println!("  {:>7} particles {:>9} unknowns: {}", p.particles, p.unknowns, list.join(", "));
                     }
                     let list: Vec<String> = slopes.iter().map(|(k, v)| format!("{k} {v:.2}")).collect();
@@ -481,6 +482,10 @@ fn print_summary(s: &pipeflow::run::RunSummary) {
             c.partial_assembly_s,
             c.full_assembly_s
         );
+    }
+    let memory: Vec<String> = [("host peak (resident)", s.host_peak_bytes), ("device buffers peak", s.device_peak_bytes)].iter().filter_map(|(what, b)| b.map(|b| format!("{what} {}", pipeflow::memory::gigabytes(b)))).collect();
+    if !memory.is_empty() {
+        println!("memory: {}", memory.join(", "));
     }
     println!("output in {}: {} files", s.output_folder, s.files.len());
     if let Some(c) = &s.last_checkpoint {

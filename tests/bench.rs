@@ -94,6 +94,11 @@ fn scale_bench_times_full_steps_on_the_device_too() {
     }
     let first = &v["gpu_full_step"][0];
     assert!(first["unknowns"].as_u64().unwrap() > 1000 && first["seconds"]["solve"].as_f64().unwrap() > 0.0, "{first}");
+    // Device memory as wgpu counts its allocations: at least the f64 iterate, growing with the scene.
+    let peak = |p: &serde_json::Value| p["device_peak_bytes"].as_u64().unwrap_or(0);
+    let points = v["gpu_full_step"].as_array().unwrap();
+    assert!(peak(first) > 8 * first["unknowns"].as_u64().unwrap(), "{first}");
+    assert!(peak(&points[1]) > peak(first), "{points:?}");
 }
 
 #[test]

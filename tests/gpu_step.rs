@@ -98,6 +98,9 @@ fn gpu_run_resumes_from_a_checkpoint() {
     let opts = |out: &str, steps: usize, resume: Option<std::path::PathBuf>| RunOptions { out: Some(dir.join(out)), steps: Some(steps), checkpoints: CheckpointPolicy { every_steps: Some(1), every_seconds: None, keep: 4 }, resume, ..Default::default() };
     let straight = run_scene_on(&scene, &opts("straight", 2, None), Some(first_gpu)).unwrap();
     assert!(straight.backend.starts_with("gpu"));
+    // The GPU's buffers hold at least u, u^{n−1} and p in f32 and the f64 iterate.
+    let (host, device) = (straight.host_peak_bytes.unwrap(), straight.device_peak_bytes.unwrap());
+    assert!(device > 20 * straight.dofs as u64 && host > device / 4, "host {host} B, device {device} B for {} unknowns", straight.dofs);
     let first = run_scene_on(&scene, &opts("resumed", 1, None), gpu_or_skip()).unwrap();
     let ck = std::path::PathBuf::from(first.last_checkpoint.unwrap());
     let resumed = run_scene_on(&scene, &opts("resumed", 2, Some(ck)), gpu_or_skip()).unwrap();

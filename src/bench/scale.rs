@@ -23,6 +23,9 @@ pub struct ScalePoint {
     /// Velocity + pressure unknowns (0 for the contact-only series).
     pub unknowns: usize,
     pub seconds: BTreeMap<String, f64>,
+    /// GPU full steps: the most device memory the step's buffers held at once (bytes).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub device_peak_bytes: Option<u64>,
 }
 
 #[derive(Debug, Serialize)]
@@ -88,6 +91,7 @@ fn contact_point(count: usize) -> ScalePoint {
         particles: ps.len(),
         unknowns: 0,
         seconds: BTreeMap::from([("broad_phase".into(), broad), ("projection_to_tolerance".into(), projection), ("contact_iteration".into(), one), ("projection_iterations".into(), iterations as f64), ("constraints".into(), cs.len() as f64)]),
+        device_peak_bytes: None,
     }
 }
 
@@ -125,6 +129,7 @@ pub(crate) fn gpu_contact_point(gpu: &Gpu, k: &Kernels, count: usize) -> Result<
         particles: ps.len(),
         unknowns: 0,
         seconds: BTreeMap::from([("broad_phase".into(), build), ("projection_to_tolerance".into(), projection), ("contact_iteration".into(), ((forty - build) / 40.0).max(0.0)), ("projection_iterations".into(), iterations as f64), ("constraints".into(), constraints as f64)]),
+        device_peak_bytes: None,
     })
 }
 
@@ -150,7 +155,7 @@ fn timed_second_step(backend: &mut dyn Stages) -> Result<BTreeMap<String, f64>> 
 fn full_step_point(count: usize) -> Result<ScalePoint> {
     let mut f = CpuFluid::new(pipe_scene(count)?.problem)?;
     let seconds = timed_second_step(&mut f)?;
-    Ok(ScalePoint { particles: count, unknowns: f.n_dofs(), seconds })
+    Ok(ScalePoint { particles: count, unknowns: f.n_dofs(), seconds, device_peak_bytes: None })
 }
 
 /// The GPU step on a device of its own (the adapter `--gpu` picks); the host's share of a
@@ -158,7 +163,7 @@ fn full_step_point(count: usize) -> Result<ScalePoint> {
 fn gpu_full_step_point(count: usize) -> Result<ScalePoint> {
     let mut g = GpuFluid::new(pipe_scene(count)?.problem, Gpu::open(AdapterChoice::Any)?)?;
     let seconds = timed_second_step(&mut g)?;
-    Ok(ScalePoint { particles: count, unknowns: g.host().n_dofs(), seconds })
+    Ok(ScalePoint { particles: count, unknowns: g.host().n_dofs(), seconds, device_peak_bytes: Some(g.peak_buffer_bytes()) })
 }
 
 pub fn bench_scale(small: bool, gpu: Option<&Gpu>) -> Result<ScaleReport> {

@@ -63,7 +63,9 @@ impl Gpu {
         } else {
             bytes
         };
-        Ok(self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents, usage: STORAGE }))
+        let buffer = self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents, usage: STORAGE });
+        self.note_allocation();
+        Ok(buffer)
     }
 
     /// A new buffer with `source`'s contents, copied on the device.
@@ -75,7 +77,9 @@ impl Gpu {
 
     pub fn zeros(&self, label: &str, bytes: u64) -> Result<wgpu::Buffer> {
         self.check_size(label, bytes)?;
-        Ok(self.device.create_buffer(&wgpu::BufferDescriptor { label: Some(label), size: bytes.max(16), usage: STORAGE, mapped_at_creation: false }))
+        let buffer = self.device.create_buffer(&wgpu::BufferDescriptor { label: Some(label), size: bytes.max(16), usage: STORAGE, mapped_at_creation: false });
+        self.note_allocation();
+        Ok(buffer)
     }
 
     pub fn uniform<T: bytemuck::Pod>(&self, label: &str, value: &T) -> wgpu::Buffer {
@@ -84,7 +88,9 @@ impl Gpu {
 
     /// A host-mappable buffer for repeated read-backs of up to `bytes` (convergence scalars).
     pub fn staging(&self, bytes: u64) -> wgpu::Buffer {
-        self.device.create_buffer(&wgpu::BufferDescriptor { label: Some("read-back"), size: bytes.max(16), usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST, mapped_at_creation: false })
+        let buffer = self.device.create_buffer(&wgpu::BufferDescriptor { label: Some("read-back"), size: bytes.max(16), usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST, mapped_at_creation: false });
+        self.note_allocation();
+        buffer
     }
 
     /// Copies `count` elements of `buffer` back to the host, waiting at most DEVICE_TIMEOUT.

@@ -77,6 +77,8 @@ pub struct Gpu {
     pub limits: wgpu::Limits,
     /// Errors the device raised outside an error scope, and a lost device's reason.
     failures: Arc<Mutex<Vec<String>>>,
+    /// The most buffer memory allocated at once so far (bytes; wgpu's counters).
+    peak_buffer_bytes: std::sync::atomic::AtomicU64,
 }
 
 impl Gpu {
@@ -120,7 +122,7 @@ impl Gpu {
         device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| f.lock().unwrap().push(e.to_string())));
         let f = failures.clone();
         device.set_device_lost_callback(move |reason, msg| f.lock().unwrap().push(format!("device lost ({reason:?}): {msg}")));
-        Ok(Gpu { device, queue, adapter: summary, limits, failures })
+        Ok(Gpu { device, queue, adapter: summary, limits, failures, peak_buffer_bytes: Default::default() })
     }
 
     /// Whether the device runs f64 in WGSL (SHADER_F64, requested whenever the adapter has it).
@@ -143,6 +145,21 @@ impl Gpu {
     }
 
     /// Refuses a buffer beyond the adapter's limits before wgpu would fail on it.
+    /// Device memory allocated to buffers now (bytes), as wgpu's backend counts its allocations.
+    pub fn buffer_bytes(&self) -> u64 {
+        self.device.get_internal_counters().hal.buffer_memory.read().max(0) as u64
+    }
+
+    /// Notes the memory after an allocation: the peak is always at one.
+    pub fn note_allocation(&self) {
+        self.peak_buffer_bytes.fetch_max(self.buffer_bytes(), std::sync::atomic::Ordering::Relaxed);
+    }
+
+    /// The most device memory allocated to buffers at once since the device was opened.
+    pub fn peak_buffer_bytes(&self) -> u64 {
+        self.peak_buffer_bytes.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
     /// The largest buffer one storage binding may hold on this adapter.
     pub fn max_binding_bytes(&self) -> u64 {
         (self.limits.max_storage_buffer_binding_size as u64).min(self.limits.max_buffer_size)

@@ -381,6 +381,11 @@ impl GpuFluid {
         Some((values.split as usize, values.len))
     }
 
+    /// The most device memory its buffers held at once so far (bytes).
+    pub fn peak_buffer_bytes(&self) -> u64 {
+        self.gpu.peak_buffer_bytes()
+    }
+
     pub fn adapter_name(&self) -> &str {
         &self.gpu.adapter.name
     }

@@ -101,6 +101,10 @@ pub struct RunSummary {
     pub removed: Vec<(usize, usize, f64)>,
     /// The newest checkpoint of this run, if any was written.
     pub last_checkpoint: Option<String>,
+    /// Peak resident memory of this process and, on the GPU backend, the most device memory
+    /// its buffers held at once (bytes; None where not known).
+    pub host_peak_bytes: Option<u64>,
+    pub device_peak_bytes: Option<u64>,
 }
 
 /// Contact projection over a run.
@@ -386,6 +390,8 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
         contact: ContactSummary { partial_assembly_s: f.partial_assembly_seconds / f.partial_assemblies.max(1) as f64, full_assembly_s: f.full_assembly_seconds, ..contact },
         removed: f.removed.clone(),
         last_checkpoint: checkpointer.last_written.map(|p| p.display().to_string()),
+        host_peak_bytes: crate::memory::host_peak_bytes(),
+        device_peak_bytes: if let Engine::Gpu(g) = &engine { Some(g.peak_buffer_bytes()) } else { None },
     })
 }
 
