@@ -83,37 +83,42 @@ impl CpuFluid {
             .collect()
     }
 
-    /// The covered elements of each connected cluster (elements sharing a P2 node).
+    /// The covered elements of each connected cluster (elements sharing a P2 node), in the
+    /// order of their first element.
     fn penalized_clusters(&self) -> Vec<Vec<usize>> {
         let covered = self.cover.covered_elements();
-        let mut parent: Vec<usize> = (0..self.space.mesh.triangles.len()).collect();
-        fn root(p: &mut [usize], mut x: usize) -> usize {
-            while p[x] != x {
-                p[x] = p[p[x]];
-                x = p[x];
+        // Union-find over positions in `covered`, joined through each node's first element.
+        let mut parent: Vec<u32> = (0..covered.len() as u32).collect();
+        fn root(p: &mut [u32], mut x: u32) -> u32 {
+            while p[x as usize] != x {
+                p[x as usize] = p[p[x as usize] as usize];
+                x = p[x as usize];
             }
             x
         }
-        let mut owner = std::collections::HashMap::new();
-        for &t in covered {
+        let mut owner = vec![u32::MAX; self.space.n_velocity_nodes()];
+        for (i, &t) in covered.iter().enumerate() {
             for &a in &self.space.elements[t] {
-                match owner.get(&a) {
-                    Some(&o) => {
-                        let (ra, rb) = (root(&mut parent, o), root(&mut parent, t));
-                        parent[ra] = rb;
-                    }
-                    None => {
-                        owner.insert(a, t);
+                match owner[a] {
+                    u32::MAX => owner[a] = i as u32,
+                    o => {
+                        let (ra, rb) = (root(&mut parent, o), root(&mut parent, i as u32));
+                        parent[ra as usize] = rb;
                     }
                 }
             }
         }
-        let mut clusters: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
-        for &t in covered {
-            let r = root(&mut parent, t);
-            clusters.entry(r).or_default().push(t);
+        let mut cluster_of = vec![u32::MAX; covered.len()];
+        let mut clusters: Vec<Vec<usize>> = Vec::new();
+        for (i, &t) in covered.iter().enumerate() {
+            let r = root(&mut parent, i as u32) as usize;
+            if cluster_of[r] == u32::MAX {
+                cluster_of[r] = clusters.len() as u32;
+                clusters.push(Vec::new());
+            }
+            clusters[cluster_of[r] as usize].push(t);
         }
-        clusters.into_values().collect()
+        clusters
     }
 
     /// Free velocity unknowns of `nodes`, ordered along x (then y), both components per node.

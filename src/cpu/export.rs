@@ -303,11 +303,13 @@ impl CpuFluid {
             let (system, system_f64, a, bt, b) = Csr32::split(&self.pattern.row_ptr, &self.pattern.col_idx, &self.values, nv, keep);
             self.particle_free_split = Some(Box::new(ParticleFreeSplit { mass_factor, system: Arc::new(system), system_f64: Arc::new(system_f64), a: Arc::new(a), bt: Arc::new(bt), b: Arc::new(b) }));
         }
-        // The history load and everything built from the matrix read the assembly only: two
+        // The history load and everything built from the matrix read the assembly only: a few
         // threads, each part computed as on one (the same values on any machine).
         let this = &*self;
         let ((history_load, trace_points), (system, system_f64, a, bt, b, blocks, backflow, tables, penalized)) = std::thread::scope(|s| {
             let penalized = on_device.then(|| s.spawn(|| this.penalized_elements(mass_factor)));
+            // From the layout the tables need no blocks: they are made beside them.
+            let layout_tables = tables_from_layout.then(|| s.spawn(|| this.cahouet_chabard_from_layout(mass_factor)));
             let history = s.spawn(|| match history_on_device {
                 true => (Csr32 { row_ptr: vec![0; nv + 1], ..Default::default() }, Vec::new()),
                 false => this.history_operator(mass_factor, &dirichlet),
@@ -323,10 +325,10 @@ impl CpuFluid {
             let backflow = this.backflow_table(&a, &system, &dirichlet);
             // The device writes ŝ wherever the tables use it: the host's estimate (from a
             // matrix it no longer has, on the device's assembly) is left out there.
-            let tables = match (tables_from_layout, on_device) {
-                (true, _) => this.cahouet_chabard_from_layout(mass_factor),
-                (false, true) => this.cahouet_chabard(mass_factor, &vec![0.0; n - nv]),
-                (false, false) => this.cahouet_chabard(mass_factor, &this.schur_diagonal(&blocks, &dirichlet)),
+            let tables = match (layout_tables, on_device) {
+                (Some(t), _) => t.join().expect("the Cahouet–Chabard tables' thread"),
+                (None, true) => this.cahouet_chabard(mass_factor, &vec![0.0; n - nv]),
+                (None, false) => this.cahouet_chabard(mass_factor, &this.schur_diagonal(&blocks, &dirichlet)),
             };
             let penalized = penalized.map(|p| p.join().expect("the covered points' thread"));
             (history.join().expect("the history load's thread"), (system, system_f64, a, bt, b, blocks, backflow, tables, penalized))
