@@ -171,3 +171,41 @@ fn the_device_cover_matches_its_twins_and_the_host_cover() {
     eprintln!("periodic: {covered} covered elements ({cut} cut, {near_zero} at x ≈ 0), {parts} parts; moments within {worst:.1e}");
     assert!(near_zero > 0 && worst < 1e-13, "{worst:.1e}");
 }
+
+/// Nine small disks on one element are more than the device's cover holds: a clear error from
+/// its one read-back of the totals, not a wrong cover.
+#[test]
+fn nine_disks_on_one_element_are_a_clear_error() {
+    let Some(gpu) = gpu_or_skip() else { return };
+    let k = Kernels::new(&gpu).unwrap();
+    if !k.has("cover_moments") {
+        assert!(std::env::var("CI").is_err(), "CI's software adapter has SHADER_F64");
+        eprintln!("SKIPPED: `{}` has no SHADER_F64", gpu.adapter.name);
+        return;
+    }
+    let mut text = "[mesh]\nkind = \"channel\"\nlength = 0.3\nheight = 0.12\nnx = 4\nny = 2\n[fluid]\ndensity = 1000.0\nviscosity = 1.0e-3\n[inlet]\nu_max = 0.01\n[time]\nmode = \"transient\"\ndt = 0.005\nsteps = 1\n".to_string();
+    for (i, j) in (0..3).flat_map(|i| (0..3).map(move |j| (i, j))) {
+        text += &format!("[[particles]]\ncenter = [{}, {}]\nradius = 0.002\ndensity = 1500.0\n", 0.03 + 0.006 * i as f64, 0.01 + 0.006 * j as f64);
+    }
+    let f = CpuFluid::new(Scene::from_str(&text, Path::new("crowded.toml")).unwrap().problem).unwrap();
+    let mut parts = Vec::new();
+    let busiest = f
+        .cover
+        .covered_elements()
+        .iter()
+        .map(|&t| {
+            f.cover.body_moments(t, &mut parts);
+            parts.len()
+        })
+        .max()
+        .unwrap();
+    assert!(busiest > 8, "one element holds {busiest} disks");
+    let mut bodies = DeviceBodies::new(&gpu, &k, &f, DeviceProjection { method: Method::Nesterov, tolerance: 1e-6, max_iter: 200, check_every: 20 }).unwrap();
+    bodies.project(&gpu, &k).unwrap();
+    let setup = CoverSetup::new(&f, &f.particles, &bodies.contact.layout.prm, 200.0, 64).unwrap();
+    let b = &bodies.contact.buffers;
+    let mut cover = DeviceCover::new(&gpu, &k, &setup, CoverParticles { shape: &b.shape, cell_start: &b.cell_start, sorted: &b.sorted }).unwrap();
+    cover.run(&gpu, &k, 200.0);
+    let e = cover.totals(&gpu).err().expect("nine disks on one element were accepted").to_string();
+    assert!(e.contains("more than 8 disks") && e.contains("--backend cpu"), "{e}");
+}

@@ -138,6 +138,9 @@ pub struct DeviceCover {
     physics: wgpu::Buffer,
     physics_values: Vec<f64>,
     dispatches: Vec<Dispatch>,
+    /// The overflow flag and the two totals, gathered on the device for one read-back.
+    totals: wgpu::Buffer,
+    staging: wgpu::Buffer,
 }
 
 /// The particles as the cover reads them: the contact's shape and grid.
@@ -173,6 +176,8 @@ impl DeviceCover {
             gradients: gpu.zeros("slot gradients", 8 * 6 * n)?,
             slot_density: gpu.zeros("slot density", 8 * n)?,
             overflow: gpu.zeros("cover overflow", 4)?,
+            totals: gpu.zeros("cover totals", 12)?,
+            staging: gpu.staging(12),
             part_element: gpu.zeros("part elements", 4 * cap)?,
             rigid_start: gpu.zeros("rigid starts", 4 * (p.n_particles as u64 + 1))?,
             rigid_list: gpu.zeros("rigid lists", 4 * cap)?,
@@ -245,13 +250,16 @@ impl DeviceCover {
 
     /// After `run`: the covered elements and the parts, or why the buffers did not hold them.
     pub fn totals(&self, gpu: &Gpu) -> Result<(usize, usize)> {
-        let n = self.params.n_elements as usize;
-        let overflow: u32 = gpu.read(&self.overflow, 1)?[0];
+        let end = 4 * self.params.n_elements as u64;
+        gpu.submit(|enc| {
+            enc.copy_buffer_to_buffer(&self.overflow, 0, &self.totals, 0, 4);
+            enc.copy_buffer_to_buffer(&self.slot_offset, end, &self.totals, 4, 4);
+            enc.copy_buffer_to_buffer(&self.part_offset, end, &self.totals, 8, 4);
+        });
+        let [overflow, slots, parts]: [u32; 3] = gpu.read_via(&self.staging, &self.totals, 3)?.try_into().expect("three totals");
         if overflow & 1 != 0 {
             bail!("more than 8 disks touch one element: the device's cover cannot hold them (use --backend cpu)");
         }
-        let slots: u32 = gpu.read_at(&self.slot_offset, n, 1)?[0];
-        let parts: u32 = gpu.read_at(&self.part_offset, n, 1)?[0];
         Ok((slots as usize, parts as usize))
     }
 
