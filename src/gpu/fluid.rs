@@ -191,12 +191,14 @@ struct DeviceBase {
     bt: DeviceCsr,
     b: DeviceCsr,
     k: DeviceSystem,
+    /// A's inverse diagonal (the particle-free one: the assembly rewrites the rows it touches).
+    inv_diag: wgpu::Buffer,
 }
 
 impl DeviceBase {
     fn upload(gpu: &Gpu, ops: &crate::cpu::StepOperators, per_binding: usize) -> Result<DeviceBase> {
         let k = DeviceSystem::upload(gpu, &ops.system.row_ptr, &ops.system.col_idx, &ops.system_f64, per_binding)?;
-        Ok(DeviceBase { system: ops.system.clone(), a: upload_csr(gpu, &ops.a)?, bt: upload_csr(gpu, &ops.bt)?, b: upload_csr(gpu, &ops.b)?, k })
+        Ok(DeviceBase { system: ops.system.clone(), a: upload_csr(gpu, &ops.a)?, bt: upload_csr(gpu, &ops.bt)?, b: upload_csr(gpu, &ops.b)?, k, inv_diag: gpu.upload("inv_diag", &ops.a.inverse_diagonal())? })
     }
 }
 
@@ -436,24 +438,25 @@ impl GpuFluid {
         let vec = |name: &str, n: usize| gpu.zeros(name, 4 * n as u64);
         let per_binding = f64_per_binding(gpu, self.settings.system_binding_values);
         // The device's assembly starts each step from the particle-free matrices, which stay
-        // on the device while the host's split is the same: A and K are copied there.
-        let (a, bt, b, device_system) = match &solve.penalized {
+        // on the device while the host's split is the same: A, K and A's inverse diagonal are
+        // copied there.
+        let (a, bt, b, device_system, inv_diag) = match &solve.penalized {
             Some(_) => {
                 if !self.base.as_ref().is_some_and(|d| Arc::ptr_eq(&d.system, &solve.system)) {
                     self.base = Some(DeviceBase::upload(gpu, solve, per_binding)?);
                 }
                 let base = self.base.as_ref().expect("uploaded");
                 let a = DeviceCsr { values: gpu.duplicate("A values", &base.a.values)?, ..base.a.clone() };
-                (a, base.bt.clone(), base.b.clone(), Some(base.k.duplicate(gpu)?))
+                (a, base.bt.clone(), base.b.clone(), Some(base.k.duplicate(gpu)?), gpu.duplicate("inv_diag", &base.inv_diag)?)
             }
-            None => (upload_csr(gpu, &solve.a)?, upload_csr(gpu, &solve.bt)?, upload_csr(gpu, &solve.b)?, None),
+            None => (upload_csr(gpu, &solve.a)?, upload_csr(gpu, &solve.bt)?, upload_csr(gpu, &solve.b)?, None, gpu.upload("inv_diag", &solve.a.inverse_diagonal())?),
         };
         let groups = match self.settings.block_jacobi {
             true => crate::gpu::twins::BlockTables::groups(&solve.blocks, gpu.max_binding_bytes()),
             false => Vec::new(),
         };
         let device_blocks = groups.iter().map(|t| DeviceBlocks::upload(gpu, t)).collect::<Result<Vec<_>>>()?;
-        let pcg_a = Pcg::with_device_blocks(gpu, k, &a, &solve.a.inverse_diagonal(), &device_blocks)?;
+        let pcg_a = Pcg::with_device_blocks(gpu, k, &a, inv_diag, &device_blocks)?;
         let (rhs_v, rhs_p) = (vec("rhs v", nv)?, vec("rhs p", np)?);
         let (tmp_v, du, dp, r, z, d, sd) = (vec("tmp v", nv)?, vec("du", nv)?, vec("dp", np)?, vec("r", np)?, vec("z", np)?, vec("d", np)?, vec("Sd", np)?);
         let (corr_v, corr_p) = (vec("correction rhs v", nv)?, vec("correction rhs p", np)?);

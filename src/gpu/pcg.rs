@@ -122,16 +122,15 @@ impl Pcg {
     /// one storage binding each (BlockTables::groups).
     pub fn with_blocks(gpu: &Gpu, k: &Kernels, a: &DeviceCsr, inv_diag: &[f32], groups: &[BlockTables]) -> Result<Pcg> {
         let blocks = groups.iter().map(|t| DeviceBlocks::upload(gpu, t)).collect::<Result<Vec<_>>>()?;
-        Pcg::with_device_blocks(gpu, k, a, inv_diag, &blocks)
+        Pcg::with_device_blocks(gpu, k, a, gpu.upload("inv_diag", inv_diag)?, &blocks)
     }
 
-    /// The same with the groups already on the device.
-    pub fn with_device_blocks(gpu: &Gpu, k: &Kernels, a: &DeviceCsr, inv_diag: &[f32], groups: &[DeviceBlocks]) -> Result<Pcg> {
+    /// The same with the groups and A's inverse diagonal `d` already on the device.
+    pub fn with_device_blocks(gpu: &Gpu, k: &Kernels, a: &DeviceCsr, d: wgpu::Buffer, groups: &[DeviceBlocks]) -> Result<Pcg> {
         let n = a.n;
         let bytes = 4 * n as u64;
         let vec = |name: &str| gpu.zeros(name, bytes);
         let (b, x, r, z, p, ap, t) = (vec("b")?, vec("x")?, vec("r")?, vec("z")?, vec("p")?, vec("ap")?, vec("true residual")?);
-        let d = gpu.upload("inv_diag", inv_diag)?;
         let scalars = gpu.zeros("cg scalars", 4 * slot::COUNT as u64)?;
         let (_, m) = reduction_slices(n);
         let partials = gpu.zeros("partials", 4 * m as u64)?;
