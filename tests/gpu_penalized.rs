@@ -154,7 +154,7 @@ fn the_device_assembly_of_the_particles_share_matches_its_twins_and_the_host() {
         eprintln!("SKIPPED: `{}` has no SHADER_F64, so the host assembles the particles' share", gpu.adapter.name);
         return;
     }
-    // Once with K in one storage binding, once split over two (as on meshes above 4 GiB).
+    // Once with K in one storage binding, once split over two (as on meshes above 2 GiB).
     let tri = gpu.upload("tri", &tri_nodes).unwrap();
     let mesh = PenalizedMesh::new(&gpu, &tri_nodes, nn, dirichlet, &inflow).unwrap();
     let assemble = |per_binding: usize| {
@@ -226,7 +226,7 @@ fn the_gpu_particle_step_assembles_the_particles_share_on_the_device() {
     }
 }
 
-/// With the f64 system split over two storage bindings (as pipe-10k's 4.4 GB must be), the GPU
+/// With the f64 system split over two storage bindings (as pipe-10k's 3.0 GB must be), the GPU
 /// particle steps are the same bit for bit: the assembly onto the split values and the refinement from them.
 #[test]
 fn a_system_split_over_two_bindings_steps_as_one() {

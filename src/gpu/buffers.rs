@@ -8,7 +8,7 @@ use wgpu::util::DeviceExt;
 pub const STORAGE: wgpu::BufferUsages = wgpu::BufferUsages::STORAGE.union(wgpu::BufferUsages::COPY_SRC).union(wgpu::BufferUsages::COPY_DST);
 
 /// f64 values that may outgrow one storage binding (the system matrix on large meshes:
-/// pipe-10k's is 4.4 GB where bindings stop at 4 GiB), in two buffers: values [0, split) in
+/// pipe-10k's is 3.0 GB where wgpu caps a Vulkan binding at 2 GiB), in two buffers: values [0, split) in
 /// `lo`, [split, len) in `hi`. Kernels pick the buffer by index; where the values fit one
 /// binding `hi` is a 16-byte stand-in (never the same buffer: both may be written).
 pub struct SplitValues {
