@@ -23,6 +23,8 @@ pub struct CompareStep {
     pub pos_max_over_r: f64,
     pub gpu_outer_iterations: usize,
     pub gpu_inner_iterations: usize,
+    /// PCG iterations of the Cahouet–Chabard preconditioner's Laplacian solves.
+    pub gpu_laplacian_iterations: usize,
     /// f32 correction solves of the GPU's iterative refinement, and where its f64 residual ran
     /// ("device" with SHADER_F64, else "host").
     pub gpu_refinements: usize,
@@ -124,6 +126,7 @@ pub fn compare_with(scene: &Scene, steps: usize, gpu: Gpu, settings: crate::gpu:
             pos_max_over_r,
             gpu_outer_iterations: dev.last.outer_iterations,
             gpu_inner_iterations: dev.last.inner_iterations,
+            gpu_laplacian_iterations: dev.last.laplacian_iterations,
             gpu_refinements: dev.last.refinements,
             gpu_refinement_place: if dev.last.on_device { "device" } else { "host" },
             gpu_refinement_seconds: dev.last.refinement_seconds,

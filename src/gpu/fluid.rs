@@ -54,6 +54,12 @@ pub struct GpuSolverSettings {
     /// 1e-2 / 1e-3 (outer / inner) took 58 outer and 1,240 inner iterations over 4 refinements
     /// where 1e-3 / 1e-4 took 85 and 3,620 (lavapipe, the same final residual).
     pub outer_tol: f64,
+    /// The Cahouet–Chabard preconditioner's Laplacian solve (Jacobi PCG): true relative
+    /// residual. It dominated the step's PCG iterations: on 8 disks at pipe-100's h = R/3
+    /// (lavapipe, two steps) 1e-3 took 12,650 and 14,290 Laplacian iterations beside 148 and
+    /// 160 Uzawa, 1e-2 takes 7,200 and 6,910 with 150 and 156 (the same inner counts and
+    /// residuals); 1e-1 took 3,280 and 4,090 but 140 and 181 Uzawa.
+    pub laplacian_tol: f64,
     pub inner_max_iter: usize,
     pub outer_max_iter: usize,
     /// Iterations between convergence read-backs of the inner solves.
@@ -94,7 +100,7 @@ pub struct GpuSolverSettings {
 
 impl Default for GpuSolverSettings {
     fn default() -> Self {
-        GpuSolverSettings { inner_tol: 1e-3, outer_tol: 1e-2, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, device_blocks: true, device_assembly: true, device_cover: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true, system_binding_values: None, steady_floor: 1e-7, steady_cfl: 4.0, steady_max_iter: 400, steady_outer_tol: 1e-1, steady_inner_tol: 1e-2 }
+        GpuSolverSettings { inner_tol: 1e-3, outer_tol: 1e-2, laplacian_tol: 1e-2, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, device_blocks: true, device_assembly: true, device_cover: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true, system_binding_values: None, steady_floor: 1e-7, steady_cfl: 4.0, steady_max_iter: 400, steady_outer_tol: 1e-1, steady_inner_tol: 1e-2 }
     }
 }
 
@@ -373,7 +379,7 @@ impl GpuFluid {
             0 => String::new(),
             n => format!("; the particles' share of A and K and the history load assembled on the device ({n} covered elements last step, covered on the {})", if self.last_cover_on_device { "device" } else { "host" }),
         };
-        format!("f64 iterative refinement (residuals on the {place}) of f32 Uzawa-CG corrections on the pressure (Cahouet–Chabard) with {a} for A; last step {} refinements, {} Uzawa iterations{assembly}", self.last.refinements, self.last.outer_iterations)
+        format!("f64 iterative refinement (residuals on the {place}) of f32 Uzawa-CG corrections on the pressure (Cahouet–Chabard) with {a} for A; last step {} refinements, {} Uzawa, {} inner PCG and {} Laplacian PCG iterations{assembly}", self.last.refinements, self.last.outer_iterations, self.last.inner_iterations, self.last.laplacian_iterations)
     }
 
     /// Where the device holds K's f64 values: how many are in the first of the two bindings,
@@ -585,7 +591,7 @@ impl GpuFluid {
         run(&self.gpu, &self.kernels, &[&d.precondition_before]);
         if let Some(l) = &d.pcg_l {
             let s = &self.settings;
-            let r = l.solve_device(&self.gpu, &self.kernels, 1e-3, s.inner_max_iter, s.check_every)?;
+            let r = l.solve_device(&self.gpu, &self.kernels, s.laplacian_tol, s.inner_max_iter, s.check_every)?;
             report.laplacian_iterations += r.iterations;
             run(&self.gpu, &self.kernels, &[&d.precondition_after]);
         }
