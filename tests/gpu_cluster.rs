@@ -4,7 +4,6 @@
 
 mod common;
 
-use common::gpu_or_skip;
 use pipeflow::backend::{step, StageTimes};
 use pipeflow::cpu::{CpuFluid, Csr32, StepOperators};
 use pipeflow::gpu::cluster::{dof_tables, DeviceSchur, SchurTargets};
@@ -26,17 +25,9 @@ fn operators(epsilon: &str, device: bool) -> StepOperators {
     f.step_operators(2).unwrap()
 }
 
-/// The device and its kernels where it has SHADER_F64 (CI's software adapter has: there a
-/// device without it is a failure; elsewhere the test skips, loudly).
+/// The device and its kernels where it has SHADER_F64 (else the host inverts the blocks).
 fn device_with_f64() -> Option<(pipeflow::gpu::Gpu, Kernels)> {
-    let gpu = gpu_or_skip()?;
-    let k = Kernels::new(&gpu).unwrap();
-    if !k.has("cluster_factor") {
-        assert!(std::env::var("CI").is_err(), "CI's software adapter has SHADER_F64: cluster.wgsl must compile there");
-        eprintln!("SKIPPED: `{}` has no SHADER_F64, so the host inverts the blocks", gpu.adapter.name);
-        return None;
-    }
-    Some((gpu, k))
+    common::f64_gpu_or_skip("cluster_factor")
 }
 
 fn upload(gpu: &pipeflow::gpu::Gpu, m: &Csr32) -> DeviceCsr {

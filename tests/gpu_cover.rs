@@ -5,7 +5,6 @@
 
 mod common;
 
-use common::gpu_or_skip;
 use pipeflow::backend::{step, StageTimes};
 use pipeflow::cpu::CpuFluid;
 use pipeflow::gpu::bodies::DeviceBodies;
@@ -153,12 +152,7 @@ fn check_cover(gpu: &Gpu, f: &mut CpuFluid) -> (usize, usize, usize, f64) {
 
 #[test]
 fn the_device_cover_matches_its_twins_and_the_host_cover() {
-    let Some(gpu) = gpu_or_skip() else { return };
-    if !Kernels::new(&gpu).unwrap().has("cover_moments") {
-        assert!(std::env::var("CI").is_err(), "CI's software adapter has SHADER_F64");
-        eprintln!("SKIPPED: `{}` has no SHADER_F64", gpu.adapter.name);
-        return;
-    }
+    let Some((gpu, _)) = common::f64_gpu_or_skip("cover_moments") else { return };
     let text = common::SETTLING_20.replace("region = [0.02,", "region = [0.0,").replace("nx = 25", "nx = 50").replace("ny = 10", "ny = 20");
     let mut f = settled(&text);
     let (covered, cut, parts, worst) = check_cover(&gpu, &mut f);
@@ -176,13 +170,7 @@ fn the_device_cover_matches_its_twins_and_the_host_cover() {
 /// its one read-back of the totals, not a wrong cover.
 #[test]
 fn nine_disks_on_one_element_are_a_clear_error() {
-    let Some(gpu) = gpu_or_skip() else { return };
-    let k = Kernels::new(&gpu).unwrap();
-    if !k.has("cover_moments") {
-        assert!(std::env::var("CI").is_err(), "CI's software adapter has SHADER_F64");
-        eprintln!("SKIPPED: `{}` has no SHADER_F64", gpu.adapter.name);
-        return;
-    }
+    let Some((gpu, k)) = common::f64_gpu_or_skip("cover_moments") else { return };
     let mut text = "[mesh]\nkind = \"channel\"\nlength = 0.3\nheight = 0.12\nnx = 4\nny = 2\n[fluid]\ndensity = 1000.0\nviscosity = 1.0e-3\n[inlet]\nu_max = 0.01\n[time]\nmode = \"transient\"\ndt = 0.005\nsteps = 1\n".to_string();
     for (i, j) in (0..3).flat_map(|i| (0..3).map(move |j| (i, j))) {
         text += &format!("[[particles]]\ncenter = [{}, {}]\nradius = 0.002\ndensity = 1500.0\n", 0.03 + 0.006 * i as f64, 0.01 + 0.006 * j as f64);

@@ -14,7 +14,6 @@ use pipeflow::gpu::penalized::{DevicePenalized, PenalizedMesh, PenalizedTargets}
 use pipeflow::gpu::history::{DeviceHistory, HistoryMesh, HistoryScales};
 use pipeflow::gpu::history_twins::{history_load, history_points, rule_table, HistoryTables};
 use pipeflow::gpu::penalized_twins::{node_elements, penalized_gather, penalized_local, penalized_mass, GatherTables};
-use pipeflow::gpu::Kernels;
 use pipeflow::scene::Scene;
 use std::path::Path;
 
@@ -147,13 +146,7 @@ fn the_device_assembly_of_the_particles_share_matches_its_twins_and_the_host() {
     eprintln!("history load with buoyancy: twins ({} points) vs host ({} points) within {load_vs_host:.1e}; the buoyancy alone within {buoyancy_vs_host:.1e}", points_twin.len(), full.trace_points.len());
     assert!(load_vs_host < 1e-6 && buoyancy_vs_host < 1e-6);
 
-    let Some(gpu) = gpu_or_skip() else { return };
-    let k = Kernels::new(&gpu).unwrap();
-    if !k.has("penalized_local") {
-        assert!(std::env::var("CI").is_err(), "CI's software adapter has SHADER_F64: penalized.wgsl must compile there");
-        eprintln!("SKIPPED: `{}` has no SHADER_F64, so the host assembles the particles' share", gpu.adapter.name);
-        return;
-    }
+    let Some((gpu, k)) = common::f64_gpu_or_skip("penalized_local") else { return };
     // Once with K in one storage binding, once split over two (as on meshes above 2 GiB).
     let tri = gpu.upload("tri", &tri_nodes).unwrap();
     let mesh = PenalizedMesh::new(&gpu, &tri_nodes, nn, dirichlet, &inflow).unwrap();
@@ -211,12 +204,7 @@ fn the_pointwise_cut_form_assembles_as_on_the_host() {
 /// particle-free matrix split again) stay at the CPU's answer.
 #[test]
 fn the_gpu_particle_step_assembles_the_particles_share_on_the_device() {
-    let Some(gpu) = gpu_or_skip() else { return };
-    if !Kernels::new(&gpu).unwrap().has("penalized_local") {
-        assert!(std::env::var("CI").is_err(), "CI's software adapter has SHADER_F64");
-        eprintln!("SKIPPED: `{}` has no SHADER_F64", gpu.adapter.name);
-        return;
-    }
+    let Some((gpu, _)) = common::f64_gpu_or_skip("penalized_local") else { return };
     let scene = Scene::from_str(common::SETTLING_20, Path::new("settling.toml")).unwrap();
     let r = pipeflow::compare::compare(&scene, 3, gpu).unwrap();
     for s in &r.steps {
@@ -232,12 +220,7 @@ fn the_gpu_particle_step_assembles_the_particles_share_on_the_device() {
 fn a_system_split_over_two_bindings_steps_as_one() {
     use pipeflow::backend::Stages;
     use pipeflow::gpu::fluid::{GpuFluid, GpuSolverSettings};
-    let Some(gpu) = gpu_or_skip() else { return };
-    if !Kernels::new(&gpu).unwrap().has("penalized_local") {
-        assert!(std::env::var("CI").is_err(), "CI's software adapter has SHADER_F64");
-        eprintln!("SKIPPED: `{}` has no SHADER_F64", gpu.adapter.name);
-        return;
-    }
+    let Some((gpu, _)) = common::f64_gpu_or_skip("penalized_local") else { return };
     let scene = Scene::from_str(common::SETTLING_20, Path::new("settling.toml")).unwrap();
     let steps = |gpu, per_binding: Option<usize>| {
         let mut g = GpuFluid::new(scene.problem.clone(), gpu).unwrap();

@@ -142,6 +142,19 @@ pub fn gpu_or_skip() -> Option<pipeflow::gpu::Gpu> {
     }
 }
 
+/// The GPU adapter and its kernels where they include `entry`, an f64 kernel (SHADER_F64):
+/// CI's software adapter has it, so there its absence fails; elsewhere the test skips, loudly.
+pub fn f64_gpu_or_skip(entry: &str) -> Option<(pipeflow::gpu::Gpu, pipeflow::gpu::Kernels)> {
+    let gpu = gpu_or_skip()?;
+    let k = pipeflow::gpu::Kernels::new(&gpu).unwrap();
+    if !k.has(entry) {
+        assert!(std::env::var("CI").is_err(), "CI's software adapter has SHADER_F64: `{entry}` must compile there");
+        eprintln!("\n!!!!! SKIPPED: `{}` has no SHADER_F64, so `{entry}` runs on the host !!!!!\n", gpu.adapter.name);
+        return None;
+    }
+    Some((gpu, k))
+}
+
 /// Two disks in an x-periodic channel, one across the ends.
 pub const PERIODIC_2: &str = r#"
 [mesh]
