@@ -25,6 +25,9 @@ pub struct CompareStep {
     pub gpu_inner_iterations: usize,
     /// PCG iterations of the Cahouet–Chabard preconditioner's Laplacian solves.
     pub gpu_laplacian_iterations: usize,
+    /// Read-backs from the device during the step (convergence checks, the cover's totals,
+    /// the particles for the host's cover; each waits for the queue to drain).
+    pub gpu_read_backs: u64,
     /// f32 correction solves of the GPU's iterative refinement, and where its f64 residual ran
     /// ("device" with SHADER_F64, else "host").
     pub gpu_refinements: usize,
@@ -97,6 +100,7 @@ pub fn compare_with(scene: &Scene, steps: usize, gpu: Gpu, settings: crate::gpu:
     };
     let rounds = if steady.is_some() { 1 } else { steps };
     for _ in 0..rounds {
+        let read_backs_before = dev.read_backs();
         match steady {
             Some((tol, max_iter)) => {
                 cpu_times.time("solve", || cpu.solve_steady_newton(tol, max_iter))?;
@@ -107,6 +111,7 @@ pub fn compare_with(scene: &Scene, steps: usize, gpu: Gpu, settings: crate::gpu:
                 step(&mut dev, &mut gpu_times)?;
             }
         }
+        let read_backs = dev.read_backs() - read_backs_before;
         let ((uc, pc), (ug, pg)) = (cpu.fields()?, dev.fields()?);
         let (u_rel_l2, u_rel_max) = relative_differences(&ug, &uc);
         let (p_rel_l2, p_rel_max) = relative_differences(&pg, &pc);
@@ -127,6 +132,7 @@ pub fn compare_with(scene: &Scene, steps: usize, gpu: Gpu, settings: crate::gpu:
             gpu_outer_iterations: dev.last.outer_iterations,
             gpu_inner_iterations: dev.last.inner_iterations,
             gpu_laplacian_iterations: dev.last.laplacian_iterations,
+            gpu_read_backs: read_backs,
             gpu_refinements: dev.last.refinements,
             gpu_refinement_place: if dev.last.on_device { "device" } else { "host" },
             gpu_refinement_seconds: dev.last.refinement_seconds,

@@ -119,6 +119,7 @@ impl Gpu {
 
     fn read_range<T: bytemuck::Pod>(&self, staging: &wgpu::Buffer, buffer: &wgpu::Buffer, offset: u64, count: usize) -> Result<Vec<T>> {
         let bytes = (count * std::mem::size_of::<T>()) as u64;
+        self.count_read_back();
         let mut enc = self.device.create_command_encoder(&Default::default());
         enc.copy_buffer_to_buffer(buffer, offset, staging, 0, bytes);
         self.queue.submit([enc.finish()]);

@@ -79,6 +79,8 @@ pub struct Gpu {
     failures: Arc<Mutex<Vec<String>>>,
     /// The most buffer memory allocated at once so far (bytes; wgpu's counters).
     peak_buffer_bytes: std::sync::atomic::AtomicU64,
+    /// Read-backs so far: each one waits for the queue to drain.
+    read_backs: std::sync::atomic::AtomicU64,
 }
 
 impl Gpu {
@@ -122,7 +124,7 @@ impl Gpu {
         device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| f.lock().unwrap().push(e.to_string())));
         let f = failures.clone();
         device.set_device_lost_callback(move |reason, msg| f.lock().unwrap().push(format!("device lost ({reason:?}): {msg}")));
-        Ok(Gpu { device, queue, adapter: summary, limits, failures, peak_buffer_bytes: Default::default() })
+        Ok(Gpu { device, queue, adapter: summary, limits, failures, peak_buffer_bytes: Default::default(), read_backs: Default::default() })
     }
 
     /// Whether the device runs f64 in WGSL (SHADER_F64, requested whenever the adapter has it).
@@ -158,6 +160,15 @@ impl Gpu {
     /// The most device memory allocated to buffers at once since the device was opened.
     pub fn peak_buffer_bytes(&self) -> u64 {
         self.peak_buffer_bytes.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    /// Read-backs since the device was opened.
+    pub fn read_backs(&self) -> u64 {
+        self.read_backs.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    pub(super) fn count_read_back(&self) {
+        self.read_backs.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     }
 
     /// The largest buffer one storage binding may hold on this adapter.

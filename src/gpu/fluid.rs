@@ -389,6 +389,11 @@ impl GpuFluid {
         Some((values.split as usize, values.len))
     }
 
+    /// Read-backs from its device so far (each waits for the queue to drain).
+    pub fn read_backs(&self) -> u64 {
+        self.gpu.read_backs()
+    }
+
     /// The most device memory its buffers held at once so far (bytes).
     pub fn peak_buffer_bytes(&self) -> u64 {
         self.gpu.peak_buffer_bytes()

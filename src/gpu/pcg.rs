@@ -110,6 +110,10 @@ pub struct Pcg {
     setup: Vec<Dispatch>,
     iteration: Vec<Dispatch>,
     check: Vec<Dispatch>,
+    /// Iterations of the last converged solve: the next one runs nearly that many before its
+    /// first check (the Uzawa iteration's Laplacian solves take about the same count each,
+    /// a few hundred, and a check is a read-back that drains the queue).
+    expected: std::cell::Cell<usize>,
 }
 
 impl Pcg {
@@ -163,7 +167,7 @@ impl Pcg {
         check.extend(o.dot(n, &t, &t, slot::TRUE_RR));
         check.extend(o.dot(n, &r, &r, slot::RECURRENCE_RR));
         let staging = gpu.staging(4 * slot::COUNT as u64);
-        Ok(Pcg { n, b, x, inv_diag: d, scalars, staging, setup, iteration, check })
+        Ok(Pcg { n, b, x, inv_diag: d, scalars, staging, setup, iteration, check, expected: Default::default() })
     }
 
     /// Solves A x = b from x0, checking the true residual every `check_every` iterations.
@@ -186,8 +190,9 @@ impl Pcg {
         // exact CG, where the two agree, must not be taken for it); else after a hundred.
         let stalled = |best: f64, since: usize, recurrence: f64| (since >= 3 && (best < 1e-2 || recurrence < 1e-3 * best)) || since >= 100;
         let (mut best, mut since_best) = (rel, 0);
+        let mut first = self.expected.get().saturating_sub(check_every).max(check_every);
         while rel > tol && iterations < max_iter && !stalled(best, since_best, recurrence) {
-            let batch = check_every.min(max_iter - iterations).max(1);
+            let batch = std::mem::replace(&mut first, check_every).min(max_iter - iterations).max(1);
             run_repeated(gpu, k, &[&self.iteration], batch);
             run(gpu, k, &[&self.check]);
             iterations += batch;
@@ -200,6 +205,9 @@ impl Pcg {
             } else {
                 since_best += 1;
             }
+        }
+        if rel <= tol {
+            self.expected.set(iterations);
         }
         Ok(PcgReport { iterations, true_relative_residual: rel, converged: rel <= tol })
     }
