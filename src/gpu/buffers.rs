@@ -19,10 +19,15 @@ pub struct SplitValues {
 }
 
 impl SplitValues {
+    /// Whether `len` values fit the two buffers at `per_binding` values each.
+    pub fn fits(len: usize, per_binding: usize) -> bool {
+        len <= per_binding.max(1).saturating_mul(2) && len <= u32::MAX as usize
+    }
+
     /// At most `per_binding` values in each buffer.
     pub fn upload(gpu: &Gpu, label: &str, values: &[f64], per_binding: usize) -> Result<SplitValues> {
         let per_binding = per_binding.max(1);
-        if values.len() > per_binding.saturating_mul(2) || values.len() > u32::MAX as usize {
+        if !Self::fits(values.len(), per_binding) {
             anyhow::bail!("GPU `{}`: {label} has {} f64 values, above two storage bindings of {per_binding}; use a smaller mesh or --backend cpu", gpu.adapter.name, values.len());
         }
         let split = values.len().min(per_binding);

@@ -146,14 +146,13 @@ impl Gpu {
         Ok(())
     }
 
-    /// Refuses a buffer beyond the adapter's limits before wgpu would fail on it.
     /// Device memory allocated to buffers now (bytes), as wgpu's backend counts its allocations.
     pub fn buffer_bytes(&self) -> u64 {
         self.device.get_internal_counters().hal.buffer_memory.read().max(0) as u64
     }
 
     /// Notes the memory after an allocation: the peak is always at one.
-    pub fn note_allocation(&self) {
+    pub(super) fn note_allocation(&self) {
         self.peak_buffer_bytes.fetch_max(self.buffer_bytes(), std::sync::atomic::Ordering::Relaxed);
     }
 
@@ -176,6 +175,7 @@ impl Gpu {
         (self.limits.max_storage_buffer_binding_size as u64).min(self.limits.max_buffer_size)
     }
 
+    /// Refuses a buffer beyond the adapter's limits before wgpu would fail on it.
     pub fn check_size(&self, what: &str, bytes: u64) -> Result<()> {
         let max = self.max_binding_bytes();
         if bytes > max {

@@ -27,7 +27,7 @@ use super::ops::{run, Ops};
 use super::pcg::{reduction_slices, DeviceBlocks, DeviceCsr, Pcg};
 use super::penalized::{DevicePenalized, PenalizedMesh, PenalizedTargets};
 use super::history::{DeviceHistory, HistoryMesh, HistoryScales};
-use super::buffers::f64_per_binding;
+use super::buffers::{f64_per_binding, SplitValues};
 use super::refine::{DeviceSystem, RefineBuffers, Refinement};
 use super::twins::slot;
 use super::{Gpu, Kernels};
@@ -431,8 +431,8 @@ impl GpuFluid {
     pub(super) fn choose_block_export(&mut self) {
         let s = &self.settings;
         self.host.device_blocks = s.device_blocks && s.block_jacobi && self.kernels.has("cluster_factor");
-        // The f64 system may take two storage bindings (SplitValues), not more.
-        let k_fits = self.host.pattern.col_idx.len() <= f64_per_binding(&self.gpu, s.system_binding_values).saturating_mul(2);
+        // The f64 system may take two storage bindings, not more (its pattern bounds it).
+        let k_fits = SplitValues::fits(self.host.pattern.col_idx.len(), f64_per_binding(&self.gpu, s.system_binding_values));
         self.host.device_assembly = self.host.device_blocks && s.device_assembly && s.device_refinement && k_fits && self.kernels.has("penalized_local");
         // With a body force the host keeps the history load, on its own (subdivided) cover.
         let pb = &self.host.problem;

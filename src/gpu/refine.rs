@@ -105,8 +105,7 @@ impl Refinement {
     pub fn new(gpu: &Gpu, k: &Kernels, row_ptr: &[u32], col_idx: &[u32], values: &[f64], nv: usize, b: RefineBuffers, on_device: bool, per_binding: usize) -> Result<Refinement> {
         let n = row_ptr.len() - 1;
         // Beyond two bindings the host refines.
-        let fits = values.len() <= per_binding.saturating_mul(2);
-        if on_device && k.has("refine_residual") && fits {
+        if on_device && k.has("refine_residual") && SplitValues::fits(values.len(), per_binding) {
             return Refinement::with_device_system(gpu, k, n, nv, DeviceSystem::upload(gpu, row_ptr, col_idx, values, per_binding)?, b);
         }
         let dev = Linked { u: b.u.clone(), p: b.p.clone(), rhs_v: b.rhs_v.clone(), rhs_p: b.rhs_p.clone(), corr_v: b.corr_v.clone(), corr_p: b.corr_p.clone(), du: b.du.clone(), dp: b.dp.clone() };
