@@ -1,5 +1,5 @@
 // CSR sparse matrix-vector products in f32, one invocation per row, summing in column order.
-// CPU twins: gpu::twins::{spmv, residual}.
+// CPU twins: gpu::twins::{spmv, spmv_add, residual}.
 
 struct Dims {
     n: u32,
@@ -39,5 +39,14 @@ fn residual(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups
     let i = g.x + g.y * w.x * 256u;
     if (i < dims.n) {
         y[i] = b[i] - row_times_x(i);
+    }
+}
+
+// y = y + A x
+@compute @workgroup_size(256)
+fn spmv_add(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
+    let i = g.x + g.y * w.x * 256u;
+    if (i < dims.n) {
+        y[i] = y[i] + row_times_x(i);
     }
 }

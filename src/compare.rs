@@ -25,6 +25,8 @@ pub struct CompareStep {
     pub gpu_inner_iterations: usize,
     /// PCG iterations of the Cahouet–Chabard preconditioner's Laplacian solves.
     pub gpu_laplacian_iterations: usize,
+    /// V-cycles applied to that Laplacian instead (its multigrid preconditioner).
+    pub gpu_laplacian_cycles: usize,
     /// Read-backs from the device during the step (convergence checks, the cover's totals,
     /// the particles for the host's cover; each waits for the queue to drain).
     pub gpu_read_backs: u64,
@@ -132,6 +134,7 @@ pub fn compare_with(scene: &Scene, steps: usize, gpu: Gpu, settings: crate::gpu:
             gpu_outer_iterations: dev.last.outer_iterations,
             gpu_inner_iterations: dev.last.inner_iterations,
             gpu_laplacian_iterations: dev.last.laplacian_iterations,
+            gpu_laplacian_cycles: dev.last.laplacian_cycles,
             gpu_read_backs: read_backs,
             gpu_refinements: dev.last.refinements,
             gpu_refinement_place: if dev.last.on_device { "device" } else { "host" },

@@ -24,6 +24,8 @@ use super::contact::DeviceProjection;
 use super::kernels::Dispatch;
 use super::locate::{MeshBuffers, MeshTables};
 use super::ops::{run, Ops};
+use super::aggregation::Hierarchy;
+use super::multigrid::DeviceHierarchy;
 use super::pcg::{reduction_slices, DeviceBlocks, DeviceCsr, Pcg};
 use super::penalized::{DevicePenalized, PenalizedMesh, PenalizedTargets};
 use super::history::{DeviceHistory, HistoryMesh, HistoryScales};
@@ -54,8 +56,10 @@ pub struct GpuSolverSettings {
     /// 1e-2 / 1e-3 (outer / inner) took 58 outer and 1,240 inner iterations over 4 refinements
     /// where 1e-3 / 1e-4 took 85 and 3,620 (lavapipe, the same final residual).
     pub outer_tol: f64,
-    /// The Cahouet–Chabard preconditioner's Laplacian solve (Jacobi PCG): true relative
-    /// residual. It dominated the step's PCG iterations: on 8 disks at pipe-100's h = R/3
+    /// The Cahouet–Chabard preconditioner's Laplacian: one smoothed-aggregation V-cycle
+    /// (multigrid.rs), where the Laplacian coarsens; else (or with `false`) a Jacobi-PCG solve.
+    pub laplacian_multigrid: bool,
+    /// The Jacobi-PCG Laplacian solve's true relative residual. It dominated the step's PCG iterations: on 8 disks at pipe-100's h = R/3
     /// (lavapipe, two steps) 1e-3 took 12,650 and 14,290 Laplacian iterations beside 148 and
     /// 160 Uzawa, 1e-2 takes 7,200 and 6,910 with 150 and 156 (the same inner counts and
     /// residuals); 1e-1 took 3,280 and 4,090 but 140 and 181 Uzawa.
@@ -100,7 +104,7 @@ pub struct GpuSolverSettings {
 
 impl Default for GpuSolverSettings {
     fn default() -> Self {
-        GpuSolverSettings { inner_tol: 1e-3, outer_tol: 1e-2, laplacian_tol: 1e-2, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, device_blocks: true, device_assembly: true, device_cover: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true, system_binding_values: None, steady_floor: 1e-7, steady_cfl: 4.0, steady_max_iter: 400, steady_outer_tol: 1e-1, steady_inner_tol: 1e-2 }
+        GpuSolverSettings { inner_tol: 1e-3, outer_tol: 1e-2, laplacian_multigrid: true, laplacian_tol: 1e-2, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, device_blocks: true, device_assembly: true, device_cover: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true, system_binding_values: None, steady_floor: 1e-7, steady_cfl: 4.0, steady_max_iter: 400, steady_outer_tol: 1e-1, steady_inner_tol: 1e-2 }
     }
 }
 
@@ -110,6 +114,8 @@ pub struct UzawaReport {
     pub outer_iterations: usize,
     pub inner_iterations: usize,
     pub laplacian_iterations: usize,
+    /// V-cycles applied to the Laplacian (one per preconditioning, with multigrid).
+    pub laplacian_cycles: usize,
     /// f32 correction solves of the iterative refinement, and whether its f64 residual ran on
     /// the device (SHADER_F64) or on the host.
     pub refinements: usize,
@@ -147,6 +153,8 @@ pub(super) struct DeviceStep {
     pub(super) rhs_norm: Vec<Dispatch>,
     pub(super) correction_norm: Vec<Dispatch>,
     keep_previous: Vec<Dispatch>,
+    /// Whether the preconditioner applies the Laplacian's V-cycle (else its PCG, or nothing).
+    multigrid: bool,
 }
 
 pub struct GpuFluid {
@@ -187,6 +195,9 @@ pub struct GpuFluid {
     /// assembly read it (else the host's export).
     cover: Option<DeviceCover>,
     pub last_cover_on_device: bool,
+    /// The Cahouet–Chabard Laplacian's multigrid hierarchy, kept while its structure is the
+    /// same (None: not built, or the Laplacian did not coarsen).
+    laplacian_hierarchy: Option<DeviceHierarchy>,
 }
 
 /// The particle-free system (structure and f64 values) and its blocks A, Bᵀ, B on the device,
@@ -283,6 +294,7 @@ impl GpuFluid {
             last_penalized_elements: 0,
             cover: None,
             last_cover_on_device: false,
+            laplacian_hierarchy: None,
         };
         if let Some(b) = g.bodies.as_mut() {
             b.bind_fluid(&g.gpu, &g.kernels, &g.u);
@@ -379,7 +391,7 @@ impl GpuFluid {
             0 => String::new(),
             n => format!("; the particles' share of A and K and the history load assembled on the device ({n} covered elements last step, covered on the {})", if self.last_cover_on_device { "device" } else { "host" }),
         };
-        format!("f64 iterative refinement (residuals on the {place}) of f32 Uzawa-CG corrections on the pressure (Cahouet–Chabard) with {a} for A; last step {} refinements, {} Uzawa, {} inner PCG and {} Laplacian PCG iterations{assembly}", self.last.refinements, self.last.outer_iterations, self.last.inner_iterations, self.last.laplacian_iterations)
+        format!("f64 iterative refinement (residuals on the {place}) of f32 Uzawa-CG corrections on the pressure (Cahouet–Chabard, its Laplacian by {}) with {a} for A; last step {} refinements, {} Uzawa and {} inner PCG iterations{assembly}", self.laplacian_description(), self.last.refinements, self.last.outer_iterations, self.last.inner_iterations)
     }
 
     /// Where the device holds K's f64 values: how many are in the first of the two bindings,
@@ -444,6 +456,7 @@ impl GpuFluid {
     /// history load): the same operators for a transient step, the pseudo-time preconditioner
     /// and the steady operator for a steady solve.
     pub(super) fn build_device_step(&mut self, solve: &crate::cpu::StepOperators, residual: &crate::cpu::StepOperators) -> Result<()> {
+        self.refresh_laplacian_hierarchy(solve.pressure_laplacian.as_ref())?;
         let (gpu, k) = (&self.gpu, &self.kernels);
         let (nv, np) = (self.nv, self.np);
         let vec = |name: &str, n: usize| gpu.zeros(name, 4 * n as u64);
@@ -508,11 +521,20 @@ impl GpuFluid {
         };
         let assembled_here = slots.is_some();
         let laplacian = solve.pressure_laplacian.as_ref().map(|l| upload_csr(gpu, l)).transpose()?;
-        let pcg_l = solve.pressure_laplacian.as_ref().zip(laplacian.as_ref()).map(|(l, dev)| Pcg::new(gpu, k, dev, &l.inverse_diagonal())).transpose()?;
+        let laplacian_inv_diag = solve.pressure_laplacian.as_ref().map(|l| gpu.upload("laplacian inverse diagonal", &l.inverse_diagonal())).transpose()?;
+        let multigrid = self.laplacian_hierarchy.as_ref().zip(laplacian.as_ref());
+        let pcg_l = match (&laplacian, laplacian_inv_diag.as_ref(), multigrid) {
+            (Some(dev), Some(d), None) => Some(Pcg::with_device_blocks(gpu, k, dev, d.clone(), &[])?),
+            _ => None,
+        };
         let minv = gpu.upload("pressure mass inverse", &solve.pressure_mass_inverse)?;
         if let Some(patch) = &solve.schur_patch {
-            let targets = SchurTargets { mass_inverse: &minv, laplacian: laplacian.as_ref().zip(pcg_l.as_ref()).map(|(l, p)| (&l.values, &p.inv_diag)) };
+            let targets = SchurTargets { mass_inverse: &minv, laplacian: laplacian.as_ref().zip(laplacian_inv_diag.as_ref()).map(|(l, d)| (&l.values, d)) };
             self.last_block_failures = DeviceSchur::new(gpu, k, &a, &pcg_a.inv_diag, &b, &groups, &device_blocks, patch, targets)?.run(gpu, k)?;
+        }
+        // The levels from this step's Laplacian, once its ŝ rows are written.
+        if let Some((mg, l)) = multigrid {
+            run(gpu, k, &[&mg.setup(gpu, k, l)]);
         }
         let mut outer_init = [0.0f32; slot::COUNT];
         outer_init[ONE] = 1.0;
@@ -559,6 +581,11 @@ impl GpuFluid {
         let after_first_solve = vec![o.copy(nv, &pcg_a.x, &du), o.spmv(&b, &du, &r), o.axpy(np, ONE, -1.0, &corr_p, &r)];
         let mut precondition_before = vec![o.mul(np, &r, &minv, &z)];
         let mut precondition_after = Vec::new();
+        if let Some((mg, l)) = multigrid {
+            let cycled = vec("laplacian cycle", np)?;
+            precondition_before.extend(mg.cycle(gpu, k, l, &r, &cycled));
+            precondition_before.push(o.axpy(np, ONE, 1.0, &cycled, &z));
+        }
         if let Some(l) = &pcg_l {
             precondition_before.extend([o.copy(np, &r, &l.b), o.copy(np, &zeros, &l.x)]);
             precondition_after.push(o.axpy(np, ONE, 1.0, &l.x, &z));
@@ -587,13 +614,43 @@ impl GpuFluid {
             refinement.set_patch(gpu, k, &table.system_index, base, &b.term, assembled_here)?;
             assemble.push(b.dispatch);
         }
-        self.device_step = Some(DeviceStep { mass_factor: residual.mass_factor, pcg_a, pcg_l, outer, check, staging: gpu.staging(4 * slot::COUNT as u64), advect, assemble, rhs_v: rhs_v.clone(), start, after_first_solve, first_direction, direction_rhs, update, next_direction, precondition_before, precondition_after, rhs_norm, correction_norm, keep_previous });
+        self.device_step = Some(DeviceStep { mass_factor: residual.mass_factor, pcg_a, pcg_l, outer, check, staging: gpu.staging(4 * slot::COUNT as u64), advect, assemble, rhs_v: rhs_v.clone(), start, after_first_solve, first_direction, direction_rhs, update, next_direction, precondition_before, precondition_after, rhs_norm, correction_norm, keep_previous, multigrid: multigrid.is_some() });
         self.refinement = Some(refinement);
         Ok(())
     }
 
+    /// The Laplacian's hierarchy for `laplacian`'s structure: kept where it fits, built on the
+    /// host from this matrix where it does not (its first step, or a new mesh), dropped without
+    /// a Laplacian or with multigrid off.
+    fn refresh_laplacian_hierarchy(&mut self, laplacian: Option<&crate::cpu::Csr32>) -> Result<()> {
+        let Some(l) = laplacian.filter(|_| self.settings.laplacian_multigrid) else {
+            self.laplacian_hierarchy = None;
+            return Ok(());
+        };
+        if self.laplacian_hierarchy.as_ref().is_some_and(|h| h.hierarchy.fits(&l.row_ptr, &l.col_idx)) {
+            return Ok(());
+        }
+        self.laplacian_hierarchy = match Hierarchy::new(&l.row_ptr, &l.col_idx, &l.values) {
+            Some(h) => Some(DeviceHierarchy::new(&self.gpu, h, 1)?),
+            None => None,
+        };
+        Ok(())
+    }
+
+    /// The Laplacian's part of the solver description.
+    fn laplacian_description(&self) -> String {
+        match (&self.laplacian_hierarchy, self.last.laplacian_cycles) {
+            (Some(h), cycles) if cycles > 0 => {
+                let h = &h.hierarchy;
+                format!("one smoothed-aggregation V-cycle ({} levels, {} to {} rows, operator complexity {:.2}; {cycles} cycles last step)", h.depth(), h.rows(0), h.rows(h.depth() - 1), h.operator_complexity())
+            }
+            _ => format!("Jacobi-PCG to {:.0e} ({} iterations last step)", self.settings.laplacian_tol, self.last.laplacian_iterations),
+        }
+    }
+
     fn precondition(&self, d: &DeviceStep, report: &mut UzawaReport) -> Result<()> {
         run(&self.gpu, &self.kernels, &[&d.precondition_before]);
+        report.laplacian_cycles += d.multigrid as usize;
         if let Some(l) = &d.pcg_l {
             let s = &self.settings;
             let r = l.solve_device(&self.gpu, &self.kernels, s.laplacian_tol, s.inner_max_iter, s.check_every)?;

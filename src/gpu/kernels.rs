@@ -7,14 +7,15 @@ use anyhow::Result;
 use std::collections::HashMap;
 
 /// Each shader file (with the snippets it is compiled after) and its entry points.
-pub const SHADERS: [(&str, &str, &[&str]); 13] = [
-    ("spmv", include_str!("../../shaders/spmv.wgsl"), &["spmv", "residual"]),
+pub const SHADERS: [(&str, &str, &[&str]); 14] = [
+    ("spmv", include_str!("../../shaders/spmv.wgsl"), &["spmv", "spmv_add", "residual"]),
     ("blas", include_str!("../../shaders/blas.wgsl"), &["axpy_scalar", "xpay_scalar", "mul", "copy"]),
     ("reduce", include_str!("../../shaders/reduce.wgsl"), &["dot_partial", "reduce_partials", "max_partial", "reduce_max"]),
     ("scan", include_str!("../../shaders/scan.wgsl"), &["exclusive_scan"]),
     ("pcg", include_str!("../../shaders/pcg.wgsl"), &["cg_alpha", "cg_beta"]),
     ("characteristics", include_str!("../../shaders/characteristics.wgsl"), &["trace_feet"]),
     ("precond", include_str!("../../shaders/precond.wgsl"), &["block_jacobi"]),
+    ("multigrid", include_str!("../../shaders/multigrid.wgsl"), &["jacobi_sweep", "galerkin_gather", "l1_inverse", "coarse_invert", "dense_matvec"]),
     ("schur", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/schur.wgsl")), &["schur_jacobi", "schur_blocks", "schur_patch"]),
     ("backflow", include_str!("../../shaders/backflow.wgsl"), &["outlet_backflow", "backflow_rebase"]),
     ("convection", include_str!("../../shaders/convection.wgsl"), &["convection_load"]),

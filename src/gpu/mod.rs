@@ -2,6 +2,7 @@
 //! `shaders/` with their CPU twins, and the solvers built from them. All per-step data stays on
 //! the device; read-backs happen at convergence checks and output steps only.
 
+pub mod aggregation;
 pub mod backflow;
 pub mod bodies;
 pub mod bodies_twins;
@@ -20,6 +21,8 @@ pub mod history_twins;
 pub mod kernels;
 pub mod fluid;
 pub mod locate;
+pub mod multigrid;
+pub mod multigrid_twins;
 pub mod ops;
 pub mod pcg;
 pub mod penalized;

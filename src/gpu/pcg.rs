@@ -4,6 +4,7 @@
 //! f32 the recurrence residual keeps falling after the true one stalls, DESIGN.md §3).
 
 use super::kernels::{Dispatch, Kernels};
+use super::multigrid::DeviceHierarchy;
 use super::ops::{run, run_repeated, Ops};
 use super::twins::{slot, BlockTables};
 use super::Gpu;
@@ -131,6 +132,25 @@ impl Pcg {
 
     /// The same with the groups and A's inverse diagonal `d` already on the device.
     pub fn with_device_blocks(gpu: &Gpu, k: &Kernels, a: &DeviceCsr, d: wgpu::Buffer, groups: &[DeviceBlocks]) -> Result<Pcg> {
+        Pcg::build(gpu, k, a, d, &|o, d, r, z| {
+            let mut list = vec![o.mul(a.n, r, d, z)];
+            for t in groups.iter().filter(|t| t.rows > 0) {
+                let u = gpu.uniform("blocks", &Dims { n: t.rows as u32, pad: [0; 3] });
+                let binds = [(0, &u), (1, &t.row_block), (2, &t.row_local), (3, &t.block_start), (4, &t.block_entries), (5, &t.block_dofs), (6, &t.inverses), (7, r), (8, z)];
+                list.push(Dispatch { entry: "block_jacobi", bind: k.bind(gpu, "block_jacobi", &binds), groups: k.groups(t.rows as u32, 64) });
+            }
+            list
+        })
+    }
+
+    /// A CG for `a` preconditioned by one V-cycle of `mg` (its structure); `d` = 1 / diag(A)
+    /// is kept for the tables that patch it but does not precondition.
+    pub fn with_multigrid(gpu: &Gpu, k: &Kernels, a: &DeviceCsr, d: wgpu::Buffer, mg: &DeviceHierarchy) -> Result<Pcg> {
+        Pcg::build(gpu, k, a, d, &|_, _, r, z| mg.cycle(gpu, k, a, r, z))
+    }
+
+    /// The solver around `precondition(ops, d, r, z)`, the dispatches that write z = M⁻¹ r.
+    fn build(gpu: &Gpu, k: &Kernels, a: &DeviceCsr, d: wgpu::Buffer, precondition: &dyn Fn(&Ops, &wgpu::Buffer, &wgpu::Buffer, &wgpu::Buffer) -> Vec<Dispatch>) -> Result<Pcg> {
         let n = a.n;
         let bytes = 4 * n as u64;
         let vec = |name: &str| gpu.zeros(name, bytes);
@@ -139,18 +159,8 @@ impl Pcg {
         let (_, m) = reduction_slices(n);
         let partials = gpu.zeros("partials", 4 * m as u64)?;
         let o = Ops { gpu, k, scalars: &scalars, partials: &partials };
-        let mut blocks = Vec::new();
-        for t in groups.iter().filter(|t| t.rows > 0) {
-            let u = gpu.uniform("blocks", &Dims { n: t.rows as u32, pad: [0; 3] });
-            let binds = [(0, &u), (1, &t.row_block), (2, &t.row_local), (3, &t.block_start), (4, &t.block_entries), (5, &t.block_dofs), (6, &t.inverses), (7, &r), (8, &z)];
-            blocks.push(Dispatch { entry: "block_jacobi", bind: k.bind(gpu, "block_jacobi", &binds), groups: k.groups(t.rows as u32, 64) });
-        }
-        let precondition = |list: &mut Vec<Dispatch>| {
-            list.push(o.mul(n, &r, &d, &z));
-            list.extend(blocks.iter().map(|b| Dispatch { entry: b.entry, bind: b.bind.clone(), groups: b.groups }));
-        };
         let mut setup = vec![o.residual(a, &x, &b, &r)];
-        precondition(&mut setup);
+        setup.extend(precondition(&o, &d, &r, &z));
         setup.push(o.copy(n, &z, &p));
         setup.extend(o.dot(n, &r, &z, slot::RZ));
         setup.extend(o.dot(n, &b, &b, slot::BB));
@@ -159,7 +169,7 @@ impl Pcg {
         iteration.push(o.scalar("cg_alpha"));
         iteration.push(o.axpy(n, slot::ALPHA, 1.0, &p, &x));
         iteration.push(o.axpy(n, slot::ALPHA, -1.0, &ap, &r));
-        precondition(&mut iteration);
+        iteration.extend(precondition(&o, &d, &r, &z));
         iteration.extend(o.dot(n, &r, &z, slot::RZ_NEW));
         iteration.push(o.scalar("cg_beta"));
         iteration.push(o.xpay(n, slot::BETA, &z, &p));

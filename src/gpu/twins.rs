@@ -19,6 +19,11 @@ pub fn spmv(row_ptr: &[u32], col_idx: &[u32], values: &[f32], x: &[f32]) -> Vec<
     (0..row_ptr.len() - 1).map(|i| row_times_x(row_ptr, col_idx, values, x, i)).collect()
 }
 
+/// y += A x
+pub fn spmv_add(row_ptr: &[u32], col_idx: &[u32], values: &[f32], x: &[f32], y: &mut [f32]) {
+    y.iter_mut().enumerate().for_each(|(i, y)| *y += row_times_x(row_ptr, col_idx, values, x, i));
+}
+
 pub fn residual(row_ptr: &[u32], col_idx: &[u32], values: &[f32], x: &[f32], b: &[f32]) -> Vec<f32> {
     (0..row_ptr.len() - 1).map(|i| b[i] - row_times_x(row_ptr, col_idx, values, x, i)).collect()
 }

@@ -1,0 +1,166 @@
+//! The smoothed-aggregation V-cycle on the device (multigrid.wgsl, spmv.wgsl) that
+//! preconditions the PCG on the Cahouet–Chabard pressure Laplacian, whose Jacobi-PCG count
+//! grows with the grid's extent. The transfers and gather maps (aggregation.rs) are uploaded
+//! once; each step `setup` recomputes every coarse level's values, the l1-Jacobi diagonals and
+//! the coarsest dense inverse from that step's matrix, all on the device.
+
+use super::aggregation::Hierarchy;
+use super::kernels::{Dispatch, Kernels};
+use super::pcg::{DeviceCsr, Dims};
+use super::Gpu;
+use anyhow::Result;
+
+struct DeviceTransfer {
+    prolong: DeviceCsr,
+    restrict: DeviceCsr,
+    /// row_ptr = the map's pointers, col_idx = its fine nonzeros, values = its weights.
+    map: DeviceCsr,
+    coarse: DeviceCsr,
+}
+
+/// Per level: the l1 inverse diagonal and the cycle's vectors (x and t the smoother's
+/// iterates, r the residual; b and y the level's right-hand side and result below the finest).
+struct LevelVectors {
+    dinv: wgpu::Buffer,
+    x: wgpu::Buffer,
+    t: wgpu::Buffer,
+    r: wgpu::Buffer,
+    b: wgpu::Buffer,
+    y: wgpu::Buffer,
+}
+
+pub struct DeviceHierarchy {
+    pub hierarchy: Hierarchy,
+    transfers: Vec<DeviceTransfer>,
+    levels: Vec<LevelVectors>,
+    coarsest_inverse: wgpu::Buffer,
+    zeros: wgpu::Buffer,
+    /// Jacobi sweeps before and after each coarse correction.
+    pub sweeps: usize,
+}
+
+impl DeviceHierarchy {
+    pub fn new(gpu: &Gpu, hierarchy: Hierarchy, sweeps: usize) -> Result<DeviceHierarchy> {
+        anyhow::ensure!(sweeps >= 1, "the V-cycle needs at least one smoothing sweep");
+        let transfers = hierarchy
+            .transfers
+            .iter()
+            .map(|t| {
+                let nnz = t.coarse_col_idx.len();
+                Ok(DeviceTransfer {
+                    prolong: DeviceCsr::upload(gpu, &t.prolong.row_ptr, &t.prolong.col_idx, &t.prolong.values)?,
+                    restrict: DeviceCsr::upload(gpu, &t.restrict.row_ptr, &t.restrict.col_idx, &t.restrict.values)?,
+                    map: DeviceCsr::upload(gpu, &t.map_ptr, &t.map_fine, &t.map_weight)?,
+                    coarse: DeviceCsr { n: t.coarse_rows(), row_ptr: gpu.upload("coarse row_ptr", &t.coarse_row_ptr)?, col_idx: gpu.upload("coarse col_idx", &t.coarse_col_idx)?, values: gpu.zeros("coarse values", 4 * nnz.max(1) as u64)? },
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let levels = (0..hierarchy.depth())
+            .map(|l| {
+                let bytes = 4 * hierarchy.rows(l).max(1) as u64;
+                let v = |name| gpu.zeros(name, bytes);
+                Ok(LevelVectors { dinv: v("multigrid dinv")?, x: v("multigrid x")?, t: v("multigrid t")?, r: v("multigrid r")?, b: v("multigrid b")?, y: v("multigrid y")? })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let last = hierarchy.rows(hierarchy.depth() - 1);
+        let coarsest_inverse = gpu.zeros("coarsest inverse", 4 * (last * last).max(1) as u64)?;
+        let zeros = gpu.zeros("multigrid zeros", 4 * hierarchy.rows(0).max(1) as u64)?;
+        Ok(DeviceHierarchy { hierarchy, transfers, levels, coarsest_inverse, zeros, sweeps })
+    }
+
+    /// Level `l`'s values (l ≥ 1; the finest are the matrix's own), its l1 inverse diagonal and
+    /// the coarsest dense inverse, for tests against the twins.
+    pub fn coarse_values(&self, l: usize) -> &wgpu::Buffer {
+        &self.transfers[l - 1].coarse.values
+    }
+
+    pub fn l1_diagonal(&self, l: usize) -> &wgpu::Buffer {
+        &self.levels[l].dinv
+    }
+
+    pub fn coarsest_inverse(&self) -> &wgpu::Buffer {
+        &self.coarsest_inverse
+    }
+
+    fn matrix<'a>(&'a self, fine: &'a DeviceCsr, l: usize) -> &'a DeviceCsr {
+        match l {
+            0 => fine,
+            _ => &self.transfers[l - 1].coarse,
+        }
+    }
+
+    /// The step's levels from the finest matrix `fine` (this hierarchy's structure): coarse
+    /// values, l1 diagonals, coarsest inverse.
+    pub fn setup(&self, gpu: &Gpu, k: &Kernels, fine: &DeviceCsr) -> Vec<Dispatch> {
+        let mut list = vec![l1_inverse(gpu, k, fine, &self.levels[0].dinv)];
+        for (l, t) in self.transfers.iter().enumerate() {
+            let nnz = self.hierarchy.transfers[l].coarse_col_idx.len();
+            let dims = gpu.uniform("galerkin", &Dims { n: nnz as u32, pad: [0; 3] });
+            let fine_values = &self.matrix(fine, l).values;
+            let bind = k.bind(gpu, "galerkin_gather", &[(0, &dims), (1, &t.map.row_ptr), (2, &t.map.col_idx), (8, &t.map.values), (3, fine_values), (5, &t.coarse.values)]);
+            list.push(Dispatch { entry: "galerkin_gather", bind, groups: k.groups(nnz as u32, 256) });
+            list.push(l1_inverse(gpu, k, &t.coarse, &self.levels[l + 1].dinv));
+        }
+        let last = self.matrix(fine, self.hierarchy.depth() - 1);
+        let dims = gpu.uniform("coarse invert", &Dims { n: last.n as u32, pad: [0; 3] });
+        let bind = k.bind(gpu, "coarse_invert", &[(0, &dims), (1, &last.row_ptr), (2, &last.col_idx), (3, &last.values), (5, &self.coarsest_inverse)]);
+        list.push(Dispatch { entry: "coarse_invert", bind, groups: (1, 1) });
+        list
+    }
+
+    /// z = M⁻¹ r: one V-cycle from zero with `sweeps` l1-Jacobi sweeps on each side.
+    pub fn cycle(&self, gpu: &Gpu, k: &Kernels, fine: &DeviceCsr, r: &wgpu::Buffer, z: &wgpu::Buffer) -> Vec<Dispatch> {
+        let mut list = Vec::new();
+        self.level(gpu, k, fine, 0, r, z, &mut list);
+        list
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn level(&self, gpu: &Gpu, k: &Kernels, fine: &DeviceCsr, l: usize, b: &wgpu::Buffer, y: &wgpu::Buffer, list: &mut Vec<Dispatch>) {
+        let a = self.matrix(fine, l);
+        if l + 1 == self.hierarchy.depth() {
+            let dims = gpu.uniform("dense", &Dims { n: a.n as u32, pad: [0; 3] });
+            let bind = k.bind(gpu, "dense_matvec", &[(0, &dims), (9, &self.coarsest_inverse), (6, b), (5, y)]);
+            list.push(Dispatch { entry: "dense_matvec", bind, groups: k.groups(a.n as u32, 256) });
+            return;
+        }
+        let v = &self.levels[l];
+        let mut from = &self.zeros;
+        let mut to = &v.x;
+        for _ in 0..self.sweeps {
+            list.push(jacobi_sweep(gpu, k, a, from, b, &v.dinv, to));
+            from = to;
+            to = if std::ptr::eq(to, &v.x) { &v.t } else { &v.x };
+        }
+        let below = &self.levels[l + 1];
+        let t = &self.transfers[l];
+        list.push(csr_product(gpu, k, "residual", a, from, Some(b), &v.r));
+        list.push(csr_product(gpu, k, "spmv", &t.restrict, &v.r, None, &below.b));
+        self.level(gpu, k, fine, l + 1, &below.b, &below.y, list);
+        list.push(csr_product(gpu, k, "spmv_add", &t.prolong, &below.y, None, from));
+        for s in 0..self.sweeps {
+            let out = if s + 1 == self.sweeps { y } else { to };
+            list.push(jacobi_sweep(gpu, k, a, from, b, &v.dinv, out));
+            (from, to) = (out, from);
+        }
+    }
+}
+
+fn l1_inverse(gpu: &Gpu, k: &Kernels, a: &DeviceCsr, dinv: &wgpu::Buffer) -> Dispatch {
+    let dims = gpu.uniform("l1", &Dims { n: a.n as u32, pad: [0; 3] });
+    Dispatch { entry: "l1_inverse", bind: k.bind(gpu, "l1_inverse", &[(0, &dims), (1, &a.row_ptr), (3, &a.values), (5, dinv)]), groups: k.groups(a.n as u32, 256) }
+}
+
+fn jacobi_sweep(gpu: &Gpu, k: &Kernels, a: &DeviceCsr, x: &wgpu::Buffer, b: &wgpu::Buffer, dinv: &wgpu::Buffer, y: &wgpu::Buffer) -> Dispatch {
+    let dims = gpu.uniform("jacobi", &Dims { n: a.n as u32, pad: [0; 3] });
+    let bind = k.bind(gpu, "jacobi_sweep", &[(0, &dims), (1, &a.row_ptr), (2, &a.col_idx), (3, &a.values), (4, x), (5, y), (6, b), (7, dinv)]);
+    Dispatch { entry: "jacobi_sweep", bind, groups: k.groups(a.n as u32, 256) }
+}
+
+/// spmv.wgsl's `entry` (spmv, spmv_add or residual with `b`) of `a` on x into y.
+fn csr_product(gpu: &Gpu, k: &Kernels, entry: &'static str, a: &DeviceCsr, x: &wgpu::Buffer, b: Option<&wgpu::Buffer>, y: &wgpu::Buffer) -> Dispatch {
+    let dims = gpu.uniform(entry, &Dims { n: a.n as u32, pad: [0; 3] });
+    let mut binds = vec![(0, &dims), (1, &a.row_ptr), (2, &a.col_idx), (3, &a.values), (4, x), (5, y)];
+    binds.extend(b.map(|b| (6, b)));
+    Dispatch { entry, bind: k.bind(gpu, entry, &binds), groups: k.groups(a.n as u32, 256) }
+}

@@ -1,0 +1,172 @@
+//! The smoothed-aggregation V-cycle that preconditions the device's Cahouet–Chabard pressure
+//! Laplacian. Convergence, on the host through the kernels' CPU twins (no GPU): PCG iterations
+//! on the Laplacian of a particle-laden channel must stay flat as h falls, where Jacobi-PCG's
+//! grow like 1/h. Then each multigrid kernel, the whole cycle and the device PCG against the
+//! twins on the software adapter.
+
+mod common;
+
+use common::gpu_or_skip;
+use pipeflow::cpu::{CpuFluid, Csr32};
+use pipeflow::gpu::aggregation::Hierarchy;
+use pipeflow::gpu::kernels::Dispatch;
+use pipeflow::gpu::multigrid::DeviceHierarchy;
+use pipeflow::gpu::multigrid_twins::{self as twins, HostCycle};
+use pipeflow::gpu::ops::run;
+use pipeflow::gpu::pcg::{DeviceCsr, Dims, Pcg};
+use pipeflow::gpu::{twins as blas_twins, Kernels};
+use pipeflow::scene::Scene;
+use std::path::Path;
+
+/// A 0.6 m × 0.12 m channel at `scale` × (60 × 12) cells with three disks of density 2250
+/// (the coefficient Δt/ρ̃ jumps by 2.25 across their edges).
+fn laplacian(scale: usize) -> Csr32 {
+    let text = format!(
+        "[mesh]\nkind = \"channel\"\nlength = 0.6\nheight = 0.12\nnx = {}\nny = {}\n[fluid]\ndensity = 1000.0\nviscosity = 1.0e-3\n[inlet]\nu_max = 0.01\n\
+         [[particles]]\ncenter = [0.1, 0.05]\nradius = 0.02\ndensity = 2250.0\n[[particles]]\ncenter = [0.3, 0.07]\nradius = 0.015\ndensity = 2250.0\n\
+         [[particles]]\ncenter = [0.45, 0.04]\nradius = 0.018\ndensity = 2250.0\n[time]\nmode = \"transient\"\ndt = 0.005\nsteps = 2\n",
+        60 * scale,
+        12 * scale
+    );
+    let mut f = CpuFluid::new(Scene::from_str(&text, Path::new("multigrid.toml")).unwrap().problem).unwrap();
+    f.cover_particles();
+    f.step_operators(1).unwrap().pressure_laplacian.expect("a transient step has the Cahouet–Chabard Laplacian")
+}
+
+/// PCG in f64 on `l` from zero to ‖r‖ ≤ 1e-6 ‖b‖ with z = precondition(r) (in f32).
+fn pcg_iterations(l: &Csr32, precondition: &dyn Fn(&[f32]) -> Vec<f32>) -> usize {
+    let n = l.row_ptr.len() - 1;
+    let apply = |x: &[f64]| -> Vec<f64> { (0..n).map(|i| (l.row_ptr[i]..l.row_ptr[i + 1]).map(|k| l.values[k as usize] as f64 * x[l.col_idx[k as usize] as usize]).sum()).collect() };
+    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(a, b)| a * b).sum::<f64>();
+    let b: Vec<f64> = (0..n).map(|i| ((i * 7919) % 101) as f64 / 50.0 - 1.0).collect();
+    let prec = |r: &[f64]| -> Vec<f64> { precondition(&r.iter().map(|&v| v as f32).collect::<Vec<_>>()).iter().map(|&v| v as f64).collect() };
+    let (mut x, mut r) = (vec![0.0; n], b.clone());
+    let mut z = prec(&r);
+    let mut p = z.clone();
+    let mut rz = dot(&r, &z);
+    let bb = dot(&b, &b).sqrt();
+    for it in 1..=5000 {
+        let ap = apply(&p);
+        let alpha = rz / dot(&p, &ap);
+        x.iter_mut().zip(&p).for_each(|(x, p)| *x += alpha * p);
+        r.iter_mut().zip(&ap).for_each(|(r, ap)| *r -= alpha * ap);
+        if dot(&r, &r).sqrt() <= 1e-6 * bb {
+            return it;
+        }
+        z = prec(&r);
+        let rz_new = dot(&r, &z);
+        p.iter_mut().zip(&z).for_each(|(p, z)| *p = z + rz_new / rz * *p);
+        rz = rz_new;
+    }
+    5000
+}
+
+/// Slope of log(iterations) against log(h).
+fn slope(h: &[f64], its: &[usize]) -> f64 {
+    let (lh, li): (Vec<f64>, Vec<f64>) = h.iter().zip(its).map(|(h, i)| (h.ln(), (*i as f64).ln())).unzip();
+    let (mh, mi) = (lh.iter().sum::<f64>() / lh.len() as f64, li.iter().sum::<f64>() / li.len() as f64);
+    lh.iter().zip(&li).map(|(h, i)| (h - mh) * (i - mi)).sum::<f64>() / lh.iter().map(|h| (h - mh).powi(2)).sum::<f64>()
+}
+
+#[test]
+fn v_cycle_iterations_stay_flat_as_h_falls() {
+    let scales = [1usize, 2, 4, 8];
+    let (mut mg, mut jacobi, mut h) = (Vec::new(), Vec::new(), Vec::new());
+    for &s in &scales {
+        let l = laplacian(s);
+        let hierarchy = Hierarchy::new(&l.row_ptr, &l.col_idx, &l.values).expect("the Laplacian coarsens");
+        let cycle = HostCycle::new(&hierarchy, &l.values, 1);
+        mg.push(pcg_iterations(&l, &|r| cycle.apply(r)));
+        let d = l.inverse_diagonal();
+        jacobi.push(pcg_iterations(&l, &|r| r.iter().zip(&d).map(|(r, d)| r * d).collect()));
+        h.push(0.01 / s as f64);
+        eprintln!("h = {:.4}: {} levels, coarsest {} rows, operator complexity {:.2}; PCG iterations: V-cycle {}, Jacobi {}", h.last().unwrap(), hierarchy.depth(), hierarchy.rows(hierarchy.depth() - 1), hierarchy.operator_complexity(), mg.last().unwrap(), jacobi.last().unwrap());
+    }
+    let (mg_slope, jacobi_slope) = (slope(&h, &mg), slope(&h, &jacobi));
+    eprintln!("slope of log(iterations) against log(h): V-cycle {mg_slope:.2}, Jacobi {jacobi_slope:.2}");
+    assert!(mg_slope > -0.25, "V-cycle iterations grow as h falls: {mg:?} (slope {mg_slope:.2})");
+    assert!(jacobi_slope < -0.7, "Jacobi-PCG should grow like 1/h: {jacobi:?} (slope {jacobi_slope:.2})");
+    assert!(4 * mg[3] < jacobi[3], "the V-cycle saves little at the finest h: {} against {}", mg[3], jacobi[3]);
+}
+
+fn rel_diff(a: &[f32], b: &[f32]) -> f64 {
+    let num: f64 = a.iter().zip(b).map(|(x, y)| (*x as f64 - *y as f64).powi(2)).sum::<f64>().sqrt();
+    num / b.iter().map(|y| (*y as f64).powi(2)).sum::<f64>().sqrt().max(1e-30)
+}
+
+fn pseudo_random(n: usize, seed: usize) -> Vec<f32> {
+    (0..n).map(|i| (((i + seed) * 7919) % 211) as f32 / 105.0 - 1.0).collect()
+}
+
+/// The step's setup (coarse values, l1 diagonals, coarsest inverse) and one V-cycle on the
+/// device against HostCycle; then jacobi_sweep and spmv_add alone against their twins.
+#[test]
+fn device_cycle_matches_its_twins() {
+    let Some(gpu) = gpu_or_skip() else { return };
+    let k = Kernels::new(&gpu).unwrap();
+    let l = laplacian(2);
+    let hierarchy = Hierarchy::new(&l.row_ptr, &l.col_idx, &l.values).unwrap();
+    assert!(hierarchy.depth() >= 3, "{} levels", hierarchy.depth());
+    let host = HostCycle::new(&hierarchy, &l.values, 1);
+    let mg = DeviceHierarchy::new(&gpu, hierarchy.clone(), 1).unwrap();
+    let fine = DeviceCsr::upload(&gpu, &l.row_ptr, &l.col_idx, &l.values).unwrap();
+    run(&gpu, &k, &[&mg.setup(&gpu, &k, &fine)]);
+    for lev in 0..hierarchy.depth() {
+        if lev > 0 {
+            let got: Vec<f32> = gpu.read(mg.coarse_values(lev), host.values[lev].len()).unwrap();
+            let d = rel_diff(&got, &host.values[lev]);
+            assert!(d < 1e-6, "galerkin_gather, level {lev}: {d:.2e}");
+        }
+        let got: Vec<f32> = gpu.read(mg.l1_diagonal(lev), host.dinv[lev].len()).unwrap();
+        assert!(rel_diff(&got, &host.dinv[lev]) < 1e-6, "l1_inverse, level {lev}");
+    }
+    let got: Vec<f32> = gpu.read(mg.coarsest_inverse(), host.coarsest_inverse.len()).unwrap();
+    let d = rel_diff(&got, &host.coarsest_inverse);
+    assert!(d < 1e-4, "coarse_invert: {d:.2e}");
+    let n = l.row_ptr.len() - 1;
+    let r = pseudo_random(n, 3);
+    let (rb, z) = (gpu.upload("r", &r).unwrap(), gpu.zeros("z", 4 * n as u64).unwrap());
+    run(&gpu, &k, &[&mg.cycle(&gpu, &k, &fine, &rb, &z)]);
+    let got: Vec<f32> = gpu.read(&z, n).unwrap();
+    let d = rel_diff(&got, &host.apply(&r));
+    assert!(d < 1e-4, "V-cycle: device against twin {d:.2e}");
+    let (x, b) = (pseudo_random(n, 5), pseudo_random(n, 7));
+    let (xb, bb, db, y) = (gpu.upload("x", &x).unwrap(), gpu.upload("b", &b).unwrap(), gpu.upload("d", &host.dinv[0]).unwrap(), gpu.upload("y", &r).unwrap());
+    let dims = gpu.uniform("dims", &Dims { n: n as u32, pad: [0; 3] });
+    let bind = k.bind(&gpu, "jacobi_sweep", &[(0, &dims), (1, &fine.row_ptr), (2, &fine.col_idx), (3, &fine.values), (4, &xb), (5, &y), (6, &bb), (7, &db)]);
+    run(&gpu, &k, &[&[Dispatch { entry: "jacobi_sweep", bind, groups: k.groups(n as u32, 256) }]]);
+    let d = rel_diff(&gpu.read::<f32>(&y, n).unwrap(), &twins::jacobi_sweep(&l.row_ptr, &l.col_idx, &l.values, &x, &b, &host.dinv[0]));
+    assert!(d < 1e-6, "jacobi_sweep: {d:.2e}");
+    let bind = k.bind(&gpu, "spmv_add", &[(0, &dims), (1, &fine.row_ptr), (2, &fine.col_idx), (3, &fine.values), (4, &xb), (5, &y)]);
+    let before: Vec<f32> = gpu.read(&y, n).unwrap();
+    run(&gpu, &k, &[&[Dispatch { entry: "spmv_add", bind, groups: k.groups(n as u32, 256) }]]);
+    let mut want = before;
+    blas_twins::spmv_add(&l.row_ptr, &l.col_idx, &l.values, &x, &mut want);
+    assert!(rel_diff(&gpu.read::<f32>(&y, n).unwrap(), &want) < 1e-6, "spmv_add");
+}
+
+/// The device PCG with the V-cycle reaches 1e-5 in the twin's count; Jacobi-PCG either takes
+/// several times as many or stalls first (measured: it stalls near 7e-3 after 225 in f32).
+#[test]
+fn device_multigrid_pcg_solves_the_pressure_laplacian() {
+    let Some(gpu) = gpu_or_skip() else { return };
+    let k = Kernels::new(&gpu).unwrap();
+    let l = laplacian(4);
+    let n = l.row_ptr.len() - 1;
+    let hierarchy = Hierarchy::new(&l.row_ptr, &l.col_idx, &l.values).unwrap();
+    let mg = DeviceHierarchy::new(&gpu, hierarchy, 1).unwrap();
+    let a = DeviceCsr::upload(&gpu, &l.row_ptr, &l.col_idx, &l.values).unwrap();
+    run(&gpu, &k, &[&mg.setup(&gpu, &k, &a)]);
+    let b = pseudo_random(n, 11);
+    let with_mg = Pcg::with_multigrid(&gpu, &k, &a, gpu.upload("d", &l.inverse_diagonal()).unwrap(), &mg).unwrap();
+    let (x, report) = with_mg.solve(&gpu, &k, &b, &vec![0.0; n], 1e-5, 2_000, 5).unwrap();
+    let jacobi = Pcg::new(&gpu, &k, &a, &l.inverse_diagonal()).unwrap();
+    let (_, plain) = jacobi.solve(&gpu, &k, &b, &vec![0.0; n], 1e-5, 5_000, 25).unwrap();
+    eprintln!("device PCG on the {n}-row pressure Laplacian: V-cycle {} iterations to {:.2e}, Jacobi {} to {:.2e}", report.iterations, report.true_relative_residual, plain.iterations, plain.true_relative_residual);
+    assert!(report.converged, "{report:?}");
+    let r = blas_twins::residual(&l.row_ptr, &l.col_idx, &l.values, &x, &b);
+    let rel = (r.iter().map(|v| (*v as f64).powi(2)).sum::<f64>() / b.iter().map(|v| (*v as f64).powi(2)).sum::<f64>()).sqrt();
+    assert!(rel < 2e-5, "the returned x leaves {rel:.2e}");
+    assert!(report.iterations <= 25, "V-cycle {} iterations", report.iterations);
+    assert!(!plain.converged || plain.iterations > 3 * report.iterations, "V-cycle {} against Jacobi {}", report.iterations, plain.iterations);
+}
