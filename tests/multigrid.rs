@@ -170,3 +170,34 @@ fn device_multigrid_pcg_solves_the_pressure_laplacian() {
     assert!(report.iterations <= 25, "V-cycle {} iterations", report.iterations);
     assert!(!plain.converged || plain.iterations > 3 * report.iterations, "V-cycle {} against Jacobi {}", report.iterations, plain.iterations);
 }
+
+/// Two GPU steps of the 20-disk settling scene with the V-cycle and with the Jacobi-PCG
+/// Laplacian: the same refined answer, no Laplacian PCG iteration and fewer read-backs with
+/// the V-cycle (measured: 50 Uzawa, 57 V-cycles and 198 read-backs against 44 Uzawa, 2,290
+/// Laplacian PCG iterations and 336 read-backs).
+#[test]
+fn a_particle_step_with_the_v_cycle_reaches_the_pcg_answer() {
+    use pipeflow::backend::{step, StageTimes, Stages};
+    use pipeflow::gpu::fluid::GpuFluid;
+    let scene = Scene::from_str(common::SETTLING_20, Path::new("settling.toml")).unwrap();
+    let steps = |multigrid: bool| {
+        let gpu = gpu_or_skip()?;
+        let mut g = GpuFluid::new(scene.problem.clone(), gpu).unwrap();
+        g.settings.laplacian_multigrid = multigrid;
+        let (mut uzawa, mut cycles, mut pcg) = (0, 0, 0);
+        for _ in 0..2 {
+            let info = step(&mut g, &mut StageTimes::default()).unwrap();
+            assert!(info.relative_residual <= 1e-9, "{}", g.solver_description());
+            (uzawa, cycles, pcg) = (uzawa + g.last.outer_iterations, cycles + g.last.laplacian_cycles, pcg + g.last.laplacian_iterations);
+        }
+        eprintln!("multigrid {multigrid}: {uzawa} Uzawa, {cycles} V-cycles, {pcg} Laplacian PCG iterations, {} read-backs; {}", g.read_backs(), g.solver_description());
+        Some((g.fields().unwrap(), uzawa, cycles, pcg, g.read_backs()))
+    };
+    let Some((u_mg, uzawa_mg, cycles_mg, pcg_mg, reads_mg)) = steps(true) else { return };
+    let (u_pcg, _, cycles_pcg, pcg_pcg, reads_pcg) = steps(false).unwrap();
+    assert!(cycles_mg >= uzawa_mg && pcg_mg == 0, "the V-cycle preconditions every Uzawa iteration");
+    assert!(cycles_pcg == 0 && pcg_pcg > 0);
+    assert!(reads_mg < reads_pcg, "{reads_mg} read-backs against {reads_pcg}");
+    let d = (u_mg.0.iter().zip(&u_pcg.0).map(|(a, b)| (a - b).powi(2)).sum::<f64>() / u_pcg.0.iter().map(|b| b * b).sum::<f64>()).sqrt();
+    assert!(d < 1e-6, "u differs by {d:.2e}");
+}

@@ -11,7 +11,7 @@ use crate::gpu::{Gpu, Kernels};
 use crate::particles::contact::{constraints, project, Method};
 use crate::scene::Scene;
 use crate::validate::contact::dense_configuration;
-use anyhow::Result;
+use anyhow::{Context, Result};
 use serde::Serialize;
 use std::path::Path;
 use std::time::Instant;
@@ -197,6 +197,21 @@ pub fn bench_gpu(gpu: &Gpu, sizes: &[(usize, usize)], reps: usize) -> Result<Ker
         let rigid = rigid_list(gpu, &k, disks_for(nx))?;
         let b = batch_for(rigid.2);
         push(&mut out, copy, "rigid_extraction", rigid.1, "covered elements", median(reps, b, || time_list(gpu, &k, &rigid.0, b))?, rigid.2);
+        // The Cahouet–Chabard Laplacian's V-cycle and its per-step setup.
+        if let Some(l) = &ops.pressure_laplacian {
+            let hierarchy = crate::gpu::aggregation::Hierarchy::new(&l.row_ptr, &l.col_idx, &l.values).context("the pressure Laplacian does not coarsen")?;
+            let mg = crate::gpu::multigrid::DeviceHierarchy::new(gpu, hierarchy, 1)?;
+            let fine = DeviceCsr::upload(gpu, &l.row_ptr, &l.col_idx, &l.values)?;
+            let setup = mg.setup(gpu, &k, &fine);
+            crate::gpu::ops::run(gpu, &k, &[&setup]);
+            let rows = l.n_rows();
+            let (r, z) = (gpu.upload("r", &vec![1.0f32; rows])?, gpu.zeros("z", 4 * rows as u64)?);
+            let cycle = mg.cycle(gpu, &k, &fine, &r, &z);
+            let b = batch_for(mg.cycle_bytes());
+            push(&mut out, copy, "laplacian_vcycle", rows, "pressure unknowns", median(reps, b, || time_list(gpu, &k, &cycle, b))?, mg.cycle_bytes());
+            let b = batch_for(mg.setup_bytes());
+            push(&mut out, copy, "laplacian_setup", rows, "pressure unknowns", median(reps, b, || time_list(gpu, &k, &setup, b))?, mg.setup_bytes());
+        }
         // One Jacobi-PCG iteration on the velocity block.
         let a = DeviceCsr::upload(gpu, &ops.a.row_ptr, &ops.a.col_idx, &ops.a.values)?;
         let pcg = Pcg::new(gpu, &k, &a, &ops.a.inverse_diagonal())?;

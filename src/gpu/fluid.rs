@@ -59,8 +59,8 @@ pub struct GpuSolverSettings {
     /// The Cahouet–Chabard preconditioner's Laplacian: one smoothed-aggregation V-cycle
     /// (multigrid.rs), where the Laplacian coarsens; else (or with `false`) a Jacobi-PCG solve.
     pub laplacian_multigrid: bool,
-    /// The Jacobi-PCG Laplacian solve's true relative residual. It dominated the step's PCG iterations: on 8 disks at pipe-100's h = R/3
-    /// (lavapipe, two steps) 1e-3 took 12,650 and 14,290 Laplacian iterations beside 148 and
+    /// The Jacobi-PCG Laplacian solve's true relative residual. Before the V-cycle it dominated
+    /// the step's PCG iterations: on 8 disks at pipe-100's h = R/3 (lavapipe, two steps) 1e-3 took 12,650 and 14,290 Laplacian iterations beside 148 and
     /// 160 Uzawa, 1e-2 takes 7,200 and 6,910 with 150 and 156 (the same inner counts and
     /// residuals); 1e-1 took 3,280 and 4,090 but 140 and 181 Uzawa.
     pub laplacian_tol: f64,

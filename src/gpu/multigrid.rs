@@ -82,6 +82,33 @@ impl DeviceHierarchy {
         &self.coarsest_inverse
     }
 
+    /// Compulsory bytes of one cycle (f32 values, u32 indices): per level above the coarsest
+    /// 2·sweeps Jacobi sweeps and a residual over A (values, columns, four vectors), R and P
+    /// once each; the coarsest inverse read twice (D and Dᵀ).
+    pub fn cycle_bytes(&self) -> f64 {
+        let h = &self.hierarchy;
+        let mut bytes = 0.0;
+        for (l, t) in h.transfers.iter().enumerate() {
+            let (n, nnz) = (h.rows(l) as f64, h.col_idx(l).len() as f64);
+            let passes = (2 * self.sweeps + 1) as f64;
+            bytes += passes * (8.0 * nnz + 4.0 * n + 16.0 * n);
+            bytes += 2.0 * 8.0 * t.prolong.col_idx.len() as f64 + 12.0 * (n + t.coarse_rows() as f64);
+        }
+        let last = h.rows(h.depth() - 1) as f64;
+        bytes + 8.0 * last * last + 8.0 * last
+    }
+
+    /// Compulsory bytes of the step's setup: each map entry (index, weight, fine value), the
+    /// coarse values written, the l1 rows and the coarsest inversion's n² reads and writes
+    /// per pivot (on one workgroup it is latency- rather than bandwidth-bound).
+    pub fn setup_bytes(&self) -> f64 {
+        let h = &self.hierarchy;
+        let maps: usize = h.transfers.iter().map(|t| 12 * t.map_fine.len() + 4 * t.coarse_col_idx.len()).sum();
+        let l1: usize = (0..h.depth()).map(|l| 8 * h.col_idx(l).len() + 8 * h.rows(l)).sum();
+        let last = h.rows(h.depth() - 1) as f64;
+        maps as f64 + l1 as f64 + 8.0 * last * last * last
+    }
+
     fn matrix<'a>(&'a self, fine: &'a DeviceCsr, l: usize) -> &'a DeviceCsr {
         match l {
             0 => fine,
