@@ -118,6 +118,15 @@ fn solver_bench_writes_its_json() {
     let particles = v["particle_uzawa"].as_array().unwrap();
     assert_eq!(particles.len(), 1);
     assert!(particles[0]["failure"].is_null() && particles[0]["u_rel_l2_vs_cpu"].as_f64().unwrap() < 1e-4 && particles[0]["gpu_relative_residual"].as_f64().unwrap() <= 1e-8, "{particles:?}");
+    // The Laplacian table: a structured channel and a Gmsh mesh, each solved with the V-cycle
+    // in fewer iterations than with Jacobi.
+    let laplacian = v["laplacian"].as_array().unwrap();
+    assert_eq!(laplacian.len(), 2);
+    for l in laplacian {
+        let tol = v["laplacian_tolerance"].as_f64().unwrap();
+        assert!(l["levels"].as_u64().unwrap() >= 2 && l["vcycle_relative_residual"].as_f64().unwrap() <= tol, "{l}");
+        assert!(l["vcycle_iterations"].as_u64().unwrap() < l["jacobi_iterations"].as_u64().unwrap(), "{l}");
+    }
 }
 
 #[test]

@@ -7,86 +7,35 @@
 mod common;
 
 use common::gpu_or_skip;
-use pipeflow::cpu::{CpuFluid, Csr32};
+use pipeflow::cpu::Csr32;
 use pipeflow::gpu::aggregation::Hierarchy;
 use pipeflow::gpu::kernels::Dispatch;
 use pipeflow::gpu::multigrid::DeviceHierarchy;
 use pipeflow::gpu::multigrid_twins::{self as twins, HostCycle};
+use pipeflow::validate::run_case;
+use pipeflow::validate::multigrid::{channel_laplacian, laplacian_points};
 use pipeflow::gpu::ops::run;
 use pipeflow::gpu::pcg::{DeviceCsr, Dims, Pcg};
 use pipeflow::gpu::{twins as blas_twins, Kernels};
 use pipeflow::scene::Scene;
 use std::path::Path;
 
-/// A 0.6 m × 0.12 m channel at `scale` × (60 × 12) cells with three disks of density 2250
-/// (the coefficient Δt/ρ̃ jumps by 2.25 across their edges).
 fn laplacian(scale: usize) -> Csr32 {
-    let text = format!(
-        "[mesh]\nkind = \"channel\"\nlength = 0.6\nheight = 0.12\nnx = {}\nny = {}\n[fluid]\ndensity = 1000.0\nviscosity = 1.0e-3\n[inlet]\nu_max = 0.01\n\
-         [[particles]]\ncenter = [0.1, 0.05]\nradius = 0.02\ndensity = 2250.0\n[[particles]]\ncenter = [0.3, 0.07]\nradius = 0.015\ndensity = 2250.0\n\
-         [[particles]]\ncenter = [0.45, 0.04]\nradius = 0.018\ndensity = 2250.0\n[time]\nmode = \"transient\"\ndt = 0.005\nsteps = 2\n",
-        60 * scale,
-        12 * scale
-    );
-    let mut f = CpuFluid::new(Scene::from_str(&text, Path::new("multigrid.toml")).unwrap().problem).unwrap();
-    f.cover_particles();
-    f.step_operators(1).unwrap().pressure_laplacian.expect("a transient step has the Cahouet–Chabard Laplacian")
+    channel_laplacian(scale).unwrap()
 }
 
-/// PCG in f64 on `l` from zero to ‖r‖ ≤ 1e-6 ‖b‖ with z = precondition(r) (in f32).
-fn pcg_iterations(l: &Csr32, precondition: &dyn Fn(&[f32]) -> Vec<f32>) -> usize {
-    let n = l.row_ptr.len() - 1;
-    let apply = |x: &[f64]| -> Vec<f64> { (0..n).map(|i| (l.row_ptr[i]..l.row_ptr[i + 1]).map(|k| l.values[k as usize] as f64 * x[l.col_idx[k as usize] as usize]).sum()).collect() };
-    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(a, b)| a * b).sum::<f64>();
-    let b: Vec<f64> = (0..n).map(|i| ((i * 7919) % 101) as f64 / 50.0 - 1.0).collect();
-    let prec = |r: &[f64]| -> Vec<f64> { precondition(&r.iter().map(|&v| v as f32).collect::<Vec<_>>()).iter().map(|&v| v as f64).collect() };
-    let (mut x, mut r) = (vec![0.0; n], b.clone());
-    let mut z = prec(&r);
-    let mut p = z.clone();
-    let mut rz = dot(&r, &z);
-    let bb = dot(&b, &b).sqrt();
-    for it in 1..=5000 {
-        let ap = apply(&p);
-        let alpha = rz / dot(&p, &ap);
-        x.iter_mut().zip(&p).for_each(|(x, p)| *x += alpha * p);
-        r.iter_mut().zip(&ap).for_each(|(r, ap)| *r -= alpha * ap);
-        if dot(&r, &r).sqrt() <= 1e-6 * bb {
-            return it;
-        }
-        z = prec(&r);
-        let rz_new = dot(&r, &z);
-        p.iter_mut().zip(&z).for_each(|(p, z)| *p = z + rz_new / rz * *p);
-        rz = rz_new;
-    }
-    5000
-}
-
-/// Slope of log(iterations) against log(h).
-fn slope(h: &[f64], its: &[usize]) -> f64 {
-    let (lh, li): (Vec<f64>, Vec<f64>) = h.iter().zip(its).map(|(h, i)| (h.ln(), (*i as f64).ln())).unzip();
-    let (mh, mi) = (lh.iter().sum::<f64>() / lh.len() as f64, li.iter().sum::<f64>() / li.len() as f64);
-    lh.iter().zip(&li).map(|(h, i)| (h - mh) * (i - mi)).sum::<f64>() / lh.iter().map(|h| (h - mh).powi(2)).sum::<f64>()
-}
-
+/// `pipeflow validate laplacian-multigrid`: PCG iterations at h = 0.01 / (1, 2, 4, 8) flat with
+/// the V-cycle (measured: 10 / 13 / 12 / 13, slope −0.10), growing like 1/h with Jacobi
+/// (145 / 281 / 523 / 1,045, slope −0.94).
 #[test]
 fn v_cycle_iterations_stay_flat_as_h_falls() {
-    let scales = [1usize, 2, 4, 8];
-    let (mut mg, mut jacobi, mut h) = (Vec::new(), Vec::new(), Vec::new());
-    for &s in &scales {
-        let l = laplacian(s);
-        let hierarchy = Hierarchy::new(&l.row_ptr, &l.col_idx, &l.values).expect("the Laplacian coarsens");
-        let cycle = HostCycle::new(&hierarchy, &l.values, 1);
-        mg.push(pcg_iterations(&l, &|r| cycle.apply(r)));
-        let d = l.inverse_diagonal();
-        jacobi.push(pcg_iterations(&l, &|r| r.iter().zip(&d).map(|(r, d)| r * d).collect()));
-        h.push(0.01 / s as f64);
-        eprintln!("h = {:.4}: {} levels, coarsest {} rows, operator complexity {:.2}; PCG iterations: V-cycle {}, Jacobi {}", h.last().unwrap(), hierarchy.depth(), hierarchy.rows(hierarchy.depth() - 1), hierarchy.operator_complexity(), mg.last().unwrap(), jacobi.last().unwrap());
-    }
-    let (mg_slope, jacobi_slope) = (slope(&h, &mg), slope(&h, &jacobi));
-    eprintln!("slope of log(iterations) against log(h): V-cycle {mg_slope:.2}, Jacobi {jacobi_slope:.2}");
-    assert!(mg_slope > -0.25, "V-cycle iterations grow as h falls: {mg:?} (slope {mg_slope:.2})");
-    assert!(jacobi_slope < -0.7, "Jacobi-PCG should grow like 1/h: {jacobi:?} (slope {jacobi_slope:.2})");
-    assert!(4 * mg[3] < jacobi[3], "the V-cycle saves little at the finest h: {} against {}", mg[3], jacobi[3]);
+    let r = run_case("laplacian-multigrid").unwrap();
+    r.notes.iter().for_each(|n| eprintln!("{n}"));
+    assert!(r.passed, "{:?}", r.quantities.iter().filter(|q| !q.passed).collect::<Vec<_>>());
+    let jacobi = r.quantities.iter().find(|q| q.name.starts_with("Jacobi")).expect("the Jacobi slope is reported");
+    assert!(jacobi.value < -0.7, "Jacobi-PCG should grow like 1/h: slope {:.2}", jacobi.value);
+    let finest = laplacian_points(&[8]).unwrap().remove(0);
+    assert!(4 * finest.vcycle < finest.jacobi, "the V-cycle saves little at the finest h: {} against {}", finest.vcycle, finest.jacobi);
 }
 
 fn rel_diff(a: &[f32], b: &[f32]) -> f64 {

@@ -8,7 +8,7 @@ use crate::gpu::pcg::{DeviceCsr, Pcg};
 use crate::gpu::twins::BlockTables;
 use crate::gpu::{Gpu, Kernels};
 use crate::scene::Scene;
-use anyhow::Result;
+use anyhow::{Context, Result};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -53,6 +53,21 @@ pub struct UzawaRow {
     pub failure: Option<String>,
 }
 
+/// The Cahouet–Chabard pressure Laplacian of one mesh: device PCG to `tolerance` with one
+/// smoothed-aggregation V-cycle and with Jacobi.
+#[derive(Debug, Serialize)]
+pub struct LaplacianRow {
+    pub mesh: String,
+    pub rows: usize,
+    pub levels: usize,
+    pub coarsest_rows: usize,
+    pub operator_complexity: f64,
+    pub vcycle_iterations: usize,
+    pub vcycle_relative_residual: f64,
+    pub jacobi_iterations: usize,
+    pub jacobi_relative_residual: f64,
+}
+
 #[derive(Debug, Serialize)]
 pub struct SolverReport {
     pub device: String,
@@ -63,6 +78,31 @@ pub struct SolverReport {
     pub uzawa: Vec<UzawaRow>,
     pub particle_uzawa_scene: String,
     pub particle_uzawa: Vec<UzawaRow>,
+    pub laplacian_tolerance: f64,
+    pub laplacian: Vec<LaplacianRow>,
+}
+
+/// PCG on the first step's pressure Laplacian of `scene` (named `mesh`), random right-hand
+/// side, with the V-cycle and with Jacobi.
+fn laplacian_row(gpu: &Gpu, k: &Kernels, scene: &Scene, mesh: String, tol: f64) -> Result<LaplacianRow> {
+    use crate::gpu::aggregation::Hierarchy;
+    use crate::gpu::multigrid::DeviceHierarchy;
+    let mut f = CpuFluid::new(scene.problem.clone())?;
+    f.cover_particles();
+    let ops = f.step_operators(1)?;
+    let l = ops.pressure_laplacian.as_ref().context("a transient step has the Cahouet–Chabard Laplacian")?;
+    let n = l.n_rows();
+    let hierarchy = Hierarchy::new(&l.row_ptr, &l.col_idx, &l.values).context("the pressure Laplacian does not coarsen")?;
+    let (levels, coarsest_rows, operator_complexity) = (hierarchy.depth(), hierarchy.rows(hierarchy.depth() - 1), hierarchy.operator_complexity());
+    let mg = DeviceHierarchy::new(gpu, hierarchy, 1)?;
+    let a = DeviceCsr::upload(gpu, &l.row_ptr, &l.col_idx, &l.values)?;
+    crate::gpu::ops::run(gpu, k, &[&mg.setup(gpu, k, &a)]);
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let b: Vec<f32> = (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+    let with_mg = Pcg::with_multigrid(gpu, k, &a, gpu.upload("d", &l.inverse_diagonal())?, &mg)?;
+    let (_, v) = with_mg.solve(gpu, k, &b, &vec![0.0; n], tol, 5_000, 2)?;
+    let (_, j) = Pcg::new(gpu, k, &a, &l.inverse_diagonal())?.solve(gpu, k, &b, &vec![0.0; n], tol, 20_000, 10)?;
+    Ok(LaplacianRow { mesh, rows: n, levels, coarsest_rows, operator_complexity, vcycle_iterations: v.iterations, vcycle_relative_residual: v.true_relative_residual, jacobi_iterations: j.iterations, jacobi_relative_residual: j.true_relative_residual })
 }
 
 /// The tests' channel past a penalized cylinder (0.6 m × 0.2 m, R = 0.05 m) at nx × ny cells.
@@ -175,7 +215,20 @@ pub fn bench_solver(gpu: &Gpu, small: bool) -> Result<SolverReport> {
             particle_uzawa.push(uzawa_row(&settling_scene(cells[0], cells[1], eps)?, eps, cells)?);
         }
     }
+    let laplacian_tolerance = 1e-4;
+    let mut laplacian = Vec::new();
+    for &cells in if small { &[2.0][..] } else { &[2.0, 3.0, 6.0][..] } {
+        laplacian.push(laplacian_row(gpu, &k, &scene(cells, 1e-4)?, format!("25-disk channel, h = R/{cells}"), laplacian_tolerance)?);
+    }
+    let dfg = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("cases/dfg-2d2.toml"))?;
+    for level in if small { &["L1"][..] } else { &["L1", "L2", "L3"][..] } {
+        let text = dfg.replace("meshes/dfg-L2.msh", &format!("meshes/dfg-{level}.msh"));
+        let scene = Scene::from_str(&text, &Path::new(env!("CARGO_MANIFEST_DIR")).join("cases/dfg-2d2.toml"))?;
+        laplacian.push(laplacian_row(gpu, &k, &scene, format!("DFG cylinder, Gmsh {level}"), laplacian_tolerance)?);
+    }
     Ok(SolverReport {
+        laplacian_tolerance,
+        laplacian,
         device: gpu.adapter.name.clone(),
         scene: "0.35 m x 0.24 m channel, 25 disks of R = 0.015 m, one step; random right-hand side".into(),
         tolerance: tol,

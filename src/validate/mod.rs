@@ -5,6 +5,7 @@
 pub mod contact;
 pub mod dfg;
 mod mms;
+pub mod multigrid;
 mod particles;
 mod penalty;
 pub(crate) mod poiseuille;
@@ -63,7 +64,7 @@ pub struct CaseResult {
 type CaseFn = fn(&mut Vec<Quantity>, &mut Vec<String>) -> anyhow::Result<()>;
 
 /// Every validation case, by name.
-pub const CASES: [(&str, CaseFn); 11] = [
+pub const CASES: [(&str, CaseFn); 12] = [
     ("poiseuille", poiseuille::run),
     ("mms-stokes", mms::run),
     ("dfg-2d1", dfg::steady_body_fitted),
@@ -75,9 +76,7 @@ pub const CASES: [(&str, CaseFn); 11] = [
     ("sediment-bed", sediment::run),
     ("settling", settling::run),
     ("penalty-convergence", penalty::run),
-
-
-
+    ("laplacian-multigrid", multigrid::run),
 ];
 
 pub fn case_names() -> Vec<&'static str> {
