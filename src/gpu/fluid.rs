@@ -198,6 +198,8 @@ pub struct GpuFluid {
     /// The Cahouet–Chabard Laplacian's multigrid hierarchy, kept while its structure is the
     /// same (None: not built, or the Laplacian did not coarsen).
     laplacian_hierarchy: Option<DeviceHierarchy>,
+    /// (rows, nonzeros) of a Laplacian that did not coarsen: not tried again each step.
+    laplacian_uncoarsened: Option<(usize, usize)>,
 }
 
 /// The particle-free system (structure and f64 values) and its blocks A, Bᵀ, B on the device,
@@ -295,6 +297,7 @@ impl GpuFluid {
             cover: None,
             last_cover_on_device: false,
             laplacian_hierarchy: None,
+            laplacian_uncoarsened: None,
         };
         if let Some(b) = g.bodies.as_mut() {
             b.bind_fluid(&g.gpu, &g.kernels, &g.u);
@@ -627,13 +630,15 @@ impl GpuFluid {
             self.laplacian_hierarchy = None;
             return Ok(());
         };
-        if self.laplacian_hierarchy.as_ref().is_some_and(|h| h.hierarchy.fits(&l.row_ptr, &l.col_idx)) {
+        let size = (l.n_rows(), l.col_idx.len());
+        if self.laplacian_hierarchy.as_ref().is_some_and(|h| h.hierarchy.fits(&l.row_ptr, &l.col_idx)) || self.laplacian_uncoarsened == Some(size) {
             return Ok(());
         }
         self.laplacian_hierarchy = match Hierarchy::new(&l.row_ptr, &l.col_idx, &l.values) {
             Some(h) => Some(DeviceHierarchy::new(&self.gpu, h, 1)?),
             None => None,
         };
+        self.laplacian_uncoarsened = self.laplacian_hierarchy.is_none().then_some(size);
         Ok(())
     }
 

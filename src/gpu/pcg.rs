@@ -191,9 +191,20 @@ impl Pcg {
     /// The same on the device: `b` and the initial `x` are already in `self.b` and `self.x`
     /// (filled by earlier commands); only the residual scalars are read back.
     pub fn solve_device(&self, gpu: &Gpu, k: &Kernels, tol: f64, max_iter: usize, check_every: usize) -> Result<PcgReport> {
-        run(gpu, k, &[&self.setup, &self.check]);
         let mut iterations = 0;
-        let (mut rel, mut recurrence) = self.relative_residuals(gpu)?;
+        // After a converged solve the first batch follows the setup unchecked: the initial
+        // residual's read-back would only say it is not yet small (a zero right-hand side stays
+        // zero, CG's scalars guard their divisions).
+        let (mut rel, mut recurrence) = match self.expected.get() {
+            0 => {
+                run(gpu, k, &[&self.setup, &self.check]);
+                self.relative_residuals(gpu)?
+            }
+            _ => {
+                run(gpu, k, &[&self.setup]);
+                (f64::INFINITY, f64::INFINITY)
+            }
+        };
         // f32 stalls: stop when the true residual has not fallen by 1% over three checks and
         // either is below 1e-2 or lies 1000× above the recurrence residual (the iterate's own
         // f32 rounding: on a penalized A that floor can exceed 1e-2, and an early plateau of
