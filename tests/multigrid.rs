@@ -75,10 +75,14 @@ fn device_cycle_matches_its_twins() {
     let n = l.row_ptr.len() - 1;
     let r = pseudo_random(n, 3);
     let (rb, z) = (gpu.upload("r", &r).unwrap(), gpu.zeros("z", 4 * n as u64).unwrap());
-    run(&gpu, &k, &[&mg.cycle(&gpu, &k, &fine, &rb, &z)]);
-    let got: Vec<f32> = gpu.read(&z, n).unwrap();
-    let d = rel_diff(&got, &host.apply(&r));
-    assert!(d < 1e-4, "V-cycle: device against twin {d:.2e}");
+    // One and two sweeps a side: the smoother's iterates alternate between two buffers.
+    for sweeps in [1, 2] {
+        let mg = DeviceHierarchy::new(&gpu, hierarchy.clone(), sweeps).unwrap();
+        run(&gpu, &k, &[&mg.setup(&gpu, &k, &fine), &mg.cycle(&gpu, &k, &fine, &rb, &z)]);
+        let got: Vec<f32> = gpu.read(&z, n).unwrap();
+        let d = rel_diff(&got, &HostCycle::new(&hierarchy, &l.values, sweeps).apply(&r));
+        assert!(d < 1e-4, "V-cycle with {sweeps} sweeps: device against twin {d:.2e}");
+    }
     let (x, b) = (pseudo_random(n, 5), pseudo_random(n, 7));
     let (xb, bb, db, y) = (gpu.upload("x", &x).unwrap(), gpu.upload("b", &b).unwrap(), gpu.upload("d", &host.dinv[0]).unwrap(), gpu.upload("y", &r).unwrap());
     let dims = gpu.uniform("dims", &Dims { n: n as u32, pad: [0; 3] });
@@ -122,8 +126,8 @@ fn device_multigrid_pcg_solves_the_pressure_laplacian() {
 
 /// Two GPU steps of the 20-disk settling scene with the V-cycle and with the Jacobi-PCG
 /// Laplacian: the same refined answer, no Laplacian PCG iteration and fewer read-backs with
-/// the V-cycle (measured: 50 Uzawa, 57 V-cycles and 198 read-backs against 44 Uzawa, 2,290
-/// Laplacian PCG iterations and 336 read-backs).
+/// the V-cycle (measured: 50 Uzawa, 57 V-cycles and 143 read-backs against 44 Uzawa, 2,290
+/// Laplacian PCG iterations and 238 read-backs).
 #[test]
 fn a_particle_step_with_the_v_cycle_reaches_the_pcg_answer() {
     use pipeflow::backend::{step, StageTimes, Stages};

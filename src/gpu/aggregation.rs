@@ -10,9 +10,9 @@ use crate::cpu::Csr32;
 /// Coarsening stops at this many rows: the coarsest level is inverted densely on the device
 /// by one workgroup.
 pub const COARSEST_ROWS: usize = 256;
-/// A coarsest level above this many rows is not built (no hierarchy): its dense inversion in
-/// one workgroup would cost more than the cycles save.
-const COARSEST_LIMIT: usize = 1024;
+/// Where coarsening stalls above this many rows there is no hierarchy: the dense inversion in
+/// one workgroup (n³ operations over n barrier phases) would cost more than the cycles save.
+const COARSEST_LIMIT: usize = 512;
 /// Strength of connection: |a_ij| ≥ θ √(a_ii a_jj). The structured meshes' diagonal edges have
 /// exactly zero P1 Laplacian entries; θ keeps them and other near-zero couplings out.
 const STRENGTH: f64 = 0.08;
@@ -180,7 +180,7 @@ fn coarsen(rp: &[u32], ci: &[u32], v: &[f64]) -> Transfer {
     let (agg, nc) = aggregate(&strong);
     let diag: Vec<f64> = (0..n).map(|i| (rp[i]..rp[i + 1]).find(|&k| ci[k as usize] as usize == i).map_or(0.0, |k| v[k as usize])).collect();
     let rho = (0..n)
-        .filter(|&i| agg[i] != NONE && diag[i] > 0.0)
+        .filter(|&i| diag[i] > 0.0)
         .map(|i| (rp[i]..rp[i + 1]).map(|k| v[k as usize].abs()).sum::<f64>() / diag[i])
         .fold(0.0f64, f64::max)
         .max(1.0);
@@ -224,7 +224,9 @@ fn coarsen(rp: &[u32], ci: &[u32], v: &[f64]) -> Transfer {
         for &(i, p_ii) in r_row {
             for k in rp[i as usize]..rp[i as usize + 1] {
                 let j = ci[k as usize] as usize;
-                terms.extend(p_rows[j].iter().map(|&(cj, p_jj)| (cj, k, p_ii as f64 * p_jj)));
+                // Both factors as the cycle applies them (f32): their product is exact in f64,
+                // so (I, J) and (J, I) get the same weight.
+                terms.extend(p_rows[j].iter().map(|&(cj, p_jj)| (cj, k, p_ii as f64 * (p_jj as f32) as f64)));
             }
         }
         terms.sort_by_key(|t| (t.0, t.1));

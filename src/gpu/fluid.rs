@@ -198,8 +198,8 @@ pub struct GpuFluid {
     /// The Cahouet–Chabard Laplacian's multigrid hierarchy, kept while its structure is the
     /// same (None: not built, or the Laplacian did not coarsen).
     laplacian_hierarchy: Option<DeviceHierarchy>,
-    /// (rows, nonzeros) of a Laplacian that did not coarsen: not tried again each step.
-    laplacian_uncoarsened: Option<(usize, usize)>,
+    /// (rows, nonzeros) of a Laplacian without a hierarchy, and why: not tried again each step.
+    laplacian_uncoarsened: Option<((usize, usize), String)>,
 }
 
 /// The particle-free system (structure and f64 values) and its blocks A, Bᵀ, B on the device,
@@ -459,7 +459,7 @@ impl GpuFluid {
     /// history load): the same operators for a transient step, the pseudo-time preconditioner
     /// and the steady operator for a steady solve.
     pub(super) fn build_device_step(&mut self, solve: &crate::cpu::StepOperators, residual: &crate::cpu::StepOperators) -> Result<()> {
-        self.refresh_laplacian_hierarchy(solve.pressure_laplacian.as_ref())?;
+        self.refresh_laplacian_hierarchy(solve.pressure_laplacian.as_ref());
         let (gpu, k) = (&self.gpu, &self.kernels);
         let (nv, np) = (self.nv, self.np);
         let vec = |name: &str, n: usize| gpu.zeros(name, 4 * n as u64);
@@ -625,21 +625,23 @@ impl GpuFluid {
     /// The Laplacian's hierarchy for `laplacian`'s structure: kept where it fits, built on the
     /// host from this matrix where it does not (its first step, or a new mesh), dropped without
     /// a Laplacian or with multigrid off.
-    fn refresh_laplacian_hierarchy(&mut self, laplacian: Option<&crate::cpu::Csr32>) -> Result<()> {
+    fn refresh_laplacian_hierarchy(&mut self, laplacian: Option<&crate::cpu::Csr32>) {
         let Some(l) = laplacian.filter(|_| self.settings.laplacian_multigrid) else {
             self.laplacian_hierarchy = None;
-            return Ok(());
+            return;
         };
         let size = (l.n_rows(), l.col_idx.len());
-        if self.laplacian_hierarchy.as_ref().is_some_and(|h| h.hierarchy.fits(&l.row_ptr, &l.col_idx)) || self.laplacian_uncoarsened == Some(size) {
-            return Ok(());
+        if self.laplacian_hierarchy.as_ref().is_some_and(|h| h.hierarchy.fits(&l.row_ptr, &l.col_idx)) || self.laplacian_uncoarsened.as_ref().is_some_and(|u| u.0 == size) {
+            return;
         }
-        self.laplacian_hierarchy = match Hierarchy::new(&l.row_ptr, &l.col_idx, &l.values) {
-            Some(h) => Some(DeviceHierarchy::new(&self.gpu, h, 1)?),
-            None => None,
+        // Without a hierarchy (coarsening stalled, or its tables beyond the device's limits)
+        // the Laplacian keeps its Jacobi PCG.
+        let built = Hierarchy::new(&l.row_ptr, &l.col_idx, &l.values).map(|h| DeviceHierarchy::new(&self.gpu, h, 1));
+        (self.laplacian_hierarchy, self.laplacian_uncoarsened) = match built {
+            Some(Ok(h)) => (Some(h), None),
+            Some(Err(e)) => (None, Some((size, format!("the V-cycle's tables do not fit the device: {e:#}")))),
+            None => (None, Some((size, "the Laplacian did not coarsen".into()))),
         };
-        self.laplacian_uncoarsened = self.laplacian_hierarchy.is_none().then_some(size);
-        Ok(())
     }
 
     /// The Laplacian's part of the solver description.
@@ -649,7 +651,10 @@ impl GpuFluid {
                 let h = &h.hierarchy;
                 format!("one smoothed-aggregation V-cycle ({} levels, {} to {} rows, operator complexity {:.2}; {cycles} cycles last step)", h.depth(), h.rows(0), h.rows(h.depth() - 1), h.operator_complexity())
             }
-            _ => format!("Jacobi-PCG to {:.0e} ({} iterations last step)", self.settings.laplacian_tol, self.last.laplacian_iterations),
+            _ => {
+                let why = self.laplacian_uncoarsened.as_ref().map_or(String::new(), |u| format!("; {}", u.1));
+                format!("Jacobi-PCG to {:.0e} ({} iterations last step{why})", self.settings.laplacian_tol, self.last.laplacian_iterations)
+            }
         }
     }
 
