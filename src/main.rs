@@ -375,9 +375,9 @@ fn run() -> Result<ExitCode> {
                     }
                 }
                 println!("Cahouet–Chabard pressure Laplacian, first step, device PCG to {:.0e} (true residual), random right-hand side:", r.laplacian_tolerance);
-                println!("{:<28} {:>8} {:>6} {:>9} {:>6} {:>8} {:>11} {:>8} {:>11}", "mesh", "rows", "levels", "coarsest", "op cx", "V-cycle", "resid", "Jacobi", "resid");
+                println!("{:<28} {:>8} {:>6} {:>9} {:>6} {:>8} {:>11} {:>8} {:>11} {:>8} {:>11}", "mesh", "rows", "levels", "coarsest", "op cx", "V(1,1)", "resid", "V(2,2)", "resid", "Jacobi", "resid");
                 for l in &r.laplacian {
-                    println!("{:<28} {:>8} {:>6} {:>9} {:>6.2} {:>8} {:>11.2e} {:>8} {:>11.2e}", l.mesh, l.rows, l.levels, l.coarsest_rows, l.operator_complexity, l.vcycle_iterations, l.vcycle_relative_residual, l.jacobi_iterations, l.jacobi_relative_residual);
+                    println!("{:<28} {:>8} {:>6} {:>9} {:>6.2} {:>8} {:>11.2e} {:>8} {:>11.2e} {:>8} {:>11.2e}", l.mesh, l.rows, l.levels, l.coarsest_rows, l.operator_complexity, l.vcycle_iterations, l.vcycle_relative_residual, l.vcycle2_iterations, l.vcycle2_relative_residual, l.jacobi_iterations, l.jacobi_relative_residual);
                 }
             }
             Ok(ExitCode::SUCCESS)

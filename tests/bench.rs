@@ -125,6 +125,7 @@ fn solver_bench_writes_its_json() {
     for l in laplacian {
         let tol = v["laplacian_tolerance"].as_f64().unwrap();
         assert!(l["levels"].as_u64().unwrap() >= 2 && l["vcycle_relative_residual"].as_f64().unwrap() <= tol, "{l}");
+        assert!(l["vcycle2_relative_residual"].as_f64().unwrap() <= tol, "{l}");
         assert!(l["vcycle_iterations"].as_u64().unwrap() < l["jacobi_iterations"].as_u64().unwrap(), "{l}");
     }
 }

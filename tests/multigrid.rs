@@ -25,8 +25,8 @@ fn laplacian(scale: usize) -> Csr32 {
 }
 
 /// `pipeflow validate laplacian-multigrid`: PCG iterations at h = 0.01 / (1, 2, 4, 8) flat with
-/// the V-cycle (measured: 10 / 13 / 12 / 13, slope −0.10), growing like 1/h with Jacobi
-/// (145 / 281 / 523 / 1,045, slope −0.94).
+/// the V-cycle (measured, two sweeps: 7 / 9 / 9 / 9, slope −0.11), growing like 1/h with
+/// Jacobi (145 / 281 / 523 / 1,045, slope −0.94).
 #[test]
 fn v_cycle_iterations_stay_flat_as_h_falls() {
     let r = run_case("laplacian-multigrid").unwrap();
@@ -126,7 +126,7 @@ fn device_multigrid_pcg_solves_the_pressure_laplacian() {
 
 /// Two GPU steps of the 20-disk settling scene with the V-cycle and with the Jacobi-PCG
 /// Laplacian: the same refined answer, no Laplacian PCG iteration and fewer read-backs with
-/// the V-cycle (measured: 50 Uzawa, 57 V-cycles and 143 read-backs against 44 Uzawa, 2,290
+/// the V-cycle (measured: 43 Uzawa, 50 V-cycles and 129 read-backs against 44 Uzawa, 2,290
 /// Laplacian PCG iterations and 238 read-backs).
 #[test]
 fn a_particle_step_with_the_v_cycle_reaches_the_pcg_answer() {

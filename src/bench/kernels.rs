@@ -200,7 +200,7 @@ pub fn bench_gpu(gpu: &Gpu, sizes: &[(usize, usize)], reps: usize) -> Result<Ker
         // The Cahouet–Chabard Laplacian's V-cycle and its per-step setup.
         if let Some(l) = &ops.pressure_laplacian {
             let hierarchy = crate::gpu::aggregation::Hierarchy::new(&l.row_ptr, &l.col_idx, &l.values).context("the pressure Laplacian does not coarsen")?;
-            let mg = crate::gpu::multigrid::DeviceHierarchy::new(gpu, hierarchy, 1)?;
+            let mg = crate::gpu::multigrid::DeviceHierarchy::new(gpu, hierarchy, crate::gpu::fluid::GpuSolverSettings::default().laplacian_sweeps)?;
             let fine = DeviceCsr::upload(gpu, &l.row_ptr, &l.col_idx, &l.values)?;
             let setup = mg.setup(gpu, &k, &fine);
             crate::gpu::ops::run(gpu, &k, &[&setup]);

@@ -54,7 +54,7 @@ pub struct UzawaRow {
 }
 
 /// The Cahouet–Chabard pressure Laplacian of one mesh: device PCG to `tolerance` with one
-/// smoothed-aggregation V-cycle and with Jacobi.
+/// smoothed-aggregation V-cycle (one and two l1-Jacobi sweeps a side) and with Jacobi.
 #[derive(Debug, Serialize)]
 pub struct LaplacianRow {
     pub mesh: String,
@@ -64,6 +64,8 @@ pub struct LaplacianRow {
     pub operator_complexity: f64,
     pub vcycle_iterations: usize,
     pub vcycle_relative_residual: f64,
+    pub vcycle2_iterations: usize,
+    pub vcycle2_relative_residual: f64,
     pub jacobi_iterations: usize,
     pub jacobi_relative_residual: f64,
 }
@@ -94,15 +96,18 @@ fn laplacian_row(gpu: &Gpu, k: &Kernels, scene: &Scene, mesh: String, tol: f64) 
     let n = l.n_rows();
     let hierarchy = Hierarchy::new(&l.row_ptr, &l.col_idx, &l.values).context("the pressure Laplacian does not coarsen")?;
     let (levels, coarsest_rows, operator_complexity) = (hierarchy.depth(), hierarchy.rows(hierarchy.depth() - 1), hierarchy.operator_complexity());
-    let mg = DeviceHierarchy::new(gpu, hierarchy, 1)?;
     let a = DeviceCsr::upload(gpu, &l.row_ptr, &l.col_idx, &l.values)?;
-    crate::gpu::ops::run(gpu, k, &[&mg.setup(gpu, k, &a)]);
     let mut rng = ChaCha8Rng::seed_from_u64(2);
     let b: Vec<f32> = (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect();
-    let with_mg = Pcg::with_multigrid(gpu, k, &a, gpu.upload("d", &l.inverse_diagonal())?, &mg)?;
-    let (_, v) = with_mg.solve(gpu, k, &b, &vec![0.0; n], tol, 5_000, 2)?;
+    let with_sweeps = |sweeps: usize| -> Result<crate::gpu::pcg::PcgReport> {
+        let mg = DeviceHierarchy::new(gpu, hierarchy.clone(), sweeps)?;
+        crate::gpu::ops::run(gpu, k, &[&mg.setup(gpu, k, &a)]);
+        let with_mg = Pcg::with_multigrid(gpu, k, &a, gpu.upload("d", &l.inverse_diagonal())?, &mg)?;
+        Ok(with_mg.solve(gpu, k, &b, &vec![0.0; n], tol, 5_000, 2)?.1)
+    };
+    let (v, v2) = (with_sweeps(1)?, with_sweeps(2)?);
     let (_, j) = Pcg::new(gpu, k, &a, &l.inverse_diagonal())?.solve(gpu, k, &b, &vec![0.0; n], tol, 20_000, 10)?;
-    Ok(LaplacianRow { mesh, rows: n, levels, coarsest_rows, operator_complexity, vcycle_iterations: v.iterations, vcycle_relative_residual: v.true_relative_residual, jacobi_iterations: j.iterations, jacobi_relative_residual: j.true_relative_residual })
+    Ok(LaplacianRow { mesh, rows: n, levels, coarsest_rows, operator_complexity, vcycle_iterations: v.iterations, vcycle_relative_residual: v.true_relative_residual, vcycle2_iterations: v2.iterations, vcycle2_relative_residual: v2.true_relative_residual, jacobi_iterations: j.iterations, jacobi_relative_residual: j.true_relative_residual })
 }
 
 /// The tests' channel past a penalized cylinder (0.6 m × 0.2 m, R = 0.05 m) at nx × ny cells.

@@ -59,6 +59,12 @@ pub struct GpuSolverSettings {
     /// The Cahouet–Chabard preconditioner's Laplacian: one smoothed-aggregation V-cycle
     /// (multigrid.rs), where the Laplacian coarsens; else (or with `false`) a Jacobi-PCG solve.
     pub laplacian_multigrid: bool,
+    /// l1-Jacobi sweeps on each side of the V-cycle's coarse corrections. Two cost a few
+    /// pressure-sized SpMVs more per Uzawa iteration than one, against its ten velocity-sized
+    /// inner iterations, and save Uzawa iterations: 50 coupled 20-disk GPU steps took 1,277
+    /// with two, 1,364 with one (1,221 with the Jacobi-PCG Laplacian at 1e-2); 8 disks at
+    /// pipe-100's h = R/3 over two steps 149 / 160 with two, 141 / 167 with one.
+    pub laplacian_sweeps: usize,
     /// The Jacobi-PCG Laplacian solve's true relative residual. Before the V-cycle it dominated
     /// the step's PCG iterations: on 8 disks at pipe-100's h = R/3 (lavapipe, two steps) 1e-3 took 12,650 and 14,290 Laplacian iterations beside 148 and
     /// 160 Uzawa, 1e-2 takes 7,200 and 6,910 with 150 and 156 (the same inner counts and
@@ -104,7 +110,7 @@ pub struct GpuSolverSettings {
 
 impl Default for GpuSolverSettings {
     fn default() -> Self {
-        GpuSolverSettings { inner_tol: 1e-3, outer_tol: 1e-2, laplacian_multigrid: true, laplacian_tol: 1e-2, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, device_blocks: true, device_assembly: true, device_cover: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true, system_binding_values: None, steady_floor: 1e-7, steady_cfl: 4.0, steady_max_iter: 400, steady_outer_tol: 1e-1, steady_inner_tol: 1e-2 }
+        GpuSolverSettings { inner_tol: 1e-3, outer_tol: 1e-2, laplacian_multigrid: true, laplacian_sweeps: 2, laplacian_tol: 1e-2, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, device_blocks: true, device_assembly: true, device_cover: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true, system_binding_values: None, steady_floor: 1e-7, steady_cfl: 4.0, steady_max_iter: 400, steady_outer_tol: 1e-1, steady_inner_tol: 1e-2 }
     }
 }
 
@@ -636,7 +642,7 @@ impl GpuFluid {
         }
         // Without a hierarchy (coarsening stalled, or its tables beyond the device's limits)
         // the Laplacian keeps its Jacobi PCG.
-        let built = Hierarchy::new(&l.row_ptr, &l.col_idx, &l.values).map(|h| DeviceHierarchy::new(&self.gpu, h, 1));
+        let built = Hierarchy::new(&l.row_ptr, &l.col_idx, &l.values).map(|h| DeviceHierarchy::new(&self.gpu, h, self.settings.laplacian_sweeps));
         (self.laplacian_hierarchy, self.laplacian_uncoarsened) = match built {
             Some(Ok(h)) => (Some(h), None),
             Some(Err(e)) => (None, Some((size, format!("the V-cycle's tables do not fit the device: {e:#}")))),
@@ -648,8 +654,9 @@ impl GpuFluid {
     fn laplacian_description(&self) -> String {
         match (&self.laplacian_hierarchy, self.last.laplacian_cycles) {
             (Some(h), cycles) if cycles > 0 => {
+                let sweeps = h.sweeps;
                 let h = &h.hierarchy;
-                format!("one smoothed-aggregation V-cycle ({} levels, {} to {} rows, operator complexity {:.2}; {cycles} cycles last step)", h.depth(), h.rows(0), h.rows(h.depth() - 1), h.operator_complexity())
+                format!("one smoothed-aggregation V-cycle ({} levels, {} to {} rows, operator complexity {:.2}, {sweeps} l1-Jacobi sweeps a side; {cycles} cycles last step)", h.depth(), h.rows(0), h.rows(h.depth() - 1), h.operator_complexity())
             }
             _ => {
                 let why = self.laplacian_uncoarsened.as_ref().map_or(String::new(), |u| format!("; {}", u.1));

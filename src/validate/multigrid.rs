@@ -72,7 +72,7 @@ pub fn laplacian_points(scales: &[usize]) -> Result<Vec<LaplacianPoint>> {
         .map(|&s| {
             let l = channel_laplacian(s)?;
             let h = Hierarchy::new(&l.row_ptr, &l.col_idx, &l.values).context("the Laplacian coarsens")?;
-            let cycle = HostCycle::new(&h, &l.values, 1);
+            let cycle = HostCycle::new(&h, &l.values, crate::gpu::fluid::GpuSolverSettings::default().laplacian_sweeps);
             let vcycle = pcg_iterations(&l, 1e-6, &|r| cycle.apply(r)).context("the V-cycle PCG converges")?;
             let d = l.inverse_diagonal();
             let jacobi = pcg_iterations(&l, 1e-6, &|r| r.iter().zip(&d).map(|(r, d)| r * d).collect()).context("the Jacobi PCG converges")?;
