@@ -1,7 +1,8 @@
 // The smoothed-aggregation V-cycle that preconditions the Cahouet–Chabard pressure Laplacian
-// (gpu::multigrid): per step, each level's values from the finer one's through a fixed gather
-// map, its l1-Jacobi diagonal and the coarsest level's dense inverse; per application, Jacobi
-// sweeps and the coarsest product (restriction and prolongation are spmv.wgsl's products).
+// (gpu::multigrid): per step, each level's l1-Jacobi diagonal and the coarsest level's dense
+// inverse; per application, Jacobi sweeps and the coarsest product. spmv.wgsl's products do
+// the rest: each level's values from the finer one's (the gather map is a CSR matrix over the
+// fine nonzeros), restriction and prolongation.
 // In f32, one invocation per row or nonzero, fixed summation orders, no atomics.
 // CPU twins: gpu::multigrid_twins, same names.
 
@@ -20,7 +21,6 @@ struct Dims {
 @group(0) @binding(5) var<storage, read_write> y: array<f32>;
 @group(0) @binding(6) var<storage, read> b: array<f32>;
 @group(0) @binding(7) var<storage, read> dinv: array<f32>;
-@group(0) @binding(8) var<storage, read> map_weight: array<f32>;
 @group(0) @binding(9) var<storage, read> dense: array<f32>;
 
 fn index(g: vec3<u32>, w: vec3<u32>) -> u32 {
@@ -39,21 +39,6 @@ fn jacobi_sweep(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgr
         s = s + values[k] * x[col_idx[k]];
     }
     y[i] = x[i] + dinv[i] * (b[i] - s);
-}
-
-// Coarse nonzero c (of dims.n): y[c] = Σ map_weight[m] · values[col_idx[m]] over
-// m in row_ptr[c]..row_ptr[c + 1] (the map's pointers and fine nonzeros).
-@compute @workgroup_size(256)
-fn galerkin_gather(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
-    let c = index(g, w);
-    if (c >= dims.n) {
-        return;
-    }
-    var s = 0.0;
-    for (var m = row_ptr[c]; m < row_ptr[c + 1u]; m = m + 1u) {
-        s = s + map_weight[m] * values[col_idx[m]];
-    }
-    y[c] = s;
 }
 
 // y[i] = 1 / Σ_j |a_ij|, 0 on an empty row: the l1-Jacobi smoother converges on any SPD

@@ -121,11 +121,8 @@ impl DeviceHierarchy {
     pub fn setup(&self, gpu: &Gpu, k: &Kernels, fine: &DeviceCsr) -> Vec<Dispatch> {
         let mut list = vec![l1_inverse(gpu, k, fine, &self.levels[0].dinv)];
         for (l, t) in self.transfers.iter().enumerate() {
-            let nnz = self.hierarchy.transfers[l].coarse_col_idx.len();
-            let dims = gpu.uniform("galerkin", &Dims { n: nnz as u32, pad: [0; 3] });
-            let fine_values = &self.matrix(fine, l).values;
-            let bind = k.bind(gpu, "galerkin_gather", &[(0, &dims), (1, &t.map.row_ptr), (2, &t.map.col_idx), (8, &t.map.values), (3, fine_values), (5, &t.coarse.values)]);
-            list.push(Dispatch { entry: "galerkin_gather", bind, groups: k.groups(nnz as u32, 256) });
+            // The map is a CSR matrix with a row per coarse nonzero over the fine nonzeros.
+            list.push(csr_product(gpu, k, "spmv", &t.map, &self.matrix(fine, l).values, None, &t.coarse.values));
             list.push(l1_inverse(gpu, k, &t.coarse, &self.levels[l + 1].dinv));
         }
         let last = self.matrix(fine, self.hierarchy.depth() - 1);

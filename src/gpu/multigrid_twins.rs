@@ -11,11 +11,6 @@ pub fn jacobi_sweep(row_ptr: &[u32], col_idx: &[u32], values: &[f32], x: &[f32],
     (0..x.len()).map(|i| x[i] + dinv[i] * (b[i] - ax[i])).collect()
 }
 
-/// Coarse nonzero c: Σ weight[m] · fine[fine_index[m]] over map_ptr[c]..map_ptr[c + 1].
-pub fn galerkin_gather(map_ptr: &[u32], fine_index: &[u32], weight: &[f32], fine: &[f32]) -> Vec<f32> {
-    spmv(map_ptr, fine_index, weight, fine)
-}
-
 /// 1 / Σ_j |a_ij| per row, 0 on an empty row.
 pub fn l1_inverse(row_ptr: &[u32], values: &[f32]) -> Vec<f32> {
     row_ptr
@@ -74,7 +69,7 @@ impl<'a> HostCycle<'a> {
     pub fn new(hierarchy: &'a Hierarchy, fine_values: &[f32], sweeps: usize) -> HostCycle<'a> {
         let mut values = vec![fine_values.to_vec()];
         for t in &hierarchy.transfers {
-            let coarse = galerkin_gather(&t.map_ptr, &t.map_fine, &t.map_weight, values.last().expect("finest"));
+            let coarse = spmv(&t.map_ptr, &t.map_fine, &t.map_weight, values.last().expect("finest"));
             values.push(coarse);
         }
         let dinv = (0..hierarchy.depth()).map(|l| l1_inverse(hierarchy.row_ptr(l), &values[l])).collect();
