@@ -83,7 +83,7 @@ fn the_device_block_inverses_and_schur_tables_match_their_twins_and_the_host() {
         let a_diag = gpu.upload("a inv diag", &ops.a.inverse_diagonal()).unwrap();
         let l_diag = gpu.upload("l inv diag", &ops.pressure_laplacian.as_ref().unwrap().inverse_diagonal()).unwrap();
         let minv = gpu.upload("minv", &ops.pressure_mass_inverse).unwrap();
-        let setup = DeviceSchur::new(&gpu, &k, &a, &a_diag, &b, &groups, &blocks, patch, SchurTargets { mass_inverse: &minv, laplacian: Some((&l.values, &l_diag)) }).unwrap();
+        let setup = DeviceSchur::new(&gpu, &k, &a, &a_diag, &b, &groups, &blocks, patch, SchurTargets { mass_inverse: &minv, laplacian: Some((&l.values, Some(&l_diag))) }).unwrap();
         assert_eq!(setup.run(&gpu, &k).unwrap(), 0, "no block fell back to point Jacobi");
         let (twin_minv, twin_lap, twin_lap_diag) = twin_tables(&ops, &mut groups);
         for (t, d) in groups.iter().zip(&blocks) {

@@ -60,10 +60,11 @@ pub struct DeviceSchur {
 }
 
 /// Where the Cahouet–Chabard tables live on the device: the pressure mass inverse, and the
-/// pressure Laplacian's values and inverse diagonal (its PCG's Jacobi).
+/// pressure Laplacian's values and, where its PCG's Jacobi reads it, its inverse diagonal (the
+/// V-cycle computes its own diagonals).
 pub struct SchurTargets<'a> {
     pub mass_inverse: &'a wgpu::Buffer,
-    pub laplacian: Option<(&'a wgpu::Buffer, &'a wgpu::Buffer)>,
+    pub laplacian: Option<(&'a wgpu::Buffer, Option<&'a wgpu::Buffer>)>,
 }
 
 impl DeviceSchur {
@@ -150,8 +151,10 @@ impl DeviceSchur {
         patch_into(&patch.mass_inverse, true, targets.mass_inverse)?;
         if let Some((values, inv_diag)) = targets.laplacian {
             patch_into(&patch.laplacian_diagonal, false, values)?;
-            let rows: Vec<[u32; 2]> = patch.laplacian_diagonal.iter().map(|&[_, i]| [i, i]).collect();
-            patch_into(&rows, true, inv_diag)?;
+            if let Some(inv_diag) = inv_diag {
+                let rows: Vec<[u32; 2]> = patch.laplacian_diagonal.iter().map(|&[_, i]| [i, i]).collect();
+                patch_into(&rows, true, inv_diag)?;
+            }
         }
         Ok(DeviceSchur { dispatches, failures })
     }

@@ -66,9 +66,10 @@ pub struct GpuSolverSettings {
     /// pipe-100's h = R/3 over two steps 149 / 160 with two, 141 / 167 with one.
     pub laplacian_sweeps: usize,
     /// The Jacobi-PCG Laplacian solve's true relative residual. Before the V-cycle it dominated
-    /// the step's PCG iterations: on 8 disks at pipe-100's h = R/3 (lavapipe, two steps) 1e-3 took 12,650 and 14,290 Laplacian iterations beside 148 and
-    /// 160 Uzawa, 1e-2 takes 7,200 and 6,910 with 150 and 156 (the same inner counts and
-    /// residuals); 1e-1 took 3,280 and 4,090 but 140 and 181 Uzawa.
+    /// the step's PCG iterations: on 8 disks at pipe-100's h = R/3 (lavapipe, two steps) 1e-3
+    /// took 12,650 and 14,290 Laplacian iterations beside 148 and 160 Uzawa, 1e-2 takes 7,200
+    /// and 6,910 with 150 and 156 (the same inner counts and residuals); 1e-1 took 3,280 and
+    /// 4,090 but 140 and 181 Uzawa.
     pub laplacian_tol: f64,
     pub inner_max_iter: usize,
     pub outer_max_iter: usize,
@@ -530,15 +531,15 @@ impl GpuFluid {
         };
         let assembled_here = slots.is_some();
         let laplacian = solve.pressure_laplacian.as_ref().map(|l| upload_csr(gpu, l)).transpose()?;
-        let laplacian_inv_diag = solve.pressure_laplacian.as_ref().map(|l| gpu.upload("laplacian inverse diagonal", &l.inverse_diagonal())).transpose()?;
         let multigrid = self.laplacian_hierarchy.as_ref().zip(laplacian.as_ref());
-        let pcg_l = match (&laplacian, laplacian_inv_diag.as_ref(), multigrid) {
-            (Some(dev), Some(d), None) => Some(Pcg::with_device_blocks(gpu, k, dev, d.clone(), &[])?),
+        // Without the V-cycle the Laplacian's Jacobi PCG, with its inverse diagonal.
+        let pcg_l = match (solve.pressure_laplacian.as_ref().zip(laplacian.as_ref()), multigrid) {
+            (Some((l, dev)), None) => Some(Pcg::new(gpu, k, dev, &l.inverse_diagonal())?),
             _ => None,
         };
         let minv = gpu.upload("pressure mass inverse", &solve.pressure_mass_inverse)?;
         if let Some(patch) = &solve.schur_patch {
-            let targets = SchurTargets { mass_inverse: &minv, laplacian: laplacian.as_ref().zip(laplacian_inv_diag.as_ref()).map(|(l, d)| (&l.values, d)) };
+            let targets = SchurTargets { mass_inverse: &minv, laplacian: laplacian.as_ref().map(|l| (&l.values, pcg_l.as_ref().map(|p| &p.inv_diag))) };
             self.last_block_failures = DeviceSchur::new(gpu, k, &a, &pcg_a.inv_diag, &b, &groups, &device_blocks, patch, targets)?.run(gpu, k)?;
         }
         // The levels from this step's Laplacian, once its ŝ rows are written.

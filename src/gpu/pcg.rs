@@ -112,8 +112,8 @@ pub struct Pcg {
     iteration: Vec<Dispatch>,
     check: Vec<Dispatch>,
     /// Iterations of the last converged solve: the next one runs nearly that many before its
-    /// first check (the Uzawa iteration's Laplacian solves take about the same count each,
-    /// a few hundred, and a check is a read-back that drains the queue).
+    /// first check (the Uzawa iteration's solves of one matrix take about the same count each,
+    /// and a check is a read-back that drains the queue).
     expected: std::cell::Cell<usize>,
 }
 
