@@ -13,7 +13,7 @@ use pipeflow::gpu::kernels::Dispatch;
 use pipeflow::gpu::multigrid::DeviceHierarchy;
 use pipeflow::gpu::multigrid_twins::{self as twins, HostCycle};
 use pipeflow::validate::run_case;
-use pipeflow::validate::multigrid::{channel_laplacian, laplacian_points};
+use pipeflow::validate::multigrid::channel_laplacian;
 use pipeflow::gpu::ops::run;
 use pipeflow::gpu::pcg::{DeviceCsr, Dims, Pcg};
 use pipeflow::gpu::{twins as blas_twins, Kernels};
@@ -32,10 +32,11 @@ fn v_cycle_iterations_stay_flat_as_h_falls() {
     let r = run_case("laplacian-multigrid").unwrap();
     r.notes.iter().for_each(|n| eprintln!("{n}"));
     assert!(r.passed, "{:?}", r.quantities.iter().filter(|q| !q.passed).collect::<Vec<_>>());
-    let jacobi = r.quantities.iter().find(|q| q.name.starts_with("Jacobi")).expect("the Jacobi slope is reported");
-    assert!(jacobi.value < -0.7, "Jacobi-PCG should grow like 1/h: slope {:.2}", jacobi.value);
-    let finest = laplacian_points(&[8]).unwrap().remove(0);
-    assert!(4 * finest.vcycle < finest.jacobi, "the V-cycle saves little at the finest h: {} against {}", finest.vcycle, finest.jacobi);
+    let value = |name: &str| r.quantities.iter().find(|q| q.name == name).unwrap_or_else(|| panic!("{name} is reported")).value;
+    let jacobi_slope = value("Jacobi PCG iterations: slope of log(iterations) against log(h)");
+    assert!(jacobi_slope < -0.7, "Jacobi-PCG should grow like 1/h: slope {jacobi_slope:.2}");
+    let (vcycle, jacobi) = (value("V-cycle PCG iterations at the finest h"), value("Jacobi PCG iterations at the finest h"));
+    assert!(4.0 * vcycle < jacobi, "the V-cycle saves little at the finest h: {vcycle} against {jacobi}");
 }
 
 fn rel_diff(a: &[f32], b: &[f32]) -> f64 {

@@ -92,6 +92,7 @@ pub fn run(q: &mut Vec<Quantity>, notes: &mut Vec<String>) -> Result<()> {
     q.push(Quantity::info("Jacobi PCG iterations: slope of log(iterations) against log(h)", rate(points.iter().map(|p| p.jacobi).collect())));
     let finest = points.last().expect("four points");
     q.push(Quantity::within("V-cycle PCG iterations at the finest h", finest.vcycle as f64, 1.0, 25.0));
+    q.push(Quantity::info("Jacobi PCG iterations at the finest h", finest.jacobi as f64));
     q.push(Quantity::within("operator complexity at the finest h", finest.operator_complexity, 1.0, 2.0));
     Ok(())
 }
