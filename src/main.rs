@@ -77,6 +77,14 @@ enum BenchMode {
         #[arg(long)]
         json: bool,
     },
+    /// The saddle point's outer iteration against ε and h (CPU, f64, exact inner solves):
+    /// Uzawa-CG with Cahouet–Chabard, with a grad-div term, and block-preconditioned MINRES.
+    Saddle {
+        #[arg(long)]
+        small: bool,
+        #[arg(long)]
+        json: bool,
+    },
     /// Kernel throughput at three sizes: median time, bytes, GB/s, fraction of copy bandwidth.
     Kernels {
         #[arg(long, value_enum, default_value = "auto")]
@@ -378,6 +386,24 @@ fn run() -> Result<ExitCode> {
                 println!("{:<28} {:>8} {:>6} {:>9} {:>6} {:>8} {:>11} {:>8} {:>11} {:>8} {:>11}", "mesh", "rows", "levels", "coarsest", "op cx", "V(1,1)", "resid", "V(2,2)", "resid", "Jacobi", "resid");
                 for l in &r.laplacian {
                     println!("{:<28} {:>8} {:>6} {:>9} {:>6.2} {:>8} {:>11.2e} {:>8} {:>11.2e} {:>8} {:>11.2e}", l.mesh, l.rows, l.levels, l.coarsest_rows, l.operator_complexity, l.vcycle_iterations, l.vcycle_relative_residual, l.vcycle2_iterations, l.vcycle2_relative_residual, l.jacobi_iterations, l.jacobi_relative_residual);
+                }
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Bench { what: BenchMode::Saddle { small, json } } => {
+            let r = pipeflow::bench::saddle::bench_saddle(small)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                let count = |n: Option<usize>| n.map_or("-".to_string(), |n| n.to_string());
+                println!("saddle point of the first step, CPU f64, random right-hand side, to {:.0e}; Uzawa: exact A_gamma solves; inner: block-Jacobi PCG on A_gamma to {:.0e} / {:.0e}", r.tolerance, r.inner_tolerances[0], r.inner_tolerances[1]);
+                println!("MINRES: block-diagonal (block Jacobi, Cahouet-Chabard), gamma = 0; iterations until its preconditioned residual / each block's true residual fell by the tolerance, and the two block residuals at the end");
+                println!("{:<20} {:>8} {:>8} {:>7} {:>8} {:>10} {:>7} {:>13} {:>13} {:>20}", "scene", "epsilon", "nu", "np", "gamma/g0", "gamma", "uzawa", "inner", "minres", "u / p resid");
+                for row in &r.rows {
+                    let inner = format!("{} / {}", count(row.inner_iterations[0]), count(row.inner_iterations[1]));
+                    let minres = format!("{} / {}", count(row.minres_preconditioned_iterations), count(row.minres_iterations));
+                    let resid = if row.minres_block_residuals[0].is_nan() { "-".to_string() } else { format!("{:.1e} / {:.1e}", row.minres_block_residuals[0], row.minres_block_residuals[1]) };
+                    println!("{:<20} {:>8.0e} {:>8} {:>7} {:>8} {:>10.3e} {:>7} {:>13} {:>13} {:>20}", row.scene, row.epsilon, row.velocity_unknowns, row.pressure_unknowns, row.gamma_over_gamma0, row.gamma, count(row.uzawa_iterations), inner, minres, resid);
                 }
             }
             Ok(ExitCode::SUCCESS)

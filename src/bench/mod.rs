@@ -4,6 +4,7 @@
 
 pub mod accuracy;
 pub mod kernels;
+pub mod saddle;
 pub mod scale;
 pub mod skips;
 pub mod solver;

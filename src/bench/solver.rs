@@ -111,7 +111,7 @@ fn laplacian_row(gpu: &Gpu, k: &Kernels, scene: &Scene, mesh: String, tol: f64) 
 }
 
 /// The tests' channel past a penalized cylinder (0.6 m × 0.2 m, R = 0.05 m) at nx × ny cells.
-fn obstacle_scene(nx: usize, ny: usize, epsilon: f64) -> Result<Scene> {
+pub fn obstacle_scene(nx: usize, ny: usize, epsilon: f64) -> Result<Scene> {
     let text = format!(
         "[mesh]\nkind = \"channel\"\nlength = 0.6\nheight = 0.2\nnx = {nx}\nny = {ny}\n[fluid]\ndensity = 1.0\nviscosity = 1.0e-3\n[inlet]\nu_max = 1.5\nramp_time = 0.05\n[[obstacles]]\ncenter = [0.2, 0.1]\nradius = 0.05\n[penalty]\nepsilon = {epsilon:e}\n[time]\nmode = \"transient\"\ndt = 0.01\nsteps = 1\n"
     );
@@ -119,7 +119,7 @@ fn obstacle_scene(nx: usize, ny: usize, epsilon: f64) -> Result<Scene> {
 }
 
 /// The tests' 20 heavy disks (R = 0.011 m) settling in a 0.3 m × 0.12 m channel, first step.
-fn settling_scene(nx: usize, ny: usize, epsilon: f64) -> Result<Scene> {
+pub fn settling_scene(nx: usize, ny: usize, epsilon: f64) -> Result<Scene> {
     let text = format!(
         "[mesh]\nkind = \"channel\"\nlength = 0.3\nheight = 0.12\nnx = {nx}\nny = {ny}\n[fluid]\ndensity = 1000.0\nviscosity = 1.0e-3\ngravity = [0.0, -9.81]\n[inlet]\nu_max = 0.01\n[[particle_sets]]\ncount = 20\nradius = 0.011\ndensity = 2500.0\nregion = [0.02, 0.0, 0.28, 0.12]\nseed = 5\nmin_gap = 0.002\n[penalty]\nepsilon = {epsilon:e}\n[time]\nmode = \"transient\"\ndt = 0.005\nsteps = 1\n"
     );

@@ -236,7 +236,7 @@ pub(super) struct SchurCoefficients {
 }
 
 /// The inverse of a symmetric positive-definite dense matrix (row-major), by Cholesky.
-pub(super) fn spd_inverse(a: &[f64], m: usize) -> Option<Vec<f64>> {
+pub(crate) fn spd_inverse(a: &[f64], m: usize) -> Option<Vec<f64>> {
     use faer::dyn_stack::{MemBuffer, MemStack};
     use faer::linalg::cholesky::llt::{factor, inverse};
     // faer's blocked Cholesky and inverse, one thread each: penalized_blocks shares the blocks

@@ -17,6 +17,7 @@ mod steady;
 pub use backflow::{BackflowPoint, BackflowTable};
 pub use blocks::Block;
 pub use export::{Csr32, SchurPatch, StepOperators};
+pub(crate) use export::spd_inverse;
 pub use fluid::CpuFluid;
 pub use penalized::{PenalizedElements, PenalizedPart, NO_SLOT};
 pub use steady::NewtonReport;
