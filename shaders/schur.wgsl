@@ -3,6 +3,12 @@
 // pressure row: `schur_jacobi` writes the point-Jacobi part, `schur_blocks` adds one group of
 // blocks (groups run one after the other, so each row's sum has one fixed order), and
 // `schur_patch` writes ŝ or 1/ŝ into the tables. CPU twins: gpu::cluster_twins, same names.
+//
+// The Schur blocks: the same estimate B Â⁻¹ Bᵀ, dense over each cluster's particle vertices
+// (pressure blocks), one invocation per block entry: `schur_pair_jacobi` writes the point-Jacobi
+// part, `schur_pair_blocks` adds one group of velocity blocks, and `schur_pair_invert` inverts
+// each pressure block in place (one workgroup per block) and `schur_pair_symmetrize` averages
+// it with its transpose, for precond.wgsl's block_jacobi.
 
 struct Rows {
     n: u32,
@@ -29,7 +35,37 @@ struct Rows {
 @group(0) @binding(12) var<storage, read> pairs: array<vec2<u32>>;
 @group(0) @binding(13) var<storage, read_write> table: array<f32>;
 
+// Pressure blocks: their first row in p_block_rows, their first entry in p_dense (row-major).
+@group(0) @binding(14) var<storage, read> p_block_start: array<u32>;
+@group(0) @binding(15) var<storage, read> p_block_entries: array<u32>;
+@group(0) @binding(16) var<storage, read> p_block_rows: array<u32>;
+@group(0) @binding(17) var<storage, read_write> p_dense: array<f32>;
+
 const NO_GROUP: u32 = 0xffffffffu;
+
+// The pressure block of dense entry e, over rows.pad0 blocks (binary search).
+fn block_of(e: u32) -> u32 {
+    var lo = 0u;
+    var hi = rows.pad0;
+    while (hi - lo > 1u) {
+        let mid = (lo + hi) / 2u;
+        if (p_block_entries[mid] <= e) {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    return lo;
+}
+
+// The pressure rows (i, j) of dense entry e.
+fn pair_of(e: u32) -> vec2<u32> {
+    let blk = block_of(e);
+    let first = p_block_start[blk];
+    let m = p_block_start[blk + 1u] - first;
+    let local = e - p_block_entries[blk];
+    return vec2<u32>(p_block_rows[first + local / m], p_block_rows[first + local % m]);
+}
 
 @compute @workgroup_size(64)
 fn schur_jacobi(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
@@ -88,4 +124,114 @@ fn schur_patch(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgro
     }
     let s = s_hat[pairs[e].y];
     table[pairs[e].x] = select(s, 1.0 / s, rows.which == 1u);
+}
+
+@compute @workgroup_size(64)
+fn schur_pair_jacobi(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
+    let e = index(g, w);
+    if (e >= rows.n) {
+        return;
+    }
+    let ij = pair_of(e);
+    var s = 0.0;
+    for (var e1 = b_row_ptr[ij.x]; e1 < b_row_ptr[ij.x + 1u]; e1 = e1 + 1u) {
+        let k = b_col_idx[e1];
+        if (dof_group[k] != NO_GROUP) {
+            continue;
+        }
+        for (var e2 = b_row_ptr[ij.y]; e2 < b_row_ptr[ij.y + 1u]; e2 = e2 + 1u) {
+            if (b_col_idx[e2] == k) {
+                s = s + b_values[e1] * inv_diag[k] * b_values[e2];
+            }
+        }
+    }
+    p_dense[e] = s;
+}
+
+@compute @workgroup_size(64)
+fn schur_pair_blocks(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
+    let e = index(g, w);
+    if (e >= rows.n) {
+        return;
+    }
+    let ij = pair_of(e);
+    var s = 0.0;
+    for (var e1 = b_row_ptr[ij.x]; e1 < b_row_ptr[ij.x + 1u]; e1 = e1 + 1u) {
+        let k = b_col_idx[e1];
+        if (dof_group[k] != rows.which) {
+            continue;
+        }
+        let q = dof_row[k];
+        let blk = row_block[q];
+        let first = block_start[blk];
+        let m = block_start[blk + 1u] - first;
+        let row = block_entries[blk] + (q - first) * m;
+        for (var e2 = b_row_ptr[ij.y]; e2 < b_row_ptr[ij.y + 1u]; e2 = e2 + 1u) {
+            let k2 = b_col_idx[e2];
+            if (dof_group[k2] != rows.which) {
+                continue;
+            }
+            let q2 = dof_row[k2];
+            if (q2 >= first && q2 < first + m) {
+                s = s + b_values[e1] * inverses[row + q2 - first] * b_values[e2];
+            }
+        }
+    }
+    p_dense[e] = p_dense[e] + s;
+}
+
+// Gauss–Jordan without pivoting (the estimate is SPD), in place: pivots rows.which to
+// rows.which + INVERT_STEPS of every pressure block, one workgroup per block (llvmpipe ends an
+// invocation's loops after 65,535 iterations in all, so a block takes n / INVERT_STEPS
+// dispatches). Each invocation owns rows t, t + 256, ...
+const INVERT_STEPS: u32 = 8u;
+
+@compute @workgroup_size(256)
+fn schur_pair_invert(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nw: vec3<u32>, @builtin(local_invocation_index) t: u32) {
+    let blk = wid.x + wid.y * nw.x;
+    if (blk >= rows.pad0) {
+        return;
+    }
+    let first = p_block_start[blk];
+    let n = p_block_start[blk + 1u] - first;
+    let at = p_block_entries[blk];
+    for (var p = rows.which; p < min(rows.which + INVERT_STEPS, n); p = p + 1u) {
+        let pivot = p_dense[at + p * n + p];
+        storageBarrier();
+        for (var j = t; j < n; j = j + 256u) {
+            let a = select(p_dense[at + p * n + j], 1.0, j == p);
+            p_dense[at + p * n + j] = a / pivot;
+        }
+        storageBarrier();
+        for (var i = t; i < n; i = i + 256u) {
+            if (i != p) {
+                let f = p_dense[at + i * n + p];
+                for (var j = 0u; j < n; j = j + 1u) {
+                    let a = select(p_dense[at + i * n + j], 0.0, j == p);
+                    p_dense[at + i * n + j] = a - f * p_dense[at + p * n + j];
+                }
+            }
+        }
+        storageBarrier();
+    }
+}
+
+// Then each inverse symmetrized, one invocation per entry above the diagonal, so the
+// Cahouet–Chabard preconditioner stays symmetric.
+@compute @workgroup_size(64)
+fn schur_pair_symmetrize(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
+    let e = index(g, w);
+    if (e >= rows.n) {
+        return;
+    }
+    let blk = block_of(e);
+    let m = p_block_start[blk + 1u] - p_block_start[blk];
+    let at = p_block_entries[blk];
+    let i = (e - at) / m;
+    let j = (e - at) % m;
+    if (i < j) {
+        let v = 0.5 * (p_dense[at + i * m + j] + p_dense[at + j * m + i]);
+        p_dense[at + i * m + j] = v;
+        p_dense[at + j * m + i] = v;
+    }
 }

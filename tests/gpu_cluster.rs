@@ -7,7 +7,7 @@ mod common;
 use pipeflow::backend::{step, StageTimes};
 use pipeflow::cpu::{CpuFluid, Csr32, StepOperators};
 use pipeflow::gpu::cluster::{dof_tables, DeviceSchur, SchurTargets};
-use pipeflow::gpu::cluster_twins::{cluster_inverse, schur_blocks, schur_jacobi, schur_patch};
+use pipeflow::gpu::cluster_twins::{cluster_inverse, pressure_blocks, schur_blocks, schur_jacobi, schur_pair_blocks, schur_pair_invert, schur_pair_jacobi, schur_patch};
 use pipeflow::gpu::pcg::{DeviceBlocks, DeviceCsr};
 use pipeflow::gpu::twins::BlockTables;
 use pipeflow::gpu::Kernels;
@@ -83,9 +83,29 @@ fn the_device_block_inverses_and_schur_tables_match_their_twins_and_the_host() {
         let a_diag = gpu.upload("a inv diag", &ops.a.inverse_diagonal()).unwrap();
         let l_diag = gpu.upload("l inv diag", &ops.pressure_laplacian.as_ref().unwrap().inverse_diagonal()).unwrap();
         let minv = gpu.upload("minv", &ops.pressure_mass_inverse).unwrap();
-        let setup = DeviceSchur::new(&gpu, &k, &a, &a_diag, &b, &groups, &blocks, patch, SchurTargets { mass_inverse: &minv, laplacian: Some((&l.values, Some(&l_diag))) }).unwrap();
+        let (dof_group, dof_row) = dof_tables(&groups, &patch.dirichlet);
+        let vertices: Vec<u32> = patch.mass_inverse.iter().map(|p| p[0]).collect();
+        let pt = pressure_blocks(&ops.b, &vertices, &groups, &dof_group, &dof_row, 1024, 1 << 24);
+        assert!(pt.block_band.len() > 1 && pt.rows() == vertices.len(), "every particle vertex in a Schur block, several blocks");
+        let pd = DeviceBlocks::upload(&gpu, &pt).unwrap();
+        let targets = SchurTargets { mass_inverse: &minv, laplacian: Some((&l.values, Some(&l_diag))), pressure_blocks: Some((&pt, &pd)) };
+        let setup = DeviceSchur::new(&gpu, &k, &a, &a_diag, &b, &groups, &blocks, patch, targets).unwrap();
         assert_eq!(setup.run(&gpu, &k).unwrap(), 0, "no block fell back to point Jacobi");
         let (twin_minv, twin_lap, twin_lap_diag) = twin_tables(&ops, &mut groups);
+        // The Schur blocks: their diagonal is ŝ (1 / the twin's mass inverse there), and the
+        // device's inverses are the twin's.
+        let mut dense = schur_pair_jacobi(&ops.b, &ops.a.inverse_diagonal(), &dof_group, &pt);
+        for (g, t) in groups.iter().enumerate() {
+            schur_pair_blocks(&ops.b, g as u32, &dof_group, &dof_row, t, &pt, &mut dense);
+        }
+        let diagonal: Vec<f32> = (0..pt.rows()).map(|q| dense[pt.block_entries[pt.row_block[q] as usize] as usize + pt.row_local[q] as usize * (pt.block_start[pt.row_block[q] as usize + 1] - pt.block_start[pt.row_block[q] as usize]) as usize + pt.row_local[q] as usize]).collect();
+        let s_hat: Vec<f32> = pt.block_dofs.iter().map(|&i| 1.0 / twin_minv[i as usize]).collect();
+        let diag_diff = max_rel(&diagonal, &s_hat);
+        schur_pair_invert(&pt, &mut dense);
+        let got: Vec<f32> = gpu.read(&pd.inverses, pt.entries()).unwrap();
+        let inv_diff = max_rel(&got, &dense);
+        eprintln!("eps {epsilon}: {} Schur blocks over {} vertices (largest {}): diagonal within {diag_diff:.1e} of ŝ, device inverses within {inv_diff:.1e} of the twin", pt.block_band.len(), pt.rows(), (0..pt.block_band.len()).map(|b| pt.block_start[b + 1] - pt.block_start[b]).max().unwrap());
+        assert!(diag_diff < 1e-5 && inv_diff < 1e-3, "eps {epsilon}: Schur blocks' diagonal {diag_diff:e} from ŝ, inverses {inv_diff:e} from the twin");
         for (t, d) in groups.iter().zip(&blocks) {
             let got: Vec<f32> = gpu.read(&d.inverses, t.entries()).unwrap();
             let diff = max_rel(&got, &t.inverses);
@@ -143,7 +163,7 @@ fn a_block_that_is_not_positive_definite_falls_back_to_point_jacobi_on_the_devic
     let diag = gpu.upload("a inv diag", &a.inverse_diagonal()).unwrap();
     let minv = gpu.upload("minv", &[0.0f32]).unwrap();
     let patch = pipeflow::cpu::SchurPatch { dirichlet: vec![false; 4], ..Default::default() };
-    let setup = DeviceSchur::new(&gpu, &k, &ad, &diag, &bd, &groups, &device, &patch, SchurTargets { mass_inverse: &minv, laplacian: None }).unwrap();
+    let setup = DeviceSchur::new(&gpu, &k, &ad, &diag, &bd, &groups, &device, &patch, SchurTargets { mass_inverse: &minv, laplacian: None, pressure_blocks: None }).unwrap();
     assert_eq!(setup.run(&gpu, &k).unwrap(), 1);
     let got: Vec<f32> = gpu.read(&device[0].inverses, 8).unwrap();
     let local = |c: u32| Some(c % 2);
@@ -153,4 +173,29 @@ fn a_block_that_is_not_positive_definite_falls_back_to_point_jacobi_on_the_devic
     assert_eq!(&got[..4], &twin_bad[..], "point Jacobi on the indefinite block");
     assert!(max_rel(&got[4..], &twin_good) < 1e-6, "{:?} vs {twin_good:?}", &got[4..]);
     assert!(max_rel(&twin_good, &[3.0 / 11.0, -1.0 / 11.0, -1.0 / 11.0, 4.0 / 11.0]) < 1e-6);
+}
+
+/// The Schur blocks in place of the diagonal ŝ: one GPU step of the 20 disks at 50×20 cells
+/// (six clusters) at ε = 1e-4 takes a fraction of the Uzawa iterations and gives the same u.
+/// Measured (lavapipe): 32 against 117 Uzawa, 580 against 1,400 inner iterations, u within
+/// 7.9e-10.
+#[test]
+fn the_schur_blocks_cut_the_uzawa_count_and_keep_the_answer() {
+    use pipeflow::backend::Stages;
+    let Some(_) = device_with_f64() else { return };
+    let scene = pipeflow::bench::solver::settling_scene(50, 20, 1e-4).unwrap();
+    let mut runs = Vec::new();
+    for blocks in [true, false] {
+        let gpu = pipeflow::gpu::Gpu::open(pipeflow::gpu::AdapterChoice::Any).unwrap();
+        let mut g = pipeflow::gpu::fluid::GpuFluid::new(scene.problem.clone(), gpu).unwrap();
+        g.settings.schur_blocks = blocks;
+        let info = step(&mut g, &mut StageTimes::default()).unwrap();
+        eprintln!("Schur blocks {blocks}: {} Uzawa, {} inner iterations, residual {:.1e}; {}", g.last.outer_iterations, g.last.inner_iterations, info.relative_residual, g.solver_description());
+        assert!(info.relative_residual <= 1e-9);
+        assert_eq!(g.solver_description().contains("Schur blocks over"), blocks);
+        runs.push((g.last.outer_iterations, g.fields().unwrap().0));
+    }
+    let (with, without) = (&runs[0], &runs[1]);
+    let diff = with.1.iter().zip(&without.1).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt() / without.1.iter().map(|b| b * b).sum::<f64>().sqrt();
+    assert!(2 * with.0 <= without.0 && diff < 1e-6, "with the Schur blocks {} Uzawa iterations, without {}; u differs by {diff:.1e}", with.0, without.0);
 }

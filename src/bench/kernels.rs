@@ -279,7 +279,7 @@ fn cluster_setup_point(gpu: &Gpu, k: &Kernels, count: usize, reps: usize) -> Res
     let minv = gpu.upload("pressure mass inverse", &ops.pressure_mass_inverse)?;
     let laplacian = ops.pressure_laplacian.as_ref().map(|l| Ok::<_, anyhow::Error>((csr(l)?, gpu.upload("laplacian inverse diagonal", &l.inverse_diagonal())?))).transpose()?;
     let patch = ops.schur_patch.as_ref().expect("exported for the device");
-    let targets = SchurTargets { mass_inverse: &minv, laplacian: laplacian.as_ref().map(|(l, d)| (&l.values, Some(d))) };
+    let targets = SchurTargets { mass_inverse: &minv, laplacian: laplacian.as_ref().map(|(l, d)| (&l.values, Some(d))), pressure_blocks: None };
     let setup = DeviceSchur::new(gpu, k, &a, &a_diag, &b, &groups, &blocks, patch, targets)?;
     let seconds = median(reps, 1, || {
         let t0 = Instant::now();

@@ -3,6 +3,11 @@
 //! block's unknowns and band: the dense inverses (pipe-100: 19M entries) are neither computed
 //! nor uploaded by the host. Needs SHADER_F64 (the factorization runs in f64); elsewhere the
 //! host inverts the blocks as before.
+//!
+//! With the Schur blocks, the same estimate B Â⁻¹ Bᵀ is also assembled dense over each
+//! cluster's particle vertices and inverted there, in place of 1/ŝ: the diagonal misses how
+//! a cluster's pressures couple, and the outer count grew with h and 1/ε for it (`pipeflow
+//! bench saddle`).
 
 use super::cluster_twins::{DIRICHLET, NO_GROUP};
 use super::kernels::{Dispatch, Kernels};
@@ -19,6 +24,9 @@ use anyhow::Result;
 /// dispatches near 38 per hundred unknowns of a group's largest block (580 for 1,536).
 const FACTOR_STEPS: u32 = 8;
 const SOLVE_STEPS: u32 = 32;
+/// Pivots per schur_pair_invert dispatch (schur.wgsl's INVERT_STEPS): a 1,024-row block's
+/// invocation loops 8 × 4 × 1,024 times per dispatch.
+const INVERT_STEPS: u32 = 8;
 
 /// Uniform of cluster.wgsl.
 #[repr(C)]
@@ -65,6 +73,8 @@ pub struct DeviceSchur {
 pub struct SchurTargets<'a> {
     pub mass_inverse: &'a wgpu::Buffer,
     pub laplacian: Option<(&'a wgpu::Buffer, Option<&'a wgpu::Buffer>)>,
+    /// The Schur blocks' pressure blocks, whose inverses are written here.
+    pub pressure_blocks: Option<(&'a BlockTables, &'a DeviceBlocks)>,
 }
 
 impl DeviceSchur {
@@ -137,6 +147,30 @@ impl DeviceSchur {
             let u = rows(g as u32);
             let bind = k.bind(gpu, "schur_blocks", &[(0, &u), (1, &b.row_ptr), (2, &b.col_idx), (3, &b.values), (5, &dof_group), (6, &dof_row), (7, &d.row_block), (8, &d.block_start), (9, &d.block_entries), (10, &d.inverses), (11, &s_hat)]);
             dispatches.push(Dispatch { entry: "schur_blocks", bind, groups: k.groups(np as u32, 64) });
+        }
+        if let Some((pt, pd)) = targets.pressure_blocks.filter(|(pt, _)| pt.rows() > 0) {
+            let (entries, count) = (pt.entries() as u32, pt.block_band.len() as u32);
+            let pair_rows = |which: u32| gpu.uniform("schur pair rows", &Rows { n: entries, which, pad: [count, 0] });
+            let pressure = [(14, &pd.block_start), (15, &pd.block_entries), (16, &pd.block_dofs), (17, &pd.inverses)];
+            let u = pair_rows(0);
+            let mut binds = vec![(0, &u), (1, &b.row_ptr), (2, &b.col_idx), (3, &b.values), (4, a_inv_diag), (5, &dof_group)];
+            binds.extend(pressure);
+            dispatches.push(Dispatch { entry: "schur_pair_jacobi", bind: k.bind(gpu, "schur_pair_jacobi", &binds), groups: k.groups(entries, 64) });
+            for (g, d) in blocks.iter().enumerate() {
+                let u = pair_rows(g as u32);
+                let mut binds = vec![(0, &u), (1, &b.row_ptr), (2, &b.col_idx), (3, &b.values), (5, &dof_group), (6, &dof_row), (7, &d.row_block), (8, &d.block_start), (9, &d.block_entries), (10, &d.inverses)];
+                binds.extend(pressure);
+                dispatches.push(Dispatch { entry: "schur_pair_blocks", bind: k.bind(gpu, "schur_pair_blocks", &binds), groups: k.groups(entries, 64) });
+            }
+            let largest = (0..count as usize).map(|b| pt.block_start[b + 1] - pt.block_start[b]).max().unwrap_or(0);
+            for first_pivot in (0..largest).step_by(INVERT_STEPS as usize) {
+                let u = pair_rows(first_pivot);
+                let bind = k.bind(gpu, "schur_pair_invert", &[(0, &u), (14, &pd.block_start), (15, &pd.block_entries), (17, &pd.inverses)]);
+                dispatches.push(Dispatch { entry: "schur_pair_invert", bind, groups: k.groups(count, 1) });
+            }
+            let u = pair_rows(0);
+            let bind = k.bind(gpu, "schur_pair_symmetrize", &[(0, &u), (14, &pd.block_start), (15, &pd.block_entries), (17, &pd.inverses)]);
+            dispatches.push(Dispatch { entry: "schur_pair_symmetrize", bind, groups: k.groups(entries, 64) });
         }
         let mut patch_into = |pairs: &[[u32; 2]], invert: bool, table: &wgpu::Buffer| -> Result<()> {
             if pairs.is_empty() {

@@ -173,6 +173,113 @@ pub fn schur_patch(s_hat: &[f32], pairs: &[[u32; 2]], invert: bool, out: &mut [f
     }
 }
 
+/// The Schur blocks' pressure blocks: each particle vertex joins the velocity block (over all
+/// groups, as (group, block)) holding most of its B row's unknowns (ties: the first); blocks of
+/// more than `max_rows` vertices keep the diagonal ŝ, and so do those past `max_entries` in all.
+/// As BlockTables over pressure rows (inverses empty: the device writes them).
+pub fn pressure_blocks(b: &crate::cpu::Csr32, particle_vertices: &[u32], groups: &[super::twins::BlockTables], dof_group: &[u32], dof_row: &[u32], max_rows: usize, max_entries: usize) -> super::twins::BlockTables {
+    let mut by_owner: std::collections::BTreeMap<(u32, u32), Vec<u32>> = Default::default();
+    for &i in particle_vertices {
+        let mut count: std::collections::BTreeMap<(u32, u32), usize> = Default::default();
+        for e in b.row_ptr[i as usize] as usize..b.row_ptr[i as usize + 1] as usize {
+            let k = b.col_idx[e] as usize;
+            if (dof_group[k] as usize) < groups.len() {
+                let g = dof_group[k];
+                *count.entry((g, groups[g as usize].row_block[dof_row[k] as usize])).or_insert(0) += 1;
+            }
+        }
+        if let Some((&owner, _)) = count.iter().rev().max_by_key(|e| *e.1) {
+            by_owner.entry(owner).or_default().push(i);
+        }
+    }
+    let mut blocks = Vec::new();
+    let mut entries = 0;
+    for rows in by_owner.into_values().filter(|r| r.len() <= max_rows) {
+        if entries + rows.len() * rows.len() > max_entries {
+            continue;
+        }
+        entries += rows.len() * rows.len();
+        blocks.push(crate::cpu::Block { band: 0, dofs: rows, inverse: Vec::new() });
+    }
+    super::twins::BlockTables::new(&blocks)
+}
+
+/// The pressure rows (i, j) of each dense entry of the pressure blocks `p`, in entry order.
+fn pairs(p: &super::twins::BlockTables) -> Vec<(usize, usize)> {
+    (0..p.block_band.len())
+        .flat_map(|blk| {
+            let rows = &p.block_dofs[p.block_start[blk] as usize..p.block_start[blk + 1] as usize];
+            rows.iter().flat_map(move |&i| rows.iter().map(move |&j| (i as usize, j as usize)))
+        })
+        .collect()
+}
+
+/// The Schur blocks' point-Jacobi part: Σ_k b_ik b_jk / A_kk over the unknowns outside every
+/// block, each entry in row i's order.
+pub fn schur_pair_jacobi(b: &crate::cpu::Csr32, inv_diag: &[f32], dof_group: &[u32], p: &super::twins::BlockTables) -> Vec<f32> {
+    pairs(p)
+        .into_iter()
+        .map(|(i, j)| {
+            let mut s = 0.0f32;
+            for e1 in b.row_ptr[i] as usize..b.row_ptr[i + 1] as usize {
+                let k = b.col_idx[e1];
+                if dof_group[k as usize] != NO_GROUP {
+                    continue;
+                }
+                for e2 in (b.row_ptr[j] as usize..b.row_ptr[j + 1] as usize).filter(|&e2| b.col_idx[e2] == k) {
+                    s += b.values[e1] * inv_diag[k as usize] * b.values[e2];
+                }
+            }
+            s
+        })
+        .collect()
+}
+
+/// Then one pass per group of velocity blocks: each entry += Σ b_ik inv[l][l'] b_jk' over the
+/// pairs of row i's and row j's unknowns in one block of `group`.
+pub fn schur_pair_blocks(b: &crate::cpu::Csr32, group: u32, dof_group: &[u32], dof_row: &[u32], t: &super::twins::BlockTables, p: &super::twins::BlockTables, dense: &mut [f32]) {
+    for (e, (i, j)) in pairs(p).into_iter().enumerate() {
+        let mut s = 0.0f32;
+        for e1 in b.row_ptr[i] as usize..b.row_ptr[i + 1] as usize {
+            let k = b.col_idx[e1] as usize;
+            if dof_group[k] != group {
+                continue;
+            }
+            let q = dof_row[k] as usize;
+            let blk = t.row_block[q] as usize;
+            let (first, m) = (t.block_start[blk] as usize, (t.block_start[blk + 1] - t.block_start[blk]) as usize);
+            let row = t.block_entries[blk] as usize + (q - first) * m;
+            for e2 in b.row_ptr[j] as usize..b.row_ptr[j + 1] as usize {
+                let k2 = b.col_idx[e2] as usize;
+                if dof_group[k2] != group {
+                    continue;
+                }
+                let q2 = dof_row[k2] as usize;
+                if q2 >= first && q2 < first + m {
+                    s += b.values[e1] * t.inverses[row + q2 - first] * b.values[e2];
+                }
+            }
+        }
+        dense[e] += s;
+    }
+}
+
+/// Each pressure block inverted in place (Gauss–Jordan without pivoting, as
+/// multigrid_twins::coarse_invert), then symmetrized.
+pub fn schur_pair_invert(p: &super::twins::BlockTables, dense: &mut [f32]) {
+    for blk in 0..p.block_band.len() {
+        let n = (p.block_start[blk + 1] - p.block_start[blk]) as usize;
+        let y = &mut dense[p.block_entries[blk] as usize..][..n * n];
+        super::multigrid_twins::gauss_jordan(y, n);
+        for i in 0..n {
+            for j in i + 1..n {
+                let v = 0.5 * (y[i * n + j] + y[j * n + i]);
+                (y[i * n + j], y[j * n + i]) = (v, v);
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -77,6 +77,12 @@ pub struct GpuSolverSettings {
     pub check_every: usize,
     /// Block Jacobi over connected clusters of penalized elements for A (else point Jacobi).
     pub block_jacobi: bool,
+    /// With the device's blocks: the Cahouet–Chabard mass term over each cluster's particle
+    /// vertices by the inverse of the dense Schur estimate B Â⁻¹ Bᵀ there (cluster.rs), not by
+    /// its diagonal. With exact solves (`pipeflow bench saddle`) it keeps the outer count flat:
+    /// 19–22 iterations on the 20-disk scene at 25×10 to 100×40 cells and ε = 1e-2 and 1e-4,
+    /// where the diagonal takes 23–69 and 30–200.
+    pub schur_blocks: bool,
     /// The blocks' inverses and the Schur diagonal from them computed on the device
     /// (cluster.wgsl, where it has SHADER_F64), else on the host and uploaded.
     pub device_blocks: bool,
@@ -111,9 +117,13 @@ pub struct GpuSolverSettings {
 
 impl Default for GpuSolverSettings {
     fn default() -> Self {
-        GpuSolverSettings { inner_tol: 1e-3, outer_tol: 1e-2, laplacian_multigrid: true, laplacian_sweeps: 2, laplacian_tol: 1e-2, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, device_blocks: true, device_assembly: true, device_cover: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true, system_binding_values: None, steady_floor: 1e-7, steady_cfl: 4.0, steady_max_iter: 400, steady_outer_tol: 1e-1, steady_inner_tol: 1e-2 }
+        GpuSolverSettings { inner_tol: 1e-3, outer_tol: 1e-2, laplacian_multigrid: true, laplacian_sweeps: 2, laplacian_tol: 1e-2, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, schur_blocks: true, device_blocks: true, device_assembly: true, device_cover: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true, system_binding_values: None, steady_floor: 1e-7, steady_cfl: 4.0, steady_max_iter: 400, steady_outer_tol: 1e-1, steady_inner_tol: 1e-2 }
     }
 }
+
+/// Largest Schur block (particle vertices of one cluster): its inversion is one workgroup's
+/// Gauss–Jordan. Larger clusters keep the diagonal ŝ.
+pub const MAX_SCHUR_BLOCK: usize = 1024;
 
 /// What the last solve did.
 #[derive(Clone, Copy, Debug, Default)]
@@ -162,6 +172,8 @@ pub(super) struct DeviceStep {
     keep_previous: Vec<Dispatch>,
     /// Whether the preconditioner applies the Laplacian's V-cycle (else its PCG, or nothing).
     multigrid: bool,
+    /// The Schur blocks' pressure blocks, rows and largest block (0 without).
+    schur_blocks: (usize, usize, usize),
 }
 
 pub struct GpuFluid {
@@ -401,7 +413,11 @@ impl GpuFluid {
             0 => String::new(),
             n => format!("; the particles' share of A and K and the history load assembled on the device ({n} covered elements last step, covered on the {})", if self.last_cover_on_device { "device" } else { "host" }),
         };
-        format!("f64 iterative refinement (residuals on the {place}) of f32 Uzawa-CG corrections on the pressure (Cahouet–Chabard, its Laplacian by {}) with {a} for A; last step {} refinements, {} Uzawa and {} inner PCG iterations{assembly}", self.laplacian_description(), self.last.refinements, self.last.outer_iterations, self.last.inner_iterations)
+        let blocks = match self.device_step.as_ref().map_or((0, 0, 0), |d| d.schur_blocks) {
+            (0, _, _) => String::new(),
+            (n, rows, largest) => format!(", its mass term by {n} Schur blocks over {rows} particle vertices (largest {largest})"),
+        };
+        format!("f64 iterative refinement (residuals on the {place}) of f32 Uzawa-CG corrections on the pressure (Cahouet–Chabard, its Laplacian by {}{blocks}) with {a} for A; last step {} refinements, {} Uzawa and {} inner PCG iterations{assembly}", self.laplacian_description(), self.last.refinements, self.last.outer_iterations, self.last.inner_iterations)
     }
 
     /// Where the device holds K's f64 values: how many are in the first of the two bindings,
@@ -538,8 +554,18 @@ impl GpuFluid {
             _ => None,
         };
         let minv = gpu.upload("pressure mass inverse", &solve.pressure_mass_inverse)?;
+        let pressure_blocks = match (&solve.schur_patch, self.settings.schur_blocks) {
+            (Some(patch), true) => {
+                let (dof_group, dof_row) = super::cluster::dof_tables(&groups, &patch.dirichlet);
+                let vertices: Vec<u32> = patch.mass_inverse.iter().map(|p| p[0]).collect();
+                let t = super::cluster_twins::pressure_blocks(&solve.b, &vertices, &groups, &dof_group, &dof_row, MAX_SCHUR_BLOCK, (gpu.max_binding_bytes() / 4) as usize);
+                let d = DeviceBlocks::upload(gpu, &t)?;
+                Some((t, d))
+            }
+            _ => None,
+        };
         if let Some(patch) = &solve.schur_patch {
-            let targets = SchurTargets { mass_inverse: &minv, laplacian: laplacian.as_ref().map(|l| (&l.values, pcg_l.as_ref().map(|p| &p.inv_diag))) };
+            let targets = SchurTargets { mass_inverse: &minv, laplacian: laplacian.as_ref().map(|l| (&l.values, pcg_l.as_ref().map(|p| &p.inv_diag))), pressure_blocks: pressure_blocks.as_ref().map(|(t, d)| (t, d)) };
             self.last_block_failures = DeviceSchur::new(gpu, k, &a, &pcg_a.inv_diag, &b, &groups, &device_blocks, patch, targets)?.run(gpu, k)?;
         }
         // The levels from this step's Laplacian, once its ŝ rows are written.
@@ -590,6 +616,8 @@ impl GpuFluid {
         let start = vec![o.copy(nv, &corr_v, &pcg_a.b), o.copy(nv, &zeros, &pcg_a.x), o.copy(np, &zeros, &dp)];
         let after_first_solve = vec![o.copy(nv, &pcg_a.x, &du), o.spmv(&b, &du, &r), o.axpy(np, ONE, -1.0, &corr_p, &r)];
         let mut precondition_before = vec![o.mul(np, &r, &minv, &z)];
+        // The Schur blocks overwrite the mass term on their rows.
+        precondition_before.extend(pressure_blocks.iter().filter(|(_, d)| d.rows > 0).map(|(_, d)| d.apply(gpu, k, &r, &z)));
         let mut precondition_after = Vec::new();
         if let Some((mg, l)) = multigrid {
             let cycled = vec("laplacian cycle", np)?;
@@ -624,7 +652,7 @@ impl GpuFluid {
             refinement.set_patch(gpu, k, &table.system_index, base, &b.term, assembled_here)?;
             assemble.push(b.dispatch);
         }
-        self.device_step = Some(DeviceStep { mass_factor: residual.mass_factor, pcg_a, pcg_l, outer, check, staging: gpu.staging(4 * slot::COUNT as u64), advect, assemble, rhs_v: rhs_v.clone(), start, after_first_solve, first_direction, direction_rhs, update, next_direction, precondition_before, precondition_after, rhs_norm, correction_norm, keep_previous, multigrid: multigrid.is_some() });
+        self.device_step = Some(DeviceStep { mass_factor: residual.mass_factor, pcg_a, pcg_l, outer, check, staging: gpu.staging(4 * slot::COUNT as u64), advect, assemble, rhs_v: rhs_v.clone(), start, after_first_solve, first_direction, direction_rhs, update, next_direction, precondition_before, precondition_after, rhs_norm, correction_norm, keep_previous, multigrid: multigrid.is_some(), schur_blocks: pressure_blocks.as_ref().map_or((0, 0, 0), |(t, _)| (t.block_band.len(), t.rows(), (0..t.block_band.len()).map(|b| (t.block_start[b + 1] - t.block_start[b]) as usize).max().unwrap_or(0))) });
         self.refinement = Some(refinement);
         Ok(())
     }

@@ -31,6 +31,13 @@ pub fn coarse_invert(row_ptr: &[u32], col_idx: &[u32], values: &[f32]) -> Vec<f3
             y[i * n + col_idx[k as usize] as usize] = values[k as usize];
         }
     }
+    gauss_jordan(&mut y, n);
+    y
+}
+
+/// The n × n row-major y inverted in place, Gauss–Jordan without pivoting (y is SPD), rows
+/// in the order the kernels' invocations share them out.
+pub fn gauss_jordan(y: &mut [f32], n: usize) {
     for p in 0..n {
         let pivot = y[p * n + p];
         for j in 0..n {
@@ -45,7 +52,6 @@ pub fn coarse_invert(row_ptr: &[u32], col_idx: &[u32], values: &[f32]) -> Vec<f3
             }
         }
     }
-    y
 }
 
 /// y = ½ (D + Dᵀ) b for the n × n row-major D.

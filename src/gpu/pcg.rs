@@ -91,6 +91,15 @@ impl DeviceBlocks {
 }
 
 /// What a solve reached.
+impl DeviceBlocks {
+    /// z at the blocks' rows = their inverses times r (precond.wgsl's block_jacobi).
+    pub fn apply(&self, gpu: &Gpu, k: &Kernels, r: &wgpu::Buffer, z: &wgpu::Buffer) -> Dispatch {
+        let u = gpu.uniform("blocks", &Dims { n: self.rows as u32, pad: [0; 3] });
+        let binds = [(0, &u), (1, &self.row_block), (2, &self.row_local), (3, &self.block_start), (4, &self.block_entries), (5, &self.block_dofs), (6, &self.inverses), (7, r), (8, z)];
+        Dispatch { entry: "block_jacobi", bind: k.bind(gpu, "block_jacobi", &binds), groups: k.groups(self.rows as u32, 64) }
+    }
+}
+
 #[derive(Clone, Copy, Debug)]
 pub struct PcgReport {
     pub iterations: usize,
@@ -134,11 +143,7 @@ impl Pcg {
     pub fn with_device_blocks(gpu: &Gpu, k: &Kernels, a: &DeviceCsr, d: wgpu::Buffer, groups: &[DeviceBlocks]) -> Result<Pcg> {
         Pcg::build(gpu, k, a, d, &|o, d, r, z| {
             let mut list = vec![o.mul(a.n, r, d, z)];
-            for t in groups.iter().filter(|t| t.rows > 0) {
-                let u = gpu.uniform("blocks", &Dims { n: t.rows as u32, pad: [0; 3] });
-                let binds = [(0, &u), (1, &t.row_block), (2, &t.row_local), (3, &t.block_start), (4, &t.block_entries), (5, &t.block_dofs), (6, &t.inverses), (7, r), (8, z)];
-                list.push(Dispatch { entry: "block_jacobi", bind: k.bind(gpu, "block_jacobi", &binds), groups: k.groups(t.rows as u32, 64) });
-            }
+            list.extend(groups.iter().filter(|t| t.rows > 0).map(|t| t.apply(gpu, k, r, z)));
             list
         })
     }
