@@ -261,8 +261,8 @@ pub fn bench_gpu(gpu: &Gpu, sizes: &[(usize, usize)], reps: usize) -> Result<Ker
     })
 }
 
-/// The device factorization of the block-Jacobi blocks and the Schur diagonal from them
-/// (cluster.wgsl, schur.wgsl) on the first step of `count` disks at pipe-100's h = R/3: the
+/// The device factorization of the block-Jacobi blocks and the Schur diagonal and Schur blocks
+/// from them (cluster.wgsl, schur.wgsl) on the first step of `count` disks at pipe-100's h = R/3: the
 /// unknowns in blocks, the median wall seconds of one setup, and the inverses' bytes.
 fn cluster_setup_point(gpu: &Gpu, k: &Kernels, count: usize, reps: usize) -> Result<(usize, f64, f64)> {
     use crate::gpu::cluster::{DeviceSchur, SchurTargets};
@@ -279,7 +279,9 @@ fn cluster_setup_point(gpu: &Gpu, k: &Kernels, count: usize, reps: usize) -> Res
     let minv = gpu.upload("pressure mass inverse", &ops.pressure_mass_inverse)?;
     let laplacian = ops.pressure_laplacian.as_ref().map(|l| Ok::<_, anyhow::Error>((csr(l)?, gpu.upload("laplacian inverse diagonal", &l.inverse_diagonal())?))).transpose()?;
     let patch = ops.schur_patch.as_ref().expect("exported for the device");
-    let targets = SchurTargets { mass_inverse: &minv, laplacian: laplacian.as_ref().map(|(l, d)| (&l.values, Some(d))), pressure_blocks: None };
+    let schur_blocks = crate::gpu::cluster::schur_block_tables(&ops.b, &groups, patch, gpu.max_binding_bytes());
+    let schur_device = DeviceBlocks::upload(gpu, &schur_blocks)?;
+    let targets = SchurTargets { mass_inverse: &minv, laplacian: laplacian.as_ref().map(|(l, d)| (&l.values, Some(d))), pressure_blocks: Some((&schur_blocks, &schur_device)) };
     let setup = DeviceSchur::new(gpu, k, &a, &a_diag, &b, &groups, &blocks, patch, targets)?;
     let seconds = median(reps, 1, || {
         let t0 = Instant::now();
@@ -287,7 +289,7 @@ fn cluster_setup_point(gpu: &Gpu, k: &Kernels, count: usize, reps: usize) -> Res
         Ok(t0.elapsed().as_secs_f64())
     })?;
     let unknowns = groups.iter().map(|t| t.rows()).sum();
-    Ok((unknowns, seconds, 4.0 * groups.iter().map(|t| t.entries()).sum::<usize>() as f64))
+    Ok((unknowns, seconds, 4.0 * (groups.iter().map(|t| t.entries()).sum::<usize>() + schur_blocks.entries()) as f64))
 }
 
 /// pipe-100's disks in a channel of `nx` cells at its resolution (pipe-100 itself at 280).

@@ -42,9 +42,10 @@ pub struct SaddleRow {
     pub gamma: f64,
     /// Uzawa-CG iterations with exact A_γ solves (None: no convergence in 3,000).
     pub uzawa_iterations: Option<usize>,
-    /// The same with the cluster Schur blocks in place of the diagonal ŝ (γ = 0 only; None
-    /// there without particles), and the largest relative difference between those blocks'
-    /// diagonal and the exported ŝ.
+    /// The same with the cluster Schur blocks in place of the diagonal ŝ (or the μ-scaled
+    /// mass at obstacle vertices; γ = 0 only; None without penalized vertices), and the largest
+    /// relative difference between those blocks' diagonal and the exported ŝ at the particle
+    /// vertices.
     pub uzawa_schur_block_iterations: Option<usize>,
     pub schur_blocks: usize,
     pub schur_diagonal_mismatch: f64,
@@ -239,8 +240,10 @@ pub struct Saddle {
     /// The lumped P1 pressure mass' inverse (W⁻¹ of the grad-div term).
     pub lumped_inverse: Vec<f64>,
     /// The pressure vertices whose mass term is 1/ŝ: those touching an element a particle
-    /// covers part of.
+    /// covers part of; and those touching an obstacle's elements only (the Schur blocks
+    /// cover both).
     pub particle_vertices: Vec<bool>,
+    pub obstacle_vertices: Vec<bool>,
 }
 
 impl Saddle {
@@ -275,20 +278,28 @@ impl Saddle {
         let laplacian = Sparse::from_triplets(np, np, (0..np).flat_map(|r| (l.row_ptr[r] as usize..l.row_ptr[r + 1] as usize).map(move |k| (r, l.col_idx[k] as usize, l.values[k] as f64))).collect());
         let mut lumped = vec![0.0; np];
         let mut particle_vertices = vec![false; np];
+        let mut obstacle_vertices = vec![false; np];
         let space = &f.space;
         let n_obstacles = f.problem.obstacles.len() as u32;
         for (t, tri) in space.mesh.triangles.iter().enumerate() {
             let (_, area) = crate::fem::basis::bary_gradients(&tri.map(|i| space.mesh.points[i]));
-            let mut by_particle = false;
+            let (mut by_particle, mut by_obstacle) = (false, false);
             if f.cover.is_covered(t) {
-                f.cover.for_each_point(t, |qp| by_particle |= qp.chi > 0.0 && qp.body >= n_obstacles);
+                f.cover.for_each_point(t, |qp| {
+                    by_particle |= qp.chi > 0.0 && qp.body >= n_obstacles;
+                    by_obstacle |= qp.chi > 0.0 && qp.body < n_obstacles;
+                });
             }
             for &node in &space.elements[t][..3] {
                 lumped[space.p(node) - nv] += area / 3.0;
                 particle_vertices[space.p(node) - nv] |= by_particle;
+                obstacle_vertices[space.p(node) - nv] |= by_obstacle;
             }
         }
-        Ok(Saddle { bt: b.transpose(), a, b, blocks, mass_inverse: ops.pressure_mass_inverse.iter().map(|&v| v as f64).collect(), laplacian, lumped_inverse: lumped.iter().map(|m| 1.0 / m).collect(), particle_vertices })
+        // As the exported tables: the outlet's Dirichlet rows (their Laplacian row is its
+        // diagonal alone) and the particles' vertices are not the obstacle's.
+        (0..np).filter(|&i| particle_vertices[i] || laplacian.row_ptr[i + 1] - laplacian.row_ptr[i] == 1).for_each(|i| obstacle_vertices[i] = false);
+        Ok(Saddle { bt: b.transpose(), a, b, blocks, mass_inverse: ops.pressure_mass_inverse.iter().map(|&v| v as f64).collect(), laplacian, lumped_inverse: lumped.iter().map(|m| 1.0 / m).collect(), particle_vertices, obstacle_vertices })
     }
 
     /// G = Bᵀ W⁻¹ B.
@@ -316,10 +327,10 @@ impl Saddle {
     }
 }
 
-/// The Schur complement's estimate B Â⁻¹ Bᵀ (Â⁻¹ block Jacobi) on groups of particle
-/// vertices, dense and inverted: each particle vertex joins the velocity block holding most of
-/// its B row's unknowns. Where the exported tables take the diagonal ŝ, these blocks keep the
-/// coupling between a cluster's pressure unknowns.
+/// The Schur complement's estimate B Â⁻¹ Bᵀ (Â⁻¹ block Jacobi) on groups of particle and
+/// obstacle vertices, dense and inverted: each vertex joins the velocity block holding most of
+/// its B row's unknowns. Where the exported tables take the diagonal ŝ (or the μ-scaled mass),
+/// these blocks keep the coupling between a cluster's pressure unknowns.
 pub struct SchurBlocks {
     pub groups: Vec<Vec<usize>>,
     /// Each group's dense estimate (row-major), and its inverse.
@@ -335,7 +346,7 @@ impl SchurBlocks {
             dofs.iter().for_each(|&d| owner[d] = b);
         }
         let mut groups = vec![Vec::new(); bj.blocks.len()];
-        for (i, _) in s.particle_vertices.iter().enumerate().filter(|v| *v.1) {
+        for i in (0..s.b.n_rows()).filter(|&i| s.particle_vertices[i] || s.obstacle_vertices[i]) {
             let mut count = std::collections::BTreeMap::new();
             for k in s.b.row_ptr[i]..s.b.row_ptr[i + 1] {
                 if owner[s.b.col[k]] != usize::MAX {
@@ -477,10 +488,10 @@ pub fn saddle_rows(name: &str, scene: &Scene, gammas: &[f64]) -> Result<Vec<Sadd
         let (_, uzawa_iterations) = pcg(&schur, &cahouet_chabard, &g, TOLERANCE);
         let bj = BlockJacobi::new(&a, &s.blocks)?;
         let (mut uzawa_schur_block_iterations, mut schur_blocks, mut schur_diagonal_mismatch) = (None, 0, 0.0f64);
-        if c == 0.0 && s.particle_vertices.iter().any(|&v| v) {
+        if c == 0.0 && s.particle_vertices.iter().chain(&s.obstacle_vertices).any(|&v| v) {
             let sb = SchurBlocks::new(&s, &bj)?;
             for (g, est) in sb.groups.iter().zip(&sb.estimates) {
-                for (a, &i) in g.iter().enumerate() {
+                for (a, &i) in g.iter().enumerate().filter(|(_, &i)| s.particle_vertices[i]) {
                     let exported = 1.0 / s.mass_inverse[i];
                     schur_diagonal_mismatch = schur_diagonal_mismatch.max((est[a * g.len() + a] - exported).abs() / exported);
                 }

@@ -227,12 +227,22 @@ pub struct SchurPatch {
     pub mass_inverse: Vec<[u32; 2]>,
     pub laplacian_diagonal: Vec<[u32; 2]>,
     pub dirichlet: Vec<bool>,
+    /// Pressure vertices touching an element an obstacle covers part of (none of the above):
+    /// the device's Schur blocks cover them too.
+    pub obstacle_vertices: Vec<u32>,
 }
 
 /// Of one element, for the Schur tables: see `CpuFluid::schur_coefficients`.
 pub(super) struct SchurCoefficients {
     pub(super) mass: f64,
     pub(super) particle: bool,
+    pub(super) obstacle: bool,
+}
+
+/// The vertices an obstacle's elements touch, less the particles' and `excluded` ones (the
+/// pinned vertex, the outlet's Dirichlet rows).
+pub(super) fn obstacle_vertices(by_obstacle: &[bool], by_particle: &[bool], excluded: impl Fn(usize) -> bool) -> Vec<u32> {
+    (0..by_obstacle.len()).filter(|&i| by_obstacle[i] && !by_particle[i] && !excluded(i)).map(|i| i as u32).collect()
 }
 
 /// The inverse of a symmetric positive-definite dense matrix (row-major), by Cholesky.
@@ -476,6 +486,7 @@ impl CpuFluid {
         let pinned = self.problem.pressure_is_pinned().then(|| self.space.p(0) - nv);
         let mut lumped = vec![0.0f64; np];
         let mut by_particle = vec![false; np];
+        let mut by_obstacle = vec![false; np];
         let mut triplets = Vec::new();
         for t in 0..self.space.mesh.triangles.len() {
             let v = self.space.mesh.triangles[t].map(|i| self.space.mesh.points[i]);
@@ -485,6 +496,7 @@ impl CpuFluid {
             for i in 0..3 {
                 lumped[el[i]] += area / 3.0 / mu;
                 by_particle[el[i]] |= c.particle;
+                by_obstacle[el[i]] |= c.obstacle;
                 for j in (0..3).filter(|_| mass_factor > 0.0) {
                     triplets.push((el[i] as u32, el[j] as u32, area * (g[i][0] * g[j][0] + g[i][1] * g[j][1]) / c.mass));
                 }
@@ -496,6 +508,7 @@ impl CpuFluid {
         }
         let mut patch = SchurPatch { mass_inverse: (0..np).filter(|&i| by_particle[i] && Some(i) != pinned).map(|i| [i as u32; 2]).collect(), ..Default::default() };
         if mass_factor == 0.0 {
+            patch.obstacle_vertices = obstacle_vertices(&by_obstacle, &by_particle, |i| Some(i) == pinned);
             return (mass_inverse, None, patch);
         }
         // Outlet vertices: p = 0 in the Laplacian (the do-nothing outlet fixes the level there),
@@ -512,6 +525,7 @@ impl CpuFluid {
         }
         triplets.retain(|e| diagonal[e.0 as usize].is_none() && diagonal[e.1 as usize].is_none());
         triplets.extend(diagonal.iter().enumerate().filter_map(|(i, d)| d.map(|d| (i as u32, i as u32, d))));
+        patch.obstacle_vertices = obstacle_vertices(&by_obstacle, &by_particle, |i| diagonal[i].is_some());
         let laplacian = Csr32::from_triplets(np, triplets);
         for (i, _) in diagonal.iter().enumerate().filter(|(i, d)| d.is_some() && Some(*i) != pinned) {
             let at = (laplacian.row_ptr[i]..laplacian.row_ptr[i + 1]).find(|&e| laplacian.col_idx[e as usize] == i as u32).expect("Dirichlet rows keep their diagonal");
@@ -526,7 +540,7 @@ impl CpuFluid {
     pub(super) fn schur_coefficients(&self, t: usize, area: f64, mass_factor: f64) -> SchurCoefficients {
         let pb = &self.problem;
         let n_obstacles = pb.obstacles.len() as u32;
-        let mut c = SchurCoefficients { mass: pb.density * mass_factor, particle: false };
+        let mut c = SchurCoefficients { mass: pb.density * mass_factor, particle: false, obstacle: false };
         if !self.cover.is_covered(t) {
             return c;
         }
@@ -541,6 +555,7 @@ impl CpuFluid {
             }
             let w = qp.weight / area;
             if qp.body < n_obstacles {
+                c.obstacle = true;
                 pointwise += w * qp.chi * kappa;
                 if mean_form {
                     let n = p2_values(qp.bary);

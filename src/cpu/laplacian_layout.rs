@@ -96,12 +96,14 @@ impl CpuFluid {
         let base_mass = self.problem.density * mass_factor;
         let mut values = l.base.clone();
         let mut by_particle = vec![false; l.lumped.len()];
+        let mut by_obstacle = vec![false; l.lumped.len()];
         for &t in self.cover.covered_elements() {
             let v = self.space.mesh.triangles[t].map(|i| self.space.mesh.points[i]);
             let el = self.space.elements[t];
             let (g, area) = bary_gradients(&v);
             let c = self.schur_coefficients(t, area, mass_factor);
             (0..3).for_each(|i| by_particle[el[i]] |= c.particle);
+            (0..3).for_each(|i| by_obstacle[el[i]] |= c.obstacle);
             for (i, j) in (0..3).flat_map(|i| (0..3).map(move |j| (i, j))) {
                 let at = l.place[9 * t + 3 * i + j];
                 if at != DROPPED {
@@ -114,7 +116,9 @@ impl CpuFluid {
         if let Some(i) = pinned {
             mass_inverse[i] = 0.0;
         }
-        let patch = SchurPatch { mass_inverse: (0..l.lumped.len()).filter(|&i| by_particle[i] && Some(i) != pinned).map(|i| [i as u32; 2]).collect(), laplacian_diagonal: l.outlet_diagonal.clone(), ..Default::default() };
+        let outlet: std::collections::HashSet<u32> = l.outlet_diagonal.iter().map(|p| p[1]).collect();
+        let obstacle_vertices = super::export::obstacle_vertices(&by_obstacle, &by_particle, |i| Some(i) == pinned || outlet.contains(&(i as u32)));
+        let patch = SchurPatch { mass_inverse: (0..l.lumped.len()).filter(|&i| by_particle[i] && Some(i) != pinned).map(|i| [i as u32; 2]).collect(), laplacian_diagonal: l.outlet_diagonal.clone(), obstacle_vertices, ..Default::default() };
         let laplacian = Csr32 { row_ptr: l.structure.row_ptr.clone(), col_idx: l.structure.col_idx.clone(), values: values.iter().map(|v| *v as f32).collect() };
         (mass_inverse, Some(laplacian), patch)
     }

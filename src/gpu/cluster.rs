@@ -60,6 +60,18 @@ pub fn dof_tables(groups: &[BlockTables], dirichlet: &[bool]) -> (Vec<u32>, Vec<
     (group, row)
 }
 
+/// Largest Schur block (vertices of one cluster): its inversion is one workgroup's
+/// Gauss–Jordan. Larger clusters keep the diagonal ŝ.
+pub const MAX_SCHUR_BLOCK: usize = 1024;
+
+/// The Schur blocks' pressure blocks for the velocity blocks `groups`: the patch's particle
+/// vertices and its obstacle vertices, grouped by cluster, within `max_bytes` of inverses.
+pub fn schur_block_tables(b: &crate::cpu::Csr32, groups: &[BlockTables], patch: &SchurPatch, max_bytes: u64) -> BlockTables {
+    let (dof_group, dof_row) = dof_tables(groups, &patch.dirichlet);
+    let vertices: Vec<u32> = patch.mass_inverse.iter().map(|p| p[0]).chain(patch.obstacle_vertices.iter().copied()).collect();
+    super::cluster_twins::pressure_blocks(b, &vertices, groups, &dof_group, &dof_row, MAX_SCHUR_BLOCK, (max_bytes / 4) as usize)
+}
+
 /// The device setup of the block inverses and ŝ: recorded once per step's operators, run by
 /// `run`, which also reports how many blocks were not positive definite.
 pub struct DeviceSchur {

@@ -78,8 +78,8 @@ pub struct GpuSolverSettings {
     /// Block Jacobi over connected clusters of penalized elements for A (else point Jacobi).
     pub block_jacobi: bool,
     /// With the device's blocks: the Cahouet–Chabard mass term over each cluster's particle
-    /// vertices by the inverse of the dense Schur estimate B Â⁻¹ Bᵀ there (cluster.rs), not by
-    /// its diagonal. With exact solves (`pipeflow bench saddle`) it keeps the outer count flat:
+    /// (and obstacle) vertices by the inverse of the dense Schur estimate B Â⁻¹ Bᵀ there
+    /// (cluster.rs), not by its diagonal (or the μ-scaled mass). With exact solves (`pipeflow bench saddle`) it keeps the outer count flat:
     /// 19–22 iterations on the 20-disk scene at 25×10 to 100×40 cells and ε = 1e-2 and 1e-4,
     /// where the diagonal takes 23–69 and 30–200.
     pub schur_blocks: bool,
@@ -120,10 +120,6 @@ impl Default for GpuSolverSettings {
         GpuSolverSettings { inner_tol: 1e-3, outer_tol: 1e-2, laplacian_multigrid: true, laplacian_sweeps: 2, laplacian_tol: 1e-2, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, schur_blocks: true, device_blocks: true, device_assembly: true, device_cover: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true, system_binding_values: None, steady_floor: 1e-7, steady_cfl: 4.0, steady_max_iter: 400, steady_outer_tol: 1e-1, steady_inner_tol: 1e-2 }
     }
 }
-
-/// Largest Schur block (particle vertices of one cluster): its inversion is one workgroup's
-/// Gauss–Jordan. Larger clusters keep the diagonal ŝ.
-pub const MAX_SCHUR_BLOCK: usize = 1024;
 
 /// What the last solve did.
 #[derive(Clone, Copy, Debug, Default)]
@@ -415,7 +411,7 @@ impl GpuFluid {
         };
         let blocks = match self.device_step.as_ref().map_or((0, 0, 0), |d| d.schur_blocks) {
             (0, _, _) => String::new(),
-            (n, rows, largest) => format!(", its mass term by {n} Schur blocks over {rows} particle vertices (largest {largest})"),
+            (n, rows, largest) => format!(", its mass term by {n} Schur blocks over {rows} particle and obstacle vertices (largest {largest})"),
         };
         format!("f64 iterative refinement (residuals on the {place}) of f32 Uzawa-CG corrections on the pressure (Cahouet–Chabard, its Laplacian by {}{blocks}) with {a} for A; last step {} refinements, {} Uzawa and {} inner PCG iterations{assembly}", self.laplacian_description(), self.last.refinements, self.last.outer_iterations, self.last.inner_iterations)
     }
@@ -556,9 +552,7 @@ impl GpuFluid {
         let minv = gpu.upload("pressure mass inverse", &solve.pressure_mass_inverse)?;
         let pressure_blocks = match (&solve.schur_patch, self.settings.schur_blocks) {
             (Some(patch), true) => {
-                let (dof_group, dof_row) = super::cluster::dof_tables(&groups, &patch.dirichlet);
-                let vertices: Vec<u32> = patch.mass_inverse.iter().map(|p| p[0]).collect();
-                let t = super::cluster_twins::pressure_blocks(&solve.b, &vertices, &groups, &dof_group, &dof_row, MAX_SCHUR_BLOCK, (gpu.max_binding_bytes() / 4) as usize);
+                let t = super::cluster::schur_block_tables(&solve.b, &groups, patch, gpu.max_binding_bytes());
                 let d = DeviceBlocks::upload(gpu, &t)?;
                 Some((t, d))
             }
