@@ -83,17 +83,12 @@ fn schur_jacobi(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgr
     s_hat[r] = s;
 }
 
-@compute @workgroup_size(64)
-fn schur_blocks(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
-    let r = index(g, w);
-    if (r >= rows.n) {
-        return;
-    }
-    let lo = b_row_ptr[r];
-    let hi = b_row_ptr[r + 1u];
+// Σ b_ik inv[l][l'] b_jk' over the pairs of row i's and row j's unknowns in one block of
+// group rows.which, in row i's then row j's order.
+fn block_pair_sum(i: u32, j: u32) -> f32 {
     var s = 0.0;
-    for (var e = lo; e < hi; e = e + 1u) {
-        let k = b_col_idx[e];
+    for (var e1 = b_row_ptr[i]; e1 < b_row_ptr[i + 1u]; e1 = e1 + 1u) {
+        let k = b_col_idx[e1];
         if (dof_group[k] != rows.which) {
             continue;
         }
@@ -102,18 +97,27 @@ fn schur_blocks(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgr
         let first = block_start[blk];
         let m = block_start[blk + 1u] - first;
         let row = block_entries[blk] + (q - first) * m;
-        for (var e2 = lo; e2 < hi; e2 = e2 + 1u) {
+        for (var e2 = b_row_ptr[j]; e2 < b_row_ptr[j + 1u]; e2 = e2 + 1u) {
             let k2 = b_col_idx[e2];
             if (dof_group[k2] != rows.which) {
                 continue;
             }
             let q2 = dof_row[k2];
             if (q2 >= first && q2 < first + m) {
-                s = s + b_values[e] * inverses[row + q2 - first] * b_values[e2];
+                s = s + b_values[e1] * inverses[row + q2 - first] * b_values[e2];
             }
         }
     }
-    s_hat[r] = s_hat[r] + s;
+    return s;
+}
+
+@compute @workgroup_size(64)
+fn schur_blocks(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
+    let r = index(g, w);
+    if (r >= rows.n) {
+        return;
+    }
+    s_hat[r] = s_hat[r] + block_pair_sum(r, r);
 }
 
 @compute @workgroup_size(64)
@@ -155,29 +159,7 @@ fn schur_pair_blocks(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_w
         return;
     }
     let ij = pair_of(e);
-    var s = 0.0;
-    for (var e1 = b_row_ptr[ij.x]; e1 < b_row_ptr[ij.x + 1u]; e1 = e1 + 1u) {
-        let k = b_col_idx[e1];
-        if (dof_group[k] != rows.which) {
-            continue;
-        }
-        let q = dof_row[k];
-        let blk = row_block[q];
-        let first = block_start[blk];
-        let m = block_start[blk + 1u] - first;
-        let row = block_entries[blk] + (q - first) * m;
-        for (var e2 = b_row_ptr[ij.y]; e2 < b_row_ptr[ij.y + 1u]; e2 = e2 + 1u) {
-            let k2 = b_col_idx[e2];
-            if (dof_group[k2] != rows.which) {
-                continue;
-            }
-            let q2 = dof_row[k2];
-            if (q2 >= first && q2 < first + m) {
-                s = s + b_values[e1] * inverses[row + q2 - first] * b_values[e2];
-            }
-        }
-    }
-    p_dense[e] = p_dense[e] + s;
+    p_dense[e] = p_dense[e] + block_pair_sum(ij.x, ij.y);
 }
 
 // Gauss–Jordan without pivoting (the estimate is SPD), in place: pivots rows.which to

@@ -135,33 +135,38 @@ pub fn schur_jacobi(b: &crate::cpu::Csr32, inv_diag: &[f32], dof_group: &[u32]) 
         .collect()
 }
 
-/// Then one pass per group of blocks: ŝ_i += Σ b_k inv[l][l'] b_k' over the pairs of the row's
-/// unknowns in one block of `group`, in the row's order.
-pub fn schur_blocks(b: &crate::cpu::Csr32, group: u32, dof_group: &[u32], dof_row: &[u32], t: &super::twins::BlockTables, s_hat: &mut [f32]) {
-    for r in 0..b.n_rows() {
-        let (lo, hi) = (b.row_ptr[r] as usize, b.row_ptr[r + 1] as usize);
-        let mut s = 0.0f32;
-        for e in lo..hi {
-            let k = b.col_idx[e] as usize;
-            if dof_group[k] != group {
+/// Σ b_ik inv[l][l'] b_jk' over the pairs of row i's and row j's unknowns in one block of
+/// `group`, in row i's then row j's order.
+fn block_pair_sum(b: &crate::cpu::Csr32, i: usize, j: usize, group: u32, dof_group: &[u32], dof_row: &[u32], t: &super::twins::BlockTables) -> f32 {
+    let mut s = 0.0f32;
+    for e1 in b.row_ptr[i] as usize..b.row_ptr[i + 1] as usize {
+        let k = b.col_idx[e1] as usize;
+        if dof_group[k] != group {
+            continue;
+        }
+        let q = dof_row[k] as usize;
+        let blk = t.row_block[q] as usize;
+        let (first, m) = (t.block_start[blk] as usize, (t.block_start[blk + 1] - t.block_start[blk]) as usize);
+        let row = t.block_entries[blk] as usize + (q - first) * m;
+        for e2 in b.row_ptr[j] as usize..b.row_ptr[j + 1] as usize {
+            let k2 = b.col_idx[e2] as usize;
+            if dof_group[k2] != group {
                 continue;
             }
-            let q = dof_row[k] as usize;
-            let blk = t.row_block[q] as usize;
-            let (first, m) = (t.block_start[blk] as usize, (t.block_start[blk + 1] - t.block_start[blk]) as usize);
-            let row = t.block_entries[blk] as usize + (q - first) * m;
-            for e2 in lo..hi {
-                let k2 = b.col_idx[e2] as usize;
-                if dof_group[k2] != group {
-                    continue;
-                }
-                let q2 = dof_row[k2] as usize;
-                if q2 >= first && q2 < first + m {
-                    s += b.values[e] * t.inverses[row + q2 - first] * b.values[e2];
-                }
+            let q2 = dof_row[k2] as usize;
+            if q2 >= first && q2 < first + m {
+                s += b.values[e1] * t.inverses[row + q2 - first] * b.values[e2];
             }
         }
-        s_hat[r] += s;
+    }
+    s
+}
+
+/// Then one pass per group of blocks: ŝ_i += the pairs of row i's unknowns in one block of
+/// `group`.
+pub fn schur_blocks(b: &crate::cpu::Csr32, group: u32, dof_group: &[u32], dof_row: &[u32], t: &super::twins::BlockTables, s_hat: &mut [f32]) {
+    for (r, s) in s_hat.iter_mut().enumerate().take(b.n_rows()) {
+        *s += block_pair_sum(b, r, r, group, dof_group, dof_row, t);
     }
 }
 
@@ -235,32 +240,11 @@ pub fn schur_pair_jacobi(b: &crate::cpu::Csr32, inv_diag: &[f32], dof_group: &[u
         .collect()
 }
 
-/// Then one pass per group of velocity blocks: each entry += Σ b_ik inv[l][l'] b_jk' over the
-/// pairs of row i's and row j's unknowns in one block of `group`.
+/// Then one pass per group of velocity blocks: each entry += the pairs of row i's and row j's
+/// unknowns in one block of `group`.
 pub fn schur_pair_blocks(b: &crate::cpu::Csr32, group: u32, dof_group: &[u32], dof_row: &[u32], t: &super::twins::BlockTables, p: &super::twins::BlockTables, dense: &mut [f32]) {
     for (e, (i, j)) in pairs(p).into_iter().enumerate() {
-        let mut s = 0.0f32;
-        for e1 in b.row_ptr[i] as usize..b.row_ptr[i + 1] as usize {
-            let k = b.col_idx[e1] as usize;
-            if dof_group[k] != group {
-                continue;
-            }
-            let q = dof_row[k] as usize;
-            let blk = t.row_block[q] as usize;
-            let (first, m) = (t.block_start[blk] as usize, (t.block_start[blk + 1] - t.block_start[blk]) as usize);
-            let row = t.block_entries[blk] as usize + (q - first) * m;
-            for e2 in b.row_ptr[j] as usize..b.row_ptr[j + 1] as usize {
-                let k2 = b.col_idx[e2] as usize;
-                if dof_group[k2] != group {
-                    continue;
-                }
-                let q2 = dof_row[k2] as usize;
-                if q2 >= first && q2 < first + m {
-                    s += b.values[e1] * t.inverses[row + q2 - first] * b.values[e2];
-                }
-            }
-        }
-        dense[e] += s;
+        dense[e] += block_pair_sum(b, i, j, group, dof_group, dof_row, t);
     }
 }
 
