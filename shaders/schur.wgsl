@@ -40,6 +40,10 @@ struct Rows {
 @group(0) @binding(15) var<storage, read> p_block_entries: array<u32>;
 @group(0) @binding(16) var<storage, read> p_block_rows: array<u32>;
 @group(0) @binding(17) var<storage, read_write> p_dense: array<f32>;
+// Per pressure block: whether a pivot was not positive (it falls back to the diagonal 1/ŝ),
+// and how many blocks fell back (cluster.wgsl's count of the velocity blocks that did).
+@group(0) @binding(18) var<storage, read_write> p_failed: array<u32>;
+@group(0) @binding(19) var<storage, read_write> failures: array<atomic<u32>>;
 
 const NO_GROUP: u32 = 0xffffffffu;
 
@@ -137,6 +141,10 @@ fn schur_pair_jacobi(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_w
         return;
     }
     let ij = pair_of(e);
+    let blk = block_of(e);
+    if (e == p_block_entries[blk]) {
+        p_failed[blk] = 0u;
+    }
     var s = 0.0;
     for (var e1 = b_row_ptr[ij.x]; e1 < b_row_ptr[ij.x + 1u]; e1 = e1 + 1u) {
         let k = b_col_idx[e1];
@@ -179,6 +187,9 @@ fn schur_pair_invert(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgro
     let at = p_block_entries[blk];
     for (var p = rows.which; p < min(rows.which + INVERT_STEPS, n); p = p + 1u) {
         let pivot = p_dense[at + p * n + p];
+        if (t == 0u && !(pivot > 0.0 && pivot <= 3.4e38)) {
+            p_failed[blk] = 1u;
+        }
         storageBarrier();
         for (var j = t; j < n; j = j + 256u) {
             let a = select(p_dense[at + p * n + j], 1.0, j == p);
@@ -199,7 +210,8 @@ fn schur_pair_invert(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgro
 }
 
 // Then each inverse symmetrized, one invocation per entry above the diagonal, so the
-// Cahouet–Chabard preconditioner stays symmetric.
+// Cahouet–Chabard preconditioner stays symmetric; a block that failed gets the diagonal 1/ŝ
+// (every entry written by its own invocation) and is counted once.
 @compute @workgroup_size(64)
 fn schur_pair_symmetrize(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
     let e = index(g, w);
@@ -211,7 +223,12 @@ fn schur_pair_symmetrize(@builtin(global_invocation_id) g: vec3<u32>, @builtin(n
     let at = p_block_entries[blk];
     let i = (e - at) / m;
     let j = (e - at) % m;
-    if (i < j) {
+    if (p_failed[blk] != 0u) {
+        p_dense[e] = select(0.0, 1.0 / s_hat[p_block_rows[p_block_start[blk] + i]], i == j);
+        if (e == at) {
+            atomicAdd(&failures[0], 1u);
+        }
+    } else if (i < j) {
         let v = 0.5 * (p_dense[at + i * m + j] + p_dense[at + j * m + i]);
         p_dense[at + i * m + j] = v;
         p_dense[at + j * m + i] = v;

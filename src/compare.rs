@@ -40,7 +40,8 @@ pub struct CompareStep {
     pub gpu_correction_seconds: f64,
     pub gpu_relative_residual: f64,
     /// Where the inner PCG's block inverses were computed ("device" with SHADER_F64, else
-    /// "host"), and how many blocks the device left to point Jacobi (a pivot not positive).
+    /// "host"), and how many blocks the device left to their diagonal (a pivot not positive:
+    /// velocity blocks to point Jacobi, Schur blocks to 1/ŝ).
     pub gpu_blocks_place: &'static str,
     pub gpu_block_fallbacks: u32,
     /// Covered elements whose particle terms the device assembled (penalized.wgsl) in this

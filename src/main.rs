@@ -279,7 +279,7 @@ fn run() -> Result<ExitCode> {
                     };
                     let blocks = match s.gpu_block_fallbacks {
                         0 => s.gpu_blocks_place.to_string(),
-                        n => format!("{} ({n} Jacobi)", s.gpu_blocks_place),
+                        n => format!("{} ({n} diag)", s.gpu_blocks_place),
                     };
                     println!("{:>5} {:>10.4e} {:>10.2e} {:>10.2e} {:>10.2e} {:>10.2e} {:>10.2e} {:>7} {:>8} {:>8} {:>6} {:>7} {:>10.2e} {:>9.3} {:>9.3} {:>8} {:>8} {:>6}", s.step, s.t, s.u_rel_l2, s.u_rel_max, s.p_rel_l2, s.p_rel_max, s.pos_max_over_r, s.gpu_outer_iterations, s.gpu_inner_iterations, lap, s.gpu_read_backs, refine, s.gpu_relative_residual, s.gpu_refinement_seconds, s.gpu_correction_seconds, blocks, s.gpu_assembled_elements, s.gpu_cover_place);
                 }

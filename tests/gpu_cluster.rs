@@ -7,7 +7,7 @@ mod common;
 use pipeflow::backend::{step, StageTimes};
 use pipeflow::cpu::{CpuFluid, Csr32, StepOperators};
 use pipeflow::gpu::cluster::{dof_tables, DeviceSchur, SchurTargets};
-use pipeflow::gpu::cluster_twins::{cluster_inverse, pressure_blocks, schur_blocks, schur_jacobi, schur_pair_blocks, schur_pair_invert, schur_pair_jacobi, schur_patch};
+use pipeflow::gpu::cluster_twins::{cluster_inverse, pressure_blocks, schur_blocks, schur_jacobi, schur_pair_blocks, schur_pair_invert, schur_pair_jacobi, schur_pair_symmetrize, schur_patch};
 use pipeflow::gpu::pcg::{DeviceBlocks, DeviceCsr};
 use pipeflow::gpu::twins::BlockTables;
 use pipeflow::gpu::Kernels;
@@ -101,7 +101,12 @@ fn the_device_block_inverses_and_schur_tables_match_their_twins_and_the_host() {
         let diagonal: Vec<f32> = (0..pt.rows()).map(|q| dense[pt.block_entries[pt.row_block[q] as usize] as usize + pt.row_local[q] as usize * (pt.block_start[pt.row_block[q] as usize + 1] - pt.block_start[pt.row_block[q] as usize]) as usize + pt.row_local[q] as usize]).collect();
         let s_hat: Vec<f32> = pt.block_dofs.iter().map(|&i| 1.0 / twin_minv[i as usize]).collect();
         let diag_diff = max_rel(&diagonal, &s_hat);
-        schur_pair_invert(&pt, &mut dense);
+        let failed = schur_pair_invert(&pt, &mut dense);
+        let mut full_s_hat = schur_jacobi(&ops.b, &ops.a.inverse_diagonal(), &dof_group);
+        for (g, t) in groups.iter().enumerate() {
+            schur_blocks(&ops.b, g as u32, &dof_group, &dof_row, t, &mut full_s_hat);
+        }
+        assert_eq!(schur_pair_symmetrize(&pt, &mut dense, &failed, &full_s_hat), 0, "every Schur block is positive definite");
         let got: Vec<f32> = gpu.read(&pd.inverses, pt.entries()).unwrap();
         let inv_diff = max_rel(&got, &dense);
         eprintln!("eps {epsilon}: {} Schur blocks over {} vertices (largest {}): diagonal within {diag_diff:.1e} of ŝ, device inverses within {inv_diff:.1e} of the twin", pt.block_band.len(), pt.rows(), (0..pt.block_band.len()).map(|b| pt.block_start[b + 1] - pt.block_start[b]).max().unwrap());
@@ -149,7 +154,8 @@ fn the_gpu_particle_step_factorizes_its_blocks_on_the_device() {
 }
 
 /// A block whose pivot is not positive gets 1 / diag(A) on its diagonal and is counted, as its
-/// twin does; the other block is inverted.
+/// twin does; the other block is inverted. A Schur block whose estimate is singular (two equal
+/// B rows) gets the diagonal 1/ŝ and is counted too.
 #[test]
 fn a_block_that_is_not_positive_definite_falls_back_to_point_jacobi_on_the_device() {
     let Some((gpu, k)) = device_with_f64() else { return };
@@ -158,13 +164,20 @@ fn a_block_that_is_not_positive_definite_falls_back_to_point_jacobi_on_the_devic
     let blocks = vec![pipeflow::cpu::Block { dofs: vec![0, 1], band: 1, inverse: vec![] }, pipeflow::cpu::Block { dofs: vec![2, 3], band: 1, inverse: vec![] }];
     let groups = BlockTables::groups(&blocks, 1 << 20);
     let device: Vec<DeviceBlocks> = groups.iter().map(|t| DeviceBlocks::upload(&gpu, t).unwrap()).collect();
-    let b = Csr32 { row_ptr: vec![0, 0], col_idx: vec![], values: vec![] };
+    // Two equal pressure rows on the definite block: s = [1 1] inv [1 1]ᵀ = 5/11 in each entry.
+    let b = Csr32 { row_ptr: vec![0, 2, 4], col_idx: vec![2, 3, 2, 3], values: vec![1.0; 4] };
     let (ad, bd) = (upload(&gpu, &a), upload(&gpu, &b));
     let diag = gpu.upload("a inv diag", &a.inverse_diagonal()).unwrap();
-    let minv = gpu.upload("minv", &[0.0f32]).unwrap();
+    let minv = gpu.upload("minv", &[0.0f32; 2]).unwrap();
     let patch = pipeflow::cpu::SchurPatch { dirichlet: vec![false; 4], ..Default::default() };
-    let setup = DeviceSchur::new(&gpu, &k, &ad, &diag, &bd, &groups, &device, &patch, SchurTargets { mass_inverse: &minv, laplacian: None, pressure_blocks: None }).unwrap();
-    assert_eq!(setup.run(&gpu, &k).unwrap(), 1);
+    let (dof_group, dof_row) = dof_tables(&groups, &patch.dirichlet);
+    let pt = pressure_blocks(&b, &[0, 1], &groups, &dof_group, &dof_row, 1024, 1 << 20);
+    assert_eq!((pt.block_band.len(), pt.rows()), (1, 2));
+    let pd = DeviceBlocks::upload(&gpu, &pt).unwrap();
+    let setup = DeviceSchur::new(&gpu, &k, &ad, &diag, &bd, &groups, &device, &patch, SchurTargets { mass_inverse: &minv, laplacian: None, pressure_blocks: Some((&pt, &pd)) }).unwrap();
+    assert_eq!(setup.run(&gpu, &k).unwrap(), 2, "the indefinite velocity block and the singular Schur block");
+    let schur: Vec<f32> = gpu.read(&pd.inverses, 4).unwrap();
+    assert!(max_rel(&schur, &[2.2, 0.0, 0.0, 2.2]) < 1e-6, "the singular Schur block's diagonal 1/ŝ: {schur:?}");
     let got: Vec<f32> = gpu.read(&device[0].inverses, 8).unwrap();
     let local = |c: u32| Some(c % 2);
     let (twin_bad, ok_bad) = cluster_inverse(&a.row_ptr, &a.col_idx, &a.values, &[0, 1], 1, local);

@@ -164,8 +164,9 @@ impl DeviceSchur {
             let (entries, count) = (pt.entries() as u32, pt.block_band.len() as u32);
             let pair_rows = |which: u32| gpu.uniform("schur pair rows", &Rows { n: entries, which, pad: [count, 0] });
             let pressure = [(14, &pd.block_start), (15, &pd.block_entries), (16, &pd.block_dofs), (17, &pd.inverses)];
+            let p_failed = gpu.zeros("schur block failed", 4 * count as u64)?;
             let u = pair_rows(0);
-            let mut binds = vec![(0, &u), (1, &b.row_ptr), (2, &b.col_idx), (3, &b.values), (4, a_inv_diag), (5, &dof_group)];
+            let mut binds = vec![(0, &u), (1, &b.row_ptr), (2, &b.col_idx), (3, &b.values), (4, a_inv_diag), (5, &dof_group), (18, &p_failed)];
             binds.extend(pressure);
             dispatches.push(Dispatch { entry: "schur_pair_jacobi", bind: k.bind(gpu, "schur_pair_jacobi", &binds), groups: k.groups(entries, 64) });
             for (g, d) in blocks.iter().enumerate() {
@@ -177,11 +178,11 @@ impl DeviceSchur {
             let largest = (0..count as usize).map(|b| pt.block_start[b + 1] - pt.block_start[b]).max().unwrap_or(0);
             for first_pivot in (0..largest).step_by(INVERT_STEPS as usize) {
                 let u = pair_rows(first_pivot);
-                let bind = k.bind(gpu, "schur_pair_invert", &[(0, &u), (14, &pd.block_start), (15, &pd.block_entries), (17, &pd.inverses)]);
+                let bind = k.bind(gpu, "schur_pair_invert", &[(0, &u), (14, &pd.block_start), (15, &pd.block_entries), (17, &pd.inverses), (18, &p_failed)]);
                 dispatches.push(Dispatch { entry: "schur_pair_invert", bind, groups: k.groups(count, 1) });
             }
             let u = pair_rows(0);
-            let bind = k.bind(gpu, "schur_pair_symmetrize", &[(0, &u), (14, &pd.block_start), (15, &pd.block_entries), (17, &pd.inverses)]);
+            let bind = k.bind(gpu, "schur_pair_symmetrize", &[(0, &u), (11, &s_hat), (14, &pd.block_start), (15, &pd.block_entries), (16, &pd.block_dofs), (17, &pd.inverses), (18, &p_failed), (19, &failures)]);
             dispatches.push(Dispatch { entry: "schur_pair_symmetrize", bind, groups: k.groups(entries, 64) });
         }
         let mut patch_into = |pairs: &[[u32; 2]], invert: bool, table: &wgpu::Buffer| -> Result<()> {
@@ -205,7 +206,8 @@ impl DeviceSchur {
         Ok(DeviceSchur { dispatches, failures })
     }
 
-    /// Runs the setup; returns the number of blocks that fell back to point Jacobi.
+    /// Runs the setup; returns the number of blocks that fell back to their diagonal (velocity
+    /// blocks to point Jacobi, Schur blocks to 1/ŝ).
     pub fn run(&self, gpu: &Gpu, k: &Kernels) -> Result<u32> {
         run(gpu, k, &[&self.dispatches]);
         Ok(gpu.read::<u32>(&self.failures, 1)?[0])

@@ -249,19 +249,35 @@ pub fn schur_pair_blocks(b: &crate::cpu::Csr32, group: u32, dof_group: &[u32], d
 }
 
 /// Each pressure block inverted in place (Gauss–Jordan without pivoting, as
-/// multigrid_twins::coarse_invert), then symmetrized.
-pub fn schur_pair_invert(p: &super::twins::BlockTables, dense: &mut [f32]) {
+/// multigrid_twins::coarse_invert); per block, whether a pivot was not positive.
+pub fn schur_pair_invert(p: &super::twins::BlockTables, dense: &mut [f32]) -> Vec<bool> {
+    (0..p.block_band.len())
+        .map(|blk| {
+            let n = (p.block_start[blk + 1] - p.block_start[blk]) as usize;
+            !super::multigrid_twins::gauss_jordan(&mut dense[p.block_entries[blk] as usize..][..n * n], n)
+        })
+        .collect()
+}
+
+/// Then each inverse symmetrized; a block that `failed` gets the diagonal 1/ŝ. Returns how
+/// many did.
+pub fn schur_pair_symmetrize(p: &super::twins::BlockTables, dense: &mut [f32], failed: &[bool], s_hat: &[f32]) -> u32 {
     for blk in 0..p.block_band.len() {
-        let n = (p.block_start[blk + 1] - p.block_start[blk]) as usize;
+        let rows = &p.block_dofs[p.block_start[blk] as usize..p.block_start[blk + 1] as usize];
+        let n = rows.len();
         let y = &mut dense[p.block_entries[blk] as usize..][..n * n];
-        super::multigrid_twins::gauss_jordan(y, n);
         for i in 0..n {
-            for j in i + 1..n {
-                let v = 0.5 * (y[i * n + j] + y[j * n + i]);
-                (y[i * n + j], y[j * n + i]) = (v, v);
+            for j in 0..n {
+                if failed[blk] {
+                    y[i * n + j] = if i == j { 1.0 / s_hat[rows[i] as usize] } else { 0.0 };
+                } else if i < j {
+                    let v = 0.5 * (y[i * n + j] + y[j * n + i]);
+                    (y[i * n + j], y[j * n + i]) = (v, v);
+                }
             }
         }
     }
+    failed.iter().filter(|&&f| f).count() as u32
 }
 
 #[cfg(test)]

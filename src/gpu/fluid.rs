@@ -402,7 +402,7 @@ impl GpuFluid {
         let a = match (self.settings.block_jacobi, self.host.device_blocks) {
             (false, _) => "Jacobi-PCG".to_string(),
             (true, false) => "block-Jacobi-PCG (blocks inverted on the host)".to_string(),
-            (true, true) if self.last_block_failures > 0 => format!("block-Jacobi-PCG (blocks factorized on the device, {} left to point Jacobi)", self.last_block_failures),
+            (true, true) if self.last_block_failures > 0 => format!("block-Jacobi-PCG (blocks factorized on the device, {} velocity or Schur blocks left to their diagonal)", self.last_block_failures),
             (true, true) => "block-Jacobi-PCG (blocks factorized on the device)".to_string(),
         };
         let assembly = match self.last_penalized_elements {

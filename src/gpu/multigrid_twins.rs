@@ -36,10 +36,12 @@ pub fn coarse_invert(row_ptr: &[u32], col_idx: &[u32], values: &[f32]) -> Vec<f3
 }
 
 /// The n × n row-major y inverted in place, Gauss–Jordan without pivoting (y is SPD), rows
-/// in the order the kernels' invocations share them out.
-pub fn gauss_jordan(y: &mut [f32], n: usize) {
+/// in the order the kernels' invocations share them out; whether every pivot was positive.
+pub fn gauss_jordan(y: &mut [f32], n: usize) -> bool {
+    let mut positive = true;
     for p in 0..n {
         let pivot = y[p * n + p];
+        positive &= pivot > 0.0 && pivot.is_finite();
         for j in 0..n {
             let a = if j == p { 1.0 } else { y[p * n + j] };
             y[p * n + j] = a / pivot;
@@ -52,6 +54,7 @@ pub fn gauss_jordan(y: &mut [f32], n: usize) {
             }
         }
     }
+    positive
 }
 
 /// y = ½ (D + Dᵀ) b for the n × n row-major D.
