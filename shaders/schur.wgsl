@@ -62,13 +62,18 @@ fn block_of(e: u32) -> u32 {
     return lo;
 }
 
-// The pressure rows (i, j) of dense entry e.
-fn pair_of(e: u32) -> vec2<u32> {
-    let blk = block_of(e);
-    let first = p_block_start[blk];
-    let m = p_block_start[blk + 1u] - first;
+// The local row and column of dense entry e of pressure block blk.
+fn local_of(blk: u32, e: u32) -> vec2<u32> {
+    let m = p_block_start[blk + 1u] - p_block_start[blk];
     let local = e - p_block_entries[blk];
-    return vec2<u32>(p_block_rows[first + local / m], p_block_rows[first + local % m]);
+    return vec2<u32>(local / m, local % m);
+}
+
+// The pressure rows (i, j) of dense entry e of pressure block blk.
+fn pair_of(blk: u32, e: u32) -> vec2<u32> {
+    let ab = local_of(blk, e);
+    let first = p_block_start[blk];
+    return vec2<u32>(p_block_rows[first + ab.x], p_block_rows[first + ab.y]);
 }
 
 @compute @workgroup_size(64)
@@ -140,8 +145,8 @@ fn schur_pair_jacobi(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_w
     if (e >= rows.n) {
         return;
     }
-    let ij = pair_of(e);
     let blk = block_of(e);
+    let ij = pair_of(blk, e);
     if (e == p_block_entries[blk]) {
         p_failed[blk] = 0u;
     }
@@ -166,7 +171,7 @@ fn schur_pair_blocks(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_w
     if (e >= rows.n) {
         return;
     }
-    let ij = pair_of(e);
+    let ij = pair_of(block_of(e), e);
     p_dense[e] = p_dense[e] + block_pair_sum(ij.x, ij.y);
 }
 
@@ -221,8 +226,9 @@ fn schur_pair_symmetrize(@builtin(global_invocation_id) g: vec3<u32>, @builtin(n
     let blk = block_of(e);
     let m = p_block_start[blk + 1u] - p_block_start[blk];
     let at = p_block_entries[blk];
-    let i = (e - at) / m;
-    let j = (e - at) % m;
+    let ij = local_of(blk, e);
+    let i = ij.x;
+    let j = ij.y;
     if (p_failed[blk] != 0u) {
         p_dense[e] = select(0.0, 1.0 / s_hat[p_block_rows[p_block_start[blk] + i]], i == j);
         if (e == at) {

@@ -272,8 +272,8 @@ impl Saddle {
             }
         }
         let (a, b) = (Sparse::from_triplets(n_free, n_free, a), Sparse::from_triplets(np, n_free, b));
-        let (_, blocks) = f.velocity_operator();
-        let blocks = blocks.iter().map(|blk| blk.dofs.iter().map(|&d| free[d as usize]).filter(|&d| d != usize::MAX).collect()).collect();
+        // The export's blocks: their unknowns (BlockJacobi inverts them again on A_γ).
+        let blocks = ops.blocks.iter().map(|blk| blk.dofs.iter().map(|&d| free[d as usize]).filter(|&d| d != usize::MAX).collect()).collect();
         let l = ops.pressure_laplacian.as_ref().context("a transient step has the Cahouet–Chabard Laplacian")?;
         let laplacian = Sparse::from_triplets(np, np, (0..np).flat_map(|r| (l.row_ptr[r] as usize..l.row_ptr[r + 1] as usize).map(move |k| (r, l.col_idx[k] as usize, l.values[k] as f64))).collect());
         let mut lumped = vec![0.0; np];
@@ -347,13 +347,8 @@ impl SchurBlocks {
         }
         let mut groups = vec![Vec::new(); bj.blocks.len()];
         for i in (0..s.b.n_rows()).filter(|&i| s.particle_vertices[i] || s.obstacle_vertices[i]) {
-            let mut count = std::collections::BTreeMap::new();
-            for k in s.b.row_ptr[i]..s.b.row_ptr[i + 1] {
-                if owner[s.b.col[k]] != usize::MAX {
-                    *count.entry(owner[s.b.col[k]]).or_insert(0) += 1;
-                }
-            }
-            if let Some((&b, _)) = count.iter().max_by_key(|e| (*e.1, std::cmp::Reverse(*e.0))) {
+            let blocks = (s.b.row_ptr[i]..s.b.row_ptr[i + 1]).map(|k| owner[s.b.col[k]]).filter(|&b| b != usize::MAX);
+            if let Some(b) = crate::gpu::cluster_twins::most_common(blocks) {
                 groups[b].push(i);
             }
         }
@@ -496,12 +491,12 @@ pub fn saddle_rows(name: &str, scene: &Scene, gammas: &[f64]) -> Result<Vec<Sadd
                     schur_diagonal_mismatch = schur_diagonal_mismatch.max((est[a * g.len() + a] - exported).abs() / exported);
                 }
             }
+            let mut in_group = vec![false; np];
+            sb.groups.iter().flatten().for_each(|&i| in_group[i] = true);
             let with_blocks = |r: &[f64]| -> Vec<f64> {
                 let mut z = laplacian.solve(r);
                 let mut blocked = vec![0.0; np];
                 sb.apply(r, &mut blocked);
-                let mut in_group = vec![false; np];
-                sb.groups.iter().flatten().for_each(|&i| in_group[i] = true);
                 (0..np).for_each(|i| z[i] += if in_group[i] { blocked[i] } else { s.mass_inverse[i] * r[i] });
                 z
             };

@@ -185,15 +185,8 @@ pub fn schur_patch(s_hat: &[f32], pairs: &[[u32; 2]], invert: bool, out: &mut [f
 pub fn pressure_blocks(b: &crate::cpu::Csr32, particle_vertices: &[u32], groups: &[super::twins::BlockTables], dof_group: &[u32], dof_row: &[u32], max_rows: usize, max_entries: usize) -> super::twins::BlockTables {
     let mut by_owner: std::collections::BTreeMap<(u32, u32), Vec<u32>> = Default::default();
     for &i in particle_vertices {
-        let mut count: std::collections::BTreeMap<(u32, u32), usize> = Default::default();
-        for e in b.row_ptr[i as usize] as usize..b.row_ptr[i as usize + 1] as usize {
-            let k = b.col_idx[e] as usize;
-            if (dof_group[k] as usize) < groups.len() {
-                let g = dof_group[k];
-                *count.entry((g, groups[g as usize].row_block[dof_row[k] as usize])).or_insert(0) += 1;
-            }
-        }
-        if let Some((&owner, _)) = count.iter().rev().max_by_key(|e| *e.1) {
+        let blocks = (b.row_ptr[i as usize] as usize..b.row_ptr[i as usize + 1] as usize).map(|e| b.col_idx[e] as usize).filter(|&k| (dof_group[k] as usize) < groups.len()).map(|k| (dof_group[k], groups[dof_group[k] as usize].row_block[dof_row[k] as usize]));
+        if let Some(owner) = most_common(blocks) {
             by_owner.entry(owner).or_default().push(i);
         }
     }
@@ -207,6 +200,14 @@ pub fn pressure_blocks(b: &crate::cpu::Csr32, particle_vertices: &[u32], groups:
         blocks.push(crate::cpu::Block { band: 0, dofs: rows, inverse: Vec::new() });
     }
     super::twins::BlockTables::new(&blocks)
+}
+
+/// The key met most often (ties: the smallest), None for none: the velocity block a Schur
+/// block's vertex joins, from the blocks of its B row's unknowns.
+pub fn most_common<K: Ord + Copy>(keys: impl Iterator<Item = K>) -> Option<K> {
+    let mut count: std::collections::BTreeMap<K, usize> = Default::default();
+    keys.for_each(|k| *count.entry(k).or_insert(0) += 1);
+    count.iter().rev().max_by_key(|e| *e.1).map(|e| *e.0)
 }
 
 /// The pressure rows (i, j) of each dense entry of the pressure blocks `p`, in entry order.

@@ -88,10 +88,7 @@ impl DeviceBlocks {
             inverses,
         })
     }
-}
 
-/// What a solve reached.
-impl DeviceBlocks {
     /// z at the blocks' rows = their inverses times r (precond.wgsl's block_jacobi).
     pub fn apply(&self, gpu: &Gpu, k: &Kernels, r: &wgpu::Buffer, z: &wgpu::Buffer) -> Dispatch {
         let u = gpu.uniform("blocks", &Dims { n: self.rows as u32, pad: [0; 3] });
@@ -100,6 +97,7 @@ impl DeviceBlocks {
     }
 }
 
+/// What a solve reached.
 #[derive(Clone, Copy, Debug)]
 pub struct PcgReport {
     pub iterations: usize,
