@@ -211,7 +211,8 @@ fn the_gpu_particle_step_assembles_the_particles_share_on_the_device() {
         eprintln!("step {}: {} elements covered and assembled on the device, u within {:.1e}, positions within {:.1e} R, {} Uzawa / {} PCG iterations, {} read-backs", s.step, s.gpu_assembled_elements, s.u_rel_l2, s.pos_max_over_r, s.gpu_outer_iterations, s.gpu_inner_iterations, s.gpu_read_backs);
         // Convergence is read every few iterations, never inside one: a few reads per Uzawa
         // iteration (its inner solve's checks and its own), plus the step's.
-        // Measured: 71, 58 and 56 for 24, 19 and 18 Uzawa iterations.
+        // Measured: 65, 54 and 50 for 21, 17 and 15 Uzawa iterations (71, 58 and 56 for 24, 19
+        // and 18 before the Schur blocks).
         assert!(s.gpu_read_backs > 0 && s.gpu_read_backs as usize <= 4 * s.gpu_outer_iterations + 30, "{} read-backs for {} Uzawa iterations", s.gpu_read_backs, s.gpu_outer_iterations);
         assert!(s.gpu_assembled_elements > 0 && s.gpu_cover_place == "device", "{s:?}");
         assert!(s.u_rel_l2 < 1e-4 && s.gpu_relative_residual <= 1e-9, "{s:?}");

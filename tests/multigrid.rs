@@ -127,8 +127,8 @@ fn device_multigrid_pcg_solves_the_pressure_laplacian() {
 
 /// Two GPU steps of the 20-disk settling scene with the V-cycle and with the Jacobi-PCG
 /// Laplacian: the same refined answer, no Laplacian PCG iteration and fewer read-backs with
-/// the V-cycle (measured: 43 Uzawa, 50 V-cycles and 129 read-backs against 44 Uzawa, 2,290
-/// Laplacian PCG iterations and 238 read-backs).
+/// the V-cycle (measured with the Schur blocks: 38 Uzawa, 45 V-cycles and 119 read-backs
+/// against 38 Uzawa, 2,160 Laplacian PCG iterations and 217 read-backs).
 #[test]
 fn a_particle_step_with_the_v_cycle_reaches_the_pcg_answer() {
     use pipeflow::backend::{step, StageTimes, Stages};

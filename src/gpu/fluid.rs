@@ -61,9 +61,10 @@ pub struct GpuSolverSettings {
     pub laplacian_multigrid: bool,
     /// l1-Jacobi sweeps on each side of the V-cycle's coarse corrections. Two cost a few
     /// pressure-sized SpMVs more per Uzawa iteration than one, against its ten velocity-sized
-    /// inner iterations, and save Uzawa iterations: 50 coupled 20-disk GPU steps took 1,277
-    /// with two, 1,364 with one (1,221 with the Jacobi-PCG Laplacian at 1e-2); 8 disks at
-    /// pipe-100's h = R/3 over two steps 149 / 160 with two, 141 / 167 with one.
+    /// inner iterations, and save Uzawa iterations (measured before the Schur blocks): 50
+    /// coupled 20-disk GPU steps took 1,277 with two, 1,364 with one (1,221 with the Jacobi-PCG
+    /// Laplacian at 1e-2); 8 disks at pipe-100's h = R/3 over two steps 149 / 160 with two,
+    /// 141 / 167 with one.
     pub laplacian_sweeps: usize,
     /// The Jacobi-PCG Laplacian solve's true relative residual. Before the V-cycle it dominated
     /// the step's PCG iterations: on 8 disks at pipe-100's h = R/3 (lavapipe, two steps) 1e-3
