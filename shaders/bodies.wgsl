@@ -52,6 +52,10 @@ struct Bodies {
 @group(0) @binding(17) var<storage, read_write> v_out: array<vec2<f32>>;
 // The contact stage's scalars: [0] is this step's max |V̂| (gpu::contact::cslot::VMAX).
 @group(0) @binding(18) var<storage, read> contact_scalars: array<f32>;
+// The shapes when the host last made its tables (gpu::fluid), and how far the particles have
+// moved since: [0] holds the largest distance's f32 bits.
+@group(0) @binding(19) var<storage, read> table_shape: array<vec4<f32>>;
+@group(0) @binding(20) var<storage, read_write> drift: array<atomic<u32>>;
 
 var<workgroup> sums: array<array<f32, 5>, 64>;
 
@@ -265,4 +269,24 @@ fn reinject_bodies(@builtin(local_invocation_id) l: vec3<u32>) {
             shape[i].z = 0.0;
         }
     }
+}
+
+// The largest move since the host's tables: the max of non-negative f32s is the max of their
+// bits, so atomicMax gives one answer in any order. A radius that changed (removal,
+// re-injection) counts as infinite.
+@compute @workgroup_size(64)
+fn table_drift(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
+    let i = index(g, w);
+    if (i >= bp.n_particles) {
+        return;
+    }
+    let now = shape[i];
+    let then = table_shape[i];
+    var d = 0x7f800000u;
+    if (now.z == then.z) {
+        let dx = periodic_dx(now.x - then.x, bp.period);
+        let dy = now.y - then.y;
+        d = bitcast<u32>(sqrt(dx * dx + dy * dy));
+    }
+    atomicMax(&drift[0], d);
 }

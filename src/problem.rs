@@ -123,6 +123,8 @@ pub struct Problem {
     /// Time of the initial state.
     pub t_start: f64,
     pub guard: GuardLimits,
+    /// The GPU step's `table_drift` (gpu::fluid::GpuSolverSettings).
+    pub gpu_table_drift: f64,
 }
 
 /// When a transient run is stopped as diverging (besides NaN/Inf, which always stop it).

@@ -93,6 +93,19 @@ fn rigid_extraction_correction_and_move_match_their_twins() {
     let moved = b.read(&gpu).unwrap();
     assert_eq!(moved.shape, s_twin, "move_bodies positions");
     assert_eq!(moved.theta, th, "move_bodies angles");
+
+    // The tables' shapes are the initial ones until marked again.
+    let drift = b.drift(&gpu, &k).unwrap();
+    let want = f32::from_bits(twin::table_drift(&b.params, &moved.shape, &shape, 0)) as f64;
+    assert!(want > 0.0, "the disks moved");
+    assert_eq!(drift, want, "table_drift");
+    b.mark_tables(&gpu);
+    assert_eq!(b.drift(&gpu, &k).unwrap(), 0.0, "table_drift after mark_tables");
+    let mut gone = moved.shape.clone();
+    gone[3][2] = 0.0;
+    gpu.queue.write_buffer(&b.contact.buffers.shape, 0, bytemuck::cast_slice(&gone));
+    assert_eq!(twin::table_drift(&b.params, &gone, &moved.shape, 0), f32::INFINITY.to_bits());
+    assert_eq!(b.drift(&gpu, &k).unwrap(), f64::INFINITY, "a removal counts as an infinite move");
 }
 
 #[test]
@@ -212,4 +225,35 @@ fn fifty_fluid_coupled_gpu_steps_track_the_cpu_reference() {
     assert!(pos <= 1e-3, "positions differ by {pos:.2e} R after 50 steps");
     assert!(overlap < 0.0, "no disk overlaps another or a wall ({:.2e} R)", overlap / r);
     assert!(du <= 1e-3, "u differs by {du:.2e} after 50 steps");
+}
+
+#[test]
+fn kept_tables_change_only_the_preconditioner() {
+    let Some(gpu) = gpu_or_skip() else { return };
+    // The host's tables (clusters, Cahouet–Chabard, Schur vertices) kept while the disks move
+    // less than a quarter element: the device's own cover sets the operators every step.
+    let text = SETTLING_20.replace("epsilon = 1.0e-2", "epsilon = 1.0e-2\ncut_form = \"pointwise\"").replace("tolerance = 1.0e-6", "tolerance = 1.0e-6\n[solver]\ngpu_table_drift = 0.25");
+    let problem = Scene::from_str(&text, Path::new("settling-20-kept.toml")).unwrap().problem;
+    assert_eq!(problem.gpu_table_drift, 0.25);
+    let mut cpu = CpuFluid::new(problem.clone()).unwrap();
+    let mut g = GpuFluid::new(problem, gpu).unwrap();
+    let (mut tc, mut tg) = (StageTimes::default(), StageTimes::default());
+    let mut worst_residual = 0.0f64;
+    for _ in 0..12 {
+        step(&mut cpu, &mut tc).unwrap();
+        step(&mut g, &mut tg).unwrap();
+        worst_residual = worst_residual.max(g.last.true_relative_residual);
+    }
+    g.sync_host().unwrap();
+    let pos = pipeflow::compare::position_difference(&cpu.particles, &g.host().particles);
+    let du = rel_l2(&g.fields().unwrap().0, &cpu.fields().unwrap().0);
+    eprintln!("12 coupled steps, tables made at {} of {} steps: positions within {pos:.2e} R, u within {du:.2e}, largest residual {worst_residual:.2e}; {}", g.table_exports, g.particle_steps, g.solver_description());
+    assert_eq!(g.particle_steps, 12);
+    assert!(g.table_exports >= 2 && g.table_exports < 12, "the tables are kept at some steps and made again at others ({} of 12)", g.table_exports);
+    assert!(worst_residual <= 1e-8, "every GPU step converged ({worst_residual:.2e})");
+    assert!(pos <= 1e-3, "positions differ by {pos:.2e} R");
+    assert!(du <= 1e-3, "u differs by {du:.2e}");
+    // The outputs read the host's cover: the particles' own again, not the tables' grown one.
+    cpu.cover_particles();
+    assert_eq!(g.host().cover.covered_elements(), cpu.cover.covered_elements(), "the host's cover after the read-back");
 }

@@ -156,6 +156,11 @@ fn zero_epsilon() {
 }
 
 #[test]
+fn negative_table_drift() {
+    expect_error("drift", &format!("{GOOD}\n[solver]\ngpu_table_drift = -0.5\n"), "solver.gpu_table_drift", "≥ 0");
+}
+
+#[test]
 fn zero_particle_radius() {
     expect_error("radius", &with_particles("[[particles]]\ncenter = [0.5, 0.1]\nradius = 0.0\ndensity = 2000.0\n"), "particles[0].radius", "positive");
 }

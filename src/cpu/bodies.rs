@@ -17,11 +17,19 @@ pub type RigidPart = (usize, [f64; MOMENTS], [[f64; 2]; 3]);
 impl CpuFluid {
     /// The cover of obstacles and particles at the current positions.
     pub fn cover_particles(&mut self) {
+        self.cover_particles_grown(0.0);
+    }
+
+    /// The cover of obstacles and of the particles with radii grown by `margin` (m): tables
+    /// that hold while each particle moves less than that (gpu::fluid).
+    pub fn cover_particles_grown(&mut self, margin: f64) {
         // Where the device covers the particles itself, the host's cover only serves the
         // preconditioners' tables and the clusters, which need each element's covered area
         // (exact at any level): no subdivision.
         let levels = if self.device_cover { 0 } else { self.problem.cut_levels };
-        self.cover = Cover::new(&self.space.mesh, &self.locator, &bodies(&self.problem.obstacles, &self.particles), levels);
+        let mut disks = bodies(&self.problem.obstacles, &self.particles);
+        disks[self.problem.obstacles.len()..].iter_mut().for_each(|d| d.radius += margin);
+        self.cover = Cover::new(&self.space.mesh, &self.locator, &disks, levels);
         self.history.resize(self.cover.total_points(), [0.0; 2]);
     }
 

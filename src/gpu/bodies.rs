@@ -75,10 +75,14 @@ pub struct DeviceBodies {
     pub removed: wgpu::Buffer,
     nodes: wgpu::Buffer,
     exits: wgpu::Buffer,
+    /// The shapes the host's tables were made from, and the largest move since (f32 bits).
+    table_shape: wgpu::Buffer,
+    drift: wgpu::Buffer,
     rigid: Option<Dispatch>,
     correct: Option<Dispatch>,
     movement: Option<Dispatch>,
     reinjection: Option<Dispatch>,
+    drift_check: Option<Dispatch>,
 }
 
 impl DeviceBodies {
@@ -115,12 +119,15 @@ impl DeviceBodies {
             removed: gpu.zeros("removed", 4 * ps.len() as u64)?,
             nodes: gpu.upload("nodes", &nodes)?,
             exits: gpu.zeros("exits", 4 * ps.len() as u64)?,
+            table_shape: gpu.upload("table shape", &shape_of(ps))?,
+            drift: gpu.zeros("drift", 4)?,
             contact,
             params,
             rigid: None,
             correct: None,
             movement: None,
             reinjection: None,
+            drift_check: None,
         })
     }
 
@@ -135,6 +142,8 @@ impl DeviceBodies {
         self.correct = Some(Dispatch { entry: "correct_velocity", bind: k.bind(gpu, "correct_velocity", &correct), groups: k.groups(self.params.n_nodes, 64) });
         let movement = [(0, &self.uniform), (1, &b.shape), (11, &self.omega), (12, &b.v), (13, &self.theta), (14, &self.removed)];
         self.movement = Some(Dispatch { entry: "move_bodies", bind: k.bind(gpu, "move_bodies", &movement), groups: k.groups(self.params.n_particles, 64) });
+        let drift = [(0, &self.uniform), (1, &b.shape), (19, &self.table_shape), (20, &self.drift)];
+        self.drift_check = Some(Dispatch { entry: "table_drift", bind: k.bind(gpu, "table_drift", &drift), groups: k.groups(self.params.n_particles, 64) });
         if self.params.inlet_x > -1.0e38 {
             let reinjection = [(0, &self.uniform), (1, &b.shape), (2, &b.cell_start), (3, &b.sorted), (11, &self.omega), (16, &self.exits), (17, &b.v), (18, &b.scalars)];
             self.reinjection = Some(Dispatch { entry: "reinject_bodies", bind: k.bind(gpu, "reinject_bodies", &reinjection), groups: (1, 1) });
@@ -190,6 +199,21 @@ impl DeviceBodies {
         if self.reinjection.is_some() {
             Self::run_one(gpu, k, &self.reinjection);
         }
+    }
+
+    /// Takes the shapes now as those the host's tables are made from (gpu::fluid).
+    pub fn mark_tables(&self, gpu: &Gpu) {
+        let n = 16 * self.n() as u64;
+        gpu.submit(|enc| enc.copy_buffer_to_buffer(&self.contact.buffers.shape, 0, &self.table_shape, 0, n));
+        gpu.queue.write_buffer(&self.drift, 0, bytemuck::bytes_of(&0u32));
+    }
+
+    /// The largest move of a particle (m) since `mark_tables`, infinite where one
+    /// was removed or re-injected: one scalar read back.
+    pub fn drift(&self, gpu: &Gpu, k: &Kernels) -> Result<f64> {
+        Self::run_one(gpu, k, &self.drift_check);
+        let bits: Vec<u32> = gpu.read(&self.drift, 1)?;
+        Ok(f32::from_bits(bits[0]) as f64)
     }
 
     /// The particle state: (shape, projected V, ω, θ, removal step) per slot.

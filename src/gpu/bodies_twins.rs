@@ -143,3 +143,19 @@ pub fn reinject_bodies(bp: &BodyParams, shape: &mut [[f32; 4]], grid: &Grid, vma
         }
     }
 }
+
+/// Twin of table_drift: the f32 bits of the largest move from `table` to `shape` (infinity
+/// where a radius changed), folded into `drift` as atomicMax does.
+pub fn table_drift(bp: &BodyParams, shape: &[[f32; 4]], table: &[[f32; 4]], drift: u32) -> u32 {
+    (0..bp.n_particles as usize).fold(drift, |d, i| {
+        let (now, then) = (shape[i], table[i]);
+        let moved = match now[2] == then[2] {
+            true => {
+                let (dx, dy) = (periodic_dx(now[0] - then[0], bp.period), now[1] - then[1]);
+                (dx * dx + dy * dy).sqrt().to_bits()
+            }
+            false => f32::INFINITY.to_bits(),
+        };
+        d.max(moved)
+    })
+}

@@ -11,10 +11,11 @@
 //! cover (penalized.rs), loads the history in a fixed layout of trace points (history.rs),
 //! extracts the rigid motions from the cover's parts, factorizes the inner PCG's cluster blocks
 //! and computes the Schur diagonal from them (cluster.rs). The host still covers the particles
-//! too (without subdivision), from the particle state it reads back each step (a few floats per
-//! particle), for each block's unknowns and band and the Cahouet–Chabard tables: what is
-//! missing for the step to stay wholly on the device. Elsewhere the host assembles and uploads the
-//! step's operators.
+//! too (without subdivision), from the particle state it reads back, for each block's unknowns
+//! and band and the Cahouet–Chabard tables: each step, or (`table_drift`) only once a particle
+//! has moved further than the margin its cover grew them by, which the device measures
+//! (`table_drift` in bodies.wgsl, one scalar read back). Elsewhere the host assembles and
+//! uploads the step's operators.
 
 use super::backflow::DeviceBackflow;
 use super::bodies::{DeviceBodies, RigidParts};
@@ -114,11 +115,25 @@ pub struct GpuSolverSettings {
     /// (3e-1 / 1e-2: 168 and 8,540).
     pub steady_outer_tol: f64,
     pub steady_inner_tol: f64,
+    /// With the device's cover: how far the particles may move (max norm, in the smallest
+    /// element size) before the host covers them again and remakes the preconditioners' tables
+    /// (the clusters of the blocks, the Cahouet–Chabard tables, the Schur vertices). Until then
+    /// the device's own cover sets the matrix, the history load and the rigid parts each step,
+    /// and the device factorizes the blocks of the current matrix over the earlier clusters:
+    /// only the preconditioner lags, and the particles are not read back. The host's cover
+    /// grows the disks by that margin, so that the clusters hold every element a particle
+    /// covers until then (without it 20 disks at h ≈ R took 16 times the inner iterations):
+    /// larger blocks, more device work. On lavapipe that costs more than it saves (24 steps
+    /// of 20 disks at pipe-100's h = R/3: 0 / 0.25 / 0.5 made the tables at 24 / 17 / 10
+    /// steps, in 309 / 353 / 620 s, with 607 / 583 / 584 Uzawa iterations); it is for a
+    /// hardware GPU at scale, where the host's share bounds the step. 0 (the default, the
+    /// scene's `solver.gpu_table_drift`): every step.
+    pub table_drift: f64,
 }
 
 impl Default for GpuSolverSettings {
     fn default() -> Self {
-        GpuSolverSettings { inner_tol: 1e-3, outer_tol: 1e-2, laplacian_multigrid: true, laplacian_sweeps: 2, laplacian_tol: 1e-2, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, schur_blocks: true, device_blocks: true, device_assembly: true, device_cover: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true, system_binding_values: None, steady_floor: 1e-7, steady_cfl: 4.0, steady_max_iter: 400, steady_outer_tol: 1e-1, steady_inner_tol: 1e-2 }
+        GpuSolverSettings { inner_tol: 1e-3, outer_tol: 1e-2, laplacian_multigrid: true, laplacian_sweeps: 2, laplacian_tol: 1e-2, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, schur_blocks: true, device_blocks: true, device_assembly: true, device_cover: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true, system_binding_values: None, steady_floor: 1e-7, steady_cfl: 4.0, steady_max_iter: 400, steady_outer_tol: 1e-1, steady_inner_tol: 1e-2, table_drift: 0.0 }
     }
 }
 
@@ -216,6 +231,13 @@ pub struct GpuFluid {
     laplacian_hierarchy: Option<DeviceHierarchy>,
     /// (rows, nonzeros) of a Laplacian without a hierarchy, and why: not tried again each step.
     laplacian_uncoarsened: Option<((usize, usize), String)>,
+    /// The host's last export of a particle step (its tables), kept while the particles stay
+    /// within `settings.table_drift` of where it covered them; the smallest element size.
+    host_tables: Option<crate::cpu::StepOperators>,
+    h_min: f64,
+    /// Particle steps so far, and the host's exports among them (each reads the particles back).
+    pub particle_steps: usize,
+    pub table_exports: usize,
 }
 
 /// The particle-free system (structure and f64 values) and its blocks A, Bᵀ, B on the device,
@@ -290,7 +312,7 @@ impl GpuFluid {
             p: gpu.zeros("p", 4 * np as u64)?,
             gpu,
             kernels,
-            settings: GpuSolverSettings::default(),
+            settings: GpuSolverSettings { table_drift: host.problem.gpu_table_drift, ..GpuSolverSettings::default() },
             host,
             nv,
             np,
@@ -314,7 +336,12 @@ impl GpuFluid {
             last_cover_on_device: false,
             laplacian_hierarchy: None,
             laplacian_uncoarsened: None,
+            host_tables: None,
+            h_min: 0.0,
+            particle_steps: 0,
+            table_exports: 0,
         };
+        g.h_min = g.host.element_sizes().iter().copied().fold(f64::INFINITY, f64::min);
         if let Some(b) = g.bodies.as_mut() {
             b.bind_fluid(&g.gpu, &g.kernels, &g.u);
         }
@@ -368,7 +395,12 @@ impl GpuFluid {
         h.step = self.step;
         h.t = self.t;
         h.last_residual = self.last.true_relative_residual;
-        self.pull_particles()
+        self.pull_particles()?;
+        // The outputs' indicator reads the host's cover, which the tables grew or left behind.
+        if self.host_tables.is_some() {
+            self.host.cover_particles();
+        }
+        Ok(())
     }
 
     /// Continues from a saved state: fields uploaded, operators rebuilt at the next step.
@@ -384,6 +416,7 @@ impl GpuFluid {
         self.t = s.t;
         self.device_step = None;
         self.refinement = None;
+        self.host_tables = None;
         self.host.restore(s)?;
         if let Some(b) = &self.bodies {
             let slot_of: std::collections::HashMap<usize, usize> = self.initial.iter().enumerate().map(|(s, p)| (p.id, s)).collect();
@@ -414,7 +447,11 @@ impl GpuFluid {
             (0, _, _) => String::new(),
             (n, rows, largest) => format!(", its mass term by {n} Schur blocks over {rows} particle and obstacle vertices (largest {largest})"),
         };
-        format!("f64 iterative refinement (residuals on the {place}) of f32 Uzawa-CG corrections on the pressure (Cahouet–Chabard, its Laplacian by {}{blocks}) with {a} for A; last step {} refinements, {} Uzawa and {} inner PCG iterations{assembly}", self.laplacian_description(), self.last.refinements, self.last.outer_iterations, self.last.inner_iterations)
+        let tables = match self.particle_steps {
+            0 => String::new(),
+            n => format!("; the host covered the particles for the preconditioners' tables at {} of {n} steps (again once they moved {} smallest elements)", self.table_exports, self.settings.table_drift),
+        };
+        format!("f64 iterative refinement (residuals on the {place}) of f32 Uzawa-CG corrections on the pressure (Cahouet–Chabard, its Laplacian by {}{blocks}) with {a} for A; last step {} refinements, {} Uzawa and {} inner PCG iterations{assembly}{tables}", self.laplacian_description(), self.last.refinements, self.last.outer_iterations, self.last.inner_iterations)
     }
 
     /// Where the device holds K's f64 values: how many are in the first of the two bindings,
@@ -456,8 +493,41 @@ impl GpuFluid {
             return Ok(());
         }
         self.choose_block_export();
-        let ops = self.host.step_operators(self.step)?;
-        self.build_device_step(&ops, &ops)
+        let mass_factor = self.mass_factor();
+        let kept = self.host_tables.take().filter(|t| t.mass_factor == mass_factor && self.host.device_cover);
+        let fresh = kept.is_none();
+        let ops = match kept {
+            Some(t) => t,
+            None => self.host.step_operators(self.step)?,
+        };
+        if fresh && self.bodies.is_some() {
+            self.table_exports += 1;
+        }
+        // The device's cover is checked against the host's where both cover the same disks.
+        self.build_device_step(&ops, &ops, fresh && self.table_margin() == 0.0)?;
+        if self.bodies.is_some() && self.host.device_cover {
+            self.host_tables = Some(ops);
+        }
+        Ok(())
+    }
+
+    /// How far the host's tables let a particle move before they are made again (m).
+    fn table_margin(&self) -> f64 {
+        match self.host.device_cover {
+            true => self.settings.table_drift * self.h_min,
+            false => 0.0,
+        }
+    }
+
+    /// Whether the host's tables still serve this particle step: made with the device's cover
+    /// for this BDF coefficient, and no particle has moved further than `table_drift` since
+    /// (one scalar read back).
+    fn host_tables_hold(&self) -> Result<bool> {
+        let (Some(t), Some(b)) = (&self.host_tables, &self.bodies) else { return Ok(false) };
+        if self.settings.table_drift <= 0.0 || t.mass_factor != self.mass_factor() || !self.host.device_cover {
+            return Ok(false);
+        }
+        Ok(b.drift(&self.gpu, &self.kernels)? <= self.table_margin())
     }
 
     /// Whether the host leaves the blocks' inverses and ŝ to the device, and the particles'
@@ -478,7 +548,9 @@ impl GpuFluid {
     /// preconditioners) the residual of `residual` (its f64 system, right-hand side and
     /// history load): the same operators for a transient step, the pseudo-time preconditioner
     /// and the steady operator for a steady solve.
-    pub(super) fn build_device_step(&mut self, solve: &crate::cpu::StepOperators, residual: &crate::cpu::StepOperators) -> Result<()> {
+    /// `check_cover`: the host exported `solve` from its cover of the particles where they
+    /// are, which the device's cover must then match.
+    pub(super) fn build_device_step(&mut self, solve: &crate::cpu::StepOperators, residual: &crate::cpu::StepOperators, check_cover: bool) -> Result<()> {
         self.refresh_laplacian_hierarchy(solve.pressure_laplacian.as_ref());
         let (gpu, k) = (&self.gpu, &self.kernels);
         let (nv, np) = (self.nv, self.np);
@@ -518,9 +590,10 @@ impl GpuFluid {
         let slots = match &solve.penalized {
             Some(pen) => {
                 let on_device = self.host.device_cover && pen.covered > 0;
+                let mut covered = pen.covered;
                 if on_device {
                     let bodies = self.bodies.as_ref().context("a particle scene has device bodies")?;
-                    cover_on_device(&mut self.cover, gpu, k, &self.host, &self.initial, bodies, pen, solve.mass_factor)?;
+                    covered = cover_on_device(&mut self.cover, gpu, k, &self.host, &self.initial, bodies, (pen.covered, check_cover), solve.mass_factor)?;
                 }
                 self.last_cover_on_device = on_device;
                 let system = refinement.device_system().context("the device's assembly needs the device's f64 refinement")?;
@@ -530,7 +603,7 @@ impl GpuFluid {
                 };
                 let targets = PenalizedTargets { system_row_ptr: &system.row_ptr, system_col_idx: &system.col_idx, system_values: &system.values, a: &a, inv_diag: &pcg_a.inv_diag, lift: &lift_v };
                 let assembly = match (on_device, &self.cover) {
-                    (true, Some(cover)) => DevicePenalized::from_cover(gpu, k, cover, pen.covered, mesh, &self.mesh.tri_nodes, targets)?,
+                    (true, Some(cover)) => DevicePenalized::from_cover(gpu, k, cover, covered, mesh, &self.mesh.tri_nodes, targets)?,
                     _ => DevicePenalized::new(gpu, k, pen, mesh, &self.mesh.tri_nodes, targets)?,
                 };
                 assembly.run(gpu, k);
@@ -813,10 +886,20 @@ impl Stages for GpuFluid {
         self.step += 1;
         self.t += self.host.problem.dt;
         if self.bodies.is_some() {
-            // The penalized operators follow the particles: covered on the host (and on the
-            // device where it can, for its assembly and rigid extraction: prepare).
-            self.pull_particles()?;
-            self.host.cover_particles();
+            // The penalized operators follow the particles: covered on the device where it can
+            // (its assembly, history load and rigid parts: prepare), and on the host for the
+            // preconditioners' tables when those are due.
+            self.particle_steps += 1;
+            self.choose_block_export();
+            if !self.host_tables_hold()? {
+                self.pull_particles()?;
+                // Grown by the drift they hold for, so that every element a particle covers
+                // until then is in a cluster (a block that holds part of a penalized element
+                // fails: 20 disks at h ≈ R took 16 times the inner iterations).
+                self.host.cover_particles_grown(self.table_margin());
+                self.host_tables = None;
+                self.bodies.as_ref().expect("a particle scene").mark_tables(&self.gpu);
+            }
             self.device_step = None;
             self.refinement = None;
         }
@@ -899,12 +982,13 @@ impl Stages for GpuFluid {
 }
 
 /// Covers the particles on the device where they are now (the contact's grid rebuilt first),
-/// in `slot` (made, or remade larger, as the parts need), and checks it against the host's
-/// export `pen` of the same positions: the same covered elements.
+/// in `slot` (made, or remade larger, as the parts need), and returns how many elements it
+/// covered. `(host_covered, check)`: the host's count, and whether its cover is of the same
+/// disks at the same positions (then the counts must agree).
 #[allow(clippy::too_many_arguments)]
-fn cover_on_device(slot: &mut Option<DeviceCover>, gpu: &Gpu, k: &Kernels, host: &crate::cpu::CpuFluid, initial: &[crate::particles::Particle], bodies: &DeviceBodies, pen: &crate::cpu::PenalizedElements, mass_factor: f64) -> Result<()> {
+fn cover_on_device(slot: &mut Option<DeviceCover>, gpu: &Gpu, k: &Kernels, host: &crate::cpu::CpuFluid, initial: &[crate::particles::Particle], bodies: &DeviceBodies, (host_covered, check): (usize, bool), mass_factor: f64) -> Result<usize> {
     bodies.contact.build_grid(gpu, k);
-    let mut needed = 2 * pen.covered + 64;
+    let mut needed = 2 * host_covered + 64;
     loop {
         if slot.as_ref().is_none_or(|c| (c.params.capacity as usize) < needed) {
             let setup = CoverSetup::new(host, initial, &bodies.contact.layout.prm, mass_factor, needed)?;
@@ -918,9 +1002,9 @@ fn cover_on_device(slot: &mut Option<DeviceCover>, gpu: &Gpu, k: &Kernels, host:
             needed = 2 * parts;
             continue;
         }
-        if covered != pen.covered {
-            bail!("the device's cover found {covered} covered elements where the host's found {} (step positions in f32 on both)", pen.covered);
+        if check && covered != host_covered {
+            bail!("the device's cover found {covered} covered elements where the host's found {host_covered} (step positions in f32 on both)");
         }
-        return Ok(());
+        return Ok(covered);
     }
 }

@@ -19,7 +19,7 @@ pub const SHADERS: [(&str, &str, &[&str]); 14] = [
     ("schur", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/schur.wgsl")), &["schur_jacobi", "schur_blocks", "schur_patch", "schur_pair_jacobi", "schur_pair_blocks", "schur_pair_invert", "schur_pair_symmetrize"]),
     ("backflow", include_str!("../../shaders/backflow.wgsl"), &["outlet_backflow", "backflow_rebase"]),
     ("convection", include_str!("../../shaders/convection.wgsl"), &["convection_load"]),
-    ("bodies", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/moments_common.wgsl"), include_str!("../../shaders/bodies.wgsl")), &["rigid_extract", "correct_velocity", "move_bodies", "reinject_bodies"]),
+    ("bodies", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/moments_common.wgsl"), include_str!("../../shaders/bodies.wgsl")), &["rigid_extract", "correct_velocity", "move_bodies", "reinject_bodies", "table_drift"]),
     ("broad_phase", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/contact_common.wgsl"), include_str!("../../shaders/broad_phase.wgsl")), &["grid_clear", "grid_count", "grid_fill", "grid_sort", "constraints_count", "constraints_fill"]),
     (
         "contact",

@@ -108,6 +108,9 @@ pub(super) fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
     }
     positive("solver.max_residual", f.solver.max_residual)?;
     positive("solver.energy_limit", f.solver.energy_limit)?;
+    if !(f.solver.gpu_table_drift.is_finite() && f.solver.gpu_table_drift >= 0.0) {
+        return Err(bad("solver.gpu_table_drift", format!("must be a finite number ≥ 0 (smallest element sizes), got {}", f.solver.gpu_table_drift)));
+    }
     if let Some(fs) = &f.forces {
         positive("forces.reference_velocity", fs.reference_velocity)?;
         positive("forces.reference_length", fs.reference_length)?;
@@ -144,6 +147,7 @@ pub(super) fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
         pressure_probes: f.forces.as_ref().and_then(|s| s.pressure_probes),
         t_start: t.t_start,
         guard: crate::problem::GuardLimits { max_residual: f.solver.max_residual, energy_limit: f.solver.energy_limit },
+        gpu_table_drift: f.solver.gpu_table_drift,
         particles,
         gravity: f.fluid.gravity,
         contact,

@@ -288,11 +288,15 @@ pub struct Solver {
     /// scene's velocity scale (inlet, pressure drive, or settling speed).
     #[serde(default = "default_energy_limit")]
     pub energy_limit: f64,
+    /// GPU backend with particles: how far (in smallest element sizes) the particles may move
+    /// before the host covers them again for the preconditioners' tables (0: every step).
+    #[serde(default)]
+    pub gpu_table_drift: f64,
 }
 
 impl Default for Solver {
     fn default() -> Self {
-        Solver { newton_max_iter: default_newton_max(), max_steps: default_max_steps(), max_residual: default_max_residual(), energy_limit: default_energy_limit() }
+        Solver { newton_max_iter: default_newton_max(), max_steps: default_max_steps(), max_residual: default_max_residual(), energy_limit: default_energy_limit(), gpu_table_drift: 0.0 }
     }
 }
 

@@ -60,6 +60,7 @@ pub fn problem(n: usize) -> Problem {
         pressure_probes: None,
         t_start: 0.0,
         guard: Default::default(),
+        gpu_table_drift: 0.0,
         particles: Vec::new(),
         gravity: [0.0, 0.0],
         contact: Default::default(),

@@ -31,6 +31,7 @@ pub fn problem(mode: TimeMode) -> Problem {
         pressure_probes: Some([[0.5, 0.25], [1.5, 0.25]]),
         t_start: 0.0,
         guard: Default::default(),
+        gpu_table_drift: 0.0,
         particles: Vec::new(),
         gravity: [0.0, 0.0],
         contact: Default::default(),
