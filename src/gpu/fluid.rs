@@ -115,8 +115,8 @@ pub struct GpuSolverSettings {
     /// (3e-1 / 1e-2: 168 and 8,540).
     pub steady_outer_tol: f64,
     pub steady_inner_tol: f64,
-    /// With the device's cover: how far the particles may move (max norm, in the smallest
-    /// element size) before the host covers them again and remakes the preconditioners' tables
+    /// With the device's cover: how far the particles may move (in the smallest element size)
+    /// before the host covers them again and remakes the preconditioners' tables
     /// (the clusters of the blocks, the Cahouet–Chabard tables, the Schur vertices). Until then
     /// the device's own cover sets the matrix, the history load and the rigid parts each step,
     /// and the device factorizes the blocks of the current matrix over the earlier clusters:
@@ -306,6 +306,7 @@ impl GpuFluid {
         };
         // The initial field (the particles' initial motion inside them).
         let u0: Vec<f32> = host.x[..nv].iter().map(|v| *v as f32).collect();
+        let h_min = host.element_sizes().iter().copied().fold(f64::INFINITY, f64::min);
         let mut g = GpuFluid {
             u: gpu.upload("u", &u0)?,
             u_prev: gpu.upload("u_prev", &u0)?,
@@ -337,11 +338,10 @@ impl GpuFluid {
             laplacian_hierarchy: None,
             laplacian_uncoarsened: None,
             host_tables: None,
-            h_min: 0.0,
+            h_min,
             particle_steps: 0,
             table_exports: 0,
         };
-        g.h_min = g.host.element_sizes().iter().copied().fold(f64::INFINITY, f64::min);
         if let Some(b) = g.bodies.as_mut() {
             b.bind_fluid(&g.gpu, &g.kernels, &g.u);
         }
@@ -492,9 +492,8 @@ impl GpuFluid {
         if self.device_step.as_ref().is_some_and(|d| d.mass_factor == self.mass_factor()) {
             return Ok(());
         }
-        self.choose_block_export();
-        let mass_factor = self.mass_factor();
-        let kept = self.host_tables.take().filter(|t| t.mass_factor == mass_factor && self.host.device_cover);
+        // begin_step dropped the host's tables where they no longer hold.
+        let kept = self.host_tables.take();
         let fresh = kept.is_none();
         let ops = match kept {
             Some(t) => t,
@@ -505,7 +504,7 @@ impl GpuFluid {
         }
         // The device's cover is checked against the host's where both cover the same disks.
         self.build_device_step(&ops, &ops, fresh && self.table_margin() == 0.0)?;
-        if self.bodies.is_some() && self.host.device_cover {
+        if self.bodies.is_some() && self.table_margin() > 0.0 {
             self.host_tables = Some(ops);
         }
         Ok(())
@@ -519,12 +518,12 @@ impl GpuFluid {
         }
     }
 
-    /// Whether the host's tables still serve this particle step: made with the device's cover
-    /// for this BDF coefficient, and no particle has moved further than `table_drift` since
+    /// Whether the host's tables (kept only with a margin) still serve this particle step:
+    /// made for this BDF coefficient, and no particle has moved further than the margin since
     /// (one scalar read back).
     fn host_tables_hold(&self) -> Result<bool> {
         let (Some(t), Some(b)) = (&self.host_tables, &self.bodies) else { return Ok(false) };
-        if self.settings.table_drift <= 0.0 || t.mass_factor != self.mass_factor() || !self.host.device_cover {
+        if t.mass_factor != self.mass_factor() || self.table_margin() <= 0.0 {
             return Ok(false);
         }
         Ok(b.drift(&self.gpu, &self.kernels)? <= self.table_margin())
@@ -885,12 +884,12 @@ impl Stages for GpuFluid {
     fn begin_step(&mut self) -> Result<()> {
         self.step += 1;
         self.t += self.host.problem.dt;
+        self.choose_block_export();
         if self.bodies.is_some() {
             // The penalized operators follow the particles: covered on the device where it can
             // (its assembly, history load and rigid parts: prepare), and on the host for the
             // preconditioners' tables when those are due.
             self.particle_steps += 1;
-            self.choose_block_export();
             if !self.host_tables_hold()? {
                 self.pull_particles()?;
                 // Grown by the drift they hold for, so that every element a particle covers
