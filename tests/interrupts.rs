@@ -32,9 +32,14 @@ fn signal(child: &Child, sig: &str) {
 
 /// Waits for a file to appear (the run has started writing), at most 60 s.
 fn wait_for(path: &Path) {
+    wait_until(&format!("{} appeared", path.display()), || path.exists());
+}
+
+/// Waits until `done`, at most 60 s.
+fn wait_until(what: &str, done: impl Fn() -> bool) {
     let t0 = Instant::now();
-    while !path.exists() {
-        assert!(t0.elapsed() < Duration::from_secs(60), "{} never appeared", path.display());
+    while !done() {
+        assert!(t0.elapsed() < Duration::from_secs(60), "never {what}");
         std::thread::sleep(Duration::from_millis(20));
     }
 }
@@ -50,7 +55,8 @@ fn run_ok(args: &[&str]) -> Output {
 }
 
 fn newest_checkpoint(folder: &Path) -> Option<PathBuf> {
-    let mut ck: Vec<PathBuf> = std::fs::read_dir(folder).unwrap().map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|x| x == "ckpt")).collect();
+    // None before the run has made the folder.
+    let mut ck: Vec<PathBuf> = std::fs::read_dir(folder).ok()?.map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|x| x == "ckpt")).collect();
     ck.sort();
     ck.pop()
 }
@@ -153,7 +159,9 @@ fn sigkill_at_any_moment_leaves_only_complete_files() {
             None => args.push("--overwrite"),
         }
         let mut child = spawn(&args);
-        wait_for(&out.join("busy.pvd"));
+        // The moment counts from this run's first checkpoint, so every later round resumes
+        // however slowly this machine starts a run (under load two rounds once left none).
+        wait_until("a checkpoint newer than the one resumed from", || newest_checkpoint(&out).is_some_and(|n| Some(&n) != ck.as_ref()));
         std::thread::sleep(Duration::from_millis(delay_ms));
         child.kill().unwrap();
         child.wait().unwrap();
@@ -161,6 +169,6 @@ fn sigkill_at_any_moment_leaves_only_complete_files() {
         resumed += ck.is_some() as usize;
     }
     assert!(total > 30, "only {total} files checked");
-    assert!(resumed >= 3, "only {resumed} rounds resumed from a checkpoint a killed run left");
+    assert_eq!(resumed, 6, "every round after the first resumed from a checkpoint a killed run left");
     std::fs::remove_dir_all(&dir).unwrap();
 }
