@@ -6,9 +6,9 @@ mod common;
 
 use pipeflow::backend::{step, StageTimes};
 use pipeflow::cpu::{CpuFluid, Csr32, StepOperators};
-use pipeflow::gpu::cluster::{dof_tables, DeviceSchur, SchurTargets};
+use pipeflow::gpu::cluster::{dof_tables, ClusterLayout, DeviceSchur, SchurTargets};
 use pipeflow::gpu::cluster_twins::{cluster_inverse, pressure_blocks, schur_blocks, schur_jacobi, schur_pair_blocks, schur_pair_invert, schur_pair_jacobi, schur_pair_symmetrize, schur_patch};
-use pipeflow::gpu::pcg::{DeviceBlocks, DeviceCsr};
+use pipeflow::gpu::pcg::DeviceCsr;
 use pipeflow::gpu::twins::BlockTables;
 use pipeflow::gpu::Kernels;
 use pipeflow::scene::Scene;
@@ -77,7 +77,6 @@ fn the_device_block_inverses_and_schur_tables_match_their_twins_and_the_host() {
         assert!(!patch.mass_inverse.is_empty() && !patch.laplacian_diagonal.is_empty(), "the scene has particle vertices and an outlet");
         let mut groups = BlockTables::groups(&ops.blocks, 1 << 22);
         assert!(groups.len() > 1, "several groups, so the per-group passes are exercised");
-        let blocks: Vec<DeviceBlocks> = groups.iter().map(|t| DeviceBlocks::upload(&gpu, t).unwrap()).collect();
         let (a, b) = (upload(&gpu, &ops.a), upload(&gpu, &ops.b));
         let l = upload(&gpu, ops.pressure_laplacian.as_ref().unwrap());
         let a_diag = gpu.upload("a inv diag", &ops.a.inverse_diagonal()).unwrap();
@@ -87,9 +86,10 @@ fn the_device_block_inverses_and_schur_tables_match_their_twins_and_the_host() {
         let vertices: Vec<u32> = patch.mass_inverse.iter().map(|p| p[0]).collect();
         let pt = pressure_blocks(&ops.b, &vertices, &groups, &dof_group, &dof_row, 1024, 1 << 24);
         assert!(pt.block_band.len() > 1 && pt.rows() == vertices.len(), "every particle vertex in a Schur block, several blocks");
-        let pd = DeviceBlocks::upload(&gpu, &pt).unwrap();
-        let targets = SchurTargets { mass_inverse: &minv, laplacian: Some((&l.values, Some(&l_diag))), pressure_blocks: Some((&pt, &pd)) };
-        let setup = DeviceSchur::new(&gpu, &k, &a, &a_diag, &b, &groups, &blocks, patch, targets).unwrap();
+        let layout = ClusterLayout::from_tables(&gpu, groups.clone(), Some(pt.clone()), Some(patch)).unwrap();
+        let targets = SchurTargets { mass_inverse: &minv, laplacian: Some((&l.values, Some(&l_diag))) };
+        let setup = DeviceSchur::new(&gpu, &k, (&a, &a_diag), &b, &layout, targets).unwrap();
+        let (blocks, pd) = (&layout.blocks, &layout.pressure.as_ref().unwrap().1);
         assert_eq!(setup.run(&gpu, &k).unwrap(), 0, "no block fell back to point Jacobi");
         let (twin_minv, twin_lap, twin_lap_diag) = twin_tables(&ops, &mut groups);
         // The Schur blocks: their diagonal is ŝ (1 / the twin's mass inverse there), and the
@@ -111,7 +111,7 @@ fn the_device_block_inverses_and_schur_tables_match_their_twins_and_the_host() {
         let inv_diff = max_rel(&got, &dense);
         eprintln!("eps {epsilon}: {} Schur blocks over {} vertices (largest {}): diagonal within {diag_diff:.1e} of ŝ, device inverses within {inv_diff:.1e} of the twin", pt.block_band.len(), pt.rows(), (0..pt.block_band.len()).map(|b| pt.block_start[b + 1] - pt.block_start[b]).max().unwrap());
         assert!(diag_diff < 1e-5 && inv_diff < 1e-3, "eps {epsilon}: Schur blocks' diagonal {diag_diff:e} from ŝ, inverses {inv_diff:e} from the twin");
-        for (t, d) in groups.iter().zip(&blocks) {
+        for (t, d) in groups.iter().zip(blocks) {
             let got: Vec<f32> = gpu.read(&d.inverses, t.entries()).unwrap();
             let diff = max_rel(&got, &t.inverses);
             eprintln!("eps {epsilon}: {} blocks, device inverses within {diff:.1e} of the twin", t.block_band.len());
@@ -163,7 +163,6 @@ fn a_block_that_is_not_positive_definite_falls_back_to_point_jacobi_on_the_devic
     let a = Csr32 { row_ptr: vec![0, 2, 4, 6, 8], col_idx: vec![0, 1, 0, 1, 2, 3, 2, 3], values: vec![1.0, 2.0, 2.0, 1.0, 4.0, 1.0, 1.0, 3.0] };
     let blocks = vec![pipeflow::cpu::Block { dofs: vec![0, 1], band: 1, inverse: vec![] }, pipeflow::cpu::Block { dofs: vec![2, 3], band: 1, inverse: vec![] }];
     let groups = BlockTables::groups(&blocks, 1 << 20);
-    let device: Vec<DeviceBlocks> = groups.iter().map(|t| DeviceBlocks::upload(&gpu, t).unwrap()).collect();
     // Two equal pressure rows on the definite block: s = [1 1] inv [1 1]ᵀ = 5/11 in each entry.
     let b = Csr32 { row_ptr: vec![0, 2, 4], col_idx: vec![2, 3, 2, 3], values: vec![1.0; 4] };
     let (ad, bd) = (upload(&gpu, &a), upload(&gpu, &b));
@@ -173,8 +172,9 @@ fn a_block_that_is_not_positive_definite_falls_back_to_point_jacobi_on_the_devic
     let (dof_group, dof_row) = dof_tables(&groups, &patch.dirichlet);
     let pt = pressure_blocks(&b, &[0, 1], &groups, &dof_group, &dof_row, 1024, 1 << 20);
     assert_eq!((pt.block_band.len(), pt.rows()), (1, 2));
-    let pd = DeviceBlocks::upload(&gpu, &pt).unwrap();
-    let setup = DeviceSchur::new(&gpu, &k, &ad, &diag, &bd, &groups, &device, &patch, SchurTargets { mass_inverse: &minv, laplacian: None, pressure_blocks: Some((&pt, &pd)) }).unwrap();
+    let layout = ClusterLayout::from_tables(&gpu, groups, Some(pt), Some(&patch)).unwrap();
+    let setup = DeviceSchur::new(&gpu, &k, (&ad, &diag), &bd, &layout, SchurTargets { mass_inverse: &minv, laplacian: None }).unwrap();
+    let (device, pd) = (&layout.blocks, &layout.pressure.as_ref().unwrap().1);
     assert_eq!(setup.run(&gpu, &k).unwrap(), 2, "the indefinite velocity block and the singular Schur block");
     let schur: Vec<f32> = gpu.read(&pd.inverses, 4).unwrap();
     assert!(max_rel(&schur, &[2.2, 0.0, 0.0, 2.2]) < 1e-6, "the singular Schur block's diagonal 1/ŝ: {schur:?}");

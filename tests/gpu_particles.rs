@@ -239,17 +239,29 @@ fn kept_tables_change_only_the_preconditioner() {
     let mut g = GpuFluid::new(problem, gpu).unwrap();
     let (mut tc, mut tg) = (StageTimes::default(), StageTimes::default());
     let mut worst_residual = 0.0f64;
+    // Bytes of device buffers each step made, at the steps that made the tables and the others.
+    let (mut table_steps, mut kept_steps) = (Vec::new(), Vec::new());
     for _ in 0..12 {
         step(&mut cpu, &mut tc).unwrap();
+        let (exports, made) = (g.table_exports, g.made_buffer_bytes());
         step(&mut g, &mut tg).unwrap();
+        let made = g.made_buffer_bytes() - made;
+        match g.table_exports > exports {
+            true => table_steps.push(made),
+            false => kept_steps.push(made),
+        }
         worst_residual = worst_residual.max(g.last.true_relative_residual);
     }
     g.sync_host().unwrap();
     let pos = pipeflow::compare::position_difference(&cpu.particles, &g.host().particles);
     let du = rel_l2(&g.fields().unwrap().0, &cpu.fields().unwrap().0);
-    eprintln!("12 coupled steps, tables made at {} of {} steps: positions within {pos:.2e} R, u within {du:.2e}, largest residual {worst_residual:.2e}; {}", g.table_exports, g.particle_steps, g.solver_description());
+    eprintln!("12 coupled steps, tables made at {} of {} steps: positions within {pos:.2e} R, u within {du:.2e}, largest residual {worst_residual:.2e}; buffers made per step {table_steps:?} bytes with the tables, {kept_steps:?} without; {}", g.table_exports, g.particle_steps, g.solver_description());
     assert_eq!(g.particle_steps, 12);
     assert!(g.table_exports >= 2 && g.table_exports < 12, "the tables are kept at some steps and made again at others ({} of 12)", g.table_exports);
+    // A kept step reuses the tables' blocks on the device (their inverses, bands and indices),
+    // the bulk of a step's new buffers.
+    let (fewest_with, most_without) = (table_steps.iter().min().unwrap(), kept_steps.iter().max().unwrap());
+    assert!(2 * most_without < *fewest_with, "a kept step made {most_without} bytes of buffers, a table step at least {fewest_with}");
     assert!(worst_residual <= 1e-8, "every GPU step converged ({worst_residual:.2e})");
     assert!(pos <= 1e-3, "positions differ by {pos:.2e} R");
     assert!(du <= 1e-3, "u differs by {du:.2e}");

@@ -265,31 +265,27 @@ pub fn bench_gpu(gpu: &Gpu, sizes: &[(usize, usize)], reps: usize) -> Result<Ker
 /// from them (cluster.wgsl, schur.wgsl) on the first step of `count` disks at pipe-100's h = R/3: the
 /// unknowns in blocks, the median wall seconds of one setup, and the inverses' bytes.
 fn cluster_setup_point(gpu: &Gpu, k: &Kernels, count: usize, reps: usize) -> Result<(usize, f64, f64)> {
-    use crate::gpu::cluster::{DeviceSchur, SchurTargets};
-    use crate::gpu::pcg::DeviceBlocks;
-    use crate::gpu::twins::BlockTables;
+    use crate::gpu::cluster::{ClusterLayout, DeviceSchur, SchurTargets};
     let mut host = CpuFluid::new(crate::bench::scale::pipe_scene(count)?.problem)?;
     host.device_blocks = true;
     let ops = host.step_operators(1)?;
-    let groups = BlockTables::groups(&ops.blocks, gpu.max_binding_bytes());
-    let blocks = groups.iter().map(|t| DeviceBlocks::upload(gpu, t)).collect::<Result<Vec<_>>>()?;
+    let patch = ops.schur_patch.as_ref().expect("exported for the device");
+    let layout = ClusterLayout::new(gpu, &ops.blocks, &ops.b, Some(patch), true)?;
     let csr = |m: &crate::cpu::Csr32| DeviceCsr::upload(gpu, &m.row_ptr, &m.col_idx, &m.values);
     let (a, b) = (csr(&ops.a)?, csr(&ops.b)?);
     let a_diag = gpu.upload("a inverse diagonal", &ops.a.inverse_diagonal())?;
     let minv = gpu.upload("pressure mass inverse", &ops.pressure_mass_inverse)?;
     let laplacian = ops.pressure_laplacian.as_ref().map(|l| Ok::<_, anyhow::Error>((csr(l)?, gpu.upload("laplacian inverse diagonal", &l.inverse_diagonal())?))).transpose()?;
-    let patch = ops.schur_patch.as_ref().expect("exported for the device");
-    let schur_blocks = crate::gpu::cluster::schur_block_tables(&ops.b, &groups, patch, gpu.max_binding_bytes());
-    let schur_device = DeviceBlocks::upload(gpu, &schur_blocks)?;
-    let targets = SchurTargets { mass_inverse: &minv, laplacian: laplacian.as_ref().map(|(l, d)| (&l.values, Some(d))), pressure_blocks: Some((&schur_blocks, &schur_device)) };
-    let setup = DeviceSchur::new(gpu, k, &a, &a_diag, &b, &groups, &blocks, patch, targets)?;
+    let targets = SchurTargets { mass_inverse: &minv, laplacian: laplacian.as_ref().map(|(l, d)| (&l.values, Some(d))) };
+    let setup = DeviceSchur::new(gpu, k, (&a, &a_diag), &b, &layout, targets)?;
     let seconds = median(reps, 1, || {
         let t0 = Instant::now();
         setup.run(gpu, k)?;
         Ok(t0.elapsed().as_secs_f64())
     })?;
-    let unknowns = groups.iter().map(|t| t.rows()).sum();
-    Ok((unknowns, seconds, 4.0 * (groups.iter().map(|t| t.entries()).sum::<usize>() + schur_blocks.entries()) as f64))
+    let unknowns = layout.groups.iter().map(|t| t.rows()).sum();
+    let schur_entries = layout.pressure.as_ref().map_or(0, |(t, _)| t.entries());
+    Ok((unknowns, seconds, 4.0 * (layout.groups.iter().map(|t| t.entries()).sum::<usize>() + schur_entries) as f64))
 }
 
 /// pipe-100's disks in a channel of `nx` cells at its resolution (pipe-100 itself at 280).

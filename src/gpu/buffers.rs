@@ -69,7 +69,7 @@ impl Gpu {
             bytes
         };
         let buffer = self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents, usage: STORAGE });
-        self.note_allocation();
+        self.note_allocation(buffer.size());
         Ok(buffer)
     }
 
@@ -83,7 +83,7 @@ impl Gpu {
     pub fn zeros(&self, label: &str, bytes: u64) -> Result<wgpu::Buffer> {
         self.check_size(label, bytes)?;
         let buffer = self.device.create_buffer(&wgpu::BufferDescriptor { label: Some(label), size: bytes.max(16), usage: STORAGE, mapped_at_creation: false });
-        self.note_allocation();
+        self.note_allocation(buffer.size());
         Ok(buffer)
     }
 
@@ -94,7 +94,7 @@ impl Gpu {
     /// A host-mappable buffer for repeated read-backs of up to `bytes` (convergence scalars).
     pub fn staging(&self, bytes: u64) -> wgpu::Buffer {
         let buffer = self.device.create_buffer(&wgpu::BufferDescriptor { label: Some("read-back"), size: bytes.max(16), usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST, mapped_at_creation: false });
-        self.note_allocation();
+        self.note_allocation(buffer.size());
         buffer
     }
 

@@ -16,7 +16,7 @@ use super::pcg::{DeviceBlocks, DeviceCsr};
 use super::twins::BlockTables;
 use super::Gpu;
 use crate::cpu::SchurPatch;
-use anyhow::Result;
+use anyhow::{Context, Result};
 
 /// Columns of the factorization per cluster_factor dispatch, and rows of the solves per
 /// cluster_forward / cluster_back dispatch: few enough that no invocation loops past llvmpipe's
@@ -64,12 +64,126 @@ pub fn dof_tables(groups: &[BlockTables], dirichlet: &[bool]) -> (Vec<u32>, Vec<
 /// Gauss–Jordan. Larger clusters keep the diagonal ŝ.
 pub const MAX_SCHUR_BLOCK: usize = 1024;
 
-/// The Schur blocks' pressure blocks for the velocity blocks `groups`: the patch's particle
-/// vertices and its obstacle vertices, grouped by cluster, within `max_bytes` of inverses.
-pub fn schur_block_tables(b: &crate::cpu::Csr32, groups: &[BlockTables], patch: &SchurPatch, max_bytes: u64) -> BlockTables {
-    let (dof_group, dof_row) = dof_tables(groups, &patch.dirichlet);
-    let vertices: Vec<u32> = patch.mass_inverse.iter().map(|p| p[0]).chain(patch.obstacle_vertices.iter().copied()).collect();
-    super::cluster_twins::pressure_blocks(b, &vertices, groups, &dof_group, &dof_row, MAX_SCHUR_BLOCK, (max_bytes / 4) as usize)
+/// The block-Jacobi groups and the Schur blocks of one export, on the device with all the
+/// setup reads from them (the unknowns' group and row, each group's bands and f64 work space,
+/// the Cahouet–Chabard entries ŝ goes into). Made once per host export and kept with it
+/// (`solver.gpu_table_drift`): a step that keeps the host's tables neither recomputes nor
+/// uploads them (pipe-10k: 0.23 s of host work per step on 2 cores, and about 10 GB of buffers
+/// made again). Every buffer the setup writes is rewritten in full at each run.
+pub struct ClusterLayout {
+    pub groups: Vec<BlockTables>,
+    pub blocks: Vec<DeviceBlocks>,
+    /// The Schur blocks' pressure blocks (inverses written by the setup).
+    pub pressure: Option<(BlockTables, DeviceBlocks)>,
+    /// Where the device computes the inverses and ŝ (None: the host inverted the blocks).
+    setup: Option<SetupTables>,
+}
+
+/// What DeviceSchur reads besides the step's matrices.
+struct SetupTables {
+    dof_group: wgpu::Buffer,
+    dof_row: wgpu::Buffer,
+    factor: Vec<Option<FactorTables>>,
+    pressure_failed: Option<wgpu::Buffer>,
+    /// Of the patch: (pressure index, 1/ŝ there), (Laplacian nonzero, ŝ there), and the
+    /// Laplacian's inverse diagonal at the same rows; each with its count.
+    mass_inverse: Option<(wgpu::Buffer, u32)>,
+    laplacian: Option<(wgpu::Buffer, u32)>,
+    laplacian_rows: Option<(wgpu::Buffer, u32)>,
+}
+
+/// One group's band layout for the factorization: each block's half band and first band entry,
+/// its failure flags and the f64 band storage; its block count and largest block.
+struct FactorTables {
+    band: wgpu::Buffer,
+    offsets: wgpu::Buffer,
+    failed: wgpu::Buffer,
+    work: wgpu::Buffer,
+    n_blocks: u32,
+    largest: u32,
+}
+
+impl ClusterLayout {
+    /// From an export's blocks: in groups of one storage binding each, and, with `patch` (the
+    /// device computes the inverses) and `schur_blocks`, the Schur blocks over its particle and
+    /// obstacle vertices.
+    pub fn new(gpu: &Gpu, blocks: &[crate::cpu::Block], b: &crate::cpu::Csr32, patch: Option<&SchurPatch>, schur_blocks: bool) -> Result<ClusterLayout> {
+        let max_bytes = gpu.max_binding_bytes();
+        let groups = BlockTables::groups(blocks, max_bytes);
+        let dofs = patch.map(|p| dof_tables(&groups, &p.dirichlet));
+        let pressure = match (patch, &dofs) {
+            (Some(patch), Some((dof_group, dof_row))) if schur_blocks => {
+                let vertices: Vec<u32> = patch.mass_inverse.iter().map(|p| p[0]).chain(patch.obstacle_vertices.iter().copied()).collect();
+                Some(super::cluster_twins::pressure_blocks(b, &vertices, &groups, dof_group, dof_row, MAX_SCHUR_BLOCK, (max_bytes / 4) as usize))
+            }
+            _ => None,
+        };
+        Self::upload(gpu, groups, pressure, patch.zip(dofs))
+    }
+
+    /// From tables made elsewhere (the kernels' tests): `patch` where the device computes the
+    /// inverses.
+    pub fn from_tables(gpu: &Gpu, groups: Vec<BlockTables>, pressure: Option<BlockTables>, patch: Option<&SchurPatch>) -> Result<ClusterLayout> {
+        let dofs = patch.map(|p| dof_tables(&groups, &p.dirichlet));
+        Self::upload(gpu, groups, pressure, patch.zip(dofs))
+    }
+
+    fn upload(gpu: &Gpu, groups: Vec<BlockTables>, pressure: Option<BlockTables>, setup: Option<(&SchurPatch, (Vec<u32>, Vec<u32>))>) -> Result<ClusterLayout> {
+        let blocks = groups.iter().map(|t| DeviceBlocks::upload(gpu, t)).collect::<Result<Vec<_>>>()?;
+        let pressure = pressure.map(|t| DeviceBlocks::upload(gpu, &t).map(|d| (t, d))).transpose()?;
+        let setup = match setup {
+            Some((patch, (dof_group, dof_row))) => {
+                let factor = groups.iter().map(|t| FactorTables::upload(gpu, t)).collect::<Result<Vec<_>>>()?;
+                let pressure_failed = match &pressure {
+                    Some((t, _)) if t.rows() > 0 => Some(gpu.zeros("schur block failed", 4 * t.block_band.len() as u64)?),
+                    _ => None,
+                };
+                let pairs = |name: &str, pairs: &[[u32; 2]]| -> Result<Option<(wgpu::Buffer, u32)>> {
+                    Ok(match pairs.is_empty() {
+                        true => None,
+                        false => Some((gpu.upload(name, pairs)?, pairs.len() as u32)),
+                    })
+                };
+                let rows: Vec<[u32; 2]> = patch.laplacian_diagonal.iter().map(|&[_, i]| [i, i]).collect();
+                Some(SetupTables {
+                    dof_group: gpu.upload("dof group", &dof_group)?,
+                    dof_row: gpu.upload("dof row", &dof_row)?,
+                    factor,
+                    pressure_failed,
+                    mass_inverse: pairs("schur patch mass inverse", &patch.mass_inverse)?,
+                    laplacian: pairs("schur patch laplacian", &patch.laplacian_diagonal)?,
+                    laplacian_rows: pairs("schur patch laplacian rows", &rows)?,
+                })
+            }
+            None => None,
+        };
+        Ok(ClusterLayout { groups, blocks, pressure, setup })
+    }
+}
+
+impl FactorTables {
+    fn upload(gpu: &Gpu, t: &BlockTables) -> Result<Option<FactorTables>> {
+        let n_blocks = t.block_band.len();
+        if n_blocks == 0 {
+            return Ok(None);
+        }
+        let mut offsets = Vec::with_capacity(n_blocks);
+        let (mut entries, mut largest) = (0usize, 0u32);
+        for b in 0..n_blocks {
+            let m = t.block_start[b + 1] - t.block_start[b];
+            offsets.push(entries as u32);
+            entries += m as usize * (t.block_band[b] as usize + 1);
+            largest = largest.max(m);
+        }
+        Ok(Some(FactorTables {
+            band: gpu.upload("block band", &t.block_band)?,
+            offsets: gpu.upload("band offset", &offsets)?,
+            failed: gpu.zeros("block failed", 4 * n_blocks as u64)?,
+            work: gpu.zeros("cluster band f64", 8 * entries as u64)?,
+            n_blocks: n_blocks as u32,
+            largest,
+        }))
+    }
 }
 
 /// The device setup of the block inverses and ŝ: recorded once per step's operators, run by
@@ -85,36 +199,23 @@ pub struct DeviceSchur {
 pub struct SchurTargets<'a> {
     pub mass_inverse: &'a wgpu::Buffer,
     pub laplacian: Option<(&'a wgpu::Buffer, Option<&'a wgpu::Buffer>)>,
-    /// The Schur blocks' pressure blocks, whose inverses are written here.
-    pub pressure_blocks: Option<(&'a BlockTables, &'a DeviceBlocks)>,
 }
 
 impl DeviceSchur {
-    #[allow(clippy::too_many_arguments)]
-    pub fn new(gpu: &Gpu, k: &Kernels, a: &DeviceCsr, a_inv_diag: &wgpu::Buffer, b: &DeviceCsr, groups: &[BlockTables], blocks: &[DeviceBlocks], patch: &SchurPatch, targets: SchurTargets) -> Result<DeviceSchur> {
-        let (dof_group, dof_row) = dof_tables(groups, &patch.dirichlet);
-        let (dof_group, dof_row) = (gpu.upload("dof group", &dof_group)?, gpu.upload("dof row", &dof_row)?);
+    /// The setup of `layout`'s inverses (made with a patch) from this step's A and B, and of ŝ
+    /// into `targets`.
+    pub fn new(gpu: &Gpu, k: &Kernels, (a, a_inv_diag): (&DeviceCsr, &wgpu::Buffer), b: &DeviceCsr, layout: &ClusterLayout, targets: SchurTargets) -> Result<DeviceSchur> {
+        let tables = layout.setup.as_ref().context("the device computes the inverses of a layout made with the export's patch")?;
+        let (dof_group, dof_row) = (&tables.dof_group, &tables.dof_row);
         let failures = gpu.zeros("factorization failures", 4)?;
         let counter = gpu.zeros("cluster counter", 4)?;
         let mut dispatches = Vec::new();
-        for (g, (t, d)) in groups.iter().zip(blocks).enumerate() {
-            let n_blocks = t.block_band.len();
-            if n_blocks == 0 {
-                continue;
-            }
-            let sizes: Vec<usize> = (0..n_blocks).map(|b| (t.block_start[b + 1] - t.block_start[b]) as usize).collect();
-            let mut offsets = Vec::with_capacity(n_blocks);
-            let mut entries = 0usize;
-            for (b, &m) in sizes.iter().enumerate() {
-                offsets.push(entries as u32);
-                entries += m * (t.block_band[b] as usize + 1);
-            }
-            let largest = *sizes.iter().max().expect("a block") as u32;
-            let (band, offsets, failed) = (gpu.upload("block band", &t.block_band)?, gpu.upload("band offset", &offsets)?, gpu.zeros("block failed", 4 * n_blocks as u64)?);
-            let work = gpu.zeros("cluster band f64", 8 * entries as u64)?;
+        for (g, ((t, d), f)) in layout.groups.iter().zip(&layout.blocks).zip(&tables.factor).enumerate() {
+            let Some(f) = f else { continue };
+            let (n_blocks, largest) = (f.n_blocks, f.largest);
             let bind = |entry: &str, steps: u32| {
-                let prm = gpu.uniform("cluster", &Factor { blocks: n_blocks as u32, rows: t.rows() as u32, group: g as u32, steps });
-                let all = [(0, &prm), (1, &a.row_ptr), (2, &a.col_idx), (3, &a.values), (4, &d.block_start), (5, &d.block_entries), (6, &d.block_dofs), (7, &band), (8, &offsets), (9, &failed), (10, &dof_group), (11, &dof_row), (12, &d.row_block), (13, &work), (14, &d.inverses), (15, &counter), (16, &failures)];
+                let prm = gpu.uniform("cluster", &Factor { blocks: n_blocks, rows: t.rows() as u32, group: g as u32, steps });
+                let all = [(0, &prm), (1, &a.row_ptr), (2, &a.col_idx), (3, &a.values), (4, &d.block_start), (5, &d.block_entries), (6, &d.block_dofs), (7, &f.band), (8, &f.offsets), (9, &f.failed), (10, dof_group), (11, dof_row), (12, &d.row_block), (13, &f.work), (14, &d.inverses), (15, &counter), (16, &failures)];
                 // Each entry point's layout holds only the bindings it uses.
                 let used: &[u32] = match entry {
                     "cluster_reset" => &[15],
@@ -127,7 +228,7 @@ impl DeviceSchur {
                 let chosen: Vec<(u32, &wgpu::Buffer)> = all.iter().filter(|(b, _)| used.contains(b)).map(|&(b, buf)| (b, buf)).collect();
                 k.bind(gpu, entry, &chosen)
             };
-            let per_block = k.groups(n_blocks as u32, 1);
+            let per_block = k.groups(n_blocks, 1);
             let per_row = k.groups(t.rows() as u32, 64);
             let one = (1, 1);
             let (reset, advance_factor, advance_solve) = (bind("cluster_reset", 0), bind("cluster_advance", FACTOR_STEPS), bind("cluster_advance", SOLVE_STEPS));
@@ -153,54 +254,49 @@ impl DeviceSchur {
         let s_hat = gpu.zeros("schur diagonal", 4 * np as u64)?;
         let rows = |which: u32| gpu.uniform("schur rows", &Rows { n: np as u32, which, pad: [0; 2] });
         let u = rows(0);
-        let bind = k.bind(gpu, "schur_jacobi", &[(0, &u), (1, &b.row_ptr), (2, &b.col_idx), (3, &b.values), (4, a_inv_diag), (5, &dof_group), (11, &s_hat)]);
+        let bind = k.bind(gpu, "schur_jacobi", &[(0, &u), (1, &b.row_ptr), (2, &b.col_idx), (3, &b.values), (4, a_inv_diag), (5, dof_group), (11, &s_hat)]);
         dispatches.push(Dispatch { entry: "schur_jacobi", bind, groups: k.groups(np as u32, 64) });
-        for (g, d) in blocks.iter().enumerate() {
+        for (g, d) in layout.blocks.iter().enumerate() {
             let u = rows(g as u32);
-            let bind = k.bind(gpu, "schur_blocks", &[(0, &u), (1, &b.row_ptr), (2, &b.col_idx), (3, &b.values), (5, &dof_group), (6, &dof_row), (7, &d.row_block), (8, &d.block_start), (9, &d.block_entries), (10, &d.inverses), (11, &s_hat)]);
+            let bind = k.bind(gpu, "schur_blocks", &[(0, &u), (1, &b.row_ptr), (2, &b.col_idx), (3, &b.values), (5, dof_group), (6, dof_row), (7, &d.row_block), (8, &d.block_start), (9, &d.block_entries), (10, &d.inverses), (11, &s_hat)]);
             dispatches.push(Dispatch { entry: "schur_blocks", bind, groups: k.groups(np as u32, 64) });
         }
-        if let Some((pt, pd)) = targets.pressure_blocks.filter(|(pt, _)| pt.rows() > 0) {
+        if let (Some((pt, pd)), Some(p_failed)) = (&layout.pressure, &tables.pressure_failed) {
             let (entries, count) = (pt.entries() as u32, pt.block_band.len() as u32);
             let pair_rows = |which: u32| gpu.uniform("schur pair rows", &Rows { n: entries, which, pad: [count, 0] });
             let pressure = [(14, &pd.block_start), (15, &pd.block_entries), (16, &pd.block_dofs), (17, &pd.inverses)];
-            let p_failed = gpu.zeros("schur block failed", 4 * count as u64)?;
             let u = pair_rows(0);
-            let mut binds = vec![(0, &u), (1, &b.row_ptr), (2, &b.col_idx), (3, &b.values), (4, a_inv_diag), (5, &dof_group), (18, &p_failed)];
+            let mut binds = vec![(0, &u), (1, &b.row_ptr), (2, &b.col_idx), (3, &b.values), (4, a_inv_diag), (5, dof_group), (18, p_failed)];
             binds.extend(pressure);
             dispatches.push(Dispatch { entry: "schur_pair_jacobi", bind: k.bind(gpu, "schur_pair_jacobi", &binds), groups: k.groups(entries, 64) });
-            for (g, d) in blocks.iter().enumerate() {
+            for (g, d) in layout.blocks.iter().enumerate() {
                 let u = pair_rows(g as u32);
-                let mut binds = vec![(0, &u), (1, &b.row_ptr), (2, &b.col_idx), (3, &b.values), (5, &dof_group), (6, &dof_row), (7, &d.row_block), (8, &d.block_start), (9, &d.block_entries), (10, &d.inverses)];
+                let mut binds = vec![(0, &u), (1, &b.row_ptr), (2, &b.col_idx), (3, &b.values), (5, dof_group), (6, dof_row), (7, &d.row_block), (8, &d.block_start), (9, &d.block_entries), (10, &d.inverses)];
                 binds.extend(pressure);
                 dispatches.push(Dispatch { entry: "schur_pair_blocks", bind: k.bind(gpu, "schur_pair_blocks", &binds), groups: k.groups(entries, 64) });
             }
             let largest = (0..count as usize).map(|b| pt.block_start[b + 1] - pt.block_start[b]).max().unwrap_or(0);
             for first_pivot in (0..largest).step_by(INVERT_STEPS as usize) {
                 let u = pair_rows(first_pivot);
-                let bind = k.bind(gpu, "schur_pair_invert", &[(0, &u), (14, &pd.block_start), (15, &pd.block_entries), (17, &pd.inverses), (18, &p_failed)]);
+                let bind = k.bind(gpu, "schur_pair_invert", &[(0, &u), (14, &pd.block_start), (15, &pd.block_entries), (17, &pd.inverses), (18, p_failed)]);
                 dispatches.push(Dispatch { entry: "schur_pair_invert", bind, groups: k.groups(count, 1) });
             }
             let u = pair_rows(0);
-            let bind = k.bind(gpu, "schur_pair_symmetrize", &[(0, &u), (11, &s_hat), (14, &pd.block_start), (15, &pd.block_entries), (16, &pd.block_dofs), (17, &pd.inverses), (18, &p_failed), (19, &failures)]);
+            let bind = k.bind(gpu, "schur_pair_symmetrize", &[(0, &u), (11, &s_hat), (14, &pd.block_start), (15, &pd.block_entries), (16, &pd.block_dofs), (17, &pd.inverses), (18, p_failed), (19, &failures)]);
             dispatches.push(Dispatch { entry: "schur_pair_symmetrize", bind, groups: k.groups(entries, 64) });
         }
-        let mut patch_into = |pairs: &[[u32; 2]], invert: bool, table: &wgpu::Buffer| -> Result<()> {
-            if pairs.is_empty() {
-                return Ok(());
+        let mut patch_into = |pairs: &Option<(wgpu::Buffer, u32)>, invert: bool, table: &wgpu::Buffer| {
+            if let Some((p, n)) = pairs {
+                let u = gpu.uniform("schur patch", &Rows { n: *n, which: invert as u32, pad: [0; 2] });
+                let bind = k.bind(gpu, "schur_patch", &[(0, &u), (11, &s_hat), (12, p), (13, table)]);
+                dispatches.push(Dispatch { entry: "schur_patch", bind, groups: k.groups(*n, 64) });
             }
-            let u = gpu.uniform("schur patch", &Rows { n: pairs.len() as u32, which: invert as u32, pad: [0; 2] });
-            let p = gpu.upload("schur patch pairs", pairs)?;
-            let bind = k.bind(gpu, "schur_patch", &[(0, &u), (11, &s_hat), (12, &p), (13, table)]);
-            dispatches.push(Dispatch { entry: "schur_patch", bind, groups: k.groups(pairs.len() as u32, 64) });
-            Ok(())
         };
-        patch_into(&patch.mass_inverse, true, targets.mass_inverse)?;
+        patch_into(&tables.mass_inverse, true, targets.mass_inverse);
         if let Some((values, inv_diag)) = targets.laplacian {
-            patch_into(&patch.laplacian_diagonal, false, values)?;
+            patch_into(&tables.laplacian, false, values);
             if let Some(inv_diag) = inv_diag {
-                let rows: Vec<[u32; 2]> = patch.laplacian_diagonal.iter().map(|&[_, i]| [i, i]).collect();
-                patch_into(&rows, true, inv_diag)?;
+                patch_into(&tables.laplacian_rows, true, inv_diag);
             }
         }
         Ok(DeviceSchur { dispatches, failures })

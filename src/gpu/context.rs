@@ -81,6 +81,8 @@ pub struct Gpu {
     peak_buffer_bytes: std::sync::atomic::AtomicU64,
     /// Read-backs so far: each one waits for the queue to drain.
     read_backs: std::sync::atomic::AtomicU64,
+    /// Bytes of the storage and read-back buffers made so far (what a step allocates).
+    made_buffer_bytes: std::sync::atomic::AtomicU64,
 }
 
 impl Gpu {
@@ -124,7 +126,7 @@ impl Gpu {
         device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| f.lock().unwrap().push(e.to_string())));
         let f = failures.clone();
         device.set_device_lost_callback(move |reason, msg| f.lock().unwrap().push(format!("device lost ({reason:?}): {msg}")));
-        Ok(Gpu { device, queue, adapter: summary, limits, failures, peak_buffer_bytes: Default::default(), read_backs: Default::default() })
+        Ok(Gpu { device, queue, adapter: summary, limits, failures, peak_buffer_bytes: Default::default(), read_backs: Default::default(), made_buffer_bytes: Default::default() })
     }
 
     /// Whether the device runs f64 in WGSL (SHADER_F64, requested whenever the adapter has it).
@@ -151,9 +153,15 @@ impl Gpu {
         self.device.get_internal_counters().hal.buffer_memory.read().max(0) as u64
     }
 
-    /// Notes the memory after an allocation: the peak is always at one.
-    pub(super) fn note_allocation(&self) {
+    /// Notes an allocation of `bytes` and the memory after it: the peak is always at one.
+    pub(super) fn note_allocation(&self, bytes: u64) {
+        self.made_buffer_bytes.fetch_add(bytes, std::sync::atomic::Ordering::Relaxed);
         self.peak_buffer_bytes.fetch_max(self.buffer_bytes(), std::sync::atomic::Ordering::Relaxed);
+    }
+
+    /// Bytes of the storage and read-back buffers made since the device was opened.
+    pub fn made_buffer_bytes(&self) -> u64 {
+        self.made_buffer_bytes.load(std::sync::atomic::Ordering::Relaxed)
     }
 
     /// The most device memory allocated to buffers at once since the device was opened.

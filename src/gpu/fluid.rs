@@ -20,14 +20,14 @@
 use super::backflow::DeviceBackflow;
 use super::bodies::{DeviceBodies, RigidParts};
 use super::cover::{CoverParticles, CoverSetup, DeviceCover};
-use super::cluster::{DeviceSchur, SchurTargets};
+use super::cluster::{ClusterLayout, DeviceSchur, SchurTargets};
 use super::contact::DeviceProjection;
 use super::kernels::Dispatch;
 use super::locate::{MeshBuffers, MeshTables};
 use super::ops::{run, Ops};
 use super::aggregation::Hierarchy;
 use super::multigrid::DeviceHierarchy;
-use super::pcg::{reduction_slices, DeviceBlocks, DeviceCsr, Pcg};
+use super::pcg::{reduction_slices, DeviceCsr, Pcg};
 use super::penalized::{DevicePenalized, PenalizedMesh, PenalizedTargets};
 use super::history::{DeviceHistory, HistoryMesh, HistoryScales};
 use super::buffers::{f64_per_binding, SplitValues};
@@ -231,13 +231,20 @@ pub struct GpuFluid {
     laplacian_hierarchy: Option<DeviceHierarchy>,
     /// (rows, nonzeros) of a Laplacian without a hierarchy, and why: not tried again each step.
     laplacian_uncoarsened: Option<((usize, usize), String)>,
-    /// The host's last export of a particle step (its tables), kept while the particles stay
-    /// within `settings.table_drift` of where it covered them; the smallest element size.
-    host_tables: Option<crate::cpu::StepOperators>,
+    /// The host's last export of a particle step (its tables) and its blocks on the device,
+    /// kept while the particles stay within `settings.table_drift` of where it covered them;
+    /// the smallest element size.
+    host_tables: Option<KeptTables>,
     h_min: f64,
     /// Particle steps so far, and the host's exports among them (each reads the particles back).
     pub particle_steps: usize,
     pub table_exports: usize,
+}
+
+/// A host export and its blocks on the device, for the steps that keep them.
+struct KeptTables {
+    ops: crate::cpu::StepOperators,
+    layout: ClusterLayout,
 }
 
 /// The particle-free system (structure and f64 values) and its blocks A, Bᵀ, B on the device,
@@ -471,6 +478,11 @@ impl GpuFluid {
         self.gpu.peak_buffer_bytes()
     }
 
+    /// Bytes of buffers its device has made so far.
+    pub fn made_buffer_bytes(&self) -> u64 {
+        self.gpu.made_buffer_bytes()
+    }
+
     pub fn adapter_name(&self) -> &str {
         &self.gpu.adapter.name
     }
@@ -495,19 +507,32 @@ impl GpuFluid {
         // begin_step dropped the host's tables where they no longer hold.
         let kept = self.host_tables.take();
         let fresh = kept.is_none();
-        let ops = match kept {
+        let KeptTables { ops, layout } = match kept {
             Some(t) => t,
-            None => self.host.step_operators(self.step)?,
+            None => {
+                let ops = self.host.step_operators(self.step)?;
+                let layout = self.cluster_layout(&ops)?;
+                KeptTables { ops, layout }
+            }
         };
         if fresh && self.bodies.is_some() {
             self.table_exports += 1;
         }
         // The device's cover is checked against the host's where both cover the same disks.
-        self.build_device_step(&ops, &ops, fresh && self.table_margin() == 0.0)?;
+        self.build_device_step(&ops, &layout, &ops, fresh && self.table_margin() == 0.0)?;
         if self.bodies.is_some() && self.table_margin() > 0.0 {
-            self.host_tables = Some(ops);
+            self.host_tables = Some(KeptTables { ops, layout });
         }
         Ok(())
+    }
+
+    /// The block-Jacobi groups and Schur blocks of `ops`, on the device.
+    pub(super) fn cluster_layout(&self, ops: &crate::cpu::StepOperators) -> Result<ClusterLayout> {
+        let blocks = match self.settings.block_jacobi {
+            true => &ops.blocks[..],
+            false => &[],
+        };
+        ClusterLayout::new(&self.gpu, blocks, &ops.b, ops.schur_patch.as_ref(), self.settings.schur_blocks)
     }
 
     /// How far the host's tables let a particle move before they are made again (m).
@@ -523,7 +548,7 @@ impl GpuFluid {
     /// (one scalar read back).
     fn host_tables_hold(&self) -> Result<bool> {
         let (Some(t), Some(b)) = (&self.host_tables, &self.bodies) else { return Ok(false) };
-        if t.mass_factor != self.mass_factor() || self.table_margin() <= 0.0 {
+        if t.ops.mass_factor != self.mass_factor() || self.table_margin() <= 0.0 {
             return Ok(false);
         }
         Ok(b.drift(&self.gpu, &self.kernels)? <= self.table_margin())
@@ -544,12 +569,12 @@ impl GpuFluid {
     }
 
     /// The device step that corrects with the saddle point of `solve` (its A, Bᵀ, B and
-    /// preconditioners) the residual of `residual` (its f64 system, right-hand side and
+    /// preconditioners, whose blocks are `layout`'s) the residual of `residual` (its f64 system, right-hand side and
     /// history load): the same operators for a transient step, the pseudo-time preconditioner
     /// and the steady operator for a steady solve.
     /// `check_cover`: the host exported `solve` from its cover of the particles where they
     /// are, which the device's cover must then match.
-    pub(super) fn build_device_step(&mut self, solve: &crate::cpu::StepOperators, residual: &crate::cpu::StepOperators, check_cover: bool) -> Result<()> {
+    pub(super) fn build_device_step(&mut self, solve: &crate::cpu::StepOperators, layout: &ClusterLayout, residual: &crate::cpu::StepOperators, check_cover: bool) -> Result<()> {
         self.refresh_laplacian_hierarchy(solve.pressure_laplacian.as_ref());
         let (gpu, k) = (&self.gpu, &self.kernels);
         let (nv, np) = (self.nv, self.np);
@@ -569,12 +594,7 @@ impl GpuFluid {
             }
             None => (upload_csr(gpu, &solve.a)?, upload_csr(gpu, &solve.bt)?, upload_csr(gpu, &solve.b)?, None, gpu.upload("inv_diag", &solve.a.inverse_diagonal())?),
         };
-        let groups = match self.settings.block_jacobi {
-            true => crate::gpu::twins::BlockTables::groups(&solve.blocks, gpu.max_binding_bytes()),
-            false => Vec::new(),
-        };
-        let device_blocks = groups.iter().map(|t| DeviceBlocks::upload(gpu, t)).collect::<Result<Vec<_>>>()?;
-        let pcg_a = Pcg::with_device_blocks(gpu, k, &a, inv_diag, &device_blocks)?;
+        let pcg_a = Pcg::with_device_blocks(gpu, k, &a, inv_diag, &layout.blocks)?;
         let (rhs_v, rhs_p) = (vec("rhs v", nv)?, vec("rhs p", np)?);
         let (tmp_v, du, dp, r, z, d, sd) = (vec("tmp v", nv)?, vec("du", nv)?, vec("dp", np)?, vec("r", np)?, vec("z", np)?, vec("d", np)?, vec("Sd", np)?);
         let (corr_v, corr_p) = (vec("correction rhs v", nv)?, vec("correction rhs p", np)?);
@@ -623,18 +643,11 @@ impl GpuFluid {
             _ => None,
         };
         let minv = gpu.upload("pressure mass inverse", &solve.pressure_mass_inverse)?;
-        let pressure_blocks = match (&solve.schur_patch, self.settings.schur_blocks) {
-            (Some(patch), true) => {
-                let t = super::cluster::schur_block_tables(&solve.b, &groups, patch, gpu.max_binding_bytes());
-                let d = DeviceBlocks::upload(gpu, &t)?;
-                Some((t, d))
-            }
-            _ => None,
-        };
-        if let Some(patch) = &solve.schur_patch {
-            let targets = SchurTargets { mass_inverse: &minv, laplacian: laplacian.as_ref().map(|l| (&l.values, pcg_l.as_ref().map(|p| &p.inv_diag))), pressure_blocks: pressure_blocks.as_ref().map(|(t, d)| (t, d)) };
-            self.last_block_failures = DeviceSchur::new(gpu, k, &a, &pcg_a.inv_diag, &b, &groups, &device_blocks, patch, targets)?.run(gpu, k)?;
+        if solve.schur_patch.is_some() {
+            let targets = SchurTargets { mass_inverse: &minv, laplacian: laplacian.as_ref().map(|l| (&l.values, pcg_l.as_ref().map(|p| &p.inv_diag))) };
+            self.last_block_failures = DeviceSchur::new(gpu, k, (&a, &pcg_a.inv_diag), &b, layout, targets)?.run(gpu, k)?;
         }
+        let pressure_blocks = layout.pressure.as_ref();
         // The levels from this step's Laplacian, once its ŝ rows are written.
         if let Some((mg, l)) = multigrid {
             run(gpu, k, &[&mg.setup(gpu, k, l)]);
@@ -719,7 +732,7 @@ impl GpuFluid {
             refinement.set_patch(gpu, k, &table.system_index, base, &b.term, assembled_here)?;
             assemble.push(b.dispatch);
         }
-        self.device_step = Some(DeviceStep { mass_factor: residual.mass_factor, pcg_a, pcg_l, outer, check, staging: gpu.staging(4 * slot::COUNT as u64), advect, assemble, rhs_v: rhs_v.clone(), start, after_first_solve, first_direction, direction_rhs, update, next_direction, precondition_before, precondition_after, rhs_norm, correction_norm, keep_previous, multigrid: multigrid.is_some(), schur_blocks: pressure_blocks.as_ref().map_or((0, 0, 0), |(t, _)| (t.block_band.len(), t.rows(), (0..t.block_band.len()).map(|b| (t.block_start[b + 1] - t.block_start[b]) as usize).max().unwrap_or(0))) });
+        self.device_step = Some(DeviceStep { mass_factor: residual.mass_factor, pcg_a, pcg_l, outer, check, staging: gpu.staging(4 * slot::COUNT as u64), advect, assemble, rhs_v: rhs_v.clone(), start, after_first_solve, first_direction, direction_rhs, update, next_direction, precondition_before, precondition_after, rhs_norm, correction_norm, keep_previous, multigrid: multigrid.is_some(), schur_blocks: pressure_blocks.map_or((0, 0, 0), |(t, _)| (t.block_band.len(), t.rows(), (0..t.block_band.len()).map(|b| (t.block_start[b + 1] - t.block_start[b]) as usize).max().unwrap_or(0))) });
         self.refinement = Some(refinement);
         Ok(())
     }

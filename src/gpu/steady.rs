@@ -63,7 +63,8 @@ impl GpuFluid {
         self.choose_block_export();
         let residual = self.host.step_operators(self.step)?;
         let preconditioner = self.host.pseudo_time_operators(self.step, 1.0 / self.pseudo_time_step())?;
-        self.build_device_step(&preconditioner, &residual, true)?;
+        let layout = self.cluster_layout(&preconditioner)?;
+        self.build_device_step(&preconditioner, &layout, &residual, true)?;
         let mut refine = self.refinement.take().expect("prepared");
         // A correction only needs to be good to the next iterate's residual: looser than a
         // transient step's solve.
