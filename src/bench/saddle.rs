@@ -347,8 +347,8 @@ impl SchurBlocks {
         }
         let mut groups = vec![Vec::new(); bj.blocks.len()];
         for i in (0..s.b.n_rows()).filter(|&i| s.particle_vertices[i] || s.obstacle_vertices[i]) {
-            let blocks = (s.b.row_ptr[i]..s.b.row_ptr[i + 1]).map(|k| owner[s.b.col[k]]).filter(|&b| b != usize::MAX);
-            if let Some(b) = crate::gpu::cluster_twins::most_common(blocks) {
+            let mut blocks: Vec<usize> = (s.b.row_ptr[i]..s.b.row_ptr[i + 1]).map(|k| owner[s.b.col[k]]).filter(|&b| b != usize::MAX).collect();
+            if let Some(b) = crate::gpu::cluster_twins::most_common(&mut blocks) {
                 groups[b].push(i);
             }
         }

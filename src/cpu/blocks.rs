@@ -39,39 +39,40 @@ impl PenalizedBlock {
     }
 }
 
+/// Runs `work(index, item)` on every item, the items shared out in runs across the threads.
+fn for_each_shared<T: Send>(items: &mut [T], work: impl Fn(usize, &mut T) + Sync) {
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(items.len()).max(1);
+    // At least one per thread: a scene with nothing penalized has no blocks.
+    let per_thread = items.len().div_ceil(threads).max(1);
+    std::thread::scope(|s| {
+        for (t, run) in items.chunks_mut(per_thread).enumerate() {
+            let work = &work;
+            s.spawn(move || run.iter_mut().enumerate().for_each(|(k, item)| work(t * per_thread + k, item)));
+        }
+    });
+}
+
 impl CpuFluid {
     /// The blocks of A (as last assembled, boundary rows applied) with their half band in `a`
     /// (A's f32 copy) and, with `inverses`, their dense inverses.
     pub(super) fn penalized_blocks(&self, dirichlet: &[bool], a: &Csr32, inverses: bool) -> Vec<PenalizedBlock> {
         let chunks: Vec<Vec<usize>> = self.penalized_clusters().iter().flat_map(|elements| self.cluster_chunks(elements, dirichlet, MAX_BLOCK)).collect();
-        let mut local = vec![u32::MAX; a.n_rows()];
-        let bands: Vec<u32> = chunks
-            .iter()
-            .map(|dofs| {
-                dofs.iter().enumerate().for_each(|(i, &d)| local[d] = i as u32);
-                let band = crate::gpu::cluster_twins::block_band(&a.row_ptr, &a.col_idx, &dofs.iter().map(|&d| d as u32).collect::<Vec<_>>(), |c| Some(local[c as usize]).filter(|&l| l != u32::MAX));
-                dofs.iter().for_each(|&d| local[d] = u32::MAX);
-                band
-            })
-            .collect();
+        // The chunks are disjoint: one table gives every unknown's block and place in it.
+        let mut place = vec![(u32::MAX, 0u32); a.n_rows()];
+        for (b, dofs) in chunks.iter().enumerate() {
+            dofs.iter().enumerate().for_each(|(i, &d)| place[d] = (b as u32, i as u32));
+        }
+        // The bands took a seventh of the host's export at 1,000 disks, and the inverses
+        // dominate it where the host computes them (pipe-100: 80 blocks of up to 1,090
+        // unknowns): both are shared out across threads.
+        let mut bands = vec![0u32; chunks.len()];
+        for_each_shared(&mut bands, |b, band| {
+            let dofs: Vec<u32> = chunks[b].iter().map(|&d| d as u32).collect();
+            *band = crate::gpu::cluster_twins::block_band(&a.row_ptr, &a.col_idx, &dofs, |c| Some(place[c as usize]).filter(|p| p.0 == b as u32).map(|p| p.1));
+        });
         let mut inverses_f64: Vec<Option<Vec<f64>>> = vec![None; chunks.len()];
         if inverses {
-            // The inverses dominate the host's export (pipe-100: 80 blocks of up to 1,090
-            // unknowns): the blocks are shared out across threads.
-            let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(chunks.len()).max(1);
-            // At least one per thread: a scene with nothing penalized has no blocks.
-            let per_thread = chunks.len().div_ceil(threads).max(1);
-            std::thread::scope(|s| {
-                for (t, out) in inverses_f64.chunks_mut(per_thread).enumerate() {
-                    let first = t * per_thread;
-                    let chunks = &chunks;
-                    s.spawn(move || {
-                        for (k, slot) in out.iter_mut().enumerate() {
-                            *slot = self.block_inverse(&chunks[first + k]);
-                        }
-                    });
-                }
-            });
+            for_each_shared(&mut inverses_f64, |b, slot| *slot = self.block_inverse(&chunks[b]));
         }
         // A block the host could not invert is left to point Jacobi.
         chunks

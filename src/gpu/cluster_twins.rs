@@ -183,16 +183,20 @@ pub fn schur_patch(s_hat: &[f32], pairs: &[[u32; 2]], invert: bool, out: &mut [f
 /// more than `max_rows` vertices keep the diagonal ŝ, and so do those past `max_entries` in all.
 /// As BlockTables over pressure rows (inverses empty: the device writes them).
 pub fn pressure_blocks(b: &crate::cpu::Csr32, particle_vertices: &[u32], groups: &[super::twins::BlockTables], dof_group: &[u32], dof_row: &[u32], max_rows: usize, max_entries: usize) -> super::twins::BlockTables {
-    let mut by_owner: std::collections::BTreeMap<(u32, u32), Vec<u32>> = Default::default();
+    // (owner, vertex), sorted by owner (stable: each block's vertices in the given order).
+    let mut owned: Vec<((u32, u32), u32)> = Vec::with_capacity(particle_vertices.len());
+    let mut keys = Vec::new();
     for &i in particle_vertices {
-        let blocks = (b.row_ptr[i as usize] as usize..b.row_ptr[i as usize + 1] as usize).map(|e| b.col_idx[e] as usize).filter(|&k| (dof_group[k] as usize) < groups.len()).map(|k| (dof_group[k], groups[dof_group[k] as usize].row_block[dof_row[k] as usize]));
-        if let Some(owner) = most_common(blocks) {
-            by_owner.entry(owner).or_default().push(i);
+        keys.clear();
+        keys.extend((b.row_ptr[i as usize] as usize..b.row_ptr[i as usize + 1] as usize).map(|e| b.col_idx[e] as usize).filter(|&k| (dof_group[k] as usize) < groups.len()).map(|k| (dof_group[k], groups[dof_group[k] as usize].row_block[dof_row[k] as usize])));
+        if let Some(owner) = most_common(&mut keys) {
+            owned.push((owner, i));
         }
     }
+    owned.sort_by_key(|e| e.0);
     let mut blocks = Vec::new();
     let mut entries = 0;
-    for rows in by_owner.into_values().filter(|r| r.len() <= max_rows) {
+    for rows in owned.chunk_by(|x, y| x.0 == y.0).map(|run| run.iter().map(|e| e.1).collect::<Vec<u32>>()).filter(|r| r.len() <= max_rows) {
         if entries + rows.len() * rows.len() > max_entries {
             continue;
         }
@@ -204,10 +208,14 @@ pub fn pressure_blocks(b: &crate::cpu::Csr32, particle_vertices: &[u32], groups:
 
 /// The key met most often (ties: the smallest), None for none: the velocity block a Schur
 /// block's vertex joins, from the blocks of its B row's unknowns.
-pub fn most_common<K: Ord + Copy>(keys: impl Iterator<Item = K>) -> Option<K> {
-    let mut count: std::collections::BTreeMap<K, usize> = Default::default();
-    keys.for_each(|k| *count.entry(k).or_insert(0) += 1);
-    count.iter().rev().max_by_key(|e| *e.1).map(|e| *e.0)
+/// (`keys` is sorted in place.)
+pub fn most_common<K: Ord + Copy>(keys: &mut [K]) -> Option<K> {
+    keys.sort_unstable();
+    // Runs in ascending order: only a strictly longer run replaces the best.
+    keys.chunk_by(|a, b| a == b).fold(None, |best: Option<&[K]>, run| match best {
+        Some(b) if b.len() >= run.len() => Some(b),
+        _ => Some(run),
+    }).map(|run| run[0])
 }
 
 /// The pressure rows (i, j) of each dense entry of the pressure blocks `p`, in entry order.
@@ -350,5 +358,16 @@ mod tests {
         let (inv, ok) = cluster_inverse(&rp, &ci, &v, &[0, 1], 1, Some);
         assert!(!ok);
         assert_eq!(inv, vec![1.0, 0.0, 0.0, 1.0]);
+    }
+
+    /// A vertex joins the block most of its unknowns are in; a tie goes to the smallest.
+    #[test]
+    fn most_common_takes_the_most_frequent_then_the_smallest() {
+        assert_eq!(most_common::<u32>(&mut []), None);
+        assert_eq!(most_common(&mut [7]), Some(7));
+        assert_eq!(most_common(&mut [(2, 5), (1, 9), (2, 5), (1, 9), (0, 3)]), Some((1, 9)));
+        assert_eq!(most_common(&mut [4, 3, 4, 3, 3, 9, 9, 9]), Some(3));
+        assert_eq!(most_common(&mut [5, 1, 5, 2, 5, 1, 1]), Some(1));
+        assert_eq!(most_common(&mut [8, 6, 8, 6, 8]), Some(8));
     }
 }
