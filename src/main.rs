@@ -347,7 +347,7 @@ fn run() -> Result<ExitCode> {
             } else {
                 println!("{}", r.note);
                 let gpu_title = format!("contact stages on the device ({})", r.gpu_adapter.as_deref().unwrap_or("none: add --gpu"));
-                for (title, points, slopes) in [("contact stages (CPU)", &r.contact, &r.contact_slopes), (gpu_title.as_str(), &r.gpu_contact, &r.gpu_contact_slopes), ("full steps (CPU)", &r.full_step, &r.full_step_slopes), ("full steps on the device", &r.gpu_full_step, &r.gpu_full_step_slopes)] {
+                for (title, points, slopes) in [("contact stages (CPU)", &r.contact, &r.contact_slopes), (gpu_title.as_str(), &r.gpu_contact, &r.gpu_contact_slopes), ("full steps (CPU)", &r.full_step, &r.full_step_slopes), ("full steps on the device", &r.gpu_full_step, &r.gpu_full_step_slopes), ("the host's share of a GPU step that makes the tables", &r.host_share, &r.host_share_slopes)] {
                     println!("{title}:");
                     for p in points.iter() {
                         let mut list: Vec<String> = p.seconds.iter().map(|(k, v)| format!("{k} {v:.3e}")).collect();

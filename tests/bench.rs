@@ -74,7 +74,7 @@ fn scale_bench_writes_its_json_with_slopes() {
     let out = Command::new(BIN).args(["bench", "scale", "--small", "--json"]).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    for series in ["contact", "full_step"] {
+    for series in ["contact", "full_step", "host_share"] {
         let points = v[series].as_array().unwrap();
         assert!(points.len() >= 2);
         let slopes = v[format!("{series}_slopes")].as_object().unwrap();
@@ -82,6 +82,9 @@ fn scale_bench_writes_its_json_with_slopes() {
         assert!(slopes.values().all(|s| s.as_f64().is_some_and(f64::is_finite)), "{slopes:?}");
     }
     assert!(v["contact_slopes"]["broad_phase"].as_f64().is_some());
+    for stage in ["cover", "export", "block_listing"] {
+        assert!(v["host_share"].as_array().unwrap().iter().all(|p| p["seconds"][stage].as_f64().is_some_and(|s| s > 0.0)), "host share stage {stage}: {}", v["host_share"]);
+    }
 }
 
 #[test]

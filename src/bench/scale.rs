@@ -5,6 +5,7 @@
 
 use crate::backend::{step, StageTimes, Stages};
 use crate::cpu::CpuFluid;
+use crate::gpu::cluster::BlockListing;
 use crate::gpu::contact::{shape_of, ContactLayout, DeviceContact, DeviceProjection};
 use crate::gpu::fluid::GpuFluid;
 use crate::gpu::{AdapterChoice, Gpu, Kernels};
@@ -41,6 +42,9 @@ pub struct ScaleReport {
     /// The same full steps on the device (with `--gpu`).
     pub gpu_full_step: Vec<ScalePoint>,
     pub gpu_full_step_slopes: BTreeMap<String, f64>,
+    /// The host's share of a GPU particle step that makes the preconditioners' tables.
+    pub host_share: Vec<ScalePoint>,
+    pub host_share_slopes: BTreeMap<String, f64>,
     pub note: String,
 }
 
@@ -166,6 +170,40 @@ fn gpu_full_step_point(count: usize) -> Result<ScalePoint> {
     Ok(ScalePoint { particles: count, unknowns: g.host().n_dofs(), seconds, device_peak_bytes: Some(g.peak_buffer_bytes()) })
 }
 
+/// A hardware GPU's storage binding (wgpu caps one at 2 GiB): the block listing's groups.
+const HARDWARE_BINDING_BYTES: u64 = 2 << 30;
+
+/// The host's part of a GPU particle step that makes the tables, on `pipe_scene(count)` with
+/// the export a device with SHADER_F64 asks for (it covers, assembles and factorizes): the
+/// host's cover of the particles, its export of the step's operators and tables, and the
+/// listing of the blocks for the device (BlockListing). Best of three, after a first export
+/// that makes the particle-free matrix.
+fn host_share_point(count: usize) -> Result<ScalePoint> {
+    let mut host = CpuFluid::new(pipe_scene(count)?.problem)?;
+    (host.device_blocks, host.device_assembly, host.device_cover) = (true, true, true);
+    host.cover_particles();
+    host.step_operators(2)?;
+    let mut seconds: BTreeMap<String, f64> = BTreeMap::new();
+    let mut keep = |stage: &str, t: Instant| {
+        let s = t.elapsed().as_secs_f64();
+        let best = seconds.entry(stage.to_string()).or_insert(f64::INFINITY);
+        *best = best.min(s);
+    };
+    for _ in 0..3 {
+        let t = Instant::now();
+        host.cover_particles();
+        keep("cover", t);
+        let t = Instant::now();
+        let ops = host.step_operators(2)?;
+        keep("export", t);
+        let t = Instant::now();
+        let listing = BlockListing::new(&ops.blocks, &ops.b, ops.schur_patch.as_ref(), true, HARDWARE_BINDING_BYTES);
+        keep("block_listing", t);
+        anyhow::ensure!(!listing.groups.is_empty(), "{count} disks: the export has no blocks");
+    }
+    Ok(ScalePoint { particles: count, unknowns: host.n_dofs(), seconds, device_peak_bytes: None })
+}
+
 pub fn bench_scale(small: bool, gpu: Option<&Gpu>) -> Result<ScaleReport> {
     let counts: &[usize] = if small { &[100, 400, 1600] } else { &[100, 1000, 10_000, 100_000] };
     let contact: Vec<ScalePoint> = counts.iter().map(|&n| contact_point(n)).collect();
@@ -178,6 +216,9 @@ pub fn bench_scale(small: bool, gpu: Option<&Gpu>) -> Result<ScaleReport> {
     };
     let steps: &[usize] = if small { &[4, 8] } else { &[25, 50, 100, 200] };
     let full_step: Vec<ScalePoint> = steps.iter().map(|&n| full_step_point(n)).collect::<Result<_>>()?;
+    // pipe-10k's count: its exports peak at 22.9 GB.
+    let host_counts: &[usize] = if small { &[4, 8] } else { &[100, 1000, 10_000] };
+    let host_share: Vec<ScalePoint> = host_counts.iter().map(|&n| host_share_point(n)).collect::<Result<_>>()?;
     let gpu_steps: &[usize] = if small { &[4, 8] } else { &[100, 1000, 10_000] };
     let gpu_full_step: Vec<ScalePoint> = match gpu {
         Some(_) => gpu_steps.iter().map(|&n| gpu_full_step_point(n)).collect::<Result<_>>()?,
@@ -189,10 +230,12 @@ pub fn bench_scale(small: bool, gpu: Option<&Gpu>) -> Result<ScaleReport> {
         gpu_contact,
         gpu_adapter: gpu.map(|g| g.adapter.name.clone()),
         full_step_slopes: slopes(&full_step),
+        host_share_slopes: slopes(&host_share),
+        host_share,
         gpu_full_step_slopes: slopes(&gpu_full_step),
         contact,
         full_step,
         gpu_full_step,
-        note: "Contact series: dense hexagonal packings with random velocities (validate contact-projection's generator), best of three; on the CPU reference and, with --gpu, on the device (broad_phase there is the whole constraint build: grid, constraints, adjacency lists). Full steps: second step of each run, per stage, on the CPU reference and, with --gpu, on the GPU step (its assemble stage holds the host's covering and operator export and, where the device has SHADER_F64, the device's factorization of the block-Jacobi blocks).".into(),
+        note: "Contact series: dense hexagonal packings with random velocities (validate contact-projection's generator), best of three; on the CPU reference and, with --gpu, on the device (broad_phase there is the whole constraint build: grid, constraints, adjacency lists). Full steps: second step of each run, per stage, on the CPU reference and, with --gpu, on the GPU step (its assemble stage holds the host's covering and operator export and, where the device has SHADER_F64, the device's factorization of the block-Jacobi blocks). Host share: what the host does at a GPU particle step that makes the preconditioners' tables (every step at solver.gpu_table_drift = 0), with a device that covers, assembles and factorizes: cover, export, block listing; best of three, no device needed.".into(),
     })
 }

@@ -68,8 +68,8 @@ pub const MAX_SCHUR_BLOCK: usize = 1024;
 /// setup reads from them (the unknowns' group and row, each group's bands and f64 work space,
 /// the Cahouet–Chabard entries ŝ goes into). Made once per host export and kept with it
 /// (`solver.gpu_table_drift`): a step that keeps the host's tables neither recomputes nor
-/// uploads them (pipe-10k: 0.23 s of host work per step on 2 cores, and about 10 GB of buffers
-/// made again). Every buffer the setup writes is rewritten in full at each run.
+/// uploads them (pipe-10k: 0.23 s of host work per step on 2 cores, and an estimated 9 GB of
+/// buffers made again). Every buffer the setup writes is rewritten in full at each run.
 pub struct ClusterLayout {
     pub groups: Vec<BlockTables>,
     pub blocks: Vec<DeviceBlocks>,
@@ -103,12 +103,19 @@ struct FactorTables {
     largest: u32,
 }
 
-impl ClusterLayout {
-    /// From an export's blocks: in groups of one storage binding each, and, with `patch` (the
-    /// device computes the inverses) and `schur_blocks`, the Schur blocks over its particle and
-    /// obstacle vertices.
-    pub fn new(gpu: &Gpu, blocks: &[crate::cpu::Block], b: &crate::cpu::Csr32, patch: Option<&SchurPatch>, schur_blocks: bool) -> Result<ClusterLayout> {
-        let max_bytes = gpu.max_binding_bytes();
+/// The host's part of a ClusterLayout: the groups of blocks within one storage binding each,
+/// and with a patch the unknowns' group and row and the Schur blocks.
+pub struct BlockListing {
+    pub groups: Vec<BlockTables>,
+    pub pressure: Option<BlockTables>,
+    /// Per velocity unknown its group (or NO_GROUP, DIRICHLET) and row (with a patch).
+    pub dofs: Option<(Vec<u32>, Vec<u32>)>,
+}
+
+impl BlockListing {
+    /// From an export's blocks: with `patch` (the device computes the inverses) and
+    /// `schur_blocks`, the Schur blocks over its particle and obstacle vertices too.
+    pub fn new(blocks: &[crate::cpu::Block], b: &crate::cpu::Csr32, patch: Option<&SchurPatch>, schur_blocks: bool, max_bytes: u64) -> BlockListing {
         let groups = BlockTables::groups(blocks, max_bytes);
         let dofs = patch.map(|p| dof_tables(&groups, &p.dirichlet));
         let pressure = match (patch, &dofs) {
@@ -118,20 +125,28 @@ impl ClusterLayout {
             }
             _ => None,
         };
-        Self::upload(gpu, groups, pressure, patch.zip(dofs))
+        BlockListing { groups, pressure, dofs }
+    }
+}
+
+impl ClusterLayout {
+    /// BlockListing::new's tables, on the device.
+    pub fn new(gpu: &Gpu, blocks: &[crate::cpu::Block], b: &crate::cpu::Csr32, patch: Option<&SchurPatch>, schur_blocks: bool) -> Result<ClusterLayout> {
+        Self::upload(gpu, BlockListing::new(blocks, b, patch, schur_blocks, gpu.max_binding_bytes()), patch)
     }
 
     /// From tables made elsewhere (the kernels' tests): `patch` where the device computes the
     /// inverses.
     pub fn from_tables(gpu: &Gpu, groups: Vec<BlockTables>, pressure: Option<BlockTables>, patch: Option<&SchurPatch>) -> Result<ClusterLayout> {
         let dofs = patch.map(|p| dof_tables(&groups, &p.dirichlet));
-        Self::upload(gpu, groups, pressure, patch.zip(dofs))
+        Self::upload(gpu, BlockListing { groups, pressure, dofs }, patch)
     }
 
-    fn upload(gpu: &Gpu, groups: Vec<BlockTables>, pressure: Option<BlockTables>, setup: Option<(&SchurPatch, (Vec<u32>, Vec<u32>))>) -> Result<ClusterLayout> {
+    fn upload(gpu: &Gpu, listing: BlockListing, patch: Option<&SchurPatch>) -> Result<ClusterLayout> {
+        let BlockListing { groups, pressure, dofs } = listing;
         let blocks = groups.iter().map(|t| DeviceBlocks::upload(gpu, t)).collect::<Result<Vec<_>>>()?;
         let pressure = pressure.map(|t| DeviceBlocks::upload(gpu, &t).map(|d| (t, d))).transpose()?;
-        let setup = match setup {
+        let setup = match patch.zip(dofs) {
             Some((patch, (dof_group, dof_row))) => {
                 let factor = groups.iter().map(|t| FactorTables::upload(gpu, t)).collect::<Result<Vec<_>>>()?;
                 let pressure_failed = match &pressure {
