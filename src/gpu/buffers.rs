@@ -11,6 +11,7 @@ pub const STORAGE: wgpu::BufferUsages = wgpu::BufferUsages::STORAGE.union(wgpu::
 /// pipe-10k's is 3.0 GB where wgpu caps a Vulkan binding at 2 GiB), in two buffers: values [0, split) in
 /// `lo`, [split, len) in `hi`. Kernels pick the buffer by index; where the values fit one
 /// binding `hi` is a 16-byte stand-in (never the same buffer: both may be written).
+#[derive(Clone)]
 pub struct SplitValues {
     pub lo: wgpu::Buffer,
     pub hi: wgpu::Buffer,
@@ -38,6 +39,13 @@ impl SplitValues {
     /// A copy made on the device.
     pub fn duplicate(&self, gpu: &Gpu, label: &str) -> Result<SplitValues> {
         Ok(SplitValues { lo: gpu.duplicate(label, &self.lo)?, hi: gpu.duplicate(label, &self.hi)?, split: self.split, len: self.len })
+    }
+
+    /// Overwrites these values with `source`'s (the same split), on the device.
+    pub fn copy_from(&self, gpu: &Gpu, source: &SplitValues) {
+        assert!(self.split == source.split && self.len == source.len, "copy between values of different splits");
+        gpu.copy(&source.lo, &self.lo);
+        gpu.copy(&source.hi, &self.hi);
     }
 
     /// All the values, read back (tests and checks; never inside a solve).
@@ -76,8 +84,14 @@ impl Gpu {
     /// A new buffer with `source`'s contents, copied on the device.
     pub fn duplicate(&self, label: &str, source: &wgpu::Buffer) -> Result<wgpu::Buffer> {
         let copy = self.zeros(label, source.size())?;
-        self.submit(|enc| enc.copy_buffer_to_buffer(source, 0, &copy, 0, source.size()));
+        self.copy(source, &copy);
         Ok(copy)
+    }
+
+    /// Overwrites `target` with `source` (of the same size), on the device, in queue order.
+    pub fn copy(&self, source: &wgpu::Buffer, target: &wgpu::Buffer) {
+        assert_eq!(source.size(), target.size(), "a copy between buffers of different sizes");
+        self.submit(|enc| enc.copy_buffer_to_buffer(source, 0, target, 0, source.size()));
     }
 
     pub fn zeros(&self, label: &str, bytes: u64) -> Result<wgpu::Buffer> {

@@ -257,12 +257,28 @@ struct DeviceBase {
     k: DeviceSystem,
     /// A's inverse diagonal (the particle-free one: the assembly rewrites the rows it touches).
     inv_diag: wgpu::Buffer,
+    /// The step's A values, K and inverse diagonal, which the assembly adds the particles'
+    /// share to: made once, refilled from the particle-free ones at each particle step
+    /// (pipe-10k: about 4 GB not made again per step).
+    step_copy: (wgpu::Buffer, DeviceSystem, wgpu::Buffer),
 }
 
 impl DeviceBase {
     fn upload(gpu: &Gpu, ops: &crate::cpu::StepOperators, per_binding: usize) -> Result<DeviceBase> {
         let k = DeviceSystem::upload(gpu, &ops.system.row_ptr, &ops.system.col_idx, &ops.system_f64, per_binding)?;
-        Ok(DeviceBase { system: ops.system.clone(), a: upload_csr(gpu, &ops.a)?, bt: upload_csr(gpu, &ops.bt)?, b: upload_csr(gpu, &ops.b)?, k, inv_diag: gpu.upload("inv_diag", &ops.a.inverse_diagonal())? })
+        let (a, inv_diag) = (upload_csr(gpu, &ops.a)?, gpu.upload("inv_diag", &ops.a.inverse_diagonal())?);
+        let step_copy = (gpu.duplicate("A values", &a.values)?, k.duplicate(gpu)?, gpu.duplicate("inv_diag", &inv_diag)?);
+        Ok(DeviceBase { system: ops.system.clone(), a, bt: upload_csr(gpu, &ops.bt)?, b: upload_csr(gpu, &ops.b)?, k, inv_diag, step_copy })
+    }
+
+    /// The step's copies, refilled with the particle-free values (in queue order: after every
+    /// use by the step before).
+    fn refilled(&self, gpu: &Gpu) -> (DeviceCsr, DeviceSystem, wgpu::Buffer) {
+        let (a_values, k, inv_diag) = &self.step_copy;
+        gpu.copy(&self.a.values, a_values);
+        k.values.copy_from(gpu, &self.k.values);
+        gpu.copy(&self.inv_diag, inv_diag);
+        (DeviceCsr { values: a_values.clone(), ..self.a.clone() }, k.clone(), inv_diag.clone())
     }
 }
 
@@ -589,8 +605,8 @@ impl GpuFluid {
                     self.base = Some(DeviceBase::upload(gpu, solve, per_binding)?);
                 }
                 let base = self.base.as_ref().expect("uploaded");
-                let a = DeviceCsr { values: gpu.duplicate("A values", &base.a.values)?, ..base.a.clone() };
-                (a, base.bt.clone(), base.b.clone(), Some(base.k.duplicate(gpu)?), gpu.duplicate("inv_diag", &base.inv_diag)?)
+                let (a, k, inv_diag) = base.refilled(gpu);
+                (a, base.bt.clone(), base.b.clone(), Some(k), inv_diag)
             }
             None => (upload_csr(gpu, &solve.a)?, upload_csr(gpu, &solve.bt)?, upload_csr(gpu, &solve.b)?, None, gpu.upload("inv_diag", &solve.a.inverse_diagonal())?),
         };

@@ -26,6 +26,7 @@ pub struct RefineParams {
 }
 
 /// K on the device: its structure and its f64 values (split over two bindings where large).
+#[derive(Clone)]
 pub struct DeviceSystem {
     pub row_ptr: wgpu::Buffer,
     pub col_idx: wgpu::Buffer,
