@@ -50,6 +50,9 @@ pub struct CompareStep {
     /// Where those elements were covered: "device" (cover.wgsl, from the device's positions)
     /// or "host" (the host's cover, exported); "" where the host assembled.
     pub gpu_cover_place: &'static str,
+    /// Host seconds of this step on the preconditioners' tables (the particles read back,
+    /// covered and exported, the blocks listed and uploaded; 0 where the tables were kept).
+    pub gpu_host_table_seconds: f64,
 }
 
 #[derive(Debug, Serialize)]
@@ -103,7 +106,7 @@ pub fn compare_with(scene: &Scene, steps: usize, gpu: Gpu, settings: crate::gpu:
     };
     let rounds = if steady.is_some() { 1 } else { steps };
     for _ in 0..rounds {
-        let read_backs_before = dev.read_backs();
+        let (read_backs_before, host_tables_before) = (dev.read_backs(), dev.host_table_seconds);
         match steady {
             Some((tol, max_iter)) => {
                 cpu_times.time("solve", || cpu.solve_steady_newton(tol, max_iter))?;
@@ -150,6 +153,7 @@ pub fn compare_with(scene: &Scene, steps: usize, gpu: Gpu, settings: crate::gpu:
                 (_, true) => "device",
                 (_, false) => "host",
             },
+            gpu_host_table_seconds: dev.host_table_seconds - host_tables_before,
         });
     }
     let stage_seconds = BTreeMap::from([("cpu".to_string(), cpu_times.0), ("gpu".to_string(), gpu_times.0)]);

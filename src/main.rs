@@ -270,7 +270,7 @@ fn run() -> Result<ExitCode> {
                 println!("{}", serde_json::to_string_pretty(&r)?);
             } else {
                 println!("scene {}  GPU {}", r.scene, r.gpu_adapter);
-                println!("{:>5} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>7} {:>8} {:>8} {:>6} {:>7} {:>10} {:>9} {:>9} {:>8} {:>8} {:>6}", "step", "t", "u rel L2", "u rel max", "p rel L2", "p rel max", "pos / R", "outer", "inner", "lap", "reads", "refine", "gpu resid", "refine s", "correct s", "blocks", "dev asm", "cover");
+                println!("{:>5} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>7} {:>8} {:>8} {:>6} {:>7} {:>10} {:>9} {:>9} {:>8} {:>8} {:>6} {:>8}", "step", "t", "u rel L2", "u rel max", "p rel L2", "p rel max", "pos / R", "outer", "inner", "lap", "reads", "refine", "gpu resid", "refine s", "correct s", "blocks", "dev asm", "cover", "tables s");
                 for s in &r.steps {
                     let refine = format!("{} {}", s.gpu_refinements, s.gpu_refinement_place);
                     let lap = match s.gpu_laplacian_cycles {
@@ -281,7 +281,7 @@ fn run() -> Result<ExitCode> {
                         0 => s.gpu_blocks_place.to_string(),
                         n => format!("{} ({n} diag)", s.gpu_blocks_place),
                     };
-                    println!("{:>5} {:>10.4e} {:>10.2e} {:>10.2e} {:>10.2e} {:>10.2e} {:>10.2e} {:>7} {:>8} {:>8} {:>6} {:>7} {:>10.2e} {:>9.3} {:>9.3} {:>8} {:>8} {:>6}", s.step, s.t, s.u_rel_l2, s.u_rel_max, s.p_rel_l2, s.p_rel_max, s.pos_max_over_r, s.gpu_outer_iterations, s.gpu_inner_iterations, lap, s.gpu_read_backs, refine, s.gpu_relative_residual, s.gpu_refinement_seconds, s.gpu_correction_seconds, blocks, s.gpu_assembled_elements, s.gpu_cover_place);
+                    println!("{:>5} {:>10.4e} {:>10.2e} {:>10.2e} {:>10.2e} {:>10.2e} {:>10.2e} {:>7} {:>8} {:>8} {:>6} {:>7} {:>10.2e} {:>9.3} {:>9.3} {:>8} {:>8} {:>6} {:>8.3}", s.step, s.t, s.u_rel_l2, s.u_rel_max, s.p_rel_l2, s.p_rel_max, s.pos_max_over_r, s.gpu_outer_iterations, s.gpu_inner_iterations, lap, s.gpu_read_backs, refine, s.gpu_relative_residual, s.gpu_refinement_seconds, s.gpu_correction_seconds, blocks, s.gpu_assembled_elements, s.gpu_cover_place, s.gpu_host_table_seconds);
                 }
                 for (backend, stages) in &r.stage_seconds {
                     let list: Vec<String> = stages.iter().map(|(k, v)| format!("{k} {v:.3} s")).collect();

@@ -243,10 +243,13 @@ fn kept_tables_change_only_the_preconditioner() {
     let (mut table_steps, mut kept_steps) = (Vec::new(), Vec::new());
     for _ in 0..12 {
         step(&mut cpu, &mut tc).unwrap();
-        let (exports, made) = (g.table_exports, g.made_buffer_bytes());
+        let (exports, made, host_seconds) = (g.table_exports, g.made_buffer_bytes(), g.host_table_seconds);
         step(&mut g, &mut tg).unwrap();
         let made = g.made_buffer_bytes() - made;
-        match g.table_exports > exports {
+        // The host's time on the tables is counted at the steps that make them, only.
+        let made_tables = g.table_exports > exports;
+        assert_eq!(g.host_table_seconds > host_seconds, made_tables, "host table seconds {host_seconds} -> {}", g.host_table_seconds);
+        match made_tables {
             true => table_steps.push(made),
             false => kept_steps.push(made),
         }

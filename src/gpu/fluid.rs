@@ -239,6 +239,9 @@ pub struct GpuFluid {
     /// Particle steps so far, and the host's exports among them (each reads the particles back).
     pub particle_steps: usize,
     pub table_exports: usize,
+    /// Host seconds spent on those tables so far (the read-back, the cover, the export and the
+    /// blocks' listing and upload): the host's share a GPU step waits for.
+    pub host_table_seconds: f64,
 }
 
 /// A host export and its blocks on the device, for the steps that keep them.
@@ -364,6 +367,7 @@ impl GpuFluid {
             h_min,
             particle_steps: 0,
             table_exports: 0,
+            host_table_seconds: 0.0,
         };
         if let Some(b) = g.bodies.as_mut() {
             b.bind_fluid(&g.gpu, &g.kernels, &g.u);
@@ -472,7 +476,7 @@ impl GpuFluid {
         };
         let tables = match self.particle_steps {
             0 => String::new(),
-            n => format!("; the host covered the particles for the preconditioners' tables at {} of {n} steps (again once they moved {} smallest elements)", self.table_exports, self.settings.table_drift),
+            n => format!("; the host covered the particles for the preconditioners' tables at {} of {n} steps (again once they moved {} smallest elements), in {:.3} s in all", self.table_exports, self.settings.table_drift, self.host_table_seconds),
         };
         format!("f64 iterative refinement (residuals on the {place}) of f32 Uzawa-CG corrections on the pressure (Cahouet–Chabard, its Laplacian by {}{blocks}) with {a} for A; last step {} refinements, {} Uzawa and {} inner PCG iterations{assembly}{tables}", self.laplacian_description(), self.last.refinements, self.last.outer_iterations, self.last.inner_iterations)
     }
@@ -526,8 +530,12 @@ impl GpuFluid {
         let KeptTables { ops, layout } = match kept {
             Some(t) => t,
             None => {
+                let clock = std::time::Instant::now();
                 let ops = self.host.step_operators(self.step)?;
                 let layout = self.cluster_layout(&ops)?;
+                if self.bodies.is_some() {
+                    self.host_table_seconds += clock.elapsed().as_secs_f64();
+                }
                 KeptTables { ops, layout }
             }
         };
@@ -920,6 +928,7 @@ impl Stages for GpuFluid {
             // preconditioners' tables when those are due.
             self.particle_steps += 1;
             if !self.host_tables_hold()? {
+                let clock = std::time::Instant::now();
                 self.pull_particles()?;
                 // Grown by the drift they hold for, so that every element a particle covers
                 // until then is in a cluster (a block that holds part of a penalized element
@@ -927,6 +936,7 @@ impl Stages for GpuFluid {
                 self.host.cover_particles_grown(self.table_margin());
                 self.host_tables = None;
                 self.bodies.as_ref().expect("a particle scene").mark_tables(&self.gpu);
+                self.host_table_seconds += clock.elapsed().as_secs_f64();
             }
             self.device_step = None;
             self.refinement = None;
