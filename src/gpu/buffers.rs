@@ -76,8 +76,15 @@ impl Gpu {
         } else {
             bytes
         };
+        if contents.len() % 4 == 0 {
+            if let Some(buffer) = self.step_pool.lock().unwrap().take(contents.len() as u64) {
+                self.queue.write_buffer(&buffer, 0, contents);
+                return Ok(buffer);
+            }
+        }
         let buffer = self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents, usage: STORAGE });
         self.note_allocation(buffer.size());
+        self.step_pool.lock().unwrap().keep(&buffer);
         Ok(buffer)
     }
 
@@ -88,6 +95,25 @@ impl Gpu {
         Ok(copy)
     }
 
+    /// Starts building a device step: the buffers the last build made may be handed out again
+    /// (the caller guarantees that step is dropped, or never runs again).
+    pub fn begin_step_buffers(&self) {
+        self.step_pool.lock().unwrap().begin();
+    }
+
+    /// Ends the build: the last build's buffers not handed out again are released.
+    pub fn end_step_buffers(&self) {
+        self.step_pool.lock().unwrap().end();
+    }
+
+    /// Runs `f`, whose buffers outlive the step being built, outside the pool.
+    pub fn outside_step<R>(&self, f: impl FnOnce() -> R) -> R {
+        self.step_pool.lock().unwrap().pause(true);
+        let r = f();
+        self.step_pool.lock().unwrap().pause(false);
+        r
+    }
+
     /// Overwrites `target` with `source` (of the same size), on the device, in queue order.
     pub fn copy(&self, source: &wgpu::Buffer, target: &wgpu::Buffer) {
         assert_eq!(source.size(), target.size(), "a copy between buffers of different sizes");
@@ -96,8 +122,13 @@ impl Gpu {
 
     pub fn zeros(&self, label: &str, bytes: u64) -> Result<wgpu::Buffer> {
         self.check_size(label, bytes)?;
+        if let Some(buffer) = self.step_pool.lock().unwrap().take(bytes.max(16)) {
+            self.submit(|enc| enc.clear_buffer(&buffer, 0, None));
+            return Ok(buffer);
+        }
         let buffer = self.device.create_buffer(&wgpu::BufferDescriptor { label: Some(label), size: bytes.max(16), usage: STORAGE, mapped_at_creation: false });
         self.note_allocation(buffer.size());
+        self.step_pool.lock().unwrap().keep(&buffer);
         Ok(buffer)
     }
 

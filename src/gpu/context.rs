@@ -83,6 +83,8 @@ pub struct Gpu {
     read_backs: std::sync::atomic::AtomicU64,
     /// Bytes of the storage and read-back buffers made so far (what a step allocates).
     made_buffer_bytes: std::sync::atomic::AtomicU64,
+    /// The device step's buffers, handed out again to the next (pool.rs).
+    pub(super) step_pool: Mutex<super::pool::StepPool>,
 }
 
 impl Gpu {
@@ -126,7 +128,7 @@ impl Gpu {
         device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| f.lock().unwrap().push(e.to_string())));
         let f = failures.clone();
         device.set_device_lost_callback(move |reason, msg| f.lock().unwrap().push(format!("device lost ({reason:?}): {msg}")));
-        Ok(Gpu { device, queue, adapter: summary, limits, failures, peak_buffer_bytes: Default::default(), read_backs: Default::default(), made_buffer_bytes: Default::default() })
+        Ok(Gpu { device, queue, adapter: summary, limits, failures, peak_buffer_bytes: Default::default(), read_backs: Default::default(), made_buffer_bytes: Default::default(), step_pool: Default::default() })
     }
 
     /// Whether the device runs f64 in WGSL (SHADER_F64, requested whenever the adapter has it).

@@ -600,6 +600,19 @@ impl GpuFluid {
     /// are, which the device's cover must then match.
     pub(super) fn build_device_step(&mut self, solve: &crate::cpu::StepOperators, layout: &ClusterLayout, residual: &crate::cpu::StepOperators, check_cover: bool) -> Result<()> {
         self.refresh_laplacian_hierarchy(solve.pressure_laplacian.as_ref());
+        // The step before is dropped (a particle step) or replaced below, never run again: its
+        // buffers may serve this one.
+        self.device_step = None;
+        self.refinement = None;
+        self.gpu.begin_step_buffers();
+        let built = self.build_step_buffers(solve, layout, residual, check_cover);
+        self.gpu.end_step_buffers();
+        built
+    }
+
+    /// build_device_step's work, between the step pool's begin and end: whatever outlives the
+    /// step is made outside it.
+    fn build_step_buffers(&mut self, solve: &crate::cpu::StepOperators, layout: &ClusterLayout, residual: &crate::cpu::StepOperators, check_cover: bool) -> Result<()> {
         let (gpu, k) = (&self.gpu, &self.kernels);
         let (nv, np) = (self.nv, self.np);
         let vec = |name: &str, n: usize| gpu.zeros(name, 4 * n as u64);
@@ -610,7 +623,7 @@ impl GpuFluid {
         let (a, bt, b, device_system, inv_diag) = match &solve.penalized {
             Some(_) => {
                 if !self.base.as_ref().is_some_and(|d| Arc::ptr_eq(&d.system, &solve.system)) {
-                    self.base = Some(DeviceBase::upload(gpu, solve, per_binding)?);
+                    self.base = Some(gpu.outside_step(|| DeviceBase::upload(gpu, solve, per_binding))?);
                 }
                 let base = self.base.as_ref().expect("uploaded");
                 let (a, k, inv_diag) = base.refilled(gpu);
@@ -642,7 +655,11 @@ impl GpuFluid {
                 let system = refinement.device_system().context("the device's assembly needs the device's f64 refinement")?;
                 let mesh = match &self.penalized_mesh {
                     Some(m) => m,
-                    None => self.penalized_mesh.insert(PenalizedMesh::new(gpu, &self.tables.tri_nodes, nv / 2, &solve.schur_patch.as_ref().context("the device's assembly goes with the device's blocks")?.dirichlet, &self.host.inflow_values())?),
+                    None => {
+                        let dirichlet = &solve.schur_patch.as_ref().context("the device's assembly goes with the device's blocks")?.dirichlet;
+                        let mesh = gpu.outside_step(|| PenalizedMesh::new(gpu, &self.tables.tri_nodes, nv / 2, dirichlet, &self.host.inflow_values()))?;
+                        self.penalized_mesh.insert(mesh)
+                    }
                 };
                 let targets = PenalizedTargets { system_row_ptr: &system.row_ptr, system_col_idx: &system.col_idx, system_values: &system.values, a: &a, inv_diag: &pcg_a.inv_diag, lift: &lift_v };
                 let assembly = match (on_device, &self.cover) {
@@ -689,7 +706,7 @@ impl GpuFluid {
             (Some(slots), true) => {
                 let hm = match &self.history_mesh {
                     Some(m) => m,
-                    None => self.history_mesh.insert(HistoryMesh::new(gpu, &self.host.space)?),
+                    None => self.history_mesh.insert(gpu.outside_step(|| HistoryMesh::new(gpu, &self.host.space))?),
                 };
                 let pm = self.penalized_mesh.as_ref().expect("made by the assembly");
                 let pb = &self.host.problem;
@@ -1031,7 +1048,8 @@ fn cover_on_device(slot: &mut Option<DeviceCover>, gpu: &Gpu, k: &Kernels, host:
         if slot.as_ref().is_none_or(|c| (c.params.capacity as usize) < needed) {
             let setup = CoverSetup::new(host, initial, &bodies.contact.layout.prm, mass_factor, needed)?;
             let b = &bodies.contact.buffers;
-            *slot = Some(DeviceCover::new(gpu, k, &setup, CoverParticles { shape: &b.shape, cell_start: &b.cell_start, sorted: &b.sorted })?);
+            // Kept from step to step, outside the step's pool.
+            *slot = Some(gpu.outside_step(|| DeviceCover::new(gpu, k, &setup, CoverParticles { shape: &b.shape, cell_start: &b.cell_start, sorted: &b.sorted }))?);
         }
         let cover = slot.as_mut().expect("made");
         cover.run(gpu, k, mass_factor);

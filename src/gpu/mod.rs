@@ -27,6 +27,7 @@ pub mod ops;
 pub mod pcg;
 pub mod penalized;
 pub mod penalized_twins;
+pub mod pool;
 pub mod refine;
 pub mod refine_twins;
 pub mod steady;
