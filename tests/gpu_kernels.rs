@@ -476,3 +476,32 @@ fn outlet_backflow_matches_its_twin_and_the_cpu_matrix() {
     }
     assert!(worst <= 1e-6 * scale, "device A with backflow vs the CPU's: {:.2e} of {scale:.2e}", worst);
 }
+
+/// The step pool (pool.rs): a build's buffers serve the next build, zeroed or rewritten, and
+/// whatever was made outside a build, or outside the pool within one, is never handed out.
+#[test]
+fn the_step_pool_hands_a_builds_buffers_to_the_next_cleared_or_rewritten() {
+    let Some(gpu) = gpu_or_skip() else { return };
+    let before = gpu.zeros("outside any build", 256).unwrap();
+    gpu.queue.write_buffer(&before, 0, bytemuck::cast_slice(&[7.0f32; 64]));
+    gpu.begin_step_buffers();
+    let scratch = gpu.zeros("scratch", 256).unwrap();
+    let table = gpu.upload("table", &[1u32, 2, 3, 4]).unwrap();
+    let kept = gpu.outside_step(|| gpu.zeros("kept", 256)).unwrap();
+    gpu.queue.write_buffer(&scratch, 0, bytemuck::cast_slice(&[5.0f32; 64]));
+    gpu.queue.write_buffer(&kept, 0, bytemuck::cast_slice(&[9.0f32; 64]));
+    gpu.end_step_buffers();
+    let made = gpu.made_buffer_bytes();
+    gpu.begin_step_buffers();
+    let again = gpu.zeros("scratch again", 256).unwrap();
+    let table_again = gpu.upload("table again", &[8u32, 9, 10, 11]).unwrap();
+    let third = gpu.zeros("one more of the size", 256).unwrap();
+    gpu.end_step_buffers();
+    assert!(again == scratch && table_again == table, "the build's buffers are handed out again");
+    assert!(third != before && third != kept && third != again, "only the last build's own buffers are handed out");
+    assert_eq!(gpu.made_buffer_bytes() - made, 256, "one buffer made anew (the third)");
+    assert_eq!(gpu.read::<f32>(&again, 64).unwrap(), vec![0.0; 64], "a handed-out zeros buffer is cleared");
+    assert_eq!(gpu.read::<u32>(&table_again, 4).unwrap(), vec![8, 9, 10, 11], "a handed-out upload holds the new data");
+    assert_eq!(gpu.read::<f32>(&kept, 64).unwrap(), vec![9.0; 64], "the buffer made outside the pool kept its contents");
+    assert_eq!(gpu.read::<f32>(&before, 64).unwrap(), vec![7.0; 64]);
+}
