@@ -68,8 +68,8 @@ pub const MAX_SCHUR_BLOCK: usize = 1024;
 /// setup reads from them (the unknowns' group and row, each group's bands and f64 work space,
 /// the Cahouet–Chabard entries ŝ goes into). Made once per host export and kept with it
 /// (`solver.gpu_table_drift`): a step that keeps the host's tables neither recomputes nor
-/// uploads them (pipe-10k: 0.23 s of host work per step on 2 cores, and an estimated 9 GB of
-/// buffers made again). Every buffer the setup writes is rewritten in full at each run.
+/// uploads them (10,000 disks: the listing's 0.16 s on 2 cores, `bench scale`, and an estimated
+/// 9 GB of buffers made again). Every buffer the setup writes is rewritten in full at each run.
 pub struct ClusterLayout {
     pub groups: Vec<BlockTables>,
     pub blocks: Vec<DeviceBlocks>,
