@@ -534,14 +534,12 @@ impl GpuFluid {
                 let ops = self.host.step_operators(self.step)?;
                 let layout = self.cluster_layout(&ops)?;
                 if self.bodies.is_some() {
+                    self.table_exports += 1;
                     self.host_table_seconds += clock.elapsed().as_secs_f64();
                 }
                 KeptTables { ops, layout }
             }
         };
-        if fresh && self.bodies.is_some() {
-            self.table_exports += 1;
-        }
         // The device's cover is checked against the host's where both cover the same disks.
         self.build_device_step(&ops, &layout, &ops, fresh && self.table_margin() == 0.0)?;
         if self.bodies.is_some() && self.table_margin() > 0.0 {
