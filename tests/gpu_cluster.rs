@@ -22,6 +22,7 @@ fn operators(epsilon: &str, device: bool) -> StepOperators {
     let mut f = CpuFluid::new(Scene::from_str(&text, Path::new("settling.toml")).unwrap().problem).unwrap();
     step(&mut f, &mut StageTimes::default()).unwrap();
     f.device_blocks = device;
+    f.host_schur_blocks = !device;
     f.step_operators(2).unwrap()
 }
 
@@ -124,8 +125,15 @@ fn the_device_block_inverses_and_schur_tables_match_their_twins_and_the_host() {
             let diff = max_rel(got, twin);
             assert!(diff < 1e-5, "eps {epsilon}: {what} differs from the twin by {diff:e}");
         }
-        // The twins against the host's f64 export: its inverses and ŝ (blocks in one order).
+        // The twins against the host's f64 export: its inverses and ŝ (blocks in one order),
+        // and its Schur blocks (the path without SHADER_F64): the same vertices in the same
+        // blocks, and their inverses.
         let host = operators(epsilon, false);
+        let host_pressure = BlockTables::new(&host.pressure_blocks);
+        assert_eq!((&host_pressure.block_dofs, &host_pressure.block_start, host.pressure_blocks_not_definite), (&pt.block_dofs, &pt.block_start, 0));
+        let schur_diff = max_rel(&host_pressure.inverses, &dense);
+        eprintln!("eps {epsilon}: host Schur blocks' inverses within {schur_diff:.1e} of the twin");
+        assert!(schur_diff < 1e-3, "eps {epsilon}: the host's Schur inverses differ from the twin by {schur_diff:e}");
         let host_tables = BlockTables::new(&host.blocks);
         let all = BlockTables::new(&ops.blocks.iter().cloned().collect::<Vec<_>>());
         assert_eq!(host_tables.block_dofs, all.block_dofs);
@@ -189,26 +197,33 @@ fn a_block_that_is_not_positive_definite_falls_back_to_point_jacobi_on_the_devic
 }
 
 /// The Schur blocks in place of the diagonal ŝ: one GPU step of the 20 disks at 50×20 cells
-/// (six clusters) at ε = 1e-4 takes a fraction of the Uzawa iterations and gives the same u.
-/// Measured (lavapipe): 32 against 117 Uzawa, 580 against 1,400 inner iterations, u within
-/// 7.9e-10.
+/// (six clusters) at ε = 1e-4 takes a fraction of the Uzawa iterations and gives the same u,
+/// with the blocks built on the device or, as without SHADER_F64, on the host (the same six
+/// blocks over the same vertices). Measured (lavapipe): 32 (device) and 33 (host) against 117
+/// Uzawa, 580 and 650 against 1,400 inner iterations, u within 1.2e-9.
 #[test]
 fn the_schur_blocks_cut_the_uzawa_count_and_keep_the_answer() {
     use pipeflow::backend::Stages;
     let Some(_) = device_with_f64() else { return };
     let scene = pipeflow::bench::solver::settling_scene(50, 20, 1e-4).unwrap();
     let mut runs = Vec::new();
-    for blocks in [true, false] {
+    for (blocks, on_device) in [(true, true), (true, false), (false, true)] {
         let gpu = pipeflow::gpu::Gpu::open(pipeflow::gpu::AdapterChoice::Any).unwrap();
         let mut g = pipeflow::gpu::fluid::GpuFluid::new(scene.problem.clone(), gpu).unwrap();
-        g.settings.schur_blocks = blocks;
+        (g.settings.schur_blocks, g.settings.device_blocks) = (blocks, on_device);
         let info = step(&mut g, &mut StageTimes::default()).unwrap();
-        eprintln!("Schur blocks {blocks}: {} Uzawa, {} inner iterations, residual {:.1e}; {}", g.last.outer_iterations, g.last.inner_iterations, info.relative_residual, g.solver_description());
+        eprintln!("Schur blocks {blocks} (device {on_device}): {} Uzawa, {} inner iterations, residual {:.1e}; {}", g.last.outer_iterations, g.last.inner_iterations, info.relative_residual, g.solver_description());
         assert!(info.relative_residual <= 1e-9);
         assert_eq!(g.solver_description().contains("Schur blocks over"), blocks);
-        runs.push((g.last.outer_iterations, g.fields().unwrap().0));
+        assert_eq!(g.solver_description().contains("inverted on the host"), !on_device);
+        runs.push((g.last.outer_iterations, g.fields().unwrap().0, g.schur_block_shape()));
     }
-    let (with, without) = (&runs[0], &runs[1]);
-    let diff = with.1.iter().zip(&without.1).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt() / without.1.iter().map(|b| b * b).sum::<f64>().sqrt();
-    assert!(2 * with.0 <= without.0 && diff < 1e-6, "with the Schur blocks {} Uzawa iterations, without {}; u differs by {diff:.1e}", with.0, without.0);
+    let diff = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt() / b.iter().map(|y| y * y).sum::<f64>().sqrt();
+    let (device, host, without) = (&runs[0], &runs[1], &runs[2]);
+    assert_eq!(device.2, host.2, "the host lists the device's Schur blocks");
+    assert!(device.2.0 > 1, "several Schur blocks: {:?}", device.2);
+    for (place, with) in [("device", device), ("host", host)] {
+        let d = diff(&with.1, &without.1);
+        assert!(2 * with.0 <= without.0 && d < 1e-6, "with the Schur blocks on the {place} {} Uzawa iterations, without {}; u differs by {d:.1e}", with.0, without.0);
+    }
 }

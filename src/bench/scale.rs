@@ -197,7 +197,7 @@ fn host_share_point(count: usize) -> Result<ScalePoint> {
         let ops = host.step_operators(2)?;
         keep("export", t);
         let t = Instant::now();
-        let listing = BlockListing::new(&ops.blocks, &ops.b, ops.schur_patch.as_ref(), true, HARDWARE_BINDING_BYTES);
+        let listing = BlockListing::new(&ops.blocks, &ops.b, ops.schur_patch.as_ref(), true, &[], HARDWARE_BINDING_BYTES);
         keep("block_listing", t);
         anyhow::ensure!(!listing.groups.is_empty(), "{count} disks: the export has no blocks");
     }

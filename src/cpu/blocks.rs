@@ -40,7 +40,7 @@ impl PenalizedBlock {
 }
 
 /// Runs `work(index, item)` on every item, the items shared out in runs across the threads.
-fn for_each_shared<T: Send>(items: &mut [T], work: impl Fn(usize, &mut T) + Sync) {
+pub(super) fn for_each_shared<T: Send>(items: &mut [T], work: impl Fn(usize, &mut T) + Sync) {
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(items.len()).max(1);
     // At least one per thread: a scene with nothing penalized has no blocks.
     let per_thread = items.len().div_ceil(threads).max(1);

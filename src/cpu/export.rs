@@ -170,6 +170,11 @@ pub struct StepOperators {
     pub blocks: Vec<Block>,
     /// Where the device writes its ŝ into the Cahouet–Chabard tables (with `device_blocks`).
     pub schur_patch: Option<SchurPatch>,
+    /// With `host_schur_blocks` (and the host's inverses): the Schur blocks over the particle
+    /// and obstacle vertices, pressure indices with their f32 inverses, and how many groups
+    /// were left to the diagonal ŝ because their estimate was not positive definite.
+    pub pressure_blocks: Vec<Block>,
+    pub pressure_blocks_not_definite: usize,
     /// With the device's assembly: `system` and `a` are particle-free (velocity rows keep their
     /// zeros, so the structure is fixed) and the particles' share comes as their parts.
     pub penalized: Option<PenalizedElements>,
@@ -344,6 +349,10 @@ impl CpuFluid {
             (history.join().expect("the history load's thread"), (system, system_f64, a, bt, b, blocks, backflow, tables, penalized))
         });
         let (pressure_mass_inverse, pressure_laplacian, mut schur_patch) = tables;
+        let host_schur = (self.host_schur_blocks && !self.device_blocks).then(|| {
+            let vertices: Vec<u32> = schur_patch.mass_inverse.iter().map(|p| p[0]).chain(schur_patch.obstacle_vertices.iter().copied()).collect();
+            self.host_schur_blocks(&blocks, &dirichlet, &vertices)
+        });
         schur_patch.dirichlet = dirichlet;
         (self.step, self.t, self.x, self.x_prev, self.history) = (saved.0, saved.1, saved.2, saved.3, saved.4);
         self.matrix_changed = true;
@@ -363,6 +372,8 @@ impl CpuFluid {
             pressure_laplacian,
             blocks: blocks.iter().map(PenalizedBlock::narrow).collect(),
             schur_patch: self.device_blocks.then_some(schur_patch),
+            pressure_blocks_not_definite: host_schur.as_ref().map_or(0, |h| h.not_definite),
+            pressure_blocks: host_schur.map_or_else(Vec::new, |h| h.blocks),
             penalized,
             history_on_device,
             backflow,

@@ -70,6 +70,9 @@ pub struct CpuFluid {
     /// The GPU factorizes the inner PCG's blocks (cluster.wgsl) and computes the Schur
     /// diagonal from them: the export leaves both out and lists where ŝ goes instead.
     pub device_blocks: bool,
+    /// Where the host inverts the blocks (not `device_blocks`), it also builds the
+    /// Cahouet–Chabard Schur blocks over the particle and obstacle vertices (schur_blocks.rs).
+    pub host_schur_blocks: bool,
     /// The GPU adds the particles' share of the matrix (penalized.wgsl): the export sends the
     /// particle-free matrix (`particle_free_split`) and the covered elements' points instead.
     pub device_assembly: bool,
@@ -136,6 +139,7 @@ impl CpuFluid {
             pseudo_mass_factor: None,
             always_refactorize: false,
             device_blocks: false,
+            host_schur_blocks: false,
             device_assembly: false,
             device_cover: false,
             particle_free_split: None,

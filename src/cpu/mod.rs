@@ -10,6 +10,7 @@ mod fluid;
 mod export;
 mod laplacian_layout;
 mod penalized;
+mod schur_blocks;
 mod forces;
 mod state;
 mod steady;

@@ -2,7 +2,8 @@
 //! device from the step's A and B (cluster.wgsl, schur.wgsl), so the host only lists each
 //! block's unknowns and band: the dense inverses (pipe-100: 19M entries) are neither computed
 //! nor uploaded by the host. Needs SHADER_F64 (the factorization runs in f64); elsewhere the
-//! host inverts the blocks as before.
+//! host inverts the blocks and builds the Schur blocks from them (cpu/schur_blocks.rs), which
+//! the layout uploads as they are.
 //!
 //! With the Schur blocks, the same estimate B Â⁻¹ Bᵀ is also assembled dense over each
 //! cluster's particle vertices and inverted there, in place of 1/ŝ: the diagonal misses how
@@ -114,8 +115,9 @@ pub struct BlockListing {
 
 impl BlockListing {
     /// From an export's blocks: with `patch` (the device computes the inverses) and
-    /// `schur_blocks`, the Schur blocks over its particle and obstacle vertices too.
-    pub fn new(blocks: &[crate::cpu::Block], b: &crate::cpu::Csr32, patch: Option<&SchurPatch>, schur_blocks: bool, max_bytes: u64) -> BlockListing {
+    /// `schur_blocks`, the Schur blocks over its particle and obstacle vertices too; without a
+    /// patch, the host's Schur blocks (`host_pressure`, inverted) where `schur_blocks`.
+    pub fn new(blocks: &[crate::cpu::Block], b: &crate::cpu::Csr32, patch: Option<&SchurPatch>, schur_blocks: bool, host_pressure: &[crate::cpu::Block], max_bytes: u64) -> BlockListing {
         let groups = BlockTables::groups(blocks, max_bytes);
         let dofs = patch.map(|p| dof_tables(&groups, &p.dirichlet));
         let pressure = match (patch, &dofs) {
@@ -123,16 +125,34 @@ impl BlockListing {
                 let vertices: Vec<u32> = patch.mass_inverse.iter().map(|p| p[0]).chain(patch.obstacle_vertices.iter().copied()).collect();
                 Some(super::cluster_twins::pressure_blocks(b, &vertices, &groups, dof_group, dof_row, MAX_SCHUR_BLOCK, (max_bytes / 4) as usize))
             }
+            (None, _) if schur_blocks && !host_pressure.is_empty() => Some(host_pressure_tables(host_pressure, max_bytes)),
             _ => None,
         };
         BlockListing { groups, pressure, dofs }
     }
 }
 
+/// The host's inverted Schur blocks in one group, as many as one storage binding holds (the
+/// rest keep the diagonal ŝ, as on the device).
+fn host_pressure_tables(blocks: &[crate::cpu::Block], max_bytes: u64) -> BlockTables {
+    let mut entries = 0u64;
+    let kept: Vec<crate::cpu::Block> = blocks
+        .iter()
+        .filter(|blk| {
+            let n = blk.inverse.len() as u64;
+            let fits = 4 * (entries + n) <= max_bytes;
+            entries += if fits { n } else { 0 };
+            fits
+        })
+        .cloned()
+        .collect();
+    BlockTables::new(&kept)
+}
+
 impl ClusterLayout {
     /// BlockListing::new's tables, on the device.
-    pub fn new(gpu: &Gpu, blocks: &[crate::cpu::Block], b: &crate::cpu::Csr32, patch: Option<&SchurPatch>, schur_blocks: bool) -> Result<ClusterLayout> {
-        Self::upload(gpu, BlockListing::new(blocks, b, patch, schur_blocks, gpu.max_binding_bytes()), patch)
+    pub fn new(gpu: &Gpu, blocks: &[crate::cpu::Block], b: &crate::cpu::Csr32, patch: Option<&SchurPatch>, schur_blocks: bool, host_pressure: &[crate::cpu::Block]) -> Result<ClusterLayout> {
+        Self::upload(gpu, BlockListing::new(blocks, b, patch, schur_blocks, host_pressure, gpu.max_binding_bytes()), patch)
     }
 
     /// From tables made elsewhere (the kernels' tests): `patch` where the device computes the

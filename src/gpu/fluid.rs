@@ -79,9 +79,10 @@ pub struct GpuSolverSettings {
     pub check_every: usize,
     /// Block Jacobi over connected clusters of penalized elements for A (else point Jacobi).
     pub block_jacobi: bool,
-    /// With the device's blocks: the Cahouet–Chabard mass term over each cluster's particle
-    /// (and obstacle) vertices by the inverse of the dense Schur estimate B Â⁻¹ Bᵀ there
-    /// (cluster.rs), not by its diagonal (or the μ-scaled mass). With exact solves (`pipeflow bench saddle`) it keeps the outer count flat:
+    /// With block Jacobi: the Cahouet–Chabard mass term over each cluster's particle (and
+    /// obstacle) vertices by the inverse of the dense Schur estimate B Â⁻¹ Bᵀ there (built on
+    /// the device, cluster.rs, or by the host where it inverts the blocks,
+    /// cpu/schur_blocks.rs), not by its diagonal (or the μ-scaled mass). With exact solves (`pipeflow bench saddle`) it keeps the outer count flat:
     /// 19–22 iterations on the 20-disk scene at 25×10 to 100×40 cells and ε = 1e-2 and 1e-4,
     /// where the diagonal takes 23–69 and 30–200.
     pub schur_blocks: bool,
@@ -462,6 +463,7 @@ impl GpuFluid {
         let place = if self.last.on_device { "device" } else { "host" };
         let a = match (self.settings.block_jacobi, self.host.device_blocks) {
             (false, _) => "Jacobi-PCG".to_string(),
+            (true, false) if self.last_block_failures > 0 => format!("block-Jacobi-PCG (blocks inverted on the host, {} Schur blocks left to their diagonal)", self.last_block_failures),
             (true, false) => "block-Jacobi-PCG (blocks inverted on the host)".to_string(),
             (true, true) if self.last_block_failures > 0 => format!("block-Jacobi-PCG (blocks factorized on the device, {} velocity or Schur blocks left to their diagonal)", self.last_block_failures),
             (true, true) => "block-Jacobi-PCG (blocks factorized on the device)".to_string(),
@@ -470,7 +472,7 @@ impl GpuFluid {
             0 => String::new(),
             n => format!("; the particles' share of A and K and the history load assembled on the device ({n} covered elements last step, covered on the {})", if self.last_cover_on_device { "device" } else { "host" }),
         };
-        let blocks = match self.device_step.as_ref().map_or((0, 0, 0), |d| d.schur_blocks) {
+        let blocks = match self.schur_block_shape() {
             (0, _, _) => String::new(),
             (n, rows, largest) => format!(", its mass term by {n} Schur blocks over {rows} particle and obstacle vertices (largest {largest})"),
         };
@@ -479,6 +481,12 @@ impl GpuFluid {
             n => format!("; the host covered the particles for the preconditioners' tables at {} of {n} steps (again once they moved {} smallest elements), in {:.3} s in all", self.table_exports, self.settings.table_drift, self.host_table_seconds),
         };
         format!("f64 iterative refinement (residuals on the {place}) of f32 Uzawa-CG corrections on the pressure (Cahouet–Chabard, its Laplacian by {}{blocks}) with {a} for A; last step {} refinements, {} Uzawa and {} inner PCG iterations{assembly}{tables}", self.laplacian_description(), self.last.refinements, self.last.outer_iterations, self.last.inner_iterations)
+    }
+
+    /// The last step's Schur blocks: how many, over how many vertices, the largest (zeros
+    /// without).
+    pub fn schur_block_shape(&self) -> (usize, usize, usize) {
+        self.device_step.as_ref().map_or((0, 0, 0), |d| d.schur_blocks)
     }
 
     /// Where the device holds K's f64 values: how many are in the first of the two bindings,
@@ -554,7 +562,7 @@ impl GpuFluid {
             true => &ops.blocks[..],
             false => &[],
         };
-        ClusterLayout::new(&self.gpu, blocks, &ops.b, ops.schur_patch.as_ref(), self.settings.schur_blocks)
+        ClusterLayout::new(&self.gpu, blocks, &ops.b, ops.schur_patch.as_ref(), self.settings.schur_blocks, &ops.pressure_blocks)
     }
 
     /// How far the host's tables let a particle move before they are made again (m).
@@ -582,6 +590,7 @@ impl GpuFluid {
     pub(super) fn choose_block_export(&mut self) {
         let s = &self.settings;
         self.host.device_blocks = s.device_blocks && s.block_jacobi && self.kernels.has("cluster_factor");
+        self.host.host_schur_blocks = s.schur_blocks && s.block_jacobi && !self.host.device_blocks;
         // The f64 system may take two storage bindings, not more (its pattern bounds it).
         let k_fits = SplitValues::fits(self.host.pattern.col_idx.len(), f64_per_binding(&self.gpu, s.system_binding_values));
         self.host.device_assembly = self.host.device_blocks && s.device_assembly && s.device_refinement && k_fits && self.kernels.has("penalized_local");
@@ -685,6 +694,8 @@ impl GpuFluid {
         if solve.schur_patch.is_some() {
             let targets = SchurTargets { mass_inverse: &minv, laplacian: laplacian.as_ref().map(|l| (&l.values, pcg_l.as_ref().map(|p| &p.inv_diag))) };
             self.last_block_failures = DeviceSchur::new(gpu, k, (&a, &pcg_a.inv_diag), &b, layout, targets)?.run(gpu, k)?;
+        } else {
+            self.last_block_failures = solve.pressure_blocks_not_definite as u32;
         }
         let pressure_blocks = layout.pressure.as_ref();
         // The levels from this step's Laplacian, once its ŝ rows are written.
