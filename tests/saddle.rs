@@ -4,7 +4,7 @@
 //! lower the outer count.
 
 use pipeflow::bench::saddle::{saddle_rows, TOLERANCE};
-use pipeflow::bench::solver::settling_scene;
+use pipeflow::bench::solver::{obstacle_scene, open_channel_scene, settling_scene};
 
 /// Measured: Uzawa-CG 23 (Schur blocks 19), MINRES 89 / 125, and with γ = 10 γ₀ 11 outer
 /// and 90 inner iterations (8 without).
@@ -19,4 +19,28 @@ fn saddle_point_methods_on_twenty_settling_disks() {
     assert!(plain.minres_preconditioned_iterations.is_some() && plain.minres_block_residuals.iter().all(|&r| r <= 10.0 * TOLERANCE), "MINRES: {:?}", plain.minres_block_residuals);
     let (outer, inner) = (augmented.uzawa_iterations.unwrap(), augmented.inner_iterations[0].unwrap());
     assert!(outer < uzawa && inner > 3 * plain.inner_iterations[0].unwrap(), "grad-div: {outer} outer, {inner} inner iterations");
+}
+
+/// The penalized cylinder's outer count grows with h because the channel's does: with the Schur
+/// blocks the cylinder costs at most a few Uzawa iterations over the same channel without it,
+/// at ε = 1e-2 and 1e-6 alike, where the diagonal ŝ at ε = 1e-6 costs many more. Measured: open
+/// channel 19 / 28 at 24×8 / 48×16 cells; cylinder 23 / 30 (ε = 1e-2) and 23 / 31 (ε = 1e-6)
+/// with the blocks, 20 / 50 at ε = 1e-6 with the diagonal.
+#[test]
+fn the_cylinders_outer_count_follows_the_open_channels() {
+    let uzawa = |scene: &pipeflow::scene::Scene| saddle_rows("channel", scene, &[0.0]).unwrap().remove(0);
+    let mut open_counts = Vec::new();
+    for [nx, ny] in [[24, 8], [48, 16]] {
+        let open = uzawa(&open_channel_scene(nx, ny).unwrap()).uzawa_iterations.unwrap();
+        for eps in [1e-2, 1e-6] {
+            let cylinder = uzawa(&obstacle_scene(nx, ny, eps).unwrap());
+            let (blocks, diagonal) = (cylinder.uzawa_schur_block_iterations.unwrap(), cylinder.uzawa_iterations.unwrap());
+            eprintln!("{nx}x{ny}, eps {eps:e}: open channel {open}, cylinder {blocks} with the Schur blocks, {diagonal} with the diagonal");
+            assert!(blocks <= open + 5, "{nx}x{ny}, eps {eps:e}: the cylinder took {blocks} Uzawa iterations, the open channel {open}");
+        }
+        open_counts.push(open);
+    }
+    let fine_stiff = uzawa(&obstacle_scene(48, 16, 1e-6).unwrap()).uzawa_iterations.unwrap();
+    assert!(fine_stiff > open_counts[1] + 10, "the diagonal ŝ at 48x16, eps 1e-6: {fine_stiff}");
+    assert!(open_counts[1] > open_counts[0], "the open channel's own count grows with h: {open_counts:?}");
 }

@@ -550,7 +550,11 @@ pub fn saddle_rows(name: &str, scene: &Scene, gammas: &[f64]) -> Result<Vec<Sadd
     Ok(rows)
 }
 
-/// The 20 settling disks of `bench solver` at nx × ny cells, and its penalized cylinder.
+/// The cylinder's channel without the cylinder, in the scene names.
+const OPEN_CHANNEL: &str = "no cylinder";
+
+/// The 20 settling disks of `bench solver` at nx × ny cells, its penalized cylinder, and the
+/// cylinder's channel without it.
 fn scenes(small: bool) -> Result<Vec<(String, Scene)>> {
     let mut out = Vec::new();
     let (settling, obstacle): (&[[usize; 2]], &[[usize; 2]]) = if small { (&[[25, 10]], &[[24, 8]]) } else { (&[[25, 10], [50, 20], [100, 40]], &[[24, 8], [48, 16], [96, 32]]) };
@@ -563,6 +567,7 @@ fn scenes(small: bool) -> Result<Vec<(String, Scene)>> {
         for eps in if small { &[1e-6][..] } else { &[1e-2, 1e-4, 1e-6][..] } {
             out.push((format!("cylinder {nx}x{ny}"), super::solver::obstacle_scene(nx, ny, *eps)?));
         }
+        out.push((format!("{OPEN_CHANNEL} {nx}x{ny}"), super::solver::open_channel_scene(nx, ny)?));
     }
     if !small {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("cases/pipe-100.toml");
@@ -575,8 +580,14 @@ pub fn bench_saddle(small: bool) -> Result<SaddleReport> {
     let mut rows = Vec::new();
     let gammas: &[f64] = if small { &[0.0, 10.0] } else { &GAMMAS };
     for (name, scene) in scenes(small)? {
-        // pipe-100's inner solves on A_γ would take thousands of iterations beyond γ₀.
-        rows.extend(saddle_rows(&name, &scene, if name == "pipe-100" { &gammas[..2] } else { gammas })?);
+        // pipe-100's inner solves on A_γ would take thousands of iterations beyond γ₀; the open
+        // channel is the cylinder's reference without a penalty (γ = 0 only).
+        let gammas = match &name {
+            n if n == "pipe-100" => &gammas[..2],
+            n if n.starts_with(OPEN_CHANNEL) => &gammas[..1],
+            _ => gammas,
+        };
+        rows.extend(saddle_rows(&name, &scene, gammas)?);
     }
     Ok(SaddleReport { tolerance: TOLERANCE, inner_tolerances: INNER_TOLERANCES, rows })
 }

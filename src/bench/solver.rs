@@ -112,8 +112,17 @@ fn laplacian_row(gpu: &Gpu, k: &Kernels, scene: &Scene, mesh: String, tol: f64) 
 
 /// The tests' channel past a penalized cylinder (0.6 m × 0.2 m, R = 0.05 m) at nx × ny cells.
 pub fn obstacle_scene(nx: usize, ny: usize, epsilon: f64) -> Result<Scene> {
+    channel_text(nx, ny, epsilon, "[[obstacles]]\ncenter = [0.2, 0.1]\nradius = 0.05\n")
+}
+
+/// The same channel without the cylinder: what the outer iteration costs with nothing penalized.
+pub fn open_channel_scene(nx: usize, ny: usize) -> Result<Scene> {
+    channel_text(nx, ny, 1e-4, "")
+}
+
+fn channel_text(nx: usize, ny: usize, epsilon: f64, obstacles: &str) -> Result<Scene> {
     let text = format!(
-        "[mesh]\nkind = \"channel\"\nlength = 0.6\nheight = 0.2\nnx = {nx}\nny = {ny}\n[fluid]\ndensity = 1.0\nviscosity = 1.0e-3\n[inlet]\nu_max = 1.5\nramp_time = 0.05\n[[obstacles]]\ncenter = [0.2, 0.1]\nradius = 0.05\n[penalty]\nepsilon = {epsilon:e}\n[time]\nmode = \"transient\"\ndt = 0.01\nsteps = 1\n"
+        "[mesh]\nkind = \"channel\"\nlength = 0.6\nheight = 0.2\nnx = {nx}\nny = {ny}\n[fluid]\ndensity = 1.0\nviscosity = 1.0e-3\n[inlet]\nu_max = 1.5\nramp_time = 0.05\n{obstacles}[penalty]\nepsilon = {epsilon:e}\n[time]\nmode = \"transient\"\ndt = 0.01\nsteps = 1\n"
     );
     Ok(Scene::from_str(&text, Path::new("bench-uzawa.toml"))?)
 }
