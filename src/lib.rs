@@ -12,6 +12,7 @@ pub mod cpu;
 pub mod fem;
 pub mod gpu;
 pub mod memory;
+pub mod parallel;
 pub mod mesh;
 pub mod problem;
 pub mod validate;

@@ -3,6 +3,7 @@
 //! them, and, where the host inverts them, their dense inverses.
 
 use super::export::{spd_inverse, Csr32};
+use crate::parallel::for_each_shared;
 use super::fluid::bodies;
 use super::CpuFluid;
 use std::collections::{BTreeMap, HashSet};
@@ -39,24 +40,16 @@ impl PenalizedBlock {
     }
 }
 
-/// Runs `work(index, item)` on every item, the items shared out in runs across the threads.
-pub(super) fn for_each_shared<T: Send>(items: &mut [T], work: impl Fn(usize, &mut T) + Sync) {
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(items.len()).max(1);
-    // At least one per thread: a scene with nothing penalized has no blocks.
-    let per_thread = items.len().div_ceil(threads).max(1);
-    std::thread::scope(|s| {
-        for (t, run) in items.chunks_mut(per_thread).enumerate() {
-            let work = &work;
-            s.spawn(move || run.iter_mut().enumerate().for_each(|(k, item)| work(t * per_thread + k, item)));
-        }
-    });
-}
-
 impl CpuFluid {
     /// The blocks of A (as last assembled, boundary rows applied) with their half band in `a`
     /// (A's f32 copy) and, with `inverses`, their dense inverses.
     pub(super) fn penalized_blocks(&self, dirichlet: &[bool], a: &Csr32, inverses: bool) -> Vec<PenalizedBlock> {
-        let chunks: Vec<Vec<usize>> = self.penalized_clusters().iter().flat_map(|elements| self.cluster_chunks(elements, dirichlet, MAX_BLOCK)).collect();
+        // Each cluster's unknowns are sorted along x on its own: shared out across threads,
+        // kept in cluster order.
+        let clusters = self.penalized_clusters();
+        let mut per_cluster: Vec<Vec<Vec<usize>>> = vec![Vec::new(); clusters.len()];
+        for_each_shared(&mut per_cluster, |c, out| *out = self.cluster_chunks(&clusters[c], dirichlet, MAX_BLOCK));
+        let chunks: Vec<Vec<usize>> = per_cluster.into_iter().flatten().collect();
         // The chunks are disjoint: one table gives every unknown's block and place in it.
         let mut place = vec![(u32::MAX, 0u32); a.n_rows()];
         for (b, dofs) in chunks.iter().enumerate() {

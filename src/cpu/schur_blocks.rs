@@ -4,7 +4,8 @@
 //! factorization elsewhere (gpu/cluster.rs); without them this path kept the diagonal ŝ, whose
 //! outer count grows with h and 1/ε (`pipeflow bench saddle`).
 
-use super::blocks::{for_each_shared, Block, PenalizedBlock};
+use super::blocks::{Block, PenalizedBlock};
+use crate::parallel::for_each_shared;
 use super::export::spd_inverse;
 use super::CpuFluid;
 use std::collections::BTreeMap;

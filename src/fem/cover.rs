@@ -70,15 +70,25 @@ impl Cover {
         let nt = mesh.triangles.len();
         let areas: Vec<f64> = (0..nt).map(|t| mesh.area(t)).collect();
         let mut class = vec![ElementClass::Fluid; nt];
-        // Candidate disks per element through the disks' bounding boxes.
-        let mut near: Vec<Vec<u32>> = vec![Vec::new(); nt];
-        if !disks.is_empty() {
-            for (b, d) in disks.iter().enumerate() {
-                for t in grid.triangles_in_box([d.center[0] - d.radius, d.center[1] - d.radius], [d.center[0] + d.radius, d.center[1] + d.radius]) {
-                    near[t].push(b as u32);
-                }
+        // Candidate disks per element through the disks' bounding boxes (each disk's elements
+        // found across threads), listed per element in increasing disk order.
+        let mut in_box: Vec<Vec<u32>> = vec![Vec::new(); disks.len()];
+        crate::parallel::for_each_shared(&mut in_box, |b, elements| {
+            let d = &disks[b];
+            *elements = grid.triangles_in_box([d.center[0] - d.radius, d.center[1] - d.radius], [d.center[0] + d.radius, d.center[1] + d.radius]).into_iter().map(|t| t as u32).collect();
+        });
+        let mut near_start = vec![0u32; nt + 1];
+        in_box.iter().flatten().for_each(|&t| near_start[t as usize + 1] += 1);
+        (0..nt).for_each(|t| near_start[t + 1] += near_start[t]);
+        let mut near_disks = vec![0u32; near_start[nt] as usize];
+        let mut filled = near_start.clone();
+        for (b, elements) in in_box.iter().enumerate() {
+            for &t in elements {
+                near_disks[filled[t as usize] as usize] = b as u32;
+                filled[t as usize] += 1;
             }
         }
+        let near = |t: usize| &near_disks[near_start[t] as usize..near_start[t + 1] as usize];
         // Elements in consecutive ranges on all threads, their cut points joined in element
         // order: the same cover as one thread makes.
         let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
@@ -89,7 +99,7 @@ impl Cover {
                 let start = points.len() as u32;
                 let v: Tri = mesh.triangles[t].map(|i| mesh.points[i]);
                 let mut any_cut = false;
-                for &b in &near[t] {
+                for &b in near(t) {
                     match classify(disks[b as usize].center, disks[b as usize].radius, &v) {
                         Side::Inside => *c = ElementClass::Inside(b),
                         Side::Cut => any_cut = true,
@@ -98,7 +108,7 @@ impl Cover {
                 }
                 if any_cut && !matches!(*c, ElementClass::Inside(_)) {
                     *c = ElementClass::Cut;
-                    refine(&v, [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], areas[t], levels, disks, &near[t], &mut points);
+                    refine(&v, [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], areas[t], levels, disks, near(t), &mut points);
                 }
                 spans.push([start, points.len() as u32]);
             }
