@@ -273,19 +273,26 @@ impl CpuFluid {
     /// Builds the operators of the step after `step` (which fixes the BDF coefficient).
     pub fn step_operators(&mut self, step: usize) -> Result<StepOperators> {
         StepOperators::check_problem(&self.problem)?;
-        let saved = (self.step, self.t, self.x.clone(), self.x_prev.clone(), std::mem::take(&mut self.history), self.problem.inlet);
+        let n = self.n_dofs();
+        // x is zero for the export (no backflow in the matrix): the state's x is set aside, not
+        // copied (12M unknowns at pipe-10k).
+        let saved = (self.step, self.t, std::mem::replace(&mut self.x, vec![0.0; n]), self.x_prev.clone(), std::mem::take(&mut self.history), self.problem.inlet);
         self.step = step;
         let mass_factor = self.mass_factor();
-        self.history = vec![[0.0; 2]; self.cover.total_points()];
-        self.x.iter_mut().for_each(|v| *v = 0.0);
-        // f₀: no history, no inflow; the lift: full inflow minus f₀.
-        let late = 1e30;
-        let nv = 2 * self.space.n_velocity_nodes();
-        let n = self.n_dofs();
-        let dirichlet = self.dirichlet_rows(late);
         // On the device's assembly the matrix is the particle-free one, split once per mass
         // factor, and the particles' share goes out as their points.
         let on_device = self.device_assembly && self.device_blocks && self.penalized_assembly_applies();
+        // The device's history load reads the covered elements the device assembles, and adds
+        // their buoyancy: without a body force that is all of f₀'s load (the history is zero
+        // here). Elsewhere the host's load reads a zero history (one value per trace point).
+        let history_on_device = on_device && mass_factor > 0.0 && self.problem.body_force.is_none();
+        if !history_on_device {
+            self.history = vec![[0.0; 2]; self.cover.total_points()];
+        }
+        // f₀: no history, no inflow; the lift: full inflow minus f₀.
+        let late = 1e30;
+        let nv = 2 * self.space.n_velocity_nodes();
+        let dirichlet = self.dirichlet_rows(late);
         let fresh_split = !on_device || self.particle_free_split.as_ref().is_none_or(|c| c.mass_factor != mass_factor);
         self.problem.inlet = saved.5.map(|i| Inlet { u_max: 0.0, ..i });
         match on_device {
@@ -293,10 +300,6 @@ impl CpuFluid {
             true => {}
             false => self.assemble_system(true, None),
         }
-        // The device's history load reads the covered elements the device assembles, and adds
-        // their buoyancy: without a body force that is all of f₀'s load (the history is zero
-        // here).
-        let history_on_device = on_device && mass_factor > 0.0 && self.problem.body_force.is_none();
         match (on_device, history_on_device, self.problem.body_force.is_none()) {
             (false, _, _) => {}
             (true, true, _) => self.assembled_rhs.iter_mut().for_each(|v| *v = 0.0),
