@@ -275,8 +275,9 @@ impl CpuFluid {
         StepOperators::check_problem(&self.problem)?;
         let n = self.n_dofs();
         // x is zero for the export (no backflow in the matrix): the state's x is set aside, not
-        // copied (12M unknowns at pipe-10k).
-        let saved = (self.step, self.t, std::mem::replace(&mut self.x, vec![0.0; n]), self.x_prev.clone(), std::mem::take(&mut self.history), self.problem.inlet);
+        // copied (12M unknowns at pipe-10k); x_prev is only read by the advection, which the
+        // export does not run.
+        let saved = (self.step, self.t, std::mem::replace(&mut self.x, vec![0.0; n]), std::mem::take(&mut self.history), self.problem.inlet);
         self.step = step;
         let mass_factor = self.mass_factor();
         // On the device's assembly the matrix is the particle-free one, split once per mass
@@ -294,7 +295,7 @@ impl CpuFluid {
         let nv = 2 * self.space.n_velocity_nodes();
         let dirichlet = self.dirichlet_rows(late);
         let fresh_split = !on_device || self.particle_free_split.as_ref().is_none_or(|c| c.mass_factor != mass_factor);
-        self.problem.inlet = saved.5.map(|i| Inlet { u_max: 0.0, ..i });
+        self.problem.inlet = saved.4.map(|i| Inlet { u_max: 0.0, ..i });
         match on_device {
             true if fresh_split => self.assemble_particle_free(),
             true => {}
@@ -308,7 +309,7 @@ impl CpuFluid {
         }
         self.apply_boundary_conditions(late, fresh_split);
         let rhs_fixed = self.rhs.clone();
-        self.problem.inlet = saved.5;
+        self.problem.inlet = saved.4;
         self.apply_boundary_conditions(late, false);
         let inflow_lift: Vec<f32> = self.rhs.iter().zip(&rhs_fixed).map(|(a, b)| (a - b) as f32).collect();
         let keep = on_device.then_some(&dirichlet[..]);
@@ -357,7 +358,7 @@ impl CpuFluid {
             self.host_schur_blocks(&blocks, &dirichlet, &vertices)
         });
         schur_patch.dirichlet = dirichlet;
-        (self.step, self.t, self.x, self.x_prev, self.history) = (saved.0, saved.1, saved.2, saved.3, saved.4);
+        (self.step, self.t, self.x, self.history) = (saved.0, saved.1, saved.2, saved.3);
         self.matrix_changed = true;
         self.factorized_for = None;
         Ok(StepOperators {
