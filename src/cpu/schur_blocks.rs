@@ -10,9 +10,6 @@ use super::export::spd_inverse;
 use super::CpuFluid;
 use std::collections::BTreeMap;
 
-/// Largest Schur block (vertices), as on the device: a larger cluster keeps the diagonal ŝ.
-pub const MAX_SCHUR_VERTICES: usize = crate::gpu::cluster::MAX_SCHUR_BLOCK;
-
 /// Host Schur blocks of one export, and how many were left to the diagonal ŝ because their
 /// estimate was not positive definite.
 pub struct HostSchurBlocks {
@@ -23,8 +20,8 @@ pub struct HostSchurBlocks {
 impl CpuFluid {
     /// The Schur blocks over `vertices` (pressure indices, in order): each vertex joins the
     /// velocity block holding most of its B row's free unknowns (ties: the first block), as
-    /// the device's listing does; groups above MAX_SCHUR_VERTICES, and those whose estimate is
-    /// not positive definite, are left out (the diagonal ŝ serves their rows).
+    /// the device's listing does; groups above the device's MAX_SCHUR_BLOCK vertices, and those
+    /// whose estimate is not positive definite, are left out (the diagonal ŝ serves their rows).
     pub(super) fn host_schur_blocks(&self, blocks: &[PenalizedBlock], dirichlet: &[bool], vertices: &[u32]) -> HostSchurBlocks {
         let nv = dirichlet.len();
         let mut place: Vec<Option<(usize, usize)>> = vec![None; nv];
@@ -42,7 +39,7 @@ impl CpuFluid {
                 owned.entry(owner).or_default().push(i);
             }
         }
-        let mut groups: Vec<Vec<u32>> = owned.into_values().filter(|g| g.len() <= MAX_SCHUR_VERTICES).collect();
+        let groups: Vec<Vec<u32>> = owned.into_values().filter(|g| g.len() <= crate::gpu::cluster::MAX_SCHUR_BLOCK).collect();
         let diagonal = |k: usize| (rp[k]..rp[k + 1]).find(|&e| ci[e] == k).map_or(0.0, |e| vals[e]);
         let mut inverses: Vec<Option<Vec<f64>>> = vec![None; groups.len()];
         for_each_shared(&mut inverses, |g, slot| {
@@ -51,7 +48,7 @@ impl CpuFluid {
         });
         let not_definite = inverses.iter().filter(|i| i.is_none()).count();
         let blocks = groups
-            .drain(..)
+            .into_iter()
             .zip(inverses)
             .filter_map(|(dofs, inverse)| inverse.map(|inv| Block { dofs, band: 0, inverse: inv.iter().map(|&v| v as f32).collect() }))
             .collect();
