@@ -6,7 +6,7 @@ mod common;
 
 use pipeflow::backend::{step, StageTimes};
 use pipeflow::cpu::{CpuFluid, Csr32, StepOperators};
-use pipeflow::gpu::cluster::{dof_tables, ClusterLayout, DeviceSchur, SchurTargets};
+use pipeflow::gpu::cluster::{dof_tables, ClusterLayout, DeviceSchur};
 use pipeflow::gpu::cluster_twins::{cluster_inverse, pressure_blocks, schur_blocks, schur_jacobi, schur_pair_blocks, schur_pair_invert, schur_pair_jacobi, schur_pair_symmetrize, schur_patch};
 use pipeflow::gpu::pcg::DeviceCsr;
 use pipeflow::gpu::twins::BlockTables;
@@ -40,8 +40,8 @@ fn max_rel(a: &[f32], b: &[f32]) -> f64 {
     a.iter().zip(b).map(|(x, y)| (x - y).abs() as f64).fold(0.0, f64::max) / scale
 }
 
-/// The twins of the device setup: every block's inverse, then ŝ into the tables.
-fn twin_tables(ops: &StepOperators, groups: &mut [BlockTables]) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+/// The twins of the device setup: every block's inverse, then 1/ŝ into the mass term's inverse.
+fn twin_tables(ops: &StepOperators, groups: &mut [BlockTables]) -> Vec<f32> {
     let patch = ops.schur_patch.as_ref().unwrap();
     let (dof_group, dof_row) = dof_tables(groups, &patch.dirichlet);
     for (g, t) in groups.iter_mut().enumerate() {
@@ -59,13 +59,9 @@ fn twin_tables(ops: &StepOperators, groups: &mut [BlockTables]) -> (Vec<f32>, Ve
     for (g, t) in groups.iter().enumerate() {
         schur_blocks(&ops.b, g as u32, &dof_group, &dof_row, t, &mut s_hat);
     }
-    let l = ops.pressure_laplacian.as_ref().unwrap();
-    let (mut minv, mut lap, mut lap_diag) = (ops.pressure_mass_inverse.clone(), l.values.clone(), l.inverse_diagonal());
+    let mut minv = ops.pressure_mass_inverse.clone();
     schur_patch(&s_hat, &patch.mass_inverse, true, &mut minv);
-    schur_patch(&s_hat, &patch.laplacian_diagonal, false, &mut lap);
-    let rows: Vec<[u32; 2]> = patch.laplacian_diagonal.iter().map(|&[_, i]| [i, i]).collect();
-    schur_patch(&s_hat, &rows, true, &mut lap_diag);
-    (minv, lap, lap_diag)
+    minv
 }
 
 #[test]
@@ -75,24 +71,21 @@ fn the_device_block_inverses_and_schur_tables_match_their_twins_and_the_host() {
         let ops = operators(epsilon, true);
         assert!(ops.blocks.iter().all(|b| b.inverse.is_empty()) && !ops.blocks.is_empty());
         let patch = ops.schur_patch.as_ref().unwrap();
-        assert!(!patch.mass_inverse.is_empty() && !patch.laplacian_diagonal.is_empty(), "the scene has particle vertices and an outlet");
+        assert!(!patch.mass_inverse.is_empty(), "the scene has particle vertices");
         let mut groups = BlockTables::groups(&ops.blocks, 1 << 22);
         assert!(groups.len() > 1, "several groups, so the per-group passes are exercised");
         let (a, b) = (upload(&gpu, &ops.a), upload(&gpu, &ops.b));
-        let l = upload(&gpu, ops.pressure_laplacian.as_ref().unwrap());
         let a_diag = gpu.upload("a inv diag", &ops.a.inverse_diagonal()).unwrap();
-        let l_diag = gpu.upload("l inv diag", &ops.pressure_laplacian.as_ref().unwrap().inverse_diagonal()).unwrap();
         let minv = gpu.upload("minv", &ops.pressure_mass_inverse).unwrap();
         let (dof_group, dof_row) = dof_tables(&groups, &patch.dirichlet);
         let vertices: Vec<u32> = patch.mass_inverse.iter().map(|p| p[0]).collect();
         let pt = pressure_blocks(&ops.b, &vertices, &groups, &dof_group, &dof_row, 1024, 1 << 24);
         assert!(pt.block_band.len() > 1 && pt.rows() == vertices.len(), "every particle vertex in a Schur block, several blocks");
         let layout = ClusterLayout::from_tables(&gpu, groups.clone(), Some(pt.clone()), Some(patch)).unwrap();
-        let targets = SchurTargets { mass_inverse: &minv, laplacian: Some((&l.values, Some(&l_diag))) };
-        let setup = DeviceSchur::new(&gpu, &k, (&a, &a_diag), &b, &layout, targets).unwrap();
+        let setup = DeviceSchur::new(&gpu, &k, (&a, &a_diag), &b, &layout, &minv).unwrap();
         let (blocks, pd) = (&layout.blocks, &layout.pressure.as_ref().unwrap().1);
         assert_eq!(setup.run(&gpu, &k).unwrap(), 0, "no block fell back to point Jacobi");
-        let (twin_minv, twin_lap, twin_lap_diag) = twin_tables(&ops, &mut groups);
+        let twin_minv = twin_tables(&ops, &mut groups);
         // The Schur blocks: their diagonal is ŝ (1 / the twin's mass inverse there), and the
         // device's inverses are the twin's.
         let mut dense = schur_pair_jacobi(&ops.b, &ops.a.inverse_diagonal(), &dof_group, &pt);
@@ -119,12 +112,8 @@ fn the_device_block_inverses_and_schur_tables_match_their_twins_and_the_host() {
             assert!(diff < 1e-6, "eps {epsilon}: device inverses differ from the twin by {diff:e}");
         }
         let got_minv: Vec<f32> = gpu.read(&minv, twin_minv.len()).unwrap();
-        let got_lap: Vec<f32> = gpu.read(&l.values, twin_lap.len()).unwrap();
-        let got_lap_diag: Vec<f32> = gpu.read(&l_diag, twin_lap_diag.len()).unwrap();
-        for (what, got, twin) in [("mass inverse", &got_minv, &twin_minv), ("laplacian", &got_lap, &twin_lap), ("laplacian diagonal", &got_lap_diag, &twin_lap_diag)] {
-            let diff = max_rel(got, twin);
-            assert!(diff < 1e-5, "eps {epsilon}: {what} differs from the twin by {diff:e}");
-        }
+        let diff = max_rel(&got_minv, &twin_minv);
+        assert!(diff < 1e-5, "eps {epsilon}: the mass term's inverse differs from the twin by {diff:e}");
         // The twins against the host's f64 export: its inverses and ŝ (blocks in one order),
         // and its Schur blocks (the path without SHADER_F64): the same vertices in the same
         // blocks, and their inverses.
@@ -140,11 +129,12 @@ fn the_device_block_inverses_and_schur_tables_match_their_twins_and_the_host() {
         let twin_all: Vec<f32> = groups.iter().flat_map(|t| t.inverses.iter().copied()).collect();
         let inv_diff = max_rel(&twin_all, &host_tables.inverses);
         let minv_diff = max_rel(&twin_minv, &host.pressure_mass_inverse);
-        let lap_diff = max_rel(&twin_lap, &host.pressure_laplacian.as_ref().unwrap().values);
+        // The Laplacian holds no ŝ: the same on both paths.
+        let lap_diff = max_rel(&ops.pressure_laplacian.as_ref().unwrap().values, &host.pressure_laplacian.as_ref().unwrap().values);
         eprintln!("eps {epsilon}: twin vs host f64: inverses {inv_diff:.1e}, mass inverse {minv_diff:.1e}, laplacian {lap_diff:.1e}");
         // The twin inverts A's f32 copy, the host A itself: they differ in A's soft modes by
         // about cond(A) times f32's rounding.
-        assert!(inv_diff < 2e-2 && minv_diff < 1e-2 && lap_diff < 1e-2, "eps {epsilon}: {inv_diff:e} {minv_diff:e} {lap_diff:e}");
+        assert!(inv_diff < 2e-2 && minv_diff < 1e-2 && lap_diff < 1e-6, "eps {epsilon}: {inv_diff:e} {minv_diff:e} {lap_diff:e}");
     }
 }
 
@@ -181,7 +171,7 @@ fn a_block_that_is_not_positive_definite_falls_back_to_point_jacobi_on_the_devic
     let pt = pressure_blocks(&b, &[0, 1], &groups, &dof_group, &dof_row, 1024, 1 << 20);
     assert_eq!((pt.block_band.len(), pt.rows()), (1, 2));
     let layout = ClusterLayout::from_tables(&gpu, groups, Some(pt), Some(&patch)).unwrap();
-    let setup = DeviceSchur::new(&gpu, &k, (&ad, &diag), &bd, &layout, SchurTargets { mass_inverse: &minv, laplacian: None }).unwrap();
+    let setup = DeviceSchur::new(&gpu, &k, (&ad, &diag), &bd, &layout, &minv).unwrap();
     let (device, pd) = (&layout.blocks, &layout.pressure.as_ref().unwrap().1);
     assert_eq!(setup.run(&gpu, &k).unwrap(), 2, "the indefinite velocity block and the singular Schur block");
     let schur: Vec<f32> = gpu.read(&pd.inverses, 4).unwrap();

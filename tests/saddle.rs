@@ -21,26 +21,30 @@ fn saddle_point_methods_on_twenty_settling_disks() {
     assert!(outer < uzawa && inner > 3 * plain.inner_iterations[0].unwrap(), "grad-div: {outer} outer, {inner} inner iterations");
 }
 
-/// The penalized cylinder's outer count grows with h because the channel's does: with the Schur
-/// blocks the cylinder costs at most a few Uzawa iterations over the same channel without it,
-/// at ε = 1e-2 and 1e-6 alike, where the diagonal ŝ at ε = 1e-6 costs many more. Measured: open
-/// channel 19 / 28 at 24×8 / 48×16 cells; cylinder 23 / 30 (ε = 1e-2) and 23 / 31 (ε = 1e-6)
-/// with the blocks, 20 / 50 at ε = 1e-6 with the diagonal.
+/// The Cahouet–Chabard Laplacian B D⁻¹ Bᵀ sees the channel's Dirichlet walls and inflow: the
+/// open channel's count stays nearly flat in h, and with the Schur blocks the cylinder costs a
+/// few iterations over it, the same at ε = 1e-2 and 1e-6, where the diagonal ŝ at ε = 1e-6
+/// costs many more. Measured: open channel 10 / 11 at 24×8 / 48×16 cells (19 / 28 with the
+/// P1 Laplacian); cylinder 14 / 18 (ε = 1e-2) and 14 / 18 (ε = 1e-6) with the blocks, 14 / 30
+/// at ε = 1e-6 with the diagonal.
 #[test]
-fn the_cylinders_outer_count_follows_the_open_channels() {
+fn the_cylinders_outer_count_stays_near_the_open_channels() {
     let uzawa = |scene: &pipeflow::scene::Scene| saddle_rows("channel", scene, &[0.0]).unwrap().remove(0);
     let mut open_counts = Vec::new();
     for [nx, ny] in [[24, 8], [48, 16]] {
         let open = uzawa(&open_channel_scene(nx, ny).unwrap()).uzawa_iterations.unwrap();
+        let mut with_blocks = Vec::new();
         for eps in [1e-2, 1e-6] {
             let cylinder = uzawa(&obstacle_scene(nx, ny, eps).unwrap());
             let (blocks, diagonal) = (cylinder.uzawa_schur_block_iterations.unwrap(), cylinder.uzawa_iterations.unwrap());
             eprintln!("{nx}x{ny}, eps {eps:e}: open channel {open}, cylinder {blocks} with the Schur blocks, {diagonal} with the diagonal");
-            assert!(blocks <= open + 5, "{nx}x{ny}, eps {eps:e}: the cylinder took {blocks} Uzawa iterations, the open channel {open}");
+            assert!(blocks <= open + 8, "{nx}x{ny}, eps {eps:e}: the cylinder took {blocks} Uzawa iterations, the open channel {open}");
+            with_blocks.push(blocks);
         }
+        assert!(with_blocks[1] <= with_blocks[0] + 2, "{nx}x{ny}: the Schur blocks took {with_blocks:?} at eps 1e-2 / 1e-6");
         open_counts.push(open);
     }
+    assert!(open_counts.iter().all(|&n| n <= 13), "the open channel took {open_counts:?} Uzawa iterations");
     let fine_stiff = uzawa(&obstacle_scene(48, 16, 1e-6).unwrap()).uzawa_iterations.unwrap();
     assert!(fine_stiff > open_counts[1] + 10, "the diagonal ŝ at 48x16, eps 1e-6: {fine_stiff}");
-    assert!(open_counts[1] > open_counts[0], "the open channel's own count grows with h: {open_counts:?}");
 }

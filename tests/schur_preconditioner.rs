@@ -64,8 +64,8 @@ fn schur_iterations(scene: &str, epsilon: &str) -> usize {
     1000
 }
 
-/// Measured: 21 and 27 iterations (the μ-scaled mass term with a unit outlet diagonal took
-/// 234 and 241).
+/// Measured: 21 and 27 iterations, with B D⁻¹ Bᵀ as with the P1 Laplacian (the μ-scaled mass
+/// term with a unit outlet diagonal took 234 and 241).
 #[test]
 fn schur_iterations_stay_flat_in_the_penalty() {
     let loose = schur_iterations(common::SETTLING_20, "1.0e-2");
@@ -77,8 +77,9 @@ fn schur_iterations_stay_flat_in_the_penalty() {
 /// The velocity penalty of the cut elements acts on their mean velocity only (the scene's
 /// `cut_form = "mean"`), so the pressure Laplacian weights them by the Sherman–Morrison weight of
 /// that rank-one term (export.rs). With the pointwise weight α + κφ they counted as stiff as
-/// covered elements and the count grew with 1/ε. Measured: 17 and 18 at eps 1e-2 / 1e-6 (the
-/// pointwise weight took 21 and 38).
+/// covered elements and the count grew with 1/ε. Measured: 12 and 13 at eps 1e-2 / 1e-6 with
+/// B D⁻¹ Bᵀ (laplacian_layout.rs); the P1 Laplacian took 17 and 18, and with the pointwise
+/// weight 21 and 38.
 #[test]
 fn schur_iterations_past_a_penalized_obstacle_stay_flat_in_the_penalty() {
     // The tests' channel past a penalized cylinder (0.6 m × 0.2 m, R = 0.05 m, 24×8 cells).
@@ -86,5 +87,5 @@ fn schur_iterations_past_a_penalized_obstacle_stay_flat_in_the_penalty() {
     let loose = schur_iterations(&channel, "1.0e-2");
     let stiff = schur_iterations(&channel, "1.0e-6");
     println!("PCG iterations on S to 1e-8: {loose} at eps 1e-2, {stiff} at eps 1e-6");
-    assert!(loose <= 30 && stiff <= 30, "Schur PCG took {loose} (eps 1e-2) and {stiff} (eps 1e-6) iterations");
+    assert!(loose <= 16 && stiff <= 16, "Schur PCG took {loose} (eps 1e-2) and {stiff} (eps 1e-6) iterations");
 }

@@ -265,7 +265,7 @@ pub fn bench_gpu(gpu: &Gpu, sizes: &[(usize, usize)], reps: usize) -> Result<Ker
 /// from them (cluster.wgsl, schur.wgsl) on the first step of `count` disks at pipe-100's h = R/3: the
 /// unknowns in blocks, the median wall seconds of one setup, and the inverses' bytes.
 fn cluster_setup_point(gpu: &Gpu, k: &Kernels, count: usize, reps: usize) -> Result<(usize, f64, f64)> {
-    use crate::gpu::cluster::{ClusterLayout, DeviceSchur, SchurTargets};
+    use crate::gpu::cluster::{ClusterLayout, DeviceSchur};
     let mut host = CpuFluid::new(crate::bench::scale::pipe_scene(count)?.problem)?;
     host.device_blocks = true;
     let ops = host.step_operators(1)?;
@@ -275,9 +275,7 @@ fn cluster_setup_point(gpu: &Gpu, k: &Kernels, count: usize, reps: usize) -> Res
     let (a, b) = (csr(&ops.a)?, csr(&ops.b)?);
     let a_diag = gpu.upload("a inverse diagonal", &ops.a.inverse_diagonal())?;
     let minv = gpu.upload("pressure mass inverse", &ops.pressure_mass_inverse)?;
-    let laplacian = ops.pressure_laplacian.as_ref().map(|l| Ok::<_, anyhow::Error>((csr(l)?, gpu.upload("laplacian inverse diagonal", &l.inverse_diagonal())?))).transpose()?;
-    let targets = SchurTargets { mass_inverse: &minv, laplacian: laplacian.as_ref().map(|(l, d)| (&l.values, Some(d))) };
-    let setup = DeviceSchur::new(gpu, k, (&a, &a_diag), &b, &layout, targets)?;
+    let setup = DeviceSchur::new(gpu, k, (&a, &a_diag), &b, &layout, &minv)?;
     let seconds = median(reps, 1, || {
         let t0 = Instant::now();
         setup.run(gpu, k)?;

@@ -6,7 +6,7 @@
 use super::blocks::{Block, PenalizedBlock};
 use super::penalized::PenalizedElements;
 use super::CpuFluid;
-use crate::fem::basis::{bary_gradients, p2_values, point};
+use crate::fem::basis::{p2_values, point};
 use crate::problem::{CutPenalty, Inlet};
 use anyhow::{bail, Result};
 use std::sync::Arc;
@@ -74,28 +74,6 @@ impl Csr32 {
         (system, wide, a, bt, b)
     }
 
-    /// From (row, column, value) triplets, duplicates summed.
-    fn from_triplets(n_rows: usize, mut t: Vec<(u32, u32, f64)>) -> Csr32 {
-        t.sort_unstable_by_key(|e| (e.0, e.1));
-        let mut m = Csr32 { row_ptr: vec![0; n_rows + 1], ..Default::default() };
-        let mut sums: Vec<(u32, u32, f64)> = Vec::with_capacity(t.len());
-        for e in t {
-            match sums.last_mut() {
-                Some(l) if l.0 == e.0 && l.1 == e.1 => l.2 += e.2,
-                _ => sums.push(e),
-            }
-        }
-        for &(r, c, v) in &sums {
-            m.row_ptr[r as usize + 1] += 1;
-            m.col_idx.push(c);
-            m.values.push(v as f32);
-        }
-        for i in 0..n_rows {
-            m.row_ptr[i + 1] += m.row_ptr[i];
-        }
-        m
-    }
-
     /// From triplets pushed in increasing column order with no (row, column) twice: a stable
     /// counting sort by row, in linear time (the history load has tens of millions at scale).
     fn from_column_ordered(n_rows: usize, t: &[(u32, u32, f64)]) -> Csr32 {
@@ -160,9 +138,10 @@ pub struct StepOperators {
     /// P2 nodes (whose history the CPU interpolates there too).
     pub trace_points: Vec<[f32; 2]>,
     /// Cahouet–Chabard: μ / (lumped P1 mass), 1/ŝ at vertices of particle-covered elements (ŝ: the
-    /// block-Jacobi estimate of the Schur diagonal), and the P1 Laplacian weighted by
-    /// 1/(ρ̃ c/Δt + κ χ_obstacle) (on cut elements of the mean form, by `mean_form_weight`),
-    /// Dirichlet rows at outlet vertices with diagonal ŝ.
+    /// block-Jacobi estimate of the Schur diagonal; where the device factorizes the blocks it
+    /// writes ŝ there), and the discrete Laplacian B D⁻¹ Bᵀ, D the lumped velocity mass weighted
+    /// by ρ̃ c/Δt + κ χ_obstacle (on cut elements of the mean form, by `mean_form_weight`;
+    /// laplacian_layout.rs).
     pub pressure_mass_inverse: Vec<f32>,
     pub pressure_laplacian: Option<Csr32>,
     /// Block-Jacobi blocks of A, one per connected cluster of penalized elements (split into
@@ -225,12 +204,10 @@ fn p2_mass(area: f64) -> Vec<f64> {
 }
 
 /// The entries of the Cahouet–Chabard tables that take the block-Jacobi ŝ: `mass_inverse`
-/// (pressure index, 1/ŝ there) and `laplacian_diagonal` (nonzero of the pressure Laplacian,
-/// pressure index whose ŝ goes there); and per velocity unknown whether it is a Dirichlet row.
+/// (pressure index, 1/ŝ there); and per velocity unknown whether it is a Dirichlet row.
 #[derive(Clone, Debug, Default)]
 pub struct SchurPatch {
     pub mass_inverse: Vec<[u32; 2]>,
-    pub laplacian_diagonal: Vec<[u32; 2]>,
     pub dirichlet: Vec<bool>,
     /// Pressure vertices touching an element an obstacle covers part of (none of the above):
     /// the device's Schur blocks cover them too.
@@ -244,13 +221,6 @@ pub(super) struct SchurCoefficients {
     pub(super) obstacle: bool,
 }
 
-/// The vertices an obstacle's elements touch, less the particles' and `excluded` ones (the
-/// pinned vertex, the outlet's Dirichlet rows).
-pub(super) fn obstacle_vertices(by_obstacle: &[bool], by_particle: &[bool], excluded: impl Fn(usize) -> bool) -> Vec<u32> {
-    (0..by_obstacle.len()).filter(|&i| by_obstacle[i] && !by_particle[i] && !excluded(i)).map(|i| i as u32).collect()
-}
-
-/// The inverse of a symmetric positive-definite dense matrix (row-major), by Cholesky.
 pub(crate) fn spd_inverse(a: &[f64], m: usize) -> Option<Vec<f64>> {
     use faer::dyn_stack::{MemBuffer, MemStack};
     use faer::linalg::cholesky::llt::{factor, inverse};
@@ -313,11 +283,9 @@ impl CpuFluid {
         self.apply_boundary_conditions(late, false);
         let inflow_lift: Vec<f32> = self.rhs.iter().zip(&rhs_fixed).map(|(a, b)| (a - b) as f32).collect();
         let keep = on_device.then_some(&dirichlet[..]);
-        // The Cahouet–Chabard tables change only on covered elements there.
-        let tables_from_layout = on_device && mass_factor > 0.0;
-        if tables_from_layout {
-            self.refresh_laplacian_layout(mass_factor);
-        }
+        // The Cahouet–Chabard Laplacian reads B from this assembly; its layout is made once per
+        // mass factor, and each step changes only the rows next to covered elements.
+        self.refresh_laplacian_layout(mass_factor, &dirichlet);
         if on_device && fresh_split {
             let (system, system_f64, a, bt, b) = Csr32::split(&self.pattern.row_ptr, &self.pattern.col_idx, &self.values, nv, keep);
             self.particle_free_split = Some(Box::new(ParticleFreeSplit { mass_factor, system: Arc::new(system), system_f64: Arc::new(system_f64), a: Arc::new(a), bt: Arc::new(bt), b: Arc::new(b) }));
@@ -327,8 +295,8 @@ impl CpuFluid {
         let this = &*self;
         let ((history_load, trace_points), (system, system_f64, a, bt, b, blocks, backflow, tables, penalized)) = std::thread::scope(|s| {
             let penalized = on_device.then(|| s.spawn(|| this.penalized_elements(mass_factor)));
-            // From the layout the tables need no blocks: they are made beside them.
-            let layout_tables = tables_from_layout.then(|| s.spawn(|| this.cahouet_chabard_from_layout(mass_factor)));
+            // Where the device writes ŝ the tables need no blocks: they are made beside them.
+            let device_tables = this.device_blocks.then(|| s.spawn(|| this.cahouet_chabard(mass_factor, None)));
             let history = s.spawn(|| match history_on_device {
                 true => (Csr32 { row_ptr: vec![0; nv + 1], ..Default::default() }, Vec::new()),
                 false => this.history_operator(mass_factor, &dirichlet),
@@ -344,10 +312,9 @@ impl CpuFluid {
             let backflow = this.backflow_table(&a, &system, &dirichlet);
             // The device writes ŝ wherever the tables use it: the host's estimate (from a
             // matrix it no longer has, on the device's assembly) is left out there.
-            let tables = match (layout_tables, on_device) {
-                (Some(t), _) => t.join().expect("the Cahouet–Chabard tables' thread"),
-                (None, true) => this.cahouet_chabard(mass_factor, &vec![0.0; n - nv]),
-                (None, false) => this.cahouet_chabard(mass_factor, &this.schur_diagonal(&blocks, &dirichlet)),
+            let tables = match device_tables {
+                Some(t) => t.join().expect("the Cahouet–Chabard tables' thread"),
+                None => this.cahouet_chabard(mass_factor, Some(&this.schur_diagonal(&blocks, &dirichlet))),
             };
             let penalized = penalized.map(|p| p.join().expect("the covered points' thread"));
             (history.join().expect("the history load's thread"), (system, system_f64, a, bt, b, blocks, backflow, tables, penalized))
@@ -485,68 +452,6 @@ impl CpuFluid {
         // Columns grow with the points, and each element's nodes are distinct.
         let h = Csr32::from_column_ordered(2 * nn, &triplets);
         (h, points.iter().map(|p| [p[0] as f32, p[1] as f32]).collect())
-    }
-
-    /// The Cahouet–Chabard tables for the pressure Schur complement (DESIGN.md §3), given the
-    /// block-Jacobi estimate ŝ of the Schur diagonal. Where a pressure vertex touches an element
-    /// a particle covers, the μ-scaled mass term would miss the rigidity penalty (a viscosity)
-    /// by orders of magnitude, so it is 1/ŝ there (an obstacle's velocity penalty is a mass,
-    /// which the Laplacian's weight carries); at the outlet, where the Laplacian's rows are Dirichlet
-    /// rows, their diagonal is ŝ (a unit diagonal there stalls the iteration on outlet modes).
-    pub(super) fn cahouet_chabard(&self, mass_factor: f64, schur_diagonal: &[f64]) -> (Vec<f32>, Option<Csr32>, SchurPatch) {
-        let nv = 2 * self.space.n_velocity_nodes();
-        let np = self.n_dofs() - nv;
-        let mu = self.problem.viscosity;
-        // The pinned vertex's row is p = 0: its Uzawa residual is 0 and must stay so.
-        let pinned = self.problem.pressure_is_pinned().then(|| self.space.p(0) - nv);
-        let mut lumped = vec![0.0f64; np];
-        let mut by_particle = vec![false; np];
-        let mut by_obstacle = vec![false; np];
-        let mut triplets = Vec::new();
-        for t in 0..self.space.mesh.triangles.len() {
-            let v = self.space.mesh.triangles[t].map(|i| self.space.mesh.points[i]);
-            let el = self.space.elements[t];
-            let (g, area) = bary_gradients(&v);
-            let c = self.schur_coefficients(t, area, mass_factor);
-            for i in 0..3 {
-                lumped[el[i]] += area / 3.0 / mu;
-                by_particle[el[i]] |= c.particle;
-                by_obstacle[el[i]] |= c.obstacle;
-                for j in (0..3).filter(|_| mass_factor > 0.0) {
-                    triplets.push((el[i] as u32, el[j] as u32, area * (g[i][0] * g[j][0] + g[i][1] * g[j][1]) / c.mass));
-                }
-            }
-        }
-        let mut mass_inverse: Vec<f32> = (0..np).map(|i| if by_particle[i] { 1.0 / schur_diagonal[i] } else { 1.0 / lumped[i] } as f32).collect();
-        if let Some(i) = pinned {
-            mass_inverse[i] = 0.0;
-        }
-        let mut patch = SchurPatch { mass_inverse: (0..np).filter(|&i| by_particle[i] && Some(i) != pinned).map(|i| [i as u32; 2]).collect(), ..Default::default() };
-        if mass_factor == 0.0 {
-            patch.obstacle_vertices = obstacle_vertices(&by_obstacle, &by_particle, |i| Some(i) == pinned);
-            return (mass_inverse, None, patch);
-        }
-        // Outlet vertices: p = 0 in the Laplacian (the do-nothing outlet fixes the level there),
-        // with diagonal ŝ; the pinned vertex (no velocity coupling, ŝ = 0) with diagonal 1.
-        let mut diagonal: Vec<Option<f64>> = vec![None; np];
-        for e in self.space.mesh.boundary.iter().filter(|e| e.role == crate::mesh::Role::Outlet) {
-            for &vtx in &e.v {
-                let i = self.space.p(vtx) - nv;
-                diagonal[i] = Some(schur_diagonal[i]);
-            }
-        }
-        if let Some(i) = pinned {
-            diagonal[i] = Some(1.0);
-        }
-        triplets.retain(|e| diagonal[e.0 as usize].is_none() && diagonal[e.1 as usize].is_none());
-        triplets.extend(diagonal.iter().enumerate().filter_map(|(i, d)| d.map(|d| (i as u32, i as u32, d))));
-        patch.obstacle_vertices = obstacle_vertices(&by_obstacle, &by_particle, |i| diagonal[i].is_some());
-        let laplacian = Csr32::from_triplets(np, triplets);
-        for (i, _) in diagonal.iter().enumerate().filter(|(i, d)| d.is_some() && Some(*i) != pinned) {
-            let at = (laplacian.row_ptr[i]..laplacian.row_ptr[i + 1]).find(|&e| laplacian.col_idx[e as usize] == i as u32).expect("Dirichlet rows keep their diagonal");
-            patch.laplacian_diagonal.push([at, i as u32]);
-        }
-        (mass_inverse, Some(laplacian), patch)
     }
 
     /// What the Schur tables need of element `t`: the mean of A's mass coefficient as the

@@ -86,11 +86,8 @@ struct SetupTables {
     dof_row: wgpu::Buffer,
     factor: Vec<Option<FactorTables>>,
     pressure_failed: Option<wgpu::Buffer>,
-    /// Of the patch: (pressure index, 1/ŝ there), (Laplacian nonzero, ŝ there), and the
-    /// Laplacian's inverse diagonal at the same rows; each with its count.
+    /// Of the patch: (pressure index, 1/ŝ there), with its count.
     mass_inverse: Option<(wgpu::Buffer, u32)>,
-    laplacian: Option<(wgpu::Buffer, u32)>,
-    laplacian_rows: Option<(wgpu::Buffer, u32)>,
 }
 
 /// One group's band layout for the factorization: each block's half band and first band entry,
@@ -179,15 +176,12 @@ impl ClusterLayout {
                         false => Some((gpu.upload(name, pairs)?, pairs.len() as u32)),
                     })
                 };
-                let rows: Vec<[u32; 2]> = patch.laplacian_diagonal.iter().map(|&[_, i]| [i, i]).collect();
                 Some(SetupTables {
                     dof_group: gpu.upload("dof group", &dof_group)?,
                     dof_row: gpu.upload("dof row", &dof_row)?,
                     factor,
                     pressure_failed,
                     mass_inverse: pairs("schur patch mass inverse", &patch.mass_inverse)?,
-                    laplacian: pairs("schur patch laplacian", &patch.laplacian_diagonal)?,
-                    laplacian_rows: pairs("schur patch laplacian rows", &rows)?,
                 })
             }
             None => None,
@@ -228,18 +222,10 @@ pub struct DeviceSchur {
     failures: wgpu::Buffer,
 }
 
-/// Where the Cahouet–Chabard tables live on the device: the pressure mass inverse, and the
-/// pressure Laplacian's values and, where its PCG's Jacobi reads it, its inverse diagonal (the
-/// V-cycle computes its own diagonals).
-pub struct SchurTargets<'a> {
-    pub mass_inverse: &'a wgpu::Buffer,
-    pub laplacian: Option<(&'a wgpu::Buffer, Option<&'a wgpu::Buffer>)>,
-}
-
 impl DeviceSchur {
-    /// The setup of `layout`'s inverses (made with a patch) from this step's A and B, and of ŝ
-    /// into `targets`.
-    pub fn new(gpu: &Gpu, k: &Kernels, (a, a_inv_diag): (&DeviceCsr, &wgpu::Buffer), b: &DeviceCsr, layout: &ClusterLayout, targets: SchurTargets) -> Result<DeviceSchur> {
+    /// The setup of `layout`'s inverses (made with a patch) from this step's A and B, and of 1/ŝ
+    /// into the Cahouet–Chabard mass term's inverse `mass_inverse` at the patch's rows.
+    pub fn new(gpu: &Gpu, k: &Kernels, (a, a_inv_diag): (&DeviceCsr, &wgpu::Buffer), b: &DeviceCsr, layout: &ClusterLayout, mass_inverse: &wgpu::Buffer) -> Result<DeviceSchur> {
         let tables = layout.setup.as_ref().context("the device computes the inverses of a layout made with the export's patch")?;
         let (dof_group, dof_row) = (&tables.dof_group, &tables.dof_row);
         let failures = gpu.zeros("factorization failures", 4)?;
@@ -320,19 +306,10 @@ impl DeviceSchur {
             let bind = k.bind(gpu, "schur_pair_symmetrize", &[(0, &u), (11, &s_hat), (14, &pd.block_start), (15, &pd.block_entries), (16, &pd.block_dofs), (17, &pd.inverses), (18, p_failed), (19, &failures)]);
             dispatches.push(Dispatch { entry: "schur_pair_symmetrize", bind, groups: k.groups(entries, 64) });
         }
-        let mut patch_into = |pairs: &Option<(wgpu::Buffer, u32)>, invert: bool, table: &wgpu::Buffer| {
-            if let Some((p, n)) = pairs {
-                let u = gpu.uniform("schur patch", &Rows { n: *n, which: invert as u32, pad: [0; 2] });
-                let bind = k.bind(gpu, "schur_patch", &[(0, &u), (11, &s_hat), (12, p), (13, table)]);
-                dispatches.push(Dispatch { entry: "schur_patch", bind, groups: k.groups(*n, 64) });
-            }
-        };
-        patch_into(&tables.mass_inverse, true, targets.mass_inverse);
-        if let Some((values, inv_diag)) = targets.laplacian {
-            patch_into(&tables.laplacian, false, values);
-            if let Some(inv_diag) = inv_diag {
-                patch_into(&tables.laplacian_rows, true, inv_diag);
-            }
+        if let Some((p, n)) = &tables.mass_inverse {
+            let u = gpu.uniform("schur patch", &Rows { n: *n, which: 1, pad: [0; 2] });
+            let bind = k.bind(gpu, "schur_patch", &[(0, &u), (11, &s_hat), (12, p), (13, mass_inverse)]);
+            dispatches.push(Dispatch { entry: "schur_patch", bind, groups: k.groups(*n, 64) });
         }
         Ok(DeviceSchur { dispatches, failures })
     }

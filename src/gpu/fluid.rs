@@ -20,7 +20,7 @@
 use super::backflow::DeviceBackflow;
 use super::bodies::{DeviceBodies, RigidParts};
 use super::cover::{CoverParticles, CoverSetup, DeviceCover};
-use super::cluster::{ClusterLayout, DeviceSchur, SchurTargets};
+use super::cluster::{ClusterLayout, DeviceSchur};
 use super::contact::DeviceProjection;
 use super::kernels::Dispatch;
 use super::locate::{MeshBuffers, MeshTables};
@@ -692,8 +692,7 @@ impl GpuFluid {
         };
         let minv = gpu.upload("pressure mass inverse", &solve.pressure_mass_inverse)?;
         if solve.schur_patch.is_some() {
-            let targets = SchurTargets { mass_inverse: &minv, laplacian: laplacian.as_ref().map(|l| (&l.values, pcg_l.as_ref().map(|p| &p.inv_diag))) };
-            self.last_block_failures = DeviceSchur::new(gpu, k, (&a, &pcg_a.inv_diag), &b, layout, targets)?.run(gpu, k)?;
+            self.last_block_failures = DeviceSchur::new(gpu, k, (&a, &pcg_a.inv_diag), &b, layout, &minv)?.run(gpu, k)?;
         } else {
             self.last_block_failures = solve.pressure_blocks_not_definite as u32;
         }
