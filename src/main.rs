@@ -145,7 +145,7 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// Benchmarks (only `kernels` so far).
+    /// Benchmarks: accuracy against run time, stability, shortcuts, scaling, solvers and kernels.
     Bench {
         #[command(subcommand)]
         what: BenchMode,

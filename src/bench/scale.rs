@@ -189,7 +189,11 @@ fn host_share_point(count: usize) -> Result<ScalePoint> {
         let best = seconds.entry(stage.to_string()).or_insert(f64::INFINITY);
         *best = best.min(s);
     };
+    // Each table step after the first finds the particles moved, as a step moves them: by
+    // Δt U_max along the pipe (the Laplacian recomputes only the rows whose D changed).
+    let shift = host.problem.dt * host.problem.inlet.map_or(0.0, |i| i.u_max);
     for _ in 0..3 {
+        host.particles.iter_mut().for_each(|p| p.x[0] += shift);
         let t = Instant::now();
         host.cover_particles();
         keep("cover", t);
@@ -236,6 +240,6 @@ pub fn bench_scale(small: bool, gpu: Option<&Gpu>) -> Result<ScaleReport> {
         contact,
         full_step,
         gpu_full_step,
-        note: "Contact series: dense hexagonal packings with random velocities (validate contact-projection's generator), best of three; on the CPU reference and, with --gpu, on the device (broad_phase there is the whole constraint build: grid, constraints, adjacency lists). Full steps: second step of each run, per stage, on the CPU reference and, with --gpu, on the GPU step (its assemble stage holds the host's covering and operator export and, where the device has SHADER_F64, the device's factorization of the block-Jacobi blocks). Host share: what the host does at a GPU particle step that makes the preconditioners' tables (every step at solver.gpu_table_drift = 0), with a device that covers, assembles and factorizes: cover, export, block listing; best of three, no device needed.".into(),
+        note: "Contact series: dense hexagonal packings with random velocities (validate contact-projection's generator), best of three; on the CPU reference and, with --gpu, on the device (broad_phase there is the whole constraint build: grid, constraints, adjacency lists). Full steps: second step of each run, per stage, on the CPU reference and, with --gpu, on the GPU step (its assemble stage holds the host's covering and operator export and, where the device has SHADER_F64, the device's factorization of the block-Jacobi blocks). Host share: what the host does at a GPU particle step that makes the preconditioners' tables (every step at solver.gpu_table_drift = 0), with a device that covers, assembles and factorizes: cover, export, block listing; the particles moved by Δt U_max along the pipe before each, best of three, no device needed.".into(),
     })
 }

@@ -143,7 +143,7 @@ pub struct StepOperators {
     /// by ρ̃ c/Δt + κ χ_obstacle (on cut elements of the mean form, by `mean_form_weight`;
     /// laplacian_layout.rs).
     pub pressure_mass_inverse: Vec<f32>,
-    pub pressure_laplacian: Option<Csr32>,
+    pub pressure_laplacian: Option<Arc<Csr32>>,
     /// Block-Jacobi blocks of A, one per connected cluster of penalized elements (split into
     /// chunks of at most MAX_BLOCK unknowns); without inverses where the device factorizes.
     pub blocks: Vec<Block>,

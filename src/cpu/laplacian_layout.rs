@@ -8,13 +8,16 @@
 //! it takes 23 / 31 / 47; particle scenes the same (pipe-100: 24 against 23).
 //!
 //! Its structure (vertices sharing a free velocity node), the fluid's D and the values from it
-//! are made once per mass factor; each step D changes on the covered elements' nodes only, and
-//! only the rows that meet them are computed again.
+//! are made once per mass factor. Each export computes D again on the covered elements and
+//! recomputes, whole, only the rows that meet a node whose D differs from the last export's,
+//! into the last export's table where nothing else holds it (so a row's values never depend on
+//! the history).
 
 use super::export::{Csr32, SchurPatch};
 use super::CpuFluid;
 use crate::fem::basis::bary_gradients;
 use crate::parallel::for_each_shared;
+use std::sync::{Arc, Mutex};
 
 /// Row-scaled lumping of the P2 mass (diagonal scaled to the element's area): a vertex takes
 /// 1/19 of it, an edge node 16/57.
@@ -26,18 +29,21 @@ pub(super) struct LaplacianLayout {
     lumped: Vec<f64>,
     /// The free velocity unknowns (false: Dirichlet rows) the Laplacian was made for.
     dirichlet: Vec<bool>,
+    /// Where each velocity row's pressure columns (Bᵀ's row) begin in the system's pattern.
+    bt_start: Vec<usize>,
     pinned: Option<usize>,
     /// Without particles: the fluid's D per velocity node and B D⁻¹ Bᵀ from it (None without a
     /// mass term).
     fluid_mass: Vec<f64>,
-    fluid: Option<Csr32>,
+    fluid: Option<Arc<Csr32>>,
+    /// The last export's D and Laplacian.
+    last: Mutex<Option<(Vec<f64>, Arc<Csr32>)>>,
 }
 
 /// What the Cahouet–Chabard tables need of the covered elements: D, and which pressure
 /// vertices touch a particle's or an obstacle's element.
 struct CoveredShare {
     mass: Vec<f64>,
-    changed_nodes: Vec<bool>,
     by_particle: Vec<bool>,
     by_obstacle: Vec<bool>,
 }
@@ -61,12 +67,14 @@ impl CpuFluid {
             el[..3].iter().for_each(|&v| lumped[v] += area / 3.0 / mu);
             el.iter().zip(LUMPED_SHARE).for_each(|(&node, share)| fluid_mass[node] += share * area * base_mass);
         }
-        let mut layout = LaplacianLayout { mass_factor, lumped, dirichlet: dirichlet.to_vec(), pinned: self.problem.pressure_is_pinned().then(|| self.space.p(0) - nv), fluid_mass, fluid: None };
+        let (rp, ci) = (&self.pattern.row_ptr, &self.pattern.col_idx);
+        let bt_start = (0..nv).map(|k| rp[k] + ci[rp[k]..rp[k + 1]].partition_point(|&c| c < nv)).collect();
+        let mut layout = LaplacianLayout { mass_factor, lumped, dirichlet: dirichlet.to_vec(), bt_start, pinned: self.problem.pressure_is_pinned().then(|| self.space.p(0) - nv), fluid_mass, fluid: None, last: Mutex::new(None) };
         if mass_factor > 0.0 {
             let mut fluid = self.laplacian_structure(&layout);
             let rows: Vec<usize> = (0..np).collect();
             self.laplacian_rows(&layout, &layout.fluid_mass, &rows, &mut fluid);
-            layout.fluid = Some(fluid);
+            layout.fluid = Some(Arc::new(fluid));
         }
         self.laplacian_layout = Some(Box::new(layout));
     }
@@ -74,7 +82,7 @@ impl CpuFluid {
     /// The Cahouet–Chabard tables of the refreshed layout for `mass_factor`: the mass term's
     /// inverse (1/ŝ at particle vertices from `schur_diagonal`, or left to the device: infinite
     /// there), the Laplacian (none without a mass term) and where ŝ goes.
-    pub(super) fn cahouet_chabard(&self, mass_factor: f64, schur_diagonal: Option<&[f64]>) -> (Vec<f32>, Option<Csr32>, SchurPatch) {
+    pub(super) fn cahouet_chabard(&self, mass_factor: f64, schur_diagonal: Option<&[f64]>) -> (Vec<f32>, Option<Arc<Csr32>>, SchurPatch) {
         let l = self.laplacian_layout.as_ref().filter(|l| l.mass_factor == mass_factor).expect("refreshed for this mass factor");
         let share = self.covered_share(l);
         let np = l.lumped.len();
@@ -95,9 +103,12 @@ impl CpuFluid {
             ..Default::default()
         };
         let laplacian = l.fluid.as_ref().map(|fluid| {
-            let mut laplacian = fluid.clone();
-            let rows = self.rows_meeting(&share.changed_nodes);
-            self.laplacian_rows(l, &share.mass, &rows, &mut laplacian);
+            let mut last = l.last.lock().expect("no export panicked holding the last tables");
+            let (last_mass, mut laplacian) = last.take().unwrap_or_else(|| (l.fluid_mass.clone(), fluid.clone()));
+            let changed: Vec<bool> = share.mass.iter().zip(&last_mass).map(|(a, b)| a != b).collect();
+            let rows = self.rows_meeting(l, &changed);
+            self.laplacian_rows(l, &share.mass, &rows, Arc::make_mut(&mut laplacian));
+            *last = Some((share.mass, laplacian.clone()));
             laplacian
         });
         (mass_inverse, laplacian, patch)
@@ -105,10 +116,9 @@ impl CpuFluid {
 
     /// D on the covered elements' nodes (the fluid's elsewhere) and the vertices' flags.
     fn covered_share(&self, l: &LaplacianLayout) -> CoveredShare {
-        let nn = self.space.n_velocity_nodes();
         let base_mass = self.problem.density * l.mass_factor;
         let np = l.lumped.len();
-        let mut share = CoveredShare { mass: l.fluid_mass.clone(), changed_nodes: vec![false; nn], by_particle: vec![false; np], by_obstacle: vec![false; np] };
+        let mut share = CoveredShare { mass: l.fluid_mass.clone(), by_particle: vec![false; np], by_obstacle: vec![false; np] };
         for &t in self.cover.covered_elements() {
             let (_, area) = bary_gradients(&self.space.mesh.triangles[t].map(|i| self.space.mesh.points[i]));
             let el = self.space.elements[t];
@@ -120,7 +130,6 @@ impl CpuFluid {
             if c.mass != base_mass {
                 for (&node, s) in el.iter().zip(LUMPED_SHARE) {
                     share.mass[node] += s * area * (c.mass - base_mass);
-                    share.changed_nodes[node] = true;
                 }
             }
         }
@@ -128,17 +137,18 @@ impl CpuFluid {
     }
 
     /// B's entries of pressure row `i` (a velocity column and its value) and the pressure
-    /// entries of velocity row `k` (Bᵀ's row), from the assembled system.
+    /// entries of velocity row `k` (Bᵀ's row), from the assembled system: a row's columns are
+    /// sorted, velocity before pressure (fem::pattern).
     fn b_row(&self, i: usize) -> impl Iterator<Item = (usize, f64)> + '_ {
         let nv = 2 * self.space.n_velocity_nodes();
-        let (rp, ci) = (&self.pattern.row_ptr, &self.pattern.col_idx);
-        (rp[nv + i]..rp[nv + i + 1]).filter(move |&e| ci[e] < nv).map(move |e| (ci[e], self.values[e]))
+        let (start, end) = (self.pattern.row_ptr[nv + i], self.pattern.row_ptr[nv + i + 1]);
+        let split = start + self.pattern.col_idx[start..end].partition_point(|&c| c < nv);
+        (start..split).map(move |e| (self.pattern.col_idx[e], self.values[e]))
     }
 
-    fn bt_row(&self, k: usize) -> impl Iterator<Item = (usize, f64)> + '_ {
-        let nv = 2 * self.space.n_velocity_nodes();
-        let (rp, ci) = (&self.pattern.row_ptr, &self.pattern.col_idx);
-        (rp[k]..rp[k + 1]).filter(move |&e| ci[e] >= nv).map(move |e| (ci[e] - nv, self.values[e]))
+    fn bt_row<'a>(&'a self, l: &'a LaplacianLayout, k: usize) -> impl Iterator<Item = (usize, f64)> + 'a {
+        let nv = l.dirichlet.len();
+        (l.bt_start[k]..self.pattern.row_ptr[k + 1]).map(move |e| (self.pattern.col_idx[e] - nv, self.values[e]))
     }
 
     /// The structure of B D⁻¹ Bᵀ: vertices sharing a free velocity unknown, the pinned vertex
@@ -155,7 +165,7 @@ impl CpuFluid {
             seen[i] = i;
             if Some(i) != l.pinned {
                 for (k, _) in self.b_row(i).filter(|&(k, _)| !l.dirichlet[k]) {
-                    for (j, _) in self.bt_row(k) {
+                    for (j, _) in self.bt_row(l, k) {
                         if seen[j] != i && Some(j) != l.pinned {
                             seen[j] = i;
                             cols.push(j);
@@ -172,12 +182,12 @@ impl CpuFluid {
     }
 
     /// The pressure rows whose B row meets a node in `changed` (sorted).
-    fn rows_meeting(&self, changed: &[bool]) -> Vec<usize> {
+    fn rows_meeting(&self, l: &LaplacianLayout, changed: &[bool]) -> Vec<usize> {
         let nn = changed.len();
         let np = self.n_dofs() - 2 * nn;
         let mut meets = vec![false; np];
         for node in (0..nn).filter(|&n| changed[n]) {
-            self.bt_row(node).chain(self.bt_row(nn + node)).for_each(|(i, _)| meets[i] = true);
+            self.bt_row(l, node).chain(self.bt_row(l, nn + node)).for_each(|(i, _)| meets[i] = true);
         }
         (0..np).filter(|&i| meets[i]).collect()
     }
@@ -199,25 +209,35 @@ impl CpuFluid {
             rest = tail;
             offset = end;
         }
+        let np = row_ptr.len() - 1;
         for_each_shared(&mut slots, |_, (i, out)| {
             let i = *i;
             let cols = &col_idx[row_ptr[i] as usize..row_ptr[i + 1] as usize];
-            let mut sums = vec![0.0f64; cols.len()];
             if Some(i) == l.pinned {
-                sums[0] = 1.0;
-            } else {
+                out[0] = 1.0;
+                return;
+            }
+            // Sums by column in a dense row of this thread's, read out and cleared at the
+            // structure's columns (no search per product).
+            DENSE_ROW.with_borrow_mut(|sums| {
+                sums.resize(np, 0.0);
                 for (k, b_ik) in self.b_row(i).filter(|&(k, _)| !l.dirichlet[k]) {
-                    let d = mass[k % nn];
+                    let inverse_mass = 1.0 / mass[if k < nn { k } else { k - nn }];
                     // (b_ik b_jk) / d: the same rounding for (i, j) and (j, i).
-                    for (j, b_jk) in self.bt_row(k).filter(|&(j, _)| Some(j) != l.pinned) {
-                        let at = cols.binary_search(&(j as u32)).expect("in the structure");
-                        sums[at] += b_ik * b_jk / d;
+                    for (j, b_jk) in self.bt_row(l, k).filter(|&(j, _)| Some(j) != l.pinned) {
+                        sums[j] += b_ik * b_jk * inverse_mass;
                     }
                 }
-            }
-            out.iter_mut().zip(&sums).for_each(|(o, s)| *o = *s as f32);
+                for (o, &j) in out.iter_mut().zip(cols) {
+                    *o = std::mem::take(&mut sums[j as usize]) as f32;
+                }
+            });
         });
     }
+}
+
+thread_local! {
+    static DENSE_ROW: std::cell::RefCell<Vec<f64>> = const { std::cell::RefCell::new(Vec::new()) };
 }
 
 #[cfg(test)]
@@ -225,19 +245,24 @@ mod tests {
     use crate::cpu::CpuFluid;
     use crate::scene::Scene;
 
+    const SCENE: &str = "[mesh]\nkind = \"channel\"\nlength = 0.3\nheight = 0.12\nnx = 30\nny = 12\n[fluid]\ndensity = 1000.0\nviscosity = 1.0e-3\n[inlet]\nu_max = 0.01\n[[obstacles]]\ncenter = [0.2, 0.06]\nradius = 0.02\n[[particles]]\ncenter = [0.1, 0.05]\nradius = 0.02\ndensity = 2500.0\n[[particles]]\ncenter = [0.285, 0.06]\nradius = 0.012\ndensity = 1500.0\n[time]\nmode = \"transient\"\ndt = 0.005\nsteps = 2\n";
+
+    fn fluid() -> CpuFluid {
+        CpuFluid::new(Scene::from_str(SCENE, std::path::Path::new("t.toml")).unwrap().problem).unwrap()
+    }
+
     /// The layout's Laplacian, with a particle, an obstacle and an outlet, is B D⁻¹ Bᵀ summed
     /// directly from the exported B (its pressure rows on both sides), and symmetric.
     #[test]
     fn the_layout_gives_b_d_inverse_bt() {
-        let text = "[mesh]\nkind = \"channel\"\nlength = 0.3\nheight = 0.12\nnx = 30\nny = 12\n[fluid]\ndensity = 1000.0\nviscosity = 1.0e-3\n[inlet]\nu_max = 0.01\n[[obstacles]]\ncenter = [0.2, 0.06]\nradius = 0.02\n[[particles]]\ncenter = [0.1, 0.05]\nradius = 0.02\ndensity = 2500.0\n[[particles]]\ncenter = [0.285, 0.06]\nradius = 0.012\ndensity = 1500.0\n[time]\nmode = \"transient\"\ndt = 0.005\nsteps = 2\n";
-        let mut f = CpuFluid::new(Scene::from_str(text, std::path::Path::new("t.toml")).unwrap().problem).unwrap();
+        let mut f = fluid();
         let ops = f.step_operators(1).unwrap();
         let l = ops.pressure_laplacian.as_ref().unwrap();
         let layout = f.laplacian_layout.as_ref().unwrap();
         let share = f.covered_share(layout);
         let nn = f.space.n_velocity_nodes();
         let np = ops.n_pressure;
-        assert!(share.changed_nodes.iter().any(|&c| c), "the covered elements change D");
+        assert!(share.mass != layout.fluid_mass, "the covered elements change D");
         // Columns of B: (pressure row, value) per free velocity unknown.
         let mut columns: Vec<Vec<(usize, f64)>> = vec![Vec::new(); 2 * nn];
         for i in 0..np {
@@ -270,5 +295,24 @@ mod tests {
         let entry = |i: usize, j: usize| (l.row_ptr[i] as usize..l.row_ptr[i + 1] as usize).find(|&e| l.col_idx[e] as usize == j).map(|e| l.values[e]);
         assert!((0..np).all(|i| (l.row_ptr[i] as usize..l.row_ptr[i + 1] as usize).all(|e| entry(l.col_idx[e] as usize, i).is_some_and(|v| (v - l.values[e]).abs() <= 1e-6 * scale as f32))), "symmetric");
         assert!((0..np).all(|i| entry(i, i).is_some_and(|d| d > 0.0)), "positive diagonal");
+    }
+
+    /// An export after the particles moved, which recomputes only the rows whose D changed, gives
+    /// the same table as a first export there.
+    #[test]
+    fn the_tables_do_not_depend_on_the_last_export() {
+        let mut moved = fluid();
+        moved.step_operators(1).unwrap();
+        let shift = |f: &mut CpuFluid| f.particles.iter_mut().for_each(|p| p.x[0] += 0.0037);
+        shift(&mut moved);
+        moved.cover_particles();
+        let again = moved.step_operators(1).unwrap().pressure_laplacian.unwrap();
+        let mut fresh = fluid();
+        shift(&mut fresh);
+        fresh.cover_particles();
+        let first = fresh.step_operators(1).unwrap().pressure_laplacian.unwrap();
+        assert_eq!(again.values, first.values);
+        let unmoved = fluid().step_operators(1).unwrap().pressure_laplacian.unwrap();
+        assert_ne!(again.values, unmoved.values, "the move changed the table");
     }
 }

@@ -606,7 +606,7 @@ impl GpuFluid {
     /// `check_cover`: the host exported `solve` from its cover of the particles where they
     /// are, which the device's cover must then match.
     pub(super) fn build_device_step(&mut self, solve: &crate::cpu::StepOperators, layout: &ClusterLayout, residual: &crate::cpu::StepOperators, check_cover: bool) -> Result<()> {
-        self.refresh_laplacian_hierarchy(solve.pressure_laplacian.as_ref());
+        self.refresh_laplacian_hierarchy(solve.pressure_laplacian.as_deref());
         // The step before is dropped (a particle step) or replaced below, never run again: its
         // buffers may serve this one.
         self.device_step = None;

@@ -22,7 +22,8 @@ pub fn channel_laplacian(scale: usize) -> Result<Csr32> {
     );
     let mut f = CpuFluid::new(Scene::from_str(&text, Path::new("multigrid.toml"))?.problem)?;
     f.cover_particles();
-    f.step_operators(1)?.pressure_laplacian.context("a transient step has the Cahouet–Chabard Laplacian")
+    let l = f.step_operators(1)?.pressure_laplacian.context("a transient step has the Cahouet–Chabard Laplacian")?;
+    Ok(std::sync::Arc::unwrap_or_clone(l))
 }
 
 /// PCG in f64 on `l` from zero to ‖r‖ ≤ tol ‖b‖ (a fixed pseudo-random b) with
