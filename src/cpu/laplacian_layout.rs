@@ -114,15 +114,21 @@ impl CpuFluid {
         (mass_inverse, laplacian, patch)
     }
 
-    /// D on the covered elements' nodes (the fluid's elsewhere) and the vertices' flags.
+    /// D on the covered elements' nodes (the fluid's elsewhere) and the vertices' flags. Each
+    /// element's coefficient is computed across threads, and added in element order.
     fn covered_share(&self, l: &LaplacianLayout) -> CoveredShare {
         let base_mass = self.problem.density * l.mass_factor;
         let np = l.lumped.len();
-        let mut share = CoveredShare { mass: l.fluid_mass.clone(), by_particle: vec![false; np], by_obstacle: vec![false; np] };
-        for &t in self.cover.covered_elements() {
+        let covered = self.cover.covered_elements();
+        let mut coefficients: Vec<Option<(f64, super::export::SchurCoefficients)>> = (0..covered.len()).map(|_| None).collect();
+        for_each_shared(&mut coefficients, |n, slot| {
+            let t = covered[n];
             let (_, area) = bary_gradients(&self.space.mesh.triangles[t].map(|i| self.space.mesh.points[i]));
+            *slot = Some((area, self.schur_coefficients(t, area, l.mass_factor)));
+        });
+        let mut share = CoveredShare { mass: l.fluid_mass.clone(), by_particle: vec![false; np], by_obstacle: vec![false; np] };
+        for (&t, (area, c)) in covered.iter().zip(coefficients.into_iter().flatten()) {
             let el = self.space.elements[t];
-            let c = self.schur_coefficients(t, area, l.mass_factor);
             el[..3].iter().for_each(|&v| {
                 share.by_particle[v] |= c.particle;
                 share.by_obstacle[v] |= c.obstacle;
@@ -181,15 +187,13 @@ impl CpuFluid {
         m
     }
 
-    /// The pressure rows whose B row meets a node in `changed` (sorted).
+    /// The pressure rows whose B row meets a node in `changed` (sorted), each row tested on
+    /// its own across threads.
     fn rows_meeting(&self, l: &LaplacianLayout, changed: &[bool]) -> Vec<usize> {
         let nn = changed.len();
-        let np = self.n_dofs() - 2 * nn;
-        let mut meets = vec![false; np];
-        for node in (0..nn).filter(|&n| changed[n]) {
-            self.bt_row(l, node).chain(self.bt_row(l, nn + node)).for_each(|(i, _)| meets[i] = true);
-        }
-        (0..np).filter(|&i| meets[i]).collect()
+        let mut meets = vec![false; l.lumped.len()];
+        for_each_shared(&mut meets, |i, meets| *meets = self.b_row(i).any(|(k, _)| changed[if k < nn { k } else { k - nn }]));
+        meets.iter().enumerate().filter(|(_, &m)| m).map(|(i, _)| i).collect()
     }
 
     /// Rows `rows` (sorted) of B D⁻¹ Bᵀ for the node masses `mass`, written into `m`'s values:
