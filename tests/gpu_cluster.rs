@@ -124,7 +124,7 @@ fn the_device_block_inverses_and_schur_tables_match_their_twins_and_the_host() {
         eprintln!("eps {epsilon}: host Schur blocks' inverses within {schur_diff:.1e} of the twin");
         assert!(schur_diff < 1e-3, "eps {epsilon}: the host's Schur inverses differ from the twin by {schur_diff:e}");
         let host_tables = BlockTables::new(&host.blocks);
-        let all = BlockTables::new(&ops.blocks.iter().cloned().collect::<Vec<_>>());
+        let all = BlockTables::new(&ops.blocks);
         assert_eq!(host_tables.block_dofs, all.block_dofs);
         let twin_all: Vec<f32> = groups.iter().flat_map(|t| t.inverses.iter().copied()).collect();
         let inv_diff = max_rel(&twin_all, &host_tables.inverses);

@@ -194,6 +194,6 @@ fn nine_disks_on_one_element_are_a_clear_error() {
     let b = &bodies.contact.buffers;
     let mut cover = DeviceCover::new(&gpu, &k, &setup, CoverParticles { shape: &b.shape, cell_start: &b.cell_start, sorted: &b.sorted }).unwrap();
     cover.run(&gpu, &k, 200.0);
-    let e = cover.totals(&gpu).err().expect("nine disks on one element were accepted").to_string();
+    let e = cover.totals(&gpu).expect_err("nine disks on one element were accepted").to_string();
     assert!(e.contains("more than 8 disks") && e.contains("--backend cpu"), "{e}");
 }

@@ -329,7 +329,7 @@ fn block_jacobi_in_binding_sized_groups_equals_one_table() {
 fn a_buffer_beyond_the_adapter_limits_is_a_clear_error() {
     let Some((gpu, _)) = device() else { return };
     let too_big = gpu.limits.max_storage_buffer_binding_size + 4;
-    let e = gpu.zeros("velocity", too_big).err().expect("a buffer beyond the limit was accepted").to_string();
+    let e = gpu.zeros("velocity", too_big).expect_err("a buffer beyond the limit was accepted").to_string();
     assert!(e.contains("velocity") && e.contains("smaller mesh") && e.contains("--backend cpu"), "{e}");
 }
 
@@ -459,7 +459,7 @@ fn outlet_backflow_matches_its_twin_and_the_cpu_matrix() {
     let (want_term, want_values) = twins::outlet_backflow(table, &base, &u, nn);
     let got_term: Vec<f32> = gpu.read(&dev.term, want_term.len()).unwrap();
     assert!(rel_diff(&got_term, &want_term) <= 1e-6, "outlet_backflow term: {:.2e}", rel_diff(&got_term, &want_term));
-    assert!(want_term.iter().any(|t| *t > 0.0) && want_term.iter().any(|t| *t == 0.0), "the term is on where fluid re-enters and off where it leaves");
+    assert!(want_term.iter().any(|t| *t > 0.0) && want_term.contains(&0.0), "the term is on where fluid re-enters and off where it leaves");
     let got_a: Vec<f32> = gpu.read(&ab, ops.a.values.len()).unwrap();
     let got_values: Vec<f32> = table.a_index.iter().map(|&i| got_a[i as usize]).collect();
     assert!(rel_diff(&got_values, &want_values) <= 1e-6, "outlet_backflow values");

@@ -100,7 +100,7 @@ fn gpu_steps_of_a_periodic_channel_track_the_cpu_reference() {
     let wrapped = cpu.particles[0].x[0];
     eprintln!("4 periodic steps: u within {worst_u:.2e}, positions within {worst_pos:.2e} R; disk 0 at x = {wrapped:.5}");
     assert!(wrapped < 0.01, "disk 0 crossed x = L and wrapped: x = {wrapped}");
-    assert_eq!(g.host().particles[0].x[0] < 0.01, true, "and on the device");
+    assert!(g.host().particles[0].x[0] < 0.01, "and on the device");
     assert!(worst_u <= 1e-5, "u differs by {worst_u:.2e}");
     assert!(worst_pos <= 1e-4, "positions differ by {worst_pos:.2e} R");
 }

@@ -274,7 +274,10 @@ impl CpuFluid {
         match (on_device, history_on_device, self.problem.body_force.is_none()) {
             (false, _, _) => {}
             (true, true, _) => self.assembled_rhs.iter_mut().for_each(|v| *v = 0.0),
-            (true, false, true) => self.assemble_rhs_of(&self.cover.covered_elements().to_vec()),
+            (true, false, true) => {
+                let covered = self.cover.covered_elements().to_vec();
+                self.assemble_rhs_of(&covered)
+            }
             (true, false, false) => self.assemble_rhs(),
         }
         self.apply_boundary_conditions(late, fresh_split);

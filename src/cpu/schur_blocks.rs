@@ -113,11 +113,11 @@ mod tests {
     fn a_group_estimate_is_b_times_the_block_jacobi_inverse_times_bt() {
         let block = PenalizedBlock { dofs: vec![0, 1], band: 1, inverse: Some(vec![3.0 / 11.0, -1.0 / 11.0, -1.0 / 11.0, 4.0 / 11.0]) };
         let rows = vec![vec![(0, 1.0), (1, 1.0)], vec![(0, 1.0), (2, 1.0)]];
-        let inverse = group_inverse(&rows, |k| (k < 2).then(|| (0, k, &block)), &|_| 2.0).unwrap();
+        let inverse = group_inverse(&rows, |k| (k < 2).then_some((0, k, &block)), &|_| 2.0).unwrap();
         let s = [5.0 / 11.0, 2.0 / 11.0, 2.0 / 11.0, 3.0 / 11.0 + 0.5];
         let expected = spd_inverse(&s, 2).unwrap();
         assert!(inverse.iter().zip(&expected).all(|(a, b)| (a - b).abs() < 1e-12), "{inverse:?} against {expected:?}");
         // Two equal rows: singular, left to the diagonal.
-        assert!(group_inverse(&[rows[0].clone(), rows[0].clone()], |k| (k < 2).then(|| (0, k, &block)), &|_| 2.0).is_none());
+        assert!(group_inverse(&[rows[0].clone(), rows[0].clone()], |k| (k < 2).then_some((0, k, &block)), &|_| 2.0).is_none());
     }
 }

@@ -71,7 +71,7 @@ pub struct Constraints {
 }
 
 fn wall_key(n: [f32; 2]) -> u32 {
-    NO_PARTNER - (((n[1].atan2(n[0]) / 6.283_185_3 * 64.0 + 64.5).floor() as u32) % 64)
+    NO_PARTNER - (((n[1].atan2(n[0]) / std::f32::consts::TAU * 64.0 + 64.5).floor() as u32) % 64)
 }
 
 fn len2(d: [f32; 2]) -> f32 {
@@ -142,11 +142,8 @@ fn visit(t: &ConstraintInputs, i: usize) -> Vec<(u32, f32, [f32; 2])> {
             }
             let n = [d[0] / dist, d[1] / dist];
             match walls.iter().position(|w| w.1[0] * n[0] + w.1[1] * n[1] > 0.999) {
-                Some(b) => {
-                    if dist - s[2] < walls[b].0 {
-                        walls[b] = (dist - s[2], n);
-                    }
-                }
+                Some(b) if dist - s[2] < walls[b].0 => walls[b] = (dist - s[2], n),
+                Some(_) => {}
                 None if walls.len() < MAX_WALLS => walls.push((dist - s[2], n)),
                 None => {}
             }

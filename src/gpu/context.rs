@@ -182,7 +182,7 @@ impl Gpu {
 
     /// The largest buffer one storage binding may hold on this adapter.
     pub fn max_binding_bytes(&self) -> u64 {
-        (self.limits.max_storage_buffer_binding_size as u64).min(self.limits.max_buffer_size)
+        self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size)
     }
 
     /// Refuses a buffer beyond the adapter's limits before wgpu would fail on it.

@@ -13,6 +13,7 @@
 //!   cut element, the softer the modes the penalty must stiffen there). Their discretization
 //!   error is 1.5× smaller (5.9e-2 against 8.9e-2 here), so the scenes keep them; their penalty
 //!   error stays below the discretization error over the whole sweep.
+//!
 //! The discretization error is reported beside each, from the same reference on a mesh twice as
 //! fine.
 
