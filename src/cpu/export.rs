@@ -221,6 +221,7 @@ pub(super) struct SchurCoefficients {
     pub(super) obstacle: bool,
 }
 
+/// The inverse of a symmetric positive-definite dense matrix (row-major), by Cholesky.
 pub(crate) fn spd_inverse(a: &[f64], m: usize) -> Option<Vec<f64>> {
     use faer::dyn_stack::{MemBuffer, MemStack};
     use faer::linalg::cholesky::llt::{factor, inverse};

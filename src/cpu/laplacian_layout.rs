@@ -192,7 +192,7 @@ impl CpuFluid {
     fn rows_meeting(&self, l: &LaplacianLayout, changed: &[bool]) -> Vec<usize> {
         let nn = changed.len();
         let mut meets = vec![false; l.lumped.len()];
-        for_each_shared(&mut meets, |i, meets| *meets = self.b_row(i).any(|(k, _)| changed[if k < nn { k } else { k - nn }]));
+        for_each_shared(&mut meets, |i, meets| *meets = self.b_row(i).any(|(k, _)| changed[node_of(k, nn)]));
         meets.iter().enumerate().filter(|(_, &m)| m).map(|(i, _)| i).collect()
     }
 
@@ -226,8 +226,8 @@ impl CpuFluid {
             DENSE_ROW.with_borrow_mut(|sums| {
                 sums.resize(np, 0.0);
                 for (k, b_ik) in self.b_row(i).filter(|&(k, _)| !l.dirichlet[k]) {
-                    let inverse_mass = 1.0 / mass[if k < nn { k } else { k - nn }];
-                    // (b_ik b_jk) / d: the same rounding for (i, j) and (j, i).
+                    let inverse_mass = 1.0 / mass[node_of(k, nn)];
+                    // (b_ik b_jk) (1/d): the same rounding for (i, j) and (j, i).
                     for (j, b_jk) in self.bt_row(l, k).filter(|&(j, _)| Some(j) != l.pinned) {
                         sums[j] += b_ik * b_jk * inverse_mass;
                     }
@@ -238,6 +238,11 @@ impl CpuFluid {
             });
         });
     }
+}
+
+/// The velocity node of unknown `k` (x components first, then y, `nodes` each).
+fn node_of(k: usize, nodes: usize) -> usize {
+    if k < nodes { k } else { k - nodes }
 }
 
 thread_local! {
