@@ -174,13 +174,13 @@ fn gpu_full_step_point(count: usize) -> Result<ScalePoint> {
 const HARDWARE_BINDING_BYTES: u64 = 2 << 30;
 
 /// The host's part of a GPU particle step that makes the tables, on `pipe_scene(count)` with
-/// the export a device with SHADER_F64 asks for (it covers, assembles and factorizes): the
+/// the export a device with SHADER_F64 asks for (it covers, assembles, factorizes and makes the Laplacian): the
 /// host's cover of the particles, its export of the step's operators and tables, and the
 /// listing of the blocks for the device (BlockListing). Best of three, after a first export
 /// that makes the particle-free matrix.
 fn host_share_point(count: usize) -> Result<ScalePoint> {
     let mut host = CpuFluid::new(pipe_scene(count)?.problem)?;
-    (host.device_blocks, host.device_assembly, host.device_cover) = (true, true, true);
+    (host.device_blocks, host.device_assembly, host.device_cover, host.device_laplacian) = (true, true, true, true);
     host.cover_particles();
     host.step_operators(2)?;
     let mut seconds: BTreeMap<String, f64> = BTreeMap::new();
@@ -240,6 +240,6 @@ pub fn bench_scale(small: bool, gpu: Option<&Gpu>) -> Result<ScaleReport> {
         contact,
         full_step,
         gpu_full_step,
-        note: "Contact series: dense hexagonal packings with random velocities (validate contact-projection's generator), best of three; on the CPU reference and, with --gpu, on the device (broad_phase there is the whole constraint build: grid, constraints, adjacency lists). Full steps: second step of each run, per stage, on the CPU reference and, with --gpu, on the GPU step (its assemble stage holds the host's covering and operator export and, where the device has SHADER_F64, the device's factorization of the block-Jacobi blocks). Host share: what the host does at a GPU particle step that makes the preconditioners' tables (every step at solver.gpu_table_drift = 0), with a device that covers, assembles and factorizes: cover, export, block listing; the particles moved by Δt U_max along the pipe before each, best of three, no device needed.".into(),
+        note: "Contact series: dense hexagonal packings with random velocities (validate contact-projection's generator), best of three; on the CPU reference and, with --gpu, on the device (broad_phase there is the whole constraint build: grid, constraints, adjacency lists). Full steps: second step of each run, per stage, on the CPU reference and, with --gpu, on the GPU step (its assemble stage holds the host's covering and operator export and, where the device has SHADER_F64, the device's factorization of the block-Jacobi blocks). Host share: what the host does at a GPU particle step that makes the preconditioners' tables (every step at solver.gpu_table_drift = 0), with a device that covers, assembles, factorizes and makes the Laplacian: cover, export, block listing; the particles moved by Δt U_max along the pipe before each, best of three, no device needed.".into(),
     })
 }

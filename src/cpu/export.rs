@@ -144,6 +144,12 @@ pub struct StepOperators {
     /// laplacian_layout.rs).
     pub pressure_mass_inverse: Vec<f32>,
     pub pressure_laplacian: Option<Arc<Csr32>>,
+    /// Where the device makes the Laplacian's values (`device_laplacian`): what it makes them
+    /// from; `pressure_laplacian` is then particle-free, for its structure.
+    pub laplacian_on_device: Option<super::laplacian_layout::LaplacianOnDevice>,
+    /// The Laplacian without the particles (fluid and obstacles), which the multigrid
+    /// hierarchy is built from.
+    pub particle_free_laplacian: Option<Arc<Csr32>>,
     /// Block-Jacobi blocks of A, one per connected cluster of penalized elements (split into
     /// chunks of at most MAX_BLOCK unknowns); without inverses where the device factorizes.
     pub blocks: Vec<Block>,
@@ -300,7 +306,7 @@ impl CpuFluid {
         let ((history_load, trace_points), (system, system_f64, a, bt, b, blocks, backflow, tables, penalized)) = std::thread::scope(|s| {
             let penalized = on_device.then(|| s.spawn(|| this.penalized_elements(mass_factor)));
             // Where the device writes ŝ the tables need no blocks: they are made beside them.
-            let device_tables = this.device_blocks.then(|| s.spawn(|| this.cahouet_chabard(mass_factor, None)));
+            let device_tables = this.device_blocks.then(|| s.spawn(|| this.cahouet_chabard(mass_factor, None, on_device && this.device_laplacian)));
             let history = s.spawn(|| match history_on_device {
                 true => (Csr32 { row_ptr: vec![0; nv + 1], ..Default::default() }, Vec::new()),
                 false => this.history_operator(mass_factor, &dirichlet),
@@ -318,12 +324,12 @@ impl CpuFluid {
             // matrix it no longer has, on the device's assembly) is left out there.
             let tables = match device_tables {
                 Some(t) => t.join().expect("the Cahouet–Chabard tables' thread"),
-                None => this.cahouet_chabard(mass_factor, Some(&this.schur_diagonal(&blocks, &dirichlet))),
+                None => this.cahouet_chabard(mass_factor, Some(&this.schur_diagonal(&blocks, &dirichlet)), false),
             };
             let penalized = penalized.map(|p| p.join().expect("the covered points' thread"));
             (history.join().expect("the history load's thread"), (system, system_f64, a, bt, b, blocks, backflow, tables, penalized))
         });
-        let (pressure_mass_inverse, pressure_laplacian, mut schur_patch) = tables;
+        let super::laplacian_layout::CahouetChabard { mass_inverse: pressure_mass_inverse, laplacian: pressure_laplacian, particle_free: particle_free_laplacian, patch: mut schur_patch, on_device: laplacian_on_device } = tables;
         let host_schur = (self.host_schur_blocks && !self.device_blocks).then(|| {
             let vertices: Vec<u32> = schur_patch.mass_inverse.iter().map(|p| p[0]).chain(schur_patch.obstacle_vertices.iter().copied()).collect();
             self.host_schur_blocks(&blocks, &dirichlet, &vertices)
@@ -345,6 +351,8 @@ impl CpuFluid {
             trace_points,
             pressure_mass_inverse,
             pressure_laplacian,
+            particle_free_laplacian,
+            laplacian_on_device,
             blocks: blocks.iter().map(PenalizedBlock::narrow).collect(),
             schur_patch: self.device_blocks.then_some(schur_patch),
             pressure_blocks_not_definite: host_schur.as_ref().map_or(0, |h| h.not_definite),
@@ -461,7 +469,8 @@ impl CpuFluid {
     /// What the Schur tables need of element `t`: the mean of A's mass coefficient as the
     /// pressure Laplacian sees it (ρ̃ c/Δt plus an obstacle's velocity penalty; a particle's
     /// rigidity penalty acts on D(u), not on u), and whether a particle covers part of it.
-    pub(super) fn schur_coefficients(&self, t: usize, area: f64, mass_factor: f64) -> SchurCoefficients {
+    /// Without `particles`, the element as if no particle covered it.
+    pub(super) fn schur_coefficients(&self, t: usize, area: f64, mass_factor: f64, particles: bool) -> SchurCoefficients {
         let pb = &self.problem;
         let n_obstacles = pb.obstacles.len() as u32;
         let mut c = SchurCoefficients { mass: pb.density * mass_factor, particle: false, obstacle: false };
@@ -486,7 +495,7 @@ impl CpuFluid {
                     covered += qp.weight * qp.chi;
                     (0..6).for_each(|a| moments[a] += qp.weight * qp.chi * n[a]);
                 }
-            } else {
+            } else if particles {
                 c.mass += w * (self.density_at(qp) - pb.density) * mass_factor;
                 c.particle = true;
             }

@@ -79,6 +79,9 @@ pub struct CpuFluid {
     /// With `device_assembly`, the device covers the particles itself (gpu::cover): the export
     /// lists only the covered elements at the inflow, whose share goes into the lift.
     pub device_cover: bool,
+    /// With `device_assembly`, the device makes the Cahouet–Chabard Laplacian's values from
+    /// the covered elements it assembles (gpu::laplacian): the export computes no rows.
+    pub device_laplacian: bool,
     pub(super) particle_free_split: Option<Box<super::export::ParticleFreeSplit>>,
     pub(super) laplacian_layout: Option<Box<super::laplacian_layout::LaplacianLayout>>,
 }
@@ -142,6 +145,7 @@ impl CpuFluid {
             host_schur_blocks: false,
             device_assembly: false,
             device_cover: false,
+            device_laplacian: false,
             particle_free_split: None,
             laplacian_layout: None,
             problem,

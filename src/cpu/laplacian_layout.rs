@@ -7,11 +7,18 @@
 //! Laplacian takes 19 / 28 / 37; the penalized cylinder with its Schur blocks 14 / 21 / 35 where
 //! it takes 23 / 31 / 47; particle scenes the same (pipe-100: 24 against 23).
 //!
-//! Its structure (vertices sharing a free velocity node), the fluid's D and the values from it
-//! are made once per mass factor. Each export computes D again on the covered elements and
+//! Its structure (vertices sharing a free velocity node), the particle-free D (fluid and
+//! obstacles) and the values from it are made once per mass factor; the device's multigrid
+//! hierarchy is built from those values, not from the first step's (on the 20 settling disks
+//! the GPU step took 17 Uzawa and 200 PCG iterations where a hierarchy from the first step's
+//! Laplacian took 22 and 260). Each export computes D again on the covered elements and
 //! recomputes, whole, only the rows that meet a node whose D differs from the last export's,
 //! into the last export's table where nothing else holds it (so a row's values never depend on
 //! the history).
+//!
+//! Where the device assembles the particles' share it can make the Laplacian itself
+//! (gpu::laplacian): the export then sends the structure, the particle-free D and the pinned
+//! vertex (`LaplacianOnDevice`) and computes no rows.
 
 use super::export::{Csr32, SchurPatch};
 use super::CpuFluid;
@@ -32,16 +39,41 @@ pub(super) struct LaplacianLayout {
     /// Where each velocity row's pressure columns (Bᵀ's row) begin in the system's pattern.
     bt_start: Vec<usize>,
     pinned: Option<usize>,
-    /// Without particles: the fluid's D per velocity node and B D⁻¹ Bᵀ from it (None without a
-    /// mass term).
+    /// The fluid's D per velocity node (ρ c/Δt on every element).
     fluid_mass: Vec<f64>,
-    fluid: Option<Arc<Csr32>>,
     /// The last export's D and Laplacian.
     last: Mutex<Option<(Vec<f64>, Arc<Csr32>)>>,
+    /// D of the fluid and the obstacles, without the particles (what the device adds them to),
+    /// and B D⁻¹ Bᵀ from it (the multigrid hierarchy's matrix: where the particles were at the
+    /// first step does not shape it).
+    particle_free_mass: Arc<Vec<f64>>,
+    particle_free: Option<Arc<Csr32>>,
+    longest_row: usize,
+}
+
+/// The longest Laplacian row the device makes (laplacian.wgsl's ROW_MAX): longer rows stay
+/// on the host.
+pub const DEVICE_ROW_MAX: usize = 64;
+
+/// What the device needs to make B D⁻¹ Bᵀ from its own cover: D without the particles per
+/// velocity node, and the pinned pressure vertex.
+#[derive(Clone, Debug)]
+pub struct LaplacianOnDevice {
+    pub particle_free_mass: Arc<Vec<f64>>,
+    pub pinned: Option<usize>,
 }
 
 /// What the Cahouet–Chabard tables need of the covered elements: D, and which pressure
 /// vertices touch a particle's or an obstacle's element.
+/// The export's Cahouet–Chabard tables (cahouet_chabard).
+pub(super) struct CahouetChabard {
+    pub mass_inverse: Vec<f32>,
+    pub laplacian: Option<Arc<Csr32>>,
+    pub particle_free: Option<Arc<Csr32>>,
+    pub patch: SchurPatch,
+    pub on_device: Option<LaplacianOnDevice>,
+}
+
 struct CoveredShare {
     mass: Vec<f64>,
     by_particle: Vec<bool>,
@@ -69,22 +101,36 @@ impl CpuFluid {
         }
         let (rp, ci) = (&self.pattern.row_ptr, &self.pattern.col_idx);
         let bt_start = (0..nv).map(|k| rp[k] + ci[rp[k]..rp[k + 1]].partition_point(|&c| c < nv)).collect();
-        let mut layout = LaplacianLayout { mass_factor, lumped, dirichlet: dirichlet.to_vec(), bt_start, pinned: self.problem.pressure_is_pinned().then(|| self.space.p(0) - nv), fluid_mass, fluid: None, last: Mutex::new(None) };
+        let pinned = self.problem.pressure_is_pinned().then(|| self.space.p(0) - nv);
+        let mut layout = LaplacianLayout { mass_factor, lumped, dirichlet: dirichlet.to_vec(), bt_start, pinned, fluid_mass, last: Mutex::new(None), particle_free_mass: Arc::default(), particle_free: None, longest_row: 0 };
         if mass_factor > 0.0 {
             let mut fluid = self.laplacian_structure(&layout);
             let rows: Vec<usize> = (0..np).collect();
             self.laplacian_rows(&layout, &layout.fluid_mass, &rows, &mut fluid);
-            layout.fluid = Some(Arc::new(fluid));
+            layout.longest_row = fluid.row_ptr.windows(2).map(|w| (w[1] - w[0]) as usize).max().unwrap_or(0);
+            let fluid = Arc::new(fluid);
+            let particle_free_mass = self.covered_share(&layout, false).mass;
+            layout.particle_free = Some(match particle_free_mass == layout.fluid_mass {
+                true => fluid.clone(),
+                false => {
+                    let mut particle_free = (*fluid).clone();
+                    self.laplacian_rows(&layout, &particle_free_mass, &rows, &mut particle_free);
+                    Arc::new(particle_free)
+                }
+            });
+            layout.particle_free_mass = Arc::new(particle_free_mass);
         }
         self.laplacian_layout = Some(Box::new(layout));
     }
 
     /// The Cahouet–Chabard tables of the refreshed layout for `mass_factor`: the mass term's
     /// inverse (1/ŝ at particle vertices from `schur_diagonal`, or left to the device: infinite
-    /// there), the Laplacian (none without a mass term) and where ŝ goes.
-    pub(super) fn cahouet_chabard(&self, mass_factor: f64, schur_diagonal: Option<&[f64]>) -> (Vec<f32>, Option<Arc<Csr32>>, SchurPatch) {
+    /// there), the Laplacian (none without a mass term) and the particle-free one, where ŝ
+    /// goes, and, where `device_rows` asks for it and the rows fit, what the device makes the
+    /// Laplacian's values from (the Laplacian is then the particle-free one, for its structure).
+    pub(super) fn cahouet_chabard(&self, mass_factor: f64, schur_diagonal: Option<&[f64]>, device_rows: bool) -> CahouetChabard {
         let l = self.laplacian_layout.as_ref().filter(|l| l.mass_factor == mass_factor).expect("refreshed for this mass factor");
-        let share = self.covered_share(l);
+        let share = self.covered_share(l, true);
         let np = l.lumped.len();
         let mut mass_inverse: Vec<f32> = (0..np)
             .map(|i| match (share.by_particle[i], schur_diagonal) {
@@ -102,21 +148,31 @@ impl CpuFluid {
             obstacle_vertices: (0..np).filter(|&i| share.by_obstacle[i] && !share.by_particle[i] && Some(i) != l.pinned).map(|i| i as u32).collect(),
             ..Default::default()
         };
-        let laplacian = l.fluid.as_ref().map(|fluid| {
+        let on_device = (device_rows && l.particle_free.is_some() && l.longest_row <= DEVICE_ROW_MAX).then(|| LaplacianOnDevice { particle_free_mass: l.particle_free_mass.clone(), pinned: l.pinned });
+        if on_device.is_some() {
+            return CahouetChabard { mass_inverse, laplacian: l.particle_free.clone(), particle_free: l.particle_free.clone(), patch, on_device };
+        }
+        let laplacian = l.particle_free.as_ref().map(|particle_free| {
             let mut last = l.last.lock().expect("no export panicked holding the last tables");
-            let (last_mass, mut laplacian) = last.take().unwrap_or_else(|| (l.fluid_mass.clone(), fluid.clone()));
+            let (last_mass, mut laplacian) = last.take().unwrap_or_else(|| ((*l.particle_free_mass).clone(), particle_free.clone()));
             let changed: Vec<bool> = share.mass.iter().zip(&last_mass).map(|(a, b)| a != b).collect();
             let rows = self.rows_meeting(l, &changed);
             self.laplacian_rows(l, &share.mass, &rows, Arc::make_mut(&mut laplacian));
             *last = Some((share.mass, laplacian.clone()));
             laplacian
         });
-        (mass_inverse, laplacian, patch)
+        CahouetChabard { mass_inverse, laplacian, particle_free: l.particle_free.clone(), patch, on_device: None }
     }
 
-    /// D on the covered elements' nodes (the fluid's elsewhere) and the vertices' flags. Each
-    /// element's coefficient is computed across threads, and added in element order.
-    fn covered_share(&self, l: &LaplacianLayout) -> CoveredShare {
+    /// Nonzeros of the last layout's Laplacian (None without one).
+    pub fn laplacian_structure_nonzeros(&self) -> Option<usize> {
+        self.laplacian_layout.as_ref()?.particle_free.as_ref().map(|l| l.col_idx.len())
+    }
+
+    /// D on the covered elements' nodes (the fluid's elsewhere; the particles' share only
+    /// with `particles`) and the vertices' flags. Each element's coefficient is computed
+    /// across threads, and added in element order.
+    fn covered_share(&self, l: &LaplacianLayout, particles: bool) -> CoveredShare {
         let base_mass = self.problem.density * l.mass_factor;
         let np = l.lumped.len();
         let covered = self.cover.covered_elements();
@@ -124,7 +180,7 @@ impl CpuFluid {
         for_each_shared(&mut coefficients, |n, slot| {
             let t = covered[n];
             let (_, area) = bary_gradients(&self.space.mesh.triangles[t].map(|i| self.space.mesh.points[i]));
-            *slot = Some((area, self.schur_coefficients(t, area, l.mass_factor)));
+            *slot = Some((area, self.schur_coefficients(t, area, l.mass_factor, particles)));
         });
         let mut share = CoveredShare { mass: l.fluid_mass.clone(), by_particle: vec![false; np], by_obstacle: vec![false; np] };
         for (&t, (area, c)) in covered.iter().zip(coefficients.into_iter().flatten()) {
@@ -268,7 +324,7 @@ mod tests {
         let ops = f.step_operators(1).unwrap();
         let l = ops.pressure_laplacian.as_ref().unwrap();
         let layout = f.laplacian_layout.as_ref().unwrap();
-        let share = f.covered_share(layout);
+        let share = f.covered_share(layout, true);
         let nn = f.space.n_velocity_nodes();
         let np = ops.n_pressure;
         assert!(share.mass != layout.fluid_mass, "the covered elements change D");

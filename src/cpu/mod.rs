@@ -18,6 +18,7 @@ mod steady;
 pub use backflow::{BackflowPoint, BackflowTable};
 pub use blocks::Block;
 pub use export::{Csr32, SchurPatch, StepOperators};
+pub use laplacian_layout::{LaplacianOnDevice, DEVICE_ROW_MAX};
 pub(crate) use export::spd_inverse;
 pub use fluid::CpuFluid;
 pub use penalized::{PenalizedElements, PenalizedPart, NO_SLOT};

@@ -23,6 +23,7 @@ use super::cover::{CoverParticles, CoverSetup, DeviceCover};
 use super::cluster::{ClusterLayout, DeviceSchur};
 use super::contact::DeviceProjection;
 use super::kernels::Dispatch;
+use super::laplacian::{DeviceLaplacian, LaplacianTargets};
 use super::locate::{MeshBuffers, MeshTables};
 use super::ops::{run, Ops};
 use super::aggregation::Hierarchy;
@@ -60,6 +61,9 @@ pub struct GpuSolverSettings {
     /// The Cahouet–Chabard preconditioner's Laplacian: one smoothed-aggregation V-cycle
     /// (multigrid.rs), where the Laplacian coarsens; else (or with `false`) a Jacobi-PCG solve.
     pub laplacian_multigrid: bool,
+    /// With the device's assembly, the device makes the Laplacian's values each step from the
+    /// elements it covers (laplacian.rs); else the host's export computes them.
+    pub device_laplacian: bool,
     /// l1-Jacobi sweeps on each side of the V-cycle's coarse corrections. Two cost a few
     /// pressure-sized SpMVs more per Uzawa iteration than one, against its ten velocity-sized
     /// inner iterations, and save Uzawa iterations (measured before the Schur blocks): 50
@@ -134,7 +138,7 @@ pub struct GpuSolverSettings {
 
 impl Default for GpuSolverSettings {
     fn default() -> Self {
-        GpuSolverSettings { inner_tol: 1e-3, outer_tol: 1e-2, laplacian_multigrid: true, laplacian_sweeps: 2, laplacian_tol: 1e-2, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, schur_blocks: true, device_blocks: true, device_assembly: true, device_cover: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true, system_binding_values: None, steady_floor: 1e-7, steady_cfl: 4.0, steady_max_iter: 400, steady_outer_tol: 1e-1, steady_inner_tol: 1e-2, table_drift: 0.0 }
+        GpuSolverSettings { inner_tol: 1e-3, outer_tol: 1e-2, laplacian_multigrid: true, device_laplacian: true, laplacian_sweeps: 2, laplacian_tol: 1e-2, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, schur_blocks: true, device_blocks: true, device_assembly: true, device_cover: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true, system_binding_values: None, steady_floor: 1e-7, steady_cfl: 4.0, steady_max_iter: 400, steady_outer_tol: 1e-1, steady_inner_tol: 1e-2, table_drift: 0.0 }
     }
 }
 
@@ -185,6 +189,8 @@ pub(super) struct DeviceStep {
     keep_previous: Vec<Dispatch>,
     /// Whether the preconditioner applies the Laplacian's V-cycle (else its PCG, or nothing).
     multigrid: bool,
+    /// The Cahouet–Chabard Laplacian the preconditioner applies.
+    laplacian: Option<DeviceCsr>,
     /// The Schur blocks' pressure blocks, rows and largest block (0 without).
     schur_blocks: (usize, usize, usize),
 }
@@ -232,6 +238,10 @@ pub struct GpuFluid {
     laplacian_hierarchy: Option<DeviceHierarchy>,
     /// (rows, nonzeros) of a Laplacian without a hierarchy, and why: not tried again each step.
     laplacian_uncoarsened: Option<((usize, usize), String)>,
+    /// What the device makes the Laplacian's values from (made at its first use), and
+    /// whether it made them in the last step.
+    laplacian_maker: Option<DeviceLaplacian>,
+    pub last_laplacian_on_device: bool,
     /// The host's last export of a particle step (its tables) and its blocks on the device,
     /// kept while the particles stay within `settings.table_drift` of where it covered them;
     /// the smallest element size.
@@ -364,6 +374,8 @@ impl GpuFluid {
             last_cover_on_device: false,
             laplacian_hierarchy: None,
             laplacian_uncoarsened: None,
+            laplacian_maker: None,
+            last_laplacian_on_device: false,
             host_tables: None,
             h_min,
             particle_steps: 0,
@@ -497,6 +509,13 @@ impl GpuFluid {
     }
 
     /// Read-backs from its device so far (each waits for the queue to drain).
+    /// The values of this step's Cahouet–Chabard Laplacian, read back (tests and checks).
+    pub fn laplacian_values(&self) -> Result<Option<Vec<f32>>> {
+        let Some(l) = self.device_step.as_ref().and_then(|d| d.laplacian.as_ref()) else { return Ok(None) };
+        let nonzeros = self.host.laplacian_structure_nonzeros().context("a Laplacian on the device has a host structure")?;
+        Ok(Some(self.gpu.read(&l.values, nonzeros)?))
+    }
+
     pub fn read_backs(&self) -> u64 {
         self.gpu.read_backs()
     }
@@ -596,6 +615,7 @@ impl GpuFluid {
         self.host.device_assembly = self.host.device_blocks && s.device_assembly && s.device_refinement && k_fits && self.kernels.has("penalized_local");
         // With a body force the host keeps the history load, on its own (subdivided) cover.
         let pb = &self.host.problem;
+        self.host.device_laplacian = self.host.device_assembly && s.device_laplacian && s.laplacian_multigrid && self.kernels.has("laplacian_rows");
         self.host.device_cover = self.host.device_assembly && s.device_cover && self.bodies.is_some() && pb.body_force.is_none() && self.kernels.has("cover_moments") && pb.cut_levels <= crate::gpu::cover::MAX_LEVELS;
     }
 
@@ -606,7 +626,7 @@ impl GpuFluid {
     /// `check_cover`: the host exported `solve` from its cover of the particles where they
     /// are, which the device's cover must then match.
     pub(super) fn build_device_step(&mut self, solve: &crate::cpu::StepOperators, layout: &ClusterLayout, residual: &crate::cpu::StepOperators, check_cover: bool) -> Result<()> {
-        self.refresh_laplacian_hierarchy(solve.pressure_laplacian.as_deref());
+        self.refresh_laplacian_hierarchy(solve.particle_free_laplacian.as_deref());
         // The step before is dropped (a particle step) or replaced below, never run again: its
         // buffers may serve this one.
         self.device_step = None;
@@ -684,10 +704,25 @@ impl GpuFluid {
         };
         let assembled_here = slots.is_some();
         let laplacian = solve.pressure_laplacian.as_ref().map(|l| upload_csr(gpu, l)).transpose()?;
+        self.last_laplacian_on_device = false;
+        if let (Some(tables), Some(l)) = (&solve.laplacian_on_device, &laplacian) {
+            let slots = slots.as_ref().context("the device makes the Laplacian from the covered elements it assembles")?;
+            if !self.laplacian_maker.as_ref().is_some_and(|m| m.holds(tables)) {
+                self.laplacian_maker = Some(gpu.outside_step(|| DeviceLaplacian::new(gpu, tables, nv))?);
+            }
+            let (maker, mesh) = (self.laplacian_maker.as_ref().expect("made above"), self.penalized_mesh.as_ref().expect("made by the assembly"));
+            run(gpu, k, &[&maker.dispatches(gpu, k, mesh, &self.mesh.tri_nodes, slots, LaplacianTargets { b: &b, bt: &bt, laplacian: l })]);
+            self.last_laplacian_on_device = true;
+        }
         let multigrid = self.laplacian_hierarchy.as_ref().zip(laplacian.as_ref());
-        // Without the V-cycle the Laplacian's Jacobi PCG, with its inverse diagonal.
+        // Without the V-cycle the Laplacian's Jacobi PCG, with its inverse diagonal (read back
+        // once where the device made the values).
         let pcg_l = match (solve.pressure_laplacian.as_ref().zip(laplacian.as_ref()), multigrid) {
-            (Some((l, dev)), None) => Some(Pcg::new(gpu, k, dev, &l.inverse_diagonal())?),
+            (Some((l, dev)), None) => {
+                let made = self.last_laplacian_on_device.then(|| gpu.read::<f32>(&dev.values, l.values.len())).transpose()?;
+                let values = made.map_or_else(|| l.clone(), |values| Arc::new(Csr32 { values, ..(**l).clone() }));
+                Some(Pcg::new(gpu, k, dev, &values.inverse_diagonal())?)
+            }
             _ => None,
         };
         let minv = gpu.upload("pressure mass inverse", &solve.pressure_mass_inverse)?;
@@ -781,13 +816,13 @@ impl GpuFluid {
             refinement.set_patch(gpu, k, &table.system_index, base, &b.term, assembled_here)?;
             assemble.push(b.dispatch);
         }
-        self.device_step = Some(DeviceStep { mass_factor: residual.mass_factor, pcg_a, pcg_l, outer, check, staging: gpu.staging(4 * slot::COUNT as u64), advect, assemble, rhs_v: rhs_v.clone(), start, after_first_solve, first_direction, direction_rhs, update, next_direction, precondition_before, precondition_after, rhs_norm, correction_norm, keep_previous, multigrid: multigrid.is_some(), schur_blocks: pressure_blocks.map_or((0, 0, 0), |(t, _)| (t.block_band.len(), t.rows(), (0..t.block_band.len()).map(|b| (t.block_start[b + 1] - t.block_start[b]) as usize).max().unwrap_or(0))) });
+        self.device_step = Some(DeviceStep { mass_factor: residual.mass_factor, pcg_a, pcg_l, outer, check, staging: gpu.staging(4 * slot::COUNT as u64), advect, assemble, rhs_v: rhs_v.clone(), start, after_first_solve, first_direction, direction_rhs, update, next_direction, precondition_before, precondition_after, rhs_norm, correction_norm, keep_previous, multigrid: multigrid.is_some(), laplacian: laplacian.clone(), schur_blocks: pressure_blocks.map_or((0, 0, 0), |(t, _)| (t.block_band.len(), t.rows(), (0..t.block_band.len()).map(|b| (t.block_start[b + 1] - t.block_start[b]) as usize).max().unwrap_or(0))) });
         self.refinement = Some(refinement);
         Ok(())
     }
 
     /// The Laplacian's hierarchy for `laplacian`'s structure: kept where it fits, built on the
-    /// host from this matrix where it does not (its first step, or a new mesh), dropped without
+    /// host from this (particle-free) matrix where it does not (its first step, or a new mesh), dropped without
     /// a Laplacian or with multigrid off.
     fn refresh_laplacian_hierarchy(&mut self, laplacian: Option<&crate::cpu::Csr32>) {
         let Some(l) = laplacian.filter(|_| self.settings.laplacian_multigrid) else {
@@ -810,7 +845,11 @@ impl GpuFluid {
 
     /// The Laplacian's part of the solver description.
     fn laplacian_description(&self) -> String {
-        match (&self.laplacian_hierarchy, self.last.laplacian_cycles) {
+        let made = match self.last_laplacian_on_device {
+            true => ", its values made on the device from the covered elements each step",
+            false => "",
+        };
+        let solver = match (&self.laplacian_hierarchy, self.last.laplacian_cycles) {
             (Some(h), cycles) if cycles > 0 => {
                 let sweeps = h.sweeps;
                 let h = &h.hierarchy;
@@ -820,7 +859,8 @@ impl GpuFluid {
                 let why = self.laplacian_uncoarsened.as_ref().map_or(String::new(), |u| format!("; {}", u.1));
                 format!("Jacobi-PCG to {:.0e} ({} iterations last step{why})", self.settings.laplacian_tol, self.last.laplacian_iterations)
             }
-        }
+        };
+        format!("{solver}{made}")
     }
 
     fn precondition(&self, d: &DeviceStep, report: &mut UzawaReport) -> Result<()> {

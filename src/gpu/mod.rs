@@ -19,6 +19,8 @@ pub mod cover_twins;
 pub mod history;
 pub mod history_twins;
 pub mod kernels;
+pub mod laplacian;
+pub mod laplacian_twins;
 pub mod fluid;
 pub mod locate;
 pub mod multigrid;

@@ -67,6 +67,9 @@ pub struct PenalizedSlots {
     pub density: wgpu::Buffer,
     /// Per slot: the 6×6 excess mass Σ w χ(ρ_i − ρ) c/Δt N_a N_b.
     pub mass_local: wgpu::Buffer,
+    /// Per slot where its parts begin, and the parts (cover.wgsl's layout); None without
+    /// covered elements.
+    pub parts: Option<(wgpu::Buffer, wgpu::Buffer)>,
 }
 
 /// Where penalized_local reads each slot's gradients and parts.
@@ -88,13 +91,13 @@ impl DevicePenalized {
         let slot_of = gpu.upload("slot_of", &pen.slot_of)?;
         let density = gpu.upload("slot density", &pen.density)?;
         let mass_local = gpu.zeros("excess mass", (8 * 36 * count) as u64)?;
-        let slots = PenalizedSlots { count, slot_of, density, mass_local };
         if count == 0 {
-            return Ok(DevicePenalized { slots, dispatches: Vec::new() });
+            return Ok(DevicePenalized { slots: PenalizedSlots { count, slot_of, density, mass_local, parts: None }, dispatches: Vec::new() });
         }
         let gradients = gpu.upload("penalized gradients", &pen.gradients)?;
         let part_start = gpu.upload("penalized part_start", &pen.part_start)?;
         let parts = gpu.upload("penalized parts", &pen.parts)?;
+        let slots = PenalizedSlots { count, slot_of, density, mass_local, parts: Some((part_start.clone(), parts.clone())) };
         Self::record(gpu, k, slots, CoverParts { gradients: &gradients, part_start: &part_start, parts: &parts }, mesh, tri_nodes, t)
     }
 
@@ -136,7 +139,8 @@ impl DevicePenalized {
     /// parts, for its `count` covered elements.
     pub fn from_cover(gpu: &Gpu, k: &Kernels, cover: &DeviceCover, count: usize, mesh: &PenalizedMesh, tri_nodes: &wgpu::Buffer, t: PenalizedTargets) -> Result<DevicePenalized> {
         let mass_local = gpu.zeros("excess mass", (8 * 36 * count.max(1)) as u64)?;
-        let slots = PenalizedSlots { count, slot_of: cover.slot_of.clone(), density: cover.slot_density.clone(), mass_local };
+        let parts = (count > 0).then(|| (cover.part_start.clone(), cover.parts.clone()));
+        let slots = PenalizedSlots { count, slot_of: cover.slot_of.clone(), density: cover.slot_density.clone(), mass_local, parts };
         let parts = CoverParts { gradients: &cover.gradients, part_start: &cover.part_start, parts: &cover.parts };
         Self::record(gpu, k, slots, parts, mesh, tri_nodes, t)
     }
