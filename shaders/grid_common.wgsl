@@ -1,6 +1,7 @@
-// Shared by broad_phase.wgsl, contact.wgsl, bodies.wgsl, schur.wgsl and cluster.wgsl, which are
-// compiled with this file in front (gpu::kernels): the linear invocation index over a 2D grid
-// of 64-wide workgroups, and the particle grid's periodic columns. CPU twins: gpu::contact_twins.
+// Shared by broad_phase.wgsl, contact.wgsl, bodies.wgsl, schur.wgsl, cluster.wgsl and
+// laplacian.wgsl, which are compiled with this file in front (gpu::kernels): the linear
+// invocation index over a 2D grid of 64-wide workgroups, and the particle grid's periodic
+// columns. CPU twins: gpu::contact_twins.
 
 fn index(g: vec3<u32>, w: vec3<u32>) -> u32 {
     return g.x + g.y * w.x * 64u;

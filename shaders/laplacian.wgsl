@@ -7,7 +7,8 @@
 // in column order, then Bᵀ's row k) in a private f64 row and writes its own f32 values only:
 // no atomics, and (i, j) and (j, i) sum the same products in the same order. The pinned
 // vertex's row is its diagonal 1, and no other row holds it.
-// Compiled only where the device has SHADER_F64. CPU twins: gpu::laplacian_twins, same names.
+// Compiled after grid_common.wgsl, only where the device has SHADER_F64. CPU twins:
+// gpu::laplacian_twins, same names.
 
 const NONE: u32 = 0xffffffffu;
 const PART: u32 = 18u;
@@ -50,10 +51,6 @@ struct Params {
 @group(0) @binding(16) var<storage, read> l_row_ptr: array<u32>;
 @group(0) @binding(17) var<storage, read> l_col_idx: array<u32>;
 @group(0) @binding(18) var<storage, read_write> l_values: array<f32>;
-
-fn index(g: vec3<u32>, w: vec3<u32>) -> u32 {
-    return g.x + g.y * w.x * 64u;
-}
 
 // ∫_T χ of a part: (λ1 + λ2 + λ3)⁴ = 1 = Σ_β 4!/β! λ^β.
 fn covered_area(p: u32) -> f64 {
