@@ -1,8 +1,7 @@
 // The smoothed-aggregation V-cycle that preconditions the Cahouet–Chabard pressure Laplacian
-// (gpu::multigrid): per step, each level's l1-Jacobi diagonal and the coarsest level's dense
-// inverse; per application, Jacobi sweeps and the coarsest product. spmv.wgsl's products do
-// the rest: each level's values from the finer one's (the gather map is a CSR matrix over the
-// fine nonzeros), restriction and prolongation.
+// (gpu::multigrid): per step, each level's values from the finer one's (Pᵀ A P), its l1-Jacobi
+// diagonal and the coarsest level's dense inverse; per application, Jacobi sweeps and the
+// coarsest product. spmv.wgsl's products do the rest: restriction and prolongation.
 // In f32, one invocation per row or nonzero, fixed summation orders, no atomics.
 // CPU twins: gpu::multigrid_twins, same names.
 
@@ -22,6 +21,19 @@ struct Dims {
 @group(0) @binding(6) var<storage, read> b: array<f32>;
 @group(0) @binding(7) var<storage, read> dinv: array<f32>;
 @group(0) @binding(9) var<storage, read> dense: array<f32>;
+// galerkin_left / galerkin_right: R = Pᵀ and P of the coarsening, and the structures of A P
+// and of the coarse level (the values each makes go to y; galerkin_right reads A P's values
+// as x; the finer level's matrix is row_ptr, col_idx, values).
+@group(0) @binding(10) var<storage, read> r_row_ptr: array<u32>;
+@group(0) @binding(11) var<storage, read> r_col_idx: array<u32>;
+@group(0) @binding(12) var<storage, read> r_values: array<f32>;
+@group(0) @binding(13) var<storage, read> p_row_ptr: array<u32>;
+@group(0) @binding(14) var<storage, read> p_col_idx: array<u32>;
+@group(0) @binding(15) var<storage, read> p_values: array<f32>;
+@group(0) @binding(16) var<storage, read> coarse_row_ptr: array<u32>;
+@group(0) @binding(17) var<storage, read> coarse_col_idx: array<u32>;
+@group(0) @binding(18) var<storage, read> left_row_ptr: array<u32>;
+@group(0) @binding(19) var<storage, read> left_col_idx: array<u32>;
 
 fn index(g: vec3<u32>, w: vec3<u32>) -> u32 {
     return g.x + g.y * w.x * 256u;
@@ -39,6 +51,89 @@ fn jacobi_sweep(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgr
         s = s + values[k] * x[col_idx[k]];
     }
     y[i] = x[i] + dinv[i] * (b[i] - s);
+}
+
+// The place of column `wanted` among left_col_idx[start .. start + len] (sorted), len where
+// it is not.
+fn left_place(start: u32, len: u32, wanted: u32) -> u32 {
+    var lo = 0u;
+    var hi = len;
+    while (lo < hi) {
+        let mid = (lo + hi) / 2u;
+        if (left_col_idx[start + mid] < wanted) {
+            lo = mid + 1u;
+        } else {
+            hi = mid;
+        }
+    }
+    return select(len, lo, lo < len && left_col_idx[start + lo] == wanted);
+}
+
+// The same among coarse_col_idx.
+fn coarse_place(start: u32, len: u32, wanted: u32) -> u32 {
+    var lo = 0u;
+    var hi = len;
+    while (lo < hi) {
+        let mid = (lo + hi) / 2u;
+        if (coarse_col_idx[start + mid] < wanted) {
+            lo = mid + 1u;
+        } else {
+            hi = mid;
+        }
+    }
+    return select(len, lo, lo < len && coarse_col_idx[start + lo] == wanted);
+}
+
+// Pᵀ A P as R (A P), in two passes of two nested loops each (one pass of three loops over
+// divergent rows lost products on lavapipe: 47 of 10,442 coarse entries wrong, right with the
+// same loops run uniformly). galerkin_left: one invocation per fine row i (dims.n rows) of
+// A P, which it alone writes: over A's row and P's row j, each a_ij p_jJ added at J's place.
+@compute @workgroup_size(256)
+fn galerkin_left(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
+    let i = index(g, w);
+    if (i >= dims.n) {
+        return;
+    }
+    let start = left_row_ptr[i];
+    let len = left_row_ptr[i + 1u] - start;
+    for (var e = 0u; e < len; e = e + 1u) {
+        y[start + e] = 0.0;
+    }
+    for (var k = row_ptr[i]; k < row_ptr[i + 1u]; k = k + 1u) {
+        let j = col_idx[k];
+        let a = values[k];
+        for (var f = p_row_ptr[j]; f < p_row_ptr[j + 1u]; f = f + 1u) {
+            let at = left_place(start, len, p_col_idx[f]);
+            if (at < len) {
+                y[start + at] = y[start + at] + a * p_values[f];
+            }
+        }
+    }
+}
+
+// galerkin_right: one invocation per coarse row I (dims.n rows), which it alone writes: over
+// R's row (fine rows i, ascending) and (A P)'s row i (x), each r_iI (AP)_iJ added at J's place.
+@compute @workgroup_size(256)
+fn galerkin_right(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
+    let c = index(g, w);
+    if (c >= dims.n) {
+        return;
+    }
+    let start = coarse_row_ptr[c];
+    let len = coarse_row_ptr[c + 1u] - start;
+    for (var e = 0u; e < len; e = e + 1u) {
+        y[start + e] = 0.0;
+    }
+    for (var e = r_row_ptr[c]; e < r_row_ptr[c + 1u]; e = e + 1u) {
+        let i = r_col_idx[e];
+        let r = r_values[e];
+        for (var m = left_row_ptr[i]; m < left_row_ptr[i + 1u]; m = m + 1u) {
+            let at = coarse_place(start, len, left_col_idx[m]);
+            if (at < len) {
+                y[start + at] = y[start + at] + r * x[m];
+            }
+        }
+    }
 }
 
 // y[i] = 1 / Σ_j |a_ij|, 0 on an empty row: the l1-Jacobi smoother converges on any SPD

@@ -1,9 +1,12 @@
 //! The host's setup of the smoothed-aggregation hierarchy that preconditions the device's
-//! Cahouet–Chabard pressure Laplacian (multigrid.rs): aggregates, the smoothed prolongator P
-//! and, per coarse nonzero, which fine nonzeros with which weights make it (Pᵀ A P as a fixed
-//! gather map). It is built once from one matrix and kept: P depends on the coefficients only
-//! through D⁻¹A, which the particles change by at most their density ratio, while the device
-//! recomputes every level's values from each step's matrix through the maps.
+//! Cahouet–Chabard pressure Laplacian (multigrid.rs): aggregates, the smoothed prolongator P,
+//! R = Pᵀ and the structure of each coarse matrix Pᵀ A P. It is built once from one matrix and
+//! kept: P depends on the coefficients only through D⁻¹A, which the particles change by at
+//! most their density ratio, while the device recomputes every level's values from each
+//! step's matrix as R (A P) (multigrid.wgsl's `galerkin_left`, `galerkin_right`). A gather map per
+//! coarse nonzero did that before; on B D⁻¹ Bᵀ it held about 27 entries per fine nonzero
+//! (144 MB of indices at 400 disks, beyond lavapipe's 128 MiB binding, and about 3.8 GB at
+//! pipe-10k, beyond any binding).
 
 use crate::cpu::Csr32;
 
@@ -18,18 +21,17 @@ const COARSEST_LIMIT: usize = 512;
 const STRENGTH: f64 = 0.08;
 const NONE: u32 = u32::MAX;
 
-/// One coarsening: P (fine rows × coarse columns), R = Pᵀ, the coarse matrix's structure and
-/// the gather map of its values.
+/// One coarsening: P (fine rows × coarse columns), R = Pᵀ and the coarse matrix's structure.
 #[derive(Clone, Debug)]
 pub struct Transfer {
     pub prolong: Csr32,
     pub restrict: Csr32,
     pub coarse_row_ptr: Vec<u32>,
     pub coarse_col_idx: Vec<u32>,
-    /// Coarse nonzero c sums weight[m] · fine_values[fine[m]] for m in map_ptr[c]..map_ptr[c+1].
-    pub map_ptr: Vec<u32>,
-    pub map_fine: Vec<u32>,
-    pub map_weight: Vec<f32>,
+    /// The structure of A P (fine rows × coarse columns), through which the device makes
+    /// Pᵀ A P = R (A P) each step.
+    pub left_row_ptr: Vec<u32>,
+    pub left_col_idx: Vec<u32>,
 }
 
 impl Transfer {
@@ -41,9 +43,26 @@ impl Transfer {
         self.coarse_row_ptr.len() - 1
     }
 
-    /// The coarse values from the fine ones, in f64 (the device sums in f32 in the same order).
-    pub fn coarse_values(&self, fine: &[f64]) -> Vec<f64> {
-        self.map_ptr.windows(2).map(|w| (w[0]..w[1]).map(|m| self.map_weight[m as usize] as f64 * fine[self.map_fine[m as usize] as usize]).sum()).collect()
+    /// The coarse values Pᵀ A P from the fine matrix (its structure and values), in f64 (the
+    /// device makes them in f32 as R (A P), multigrid_twins::galerkin_left and galerkin_right).
+    pub fn coarse_values(&self, fine_row_ptr: &[u32], fine_col_idx: &[u32], fine: &[f64]) -> Vec<f64> {
+        let (r, p) = (&self.restrict, &self.prolong);
+        let mut out = vec![0.0f64; self.coarse_col_idx.len()];
+        for c in 0..self.coarse_rows() {
+            let (start, end) = (self.coarse_row_ptr[c] as usize, self.coarse_row_ptr[c + 1] as usize);
+            let cols = &self.coarse_col_idx[start..end];
+            for e in r.row_ptr[c] as usize..r.row_ptr[c + 1] as usize {
+                let (i, p_ic) = (r.col_idx[e] as usize, r.values[e] as f64);
+                for k in fine_row_ptr[i] as usize..fine_row_ptr[i + 1] as usize {
+                    let j = fine_col_idx[k] as usize;
+                    for f in p.row_ptr[j] as usize..p.row_ptr[j + 1] as usize {
+                        let at = cols.binary_search(&p.col_idx[f]).expect("Pᵀ A P's structure holds every product");
+                        out[start + at] += p_ic * p.values[f] as f64 * fine[k];
+                    }
+                }
+            }
+        }
+        out
     }
 }
 
@@ -69,7 +88,7 @@ impl Hierarchy {
             if t.coarse_rows() == 0 || t.coarse_rows() as f64 > 0.85 * n as f64 {
                 break;
             }
-            vals = t.coarse_values(&vals);
+            vals = t.coarse_values(&rp, &ci, &vals);
             (rp, ci) = (t.coarse_row_ptr.clone(), t.coarse_col_idx.clone());
             transfers.push(t);
         }
@@ -214,38 +233,32 @@ fn coarsen(rp: &[u32], ci: &[u32], v: &[f64]) -> Transfer {
         row.iter().for_each(|&(c, w)| r_rows[c as usize].push((i as u32, w as f32)));
     }
     let restrict = csr(nc, r_rows.iter().map(|r| r.iter().copied()));
-    // Coarse row I of Pᵀ A P: Σ over fine rows i with P[i, I], their nonzeros k = (i, j) and
-    // P[j, J]: contribution P[i, I] P[j, J] a_k to (I, J).
+    // Row i of A P holds every J of P[j, ·] over A's nonzeros (i, j); coarse row I of
+    // Pᵀ A P every J of (A P)[i, ·] over the fine rows i with P[i, I].
+    let mut cols: Vec<u32> = Vec::new();
+    let (mut left_row_ptr, mut left_col_idx) = (vec![0u32], Vec::new());
+    for i in 0..n {
+        cols.clear();
+        for k in rp[i]..rp[i + 1] {
+            cols.extend(p_rows[ci[k as usize] as usize].iter().map(|&(cj, _)| cj));
+        }
+        cols.sort_unstable();
+        cols.dedup();
+        left_col_idx.extend_from_slice(&cols);
+        left_row_ptr.push(left_col_idx.len() as u32);
+    }
     let (mut coarse_row_ptr, mut coarse_col_idx) = (vec![0u32], Vec::new());
-    let (mut map_ptr, mut map_fine, mut map_weight) = (vec![0u32], Vec::new(), Vec::new());
-    let mut terms: Vec<(u32, u32, f64)> = Vec::new();
     for r_row in &r_rows {
-        terms.clear();
-        for &(i, p_ii) in r_row {
-            for k in rp[i as usize]..rp[i as usize + 1] {
-                let j = ci[k as usize] as usize;
-                // Both factors as the cycle applies them (f32): their product is exact in f64,
-                // so (I, J) and (J, I) get the same weight.
-                terms.extend(p_rows[j].iter().map(|&(cj, p_jj)| (cj, k, p_ii as f64 * (p_jj as f32) as f64)));
-            }
+        cols.clear();
+        for &(i, _) in r_row {
+            cols.extend_from_slice(&left_col_idx[left_row_ptr[i as usize] as usize..left_row_ptr[i as usize + 1] as usize]);
         }
-        terms.sort_by_key(|t| (t.0, t.1));
-        for (m, t) in terms.iter().enumerate() {
-            if m == 0 || terms[m - 1].0 != t.0 {
-                coarse_col_idx.push(t.0);
-                if m > 0 {
-                    map_ptr.push(map_fine.len() as u32);
-                }
-            }
-            map_fine.push(t.1);
-            map_weight.push(t.2 as f32);
-        }
-        if !terms.is_empty() {
-            map_ptr.push(map_fine.len() as u32);
-        }
+        cols.sort_unstable();
+        cols.dedup();
+        coarse_col_idx.extend_from_slice(&cols);
         coarse_row_ptr.push(coarse_col_idx.len() as u32);
     }
-    Transfer { prolong, restrict, coarse_row_ptr, coarse_col_idx, map_ptr, map_fine, map_weight }
+    Transfer { prolong, restrict, coarse_row_ptr, coarse_col_idx, left_row_ptr, left_col_idx }
 }
 
 fn csr<R: Iterator<Item = (u32, f32)>>(n: usize, rows: impl Iterator<Item = R>) -> Csr32 {
@@ -301,9 +314,9 @@ mod tests {
     }
 
     /// Every row not isolated lies in one aggregate, the Dirichlet column in none, and the
-    /// gather map's coarse matrix is Pᵀ A P computed densely.
+    /// coarse matrix is Pᵀ A P computed densely.
     #[test]
-    fn the_gather_map_gives_the_galerkin_product() {
+    fn the_coarse_values_are_the_galerkin_product() {
         let (rp, ci, v) = grid_laplacian(13, 7);
         let v64: Vec<f64> = v.iter().map(|&x| x as f64).collect();
         let t = coarsen(&rp, &ci, &v64);
@@ -314,7 +327,7 @@ mod tests {
             assert!(p[y * 13 + 12].iter().all(|&w| w == 0.0), "a Dirichlet row is in no aggregate");
         }
         let a = dense(&rp, &ci, &v64, n);
-        let coarse = dense(&t.coarse_row_ptr, &t.coarse_col_idx, &t.coarse_values(&v64), nc);
+        let coarse = dense(&t.coarse_row_ptr, &t.coarse_col_idx, &t.coarse_values(&rp, &ci, &v64), nc);
         let mut worst = 0.0f64;
         for (ci_, row) in coarse.iter().enumerate() {
             for (cj, &got) in row.iter().enumerate() {

@@ -508,7 +508,6 @@ impl GpuFluid {
         Some((values.split as usize, values.len))
     }
 
-    /// Read-backs from its device so far (each waits for the queue to drain).
     /// The values of this step's Cahouet–Chabard Laplacian, read back (tests and checks).
     pub fn laplacian_values(&self) -> Result<Option<Vec<f32>>> {
         let Some(l) = self.device_step.as_ref().and_then(|d| d.laplacian.as_ref()) else { return Ok(None) };
@@ -516,6 +515,7 @@ impl GpuFluid {
         Ok(Some(self.gpu.read(&l.values, nonzeros)?))
     }
 
+    /// Read-backs from its device so far (each waits for the queue to drain).
     pub fn read_backs(&self) -> u64 {
         self.gpu.read_backs()
     }

@@ -1,8 +1,9 @@
 //! The smoothed-aggregation V-cycle on the device (multigrid.wgsl, spmv.wgsl) that
 //! preconditions the PCG on the Cahouet–Chabard pressure Laplacian, whose Jacobi-PCG count
-//! grows with the grid's extent. The transfers and gather maps (aggregation.rs) are uploaded
-//! once; each step `setup` recomputes every coarse level's values, the l1-Jacobi diagonals and
-//! the coarsest dense inverse from that step's matrix, all on the device.
+//! grows with the grid's extent. The transfers and the coarse structures (aggregation.rs) are
+//! uploaded once; each step `setup` recomputes every coarse level's values (R (A P) by rows),
+//! the l1-Jacobi diagonals and the coarsest dense inverse from that step's matrix, all on the
+//! device.
 
 use super::aggregation::Hierarchy;
 use super::kernels::{Dispatch, Kernels};
@@ -13,8 +14,8 @@ use anyhow::Result;
 struct DeviceTransfer {
     prolong: DeviceCsr,
     restrict: DeviceCsr,
-    /// row_ptr = the map's pointers, col_idx = its fine nonzeros, values = its weights.
-    map: DeviceCsr,
+    /// A P (fine rows × coarse columns), the first half of each step's Pᵀ A P.
+    left: DeviceCsr,
     coarse: DeviceCsr,
 }
 
@@ -50,7 +51,7 @@ impl DeviceHierarchy {
                 Ok(DeviceTransfer {
                     prolong: DeviceCsr::upload(gpu, &t.prolong.row_ptr, &t.prolong.col_idx, &t.prolong.values)?,
                     restrict: DeviceCsr::upload(gpu, &t.restrict.row_ptr, &t.restrict.col_idx, &t.restrict.values)?,
-                    map: DeviceCsr::upload(gpu, &t.map_ptr, &t.map_fine, &t.map_weight)?,
+                    left: DeviceCsr { n: t.fine_rows(), row_ptr: gpu.upload("A P row_ptr", &t.left_row_ptr)?, col_idx: gpu.upload("A P col_idx", &t.left_col_idx)?, values: gpu.zeros("A P values", 4 * t.left_col_idx.len().max(1) as u64)? },
                     coarse: DeviceCsr { n: t.coarse_rows(), row_ptr: gpu.upload("coarse row_ptr", &t.coarse_row_ptr)?, col_idx: gpu.upload("coarse col_idx", &t.coarse_col_idx)?, values: gpu.zeros("coarse values", 4 * nnz.max(1) as u64)? },
                 })
             })
@@ -98,12 +99,24 @@ impl DeviceHierarchy {
         bytes + 8.0 * last * last + 8.0 * last
     }
 
-    /// Compulsory bytes of the step's setup: each map entry (index, weight, fine value), the
-    /// coarse values written, the l1 rows and the coarsest inversion's n² reads and writes
+    /// Compulsory bytes of the step's setup: A P (the finer level's rows, index and value, the
+    /// P rows they name, A P written), R (A P) (R's rows and the A P rows they name, the
+    /// coarse values written); the l1 rows; and the coarsest inversion's n² reads and writes
     /// per pivot (on one workgroup it is latency- rather than bandwidth-bound).
     pub fn setup_bytes(&self) -> f64 {
         let h = &self.hierarchy;
-        let maps: usize = h.transfers.iter().map(|t| 12 * t.map_fine.len() + 4 * t.coarse_col_idx.len()).sum();
+        let maps: usize = h
+            .transfers
+            .iter()
+            .enumerate()
+            .map(|(l, t)| {
+                let (rp, ci) = (h.row_ptr(l), h.col_idx(l));
+                let p_row = |j: u32| (t.prolong.row_ptr[j as usize + 1] - t.prolong.row_ptr[j as usize]) as usize;
+                let left: usize = (0..t.fine_rows()).map(|i| (rp[i]..rp[i + 1]).map(|k| 8 + 8 * p_row(ci[k as usize])).sum::<usize>()).sum::<usize>() + 8 * t.left_col_idx.len();
+                let right: usize = t.restrict.col_idx.len() * 8 + t.restrict.col_idx.iter().map(|&i| 8 * (t.left_row_ptr[i as usize + 1] - t.left_row_ptr[i as usize]) as usize).sum::<usize>();
+                left + right + 4 * t.coarse_col_idx.len()
+            })
+            .sum();
         let l1: usize = (0..h.depth()).map(|l| 8 * h.col_idx(l).len() + 8 * h.rows(l)).sum();
         let last = h.rows(h.depth() - 1) as f64;
         maps as f64 + l1 as f64 + 8.0 * last * last * last
@@ -121,8 +134,7 @@ impl DeviceHierarchy {
     pub fn setup(&self, gpu: &Gpu, k: &Kernels, fine: &DeviceCsr) -> Vec<Dispatch> {
         let mut list = vec![l1_inverse(gpu, k, fine, &self.levels[0].dinv)];
         for (l, t) in self.transfers.iter().enumerate() {
-            // The map is a CSR matrix with a row per coarse nonzero over the fine nonzeros.
-            list.push(csr_product(gpu, k, "spmv", &t.map, &self.matrix(fine, l).values, None, &t.coarse.values));
+            list.extend(galerkin(gpu, k, self.matrix(fine, l), t));
             list.push(l1_inverse(gpu, k, &t.coarse, &self.levels[l + 1].dinv));
         }
         let last = self.matrix(fine, self.hierarchy.depth() - 1);
@@ -168,6 +180,18 @@ impl DeviceHierarchy {
             (from, to) = (out, from);
         }
     }
+}
+
+/// The coarse level's values Pᵀ A P from the finer level's matrix `a`: A P, then R (A P).
+fn galerkin(gpu: &Gpu, k: &Kernels, a: &DeviceCsr, t: &DeviceTransfer) -> [Dispatch; 2] {
+    let (r, p, left, c) = (&t.restrict, &t.prolong, &t.left, &t.coarse);
+    let fine = gpu.uniform("galerkin left", &Dims { n: left.n as u32, pad: [0; 3] });
+    let binds = [(0, &fine), (1, &a.row_ptr), (2, &a.col_idx), (3, &a.values), (5, &left.values), (13, &p.row_ptr), (14, &p.col_idx), (15, &p.values), (18, &left.row_ptr), (19, &left.col_idx)];
+    let first = Dispatch { entry: "galerkin_left", bind: k.bind(gpu, "galerkin_left", &binds), groups: k.groups(left.n as u32, 256) };
+    let coarse = gpu.uniform("galerkin right", &Dims { n: c.n as u32, pad: [0; 3] });
+    let binds = [(0, &coarse), (4, &left.values), (5, &c.values), (10, &r.row_ptr), (11, &r.col_idx), (12, &r.values), (16, &c.row_ptr), (17, &c.col_idx), (18, &left.row_ptr), (19, &left.col_idx)];
+    let second = Dispatch { entry: "galerkin_right", bind: k.bind(gpu, "galerkin_right", &binds), groups: k.groups(c.n as u32, 256) };
+    [first, second]
 }
 
 fn l1_inverse(gpu: &Gpu, k: &Kernels, a: &DeviceCsr, dinv: &wgpu::Buffer) -> Dispatch {
