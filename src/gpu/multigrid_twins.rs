@@ -87,9 +87,10 @@ pub fn galerkin_right(t: &Transfer, left: &[f32]) -> Vec<f32> {
         let cols = &t.coarse_col_idx[start..end];
         for e in r.row_ptr[c] as usize..r.row_ptr[c + 1] as usize {
             let i = r.col_idx[e] as usize;
-            for m in t.left_row_ptr[i] as usize..t.left_row_ptr[i + 1] as usize {
-                if let Ok(at) = cols.binary_search(&t.left_col_idx[m]) {
-                    out[start + at] += r.values[e] * left[m];
+            let row = t.left_row_ptr[i] as usize..t.left_row_ptr[i + 1] as usize;
+            for (column, value) in t.left_col_idx[row.clone()].iter().zip(&left[row]) {
+                if let Ok(at) = cols.binary_search(column) {
+                    out[start + at] += r.values[e] * value;
                 }
             }
         }
