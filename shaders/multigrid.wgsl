@@ -21,17 +21,17 @@ struct Dims {
 @group(0) @binding(6) var<storage, read> b: array<f32>;
 @group(0) @binding(7) var<storage, read> dinv: array<f32>;
 @group(0) @binding(9) var<storage, read> dense: array<f32>;
-// galerkin_left / galerkin_right: R = Pᵀ and P of the coarsening, and the structures of A P
-// and of the coarse level (the values each makes go to y; galerkin_right reads A P's values
-// as x; the finer level's matrix is row_ptr, col_idx, values).
+// galerkin_left / galerkin_right: R = Pᵀ and P of the coarsening, the structure of the matrix
+// each writes (A P or the coarse level; its values go to y) and, for galerkin_right, A P's
+// (its values in x). The finer level's matrix is row_ptr, col_idx, values.
 @group(0) @binding(10) var<storage, read> r_row_ptr: array<u32>;
 @group(0) @binding(11) var<storage, read> r_col_idx: array<u32>;
 @group(0) @binding(12) var<storage, read> r_values: array<f32>;
 @group(0) @binding(13) var<storage, read> p_row_ptr: array<u32>;
 @group(0) @binding(14) var<storage, read> p_col_idx: array<u32>;
 @group(0) @binding(15) var<storage, read> p_values: array<f32>;
-@group(0) @binding(16) var<storage, read> coarse_row_ptr: array<u32>;
-@group(0) @binding(17) var<storage, read> coarse_col_idx: array<u32>;
+@group(0) @binding(16) var<storage, read> out_row_ptr: array<u32>;
+@group(0) @binding(17) var<storage, read> out_col_idx: array<u32>;
 @group(0) @binding(18) var<storage, read> left_row_ptr: array<u32>;
 @group(0) @binding(19) var<storage, read> left_col_idx: array<u32>;
 
@@ -53,35 +53,20 @@ fn jacobi_sweep(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgr
     y[i] = x[i] + dinv[i] * (b[i] - s);
 }
 
-// The place of column `wanted` among left_col_idx[start .. start + len] (sorted), len where
-// it is not.
-fn left_place(start: u32, len: u32, wanted: u32) -> u32 {
+// The place of column `wanted` in the written row (out_col_idx[start .. start + len], sorted),
+// len where it is not.
+fn out_place(start: u32, len: u32, wanted: u32) -> u32 {
     var lo = 0u;
     var hi = len;
     while (lo < hi) {
         let mid = (lo + hi) / 2u;
-        if (left_col_idx[start + mid] < wanted) {
+        if (out_col_idx[start + mid] < wanted) {
             lo = mid + 1u;
         } else {
             hi = mid;
         }
     }
-    return select(len, lo, lo < len && left_col_idx[start + lo] == wanted);
-}
-
-// The same among coarse_col_idx.
-fn coarse_place(start: u32, len: u32, wanted: u32) -> u32 {
-    var lo = 0u;
-    var hi = len;
-    while (lo < hi) {
-        let mid = (lo + hi) / 2u;
-        if (coarse_col_idx[start + mid] < wanted) {
-            lo = mid + 1u;
-        } else {
-            hi = mid;
-        }
-    }
-    return select(len, lo, lo < len && coarse_col_idx[start + lo] == wanted);
+    return select(len, lo, lo < len && out_col_idx[start + lo] == wanted);
 }
 
 // Pᵀ A P as R (A P), in two passes of two nested loops each (one pass of three loops over
@@ -94,8 +79,8 @@ fn galerkin_left(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workg
     if (i >= dims.n) {
         return;
     }
-    let start = left_row_ptr[i];
-    let len = left_row_ptr[i + 1u] - start;
+    let start = out_row_ptr[i];
+    let len = out_row_ptr[i + 1u] - start;
     for (var e = 0u; e < len; e = e + 1u) {
         y[start + e] = 0.0;
     }
@@ -103,7 +88,7 @@ fn galerkin_left(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workg
         let j = col_idx[k];
         let a = values[k];
         for (var f = p_row_ptr[j]; f < p_row_ptr[j + 1u]; f = f + 1u) {
-            let at = left_place(start, len, p_col_idx[f]);
+            let at = out_place(start, len, p_col_idx[f]);
             if (at < len) {
                 y[start + at] = y[start + at] + a * p_values[f];
             }
@@ -119,8 +104,8 @@ fn galerkin_right(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_work
     if (c >= dims.n) {
         return;
     }
-    let start = coarse_row_ptr[c];
-    let len = coarse_row_ptr[c + 1u] - start;
+    let start = out_row_ptr[c];
+    let len = out_row_ptr[c + 1u] - start;
     for (var e = 0u; e < len; e = e + 1u) {
         y[start + e] = 0.0;
     }
@@ -128,7 +113,7 @@ fn galerkin_right(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_work
         let i = r_col_idx[e];
         let r = r_values[e];
         for (var m = left_row_ptr[i]; m < left_row_ptr[i + 1u]; m = m + 1u) {
-            let at = coarse_place(start, len, left_col_idx[m]);
+            let at = out_place(start, len, left_col_idx[m]);
             if (at < len) {
                 y[start + at] = y[start + at] + r * x[m];
             }

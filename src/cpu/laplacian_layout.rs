@@ -63,8 +63,6 @@ pub struct LaplacianOnDevice {
     pub pinned: Option<usize>,
 }
 
-/// What the Cahouet–Chabard tables need of the covered elements: D, and which pressure
-/// vertices touch a particle's or an obstacle's element.
 /// The export's Cahouet–Chabard tables (cahouet_chabard).
 pub(super) struct CahouetChabard {
     pub mass_inverse: Vec<f32>,
@@ -74,11 +72,8 @@ pub(super) struct CahouetChabard {
     pub on_device: Option<LaplacianOnDevice>,
 }
 
-struct CoveredShare {
-    mass: Vec<f64>,
-    by_particle: Vec<bool>,
-    by_obstacle: Vec<bool>,
-}
+/// A covered element as the Cahouet–Chabard tables see it: its index, area and coefficients.
+type CoveredElement = (usize, f64, super::export::SchurCoefficients);
 
 impl CpuFluid {
     /// The layout for `mass_factor`, made where it is missing or was for another mass factor
@@ -109,7 +104,7 @@ impl CpuFluid {
             self.laplacian_rows(&layout, &layout.fluid_mass, &rows, &mut fluid);
             layout.longest_row = fluid.row_ptr.windows(2).map(|w| (w[1] - w[0]) as usize).max().unwrap_or(0);
             let fluid = Arc::new(fluid);
-            let particle_free_mass = self.covered_share(&layout, false).mass;
+            let particle_free_mass = self.node_mass(&layout, &self.covered_coefficients(&layout, false));
             layout.particle_free = Some(match particle_free_mass == layout.fluid_mass {
                 true => fluid.clone(),
                 false => {
@@ -130,10 +125,11 @@ impl CpuFluid {
     /// Laplacian's values from (the Laplacian is then the particle-free one, for its structure).
     pub(super) fn cahouet_chabard(&self, mass_factor: f64, schur_diagonal: Option<&[f64]>, device_rows: bool) -> CahouetChabard {
         let l = self.laplacian_layout.as_ref().filter(|l| l.mass_factor == mass_factor).expect("refreshed for this mass factor");
-        let share = self.covered_share(l, true);
+        let covered = self.covered_coefficients(l, true);
+        let (by_particle, by_obstacle) = self.vertex_flags(l, &covered);
         let np = l.lumped.len();
         let mut mass_inverse: Vec<f32> = (0..np)
-            .map(|i| match (share.by_particle[i], schur_diagonal) {
+            .map(|i| match (by_particle[i], schur_diagonal) {
                 (true, Some(s)) => (1.0 / s[i]) as f32,
                 (true, None) => f32::INFINITY,
                 (false, _) => (1.0 / l.lumped[i]) as f32,
@@ -144,21 +140,23 @@ impl CpuFluid {
             mass_inverse[i] = 0.0;
         }
         let patch = SchurPatch {
-            mass_inverse: (0..np).filter(|&i| share.by_particle[i] && Some(i) != l.pinned).map(|i| [i as u32; 2]).collect(),
-            obstacle_vertices: (0..np).filter(|&i| share.by_obstacle[i] && !share.by_particle[i] && Some(i) != l.pinned).map(|i| i as u32).collect(),
+            mass_inverse: (0..np).filter(|&i| by_particle[i] && Some(i) != l.pinned).map(|i| [i as u32; 2]).collect(),
+            obstacle_vertices: (0..np).filter(|&i| by_obstacle[i] && !by_particle[i] && Some(i) != l.pinned).map(|i| i as u32).collect(),
             ..Default::default()
         };
         let on_device = (device_rows && l.particle_free.is_some() && l.longest_row <= DEVICE_ROW_MAX).then(|| LaplacianOnDevice { particle_free_mass: l.particle_free_mass.clone(), pinned: l.pinned });
         if on_device.is_some() {
             return CahouetChabard { mass_inverse, laplacian: l.particle_free.clone(), particle_free: l.particle_free.clone(), patch, on_device };
         }
+        // D only where the host makes the rows.
         let laplacian = l.particle_free.as_ref().map(|particle_free| {
+            let mass = self.node_mass(l, &covered);
             let mut last = l.last.lock().expect("no export panicked holding the last tables");
             let (last_mass, mut laplacian) = last.take().unwrap_or_else(|| ((*l.particle_free_mass).clone(), particle_free.clone()));
-            let changed: Vec<bool> = share.mass.iter().zip(&last_mass).map(|(a, b)| a != b).collect();
+            let changed: Vec<bool> = mass.iter().zip(&last_mass).map(|(a, b)| a != b).collect();
             let rows = self.rows_meeting(l, &changed);
-            self.laplacian_rows(l, &share.mass, &rows, Arc::make_mut(&mut laplacian));
-            *last = Some((share.mass, laplacian.clone()));
+            self.laplacian_rows(l, &mass, &rows, Arc::make_mut(&mut laplacian));
+            *last = Some((mass, laplacian.clone()));
             laplacian
         });
         CahouetChabard { mass_inverse, laplacian, particle_free: l.particle_free.clone(), patch, on_device: None }
@@ -169,33 +167,43 @@ impl CpuFluid {
         self.laplacian_layout.as_ref()?.particle_free.as_ref().map(|l| l.col_idx.len())
     }
 
-    /// D on the covered elements' nodes (the fluid's elsewhere; the particles' share only
-    /// with `particles`) and the vertices' flags. Each element's coefficient is computed
-    /// across threads, and added in element order.
-    fn covered_share(&self, l: &LaplacianLayout, particles: bool) -> CoveredShare {
-        let base_mass = self.problem.density * l.mass_factor;
-        let np = l.lumped.len();
+    /// The covered elements' coefficients (the particles' share only with `particles`),
+    /// computed across threads, in element order.
+    fn covered_coefficients(&self, l: &LaplacianLayout, particles: bool) -> Vec<CoveredElement> {
         let covered = self.cover.covered_elements();
-        let mut coefficients: Vec<Option<(f64, super::export::SchurCoefficients)>> = (0..covered.len()).map(|_| None).collect();
+        let mut coefficients: Vec<Option<CoveredElement>> = (0..covered.len()).map(|_| None).collect();
         for_each_shared(&mut coefficients, |n, slot| {
             let t = covered[n];
             let (_, area) = bary_gradients(&self.space.mesh.triangles[t].map(|i| self.space.mesh.points[i]));
-            *slot = Some((area, self.schur_coefficients(t, area, l.mass_factor, particles)));
+            *slot = Some((t, area, self.schur_coefficients(t, area, l.mass_factor, particles)));
         });
-        let mut share = CoveredShare { mass: l.fluid_mass.clone(), by_particle: vec![false; np], by_obstacle: vec![false; np] };
-        for (&t, (area, c)) in covered.iter().zip(coefficients.into_iter().flatten()) {
-            let el = self.space.elements[t];
-            el[..3].iter().for_each(|&v| {
-                share.by_particle[v] |= c.particle;
-                share.by_obstacle[v] |= c.obstacle;
-            });
-            if c.mass != base_mass {
-                for (&node, s) in el.iter().zip(LUMPED_SHARE) {
-                    share.mass[node] += s * area * (c.mass - base_mass);
-                }
+        coefficients.into_iter().flatten().collect()
+    }
+
+    /// Which pressure vertices touch a particle's or an obstacle's element.
+    fn vertex_flags(&self, l: &LaplacianLayout, covered: &[CoveredElement]) -> (Vec<bool>, Vec<bool>) {
+        let np = l.lumped.len();
+        let (mut by_particle, mut by_obstacle) = (vec![false; np], vec![false; np]);
+        for (t, _, c) in covered {
+            for &v in &self.space.elements[*t][..3] {
+                by_particle[v] |= c.particle;
+                by_obstacle[v] |= c.obstacle;
             }
         }
-        share
+        (by_particle, by_obstacle)
+    }
+
+    /// D: the fluid's, with each covered element's coefficient added on its nodes in element
+    /// order.
+    fn node_mass(&self, l: &LaplacianLayout, covered: &[CoveredElement]) -> Vec<f64> {
+        let base_mass = self.problem.density * l.mass_factor;
+        let mut mass = l.fluid_mass.clone();
+        for (t, area, c) in covered.iter().filter(|(_, _, c)| c.mass != base_mass) {
+            for (&node, s) in self.space.elements[*t].iter().zip(LUMPED_SHARE) {
+                mass[node] += s * area * (c.mass - base_mass);
+            }
+        }
+        mass
     }
 
     /// B's entries of pressure row `i` (a velocity column and its value) and the pressure
@@ -324,10 +332,10 @@ mod tests {
         let ops = f.step_operators(1).unwrap();
         let l = ops.pressure_laplacian.as_ref().unwrap();
         let layout = f.laplacian_layout.as_ref().unwrap();
-        let share = f.covered_share(layout, true);
+        let mass = f.node_mass(layout, &f.covered_coefficients(layout, true));
         let nn = f.space.n_velocity_nodes();
         let np = ops.n_pressure;
-        assert!(share.mass != layout.fluid_mass, "the covered elements change D");
+        assert!(mass != layout.fluid_mass, "the covered elements change D");
         // Columns of B: (pressure row, value) per free velocity unknown.
         let mut columns: Vec<Vec<(usize, f64)>> = vec![Vec::new(); 2 * nn];
         for i in 0..np {
@@ -342,7 +350,7 @@ mod tests {
         for (k, col) in columns.iter().enumerate() {
             for &(i, bi) in col {
                 for &(j, bj) in col {
-                    dense[i * np + j] += bi * bj / share.mass[k % nn];
+                    dense[i * np + j] += bi * bj / mass[k % nn];
                 }
             }
         }

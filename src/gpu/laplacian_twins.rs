@@ -2,6 +2,7 @@
 //! f32 B values, in the kernels' order).
 
 use crate::cpu::Csr32;
+use crate::fem::moments::index;
 
 const NONE: u32 = u32::MAX;
 const PART: usize = 18;
@@ -30,7 +31,7 @@ pub fn covered_area(parts: &[f64], p: usize) -> f64 {
     let mut sum = 0.0;
     for s in 0..=4 {
         for k in 0..=s {
-            sum += 24.0 / (FACTORIAL[4 - s] * FACTORIAL[s - k] * FACTORIAL[k]) * parts[PART * p + s * (s + 1) / 2 + k];
+            sum += 24.0 / (FACTORIAL[4 - s] * FACTORIAL[s - k] * FACTORIAL[k]) * parts[PART * p + index(s - k, k)];
         }
     }
     sum

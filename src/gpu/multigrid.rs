@@ -186,7 +186,7 @@ impl DeviceHierarchy {
 fn galerkin(gpu: &Gpu, k: &Kernels, a: &DeviceCsr, t: &DeviceTransfer) -> [Dispatch; 2] {
     let (r, p, left, c) = (&t.restrict, &t.prolong, &t.left, &t.coarse);
     let fine = gpu.uniform("galerkin left", &Dims { n: left.n as u32, pad: [0; 3] });
-    let binds = [(0, &fine), (1, &a.row_ptr), (2, &a.col_idx), (3, &a.values), (5, &left.values), (13, &p.row_ptr), (14, &p.col_idx), (15, &p.values), (18, &left.row_ptr), (19, &left.col_idx)];
+    let binds = [(0, &fine), (1, &a.row_ptr), (2, &a.col_idx), (3, &a.values), (5, &left.values), (13, &p.row_ptr), (14, &p.col_idx), (15, &p.values), (16, &left.row_ptr), (17, &left.col_idx)];
     let first = Dispatch { entry: "galerkin_left", bind: k.bind(gpu, "galerkin_left", &binds), groups: k.groups(left.n as u32, 256) };
     let coarse = gpu.uniform("galerkin right", &Dims { n: c.n as u32, pad: [0; 3] });
     let binds = [(0, &coarse), (4, &left.values), (5, &c.values), (10, &r.row_ptr), (11, &r.col_idx), (12, &r.values), (16, &c.row_ptr), (17, &c.col_idx), (18, &left.row_ptr), (19, &left.col_idx)];
