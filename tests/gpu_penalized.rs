@@ -103,7 +103,7 @@ fn the_device_assembly_of_the_particles_share_matches_its_twins_and_the_host() {
     let nv = dev.n_velocity;
     let lift = lift_twin.iter().zip(&full.inflow_lift[..nv]).map(|(x, y)| (x - y).abs() / lift_scale).fold(0.0, f32::max);
     assert!(dev.inflow_lift[nv..] == full.inflow_lift[nv..], "the pressure rows' lift has no particle share");
-    let without = dev.inflow_lift.iter().zip(&full.inflow_lift).map(|(x, y)| (x - y).abs() / lift_scale).fold(0.0, f32::max);
+    let without = dev.inflow_lift.iter().zip(full.inflow_lift.iter()).map(|(x, y)| (x - y).abs() / lift_scale).fold(0.0, f32::max);
     assert!(without > 1e-2, "the particles' share of the lift is {without:.1e}: the test would not see it missing");
     // f₀'s velocity load (the buoyancy) is the device's (below); the rest is the host's.
     assert!(dev.rhs_fixed[..nv].iter().all(|&v| v == 0.0) && dev.rhs_fixed[nv..] == full.rhs_fixed[nv..]);
@@ -141,7 +141,7 @@ fn the_device_assembly_of_the_particles_share_matches_its_twins_and_the_host() {
         a.iter().zip(b).map(|(x, y)| (x - y).abs() / scale).fold(0.0, f32::max)
     };
     let buoyancy_vs_host = relative(&history_load(&history_tables, &vec![[0.0; 2]; hist_twin.len()]), &full.rhs_fixed[..nv]);
-    let with_f0: Vec<f32> = load_host.iter().zip(&full.rhs_fixed).map(|(h, f)| h + f).collect();
+    let with_f0: Vec<f32> = load_host.iter().zip(full.rhs_fixed.iter()).map(|(h, f)| h + f).collect();
     let load_vs_host = relative(&load_twin, &with_f0);
     eprintln!("history load with buoyancy: twins ({} points) vs host ({} points) within {load_vs_host:.1e}; the buoyancy alone within {buoyancy_vs_host:.1e}", points_twin.len(), full.trace_points.len());
     assert!(load_vs_host < 1e-6 && buoyancy_vs_host < 1e-6);

@@ -116,6 +116,17 @@ pub(super) struct ParticleFreeSplit {
     a: Arc<Csr32>,
     bt: Arc<Csr32>,
     b: Arc<Csr32>,
+    /// Where the device loads the history, the right-hand side is particle-free too: kept with
+    /// the split (pipe-10k: a few passes over 12.7M unknowns per table step not made again).
+    loads: Option<ParticleFreeLoads>,
+}
+
+/// The export's right-hand sides and Dirichlet rows where they do not depend on the particles.
+#[derive(Clone)]
+struct ParticleFreeLoads {
+    dirichlet: Vec<bool>,
+    rhs_fixed: Arc<Vec<f32>>,
+    inflow_lift: Arc<Vec<f32>>,
 }
 
 pub struct StepOperators {
@@ -132,8 +143,8 @@ pub struct StepOperators {
     /// Right-hand side without history and with zero inflow, and the lift of the inflow at full
     /// strength (inflow ramp factor 1): rhs = H h + f₀ + s(t) lift. With the device's assembly
     /// the lift lacks the particles' share, which the device adds (penalized_gather).
-    pub rhs_fixed: Vec<f32>,
-    pub inflow_lift: Vec<f32>,
+    pub rhs_fixed: Arc<Vec<f32>>,
+    pub inflow_lift: Arc<Vec<f32>>,
     /// Where the characteristics start: non-cut elements' quadrature points, cut elements' six
     /// P2 nodes (whose history the CPU interpolates there too).
     pub trace_points: Vec<[f32; 2]>,
@@ -267,38 +278,25 @@ impl CpuFluid {
         if !history_on_device {
             self.history = vec![[0.0; 2]; self.cover.total_points()];
         }
-        // f₀: no history, no inflow; the lift: full inflow minus f₀.
         let late = 1e30;
         let nv = 2 * self.space.n_velocity_nodes();
-        let dirichlet = self.dirichlet_rows(late);
+        let kept_loads = match &self.particle_free_split {
+            Some(c) if on_device && c.mass_factor == mass_factor => c.loads.clone().filter(|_| history_on_device),
+            _ => None,
+        };
         let fresh_split = !on_device || self.particle_free_split.as_ref().is_none_or(|c| c.mass_factor != mass_factor);
-        self.problem.inlet = saved.4.map(|i| Inlet { u_max: 0.0, ..i });
-        match on_device {
-            true if fresh_split => self.assemble_particle_free(),
-            true => {}
-            false => self.assemble_system(true, None),
-        }
-        match (on_device, history_on_device, self.problem.body_force.is_none()) {
-            (false, _, _) => {}
-            (true, true, _) => self.assembled_rhs.iter_mut().for_each(|v| *v = 0.0),
-            (true, false, true) => {
-                let covered = self.cover.covered_elements().to_vec();
-                self.assemble_rhs_of(&covered)
-            }
-            (true, false, false) => self.assemble_rhs(),
-        }
-        self.apply_boundary_conditions(late, fresh_split);
-        let rhs_fixed = self.rhs.clone();
-        self.problem.inlet = saved.4;
-        self.apply_boundary_conditions(late, false);
-        let inflow_lift: Vec<f32> = self.rhs.iter().zip(&rhs_fixed).map(|(a, b)| (a - b) as f32).collect();
+        let ParticleFreeLoads { dirichlet, rhs_fixed, inflow_lift } = match kept_loads {
+            Some(loads) => loads,
+            None => self.fresh_loads(on_device, history_on_device, fresh_split, late, saved.4),
+        };
         let keep = on_device.then_some(&dirichlet[..]);
         // The Cahouet–Chabard Laplacian reads B from this assembly; its layout is made once per
         // mass factor, and each step changes only the rows next to covered elements.
         self.refresh_laplacian_layout(mass_factor, &dirichlet);
         if on_device && fresh_split {
             let (system, system_f64, a, bt, b) = Csr32::split(&self.pattern.row_ptr, &self.pattern.col_idx, &self.values, nv, keep);
-            self.particle_free_split = Some(Box::new(ParticleFreeSplit { mass_factor, system: Arc::new(system), system_f64: Arc::new(system_f64), a: Arc::new(a), bt: Arc::new(bt), b: Arc::new(b) }));
+            let loads = history_on_device.then(|| ParticleFreeLoads { dirichlet: dirichlet.clone(), rhs_fixed: rhs_fixed.clone(), inflow_lift: inflow_lift.clone() });
+            self.particle_free_split = Some(Box::new(ParticleFreeSplit { mass_factor, system: Arc::new(system), system_f64: Arc::new(system_f64), a: Arc::new(a), bt: Arc::new(bt), b: Arc::new(b), loads }));
         }
         // The history load and everything built from the matrix read the assembly only: a few
         // threads, each part computed as on one (the same values on any machine).
@@ -346,7 +344,7 @@ impl CpuFluid {
             bt,
             b,
             history_load,
-            rhs_fixed: rhs_fixed.iter().map(|v| *v as f32).collect(),
+            rhs_fixed,
             inflow_lift,
             trace_points,
             pressure_mass_inverse,
@@ -363,6 +361,34 @@ impl CpuFluid {
             n_velocity: nv,
             n_pressure: n - nv,
         })
+    }
+
+    /// The export's Dirichlet rows, f₀ (no history, no inflow) and the lift (full inflow minus
+    /// f₀), with the matrix assembled for them (particle-free `on_device`, refreshed with
+    /// `fresh_split`); `inlet` is the scene's.
+    fn fresh_loads(&mut self, on_device: bool, history_on_device: bool, fresh_split: bool, late: f64, inlet: Option<Inlet>) -> ParticleFreeLoads {
+        let dirichlet = self.dirichlet_rows(late);
+        self.problem.inlet = inlet.map(|i| Inlet { u_max: 0.0, ..i });
+        match on_device {
+            true if fresh_split => self.assemble_particle_free(),
+            true => {}
+            false => self.assemble_system(true, None),
+        }
+        match (on_device, history_on_device, self.problem.body_force.is_none()) {
+            (false, _, _) => {}
+            (true, true, _) => self.assembled_rhs.iter_mut().for_each(|v| *v = 0.0),
+            (true, false, true) => {
+                let covered = self.cover.covered_elements().to_vec();
+                self.assemble_rhs_of(&covered)
+            }
+            (true, false, false) => self.assemble_rhs(),
+        }
+        self.apply_boundary_conditions(late, fresh_split);
+        let rhs_fixed = self.rhs.clone();
+        self.problem.inlet = inlet;
+        self.apply_boundary_conditions(late, false);
+        let inflow_lift: Vec<f32> = self.rhs.iter().zip(&rhs_fixed).map(|(a, b)| (a - b) as f32).collect();
+        ParticleFreeLoads { dirichlet, rhs_fixed: Arc::new(rhs_fixed.iter().map(|v| *v as f32).collect()), inflow_lift: Arc::new(inflow_lift) }
     }
 
     /// The operators of the step after `step` with the mass factor `mass_factor` in place of the
@@ -591,6 +617,32 @@ mod tests {
     fn the_exported_rhs_of_a_particle_step_reproduces_the_cpu_rhs() {
         let text = "[mesh]\nkind = \"channel\"\nlength = 0.3\nheight = 0.12\nnx = 25\nny = 10\n[fluid]\ndensity = 1000.0\nviscosity = 1.0e-3\ngravity = [0.0, -9.81]\n[inlet]\nu_max = 0.01\nramp_time = 0.05\n[[particle_sets]]\ncount = 6\nradius = 0.011\ndensity = 2500.0\nregion = [0.02, 0.0, 0.28, 0.12]\nseed = 5\nmin_gap = 0.002\n[penalty]\nepsilon = 1.0e-2\n[time]\nmode = \"transient\"\ndt = 0.005\nsteps = 3\n";
         exported_rhs_matches(text, 0.05);
+    }
+
+    /// Where the device loads the history, the export keeps f₀, the lift and the Dirichlet rows
+    /// with the particle-free split: a later export at the same mass factor shares them, and
+    /// they equal those made afresh after the particles moved.
+    #[test]
+    fn the_particle_free_loads_are_kept_with_the_split() {
+        let text = "[mesh]\nkind = \"channel\"\nlength = 0.3\nheight = 0.12\nnx = 25\nny = 10\n[fluid]\ndensity = 1000.0\nviscosity = 1.0e-3\ngravity = [0.0, -9.81]\n[inlet]\nu_max = 0.01\nramp_time = 0.05\n[[particle_sets]]\ncount = 6\nradius = 0.011\ndensity = 2500.0\nregion = [0.02, 0.0, 0.28, 0.12]\nseed = 5\nmin_gap = 0.002\n[penalty]\nepsilon = 1.0e-2\n[time]\nmode = \"transient\"\ndt = 0.005\nsteps = 3\n";
+        let mut f = CpuFluid::new(Scene::from_str(text, std::path::Path::new("t.toml")).unwrap().problem).unwrap();
+        (f.device_blocks, f.device_assembly, f.device_cover, f.device_laplacian) = (true, true, true, true);
+        f.cover_particles();
+        let first = f.step_operators(2).unwrap();
+        assert!(first.history_on_device, "the device loads the history here");
+        f.particles.iter_mut().for_each(|p| p.x[0] += 0.004);
+        f.cover_particles();
+        let kept = f.step_operators(3).unwrap();
+        assert!(std::sync::Arc::ptr_eq(&kept.rhs_fixed, &first.rhs_fixed) && std::sync::Arc::ptr_eq(&kept.inflow_lift, &first.inflow_lift), "the second export shares the first one's loads");
+        f.particle_free_split = None;
+        let fresh = f.step_operators(3).unwrap();
+        assert!(!std::sync::Arc::ptr_eq(&fresh.rhs_fixed, &first.rhs_fixed));
+        assert_eq!(kept.rhs_fixed, fresh.rhs_fixed);
+        assert_eq!(kept.inflow_lift, fresh.inflow_lift);
+        assert!(fresh.inflow_lift.iter().any(|&v| v != 0.0), "the lift carries the inflow");
+        let dirichlet = |o: &super::StepOperators| o.schur_patch.as_ref().expect("device blocks").dirichlet.clone();
+        assert_eq!(dirichlet(&kept), dirichlet(&fresh));
+        assert_eq!(kept.penalized.as_ref().map(|p| p.covered), fresh.penalized.as_ref().map(|p| p.covered));
     }
 
     /// The affine right-hand side H h + f₀ + s(t) lift of step 2 equals the CPU's own.

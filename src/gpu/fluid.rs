@@ -227,6 +227,7 @@ pub struct GpuFluid {
     penalized_mesh: Option<PenalizedMesh>,
     history_mesh: Option<HistoryMesh>,
     base: Option<DeviceBase>,
+    loads: Option<DeviceLoads>,
     /// Covered elements the device assembled in the last step (0: the host assembled).
     pub last_penalized_elements: usize,
     /// The device's cover of the particles, made at its first use, and whether the last step's
@@ -293,6 +294,43 @@ impl DeviceBase {
         k.values.copy_from(gpu, &self.k.values);
         gpu.copy(&self.inv_diag, inv_diag);
         (DeviceCsr { values: a_values.clone(), ..self.a.clone() }, k.clone(), inv_diag.clone())
+    }
+}
+
+/// The right-hand side's fixed part f₀ and the inflow lift on the device, kept while the
+/// host's export shares them (particle-free where the device loads the history: pipe-10k's
+/// 100 MB, 2 × 12.7M floats, not uploaded again per table step).
+struct DeviceLoads {
+    rhs_fixed: Arc<Vec<f32>>,
+    inflow_lift: Arc<Vec<f32>>,
+    fixed: (wgpu::Buffer, wgpu::Buffer),
+    lift_p: wgpu::Buffer,
+    /// The velocity rows' lift, and the step's copy the device's assembly adds the particles'
+    /// share to.
+    lift_v: (wgpu::Buffer, wgpu::Buffer),
+}
+
+impl DeviceLoads {
+    fn upload(gpu: &Gpu, ops: &crate::cpu::StepOperators, nv: usize) -> Result<DeviceLoads> {
+        let lift_v = gpu.upload("lift v", &ops.inflow_lift[..nv])?;
+        Ok(DeviceLoads {
+            rhs_fixed: ops.rhs_fixed.clone(),
+            inflow_lift: ops.inflow_lift.clone(),
+            fixed: (gpu.upload("rhs fixed v", &ops.rhs_fixed[..nv])?, gpu.upload("rhs fixed p", &ops.rhs_fixed[nv..])?),
+            lift_p: gpu.upload("lift p", &ops.inflow_lift[nv..])?,
+            lift_v: (gpu.duplicate("lift v step", &lift_v)?, lift_v),
+        })
+    }
+
+    fn holds(&self, ops: &crate::cpu::StepOperators) -> bool {
+        Arc::ptr_eq(&self.rhs_fixed, &ops.rhs_fixed) && Arc::ptr_eq(&self.inflow_lift, &ops.inflow_lift)
+    }
+
+    /// The step's velocity lift, refilled (in queue order: after every use by the step before).
+    fn refilled_lift(&self, gpu: &Gpu) -> wgpu::Buffer {
+        let (step, pristine) = &self.lift_v;
+        gpu.copy(pristine, step);
+        step.clone()
     }
 }
 
@@ -369,6 +407,7 @@ impl GpuFluid {
             penalized_mesh: None,
             history_mesh: None,
             base: None,
+            loads: None,
             last_penalized_elements: 0,
             cover: None,
             last_cover_on_device: false,
@@ -668,7 +707,11 @@ impl GpuFluid {
             None => Refinement::new(gpu, k, &residual.system.row_ptr, &residual.system.col_idx, &residual.system_f64, nv, buffers, self.settings.device_refinement, per_binding)?,
         };
         // The inflow lift: the device's assembly adds the particles' share to it.
-        let lift_v = gpu.upload("lift v", &residual.inflow_lift[..nv])?;
+        if !self.loads.as_ref().is_some_and(|l| l.holds(residual)) {
+            self.loads = Some(gpu.outside_step(|| DeviceLoads::upload(gpu, residual, nv))?);
+        }
+        let loads = self.loads.as_ref().expect("uploaded");
+        let lift_v = loads.refilled_lift(gpu);
         // The particles' share of A and K, on the device, before anything reads them.
         let slots = match &solve.penalized {
             Some(pen) => {
@@ -767,10 +810,8 @@ impl GpuFluid {
             }
         };
         let advect = vec![advect];
-        let fixed_v = gpu.upload("rhs fixed v", &residual.rhs_fixed[..nv])?;
-        let fixed_p = gpu.upload("rhs fixed p", &residual.rhs_fixed[nv..])?;
-        let lift_p = gpu.upload("lift p", &residual.inflow_lift[nv..])?;
-        let mut assemble = vec![load, o.axpy(nv, ONE, 1.0, &fixed_v, &rhs_v), o.axpy(nv, RAMP, 1.0, &lift_v, &rhs_v), o.copy(np, &fixed_p, &rhs_p), o.axpy(np, RAMP, 1.0, &lift_p, &rhs_p)];
+        let ((fixed_v, fixed_p), lift_p) = (&loads.fixed, &loads.lift_p);
+        let mut assemble = vec![load, o.axpy(nv, ONE, 1.0, fixed_v, &rhs_v), o.axpy(nv, RAMP, 1.0, &lift_v, &rhs_v), o.copy(np, fixed_p, &rhs_p), o.axpy(np, RAMP, 1.0, lift_p, &rhs_p)];
         let backflow = match &residual.backflow {
             Some(table) => DeviceBackflow::new(gpu, k, table, &solve.a, &a.values, &self.u, nv / 2, assembled_here)?,
             None => None,
