@@ -118,10 +118,19 @@ impl CpuFluid {
     /// Free velocity unknowns of `nodes`, ordered along x (then y), both components per node.
     fn ordered_dofs(&self, nodes: &[usize], dirichlet: &[bool]) -> Vec<usize> {
         let nn = self.space.n_velocity_nodes();
-        let mut nodes = nodes.to_vec();
-        nodes.sort_by(|a, b| self.space.nodes[*a][0].total_cmp(&self.space.nodes[*b][0]).then(self.space.nodes[*a][1].total_cmp(&self.space.nodes[*b][1])));
-        nodes.dedup();
-        nodes.iter().flat_map(|&a| [a, nn + a]).filter(|&d| !dirichlet[d]).collect()
+        let (order, place) = self.nodes_along_x.get_or_init(|| {
+            let nodes = &self.space.nodes;
+            let mut order: Vec<u32> = (0..nn as u32).collect();
+            order.sort_by(|&a, &b| nodes[a as usize][0].total_cmp(&nodes[b as usize][0]).then(nodes[a as usize][1].total_cmp(&nodes[b as usize][1])));
+            let mut place = vec![0u32; nn];
+            order.iter().enumerate().for_each(|(k, &a)| place[a as usize] = k as u32);
+            (order, place)
+        });
+        // Places, not coordinates, are sorted: integer keys, no lookups while sorting.
+        let mut places: Vec<u32> = nodes.iter().map(|&a| place[a]).collect();
+        places.sort_unstable();
+        places.dedup();
+        places.iter().map(|&k| order[k as usize] as usize).flat_map(|a| [a, nn + a]).filter(|&d| !dirichlet[d]).collect()
     }
 
     /// One cluster's blocks: the whole cluster, or, above `max_block` unknowns, runs of whole

@@ -84,6 +84,9 @@ pub struct CpuFluid {
     pub device_laplacian: bool,
     pub(super) particle_free_split: Option<Box<super::export::ParticleFreeSplit>>,
     pub(super) laplacian_layout: Option<Box<super::laplacian_layout::LaplacianLayout>>,
+    /// The velocity nodes ordered along x (then y), and each node's place in that order: the
+    /// block-Jacobi blocks' order (blocks.rs), made at their first use.
+    pub(super) nodes_along_x: std::sync::OnceLock<(Vec<u32>, Vec<u32>)>,
 }
 
 /// Obstacles first, then particles: the body numbering of the cover.
@@ -148,6 +151,7 @@ impl CpuFluid {
             device_laplacian: false,
             particle_free_split: None,
             laplacian_layout: None,
+            nodes_along_x: std::sync::OnceLock::new(),
             problem,
         };
         // A particle's initial V and ω are the fluid's motion inside it at t = 0.
