@@ -689,6 +689,8 @@ impl GpuFluid {
         let (a, bt, b, device_system, inv_diag) = match &solve.penalized {
             Some(_) => {
                 if !self.base.as_ref().is_some_and(|d| Arc::ptr_eq(&d.system, &solve.system)) {
+                    // The old matrices go first: both at once would raise the device's peak.
+                    self.base = None;
                     self.base = Some(gpu.outside_step(|| DeviceBase::upload(gpu, solve, per_binding))?);
                 }
                 let base = self.base.as_ref().expect("uploaded");
@@ -708,6 +710,7 @@ impl GpuFluid {
         };
         // The inflow lift: the device's assembly adds the particles' share to it.
         if !self.loads.as_ref().is_some_and(|l| l.holds(residual)) {
+            self.loads = None;
             self.loads = Some(gpu.outside_step(|| DeviceLoads::upload(gpu, residual, nv))?);
         }
         let loads = self.loads.as_ref().expect("uploaded");
