@@ -21,19 +21,13 @@ struct Dims {
 @group(0) @binding(6) var<storage, read> b: array<f32>;
 @group(0) @binding(7) var<storage, read> dinv: array<f32>;
 @group(0) @binding(9) var<storage, read> dense: array<f32>;
-// galerkin_left / galerkin_right: R = Pᵀ and P of the coarsening, the structure of the matrix
-// each writes (A P or the coarse level; its values go to y) and, for galerkin_right, A P's
-// (its values in x). The finer level's matrix is row_ptr, col_idx, values.
-@group(0) @binding(10) var<storage, read> r_row_ptr: array<u32>;
-@group(0) @binding(11) var<storage, read> r_col_idx: array<u32>;
-@group(0) @binding(12) var<storage, read> r_values: array<f32>;
+// galerkin_product: the right factor (P, or A P) and the structure of the product it writes
+// (A P, or the coarse level; its values go to y). The left factor is row_ptr, col_idx, values.
 @group(0) @binding(13) var<storage, read> p_row_ptr: array<u32>;
 @group(0) @binding(14) var<storage, read> p_col_idx: array<u32>;
 @group(0) @binding(15) var<storage, read> p_values: array<f32>;
 @group(0) @binding(16) var<storage, read> out_row_ptr: array<u32>;
 @group(0) @binding(17) var<storage, read> out_col_idx: array<u32>;
-@group(0) @binding(18) var<storage, read> left_row_ptr: array<u32>;
-@group(0) @binding(19) var<storage, read> left_col_idx: array<u32>;
 
 fn index(g: vec3<u32>, w: vec3<u32>) -> u32 {
     return g.x + g.y * w.x * 256u;
@@ -69,12 +63,13 @@ fn out_place(start: u32, len: u32, wanted: u32) -> u32 {
     return select(len, lo, lo < len && out_col_idx[start + lo] == wanted);
 }
 
-// Pᵀ A P as R (A P), in two passes of two nested loops each (one pass of three loops over
-// divergent rows lost products on lavapipe: 47 of 10,442 coarse entries wrong, right with the
-// same loops run uniformly). galerkin_left: one invocation per fine row i (dims.n rows) of
-// A P, which it alone writes: over A's row and P's row j, each a_ij p_jJ added at J's place.
+// Pᵀ A P as R (A P): this product run twice, A · P, then R · (A P), two nested loops per pass
+// (one pass of three loops over divergent rows lost products on lavapipe: 47 of 10,442
+// coarse entries wrong, right with the same loops run uniformly). One invocation per row i of
+// the left factor (dims.n rows), which alone writes row i of the product: over the left
+// factor's row and the right factor's row j, each l_ij r_jJ added at J's place.
 @compute @workgroup_size(256)
-fn galerkin_left(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
+fn galerkin_product(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
     let i = index(g, w);
     if (i >= dims.n) {
         return;
@@ -91,31 +86,6 @@ fn galerkin_left(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workg
             let at = out_place(start, len, p_col_idx[f]);
             if (at < len) {
                 y[start + at] = y[start + at] + a * p_values[f];
-            }
-        }
-    }
-}
-
-// galerkin_right: one invocation per coarse row I (dims.n rows), which it alone writes: over
-// R's row (fine rows i, ascending) and (A P)'s row i (x), each r_iI (AP)_iJ added at J's place.
-@compute @workgroup_size(256)
-fn galerkin_right(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
-    let c = index(g, w);
-    if (c >= dims.n) {
-        return;
-    }
-    let start = out_row_ptr[c];
-    let len = out_row_ptr[c + 1u] - start;
-    for (var e = 0u; e < len; e = e + 1u) {
-        y[start + e] = 0.0;
-    }
-    for (var e = r_row_ptr[c]; e < r_row_ptr[c + 1u]; e = e + 1u) {
-        let i = r_col_idx[e];
-        let r = r_values[e];
-        for (var m = left_row_ptr[i]; m < left_row_ptr[i + 1u]; m = m + 1u) {
-            let at = out_place(start, len, left_col_idx[m]);
-            if (at < len) {
-                y[start + at] = y[start + at] + r * x[m];
             }
         }
     }

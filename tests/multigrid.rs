@@ -65,7 +65,7 @@ fn device_cycle_matches_its_twins() {
         if lev > 0 {
             let got: Vec<f32> = gpu.read(mg.coarse_values(lev), host.values[lev].len()).unwrap();
             let d = rel_diff(&got, &host.values[lev]);
-            assert!(d < 1e-6, "coarse values (galerkin_left, galerkin_right), level {lev}: {d:.2e}");
+            assert!(d < 1e-6, "coarse values (galerkin_product twice), level {lev}: {d:.2e}");
         }
         let got: Vec<f32> = gpu.read(mg.l1_diagonal(lev), host.dinv[lev].len()).unwrap();
         assert!(rel_diff(&got, &host.dinv[lev]) < 1e-6, "l1_inverse, level {lev}");

@@ -280,8 +280,9 @@ impl CpuFluid {
         }
         let late = 1e30;
         let nv = 2 * self.space.n_velocity_nodes();
+        // The split holds loads only where they were made with the history on the device.
         let kept_loads = match &self.particle_free_split {
-            Some(c) if on_device && c.mass_factor == mass_factor => c.loads.clone().filter(|_| history_on_device),
+            Some(c) if on_device && c.mass_factor == mass_factor => c.loads.clone(),
             _ => None,
         };
         let fresh_split = !on_device || self.particle_free_split.as_ref().is_none_or(|c| c.mass_factor != mass_factor);

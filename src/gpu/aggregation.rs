@@ -3,7 +3,7 @@
 //! R = Pᵀ and the structure of each coarse matrix Pᵀ A P. It is built once from one matrix and
 //! kept: P depends on the coefficients only through D⁻¹A, which the particles change by at
 //! most their density ratio, while the device recomputes every level's values from each
-//! step's matrix as R (A P) (multigrid.wgsl's `galerkin_left`, `galerkin_right`). A gather map per
+//! step's matrix as R (A P) (multigrid.wgsl's `galerkin_product`, twice). A gather map per
 //! coarse nonzero did that before; on B D⁻¹ Bᵀ it held about 27 entries per fine nonzero
 //! (144 MB of indices at 400 disks, beyond lavapipe's 128 MiB binding, and about 3.8 GB at
 //! pipe-10k, beyond any binding).
@@ -44,7 +44,7 @@ impl Transfer {
     }
 
     /// The coarse values Pᵀ A P from the fine matrix (its structure and values), in f64 (the
-    /// device makes them in f32 as R (A P), multigrid_twins::galerkin_left and galerkin_right).
+    /// device makes them in f32 as R (A P), multigrid_twins::galerkin_product).
     pub fn coarse_values(&self, fine_row_ptr: &[u32], fine_col_idx: &[u32], fine: &[f64]) -> Vec<f64> {
         let (r, p) = (&self.restrict, &self.prolong);
         let mut out = vec![0.0f64; self.coarse_col_idx.len()];
@@ -235,30 +235,27 @@ fn coarsen(rp: &[u32], ci: &[u32], v: &[f64]) -> Transfer {
     let restrict = csr(nc, r_rows.iter().map(|r| r.iter().copied()));
     // Row i of A P holds every J of P[j, ·] over A's nonzeros (i, j); coarse row I of
     // Pᵀ A P every J of (A P)[i, ·] over the fine rows i with P[i, I].
-    let mut cols: Vec<u32> = Vec::new();
-    let (mut left_row_ptr, mut left_col_idx) = (vec![0u32], Vec::new());
-    for i in 0..n {
-        cols.clear();
-        for k in rp[i]..rp[i + 1] {
-            cols.extend(p_rows[ci[k as usize] as usize].iter().map(|&(cj, _)| cj));
-        }
-        cols.sort_unstable();
-        cols.dedup();
-        left_col_idx.extend_from_slice(&cols);
-        left_row_ptr.push(left_col_idx.len() as u32);
-    }
-    let (mut coarse_row_ptr, mut coarse_col_idx) = (vec![0u32], Vec::new());
-    for r_row in &r_rows {
-        cols.clear();
-        for &(i, _) in r_row {
-            cols.extend_from_slice(&left_col_idx[left_row_ptr[i as usize] as usize..left_row_ptr[i as usize + 1] as usize]);
-        }
-        cols.sort_unstable();
-        cols.dedup();
-        coarse_col_idx.extend_from_slice(&cols);
-        coarse_row_ptr.push(coarse_col_idx.len() as u32);
-    }
+    let (left_row_ptr, left_col_idx) = product_structure((rp, ci), (&prolong.row_ptr, &prolong.col_idx));
+    let (coarse_row_ptr, coarse_col_idx) = product_structure((&restrict.row_ptr, &restrict.col_idx), (&left_row_ptr, &left_col_idx));
     Transfer { prolong, restrict, coarse_row_ptr, coarse_col_idx, left_row_ptr, left_col_idx }
+}
+
+/// The structure of `left` times `right` (each row_ptr, col_idx): per row, the sorted columns
+/// of `right`'s rows over `left`'s columns.
+fn product_structure(left: (&[u32], &[u32]), right: (&[u32], &[u32])) -> (Vec<u32>, Vec<u32>) {
+    let ((lp, lc), (rp, rc)) = (left, right);
+    let (mut row_ptr, mut col_idx, mut cols) = (vec![0u32], Vec::new(), Vec::new());
+    for i in 0..lp.len() - 1 {
+        cols.clear();
+        for &j in &lc[lp[i] as usize..lp[i + 1] as usize] {
+            cols.extend_from_slice(&rc[rp[j as usize] as usize..rp[j as usize + 1] as usize]);
+        }
+        cols.sort_unstable();
+        cols.dedup();
+        col_idx.extend_from_slice(&cols);
+        row_ptr.push(col_idx.len() as u32);
+    }
+    (row_ptr, col_idx)
 }
 
 fn csr<R: Iterator<Item = (u32, f32)>>(n: usize, rows: impl Iterator<Item = R>) -> Csr32 {

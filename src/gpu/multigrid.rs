@@ -184,14 +184,12 @@ impl DeviceHierarchy {
 
 /// The coarse level's values Pᵀ A P from the finer level's matrix `a`: A P, then R (A P).
 fn galerkin(gpu: &Gpu, k: &Kernels, a: &DeviceCsr, t: &DeviceTransfer) -> [Dispatch; 2] {
-    let (r, p, left, c) = (&t.restrict, &t.prolong, &t.left, &t.coarse);
-    let fine = gpu.uniform("galerkin left", &Dims { n: left.n as u32, pad: [0; 3] });
-    let binds = [(0, &fine), (1, &a.row_ptr), (2, &a.col_idx), (3, &a.values), (5, &left.values), (13, &p.row_ptr), (14, &p.col_idx), (15, &p.values), (16, &left.row_ptr), (17, &left.col_idx)];
-    let first = Dispatch { entry: "galerkin_left", bind: k.bind(gpu, "galerkin_left", &binds), groups: k.groups(left.n as u32, 256) };
-    let coarse = gpu.uniform("galerkin right", &Dims { n: c.n as u32, pad: [0; 3] });
-    let binds = [(0, &coarse), (4, &left.values), (5, &c.values), (10, &r.row_ptr), (11, &r.col_idx), (12, &r.values), (16, &c.row_ptr), (17, &c.col_idx), (18, &left.row_ptr), (19, &left.col_idx)];
-    let second = Dispatch { entry: "galerkin_right", bind: k.bind(gpu, "galerkin_right", &binds), groups: k.groups(c.n as u32, 256) };
-    [first, second]
+    let product = |name: &str, left: &DeviceCsr, right: &DeviceCsr, out: &DeviceCsr| {
+        let dims = gpu.uniform(name, &Dims { n: left.n as u32, pad: [0; 3] });
+        let binds = [(0, &dims), (1, &left.row_ptr), (2, &left.col_idx), (3, &left.values), (5, &out.values), (13, &right.row_ptr), (14, &right.col_idx), (15, &right.values), (16, &out.row_ptr), (17, &out.col_idx)];
+        Dispatch { entry: "galerkin_product", bind: k.bind(gpu, "galerkin_product", &binds), groups: k.groups(left.n as u32, 256) }
+    };
+    [product("galerkin A P", a, &t.prolong, &t.left), product("galerkin R (A P)", &t.restrict, &t.left, &t.coarse)]
 }
 
 fn l1_inverse(gpu: &Gpu, k: &Kernels, a: &DeviceCsr, dinv: &wgpu::Buffer) -> Dispatch {

@@ -2,7 +2,7 @@
 //! order of operations in f32, and the V-cycle composed from them as the device composes it
 //! (multigrid.rs), so tests hold the device's cycle against the host's.
 
-use super::aggregation::{Hierarchy, Transfer};
+use super::aggregation::Hierarchy;
 use super::twins::{residual, spmv, spmv_add};
 
 /// y = x + dinv ⊙ (b − A x)
@@ -57,45 +57,25 @@ pub fn gauss_jordan(y: &mut [f32], n: usize) -> bool {
     positive
 }
 
-/// A P of `t` from the finer level (structure rp, ci and values) in its structure: per fine
-/// row, over A's row and P's row j, each a_ij p_jJ added in f32 at J's place in the row.
-pub fn galerkin_left(t: &Transfer, rp: &[u32], ci: &[u32], values: &[f32]) -> Vec<f32> {
-    let p = &t.prolong;
-    let mut out = vec![0.0f32; t.left_col_idx.len()];
-    for i in 0..t.fine_rows() {
-        let (start, end) = (t.left_row_ptr[i] as usize, t.left_row_ptr[i + 1] as usize);
-        let cols = &t.left_col_idx[start..end];
-        for k in rp[i] as usize..rp[i + 1] as usize {
-            let j = ci[k] as usize;
-            for f in p.row_ptr[j] as usize..p.row_ptr[j + 1] as usize {
-                if let Ok(at) = cols.binary_search(&p.col_idx[f]) {
-                    out[start + at] += values[k] * p.values[f];
+/// galerkin_product: `left` times `right` (each row_ptr, col_idx, values) in the product's
+/// structure `out` (row_ptr, col_idx): per row i of `left`, over its row and `right`'s row j,
+/// each l_ij r_jJ added in f32 at J's place in the row. A P, then R (A P), is Pᵀ A P.
+pub fn galerkin_product(left: (&[u32], &[u32], &[f32]), right: (&[u32], &[u32], &[f32]), out: (&[u32], &[u32])) -> Vec<f32> {
+    let ((lp, lc, lv), (rp, rc, rv), (op, oc)) = (left, right, out);
+    let mut y = vec![0.0f32; oc.len()];
+    for i in 0..lp.len() - 1 {
+        let (start, end) = (op[i] as usize, op[i + 1] as usize);
+        let cols = &oc[start..end];
+        for k in lp[i] as usize..lp[i + 1] as usize {
+            let j = lc[k] as usize;
+            for f in rp[j] as usize..rp[j + 1] as usize {
+                if let Ok(at) = cols.binary_search(&rc[f]) {
+                    y[start + at] += lv[k] * rv[f];
                 }
             }
         }
     }
-    out
-}
-
-/// Pᵀ A P = R (A P) from `left` (galerkin_left's values): per coarse row, over R's row (fine
-/// rows i, ascending) and (A P)'s row i, each r_iI (AP)_iJ added in f32 at J's place.
-pub fn galerkin_right(t: &Transfer, left: &[f32]) -> Vec<f32> {
-    let r = &t.restrict;
-    let mut out = vec![0.0f32; t.coarse_col_idx.len()];
-    for c in 0..t.coarse_rows() {
-        let (start, end) = (t.coarse_row_ptr[c] as usize, t.coarse_row_ptr[c + 1] as usize);
-        let cols = &t.coarse_col_idx[start..end];
-        for e in r.row_ptr[c] as usize..r.row_ptr[c + 1] as usize {
-            let i = r.col_idx[e] as usize;
-            let row = t.left_row_ptr[i] as usize..t.left_row_ptr[i + 1] as usize;
-            for (column, value) in t.left_col_idx[row.clone()].iter().zip(&left[row]) {
-                if let Ok(at) = cols.binary_search(column) {
-                    out[start + at] += r.values[e] * value;
-                }
-            }
-        }
-    }
-    out
+    y
 }
 
 /// y = ½ (D + Dᵀ) b for the n × n row-major D.
@@ -119,8 +99,9 @@ impl<'a> HostCycle<'a> {
     pub fn new(hierarchy: &'a Hierarchy, fine_values: &[f32], sweeps: usize) -> HostCycle<'a> {
         let mut values = vec![fine_values.to_vec()];
         for (l, t) in hierarchy.transfers.iter().enumerate() {
-            let left = galerkin_left(t, hierarchy.row_ptr(l), hierarchy.col_idx(l), values.last().expect("finest"));
-            let coarse = galerkin_right(t, &left);
+            let (p, r) = (&t.prolong, &t.restrict);
+            let left = galerkin_product((hierarchy.row_ptr(l), hierarchy.col_idx(l), values.last().expect("finest")), (&p.row_ptr, &p.col_idx, &p.values), (&t.left_row_ptr, &t.left_col_idx));
+            let coarse = galerkin_product((&r.row_ptr, &r.col_idx, &r.values), (&t.left_row_ptr, &t.left_col_idx, &left), (&t.coarse_row_ptr, &t.coarse_col_idx));
             values.push(coarse);
         }
         let dinv = (0..hierarchy.depth()).map(|l| l1_inverse(hierarchy.row_ptr(l), &values[l])).collect();
