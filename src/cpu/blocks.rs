@@ -115,17 +115,30 @@ impl CpuFluid {
         clusters
     }
 
-    /// Free velocity unknowns of `nodes`, ordered along x (then y), both components per node.
-    fn ordered_dofs(&self, nodes: &[usize], dirichlet: &[bool]) -> Vec<usize> {
-        let nn = self.space.n_velocity_nodes();
-        let (order, place) = self.nodes_along_x.get_or_init(|| {
-            let nodes = &self.space.nodes;
+    /// The velocity nodes in order along x (then y), and each node's place in that order:
+    /// made once.
+    pub fn nodes_along_x(&self) -> &(Vec<u32>, Vec<u32>) {
+        self.nodes_along_x.get_or_init(|| {
+            let (nodes, nn) = (&self.space.nodes, self.space.n_velocity_nodes());
             let mut order: Vec<u32> = (0..nn as u32).collect();
             order.sort_by(|&a, &b| nodes[a as usize][0].total_cmp(&nodes[b as usize][0]).then(nodes[a as usize][1].total_cmp(&nodes[b as usize][1])));
             let mut place = vec![0u32; nn];
             order.iter().enumerate().for_each(|(k, &a)| place[a as usize] = k as u32);
             (order, place)
-        });
+        })
+    }
+
+    /// The blocks of the covered elements as they are now, without inverses, with their half
+    /// band in `a`'s structure: what the device's tables are held against, and what the host
+    /// makes where a cluster is beyond the device's.
+    pub fn cluster_blocks(&self, dirichlet: &[bool], a: &Csr32) -> Vec<Block> {
+        self.penalized_blocks(dirichlet, a, false).iter().map(PenalizedBlock::narrow).collect()
+    }
+
+    /// Free velocity unknowns of `nodes`, ordered along x (then y), both components per node.
+    fn ordered_dofs(&self, nodes: &[usize], dirichlet: &[bool]) -> Vec<usize> {
+        let nn = self.space.n_velocity_nodes();
+        let (order, place) = self.nodes_along_x();
         // Places, not coordinates, are sorted: integer keys, no lookups while sorting.
         let mut places: Vec<u32> = nodes.iter().map(|&a| place[a]).collect();
         places.sort_unstable();

@@ -16,7 +16,7 @@ mod state;
 mod steady;
 
 pub use backflow::{BackflowPoint, BackflowTable};
-pub use blocks::Block;
+pub use blocks::{Block, MAX_BLOCK};
 pub use export::{Csr32, SchurPatch, StepOperators};
 pub use laplacian_layout::{LaplacianOnDevice, DEVICE_ROW_MAX};
 pub(crate) use export::spd_inverse;

@@ -8,6 +8,8 @@ pub mod bodies;
 pub mod bodies_twins;
 pub mod cluster;
 pub mod cluster_twins;
+pub mod cluster_tables;
+pub mod cluster_tables_twins;
 pub mod buffers;
 pub mod contact;
 pub mod contact_twins;

@@ -1,0 +1,224 @@
+//! The block-Jacobi blocks made on the device from its cover (shaders/cluster_tables.wgsl): the
+//! clusters of covered elements, their free unknowns ordered along x and their bands, so the
+//! host no longer clusters the covered elements (pipe-10k: 0.46 s of its share per table step,
+//! `bench scale`). A cluster above the device's limits (MAX_NODES nodes, or more rows than the
+//! caller's largest block) is left to the host, which splits it between whole bodies: `run`
+//! says so from the summary, before the blocks are ordered.
+
+use super::cluster_tables_twins::{ClusterTables, MAX_NODES};
+use super::kernels::{Dispatch, Kernels};
+use super::ops::{run, run_repeated, scan};
+use super::Gpu;
+use crate::cpu::Block;
+use anyhow::{bail, Result};
+
+/// label_spread dispatches between two reads of the `changed` flag.
+const SPREAD_BATCH: usize = 8;
+
+/// Uniform of cluster_tables.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Tables {
+    n_slots: u32,
+    n_nodes: u32,
+    pad: [u32; 2],
+}
+
+/// What the kernels read that is fixed for a mesh and its Dirichlet rows.
+pub struct TablesMesh<'a> {
+    pub tri_nodes: &'a wgpu::Buffer,
+    /// Per velocity unknown whether it is a Dirichlet row (x unknowns, then y).
+    pub dirichlet: &'a [bool],
+    /// The nodes in order along x, and each node's place in it.
+    pub place_node: &'a [u32],
+    pub node_place: &'a [u32],
+    pub a_row_ptr: &'a wgpu::Buffer,
+    pub a_col_idx: &'a wgpu::Buffer,
+}
+
+/// Per velocity node bit 0 (x) and bit 1 (y) where the unknown is free.
+pub fn node_free(dirichlet: &[bool]) -> Vec<u32> {
+    let nn = dirichlet.len() / 2;
+    (0..nn).map(|a| u32::from(!dirichlet[a]) | (u32::from(!dirichlet[nn + a]) << 1)).collect()
+}
+
+/// The kernels' buffers: the mesh's, per node, and per slot (made again for more slots).
+pub struct DeviceClusterTables {
+    n_nodes: usize,
+    tri_nodes: wgpu::Buffer,
+    place_node: wgpu::Buffer,
+    node_place: wgpu::Buffer,
+    node_free: wgpu::Buffer,
+    a_row_ptr: wgpu::Buffer,
+    a_col_idx: wgpu::Buffer,
+    node_label: wgpu::Buffer,
+    node_cluster: wgpu::Buffer,
+    node_local: wgpu::Buffer,
+    changed: wgpu::Buffer,
+    summary: wgpu::Buffer,
+    staging: wgpu::Buffer,
+    slots: Option<SlotBuffers>,
+}
+
+/// Per slot (cluster) and per covered node, for up to `capacity` slots.
+struct SlotBuffers {
+    capacity: usize,
+    slot_label: wgpu::Buffer,
+    root_flag: wgpu::Buffer,
+    cluster_index: wgpu::Buffer,
+    cluster_nodes: wgpu::Buffer,
+    cluster_rows: wgpu::Buffer,
+    node_start: wgpu::Buffer,
+    block_start: wgpu::Buffer,
+    cluster_fill: wgpu::Buffer,
+    block_band: wgpu::Buffer,
+    cluster_places: wgpu::Buffer,
+    block_dofs: wgpu::Buffer,
+    row_block: wgpu::Buffer,
+    row_local: wgpu::Buffer,
+}
+
+impl SlotBuffers {
+    fn new(gpu: &Gpu, capacity: usize, n_nodes: usize) -> Result<SlotBuffers> {
+        let per_slot = |name: &str, extra: usize| gpu.zeros(name, 4 * (capacity + extra) as u64);
+        // A slot's element has six nodes; every covered node has at most two rows.
+        let nodes = (6 * capacity).min(n_nodes) as u64;
+        Ok(SlotBuffers {
+            capacity,
+            slot_label: per_slot("slot labels", 0)?,
+            root_flag: per_slot("cluster roots", 0)?,
+            cluster_index: per_slot("cluster index", 1)?,
+            cluster_nodes: per_slot("cluster nodes", 0)?,
+            cluster_rows: per_slot("cluster rows", 0)?,
+            node_start: per_slot("cluster node starts", 1)?,
+            block_start: per_slot("block starts", 1)?,
+            cluster_fill: per_slot("cluster fill", 0)?,
+            block_band: per_slot("block bands", 0)?,
+            cluster_places: gpu.zeros("cluster places", 4 * nodes)?,
+            block_dofs: gpu.zeros("block unknowns", 8 * nodes)?,
+            row_block: gpu.zeros("row blocks", 8 * nodes)?,
+            row_local: gpu.zeros("row locals", 8 * nodes)?,
+        })
+    }
+}
+
+impl DeviceClusterTables {
+    pub fn new(gpu: &Gpu, mesh: &TablesMesh) -> Result<DeviceClusterTables> {
+        gpu.outside_step(|| {
+            let n_nodes = mesh.node_place.len();
+            let per_node = |name: &str| gpu.zeros(name, 4 * n_nodes as u64);
+            Ok(DeviceClusterTables {
+                n_nodes,
+                tri_nodes: mesh.tri_nodes.clone(),
+                place_node: gpu.upload("nodes along x", mesh.place_node)?,
+                node_place: gpu.upload("node places", mesh.node_place)?,
+                node_free: gpu.upload("free node unknowns", &node_free(mesh.dirichlet))?,
+                a_row_ptr: mesh.a_row_ptr.clone(),
+                a_col_idx: mesh.a_col_idx.clone(),
+                node_label: per_node("node labels")?,
+                node_cluster: per_node("node clusters")?,
+                node_local: per_node("node locals")?,
+                changed: gpu.zeros("labels changed", 4)?,
+                summary: gpu.zeros("cluster summary", 32)?,
+                staging: gpu.staging(32),
+                slots: None,
+            })
+        })
+    }
+
+    /// Clusters the `n_slots` covered elements of `slot_elements` (in element order) and, where
+    /// every cluster has at most MAX_NODES nodes and `max_rows` rows, orders them and writes
+    /// their bands. Returns the summary: clusters, covered nodes, rows, the largest cluster's
+    /// nodes and rows (the blocks are made only where `fits`).
+    pub fn run(&mut self, gpu: &Gpu, k: &Kernels, slot_elements: &wgpu::Buffer, n_slots: usize, max_rows: usize) -> Result<[u32; 5]> {
+        if self.slots.as_ref().is_none_or(|s| s.capacity < n_slots) {
+            self.slots = None;
+            self.slots = Some(gpu.outside_step(|| SlotBuffers::new(gpu, n_slots + n_slots / 4 + 64, self.n_nodes))?);
+        }
+        let s = self.slots.as_ref().expect("made above");
+        let uniform = gpu.uniform("cluster tables", &Tables { n_slots: n_slots as u32, n_nodes: self.n_nodes as u32, pad: [0; 2] });
+        let d = |entry: &'static str, items: usize, binds: &[(u32, &wgpu::Buffer)]| {
+            let mut all = vec![(0, &uniform)];
+            all.extend_from_slice(binds);
+            Dispatch { entry, bind: k.bind(gpu, entry, &all), groups: k.groups(items as u32, 64) }
+        };
+        let nn = self.n_nodes;
+        let start = [
+            d("tables_clear", nn.max(n_slots), &[(9, &self.node_label), (13, &self.node_cluster), (20, &self.node_local), (14, &s.cluster_nodes), (15, &s.cluster_rows), (18, &s.cluster_fill), (24, &s.block_band)]),
+            d("label_init", n_slots, &[(1, slot_elements), (2, &self.tri_nodes), (8, &s.slot_label), (9, &self.node_label)]),
+        ];
+        run(gpu, k, &[&start]);
+        let spread = [d("label_spread", n_slots, &[(1, slot_elements), (2, &self.tri_nodes), (8, &s.slot_label), (9, &self.node_label), (10, &self.changed)])];
+        // Each round with a change lowers a label, which starts at most n_slots above its end.
+        let mut rounds = 0;
+        loop {
+            gpu.queue.write_buffer(&self.changed, 0, bytemuck::bytes_of(&0u32));
+            run_repeated(gpu, k, &[&spread], SPREAD_BATCH);
+            rounds += SPREAD_BATCH;
+            if gpu.read_via::<u32>(&self.staging, &self.changed, 1)?[0] == 0 {
+                break;
+            }
+            if rounds > n_slots + SPREAD_BATCH {
+                bail!("the device's cluster labels did not settle in {rounds} rounds over {n_slots} covered elements");
+            }
+        }
+        let count = [
+            d("label_roots", n_slots, &[(8, &s.slot_label), (11, &s.root_flag)]),
+            scan(gpu, k, n_slots, &s.root_flag, &s.cluster_index),
+            d("node_clusters", nn, &[(5, &self.node_free), (8, &s.slot_label), (9, &self.node_label), (12, &s.cluster_index), (13, &self.node_cluster), (14, &s.cluster_nodes), (15, &s.cluster_rows)]),
+            scan(gpu, k, n_slots, &s.cluster_nodes, &s.node_start),
+            scan(gpu, k, n_slots, &s.cluster_rows, &s.block_start),
+            Dispatch { groups: (1, 1), ..d("tables_summary", 1, &[(12, &s.cluster_index), (14, &s.cluster_nodes), (15, &s.cluster_rows), (16, &s.node_start), (17, &s.block_start), (25, &self.summary)]) },
+        ];
+        run(gpu, k, &[&count]);
+        let summary: [u32; 5] = gpu.read_via::<u32>(&self.staging, &self.summary, 5)?.try_into().expect("five totals");
+        if !fits(&summary, max_rows) {
+            return Ok(summary);
+        }
+        let (clusters, rows) = (summary[0] as usize, summary[2] as usize);
+        let order = [
+            d("node_scatter", nn, &[(4, &self.node_place), (13, &self.node_cluster), (16, &s.node_start), (18, &s.cluster_fill), (19, &s.cluster_places)]),
+            Dispatch {
+                groups: k.groups(clusters as u32, 1),
+                ..d("cluster_order", 1, &[(3, &self.place_node), (5, &self.node_free), (12, &s.cluster_index), (16, &s.node_start), (17, &s.block_start), (19, &s.cluster_places), (20, &self.node_local), (21, &s.block_dofs), (22, &s.row_block), (23, &s.row_local)])
+            },
+            d("block_bands", rows, &[(5, &self.node_free), (6, &self.a_row_ptr), (7, &self.a_col_idx), (13, &self.node_cluster), (20, &self.node_local), (21, &s.block_dofs), (22, &s.row_block), (23, &s.row_local), (24, &s.block_band), (25, &self.summary)]),
+        ];
+        run(gpu, k, &[&order]);
+        Ok(summary)
+    }
+
+    /// After a `run` whose summary fits: the blocks, in cluster order (their unknowns, starts
+    /// and bands read back; no inverses).
+    pub fn blocks(&self, gpu: &Gpu, summary: &[u32; 5]) -> Result<Vec<Block>> {
+        let s = self.slots.as_ref().expect("run first");
+        let (clusters, rows) = (summary[0] as usize, summary[2] as usize);
+        let start: Vec<u32> = gpu.read(&s.block_start, clusters + 1)?;
+        let dofs: Vec<u32> = gpu.read(&s.block_dofs, rows)?;
+        let band: Vec<u32> = gpu.read(&s.block_band, clusters)?;
+        Ok((0..clusters).map(|c| Block { dofs: dofs[start[c] as usize..start[c + 1] as usize].to_vec(), band: band[c], inverse: Vec::new() }).collect())
+    }
+
+    /// After a `run` over `n_slots` whose summary fits: everything the twins compare.
+    pub fn read(&self, gpu: &Gpu, n_slots: usize, summary: &[u32; 5]) -> Result<ClusterTables> {
+        let s = self.slots.as_ref().expect("run first");
+        let (clusters, rows, nn) = (summary[0] as usize, summary[2] as usize, self.n_nodes);
+        Ok(ClusterTables {
+            slot_label: gpu.read(&s.slot_label, n_slots)?,
+            node_cluster: gpu.read(&self.node_cluster, nn)?,
+            node_start: gpu.read(&s.node_start, n_slots + 1)?,
+            block_start: gpu.read(&s.block_start, n_slots + 1)?,
+            node_local: gpu.read(&self.node_local, nn)?,
+            block_dofs: gpu.read(&s.block_dofs, rows)?,
+            row_block: gpu.read(&s.row_block, rows)?,
+            row_local: gpu.read(&s.row_local, rows)?,
+            block_band: gpu.read(&s.block_band, clusters)?,
+            summary: *summary,
+        })
+    }
+}
+
+/// Whether the device made every cluster's block: each within MAX_NODES nodes and `max_rows`.
+pub fn fits(summary: &[u32; 5], max_rows: usize) -> bool {
+    summary[3] as usize <= MAX_NODES && summary[4] as usize <= max_rows
+}

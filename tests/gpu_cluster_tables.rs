@@ -1,0 +1,101 @@
+//! The block-Jacobi blocks made on the device (cluster_tables.wgsl) against their CPU twins
+//! (integer for integer), and the twins against the host's blocks (cpu/blocks.rs): the same
+//! clusters in the same order, the same unknowns in the same order, the same bands.
+
+mod common;
+
+use pipeflow::cpu::{Block, CpuFluid, MAX_BLOCK};
+use pipeflow::gpu::cluster_tables::{fits, DeviceClusterTables, TablesMesh};
+use pipeflow::gpu::cluster_tables::node_free;
+use pipeflow::gpu::cluster_tables_twins::{cluster_tables, TablesInputs};
+use pipeflow::gpu::Kernels;
+use pipeflow::scene::Scene;
+use std::path::Path;
+
+/// The 20 settling disks at 50×20 cells (some within an element of each other, so clusters
+/// join disks), and two disks touching each other and the box's floor (Dirichlet nodes in the
+/// cluster).
+fn scenes() -> Vec<(&'static str, CpuFluid)> {
+    let settling = common::SETTLING_20.replace("nx = 25", "nx = 50").replace("ny = 10", "ny = 20");
+    [("settling", settling), ("contacts", common::CONTACTS.to_string())]
+        .into_iter()
+        .map(|(name, text)| (name, CpuFluid::new(Scene::from_str(&text, Path::new("tables.toml")).unwrap().problem).unwrap()))
+        .collect()
+}
+
+/// The host's inputs: covered elements, element nodes, free unknowns, places, A's structure.
+struct Inputs {
+    slots: Vec<u32>,
+    tri_nodes: Vec<u32>,
+    dirichlet: Vec<bool>,
+    free: Vec<u32>,
+    a: pipeflow::cpu::Csr32,
+}
+
+fn inputs(f: &CpuFluid) -> Inputs {
+    let (a, _) = f.velocity_operator();
+    let dirichlet = f.dirichlet_rows(f.t);
+    Inputs {
+        slots: f.cover.covered_elements().iter().map(|&t| t as u32).collect(),
+        tri_nodes: f.space.elements.iter().flat_map(|e| e.iter().map(|&a| a as u32)).collect(),
+        free: node_free(&dirichlet),
+        dirichlet,
+        a,
+    }
+}
+
+fn twin_inputs<'a>(f: &'a CpuFluid, i: &'a Inputs) -> TablesInputs<'a> {
+    let (order, place) = f.nodes_along_x();
+    TablesInputs { slot_elements: &i.slots, tri_nodes: &i.tri_nodes, node_free: &i.free, node_place: place, place_node: order, a_row_ptr: &i.a.row_ptr, a_col_idx: &i.a.col_idx }
+}
+
+fn same_blocks(name: &str, ours: &[Block], host: &[Block]) {
+    assert_eq!(ours.len(), host.len(), "{name}: clusters");
+    for (b, (x, y)) in ours.iter().zip(host).enumerate() {
+        assert_eq!(x.dofs, y.dofs, "{name}: block {b}'s unknowns");
+        assert_eq!(x.band, y.band, "{name}: block {b}'s band");
+    }
+}
+
+#[test]
+fn the_twins_make_the_hosts_blocks() {
+    for (name, f) in scenes() {
+        let i = inputs(&f);
+        let tables = cluster_tables(&twin_inputs(&f, &i));
+        let host = f.cluster_blocks(&i.dirichlet, &i.a);
+        assert!(fits(&tables.summary, MAX_BLOCK), "{name}: {:?}", tables.summary);
+        same_blocks(name, &tables.blocks(), &host);
+        let joined = host.iter().map(|b| b.dofs.len()).max().unwrap();
+        eprintln!("{name}: {} disks, {} covered elements, {} clusters, largest {joined} unknowns", f.particles.len(), i.slots.len(), host.len());
+        // Not one block per disk: the clusters join disks (and the contacts' holds Dirichlet
+        // nodes, which it leaves out).
+        assert!(host.len() < f.particles.len(), "{name}: {} clusters of {} disks", host.len(), f.particles.len());
+        assert!(i.slots.iter().any(|&t| f.space.elements[t as usize].iter().any(|&a| i.dirichlet[a])) || name == "settling");
+    }
+}
+
+#[test]
+fn the_device_tables_match_their_twins() {
+    let Some(gpu) = common::gpu_or_skip() else { return };
+    let k = Kernels::new(&gpu).unwrap();
+    for (name, f) in scenes() {
+        let i = inputs(&f);
+        let twin = cluster_tables(&twin_inputs(&f, &i));
+        let (order, place) = f.nodes_along_x();
+        let (tri_nodes, row_ptr, col_idx) = (gpu.upload("tri nodes", &i.tri_nodes).unwrap(), gpu.upload("row ptr", &i.a.row_ptr).unwrap(), gpu.upload("col idx", &i.a.col_idx).unwrap());
+        let mesh = TablesMesh { tri_nodes: &tri_nodes, dirichlet: &i.dirichlet, place_node: order, node_place: place, a_row_ptr: &row_ptr, a_col_idx: &col_idx };
+        let mut device = DeviceClusterTables::new(&gpu, &mesh).unwrap();
+        let slots = gpu.upload("slots", &i.slots).unwrap();
+        // Twice: the second run starts from the first one's buffers, which it must clear.
+        for _ in 0..2 {
+            let summary = device.run(&gpu, &k, &slots, i.slots.len(), MAX_BLOCK).unwrap();
+            assert_eq!(summary, twin.summary, "{name}");
+            assert_eq!(device.read(&gpu, i.slots.len(), &summary).unwrap(), twin, "{name}");
+            same_blocks(name, &device.blocks(&gpu, &summary).unwrap(), &twin.blocks());
+        }
+        // A cluster above the caller's block is left to the host: the summary says so.
+        let largest = twin.summary[4] as usize;
+        let summary = device.run(&gpu, &k, &slots, i.slots.len(), largest - 1).unwrap();
+        assert!(!fits(&summary, largest - 1) && summary == twin.summary, "{name}: {summary:?}");
+    }
+}
