@@ -83,19 +83,50 @@ fn the_device_tables_match_their_twins() {
         let twin = cluster_tables(&twin_inputs(&f, &i));
         let (order, place) = f.nodes_along_x();
         let (tri_nodes, row_ptr, col_idx) = (gpu.upload("tri nodes", &i.tri_nodes).unwrap(), gpu.upload("row ptr", &i.a.row_ptr).unwrap(), gpu.upload("col idx", &i.a.col_idx).unwrap());
-        let mesh = TablesMesh { tri_nodes: &tri_nodes, dirichlet: &i.dirichlet, place_node: order, node_place: place, a_row_ptr: &row_ptr, a_col_idx: &col_idx };
+        let mesh = TablesMesh { tri_nodes: &tri_nodes, dirichlet: &i.dirichlet, place_node: order, node_place: place };
         let mut device = DeviceClusterTables::new(&gpu, &mesh).unwrap();
         let slots = gpu.upload("slots", &i.slots).unwrap();
         // Twice: the second run starts from the first one's buffers, which it must clear.
         for _ in 0..2 {
-            let summary = device.run(&gpu, &k, &slots, i.slots.len(), MAX_BLOCK).unwrap();
+            let summary = device.run(&gpu, &k, &slots, i.slots.len(), (&row_ptr, &col_idx), MAX_BLOCK).unwrap();
             assert_eq!(summary, twin.summary, "{name}");
             assert_eq!(device.read(&gpu, i.slots.len(), &summary).unwrap(), twin, "{name}");
             same_blocks(name, &device.blocks(&gpu, &summary).unwrap(), &twin.blocks());
         }
         // A cluster above the caller's block is left to the host: the summary says so.
         let largest = twin.summary[4] as usize;
-        let summary = device.run(&gpu, &k, &slots, i.slots.len(), largest - 1).unwrap();
+        let summary = device.run(&gpu, &k, &slots, i.slots.len(), (&row_ptr, &col_idx), largest - 1).unwrap();
         assert!(!fits(&summary, largest - 1) && summary == twin.summary, "{name}: {summary:?}");
+    }
+}
+
+/// GPU steps of the 20 settling disks with the blocks made on the device and with the host's:
+/// the same blocks, so the same iterations and the same fields, bit for bit.
+#[test]
+fn gpu_steps_with_the_device_blocks_are_those_with_the_hosts() {
+    use pipeflow::backend::{step, StageTimes, Stages};
+    let Some(gpu) = common::gpu_or_skip() else { return };
+    let problem = Scene::from_str(common::SETTLING_20, Path::new("settling-20.toml")).unwrap().problem;
+    let mut runs = Vec::new();
+    for (device_clusters, gpu) in [(true, gpu), (false, common::gpu_or_skip().unwrap())] {
+        let mut g = pipeflow::gpu::fluid::GpuFluid::new(problem.clone(), gpu).unwrap();
+        g.settings.device_clusters = device_clusters;
+        let mut iterations = Vec::new();
+        for _ in 0..3 {
+            step(&mut g, &mut StageTimes::default()).unwrap();
+            iterations.push((g.last.outer_iterations, g.last.inner_iterations));
+        }
+        eprintln!("device blocks {device_clusters}: made by the device at {} of {} table steps; iterations {iterations:?}", g.device_cluster_steps, g.table_exports);
+        let expected = match device_clusters && g.last_cover_on_device {
+            true => g.table_exports,
+            false => 0,
+        };
+        assert_eq!(g.device_cluster_steps, expected);
+        runs.push((g.fields().unwrap(), iterations, g.last_cover_on_device));
+    }
+    assert_eq!(runs[0].1, runs[1].1, "iterations");
+    assert!(runs[0].0 == runs[1].0, "the fields differ");
+    if std::env::var("CI").is_ok_and(|v| v == "true") {
+        assert!(runs[0].2, "CI's software adapter covers on the device");
     }
 }

@@ -180,7 +180,7 @@ const HARDWARE_BINDING_BYTES: u64 = 2 << 30;
 /// that makes the particle-free matrix.
 fn host_share_point(count: usize) -> Result<ScalePoint> {
     let mut host = CpuFluid::new(pipe_scene(count)?.problem)?;
-    (host.device_blocks, host.device_assembly, host.device_cover, host.device_laplacian) = (true, true, true, true);
+    (host.device_blocks, host.device_assembly, host.device_cover, host.device_laplacian, host.device_clusters) = (true, true, true, true, true);
     host.cover_particles();
     host.step_operators(2)?;
     let mut seconds: BTreeMap<String, f64> = BTreeMap::new();
@@ -200,8 +200,12 @@ fn host_share_point(count: usize) -> Result<ScalePoint> {
         let t = Instant::now();
         let ops = host.step_operators(2)?;
         keep("export", t);
+        // The device makes the blocks (cluster_tables.wgsl): the host's, untimed, stand in.
+        anyhow::ensure!(ops.blocks.is_empty(), "the export left the blocks to the device");
+        let dirichlet = &ops.schur_patch.as_ref().expect("exported for the device's blocks").dirichlet;
+        let blocks = host.cluster_blocks(dirichlet, &ops.a);
         let t = Instant::now();
-        let listing = BlockListing::new(&ops.blocks, &ops.b, ops.schur_patch.as_ref(), true, &[], HARDWARE_BINDING_BYTES);
+        let listing = BlockListing::new(&blocks, &ops.b, ops.schur_patch.as_ref(), true, &[], HARDWARE_BINDING_BYTES);
         keep("block_listing", t);
         anyhow::ensure!(!listing.groups.is_empty(), "{count} disks: the export has no blocks");
     }

@@ -317,7 +317,10 @@ impl CpuFluid {
                     (Arc::new(system), Arc::new(system_f64), Arc::new(a), Arc::new(bt), Arc::new(b))
                 }
             };
-            let blocks = this.penalized_blocks(&dirichlet, &a, !this.device_blocks);
+            let blocks = match on_device && this.device_clusters {
+                true => Vec::new(),
+                false => this.penalized_blocks(&dirichlet, &a, !this.device_blocks),
+            };
             let backflow = this.backflow_table(&a, &system, &dirichlet);
             // The device writes ŝ wherever the tables use it: the host's estimate (from a
             // matrix it no longer has, on the device's assembly) is left out there.

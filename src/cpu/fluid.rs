@@ -82,6 +82,9 @@ pub struct CpuFluid {
     /// With `device_assembly`, the device makes the Cahouet–Chabard Laplacian's values from
     /// the covered elements it assembles (gpu::laplacian): the export computes no rows.
     pub device_laplacian: bool,
+    /// With `device_cover`, the device makes the block-Jacobi blocks from its own cover
+    /// (gpu::cluster_tables): the export leaves them out.
+    pub device_clusters: bool,
     pub(super) particle_free_split: Option<Box<super::export::ParticleFreeSplit>>,
     pub(super) laplacian_layout: Option<Box<super::laplacian_layout::LaplacianLayout>>,
     /// The velocity nodes ordered along x (then y), and each node's place in that order: the
@@ -149,6 +152,7 @@ impl CpuFluid {
             device_assembly: false,
             device_cover: false,
             device_laplacian: false,
+            device_clusters: false,
             particle_free_split: None,
             laplacian_layout: None,
             nodes_along_x: std::sync::OnceLock::new(),

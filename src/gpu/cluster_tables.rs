@@ -32,8 +32,6 @@ pub struct TablesMesh<'a> {
     /// The nodes in order along x, and each node's place in it.
     pub place_node: &'a [u32],
     pub node_place: &'a [u32],
-    pub a_row_ptr: &'a wgpu::Buffer,
-    pub a_col_idx: &'a wgpu::Buffer,
 }
 
 /// Per velocity node bit 0 (x) and bit 1 (y) where the unknown is free.
@@ -48,9 +46,9 @@ pub struct DeviceClusterTables {
     tri_nodes: wgpu::Buffer,
     place_node: wgpu::Buffer,
     node_place: wgpu::Buffer,
+    /// node_free's values, which the tables hold for.
+    free: Vec<u32>,
     node_free: wgpu::Buffer,
-    a_row_ptr: wgpu::Buffer,
-    a_col_idx: wgpu::Buffer,
     node_label: wgpu::Buffer,
     node_cluster: wgpu::Buffer,
     node_local: wgpu::Buffer,
@@ -107,14 +105,14 @@ impl DeviceClusterTables {
         gpu.outside_step(|| {
             let n_nodes = mesh.node_place.len();
             let per_node = |name: &str| gpu.zeros(name, 4 * n_nodes as u64);
+            let free = node_free(mesh.dirichlet);
             Ok(DeviceClusterTables {
                 n_nodes,
                 tri_nodes: mesh.tri_nodes.clone(),
                 place_node: gpu.upload("nodes along x", mesh.place_node)?,
                 node_place: gpu.upload("node places", mesh.node_place)?,
-                node_free: gpu.upload("free node unknowns", &node_free(mesh.dirichlet))?,
-                a_row_ptr: mesh.a_row_ptr.clone(),
-                a_col_idx: mesh.a_col_idx.clone(),
+                node_free: gpu.upload("free node unknowns", &free)?,
+                free,
                 node_label: per_node("node labels")?,
                 node_cluster: per_node("node clusters")?,
                 node_local: per_node("node locals")?,
@@ -126,11 +124,17 @@ impl DeviceClusterTables {
         })
     }
 
+    /// Whether these tables were made for these Dirichlet rows.
+    pub fn holds(&self, dirichlet: &[bool]) -> bool {
+        self.free == node_free(dirichlet)
+    }
+
     /// Clusters the `n_slots` covered elements of `slot_elements` (in element order) and, where
     /// every cluster has at most MAX_NODES nodes and `max_rows` rows, orders them and writes
-    /// their bands. Returns the summary: clusters, covered nodes, rows, the largest cluster's
-    /// nodes and rows (the blocks are made only where `fits`).
-    pub fn run(&mut self, gpu: &Gpu, k: &Kernels, slot_elements: &wgpu::Buffer, n_slots: usize, max_rows: usize) -> Result<[u32; 5]> {
+    /// their bands in `a`'s structure (row pointers, columns). Returns the summary: clusters,
+    /// covered nodes, rows, the largest cluster's nodes and rows (the blocks are made only
+    /// where `fits`).
+    pub fn run(&mut self, gpu: &Gpu, k: &Kernels, slot_elements: &wgpu::Buffer, n_slots: usize, (a_row_ptr, a_col_idx): (&wgpu::Buffer, &wgpu::Buffer), max_rows: usize) -> Result<[u32; 5]> {
         if self.slots.as_ref().is_none_or(|s| s.capacity < n_slots) {
             self.slots = None;
             self.slots = Some(gpu.outside_step(|| SlotBuffers::new(gpu, n_slots + n_slots / 4 + 64, self.n_nodes))?);
@@ -182,7 +186,7 @@ impl DeviceClusterTables {
                 groups: k.groups(clusters as u32, 1),
                 ..d("cluster_order", 1, &[(3, &self.place_node), (5, &self.node_free), (12, &s.cluster_index), (16, &s.node_start), (17, &s.block_start), (19, &s.cluster_places), (20, &self.node_local), (21, &s.block_dofs), (22, &s.row_block), (23, &s.row_local)])
             },
-            d("block_bands", rows, &[(5, &self.node_free), (6, &self.a_row_ptr), (7, &self.a_col_idx), (13, &self.node_cluster), (20, &self.node_local), (21, &s.block_dofs), (22, &s.row_block), (23, &s.row_local), (24, &s.block_band), (25, &self.summary)]),
+            d("block_bands", rows, &[(5, &self.node_free), (6, a_row_ptr), (7, a_col_idx), (13, &self.node_cluster), (20, &self.node_local), (21, &s.block_dofs), (22, &s.row_block), (23, &s.row_local), (24, &s.block_band), (25, &self.summary)]),
         ];
         run(gpu, k, &[&order]);
         Ok(summary)

@@ -21,6 +21,7 @@ use super::backflow::DeviceBackflow;
 use super::bodies::{DeviceBodies, RigidParts};
 use super::cover::{CoverParticles, CoverSetup, DeviceCover};
 use super::cluster::{ClusterLayout, DeviceSchur};
+use super::cluster_tables::{fits, DeviceClusterTables, TablesMesh};
 use super::contact::DeviceProjection;
 use super::kernels::Dispatch;
 use super::laplacian::{DeviceLaplacian, LaplacianTargets};
@@ -134,11 +135,15 @@ pub struct GpuSolverSettings {
     /// hardware GPU at scale, where the host's share bounds the step. 0 (the default, the
     /// scene's `solver.gpu_table_drift`): every step.
     pub table_drift: f64,
+    /// With the device's cover and no drift margin, the device makes the block-Jacobi blocks
+    /// from it (cluster_tables.wgsl) and the host only lists them; a cluster beyond the
+    /// device's limits has the host make that step's blocks.
+    pub device_clusters: bool,
 }
 
 impl Default for GpuSolverSettings {
     fn default() -> Self {
-        GpuSolverSettings { inner_tol: 1e-3, outer_tol: 1e-2, laplacian_multigrid: true, device_laplacian: true, laplacian_sweeps: 2, laplacian_tol: 1e-2, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, schur_blocks: true, device_blocks: true, device_assembly: true, device_cover: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true, system_binding_values: None, steady_floor: 1e-7, steady_cfl: 4.0, steady_max_iter: 400, steady_outer_tol: 1e-1, steady_inner_tol: 1e-2, table_drift: 0.0 }
+        GpuSolverSettings { inner_tol: 1e-3, outer_tol: 1e-2, laplacian_multigrid: true, device_laplacian: true, laplacian_sweeps: 2, laplacian_tol: 1e-2, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, schur_blocks: true, device_blocks: true, device_assembly: true, device_cover: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true, system_binding_values: None, steady_floor: 1e-7, steady_cfl: 4.0, steady_max_iter: 400, steady_outer_tol: 1e-1, steady_inner_tol: 1e-2, table_drift: 0.0, device_clusters: true }
     }
 }
 
@@ -234,6 +239,12 @@ pub struct GpuFluid {
     /// assembly read it (else the host's export).
     cover: Option<DeviceCover>,
     pub last_cover_on_device: bool,
+    /// The covered count where this step's cover already ran (for the device's blocks).
+    covered_now: Option<usize>,
+    /// The device's block tables (made at their first use), and the table steps whose blocks
+    /// it made.
+    cluster_tables: Option<DeviceClusterTables>,
+    pub device_cluster_steps: usize,
     /// The Cahouet–Chabard Laplacian's multigrid hierarchy, kept while its structure is the
     /// same (None: not built, or the Laplacian did not coarsen).
     laplacian_hierarchy: Option<DeviceHierarchy>,
@@ -411,6 +422,9 @@ impl GpuFluid {
             last_penalized_elements: 0,
             cover: None,
             last_cover_on_device: false,
+            covered_now: None,
+            cluster_tables: None,
+            device_cluster_steps: 0,
             laplacian_hierarchy: None,
             laplacian_uncoarsened: None,
             laplacian_maker: None,
@@ -529,7 +543,7 @@ impl GpuFluid {
         };
         let tables = match self.particle_steps {
             0 => String::new(),
-            n => format!("; the host covered the particles for the preconditioners' tables at {} of {n} steps (again once they moved {} smallest elements), in {:.3} s in all", self.table_exports, self.settings.table_drift, self.host_table_seconds),
+            n => format!("; the host covered the particles for the preconditioners' tables at {} of {n} steps (again once they moved {} smallest elements), in {:.3} s in all; the device made the block-Jacobi blocks at {} of them", self.table_exports, self.settings.table_drift, self.host_table_seconds, self.device_cluster_steps),
         };
         format!("f64 iterative refinement (residuals on the {place}) of f32 Uzawa-CG corrections on the pressure (Cahouet–Chabard, its Laplacian by {}{blocks}) with {a} for A; last step {} refinements, {} Uzawa and {} inner PCG iterations{assembly}{tables}", self.laplacian_description(), self.last.refinements, self.last.outer_iterations, self.last.inner_iterations)
     }
@@ -598,6 +612,7 @@ impl GpuFluid {
             None => {
                 let clock = std::time::Instant::now();
                 let ops = self.host.step_operators(self.step)?;
+                let ops = self.with_device_blocks(ops)?;
                 let layout = self.cluster_layout(&ops)?;
                 if self.bodies.is_some() {
                     self.table_exports += 1;
@@ -612,6 +627,47 @@ impl GpuFluid {
             self.host_tables = Some(KeptTables { ops, layout });
         }
         Ok(())
+    }
+
+    /// The particle-free matrices of `solve` on the device (the old ones dropped first: both at
+    /// once would raise the device's peak).
+    fn upload_base(&mut self, solve: &crate::cpu::StepOperators) -> Result<()> {
+        if !self.base.as_ref().is_some_and(|d| Arc::ptr_eq(&d.system, &solve.system)) {
+            self.base = None;
+            let (gpu, per_binding) = (&self.gpu, f64_per_binding(&self.gpu, self.settings.system_binding_values));
+            self.base = Some(gpu.outside_step(|| DeviceBase::upload(gpu, solve, per_binding))?);
+        }
+        Ok(())
+    }
+
+    /// `ops` with the blocks the device makes from its cover, where the export left them out
+    /// (`host.device_clusters`): the cover runs here, before the layout lists the blocks, and
+    /// the step's assembly reads that cover. The host makes them where a cluster is beyond the
+    /// device's limits.
+    fn with_device_blocks(&mut self, mut ops: crate::cpu::StepOperators) -> Result<crate::cpu::StepOperators> {
+        let Some(pen) = ops.penalized.as_ref().filter(|p| self.host.device_clusters && p.covered > 0) else { return Ok(ops) };
+        self.upload_base(&ops)?;
+        let (gpu, k) = (&self.gpu, &self.kernels);
+        let bodies = self.bodies.as_ref().context("a particle scene has device bodies")?;
+        // No drift margin here: the host covered the particles where the device holds them.
+        let covered = cover_on_device(&mut self.cover, gpu, k, &self.host, &self.initial, bodies, (pen.covered, true), ops.mass_factor)?;
+        self.covered_now = Some(covered);
+        let dirichlet = &ops.schur_patch.as_ref().context("the device's blocks go with the device's factorization")?.dirichlet;
+        if !self.cluster_tables.as_ref().is_some_and(|t| t.holds(dirichlet)) {
+            let (place_node, node_place) = self.host.nodes_along_x();
+            self.cluster_tables = None;
+            self.cluster_tables = Some(DeviceClusterTables::new(gpu, &TablesMesh { tri_nodes: &self.mesh.tri_nodes, dirichlet, place_node, node_place })?);
+        }
+        let (tables, cover, a) = (self.cluster_tables.as_mut().expect("made above"), self.cover.as_ref().expect("covered above"), &self.base.as_ref().expect("uploaded above").a);
+        let summary = tables.run(gpu, k, &cover.slot_elements, covered, (&a.row_ptr, &a.col_idx), crate::cpu::MAX_BLOCK)?;
+        ops.blocks = match fits(&summary, crate::cpu::MAX_BLOCK) {
+            true => {
+                self.device_cluster_steps += 1;
+                tables.blocks(gpu, &summary)?
+            }
+            false => self.host.cluster_blocks(dirichlet, &ops.a),
+        };
+        Ok(ops)
     }
 
     /// The block-Jacobi groups and Schur blocks of `ops`, on the device.
@@ -656,6 +712,7 @@ impl GpuFluid {
         let pb = &self.host.problem;
         self.host.device_laplacian = self.host.device_assembly && s.device_laplacian && s.laplacian_multigrid && self.kernels.has("laplacian_rows");
         self.host.device_cover = self.host.device_assembly && s.device_cover && self.bodies.is_some() && pb.body_force.is_none() && self.kernels.has("cover_moments") && pb.cut_levels <= crate::gpu::cover::MAX_LEVELS;
+        self.host.device_clusters = self.host.device_cover && s.device_clusters && s.table_drift == 0.0;
     }
 
     /// The device step that corrects with the saddle point of `solve` (its A, Bᵀ, B and
@@ -679,6 +736,9 @@ impl GpuFluid {
     /// build_device_step's work, between the step pool's begin and end: whatever outlives the
     /// step is made outside it.
     fn build_step_buffers(&mut self, solve: &crate::cpu::StepOperators, layout: &ClusterLayout, residual: &crate::cpu::StepOperators, check_cover: bool) -> Result<()> {
+        if solve.penalized.is_some() {
+            self.upload_base(solve)?;
+        }
         let (gpu, k) = (&self.gpu, &self.kernels);
         let (nv, np) = (self.nv, self.np);
         let vec = |name: &str, n: usize| gpu.zeros(name, 4 * n as u64);
@@ -688,11 +748,6 @@ impl GpuFluid {
         // copied there.
         let (a, bt, b, device_system, inv_diag) = match &solve.penalized {
             Some(_) => {
-                if !self.base.as_ref().is_some_and(|d| Arc::ptr_eq(&d.system, &solve.system)) {
-                    // The old matrices go first: both at once would raise the device's peak.
-                    self.base = None;
-                    self.base = Some(gpu.outside_step(|| DeviceBase::upload(gpu, solve, per_binding))?);
-                }
                 let base = self.base.as_ref().expect("uploaded");
                 let (a, k, inv_diag) = base.refilled(gpu);
                 (a, base.bt.clone(), base.b.clone(), Some(k), inv_diag)
@@ -721,8 +776,13 @@ impl GpuFluid {
                 let on_device = self.host.device_cover && pen.covered > 0;
                 let mut covered = pen.covered;
                 if on_device {
-                    let bodies = self.bodies.as_ref().context("a particle scene has device bodies")?;
-                    covered = cover_on_device(&mut self.cover, gpu, k, &self.host, &self.initial, bodies, (pen.covered, check_cover), solve.mass_factor)?;
+                    covered = match self.covered_now.take() {
+                        Some(c) => c,
+                        None => {
+                            let bodies = self.bodies.as_ref().context("a particle scene has device bodies")?;
+                            cover_on_device(&mut self.cover, gpu, k, &self.host, &self.initial, bodies, (pen.covered, check_cover), solve.mass_factor)?
+                        }
+                    };
                 }
                 self.last_cover_on_device = on_device;
                 let system = refinement.device_system().context("the device's assembly needs the device's f64 refinement")?;
