@@ -56,6 +56,8 @@ pub struct DeviceClusterTables {
     summary: wgpu::Buffer,
     staging: wgpu::Buffer,
     slots: Option<SlotBuffers>,
+    /// label_spread rounds of the last run (a multiple of the batch).
+    pub rounds: usize,
 }
 
 /// Per slot (cluster) and per covered node, for up to `capacity` slots.
@@ -120,6 +122,7 @@ impl DeviceClusterTables {
                 summary: gpu.zeros("cluster summary", 32)?,
                 staging: gpu.staging(32),
                 slots: None,
+                rounds: 0,
             })
         })
     }
@@ -174,6 +177,7 @@ impl DeviceClusterTables {
             scan(gpu, k, n_slots, &s.cluster_rows, &s.block_start),
             Dispatch { groups: (1, 1), ..d("tables_summary", 1, &[(12, &s.cluster_index), (14, &s.cluster_nodes), (15, &s.cluster_rows), (16, &s.node_start), (17, &s.block_start), (25, &self.summary)]) },
         ];
+        self.rounds = rounds;
         run(gpu, k, &[&count]);
         let summary: [u32; 5] = gpu.read_via::<u32>(&self.staging, &self.summary, 5)?.try_into().expect("five totals");
         if !fits(&summary, max_rows) {

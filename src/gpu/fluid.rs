@@ -241,10 +241,16 @@ pub struct GpuFluid {
     pub last_cover_on_device: bool,
     /// The covered count where this step's cover already ran (for the device's blocks).
     covered_now: Option<usize>,
+    /// The seconds of that cover and of the particle-free matrices' upload, both the step's
+    /// and run early for the blocks (left out of host_table_seconds).
+    early_cover_seconds: f64,
     /// The device's block tables (made at their first use), and the table steps whose blocks
     /// it made.
     cluster_tables: Option<DeviceClusterTables>,
     pub device_cluster_steps: usize,
+    /// The last device tables' summary (clusters, covered nodes, rows, the largest cluster's
+    /// nodes and rows) and their label rounds.
+    pub last_cluster_summary: Option<([u32; 5], usize)>,
     /// The Cahouet–Chabard Laplacian's multigrid hierarchy, kept while its structure is the
     /// same (None: not built, or the Laplacian did not coarsen).
     laplacian_hierarchy: Option<DeviceHierarchy>,
@@ -262,8 +268,9 @@ pub struct GpuFluid {
     /// Particle steps so far, and the host's exports among them (each reads the particles back).
     pub particle_steps: usize,
     pub table_exports: usize,
-    /// Host seconds spent on those tables so far (the read-back, the cover, the export and the
-    /// blocks' listing and upload): the host's share a GPU step waits for.
+    /// Seconds spent on those tables so far (the read-back, the host's cover, the export, the
+    /// device's blocks where it makes them, and the blocks' listing and upload): the share a
+    /// GPU step waits for. The device's cover, which the assembly reads, is not counted.
     pub host_table_seconds: f64,
 }
 
@@ -423,8 +430,10 @@ impl GpuFluid {
             cover: None,
             last_cover_on_device: false,
             covered_now: None,
+            early_cover_seconds: 0.0,
             cluster_tables: None,
             device_cluster_steps: 0,
+            last_cluster_summary: None,
             laplacian_hierarchy: None,
             laplacian_uncoarsened: None,
             laplacian_maker: None,
@@ -541,9 +550,13 @@ impl GpuFluid {
             (0, _, _) => String::new(),
             (n, rows, largest) => format!(", its mass term by {n} Schur blocks over {rows} particle and obstacle vertices (largest {largest})"),
         };
+        let clusters = match self.last_cluster_summary {
+            Some((s, rounds)) => format!(" (last: {} clusters, the largest {} unknowns, {rounds} label rounds)", s[0], s[4]),
+            None => String::new(),
+        };
         let tables = match self.particle_steps {
             0 => String::new(),
-            n => format!("; the host covered the particles for the preconditioners' tables at {} of {n} steps (again once they moved {} smallest elements), in {:.3} s in all; the device made the block-Jacobi blocks at {} of them", self.table_exports, self.settings.table_drift, self.host_table_seconds, self.device_cluster_steps),
+            n => format!("; the host covered the particles for the preconditioners' tables at {} of {n} steps (again once they moved {} smallest elements), in {:.3} s in all; the device made the block-Jacobi blocks at {} of them{clusters}", self.table_exports, self.settings.table_drift, self.host_table_seconds, self.device_cluster_steps),
         };
         format!("f64 iterative refinement (residuals on the {place}) of f32 Uzawa-CG corrections on the pressure (Cahouet–Chabard, its Laplacian by {}{blocks}) with {a} for A; last step {} refinements, {} Uzawa and {} inner PCG iterations{assembly}{tables}", self.laplacian_description(), self.last.refinements, self.last.outer_iterations, self.last.inner_iterations)
     }
@@ -612,11 +625,12 @@ impl GpuFluid {
             None => {
                 let clock = std::time::Instant::now();
                 let ops = self.host.step_operators(self.step)?;
+                self.early_cover_seconds = 0.0;
                 let ops = self.with_device_blocks(ops)?;
                 let layout = self.cluster_layout(&ops)?;
                 if self.bodies.is_some() {
                     self.table_exports += 1;
-                    self.host_table_seconds += clock.elapsed().as_secs_f64();
+                    self.host_table_seconds += clock.elapsed().as_secs_f64() - self.early_cover_seconds;
                 }
                 KeptTables { ops, layout }
             }
@@ -646,11 +660,13 @@ impl GpuFluid {
     /// device's limits.
     fn with_device_blocks(&mut self, mut ops: crate::cpu::StepOperators) -> Result<crate::cpu::StepOperators> {
         let Some(pen) = ops.penalized.as_ref().filter(|p| self.host.device_clusters && p.covered > 0) else { return Ok(ops) };
+        let clock = std::time::Instant::now();
         self.upload_base(&ops)?;
         let (gpu, k) = (&self.gpu, &self.kernels);
         let bodies = self.bodies.as_ref().context("a particle scene has device bodies")?;
         // No drift margin here: the host covered the particles where the device holds them.
         let covered = cover_on_device(&mut self.cover, gpu, k, &self.host, &self.initial, bodies, (pen.covered, true), ops.mass_factor)?;
+        self.early_cover_seconds = clock.elapsed().as_secs_f64();
         self.covered_now = Some(covered);
         let dirichlet = &ops.schur_patch.as_ref().context("the device's blocks go with the device's factorization")?.dirichlet;
         if !self.cluster_tables.as_ref().is_some_and(|t| t.holds(dirichlet)) {
@@ -660,6 +676,7 @@ impl GpuFluid {
         }
         let (tables, cover, a) = (self.cluster_tables.as_mut().expect("made above"), self.cover.as_ref().expect("covered above"), &self.base.as_ref().expect("uploaded above").a);
         let summary = tables.run(gpu, k, &cover.slot_elements, covered, (&a.row_ptr, &a.col_idx), crate::cpu::MAX_BLOCK)?;
+        self.last_cluster_summary = Some((summary, tables.rounds));
         ops.blocks = match fits(&summary, crate::cpu::MAX_BLOCK) {
             true => {
                 self.device_cluster_steps += 1;
