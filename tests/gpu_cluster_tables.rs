@@ -100,32 +100,37 @@ fn the_device_tables_match_their_twins() {
     }
 }
 
-/// GPU steps of the 20 settling disks with the blocks made on the device and with the host's:
-/// the same blocks, so the same iterations and the same fields, bit for bit.
+/// GPU steps of the 20 settling disks with the blocks made on the device, with the host's, and
+/// with the device's limit below the largest cluster (the host makes them after the device's
+/// summary): the same blocks, so the same iterations and the same fields, bit for bit.
 #[test]
 fn gpu_steps_with_the_device_blocks_are_those_with_the_hosts() {
     use pipeflow::backend::{step, StageTimes, Stages};
     let Some(gpu) = common::gpu_or_skip() else { return };
     let problem = Scene::from_str(common::SETTLING_20, Path::new("settling-20.toml")).unwrap().problem;
-    let mut runs = Vec::new();
-    for (device_clusters, gpu) in [(true, gpu), (false, common::gpu_or_skip().unwrap())] {
+    let (mut runs, mut first) = (Vec::new(), Some(gpu));
+    for (device_clusters, limit) in [(true, MAX_BLOCK), (false, MAX_BLOCK), (true, 100)] {
+        let gpu = first.take().unwrap_or_else(|| common::gpu_or_skip().unwrap());
         let mut g = pipeflow::gpu::fluid::GpuFluid::new(problem.clone(), gpu).unwrap();
-        g.settings.device_clusters = device_clusters;
+        (g.settings.device_clusters, g.settings.device_block_rows) = (device_clusters, limit);
         let mut iterations = Vec::new();
         for _ in 0..3 {
             step(&mut g, &mut StageTimes::default()).unwrap();
             iterations.push((g.last.outer_iterations, g.last.inner_iterations));
         }
         eprintln!("device blocks {device_clusters}: made by the device at {} of {} table steps; iterations {iterations:?}", g.device_cluster_steps, g.table_exports);
-        let expected = match device_clusters && g.last_cover_on_device {
+        let expected = match device_clusters && g.last_cover_on_device && limit == MAX_BLOCK {
             true => g.table_exports,
             false => 0,
         };
+        assert!(limit == MAX_BLOCK || !g.last_cover_on_device || g.last_cluster_summary.is_some_and(|(s, _)| s[4] as usize > limit), "the device's summary came first");
         assert_eq!(g.device_cluster_steps, expected);
         runs.push((g.fields().unwrap(), iterations, g.last_cover_on_device));
     }
-    assert_eq!(runs[0].1, runs[1].1, "iterations");
-    assert!(runs[0].0 == runs[1].0, "the fields differ");
+    for other in &runs[1..] {
+        assert_eq!(runs[0].1, other.1, "iterations");
+        assert!(runs[0].0 == other.0, "the fields differ");
+    }
     if std::env::var("CI").is_ok_and(|v| v == "true") {
         assert!(runs[0].2, "CI's software adapter covers on the device");
     }

@@ -139,11 +139,14 @@ pub struct GpuSolverSettings {
     /// from it (cluster_tables.wgsl) and the host only lists them; a cluster beyond the
     /// device's limits has the host make that step's blocks.
     pub device_clusters: bool,
+    /// The most unknowns of a block the device makes (cpu::MAX_BLOCK, the host's; tests lower
+    /// it to take the host's path).
+    pub device_block_rows: usize,
 }
 
 impl Default for GpuSolverSettings {
     fn default() -> Self {
-        GpuSolverSettings { inner_tol: 1e-3, outer_tol: 1e-2, laplacian_multigrid: true, device_laplacian: true, laplacian_sweeps: 2, laplacian_tol: 1e-2, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, schur_blocks: true, device_blocks: true, device_assembly: true, device_cover: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true, system_binding_values: None, steady_floor: 1e-7, steady_cfl: 4.0, steady_max_iter: 400, steady_outer_tol: 1e-1, steady_inner_tol: 1e-2, table_drift: 0.0, device_clusters: true }
+        GpuSolverSettings { inner_tol: 1e-3, outer_tol: 1e-2, laplacian_multigrid: true, device_laplacian: true, laplacian_sweeps: 2, laplacian_tol: 1e-2, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, schur_blocks: true, device_blocks: true, device_assembly: true, device_cover: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true, system_binding_values: None, steady_floor: 1e-7, steady_cfl: 4.0, steady_max_iter: 400, steady_outer_tol: 1e-1, steady_inner_tol: 1e-2, table_drift: 0.0, device_clusters: true, device_block_rows: crate::cpu::MAX_BLOCK }
     }
 }
 
@@ -675,9 +678,10 @@ impl GpuFluid {
             self.cluster_tables = Some(DeviceClusterTables::new(gpu, &TablesMesh { tri_nodes: &self.mesh.tri_nodes, dirichlet, place_node, node_place })?);
         }
         let (tables, cover, a) = (self.cluster_tables.as_mut().expect("made above"), self.cover.as_ref().expect("covered above"), &self.base.as_ref().expect("uploaded above").a);
-        let summary = tables.run(gpu, k, &cover.slot_elements, covered, (&a.row_ptr, &a.col_idx), crate::cpu::MAX_BLOCK)?;
+        let max_rows = self.settings.device_block_rows.min(crate::cpu::MAX_BLOCK);
+        let summary = tables.run(gpu, k, &cover.slot_elements, covered, (&a.row_ptr, &a.col_idx), max_rows)?;
         self.last_cluster_summary = Some((summary, tables.rounds));
-        ops.blocks = match fits(&summary, crate::cpu::MAX_BLOCK) {
+        ops.blocks = match fits(&summary, max_rows) {
             true => {
                 self.device_cluster_steps += 1;
                 tables.blocks(gpu, &summary)?
