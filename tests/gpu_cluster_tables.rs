@@ -5,8 +5,7 @@
 mod common;
 
 use pipeflow::cpu::{Block, CpuFluid, MAX_BLOCK};
-use pipeflow::gpu::cluster_tables::{fits, DeviceClusterTables, TablesMesh};
-use pipeflow::gpu::cluster_tables::node_free;
+use pipeflow::gpu::cluster_tables::{fits, node_free, DeviceClusterTables, TablesMesh};
 use pipeflow::gpu::cluster_tables_twins::{cluster_tables, TablesInputs};
 use pipeflow::gpu::Kernels;
 use pipeflow::scene::Scene;

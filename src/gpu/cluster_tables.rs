@@ -5,7 +5,7 @@
 //! caller's largest block) is left to the host, which splits it between whole bodies: `run`
 //! says so from the summary, before the blocks are ordered.
 
-use super::cluster_tables_twins::{ClusterTables, MAX_NODES};
+use super::cluster_tables_twins::{blocks_from, ClusterTables, MAX_NODES};
 use super::kernels::{Dispatch, Kernels};
 use super::ops::{run, run_repeated, scan};
 use super::Gpu;
@@ -36,8 +36,12 @@ pub struct TablesMesh<'a> {
 
 /// Per velocity node bit 0 (x) and bit 1 (y) where the unknown is free.
 pub fn node_free(dirichlet: &[bool]) -> Vec<u32> {
+    (0..dirichlet.len() / 2).map(|a| free_bits(dirichlet, a)).collect()
+}
+
+fn free_bits(dirichlet: &[bool], a: usize) -> u32 {
     let nn = dirichlet.len() / 2;
-    (0..nn).map(|a| u32::from(!dirichlet[a]) | (u32::from(!dirichlet[nn + a]) << 1)).collect()
+    u32::from(!dirichlet[a]) | (u32::from(!dirichlet[nn + a]) << 1)
 }
 
 /// The kernels' buffers: the mesh's, per node, and per slot (made again for more slots).
@@ -129,7 +133,7 @@ impl DeviceClusterTables {
 
     /// Whether these tables were made for these Dirichlet rows.
     pub fn holds(&self, dirichlet: &[bool]) -> bool {
-        self.free == node_free(dirichlet)
+        dirichlet.len() == 2 * self.free.len() && self.free.iter().enumerate().all(|(a, &f)| f == free_bits(dirichlet, a))
     }
 
     /// Clusters the `n_slots` covered elements of `slot_elements` (in element order) and, where
@@ -201,10 +205,7 @@ impl DeviceClusterTables {
     pub fn blocks(&self, gpu: &Gpu, summary: &[u32; 5]) -> Result<Vec<Block>> {
         let s = self.slots.as_ref().expect("run first");
         let (clusters, rows) = (summary[0] as usize, summary[2] as usize);
-        let start: Vec<u32> = gpu.read(&s.block_start, clusters + 1)?;
-        let dofs: Vec<u32> = gpu.read(&s.block_dofs, rows)?;
-        let band: Vec<u32> = gpu.read(&s.block_band, clusters)?;
-        Ok((0..clusters).map(|c| Block { dofs: dofs[start[c] as usize..start[c + 1] as usize].to_vec(), band: band[c], inverse: Vec::new() }).collect())
+        Ok(blocks_from(&gpu.read(&s.block_start, clusters + 1)?, &gpu.read(&s.block_dofs, rows)?, &gpu.read(&s.block_band, clusters)?))
     }
 
     /// After a `run` over `n_slots` whose summary fits: everything the twins compare.

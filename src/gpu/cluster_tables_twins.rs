@@ -45,10 +45,14 @@ pub struct ClusterTables {
 impl ClusterTables {
     /// The blocks (without inverses), in cluster order.
     pub fn blocks(&self) -> Vec<crate::cpu::Block> {
-        (0..self.summary[0] as usize)
-            .map(|c| crate::cpu::Block { dofs: self.block_dofs[self.block_start[c] as usize..self.block_start[c + 1] as usize].to_vec(), band: self.block_band[c], inverse: Vec::new() })
-            .collect()
+        let clusters = self.summary[0] as usize;
+        blocks_from(&self.block_start[..=clusters], &self.block_dofs, &self.block_band[..clusters])
     }
+}
+
+/// The blocks (without inverses) from their starts (one past the last too), unknowns and bands.
+pub fn blocks_from(start: &[u32], dofs: &[u32], band: &[u32]) -> Vec<crate::cpu::Block> {
+    band.iter().enumerate().map(|(c, &band)| crate::cpu::Block { dofs: dofs[start[c] as usize..start[c + 1] as usize].to_vec(), band, inverse: Vec::new() }).collect()
 }
 
 /// label_init then label_spread to its fixed point: each slot's label is its cluster's first

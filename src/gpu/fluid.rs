@@ -244,9 +244,6 @@ pub struct GpuFluid {
     pub last_cover_on_device: bool,
     /// The covered count where this step's cover already ran (for the device's blocks).
     covered_now: Option<usize>,
-    /// The seconds of that cover and of the particle-free matrices' upload, both the step's
-    /// and run early for the blocks (left out of host_table_seconds).
-    early_cover_seconds: f64,
     /// The device's block tables (made at their first use), and the table steps whose blocks
     /// it made.
     cluster_tables: Option<DeviceClusterTables>,
@@ -433,7 +430,6 @@ impl GpuFluid {
             cover: None,
             last_cover_on_device: false,
             covered_now: None,
-            early_cover_seconds: 0.0,
             cluster_tables: None,
             device_cluster_steps: 0,
             last_cluster_summary: None,
@@ -628,12 +624,11 @@ impl GpuFluid {
             None => {
                 let clock = std::time::Instant::now();
                 let ops = self.host.step_operators(self.step)?;
-                self.early_cover_seconds = 0.0;
-                let ops = self.with_device_blocks(ops)?;
+                let (ops, step_seconds) = self.with_device_blocks(ops)?;
                 let layout = self.cluster_layout(&ops)?;
                 if self.bodies.is_some() {
                     self.table_exports += 1;
-                    self.host_table_seconds += clock.elapsed().as_secs_f64() - self.early_cover_seconds;
+                    self.host_table_seconds += clock.elapsed().as_secs_f64() - step_seconds;
                 }
                 KeptTables { ops, layout }
             }
@@ -660,16 +655,17 @@ impl GpuFluid {
     /// `ops` with the blocks the device makes from its cover, where the export left them out
     /// (`host.device_clusters`): the cover runs here, before the layout lists the blocks, and
     /// the step's assembly reads that cover. The host makes them where a cluster is beyond the
-    /// device's limits.
-    fn with_device_blocks(&mut self, mut ops: crate::cpu::StepOperators) -> Result<crate::cpu::StepOperators> {
-        let Some(pen) = ops.penalized.as_ref().filter(|p| self.host.device_clusters && p.covered > 0) else { return Ok(ops) };
+    /// device's limits. Also returns the seconds of that cover and of the particle-free
+    /// matrices' upload: the step's own work, run early (not the tables').
+    fn with_device_blocks(&mut self, mut ops: crate::cpu::StepOperators) -> Result<(crate::cpu::StepOperators, f64)> {
+        let Some(pen) = ops.penalized.as_ref().filter(|p| self.host.device_clusters && p.covered > 0) else { return Ok((ops, 0.0)) };
         let clock = std::time::Instant::now();
         self.upload_base(&ops)?;
         let (gpu, k) = (&self.gpu, &self.kernels);
         let bodies = self.bodies.as_ref().context("a particle scene has device bodies")?;
         // No drift margin here: the host covered the particles where the device holds them.
         let covered = cover_on_device(&mut self.cover, gpu, k, &self.host, &self.initial, bodies, (pen.covered, true), ops.mass_factor)?;
-        self.early_cover_seconds = clock.elapsed().as_secs_f64();
+        let step_seconds = clock.elapsed().as_secs_f64();
         self.covered_now = Some(covered);
         let dirichlet = &ops.schur_patch.as_ref().context("the device's blocks go with the device's factorization")?.dirichlet;
         if !self.cluster_tables.as_ref().is_some_and(|t| t.holds(dirichlet)) {
@@ -688,7 +684,7 @@ impl GpuFluid {
             }
             false => self.host.cluster_blocks(dirichlet, &ops.a),
         };
-        Ok(ops)
+        Ok((ops, step_seconds))
     }
 
     /// The block-Jacobi groups and Schur blocks of `ops`, on the device.
