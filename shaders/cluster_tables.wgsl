@@ -10,12 +10,16 @@
 // its nodes (and that label's own label), and each node's to its slots'. At the fixed point
 // every slot of a cluster holds the cluster's first slot; clusters are numbered in that order,
 // the host's order.
+//
+// Beside the blocks, the particle vertices of the Cahouet–Chabard tables: the pressure
+// vertices of the covered elements a particle holds some of (vertex_marks), one bit each.
 
 struct Tables {
     n_slots: u32,
     n_nodes: u32,
-    pad0: u32,
-    pad1: u32,
+    // Words of the vertex bits (32 pressure vertices each).
+    n_vertex_words: u32,
+    pad: u32,
 }
 
 const NONE: u32 = 0xffffffffu;
@@ -50,6 +54,10 @@ const MAX_NODES: u32 = 2048u;
 @group(0) @binding(24) var<storage, read_write> block_band: array<atomic<u32>>;
 // [clusters, covered nodes, rows, largest cluster's nodes, its rows]
 @group(0) @binding(25) var<storage, read_write> summary: array<u32>;
+// Bit v % 32 of word v / 32: pressure vertex v is a vertex of a covered element.
+@group(0) @binding(26) var<storage, read_write> vertex_bits: array<atomic<u32>>;
+// Per slot: whether a particle holds some of the element (the cover's slot_particle).
+@group(0) @binding(27) var<storage, read> slot_particle: array<u32>;
 
 var<workgroup> keys: array<u32, 2048>;
 var<workgroup> sums: array<u32, 256>;
@@ -69,6 +77,9 @@ fn tables_clear(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgr
         atomicStore(&cluster_fill[i], 0u);
         atomicStore(&block_band[i], 0u);
     }
+    if (i < tp.n_vertex_words) {
+        atomicStore(&vertex_bits[i], 0u);
+    }
 }
 
 @compute @workgroup_size(64)
@@ -81,6 +92,21 @@ fn label_init(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgrou
     let t = slot_elements[s];
     for (var a = 0u; a < 6u; a++) {
         atomicMin(&node_label[tri_nodes[6u * t + a]], s);
+    }
+}
+
+// The three vertices (its first three nodes, numbered as pressure vertices) of a covered
+// element a particle holds some of.
+@compute @workgroup_size(64)
+fn vertex_marks(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
+    let s = index(g, w);
+    if (s >= tp.n_slots || slot_particle[s] == 0u) {
+        return;
+    }
+    let t = slot_elements[s];
+    for (var a = 0u; a < 3u; a++) {
+        let v = tri_nodes[6u * t + a];
+        atomicOr(&vertex_bits[v / 32u], 1u << (v % 32u));
     }
 }
 

@@ -68,11 +68,15 @@ struct Cover {
 @group(0) @binding(28) var<storage, read_write> rigid_elem: array<u32>;
 @group(0) @binding(29) var<storage, read_write> rigid_moments: array<f32>;
 @group(0) @binding(30) var<storage, read_write> rigid_corners: array<f32>;
+// Per slot: 1 where a particle holds some of the element (χ above HELD_CHI on a leaf), 0 where
+// the disks that cut it only graze it (χ of rounding size, fem::cover::HELD_CHI).
+@group(0) @binding(31) var<storage, read_write> slot_particle: array<u32>;
 
 const NONE: u32 = 0xffffffffu;
 const MAX_CANDIDATES: u32 = 8u;
 const MAX_LEAVES: u32 = 256u;
 const PART: u32 = 18u;
+const HELD_CHI: f64 = f64(1e-12);
 const OUTSIDE: u32 = 0u;
 const INSIDE: u32 = 1u;
 const CUT: u32 = 2u;
@@ -405,6 +409,9 @@ fn cover_moments(@builtin(local_invocation_index) l: u32, @builtin(workgroup_id)
             write_coefficients(base, t, body, h, false);
             slot_density[slot] = bodies[2u * body + 1u];
         }
+        if (l == 0u) {
+            slot_particle[slot] = 1u;
+        }
         return;
     }
     var cand: array<Candidate, 8>;
@@ -488,6 +495,11 @@ fn cover_moments(@builtin(local_invocation_index) l: u32, @builtin(workgroup_id)
     }
     if (l == 0u) {
         slot_density[slot] = f64(0.0);
+        var held = 0u;
+        for (var leaf = 0u; leaf < min(cp.n_leaves, MAX_LEAVES); leaf++) {
+            held = held | u32(leaf_chi[leaf] > HELD_CHI);
+        }
+        slot_particle[slot] = held;
     }
 }
 

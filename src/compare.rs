@@ -28,7 +28,8 @@ pub struct CompareStep {
     /// V-cycles applied to that Laplacian instead (its multigrid preconditioner).
     pub gpu_laplacian_cycles: usize,
     /// Read-backs from the device during the step (convergence checks, the cover's totals,
-    /// the particles for the host's cover; each waits for the queue to drain).
+    /// the device's tables, the particles where the host covers them; each waits for the
+    /// queue to drain).
     pub gpu_read_backs: u64,
     /// f32 correction solves of the GPU's iterative refinement, and where its f64 residual ran
     /// ("device" with SHADER_F64, else "host").
@@ -50,8 +51,9 @@ pub struct CompareStep {
     /// Where those elements were covered: "device" (cover.wgsl, from the device's positions)
     /// or "host" (the host's cover, exported); "" where the host assembled.
     pub gpu_cover_place: &'static str,
-    /// Host seconds of this step on the preconditioners' tables (the particles read back,
-    /// covered and exported, the blocks listed and uploaded; 0 where the tables were kept).
+    /// Host seconds of this step on the preconditioners' tables (the particles read back and
+    /// covered where the host covers them, the export, the blocks listed and uploaded; 0
+    /// where the tables were kept).
     pub gpu_host_table_seconds: f64,
 }
 

@@ -1,12 +1,13 @@
 //! The block-Jacobi blocks made on the device (cluster_tables.wgsl) against their CPU twins
 //! (integer for integer), and the twins against the host's blocks (cpu/blocks.rs): the same
-//! clusters in the same order, the same unknowns in the same order, the same bands.
+//! clusters in the same order, the same unknowns in the same order, the same bands; and the
+//! particle vertices they mark against those of the host's Cahouet–Chabard tables.
 
 mod common;
 
 use pipeflow::cpu::{Block, CpuFluid, MAX_BLOCK};
 use pipeflow::gpu::cluster_tables::{fits, node_free, DeviceClusterTables, TablesMesh};
-use pipeflow::gpu::cluster_tables_twins::{cluster_tables, TablesInputs};
+use pipeflow::gpu::cluster_tables_twins::{cluster_tables, marked_vertices, TablesInputs};
 use pipeflow::gpu::Kernels;
 use pipeflow::scene::Scene;
 use std::path::Path;
@@ -25,6 +26,7 @@ fn scenes() -> Vec<(&'static str, CpuFluid)> {
 /// The host's inputs: covered elements, element nodes, free unknowns, places, A's structure.
 struct Inputs {
     slots: Vec<u32>,
+    held: Vec<u32>,
     tri_nodes: Vec<u32>,
     dirichlet: Vec<bool>,
     free: Vec<u32>,
@@ -36,6 +38,7 @@ fn inputs(f: &CpuFluid) -> Inputs {
     let dirichlet = f.dirichlet_rows(f.t);
     Inputs {
         slots: f.cover.covered_elements().iter().map(|&t| t as u32).collect(),
+        held: f.cover.covered_elements().iter().map(|&t| u32::from(f.cover.held(t, 0))).collect(),
         tri_nodes: f.space.elements.iter().flat_map(|e| e.iter().map(|&a| a as u32)).collect(),
         free: node_free(&dirichlet),
         dirichlet,
@@ -45,7 +48,7 @@ fn inputs(f: &CpuFluid) -> Inputs {
 
 fn twin_inputs<'a>(f: &'a CpuFluid, i: &'a Inputs) -> TablesInputs<'a> {
     let (order, place) = f.nodes_along_x();
-    TablesInputs { slot_elements: &i.slots, tri_nodes: &i.tri_nodes, node_free: &i.free, node_place: place, place_node: order, a_row_ptr: &i.a.row_ptr, a_col_idx: &i.a.col_idx }
+    TablesInputs { slot_elements: &i.slots, slot_particle: &i.held, tri_nodes: &i.tri_nodes, n_vertices: f.space.n_vertices, node_free: &i.free, node_place: place, place_node: order, a_row_ptr: &i.a.row_ptr, a_col_idx: &i.a.col_idx }
 }
 
 fn same_blocks(name: &str, ours: &[Block], host: &[Block]) {
@@ -58,7 +61,7 @@ fn same_blocks(name: &str, ours: &[Block], host: &[Block]) {
 
 #[test]
 fn the_twins_make_the_hosts_blocks() {
-    for (name, f) in scenes() {
+    for (name, mut f) in scenes() {
         let i = inputs(&f);
         let tables = cluster_tables(&twin_inputs(&f, &i));
         let host = f.cluster_blocks(&i.dirichlet, &i.a);
@@ -70,6 +73,14 @@ fn the_twins_make_the_hosts_blocks() {
         // nodes, which it leaves out).
         assert!(host.len() < f.particles.len(), "{name}: {} clusters of {} disks", host.len(), f.particles.len());
         assert!(i.slots.iter().any(|&t| f.space.elements[t as usize].iter().any(|&a| i.dirichlet[a])) || name == "settling");
+        // The marked vertices are the export's particle vertices (where 1/ŝ goes), with the
+        // pinned one, which the export leaves out.
+        f.device_blocks = true;
+        let ops = f.step_operators(1).unwrap();
+        let patch = ops.schur_patch.as_ref().unwrap();
+        let exported: Vec<u32> = patch.mass_inverse.iter().map(|p| p[0]).collect();
+        let marked: Vec<u32> = marked_vertices(&tables.vertex_bits).into_iter().filter(|&v| Some(v) != patch.pinned).collect();
+        assert!(!exported.is_empty() && marked == exported, "{name}: {} marked vertices, {} exported", marked.len(), exported.len());
     }
 }
 
@@ -82,26 +93,28 @@ fn the_device_tables_match_their_twins() {
         let twin = cluster_tables(&twin_inputs(&f, &i));
         let (order, place) = f.nodes_along_x();
         let (tri_nodes, row_ptr, col_idx) = (gpu.upload("tri nodes", &i.tri_nodes).unwrap(), gpu.upload("row ptr", &i.a.row_ptr).unwrap(), gpu.upload("col idx", &i.a.col_idx).unwrap());
-        let mesh = TablesMesh { tri_nodes: &tri_nodes, dirichlet: &i.dirichlet, place_node: order, node_place: place };
+        let mesh = TablesMesh { tri_nodes: &tri_nodes, n_vertices: f.space.n_vertices, dirichlet: &i.dirichlet, place_node: order, node_place: place };
         let mut device = DeviceClusterTables::new(&gpu, &mesh).unwrap();
-        let slots = gpu.upload("slots", &i.slots).unwrap();
+        let (slots, held) = (gpu.upload("slots", &i.slots).unwrap(), gpu.upload("held", &i.held).unwrap());
         // Twice: the second run starts from the first one's buffers, which it must clear.
         for _ in 0..2 {
-            let summary = device.run(&gpu, &k, &slots, i.slots.len(), (&row_ptr, &col_idx), MAX_BLOCK).unwrap();
+            let summary = device.run(&gpu, &k, (&slots, &held), i.slots.len(), (&row_ptr, &col_idx), MAX_BLOCK).unwrap();
             assert_eq!(summary, twin.summary, "{name}");
             assert_eq!(device.read(&gpu, i.slots.len(), &summary).unwrap(), twin, "{name}");
             same_blocks(name, &device.blocks(&gpu, &summary).unwrap(), &twin.blocks());
         }
         // A cluster above the caller's block is left to the host: the summary says so.
         let largest = twin.summary[4] as usize;
-        let summary = device.run(&gpu, &k, &slots, i.slots.len(), (&row_ptr, &col_idx), largest - 1).unwrap();
+        let summary = device.run(&gpu, &k, (&slots, &held), i.slots.len(), (&row_ptr, &col_idx), largest - 1).unwrap();
         assert!(!fits(&summary, largest - 1) && summary == twin.summary, "{name}: {summary:?}");
     }
 }
 
 /// GPU steps of the 20 settling disks with the blocks made on the device, with the host's, and
 /// with the device's limit below the largest cluster (the host makes them after the device's
-/// summary): the same blocks, so the same iterations and the same fields, bit for bit.
+/// summary): the same blocks, so the same iterations and the same fields, bit for bit. With the
+/// device's blocks the host covers the particles only for the first export (before its layout
+/// says the device makes the Laplacian): the later tables come from the device's cover.
 #[test]
 fn gpu_steps_with_the_device_blocks_are_those_with_the_hosts() {
     use pipeflow::backend::{step, StageTimes, Stages};
@@ -117,13 +130,15 @@ fn gpu_steps_with_the_device_blocks_are_those_with_the_hosts() {
             step(&mut g, &mut StageTimes::default()).unwrap();
             iterations.push((g.last.outer_iterations, g.last.inner_iterations));
         }
-        eprintln!("device blocks {device_clusters}: made by the device at {} of {} table steps; iterations {iterations:?}", g.device_cluster_steps, g.table_exports);
+        eprintln!("device blocks {device_clusters}: made by the device at {} of {} table steps, the host covering at {}; iterations {iterations:?}", g.device_cluster_steps, g.table_exports, g.host_covers);
         let expected = match device_clusters && g.last_cover_on_device && limit == MAX_BLOCK {
             true => g.table_exports,
             false => 0,
         };
         assert!(limit == MAX_BLOCK || !g.last_cover_on_device || g.last_cluster_summary.is_some_and(|(s, _)| s[4] as usize > limit), "the device's summary came first");
         assert_eq!(g.device_cluster_steps, expected);
+        let host_covers = if expected > 0 { 1 } else { g.table_exports };
+        assert_eq!((g.table_exports, g.host_covers), (3, host_covers), "table steps, and those the host covered for");
         runs.push((g.fields().unwrap(), iterations, g.last_cover_on_device));
     }
     for other in &runs[1..] {

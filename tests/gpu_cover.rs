@@ -48,6 +48,7 @@ fn read_outputs(gpu: &Gpu, c: &DeviceCover) -> CoverOutputs {
         part_body: gpu.read(&c.part_body, cap).unwrap(),
         gradients: gpu.read(&c.gradients, 6 * n).unwrap(),
         slot_density: gpu.read(&c.slot_density, n).unwrap(),
+        slot_particle: gpu.read(&c.slot_particle, n).unwrap(),
         overflow: gpu.read::<u32>(&c.overflow, 1).unwrap()[0],
         part_element: gpu.read(&c.part_element, cap).unwrap(),
         rigid_start: gpu.read(&c.rigid_start, c.params.n_particles as usize + 1).unwrap(),
@@ -129,6 +130,7 @@ fn check_cover(gpu: &Gpu, f: &mut CpuFluid) -> (usize, usize, usize, f64) {
         assert_eq!(dev.gradients[6 * s..6 * s + 6], host_parts.gradients[s], "element {t}: gradients");
         let want_density = if cut { 0.0 } else { f.particles[dev.element_inside[t] as usize].density };
         assert_eq!(dev.slot_density[s], want_density);
+        assert_eq!(dev.slot_particle[s] == 1, f.cover.held(t, 0), "element {t}: held by a particle");
     }
     let parts = dev.part_offset[nt] as usize;
     // Rigid extraction over the device's lists gives the host's over its own parts.

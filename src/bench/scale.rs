@@ -174,10 +174,11 @@ fn gpu_full_step_point(count: usize) -> Result<ScalePoint> {
 const HARDWARE_BINDING_BYTES: u64 = 2 << 30;
 
 /// The host's part of a GPU particle step that makes the tables, on `pipe_scene(count)` with
-/// the export a device with SHADER_F64 asks for (it covers, assembles, factorizes and makes the Laplacian): the
-/// host's cover of the particles, its export of the step's operators and tables, and the
-/// listing of the blocks for the device (BlockListing). Best of three, after a first export
-/// that makes the particle-free matrix.
+/// the export a device with SHADER_F64 asks for (it covers, assembles, factorizes, makes the
+/// Laplacian, the blocks and the particle vertices): the export of the step's operators and
+/// tables, and the listing of the blocks for the device (BlockListing). The host's cover, its
+/// blocks and its particle vertices, untimed, stand in for the device's. Best of three, after
+/// a first export that makes the particle-free matrix.
 fn host_share_point(count: usize) -> Result<ScalePoint> {
     let mut host = CpuFluid::new(pipe_scene(count)?.problem)?;
     (host.device_blocks, host.device_assembly, host.device_cover, host.device_laplacian, host.device_clusters) = (true, true, true, true, true);
@@ -194,22 +195,31 @@ fn host_share_point(count: usize) -> Result<ScalePoint> {
     let shift = host.problem.dt * host.problem.inlet.map_or(0.0, |i| i.u_max);
     for _ in 0..3 {
         host.particles.iter_mut().for_each(|p| p.x[0] += shift);
-        let t = Instant::now();
         host.cover_particles();
-        keep("cover", t);
+        host.device_vertices = true;
         let t = Instant::now();
-        let ops = host.step_operators(2)?;
+        let mut ops = host.step_operators(2)?;
         keep("export", t);
-        // The device makes the blocks (cluster_tables.wgsl): the host's, untimed, stand in.
         anyhow::ensure!(ops.blocks.is_empty(), "the export left the blocks to the device");
         let dirichlet = &ops.schur_patch.as_ref().expect("exported for the device's blocks").dirichlet;
         let blocks = host.cluster_blocks(dirichlet, &ops.a);
+        ops.mark_particle_vertices(&particle_vertices(&host))?;
         let t = Instant::now();
         let listing = BlockListing::new(&blocks, &ops.b, ops.schur_patch.as_ref(), true, &[], HARDWARE_BINDING_BYTES);
         keep("block_listing", t);
         anyhow::ensure!(!listing.groups.is_empty(), "{count} disks: the export has no blocks");
     }
     Ok(ScalePoint { particles: count, unknowns: host.n_dofs(), seconds, device_peak_bytes: None })
+}
+
+/// The pressure vertices of the host's covered elements that a particle holds some of (the
+/// device's vertex_marks).
+fn particle_vertices(f: &CpuFluid) -> Vec<u32> {
+    use crate::gpu::cluster_tables_twins::{marked_vertices, vertex_marks};
+    let slots: Vec<u32> = f.cover.covered_elements().iter().map(|&t| t as u32).collect();
+    let held: Vec<u32> = slots.iter().map(|&t| u32::from(f.cover.held(t as usize, 0))).collect();
+    let tri_nodes: Vec<u32> = f.space.elements.iter().flat_map(|e| e.iter().map(|&a| a as u32)).collect();
+    marked_vertices(&vertex_marks(&slots, &held, &tri_nodes, f.space.n_vertices))
 }
 
 pub fn bench_scale(small: bool, gpu: Option<&Gpu>) -> Result<ScaleReport> {

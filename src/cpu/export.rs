@@ -8,7 +8,7 @@ use super::penalized::PenalizedElements;
 use super::CpuFluid;
 use crate::fem::basis::{p2_values, point};
 use crate::problem::{CutPenalty, Inlet};
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use std::sync::Arc;
 
 /// A CSR matrix in f32 with u32 indices.
@@ -186,6 +186,17 @@ pub struct StepOperators {
 }
 
 impl StepOperators {
+    /// The particle vertices (increasing) where the device marked them (`device_vertices`):
+    /// 1/ŝ goes there, the mass term's inverse is left to the device.
+    pub fn mark_particle_vertices(&mut self, vertices: &[u32]) -> Result<()> {
+        let patch = self.schur_patch.as_mut().context("the device's vertices go with the device's factorization")?;
+        for &i in vertices.iter().filter(|&&i| Some(i) != patch.pinned) {
+            self.pressure_mass_inverse[i as usize] = f32::INFINITY;
+            patch.mass_inverse.push([i; 2]);
+        }
+        Ok(())
+    }
+
     /// Whether a problem's step has this form: scene coefficients (no manufactured ones).
     pub fn check_problem(p: &crate::problem::Problem) -> Result<()> {
         if p.viscosity_field.is_some() || p.exact_dirichlet.is_some() {
@@ -226,6 +237,8 @@ fn p2_mass(area: f64) -> Vec<f64> {
 pub struct SchurPatch {
     pub mass_inverse: Vec<[u32; 2]>,
     pub dirichlet: Vec<bool>,
+    /// The pinned pressure vertex (p = 0 there: never a particle vertex).
+    pub pinned: Option<u32>,
     /// Pressure vertices touching an element an obstacle covers part of (none of the above):
     /// the device's Schur blocks cover them too.
     pub obstacle_vertices: Vec<u32>,
@@ -305,7 +318,7 @@ impl CpuFluid {
         let ((history_load, trace_points), (system, system_f64, a, bt, b, blocks, backflow, tables, penalized)) = std::thread::scope(|s| {
             let penalized = on_device.then(|| s.spawn(|| this.penalized_elements(mass_factor)));
             // Where the device writes ŝ the tables need no blocks: they are made beside them.
-            let device_tables = this.device_blocks.then(|| s.spawn(|| this.cahouet_chabard(mass_factor, None, on_device && this.device_laplacian)));
+            let device_tables = this.device_blocks.then(|| s.spawn(|| this.cahouet_chabard(mass_factor, None, on_device && this.device_laplacian, on_device && this.device_vertices)));
             let history = s.spawn(|| match history_on_device {
                 true => (Csr32 { row_ptr: vec![0; nv + 1], ..Default::default() }, Vec::new()),
                 false => this.history_operator(mass_factor, &dirichlet),
@@ -326,12 +339,12 @@ impl CpuFluid {
             // matrix it no longer has, on the device's assembly) is left out there.
             let tables = match device_tables {
                 Some(t) => t.join().expect("the Cahouet–Chabard tables' thread"),
-                None => this.cahouet_chabard(mass_factor, Some(&this.schur_diagonal(&blocks, &dirichlet)), false),
+                None => this.cahouet_chabard(mass_factor, Some(&this.schur_diagonal(&blocks, &dirichlet)), false, false),
             };
             let penalized = penalized.map(|p| p.join().expect("the covered points' thread"));
             (history.join().expect("the history load's thread"), (system, system_f64, a, bt, b, blocks, backflow, tables, penalized))
         });
-        let super::laplacian_layout::CahouetChabard { mass_inverse: pressure_mass_inverse, laplacian: pressure_laplacian, particle_free: particle_free_laplacian, patch: mut schur_patch, on_device: laplacian_on_device } = tables;
+        let super::laplacian_layout::CahouetChabard { mass_inverse: pressure_mass_inverse, laplacian: pressure_laplacian, particle_free: particle_free_laplacian, patch: mut schur_patch, on_device: laplacian_on_device } = tables?;
         let host_schur = (self.host_schur_blocks && !self.device_blocks).then(|| {
             let vertices: Vec<u32> = schur_patch.mass_inverse.iter().map(|p| p[0]).chain(schur_patch.obstacle_vertices.iter().copied()).collect();
             self.host_schur_blocks(&blocks, &dirichlet, &vertices)
@@ -527,7 +540,7 @@ impl CpuFluid {
                 }
             } else if particles {
                 c.mass += w * (self.density_at(qp) - pb.density) * mass_factor;
-                c.particle = true;
+                c.particle |= qp.chi > crate::fem::cover::HELD_CHI;
             }
         });
         c.mass = if mean_form && covered > 0.0 { mean_form_weight(c.mass, kappa, area, covered, &moments) } else { c.mass + pointwise };

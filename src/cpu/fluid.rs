@@ -85,6 +85,10 @@ pub struct CpuFluid {
     /// With `device_cover`, the device makes the block-Jacobi blocks from its own cover
     /// (gpu::cluster_tables): the export leaves them out.
     pub device_clusters: bool,
+    /// With `device_clusters`, the device also marks the Cahouet–Chabard tables' particle
+    /// vertices (`StepOperators::mark_particle_vertices`), so the export reads nothing of the
+    /// host's cover, which is then not this step's (and `penalized.covered` only its last count).
+    pub device_vertices: bool,
     pub(super) particle_free_split: Option<Box<super::export::ParticleFreeSplit>>,
     pub(super) laplacian_layout: Option<Box<super::laplacian_layout::LaplacianLayout>>,
     /// The velocity nodes ordered along x (then y), and each node's place in that order: the
@@ -153,6 +157,7 @@ impl CpuFluid {
             device_cover: false,
             device_laplacian: false,
             device_clusters: false,
+            device_vertices: false,
             particle_free_split: None,
             laplacian_layout: None,
             nodes_along_x: std::sync::OnceLock::new(),

@@ -123,9 +123,18 @@ impl CpuFluid {
     /// there), the Laplacian (none without a mass term) and the particle-free one, where ŝ
     /// goes, and, where `device_rows` asks for it and the rows fit, what the device makes the
     /// Laplacian's values from (the Laplacian is then the particle-free one, for its structure).
-    pub(super) fn cahouet_chabard(&self, mass_factor: f64, schur_diagonal: Option<&[f64]>, device_rows: bool) -> CahouetChabard {
+    /// With `device_vertices` the device marks the particle vertices (the patch lists none) and
+    /// the host's cover is not read: the device must then make the Laplacian.
+    pub(super) fn cahouet_chabard(&self, mass_factor: f64, schur_diagonal: Option<&[f64]>, device_rows: bool, device_vertices: bool) -> anyhow::Result<CahouetChabard> {
         let l = self.laplacian_layout.as_ref().filter(|l| l.mass_factor == mass_factor).expect("refreshed for this mass factor");
-        let covered = self.covered_coefficients(l, true);
+        let fits_device = l.particle_free.is_some() && l.longest_row <= DEVICE_ROW_MAX;
+        if device_vertices && !(device_rows && fits_device) {
+            anyhow::bail!("the device marks the particle vertices only where it makes the Laplacian (its longest row is {}, the device's {DEVICE_ROW_MAX})", l.longest_row);
+        }
+        let covered = match device_vertices {
+            true => Vec::new(),
+            false => self.covered_coefficients(l, true),
+        };
         let (by_particle, by_obstacle) = self.vertex_flags(l, &covered);
         let np = l.lumped.len();
         let mut mass_inverse: Vec<f32> = (0..np)
@@ -142,11 +151,12 @@ impl CpuFluid {
         let patch = SchurPatch {
             mass_inverse: (0..np).filter(|&i| by_particle[i] && Some(i) != l.pinned).map(|i| [i as u32; 2]).collect(),
             obstacle_vertices: (0..np).filter(|&i| by_obstacle[i] && !by_particle[i] && Some(i) != l.pinned).map(|i| i as u32).collect(),
+            pinned: l.pinned.map(|i| i as u32),
             ..Default::default()
         };
-        let on_device = (device_rows && l.particle_free.is_some() && l.longest_row <= DEVICE_ROW_MAX).then(|| LaplacianOnDevice { particle_free_mass: l.particle_free_mass.clone(), pinned: l.pinned });
+        let on_device = (device_rows && fits_device).then(|| LaplacianOnDevice { particle_free_mass: l.particle_free_mass.clone(), pinned: l.pinned });
         if on_device.is_some() {
-            return CahouetChabard { mass_inverse, laplacian: l.particle_free.clone(), particle_free: l.particle_free.clone(), patch, on_device };
+            return Ok(CahouetChabard { mass_inverse, laplacian: l.particle_free.clone(), particle_free: l.particle_free.clone(), patch, on_device });
         }
         // D only where the host makes the rows.
         let laplacian = l.particle_free.as_ref().map(|particle_free| {
@@ -159,7 +169,13 @@ impl CpuFluid {
             *last = Some((mass, laplacian.clone()));
             laplacian
         });
-        CahouetChabard { mass_inverse, laplacian, particle_free: l.particle_free.clone(), patch, on_device: None }
+        Ok(CahouetChabard { mass_inverse, laplacian, particle_free: l.particle_free.clone(), patch, on_device: None })
+    }
+
+    /// Whether the last layout's Laplacian has rows the device can make (None before the first
+    /// layout): the structure, and so its longest row, does not depend on the mass factor.
+    pub fn laplacian_fits_device(&self) -> Option<bool> {
+        self.laplacian_layout.as_ref().map(|l| l.particle_free.is_some() && l.longest_row <= DEVICE_ROW_MAX)
     }
 
     /// Nonzeros of the last layout's Laplacian (None without one).

@@ -18,6 +18,11 @@ pub struct Disk {
     pub radius: f64,
 }
 
+/// The least χ of a body that holds part of an element: below it, χ is the clipping's rounding
+/// (a disk that only grazes the element: the host's and the device's covers put 2e-16 or 0
+/// there), and the element is covered but held by no body.
+pub const HELD_CHI: f64 = 1e-12;
+
 /// One quadrature point: barycentric coordinates in the element, absolute weight, the
 /// indicator value χ ∈ [0, 1] there and the body it belongs to (meaningful when χ > 0).
 #[derive(Clone, Copy, Debug)]
@@ -155,6 +160,14 @@ impl Cover {
 
     pub fn is_covered(&self, t: usize) -> bool {
         self.class[t] != ElementClass::Fluid
+    }
+
+    /// Whether a body holds part of element `t` (χ above HELD_CHI at one of its points; bodies
+    /// numbered from `first_body`).
+    pub fn held(&self, t: usize, first_body: u32) -> bool {
+        let mut held = false;
+        self.for_each_point(t, |q| held |= q.chi > HELD_CHI && q.body >= first_body);
+        held
     }
 
     /// Calls `f` for every quadrature point of element `t`.

@@ -3,9 +3,11 @@
 //! host no longer clusters the covered elements (pipe-10k: 0.46 s of its share per table step,
 //! `bench scale`). A cluster above the device's limits (MAX_NODES nodes, or more rows than the
 //! caller's largest block) is left to the host, which splits it between whole bodies: `run`
-//! says so from the summary, before the blocks are ordered.
+//! says so from the summary, before the blocks are ordered. Beside them it marks the
+//! particle vertices of the Cahouet–Chabard tables (the covered elements' pressure vertices),
+//! so the host covers the particles for none of a table step's tables.
 
-use super::cluster_tables_twins::{blocks_from, ClusterTables, MAX_NODES};
+use super::cluster_tables_twins::{blocks_from, marked_vertices, ClusterTables, MAX_NODES};
 use super::kernels::{Dispatch, Kernels};
 use super::ops::{run, run_repeated, scan};
 use super::Gpu;
@@ -21,12 +23,15 @@ const SPREAD_BATCH: usize = 8;
 struct Tables {
     n_slots: u32,
     n_nodes: u32,
-    pad: [u32; 2],
+    n_vertex_words: u32,
+    pad: u32,
 }
 
 /// What the kernels read that is fixed for a mesh and its Dirichlet rows.
 pub struct TablesMesh<'a> {
     pub tri_nodes: &'a wgpu::Buffer,
+    /// Pressure vertices (the first nodes).
+    pub n_vertices: usize,
     /// Per velocity unknown whether it is a Dirichlet row (x unknowns, then y).
     pub dirichlet: &'a [bool],
     /// The nodes in order along x, and each node's place in it.
@@ -58,6 +63,8 @@ pub struct DeviceClusterTables {
     node_local: wgpu::Buffer,
     changed: wgpu::Buffer,
     summary: wgpu::Buffer,
+    n_vertices: usize,
+    vertex_bits: wgpu::Buffer,
     staging: wgpu::Buffer,
     slots: Option<SlotBuffers>,
     /// label_spread rounds of the last run (a multiple of the batch).
@@ -124,6 +131,8 @@ impl DeviceClusterTables {
                 node_local: per_node("node locals")?,
                 changed: gpu.zeros("labels changed", 4)?,
                 summary: gpu.zeros("cluster summary", 32)?,
+                n_vertices: mesh.n_vertices,
+                vertex_bits: gpu.zeros("particle vertex bits", 4 * mesh.n_vertices.div_ceil(32).max(1) as u64)?,
                 staging: gpu.staging(32),
                 slots: None,
                 rounds: 0,
@@ -136,18 +145,21 @@ impl DeviceClusterTables {
         dirichlet.len() == 2 * self.free.len() && self.free.iter().enumerate().all(|(a, &f)| f == free_bits(dirichlet, a))
     }
 
-    /// Clusters the `n_slots` covered elements of `slot_elements` (in element order) and, where
+    /// Marks the pressure vertices of the `n_slots` covered elements of `slot_elements` (in
+    /// element order) that a particle holds some of (`slot_particle`), and clusters those
+    /// elements; where
     /// every cluster has at most MAX_NODES nodes and `max_rows` rows, orders them and writes
     /// their bands in `a`'s structure (row pointers, columns). Returns the summary: clusters,
     /// covered nodes, rows, the largest cluster's nodes and rows (the blocks are made only
     /// where `fits`).
-    pub fn run(&mut self, gpu: &Gpu, k: &Kernels, slot_elements: &wgpu::Buffer, n_slots: usize, (a_row_ptr, a_col_idx): (&wgpu::Buffer, &wgpu::Buffer), max_rows: usize) -> Result<[u32; 5]> {
+    pub fn run(&mut self, gpu: &Gpu, k: &Kernels, (slot_elements, slot_particle): (&wgpu::Buffer, &wgpu::Buffer), n_slots: usize, (a_row_ptr, a_col_idx): (&wgpu::Buffer, &wgpu::Buffer), max_rows: usize) -> Result<[u32; 5]> {
         if self.slots.as_ref().is_none_or(|s| s.capacity < n_slots) {
             self.slots = None;
             self.slots = Some(gpu.outside_step(|| SlotBuffers::new(gpu, n_slots + n_slots / 4 + 64, self.n_nodes))?);
         }
         let s = self.slots.as_ref().expect("made above");
-        let uniform = gpu.uniform("cluster tables", &Tables { n_slots: n_slots as u32, n_nodes: self.n_nodes as u32, pad: [0; 2] });
+        let words = self.n_vertices.div_ceil(32);
+        let uniform = gpu.uniform("cluster tables", &Tables { n_slots: n_slots as u32, n_nodes: self.n_nodes as u32, n_vertex_words: words as u32, pad: 0 });
         let d = |entry: &'static str, items: usize, binds: &[(u32, &wgpu::Buffer)]| {
             let mut all = vec![(0, &uniform)];
             all.extend_from_slice(binds);
@@ -155,7 +167,8 @@ impl DeviceClusterTables {
         };
         let nn = self.n_nodes;
         let start = [
-            d("tables_clear", nn.max(n_slots), &[(9, &self.node_label), (13, &self.node_cluster), (20, &self.node_local), (14, &s.cluster_nodes), (15, &s.cluster_rows), (18, &s.cluster_fill), (24, &s.block_band)]),
+            d("tables_clear", nn.max(n_slots), &[(9, &self.node_label), (13, &self.node_cluster), (20, &self.node_local), (14, &s.cluster_nodes), (15, &s.cluster_rows), (18, &s.cluster_fill), (24, &s.block_band), (26, &self.vertex_bits)]),
+            d("vertex_marks", n_slots, &[(1, slot_elements), (2, &self.tri_nodes), (26, &self.vertex_bits), (27, slot_particle)]),
             d("label_init", n_slots, &[(1, slot_elements), (2, &self.tri_nodes), (8, &s.slot_label), (9, &self.node_label)]),
         ];
         run(gpu, k, &[&start]);
@@ -208,6 +221,12 @@ impl DeviceClusterTables {
         Ok(blocks_from(&gpu.read(&s.block_start, clusters + 1)?, &gpu.read(&s.block_dofs, rows)?, &gpu.read(&s.block_band, clusters)?))
     }
 
+    /// After a `run`: the particle vertices, in increasing order (their bits read back, one
+    /// per vertex).
+    pub fn particle_vertices(&self, gpu: &Gpu) -> Result<Vec<u32>> {
+        Ok(marked_vertices(&gpu.read(&self.vertex_bits, self.n_vertices.div_ceil(32))?))
+    }
+
     /// After a `run` over `n_slots` whose summary fits: everything the twins compare.
     pub fn read(&self, gpu: &Gpu, n_slots: usize, summary: &[u32; 5]) -> Result<ClusterTables> {
         let s = self.slots.as_ref().expect("run first");
@@ -223,6 +242,7 @@ impl DeviceClusterTables {
             row_local: gpu.read(&s.row_local, rows)?,
             block_band: gpu.read(&s.block_band, clusters)?,
             summary: *summary,
+            vertex_bits: gpu.read(&self.vertex_bits, self.n_vertices.div_ceil(32))?,
         })
     }
 }

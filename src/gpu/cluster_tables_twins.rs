@@ -8,11 +8,15 @@ pub const NONE: u32 = u32::MAX;
 pub const MAX_NODES: usize = 2048;
 
 /// What the kernels read: the covered elements in element order (the cover's slots), the P2
-/// nodes of every element, each node's free unknowns (bit 0: x, bit 1: y), the nodes' places
-/// along x and its inverse, and A's structure.
+/// nodes of every element (vertices first, numbered as the pressure vertices), the pressure
+/// vertices' count, each node's free unknowns (bit 0: x, bit 1: y), the nodes' places along x
+/// and its inverse, and A's structure.
 pub struct TablesInputs<'a> {
     pub slot_elements: &'a [u32],
+    /// Per slot: 1 where a particle holds some of the element (χ > 0 somewhere in it).
+    pub slot_particle: &'a [u32],
     pub tri_nodes: &'a [u32],
+    pub n_vertices: usize,
     pub node_free: &'a [u32],
     pub node_place: &'a [u32],
     pub place_node: &'a [u32],
@@ -40,6 +44,8 @@ pub struct ClusterTables {
     pub block_band: Vec<u32>,
     /// Clusters, covered nodes, rows, the largest cluster's nodes and its rows.
     pub summary: [u32; 5],
+    /// vertex_marks' bits.
+    pub vertex_bits: Vec<u32>,
 }
 
 impl ClusterTables {
@@ -82,6 +88,23 @@ pub fn label_spread(slot_elements: &[u32], tri_nodes: &[u32], n_nodes: usize) ->
     let slot_label: Vec<u32> = (0..slot_elements.len() as u32).map(|s| root(&mut parent, s)).collect();
     let node_label = first_slot.iter().map(|&s| if s == NONE { NONE } else { slot_label[s as usize] }).collect();
     (slot_label, node_label)
+}
+
+/// Bit v % 32 of word v / 32 where pressure vertex v is a vertex of a covered element a
+/// particle holds some of.
+pub fn vertex_marks(slot_elements: &[u32], slot_particle: &[u32], tri_nodes: &[u32], n_vertices: usize) -> Vec<u32> {
+    let mut bits = vec![0u32; n_vertices.div_ceil(32)];
+    for (&t, _) in slot_elements.iter().zip(slot_particle).filter(|(_, &held)| held != 0) {
+        for &v in &tri_nodes[6 * t as usize..6 * t as usize + 3] {
+            bits[v as usize / 32] |= 1 << (v % 32);
+        }
+    }
+    bits
+}
+
+/// The vertices whose bits are set, in increasing order.
+pub fn marked_vertices(bits: &[u32]) -> Vec<u32> {
+    bits.iter().enumerate().flat_map(|(w, &b)| (0..32u32).filter(move |i| b & (1 << i) != 0).map(move |i| 32 * w as u32 + i)).collect()
 }
 
 pub fn label_roots(slot_label: &[u32]) -> Vec<u32> {
@@ -177,5 +200,6 @@ pub fn cluster_tables(inp: &TablesInputs) -> ClusterTables {
         true => block_bands(inp, &node_cluster, &node_local, &block_dofs, &row_block, &row_local, n_clusters),
         false => vec![0; n_clusters],
     };
-    ClusterTables { slot_label, node_cluster, node_start, block_start, node_local, block_dofs, row_block, row_local, block_band, summary }
+    let vertex_bits = vertex_marks(inp.slot_elements, inp.slot_particle, inp.tri_nodes, inp.n_vertices);
+    ClusterTables { slot_label, node_cluster, node_start, block_start, node_local, block_dofs, row_block, row_local, block_band, summary, vertex_bits }
 }

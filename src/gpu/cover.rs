@@ -125,6 +125,7 @@ pub struct DeviceCover {
     pub part_body: wgpu::Buffer,
     pub gradients: wgpu::Buffer,
     pub slot_density: wgpu::Buffer,
+    pub slot_particle: wgpu::Buffer,
     pub overflow: wgpu::Buffer,
     pub part_element: wgpu::Buffer,
     /// Rigid extraction's lists (cover.wgsl's rigid_*), per particle in increasing part order.
@@ -175,6 +176,7 @@ impl DeviceCover {
             part_body: gpu.zeros("part bodies", 4 * cap)?,
             gradients: gpu.zeros("slot gradients", 8 * 6 * n)?,
             slot_density: gpu.zeros("slot density", 8 * n)?,
+            slot_particle: gpu.zeros("slot held by a particle", 4 * n)?,
             overflow: gpu.zeros("cover overflow", 4)?,
             totals: gpu.zeros("cover totals", 12)?,
             staging: gpu.staging(12),
@@ -212,6 +214,7 @@ impl DeviceCover {
             (21, &c.slot_density),
             (22, &c.overflow),
             (23, &c.part_element),
+            (31, &c.slot_particle),
         ];
         let nt = p.n_elements;
         let (np, cap32) = (p.n_particles, p.capacity.max(1));

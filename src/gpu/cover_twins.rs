@@ -42,6 +42,8 @@ pub struct CoverOutputs {
     pub part_body: Vec<u32>,
     pub gradients: Vec<f64>,
     pub slot_density: Vec<f64>,
+    /// Per slot: 1 where some leaf's χ is above HELD_CHI (a particle holds part of the element).
+    pub slot_particle: Vec<u32>,
     pub overflow: u32,
     pub part_element: Vec<u32>,
     /// Rigid extraction's lists: per particle its parts' start, the parts in increasing order,
@@ -293,6 +295,7 @@ pub fn cover_moments(inp: &CoverInputs, out: &mut CoverOutputs) {
     let cp = &inp.params;
     let (n, cap) = (cp.n_elements as usize, cp.capacity as usize);
     (out.parts, out.part_body, out.gradients, out.slot_density, out.part_element) = (vec![0.0; PART * cap], vec![0; cap], vec![0.0; 6 * n], vec![0.0; n], vec![0; cap]);
+    out.slot_particle = vec![0; n];
     let n_leaves = (cp.n_leaves as usize).min(MAX_LEAVES);
     for t in 0..n {
         if out.slot_of[t] == NONE {
@@ -317,6 +320,7 @@ pub fn cover_moments(inp: &CoverInputs, out: &mut CoverOutputs) {
                 write_coefficients(inp, out, base, t, body, h, false);
                 out.slot_density[slot] = inp.bodies[2 * body as usize + 1];
             }
+            out.slot_particle[slot] = 1;
             continue;
         }
         let mut overflow = out.overflow;
@@ -370,6 +374,7 @@ pub fn cover_moments(inp: &CoverInputs, out: &mut CoverOutputs) {
             }
         }
         out.slot_density[slot] = 0.0;
+        out.slot_particle[slot] = u32::from(leaf_chi.iter().any(|&c| c > crate::fem::cover::HELD_CHI));
     }
 }
 

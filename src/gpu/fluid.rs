@@ -136,8 +136,10 @@ pub struct GpuSolverSettings {
     /// scene's `solver.gpu_table_drift`): every step.
     pub table_drift: f64,
     /// With the device's cover and no drift margin, the device makes the block-Jacobi blocks
-    /// from it (cluster_tables.wgsl) and the host only lists them; a cluster beyond the
-    /// device's limits has the host make that step's blocks.
+    /// and marks the Cahouet–Chabard particle vertices from it (cluster_tables.wgsl): the host
+    /// lists the blocks and, once its first export's layout says the device makes the
+    /// Laplacian, covers the particles no more (the positions are not read back). A cluster
+    /// beyond the device's limits has the host cover them and make that step's blocks.
     pub device_clusters: bool,
     /// The most unknowns of a block the device makes (cpu::MAX_BLOCK, the host's; tests lower
     /// it to take the host's path).
@@ -265,9 +267,12 @@ pub struct GpuFluid {
     /// the smallest element size.
     host_tables: Option<KeptTables>,
     h_min: f64,
-    /// Particle steps so far, and the host's exports among them (each reads the particles back).
+    /// Particle steps so far, the host's exports of their tables, and the exports for which
+    /// the host covered the particles itself (each reads the positions back; the others' tables
+    /// come from the device's cover: `host.device_vertices`).
     pub particle_steps: usize,
     pub table_exports: usize,
+    pub host_covers: usize,
     /// Seconds spent on those tables so far (the read-back, the host's cover, the export, the
     /// device's blocks where it makes them, and the blocks' listing and upload): the share a
     /// GPU step waits for. The device's cover, which the assembly reads, is not counted.
@@ -441,6 +446,7 @@ impl GpuFluid {
             h_min,
             particle_steps: 0,
             table_exports: 0,
+            host_covers: 0,
             host_table_seconds: 0.0,
         };
         if let Some(b) = g.bodies.as_mut() {
@@ -497,8 +503,9 @@ impl GpuFluid {
         h.t = self.t;
         h.last_residual = self.last.true_relative_residual;
         self.pull_particles()?;
-        // The outputs' indicator reads the host's cover, which the tables grew or left behind.
-        if self.host_tables.is_some() {
+        // The outputs' indicator reads the host's cover, which the tables grew, left behind or
+        // left to the device.
+        if self.host_tables.is_some() || self.host.device_vertices {
             self.host.cover_particles();
         }
         Ok(())
@@ -555,7 +562,7 @@ impl GpuFluid {
         };
         let tables = match self.particle_steps {
             0 => String::new(),
-            n => format!("; the host covered the particles for the preconditioners' tables at {} of {n} steps (again once they moved {} smallest elements), in {:.3} s in all; the device made the block-Jacobi blocks at {} of them{clusters}", self.table_exports, self.settings.table_drift, self.host_table_seconds, self.device_cluster_steps),
+            n => format!("; the host exported the preconditioners' tables at {} of {n} steps (again once the particles moved {} smallest elements), in {:.3} s in all, covering the particles itself at {} of them; the device made the block-Jacobi blocks at {} of them{clusters}", self.table_exports, self.settings.table_drift, self.host_table_seconds, self.host_covers, self.device_cluster_steps),
         };
         format!("f64 iterative refinement (residuals on the {place}) of f32 Uzawa-CG corrections on the pressure (Cahouet–Chabard, its Laplacian by {}{blocks}) with {a} for A; last step {} refinements, {} Uzawa and {} inner PCG iterations{assembly}{tables}", self.laplacian_description(), self.last.refinements, self.last.outer_iterations, self.last.inner_iterations)
     }
@@ -652,37 +659,73 @@ impl GpuFluid {
         Ok(())
     }
 
-    /// `ops` with the blocks the device makes from its cover, where the export left them out
-    /// (`host.device_clusters`): the cover runs here, before the layout lists the blocks, and
-    /// the step's assembly reads that cover. The host makes them where a cluster is beyond the
-    /// device's limits. Also returns the seconds of that cover and of the particle-free
-    /// matrices' upload: the step's own work, run early (not the tables').
+    /// The particles read back and covered on the host, grown by `margin` (the drift its
+    /// tables hold for), so that every element a particle covers until then is in a cluster (a
+    /// block that holds part of a penalized element fails: 20 disks at h ≈ R took 16 times the
+    /// inner iterations).
+    fn cover_on_host(&mut self, margin: f64) -> Result<()> {
+        self.pull_particles()?;
+        self.host.cover_particles_grown(margin);
+        self.host_covers += 1;
+        Ok(())
+    }
+
+    /// `ops` with the tables the device makes from its cover, where the export left them out
+    /// (`host.device_clusters`): the blocks, and with `host.device_vertices` the particle
+    /// vertices (else they are checked against the export's). The cover runs here, before the
+    /// layout lists the blocks, and the step's assembly reads that cover. The host covers the
+    /// particles and makes the blocks where a cluster is beyond the device's limits. Also
+    /// returns the seconds of that cover and of the particle-free matrices' upload: the step's
+    /// own work, run early (not the tables').
     fn with_device_blocks(&mut self, mut ops: crate::cpu::StepOperators) -> Result<(crate::cpu::StepOperators, f64)> {
-        let Some(pen) = ops.penalized.as_ref().filter(|p| self.host.device_clusters && p.covered > 0) else { return Ok((ops, 0.0)) };
+        let Some(pen) = ops.penalized.as_ref().filter(|_| self.host.device_clusters) else { return Ok((ops, 0.0)) };
+        let from_device = self.host.device_vertices;
         let clock = std::time::Instant::now();
         self.upload_base(&ops)?;
         let (gpu, k) = (&self.gpu, &self.kernels);
         let bodies = self.bodies.as_ref().context("a particle scene has device bodies")?;
-        // No drift margin here: the host covered the particles where the device holds them.
-        let covered = cover_on_device(&mut self.cover, gpu, k, &self.host, &self.initial, bodies, (pen.covered, true), ops.mass_factor)?;
+        // No drift margin here. Where the host covered, it did so where the device holds the
+        // particles (the counts must agree); elsewhere its last count only sizes the cover.
+        let covered = cover_on_device(&mut self.cover, gpu, k, &self.host, &self.initial, bodies, (pen.covered, !from_device), ops.mass_factor)?;
         let step_seconds = clock.elapsed().as_secs_f64();
         self.covered_now = Some(covered);
-        let dirichlet = &ops.schur_patch.as_ref().context("the device's blocks go with the device's factorization")?.dirichlet;
-        if !self.cluster_tables.as_ref().is_some_and(|t| t.holds(dirichlet)) {
+        if covered == 0 {
+            return Ok((ops, step_seconds));
+        }
+        let patch = ops.schur_patch.as_ref().context("the device's blocks go with the device's factorization")?;
+        if !self.cluster_tables.as_ref().is_some_and(|t| t.holds(&patch.dirichlet)) {
             let (place_node, node_place) = self.host.nodes_along_x();
             self.cluster_tables = None;
-            self.cluster_tables = Some(DeviceClusterTables::new(gpu, &TablesMesh { tri_nodes: &self.mesh.tri_nodes, dirichlet, place_node, node_place })?);
+            let mesh = TablesMesh { tri_nodes: &self.mesh.tri_nodes, n_vertices: self.np, dirichlet: &patch.dirichlet, place_node, node_place };
+            self.cluster_tables = Some(DeviceClusterTables::new(gpu, &mesh)?);
         }
         let (tables, cover, a) = (self.cluster_tables.as_mut().expect("made above"), self.cover.as_ref().expect("covered above"), &self.base.as_ref().expect("uploaded above").a);
         let max_rows = self.settings.device_block_rows.min(crate::cpu::MAX_BLOCK);
-        let summary = tables.run(gpu, k, &cover.slot_elements, covered, (&a.row_ptr, &a.col_idx), max_rows)?;
+        let summary = tables.run(gpu, k, (&cover.slot_elements, &cover.slot_particle), covered, (&a.row_ptr, &a.col_idx), max_rows)?;
         self.last_cluster_summary = Some((summary, tables.rounds));
+        let vertices = tables.particle_vertices(gpu)?;
+        match from_device {
+            true => ops.mark_particle_vertices(&vertices)?,
+            false => {
+                let listed: Vec<u32> = patch.mass_inverse.iter().map(|p| p[0]).collect();
+                let device: Vec<u32> = vertices.iter().copied().filter(|&i| Some(i) != patch.pinned).collect();
+                if device != listed {
+                    bail!("the device marked {} particle vertices where the host's cover gives {} (step positions in f32 on both)", device.len(), listed.len());
+                }
+            }
+        }
         ops.blocks = match fits(&summary, max_rows) {
             true => {
                 self.device_cluster_steps += 1;
                 tables.blocks(gpu, &summary)?
             }
-            false => self.host.cluster_blocks(dirichlet, &ops.a),
+            false => {
+                if from_device {
+                    self.cover_on_host(0.0)?;
+                }
+                let dirichlet = &ops.schur_patch.as_ref().expect("checked above").dirichlet;
+                self.host.cluster_blocks(dirichlet, &ops.a)
+            }
         };
         Ok((ops, step_seconds))
     }
@@ -790,10 +833,11 @@ impl GpuFluid {
         // The particles' share of A and K, on the device, before anything reads them.
         let slots = match &solve.penalized {
             Some(pen) => {
-                let on_device = self.host.device_cover && pen.covered > 0;
+                let covered_now = self.covered_now.take();
+                let on_device = self.host.device_cover && covered_now.unwrap_or(pen.covered) > 0;
                 let mut covered = pen.covered;
                 if on_device {
-                    covered = match self.covered_now.take() {
+                    covered = match covered_now {
                         Some(c) => c,
                         None => {
                             let bodies = self.bodies.as_ref().context("a particle scene has device bodies")?;
@@ -1113,13 +1157,13 @@ impl Stages for GpuFluid {
             // (its assembly, history load and rigid parts: prepare), and on the host for the
             // preconditioners' tables when those are due.
             self.particle_steps += 1;
-            if !self.host_tables_hold()? {
+            // The device's cover gives every table once the layout says the device makes the
+            // Laplacian (not known before the first export).
+            let h = &self.host;
+            self.host.device_vertices = h.device_clusters && h.device_laplacian && h.laplacian_fits_device() == Some(true);
+            if !self.host.device_vertices && !self.host_tables_hold()? {
                 let clock = std::time::Instant::now();
-                self.pull_particles()?;
-                // Grown by the drift they hold for, so that every element a particle covers
-                // until then is in a cluster (a block that holds part of a penalized element
-                // fails: 20 disks at h ≈ R took 16 times the inner iterations).
-                self.host.cover_particles_grown(self.table_margin());
+                self.cover_on_host(self.table_margin())?;
                 self.host_tables = None;
                 self.bodies.as_ref().expect("a particle scene").mark_tables(&self.gpu);
                 self.host_table_seconds += clock.elapsed().as_secs_f64();
