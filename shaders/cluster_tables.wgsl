@@ -12,14 +12,16 @@
 // the host's order.
 //
 // Beside the blocks, the particle vertices of the Cahouet–Chabard tables: the pressure
-// vertices of the covered elements a particle holds some of (vertex_marks), one bit each.
+// vertices of the covered elements a particle holds some of (vertex_marks), one bit each; and
+// the block each one's Schur block joins (vertex_owners): the block holding most of its B
+// row's unknowns, ties to the first (gpu::cluster_twins::pressure_blocks).
 
 struct Tables {
     n_slots: u32,
     n_nodes: u32,
-    // Words of the vertex bits (32 pressure vertices each).
+    // Words of the vertex bits (32 pressure vertices each), and the pressure vertices.
     n_vertex_words: u32,
-    pad: u32,
+    n_vertices: u32,
 }
 
 const NONE: u32 = 0xffffffffu;
@@ -58,6 +60,11 @@ const MAX_NODES: u32 = 2048u;
 @group(0) @binding(26) var<storage, read_write> vertex_bits: array<atomic<u32>>;
 // Per slot: whether a particle holds some of the element (the cover's slot_particle).
 @group(0) @binding(27) var<storage, read> slot_particle: array<u32>;
+// B's structure (pressure rows, velocity unknowns as columns), and per pressure vertex the
+// block its Schur block joins (vertex_owners).
+@group(0) @binding(28) var<storage, read> b_row_ptr: array<u32>;
+@group(0) @binding(29) var<storage, read> b_col_idx: array<u32>;
+@group(0) @binding(30) var<storage, read_write> vertex_block: array<u32>;
 
 var<workgroup> keys: array<u32, 2048>;
 var<workgroup> sums: array<u32, 256>;
@@ -304,4 +311,45 @@ fn tables_summary(@builtin(local_invocation_id) l: vec3<u32>) {
         summary[3] = keys[0];
         summary[4] = keys[256];
     }
+}
+
+// The block of velocity unknown k (its cluster), NONE where it is in none (a Dirichlet row or
+// an uncovered node).
+fn unknown_block(k: u32) -> u32 {
+    let a = k % tp.n_nodes;
+    if ((node_free[a] & (1u << (k / tp.n_nodes))) == 0u) {
+        return NONE;
+    }
+    return node_cluster[a];
+}
+
+// One invocation per pressure vertex: a marked one's block, the most frequent among its B
+// row's unknowns (ties: the smallest); NONE for the others and where no unknown has a block.
+@compute @workgroup_size(64)
+fn vertex_owners(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
+    let i = index(g, w);
+    if (i >= tp.n_vertices) {
+        return;
+    }
+    var best = NONE;
+    var best_count = 0u;
+    if ((atomicLoad(&vertex_bits[i / 32u]) & (1u << (i % 32u))) != 0u) {
+        let start = b_row_ptr[i];
+        let end = b_row_ptr[i + 1u];
+        for (var e = start; e < end; e++) {
+            let key = unknown_block(b_col_idx[e]);
+            if (key == NONE) {
+                continue;
+            }
+            var count = 0u;
+            for (var f = start; f < end; f++) {
+                count += u32(unknown_block(b_col_idx[f]) == key);
+            }
+            if (count > best_count || (count == best_count && key < best)) {
+                best = key;
+                best_count = count;
+            }
+        }
+    }
+    vertex_block[i] = best;
 }

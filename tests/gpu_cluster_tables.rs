@@ -1,13 +1,17 @@
 //! The block-Jacobi blocks made on the device (cluster_tables.wgsl) against their CPU twins
 //! (integer for integer), and the twins against the host's blocks (cpu/blocks.rs): the same
 //! clusters in the same order, the same unknowns in the same order, the same bands; and the
-//! particle vertices they mark against those of the host's Cahouet–Chabard tables.
+//! particle vertices they mark, with the blocks their Schur blocks join, against those of the
+//! host's Cahouet–Chabard tables and block listing.
 
 mod common;
 
 use pipeflow::cpu::{Block, CpuFluid, MAX_BLOCK};
-use pipeflow::gpu::cluster_tables::{fits, node_free, DeviceClusterTables, TablesMesh};
-use pipeflow::gpu::cluster_tables_twins::{cluster_tables, marked_vertices, TablesInputs};
+use pipeflow::gpu::cluster_tables::{fits, node_free, DeviceClusterTables, Structures, TablesMesh};
+use pipeflow::gpu::cluster::{dof_tables, MAX_SCHUR_BLOCK};
+use pipeflow::gpu::cluster_tables_twins::{cluster_tables, marked_vertices, TablesInputs, NONE};
+use pipeflow::gpu::cluster_twins::{pressure_blocks, pressure_blocks_of, vertex_blocks};
+use pipeflow::gpu::twins::BlockTables;
 use pipeflow::gpu::Kernels;
 use pipeflow::scene::Scene;
 use std::path::Path;
@@ -23,7 +27,8 @@ fn scenes() -> Vec<(&'static str, CpuFluid)> {
         .collect()
 }
 
-/// The host's inputs: covered elements, element nodes, free unknowns, places, A's structure.
+/// The host's inputs: covered elements, element nodes, free unknowns, places, A's and B's
+/// structures; and the export's Schur patch.
 struct Inputs {
     slots: Vec<u32>,
     held: Vec<u32>,
@@ -31,9 +36,13 @@ struct Inputs {
     dirichlet: Vec<bool>,
     free: Vec<u32>,
     a: pipeflow::cpu::Csr32,
+    b: pipeflow::cpu::Csr32,
+    patch: pipeflow::cpu::SchurPatch,
 }
 
-fn inputs(f: &CpuFluid) -> Inputs {
+fn inputs(f: &mut CpuFluid) -> Inputs {
+    f.device_blocks = true;
+    let ops = f.step_operators(1).unwrap();
     let (a, _) = f.velocity_operator();
     let dirichlet = f.dirichlet_rows(f.t);
     Inputs {
@@ -43,12 +52,14 @@ fn inputs(f: &CpuFluid) -> Inputs {
         free: node_free(&dirichlet),
         dirichlet,
         a,
+        b: (*ops.b).clone(),
+        patch: ops.schur_patch.unwrap(),
     }
 }
 
 fn twin_inputs<'a>(f: &'a CpuFluid, i: &'a Inputs) -> TablesInputs<'a> {
     let (order, place) = f.nodes_along_x();
-    TablesInputs { slot_elements: &i.slots, slot_particle: &i.held, tri_nodes: &i.tri_nodes, n_vertices: f.space.n_vertices, node_free: &i.free, node_place: place, place_node: order, a_row_ptr: &i.a.row_ptr, a_col_idx: &i.a.col_idx }
+    TablesInputs { slot_elements: &i.slots, slot_particle: &i.held, tri_nodes: &i.tri_nodes, n_vertices: f.space.n_vertices, node_free: &i.free, node_place: place, place_node: order, a_row_ptr: &i.a.row_ptr, a_col_idx: &i.a.col_idx, b_row_ptr: &i.b.row_ptr, b_col_idx: &i.b.col_idx }
 }
 
 fn same_blocks(name: &str, ours: &[Block], host: &[Block]) {
@@ -62,7 +73,7 @@ fn same_blocks(name: &str, ours: &[Block], host: &[Block]) {
 #[test]
 fn the_twins_make_the_hosts_blocks() {
     for (name, mut f) in scenes() {
-        let i = inputs(&f);
+        let i = inputs(&mut f);
         let tables = cluster_tables(&twin_inputs(&f, &i));
         let host = f.cluster_blocks(&i.dirichlet, &i.a);
         assert!(fits(&tables.summary, MAX_BLOCK), "{name}: {:?}", tables.summary);
@@ -75,12 +86,21 @@ fn the_twins_make_the_hosts_blocks() {
         assert!(i.slots.iter().any(|&t| f.space.elements[t as usize].iter().any(|&a| i.dirichlet[a])) || name == "settling");
         // The marked vertices are the export's particle vertices (where 1/ŝ goes), with the
         // pinned one, which the export leaves out.
-        f.device_blocks = true;
-        let ops = f.step_operators(1).unwrap();
-        let patch = ops.schur_patch.as_ref().unwrap();
+        let patch = &i.patch;
         let exported: Vec<u32> = patch.mass_inverse.iter().map(|p| p[0]).collect();
         let marked: Vec<u32> = marked_vertices(&tables.vertex_bits).into_iter().filter(|&v| Some(v) != patch.pinned).collect();
         assert!(!exported.is_empty() && marked == exported, "{name}: {} marked vertices, {} exported", marked.len(), exported.len());
+        // Their blocks are the listing's, in one group and in one per block, and so are the Schur blocks.
+        for bytes in [u64::MAX, 4 * (host[0].dofs.len() as u64).pow(2) + 1] {
+            let groups = BlockTables::groups(&host, bytes);
+            let (dof_group, dof_row) = dof_tables(&groups, &i.dirichlet);
+            let listed = vertex_blocks(&i.b, &exported, &groups, &dof_group, &dof_row);
+            let ours: Vec<u32> = exported.iter().map(|&v| tables.vertex_block[v as usize]).collect();
+            assert!(ours == listed && listed.iter().all(|&o| o != NONE), "{name}, {} group(s): the vertices' blocks", groups.len());
+            let (x, y) = (pressure_blocks_of(&exported, &ours, MAX_SCHUR_BLOCK, usize::MAX), pressure_blocks(&i.b, &exported, &groups, &dof_group, &dof_row, MAX_SCHUR_BLOCK, usize::MAX));
+            assert!(x.block_start == y.block_start && x.block_dofs == y.block_dofs && x.block_start.len() > 1, "{name}: the Schur blocks");
+        }
+        assert!((0..f.space.n_vertices).all(|v| (tables.vertex_block[v] == NONE) == (tables.vertex_bits[v / 32] & (1 << (v % 32)) == 0)), "{name}: a block for the marked vertices only");
     }
 }
 
@@ -88,24 +108,25 @@ fn the_twins_make_the_hosts_blocks() {
 fn the_device_tables_match_their_twins() {
     let Some(gpu) = common::gpu_or_skip() else { return };
     let k = Kernels::new(&gpu).unwrap();
-    for (name, f) in scenes() {
-        let i = inputs(&f);
+    for (name, mut f) in scenes() {
+        let i = inputs(&mut f);
         let twin = cluster_tables(&twin_inputs(&f, &i));
         let (order, place) = f.nodes_along_x();
         let (tri_nodes, row_ptr, col_idx) = (gpu.upload("tri nodes", &i.tri_nodes).unwrap(), gpu.upload("row ptr", &i.a.row_ptr).unwrap(), gpu.upload("col idx", &i.a.col_idx).unwrap());
+        let b = (gpu.upload("b row ptr", &i.b.row_ptr).unwrap(), gpu.upload("b col idx", &i.b.col_idx).unwrap());
         let mesh = TablesMesh { tri_nodes: &tri_nodes, n_vertices: f.space.n_vertices, dirichlet: &i.dirichlet, place_node: order, node_place: place };
         let mut device = DeviceClusterTables::new(&gpu, &mesh).unwrap();
         let (slots, held) = (gpu.upload("slots", &i.slots).unwrap(), gpu.upload("held", &i.held).unwrap());
         // Twice: the second run starts from the first one's buffers, which it must clear.
         for _ in 0..2 {
-            let summary = device.run(&gpu, &k, (&slots, &held), i.slots.len(), (&row_ptr, &col_idx), MAX_BLOCK).unwrap();
+            let summary = device.run(&gpu, &k, (&slots, &held), i.slots.len(), Structures { a: (&row_ptr, &col_idx), b: (&b.0, &b.1) }, MAX_BLOCK).unwrap();
             assert_eq!(summary, twin.summary, "{name}");
             assert_eq!(device.read(&gpu, i.slots.len(), &summary).unwrap(), twin, "{name}");
             same_blocks(name, &device.blocks(&gpu, &summary).unwrap(), &twin.blocks());
         }
         // A cluster above the caller's block is left to the host: the summary says so.
         let largest = twin.summary[4] as usize;
-        let summary = device.run(&gpu, &k, (&slots, &held), i.slots.len(), (&row_ptr, &col_idx), largest - 1).unwrap();
+        let summary = device.run(&gpu, &k, (&slots, &held), i.slots.len(), Structures { a: (&row_ptr, &col_idx), b: (&b.0, &b.1) }, largest - 1).unwrap();
         assert!(!fits(&summary, largest - 1) && summary == twin.summary, "{name}: {summary:?}");
     }
 }

@@ -177,7 +177,7 @@ const HARDWARE_BINDING_BYTES: u64 = 2 << 30;
 /// the export a device with SHADER_F64 asks for (it covers, assembles, factorizes, makes the
 /// Laplacian, the blocks and the particle vertices): the export of the step's operators and
 /// tables, and the listing of the blocks for the device (BlockListing). The host's cover, its
-/// blocks and its particle vertices, untimed, stand in for the device's. Best of three, after
+/// blocks, its particle vertices and their blocks, untimed, stand in for the device's. Best of three, after
 /// a first export that makes the particle-free matrix.
 fn host_share_point(count: usize) -> Result<ScalePoint> {
     let mut host = CpuFluid::new(pipe_scene(count)?.problem)?;
@@ -203,13 +203,28 @@ fn host_share_point(count: usize) -> Result<ScalePoint> {
         anyhow::ensure!(ops.blocks.is_empty(), "the export left the blocks to the device");
         let dirichlet = &ops.schur_patch.as_ref().expect("exported for the device's blocks").dirichlet;
         let blocks = host.cluster_blocks(dirichlet, &ops.a);
-        ops.mark_particle_vertices(&particle_vertices(&host))?;
+        let vertices = particle_vertices(&host);
+        ops.mark_particle_vertices(&vertices)?;
+        let patch = ops.schur_patch.as_mut().expect("exported for the device's blocks");
+        patch.vertex_blocks = Some(vertex_blocks(&ops.b, &vertices, &blocks, &patch.dirichlet));
         let t = Instant::now();
         let listing = BlockListing::new(&blocks, &ops.b, ops.schur_patch.as_ref(), true, &[], HARDWARE_BINDING_BYTES);
         keep("block_listing", t);
         anyhow::ensure!(!listing.groups.is_empty(), "{count} disks: the export has no blocks");
     }
     Ok(ScalePoint { particles: count, unknowns: host.n_dofs(), seconds, device_peak_bytes: None })
+}
+
+/// Per pressure vertex the block its Schur block joins (the device's vertex_owners), from the
+/// host's blocks.
+fn vertex_blocks(b: &crate::cpu::Csr32, vertices: &[u32], blocks: &[crate::cpu::Block], dirichlet: &[bool]) -> Vec<u32> {
+    let groups = crate::gpu::twins::BlockTables::groups(blocks, u64::MAX);
+    let (dof_group, dof_row) = crate::gpu::cluster::dof_tables(&groups, dirichlet);
+    let mut out = vec![crate::gpu::cluster_tables_twins::NONE; b.n_rows()];
+    for (&v, o) in vertices.iter().zip(crate::gpu::cluster_twins::vertex_blocks(b, vertices, &groups, &dof_group, &dof_row)) {
+        out[v as usize] = o;
+    }
+    out
 }
 
 /// The pressure vertices of the host's covered elements that a particle holds some of (the

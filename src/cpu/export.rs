@@ -239,6 +239,9 @@ pub struct SchurPatch {
     pub dirichlet: Vec<bool>,
     /// The pinned pressure vertex (p = 0 there: never a particle vertex).
     pub pinned: Option<u32>,
+    /// Per pressure vertex the velocity block its Schur block joins (NONE: none), where the
+    /// device made the blocks and found them (gpu::cluster_tables); else the listing finds them.
+    pub vertex_blocks: Option<Vec<u32>>,
     /// Pressure vertices touching an element an obstacle covers part of (none of the above):
     /// the device's Schur blocks cover them too.
     pub obstacle_vertices: Vec<u32>,

@@ -120,7 +120,16 @@ impl BlockListing {
         let pressure = match (patch, &dofs) {
             (Some(patch), Some((dof_group, dof_row))) if schur_blocks => {
                 let vertices: Vec<u32> = patch.mass_inverse.iter().map(|p| p[0]).chain(patch.obstacle_vertices.iter().copied()).collect();
-                Some(super::cluster_twins::pressure_blocks(b, &vertices, &groups, dof_group, dof_row, MAX_SCHUR_BLOCK, (max_bytes / 4) as usize))
+                let max_entries = (max_bytes / 4) as usize;
+                Some(match &patch.vertex_blocks {
+                    // The device's owners cover the particle vertices (there are no obstacles
+                    // where it makes the blocks).
+                    Some(owners) if patch.obstacle_vertices.is_empty() && !groups.is_empty() => {
+                        let owners: Vec<u32> = vertices.iter().map(|&v| owners[v as usize]).collect();
+                        super::cluster_twins::pressure_blocks_of(&vertices, &owners, MAX_SCHUR_BLOCK, max_entries)
+                    }
+                    _ => super::cluster_twins::pressure_blocks(b, &vertices, &groups, dof_group, dof_row, MAX_SCHUR_BLOCK, max_entries),
+                })
             }
             (None, _) if schur_blocks && !host_pressure.is_empty() => Some(host_pressure_tables(host_pressure, max_bytes)),
             _ => None,

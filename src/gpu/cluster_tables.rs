@@ -24,7 +24,7 @@ struct Tables {
     n_slots: u32,
     n_nodes: u32,
     n_vertex_words: u32,
-    pad: u32,
+    n_vertices: u32,
 }
 
 /// What the kernels read that is fixed for a mesh and its Dirichlet rows.
@@ -37,6 +37,13 @@ pub struct TablesMesh<'a> {
     /// The nodes in order along x, and each node's place in it.
     pub place_node: &'a [u32],
     pub node_place: &'a [u32],
+}
+
+/// The structures (row pointers, columns) the kernels read: A's for the bands, B's for the
+/// vertices' blocks.
+pub struct Structures<'a> {
+    pub a: (&'a wgpu::Buffer, &'a wgpu::Buffer),
+    pub b: (&'a wgpu::Buffer, &'a wgpu::Buffer),
 }
 
 /// Per velocity node bit 0 (x) and bit 1 (y) where the unknown is free.
@@ -65,6 +72,7 @@ pub struct DeviceClusterTables {
     summary: wgpu::Buffer,
     n_vertices: usize,
     vertex_bits: wgpu::Buffer,
+    vertex_block: wgpu::Buffer,
     staging: wgpu::Buffer,
     slots: Option<SlotBuffers>,
     /// label_spread rounds of the last run (a multiple of the batch).
@@ -133,6 +141,7 @@ impl DeviceClusterTables {
                 summary: gpu.zeros("cluster summary", 32)?,
                 n_vertices: mesh.n_vertices,
                 vertex_bits: gpu.zeros("particle vertex bits", 4 * mesh.n_vertices.div_ceil(32).max(1) as u64)?,
+                vertex_block: gpu.zeros("particle vertex blocks", 4 * mesh.n_vertices.max(1) as u64)?,
                 staging: gpu.staging(32),
                 slots: None,
                 rounds: 0,
@@ -146,20 +155,21 @@ impl DeviceClusterTables {
     }
 
     /// Marks the pressure vertices of the `n_slots` covered elements of `slot_elements` (in
-    /// element order) that a particle holds some of (`slot_particle`), and clusters those
-    /// elements; where
-    /// every cluster has at most MAX_NODES nodes and `max_rows` rows, orders them and writes
-    /// their bands in `a`'s structure (row pointers, columns). Returns the summary: clusters,
+    /// element order) that a particle holds some of (`slot_particle`), clusters those
+    /// elements and gives each marked vertex its block from `b`'s structure (row pointers,
+    /// columns); where every cluster has at most MAX_NODES nodes and `max_rows` rows, orders
+    /// them and writes their bands in `a`'s structure. Returns the summary: clusters,
     /// covered nodes, rows, the largest cluster's nodes and rows (the blocks are made only
     /// where `fits`).
-    pub fn run(&mut self, gpu: &Gpu, k: &Kernels, (slot_elements, slot_particle): (&wgpu::Buffer, &wgpu::Buffer), n_slots: usize, (a_row_ptr, a_col_idx): (&wgpu::Buffer, &wgpu::Buffer), max_rows: usize) -> Result<[u32; 5]> {
+    pub fn run(&mut self, gpu: &Gpu, k: &Kernels, (slot_elements, slot_particle): (&wgpu::Buffer, &wgpu::Buffer), n_slots: usize, structures: Structures, max_rows: usize) -> Result<[u32; 5]> {
+        let Structures { a: (a_row_ptr, a_col_idx), b: (b_row_ptr, b_col_idx) } = structures;
         if self.slots.as_ref().is_none_or(|s| s.capacity < n_slots) {
             self.slots = None;
             self.slots = Some(gpu.outside_step(|| SlotBuffers::new(gpu, n_slots + n_slots / 4 + 64, self.n_nodes))?);
         }
         let s = self.slots.as_ref().expect("made above");
         let words = self.n_vertices.div_ceil(32);
-        let uniform = gpu.uniform("cluster tables", &Tables { n_slots: n_slots as u32, n_nodes: self.n_nodes as u32, n_vertex_words: words as u32, pad: 0 });
+        let uniform = gpu.uniform("cluster tables", &Tables { n_slots: n_slots as u32, n_nodes: self.n_nodes as u32, n_vertex_words: words as u32, n_vertices: self.n_vertices as u32 });
         let d = |entry: &'static str, items: usize, binds: &[(u32, &wgpu::Buffer)]| {
             let mut all = vec![(0, &uniform)];
             all.extend_from_slice(binds);
@@ -192,6 +202,7 @@ impl DeviceClusterTables {
             d("node_clusters", nn, &[(5, &self.node_free), (8, &s.slot_label), (9, &self.node_label), (12, &s.cluster_index), (13, &self.node_cluster), (14, &s.cluster_nodes), (15, &s.cluster_rows)]),
             scan(gpu, k, n_slots, &s.cluster_nodes, &s.node_start),
             scan(gpu, k, n_slots, &s.cluster_rows, &s.block_start),
+            d("vertex_owners", self.n_vertices, &[(5, &self.node_free), (13, &self.node_cluster), (26, &self.vertex_bits), (28, b_row_ptr), (29, b_col_idx), (30, &self.vertex_block)]),
             Dispatch { groups: (1, 1), ..d("tables_summary", 1, &[(12, &s.cluster_index), (14, &s.cluster_nodes), (15, &s.cluster_rows), (16, &s.node_start), (17, &s.block_start), (25, &self.summary)]) },
         ];
         self.rounds = rounds;
@@ -227,6 +238,11 @@ impl DeviceClusterTables {
         Ok(marked_vertices(&gpu.read(&self.vertex_bits, self.n_vertices.div_ceil(32))?))
     }
 
+    /// After a `run`: each pressure vertex's block for its Schur block (NONE: none).
+    pub fn vertex_blocks(&self, gpu: &Gpu) -> Result<Vec<u32>> {
+        gpu.read(&self.vertex_block, self.n_vertices)
+    }
+
     /// After a `run` over `n_slots` whose summary fits: everything the twins compare.
     pub fn read(&self, gpu: &Gpu, n_slots: usize, summary: &[u32; 5]) -> Result<ClusterTables> {
         let s = self.slots.as_ref().expect("run first");
@@ -243,6 +259,7 @@ impl DeviceClusterTables {
             block_band: gpu.read(&s.block_band, clusters)?,
             summary: *summary,
             vertex_bits: gpu.read(&self.vertex_bits, self.n_vertices.div_ceil(32))?,
+            vertex_block: self.vertex_blocks(gpu)?,
         })
     }
 }

@@ -10,7 +10,7 @@ pub const MAX_NODES: usize = 2048;
 /// What the kernels read: the covered elements in element order (the cover's slots), the P2
 /// nodes of every element (vertices first, numbered as the pressure vertices), the pressure
 /// vertices' count, each node's free unknowns (bit 0: x, bit 1: y), the nodes' places along x
-/// and its inverse, and A's structure.
+/// and its inverse, and A's and B's structures.
 pub struct TablesInputs<'a> {
     pub slot_elements: &'a [u32],
     /// Per slot: 1 where a particle holds some of the element (χ > 0 somewhere in it).
@@ -22,6 +22,8 @@ pub struct TablesInputs<'a> {
     pub place_node: &'a [u32],
     pub a_row_ptr: &'a [u32],
     pub a_col_idx: &'a [u32],
+    pub b_row_ptr: &'a [u32],
+    pub b_col_idx: &'a [u32],
 }
 
 impl TablesInputs<'_> {
@@ -44,8 +46,9 @@ pub struct ClusterTables {
     pub block_band: Vec<u32>,
     /// Clusters, covered nodes, rows, the largest cluster's nodes and its rows.
     pub summary: [u32; 5],
-    /// vertex_marks' bits.
+    /// vertex_marks' bits, and vertex_owners' block per pressure vertex.
     pub vertex_bits: Vec<u32>,
+    pub vertex_block: Vec<u32>,
 }
 
 impl ClusterTables {
@@ -105,6 +108,27 @@ pub fn vertex_marks(slot_elements: &[u32], slot_particle: &[u32], tri_nodes: &[u
 /// The vertices whose bits are set, in increasing order.
 pub fn marked_vertices(bits: &[u32]) -> Vec<u32> {
     bits.iter().enumerate().flat_map(|(w, &b)| (0..32u32).filter(move |i| b & (1 << i) != 0).map(move |i| 32 * w as u32 + i)).collect()
+}
+
+/// Per pressure vertex, a marked one's block: the most frequent cluster among its B row's
+/// unknowns that are in one (ties: the smallest); NONE elsewhere.
+pub fn vertex_owners(inp: &TablesInputs, node_cluster: &[u32], vertex_bits: &[u32]) -> Vec<u32> {
+    let nn = inp.n_nodes();
+    let block = |k: u32| {
+        let a = k as usize % nn;
+        if inp.node_free[a] & (1 << (k as usize / nn)) == 0 { NONE } else { node_cluster[a] }
+    };
+    let mut keys = Vec::new();
+    (0..inp.n_vertices)
+        .map(|i| {
+            if vertex_bits[i / 32] & (1 << (i % 32)) == 0 {
+                return NONE;
+            }
+            keys.clear();
+            keys.extend(inp.b_col_idx[inp.b_row_ptr[i] as usize..inp.b_row_ptr[i + 1] as usize].iter().map(|&k| block(k)).filter(|&c| c != NONE));
+            super::cluster_twins::most_common(&mut keys).unwrap_or(NONE)
+        })
+        .collect()
 }
 
 pub fn label_roots(slot_label: &[u32]) -> Vec<u32> {
@@ -201,5 +225,6 @@ pub fn cluster_tables(inp: &TablesInputs) -> ClusterTables {
         false => vec![0; n_clusters],
     };
     let vertex_bits = vertex_marks(inp.slot_elements, inp.slot_particle, inp.tri_nodes, inp.n_vertices);
-    ClusterTables { slot_label, node_cluster, node_start, block_start, node_local, block_dofs, row_block, row_local, block_band, summary, vertex_bits }
+    let vertex_block = vertex_owners(inp, &node_cluster, &vertex_bits);
+    ClusterTables { slot_label, node_cluster, node_start, block_start, node_local, block_dofs, row_block, row_local, block_band, summary, vertex_bits, vertex_block }
 }

@@ -115,6 +115,8 @@ pub fn cluster_inverse(row_ptr: &[u32], col_idx: &[u32], values: &[f32], dofs: &
 }
 
 /// Marks of schur.wgsl's per-unknown group table: outside every block, or a Dirichlet row.
+use super::cluster_tables_twins::NONE;
+
 pub const NO_GROUP: u32 = u32::MAX;
 pub const DIRICHLET: u32 = u32::MAX - 1;
 
@@ -178,21 +180,38 @@ pub fn schur_patch(s_hat: &[f32], pairs: &[[u32; 2]], invert: bool, out: &mut [f
     }
 }
 
-/// The Schur blocks' pressure blocks: each particle vertex joins the velocity block (over all
-/// groups, as (group, block)) holding most of its B row's unknowns (ties: the first); blocks of
+/// The Schur blocks' pressure blocks: each particle vertex joins the velocity block (numbered
+/// over all groups in order) holding most of its B row's unknowns (ties: the first); blocks of
 /// more than `max_rows` vertices keep the diagonal ŝ, and so do those past `max_entries` in all.
 /// As BlockTables over pressure rows (inverses empty: the device writes them).
 pub fn pressure_blocks(b: &crate::cpu::Csr32, particle_vertices: &[u32], groups: &[super::twins::BlockTables], dof_group: &[u32], dof_row: &[u32], max_rows: usize, max_entries: usize) -> super::twins::BlockTables {
-    // (owner, vertex), sorted by owner (stable: each block's vertices in the given order).
-    let mut owned: Vec<((u32, u32), u32)> = Vec::with_capacity(particle_vertices.len());
+    let owners = vertex_blocks(b, particle_vertices, groups, dof_group, dof_row);
+    pressure_blocks_of(particle_vertices, &owners, max_rows, max_entries)
+}
+
+/// Each vertex's velocity block for its Schur block (pressure_blocks), NONE where its B row
+/// meets no block: blocks numbered over all groups in order.
+pub fn vertex_blocks(b: &crate::cpu::Csr32, vertices: &[u32], groups: &[super::twins::BlockTables], dof_group: &[u32], dof_row: &[u32]) -> Vec<u32> {
+    let first_block: Vec<u32> = groups.iter().scan(0u32, |n, t| {
+        let first = *n;
+        *n += t.block_band.len() as u32;
+        Some(first)
+    }).collect();
     let mut keys = Vec::new();
-    for &i in particle_vertices {
-        keys.clear();
-        keys.extend((b.row_ptr[i as usize] as usize..b.row_ptr[i as usize + 1] as usize).map(|e| b.col_idx[e] as usize).filter(|&k| (dof_group[k] as usize) < groups.len()).map(|k| (dof_group[k], groups[dof_group[k] as usize].row_block[dof_row[k] as usize])));
-        if let Some(owner) = most_common(&mut keys) {
-            owned.push((owner, i));
-        }
-    }
+    vertices
+        .iter()
+        .map(|&i| {
+            keys.clear();
+            keys.extend((b.row_ptr[i as usize] as usize..b.row_ptr[i as usize + 1] as usize).map(|e| b.col_idx[e] as usize).filter(|&k| (dof_group[k] as usize) < groups.len()).map(|k| first_block[dof_group[k] as usize] + groups[dof_group[k] as usize].row_block[dof_row[k] as usize]));
+            most_common(&mut keys).unwrap_or(NONE)
+        })
+        .collect()
+}
+
+/// pressure_blocks from each vertex's block (`owners`, in `vertices`' order; NONE: none).
+pub fn pressure_blocks_of(vertices: &[u32], owners: &[u32], max_rows: usize, max_entries: usize) -> super::twins::BlockTables {
+    // (owner, vertex), sorted by owner (stable: each block's vertices in the given order).
+    let mut owned: Vec<(u32, u32)> = owners.iter().zip(vertices).filter(|(&o, _)| o != NONE).map(|(&o, &i)| (o, i)).collect();
     owned.sort_by_key(|e| e.0);
     let mut blocks = Vec::new();
     let mut entries = 0;

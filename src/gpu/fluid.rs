@@ -21,7 +21,7 @@ use super::backflow::DeviceBackflow;
 use super::bodies::{DeviceBodies, RigidParts};
 use super::cover::{CoverParticles, CoverSetup, DeviceCover};
 use super::cluster::{ClusterLayout, DeviceSchur};
-use super::cluster_tables::{fits, DeviceClusterTables, TablesMesh};
+use super::cluster_tables::{fits, DeviceClusterTables, Structures, TablesMesh};
 use super::contact::DeviceProjection;
 use super::kernels::Dispatch;
 use super::laplacian::{DeviceLaplacian, LaplacianTargets};
@@ -701,7 +701,8 @@ impl GpuFluid {
         }
         let (tables, cover, a) = (self.cluster_tables.as_mut().expect("made above"), self.cover.as_ref().expect("covered above"), &self.base.as_ref().expect("uploaded above").a);
         let max_rows = self.settings.device_block_rows.min(crate::cpu::MAX_BLOCK);
-        let summary = tables.run(gpu, k, (&cover.slot_elements, &cover.slot_particle), covered, (&a.row_ptr, &a.col_idx), max_rows)?;
+        let b = &self.base.as_ref().expect("uploaded above").b;
+        let summary = tables.run(gpu, k, (&cover.slot_elements, &cover.slot_particle), covered, Structures { a: (&a.row_ptr, &a.col_idx), b: (&b.row_ptr, &b.col_idx) }, max_rows)?;
         self.last_cluster_summary = Some((summary, tables.rounds));
         let vertices = tables.particle_vertices(gpu)?;
         match from_device {
@@ -717,6 +718,7 @@ impl GpuFluid {
         ops.blocks = match fits(&summary, max_rows) {
             true => {
                 self.device_cluster_steps += 1;
+                ops.schur_patch.as_mut().expect("checked above").vertex_blocks = Some(tables.vertex_blocks(gpu)?);
                 tables.blocks(gpu, &summary)?
             }
             false => {

@@ -18,7 +18,7 @@ pub const SHADERS: [(&str, &str, &[&str]); 15] = [
     (
         "cluster_tables",
         concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/cluster_tables.wgsl")),
-        &["tables_clear", "label_init", "label_spread", "label_roots", "node_clusters", "node_scatter", "cluster_order", "block_bands", "tables_summary", "vertex_marks"],
+        &["tables_clear", "label_init", "label_spread", "label_roots", "node_clusters", "node_scatter", "cluster_order", "block_bands", "tables_summary", "vertex_marks", "vertex_owners"],
     ),
     ("multigrid", include_str!("../../shaders/multigrid.wgsl"), &["jacobi_sweep", "l1_inverse", "galerkin_product", "coarse_invert", "dense_matvec"]),
     ("schur", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/schur.wgsl")), &["schur_jacobi", "schur_blocks", "schur_patch", "schur_pair_jacobi", "schur_pair_blocks", "schur_pair_invert", "schur_pair_symmetrize"]),
