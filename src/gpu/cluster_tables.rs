@@ -156,9 +156,9 @@ impl DeviceClusterTables {
 
     /// Marks the pressure vertices of the `n_slots` covered elements of `slot_elements` (in
     /// element order) that a particle holds some of (`slot_particle`), clusters those
-    /// elements and gives each marked vertex its block from `b`'s structure (row pointers,
-    /// columns); where every cluster has at most MAX_NODES nodes and `max_rows` rows, orders
-    /// them and writes their bands in `a`'s structure. Returns the summary: clusters,
+    /// elements; where every cluster has at most MAX_NODES nodes and `max_rows` rows, orders
+    /// them, writes their bands in `a`'s structure (row pointers, columns) and gives each
+    /// marked vertex its block from `b`'s structure. Returns the summary: clusters,
     /// covered nodes, rows, the largest cluster's nodes and rows (the blocks are made only
     /// where `fits`).
     pub fn run(&mut self, gpu: &Gpu, k: &Kernels, (slot_elements, slot_particle): (&wgpu::Buffer, &wgpu::Buffer), n_slots: usize, structures: Structures, max_rows: usize) -> Result<[u32; 5]> {
@@ -202,7 +202,6 @@ impl DeviceClusterTables {
             d("node_clusters", nn, &[(5, &self.node_free), (8, &s.slot_label), (9, &self.node_label), (12, &s.cluster_index), (13, &self.node_cluster), (14, &s.cluster_nodes), (15, &s.cluster_rows)]),
             scan(gpu, k, n_slots, &s.cluster_nodes, &s.node_start),
             scan(gpu, k, n_slots, &s.cluster_rows, &s.block_start),
-            d("vertex_owners", self.n_vertices, &[(5, &self.node_free), (13, &self.node_cluster), (26, &self.vertex_bits), (28, b_row_ptr), (29, b_col_idx), (30, &self.vertex_block)]),
             Dispatch { groups: (1, 1), ..d("tables_summary", 1, &[(12, &s.cluster_index), (14, &s.cluster_nodes), (15, &s.cluster_rows), (16, &s.node_start), (17, &s.block_start), (25, &self.summary)]) },
         ];
         self.rounds = rounds;
@@ -219,6 +218,8 @@ impl DeviceClusterTables {
                 ..d("cluster_order", 1, &[(3, &self.place_node), (5, &self.node_free), (12, &s.cluster_index), (16, &s.node_start), (17, &s.block_start), (19, &s.cluster_places), (20, &self.node_local), (21, &s.block_dofs), (22, &s.row_block), (23, &s.row_local)])
             },
             d("block_bands", rows, &[(5, &self.node_free), (6, a_row_ptr), (7, a_col_idx), (13, &self.node_cluster), (20, &self.node_local), (21, &s.block_dofs), (22, &s.row_block), (23, &s.row_local), (24, &s.block_band), (25, &self.summary)]),
+            // The Schur blocks join the device's blocks: only where it makes them.
+            d("vertex_owners", self.n_vertices, &[(5, &self.node_free), (13, &self.node_cluster), (26, &self.vertex_bits), (28, b_row_ptr), (29, b_col_idx), (30, &self.vertex_block)]),
         ];
         run(gpu, k, &[&order]);
         Ok(summary)
@@ -235,10 +236,15 @@ impl DeviceClusterTables {
     /// After a `run`: the particle vertices, in increasing order (their bits read back, one
     /// per vertex).
     pub fn particle_vertices(&self, gpu: &Gpu) -> Result<Vec<u32>> {
-        Ok(marked_vertices(&gpu.read(&self.vertex_bits, self.n_vertices.div_ceil(32))?))
+        Ok(marked_vertices(&self.read_vertex_bits(gpu)?))
     }
 
-    /// After a `run`: each pressure vertex's block for its Schur block (NONE: none).
+    fn read_vertex_bits(&self, gpu: &Gpu) -> Result<Vec<u32>> {
+        gpu.read(&self.vertex_bits, self.n_vertices.div_ceil(32))
+    }
+
+    /// After a `run` whose summary fits: each pressure vertex's block for its Schur block
+    /// (NONE: none).
     pub fn vertex_blocks(&self, gpu: &Gpu) -> Result<Vec<u32>> {
         gpu.read(&self.vertex_block, self.n_vertices)
     }
@@ -258,7 +264,7 @@ impl DeviceClusterTables {
             row_local: gpu.read(&s.row_local, rows)?,
             block_band: gpu.read(&s.block_band, clusters)?,
             summary: *summary,
-            vertex_bits: gpu.read(&self.vertex_bits, self.n_vertices.div_ceil(32))?,
+            vertex_bits: self.read_vertex_bits(gpu)?,
             vertex_block: self.vertex_blocks(gpu)?,
         })
     }

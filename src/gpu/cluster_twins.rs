@@ -5,6 +5,8 @@
 //! The block's unknowns are ordered along x, so its band is narrow: a lone disk at h = R/3 has
 //! about 450 unknowns and a band of about 60.
 
+use super::cluster_tables_twins::NONE;
+
 /// Half bandwidth of A restricted to `dofs` (local order): the largest i − j over entries A_ij,
 /// j ≤ i, with both unknowns in the block. `local` maps a global unknown to its local index.
 pub fn block_band(row_ptr: &[u32], col_idx: &[u32], dofs: &[u32], local: impl Fn(u32) -> Option<u32>) -> u32 {
@@ -115,8 +117,6 @@ pub fn cluster_inverse(row_ptr: &[u32], col_idx: &[u32], values: &[f32], dofs: &
 }
 
 /// Marks of schur.wgsl's per-unknown group table: outside every block, or a Dirichlet row.
-use super::cluster_tables_twins::NONE;
-
 pub const NO_GROUP: u32 = u32::MAX;
 pub const DIRICHLET: u32 = u32::MAX - 1;
 
