@@ -1,15 +1,16 @@
 //! The block-Jacobi blocks made on the device (cluster_tables.wgsl) against their CPU twins
 //! (integer for integer), and the twins against the host's blocks (cpu/blocks.rs): the same
-//! clusters in the same order, the same unknowns in the same order, the same bands; and the
+//! clusters in the same order, the same unknowns in the same order, the same bands; the
 //! particle vertices they mark, with the blocks their Schur blocks join, against those of the
-//! host's Cahouet–Chabard tables and block listing.
+//! host's Cahouet–Chabard tables and block listing; and each unknown's group and row made from
+//! them (dof_tables.wgsl) against the host's.
 
 mod common;
 
 use pipeflow::cpu::{Block, CpuFluid, MAX_BLOCK};
-use pipeflow::gpu::cluster_tables::{fits, node_free, DeviceClusterTables, Structures, TablesMesh};
+use pipeflow::gpu::cluster_tables::{cluster_groups, fits, node_free, DeviceClusterTables, Structures, TablesMesh};
 use pipeflow::gpu::cluster::{dof_tables, MAX_SCHUR_BLOCK};
-use pipeflow::gpu::cluster_tables_twins::{cluster_tables, marked_vertices, TablesInputs, NONE};
+use pipeflow::gpu::cluster_tables_twins::{cluster_tables, dof_clear, dof_scatter, marked_vertices, TablesInputs, NONE};
 use pipeflow::gpu::cluster_twins::{pressure_blocks, pressure_blocks_of, vertex_blocks};
 use pipeflow::gpu::twins::BlockTables;
 use pipeflow::gpu::Kernels;
@@ -124,6 +125,24 @@ fn the_device_tables_match_their_twins() {
             assert_eq!(device.read(&gpu, i.slots.len(), &summary).unwrap(), twin, "{name}");
             same_blocks(name, &device.blocks(&gpu, &summary).unwrap(), &twin.blocks());
         }
+        // Each unknown's group and row for the layout's groups of these blocks, in one group and
+        // in one per block: the device's, the twins' and the host's are the same.
+        let blocks = twin.blocks();
+        for bytes in [u64::MAX, 4 * (blocks[0].dofs.len() as u64).pow(2) + 1] {
+            let groups = BlockTables::groups(&blocks, bytes);
+            let host = dof_tables(&groups, &i.dirichlet);
+            let mut ours = dof_clear(&i.free);
+            dof_scatter(&twin.block_dofs, &twin.row_block, &cluster_groups(&groups), &mut ours.0, &mut ours.1);
+            assert!(ours == host, "{name}, {} group(s): the twins' unknown groups and rows", groups.len());
+            let (group, row) = device.dof_tables(&gpu, &k, &twin.summary, &groups).unwrap();
+            let n = i.dirichlet.len();
+            assert!((gpu.read::<u32>(&group, n).unwrap(), gpu.read::<u32>(&row, n).unwrap()) == host, "{name}, {} group(s): the device's unknown groups and rows", groups.len());
+            assert_eq!(host.0.iter().filter(|&&g| (g as usize) < groups.len()).count(), twin.summary[2] as usize, "{name}: an unknown in a group per row");
+            assert!((bytes == u64::MAX || blocks.len() == 1) == (groups.len() == 1), "{name}: {} group(s) of {} blocks", groups.len(), blocks.len());
+        }
+        // Groups that are not the device's blocks are refused.
+        let err = device.dof_tables(&gpu, &k, &twin.summary, &BlockTables::groups(&blocks[1..], u64::MAX)).expect_err("a block short");
+        assert!(err.to_string().contains("the device made"), "{err}");
         // A cluster above the caller's block is left to the host: the summary says so.
         let largest = twin.summary[4] as usize;
         let summary = device.run(&gpu, &k, (&slots, &held), i.slots.len(), Structures { a: (&row_ptr, &col_idx), b: (&b.0, &b.1) }, largest - 1).unwrap();

@@ -176,9 +176,10 @@ const HARDWARE_BINDING_BYTES: u64 = 2 << 30;
 /// The host's part of a GPU particle step that makes the tables, on `pipe_scene(count)` with
 /// the export a device with SHADER_F64 asks for (it covers, assembles, factorizes, makes the
 /// Laplacian, the blocks and the particle vertices): the export of the step's operators and
-/// tables, and the listing of the blocks for the device (BlockListing). The host's cover, its
-/// blocks, its particle vertices and their blocks, untimed, stand in for the device's. Best of three, after
-/// a first export that makes the particle-free matrix.
+/// tables, and the listing of the blocks for the device (BlockListing; the device gives each
+/// unknown its group and row). The host's cover, its blocks, its particle vertices and their
+/// blocks, untimed, stand in for the device's. Best of three, after a first export that makes
+/// the particle-free matrix.
 fn host_share_point(count: usize) -> Result<ScalePoint> {
     let mut host = CpuFluid::new(pipe_scene(count)?.problem)?;
     (host.device_blocks, host.device_assembly, host.device_cover, host.device_laplacian, host.device_clusters) = (true, true, true, true, true);
@@ -208,9 +209,10 @@ fn host_share_point(count: usize) -> Result<ScalePoint> {
         let patch = ops.schur_patch.as_mut().expect("exported for the device's blocks");
         patch.vertex_blocks = Some(vertex_blocks(&ops.b, &vertices, &blocks, &patch.dirichlet));
         let t = Instant::now();
-        let listing = BlockListing::new(&blocks, &ops.b, ops.schur_patch.as_ref(), true, &[], HARDWARE_BINDING_BYTES);
+        let listing = BlockListing::new(&blocks, &ops.b, ops.schur_patch.as_ref(), true, &[], HARDWARE_BINDING_BYTES, true);
         keep("block_listing", t);
         anyhow::ensure!(!listing.groups.is_empty(), "{count} disks: the export has no blocks");
+        anyhow::ensure!(listing.dofs.is_none(), "{count} disks: the host listed the unknowns' groups, which the device makes");
     }
     Ok(ScalePoint { particles: count, unknowns: host.n_dofs(), seconds, device_peak_bytes: None })
 }
@@ -269,6 +271,6 @@ pub fn bench_scale(small: bool, gpu: Option<&Gpu>) -> Result<ScaleReport> {
         contact,
         full_step,
         gpu_full_step,
-        note: "Contact series: dense hexagonal packings with random velocities (validate contact-projection's generator), best of three; on the CPU reference and, with --gpu, on the device (broad_phase there is the whole constraint build: grid, constraints, adjacency lists). Full steps: second step of each run, per stage, on the CPU reference and, with --gpu, on the GPU step (its assemble stage holds the host's covering and operator export and, where the device has SHADER_F64, the device's factorization of the block-Jacobi blocks). Host share: what the host does at a GPU particle step that makes the preconditioners' tables (every step at solver.gpu_table_drift = 0), with a device that covers, assembles, factorizes and makes the Laplacian: cover, export, block listing; the particles moved by Δt U_max along the pipe before each, best of three, no device needed.".into(),
+        note: "Contact series: dense hexagonal packings with random velocities (validate contact-projection's generator), best of three; on the CPU reference and, with --gpu, on the device (broad_phase there is the whole constraint build: grid, constraints, adjacency lists). Full steps: second step of each run, per stage, on the CPU reference and, with --gpu, on the GPU step (its assemble stage holds the host's covering and operator export and, where the device has SHADER_F64, the device's factorization of the block-Jacobi blocks). Host share: what the host does at a GPU particle step that makes the preconditioners' tables (every step at solver.gpu_table_drift = 0), with a device that covers, assembles, factorizes and makes the Laplacian, the blocks, the particle vertices and each unknown's group and row: export, block listing; the particles moved by Δt U_max along the pipe before each, best of three, no device needed.".into(),
     })
 }

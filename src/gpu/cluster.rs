@@ -10,6 +10,7 @@
 //! a cluster's pressures couple, and the outer count grew with h and 1/ε for it (`pipeflow
 //! bench saddle`).
 
+use super::cluster_tables::DeviceClusterTables;
 use super::cluster_twins::{DIRICHLET, NO_GROUP};
 use super::kernels::{Dispatch, Kernels};
 use super::ops::run;
@@ -17,7 +18,7 @@ use super::pcg::{DeviceBlocks, DeviceCsr};
 use super::twins::BlockTables;
 use super::Gpu;
 use crate::cpu::SchurPatch;
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 
 /// Columns of the factorization per cluster_factor dispatch, and rows of the solves per
 /// cluster_forward / cluster_back dispatch: few enough that no invocation loops past llvmpipe's
@@ -102,7 +103,8 @@ struct FactorTables {
 }
 
 /// The host's part of a ClusterLayout: the groups of blocks within one storage binding each,
-/// and with a patch the unknowns' group and row and the Schur blocks.
+/// and with a patch the Schur blocks and, unless the device makes them, the unknowns' group
+/// and row.
 pub struct BlockListing {
     pub groups: Vec<BlockTables>,
     pub pressure: Option<BlockTables>,
@@ -110,28 +112,44 @@ pub struct BlockListing {
     pub dofs: Option<(Vec<u32>, Vec<u32>)>,
 }
 
+/// The device's blocks a layout lists, in its cluster order: its tables give each unknown's
+/// group and row (DeviceClusterTables::dof_tables), so the host neither makes nor uploads
+/// them (pipe-10k: 11M unknowns, 90 MB).
+pub struct DeviceListed<'a> {
+    pub tables: &'a DeviceClusterTables,
+    pub kernels: &'a Kernels,
+    /// The tables' run summary.
+    pub summary: [u32; 5],
+}
+
 impl BlockListing {
     /// From an export's blocks: with `patch` (the device computes the inverses) and
     /// `schur_blocks`, the Schur blocks over its particle and obstacle vertices too; without a
-    /// patch, the host's Schur blocks (`host_pressure`, inverted) where `schur_blocks`.
-    pub fn new(blocks: &[crate::cpu::Block], b: &crate::cpu::Csr32, patch: Option<&SchurPatch>, schur_blocks: bool, host_pressure: &[crate::cpu::Block], max_bytes: u64) -> BlockListing {
+    /// patch, the host's Schur blocks (`host_pressure`, inverted) where `schur_blocks`. With
+    /// `device_dofs` (the blocks are the device's) the unknowns' group and row are made only
+    /// where the Schur blocks need them.
+    pub fn new(blocks: &[crate::cpu::Block], b: &crate::cpu::Csr32, patch: Option<&SchurPatch>, schur_blocks: bool, host_pressure: &[crate::cpu::Block], max_bytes: u64, device_dofs: bool) -> BlockListing {
         let groups = BlockTables::groups(blocks, max_bytes);
-        let dofs = patch.map(|p| dof_tables(&groups, &p.dirichlet));
-        let pressure = match (patch, &dofs) {
-            (Some(patch), Some((dof_group, dof_row))) if schur_blocks => {
+        // The device's owners cover the particle vertices (there are no obstacles where it
+        // makes the blocks).
+        let owners = patch.and_then(|p| p.vertex_blocks.as_ref().filter(|_| p.obstacle_vertices.is_empty() && !groups.is_empty()));
+        let dofs = patch.filter(|_| !device_dofs || (schur_blocks && owners.is_none())).map(|p| dof_tables(&groups, &p.dirichlet));
+        let pressure = match patch {
+            Some(patch) if schur_blocks => {
                 let vertices: Vec<u32> = patch.mass_inverse.iter().map(|p| p[0]).chain(patch.obstacle_vertices.iter().copied()).collect();
                 let max_entries = (max_bytes / 4) as usize;
-                Some(match &patch.vertex_blocks {
-                    // The device's owners cover the particle vertices (there are no obstacles
-                    // where it makes the blocks).
-                    Some(owners) if patch.obstacle_vertices.is_empty() && !groups.is_empty() => {
+                Some(match (owners, &dofs) {
+                    (Some(owners), _) => {
                         let owners: Vec<u32> = vertices.iter().map(|&v| owners[v as usize]).collect();
                         super::cluster_twins::pressure_blocks_of(&vertices, &owners, MAX_SCHUR_BLOCK, max_entries)
                     }
-                    _ => super::cluster_twins::pressure_blocks(b, &vertices, &groups, dof_group, dof_row, MAX_SCHUR_BLOCK, max_entries),
+                    (None, dofs) => {
+                        let (dof_group, dof_row) = dofs.as_ref().expect("made above where the owners are not the device's");
+                        super::cluster_twins::pressure_blocks(b, &vertices, &groups, dof_group, dof_row, MAX_SCHUR_BLOCK, max_entries)
+                    }
                 })
             }
-            (None, _) if schur_blocks && !host_pressure.is_empty() => Some(host_pressure_tables(host_pressure, max_bytes)),
+            None if schur_blocks && !host_pressure.is_empty() => Some(host_pressure_tables(host_pressure, max_bytes)),
             _ => None,
         };
         BlockListing { groups, pressure, dofs }
@@ -156,24 +174,31 @@ fn host_pressure_tables(blocks: &[crate::cpu::Block], max_bytes: u64) -> BlockTa
 }
 
 impl ClusterLayout {
-    /// BlockListing::new's tables, on the device.
-    pub fn new(gpu: &Gpu, blocks: &[crate::cpu::Block], b: &crate::cpu::Csr32, patch: Option<&SchurPatch>, schur_blocks: bool, host_pressure: &[crate::cpu::Block]) -> Result<ClusterLayout> {
-        Self::upload(gpu, BlockListing::new(blocks, b, patch, schur_blocks, host_pressure, gpu.max_binding_bytes()), patch)
+    /// BlockListing::new's tables, on the device; `device`: the blocks are the device's, whose
+    /// tables give the unknowns' group and row.
+    pub fn new(gpu: &Gpu, blocks: &[crate::cpu::Block], b: &crate::cpu::Csr32, patch: Option<&SchurPatch>, schur_blocks: bool, host_pressure: &[crate::cpu::Block], device: Option<DeviceListed>) -> Result<ClusterLayout> {
+        let listing = BlockListing::new(blocks, b, patch, schur_blocks, host_pressure, gpu.max_binding_bytes(), device.is_some());
+        Self::upload(gpu, listing, patch, device)
     }
 
     /// From tables made elsewhere (the kernels' tests): `patch` where the device computes the
     /// inverses.
     pub fn from_tables(gpu: &Gpu, groups: Vec<BlockTables>, pressure: Option<BlockTables>, patch: Option<&SchurPatch>) -> Result<ClusterLayout> {
         let dofs = patch.map(|p| dof_tables(&groups, &p.dirichlet));
-        Self::upload(gpu, BlockListing { groups, pressure, dofs }, patch)
+        Self::upload(gpu, BlockListing { groups, pressure, dofs }, patch, None)
     }
 
-    fn upload(gpu: &Gpu, listing: BlockListing, patch: Option<&SchurPatch>) -> Result<ClusterLayout> {
+    fn upload(gpu: &Gpu, listing: BlockListing, patch: Option<&SchurPatch>, device: Option<DeviceListed>) -> Result<ClusterLayout> {
         let BlockListing { groups, pressure, dofs } = listing;
         let blocks = groups.iter().map(|t| DeviceBlocks::upload(gpu, t)).collect::<Result<Vec<_>>>()?;
         let pressure = pressure.map(|t| DeviceBlocks::upload(gpu, &t).map(|d| (t, d))).transpose()?;
-        let setup = match patch.zip(dofs) {
-            Some((patch, (dof_group, dof_row))) => {
+        let setup = match patch {
+            Some(patch) => {
+                let (dof_group, dof_row) = match (device, dofs) {
+                    (Some(d), _) => d.tables.dof_tables(gpu, d.kernels, &d.summary, &groups)?,
+                    (None, Some((dof_group, dof_row))) => (gpu.upload("dof group", &dof_group)?, gpu.upload("dof row", &dof_row)?),
+                    (None, None) => bail!("a layout made with a patch lists the unknowns' groups on the host or the device"),
+                };
                 let factor = groups.iter().map(|t| FactorTables::upload(gpu, t)).collect::<Result<Vec<_>>>()?;
                 let pressure_failed = match &pressure {
                     Some((t, _)) if t.rows() > 0 => Some(gpu.zeros("schur block failed", 4 * t.block_band.len() as u64)?),
@@ -186,8 +211,8 @@ impl ClusterLayout {
                     })
                 };
                 Some(SetupTables {
-                    dof_group: gpu.upload("dof group", &dof_group)?,
-                    dof_row: gpu.upload("dof row", &dof_row)?,
+                    dof_group,
+                    dof_row,
                     factor,
                     pressure_failed,
                     mass_inverse: pairs("schur patch mass inverse", &patch.mass_inverse)?,

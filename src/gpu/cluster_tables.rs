@@ -5,14 +5,17 @@
 //! caller's largest block) is left to the host, which splits it between whole bodies: `run`
 //! says so from the summary, before the blocks are ordered. Beside them it marks the
 //! particle vertices of the Cahouet–Chabard tables (the covered elements' pressure vertices),
-//! so the host covers the particles for none of a table step's tables.
+//! so the host covers the particles for none of a table step's tables; and for the layout's
+//! groups of its blocks each velocity unknown's group and row (shaders/dof_tables.wgsl), which
+//! the host neither computes nor uploads.
 
 use super::cluster_tables_twins::{blocks_from, marked_vertices, ClusterTables, MAX_NODES};
 use super::kernels::{Dispatch, Kernels};
 use super::ops::{run, run_repeated, scan};
+use super::twins::BlockTables;
 use super::Gpu;
 use crate::cpu::Block;
-use anyhow::{bail, Result};
+use anyhow::{bail, ensure, Result};
 
 /// label_spread dispatches between two reads of the `changed` flag.
 const SPREAD_BATCH: usize = 8;
@@ -25,6 +28,27 @@ struct Tables {
     n_nodes: u32,
     n_vertex_words: u32,
     n_vertices: u32,
+}
+
+/// Uniform of dof_tables.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Dofs {
+    n_nodes: u32,
+    rows: u32,
+    pad: [u32; 2],
+}
+
+/// Per cluster of the layout's `groups` (runs of consecutive clusters, in order): its group and
+/// the row where that group starts.
+pub fn cluster_groups(groups: &[BlockTables]) -> Vec<[u32; 2]> {
+    let mut out = Vec::new();
+    let mut first = 0u32;
+    for (g, t) in groups.iter().enumerate() {
+        out.extend(std::iter::repeat_n([g as u32, first], t.block_band.len()));
+        first += t.rows() as u32;
+    }
+    out
 }
 
 /// What the kernels read that is fixed for a mesh and its Dirichlet rows.
@@ -231,6 +255,33 @@ impl DeviceClusterTables {
         let s = self.slots.as_ref().expect("run first");
         let (clusters, rows) = (summary[0] as usize, summary[2] as usize);
         Ok(blocks_from(&gpu.read(&s.block_start, clusters + 1)?, &gpu.read(&s.block_dofs, rows)?, &gpu.read(&s.block_band, clusters)?))
+    }
+
+    /// After a `run` whose summary fits, for the layout's `groups` of its blocks (in cluster
+    /// order): per velocity unknown its group (NO_GROUP, DIRICHLET) and its row there, in new
+    /// buffers (cluster::dof_tables' values).
+    pub fn dof_tables(&self, gpu: &Gpu, k: &Kernels, summary: &[u32; 5], groups: &[BlockTables]) -> Result<(wgpu::Buffer, wgpu::Buffer)> {
+        let s = self.slots.as_ref().expect("run first");
+        let cluster_group = cluster_groups(groups);
+        let rows: usize = groups.iter().map(BlockTables::rows).sum();
+        ensure!(
+            cluster_group.len() == summary[0] as usize && rows == summary[2] as usize,
+            "the layout's groups hold {} blocks over {rows} rows where the device made {} over {}",
+            cluster_group.len(),
+            summary[0],
+            summary[2]
+        );
+        let unknowns = 2 * self.n_nodes;
+        let (dof_group, dof_row) = (gpu.zeros("dof group", 4 * unknowns as u64)?, gpu.zeros("dof row", 4 * unknowns as u64)?);
+        let table = gpu.upload("cluster groups", &cluster_group)?;
+        let uniform = gpu.uniform("dof tables", &Dofs { n_nodes: self.n_nodes as u32, rows: rows as u32, pad: [0; 2] });
+        let d = |entry: &'static str, items: usize, binds: &[(u32, &wgpu::Buffer)]| {
+            let mut all = vec![(0, &uniform), (5, &dof_group), (6, &dof_row)];
+            all.extend_from_slice(binds);
+            Dispatch { entry, bind: k.bind(gpu, entry, &all), groups: k.groups(items as u32, 64) }
+        };
+        run(gpu, k, &[&[d("dof_clear", unknowns, &[(1, &self.node_free)]), d("dof_scatter", rows, &[(2, &s.block_dofs), (3, &s.row_block), (4, &table)])]]);
+        Ok((dof_group, dof_row))
     }
 
     /// After a `run`: the particle vertices, in increasing order (their bits read back, one

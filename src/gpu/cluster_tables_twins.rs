@@ -1,6 +1,8 @@
-//! CPU twins of shaders/cluster_tables.wgsl: the same outputs, integer for integer (the
-//! kernels' atomics only change the order in which the same values land).
+//! CPU twins of shaders/cluster_tables.wgsl and shaders/dof_tables.wgsl: the same outputs,
+//! integer for integer (the kernels' atomics only change the order in which the same values
+//! land).
 
+use super::cluster_twins::{DIRICHLET, NO_GROUP};
 use super::contact_twins::exclusive_scan;
 
 pub const NONE: u32 = u32::MAX;
@@ -227,4 +229,22 @@ pub fn cluster_tables(inp: &TablesInputs) -> ClusterTables {
     let vertex_bits = vertex_marks(inp.slot_elements, inp.slot_particle, inp.tri_nodes, inp.n_vertices);
     let vertex_block = vertex_owners(inp, &node_cluster, &vertex_bits);
     ClusterTables { slot_label, node_cluster, node_start, block_start, node_local, block_dofs, row_block, row_local, block_band, summary, vertex_bits, vertex_block }
+}
+
+/// dof_clear: per velocity unknown (x unknowns, then y) NO_GROUP where it is free, DIRICHLET
+/// where not, row 0.
+pub fn dof_clear(node_free: &[u32]) -> (Vec<u32>, Vec<u32>) {
+    let nn = node_free.len();
+    let group = (0..2 * nn).map(|k| if node_free[k % nn] & (1 << (k / nn)) != 0 { NO_GROUP } else { DIRICHLET }).collect();
+    (group, vec![0; 2 * nn])
+}
+
+/// dof_scatter: each row's unknown gets its cluster's group and its row there
+/// (`cluster_group`: per cluster its group and the row where the group starts).
+pub fn dof_scatter(block_dofs: &[u32], row_block: &[u32], cluster_group: &[[u32; 2]], dof_group: &mut [u32], dof_row: &mut [u32]) {
+    for (q, (&d, &c)) in block_dofs.iter().zip(row_block).enumerate() {
+        let [group, first] = cluster_group[c as usize];
+        dof_group[d as usize] = group;
+        dof_row[d as usize] = q as u32 - first;
+    }
 }

@@ -20,7 +20,7 @@
 use super::backflow::DeviceBackflow;
 use super::bodies::{DeviceBodies, RigidParts};
 use super::cover::{CoverParticles, CoverSetup, DeviceCover};
-use super::cluster::{ClusterLayout, DeviceSchur};
+use super::cluster::{ClusterLayout, DeviceListed, DeviceSchur};
 use super::cluster_tables::{fits, DeviceClusterTables, Structures, TablesMesh};
 use super::contact::DeviceProjection;
 use super::kernels::Dispatch;
@@ -136,8 +136,9 @@ pub struct GpuSolverSettings {
     /// scene's `solver.gpu_table_drift`): every step.
     pub table_drift: f64,
     /// With the device's cover and no drift margin, the device makes the block-Jacobi blocks
-    /// and marks the Cahouet–Chabard particle vertices from it (cluster_tables.wgsl): the host
-    /// lists the blocks and, once its first export's layout says the device makes the
+    /// and marks the Cahouet–Chabard particle vertices from it (cluster_tables.wgsl), then
+    /// gives each unknown its group and row (dof_tables.wgsl): the host groups the blocks and,
+    /// once its first export's layout says the device makes the
     /// Laplacian, covers the particles no more (the positions are not read back). A cluster
     /// beyond the device's limits has the host cover them and make that step's blocks.
     pub device_clusters: bool,
@@ -631,8 +632,8 @@ impl GpuFluid {
             None => {
                 let clock = std::time::Instant::now();
                 let ops = self.host.step_operators(self.step)?;
-                let (ops, step_seconds) = self.with_device_blocks(ops)?;
-                let layout = self.cluster_layout(&ops)?;
+                let (ops, step_seconds, device_summary) = self.with_device_blocks(ops)?;
+                let layout = self.cluster_layout(&ops, device_summary)?;
                 if self.bodies.is_some() {
                     self.table_exports += 1;
                     self.host_table_seconds += clock.elapsed().as_secs_f64() - step_seconds;
@@ -675,10 +676,11 @@ impl GpuFluid {
     /// vertices (else they are checked against the export's). The cover runs here, before the
     /// layout lists the blocks, and the step's assembly reads that cover. The host covers the
     /// particles and makes the blocks where a cluster is beyond the device's limits. Also
-    /// returns the seconds of that cover and of the particle-free matrices' upload: the step's
-    /// own work, run early (not the tables').
-    fn with_device_blocks(&mut self, mut ops: crate::cpu::StepOperators) -> Result<(crate::cpu::StepOperators, f64)> {
-        let Some(pen) = ops.penalized.as_ref().filter(|_| self.host.device_clusters) else { return Ok((ops, 0.0)) };
+    /// returns the seconds of that cover and of the particle-free matrices' upload (the step's
+    /// own work, run early, not the tables'), and the tables' summary where the blocks are the
+    /// device's.
+    fn with_device_blocks(&mut self, mut ops: crate::cpu::StepOperators) -> Result<(crate::cpu::StepOperators, f64, Option<[u32; 5]>)> {
+        let Some(pen) = ops.penalized.as_ref().filter(|_| self.host.device_clusters) else { return Ok((ops, 0.0, None)) };
         let from_device = self.host.device_vertices;
         let clock = std::time::Instant::now();
         self.upload_base(&ops)?;
@@ -690,7 +692,7 @@ impl GpuFluid {
         let step_seconds = clock.elapsed().as_secs_f64();
         self.covered_now = Some(covered);
         if covered == 0 {
-            return Ok((ops, step_seconds));
+            return Ok((ops, step_seconds, None));
         }
         let patch = ops.schur_patch.as_ref().context("the device's blocks go with the device's factorization")?;
         if !self.cluster_tables.as_ref().is_some_and(|t| t.holds(&patch.dirichlet)) {
@@ -715,30 +717,33 @@ impl GpuFluid {
                 }
             }
         }
-        ops.blocks = match fits(&summary, max_rows) {
-            true => {
-                self.device_cluster_steps += 1;
-                ops.schur_patch.as_mut().expect("checked above").vertex_blocks = Some(tables.vertex_blocks(gpu)?);
-                tables.blocks(gpu, &summary)?
+        if !fits(&summary, max_rows) {
+            if from_device {
+                self.cover_on_host(0.0)?;
             }
-            false => {
-                if from_device {
-                    self.cover_on_host(0.0)?;
-                }
-                let dirichlet = &ops.schur_patch.as_ref().expect("checked above").dirichlet;
-                self.host.cluster_blocks(dirichlet, &ops.a)
-            }
-        };
-        Ok((ops, step_seconds))
+            let dirichlet = &ops.schur_patch.as_ref().expect("checked above").dirichlet;
+            ops.blocks = self.host.cluster_blocks(dirichlet, &ops.a);
+            return Ok((ops, step_seconds, None));
+        }
+        self.device_cluster_steps += 1;
+        ops.schur_patch.as_mut().expect("checked above").vertex_blocks = Some(tables.vertex_blocks(gpu)?);
+        ops.blocks = tables.blocks(gpu, &summary)?;
+        Ok((ops, step_seconds, Some(summary)))
     }
 
-    /// The block-Jacobi groups and Schur blocks of `ops`, on the device.
-    pub(super) fn cluster_layout(&self, ops: &crate::cpu::StepOperators) -> Result<ClusterLayout> {
+    /// The block-Jacobi groups and Schur blocks of `ops`, on the device; `device_summary`: the
+    /// blocks are the device's cluster tables' (of that run), which then give the unknowns'
+    /// group and row.
+    pub(super) fn cluster_layout(&self, ops: &crate::cpu::StepOperators, device_summary: Option<[u32; 5]>) -> Result<ClusterLayout> {
         let blocks = match self.settings.block_jacobi {
             true => &ops.blocks[..],
             false => &[],
         };
-        ClusterLayout::new(&self.gpu, blocks, &ops.b, ops.schur_patch.as_ref(), self.settings.schur_blocks, &ops.pressure_blocks)
+        let device = match (device_summary, &self.cluster_tables) {
+            (Some(summary), Some(tables)) if self.settings.block_jacobi => Some(DeviceListed { tables, kernels: &self.kernels, summary }),
+            _ => None,
+        };
+        ClusterLayout::new(&self.gpu, blocks, &ops.b, ops.schur_patch.as_ref(), self.settings.schur_blocks, &ops.pressure_blocks, device)
     }
 
     /// How far the host's tables let a particle move before they are made again (m).

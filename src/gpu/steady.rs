@@ -63,7 +63,7 @@ impl GpuFluid {
         self.choose_block_export();
         let residual = self.host.step_operators(self.step)?;
         let preconditioner = self.host.pseudo_time_operators(self.step, 1.0 / self.pseudo_time_step())?;
-        let layout = self.cluster_layout(&preconditioner)?;
+        let layout = self.cluster_layout(&preconditioner, None)?;
         self.build_device_step(&preconditioner, &layout, &residual, true)?;
         let mut refine = self.refinement.take().expect("prepared");
         // A correction only needs to be good to the next iterate's residual: looser than a
