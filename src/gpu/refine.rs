@@ -1,7 +1,7 @@
 //! Mixed-precision iterative refinement of the step's saddle point (DESIGN.md §3): f32 CG's
 //! true residual stalls far above f64 round-off on penalized matrices, so the iterate
 //! x = [u; p] is kept in f64, its residual is computed with the f64 matrix, and only the
-//! correction K δ = r / s is solved in f32 (by the Uzawa-CG of fluid.rs).
+//! correction K δ = r / s is solved in f32 (by the Uzawa-CG of fluid/uzawa.rs).
 //!
 //! Where the device has SHADER_F64, x, the f64 matrix and the four kernels of refine.wgsl live
 //! on the device and each refinement step reads back nothing. Elsewhere the same steps run on
