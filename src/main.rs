@@ -483,6 +483,16 @@ fn run() -> Result<ExitCode> {
 fn print_summary(s: &pipeflow::run::RunSummary) {
     println!("scene {}  backend {}  mesh {} ({} triangles, {} DOFs)", s.scene, s.backend, s.mesh, s.triangles, s.dofs);
     println!("steps {}  t = {:.6e} s  wall {:.2} s  max CFL {:.2}", s.steps, s.t, s.wall_s, s.max_cfl);
+    // The first two steps make the matrices (BDF1, then BDF2's coefficient).
+    let setup = s.step_wall_s.len().min(2);
+    if setup > 0 {
+        let first: Vec<String> = s.step_wall_s[..setup].iter().map(|t| format!("{t:.3}")).collect();
+        let rest = match s.step_time_spread(setup) {
+            Some([median, least, most]) => format!("; then median {median:.4} s (least {least:.4}, most {most:.4}) over {} steps", s.step_wall_s.len() - setup),
+            None => String::new(),
+        };
+        println!("per step: the first {setup} {} s{rest}", first.join(", "));
+    }
     if let Some(n) = s.newton_iterations {
         let method = if s.backend.starts_with("gpu") { "Picard–Anderson (convection lagged, pseudo-time preconditioner)" } else { "Newton" };
         println!("steady {method}: {n} iterations");

@@ -66,6 +66,10 @@ fn run_writes_fields_index_and_forces() {
     let _ = std::fs::remove_dir_all(&out);
     let s = run_scene(&scene, &RunOptions { out: Some(out.clone()), steps: Some(3), overwrite: false, progress: false, ..Default::default() }).unwrap();
     assert_eq!(s.steps, 3);
+    // One time per step, each within the run's wall time; the spread skips the setup steps.
+    assert!(s.step_wall_s.len() == 3 && s.step_wall_s.iter().all(|&t| t > 0.0) && s.step_wall_s.iter().sum::<f64>() <= s.wall_s, "{:?} in {} s", s.step_wall_s, s.wall_s);
+    let [median, least, most] = s.step_time_spread(1).unwrap();
+    assert!(least <= median && median <= most && most == s.step_wall_s[1].max(s.step_wall_s[2]) && s.step_time_spread(3).is_none());
     let pvd = std::fs::read_to_string(out.join("dfg-2d2.pvd")).unwrap();
     assert_eq!(pvd.matches("<DataSet").count(), 2, "{pvd}");
     let csv = std::fs::read_to_string(out.join("dfg-2d2_forces.csv")).unwrap();

@@ -104,6 +104,8 @@ fn gpu_run_resumes_from_a_checkpoint() {
     let first = run_scene_on(&scene, &opts("resumed", 1, None), gpu_or_skip()).unwrap();
     let ck = std::path::PathBuf::from(first.last_checkpoint.unwrap());
     let resumed = run_scene_on(&scene, &opts("resumed", 2, Some(ck)), gpu_or_skip()).unwrap();
+    // A resumed run times only its own steps.
+    assert_eq!((straight.step_wall_s.len(), resumed.step_wall_s.len()), (2, 1));
     let (a, b) = (Checkpoint::read(std::path::Path::new(&straight.last_checkpoint.unwrap())).unwrap(), Checkpoint::read(std::path::Path::new(&resumed.last_checkpoint.unwrap())).unwrap());
     assert_eq!((a.fluid.step, b.fluid.step), (2, 2));
     let (d, _) = pipeflow::compare::relative_differences(&b.fluid.x, &a.fluid.x);

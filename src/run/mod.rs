@@ -79,6 +79,9 @@ pub struct RunSummary {
     pub steps: usize,
     pub t: f64,
     pub wall_s: f64,
+    /// Each step's wall seconds in this run (its stages and, where its fields were read, the
+    /// read-back and the checks; not the outputs): the first ones hold the matrices' setup.
+    pub step_wall_s: Vec<f64>,
     pub solver: String,
     pub symbolic_factorizations: usize,
     pub symbolic_s: f64,
@@ -239,6 +242,7 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
     let mut newton_iterations = None;
     let mut contact = ContactSummary::default();
     let mut max_cfl: f64 = 0.0;
+    let mut step_wall_s = Vec::new();
     let mut checkpointer = Checkpointer { policy: opts.checkpoints.clone(), identity, folder: folder.clone(), stem: stem.clone(), last_written: None, last_at: Instant::now() };
     let mode = engine.host().problem.mode;
     match mode {
@@ -284,6 +288,7 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
                 // The GPU's fields come back only when something reads them.
                 let next = engine.step() + 1;
                 let read = !engine.is_gpu() || tol.is_some() || w.forces.is_some() || next % interval == 0 || checkpointer.due(next) || next == steps || STOP_REQUESTED.load(Ordering::SeqCst);
+                let clock = Instant::now();
                 let checked = step(engine.stages(), &mut times).and_then(|info| {
                     guard.check_solve(engine.host(), engine.step(), &info)?;
                     if read {
@@ -292,6 +297,7 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
                     }
                     Ok(())
                 });
+                step_wall_s.push(clock.elapsed().as_secs_f64());
                 if let Err(e) = checked {
                     bar.finish_and_clear();
                     w.flush()?;
@@ -372,6 +378,7 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
         steps: f.step,
         t: f.t,
         wall_s: t0.elapsed().as_secs_f64(),
+        step_wall_s,
         solver: if let Engine::Gpu(g) = &engine { g.solver_description() } else { f.solver_description() },
         symbolic_factorizations: 1,
         symbolic_s: f.symbolic_seconds(),
@@ -393,6 +400,21 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
         host_peak_bytes: crate::memory::host_peak_bytes(),
         device_peak_bytes: if let Engine::Gpu(g) = &engine { Some(g.peak_buffer_bytes()) } else { None },
     })
+}
+
+impl RunSummary {
+    /// The median, least and most step time after the first `skip` steps (None where no step
+    /// is left).
+    pub fn step_time_spread(&self, skip: usize) -> Option<[f64; 3]> {
+        let mut rest: Vec<f64> = self.step_wall_s.iter().skip(skip).copied().collect();
+        if rest.is_empty() {
+            return None;
+        }
+        rest.sort_by(f64::total_cmp);
+        let n = rest.len();
+        let median = if n % 2 == 1 { rest[n / 2] } else { 0.5 * (rest[n / 2 - 1] + rest[n / 2]) };
+        Some([median, rest[0], rest[n - 1]])
+    }
 }
 
 fn progress_bar(n: u64, show: bool) -> ProgressBar {
