@@ -4,7 +4,10 @@
 // banded Cholesky in f64 per dispatch (one workgroup per block), and `cluster_forward` and
 // `cluster_back` solve L Lᵀ x = e_c for every column c of every block, `steps` rows per
 // dispatch (one invocation per column), into the f32 inverse, whose row c holds first L⁻¹e_c
-// and then the column of A⁻¹ (A is symmetric). `cluster_advance` moves the shared row counter
+// and then the column of A⁻¹ (A is symmetric) from row c on; `cluster_mirror` fills the rest
+// of the row from the other columns' solves (A⁻¹ is symmetric), so the back solves stop at
+// the diagonal (a third of the solves' work) and the inverse is exactly symmetric, as CG's
+// preconditioner should be. `cluster_advance` moves the shared row counter
 // on between dispatches, so no invocation loops long (llvmpipe ends any invocation's loops after
 // 65,535 iterations in all). A block with a pivot that is not positive gets 1 / diag(A) on its
 // diagonal (`cluster_fallback`, counted in `failures` by an integer atomic). Compiled only where
@@ -188,7 +191,7 @@ fn cluster_forward(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_wor
     }
 }
 
-// Row m − 1 − t of x = L⁻ᵀ y, for t = counter..counter+steps.
+// Row m − 1 − t of x = L⁻ᵀ y, for t = counter..counter+steps, down to row c.
 @compute @workgroup_size(64)
 fn cluster_back(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) nw: vec3<u32>) {
     let q = index(g, nw);
@@ -206,12 +209,30 @@ fn cluster_back(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgr
     let end = min(t0 + prm.steps, m);
     for (var t = t0; t < end; t = t + 1u) {
         let i = m - 1u - t;
+        if (i < c) {
+            break;
+        }
         var s = f64(inverses[out + i]);
         let last = min(i + band, m - 1u);
         for (var k = i + 1u; k <= last; k = k + 1u) {
             s = s - work[base + k * w + (k - i)] * f64(inverses[out + k]);
         }
         inverses[out + i] = f32(s / work[base + i * w]);
+    }
+}
+
+// Row c's entries left of the diagonal: row i's entry c (i < c), which the back solve of
+// column i computed. Reads only right of the diagonal, writes only left of it.
+@compute @workgroup_size(64)
+fn cluster_mirror(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) nw: vec3<u32>) {
+    let q = index(g, nw);
+    if (q >= prm.rows) {
+        return;
+    }
+    let col = column_of(q);
+    let first = col.out - col.c * col.m;
+    for (var i = 0u; i < col.c; i = i + 1u) {
+        inverses[col.out + i] = inverses[first + i * col.m + col.c];
     }
 }
 

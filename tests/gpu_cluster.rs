@@ -110,6 +110,11 @@ fn the_device_block_inverses_and_schur_tables_match_their_twins_and_the_host() {
             let diff = max_rel(&got, &t.inverses);
             eprintln!("eps {epsilon}: {} blocks, device inverses within {diff:.1e} of the twin", t.block_band.len());
             assert!(diff < 1e-6, "eps {epsilon}: device inverses differ from the twin by {diff:e}");
+            // Exactly symmetric (cluster_mirror), as CG's preconditioner should be.
+            for b in 0..t.block_band.len() {
+                let (at, m) = (t.block_entries[b] as usize, (t.block_start[b + 1] - t.block_start[b]) as usize);
+                assert!((0..m).all(|i| (0..i).all(|j| got[at + i * m + j] == got[at + j * m + i])), "eps {epsilon}: block {b}'s inverse is not symmetric");
+            }
         }
         let got_minv: Vec<f32> = gpu.read(&minv, twin_minv.len()).unwrap();
         let diff = max_rel(&got_minv, &twin_minv);

@@ -278,6 +278,7 @@ impl DeviceSchur {
                     "cluster_gather" => &[0, 1, 2, 3, 4, 6, 7, 8, 9, 10, 11, 13, 15],
                     "cluster_factor" => &[0, 4, 7, 8, 9, 13, 15],
                     "cluster_forward" | "cluster_back" => &[0, 4, 5, 7, 8, 12, 13, 14, 15],
+                    "cluster_mirror" => &[0, 4, 5, 7, 8, 12, 14],
                     _ => &[0, 1, 2, 3, 4, 5, 6, 9, 12, 14, 16],
                 };
                 let chosen: Vec<(u32, &wgpu::Buffer)> = all.iter().filter(|(b, _)| used.contains(b)).map(|&(b, buf)| (b, buf)).collect();
@@ -303,6 +304,7 @@ impl DeviceSchur {
                     dispatches.push(step("cluster_advance", &advance_solve, one));
                 }
             }
+            dispatches.push(Dispatch { entry: "cluster_mirror", bind: bind("cluster_mirror", 0), groups: per_row });
             dispatches.push(Dispatch { entry: "cluster_fallback", bind: bind("cluster_fallback", 0), groups: per_row });
         }
         let np = b.n;

@@ -77,15 +77,25 @@ pub fn cluster_forward(s: &[f64], m: usize, band: usize, c: usize, row: &mut [f3
     }
 }
 
-/// Then x = L⁻ᵀ y in place, from the last row up: row c of A⁻¹ (its column c: A is symmetric).
-pub fn cluster_back(s: &[f64], m: usize, band: usize, row: &mut [f32]) {
+/// Then x = L⁻ᵀ y in place, from the last row up to row c: row c of A⁻¹ (its column c: A is
+/// symmetric) from its diagonal on.
+pub fn cluster_back(s: &[f64], m: usize, band: usize, c: usize, row: &mut [f32]) {
     let w = band + 1;
-    for i in (0..m).rev() {
+    for i in (c..m).rev() {
         let mut t = row[i] as f64;
         for k in i + 1..=(i + band).min(m - 1) {
             t -= s[k * w + (k - i)] * row[k] as f64;
         }
         row[i] = (t / s[i * w]) as f32;
+    }
+}
+
+/// Each row's entries left of the diagonal from the rows above (`inverse`: m × m, row-major).
+pub fn cluster_mirror(inverse: &mut [f32], m: usize) {
+    for c in 0..m {
+        for i in 0..c {
+            inverse[c * m + i] = inverse[i * m + c];
+        }
     }
 }
 
@@ -111,8 +121,9 @@ pub fn cluster_inverse(row_ptr: &[u32], col_idx: &[u32], values: &[f32], dofs: &
     let mut out = vec![0.0f32; m * m];
     for (c, row) in out.chunks_mut(m).enumerate() {
         cluster_forward(&s, m, band, c, row);
-        cluster_back(&s, m, band, row);
+        cluster_back(&s, m, band, c, row);
     }
+    cluster_mirror(&mut out, m);
     (out, true)
 }
 

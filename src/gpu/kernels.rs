@@ -43,7 +43,7 @@ pub const F64_SHADERS: [(&str, &str, &[&str]); 6] = [
     ("cover", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/cover.wgsl")), &["cover_classify", "cover_slots", "cover_moments", "rigid_clear", "rigid_count_parts", "rigid_fill_parts", "rigid_sort", "rigid_gather"]),
     ("laplacian", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/laplacian.wgsl")), &["laplacian_inverse_mass", "laplacian_rows"]),
     ("history", concat!(include_str!("../../shaders/p2_common.wgsl"), include_str!("../../shaders/history.wgsl")), &["history_points", "history_load"]),
-    ("cluster", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/cluster.wgsl")), &["cluster_gather", "cluster_factor", "cluster_forward", "cluster_back", "cluster_fallback", "cluster_advance", "cluster_reset"]),
+    ("cluster", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/cluster.wgsl")), &["cluster_gather", "cluster_factor", "cluster_forward", "cluster_back", "cluster_mirror", "cluster_fallback", "cluster_advance", "cluster_reset"]),
 ];
 
 pub struct Kernels {
