@@ -108,7 +108,8 @@ struct FactorTables {
 pub struct BlockListing {
     pub groups: Vec<BlockTables>,
     pub pressure: Option<BlockTables>,
-    /// Per velocity unknown its group (or NO_GROUP, DIRICHLET) and row (with a patch).
+    /// Per velocity unknown its group (or NO_GROUP, DIRICHLET) and row (with a patch, unless
+    /// the device makes them from its blocks).
     pub dofs: Option<(Vec<u32>, Vec<u32>)>,
 }
 
