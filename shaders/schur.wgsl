@@ -6,9 +6,10 @@
 //
 // The Schur blocks: the same estimate B Â⁻¹ Bᵀ, dense over each cluster's particle vertices
 // (pressure blocks), one invocation per block entry: `schur_pair_jacobi` writes the point-Jacobi
-// part, `schur_pair_blocks` adds one group of velocity blocks, and `schur_pair_invert` inverts
-// each pressure block in place (one workgroup per block) and `schur_pair_symmetrize` averages
-// it with its transpose, for precond.wgsl's block_jacobi.
+// part, `schur_pair_blocks` adds one group of velocity blocks, both on and above the diagonal
+// only, `schur_pair_mirror` copies those below it (the estimate is symmetric: half the sums),
+// and `schur_pair_invert` inverts each pressure block in place (one workgroup per block) and
+// `schur_pair_symmetrize` averages it with its transpose, for precond.wgsl's block_jacobi.
 
 struct Rows {
     n: u32,
@@ -67,6 +68,11 @@ fn local_of(blk: u32, e: u32) -> vec2<u32> {
     let m = p_block_start[blk + 1u] - p_block_start[blk];
     let local = e - p_block_entries[blk];
     return vec2<u32>(local / m, local % m);
+}
+
+fn below_diagonal(blk: u32, e: u32) -> bool {
+    let ij = local_of(blk, e);
+    return ij.x > ij.y;
 }
 
 // The pressure rows (i, j) of dense entry e of pressure block blk.
@@ -151,6 +157,10 @@ fn schur_pair_jacobi(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_w
         p_failed[blk] = 0u;
     }
     var s = 0.0;
+    if (below_diagonal(blk, e)) {
+        p_dense[e] = s;
+        return;
+    }
     for (var e1 = b_row_ptr[ij.x]; e1 < b_row_ptr[ij.x + 1u]; e1 = e1 + 1u) {
         let k = b_col_idx[e1];
         if (dof_group[k] != NO_GROUP) {
@@ -171,8 +181,27 @@ fn schur_pair_blocks(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_w
     if (e >= rows.n) {
         return;
     }
-    let ij = pair_of(block_of(e), e);
+    let blk = block_of(e);
+    if (below_diagonal(blk, e)) {
+        return;
+    }
+    let ij = pair_of(blk, e);
     p_dense[e] = p_dense[e] + block_pair_sum(ij.x, ij.y);
+}
+
+// Entries below the diagonal from their transposes, once every group is summed.
+@compute @workgroup_size(64)
+fn schur_pair_mirror(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
+    let e = index(g, w);
+    if (e >= rows.n) {
+        return;
+    }
+    let blk = block_of(e);
+    if (below_diagonal(blk, e)) {
+        let ij = local_of(blk, e);
+        let m = p_block_start[blk + 1u] - p_block_start[blk];
+        p_dense[e] = p_dense[p_block_entries[blk] + ij.y * m + ij.x];
+    }
 }
 
 // Gauss–Jordan without pivoting (the estimate is SPD), in place: pivots rows.which to

@@ -7,7 +7,7 @@ mod common;
 use pipeflow::backend::{step, StageTimes};
 use pipeflow::cpu::{CpuFluid, Csr32, StepOperators};
 use pipeflow::gpu::cluster::{dof_tables, ClusterLayout, DeviceSchur};
-use pipeflow::gpu::cluster_twins::{cluster_inverse, pressure_blocks, schur_blocks, schur_jacobi, schur_pair_blocks, schur_pair_invert, schur_pair_jacobi, schur_pair_symmetrize, schur_patch};
+use pipeflow::gpu::cluster_twins::{cluster_inverse, pressure_blocks, schur_blocks, schur_jacobi, schur_pair_blocks, schur_pair_invert, schur_pair_jacobi, schur_pair_mirror, schur_pair_symmetrize, schur_patch};
 use pipeflow::gpu::pcg::DeviceCsr;
 use pipeflow::gpu::twins::BlockTables;
 use pipeflow::gpu::Kernels;
@@ -92,6 +92,7 @@ fn the_device_block_inverses_and_schur_tables_match_their_twins_and_the_host() {
         for (g, t) in groups.iter().enumerate() {
             schur_pair_blocks(&ops.b, g as u32, &dof_group, &dof_row, t, &pt, &mut dense);
         }
+        schur_pair_mirror(&pt, &mut dense);
         let diagonal: Vec<f32> = (0..pt.rows()).map(|q| dense[pt.block_entries[pt.row_block[q] as usize] as usize + pt.row_local[q] as usize * (pt.block_start[pt.row_block[q] as usize + 1] - pt.block_start[pt.row_block[q] as usize]) as usize + pt.row_local[q] as usize]).collect();
         let s_hat: Vec<f32> = pt.block_dofs.iter().map(|&i| 1.0 / twin_minv[i as usize]).collect();
         let diag_diff = max_rel(&diagonal, &s_hat);

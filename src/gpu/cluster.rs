@@ -333,6 +333,8 @@ impl DeviceSchur {
                 binds.extend(pressure);
                 dispatches.push(Dispatch { entry: "schur_pair_blocks", bind: k.bind(gpu, "schur_pair_blocks", &binds), groups: k.groups(entries, 64) });
             }
+            let bind = k.bind(gpu, "schur_pair_mirror", &[(0, &u), (14, &pd.block_start), (15, &pd.block_entries), (17, &pd.inverses)]);
+            dispatches.push(Dispatch { entry: "schur_pair_mirror", bind, groups: k.groups(entries, 64) });
             let largest = (0..count as usize).map(|b| pt.block_start[b + 1] - pt.block_start[b]).max().unwrap_or(0);
             for first_pivot in (0..largest).step_by(INVERT_STEPS as usize) {
                 let u = pair_rows(first_pivot);

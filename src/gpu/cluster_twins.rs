@@ -248,22 +248,24 @@ pub fn most_common<K: Ord + Copy>(keys: &mut [K]) -> Option<K> {
     }).map(|run| run[0])
 }
 
-/// The pressure rows (i, j) of each dense entry of the pressure blocks `p`, in entry order.
-fn pairs(p: &super::twins::BlockTables) -> Vec<(usize, usize)> {
+/// The pressure rows (i, j) of each dense entry of the pressure blocks `p` on or above its
+/// block's diagonal, with the entry's index.
+fn upper_pairs(p: &super::twins::BlockTables) -> Vec<(usize, (usize, usize))> {
     (0..p.block_band.len())
         .flat_map(|blk| {
-            let rows = &p.block_dofs[p.block_start[blk] as usize..p.block_start[blk + 1] as usize];
-            rows.iter().flat_map(move |&i| rows.iter().map(move |&j| (i as usize, j as usize)))
+            let (at, rows) = (p.block_entries[blk] as usize, &p.block_dofs[p.block_start[blk] as usize..p.block_start[blk + 1] as usize]);
+            let n = rows.len();
+            (0..n).flat_map(move |a| (a..n).map(move |b| (at + a * n + b, (rows[a] as usize, rows[b] as usize))))
         })
         .collect()
 }
 
 /// The Schur blocks' point-Jacobi part: Σ_k b_ik b_jk / A_kk over the unknowns outside every
-/// block, each entry in row i's order.
+/// block, each entry on or above the diagonal in row i's order (zeros below).
 pub fn schur_pair_jacobi(b: &crate::cpu::Csr32, inv_diag: &[f32], dof_group: &[u32], p: &super::twins::BlockTables) -> Vec<f32> {
-    pairs(p)
-        .into_iter()
-        .map(|(i, j)| {
+    let mut dense = vec![0.0f32; p.entries()];
+    for (e, (i, j)) in upper_pairs(p) {
+        dense[e] = {
             let mut s = 0.0f32;
             for e1 in b.row_ptr[i] as usize..b.row_ptr[i + 1] as usize {
                 let k = b.col_idx[e1];
@@ -275,15 +277,29 @@ pub fn schur_pair_jacobi(b: &crate::cpu::Csr32, inv_diag: &[f32], dof_group: &[u
                 }
             }
             s
-        })
-        .collect()
+        };
+    }
+    dense
 }
 
-/// Then one pass per group of velocity blocks: each entry += the pairs of row i's and row j's
-/// unknowns in one block of `group`.
+/// Then one pass per group of velocity blocks: each entry on or above the diagonal += the
+/// pairs of row i's and row j's unknowns in one block of `group`.
 pub fn schur_pair_blocks(b: &crate::cpu::Csr32, group: u32, dof_group: &[u32], dof_row: &[u32], t: &super::twins::BlockTables, p: &super::twins::BlockTables, dense: &mut [f32]) {
-    for (e, (i, j)) in pairs(p).into_iter().enumerate() {
+    for (e, (i, j)) in upper_pairs(p) {
         dense[e] += block_pair_sum(b, i, j, group, dof_group, dof_row, t);
+    }
+}
+
+/// Then the entries below each block's diagonal from their transposes.
+pub fn schur_pair_mirror(p: &super::twins::BlockTables, dense: &mut [f32]) {
+    for blk in 0..p.block_band.len() {
+        let n = (p.block_start[blk + 1] - p.block_start[blk]) as usize;
+        let y = &mut dense[p.block_entries[blk] as usize..][..n * n];
+        for a in 0..n {
+            for b in 0..a {
+                y[a * n + b] = y[b * n + a];
+            }
+        }
     }
 }
 
