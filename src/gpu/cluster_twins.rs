@@ -290,16 +290,12 @@ pub fn schur_pair_blocks(b: &crate::cpu::Csr32, group: u32, dof_group: &[u32], d
     }
 }
 
-/// Then the entries below each block's diagonal from their transposes.
+/// Then the entries below each block's diagonal from their transposes (cluster_mirror per
+/// pressure block).
 pub fn schur_pair_mirror(p: &super::twins::BlockTables, dense: &mut [f32]) {
     for blk in 0..p.block_band.len() {
         let n = (p.block_start[blk + 1] - p.block_start[blk]) as usize;
-        let y = &mut dense[p.block_entries[blk] as usize..][..n * n];
-        for a in 0..n {
-            for b in 0..a {
-                y[a * n + b] = y[b * n + a];
-            }
-        }
+        cluster_mirror(&mut dense[p.block_entries[blk] as usize..][..n * n], n);
     }
 }
 
