@@ -10,7 +10,9 @@
 // preconditioner should be. `cluster_advance` moves the shared row counter
 // on between dispatches, so no invocation loops long (llvmpipe ends any invocation's loops after
 // 65,535 iterations in all). A block with a pivot that is not positive gets 1 / diag(A) on its
-// diagonal (`cluster_fallback`, counted in `failures` by an integer atomic). Compiled only where
+// diagonal (`cluster_fallback`, counted in `failures` by an integer atomic). `cluster_band`
+// writes the factor in f32 by rows and by columns for band_solve.wgsl, which applies the
+// blocks without their inverses (a failed block gets L = diag(√A_ii)). Compiled only where
 // the device has SHADER_F64. CPU twins: gpu::cluster_twins, same names, composed by
 // cluster_inverse.
 
@@ -44,6 +46,10 @@ struct Factor {
 // [0]: the first column (factor) or row (solves) of the next dispatch.
 @group(0) @binding(15) var<storage, read_write> counter: array<u32>;
 @group(0) @binding(16) var<storage, read_write> failures: array<atomic<u32>>;
+// cluster_band: entry j·w + d of a block's band holds L[j + d][j] (by columns) and L[j][j − d]
+// (by rows), zero outside the block.
+@group(0) @binding(17) var<storage, read_write> factor_by_column: array<f32>;
+@group(0) @binding(18) var<storage, read_write> factor_by_row: array<f32>;
 
 const LANES: u32 = 64u;
 
@@ -266,6 +272,36 @@ fn cluster_fallback(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_wo
     inverses[out + c] = 1.0 / diagonal(block_dofs[q]);
     if (c == 0u) {
         atomicAdd(&failures[0], 1u);
+    }
+}
+
+// Row q's band entries of both f32 copies of the factor, one invocation per row.
+@compute @workgroup_size(64)
+fn cluster_band(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) nw: vec3<u32>) {
+    let q = index(g, nw);
+    if (q >= prm.rows) {
+        return;
+    }
+    let blk = row_block[q];
+    let first = block_start[blk];
+    let m = block_start[blk + 1u] - first;
+    let i = q - first;
+    let w = block_band[blk] + 1u;
+    let base = band_offset[blk];
+    let failed = block_failed[blk] != 0u;
+    let root = sqrt(diagonal(block_dofs[q]));
+    for (var d = 0u; d < w; d = d + 1u) {
+        var by_row = f32(work[base + i * w + d]);
+        var by_column = 0.0;
+        if (i + d < m) {
+            by_column = f32(work[base + (i + d) * w + d]);
+        }
+        if (failed) {
+            by_row = select(0.0, root, d == 0u);
+            by_column = by_row;
+        }
+        factor_by_row[base + i * w + d] = by_row;
+        factor_by_column[base + i * w + d] = by_column;
     }
 }
 

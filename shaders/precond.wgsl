@@ -1,7 +1,9 @@
 // Block-Jacobi preconditioner over connected clusters of penalized elements (DESIGN.md §3):
 // z[dof] = Σ_j inv_b[i][j] r[dof_j] for the rows of each block, one invocation per block row;
-// rows outside every block keep the point-Jacobi value written before. CPU twin:
-// gpu::twins::block_jacobi.
+// rows outside every block keep the point-Jacobi value written before. Every inverse is exactly
+// symmetric (cluster_mirror, schur_pair_symmetrize, the host's spd_inverse), so row i is read
+// as column i: at each j adjacent invocations read adjacent entries, one coalesced load where
+// row reads would be m entries apart. CPU twin: gpu::twins::block_jacobi.
 
 struct Blocks {
     rows: u32,
@@ -32,10 +34,10 @@ fn block_jacobi(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgr
     let i = row_local[q];
     let first = block_start[b];
     let m = block_start[b + 1u] - first;
-    let row = block_entries[b] + i * m;
+    let column = block_entries[b] + i;
     var s = 0.0;
     for (var j = 0u; j < m; j = j + 1u) {
-        s = s + inverses[row + j] * r[block_dofs[first + j]];
+        s = s + inverses[column + j * m] * r[block_dofs[first + j]];
     }
     z[block_dofs[q]] = s;
 }

@@ -125,6 +125,8 @@ pub struct Problem {
     pub guard: GuardLimits,
     /// The GPU step's `table_drift` (gpu::fluid::GpuSolverSettings).
     pub gpu_table_drift: f64,
+    /// The GPU step's `band_factors` (gpu::fluid::GpuSolverSettings).
+    pub gpu_band_factors: bool,
 }
 
 /// When a transient run is stopped as diverging (besides NaN/Inf, which always stop it).

@@ -29,14 +29,19 @@ fn device_bench_json(args: &[&str]) -> Option<serde_json::Value> {
     Some(serde_json::from_slice(&out.stdout).expect("well-formed JSON"))
 }
 
+/// Each of `expected` at the bench's three sizes.
 fn check(v: &serde_json::Value, expected: &[&str]) {
+    check_sizes(v, expected, 3);
+}
+
+fn check_sizes(v: &serde_json::Value, expected: &[&str], sizes: usize) {
     assert!(v["device"].is_string());
     let copy = v["copy_gbps"].as_f64().unwrap();
     assert!(copy > 0.0 && copy.is_finite());
     let kernels = v["kernels"].as_array().unwrap();
     for name in expected {
         let rows: Vec<_> = kernels.iter().filter(|k| k["name"] == *name).collect();
-        assert_eq!(rows.len(), 3, "{name}: {} sizes", rows.len());
+        assert_eq!(rows.len(), sizes, "{name}: {} sizes", rows.len());
         for k in rows {
             for key in ["median_s", "bytes", "gbps", "fraction_of_copy"] {
                 let x = k[key].as_f64().unwrap_or_else(|| panic!("{name}.{key} missing"));
@@ -63,7 +68,11 @@ fn gpu_kernel_bench_writes_its_json() {
     let kernels = v["kernels"].as_array().unwrap();
     let f64_rows = ["refine_residual (f64)", "penalized_assembly (f64)", "history_load (f64)", "cover (f64)"];
     match kernels.iter().any(|k| k["name"] == f64_rows[0]) {
-        true => check(&v, &f64_rows),
+        // The block setup and both applications of its blocks at one size (pipe-100's physics).
+        true => {
+            check(&v, &f64_rows);
+            check_sizes(&v, &["cluster_setup (f64)", "block_jacobi", "block_band_sweeps"], 1);
+        }
         false => assert!(std::env::var("CI").is_err(), "CI's software adapter has SHADER_F64"),
     }
     assert!(v["timing"].as_str().unwrap().contains("time"), "{}", v["timing"]);

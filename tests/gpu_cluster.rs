@@ -1,15 +1,15 @@
-//! The inner PCG's block inverses and the Schur diagonal ŝ computed on the device
-//! (cluster.wgsl, schur.wgsl) against their CPU twins, and the twins against the host's f64
-//! export, on the tests' 20 settling disks.
+//! The inner PCG's block inverses, band factors and the Schur diagonal ŝ computed on the
+//! device (cluster.wgsl, band_solve.wgsl, schur.wgsl) against their CPU twins, and the twins
+//! against the host's f64 export, on the tests' 20 settling disks.
 
 mod common;
 
 use pipeflow::backend::{step, StageTimes};
 use pipeflow::cpu::{CpuFluid, Csr32, StepOperators};
 use pipeflow::gpu::cluster::{dof_tables, ClusterLayout, DeviceSchur};
-use pipeflow::gpu::cluster_twins::{cluster_inverse, pressure_blocks, schur_blocks, schur_jacobi, schur_pair_blocks, schur_pair_invert, schur_pair_jacobi, schur_pair_mirror, schur_pair_symmetrize, schur_patch};
+use pipeflow::gpu::cluster_twins::{cluster_factors, cluster_inverse, pressure_blocks, schur_blocks, schur_jacobi, schur_pair_blocks, schur_pair_invert, schur_pair_jacobi, schur_pair_mirror, schur_pair_symmetrize, schur_patch};
 use pipeflow::gpu::pcg::DeviceCsr;
-use pipeflow::gpu::twins::BlockTables;
+use pipeflow::gpu::twins::{band_offsets, block_band_back, block_band_forward, block_jacobi, BandFactors, BlockTables};
 use pipeflow::gpu::Kernels;
 use pipeflow::scene::Scene;
 use std::path::Path;
@@ -176,7 +176,7 @@ fn a_block_that_is_not_positive_definite_falls_back_to_point_jacobi_on_the_devic
     let (dof_group, dof_row) = dof_tables(&groups, &patch.dirichlet);
     let pt = pressure_blocks(&b, &[0, 1], &groups, &dof_group, &dof_row, 1024, 1 << 20);
     assert_eq!((pt.block_band.len(), pt.rows()), (1, 2));
-    let layout = ClusterLayout::from_tables(&gpu, groups, Some(pt), Some(&patch)).unwrap();
+    let layout = ClusterLayout::from_tables(&gpu, groups, Some(pt), Some(&patch)).unwrap().with_band_factors(&gpu).unwrap();
     let setup = DeviceSchur::new(&gpu, &k, (&ad, &diag), &bd, &layout, &minv).unwrap();
     let (device, pd) = (&layout.blocks, &layout.pressure.as_ref().unwrap().1);
     assert_eq!(setup.run(&gpu, &k).unwrap(), 2, "the indefinite velocity block and the singular Schur block");
@@ -190,6 +190,15 @@ fn a_block_that_is_not_positive_definite_falls_back_to_point_jacobi_on_the_devic
     assert_eq!(&got[..4], &twin_bad[..], "point Jacobi on the indefinite block");
     assert!(max_rel(&got[4..], &twin_good) < 1e-6, "{:?} vs {twin_good:?}", &got[4..]);
     assert!(max_rel(&twin_good, &[3.0 / 11.0, -1.0 / 11.0, -1.0 / 11.0, 4.0 / 11.0]) < 1e-6);
+    // The band factors: L = diag(√A_ii) on the indefinite block, L = [[2, 0], [1/2, √(11/4)]]
+    // on the other (entry j·2 + d: L[j][j − d] by rows, L[j + d][j] by columns).
+    let band = device[0].band.as_ref().unwrap();
+    let (by_row, by_column): (Vec<f32>, Vec<f32>) = (gpu.read(&band.by_row, 8).unwrap(), gpu.read(&band.by_column, 8).unwrap());
+    let root = 2.75f32.sqrt();
+    assert_eq!((&by_row[..4], &by_column[..4]), (&[1.0, 0.0, 1.0, 0.0][..], &[1.0, 0.0, 1.0, 0.0][..]));
+    assert!(max_rel(&by_row[4..], &[2.0, 0.0, root, 0.5]) < 1e-6 && max_rel(&by_column[4..], &[2.0, 0.5, root, 0.0]) < 1e-6, "{by_row:?} {by_column:?}");
+    let (twin_row, twin_column, ok) = cluster_factors(&a.row_ptr, &a.col_idx, &a.values, &[0, 1], 1, local);
+    assert!(!ok && twin_row == by_row[..4] && twin_column == by_column[..4]);
 }
 
 /// The Schur blocks in place of the diagonal ŝ: one GPU step of the 20 disks at 50×20 cells
@@ -222,4 +231,115 @@ fn the_schur_blocks_cut_the_uzawa_count_and_keep_the_answer() {
         let d = diff(&with.1, &without.1);
         assert!(2 * with.0 <= without.0 && d < 1e-6, "with the Schur blocks on the {place} {} Uzawa iterations, without {}; u differs by {d:.1e}", with.0, without.0);
     }
+}
+
+/// The twins of the device's band factors of group `g` (by rows, by columns), in its band
+/// storage; each block positive definite.
+fn twin_band(ops: &StepOperators, t: &BlockTables, g: usize, dof_group: &[u32], dof_row: &[u32]) -> (Vec<u32>, Vec<f32>, Vec<f32>) {
+    let (offsets, entries) = band_offsets(t);
+    let (mut by_row, mut by_column) = (vec![0.0f32; entries], vec![0.0f32; entries]);
+    for blk in 0..t.block_band.len() {
+        let (first, end) = (t.block_start[blk] as usize, t.block_start[blk + 1] as usize);
+        let local = |c: u32| (dof_group[c as usize] == g as u32 && (first..end).contains(&(dof_row[c as usize] as usize))).then(|| dof_row[c as usize] - first as u32);
+        let (row, column, ok) = cluster_factors(&ops.a.row_ptr, &ops.a.col_idx, &ops.a.values, &t.block_dofs[first..end], t.block_band[blk], local);
+        assert!(ok, "block {blk} of group {g} is positive definite");
+        let at = offsets[blk] as usize;
+        by_row[at..at + row.len()].copy_from_slice(&row);
+        by_column[at..at + column.len()].copy_from_slice(&column);
+    }
+    (offsets, by_row, by_column)
+}
+
+fn rel_l2(a: &[f32], b: &[f32]) -> f64 {
+    let num: f64 = a.iter().zip(b).map(|(x, y)| (*x as f64 - *y as f64).powi(2)).sum();
+    let den: f64 = b.iter().map(|y| (*y as f64).powi(2)).sum();
+    (num / den).sqrt()
+}
+
+/// The f32 band factors (cluster_band) equal their twins, the two sweeps (band_solve.wgsl)
+/// equal theirs, a sweep split over many dispatches equals one dispatch bit for bit, and the
+/// sweeps solve the same block systems as the dense inverses.
+#[test]
+fn the_device_band_factors_and_sweeps_match_their_twins_and_the_inverses() {
+    let Some((gpu, k)) = device_with_f64() else { return };
+    for epsilon in ["1.0e-2", "1.0e-4"] {
+        let ops = operators(epsilon, true);
+        let patch = ops.schur_patch.as_ref().unwrap();
+        let groups = BlockTables::groups(&ops.blocks, 1 << 22);
+        assert!(groups.len() > 1, "several groups");
+        let (a, b) = (upload(&gpu, &ops.a), upload(&gpu, &ops.b));
+        let a_diag = gpu.upload("a inv diag", &ops.a.inverse_diagonal()).unwrap();
+        let minv = gpu.upload("minv", &ops.pressure_mass_inverse).unwrap();
+        let mut layout = ClusterLayout::from_tables(&gpu, groups.clone(), None, Some(patch)).unwrap().with_band_factors(&gpu).unwrap();
+        let setup = DeviceSchur::new(&gpu, &k, (&a, &a_diag), &b, &layout, &minv).unwrap();
+        assert_eq!(setup.run(&gpu, &k).unwrap(), 0, "no block fell back to point Jacobi");
+        let (dof_group, dof_row) = dof_tables(&groups, &patch.dirichlet);
+        let n = ops.a.n_rows();
+        let r: Vec<f32> = (0..n).map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0).collect();
+        let z0: Vec<f32> = (0..n).map(|i| ((i * 104_729) % 997) as f32 / 997.0).collect();
+        let in_block: std::collections::HashSet<u32> = groups.iter().flat_map(|t| t.block_dofs.iter().copied()).collect();
+        for (g, t) in groups.iter().enumerate() {
+            let d = &layout.blocks[g];
+            let band = d.band.as_ref().expect("every group has band factors");
+            let (offsets, by_row, by_column) = twin_band(&ops, t, g, &dof_group, &dof_row);
+            let got_row: Vec<f32> = gpu.read(&band.by_row, by_row.len()).unwrap();
+            let got_column: Vec<f32> = gpu.read(&band.by_column, by_column.len()).unwrap();
+            let (row_diff, column_diff) = (max_rel(&got_row, &by_row), max_rel(&got_column, &by_column));
+            assert!(row_diff < 1e-6 && column_diff < 1e-6, "eps {epsilon} group {g}: factors by row {row_diff:e}, by column {column_diff:e} from the twin");
+            let f = BandFactors { tables: t, offsets: &offsets, by_column: &by_column, by_row: &by_row };
+            let (mut scratch, mut twin_z) = (vec![0.0f32; t.rows()], z0.clone());
+            block_band_forward(&f, 0, n, &r, &mut scratch);
+            block_band_back(&f, 0, n, &mut scratch, &mut twin_z);
+            let sweep = |d: &pipeflow::gpu::pcg::DeviceBlocks| -> (Vec<f32>, usize) {
+                let (rb, zb) = (gpu.upload("r", &r).unwrap(), gpu.upload("z", &z0).unwrap());
+                let list = d.apply(&gpu, &k, &rb, &zb);
+                pipeflow::gpu::ops::run(&gpu, &k, &[&list]);
+                (gpu.read(&zb, n).unwrap(), list.len())
+            };
+            let (got, dispatches) = sweep(d);
+            assert_eq!(dispatches, 2, "one dispatch per sweep");
+            let sweep_diff = rel_l2(&got, &twin_z);
+            for i in (0..n).filter(|i| !in_block.contains(&(*i as u32))) {
+                assert_eq!(got[i], z0[i], "row {i} outside the blocks changed");
+            }
+            // The same sweeps in dispatches of 30 rows (rows_per_dispatch for a band of 127,872).
+            layout.blocks[g].band.as_mut().unwrap().widest = 128 * 999;
+            let (split, dispatches) = sweep(&layout.blocks[g]);
+            assert!(dispatches > 2 && split == got, "eps {epsilon} group {g}: {dispatches} dispatches changed the result");
+            // The dense inverses' application of the same blocks.
+            let mut tables = t.clone();
+            tables.inverses = gpu.read(&layout.blocks[g].inverses, t.entries()).unwrap();
+            let mut dense = z0.clone();
+            block_jacobi(&tables, &r, &mut dense);
+            let dense_diff = rel_l2(&got, &dense);
+            eprintln!("eps {epsilon} group {g}: {} blocks, sweeps within {sweep_diff:.1e} of the twin, {dense_diff:.1e} of the dense inverses", t.block_band.len());
+            assert!(sweep_diff < 1e-5 && dense_diff < 1e-5, "eps {epsilon} group {g}: sweeps {sweep_diff:e} from the twin, {dense_diff:e} from the inverses");
+        }
+    }
+}
+
+/// The inner PCG through the band factors: one GPU step of the 20 disks takes about the
+/// dense inverses' iterations and gives the same u.
+#[test]
+fn the_gpu_step_through_band_factors_keeps_the_answer() {
+    use pipeflow::backend::Stages;
+    let Some(_) = device_with_f64() else { return };
+    let mut runs = Vec::new();
+    for band in [false, true] {
+        // The scene's [solver] key sets it.
+        let text = common::SETTLING_20.replace("tolerance = 1.0e-6", &format!("tolerance = 1.0e-6\n[solver]\ngpu_band_factors = {band}"));
+        let scene = Scene::from_str(&text, Path::new("settling.toml")).unwrap();
+        assert_eq!(scene.problem.gpu_band_factors, band);
+        let gpu = pipeflow::gpu::Gpu::open(pipeflow::gpu::AdapterChoice::Any).unwrap();
+        let mut g = pipeflow::gpu::fluid::GpuFluid::new(scene.problem.clone(), gpu).unwrap();
+        assert_eq!(g.settings.band_factors, band);
+        let info = step(&mut g, &mut StageTimes::default()).unwrap();
+        eprintln!("band factors {band}: {} Uzawa, {} inner iterations, residual {:.1e}", g.last.outer_iterations, g.last.inner_iterations, info.relative_residual);
+        assert!(info.relative_residual <= 1e-9, "band factors {band}: residual {:e}", info.relative_residual);
+        assert_eq!(g.solver_description().contains("through their band factors"), band);
+        runs.push((g.last.inner_iterations, g.fields().unwrap().0));
+    }
+    let d = runs[1].1.iter().zip(&runs[0].1).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt() / runs[0].1.iter().map(|y| y * y).sum::<f64>().sqrt();
+    let (dense, band) = (runs[0].0 as f64, runs[1].0 as f64);
+    assert!(d < 1e-6 && band <= 1.2 * dense, "through the band factors u differs by {d:.1e}, {band} inner iterations against {dense}");
 }

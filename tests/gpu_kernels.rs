@@ -44,6 +44,18 @@ fn random(n: usize, seed: u64) -> Vec<f32> {
     (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect()
 }
 
+/// A random symmetric m × m matrix, row-major: block_jacobi reads an inverse's rows as its
+/// columns.
+fn symmetric(m: usize, seed: u64) -> Vec<f32> {
+    let mut a = random(m * m, seed);
+    for i in 0..m {
+        for j in 0..i {
+            a[i * m + j] = a[j * m + i];
+        }
+    }
+    a
+}
+
 fn rel_diff(a: &[f32], b: &[f32]) -> f64 {
     let num: f64 = a.iter().zip(b).map(|(x, y)| (*x as f64 - *y as f64).powi(2)).sum::<f64>().sqrt();
     let den: f64 = b.iter().map(|y| (*y as f64).powi(2)).sum::<f64>().sqrt().max(1e-30);
@@ -281,7 +293,7 @@ fn device_pcg_stops_at_the_f32_floor_of_a_stiff_block() {
 fn block_jacobi_matches_its_twin() {
     let Some((gpu, k)) = device() else { return };
     // Two blocks (3 and 2 unknowns) inside a vector of 8; the rest keeps its earlier value.
-    let blocks = vec![block(vec![1u32, 4, 6], random(9, 11)), block(vec![0u32, 7], random(4, 12))];
+    let blocks = vec![block(vec![1u32, 4, 6], symmetric(3, 11)), block(vec![0u32, 7], symmetric(2, 12))];
     let t = twins::BlockTables::new(&blocks);
     let (r, z0) = (random(8, 13), random(8, 14));
     let u = gpu.uniform("blocks", &Dims { n: t.rows() as u32, pad: [0; 3] });
@@ -305,7 +317,7 @@ fn block_jacobi_matches_its_twin() {
 #[test]
 fn block_jacobi_in_binding_sized_groups_equals_one_table() {
     let Some((gpu, k)) = device() else { return };
-    let blocks = vec![block(vec![1u32, 4, 6], random(9, 21)), block(vec![0u32, 7], random(4, 22)), block(vec![2u32, 3], random(4, 23))];
+    let blocks = vec![block(vec![1u32, 4, 6], symmetric(3, 21)), block(vec![0u32, 7], symmetric(2, 22)), block(vec![2u32, 3], symmetric(2, 23))];
     // 36 + 16 + 16 bytes of inverses, at most 40 per group: [0], [1, 2].
     let groups = twins::BlockTables::groups(&blocks, 40);
     assert_eq!(groups.iter().map(|g| g.block_start.len() - 1).collect::<Vec<_>>(), [1, 2]);

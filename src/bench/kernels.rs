@@ -245,8 +245,10 @@ pub fn bench_gpu(gpu: &Gpu, sizes: &[(usize, usize)], reps: usize) -> Result<Ker
     if k.has("cluster_factor") {
         // pipe-100's physics in the largest size's channel length (pipe-100 itself at full size).
         let count = ((sizes.iter().map(|s| s.0).max().unwrap_or(280) as f64 / 2.8).round() as usize).max(4);
-        let (unknowns, seconds, bytes) = cluster_setup_point(gpu, &k, count, reps)?;
-        push(&mut out, copy, "cluster_setup (f64)", unknowns, "block unknowns", seconds, bytes);
+        let point = cluster_setup_point(gpu, &k, &timer, count, reps)?;
+        push(&mut out, copy, "cluster_setup (f64)", point.unknowns, "block unknowns", point.setup_s, point.inverse_bytes);
+        push(&mut out, copy, "block_jacobi", point.unknowns, "block unknowns", point.apply_s, point.apply_bytes);
+        push(&mut out, copy, "block_band_sweeps", point.unknowns, "block unknowns", point.sweeps_s, point.sweeps_bytes);
     }
     let timing = format!("{}; batches in one compute pass; broad_phase and contact_iteration by wall time around a device projection; cluster_setup by wall time around its dispatches and read-back, bytes = the f32 inverses it writes{}", timer.method(), if gpu.adapter.hardware { "" } else { "; a SOFTWARE adapter: correctness only, never a speed reference" });
     Ok(KernelReport {
@@ -261,29 +263,58 @@ pub fn bench_gpu(gpu: &Gpu, sizes: &[(usize, usize)], reps: usize) -> Result<Ker
     })
 }
 
+/// What `cluster_setup_point` measured: the unknowns in blocks, the median wall seconds of one
+/// setup and the inverses' bytes it writes, and one block-Jacobi application of the inner PCG
+/// (the velocity groups) by the dense inverses and by the band factors' two sweeps, each with
+/// its compulsory bytes.
+struct ClusterPoint {
+    unknowns: usize,
+    setup_s: f64,
+    inverse_bytes: f64,
+    apply_s: f64,
+    apply_bytes: f64,
+    sweeps_s: f64,
+    sweeps_bytes: f64,
+}
+
 /// The device factorization of the block-Jacobi blocks and the Schur diagonal and Schur blocks
-/// from them (cluster.wgsl, schur.wgsl) on the first step of `count` disks at pipe-100's h = R/3: the
-/// unknowns in blocks, the median wall seconds of one setup, and the inverses' bytes.
-fn cluster_setup_point(gpu: &Gpu, k: &Kernels, count: usize, reps: usize) -> Result<(usize, f64, f64)> {
+/// from them (cluster.wgsl, schur.wgsl) on the first step of `count` disks at pipe-100's
+/// h = R/3, and the inner PCG's block-Jacobi application with the inverses it made.
+fn cluster_setup_point(gpu: &Gpu, k: &Kernels, timer: &Timer, count: usize, reps: usize) -> Result<ClusterPoint> {
     use crate::gpu::cluster::{ClusterLayout, DeviceSchur};
     let mut host = CpuFluid::new(crate::bench::scale::pipe_scene(count)?.problem)?;
     host.device_blocks = true;
     let ops = host.step_operators(1)?;
     let patch = ops.schur_patch.as_ref().expect("exported for the device");
-    let layout = ClusterLayout::new(gpu, &ops.blocks, &ops.b, Some(patch), true, &[], None)?;
+    let mut layout = ClusterLayout::new(gpu, &ops.blocks, &ops.b, Some(patch), true, &[], None)?.with_band_factors(gpu)?;
     let csr = |m: &crate::cpu::Csr32| DeviceCsr::upload(gpu, &m.row_ptr, &m.col_idx, &m.values);
     let (a, b) = (csr(&ops.a)?, csr(&ops.b)?);
     let a_diag = gpu.upload("a inverse diagonal", &ops.a.inverse_diagonal())?;
     let minv = gpu.upload("pressure mass inverse", &ops.pressure_mass_inverse)?;
     let setup = DeviceSchur::new(gpu, k, (&a, &a_diag), &b, &layout, &minv)?;
-    let seconds = median(reps, 1, || {
+    let setup_s = median(reps, 1, || {
         let t0 = Instant::now();
         setup.run(gpu, k)?;
         Ok(t0.elapsed().as_secs_f64())
     })?;
     let unknowns = layout.groups.iter().map(|t| t.rows()).sum();
+    let entries: usize = layout.groups.iter().map(|t| t.entries()).sum();
     let schur_entries = layout.pressure.as_ref().map_or(0, |(t, _)| t.entries());
-    Ok((unknowns, seconds, 4.0 * (layout.groups.iter().map(|t| t.entries()).sum::<usize>() + schur_entries) as f64))
+    let nv = ops.a.n_rows();
+    let (r, z) = (gpu.upload("r", &vec![1.0f32; nv])?, gpu.zeros("z", 4 * nv as u64)?);
+    let sweeps: Vec<Dispatch> = layout.blocks.iter().flat_map(|g| g.apply(gpu, k, &r, &z)).collect();
+    let band_entries: usize = layout.groups.iter().map(|t| crate::gpu::twins::band_offsets(t).1).sum();
+    layout.blocks.iter_mut().for_each(|g| g.band = None);
+    let apply: Vec<Dispatch> = layout.blocks.iter().flat_map(|g| g.apply(gpu, k, &r, &z)).collect();
+    // Each inverse entry once; per row its block, place, unknown, r and z.
+    let apply_bytes = 4.0 * (entries + 5 * unknowns) as f64;
+    let batch = batch_for(apply_bytes);
+    let apply_s = median(reps, batch, || timer.seconds(gpu, k, &[&apply], batch))?;
+    // Each band entry once per sweep; per row its unknown, r, z and y written and read twice.
+    let sweeps_bytes = 4.0 * (2 * band_entries + 7 * unknowns) as f64;
+    let batch = batch_for(sweeps_bytes);
+    let sweeps_s = median(reps, batch, || timer.seconds(gpu, k, &[&sweeps], batch))?;
+    Ok(ClusterPoint { unknowns, setup_s, inverse_bytes: 4.0 * (entries + schur_entries) as f64, apply_s, apply_bytes, sweeps_s, sweeps_bytes })
 }
 
 /// pipe-100's disks in a channel of `nx` cells at its resolution (pipe-100 itself at 280).

@@ -14,7 +14,7 @@ use super::cluster_tables::DeviceClusterTables;
 use super::cluster_twins::{DIRICHLET, NO_GROUP};
 use super::kernels::{Dispatch, Kernels};
 use super::ops::run;
-use super::pcg::{DeviceBlocks, DeviceCsr};
+use super::pcg::{DeviceBand, DeviceBlocks, DeviceCsr};
 use super::twins::BlockTables;
 use super::Gpu;
 use crate::cpu::SchurPatch;
@@ -100,6 +100,9 @@ struct FactorTables {
     work: wgpu::Buffer,
     n_blocks: u32,
     largest: u32,
+    /// Entries of the band storage, and the largest half band.
+    entries: usize,
+    widest: u32,
 }
 
 /// The host's part of a ClusterLayout: the groups of blocks within one storage binding each,
@@ -225,20 +228,39 @@ impl ClusterLayout {
     }
 }
 
+impl ClusterLayout {
+    /// The same layout with the inner PCG applying its velocity blocks through their f32 band
+    /// factors (band_solve.wgsl; the setup writes them, cluster_band) instead of their dense
+    /// inverses, which the setup still makes for ŝ and the Schur blocks. Only where the device
+    /// factorizes the blocks.
+    pub fn with_band_factors(mut self, gpu: &Gpu) -> Result<ClusterLayout> {
+        let setup = self.setup.as_ref().context("the band factors are the device's: a layout made with the export's patch")?;
+        for ((d, f), t) in self.blocks.iter_mut().zip(&setup.factor).zip(&self.groups) {
+            let Some(f) = f else { continue };
+            let bytes = 4 * f.entries as u64;
+            d.band = Some(DeviceBand {
+                block_band: f.band.clone(),
+                band_offset: f.offsets.clone(),
+                by_column: gpu.zeros("band factor by column", bytes)?,
+                by_row: gpu.zeros("band factor by row", bytes)?,
+                scratch: gpu.zeros("band sweep", 4 * t.rows() as u64)?,
+                n_blocks: f.n_blocks,
+                largest: f.largest,
+                widest: f.widest,
+            });
+        }
+        Ok(self)
+    }
+}
+
 impl FactorTables {
     fn upload(gpu: &Gpu, t: &BlockTables) -> Result<Option<FactorTables>> {
         let n_blocks = t.block_band.len();
         if n_blocks == 0 {
             return Ok(None);
         }
-        let mut offsets = Vec::with_capacity(n_blocks);
-        let (mut entries, mut largest) = (0usize, 0u32);
-        for b in 0..n_blocks {
-            let m = t.block_start[b + 1] - t.block_start[b];
-            offsets.push(entries as u32);
-            entries += m as usize * (t.block_band[b] as usize + 1);
-            largest = largest.max(m);
-        }
+        let (offsets, entries) = super::twins::band_offsets(t);
+        let largest = (0..n_blocks).map(|b| t.block_start[b + 1] - t.block_start[b]).max().unwrap_or(0);
         Ok(Some(FactorTables {
             band: gpu.upload("block band", &t.block_band)?,
             offsets: gpu.upload("band offset", &offsets)?,
@@ -246,6 +268,8 @@ impl FactorTables {
             work: gpu.zeros("cluster band f64", 8 * entries as u64)?,
             n_blocks: n_blocks as u32,
             largest,
+            entries,
+            widest: t.block_band.iter().copied().max().unwrap_or(0),
         }))
     }
 }
@@ -271,7 +295,10 @@ impl DeviceSchur {
             let (n_blocks, largest) = (f.n_blocks, f.largest);
             let bind = |entry: &str, steps: u32| {
                 let prm = gpu.uniform("cluster", &Factor { blocks: n_blocks, rows: t.rows() as u32, group: g as u32, steps });
-                let all = [(0, &prm), (1, &a.row_ptr), (2, &a.col_idx), (3, &a.values), (4, &d.block_start), (5, &d.block_entries), (6, &d.block_dofs), (7, &f.band), (8, &f.offsets), (9, &f.failed), (10, dof_group), (11, dof_row), (12, &d.row_block), (13, &f.work), (14, &d.inverses), (15, &counter), (16, &failures)];
+                let mut all = vec![(0, &prm), (1, &a.row_ptr), (2, &a.col_idx), (3, &a.values), (4, &d.block_start), (5, &d.block_entries), (6, &d.block_dofs), (7, &f.band), (8, &f.offsets), (9, &f.failed), (10, dof_group), (11, dof_row), (12, &d.row_block), (13, &f.work), (14, &d.inverses), (15, &counter), (16, &failures)];
+                if let Some(band) = &d.band {
+                    all.extend([(17, &band.by_column), (18, &band.by_row)]);
+                }
                 // Each entry point's layout holds only the bindings it uses.
                 let used: &[u32] = match entry {
                     "cluster_reset" => &[15],
@@ -280,6 +307,7 @@ impl DeviceSchur {
                     "cluster_factor" => &[0, 4, 7, 8, 9, 13, 15],
                     "cluster_forward" | "cluster_back" => &[0, 4, 5, 7, 8, 12, 13, 14, 15],
                     "cluster_mirror" => &[0, 4, 5, 7, 8, 12, 14],
+                    "cluster_band" => &[0, 1, 2, 3, 4, 6, 7, 8, 9, 12, 13, 17, 18],
                     _ => &[0, 1, 2, 3, 4, 5, 6, 9, 12, 14, 16],
                 };
                 let chosen: Vec<(u32, &wgpu::Buffer)> = all.iter().filter(|(b, _)| used.contains(b)).map(|&(b, buf)| (b, buf)).collect();
@@ -307,6 +335,9 @@ impl DeviceSchur {
             }
             dispatches.push(Dispatch { entry: "cluster_mirror", bind: bind("cluster_mirror", 0), groups: per_row });
             dispatches.push(Dispatch { entry: "cluster_fallback", bind: bind("cluster_fallback", 0), groups: per_row });
+            if d.band.is_some() {
+                dispatches.push(Dispatch { entry: "cluster_band", bind: bind("cluster_band", 0), groups: per_row });
+            }
         }
         let np = b.n;
         let s_hat = gpu.zeros("schur diagonal", 4 * np as u64)?;

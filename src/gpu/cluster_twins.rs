@@ -107,6 +107,43 @@ pub fn cluster_fallback(diagonal: &[f32]) -> Vec<f32> {
     out
 }
 
+/// The f32 copies of the factor `s` that band_solve.wgsl reads, as cluster_band writes them:
+/// entry j·w + d holds L[j][j − d] (by rows) and L[j + d][j] (by columns), zero outside the
+/// block. A block whose factorization failed (`failed`: A's diagonal, in f32) gets
+/// L = diag(√A_ii), so its solve is point Jacobi.
+pub fn cluster_band(s: &[f64], m: usize, band: usize, failed: Option<&[f32]>) -> (Vec<f32>, Vec<f32>) {
+    let w = band + 1;
+    let (mut by_row, mut by_column) = (vec![0.0f32; m * w], vec![0.0f32; m * w]);
+    for i in 0..m {
+        for d in 0..w {
+            let (row, column) = match failed {
+                Some(diagonal) => {
+                    let v = if d == 0 { diagonal[i].sqrt() } else { 0.0 };
+                    (v, v)
+                }
+                None => (s[i * w + d] as f32, if i + d < m { s[(i + d) * w + d] as f32 } else { 0.0 }),
+            };
+            (by_row[i * w + d], by_column[i * w + d]) = (row, column);
+        }
+    }
+    (by_row, by_column)
+}
+
+/// The band factors of A on `dofs` by rows and by columns (cluster_band) and whether the
+/// factorization succeeded, by the twins above in the kernels' order.
+pub fn cluster_factors(row_ptr: &[u32], col_idx: &[u32], values: &[f32], dofs: &[u32], band: u32, local: impl Fn(u32) -> Option<u32>) -> (Vec<f32>, Vec<f32>, bool) {
+    let (m, band) = (dofs.len(), band as usize);
+    let mut s = cluster_gather(row_ptr, col_idx, values, dofs, band, &local);
+    if cluster_factor(&mut s, m, band) {
+        let (by_row, by_column) = cluster_band(&s, m, band, None);
+        return (by_row, by_column, true);
+    }
+    let s = cluster_gather(row_ptr, col_idx, values, dofs, band, &local);
+    let diagonal: Vec<f32> = (0..m).map(|i| s[i * (band + 1)] as f32).collect();
+    let (by_row, by_column) = cluster_band(&s, m, band, Some(&diagonal));
+    (by_row, by_column, false)
+}
+
 /// The row-major dense inverse of A on `dofs`, in f32, and whether the factorization
 /// succeeded, by the twins above in the kernels' order (their loops stand for the row counter
 /// that cluster_advance and cluster_reset move). A block that is not positive definite gets

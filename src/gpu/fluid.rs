@@ -97,6 +97,11 @@ pub struct GpuSolverSettings {
     /// The blocks' inverses and the Schur diagonal from them computed on the device
     /// (cluster.wgsl, where it has SHADER_F64), else on the host and uploaded.
     pub device_blocks: bool,
+    /// With the device's blocks: the inner PCG applies them through their f32 band factors
+    /// (two triangular sweeps, band_solve.wgsl) instead of their dense inverses, which it reads
+    /// 3.4 times less (pipe-100: 5.6M band entries against 19.1M); the inverses are still made
+    /// for ŝ and the Schur blocks.
+    pub band_factors: bool,
     /// The particles' share of A and K assembled on the device (penalized.wgsl) onto the
     /// particle-free matrix, where it factorizes the blocks and refines on the device.
     pub device_assembly: bool,
@@ -152,7 +157,7 @@ pub struct GpuSolverSettings {
 
 impl Default for GpuSolverSettings {
     fn default() -> Self {
-        GpuSolverSettings { inner_tol: 1e-3, outer_tol: 1e-2, laplacian_multigrid: true, device_laplacian: true, laplacian_sweeps: 2, laplacian_tol: 1e-2, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, schur_blocks: true, device_blocks: true, device_assembly: true, device_cover: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true, system_binding_values: None, steady_floor: 1e-7, steady_cfl: 4.0, steady_max_iter: 400, steady_outer_tol: 1e-1, steady_inner_tol: 1e-2, table_drift: 0.0, device_clusters: true, device_block_rows: crate::cpu::MAX_BLOCK }
+        GpuSolverSettings { inner_tol: 1e-3, outer_tol: 1e-2, laplacian_multigrid: true, device_laplacian: true, laplacian_sweeps: 2, laplacian_tol: 1e-2, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, schur_blocks: true, device_blocks: true, band_factors: false, device_assembly: true, device_cover: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true, system_binding_values: None, steady_floor: 1e-7, steady_cfl: 4.0, steady_max_iter: 400, steady_outer_tol: 1e-1, steady_inner_tol: 1e-2, table_drift: 0.0, device_clusters: true, device_block_rows: crate::cpu::MAX_BLOCK }
     }
 }
 
@@ -333,7 +338,7 @@ impl GpuFluid {
             p: gpu.zeros("p", 4 * np as u64)?,
             gpu,
             kernels,
-            settings: GpuSolverSettings { table_drift: host.problem.gpu_table_drift, ..GpuSolverSettings::default() },
+            settings: GpuSolverSettings { table_drift: host.problem.gpu_table_drift, band_factors: host.problem.gpu_band_factors, ..GpuSolverSettings::default() },
             host,
             nv,
             np,
@@ -467,8 +472,13 @@ impl GpuFluid {
             (false, _) => "Jacobi-PCG".to_string(),
             (true, false) if self.last_block_failures > 0 => format!("block-Jacobi-PCG (blocks inverted on the host, {} Schur blocks left to their diagonal)", self.last_block_failures),
             (true, false) => "block-Jacobi-PCG (blocks inverted on the host)".to_string(),
-            (true, true) if self.last_block_failures > 0 => format!("block-Jacobi-PCG (blocks factorized on the device, {} velocity or Schur blocks left to their diagonal)", self.last_block_failures),
-            (true, true) => "block-Jacobi-PCG (blocks factorized on the device)".to_string(),
+            (true, true) => {
+                let applied = if self.settings.band_factors { ", applied through their band factors" } else { "" };
+                match self.last_block_failures {
+                    0 => format!("block-Jacobi-PCG (blocks factorized on the device{applied})"),
+                    n => format!("block-Jacobi-PCG (blocks factorized on the device{applied}, {n} velocity or Schur blocks left to their diagonal)"),
+                }
+            }
         };
         let assembly = match self.last_penalized_elements {
             0 => String::new(),

@@ -7,7 +7,7 @@ use anyhow::Result;
 use std::collections::HashMap;
 
 /// Each shader file (with the snippets it is compiled after) and its entry points.
-pub const SHADERS: [(&str, &str, &[&str]); 16] = [
+pub const SHADERS: [(&str, &str, &[&str]); 17] = [
     ("spmv", include_str!("../../shaders/spmv.wgsl"), &["spmv", "spmv_add", "residual"]),
     ("blas", include_str!("../../shaders/blas.wgsl"), &["axpy_scalar", "xpay_scalar", "mul", "copy"]),
     ("reduce", include_str!("../../shaders/reduce.wgsl"), &["dot_partial", "reduce_partials", "max_partial", "reduce_max"]),
@@ -15,6 +15,7 @@ pub const SHADERS: [(&str, &str, &[&str]); 16] = [
     ("pcg", include_str!("../../shaders/pcg.wgsl"), &["cg_alpha", "cg_beta"]),
     ("characteristics", include_str!("../../shaders/characteristics.wgsl"), &["trace_feet"]),
     ("precond", include_str!("../../shaders/precond.wgsl"), &["block_jacobi"]),
+    ("band_solve", include_str!("../../shaders/band_solve.wgsl"), &["block_band_forward", "block_band_back"]),
     (
         "cluster_tables",
         concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/cluster_tables.wgsl")),
@@ -43,7 +44,7 @@ pub const F64_SHADERS: [(&str, &str, &[&str]); 6] = [
     ("cover", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/cover.wgsl")), &["cover_classify", "cover_slots", "cover_moments", "rigid_clear", "rigid_count_parts", "rigid_fill_parts", "rigid_sort", "rigid_gather"]),
     ("laplacian", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/laplacian.wgsl")), &["laplacian_inverse_mass", "laplacian_rows"]),
     ("history", concat!(include_str!("../../shaders/p2_common.wgsl"), include_str!("../../shaders/history.wgsl")), &["history_points", "history_load"]),
-    ("cluster", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/cluster.wgsl")), &["cluster_gather", "cluster_factor", "cluster_forward", "cluster_back", "cluster_mirror", "cluster_fallback", "cluster_advance", "cluster_reset"]),
+    ("cluster", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/cluster.wgsl")), &["cluster_gather", "cluster_factor", "cluster_forward", "cluster_back", "cluster_mirror", "cluster_fallback", "cluster_band", "cluster_advance", "cluster_reset"]),
 ];
 
 pub struct Kernels {

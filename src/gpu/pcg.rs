@@ -70,6 +70,41 @@ pub struct DeviceBlocks {
     pub block_entries: wgpu::Buffer,
     pub block_dofs: wgpu::Buffer,
     pub inverses: wgpu::Buffer,
+    /// Where the blocks are applied through their band factors instead of the inverses.
+    pub band: Option<DeviceBand>,
+}
+
+/// A group's f32 band factors on the device (cluster.wgsl's cluster_band writes them): with
+/// them its blocks are applied by two triangular sweeps (band_solve.wgsl), which read the band
+/// twice (pipe-100: 5.6M entries) where the dense inverses hold 19.1M.
+pub struct DeviceBand {
+    pub block_band: wgpu::Buffer,
+    pub band_offset: wgpu::Buffer,
+    pub by_column: wgpu::Buffer,
+    pub by_row: wgpu::Buffer,
+    /// y between the sweeps, the group's rows in order.
+    pub scratch: wgpu::Buffer,
+    pub n_blocks: u32,
+    pub largest: u32,
+    pub widest: u32,
+}
+
+/// Uniform of band_solve.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Sweep {
+    blocks: u32,
+    start: u32,
+    rows: u32,
+    pad: u32,
+}
+
+impl DeviceBand {
+    /// Rows of each sweep per dispatch: each lane loops 1 + ⌈band / 128⌉ times per row, and
+    /// llvmpipe ends an invocation's loops after 65,535 iterations in all.
+    pub fn rows_per_dispatch(&self) -> u32 {
+        (30_000 / (1 + self.widest.div_ceil(128))).max(1)
+    }
 }
 
 impl DeviceBlocks {
@@ -86,14 +121,30 @@ impl DeviceBlocks {
             block_entries: gpu.upload("block_entries", &t.block_entries)?,
             block_dofs: gpu.upload("block_dofs", &t.block_dofs)?,
             inverses,
+            band: None,
         })
     }
 
-    /// z at the blocks' rows = their inverses times r (precond.wgsl's block_jacobi).
-    pub fn apply(&self, gpu: &Gpu, k: &Kernels, r: &wgpu::Buffer, z: &wgpu::Buffer) -> Dispatch {
-        let u = gpu.uniform("blocks", &Dims { n: self.rows as u32, pad: [0; 3] });
-        let binds = [(0, &u), (1, &self.row_block), (2, &self.row_local), (3, &self.block_start), (4, &self.block_entries), (5, &self.block_dofs), (6, &self.inverses), (7, r), (8, z)];
-        Dispatch { entry: "block_jacobi", bind: k.bind(gpu, "block_jacobi", &binds), groups: k.groups(self.rows as u32, 64) }
+    /// z at the blocks' rows = the blocks' inverses of A times r: by the dense inverses
+    /// (precond.wgsl's block_jacobi), or by the band factors' two sweeps where the group has
+    /// them (band_solve.wgsl).
+    pub fn apply(&self, gpu: &Gpu, k: &Kernels, r: &wgpu::Buffer, z: &wgpu::Buffer) -> Vec<Dispatch> {
+        let Some(band) = &self.band else {
+            let u = gpu.uniform("blocks", &Dims { n: self.rows as u32, pad: [0; 3] });
+            let binds = [(0, &u), (1, &self.row_block), (2, &self.row_local), (3, &self.block_start), (4, &self.block_entries), (5, &self.block_dofs), (6, &self.inverses), (7, r), (8, z)];
+            return vec![Dispatch { entry: "block_jacobi", bind: k.bind(gpu, "block_jacobi", &binds), groups: k.groups(self.rows as u32, 64) }];
+        };
+        let rows = band.rows_per_dispatch();
+        let mut list = Vec::new();
+        for (entry, factor, vector) in [("block_band_forward", &band.by_column, r), ("block_band_back", &band.by_row, z)] {
+            for start in (0..band.largest).step_by(rows as usize) {
+                let u = gpu.uniform("band sweep", &Sweep { blocks: band.n_blocks, start, rows, pad: 0 });
+                let (factor_binding, vector_binding) = if entry == "block_band_forward" { (5, 7) } else { (6, 8) };
+                let binds = [(0, &u), (1, &self.block_start), (2, &self.block_dofs), (3, &band.block_band), (4, &band.band_offset), (factor_binding, factor), (vector_binding, vector), (9, &band.scratch)];
+                list.push(Dispatch { entry, bind: k.bind(gpu, entry, &binds), groups: k.groups(band.n_blocks, 1) });
+            }
+        }
+        list
     }
 }
 
@@ -141,7 +192,7 @@ impl Pcg {
     pub fn with_device_blocks(gpu: &Gpu, k: &Kernels, a: &DeviceCsr, d: wgpu::Buffer, groups: &[DeviceBlocks]) -> Result<Pcg> {
         Pcg::build(gpu, k, a, d, &|o, d, r, z| {
             let mut list = vec![o.mul(a.n, r, d, z)];
-            list.extend(groups.iter().filter(|t| t.rows > 0).map(|t| t.apply(gpu, k, r, z)));
+            list.extend(groups.iter().filter(|t| t.rows > 0).flat_map(|t| t.apply(gpu, k, r, z)));
             list
         })
     }

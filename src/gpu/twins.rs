@@ -307,19 +307,85 @@ impl BlockTables {
     }
 }
 
-/// z at the block rows = the block inverse times r on the block (z elsewhere unchanged).
+/// z at the block rows = the block inverse times r on the block (z elsewhere unchanged); the
+/// inverses are symmetric, so row i is read as column i, as the kernel reads it.
 pub fn block_jacobi(t: &BlockTables, r: &[f32], z: &mut [f32]) {
     for q in 0..t.rows() {
         let (b, i) = (t.row_block[q] as usize, t.row_local[q] as usize);
         let first = t.block_start[b] as usize;
         let m = t.block_start[b + 1] as usize - first;
-        let row = t.block_entries[b] as usize + i * m;
+        let column = t.block_entries[b] as usize + i;
         let mut s = 0.0f32;
         for j in 0..m {
-            s += t.inverses[row + j] * r[t.block_dofs[first + j] as usize];
+            s += t.inverses[column + j * m] * r[t.block_dofs[first + j] as usize];
         }
         z[t.block_dofs[q] as usize] = s;
     }
+}
+
+/// Each block's first entry in a group's band storage (m · (band + 1) entries per block, in
+/// order), and the entries of all.
+pub fn band_offsets(t: &BlockTables) -> (Vec<u32>, usize) {
+    let mut entries = 0usize;
+    let offsets = (0..t.block_band.len())
+        .map(|b| {
+            let at = entries as u32;
+            entries += (t.block_start[b + 1] - t.block_start[b]) as usize * (t.block_band[b] as usize + 1);
+            at
+        })
+        .collect();
+    (offsets, entries)
+}
+
+/// The group's f32 band factors as band_solve.wgsl reads them (cluster_band's two copies).
+pub struct BandFactors<'a> {
+    pub tables: &'a BlockTables,
+    pub offsets: &'a [u32],
+    pub by_column: &'a [f32],
+    pub by_row: &'a [f32],
+}
+
+/// Rows start..start + rows of L y = r on every block, by columns (y in `scratch`, the group's
+/// rows in order; r copied in at start 0), in the kernel's order.
+pub fn block_band_forward(f: &BandFactors, start: usize, rows: usize, r: &[f32], scratch: &mut [f32]) {
+    let t = f.tables;
+    for b in 0..t.block_band.len() {
+        let (first, m, w, base) = band_block(f, b);
+        if start == 0 {
+            (0..m).for_each(|i| scratch[first + i] = r[t.block_dofs[first + i] as usize]);
+        }
+        for j in start..(start + rows).min(m) {
+            let yj = scratch[first + j] / f.by_column[base + j * w];
+            for d in 1..=(w - 1).min(m - 1 - j) {
+                scratch[first + j + d] -= f.by_column[base + j * w + d] * yj;
+            }
+            scratch[first + j] = yj;
+        }
+    }
+}
+
+/// Rows start..start + rows from the bottom of Lᵀ x = y on every block, by rows, x into z at
+/// the blocks' unknowns (z elsewhere unchanged).
+pub fn block_band_back(f: &BandFactors, start: usize, rows: usize, scratch: &mut [f32], z: &mut [f32]) {
+    let t = f.tables;
+    for b in 0..t.block_band.len() {
+        let (first, m, w, base) = band_block(f, b);
+        for step in start..(start + rows).min(m) {
+            let i = m - 1 - step;
+            let xi = scratch[first + i] / f.by_row[base + i * w];
+            for d in 1..=(w - 1).min(i) {
+                scratch[first + i - d] -= f.by_row[base + i * w + d] * xi;
+            }
+            z[t.block_dofs[first + i] as usize] = xi;
+        }
+    }
+}
+
+/// Block b's first row, size, band width and first band entry.
+fn band_block(f: &BandFactors, b: usize) -> (usize, usize, usize, usize) {
+    let t = f.tables;
+    let first = t.block_start[b] as usize;
+    (first, t.block_start[b + 1] as usize - first, t.block_band[b] as usize + 1, f.offsets[b] as usize)
 }
 
 /// outlet_backflow: each entry's term Σ coef · (u^n·n)⁻ in table order, and A's value there.

@@ -148,6 +148,7 @@ pub(super) fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
         t_start: t.t_start,
         guard: crate::problem::GuardLimits { max_residual: f.solver.max_residual, energy_limit: f.solver.energy_limit },
         gpu_table_drift: f.solver.gpu_table_drift,
+        gpu_band_factors: f.solver.gpu_band_factors,
         particles,
         gravity: f.fluid.gravity,
         contact,

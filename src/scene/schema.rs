@@ -292,11 +292,15 @@ pub struct Solver {
     /// before the host covers them again for the preconditioners' tables (0: every step).
     #[serde(default)]
     pub gpu_table_drift: f64,
+    /// GPU backend with the device's blocks: the inner PCG applies them through their band
+    /// factors (two triangular sweeps) instead of their dense inverses.
+    #[serde(default)]
+    pub gpu_band_factors: bool,
 }
 
 impl Default for Solver {
     fn default() -> Self {
-        Solver { newton_max_iter: default_newton_max(), max_steps: default_max_steps(), max_residual: default_max_residual(), energy_limit: default_energy_limit(), gpu_table_drift: 0.0 }
+        Solver { newton_max_iter: default_newton_max(), max_steps: default_max_steps(), max_residual: default_max_residual(), energy_limit: default_energy_limit(), gpu_table_drift: 0.0, gpu_band_factors: false }
     }
 }
 

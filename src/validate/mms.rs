@@ -61,6 +61,7 @@ pub fn problem(n: usize) -> Problem {
         t_start: 0.0,
         guard: Default::default(),
         gpu_table_drift: 0.0,
+        gpu_band_factors: false,
         particles: Vec::new(),
         gravity: [0.0, 0.0],
         contact: Default::default(),

@@ -42,6 +42,7 @@ pub fn problem(cells_per_radius: usize, epsilon: f64) -> Problem {
         t_start: 0.0,
         guard: Default::default(),
         gpu_table_drift: 0.0,
+        gpu_band_factors: false,
         particles: vec![Particle { id: 0, x: [0.5 * length, 0.5 * h_channel], theta: 0.0, v: [0.0; 2], omega: 0.0, radius, density: 1.0 }],
         gravity: [0.0, 0.0],
         contact: Default::default(),
