@@ -36,8 +36,17 @@ const LANES: u32 = 128u;
 var<workgroup> block_rows: u32;
 var<workgroup> half_band: u32;
 
-// Lane 0 publishes the block's size (0 past the last block) and half band to the workgroup.
-fn load_block(lane: u32, blk: u32) {
+// This workgroup's block: its size (0 past the last block), first row, band width and first
+// band entry. Lane 0 loads the size and band; every lane reads them after a barrier.
+struct Block {
+    m: u32,
+    first: u32,
+    w: u32,
+    base: u32,
+}
+
+fn workgroup_block(lane: u32, wg: vec3<u32>, nw: vec3<u32>) -> Block {
+    let blk = wg.x + wg.y * nw.x;
     if (lane == 0u) {
         block_rows = 0u;
         half_band = 0u;
@@ -46,64 +55,60 @@ fn load_block(lane: u32, blk: u32) {
             half_band = block_band[blk];
         }
     }
+    let m = workgroupUniformLoad(&block_rows);
+    let w = workgroupUniformLoad(&half_band) + 1u;
+    if (m == 0u) {
+        return Block(0u, 0u, w, 0u);
+    }
+    return Block(m, block_start[blk], w, band_offset[blk]);
 }
 
 @compute @workgroup_size(128)
 fn block_band_forward(@builtin(local_invocation_index) lane: u32, @builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nw: vec3<u32>) {
-    let blk = wg.x + wg.y * nw.x;
-    load_block(lane, blk);
-    let m = workgroupUniformLoad(&block_rows);
-    let band = workgroupUniformLoad(&half_band);
-    if (m == 0u) {
+    let b = workgroup_block(lane, wg, nw);
+    if (b.m == 0u) {
         return;
     }
-    let first = block_start[blk];
-    let w = band + 1u;
-    let base = band_offset[blk];
     if (sweep.start == 0u) {
-        for (var i = lane; i < m; i = i + LANES) {
-            scratch[first + i] = r[block_dofs[first + i]];
+        for (var i = lane; i < b.m; i = i + LANES) {
+            scratch[b.first + i] = r[block_dofs[b.first + i]];
         }
         storageBarrier();
     }
-    let end = min(sweep.start + sweep.rows, m);
+    let end = min(sweep.start + sweep.rows, b.m);
     for (var j = sweep.start; j < end; j = j + 1u) {
-        let yj = scratch[first + j] / factor_by_column[base + j * w];
-        let last = min(band, m - 1u - j);
+        let at = b.base + j * b.w;
+        let yj = scratch[b.first + j] / factor_by_column[at];
+        let last = min(b.w - 1u, b.m - 1u - j);
         for (var d = 1u + lane; d <= last; d = d + LANES) {
-            scratch[first + j + d] = scratch[first + j + d] - factor_by_column[base + j * w + d] * yj;
+            scratch[b.first + j + d] = scratch[b.first + j + d] - factor_by_column[at + d] * yj;
         }
         // Every lane has read row j before lane 0 overwrites it.
         storageBarrier();
         if (lane == 0u) {
-            scratch[first + j] = yj;
+            scratch[b.first + j] = yj;
         }
     }
 }
 
 @compute @workgroup_size(128)
 fn block_band_back(@builtin(local_invocation_index) lane: u32, @builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) nw: vec3<u32>) {
-    let blk = wg.x + wg.y * nw.x;
-    load_block(lane, blk);
-    let m = workgroupUniformLoad(&block_rows);
-    let band = workgroupUniformLoad(&half_band);
-    if (m == 0u) {
+    let b = workgroup_block(lane, wg, nw);
+    if (b.m == 0u) {
         return;
     }
-    let first = block_start[blk];
-    let w = band + 1u;
-    let base = band_offset[blk];
-    let end = min(sweep.start + sweep.rows, m);
+    let end = min(sweep.start + sweep.rows, b.m);
     for (var t = sweep.start; t < end; t = t + 1u) {
-        let i = m - 1u - t;
-        let xi = scratch[first + i] / factor_by_row[base + i * w];
-        let last = min(band, i);
+        let i = b.m - 1u - t;
+        let at = b.base + i * b.w;
+        let xi = scratch[b.first + i] / factor_by_row[at];
+        let last = min(b.w - 1u, i);
         for (var d = 1u + lane; d <= last; d = d + LANES) {
-            scratch[first + i - d] = scratch[first + i - d] - factor_by_row[base + i * w + d] * xi;
+            scratch[b.first + i - d] = scratch[b.first + i - d] - factor_by_row[at + d] * xi;
         }
         storageBarrier();
         if (lane == 0u) {
-            z[block_dofs[first + i]] = xi;
+            z[block_dofs[b.first + i]] = xi;
         }
     }
 }
