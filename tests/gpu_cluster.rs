@@ -9,7 +9,7 @@ use pipeflow::cpu::{CpuFluid, Csr32, StepOperators};
 use pipeflow::gpu::cluster::{dof_tables, ClusterLayout, DeviceSchur};
 use pipeflow::gpu::cluster_twins::{cluster_factors, cluster_inverse, pressure_blocks, schur_blocks, schur_jacobi, schur_pair_blocks, schur_pair_invert, schur_pair_jacobi, schur_pair_mirror, schur_pair_symmetrize, schur_patch};
 use pipeflow::gpu::pcg::DeviceCsr;
-use pipeflow::gpu::twins::{band_offsets, block_band_back, block_band_forward, block_jacobi, BandFactors, BlockTables};
+use pipeflow::gpu::twins::{band_offsets, block_band_solve, block_jacobi, BandFactors, BlockTables};
 use pipeflow::gpu::Kernels;
 use pipeflow::scene::Scene;
 use std::path::Path;
@@ -256,9 +256,8 @@ fn rel_l2(a: &[f32], b: &[f32]) -> f64 {
     (num / den).sqrt()
 }
 
-/// The f32 band factors (cluster_band) equal their twins, the two sweeps (band_solve.wgsl)
-/// equal theirs, a sweep split over many dispatches equals one dispatch bit for bit, and the
-/// sweeps solve the same block systems as the dense inverses.
+/// The f32 band factors (cluster_band) equal their twins, the sweeps (band_solve.wgsl) equal
+/// theirs and solve the same block systems as the dense inverses.
 #[test]
 fn the_device_band_factors_and_sweeps_match_their_twins_and_the_inverses() {
     let Some((gpu, k)) = device_with_f64() else { return };
@@ -270,7 +269,7 @@ fn the_device_band_factors_and_sweeps_match_their_twins_and_the_inverses() {
         let (a, b) = (upload(&gpu, &ops.a), upload(&gpu, &ops.b));
         let a_diag = gpu.upload("a inv diag", &ops.a.inverse_diagonal()).unwrap();
         let minv = gpu.upload("minv", &ops.pressure_mass_inverse).unwrap();
-        let mut layout = ClusterLayout::from_tables(&gpu, groups.clone(), None, Some(patch)).unwrap().with_band_factors(&gpu).unwrap();
+        let layout = ClusterLayout::from_tables(&gpu, groups.clone(), None, Some(patch)).unwrap().with_band_factors(&gpu).unwrap();
         let setup = DeviceSchur::new(&gpu, &k, (&a, &a_diag), &b, &layout, &minv).unwrap();
         assert_eq!(setup.run(&gpu, &k).unwrap(), 0, "no block fell back to point Jacobi");
         let (dof_group, dof_row) = dof_tables(&groups, &patch.dirichlet);
@@ -287,28 +286,18 @@ fn the_device_band_factors_and_sweeps_match_their_twins_and_the_inverses() {
             let (row_diff, column_diff) = (max_rel(&got_row, &by_row), max_rel(&got_column, &by_column));
             assert!(row_diff < 1e-6 && column_diff < 1e-6, "eps {epsilon} group {g}: factors by row {row_diff:e}, by column {column_diff:e} from the twin");
             let f = BandFactors { tables: t, offsets: &offsets, by_column: &by_column, by_row: &by_row };
-            let (mut scratch, mut twin_z) = (vec![0.0f32; t.rows()], z0.clone());
-            block_band_forward(&f, 0, n, &r, &mut scratch);
-            block_band_back(&f, 0, n, &mut scratch, &mut twin_z);
-            let sweep = |d: &pipeflow::gpu::pcg::DeviceBlocks| -> (Vec<f32>, usize) {
-                let (rb, zb) = (gpu.upload("r", &r).unwrap(), gpu.upload("z", &z0).unwrap());
-                let list = d.apply(&gpu, &k, &rb, &zb);
-                pipeflow::gpu::ops::run(&gpu, &k, &[&list]);
-                (gpu.read(&zb, n).unwrap(), list.len())
-            };
-            let (got, dispatches) = sweep(d);
-            assert_eq!(dispatches, 2, "one dispatch per sweep");
+            let mut twin_z = z0.clone();
+            block_band_solve(&f, &r, &mut twin_z);
+            let (rb, zb) = (gpu.upload("r", &r).unwrap(), gpu.upload("z", &z0).unwrap());
+            pipeflow::gpu::ops::run(&gpu, &k, &[&d.apply(&gpu, &k, &rb, &zb)]);
+            let got: Vec<f32> = gpu.read(&zb, n).unwrap();
             let sweep_diff = rel_l2(&got, &twin_z);
             for i in (0..n).filter(|i| !in_block.contains(&(*i as u32))) {
                 assert_eq!(got[i], z0[i], "row {i} outside the blocks changed");
             }
-            // The same sweeps in dispatches of 30 rows (rows_per_dispatch for a band of 127,872).
-            layout.blocks[g].band.as_mut().unwrap().widest = 128 * 999;
-            let (split, dispatches) = sweep(&layout.blocks[g]);
-            assert!(dispatches > 2 && split == got, "eps {epsilon} group {g}: {dispatches} dispatches changed the result");
             // The dense inverses' application of the same blocks.
             let mut tables = t.clone();
-            tables.inverses = gpu.read(&layout.blocks[g].inverses, t.entries()).unwrap();
+            tables.inverses = gpu.read(&d.inverses, t.entries()).unwrap();
             let mut dense = z0.clone();
             block_jacobi(&tables, &r, &mut dense);
             let dense_diff = rel_l2(&got, &dense);
@@ -342,4 +331,52 @@ fn the_gpu_step_through_band_factors_keeps_the_answer() {
     let d = runs[1].1.iter().zip(&runs[0].1).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt() / runs[0].1.iter().map(|y| y * y).sum::<f64>().sqrt();
     let (dense, band) = (runs[0].0 as f64, runs[1].0 as f64);
     assert!(d < 1e-6 && band <= 1.2 * dense, "through the band factors u differs by {d:.1e}, {band} inner iterations against {dense}");
+}
+
+/// A block of more rows than band_solve.wgsl holds (4,100 > 4,064) keeps its group on the
+/// dense inverse; a block of exactly 4,064 rows is swept, and both solve A z = r on their
+/// blocks (A tridiagonal: 4 on the diagonal, −1 beside it).
+#[test]
+fn a_block_beyond_the_sweeps_limits_keeps_its_inverse() {
+    let Some((gpu, k)) = device_with_f64() else { return };
+    let sizes = [4100usize, pipeflow::gpu::pcg::BAND_ROWS as usize];
+    let n: usize = sizes.iter().sum();
+    let starts = [0, sizes[0]];
+    let mut a = Csr32 { row_ptr: vec![0], col_idx: vec![], values: vec![] };
+    for i in 0..n {
+        let in_first = i < sizes[0];
+        for j in i.saturating_sub(1)..(i + 2).min(n) {
+            if (j < sizes[0]) == in_first {
+                a.col_idx.push(j as u32);
+                a.values.push(if i == j { 4.0 } else { -1.0 });
+            }
+        }
+        a.row_ptr.push(a.col_idx.len() as u32);
+    }
+    let blocks: Vec<pipeflow::cpu::Block> = sizes.iter().zip(starts).map(|(&m, s)| pipeflow::cpu::Block { dofs: (s as u32..(s + m) as u32).collect(), band: 1, inverse: vec![] }).collect();
+    let groups = BlockTables::groups(&blocks, 4 * 4100 * 4100);
+    assert_eq!(groups.len(), 2, "one block per group");
+    let patch = pipeflow::cpu::SchurPatch { dirichlet: vec![false; n], ..Default::default() };
+    let b = Csr32 { row_ptr: vec![0, 1], col_idx: vec![0], values: vec![1.0] };
+    let (ad, bd) = (upload(&gpu, &a), upload(&gpu, &b));
+    let diag = gpu.upload("a inv diag", &a.inverse_diagonal()).unwrap();
+    let minv = gpu.upload("minv", &[0.0f32; 1]).unwrap();
+    let layout = ClusterLayout::from_tables(&gpu, groups, None, Some(&patch)).unwrap().with_band_factors(&gpu).unwrap();
+    assert!(layout.blocks[0].band.is_none() && layout.blocks[1].band.is_some(), "4,100 rows keep the inverse, 4,064 are swept");
+    let setup = DeviceSchur::new(&gpu, &k, (&ad, &diag), &bd, &layout, &minv).unwrap();
+    assert_eq!(setup.run(&gpu, &k).unwrap(), 0);
+    let r: Vec<f32> = (0..n).map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0).collect();
+    let (rb, zb) = (gpu.upload("r", &r).unwrap(), gpu.zeros("z", 4 * n as u64).unwrap());
+    let list: Vec<_> = layout.blocks.iter().flat_map(|d| d.apply(&gpu, &k, &rb, &zb)).collect();
+    assert_eq!(list.iter().map(|d| d.entry).collect::<Vec<_>>(), ["block_jacobi", "block_band_solve"]);
+    pipeflow::gpu::ops::run(&gpu, &k, &[&list]);
+    let z: Vec<f32> = gpu.read(&zb, n).unwrap();
+    // ‖A z − r‖ / ‖r‖ on each block, in f64.
+    for (&m, s) in sizes.iter().zip(starts) {
+        let at = |i: usize| if i >= s && i < s + m { z[i] as f64 } else { 0.0 };
+        let res: f64 = (s..s + m).map(|i| (4.0 * at(i) - at(i.wrapping_sub(1)) - at(i + 1) - r[i] as f64).powi(2)).sum::<f64>().sqrt();
+        let norm: f64 = (s..s + m).map(|i| (r[i] as f64).powi(2)).sum::<f64>().sqrt();
+        eprintln!("block of {m} rows: relative residual {:.1e}", res / norm);
+        assert!(res / norm < 1e-6, "block of {m} rows: relative residual {:e}", res / norm);
+    }
 }

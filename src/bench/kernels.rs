@@ -310,8 +310,8 @@ fn cluster_setup_point(gpu: &Gpu, k: &Kernels, timer: &Timer, count: usize, reps
     let apply_bytes = 4.0 * (entries + 5 * unknowns) as f64;
     let batch = batch_for(apply_bytes);
     let apply_s = median(reps, batch, || timer.seconds(gpu, k, &[&apply], batch))?;
-    // Each band entry once per sweep; per row its unknown, r, z and y written and read twice.
-    let sweeps_bytes = 4.0 * (2 * band_entries + 7 * unknowns) as f64;
+    // Each band entry once per sweep; per row its unknown twice, r and z.
+    let sweeps_bytes = 4.0 * (2 * band_entries + 4 * unknowns) as f64;
     let batch = batch_for(sweeps_bytes);
     let sweeps_s = median(reps, batch, || timer.seconds(gpu, k, &[&sweeps], batch))?;
     Ok(ClusterPoint { unknowns, setup_s, inverse_bytes: 4.0 * (entries + schur_entries) as f64, apply_s, apply_bytes, sweeps_s, sweeps_bytes })

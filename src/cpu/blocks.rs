@@ -12,10 +12,11 @@ use std::collections::{BTreeMap, HashSet};
 /// disks at pipe-100's density (f64 PCG to 1e-8, random right-hand side) the whole cluster of
 /// 1,824 unknowns takes 20 iterations, cut along x into 1,536 + 288 no convergence in 1,000,
 /// cut between whole disks 195. Clusters grow slowly with the count at that density (largest
-/// 1,090 unknowns for 100 disks, 1,776 for 1,000, 2,842 for 2,000), so blocks up to 4,096
-/// unknowns (64 MB in f32) are kept whole, and a bigger cluster is split between whole bodies
-/// (a single body above it along x).
-pub const MAX_BLOCK: usize = 4096;
+/// 1,090 unknowns for 100 disks, 1,776 for 1,000, 2,842 for 2,000), so blocks up to 4,064
+/// unknowns (63 MB in f32) are kept whole, and a bigger cluster is split between whole bodies
+/// (a single body above it along x). 4,064: the most rows the GPU's band sweeps hold in
+/// workgroup memory (band_solve.wgsl's ROWS, 16,256 of WebGPU's guaranteed 16,384 bytes).
+pub const MAX_BLOCK: usize = 4064;
 
 /// A block of the inner solves' block-Jacobi preconditioner: free velocity unknowns of one
 /// cluster (chunk) of penalized elements, in the order of its dense inverse, the half band of A

@@ -14,7 +14,7 @@ use super::cluster_tables::DeviceClusterTables;
 use super::cluster_twins::{DIRICHLET, NO_GROUP};
 use super::kernels::{Dispatch, Kernels};
 use super::ops::run;
-use super::pcg::{DeviceBand, DeviceBlocks, DeviceCsr};
+use super::pcg::{band_solve_fits, DeviceBand, DeviceBlocks, DeviceCsr};
 use super::twins::BlockTables;
 use super::Gpu;
 use crate::cpu::SchurPatch;
@@ -100,9 +100,8 @@ struct FactorTables {
     work: wgpu::Buffer,
     n_blocks: u32,
     largest: u32,
-    /// Entries of the band storage, and the largest half band.
+    /// Entries of the band storage.
     entries: usize,
-    widest: u32,
 }
 
 /// The host's part of a ClusterLayout: the groups of blocks within one storage binding each,
@@ -232,22 +231,17 @@ impl ClusterLayout {
     /// The same layout with the inner PCG applying its velocity blocks through their f32 band
     /// factors (band_solve.wgsl; the setup writes them, cluster_band) instead of their dense
     /// inverses, which the setup still makes for ŝ and the Schur blocks. Only where the device
-    /// factorizes the blocks.
+    /// factorizes the blocks; a group with a block beyond the sweeps' limits (band_solve_fits)
+    /// keeps its inverses.
     pub fn with_band_factors(mut self, gpu: &Gpu) -> Result<ClusterLayout> {
         let setup = self.setup.as_ref().context("the band factors are the device's: a layout made with the export's patch")?;
         for ((d, f), t) in self.blocks.iter_mut().zip(&setup.factor).zip(&self.groups) {
             let Some(f) = f else { continue };
+            if !(0..t.block_band.len()).all(|b| band_solve_fits(t.block_start[b + 1] - t.block_start[b], t.block_band[b])) {
+                continue;
+            }
             let bytes = 4 * f.entries as u64;
-            d.band = Some(DeviceBand {
-                block_band: f.band.clone(),
-                band_offset: f.offsets.clone(),
-                by_column: gpu.zeros("band factor by column", bytes)?,
-                by_row: gpu.zeros("band factor by row", bytes)?,
-                scratch: gpu.zeros("band sweep", 4 * t.rows() as u64)?,
-                n_blocks: f.n_blocks,
-                largest: f.largest,
-                widest: f.widest,
-            });
+            d.band = Some(DeviceBand { block_band: f.band.clone(), band_offset: f.offsets.clone(), by_column: gpu.zeros("band factor by column", bytes)?, by_row: gpu.zeros("band factor by row", bytes)?, n_blocks: f.n_blocks });
         }
         Ok(self)
     }
@@ -269,7 +263,6 @@ impl FactorTables {
             n_blocks: n_blocks as u32,
             largest,
             entries,
-            widest: t.block_band.iter().copied().max().unwrap_or(0),
         }))
     }
 }

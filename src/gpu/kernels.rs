@@ -15,7 +15,7 @@ pub const SHADERS: [(&str, &str, &[&str]); 17] = [
     ("pcg", include_str!("../../shaders/pcg.wgsl"), &["cg_alpha", "cg_beta"]),
     ("characteristics", include_str!("../../shaders/characteristics.wgsl"), &["trace_feet"]),
     ("precond", include_str!("../../shaders/precond.wgsl"), &["block_jacobi"]),
-    ("band_solve", include_str!("../../shaders/band_solve.wgsl"), &["block_band_forward", "block_band_back"]),
+    ("band_solve", include_str!("../../shaders/band_solve.wgsl"), &["block_band_solve"]),
     (
         "cluster_tables",
         concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/cluster_tables.wgsl")),

@@ -82,11 +82,18 @@ pub struct DeviceBand {
     pub band_offset: wgpu::Buffer,
     pub by_column: wgpu::Buffer,
     pub by_row: wgpu::Buffer,
-    /// y between the sweeps, the group's rows in order.
-    pub scratch: wgpu::Buffer,
     pub n_blocks: u32,
-    pub largest: u32,
-    pub widest: u32,
+}
+
+/// The most rows of a block band_solve.wgsl holds in workgroup memory (its ROWS): every block's
+/// (cpu::MAX_BLOCK).
+pub const BAND_ROWS: u32 = crate::cpu::MAX_BLOCK as u32;
+
+/// Whether band_solve.wgsl applies a block of m rows and half band `band`: its rows fit the
+/// workgroup's vector, and each lane's loops (1 + ⌈band / 128⌉ per row and sweep) stay within
+/// llvmpipe's 65,535 iterations per invocation.
+pub fn band_solve_fits(m: u32, band: u32) -> bool {
+    m <= BAND_ROWS && 2 * m as u64 * (1 + band.div_ceil(128)) as u64 + 3 * m.div_ceil(128) as u64 <= 60_000
 }
 
 /// Uniform of band_solve.wgsl.
@@ -94,17 +101,7 @@ pub struct DeviceBand {
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 struct Sweep {
     blocks: u32,
-    start: u32,
-    rows: u32,
-    pad: u32,
-}
-
-impl DeviceBand {
-    /// Rows of each sweep per dispatch: each lane loops 1 + ⌈band / 128⌉ times per row, and
-    /// llvmpipe ends an invocation's loops after 65,535 iterations in all.
-    pub fn rows_per_dispatch(&self) -> u32 {
-        (30_000 / (1 + self.widest.div_ceil(128))).max(1)
-    }
+    pad: [u32; 3],
 }
 
 impl DeviceBlocks {
@@ -127,24 +124,16 @@ impl DeviceBlocks {
 
     /// z at the blocks' rows = the blocks' inverses of A times r: by the dense inverses
     /// (precond.wgsl's block_jacobi), or by the band factors' two sweeps where the group has
-    /// them (band_solve.wgsl).
+    /// them (band_solve.wgsl's block_band_solve).
     pub fn apply(&self, gpu: &Gpu, k: &Kernels, r: &wgpu::Buffer, z: &wgpu::Buffer) -> Vec<Dispatch> {
         let Some(band) = &self.band else {
             let u = gpu.uniform("blocks", &Dims { n: self.rows as u32, pad: [0; 3] });
             let binds = [(0, &u), (1, &self.row_block), (2, &self.row_local), (3, &self.block_start), (4, &self.block_entries), (5, &self.block_dofs), (6, &self.inverses), (7, r), (8, z)];
             return vec![Dispatch { entry: "block_jacobi", bind: k.bind(gpu, "block_jacobi", &binds), groups: k.groups(self.rows as u32, 64) }];
         };
-        let rows = band.rows_per_dispatch();
-        let mut list = Vec::new();
-        for (entry, factor, vector) in [("block_band_forward", &band.by_column, r), ("block_band_back", &band.by_row, z)] {
-            for start in (0..band.largest).step_by(rows as usize) {
-                let u = gpu.uniform("band sweep", &Sweep { blocks: band.n_blocks, start, rows, pad: 0 });
-                let (factor_binding, vector_binding) = if entry == "block_band_forward" { (5, 7) } else { (6, 8) };
-                let binds = [(0, &u), (1, &self.block_start), (2, &self.block_dofs), (3, &band.block_band), (4, &band.band_offset), (factor_binding, factor), (vector_binding, vector), (9, &band.scratch)];
-                list.push(Dispatch { entry, bind: k.bind(gpu, entry, &binds), groups: k.groups(band.n_blocks, 1) });
-            }
-        }
-        list
+        let u = gpu.uniform("band sweep", &Sweep { blocks: band.n_blocks, pad: [0; 3] });
+        let binds = [(0, &u), (1, &self.block_start), (2, &self.block_dofs), (3, &band.block_band), (4, &band.band_offset), (5, &band.by_column), (6, &band.by_row), (7, r), (8, z)];
+        vec![Dispatch { entry: "block_band_solve", bind: k.bind(gpu, "block_band_solve", &binds), groups: k.groups(band.n_blocks, 1) }]
     }
 }
 
@@ -297,5 +286,15 @@ impl Pcg {
         let s: Vec<f32> = gpu.read_via(&self.staging, &self.scalars, slot::COUNT)?;
         let bb = if s[slot::BB] > 0.0 { s[slot::BB] as f64 } else { 1.0 };
         Ok(((s[slot::TRUE_RR] as f64 / bb).sqrt(), (s[slot::RECURRENCE_RR] as f64 / bb).sqrt()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn band_rows_is_the_kernels_vector_length() {
+        let source = include_str!("../../shaders/band_solve.wgsl");
+        assert!(source.contains(&format!("const ROWS: u32 = {}u;", super::BAND_ROWS)));
+        assert!(super::band_solve_fits(super::BAND_ROWS, 127) && !super::band_solve_fits(super::BAND_ROWS + 1, 1) && !super::band_solve_fits(4000, 1200));
     }
 }

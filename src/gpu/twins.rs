@@ -345,36 +345,25 @@ pub struct BandFactors<'a> {
     pub by_row: &'a [f32],
 }
 
-/// Rows start..start + rows of L y = r on every block, by columns (y in `scratch`, the group's
-/// rows in order; r copied in at start 0), in the kernel's order.
-pub fn block_band_forward(f: &BandFactors, start: usize, rows: usize, r: &[f32], scratch: &mut [f32]) {
+/// z at the blocks' rows = L⁻ᵀ L⁻¹ r on every block (z elsewhere unchanged), as the kernel
+/// sweeps: L t = r by columns (each row's t divided by its pivot for the updates below it),
+/// y = t / diag, then Lᵀ x = y by rows from the bottom.
+pub fn block_band_solve(f: &BandFactors, r: &[f32], z: &mut [f32]) {
     let t = f.tables;
     for b in 0..t.block_band.len() {
         let (first, m, w, base) = band_block(f, b);
-        if start == 0 {
-            (0..m).for_each(|i| scratch[first + i] = r[t.block_dofs[first + i] as usize]);
-        }
-        for j in start..(start + rows).min(m) {
-            let yj = scratch[first + j] / f.by_column[base + j * w];
+        let mut y: Vec<f32> = (0..m).map(|i| r[t.block_dofs[first + i] as usize]).collect();
+        for j in 0..m {
+            let yj = y[j] / f.by_column[base + j * w];
             for d in 1..=(w - 1).min(m - 1 - j) {
-                scratch[first + j + d] -= f.by_column[base + j * w + d] * yj;
+                y[j + d] -= f.by_column[base + j * w + d] * yj;
             }
-            scratch[first + j] = yj;
         }
-    }
-}
-
-/// Rows start..start + rows from the bottom of Lᵀ x = y on every block, by rows, x into z at
-/// the blocks' unknowns (z elsewhere unchanged).
-pub fn block_band_back(f: &BandFactors, start: usize, rows: usize, scratch: &mut [f32], z: &mut [f32]) {
-    let t = f.tables;
-    for b in 0..t.block_band.len() {
-        let (first, m, w, base) = band_block(f, b);
-        for step in start..(start + rows).min(m) {
-            let i = m - 1 - step;
-            let xi = scratch[first + i] / f.by_row[base + i * w];
+        (0..m).for_each(|i| y[i] /= f.by_column[base + i * w]);
+        for i in (0..m).rev() {
+            let xi = y[i] / f.by_row[base + i * w];
             for d in 1..=(w - 1).min(i) {
-                scratch[first + i - d] -= f.by_row[base + i * w + d] * xi;
+                y[i - d] -= f.by_row[base + i * w + d] * xi;
             }
             z[t.block_dofs[first + i] as usize] = xi;
         }
