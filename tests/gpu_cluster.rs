@@ -238,12 +238,12 @@ fn the_schur_blocks_cut_the_uzawa_count_and_keep_the_answer() {
 fn twin_band(ops: &StepOperators, t: &BlockTables, g: usize, dof_group: &[u32], dof_row: &[u32]) -> (Vec<u32>, Vec<f32>, Vec<f32>) {
     let (offsets, entries) = band_offsets(t);
     let (mut by_row, mut by_column) = (vec![0.0f32; entries], vec![0.0f32; entries]);
-    for blk in 0..t.block_band.len() {
+    for (blk, &at) in offsets.iter().enumerate() {
         let (first, end) = (t.block_start[blk] as usize, t.block_start[blk + 1] as usize);
         let local = |c: u32| (dof_group[c as usize] == g as u32 && (first..end).contains(&(dof_row[c as usize] as usize))).then(|| dof_row[c as usize] - first as u32);
         let (row, column, ok) = cluster_factors(&ops.a.row_ptr, &ops.a.col_idx, &ops.a.values, &t.block_dofs[first..end], t.block_band[blk], local);
         assert!(ok, "block {blk} of group {g} is positive definite");
-        let at = offsets[blk] as usize;
+        let at = at as usize;
         by_row[at..at + row.len()].copy_from_slice(&row);
         by_column[at..at + column.len()].copy_from_slice(&column);
     }

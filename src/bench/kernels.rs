@@ -245,10 +245,16 @@ pub fn bench_gpu(gpu: &Gpu, sizes: &[(usize, usize)], reps: usize) -> Result<Ker
     if k.has("cluster_factor") {
         // pipe-100's physics in the largest size's channel length (pipe-100 itself at full size).
         let count = ((sizes.iter().map(|s| s.0).max().unwrap_or(280) as f64 / 2.8).round() as usize).max(4);
-        let point = cluster_setup_point(gpu, &k, &timer, count, reps)?;
-        push(&mut out, copy, "cluster_setup (f64)", point.unknowns, "block unknowns", point.setup_s, point.inverse_bytes);
-        push(&mut out, copy, "block_jacobi", point.unknowns, "block unknowns", point.apply_s, point.apply_bytes);
-        push(&mut out, copy, "block_band_sweeps", point.unknowns, "block unknowns", point.sweeps_s, point.sweeps_bytes);
+        // At full size on a hardware GPU also ten times the disks (about 830 blocks): whether
+        // the band sweeps, m dependent rows per block, beat the dense read depends on how many
+        // blocks run at once (on lavapipe that setup alone would take minutes).
+        let counts = if count >= 100 && gpu.adapter.hardware { vec![count, 10 * count] } else { vec![count] };
+        for count in counts {
+            let point = cluster_setup_point(gpu, &k, &timer, count, reps)?;
+            push(&mut out, copy, "cluster_setup (f64)", point.unknowns, "block unknowns", point.setup_s, point.inverse_bytes);
+            push(&mut out, copy, "block_jacobi", point.unknowns, "block unknowns", point.apply_s, point.apply_bytes);
+            push(&mut out, copy, "block_band_sweeps", point.unknowns, "block unknowns", point.sweeps_s, point.sweeps_bytes);
+        }
     }
     let timing = format!("{}; batches in one compute pass; broad_phase and contact_iteration by wall time around a device projection; cluster_setup by wall time around its dispatches and read-back, bytes = the f32 inverses it writes{}", timer.method(), if gpu.adapter.hardware { "" } else { "; a SOFTWARE adapter: correctness only, never a speed reference" });
     Ok(KernelReport {
