@@ -2,7 +2,7 @@
 // (cluster.wgsl's cluster_band) instead of their dense inverses: z = L⁻ᵀ L⁻¹ r on each block's
 // rows, one workgroup per block, the block's vector in workgroup memory. `block_band_solve`
 // solves L t' = r by columns (once row j is final, each lane updates one band entry below it:
-// one barrier per row, L read by columns), scales y = t'/diag, then solves Lᵀ x = y by rows from
+// one barrier per row, L read by columns), scales y = t' / diag, then solves Lᵀ x = y by rows from
 // the bottom (L read by rows) and writes x into z. At each row adjacent lanes read adjacent
 // entries, and the next row's entries are loaded before the barrier. The band is read once
 // per sweep (pipe-100: 2 × 2.8M entries against the dense inverses' 19.1M). Every block's rows
@@ -23,7 +23,8 @@ struct Sweep {
 @group(0) @binding(2) var<storage, read> block_dofs: array<u32>;
 @group(0) @binding(3) var<storage, read> block_band: array<u32>;
 @group(0) @binding(4) var<storage, read> band_offset: array<u32>;
-// Entry j·w + d: L[j + d][j] (by columns), L[j][j − d] (by rows); w = band + 1.
+// Entry j·w + d: L[j + d][j] (by columns), L[j][j − d] (by rows); w = band + 1; at d = 0
+// both hold 1 / L[j][j] (`pivot`: the sweeps multiply).
 @group(0) @binding(5) var<storage, read> factor_by_column: array<f32>;
 @group(0) @binding(6) var<storage, read> factor_by_row: array<f32>;
 @group(0) @binding(7) var<storage, read> r: array<f32>;
@@ -70,7 +71,7 @@ fn block_band_solve(@builtin(local_invocation_index) lane: u32, @builtin(workgro
     }
     for (var j = 0u; j < m; j = j + 1u) {
         let at = base + j * w;
-        let yj = y[j] / pivot;
+        let yj = y[j] * pivot;
         let last = min(band, m - 1u - j);
         var next_pivot = 1.0;
         var next_entry = 0.0;
@@ -91,7 +92,7 @@ fn block_band_solve(@builtin(local_invocation_index) lane: u32, @builtin(workgro
         workgroupBarrier();
     }
     for (var i = lane; i < m; i = i + LANES) {
-        y[i] = y[i] / factor_by_column[base + i * w];
+        y[i] = y[i] * factor_by_column[base + i * w];
     }
     workgroupBarrier();
     // Back, by rows from the bottom.
@@ -104,7 +105,7 @@ fn block_band_solve(@builtin(local_invocation_index) lane: u32, @builtin(workgro
     for (var t = 0u; t < m; t = t + 1u) {
         let i = m - 1u - t;
         let at = base + i * w;
-        let xi = y[i] / pivot;
+        let xi = y[i] * pivot;
         let last = min(band, i);
         var next_pivot = 1.0;
         var next_entry = 0.0;

@@ -12,7 +12,8 @@
 // 65,535 iterations in all). A block with a pivot that is not positive gets 1 / diag(A) on its
 // diagonal (`cluster_fallback`, counted in `failures` by an integer atomic). `cluster_band`
 // writes the factor in f32 by rows and by columns for band_solve.wgsl, which applies the
-// blocks without their inverses (a failed block gets L = diag(√A_ii)). Compiled only where
+// blocks without their inverses (with its diagonal inverted; a failed block gets
+// L = diag(√A_ii)). Compiled only where
 // the device has SHADER_F64. CPU twins: gpu::cluster_twins, same names, composed by
 // cluster_inverse.
 
@@ -47,7 +48,8 @@ struct Factor {
 @group(0) @binding(15) var<storage, read_write> counter: array<u32>;
 @group(0) @binding(16) var<storage, read_write> failures: array<atomic<u32>>;
 // cluster_band: entry j·w + d of a block's band holds L[j + d][j] (by columns) and L[j][j − d]
-// (by rows), zero outside the block.
+// (by rows), zero outside the block, but 1 / L[j][j] at d = 0 (the sweeps multiply: f32
+// division need not be correctly rounded on a GPU, a product is).
 @group(0) @binding(17) var<storage, read_write> factor_by_column: array<f32>;
 @group(0) @binding(18) var<storage, read_write> factor_by_row: array<f32>;
 
@@ -289,16 +291,19 @@ fn cluster_band(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgr
     let w = block_band[blk] + 1u;
     let base = band_offset[blk];
     let failed = block_failed[blk] != 0u;
-    let root = sqrt(diagonal(block_dofs[q]));
-    for (var d = 0u; d < w; d = d + 1u) {
+    let inverse_root = f32(1.0 / sqrt(f64(diagonal(block_dofs[q]))));
+    let inverse_pivot = f32(1.0 / work[base + i * w]);
+    factor_by_row[base + i * w] = select(inverse_pivot, inverse_root, failed);
+    factor_by_column[base + i * w] = select(inverse_pivot, inverse_root, failed);
+    for (var d = 1u; d < w; d = d + 1u) {
         var by_row = f32(work[base + i * w + d]);
         var by_column = 0.0;
         if (i + d < m) {
             by_column = f32(work[base + (i + d) * w + d]);
         }
         if (failed) {
-            by_row = select(0.0, root, d == 0u);
-            by_column = by_row;
+            by_row = 0.0;
+            by_column = 0.0;
         }
         factor_by_row[base + i * w + d] = by_row;
         factor_by_column[base + i * w + d] = by_column;

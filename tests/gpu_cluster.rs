@@ -191,12 +191,13 @@ fn a_block_that_is_not_positive_definite_falls_back_to_point_jacobi_on_the_devic
     assert!(max_rel(&got[4..], &twin_good) < 1e-6, "{:?} vs {twin_good:?}", &got[4..]);
     assert!(max_rel(&twin_good, &[3.0 / 11.0, -1.0 / 11.0, -1.0 / 11.0, 4.0 / 11.0]) < 1e-6);
     // The band factors: L = diag(√A_ii) on the indefinite block, L = [[2, 0], [1/2, √(11/4)]]
-    // on the other (entry j·2 + d: L[j][j − d] by rows, L[j + d][j] by columns).
+    // on the other (entry j·2 + d: L[j][j − d] by rows, L[j + d][j] by columns, 1 / L[j][j]
+    // at d = 0).
     let band = device[0].band.as_ref().unwrap();
     let (by_row, by_column): (Vec<f32>, Vec<f32>) = (gpu.read(&band.by_row, 8).unwrap(), gpu.read(&band.by_column, 8).unwrap());
-    let root = 2.75f32.sqrt();
+    let inverse_root = (1.0 / 2.75f64.sqrt()) as f32;
     assert_eq!((&by_row[..4], &by_column[..4]), (&[1.0, 0.0, 1.0, 0.0][..], &[1.0, 0.0, 1.0, 0.0][..]));
-    assert!(max_rel(&by_row[4..], &[2.0, 0.0, root, 0.5]) < 1e-6 && max_rel(&by_column[4..], &[2.0, 0.5, root, 0.0]) < 1e-6, "{by_row:?} {by_column:?}");
+    assert!(max_rel(&by_row[4..], &[0.5, 0.0, inverse_root, 0.5]) < 1e-6 && max_rel(&by_column[4..], &[0.5, 0.5, inverse_root, 0.0]) < 1e-6, "{by_row:?} {by_column:?}");
     let (twin_row, twin_column, ok) = cluster_factors(&a.row_ptr, &a.col_idx, &a.values, &[0, 1], 1, local);
     assert!(!ok && twin_row == by_row[..4] && twin_column == by_column[..4]);
 }

@@ -109,19 +109,24 @@ pub fn cluster_fallback(diagonal: &[f32]) -> Vec<f32> {
 
 /// The f32 copies of the factor `s` that band_solve.wgsl reads, as cluster_band writes them:
 /// entry j·w + d holds L[j][j − d] (by rows) and L[j + d][j] (by columns), zero outside the
-/// block. A block whose factorization failed (`failed`: A's diagonal, in f32) gets
-/// L = diag(√A_ii), so its solve is point Jacobi.
+/// block, but 1 / L[j][j] at d = 0. A block whose factorization failed (`failed`: A's
+/// diagonal, in f32) gets L = diag(√A_ii), so its solve is point Jacobi.
 pub fn cluster_band(s: &[f64], m: usize, band: usize, failed: Option<&[f32]>) -> (Vec<f32>, Vec<f32>) {
     let w = band + 1;
     let (mut by_row, mut by_column) = (vec![0.0f32; m * w], vec![0.0f32; m * w]);
     for i in 0..m {
         for d in 0..w {
-            let (row, column) = match failed {
-                Some(diagonal) => {
-                    let v = if d == 0 { diagonal[i].sqrt() } else { 0.0 };
+            let (row, column) = match (failed, d) {
+                (Some(diagonal), 0) => {
+                    let v = (1.0 / (diagonal[i] as f64).sqrt()) as f32;
                     (v, v)
                 }
-                None => (s[i * w + d] as f32, if i + d < m { s[(i + d) * w + d] as f32 } else { 0.0 }),
+                (Some(_), _) => (0.0, 0.0),
+                (None, 0) => {
+                    let v = (1.0 / s[i * w]) as f32;
+                    (v, v)
+                }
+                (None, _) => (s[i * w + d] as f32, if i + d < m { s[(i + d) * w + d] as f32 } else { 0.0 }),
             };
             (by_row[i * w + d], by_column[i * w + d]) = (row, column);
         }

@@ -346,22 +346,22 @@ pub struct BandFactors<'a> {
 }
 
 /// z at the blocks' rows = L⁻ᵀ L⁻¹ r on every block (z elsewhere unchanged), as the kernel
-/// sweeps: L t = r by columns (each row's t divided by its pivot for the updates below it),
-/// y = t / diag, then Lᵀ x = y by rows from the bottom.
+/// sweeps: L t = r by columns (each row's t times its inverse pivot, the band's entry d = 0,
+/// for the updates below it), y = t / diag, then Lᵀ x = y by rows from the bottom.
 pub fn block_band_solve(f: &BandFactors, r: &[f32], z: &mut [f32]) {
     let t = f.tables;
     for b in 0..t.block_band.len() {
         let (first, m, w, base) = band_block(f, b);
         let mut y: Vec<f32> = (0..m).map(|i| r[t.block_dofs[first + i] as usize]).collect();
         for j in 0..m {
-            let yj = y[j] / f.by_column[base + j * w];
+            let yj = y[j] * f.by_column[base + j * w];
             for d in 1..=(w - 1).min(m - 1 - j) {
                 y[j + d] -= f.by_column[base + j * w + d] * yj;
             }
         }
-        (0..m).for_each(|i| y[i] /= f.by_column[base + i * w]);
+        (0..m).for_each(|i| y[i] *= f.by_column[base + i * w]);
         for i in (0..m).rev() {
-            let xi = y[i] / f.by_row[base + i * w];
+            let xi = y[i] * f.by_row[base + i * w];
             for d in 1..=(w - 1).min(i) {
                 y[i - d] -= f.by_row[base + i * w + d] * xi;
             }
