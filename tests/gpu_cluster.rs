@@ -290,7 +290,7 @@ fn the_device_band_factors_and_sweeps_match_their_twins_and_the_inverses() {
             let mut twin_z = z0.clone();
             block_band_solve(&f, &r, &mut twin_z);
             let (rb, zb) = (gpu.upload("r", &r).unwrap(), gpu.upload("z", &z0).unwrap());
-            pipeflow::gpu::ops::run(&gpu, &k, &[&d.apply(&gpu, &k, &rb, &zb)]);
+            pipeflow::gpu::ops::run(&gpu, &k, &[&[d.apply(&gpu, &k, &rb, &zb)]]);
             let got: Vec<f32> = gpu.read(&zb, n).unwrap();
             let sweep_diff = rel_l2(&got, &twin_z);
             for i in (0..n).filter(|i| !in_block.contains(&(*i as u32))) {
@@ -368,7 +368,7 @@ fn a_block_beyond_the_sweeps_limits_keeps_its_inverse() {
     assert_eq!(setup.run(&gpu, &k).unwrap(), 0);
     let r: Vec<f32> = (0..n).map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0).collect();
     let (rb, zb) = (gpu.upload("r", &r).unwrap(), gpu.zeros("z", 4 * n as u64).unwrap());
-    let list: Vec<_> = layout.blocks.iter().flat_map(|d| d.apply(&gpu, &k, &rb, &zb)).collect();
+    let list: Vec<_> = layout.blocks.iter().map(|d| d.apply(&gpu, &k, &rb, &zb)).collect();
     assert_eq!(list.iter().map(|d| d.entry).collect::<Vec<_>>(), ["block_jacobi", "block_band_solve"]);
     pipeflow::gpu::ops::run(&gpu, &k, &[&list]);
     let z: Vec<f32> = gpu.read(&zb, n).unwrap();

@@ -292,7 +292,7 @@ fn cluster_setup_point(gpu: &Gpu, k: &Kernels, timer: &Timer, count: usize, reps
     host.device_blocks = true;
     let ops = host.step_operators(1)?;
     let patch = ops.schur_patch.as_ref().expect("exported for the device");
-    let mut layout = ClusterLayout::new(gpu, &ops.blocks, &ops.b, Some(patch), true, &[], None)?.with_band_factors(gpu)?;
+    let layout = ClusterLayout::new(gpu, &ops.blocks, &ops.b, Some(patch), true, &[], None)?.with_band_factors(gpu)?;
     let csr = |m: &crate::cpu::Csr32| DeviceCsr::upload(gpu, &m.row_ptr, &m.col_idx, &m.values);
     let (a, b) = (csr(&ops.a)?, csr(&ops.b)?);
     let a_diag = gpu.upload("a inverse diagonal", &ops.a.inverse_diagonal())?;
@@ -308,10 +308,9 @@ fn cluster_setup_point(gpu: &Gpu, k: &Kernels, timer: &Timer, count: usize, reps
     let schur_entries = layout.pressure.as_ref().map_or(0, |(t, _)| t.entries());
     let nv = ops.a.n_rows();
     let (r, z) = (gpu.upload("r", &vec![1.0f32; nv])?, gpu.zeros("z", 4 * nv as u64)?);
-    let sweeps: Vec<Dispatch> = layout.blocks.iter().flat_map(|g| g.apply(gpu, k, &r, &z)).collect();
-    let band_entries: usize = layout.groups.iter().map(|t| crate::gpu::twins::band_offsets(t).1).sum();
-    layout.blocks.iter_mut().for_each(|g| g.band = None);
-    let apply: Vec<Dispatch> = layout.blocks.iter().flat_map(|g| g.apply(gpu, k, &r, &z)).collect();
+    let sweeps: Vec<Dispatch> = layout.blocks.iter().filter_map(|g| g.band.as_ref().map(|band| g.band_sweeps(gpu, k, band, &r, &z))).collect();
+    let band_entries: usize = layout.groups.iter().zip(&layout.blocks).filter(|(_, g)| g.band.is_some()).map(|(t, _)| crate::gpu::twins::band_offsets(t).1).sum();
+    let apply: Vec<Dispatch> = layout.blocks.iter().map(|g| g.inverse_product(gpu, k, &r, &z)).collect();
     // Each inverse entry once; per row its block, place, unknown, r and z.
     let apply_bytes = 4.0 * (entries + 5 * unknowns) as f64;
     let batch = batch_for(apply_bytes);

@@ -225,9 +225,7 @@ impl ClusterLayout {
         };
         Ok(ClusterLayout { groups, blocks, pressure, setup })
     }
-}
 
-impl ClusterLayout {
     /// The same layout with the inner PCG applying its velocity blocks through their f32 band
     /// factors (band_solve.wgsl; the setup writes them, cluster_band) instead of their dense
     /// inverses, which the setup still makes for ŝ and the Schur blocks. Only where the device

@@ -107,6 +107,12 @@ pub fn cluster_fallback(diagonal: &[f32]) -> Vec<f32> {
     out
 }
 
+/// A's diagonal on the block, in f32 (a failed factorization overwrote its own copy).
+fn block_diagonal(row_ptr: &[u32], col_idx: &[u32], values: &[f32], dofs: &[u32], band: usize, local: &impl Fn(u32) -> Option<u32>) -> Vec<f32> {
+    let s = cluster_gather(row_ptr, col_idx, values, dofs, band, local);
+    (0..dofs.len()).map(|i| s[i * (band + 1)] as f32).collect()
+}
+
 /// The f32 copies of the factor `s` that band_solve.wgsl reads, as cluster_band writes them:
 /// entry j·w + d holds L[j][j − d] (by rows) and L[j + d][j] (by columns), zero outside the
 /// block, but 1 / L[j][j] at d = 0. A block whose factorization failed (`failed`: A's
@@ -143,9 +149,7 @@ pub fn cluster_factors(row_ptr: &[u32], col_idx: &[u32], values: &[f32], dofs: &
         let (by_row, by_column) = cluster_band(&s, m, band, None);
         return (by_row, by_column, true);
     }
-    let s = cluster_gather(row_ptr, col_idx, values, dofs, band, &local);
-    let diagonal: Vec<f32> = (0..m).map(|i| s[i * (band + 1)] as f32).collect();
-    let (by_row, by_column) = cluster_band(&s, m, band, Some(&diagonal));
+    let (by_row, by_column) = cluster_band(&s, m, band, Some(&block_diagonal(row_ptr, col_idx, values, dofs, band, &local)));
     (by_row, by_column, false)
 }
 
@@ -157,8 +161,7 @@ pub fn cluster_inverse(row_ptr: &[u32], col_idx: &[u32], values: &[f32], dofs: &
     let (m, band) = (dofs.len(), band as usize);
     let mut s = cluster_gather(row_ptr, col_idx, values, dofs, band, &local);
     if !cluster_factor(&mut s, m, band) {
-        let s = cluster_gather(row_ptr, col_idx, values, dofs, band, &local);
-        return (cluster_fallback(&(0..m).map(|i| s[i * (band + 1)] as f32).collect::<Vec<_>>()), false);
+        return (cluster_fallback(&block_diagonal(row_ptr, col_idx, values, dofs, band, &local)), false);
     }
     let mut out = vec![0.0f32; m * m];
     for (c, row) in out.chunks_mut(m).enumerate() {

@@ -125,15 +125,25 @@ impl DeviceBlocks {
     /// z at the blocks' rows = the blocks' inverses of A times r: by the dense inverses
     /// (precond.wgsl's block_jacobi), or by the band factors' two sweeps where the group has
     /// them (band_solve.wgsl's block_band_solve).
-    pub fn apply(&self, gpu: &Gpu, k: &Kernels, r: &wgpu::Buffer, z: &wgpu::Buffer) -> Vec<Dispatch> {
-        let Some(band) = &self.band else {
-            let u = gpu.uniform("blocks", &Dims { n: self.rows as u32, pad: [0; 3] });
-            let binds = [(0, &u), (1, &self.row_block), (2, &self.row_local), (3, &self.block_start), (4, &self.block_entries), (5, &self.block_dofs), (6, &self.inverses), (7, r), (8, z)];
-            return vec![Dispatch { entry: "block_jacobi", bind: k.bind(gpu, "block_jacobi", &binds), groups: k.groups(self.rows as u32, 64) }];
-        };
+    pub fn apply(&self, gpu: &Gpu, k: &Kernels, r: &wgpu::Buffer, z: &wgpu::Buffer) -> Dispatch {
+        match &self.band {
+            Some(band) => self.band_sweeps(gpu, k, band, r, z),
+            None => self.inverse_product(gpu, k, r, z),
+        }
+    }
+
+    /// z at the blocks' rows = their dense inverses times r (precond.wgsl's block_jacobi).
+    pub fn inverse_product(&self, gpu: &Gpu, k: &Kernels, r: &wgpu::Buffer, z: &wgpu::Buffer) -> Dispatch {
+        let u = gpu.uniform("blocks", &Dims { n: self.rows as u32, pad: [0; 3] });
+        let binds = [(0, &u), (1, &self.row_block), (2, &self.row_local), (3, &self.block_start), (4, &self.block_entries), (5, &self.block_dofs), (6, &self.inverses), (7, r), (8, z)];
+        Dispatch { entry: "block_jacobi", bind: k.bind(gpu, "block_jacobi", &binds), groups: k.groups(self.rows as u32, 64) }
+    }
+
+    /// z at the blocks' rows = L⁻ᵀ L⁻¹ r by `band`'s factors (band_solve.wgsl's block_band_solve).
+    pub fn band_sweeps(&self, gpu: &Gpu, k: &Kernels, band: &DeviceBand, r: &wgpu::Buffer, z: &wgpu::Buffer) -> Dispatch {
         let u = gpu.uniform("band sweep", &Sweep { blocks: band.n_blocks, pad: [0; 3] });
         let binds = [(0, &u), (1, &self.block_start), (2, &self.block_dofs), (3, &band.block_band), (4, &band.band_offset), (5, &band.by_column), (6, &band.by_row), (7, r), (8, z)];
-        vec![Dispatch { entry: "block_band_solve", bind: k.bind(gpu, "block_band_solve", &binds), groups: k.groups(band.n_blocks, 1) }]
+        Dispatch { entry: "block_band_solve", bind: k.bind(gpu, "block_band_solve", &binds), groups: k.groups(band.n_blocks, 1) }
     }
 }
 
@@ -181,7 +191,7 @@ impl Pcg {
     pub fn with_device_blocks(gpu: &Gpu, k: &Kernels, a: &DeviceCsr, d: wgpu::Buffer, groups: &[DeviceBlocks]) -> Result<Pcg> {
         Pcg::build(gpu, k, a, d, &|o, d, r, z| {
             let mut list = vec![o.mul(a.n, r, d, z)];
-            list.extend(groups.iter().filter(|t| t.rows > 0).flat_map(|t| t.apply(gpu, k, r, z)));
+            list.extend(groups.iter().filter(|t| t.rows > 0).map(|t| t.apply(gpu, k, r, z)));
             list
         })
     }

@@ -279,7 +279,7 @@ impl GpuFluid {
         let after_first_solve = vec![o.copy(nv, &pcg_a.x, &du), o.spmv(&b, &du, &r), o.axpy(np, ONE, -1.0, &corr_p, &r)];
         let mut precondition_before = vec![o.mul(np, &r, &minv, &z)];
         // The Schur blocks overwrite the mass term on their rows.
-        precondition_before.extend(pressure_blocks.iter().filter(|(_, d)| d.rows > 0).flat_map(|(_, d)| d.apply(gpu, k, &r, &z)));
+        precondition_before.extend(pressure_blocks.iter().filter(|(_, d)| d.rows > 0).map(|(_, d)| d.apply(gpu, k, &r, &z)));
         let mut precondition_after = Vec::new();
         if let Some((mg, l)) = multigrid {
             let cycled = vec("laplacian cycle", np)?;
