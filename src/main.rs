@@ -2,6 +2,7 @@
 
 use anyhow::{bail, Result};
 use clap::{Parser, Subcommand, ValueEnum};
+use pipeflow::bench::scale::ScaleSeries;
 use pipeflow::run::{run_scene_on, CheckpointPolicy, RunOptions, Stopped, EXIT_DIVERGED, EXIT_INTERRUPTED, STOP_REQUESTED};
 use std::sync::atomic::Ordering;
 use pipeflow::gpu::{list_adapters, AdapterChoice, Gpu};
@@ -67,6 +68,9 @@ enum BenchMode {
         /// included).
         #[arg(long)]
         gpu: bool,
+        /// Which series to run (comma-separated; all by default).
+        #[arg(long, value_enum, value_delimiter = ',', default_values_t = [ScaleSeries::Contact, ScaleSeries::FullStep, ScaleSeries::HostShare])]
+        series: Vec<ScaleSeries>,
         #[arg(long)]
         json: bool,
     },
@@ -339,15 +343,18 @@ fn run() -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        Command::Bench { what: BenchMode::Scale { small, gpu, json } } => {
+        Command::Bench { what: BenchMode::Scale { small, gpu, series, json } } => {
             let device = if gpu { Some(Gpu::open(AdapterChoice::Any)?) } else { None };
-            let r = pipeflow::bench::scale::bench_scale(small, device.as_ref())?;
+            let r = pipeflow::bench::scale::bench_scale(small, device.as_ref(), &series)?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&r)?);
             } else {
                 println!("{}", r.note);
-                let gpu_title = format!("contact stages on the device ({})", r.gpu_adapter.as_deref().unwrap_or("none: add --gpu"));
+                let gpu_title = format!("contact stages on the device ({})", r.gpu_adapter.as_deref().unwrap_or_default());
                 for (title, points, slopes) in [("contact stages (CPU)", &r.contact, &r.contact_slopes), (gpu_title.as_str(), &r.gpu_contact, &r.gpu_contact_slopes), ("full steps (CPU)", &r.full_step, &r.full_step_slopes), ("full steps on the device", &r.gpu_full_step, &r.gpu_full_step_slopes), ("the host's share of a GPU step that makes the tables", &r.host_share, &r.host_share_slopes)] {
+                    if points.is_empty() {
+                        continue;
+                    }
                     println!("{title}:");
                     for p in points.iter() {
                         let mut list: Vec<String> = p.seconds.iter().map(|(k, v)| format!("{k} {v:.3e}")).collect();
@@ -356,6 +363,12 @@ fn run() -> Result<ExitCode> {
                     }
                     let list: Vec<String> = slopes.iter().map(|(k, v)| format!("{k} {v:.2}")).collect();
                     println!("  log-log slopes: {}", list.join(", "));
+                }
+                for (title, slopes) in [("CPU", &r.contact_slopes_from_1000), ("device", &r.gpu_contact_slopes_from_1000)] {
+                    let list: Vec<String> = slopes.iter().map(|(k, v)| format!("{k} {v:.2}")).collect();
+                    if !list.is_empty() {
+                        println!("contact stages ({title}) from 1,000 disks on, log-log slopes: {}", list.join(", "));
+                    }
                 }
             }
             Ok(ExitCode::SUCCESS)

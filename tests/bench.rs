@@ -100,6 +100,21 @@ fn scale_bench_writes_its_json_with_slopes() {
 }
 
 #[test]
+fn scale_bench_runs_only_the_series_asked_for() {
+    let out = Command::new(BIN).args(["bench", "scale", "--small", "--series", "contact", "--json"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["contact"].as_array().unwrap().len(), 3, "{}", v["contact"]);
+    for series in ["full_step", "host_share", "gpu_contact", "gpu_full_step"] {
+        assert!(v[series].as_array().unwrap().is_empty(), "{series}: {}", v[series]);
+    }
+    // The small series' counts (100, 400, 1,600) hold one point from 1,000 on: no slope there.
+    assert!(v["contact_slopes_from_1000"].as_object().unwrap().is_empty());
+    let bad = Command::new(BIN).args(["bench", "scale", "--series", "contacts"]).output().unwrap();
+    assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("contacts"));
+}
+
+#[test]
 fn scale_bench_times_full_steps_on_the_device_too() {
     let Some(v) = device_bench_json(&["bench", "scale", "--small", "--gpu", "--json"]) else { return };
     for series in ["gpu_contact", "gpu_full_step"] {

@@ -33,9 +33,12 @@ pub struct ScalePoint {
 pub struct ScaleReport {
     pub contact: Vec<ScalePoint>,
     pub contact_slopes: BTreeMap<String, f64>,
+    /// The slopes over the points from 1,000 disks on (issue 5's range: 1,000 to 100,000).
+    pub contact_slopes_from_1000: BTreeMap<String, f64>,
     /// The same contact series on the device (with `--gpu`), and its adapter.
     pub gpu_contact: Vec<ScalePoint>,
     pub gpu_contact_slopes: BTreeMap<String, f64>,
+    pub gpu_contact_slopes_from_1000: BTreeMap<String, f64>,
     pub gpu_adapter: Option<String>,
     pub full_step: Vec<ScalePoint>,
     pub full_step_slopes: BTreeMap<String, f64>,
@@ -58,7 +61,20 @@ pub fn loglog_slope(x: &[f64], y: &[f64]) -> f64 {
     sxy / sxx
 }
 
+/// The slopes over the points of at least `from` particles (none where fewer than two).
+fn slopes_from(points: &[ScalePoint], from: usize) -> BTreeMap<String, f64> {
+    let kept: Vec<&ScalePoint> = points.iter().filter(|p| p.particles >= from).collect();
+    match kept.len() {
+        0 | 1 => BTreeMap::new(),
+        _ => slopes_of(&kept),
+    }
+}
+
 fn slopes(points: &[ScalePoint]) -> BTreeMap<String, f64> {
+    slopes_of(&points.iter().collect::<Vec<_>>())
+}
+
+fn slopes_of(points: &[&ScalePoint]) -> BTreeMap<String, f64> {
     let x: Vec<f64> = points.iter().map(|p| p.particles as f64).collect();
     let stages: Vec<String> = points.first().map(|p| p.seconds.keys().cloned().collect()).unwrap_or_default();
     stages.into_iter().map(|s| {
@@ -239,29 +255,55 @@ fn particle_vertices(f: &CpuFluid) -> Vec<u32> {
     marked_vertices(&vertex_marks(&slots, &held, &tri_nodes, f.space.n_vertices))
 }
 
-pub fn bench_scale(small: bool, gpu: Option<&Gpu>) -> Result<ScaleReport> {
-    let counts: &[usize] = if small { &[100, 400, 1600] } else { &[100, 1000, 10_000, 100_000] };
+/// The series `bench scale` can run: each is chosen by `--series`, so a long one can be run alone.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum ScaleSeries {
+    /// The contact stages alone (and on the device with `--gpu`).
+    Contact,
+    /// Full steps of the pipe physics (and on the device with `--gpu`).
+    FullStep,
+    /// The host's share of a GPU particle step that makes the tables.
+    HostShare,
+}
+
+pub fn bench_scale(small: bool, gpu: Option<&Gpu>, series: &[ScaleSeries]) -> Result<ScaleReport> {
+    let runs = |s: ScaleSeries| series.contains(&s);
+    let counts: &[usize] = match (small, runs(ScaleSeries::Contact)) {
+        (_, false) => &[],
+        (true, true) => &[100, 400, 1600],
+        (false, true) => &[100, 1000, 10_000, 100_000],
+    };
     let contact: Vec<ScalePoint> = counts.iter().map(|&n| contact_point(n)).collect();
     let gpu_contact: Vec<ScalePoint> = match gpu {
-        Some(g) => {
+        Some(g) if !counts.is_empty() => {
             let k = Kernels::new(g)?;
             counts.iter().map(|&n| gpu_contact_point(g, &k, n)).collect::<Result<_>>()?
         }
-        None => Vec::new(),
+        _ => Vec::new(),
     };
-    let steps: &[usize] = if small { &[4, 8] } else { &[25, 50, 100, 200] };
+    let steps: &[usize] = match (small, runs(ScaleSeries::FullStep)) {
+        (_, false) => &[],
+        (true, true) => &[4, 8],
+        (false, true) => &[25, 50, 100, 200],
+    };
     let full_step: Vec<ScalePoint> = steps.iter().map(|&n| full_step_point(n)).collect::<Result<_>>()?;
     // pipe-10k's count: its exports peak at 22.9 GB.
-    let host_counts: &[usize] = if small { &[4, 8] } else { &[100, 1000, 10_000] };
+    let host_counts: &[usize] = match (small, runs(ScaleSeries::HostShare)) {
+        (_, false) => &[],
+        (true, true) => &[4, 8],
+        (false, true) => &[100, 1000, 10_000],
+    };
     let host_share: Vec<ScalePoint> = host_counts.iter().map(|&n| host_share_point(n)).collect::<Result<_>>()?;
     let gpu_steps: &[usize] = if small { &[4, 8] } else { &[100, 1000, 10_000] };
     let gpu_full_step: Vec<ScalePoint> = match gpu {
-        Some(_) => gpu_steps.iter().map(|&n| gpu_full_step_point(n)).collect::<Result<_>>()?,
-        None => Vec::new(),
+        Some(_) if runs(ScaleSeries::FullStep) => gpu_steps.iter().map(|&n| gpu_full_step_point(n)).collect::<Result<_>>()?,
+        _ => Vec::new(),
     };
     Ok(ScaleReport {
         contact_slopes: slopes(&contact),
+        contact_slopes_from_1000: slopes_from(&contact, 1000),
         gpu_contact_slopes: slopes(&gpu_contact),
+        gpu_contact_slopes_from_1000: slopes_from(&gpu_contact, 1000),
         gpu_contact,
         gpu_adapter: gpu.map(|g| g.adapter.name.clone()),
         full_step_slopes: slopes(&full_step),
@@ -273,4 +315,22 @@ pub fn bench_scale(small: bool, gpu: Option<&Gpu>) -> Result<ScaleReport> {
         gpu_full_step,
         note: "Contact series: dense hexagonal packings with random velocities (validate contact-projection's generator), best of three; on the CPU reference and, with --gpu, on the device (broad_phase there is the whole constraint build: grid, constraints, adjacency lists). Full steps: second step of each run, per stage, on the CPU reference and, with --gpu, on the GPU step (its assemble stage holds the host's covering and operator export and, where the device has SHADER_F64, the device's factorization of the block-Jacobi blocks). Host share: what the host does at a GPU particle step that makes the preconditioners' tables (every step at solver.gpu_table_drift = 0), with a device that covers, assembles, factorizes and makes the Laplacian, the blocks, the particle vertices and each unknown's group and row: export, block listing; the particles moved by Δt U_max along the pipe before each, best of three, no device needed.".into(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn point(particles: usize, seconds: f64) -> ScalePoint {
+        ScalePoint { particles, unknowns: 0, seconds: BTreeMap::from([("stage".into(), seconds)]), device_peak_bytes: None }
+    }
+
+    #[test]
+    fn slopes_from_a_count_fit_only_the_points_from_there() {
+        // Flat (dispatch-bound) below 1,000, quadratic from there on.
+        let points = [point(100, 1.0), point(1000, 1.0), point(10_000, 100.0), point(100_000, 10_000.0)];
+        assert!((slopes_from(&points, 1000)["stage"] - 2.0).abs() < 1e-12);
+        assert!(slopes(&points)["stage"] < 2.0);
+        assert!(slopes_from(&points, 100_000).is_empty(), "one point has no slope");
+    }
 }
