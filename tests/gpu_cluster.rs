@@ -81,10 +81,20 @@ fn the_device_block_inverses_and_schur_tables_match_their_twins_and_the_host() {
         let vertices: Vec<u32> = patch.mass_inverse.iter().map(|p| p[0]).collect();
         let pt = pressure_blocks(&ops.b, &vertices, &groups, &dof_group, &dof_row, 1024, 1 << 24);
         assert!(pt.block_band.len() > 1 && pt.rows() == vertices.len(), "every particle vertex in a Schur block, several blocks");
-        let layout = ClusterLayout::from_tables(&gpu, groups.clone(), Some(pt.clone()), Some(patch)).unwrap();
+        let layout = ClusterLayout::from_tables(&gpu, groups.clone(), Some(pt.clone()), Some(patch), false).unwrap();
         let setup = DeviceSchur::new(&gpu, &k, (&a, &a_diag), &b, &layout, &minv).unwrap();
         let (blocks, pd) = (&layout.blocks, &layout.pressure.as_ref().unwrap().1);
         assert_eq!(setup.run(&gpu, &k).unwrap(), 0, "no block fell back to point Jacobi");
+        // With the blocks swept, every group leaves its inverses in one buffer of the largest
+        // group's size, and ŝ and the Schur blocks summed from them are the same to the bit.
+        let swept = ClusterLayout::from_tables(&gpu, groups.clone(), Some(pt.clone()), Some(patch), true).unwrap();
+        let largest = groups.iter().map(|t| 4 * t.entries() as u64).max().unwrap();
+        assert!(swept.blocks.iter().all(|d| d.band.is_some() && d.inverses.size() == largest), "the swept groups share one inverses buffer");
+        let swept_minv = gpu.upload("swept minv", &ops.pressure_mass_inverse).unwrap();
+        assert_eq!(DeviceSchur::new(&gpu, &k, (&a, &a_diag), &b, &swept, &swept_minv).unwrap().run(&gpu, &k).unwrap(), 0);
+        let swept_pd = &swept.pressure.as_ref().unwrap().1;
+        assert_eq!(gpu.read::<f32>(&swept_minv, ops.pressure_mass_inverse.len()).unwrap(), gpu.read::<f32>(&minv, ops.pressure_mass_inverse.len()).unwrap(), "eps {epsilon}: 1/ŝ with shared inverses");
+        assert_eq!(gpu.read::<f32>(&swept_pd.inverses, pt.entries()).unwrap(), gpu.read::<f32>(&pd.inverses, pt.entries()).unwrap(), "eps {epsilon}: Schur blocks with shared inverses");
         let twin_minv = twin_tables(&ops, &mut groups);
         // The Schur blocks: their diagonal is ŝ (1 / the twin's mass inverse there), and the
         // device's inverses are the twin's.
@@ -176,7 +186,7 @@ fn a_block_that_is_not_positive_definite_falls_back_to_point_jacobi_on_the_devic
     let (dof_group, dof_row) = dof_tables(&groups, &patch.dirichlet);
     let pt = pressure_blocks(&b, &[0, 1], &groups, &dof_group, &dof_row, 1024, 1 << 20);
     assert_eq!((pt.block_band.len(), pt.rows()), (1, 2));
-    let layout = ClusterLayout::from_tables(&gpu, groups, Some(pt), Some(&patch)).unwrap().with_band_factors(&gpu).unwrap();
+    let layout = ClusterLayout::from_tables(&gpu, groups, Some(pt), Some(&patch), true).unwrap();
     let setup = DeviceSchur::new(&gpu, &k, (&ad, &diag), &bd, &layout, &minv).unwrap();
     let (device, pd) = (&layout.blocks, &layout.pressure.as_ref().unwrap().1);
     assert_eq!(setup.run(&gpu, &k).unwrap(), 2, "the indefinite velocity block and the singular Schur block");
@@ -270,9 +280,11 @@ fn the_device_band_factors_and_sweeps_match_their_twins_and_the_inverses() {
         let (a, b) = (upload(&gpu, &ops.a), upload(&gpu, &ops.b));
         let a_diag = gpu.upload("a inv diag", &ops.a.inverse_diagonal()).unwrap();
         let minv = gpu.upload("minv", &ops.pressure_mass_inverse).unwrap();
-        let layout = ClusterLayout::from_tables(&gpu, groups.clone(), None, Some(patch)).unwrap().with_band_factors(&gpu).unwrap();
+        let layout = ClusterLayout::from_tables(&gpu, groups.clone(), None, Some(patch), true).unwrap();
         let setup = DeviceSchur::new(&gpu, &k, (&a, &a_diag), &b, &layout, &minv).unwrap();
         assert_eq!(setup.run(&gpu, &k).unwrap(), 0, "no block fell back to point Jacobi");
+        let mut twin_groups = groups.clone();
+        twin_tables(&ops, &mut twin_groups);
         let (dof_group, dof_row) = dof_tables(&groups, &patch.dirichlet);
         let n = ops.a.n_rows();
         let r: Vec<f32> = (0..n).map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0).collect();
@@ -296,11 +308,10 @@ fn the_device_band_factors_and_sweeps_match_their_twins_and_the_inverses() {
             for i in (0..n).filter(|i| !in_block.contains(&(*i as u32))) {
                 assert_eq!(got[i], z0[i], "row {i} outside the blocks changed");
             }
-            // The dense inverses' application of the same blocks.
-            let mut tables = t.clone();
-            tables.inverses = gpu.read(&d.inverses, t.entries()).unwrap();
+            // The dense inverses' application of the same blocks (the twin's: the device's
+            // swept groups share one inverses buffer, which the last group's setup wrote).
             let mut dense = z0.clone();
-            block_jacobi(&tables, &r, &mut dense);
+            block_jacobi(&twin_groups[g], &r, &mut dense);
             let dense_diff = rel_l2(&got, &dense);
             eprintln!("eps {epsilon} group {g}: {} blocks, sweeps within {sweep_diff:.1e} of the twin, {dense_diff:.1e} of the dense inverses", t.block_band.len());
             assert!(sweep_diff < 1e-5 && dense_diff < 1e-5, "eps {epsilon} group {g}: sweeps {sweep_diff:e} from the twin, {dense_diff:e} from the inverses");
@@ -362,7 +373,7 @@ fn a_block_beyond_the_sweeps_limits_keeps_its_inverse() {
     let (ad, bd) = (upload(&gpu, &a), upload(&gpu, &b));
     let diag = gpu.upload("a inv diag", &a.inverse_diagonal()).unwrap();
     let minv = gpu.upload("minv", &[0.0f32; 1]).unwrap();
-    let layout = ClusterLayout::from_tables(&gpu, groups, None, Some(&patch)).unwrap().with_band_factors(&gpu).unwrap();
+    let layout = ClusterLayout::from_tables(&gpu, groups, None, Some(&patch), true).unwrap();
     assert!(layout.blocks[0].band.is_none() && layout.blocks[1].band.is_some(), "4,100 rows keep the inverse, 4,064 are swept");
     let setup = DeviceSchur::new(&gpu, &k, (&ad, &diag), &bd, &layout, &minv).unwrap();
     assert_eq!(setup.run(&gpu, &k).unwrap(), 0);

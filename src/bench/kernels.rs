@@ -292,7 +292,7 @@ fn cluster_setup_point(gpu: &Gpu, k: &Kernels, timer: &Timer, count: usize, reps
     host.device_blocks = true;
     let ops = host.step_operators(1)?;
     let patch = ops.schur_patch.as_ref().expect("exported for the device");
-    let layout = ClusterLayout::new(gpu, &ops.blocks, &ops.b, Some(patch), true, &[], None)?.with_band_factors(gpu)?;
+    let layout = ClusterLayout::new(gpu, &ops.blocks, &ops.b, Some(patch), true, &[], None, true)?;
     let csr = |m: &crate::cpu::Csr32| DeviceCsr::upload(gpu, &m.row_ptr, &m.col_idx, &m.values);
     let (a, b) = (csr(&ops.a)?, csr(&ops.b)?);
     let a_diag = gpu.upload("a inverse diagonal", &ops.a.inverse_diagonal())?;

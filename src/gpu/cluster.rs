@@ -92,7 +92,8 @@ struct SetupTables {
 }
 
 /// One group's band layout for the factorization: each block's half band and first band entry,
-/// its failure flags and the f64 band storage; its block count and largest block.
+/// its failure flags and the f64 band storage (shared by all groups); its block count and
+/// largest block.
 struct FactorTables {
     band: wgpu::Buffer,
     offsets: wgpu::Buffer,
@@ -178,22 +179,54 @@ fn host_pressure_tables(blocks: &[crate::cpu::Block], max_bytes: u64) -> BlockTa
 
 impl ClusterLayout {
     /// BlockListing::new's tables, on the device; `device`: the blocks are the device's, whose
-    /// tables give the unknowns' group and row.
-    pub fn new(gpu: &Gpu, blocks: &[crate::cpu::Block], b: &crate::cpu::Csr32, patch: Option<&SchurPatch>, schur_blocks: bool, host_pressure: &[crate::cpu::Block], device: Option<DeviceListed>) -> Result<ClusterLayout> {
+    /// tables give the unknowns' group and row; `band_factors`: the inner PCG applies the
+    /// velocity blocks through their band factors (`upload`).
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(gpu: &Gpu, blocks: &[crate::cpu::Block], b: &crate::cpu::Csr32, patch: Option<&SchurPatch>, schur_blocks: bool, host_pressure: &[crate::cpu::Block], device: Option<DeviceListed>, band_factors: bool) -> Result<ClusterLayout> {
         let listing = BlockListing::new(blocks, b, patch, schur_blocks, host_pressure, gpu.max_binding_bytes(), device.is_some());
-        Self::upload(gpu, listing, patch, device)
+        Self::upload(gpu, listing, patch, device, band_factors)
     }
 
     /// From tables made elsewhere (the kernels' tests): `patch` where the device computes the
     /// inverses.
-    pub fn from_tables(gpu: &Gpu, groups: Vec<BlockTables>, pressure: Option<BlockTables>, patch: Option<&SchurPatch>) -> Result<ClusterLayout> {
+    pub fn from_tables(gpu: &Gpu, groups: Vec<BlockTables>, pressure: Option<BlockTables>, patch: Option<&SchurPatch>, band_factors: bool) -> Result<ClusterLayout> {
         let dofs = patch.map(|p| dof_tables(&groups, &p.dirichlet));
-        Self::upload(gpu, BlockListing { groups, pressure, dofs }, patch, None)
+        Self::upload(gpu, BlockListing { groups, pressure, dofs }, patch, None, band_factors)
     }
 
-    fn upload(gpu: &Gpu, listing: BlockListing, patch: Option<&SchurPatch>, device: Option<DeviceListed>) -> Result<ClusterLayout> {
+    /// The tables on the device. The setup runs one group after the other, and each group's
+    /// f64 band storage and inverses serve only its own setup where the PCG does not read them:
+    /// every group factorizes in one shared f64 band storage, and with `band_factors` (the
+    /// inner PCG applies the blocks through their f32 band factors, band_solve.wgsl, which
+    /// cluster_band writes) every group it sweeps leaves its inverses, from which ŝ and the
+    /// Schur blocks are summed, in one shared buffer too. A group with a block beyond the
+    /// sweeps' limits (band_solve_fits) keeps inverses of its own. So the setup holds the
+    /// largest group's scratch, not every group's (pipe-10k, several groups of up to one 2 GiB
+    /// storage binding each: an estimated 7.6 GB of inverses).
+    fn upload(gpu: &Gpu, listing: BlockListing, patch: Option<&SchurPatch>, device: Option<DeviceListed>, band_factors: bool) -> Result<ClusterLayout> {
         let BlockListing { groups, pressure, dofs } = listing;
-        let blocks = groups.iter().map(|t| DeviceBlocks::upload(gpu, t)).collect::<Result<Vec<_>>>()?;
+        if band_factors && patch.is_none() {
+            bail!("the band factors are the device's: a layout made with the export's patch");
+        }
+        let factor = match patch {
+            Some(_) => FactorTables::upload(gpu, &groups)?,
+            None => Vec::new(),
+        };
+        let swept: Vec<bool> = groups.iter().enumerate().map(|(g, t)| band_factors && factor.get(g).is_some_and(Option::is_some) && (0..t.block_band.len()).all(|b| band_solve_fits(t.block_start[b + 1] - t.block_start[b], t.block_band[b]))).collect();
+        let shared_bytes = groups.iter().zip(&swept).filter(|(_, &s)| s).map(|(t, _)| 4 * t.entries() as u64).max();
+        let shared_inverses = shared_bytes.map(|bytes| gpu.zeros("swept groups' inverses", bytes)).transpose()?;
+        let mut blocks = Vec::with_capacity(groups.len());
+        for ((t, &sweeps), f) in groups.iter().zip(&swept).zip(factor.iter().map(Some).chain(std::iter::repeat(None))) {
+            blocks.push(match (sweeps, &shared_inverses, f) {
+                (true, Some(inverses), Some(Some(f))) => {
+                    let mut d = DeviceBlocks::upload_with(gpu, t, inverses.clone())?;
+                    let bytes = 4 * f.entries as u64;
+                    d.band = Some(DeviceBand { block_band: f.band.clone(), band_offset: f.offsets.clone(), by_column: gpu.zeros("band factor by column", bytes)?, by_row: gpu.zeros("band factor by row", bytes)?, n_blocks: f.n_blocks });
+                    d
+                }
+                _ => DeviceBlocks::upload(gpu, t)?,
+            });
+        }
         let pressure = pressure.map(|t| DeviceBlocks::upload(gpu, &t).map(|d| (t, d))).transpose()?;
         let setup = match patch {
             Some(patch) => {
@@ -202,7 +235,6 @@ impl ClusterLayout {
                     (None, Some((dof_group, dof_row))) => (gpu.upload("dof group", &dof_group)?, gpu.upload("dof row", &dof_row)?),
                     (None, None) => bail!("a layout made with a patch lists the unknowns' groups on the host or the device"),
                 };
-                let factor = groups.iter().map(|t| FactorTables::upload(gpu, t)).collect::<Result<Vec<_>>>()?;
                 let pressure_failed = match &pressure {
                     Some((t, _)) if t.rows() > 0 => Some(gpu.zeros("schur block failed", 4 * t.block_band.len() as u64)?),
                     _ => None,
@@ -225,43 +257,35 @@ impl ClusterLayout {
         };
         Ok(ClusterLayout { groups, blocks, pressure, setup })
     }
-
-    /// The same layout with the inner PCG applying its velocity blocks through their f32 band
-    /// factors (band_solve.wgsl; the setup writes them, cluster_band) instead of their dense
-    /// inverses, which the setup still makes for ŝ and the Schur blocks. Only where the device
-    /// factorizes the blocks; a group with a block beyond the sweeps' limits (band_solve_fits)
-    /// keeps its inverses.
-    pub fn with_band_factors(mut self, gpu: &Gpu) -> Result<ClusterLayout> {
-        let setup = self.setup.as_ref().context("the band factors are the device's: a layout made with the export's patch")?;
-        for ((d, f), t) in self.blocks.iter_mut().zip(&setup.factor).zip(&self.groups) {
-            let Some(f) = f else { continue };
-            if !(0..t.block_band.len()).all(|b| band_solve_fits(t.block_start[b + 1] - t.block_start[b], t.block_band[b])) {
-                continue;
-            }
-            let bytes = 4 * f.entries as u64;
-            d.band = Some(DeviceBand { block_band: f.band.clone(), band_offset: f.offsets.clone(), by_column: gpu.zeros("band factor by column", bytes)?, by_row: gpu.zeros("band factor by row", bytes)?, n_blocks: f.n_blocks });
-        }
-        Ok(self)
-    }
 }
 
 impl FactorTables {
-    fn upload(gpu: &Gpu, t: &BlockTables) -> Result<Option<FactorTables>> {
-        let n_blocks = t.block_band.len();
-        if n_blocks == 0 {
-            return Ok(None);
-        }
-        let (offsets, entries) = super::twins::band_offsets(t);
-        let largest = (0..n_blocks).map(|b| t.block_start[b + 1] - t.block_start[b]).max().unwrap_or(0);
-        Ok(Some(FactorTables {
-            band: gpu.upload("block band", &t.block_band)?,
-            offsets: gpu.upload("band offset", &offsets)?,
-            failed: gpu.zeros("block failed", 4 * n_blocks as u64)?,
-            work: gpu.zeros("cluster band f64", 8 * entries as u64)?,
-            n_blocks: n_blocks as u32,
-            largest,
-            entries,
-        }))
+    /// Each group's tables (None for a group without blocks), all factorizing in one f64 band
+    /// storage of the largest group's size.
+    fn upload(gpu: &Gpu, groups: &[BlockTables]) -> Result<Vec<Option<FactorTables>>> {
+        let offsets: Vec<(Vec<u32>, usize)> = groups.iter().map(super::twins::band_offsets).collect();
+        let most = offsets.iter().map(|(_, entries)| *entries).max().unwrap_or(0);
+        let work = gpu.zeros("cluster band f64", 8 * most as u64)?;
+        groups
+            .iter()
+            .zip(offsets)
+            .map(|(t, (offsets, entries))| {
+                let n_blocks = t.block_band.len();
+                if n_blocks == 0 {
+                    return Ok(None);
+                }
+                let largest = (0..n_blocks).map(|b| t.block_start[b + 1] - t.block_start[b]).max().unwrap_or(0);
+                Ok(Some(FactorTables {
+                    band: gpu.upload("block band", &t.block_band)?,
+                    offsets: gpu.upload("band offset", &offsets)?,
+                    failed: gpu.zeros("block failed", 4 * n_blocks as u64)?,
+                    work: work.clone(),
+                    n_blocks: n_blocks as u32,
+                    largest,
+                    entries,
+                }))
+            })
+            .collect()
     }
 }
 
@@ -270,6 +294,60 @@ impl FactorTables {
 pub struct DeviceSchur {
     dispatches: Vec<Dispatch>,
     failures: wgpu::Buffer,
+}
+
+/// One group's setup (cluster.wgsl): gather its blocks' bands, factorize them, solve for their
+/// inverses, mirror them, fall back where a pivot was not positive, and write the f32 band
+/// factors where the group is swept.
+fn group_setup(gpu: &Gpu, k: &Kernels, a: &DeviceCsr, (g, t, d, f): (usize, &BlockTables, &DeviceBlocks, &FactorTables), (dof_group, dof_row): (&wgpu::Buffer, &wgpu::Buffer), (counter, failures): (&wgpu::Buffer, &wgpu::Buffer)) -> Vec<Dispatch> {
+    let mut out = Vec::new();
+    let (n_blocks, largest) = (f.n_blocks, f.largest);
+    let bind = |entry: &str, steps: u32| {
+        let prm = gpu.uniform("cluster", &Factor { blocks: n_blocks, rows: t.rows() as u32, group: g as u32, steps });
+        let mut all = vec![(0, &prm), (1, &a.row_ptr), (2, &a.col_idx), (3, &a.values), (4, &d.block_start), (5, &d.block_entries), (6, &d.block_dofs), (7, &f.band), (8, &f.offsets), (9, &f.failed), (10, dof_group), (11, dof_row), (12, &d.row_block), (13, &f.work), (14, &d.inverses), (15, counter), (16, failures)];
+        if let Some(band) = &d.band {
+            all.extend([(17, &band.by_column), (18, &band.by_row)]);
+        }
+        // Each entry point's layout holds only the bindings it uses.
+        let used: &[u32] = match entry {
+            "cluster_reset" => &[15],
+            "cluster_advance" => &[0, 15],
+            "cluster_gather" => &[0, 1, 2, 3, 4, 6, 7, 8, 9, 10, 11, 13, 15],
+            "cluster_factor" => &[0, 4, 7, 8, 9, 13, 15],
+            "cluster_forward" | "cluster_back" => &[0, 4, 5, 7, 8, 12, 13, 14, 15],
+            "cluster_mirror" => &[0, 4, 5, 7, 8, 12, 14],
+            "cluster_band" => &[0, 1, 2, 3, 4, 6, 7, 8, 9, 12, 13, 17, 18],
+            _ => &[0, 1, 2, 3, 4, 5, 6, 9, 12, 14, 16],
+        };
+        let chosen: Vec<(u32, &wgpu::Buffer)> = all.iter().filter(|(b, _)| used.contains(b)).map(|&(b, buf)| (b, buf)).collect();
+        k.bind(gpu, entry, &chosen)
+    };
+    let per_block = k.groups(n_blocks, 1);
+    let per_row = k.groups(t.rows() as u32, 64);
+    let one = (1, 1);
+    let (reset, advance_factor, advance_solve) = (bind("cluster_reset", 0), bind("cluster_advance", FACTOR_STEPS), bind("cluster_advance", SOLVE_STEPS));
+    let step = |entry: &'static str, bind: &wgpu::BindGroup, groups| Dispatch { entry, bind: bind.clone(), groups };
+    out.push(step("cluster_reset", &reset, one));
+    out.push(Dispatch { entry: "cluster_gather", bind: bind("cluster_gather", 0), groups: per_block });
+    let factor = bind("cluster_factor", FACTOR_STEPS);
+    for _ in 0..largest.div_ceil(FACTOR_STEPS) {
+        out.push(step("cluster_factor", &factor, per_block));
+        out.push(step("cluster_advance", &advance_factor, one));
+    }
+    for entry in ["cluster_forward", "cluster_back"] {
+        out.push(step("cluster_reset", &reset, one));
+        let solve = bind(entry, SOLVE_STEPS);
+        for _ in 0..largest.div_ceil(SOLVE_STEPS) {
+            out.push(step(entry, &solve, per_row));
+            out.push(step("cluster_advance", &advance_solve, one));
+        }
+    }
+    out.push(Dispatch { entry: "cluster_mirror", bind: bind("cluster_mirror", 0), groups: per_row });
+    out.push(Dispatch { entry: "cluster_fallback", bind: bind("cluster_fallback", 0), groups: per_row });
+    if d.band.is_some() {
+        out.push(Dispatch { entry: "cluster_band", bind: bind("cluster_band", 0), groups: per_row });
+    }
+    out
 }
 
 impl DeviceSchur {
@@ -281,81 +359,43 @@ impl DeviceSchur {
         let failures = gpu.zeros("factorization failures", 4)?;
         let counter = gpu.zeros("cluster counter", 4)?;
         let mut dispatches = Vec::new();
-        for (g, ((t, d), f)) in layout.groups.iter().zip(&layout.blocks).zip(&tables.factor).enumerate() {
-            let Some(f) = f else { continue };
-            let (n_blocks, largest) = (f.n_blocks, f.largest);
-            let bind = |entry: &str, steps: u32| {
-                let prm = gpu.uniform("cluster", &Factor { blocks: n_blocks, rows: t.rows() as u32, group: g as u32, steps });
-                let mut all = vec![(0, &prm), (1, &a.row_ptr), (2, &a.col_idx), (3, &a.values), (4, &d.block_start), (5, &d.block_entries), (6, &d.block_dofs), (7, &f.band), (8, &f.offsets), (9, &f.failed), (10, dof_group), (11, dof_row), (12, &d.row_block), (13, &f.work), (14, &d.inverses), (15, &counter), (16, &failures)];
-                if let Some(band) = &d.band {
-                    all.extend([(17, &band.by_column), (18, &band.by_row)]);
-                }
-                // Each entry point's layout holds only the bindings it uses.
-                let used: &[u32] = match entry {
-                    "cluster_reset" => &[15],
-                    "cluster_advance" => &[0, 15],
-                    "cluster_gather" => &[0, 1, 2, 3, 4, 6, 7, 8, 9, 10, 11, 13, 15],
-                    "cluster_factor" => &[0, 4, 7, 8, 9, 13, 15],
-                    "cluster_forward" | "cluster_back" => &[0, 4, 5, 7, 8, 12, 13, 14, 15],
-                    "cluster_mirror" => &[0, 4, 5, 7, 8, 12, 14],
-                    "cluster_band" => &[0, 1, 2, 3, 4, 6, 7, 8, 9, 12, 13, 17, 18],
-                    _ => &[0, 1, 2, 3, 4, 5, 6, 9, 12, 14, 16],
-                };
-                let chosen: Vec<(u32, &wgpu::Buffer)> = all.iter().filter(|(b, _)| used.contains(b)).map(|&(b, buf)| (b, buf)).collect();
-                k.bind(gpu, entry, &chosen)
-            };
-            let per_block = k.groups(n_blocks, 1);
-            let per_row = k.groups(t.rows() as u32, 64);
-            let one = (1, 1);
-            let (reset, advance_factor, advance_solve) = (bind("cluster_reset", 0), bind("cluster_advance", FACTOR_STEPS), bind("cluster_advance", SOLVE_STEPS));
-            let step = |entry: &'static str, bind: &wgpu::BindGroup, groups| Dispatch { entry, bind: bind.clone(), groups };
-            dispatches.push(step("cluster_reset", &reset, one));
-            dispatches.push(Dispatch { entry: "cluster_gather", bind: bind("cluster_gather", 0), groups: per_block });
-            let factor = bind("cluster_factor", FACTOR_STEPS);
-            for _ in 0..largest.div_ceil(FACTOR_STEPS) {
-                dispatches.push(step("cluster_factor", &factor, per_block));
-                dispatches.push(step("cluster_advance", &advance_factor, one));
-            }
-            for entry in ["cluster_forward", "cluster_back"] {
-                dispatches.push(step("cluster_reset", &reset, one));
-                let solve = bind(entry, SOLVE_STEPS);
-                for _ in 0..largest.div_ceil(SOLVE_STEPS) {
-                    dispatches.push(step(entry, &solve, per_row));
-                    dispatches.push(step("cluster_advance", &advance_solve, one));
-                }
-            }
-            dispatches.push(Dispatch { entry: "cluster_mirror", bind: bind("cluster_mirror", 0), groups: per_row });
-            dispatches.push(Dispatch { entry: "cluster_fallback", bind: bind("cluster_fallback", 0), groups: per_row });
-            if d.band.is_some() {
-                dispatches.push(Dispatch { entry: "cluster_band", bind: bind("cluster_band", 0), groups: per_row });
-            }
-        }
+        // ŝ and the Schur blocks: first their point-Jacobi part, then each group's blocks right
+        // after its setup (a group may leave its inverses in a buffer the next group's setup
+        // overwrites, ClusterLayout::upload), in group order, so each sum keeps one order.
         let np = b.n;
         let s_hat = gpu.zeros("schur diagonal", 4 * np as u64)?;
         let rows = |which: u32| gpu.uniform("schur rows", &Rows { n: np as u32, which, pad: [0; 2] });
         let u = rows(0);
         let bind = k.bind(gpu, "schur_jacobi", &[(0, &u), (1, &b.row_ptr), (2, &b.col_idx), (3, &b.values), (4, a_inv_diag), (5, dof_group), (11, &s_hat)]);
         dispatches.push(Dispatch { entry: "schur_jacobi", bind, groups: k.groups(np as u32, 64) });
-        for (g, d) in layout.blocks.iter().enumerate() {
+        let schur = match (&layout.pressure, &tables.pressure_failed) {
+            (Some((pt, pd)), Some(p_failed)) => Some((pt, pd, p_failed, pt.entries() as u32, pt.block_band.len() as u32)),
+            _ => None,
+        };
+        let pair_rows = |which: u32| {
+            let (entries, count) = schur.map(|(_, _, _, e, c)| (e, c)).unwrap_or((0, 0));
+            gpu.uniform("schur pair rows", &Rows { n: entries, which, pad: [count, 0] })
+        };
+        let pair_u = pair_rows(0);
+        if let Some((_, pd, p_failed, entries, _)) = schur {
+            let binds = [(0, &pair_u), (1, &b.row_ptr), (2, &b.col_idx), (3, &b.values), (4, a_inv_diag), (5, dof_group), (18, p_failed), (14, &pd.block_start), (15, &pd.block_entries), (16, &pd.block_dofs), (17, &pd.inverses)];
+            dispatches.push(Dispatch { entry: "schur_pair_jacobi", bind: k.bind(gpu, "schur_pair_jacobi", &binds), groups: k.groups(entries, 64) });
+        }
+        for (g, ((t, d), f)) in layout.groups.iter().zip(&layout.blocks).zip(&tables.factor).enumerate() {
+            if let Some(f) = f {
+                dispatches.extend(group_setup(gpu, k, a, (g, t, d, f), (dof_group, dof_row), (&counter, &failures)));
+            }
             let u = rows(g as u32);
             let bind = k.bind(gpu, "schur_blocks", &[(0, &u), (1, &b.row_ptr), (2, &b.col_idx), (3, &b.values), (5, dof_group), (6, dof_row), (7, &d.row_block), (8, &d.block_start), (9, &d.block_entries), (10, &d.inverses), (11, &s_hat)]);
             dispatches.push(Dispatch { entry: "schur_blocks", bind, groups: k.groups(np as u32, 64) });
-        }
-        if let (Some((pt, pd)), Some(p_failed)) = (&layout.pressure, &tables.pressure_failed) {
-            let (entries, count) = (pt.entries() as u32, pt.block_band.len() as u32);
-            let pair_rows = |which: u32| gpu.uniform("schur pair rows", &Rows { n: entries, which, pad: [count, 0] });
-            let pressure = [(14, &pd.block_start), (15, &pd.block_entries), (16, &pd.block_dofs), (17, &pd.inverses)];
-            let u = pair_rows(0);
-            let mut binds = vec![(0, &u), (1, &b.row_ptr), (2, &b.col_idx), (3, &b.values), (4, a_inv_diag), (5, dof_group), (18, p_failed)];
-            binds.extend(pressure);
-            dispatches.push(Dispatch { entry: "schur_pair_jacobi", bind: k.bind(gpu, "schur_pair_jacobi", &binds), groups: k.groups(entries, 64) });
-            for (g, d) in layout.blocks.iter().enumerate() {
+            if let Some((_, pd, _, entries, _)) = schur {
                 let u = pair_rows(g as u32);
-                let mut binds = vec![(0, &u), (1, &b.row_ptr), (2, &b.col_idx), (3, &b.values), (5, dof_group), (6, dof_row), (7, &d.row_block), (8, &d.block_start), (9, &d.block_entries), (10, &d.inverses)];
-                binds.extend(pressure);
+                let binds = [(0, &u), (1, &b.row_ptr), (2, &b.col_idx), (3, &b.values), (5, dof_group), (6, dof_row), (7, &d.row_block), (8, &d.block_start), (9, &d.block_entries), (10, &d.inverses), (14, &pd.block_start), (15, &pd.block_entries), (16, &pd.block_dofs), (17, &pd.inverses)];
                 dispatches.push(Dispatch { entry: "schur_pair_blocks", bind: k.bind(gpu, "schur_pair_blocks", &binds), groups: k.groups(entries, 64) });
             }
-            let bind = k.bind(gpu, "schur_pair_mirror", &[(0, &u), (14, &pd.block_start), (15, &pd.block_entries), (17, &pd.inverses)]);
+        }
+        if let Some((pt, pd, p_failed, entries, count)) = schur {
+            let bind = k.bind(gpu, "schur_pair_mirror", &[(0, &pair_u), (14, &pd.block_start), (15, &pd.block_entries), (17, &pd.inverses)]);
             dispatches.push(Dispatch { entry: "schur_pair_mirror", bind, groups: k.groups(entries, 64) });
             let largest = (0..count as usize).map(|b| pt.block_start[b + 1] - pt.block_start[b]).max().unwrap_or(0);
             for first_pivot in (0..largest).step_by(INVERT_STEPS as usize) {
@@ -363,8 +403,7 @@ impl DeviceSchur {
                 let bind = k.bind(gpu, "schur_pair_invert", &[(0, &u), (14, &pd.block_start), (15, &pd.block_entries), (17, &pd.inverses), (18, p_failed)]);
                 dispatches.push(Dispatch { entry: "schur_pair_invert", bind, groups: k.groups(count, 1) });
             }
-            let u = pair_rows(0);
-            let bind = k.bind(gpu, "schur_pair_symmetrize", &[(0, &u), (11, &s_hat), (14, &pd.block_start), (15, &pd.block_entries), (16, &pd.block_dofs), (17, &pd.inverses), (18, p_failed), (19, &failures)]);
+            let bind = k.bind(gpu, "schur_pair_symmetrize", &[(0, &pair_u), (11, &s_hat), (14, &pd.block_start), (15, &pd.block_entries), (16, &pd.block_dofs), (17, &pd.inverses), (18, p_failed), (19, &failures)]);
             dispatches.push(Dispatch { entry: "schur_pair_symmetrize", bind, groups: k.groups(entries, 64) });
         }
         if let Some((p, n)) = &tables.mass_inverse {

@@ -61,7 +61,9 @@ impl DeviceCsr {
 }
 
 /// A group of block-Jacobi blocks on the device (BlockTables' layout); the inverses are
-/// zeros where the device computes them (cluster::DeviceSchur).
+/// zeros where the device computes them (cluster::DeviceSchur), and where the blocks are
+/// applied through band factors a buffer shared with other such groups, which holds this
+/// group's inverses only during its setup.
 pub struct DeviceBlocks {
     pub rows: usize,
     pub row_block: wgpu::Buffer,
@@ -110,6 +112,12 @@ impl DeviceBlocks {
             true => gpu.zeros("inverses", 4 * t.entries() as u64)?,
             false => gpu.upload("inverses", &t.inverses)?,
         };
+        Self::upload_with(gpu, t, inverses)
+    }
+
+    /// The tables with `inverses` as their inverses' buffer (one several groups may share,
+    /// cluster::ClusterLayout).
+    pub fn upload_with(gpu: &Gpu, t: &BlockTables, inverses: wgpu::Buffer) -> Result<DeviceBlocks> {
         Ok(DeviceBlocks {
             rows: t.rows(),
             row_block: gpu.upload("row_block", &t.row_block)?,

@@ -144,11 +144,8 @@ impl GpuFluid {
             (Some(summary), Some(tables)) if self.settings.block_jacobi => Some(DeviceListed { tables, kernels: &self.kernels, summary }),
             _ => None,
         };
-        let layout = ClusterLayout::new(&self.gpu, blocks, &ops.b, ops.schur_patch.as_ref(), self.settings.schur_blocks, &ops.pressure_blocks, device)?;
-        match self.settings.band_factors && self.host.device_blocks && !blocks.is_empty() {
-            true => layout.with_band_factors(&self.gpu),
-            false => Ok(layout),
-        }
+        let band_factors = self.settings.band_factors && self.host.device_blocks && !blocks.is_empty();
+        ClusterLayout::new(&self.gpu, blocks, &ops.b, ops.schur_patch.as_ref(), self.settings.schur_blocks, &ops.pressure_blocks, device, band_factors)
     }
 
     /// How far the host's tables let a particle move before they are made again (m).
