@@ -7,7 +7,7 @@
 // entries, and the next row's entries are loaded before the barrier. The band is read once
 // per sweep (pipe-100: 2 × 2.8M entries against the dense inverses' 19.1M). Every block's rows
 // fit `y`; a group with a band too wide for llvmpipe's loop limit keeps its inverses
-// (ClusterLayout::with_band_factors). Rows outside every block keep the point-Jacobi value written before. CPU twin:
+// (ClusterLayout::upload). Rows outside every block keep the point-Jacobi value written before. CPU twin:
 // gpu::twins::block_band_solve.
 
 struct Sweep {

@@ -13,7 +13,9 @@
 // diagonal (`cluster_fallback`, counted in `failures` by an integer atomic). `cluster_band`
 // writes the factor in f32 by rows and by columns for band_solve.wgsl, which applies the
 // blocks without their inverses (with its diagonal inverted; a failed block gets
-// L = diag(√A_ii)). Compiled only where
+// L = diag(√A_ii), and is counted there, since such a group has no cluster_fallback); for
+// such a group `column_scatter` and `column_solve` make the columns W = L⁻¹ B_Pᵀ that ŝ and
+// the Schur blocks are summed from (gpu::schur_columns) instead of the inverses. Compiled only where
 // the device has SHADER_F64. CPU twins: gpu::cluster_twins, same names, composed by
 // cluster_inverse.
 
@@ -52,6 +54,13 @@ struct Factor {
 // division need not be correctly rounded on a GPU, a product is).
 @group(0) @binding(17) var<storage, read_write> factor_by_column: array<f32>;
 @group(0) @binding(18) var<storage, read_write> factor_by_row: array<f32>;
+// A swept group's columns W = L⁻¹ B_Pᵀ (gpu::schur_columns): B, per column its pressure row,
+// block, first local row and first entry of W, and W.
+@group(0) @binding(19) var<storage, read> b_row_ptr: array<u32>;
+@group(0) @binding(20) var<storage, read> b_col_idx: array<u32>;
+@group(0) @binding(21) var<storage, read> b_values: array<f32>;
+@group(0) @binding(22) var<storage, read> columns: array<vec4<u32>>;
+@group(0) @binding(23) var<storage, read_write> w_columns: array<f32>;
 
 const LANES: u32 = 64u;
 
@@ -293,6 +302,9 @@ fn cluster_band(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgr
     let failed = block_failed[blk] != 0u;
     let inverse_root = f32(1.0 / sqrt(f64(diagonal(block_dofs[q]))));
     let inverse_pivot = f32(1.0 / work[base + i * w]);
+    if (failed && i == 0u) {
+        atomicAdd(&failures[0], 1u);
+    }
     factor_by_row[base + i * w] = select(inverse_pivot, inverse_root, failed);
     factor_by_column[base + i * w] = select(inverse_pivot, inverse_root, failed);
     for (var d = 1u; d < w; d = d + 1u) {
@@ -307,6 +319,59 @@ fn cluster_band(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgr
         }
         factor_by_row[base + i * w + d] = by_row;
         factor_by_column[base + i * w + d] = by_column;
+    }
+}
+
+// One column of W per invocation (prm.rows columns): zeros, then its B row's values at its
+// block's rows, from its first row on.
+@compute @workgroup_size(64)
+fn column_scatter(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) nw: vec3<u32>) {
+    let c = index(g, nw);
+    if (c >= prm.rows) {
+        return;
+    }
+    let col = columns[c];
+    let blk = col.y;
+    let first = col.z;
+    let at = col.w;
+    let m = block_start[blk + 1u] - block_start[blk];
+    for (var s = 0u; s < m - first; s = s + 1u) {
+        w_columns[at + s] = 0.0;
+    }
+    for (var e = b_row_ptr[col.x]; e < b_row_ptr[col.x + 1u]; e = e + 1u) {
+        let d = b_col_idx[e];
+        if (dof_group[d] == prm.group && row_block[dof_row[d]] == blk) {
+            w_columns[at + dof_row[d] - block_start[blk] - first] = b_values[e];
+        }
+    }
+}
+
+// w ← L⁻¹ w on each column, rows counter..counter+steps from its first, with the f32 factor
+// by rows the sweeps apply (a failed block's is diag(√A_ii)).
+@compute @workgroup_size(64)
+fn column_solve(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) nw: vec3<u32>) {
+    let c = index(g, nw);
+    if (c >= prm.rows) {
+        return;
+    }
+    let col = columns[c];
+    let blk = col.y;
+    let first = col.z;
+    let at = col.w;
+    let m = block_start[blk + 1u] - block_start[blk];
+    let band = block_band[blk];
+    let w = band + 1u;
+    let base = band_offset[blk];
+    let s0 = counter[0];
+    let end = min(s0 + prm.steps, m - first);
+    for (var s = s0; s < end; s = s + 1u) {
+        let k = first + s;
+        var v = w_columns[at + s];
+        let reach = min(band, s);
+        for (var d = 1u; d <= reach; d = d + 1u) {
+            v = v - factor_by_row[base + k * w + d] * w_columns[at + s - d];
+        }
+        w_columns[at + s] = v * factor_by_row[base + k * w];
     }
 }
 

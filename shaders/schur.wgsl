@@ -45,6 +45,11 @@ struct Rows {
 // and how many blocks fell back (cluster.wgsl's count of the velocity blocks that did).
 @group(0) @binding(18) var<storage, read_write> p_failed: array<u32>;
 @group(0) @binding(19) var<storage, read_write> failures: array<atomic<u32>>;
+// A swept group's columns W = L⁻¹ B_Pᵀ (cluster.wgsl's column_solve): per column its pressure
+// row, block, first local row and first entry of W; per pressure row its first column; W.
+@group(0) @binding(20) var<storage, read> columns: array<vec4<u32>>;
+@group(0) @binding(21) var<storage, read> row_columns: array<u32>;
+@group(0) @binding(22) var<storage, read> w_columns: array<f32>;
 
 const NO_GROUP: u32 = 0xffffffffu;
 
@@ -268,4 +273,59 @@ fn schur_pair_symmetrize(@builtin(global_invocation_id) g: vec3<u32>, @builtin(n
         p_dense[at + i * m + j] = v;
         p_dense[at + j * m + i] = v;
     }
+}
+
+// A column's entries: its block's rows from its first row on.
+fn column_length(col: vec4<u32>) -> u32 {
+    return block_start[col.y + 1u] - block_start[col.y] - col.z;
+}
+
+// In place of schur_blocks for a group applied through its band factors: ŝ_r += Σ |w|² over
+// row r's columns of the group.
+@compute @workgroup_size(64)
+fn column_norms(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
+    let r = index(g, w);
+    if (r >= rows.n) {
+        return;
+    }
+    var s = 0.0;
+    for (var c = row_columns[r]; c < row_columns[r + 1u]; c = c + 1u) {
+        let col = columns[c];
+        let len = column_length(col);
+        for (var k = 0u; k < len; k = k + 1u) {
+            let v = w_columns[col.w + k];
+            s = s + v * v;
+        }
+    }
+    s_hat[r] = s_hat[r] + s;
+}
+
+// In place of schur_pair_blocks for such a group: entry (i, j) on or above the diagonal
+// += Σ over the blocks both rows' columns share of w_i · w_j, from the later first row on.
+@compute @workgroup_size(64)
+fn column_pairs(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) w: vec3<u32>) {
+    let e = index(g, w);
+    if (e >= rows.n) {
+        return;
+    }
+    let blk = block_of(e);
+    if (below_diagonal(blk, e)) {
+        return;
+    }
+    let ij = pair_of(blk, e);
+    var s = 0.0;
+    for (var ci = row_columns[ij.x]; ci < row_columns[ij.x + 1u]; ci = ci + 1u) {
+        let a = columns[ci];
+        for (var cj = row_columns[ij.y]; cj < row_columns[ij.y + 1u]; cj = cj + 1u) {
+            let c = columns[cj];
+            if (c.y != a.y) {
+                continue;
+            }
+            let m = block_start[a.y + 1u] - block_start[a.y];
+            for (var k = max(a.z, c.z); k < m; k = k + 1u) {
+                s = s + w_columns[a.w + k - a.z] * w_columns[c.w + k - c.z];
+            }
+        }
+    }
+    p_dense[e] = p_dense[e] + s;
 }

@@ -81,20 +81,10 @@ fn the_device_block_inverses_and_schur_tables_match_their_twins_and_the_host() {
         let vertices: Vec<u32> = patch.mass_inverse.iter().map(|p| p[0]).collect();
         let pt = pressure_blocks(&ops.b, &vertices, &groups, &dof_group, &dof_row, 1024, 1 << 24);
         assert!(pt.block_band.len() > 1 && pt.rows() == vertices.len(), "every particle vertex in a Schur block, several blocks");
-        let layout = ClusterLayout::from_tables(&gpu, groups.clone(), Some(pt.clone()), Some(patch), false).unwrap();
+        let layout = ClusterLayout::from_tables(&gpu, groups.clone(), Some(pt.clone()), &ops.b, Some(patch), false).unwrap();
         let setup = DeviceSchur::new(&gpu, &k, (&a, &a_diag), &b, &layout, &minv).unwrap();
         let (blocks, pd) = (&layout.blocks, &layout.pressure.as_ref().unwrap().1);
         assert_eq!(setup.run(&gpu, &k).unwrap(), 0, "no block fell back to point Jacobi");
-        // With the blocks swept, every group leaves its inverses in one buffer of the largest
-        // group's size, and ŝ and the Schur blocks summed from them are the same to the bit.
-        let swept = ClusterLayout::from_tables(&gpu, groups.clone(), Some(pt.clone()), Some(patch), true).unwrap();
-        let largest = groups.iter().map(|t| 4 * t.entries() as u64).max().unwrap();
-        assert!(swept.blocks.iter().all(|d| d.band.is_some() && d.inverses.size() == largest), "the swept groups share one inverses buffer");
-        let swept_minv = gpu.upload("swept minv", &ops.pressure_mass_inverse).unwrap();
-        assert_eq!(DeviceSchur::new(&gpu, &k, (&a, &a_diag), &b, &swept, &swept_minv).unwrap().run(&gpu, &k).unwrap(), 0);
-        let swept_pd = &swept.pressure.as_ref().unwrap().1;
-        assert_eq!(gpu.read::<f32>(&swept_minv, ops.pressure_mass_inverse.len()).unwrap(), gpu.read::<f32>(&minv, ops.pressure_mass_inverse.len()).unwrap(), "eps {epsilon}: 1/ŝ with shared inverses");
-        assert_eq!(gpu.read::<f32>(&swept_pd.inverses, pt.entries()).unwrap(), gpu.read::<f32>(&pd.inverses, pt.entries()).unwrap(), "eps {epsilon}: Schur blocks with shared inverses");
         let twin_minv = twin_tables(&ops, &mut groups);
         // The Schur blocks: their diagonal is ŝ (1 / the twin's mass inverse there), and the
         // device's inverses are the twin's.
@@ -112,12 +102,12 @@ fn the_device_block_inverses_and_schur_tables_match_their_twins_and_the_host() {
             schur_blocks(&ops.b, g as u32, &dof_group, &dof_row, t, &mut full_s_hat);
         }
         assert_eq!(schur_pair_symmetrize(&pt, &mut dense, &failed, &full_s_hat), 0, "every Schur block is positive definite");
-        let got: Vec<f32> = gpu.read(&pd.inverses, pt.entries()).unwrap();
+        let got: Vec<f32> = gpu.read(pd.inverses.as_ref().unwrap(), pt.entries()).unwrap();
         let inv_diff = max_rel(&got, &dense);
         eprintln!("eps {epsilon}: {} Schur blocks over {} vertices (largest {}): diagonal within {diag_diff:.1e} of ŝ, device inverses within {inv_diff:.1e} of the twin", pt.block_band.len(), pt.rows(), (0..pt.block_band.len()).map(|b| pt.block_start[b + 1] - pt.block_start[b]).max().unwrap());
         assert!(diag_diff < 1e-5 && inv_diff < 1e-3, "eps {epsilon}: Schur blocks' diagonal {diag_diff:e} from ŝ, inverses {inv_diff:e} from the twin");
         for (t, d) in groups.iter().zip(blocks) {
-            let got: Vec<f32> = gpu.read(&d.inverses, t.entries()).unwrap();
+            let got: Vec<f32> = gpu.read(d.inverses.as_ref().unwrap(), t.entries()).unwrap();
             let diff = max_rel(&got, &t.inverses);
             eprintln!("eps {epsilon}: {} blocks, device inverses within {diff:.1e} of the twin", t.block_band.len());
             assert!(diff < 1e-6, "eps {epsilon}: device inverses differ from the twin by {diff:e}");
@@ -186,13 +176,16 @@ fn a_block_that_is_not_positive_definite_falls_back_to_point_jacobi_on_the_devic
     let (dof_group, dof_row) = dof_tables(&groups, &patch.dirichlet);
     let pt = pressure_blocks(&b, &[0, 1], &groups, &dof_group, &dof_row, 1024, 1 << 20);
     assert_eq!((pt.block_band.len(), pt.rows()), (1, 2));
-    let layout = ClusterLayout::from_tables(&gpu, groups, Some(pt), Some(&patch), true).unwrap();
-    let setup = DeviceSchur::new(&gpu, &k, (&ad, &diag), &bd, &layout, &minv).unwrap();
-    let (device, pd) = (&layout.blocks, &layout.pressure.as_ref().unwrap().1);
-    assert_eq!(setup.run(&gpu, &k).unwrap(), 2, "the indefinite velocity block and the singular Schur block");
-    let schur: Vec<f32> = gpu.read(&pd.inverses, 4).unwrap();
-    assert!(max_rel(&schur, &[2.2, 0.0, 0.0, 2.2]) < 1e-6, "the singular Schur block's diagonal 1/ŝ: {schur:?}");
-    let got: Vec<f32> = gpu.read(&device[0].inverses, 8).unwrap();
+    // With the inverses, and through the band factors and their columns: each counts both.
+    let layout = ClusterLayout::from_tables(&gpu, groups.clone(), Some(pt.clone()), &b, Some(&patch), false).unwrap();
+    let swept = ClusterLayout::from_tables(&gpu, groups, Some(pt), &b, Some(&patch), true).unwrap();
+    for l in [&layout, &swept] {
+        let setup = DeviceSchur::new(&gpu, &k, (&ad, &diag), &bd, l, &minv).unwrap();
+        assert_eq!(setup.run(&gpu, &k).unwrap(), 2, "the indefinite velocity block and the singular Schur block");
+        let schur: Vec<f32> = gpu.read(l.pressure.as_ref().unwrap().1.inverses.as_ref().unwrap(), 4).unwrap();
+        assert!(max_rel(&schur, &[2.2, 0.0, 0.0, 2.2]) < 1e-6, "the singular Schur block's diagonal 1/ŝ: {schur:?}");
+    }
+    let got: Vec<f32> = gpu.read(layout.blocks[0].inverses.as_ref().unwrap(), 8).unwrap();
     let local = |c: u32| Some(c % 2);
     let (twin_bad, ok_bad) = cluster_inverse(&a.row_ptr, &a.col_idx, &a.values, &[0, 1], 1, local);
     let (twin_good, ok_good) = cluster_inverse(&a.row_ptr, &a.col_idx, &a.values, &[2, 3], 1, local);
@@ -203,13 +196,73 @@ fn a_block_that_is_not_positive_definite_falls_back_to_point_jacobi_on_the_devic
     // The band factors: L = diag(√A_ii) on the indefinite block, L = [[2, 0], [1/2, √(11/4)]]
     // on the other (entry j·2 + d: L[j][j − d] by rows, L[j + d][j] by columns, 1 / L[j][j]
     // at d = 0).
-    let band = device[0].band.as_ref().unwrap();
+    assert!(swept.blocks[0].inverses.is_none(), "a swept group makes no inverses");
+    let band = swept.blocks[0].band.as_ref().unwrap();
     let (by_row, by_column): (Vec<f32>, Vec<f32>) = (gpu.read(&band.by_row, 8).unwrap(), gpu.read(&band.by_column, 8).unwrap());
     let inverse_root = (1.0 / 2.75f64.sqrt()) as f32;
     assert_eq!((&by_row[..4], &by_column[..4]), (&[1.0, 0.0, 1.0, 0.0][..], &[1.0, 0.0, 1.0, 0.0][..]));
     assert!(max_rel(&by_row[4..], &[0.5, 0.0, inverse_root, 0.5]) < 1e-6 && max_rel(&by_column[4..], &[0.5, 0.5, inverse_root, 0.0]) < 1e-6, "{by_row:?} {by_column:?}");
     let (twin_row, twin_column, ok) = cluster_factors(&a.row_ptr, &a.col_idx, &a.values, &[0, 1], 1, local);
     assert!(!ok && twin_row == by_row[..4] && twin_column == by_column[..4]);
+}
+
+/// Through the band factors the setup makes no inverses: ŝ and the Schur blocks come from the
+/// columns W = L⁻¹ B_Pᵀ (gpu::schur_columns), equal to their twins, and close to the dense
+/// inverses' (the columns use the f32 factors the sweeps apply, the inverses the f64 factor).
+#[test]
+fn the_band_columns_give_the_schur_tables_of_their_twins_near_the_inverses() {
+    use pipeflow::gpu::schur_columns::{read_rows, ColumnTables};
+    use pipeflow::gpu::schur_columns_twins::{column_norms, column_pairs, column_scatter, column_solve};
+    let Some((gpu, k)) = device_with_f64() else { return };
+    for epsilon in ["1.0e-2", "1.0e-4"] {
+        let ops = operators(epsilon, true);
+        let patch = ops.schur_patch.as_ref().unwrap();
+        let groups = BlockTables::groups(&ops.blocks, 1 << 22);
+        assert!(groups.len() > 1, "several groups share the columns' buffer");
+        let (a, b) = (upload(&gpu, &ops.a), upload(&gpu, &ops.b));
+        let a_diag = gpu.upload("a inv diag", &ops.a.inverse_diagonal()).unwrap();
+        let (dof_group, dof_row) = dof_tables(&groups, &patch.dirichlet);
+        let vertices: Vec<u32> = patch.mass_inverse.iter().map(|p| p[0]).collect();
+        let pt = pressure_blocks(&ops.b, &vertices, &groups, &dof_group, &dof_row, 1024, 1 << 24);
+        let mut results = Vec::new();
+        for band in [false, true] {
+            let layout = ClusterLayout::from_tables(&gpu, groups.clone(), Some(pt.clone()), &ops.b, Some(patch), band).unwrap();
+            assert_eq!(layout.blocks.iter().all(|d| d.band.is_some() && d.inverses.is_none()), band);
+            let minv = gpu.upload("minv", &ops.pressure_mass_inverse).unwrap();
+            assert_eq!(DeviceSchur::new(&gpu, &k, (&a, &a_diag), &b, &layout, &minv).unwrap().run(&gpu, &k).unwrap(), 0);
+            let schur: Vec<f32> = gpu.read(layout.pressure.as_ref().unwrap().1.inverses.as_ref().unwrap(), pt.entries()).unwrap();
+            results.push((gpu.read::<f32>(&minv, ops.pressure_mass_inverse.len()).unwrap(), schur, layout.column_entries()));
+        }
+        // The twins: the factors, then per group its columns, their norms and pair sums.
+        let rows = read_rows(patch, Some(&pt));
+        let mut s_hat = schur_jacobi(&ops.b, &ops.a.inverse_diagonal(), &dof_group);
+        let mut dense = schur_pair_jacobi(&ops.b, &ops.a.inverse_diagonal(), &dof_group, &pt);
+        let mut inverse_entries = 0;
+        for (g, t) in groups.iter().enumerate() {
+            let (offsets, by_row, _) = twin_band(&ops, t, g, &dof_group, &dof_row);
+            let c = ColumnTables::new(&ops.b, &rows, g as u32, t, &dof_group, &dof_row);
+            let mut w = vec![f32::NAN; c.entries];
+            column_scatter(&ops.b, g as u32, &dof_group, &dof_row, t, &c, &mut w);
+            column_solve(t, &offsets, &by_row, &c, &mut w);
+            assert!(w.iter().all(|v| v.is_finite()), "every entry of W written");
+            column_norms(t, &c, &w, &mut s_hat);
+            column_pairs(t, &c, &w, &pt, &mut dense);
+            inverse_entries += t.entries();
+        }
+        let mut twin_minv = ops.pressure_mass_inverse.clone();
+        schur_patch(&s_hat, &patch.mass_inverse, true, &mut twin_minv);
+        schur_pair_mirror(&pt, &mut dense);
+        let failed = schur_pair_invert(&pt, &mut dense);
+        assert_eq!(schur_pair_symmetrize(&pt, &mut dense, &failed, &s_hat), 0);
+        let ((dense_minv, dense_schur, _), (band_minv, band_schur, w_entries)) = (&results[0], &results[1]);
+        let finite = |v: &[f32]| v.iter().map(|x| if x.is_finite() { *x } else { 0.0 }).collect::<Vec<f32>>();
+        let (minv_twin, schur_twin) = (max_rel(&finite(band_minv), &finite(&twin_minv)), max_rel(band_schur, &dense));
+        let (minv_dense, schur_dense) = (max_rel(&finite(band_minv), &finite(dense_minv)), max_rel(band_schur, dense_schur));
+        eprintln!("eps {epsilon}: columns hold {w_entries} entries against the inverses' {inverse_entries}; 1/ŝ within {minv_twin:.1e} of the twin and {minv_dense:.1e} of the inverses', Schur inverses within {schur_twin:.1e} and {schur_dense:.1e}");
+        assert!(minv_twin < 1e-5 && schur_twin < 1e-3, "eps {epsilon}: the columns' 1/ŝ {minv_twin:e}, Schur inverses {schur_twin:e} from the twin");
+        assert!(minv_dense < 1e-3 && schur_dense < 1e-2, "eps {epsilon}: the columns' 1/ŝ {minv_dense:e}, Schur inverses {schur_dense:e} from the inverses'");
+        assert!(4 * w_entries < inverse_entries, "the columns hold a fraction of the inverses: {w_entries} of {inverse_entries}");
+    }
 }
 
 /// The Schur blocks in place of the diagonal ŝ: one GPU step of the 20 disks at 50×20 cells
@@ -280,7 +333,7 @@ fn the_device_band_factors_and_sweeps_match_their_twins_and_the_inverses() {
         let (a, b) = (upload(&gpu, &ops.a), upload(&gpu, &ops.b));
         let a_diag = gpu.upload("a inv diag", &ops.a.inverse_diagonal()).unwrap();
         let minv = gpu.upload("minv", &ops.pressure_mass_inverse).unwrap();
-        let layout = ClusterLayout::from_tables(&gpu, groups.clone(), None, Some(patch), true).unwrap();
+        let layout = ClusterLayout::from_tables(&gpu, groups.clone(), None, &ops.b, Some(patch), true).unwrap();
         let setup = DeviceSchur::new(&gpu, &k, (&a, &a_diag), &b, &layout, &minv).unwrap();
         assert_eq!(setup.run(&gpu, &k).unwrap(), 0, "no block fell back to point Jacobi");
         let mut twin_groups = groups.clone();
@@ -373,7 +426,7 @@ fn a_block_beyond_the_sweeps_limits_keeps_its_inverse() {
     let (ad, bd) = (upload(&gpu, &a), upload(&gpu, &b));
     let diag = gpu.upload("a inv diag", &a.inverse_diagonal()).unwrap();
     let minv = gpu.upload("minv", &[0.0f32; 1]).unwrap();
-    let layout = ClusterLayout::from_tables(&gpu, groups, None, Some(&patch), true).unwrap();
+    let layout = ClusterLayout::from_tables(&gpu, groups, None, &b, Some(&patch), true).unwrap();
     assert!(layout.blocks[0].band.is_none() && layout.blocks[1].band.is_some(), "4,100 rows keep the inverse, 4,064 are swept");
     let setup = DeviceSchur::new(&gpu, &k, (&ad, &diag), &bd, &layout, &minv).unwrap();
     assert_eq!(setup.run(&gpu, &k).unwrap(), 0);

@@ -252,11 +252,12 @@ pub fn bench_gpu(gpu: &Gpu, sizes: &[(usize, usize)], reps: usize) -> Result<Ker
         for count in counts {
             let point = cluster_setup_point(gpu, &k, &timer, count, reps)?;
             push(&mut out, copy, "cluster_setup (f64)", point.unknowns, "block unknowns", point.setup_s, point.inverse_bytes);
+            push(&mut out, copy, "cluster_setup_band (f64)", point.unknowns, "block unknowns", point.band_setup_s, point.band_setup_bytes);
             push(&mut out, copy, "block_jacobi", point.unknowns, "block unknowns", point.apply_s, point.apply_bytes);
             push(&mut out, copy, "block_band_sweeps", point.unknowns, "block unknowns", point.sweeps_s, point.sweeps_bytes);
         }
     }
-    let timing = format!("{}; batches in one compute pass; broad_phase and contact_iteration by wall time around a device projection; cluster_setup by wall time around its dispatches and read-back, bytes = the f32 inverses it writes{}", timer.method(), if gpu.adapter.hardware { "" } else { "; a SOFTWARE adapter: correctness only, never a speed reference" });
+    let timing = format!("{}; batches in one compute pass; broad_phase and contact_iteration by wall time around a device projection; cluster_setup by wall time around its dispatches and read-back, bytes = the f32 inverses it writes (cluster_setup_band: the f32 band factors, columns and Schur blocks){}", timer.method(), if gpu.adapter.hardware { "" } else { "; a SOFTWARE adapter: correctness only, never a speed reference" });
     Ok(KernelReport {
         device: format!("{} ({}, {})", gpu.adapter.name, gpu.adapter.backend, gpu.adapter.device_type),
         backend: "gpu".into(),
@@ -270,13 +271,16 @@ pub fn bench_gpu(gpu: &Gpu, sizes: &[(usize, usize)], reps: usize) -> Result<Ker
 }
 
 /// What `cluster_setup_point` measured: the unknowns in blocks, the median wall seconds of one
-/// setup and the inverses' bytes it writes, and one block-Jacobi application of the inner PCG
-/// (the velocity groups) by the dense inverses and by the band factors' two sweeps, each with
-/// its compulsory bytes.
+/// setup with the dense inverses and the bytes it writes, the same for the setup of the band
+/// factors and their columns ([solver] gpu_band_factors, no inverses), and one block-Jacobi
+/// application of the inner PCG (the velocity groups) by the dense inverses and by the band
+/// factors' two sweeps, each with its compulsory bytes.
 struct ClusterPoint {
     unknowns: usize,
     setup_s: f64,
     inverse_bytes: f64,
+    band_setup_s: f64,
+    band_setup_bytes: f64,
     apply_s: f64,
     apply_bytes: f64,
     sweeps_s: f64,
@@ -284,33 +288,39 @@ struct ClusterPoint {
 }
 
 /// The device factorization of the block-Jacobi blocks and the Schur diagonal and Schur blocks
-/// from them (cluster.wgsl, schur.wgsl) on the first step of `count` disks at pipe-100's
-/// h = R/3, and the inner PCG's block-Jacobi application with the inverses it made.
+/// (cluster.wgsl, schur.wgsl) on the first step of `count` disks at pipe-100's h = R/3, from
+/// the dense inverses and from the band factors' columns, and the inner PCG's block-Jacobi
+/// application through each.
 fn cluster_setup_point(gpu: &Gpu, k: &Kernels, timer: &Timer, count: usize, reps: usize) -> Result<ClusterPoint> {
     use crate::gpu::cluster::{ClusterLayout, DeviceSchur};
     let mut host = CpuFluid::new(crate::bench::scale::pipe_scene(count)?.problem)?;
     host.device_blocks = true;
     let ops = host.step_operators(1)?;
     let patch = ops.schur_patch.as_ref().expect("exported for the device");
-    let layout = ClusterLayout::new(gpu, &ops.blocks, &ops.b, Some(patch), true, &[], None, true)?;
     let csr = |m: &crate::cpu::Csr32| DeviceCsr::upload(gpu, &m.row_ptr, &m.col_idx, &m.values);
     let (a, b) = (csr(&ops.a)?, csr(&ops.b)?);
     let a_diag = gpu.upload("a inverse diagonal", &ops.a.inverse_diagonal())?;
     let minv = gpu.upload("pressure mass inverse", &ops.pressure_mass_inverse)?;
-    let setup = DeviceSchur::new(gpu, k, (&a, &a_diag), &b, &layout, &minv)?;
-    let setup_s = median(reps, 1, || {
-        let t0 = Instant::now();
-        setup.run(gpu, k)?;
-        Ok(t0.elapsed().as_secs_f64())
-    })?;
-    let unknowns = layout.groups.iter().map(|t| t.rows()).sum();
-    let entries: usize = layout.groups.iter().map(|t| t.entries()).sum();
-    let schur_entries = layout.pressure.as_ref().map_or(0, |(t, _)| t.entries());
+    let timed_setup = |layout: &ClusterLayout| -> Result<f64> {
+        let setup = DeviceSchur::new(gpu, k, (&a, &a_diag), &b, layout, &minv)?;
+        median(reps, 1, || {
+            let t0 = Instant::now();
+            setup.run(gpu, k)?;
+            Ok(t0.elapsed().as_secs_f64())
+        })
+    };
+    let dense = ClusterLayout::new(gpu, &ops.blocks, &ops.b, Some(patch), true, &[], None, false)?;
+    let setup_s = timed_setup(&dense)?;
+    let band = ClusterLayout::new(gpu, &ops.blocks, &ops.b, Some(patch), true, &[], None, true)?;
+    let band_setup_s = timed_setup(&band)?;
+    let unknowns = dense.groups.iter().map(|t| t.rows()).sum();
+    let entries: usize = dense.groups.iter().map(|t| t.entries()).sum();
+    let schur_entries = dense.pressure.as_ref().map_or(0, |(t, _)| t.entries());
+    let band_entries: usize = band.groups.iter().zip(&band.blocks).filter(|(_, g)| g.band.is_some()).map(|(t, _)| crate::gpu::twins::band_offsets(t).1).sum();
     let nv = ops.a.n_rows();
     let (r, z) = (gpu.upload("r", &vec![1.0f32; nv])?, gpu.zeros("z", 4 * nv as u64)?);
-    let sweeps: Vec<Dispatch> = layout.blocks.iter().filter_map(|g| g.band.as_ref().map(|band| g.band_sweeps(gpu, k, band, &r, &z))).collect();
-    let band_entries: usize = layout.groups.iter().zip(&layout.blocks).filter(|(_, g)| g.band.is_some()).map(|(t, _)| crate::gpu::twins::band_offsets(t).1).sum();
-    let apply: Vec<Dispatch> = layout.blocks.iter().map(|g| g.inverse_product(gpu, k, &r, &z)).collect();
+    let sweeps: Vec<Dispatch> = band.blocks.iter().filter_map(|g| g.band.as_ref().map(|bf| g.band_sweeps(gpu, k, bf, &r, &z))).collect();
+    let apply: Vec<Dispatch> = dense.blocks.iter().map(|g| g.apply(gpu, k, &r, &z)).collect();
     // Each inverse entry once; per row its block, place, unknown, r and z.
     let apply_bytes = 4.0 * (entries + 5 * unknowns) as f64;
     let batch = batch_for(apply_bytes);
@@ -319,7 +329,9 @@ fn cluster_setup_point(gpu: &Gpu, k: &Kernels, timer: &Timer, count: usize, reps
     let sweeps_bytes = 4.0 * (2 * band_entries + 4 * unknowns) as f64;
     let batch = batch_for(sweeps_bytes);
     let sweeps_s = median(reps, batch, || timer.seconds(gpu, k, &[&sweeps], batch))?;
-    Ok(ClusterPoint { unknowns, setup_s, inverse_bytes: 4.0 * (entries + schur_entries) as f64, apply_s, apply_bytes, sweeps_s, sweeps_bytes })
+    // The band setup writes both f32 copies of the factors, the columns and the Schur blocks.
+    let band_setup_bytes = 4.0 * (2 * band_entries + band.column_entries() + schur_entries) as f64;
+    Ok(ClusterPoint { unknowns, setup_s, inverse_bytes: 4.0 * (entries + schur_entries) as f64, band_setup_s, band_setup_bytes, apply_s, apply_bytes, sweeps_s, sweeps_bytes })
 }
 
 /// pipe-100's disks in a channel of `nx` cells at its resolution (pipe-100 itself at 280).

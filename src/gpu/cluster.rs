@@ -15,6 +15,7 @@ use super::cluster_twins::{DIRICHLET, NO_GROUP};
 use super::kernels::{Dispatch, Kernels};
 use super::ops::run;
 use super::pcg::{band_solve_fits, DeviceBand, DeviceBlocks, DeviceCsr};
+use super::schur_columns::{read_rows, ColumnTables};
 use super::twins::BlockTables;
 use super::Gpu;
 use crate::cpu::SchurPatch;
@@ -86,6 +87,10 @@ struct SetupTables {
     dof_group: wgpu::Buffer,
     dof_row: wgpu::Buffer,
     factor: Vec<Option<FactorTables>>,
+    /// Per group its columns where its blocks are swept (gpu::schur_columns), and their
+    /// entries in all.
+    columns: Vec<Option<DeviceColumns>>,
+    column_entries: usize,
     pressure_failed: Option<wgpu::Buffer>,
     /// Of the patch: (pressure index, 1/ŝ there), with its count.
     mass_inverse: Option<(wgpu::Buffer, u32)>,
@@ -103,6 +108,18 @@ struct FactorTables {
     largest: u32,
     /// Entries of the band storage.
     entries: usize,
+}
+
+/// A swept group's columns W = L⁻¹ B_Pᵀ on the device (gpu::schur_columns): its column table,
+/// each pressure row's first column, and W, in a buffer all swept groups share (each group's
+/// ŝ and Schur-block shares are summed right after its columns are made).
+struct DeviceColumns {
+    columns: wgpu::Buffer,
+    row_columns: wgpu::Buffer,
+    w: wgpu::Buffer,
+    count: u32,
+    /// The most entries of one column (column_solve's rows).
+    longest: u32,
 }
 
 /// The host's part of a ClusterLayout: the groups of blocks within one storage binding each,
@@ -184,26 +201,24 @@ impl ClusterLayout {
     #[allow(clippy::too_many_arguments)]
     pub fn new(gpu: &Gpu, blocks: &[crate::cpu::Block], b: &crate::cpu::Csr32, patch: Option<&SchurPatch>, schur_blocks: bool, host_pressure: &[crate::cpu::Block], device: Option<DeviceListed>, band_factors: bool) -> Result<ClusterLayout> {
         let listing = BlockListing::new(blocks, b, patch, schur_blocks, host_pressure, gpu.max_binding_bytes(), device.is_some());
-        Self::upload(gpu, listing, patch, device, band_factors)
+        Self::upload(gpu, listing, b, patch, device, band_factors)
     }
 
     /// From tables made elsewhere (the kernels' tests): `patch` where the device computes the
     /// inverses.
-    pub fn from_tables(gpu: &Gpu, groups: Vec<BlockTables>, pressure: Option<BlockTables>, patch: Option<&SchurPatch>, band_factors: bool) -> Result<ClusterLayout> {
+    pub fn from_tables(gpu: &Gpu, groups: Vec<BlockTables>, pressure: Option<BlockTables>, b: &crate::cpu::Csr32, patch: Option<&SchurPatch>, band_factors: bool) -> Result<ClusterLayout> {
         let dofs = patch.map(|p| dof_tables(&groups, &p.dirichlet));
-        Self::upload(gpu, BlockListing { groups, pressure, dofs }, patch, None, band_factors)
+        Self::upload(gpu, BlockListing { groups, pressure, dofs }, b, patch, None, band_factors)
     }
 
-    /// The tables on the device. The setup runs one group after the other, and each group's
-    /// f64 band storage and inverses serve only its own setup where the PCG does not read them:
-    /// every group factorizes in one shared f64 band storage, and with `band_factors` (the
-    /// inner PCG applies the blocks through their f32 band factors, band_solve.wgsl, which
-    /// cluster_band writes) every group it sweeps leaves its inverses, from which ŝ and the
-    /// Schur blocks are summed, in one shared buffer too. A group with a block beyond the
-    /// sweeps' limits (band_solve_fits) keeps inverses of its own. So the setup holds the
-    /// largest group's scratch, not every group's (pipe-10k, several groups of up to one 2 GiB
-    /// storage binding each: an estimated 7.6 GB of inverses).
-    fn upload(gpu: &Gpu, listing: BlockListing, patch: Option<&SchurPatch>, device: Option<DeviceListed>, band_factors: bool) -> Result<ClusterLayout> {
+    /// The tables on the device. The setup runs one group after the other, and every group
+    /// factorizes in one shared f64 band storage (pipe-10k: several groups of up to one 2 GiB
+    /// storage binding each). With `band_factors` the inner PCG applies each group's blocks
+    /// through their f32 band factors (band_solve.wgsl, which cluster_band writes), and such a
+    /// group's setup makes no inverses: ŝ and its Schur-block shares come from its columns
+    /// (gpu::schur_columns), whose W all swept groups share. A group with a block beyond the
+    /// sweeps' limits (band_solve_fits) keeps its inverses.
+    fn upload(gpu: &Gpu, listing: BlockListing, b: &crate::cpu::Csr32, patch: Option<&SchurPatch>, device: Option<DeviceListed>, band_factors: bool) -> Result<ClusterLayout> {
         let BlockListing { groups, pressure, dofs } = listing;
         if band_factors && patch.is_none() {
             bail!("the band factors are the device's: a layout made with the export's patch");
@@ -213,13 +228,38 @@ impl ClusterLayout {
             None => Vec::new(),
         };
         let swept: Vec<bool> = groups.iter().enumerate().map(|(g, t)| band_factors && factor.get(g).is_some_and(Option::is_some) && (0..t.block_band.len()).all(|b| band_solve_fits(t.block_start[b + 1] - t.block_start[b], t.block_band[b]))).collect();
-        let shared_bytes = groups.iter().zip(&swept).filter(|(_, &s)| s).map(|(t, _)| 4 * t.entries() as u64).max();
-        let shared_inverses = shared_bytes.map(|bytes| gpu.zeros("swept groups' inverses", bytes)).transpose()?;
+        let columns = match (patch, swept.iter().any(|&s| s)) {
+            (Some(patch), true) => {
+                let made;
+                let (dof_group, dof_row) = match &dofs {
+                    Some((group, row)) => (group, row),
+                    None => {
+                        made = dof_tables(&groups, &patch.dirichlet);
+                        (&made.0, &made.1)
+                    }
+                };
+                let rows = read_rows(patch, pressure.as_ref());
+                groups.iter().zip(&swept).enumerate().map(|(g, (t, &s))| s.then(|| ColumnTables::new(b, &rows, g as u32, t, dof_group, dof_row))).collect()
+            }
+            _ => vec![None; groups.len()],
+        };
+        let most = columns.iter().flatten().map(|c| c.entries).max();
+        let column_entries = columns.iter().flatten().map(|c| c.entries).sum();
+        let w = most.map(|entries| gpu.zeros("schur columns", 4 * entries as u64)).transpose()?;
+        let device_columns = columns
+            .iter()
+            .zip(&groups)
+            .map(|(c, t)| {
+                let (Some(c), Some(w)) = (c, &w) else { return Ok(None) };
+                let longest = c.columns.iter().map(|&[_, blk, first, _]| t.block_start[blk as usize + 1] - t.block_start[blk as usize] - first).max().unwrap_or(0);
+                Ok(Some(DeviceColumns { columns: gpu.upload("column table", &c.columns)?, row_columns: gpu.upload("row columns", &c.row_columns)?, w: w.clone(), count: c.columns.len() as u32, longest }))
+            })
+            .collect::<Result<Vec<_>>>()?;
         let mut blocks = Vec::with_capacity(groups.len());
         for ((t, &sweeps), f) in groups.iter().zip(&swept).zip(factor.iter().map(Some).chain(std::iter::repeat(None))) {
-            blocks.push(match (sweeps, &shared_inverses, f) {
-                (true, Some(inverses), Some(Some(f))) => {
-                    let mut d = DeviceBlocks::upload_with(gpu, t, inverses.clone())?;
+            blocks.push(match (sweeps, f) {
+                (true, Some(Some(f))) => {
+                    let mut d = DeviceBlocks::upload_with(gpu, t, None)?;
                     let bytes = 4 * f.entries as u64;
                     d.band = Some(DeviceBand { block_band: f.band.clone(), band_offset: f.offsets.clone(), by_column: gpu.zeros("band factor by column", bytes)?, by_row: gpu.zeros("band factor by row", bytes)?, n_blocks: f.n_blocks });
                     d
@@ -249,6 +289,8 @@ impl ClusterLayout {
                     dof_group,
                     dof_row,
                     factor,
+                    columns: device_columns,
+                    column_entries,
                     pressure_failed,
                     mass_inverse: pairs("schur patch mass inverse", &patch.mass_inverse)?,
                 })
@@ -256,6 +298,11 @@ impl ClusterLayout {
             None => None,
         };
         Ok(ClusterLayout { groups, blocks, pressure, setup })
+    }
+
+    /// Entries of the swept groups' columns W, all groups together (the bench's bytes).
+    pub fn column_entries(&self) -> usize {
+        self.setup.as_ref().map_or(0, |s| s.column_entries)
     }
 }
 
@@ -296,17 +343,26 @@ pub struct DeviceSchur {
     failures: wgpu::Buffer,
 }
 
-/// One group's setup (cluster.wgsl): gather its blocks' bands, factorize them, solve for their
-/// inverses, mirror them, fall back where a pivot was not positive, and write the f32 band
-/// factors where the group is swept.
-fn group_setup(gpu: &Gpu, k: &Kernels, a: &DeviceCsr, (g, t, d, f): (usize, &BlockTables, &DeviceBlocks, &FactorTables), (dof_group, dof_row): (&wgpu::Buffer, &wgpu::Buffer), (counter, failures): (&wgpu::Buffer, &wgpu::Buffer)) -> Vec<Dispatch> {
+/// One group's setup (cluster.wgsl): gather its blocks' bands and factorize them; then either
+/// solve for their inverses, mirror them and fall back where a pivot was not positive, or,
+/// where the group is swept (`columns`), write the f32 band factors and the columns
+/// W = L⁻¹ B_Pᵀ from them.
+fn group_setup(gpu: &Gpu, k: &Kernels, (a, b): (&DeviceCsr, &DeviceCsr), (g, t, d, f): (usize, &BlockTables, &DeviceBlocks, &FactorTables), columns: Option<&DeviceColumns>, (dof_group, dof_row): (&wgpu::Buffer, &wgpu::Buffer), (counter, failures): (&wgpu::Buffer, &wgpu::Buffer)) -> Vec<Dispatch> {
     let mut out = Vec::new();
     let (n_blocks, largest) = (f.n_blocks, f.largest);
     let bind = |entry: &str, steps: u32| {
-        let prm = gpu.uniform("cluster", &Factor { blocks: n_blocks, rows: t.rows() as u32, group: g as u32, steps });
-        let mut all = vec![(0, &prm), (1, &a.row_ptr), (2, &a.col_idx), (3, &a.values), (4, &d.block_start), (5, &d.block_entries), (6, &d.block_dofs), (7, &f.band), (8, &f.offsets), (9, &f.failed), (10, dof_group), (11, dof_row), (12, &d.row_block), (13, &f.work), (14, &d.inverses), (15, counter), (16, failures)];
+        let rows = match entry {
+            "column_scatter" | "column_solve" => columns.map_or(0, |c| c.count),
+            _ => t.rows() as u32,
+        };
+        let prm = gpu.uniform("cluster", &Factor { blocks: n_blocks, rows, group: g as u32, steps });
+        let mut all = vec![(0, &prm), (1, &a.row_ptr), (2, &a.col_idx), (3, &a.values), (4, &d.block_start), (5, &d.block_entries), (6, &d.block_dofs), (7, &f.band), (8, &f.offsets), (9, &f.failed), (10, dof_group), (11, dof_row), (12, &d.row_block), (13, &f.work), (15, counter), (16, failures)];
+        all.extend(d.inverses.iter().map(|inv| (14, inv)));
         if let Some(band) = &d.band {
             all.extend([(17, &band.by_column), (18, &band.by_row)]);
+        }
+        if let Some(c) = columns {
+            all.extend([(19, &b.row_ptr), (20, &b.col_idx), (21, &b.values), (22, &c.columns), (23, &c.w)]);
         }
         // Each entry point's layout holds only the bindings it uses.
         let used: &[u32] = match entry {
@@ -316,7 +372,9 @@ fn group_setup(gpu: &Gpu, k: &Kernels, a: &DeviceCsr, (g, t, d, f): (usize, &Blo
             "cluster_factor" => &[0, 4, 7, 8, 9, 13, 15],
             "cluster_forward" | "cluster_back" => &[0, 4, 5, 7, 8, 12, 13, 14, 15],
             "cluster_mirror" => &[0, 4, 5, 7, 8, 12, 14],
-            "cluster_band" => &[0, 1, 2, 3, 4, 6, 7, 8, 9, 12, 13, 17, 18],
+            "cluster_band" => &[0, 1, 2, 3, 4, 6, 7, 8, 9, 12, 13, 16, 17, 18],
+            "column_scatter" => &[0, 4, 10, 11, 12, 19, 20, 21, 22, 23],
+            "column_solve" => &[0, 4, 7, 8, 15, 18, 22, 23],
             _ => &[0, 1, 2, 3, 4, 5, 6, 9, 12, 14, 16],
         };
         let chosen: Vec<(u32, &wgpu::Buffer)> = all.iter().filter(|(b, _)| used.contains(b)).map(|&(b, buf)| (b, buf)).collect();
@@ -327,6 +385,15 @@ fn group_setup(gpu: &Gpu, k: &Kernels, a: &DeviceCsr, (g, t, d, f): (usize, &Blo
     let one = (1, 1);
     let (reset, advance_factor, advance_solve) = (bind("cluster_reset", 0), bind("cluster_advance", FACTOR_STEPS), bind("cluster_advance", SOLVE_STEPS));
     let step = |entry: &'static str, bind: &wgpu::BindGroup, groups| Dispatch { entry, bind: bind.clone(), groups };
+    // Rows counter..counter+SOLVE_STEPS per dispatch, `rows` in all.
+    let stepped = |out: &mut Vec<Dispatch>, entry: &'static str, groups, rows: u32| {
+        out.push(step("cluster_reset", &reset, one));
+        let solve = bind(entry, SOLVE_STEPS);
+        for _ in 0..rows.div_ceil(SOLVE_STEPS) {
+            out.push(step(entry, &solve, groups));
+            out.push(step("cluster_advance", &advance_solve, one));
+        }
+    };
     out.push(step("cluster_reset", &reset, one));
     out.push(Dispatch { entry: "cluster_gather", bind: bind("cluster_gather", 0), groups: per_block });
     let factor = bind("cluster_factor", FACTOR_STEPS);
@@ -334,20 +401,27 @@ fn group_setup(gpu: &Gpu, k: &Kernels, a: &DeviceCsr, (g, t, d, f): (usize, &Blo
         out.push(step("cluster_factor", &factor, per_block));
         out.push(step("cluster_advance", &advance_factor, one));
     }
-    for entry in ["cluster_forward", "cluster_back"] {
-        out.push(step("cluster_reset", &reset, one));
-        let solve = bind(entry, SOLVE_STEPS);
-        for _ in 0..largest.div_ceil(SOLVE_STEPS) {
-            out.push(step(entry, &solve, per_row));
-            out.push(step("cluster_advance", &advance_solve, one));
+    match columns {
+        Some(c) => {
+            out.push(Dispatch { entry: "cluster_band", bind: bind("cluster_band", 0), groups: per_row });
+            let per_column = k.groups(c.count, 64);
+            out.push(Dispatch { entry: "column_scatter", bind: bind("column_scatter", 0), groups: per_column });
+            stepped(&mut out, "column_solve", per_column, c.longest);
+        }
+        None => {
+            for entry in ["cluster_forward", "cluster_back"] {
+                stepped(&mut out, entry, per_row, largest);
+            }
+            out.push(Dispatch { entry: "cluster_mirror", bind: bind("cluster_mirror", 0), groups: per_row });
+            out.push(Dispatch { entry: "cluster_fallback", bind: bind("cluster_fallback", 0), groups: per_row });
         }
     }
-    out.push(Dispatch { entry: "cluster_mirror", bind: bind("cluster_mirror", 0), groups: per_row });
-    out.push(Dispatch { entry: "cluster_fallback", bind: bind("cluster_fallback", 0), groups: per_row });
-    if d.band.is_some() {
-        out.push(Dispatch { entry: "cluster_band", bind: bind("cluster_band", 0), groups: per_row });
-    }
     out
+}
+
+/// The Schur blocks' inverses (a pressure group always has them).
+fn inverses_of(pd: &DeviceBlocks) -> &wgpu::Buffer {
+    pd.inverses.as_ref().expect("the Schur blocks are inverted in place")
 }
 
 impl DeviceSchur {
@@ -378,32 +452,50 @@ impl DeviceSchur {
         };
         let pair_u = pair_rows(0);
         if let Some((_, pd, p_failed, entries, _)) = schur {
-            let binds = [(0, &pair_u), (1, &b.row_ptr), (2, &b.col_idx), (3, &b.values), (4, a_inv_diag), (5, dof_group), (18, p_failed), (14, &pd.block_start), (15, &pd.block_entries), (16, &pd.block_dofs), (17, &pd.inverses)];
+            let binds = [(0, &pair_u), (1, &b.row_ptr), (2, &b.col_idx), (3, &b.values), (4, a_inv_diag), (5, dof_group), (18, p_failed), (14, &pd.block_start), (15, &pd.block_entries), (16, &pd.block_dofs), (17, inverses_of(pd))];
             dispatches.push(Dispatch { entry: "schur_pair_jacobi", bind: k.bind(gpu, "schur_pair_jacobi", &binds), groups: k.groups(entries, 64) });
         }
         for (g, ((t, d), f)) in layout.groups.iter().zip(&layout.blocks).zip(&tables.factor).enumerate() {
+            let columns = tables.columns.get(g).and_then(Option::as_ref);
             if let Some(f) = f {
-                dispatches.extend(group_setup(gpu, k, a, (g, t, d, f), (dof_group, dof_row), (&counter, &failures)));
+                dispatches.extend(group_setup(gpu, k, (a, b), (g, t, d, f), columns, (dof_group, dof_row), (&counter, &failures)));
             }
             let u = rows(g as u32);
-            let bind = k.bind(gpu, "schur_blocks", &[(0, &u), (1, &b.row_ptr), (2, &b.col_idx), (3, &b.values), (5, dof_group), (6, dof_row), (7, &d.row_block), (8, &d.block_start), (9, &d.block_entries), (10, &d.inverses), (11, &s_hat)]);
-            dispatches.push(Dispatch { entry: "schur_blocks", bind, groups: k.groups(np as u32, 64) });
-            if let Some((_, pd, _, entries, _)) = schur {
-                let u = pair_rows(g as u32);
-                let binds = [(0, &u), (1, &b.row_ptr), (2, &b.col_idx), (3, &b.values), (5, dof_group), (6, dof_row), (7, &d.row_block), (8, &d.block_start), (9, &d.block_entries), (10, &d.inverses), (14, &pd.block_start), (15, &pd.block_entries), (16, &pd.block_dofs), (17, &pd.inverses)];
-                dispatches.push(Dispatch { entry: "schur_pair_blocks", bind: k.bind(gpu, "schur_pair_blocks", &binds), groups: k.groups(entries, 64) });
+            let pair_u = pair_rows(g as u32);
+            let pressure = schur.map(|(_, pd, _, _, _)| [(14, &pd.block_start), (15, &pd.block_entries), (16, &pd.block_dofs), (17, inverses_of(pd))]);
+            let pair_groups = schur.map_or((0, 0), |(_, _, _, entries, _)| k.groups(entries, 64));
+            match (columns, &d.inverses) {
+                (Some(c), _) => {
+                    let own = [(8, &d.block_start), (20, &c.columns), (21, &c.row_columns), (22, &c.w)];
+                    let bind = k.bind(gpu, "column_norms", &[[(0, &u), (11, &s_hat)].as_slice(), &own].concat());
+                    dispatches.push(Dispatch { entry: "column_norms", bind, groups: k.groups(np as u32, 64) });
+                    if let Some(pressure) = pressure {
+                        let bind = k.bind(gpu, "column_pairs", &[[(0, &pair_u)].as_slice(), &own, &pressure].concat());
+                        dispatches.push(Dispatch { entry: "column_pairs", bind, groups: pair_groups });
+                    }
+                }
+                (None, Some(inverses)) => {
+                    let own = [(1, &b.row_ptr), (2, &b.col_idx), (3, &b.values), (5, dof_group), (6, dof_row), (7, &d.row_block), (8, &d.block_start), (9, &d.block_entries), (10, inverses)];
+                    let bind = k.bind(gpu, "schur_blocks", &[[(0, &u), (11, &s_hat)].as_slice(), &own].concat());
+                    dispatches.push(Dispatch { entry: "schur_blocks", bind, groups: k.groups(np as u32, 64) });
+                    if let Some(pressure) = pressure {
+                        let bind = k.bind(gpu, "schur_pair_blocks", &[[(0, &pair_u)].as_slice(), &own, &pressure].concat());
+                        dispatches.push(Dispatch { entry: "schur_pair_blocks", bind, groups: pair_groups });
+                    }
+                }
+                (None, None) => bail!("group {g} has neither inverses nor columns"),
             }
         }
         if let Some((pt, pd, p_failed, entries, count)) = schur {
-            let bind = k.bind(gpu, "schur_pair_mirror", &[(0, &pair_u), (14, &pd.block_start), (15, &pd.block_entries), (17, &pd.inverses)]);
+            let bind = k.bind(gpu, "schur_pair_mirror", &[(0, &pair_u), (14, &pd.block_start), (15, &pd.block_entries), (17, inverses_of(pd))]);
             dispatches.push(Dispatch { entry: "schur_pair_mirror", bind, groups: k.groups(entries, 64) });
             let largest = (0..count as usize).map(|b| pt.block_start[b + 1] - pt.block_start[b]).max().unwrap_or(0);
             for first_pivot in (0..largest).step_by(INVERT_STEPS as usize) {
                 let u = pair_rows(first_pivot);
-                let bind = k.bind(gpu, "schur_pair_invert", &[(0, &u), (14, &pd.block_start), (15, &pd.block_entries), (17, &pd.inverses), (18, p_failed)]);
+                let bind = k.bind(gpu, "schur_pair_invert", &[(0, &u), (14, &pd.block_start), (15, &pd.block_entries), (17, inverses_of(pd)), (18, p_failed)]);
                 dispatches.push(Dispatch { entry: "schur_pair_invert", bind, groups: k.groups(count, 1) });
             }
-            let bind = k.bind(gpu, "schur_pair_symmetrize", &[(0, &pair_u), (11, &s_hat), (14, &pd.block_start), (15, &pd.block_entries), (16, &pd.block_dofs), (17, &pd.inverses), (18, p_failed), (19, &failures)]);
+            let bind = k.bind(gpu, "schur_pair_symmetrize", &[(0, &pair_u), (11, &s_hat), (14, &pd.block_start), (15, &pd.block_entries), (16, &pd.block_dofs), (17, inverses_of(pd)), (18, p_failed), (19, &failures)]);
             dispatches.push(Dispatch { entry: "schur_pair_symmetrize", bind, groups: k.groups(entries, 64) });
         }
         if let Some((p, n)) = &tables.mass_inverse {

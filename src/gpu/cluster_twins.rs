@@ -295,7 +295,7 @@ pub fn most_common<K: Ord + Copy>(keys: &mut [K]) -> Option<K> {
 
 /// The pressure rows (i, j) of each dense entry of the pressure blocks `p` on or above its
 /// block's diagonal, with the entry's index.
-fn upper_pairs(p: &super::twins::BlockTables) -> Vec<(usize, (usize, usize))> {
+pub fn upper_pairs(p: &super::twins::BlockTables) -> Vec<(usize, (usize, usize))> {
     (0..p.block_band.len())
         .flat_map(|blk| {
             let (at, rows) = (p.block_entries[blk] as usize, &p.block_dofs[p.block_start[blk] as usize..p.block_start[blk + 1] as usize]);

@@ -23,7 +23,7 @@ pub const SHADERS: [(&str, &str, &[&str]); 17] = [
     ),
     ("dof_tables", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/dof_tables.wgsl")), &["dof_clear", "dof_scatter"]),
     ("multigrid", include_str!("../../shaders/multigrid.wgsl"), &["jacobi_sweep", "l1_inverse", "galerkin_product", "coarse_invert", "dense_matvec"]),
-    ("schur", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/schur.wgsl")), &["schur_jacobi", "schur_blocks", "schur_patch", "schur_pair_jacobi", "schur_pair_blocks", "schur_pair_mirror", "schur_pair_invert", "schur_pair_symmetrize"]),
+    ("schur", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/schur.wgsl")), &["schur_jacobi", "schur_blocks", "schur_patch", "schur_pair_jacobi", "schur_pair_blocks", "schur_pair_mirror", "schur_pair_invert", "schur_pair_symmetrize", "column_norms", "column_pairs"]),
     ("backflow", include_str!("../../shaders/backflow.wgsl"), &["outlet_backflow", "backflow_rebase"]),
     ("convection", include_str!("../../shaders/convection.wgsl"), &["convection_load"]),
     ("bodies", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/moments_common.wgsl"), include_str!("../../shaders/bodies.wgsl")), &["rigid_extract", "correct_velocity", "move_bodies", "reinject_bodies", "table_drift"]),
@@ -44,7 +44,7 @@ pub const F64_SHADERS: [(&str, &str, &[&str]); 6] = [
     ("cover", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/cover.wgsl")), &["cover_classify", "cover_slots", "cover_moments", "rigid_clear", "rigid_count_parts", "rigid_fill_parts", "rigid_sort", "rigid_gather"]),
     ("laplacian", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/laplacian.wgsl")), &["laplacian_inverse_mass", "laplacian_rows"]),
     ("history", concat!(include_str!("../../shaders/p2_common.wgsl"), include_str!("../../shaders/history.wgsl")), &["history_points", "history_load"]),
-    ("cluster", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/cluster.wgsl")), &["cluster_gather", "cluster_factor", "cluster_forward", "cluster_back", "cluster_mirror", "cluster_fallback", "cluster_band", "cluster_advance", "cluster_reset"]),
+    ("cluster", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/cluster.wgsl")), &["cluster_gather", "cluster_factor", "cluster_forward", "cluster_back", "cluster_mirror", "cluster_fallback", "cluster_band", "column_scatter", "column_solve", "cluster_advance", "cluster_reset"]),
 ];
 
 pub struct Kernels {

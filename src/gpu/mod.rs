@@ -34,6 +34,8 @@ pub mod penalized_twins;
 pub mod pool;
 pub mod refine;
 pub mod refine_twins;
+pub mod schur_columns;
+pub mod schur_columns_twins;
 pub mod steady;
 pub mod timer;
 pub mod twins;

@@ -61,9 +61,8 @@ impl DeviceCsr {
 }
 
 /// A group of block-Jacobi blocks on the device (BlockTables' layout); the inverses are
-/// zeros where the device computes them (cluster::DeviceSchur), and where the blocks are
-/// applied through band factors a buffer shared with other such groups, which holds this
-/// group's inverses only during its setup.
+/// zeros where the device computes them (cluster::DeviceSchur), and absent where the blocks
+/// are applied through their band factors (the setup then makes no inverses).
 pub struct DeviceBlocks {
     pub rows: usize,
     pub row_block: wgpu::Buffer,
@@ -71,7 +70,7 @@ pub struct DeviceBlocks {
     pub block_start: wgpu::Buffer,
     pub block_entries: wgpu::Buffer,
     pub block_dofs: wgpu::Buffer,
-    pub inverses: wgpu::Buffer,
+    pub inverses: Option<wgpu::Buffer>,
     /// Where the blocks are applied through their band factors instead of the inverses.
     pub band: Option<DeviceBand>,
 }
@@ -112,12 +111,12 @@ impl DeviceBlocks {
             true => gpu.zeros("inverses", 4 * t.entries() as u64)?,
             false => gpu.upload("inverses", &t.inverses)?,
         };
-        Self::upload_with(gpu, t, inverses)
+        Self::upload_with(gpu, t, Some(inverses))
     }
 
-    /// The tables with `inverses` as their inverses' buffer (one several groups may share,
-    /// cluster::ClusterLayout).
-    pub fn upload_with(gpu: &Gpu, t: &BlockTables, inverses: wgpu::Buffer) -> Result<DeviceBlocks> {
+    /// The tables with `inverses` as their inverses' buffer (None: the blocks are applied
+    /// through band factors, which the caller adds).
+    pub fn upload_with(gpu: &Gpu, t: &BlockTables, inverses: Option<wgpu::Buffer>) -> Result<DeviceBlocks> {
         Ok(DeviceBlocks {
             rows: t.rows(),
             row_block: gpu.upload("row_block", &t.row_block)?,
@@ -134,16 +133,17 @@ impl DeviceBlocks {
     /// (precond.wgsl's block_jacobi), or by the band factors' two sweeps where the group has
     /// them (band_solve.wgsl's block_band_solve).
     pub fn apply(&self, gpu: &Gpu, k: &Kernels, r: &wgpu::Buffer, z: &wgpu::Buffer) -> Dispatch {
-        match &self.band {
-            Some(band) => self.band_sweeps(gpu, k, band, r, z),
-            None => self.inverse_product(gpu, k, r, z),
+        match (&self.band, &self.inverses) {
+            (Some(band), _) => self.band_sweeps(gpu, k, band, r, z),
+            (None, Some(inverses)) => self.inverse_product(gpu, k, inverses, r, z),
+            (None, None) => unreachable!("a group without inverses has band factors"),
         }
     }
 
     /// z at the blocks' rows = their dense inverses times r (precond.wgsl's block_jacobi).
-    pub fn inverse_product(&self, gpu: &Gpu, k: &Kernels, r: &wgpu::Buffer, z: &wgpu::Buffer) -> Dispatch {
+    pub fn inverse_product(&self, gpu: &Gpu, k: &Kernels, inverses: &wgpu::Buffer, r: &wgpu::Buffer, z: &wgpu::Buffer) -> Dispatch {
         let u = gpu.uniform("blocks", &Dims { n: self.rows as u32, pad: [0; 3] });
-        let binds = [(0, &u), (1, &self.row_block), (2, &self.row_local), (3, &self.block_start), (4, &self.block_entries), (5, &self.block_dofs), (6, &self.inverses), (7, r), (8, z)];
+        let binds = [(0, &u), (1, &self.row_block), (2, &self.row_local), (3, &self.block_start), (4, &self.block_entries), (5, &self.block_dofs), (6, inverses), (7, r), (8, z)];
         Dispatch { entry: "block_jacobi", bind: k.bind(gpu, "block_jacobi", &binds), groups: k.groups(self.rows as u32, 64) }
     }
 

@@ -1,0 +1,77 @@
+//! ŝ and the Schur blocks of a group whose blocks the inner PCG applies through their band
+//! factors, without the blocks' dense inverses: with Â = L Lᵀ on a block,
+//! b_iᵀ Â⁻¹ b_j = (L⁻¹ b_i) · (L⁻¹ b_j), so each pressure row whose ŝ is read gets one column
+//! w = L⁻¹ b (b: its B row on the block) per block its B row meets, by one forward sweep from
+//! the row's first unknown in the block (w is zero above it). A block of m rows then costs its
+//! columns' forward sweeps (about m / 8 of them, half as long as m on average) where its
+//! inverse took m forward and back solves, and W holds a fraction of the m² inverse entries.
+//! The sweeps use the f32 factors the PCG applies, so ŝ is the estimate for the Â actually used.
+//! Kernels: cluster.wgsl's `column_scatter`, `column_solve`, schur.wgsl's `column_norms`,
+//! `column_pairs`; CPU twins in gpu::schur_columns_twins, same names.
+
+use super::twins::BlockTables;
+use crate::cpu::Csr32;
+
+/// The columns of one group: one per (pressure row, block) where the row's B entries meet one
+/// of the group's blocks, for the rows given, ordered by row and then block.
+#[derive(Clone, Debug, Default)]
+pub struct ColumnTables {
+    /// Per column: its pressure row, its block, its first local row in the block (the row's
+    /// first unknown there), its first entry of W.
+    pub columns: Vec<[u32; 4]>,
+    /// Per pressure row (n + 1 entries): its first column.
+    pub row_columns: Vec<u32>,
+    /// Entries of W: Σ over columns of (block rows − first row).
+    pub entries: usize,
+}
+
+impl ColumnTables {
+    /// The columns of group `g` (tables `t`) for `rows` (sorted, distinct) of B; `dof_group`,
+    /// `dof_row`: each velocity unknown's group and row in it (cluster::dof_tables).
+    pub fn new(b: &Csr32, rows: &[u32], g: u32, t: &BlockTables, dof_group: &[u32], dof_row: &[u32]) -> ColumnTables {
+        let mut out = ColumnTables { row_columns: Vec::with_capacity(b.n_rows() + 1), ..Default::default() };
+        let mut met: Vec<(u32, u32)> = Vec::new();
+        let mut next = rows.iter().peekable();
+        for r in 0..b.n_rows() as u32 {
+            out.row_columns.push(out.columns.len() as u32);
+            if next.peek() != Some(&&r) {
+                continue;
+            }
+            next.next();
+            met.clear();
+            for e in b.row_ptr[r as usize] as usize..b.row_ptr[r as usize + 1] as usize {
+                let d = b.col_idx[e] as usize;
+                if dof_group[d] == g {
+                    let q = dof_row[d];
+                    let blk = t.row_block[q as usize];
+                    met.push((blk, q - t.block_start[blk as usize]));
+                }
+            }
+            met.sort_unstable();
+            for (k, &(blk, first)) in met.iter().enumerate() {
+                if k > 0 && met[k - 1].0 == blk {
+                    continue;
+                }
+                let m = t.block_start[blk as usize + 1] - t.block_start[blk as usize];
+                out.columns.push([r, blk, first, out.entries as u32]);
+                out.entries += (m - first) as usize;
+            }
+        }
+        out.row_columns.push(out.columns.len() as u32);
+        out
+    }
+
+    /// The columns of pressure row r.
+    pub fn of_row(&self, r: usize) -> &[[u32; 4]] {
+        &self.columns[self.row_columns[r] as usize..self.row_columns[r + 1] as usize]
+    }
+}
+
+/// The pressure rows whose ŝ the setup reads: the patch's rows and the Schur blocks' rows,
+/// sorted and distinct.
+pub fn read_rows(patch: &crate::cpu::SchurPatch, pressure: Option<&BlockTables>) -> Vec<u32> {
+    let mut rows: Vec<u32> = patch.mass_inverse.iter().map(|p| p[1]).chain(pressure.iter().flat_map(|p| p.block_dofs.iter().copied())).collect();
+    rows.sort_unstable();
+    rows.dedup();
+    rows
+}
