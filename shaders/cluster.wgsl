@@ -322,6 +322,20 @@ fn cluster_band(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgr
     }
 }
 
+// Column c of W: its pressure row, block, first local row, first entry and entries.
+struct ColumnAt {
+    row: u32,
+    blk: u32,
+    first: u32,
+    at: u32,
+    len: u32,
+}
+
+fn column_at(c: u32) -> ColumnAt {
+    let col = columns[c];
+    return ColumnAt(col.x, col.y, col.z, col.w, block_start[col.y + 1u] - block_start[col.y] - col.z);
+}
+
 // One column of W per invocation (prm.rows columns): zeros, then its B row's values at its
 // block's rows, from its first row on.
 @compute @workgroup_size(64)
@@ -330,18 +344,14 @@ fn column_scatter(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_work
     if (c >= prm.rows) {
         return;
     }
-    let col = columns[c];
-    let blk = col.y;
-    let first = col.z;
-    let at = col.w;
-    let m = block_start[blk + 1u] - block_start[blk];
-    for (var s = 0u; s < m - first; s = s + 1u) {
-        w_columns[at + s] = 0.0;
+    let col = column_at(c);
+    for (var s = 0u; s < col.len; s = s + 1u) {
+        w_columns[col.at + s] = 0.0;
     }
-    for (var e = b_row_ptr[col.x]; e < b_row_ptr[col.x + 1u]; e = e + 1u) {
+    for (var e = b_row_ptr[col.row]; e < b_row_ptr[col.row + 1u]; e = e + 1u) {
         let d = b_col_idx[e];
-        if (dof_group[d] == prm.group && row_block[dof_row[d]] == blk) {
-            w_columns[at + dof_row[d] - block_start[blk] - first] = b_values[e];
+        if (dof_group[d] == prm.group && row_block[dof_row[d]] == col.blk) {
+            w_columns[col.at + dof_row[d] - block_start[col.blk] - col.first] = b_values[e];
         }
     }
 }
@@ -354,24 +364,20 @@ fn column_solve(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgr
     if (c >= prm.rows) {
         return;
     }
-    let col = columns[c];
-    let blk = col.y;
-    let first = col.z;
-    let at = col.w;
-    let m = block_start[blk + 1u] - block_start[blk];
-    let band = block_band[blk];
+    let col = column_at(c);
+    let band = block_band[col.blk];
     let w = band + 1u;
-    let base = band_offset[blk];
+    let base = band_offset[col.blk];
     let s0 = counter[0];
-    let end = min(s0 + prm.steps, m - first);
+    let end = min(s0 + prm.steps, col.len);
     for (var s = s0; s < end; s = s + 1u) {
-        let k = first + s;
-        var v = w_columns[at + s];
+        let k = col.first + s;
+        var v = w_columns[col.at + s];
         let reach = min(band, s);
         for (var d = 1u; d <= reach; d = d + 1u) {
-            v = v - factor_by_row[base + k * w + d] * w_columns[at + s - d];
+            v = v - factor_by_row[base + k * w + d] * w_columns[col.at + s - d];
         }
-        w_columns[at + s] = v * factor_by_row[base + k * w];
+        w_columns[col.at + s] = v * factor_by_row[base + k * w];
     }
 }
 

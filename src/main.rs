@@ -444,9 +444,9 @@ fn run() -> Result<ExitCode> {
                 println!("{}", serde_json::to_string_pretty(&report)?);
             } else {
                 println!("device {} ({}): copy bandwidth {:.2} GB/s; {}", report.device, report.backend, report.copy_gbps, report.timing);
-                println!("{:<20} {:>10} {:<18} {:>12} {:>12} {:>8} {:>9}", "kernel", "size", "unit", "median s", "bytes", "GB/s", "of copy");
+                println!("{:<26} {:>10} {:<18} {:>12} {:>12} {:>8} {:>9}", "kernel", "size", "unit", "median s", "bytes", "GB/s", "of copy");
                 for t in &report.kernels {
-                    println!("{:<20} {:>10} {:<18} {:>12.3e} {:>12.3e} {:>8.2} {:>8.1}%", t.name, t.size, t.unit, t.median_s, t.bytes, t.gbps, 100.0 * t.fraction_of_copy);
+                    println!("{:<26} {:>10} {:<18} {:>12.3e} {:>12.3e} {:>8.2} {:>8.1}%", t.name, t.size, t.unit, t.median_s, t.bytes, t.gbps, 100.0 * t.fraction_of_copy);
                 }
                 for n in &report.not_measured {
                     println!("not measured: {n}");

@@ -3,7 +3,9 @@
 //! block's unknowns and band: the dense inverses (pipe-100: 19M entries) are neither computed
 //! nor uploaded by the host. Needs SHADER_F64 (the factorization runs in f64); elsewhere the
 //! host inverts the blocks and builds the Schur blocks from them (cpu/schur_blocks.rs), which
-//! the layout uploads as they are.
+//! the layout uploads as they are. Where the inner PCG applies the blocks through their band
+//! factors, the setup makes no inverses, and ŝ and the Schur blocks come from the factors'
+//! columns (gpu::schur_columns).
 //!
 //! With the Schur blocks, the same estimate B Â⁻¹ Bᵀ is also assembled dense over each
 //! cluster's particle vertices and inverted there, in place of 1/ŝ: the diagonal misses how

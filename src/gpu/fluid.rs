@@ -473,7 +473,7 @@ impl GpuFluid {
             (true, false) if self.last_block_failures > 0 => format!("block-Jacobi-PCG (blocks inverted on the host, {} Schur blocks left to their diagonal)", self.last_block_failures),
             (true, false) => "block-Jacobi-PCG (blocks inverted on the host)".to_string(),
             (true, true) => {
-                let applied = if self.settings.band_factors { ", applied through their band factors" } else { "" };
+                let applied = if self.settings.band_factors { ", applied through their band factors, ŝ from their columns" } else { "" };
                 match self.last_block_failures {
                     0 => format!("block-Jacobi-PCG (blocks factorized on the device{applied})"),
                     n => format!("block-Jacobi-PCG (blocks factorized on the device{applied}, {n} velocity or Schur blocks left to their diagonal)"),

@@ -75,3 +75,46 @@ pub fn read_rows(patch: &crate::cpu::SchurPatch, pressure: Option<&BlockTables>)
     rows.dedup();
     rows
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gpu::cluster_twins::{cluster_factors, NO_GROUP};
+    use crate::gpu::schur_columns_twins::{column_norms, column_pairs, column_scatter, column_solve};
+    use crate::gpu::twins::band_offsets;
+
+    /// One block of unknowns 0, 1, 2 (A tridiagonal) and unknown 3 outside; B rows 0 and 1
+    /// meet the block, row 2 does not, row 1 from the block's first row, row 0 from its second.
+    #[test]
+    fn the_columns_give_b_a_inverse_bt_on_the_block() {
+        let a = Csr32 { row_ptr: vec![0, 2, 5, 7, 8], col_idx: vec![0, 1, 0, 1, 2, 1, 2, 3], values: vec![4.0, 1.0, 1.0, 3.0, 1.0, 1.0, 2.0, 1.0] };
+        let b = Csr32 { row_ptr: vec![0, 2, 4, 5], col_idx: vec![1, 2, 0, 3, 3], values: vec![1.0, -2.0, 0.5, 1.0, 1.0] };
+        let blocks = [crate::cpu::Block { dofs: vec![0, 1, 2], band: 1, inverse: vec![] }];
+        let t = BlockTables::new(&blocks);
+        let (dof_group, dof_row) = (vec![0, 0, 0, NO_GROUP], vec![0, 1, 2, 0]);
+        let c = ColumnTables::new(&b, &[0, 1], 0, &t, &dof_group, &dof_row);
+        assert_eq!(c.columns, [[0, 0, 1, 0], [1, 0, 0, 2]]);
+        assert_eq!((c.row_columns.as_slice(), c.entries), (&[0, 1, 2, 2][..], 5));
+        let (by_row, _, ok) = cluster_factors(&a.row_ptr, &a.col_idx, &a.values, &[0, 1, 2], 1, |d| (d < 3).then_some(d));
+        assert!(ok);
+        let mut w = vec![f32::NAN; c.entries];
+        column_scatter(&b, 0, &dof_group, &dof_row, &t, &c, &mut w);
+        column_solve(&t, &band_offsets(&t).0, &by_row, &c, &mut w);
+        let mut s_hat = vec![0.0f32; 3];
+        column_norms(&t, &c, &w, &mut s_hat);
+        // A⁻¹ = adj(A) / det(A), det = 18; b_0 = (0, 1, −2), b_1 = (0.5, 0, 0).
+        let inv = [[5.0, -2.0, 1.0], [-2.0, 8.0, -4.0], [1.0, -4.0, 11.0]].map(|r: [f64; 3]| r.map(|v| v / 18.0));
+        let quad = |x: [f64; 3], y: [f64; 3]| (0..3).map(|i| (0..3).map(|j| x[i] * inv[i][j] * y[j]).sum::<f64>()).sum::<f64>();
+        let (b0, b1) = ([0.0, 1.0, -2.0], [0.5, 0.0, 0.0]);
+        for (got, want) in s_hat.iter().zip([quad(b0, b0), quad(b1, b1), 0.0]) {
+            assert!((*got as f64 - want).abs() < 1e-6, "ŝ {s_hat:?}: want {want}");
+        }
+        // One Schur block over rows 0 and 1: its upper entries (0,0), (0,1), (1,1).
+        let p = BlockTables::new(&[crate::cpu::Block { dofs: vec![0, 1], band: 1, inverse: vec![] }]);
+        let mut dense = vec![0.0f32; 4];
+        column_pairs(&t, &c, &w, &p, &mut dense);
+        for (e, want) in [(0, quad(b0, b0)), (1, quad(b0, b1)), (3, quad(b1, b1))] {
+            assert!((dense[e] as f64 - want).abs() < 1e-6, "pair entry {e}: {} against {want}", dense[e]);
+        }
+    }
+}
