@@ -91,10 +91,11 @@ fn scale_bench_writes_its_json_with_slopes() {
         assert!(slopes.values().all(|s| s.as_f64().is_some_and(f64::is_finite)), "{slopes:?}");
     }
     assert!(v["contact_slopes"]["broad_phase"].as_f64().is_some());
-    // The device covers the particles: the host's share is its export and its listing.
+    // The device covers the particles: the host's share is its export, its listing and, through
+    // the band factors, the columns.
     for p in v["host_share"].as_array().unwrap() {
         let stages: Vec<&String> = p["seconds"].as_object().unwrap().keys().collect();
-        assert_eq!(stages, ["block_listing", "export"], "host share stages: {}", v["host_share"]);
+        assert_eq!(stages, ["band_columns", "block_listing", "export"], "host share stages: {}", v["host_share"]);
         assert!(stages.iter().all(|s| p["seconds"][s.as_str()].as_f64().is_some_and(|s| s > 0.0)), "host share: {p}");
     }
 }

@@ -238,15 +238,16 @@ fn the_band_columns_give_the_schur_tables_of_their_twins_near_the_inverses() {
         let mut s_hat = schur_jacobi(&ops.b, &ops.a.inverse_diagonal(), &dof_group);
         let mut dense = schur_pair_jacobi(&ops.b, &ops.a.inverse_diagonal(), &dof_group, &pt);
         let mut inverse_entries = 0;
-        for (g, t) in groups.iter().enumerate() {
+        let tables = ColumnTables::for_groups(&ops.b, &rows, &groups, &vec![true; groups.len()], &dof_group, &dof_row);
+        for (g, (t, c)) in groups.iter().zip(&tables).enumerate() {
             let (offsets, by_row, _) = twin_band(&ops, t, g, &dof_group, &dof_row);
-            let c = ColumnTables::new(&ops.b, &rows, g as u32, t, &dof_group, &dof_row);
+            let c = c.as_ref().unwrap();
             let mut w = vec![f32::NAN; c.entries];
-            column_scatter(&ops.b, g as u32, &dof_group, &dof_row, t, &c, &mut w);
-            column_solve(t, &offsets, &by_row, &c, &mut w);
+            column_scatter(&ops.b, g as u32, &dof_group, &dof_row, t, c, &mut w);
+            column_solve(t, &offsets, &by_row, c, &mut w);
             assert!(w.iter().all(|v| v.is_finite()), "every entry of W written");
-            column_norms(t, &c, &w, &mut s_hat);
-            column_pairs(t, &c, &w, &pt, &mut dense);
+            column_norms(t, c, &w, &mut s_hat);
+            column_pairs(t, c, &w, &pt, &mut dense);
             inverse_entries += t.entries();
         }
         let mut twin_minv = ops.pressure_mass_inverse.clone();

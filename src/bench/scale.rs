@@ -227,6 +227,12 @@ fn host_share_point(count: usize) -> Result<ScalePoint> {
         let t = Instant::now();
         let listing = BlockListing::new(&blocks, &ops.b, ops.schur_patch.as_ref(), true, &[], HARDWARE_BINDING_BYTES, true);
         keep("block_listing", t);
+        // With [solver] gpu_band_factors the host also lists the swept groups' columns.
+        let t = Instant::now();
+        let swept: Vec<bool> = listing.groups.iter().map(|g| (0..g.block_band.len()).all(|b| crate::gpu::pcg::band_solve_fits(g.block_start[b + 1] - g.block_start[b], g.block_band[b]))).collect();
+        let columns = crate::gpu::cluster::listing_columns(&listing.groups, listing.pressure.as_ref(), listing.dofs.as_ref(), &ops.b, ops.schur_patch.as_ref().expect("exported for the device's blocks"), &swept);
+        keep("band_columns", t);
+        anyhow::ensure!(columns.iter().any(Option::is_some), "{count} disks: no group is swept");
         anyhow::ensure!(!listing.groups.is_empty(), "{count} disks: the export has no blocks");
         anyhow::ensure!(listing.dofs.is_none(), "{count} disks: the host listed the unknowns' groups, which the device makes");
     }
@@ -313,7 +319,7 @@ pub fn bench_scale(small: bool, gpu: Option<&Gpu>, series: &[ScaleSeries]) -> Re
         contact,
         full_step,
         gpu_full_step,
-        note: "Contact series: dense hexagonal packings with random velocities (validate contact-projection's generator), best of three; on the CPU reference and, with --gpu, on the device (broad_phase there is the whole constraint build: grid, constraints, adjacency lists). Full steps: second step of each run, per stage, on the CPU reference and, with --gpu, on the GPU step (its assemble stage holds the host's covering and operator export and, where the device has SHADER_F64, the device's factorization of the block-Jacobi blocks). Host share: what the host does at a GPU particle step that makes the preconditioners' tables (every step at solver.gpu_table_drift = 0), with a device that covers, assembles, factorizes and makes the Laplacian, the blocks, the particle vertices and each unknown's group and row: export, block listing; the particles moved by Δt U_max along the pipe before each, best of three, no device needed.".into(),
+        note: "Contact series: dense hexagonal packings with random velocities (validate contact-projection's generator), best of three; on the CPU reference and, with --gpu, on the device (broad_phase there is the whole constraint build: grid, constraints, adjacency lists). Full steps: second step of each run, per stage, on the CPU reference and, with --gpu, on the GPU step (its assemble stage holds the host's covering and operator export and, where the device has SHADER_F64, the device's factorization of the block-Jacobi blocks). Host share: what the host does at a GPU particle step that makes the preconditioners' tables (every step at solver.gpu_table_drift = 0), with a device that covers, assembles, factorizes and makes the Laplacian, the blocks, the particle vertices and each unknown's group and row: export, block listing and, with [solver] gpu_band_factors, the band columns; the particles moved by Δt U_max along the pipe before each, best of three, no device needed.".into(),
     })
 }
 

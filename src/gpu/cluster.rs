@@ -179,6 +179,24 @@ impl BlockListing {
     }
 }
 
+/// The host's columns of the swept groups (gpu::schur_columns, None for the others), with each
+/// unknown's group and row made here where the listing has none (`dofs`).
+pub fn listing_columns(groups: &[BlockTables], pressure: Option<&BlockTables>, dofs: Option<&(Vec<u32>, Vec<u32>)>, b: &crate::cpu::Csr32, patch: &SchurPatch, swept: &[bool]) -> Vec<Option<ColumnTables>> {
+    if !swept.iter().any(|&s| s) {
+        return vec![None; groups.len()];
+    }
+    let made;
+    let (dof_group, dof_row) = match dofs {
+        Some((group, row)) => (group, row),
+        None => {
+            made = dof_tables(groups, &patch.dirichlet);
+            (&made.0, &made.1)
+        }
+    };
+    let rows = read_rows(patch, pressure);
+    ColumnTables::for_groups(b, &rows, groups, swept, dof_group, dof_row)
+}
+
 /// The host's inverted Schur blocks in one group, as many as one storage binding holds (the
 /// rest keep the diagonal ŝ, as on the device).
 fn host_pressure_tables(blocks: &[crate::cpu::Block], max_bytes: u64) -> BlockTables {
@@ -230,20 +248,9 @@ impl ClusterLayout {
             None => Vec::new(),
         };
         let swept: Vec<bool> = groups.iter().enumerate().map(|(g, t)| band_factors && factor.get(g).is_some_and(Option::is_some) && (0..t.block_band.len()).all(|b| band_solve_fits(t.block_start[b + 1] - t.block_start[b], t.block_band[b]))).collect();
-        let columns = match (patch, swept.iter().any(|&s| s)) {
-            (Some(patch), true) => {
-                let made;
-                let (dof_group, dof_row) = match &dofs {
-                    Some((group, row)) => (group, row),
-                    None => {
-                        made = dof_tables(&groups, &patch.dirichlet);
-                        (&made.0, &made.1)
-                    }
-                };
-                let rows = read_rows(patch, pressure.as_ref());
-                groups.iter().zip(&swept).enumerate().map(|(g, (t, &s))| s.then(|| ColumnTables::new(b, &rows, g as u32, t, dof_group, dof_row))).collect()
-            }
-            _ => vec![None; groups.len()],
+        let columns = match patch {
+            Some(patch) => listing_columns(&groups, pressure.as_ref(), dofs.as_ref(), b, patch, &swept),
+            None => vec![None; groups.len()],
         };
         let most = columns.iter().flatten().map(|c| c.entries).max();
         let column_entries = columns.iter().flatten().map(|c| c.entries).sum();

@@ -26,39 +26,54 @@ pub struct ColumnTables {
 }
 
 impl ColumnTables {
-    /// The columns of group `g` (tables `t`) for `rows` (sorted, distinct) of B; `dof_group`,
-    /// `dof_row`: each velocity unknown's group and row in it (cluster::dof_tables).
-    pub fn new(b: &Csr32, rows: &[u32], g: u32, t: &BlockTables, dof_group: &[u32], dof_row: &[u32]) -> ColumnTables {
-        let mut out = ColumnTables { row_columns: Vec::with_capacity(b.n_rows() + 1), ..Default::default() };
-        let mut met: Vec<(u32, u32)> = Vec::new();
-        let mut next = rows.iter().peekable();
-        for r in 0..b.n_rows() as u32 {
-            out.row_columns.push(out.columns.len() as u32);
-            if next.peek() != Some(&&r) {
-                continue;
-            }
-            next.next();
-            met.clear();
-            for e in b.row_ptr[r as usize] as usize..b.row_ptr[r as usize + 1] as usize {
-                let d = b.col_idx[e] as usize;
-                if dof_group[d] == g {
-                    let q = dof_row[d];
-                    let blk = t.row_block[q as usize];
-                    met.push((blk, q - t.block_start[blk as usize]));
+    /// The columns of every swept group (None for the others) for `rows` (sorted, distinct)
+    /// of B, found for all groups in one pass over the rows, shared across the host's threads;
+    /// `dof_group`, `dof_row`: each velocity unknown's group and row in it
+    /// (cluster::dof_tables).
+    pub fn for_groups(b: &Csr32, rows: &[u32], groups: &[BlockTables], swept: &[bool], dof_group: &[u32], dof_row: &[u32]) -> Vec<Option<ColumnTables>> {
+        // Per run of rows: (row, group, block, first local row) in row order, then by group
+        // and block.
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let per_run = rows.len().div_ceil(threads).max(1);
+        let mut runs: Vec<Vec<[u32; 4]>> = vec![Vec::new(); rows.len().div_ceil(per_run)];
+        crate::parallel::for_each_shared(&mut runs, |k, out| {
+            for &r in &rows[k * per_run..((k + 1) * per_run).min(rows.len())] {
+                let start = out.len();
+                for e in b.row_ptr[r as usize] as usize..b.row_ptr[r as usize + 1] as usize {
+                    let d = b.col_idx[e] as usize;
+                    let g = dof_group[d] as usize;
+                    if g < groups.len() && swept[g] {
+                        let t = &groups[g];
+                        let q = dof_row[d];
+                        let blk = t.row_block[q as usize];
+                        out.push([r, g as u32, blk, q - t.block_start[blk as usize]]);
+                    }
                 }
-            }
-            met.sort_unstable();
-            for (k, &(blk, first)) in met.iter().enumerate() {
-                if k > 0 && met[k - 1].0 == blk {
-                    continue;
+                out[start..].sort_unstable();
+                let mut kept = start;
+                for n in start..out.len() {
+                    if n == start || out[n][1..3] != out[kept - 1][1..3] {
+                        out[kept] = out[n];
+                        kept += 1;
+                    }
                 }
-                let m = t.block_start[blk as usize + 1] - t.block_start[blk as usize];
-                out.columns.push([r, blk, first, out.entries as u32]);
-                out.entries += (m - first) as usize;
+                out.truncate(kept);
+            }
+        });
+        let mut tables: Vec<Option<ColumnTables>> = swept.iter().map(|&s| s.then(|| ColumnTables { row_columns: vec![0; b.n_rows() + 1], ..Default::default() })).collect();
+        for &[r, g, blk, first] in runs.iter().flatten() {
+            let (t, c) = (&groups[g as usize], tables[g as usize].as_mut().expect("a swept group"));
+            let m = t.block_start[blk as usize + 1] - t.block_start[blk as usize];
+            c.columns.push([r, blk, first, c.entries as u32]);
+            c.entries += (m - first) as usize;
+            c.row_columns[r as usize + 1] += 1;
+        }
+        for c in tables.iter_mut().flatten() {
+            for r in 0..b.n_rows() {
+                c.row_columns[r + 1] += c.row_columns[r];
             }
         }
-        out.row_columns.push(out.columns.len() as u32);
-        out
+        tables
     }
 
     /// The columns of pressure row r.
@@ -92,7 +107,7 @@ mod tests {
         let blocks = [crate::cpu::Block { dofs: vec![0, 1, 2], band: 1, inverse: vec![] }];
         let t = BlockTables::new(&blocks);
         let (dof_group, dof_row) = (vec![0, 0, 0, NO_GROUP], vec![0, 1, 2, 0]);
-        let c = ColumnTables::new(&b, &[0, 1], 0, &t, &dof_group, &dof_row);
+        let c = ColumnTables::for_groups(&b, &[0, 1], std::slice::from_ref(&t), &[true], &dof_group, &dof_row).remove(0).unwrap();
         assert_eq!(c.columns, [[0, 0, 1, 0], [1, 0, 0, 2]]);
         assert_eq!((c.row_columns.as_slice(), c.entries), (&[0, 1, 2, 2][..], 5));
         let (by_row, _, ok) = cluster_factors(&a.row_ptr, &a.col_idx, &a.values, &[0, 1, 2], 1, |d| (d < 3).then_some(d));
