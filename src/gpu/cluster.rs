@@ -258,10 +258,9 @@ impl ClusterLayout {
         let device_columns = columns
             .iter()
             .zip(&groups)
-            .map(|(c, t)| {
-                let (Some(c), Some(w)) = (c, &w) else { return Ok(None) };
-                let longest = c.columns.iter().map(|&[_, blk, first, _]| t.block_start[blk as usize + 1] - t.block_start[blk as usize] - first).max().unwrap_or(0);
-                Ok(Some(DeviceColumns { columns: gpu.upload("column table", &c.columns)?, row_columns: gpu.upload("row columns", &c.row_columns)?, w: w.clone(), count: c.columns.len() as u32, longest }))
+            .map(|(c, t)| match (c, &w) {
+                (Some(c), Some(w)) => DeviceColumns::upload(gpu, c, t, w).map(Some),
+                _ => Ok(None),
             })
             .collect::<Result<Vec<_>>>()?;
         let mut blocks = Vec::with_capacity(groups.len());
@@ -312,6 +311,14 @@ impl ClusterLayout {
     /// Entries of the swept groups' columns W, all groups together (the bench's bytes).
     pub fn column_entries(&self) -> usize {
         self.setup.as_ref().map_or(0, |s| s.column_entries)
+    }
+}
+
+impl DeviceColumns {
+    /// Group `t`'s columns `c` on the device, with `w` (shared) for W.
+    fn upload(gpu: &Gpu, c: &ColumnTables, t: &BlockTables, w: &wgpu::Buffer) -> Result<DeviceColumns> {
+        let longest = c.columns.iter().map(|&[_, blk, first, _]| t.block_start[blk as usize + 1] - t.block_start[blk as usize] - first).max().unwrap_or(0);
+        Ok(DeviceColumns { columns: gpu.upload("column table", &c.columns)?, row_columns: gpu.upload("row columns", &c.row_columns)?, w: w.clone(), count: c.columns.len() as u32, longest })
     }
 }
 
