@@ -229,7 +229,7 @@ fn host_share_point(count: usize) -> Result<ScalePoint> {
         keep("block_listing", t);
         // With [solver] gpu_band_factors the host also lists the swept groups' columns.
         let t = Instant::now();
-        let swept: Vec<bool> = listing.groups.iter().map(|g| (0..g.block_band.len()).all(|b| crate::gpu::pcg::band_solve_fits(g.block_start[b + 1] - g.block_start[b], g.block_band[b]))).collect();
+        let swept: Vec<bool> = listing.groups.iter().map(crate::gpu::pcg::group_sweeps).collect();
         let columns = crate::gpu::cluster::listing_columns(&listing.groups, listing.pressure.as_ref(), listing.dofs.as_ref(), &ops.b, ops.schur_patch.as_ref().expect("exported for the device's blocks"), &swept);
         keep("band_columns", t);
         anyhow::ensure!(columns.iter().any(Option::is_some), "{count} disks: no group is swept");

@@ -16,7 +16,7 @@ use super::cluster_tables::DeviceClusterTables;
 use super::cluster_twins::{DIRICHLET, NO_GROUP};
 use super::kernels::{Dispatch, Kernels};
 use super::ops::run;
-use super::pcg::{band_solve_fits, DeviceBand, DeviceBlocks, DeviceCsr};
+use super::pcg::{group_sweeps, DeviceBand, DeviceBlocks, DeviceCsr};
 use super::schur_columns::{read_rows, ColumnTables};
 use super::twins::BlockTables;
 use super::Gpu;
@@ -237,7 +237,7 @@ impl ClusterLayout {
     /// through their f32 band factors (band_solve.wgsl, which cluster_band writes), and such a
     /// group's setup makes no inverses: ŝ and its Schur-block shares come from its columns
     /// (gpu::schur_columns), whose W all swept groups share. A group with a block beyond the
-    /// sweeps' limits (band_solve_fits) keeps its inverses.
+    /// sweeps' limits (pcg::group_sweeps) keeps its inverses.
     fn upload(gpu: &Gpu, listing: BlockListing, b: &crate::cpu::Csr32, patch: Option<&SchurPatch>, device: Option<DeviceListed>, band_factors: bool) -> Result<ClusterLayout> {
         let BlockListing { groups, pressure, dofs } = listing;
         if band_factors && patch.is_none() {
@@ -247,7 +247,7 @@ impl ClusterLayout {
             Some(_) => FactorTables::upload(gpu, &groups)?,
             None => Vec::new(),
         };
-        let swept: Vec<bool> = groups.iter().enumerate().map(|(g, t)| band_factors && factor.get(g).is_some_and(Option::is_some) && (0..t.block_band.len()).all(|b| band_solve_fits(t.block_start[b + 1] - t.block_start[b], t.block_band[b]))).collect();
+        let swept: Vec<bool> = groups.iter().enumerate().map(|(g, t)| band_factors && factor.get(g).is_some_and(Option::is_some) && group_sweeps(t)).collect();
         let columns = match patch {
             Some(patch) => listing_columns(&groups, pressure.as_ref(), dofs.as_ref(), b, patch, &swept),
             None => vec![None; groups.len()],
@@ -264,15 +264,15 @@ impl ClusterLayout {
             })
             .collect::<Result<Vec<_>>>()?;
         let mut blocks = Vec::with_capacity(groups.len());
-        for ((t, &sweeps), f) in groups.iter().zip(&swept).zip(factor.iter().map(Some).chain(std::iter::repeat(None))) {
-            blocks.push(match (sweeps, f) {
-                (true, Some(Some(f))) => {
+        for (g, t) in groups.iter().enumerate() {
+            blocks.push(match factor.get(g).and_then(Option::as_ref).filter(|_| swept[g]) {
+                Some(f) => {
                     let mut d = DeviceBlocks::upload_with(gpu, t, None)?;
                     let bytes = 4 * f.entries as u64;
                     d.band = Some(DeviceBand { block_band: f.band.clone(), band_offset: f.offsets.clone(), by_column: gpu.zeros("band factor by column", bytes)?, by_row: gpu.zeros("band factor by row", bytes)?, n_blocks: f.n_blocks });
                     d
                 }
-                _ => DeviceBlocks::upload(gpu, t)?,
+                None => DeviceBlocks::upload(gpu, t)?,
             });
         }
         let pressure = pressure.map(|t| DeviceBlocks::upload(gpu, &t).map(|d| (t, d))).transpose()?;
@@ -449,9 +449,10 @@ impl DeviceSchur {
         let failures = gpu.zeros("factorization failures", 4)?;
         let counter = gpu.zeros("cluster counter", 4)?;
         let mut dispatches = Vec::new();
-        // ŝ and the Schur blocks: first their point-Jacobi part, then each group's blocks right
-        // after its setup (a group may leave its inverses in a buffer the next group's setup
-        // overwrites, ClusterLayout::upload), in group order, so each sum keeps one order.
+        // ŝ and the Schur blocks: first their point-Jacobi part, then each group's share right
+        // after its setup (the groups share one f64 band storage and the swept groups one W,
+        // which the next group's setup overwrites: ClusterLayout::upload), in group order, so
+        // each sum keeps one order.
         let np = b.n;
         let s_hat = gpu.zeros("schur diagonal", 4 * np as u64)?;
         let rows = |which: u32| gpu.uniform("schur rows", &Rows { n: np as u32, which, pad: [0; 2] });
@@ -477,7 +478,7 @@ impl DeviceSchur {
                 dispatches.extend(group_setup(gpu, k, (a, b), (g, t, d, f), columns, (dof_group, dof_row), (&counter, &failures)));
             }
             let u = rows(g as u32);
-            let pair_u = pair_rows(g as u32);
+            let group_pair_u = pair_rows(g as u32);
             let pressure = schur.map(|(_, pd, _, _, _)| [(14, &pd.block_start), (15, &pd.block_entries), (16, &pd.block_dofs), (17, inverses_of(pd))]);
             let pair_groups = schur.map_or((0, 0), |(_, _, _, entries, _)| k.groups(entries, 64));
             match (columns, &d.inverses) {
@@ -486,7 +487,7 @@ impl DeviceSchur {
                     let bind = k.bind(gpu, "column_norms", &[[(0, &u), (11, &s_hat)].as_slice(), &own].concat());
                     dispatches.push(Dispatch { entry: "column_norms", bind, groups: k.groups(np as u32, 64) });
                     if let Some(pressure) = pressure {
-                        let bind = k.bind(gpu, "column_pairs", &[[(0, &pair_u)].as_slice(), &own, &pressure].concat());
+                        let bind = k.bind(gpu, "column_pairs", &[[(0, &group_pair_u)].as_slice(), &own, &pressure].concat());
                         dispatches.push(Dispatch { entry: "column_pairs", bind, groups: pair_groups });
                     }
                 }
@@ -495,7 +496,7 @@ impl DeviceSchur {
                     let bind = k.bind(gpu, "schur_blocks", &[[(0, &u), (11, &s_hat)].as_slice(), &own].concat());
                     dispatches.push(Dispatch { entry: "schur_blocks", bind, groups: k.groups(np as u32, 64) });
                     if let Some(pressure) = pressure {
-                        let bind = k.bind(gpu, "schur_pair_blocks", &[[(0, &pair_u)].as_slice(), &own, &pressure].concat());
+                        let bind = k.bind(gpu, "schur_pair_blocks", &[[(0, &group_pair_u)].as_slice(), &own, &pressure].concat());
                         dispatches.push(Dispatch { entry: "schur_pair_blocks", bind, groups: pair_groups });
                     }
                 }

@@ -97,6 +97,11 @@ pub fn band_solve_fits(m: u32, band: u32) -> bool {
     m <= BAND_ROWS && 2 * m as u64 * (1 + band.div_ceil(128)) as u64 + 3 * m.div_ceil(128) as u64 <= 60_000
 }
 
+/// Whether band_solve.wgsl applies every block of group `t` (band_solve_fits).
+pub fn group_sweeps(t: &BlockTables) -> bool {
+    (0..t.block_band.len()).all(|b| band_solve_fits(t.block_start[b + 1] - t.block_start[b], t.block_band[b]))
+}
+
 /// Uniform of band_solve.wgsl.
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
