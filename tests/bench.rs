@@ -95,7 +95,7 @@ fn scale_bench_writes_its_json_with_slopes() {
     // the band factors, the columns.
     for p in v["host_share"].as_array().unwrap() {
         let stages: Vec<&String> = p["seconds"].as_object().unwrap().keys().collect();
-        assert_eq!(stages, ["band_columns", "block_listing", "export"], "host share stages: {}", v["host_share"]);
+        assert_eq!(stages, ["band_rows", "block_listing", "export"], "host share stages: {}", v["host_share"]);
         assert!(stages.iter().all(|s| p["seconds"][s.as_str()].as_f64().is_some_and(|s| s > 0.0)), "host share: {p}");
     }
 }

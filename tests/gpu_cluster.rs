@@ -6,7 +6,7 @@ mod common;
 
 use pipeflow::backend::{step, StageTimes};
 use pipeflow::cpu::{CpuFluid, Csr32, StepOperators};
-use pipeflow::gpu::cluster::{dof_tables, ClusterLayout, DeviceSchur};
+use pipeflow::gpu::cluster::{dof_tables, BandColumns, ClusterLayout, DeviceSchur};
 use pipeflow::gpu::cluster_twins::{cluster_factors, cluster_inverse, pressure_blocks, schur_blocks, schur_jacobi, schur_pair_blocks, schur_pair_invert, schur_pair_jacobi, schur_pair_mirror, schur_pair_symmetrize, schur_patch};
 use pipeflow::gpu::pcg::DeviceCsr;
 use pipeflow::gpu::twins::{band_offsets, block_band_solve, block_jacobi, BandFactors, BlockTables};
@@ -81,7 +81,7 @@ fn the_device_block_inverses_and_schur_tables_match_their_twins_and_the_host() {
         let vertices: Vec<u32> = patch.mass_inverse.iter().map(|p| p[0]).collect();
         let pt = pressure_blocks(&ops.b, &vertices, &groups, &dof_group, &dof_row, 1024, 1 << 24);
         assert!(pt.block_band.len() > 1 && pt.rows() == vertices.len(), "every particle vertex in a Schur block, several blocks");
-        let layout = ClusterLayout::from_tables(&gpu, groups.clone(), Some(pt.clone()), &ops.b, Some(patch), false).unwrap();
+        let layout = ClusterLayout::from_tables(&gpu, groups.clone(), Some(pt.clone()), Some(patch), None).unwrap();
         let setup = DeviceSchur::new(&gpu, &k, (&a, &a_diag), &b, &layout, &minv).unwrap();
         let (blocks, pd) = (&layout.blocks, &layout.pressure.as_ref().unwrap().1);
         assert_eq!(setup.run(&gpu, &k).unwrap(), 0, "no block fell back to point Jacobi");
@@ -177,8 +177,8 @@ fn a_block_that_is_not_positive_definite_falls_back_to_point_jacobi_on_the_devic
     let pt = pressure_blocks(&b, &[0, 1], &groups, &dof_group, &dof_row, 1024, 1 << 20);
     assert_eq!((pt.block_band.len(), pt.rows()), (1, 2));
     // With the inverses, and through the band factors and their columns: each counts both.
-    let layout = ClusterLayout::from_tables(&gpu, groups.clone(), Some(pt.clone()), &b, Some(&patch), false).unwrap();
-    let swept = ClusterLayout::from_tables(&gpu, groups, Some(pt), &b, Some(&patch), true).unwrap();
+    let layout = ClusterLayout::from_tables(&gpu, groups.clone(), Some(pt.clone()), Some(&patch), None).unwrap();
+    let swept = ClusterLayout::from_tables(&gpu, groups, Some(pt), Some(&patch), Some(BandColumns { kernels: &k, b: &bd })).unwrap();
     for l in [&layout, &swept] {
         let setup = DeviceSchur::new(&gpu, &k, (&ad, &diag), &bd, l, &minv).unwrap();
         assert_eq!(setup.run(&gpu, &k).unwrap(), 2, "the indefinite velocity block and the singular Schur block");
@@ -207,8 +207,9 @@ fn a_block_that_is_not_positive_definite_falls_back_to_point_jacobi_on_the_devic
 }
 
 /// Through the band factors the setup makes no inverses: ŝ and the Schur blocks come from the
-/// columns W = L⁻¹ B_Pᵀ (gpu::schur_columns), equal to their twins, and close to the dense
-/// inverses' (the columns use the f32 factors the sweeps apply, the inverses the f64 factor).
+/// columns W = L⁻¹ B_Pᵀ (gpu::schur_columns), whose tables the device makes equal to their
+/// twins', equal to their twins, and close to the dense inverses' (the columns use the f32
+/// factors the sweeps apply, the inverses the f64 factor).
 #[test]
 fn the_band_columns_give_the_schur_tables_of_their_twins_near_the_inverses() {
     use pipeflow::gpu::schur_columns::{read_rows, ColumnTables};
@@ -225,23 +226,26 @@ fn the_band_columns_give_the_schur_tables_of_their_twins_near_the_inverses() {
         let vertices: Vec<u32> = patch.mass_inverse.iter().map(|p| p[0]).collect();
         let pt = pressure_blocks(&ops.b, &vertices, &groups, &dof_group, &dof_row, 1024, 1 << 24);
         let mut results = Vec::new();
+        let mut device_tables = Vec::new();
         for band in [false, true] {
-            let layout = ClusterLayout::from_tables(&gpu, groups.clone(), Some(pt.clone()), &ops.b, Some(patch), band).unwrap();
+            let layout = ClusterLayout::from_tables(&gpu, groups.clone(), Some(pt.clone()), Some(patch), band.then_some(BandColumns { kernels: &k, b: &b })).unwrap();
             assert_eq!(layout.blocks.iter().all(|d| d.band.is_some() && d.inverses.is_none()), band);
             let minv = gpu.upload("minv", &ops.pressure_mass_inverse).unwrap();
             assert_eq!(DeviceSchur::new(&gpu, &k, (&a, &a_diag), &b, &layout, &minv).unwrap().run(&gpu, &k).unwrap(), 0);
             let schur: Vec<f32> = gpu.read(layout.pressure.as_ref().unwrap().1.inverses.as_ref().unwrap(), pt.entries()).unwrap();
             results.push((gpu.read::<f32>(&minv, ops.pressure_mass_inverse.len()).unwrap(), schur, layout.column_entries()));
+            device_tables = layout.read_columns(&gpu, ops.b.n_rows()).unwrap();
         }
         // The twins: the factors, then per group its columns, their norms and pair sums.
         let rows = read_rows(patch, Some(&pt));
         let mut s_hat = schur_jacobi(&ops.b, &ops.a.inverse_diagonal(), &dof_group);
         let mut dense = schur_pair_jacobi(&ops.b, &ops.a.inverse_diagonal(), &dof_group, &pt);
         let mut inverse_entries = 0;
-        let tables = ColumnTables::for_groups(&ops.b, &rows, &groups, &vec![true; groups.len()], &dof_group, &dof_row);
-        for (g, (t, c)) in groups.iter().zip(&tables).enumerate() {
+        for (g, (t, device)) in groups.iter().zip(&device_tables).enumerate() {
             let (offsets, by_row, _) = twin_band(&ops, t, g, &dof_group, &dof_row);
-            let c = c.as_ref().unwrap();
+            let c = &ColumnTables::of_group(&ops.b, &rows, g as u32, t, (&dof_group, &dof_row)).unwrap();
+            assert!(!c.columns.is_empty(), "group {g} has columns");
+            assert_eq!(device.as_ref(), Some(c), "group {g}: the device's column table is its twins'");
             let mut w = vec![f32::NAN; c.entries];
             column_scatter(&ops.b, g as u32, &dof_group, &dof_row, t, c, &mut w);
             column_solve(t, &offsets, &by_row, c, &mut w);
@@ -263,6 +267,35 @@ fn the_band_columns_give_the_schur_tables_of_their_twins_near_the_inverses() {
         assert!(minv_twin < 1e-5 && schur_twin < 1e-3, "eps {epsilon}: the columns' 1/ŝ {minv_twin:e}, Schur inverses {schur_twin:e} from the twin");
         assert!(minv_dense < 1e-3 && schur_dense < 1e-2, "eps {epsilon}: the columns' 1/ŝ {minv_dense:e}, Schur inverses {schur_dense:e} from the inverses'");
         assert!(4 * w_entries < inverse_entries, "the columns hold a fraction of the inverses: {w_entries} of {inverse_entries}");
+    }
+}
+
+/// The device lists as many blocks per pressure row as a column table row holds, in block
+/// order as its twins do; one more is an error that names the key avoiding the columns, before
+/// any column is written.
+#[test]
+fn a_pressure_row_meeting_too_many_blocks_stops_the_device_columns_clearly() {
+    use pipeflow::gpu::schur_columns::ColumnTables;
+    use pipeflow::gpu::schur_columns_twins::MAX_ROW_COLUMNS;
+    let Some((gpu, k)) = device_with_f64() else { return };
+    for count in [MAX_ROW_COLUMNS, MAX_ROW_COLUMNS + 1] {
+        // Block j holds unknowns 2j, 2j + 1; B's one row meets each block's second.
+        let n = 2 * count as u32;
+        let b = Csr32 { row_ptr: vec![0, count as u32], col_idx: (0..count as u32).rev().map(|j| 2 * j + 1).collect(), values: vec![1.0; count] };
+        let blocks: Vec<pipeflow::cpu::Block> = (0..count as u32).map(|j| pipeflow::cpu::Block { dofs: vec![2 * j, 2 * j + 1], band: 1, inverse: vec![] }).collect();
+        let groups = BlockTables::groups(&blocks, 1 << 20);
+        let patch = pipeflow::cpu::SchurPatch { dirichlet: vec![false; n as usize], mass_inverse: vec![[0, 0]], ..Default::default() };
+        let bd = upload(&gpu, &b);
+        let made = ClusterLayout::from_tables(&gpu, groups.clone(), None, Some(&patch), Some(BandColumns { kernels: &k, b: &bd }));
+        if count > MAX_ROW_COLUMNS {
+            let message = made.err().expect("too many blocks in one row").to_string();
+            assert!(message.contains(&format!("more than {MAX_ROW_COLUMNS} blocks")) && message.contains("gpu_band_factors = false"), "{message}");
+            continue;
+        }
+        let (dof_group, dof_row) = dof_tables(&groups, &patch.dirichlet);
+        let twin = ColumnTables::of_group(&b, &[0], 0, &groups[0], (&dof_group, &dof_row)).unwrap();
+        assert_eq!(twin.columns.len(), count);
+        assert_eq!(made.unwrap().read_columns(&gpu, 1).unwrap(), vec![Some(twin)]);
     }
 }
 
@@ -334,7 +367,7 @@ fn the_device_band_factors_and_sweeps_match_their_twins_and_the_inverses() {
         let (a, b) = (upload(&gpu, &ops.a), upload(&gpu, &ops.b));
         let a_diag = gpu.upload("a inv diag", &ops.a.inverse_diagonal()).unwrap();
         let minv = gpu.upload("minv", &ops.pressure_mass_inverse).unwrap();
-        let layout = ClusterLayout::from_tables(&gpu, groups.clone(), None, &ops.b, Some(patch), true).unwrap();
+        let layout = ClusterLayout::from_tables(&gpu, groups.clone(), None, Some(patch), Some(BandColumns { kernels: &k, b: &b })).unwrap();
         let setup = DeviceSchur::new(&gpu, &k, (&a, &a_diag), &b, &layout, &minv).unwrap();
         assert_eq!(setup.run(&gpu, &k).unwrap(), 0, "no block fell back to point Jacobi");
         let mut twin_groups = groups.clone();
@@ -427,7 +460,7 @@ fn a_block_beyond_the_sweeps_limits_keeps_its_inverse() {
     let (ad, bd) = (upload(&gpu, &a), upload(&gpu, &b));
     let diag = gpu.upload("a inv diag", &a.inverse_diagonal()).unwrap();
     let minv = gpu.upload("minv", &[0.0f32; 1]).unwrap();
-    let layout = ClusterLayout::from_tables(&gpu, groups, None, &b, Some(&patch), true).unwrap();
+    let layout = ClusterLayout::from_tables(&gpu, groups, None, Some(&patch), Some(BandColumns { kernels: &k, b: &bd })).unwrap();
     assert!(layout.blocks[0].band.is_none() && layout.blocks[1].band.is_some(), "4,100 rows keep the inverse, 4,064 are swept");
     let setup = DeviceSchur::new(&gpu, &k, (&ad, &diag), &bd, &layout, &minv).unwrap();
     assert_eq!(setup.run(&gpu, &k).unwrap(), 0);

@@ -292,7 +292,7 @@ struct ClusterPoint {
 /// the dense inverses and from the band factors' columns, and the inner PCG's block-Jacobi
 /// application through each.
 fn cluster_setup_point(gpu: &Gpu, k: &Kernels, timer: &Timer, count: usize, reps: usize) -> Result<ClusterPoint> {
-    use crate::gpu::cluster::{ClusterLayout, DeviceSchur};
+    use crate::gpu::cluster::{BandColumns, ClusterLayout, DeviceSchur};
     let mut host = CpuFluid::new(crate::bench::scale::pipe_scene(count)?.problem)?;
     host.device_blocks = true;
     let ops = host.step_operators(1)?;
@@ -309,9 +309,9 @@ fn cluster_setup_point(gpu: &Gpu, k: &Kernels, timer: &Timer, count: usize, reps
             Ok(t0.elapsed().as_secs_f64())
         })
     };
-    let dense = ClusterLayout::new(gpu, &ops.blocks, &ops.b, Some(patch), true, &[], None, false)?;
+    let dense = ClusterLayout::new(gpu, &ops.blocks, &ops.b, Some(patch), true, &[], None, None)?;
     let setup_s = timed_setup(&dense)?;
-    let band = ClusterLayout::new(gpu, &ops.blocks, &ops.b, Some(patch), true, &[], None, true)?;
+    let band = ClusterLayout::new(gpu, &ops.blocks, &ops.b, Some(patch), true, &[], None, Some(BandColumns { kernels: k, b: &b }))?;
     let band_setup_s = timed_setup(&band)?;
     let unknowns = dense.groups.iter().map(|t| t.rows()).sum();
     let entries: usize = dense.groups.iter().map(|t| t.entries()).sum();

@@ -227,12 +227,12 @@ fn host_share_point(count: usize) -> Result<ScalePoint> {
         let t = Instant::now();
         let listing = BlockListing::new(&blocks, &ops.b, ops.schur_patch.as_ref(), true, &[], HARDWARE_BINDING_BYTES, true);
         keep("block_listing", t);
-        // With [solver] gpu_band_factors the host also lists the swept groups' columns.
+        // With [solver] gpu_band_factors the host also sorts the rows the factors' columns are
+        // made for (the device makes the columns).
         let t = Instant::now();
-        let swept: Vec<bool> = listing.groups.iter().map(crate::gpu::pcg::group_sweeps).collect();
-        let columns = crate::gpu::cluster::listing_columns(&listing.groups, listing.pressure.as_ref(), listing.dofs.as_ref(), &ops.b, ops.schur_patch.as_ref().expect("exported for the device's blocks"), &swept);
-        keep("band_columns", t);
-        anyhow::ensure!(columns.iter().any(Option::is_some), "{count} disks: no group is swept");
+        let rows = crate::gpu::schur_columns::read_rows(ops.schur_patch.as_ref().expect("exported for the device's blocks"), listing.pressure.as_ref());
+        keep("band_rows", t);
+        anyhow::ensure!(!rows.is_empty(), "{count} disks: no pressure row is read");
         anyhow::ensure!(!listing.groups.is_empty(), "{count} disks: the export has no blocks");
         anyhow::ensure!(listing.dofs.is_none(), "{count} disks: the host listed the unknowns' groups, which the device makes");
     }

@@ -17,7 +17,7 @@ use super::cluster_twins::{DIRICHLET, NO_GROUP};
 use super::kernels::{Dispatch, Kernels};
 use super::ops::run;
 use super::pcg::{group_sweeps, DeviceBand, DeviceBlocks, DeviceCsr};
-use super::schur_columns::{read_rows, ColumnTables};
+use super::schur_columns::{read_rows, DeviceColumns};
 use super::twins::BlockTables;
 use super::Gpu;
 use crate::cpu::SchurPatch;
@@ -112,18 +112,6 @@ struct FactorTables {
     entries: usize,
 }
 
-/// A swept group's columns W = L⁻¹ B_Pᵀ on the device (gpu::schur_columns): its column table,
-/// each pressure row's first column, and W, in a buffer all swept groups share (each group's
-/// ŝ and Schur-block shares are summed right after its columns are made).
-struct DeviceColumns {
-    columns: wgpu::Buffer,
-    row_columns: wgpu::Buffer,
-    w: wgpu::Buffer,
-    count: u32,
-    /// The most entries of one column (column_solve's rows).
-    longest: u32,
-}
-
 /// The host's part of a ClusterLayout: the groups of blocks within one storage binding each,
 /// and with a patch the Schur blocks and, unless the device makes them, the unknowns' group
 /// and row.
@@ -133,6 +121,15 @@ pub struct BlockListing {
     /// Per velocity unknown its group (or NO_GROUP, DIRICHLET) and row (with a patch, unless
     /// the device makes them from its blocks).
     pub dofs: Option<(Vec<u32>, Vec<u32>)>,
+}
+
+/// What a layout whose inner PCG applies its blocks through their band factors reads to make
+/// the factors' columns on the device: the kernels and B there (the step's, whose structure
+/// the columns follow).
+#[derive(Clone, Copy)]
+pub struct BandColumns<'a> {
+    pub kernels: &'a Kernels,
+    pub b: &'a DeviceCsr,
 }
 
 /// The device's blocks a layout lists, in its cluster order: its tables give each unknown's
@@ -179,24 +176,6 @@ impl BlockListing {
     }
 }
 
-/// The host's columns of the swept groups (gpu::schur_columns, None for the others), with each
-/// unknown's group and row made here where the listing has none (`dofs`).
-pub fn listing_columns(groups: &[BlockTables], pressure: Option<&BlockTables>, dofs: Option<&(Vec<u32>, Vec<u32>)>, b: &crate::cpu::Csr32, patch: &SchurPatch, swept: &[bool]) -> Vec<Option<ColumnTables>> {
-    if !swept.iter().any(|&s| s) {
-        return vec![None; groups.len()];
-    }
-    let made;
-    let (dof_group, dof_row) = match dofs {
-        Some((group, row)) => (group, row),
-        None => {
-            made = dof_tables(groups, &patch.dirichlet);
-            (&made.0, &made.1)
-        }
-    };
-    let rows = read_rows(patch, pressure);
-    ColumnTables::for_groups(b, &rows, groups, swept, dof_group, dof_row)
-}
-
 /// The host's inverted Schur blocks in one group, as many as one storage binding holds (the
 /// rest keep the diagonal ŝ, as on the device).
 fn host_pressure_tables(blocks: &[crate::cpu::Block], max_bytes: u64) -> BlockTables {
@@ -216,53 +195,39 @@ fn host_pressure_tables(blocks: &[crate::cpu::Block], max_bytes: u64) -> BlockTa
 
 impl ClusterLayout {
     /// BlockListing::new's tables, on the device; `device`: the blocks are the device's, whose
-    /// tables give the unknowns' group and row; `band_factors`: the inner PCG applies the
-    /// velocity blocks through their band factors (`upload`).
+    /// tables give the unknowns' group and row; `band`: the inner PCG applies the velocity
+    /// blocks through their band factors (`upload`).
     #[allow(clippy::too_many_arguments)]
-    pub fn new(gpu: &Gpu, blocks: &[crate::cpu::Block], b: &crate::cpu::Csr32, patch: Option<&SchurPatch>, schur_blocks: bool, host_pressure: &[crate::cpu::Block], device: Option<DeviceListed>, band_factors: bool) -> Result<ClusterLayout> {
+    pub fn new(gpu: &Gpu, blocks: &[crate::cpu::Block], b: &crate::cpu::Csr32, patch: Option<&SchurPatch>, schur_blocks: bool, host_pressure: &[crate::cpu::Block], device: Option<DeviceListed>, band: Option<BandColumns>) -> Result<ClusterLayout> {
         let listing = BlockListing::new(blocks, b, patch, schur_blocks, host_pressure, gpu.max_binding_bytes(), device.is_some());
-        Self::upload(gpu, listing, b, patch, device, band_factors)
+        Self::upload(gpu, listing, patch, device, band)
     }
 
     /// From tables made elsewhere (the kernels' tests): `patch` where the device computes the
     /// inverses.
-    pub fn from_tables(gpu: &Gpu, groups: Vec<BlockTables>, pressure: Option<BlockTables>, b: &crate::cpu::Csr32, patch: Option<&SchurPatch>, band_factors: bool) -> Result<ClusterLayout> {
+    pub fn from_tables(gpu: &Gpu, groups: Vec<BlockTables>, pressure: Option<BlockTables>, patch: Option<&SchurPatch>, band: Option<BandColumns>) -> Result<ClusterLayout> {
         let dofs = patch.map(|p| dof_tables(&groups, &p.dirichlet));
-        Self::upload(gpu, BlockListing { groups, pressure, dofs }, b, patch, None, band_factors)
+        Self::upload(gpu, BlockListing { groups, pressure, dofs }, patch, None, band)
     }
 
     /// The tables on the device. The setup runs one group after the other, and every group
     /// factorizes in one shared f64 band storage (pipe-10k: several groups of up to one 2 GiB
-    /// storage binding each). With `band_factors` the inner PCG applies each group's blocks
+    /// storage binding each). With `band` the inner PCG applies each group's blocks
     /// through their f32 band factors (band_solve.wgsl, which cluster_band writes), and such a
     /// group's setup makes no inverses: ŝ and its Schur-block shares come from its columns
     /// (gpu::schur_columns), whose W all swept groups share. A group with a block beyond the
-    /// sweeps' limits (pcg::group_sweeps) keeps its inverses.
-    fn upload(gpu: &Gpu, listing: BlockListing, b: &crate::cpu::Csr32, patch: Option<&SchurPatch>, device: Option<DeviceListed>, band_factors: bool) -> Result<ClusterLayout> {
+    /// sweeps' limits (pcg::group_sweeps) keeps its inverses. The columns' table is made on
+    /// the device (DeviceColumns::make) once the unknowns' group and row are there.
+    fn upload(gpu: &Gpu, listing: BlockListing, patch: Option<&SchurPatch>, device: Option<DeviceListed>, band: Option<BandColumns>) -> Result<ClusterLayout> {
         let BlockListing { groups, pressure, dofs } = listing;
-        if band_factors && patch.is_none() {
+        if band.is_some() && patch.is_none() {
             bail!("the band factors are the device's: a layout made with the export's patch");
         }
         let factor = match patch {
             Some(_) => FactorTables::upload(gpu, &groups)?,
             None => Vec::new(),
         };
-        let swept: Vec<bool> = groups.iter().enumerate().map(|(g, t)| band_factors && factor.get(g).is_some_and(Option::is_some) && group_sweeps(t)).collect();
-        let columns = match patch {
-            Some(patch) => listing_columns(&groups, pressure.as_ref(), dofs.as_ref(), b, patch, &swept),
-            None => vec![None; groups.len()],
-        };
-        let most = columns.iter().flatten().map(|c| c.entries).max();
-        let column_entries = columns.iter().flatten().map(|c| c.entries).sum();
-        let w = most.map(|entries| gpu.zeros("schur columns", 4 * entries as u64)).transpose()?;
-        let device_columns = columns
-            .iter()
-            .zip(&groups)
-            .map(|(c, t)| match (c, &w) {
-                (Some(c), Some(w)) => DeviceColumns::upload(gpu, c, t, w).map(Some),
-                _ => Ok(None),
-            })
-            .collect::<Result<Vec<_>>>()?;
+        let swept: Vec<bool> = groups.iter().enumerate().map(|(g, t)| band.is_some() && factor.get(g).is_some_and(Option::is_some) && group_sweeps(t)).collect();
         let mut blocks = Vec::with_capacity(groups.len());
         for (g, t) in groups.iter().enumerate() {
             blocks.push(match factor.get(g).and_then(Option::as_ref).filter(|_| swept[g]) {
@@ -283,6 +248,13 @@ impl ClusterLayout {
                     (None, Some((dof_group, dof_row))) => (gpu.upload("dof group", &dof_group)?, gpu.upload("dof row", &dof_row)?),
                     (None, None) => bail!("a layout made with a patch lists the unknowns' groups on the host or the device"),
                 };
+                let (columns, column_entries) = match band.filter(|_| swept.contains(&true)) {
+                    Some(BandColumns { kernels, b }) => {
+                        let rows = read_rows(patch, pressure.as_ref().map(|(t, _)| t));
+                        DeviceColumns::make(gpu, kernels, (&b.row_ptr, &b.col_idx, b.n), &rows, &blocks, &swept, (&dof_group, &dof_row))?
+                    }
+                    None => (groups.iter().map(|_| None).collect(), 0),
+                };
                 let pressure_failed = match &pressure {
                     Some((t, _)) if t.rows() > 0 => Some(gpu.zeros("schur block failed", 4 * t.block_band.len() as u64)?),
                     _ => None,
@@ -297,7 +269,7 @@ impl ClusterLayout {
                     dof_group,
                     dof_row,
                     factor,
-                    columns: device_columns,
+                    columns,
                     column_entries,
                     pressure_failed,
                     mass_inverse: pairs("schur patch mass inverse", &patch.mass_inverse)?,
@@ -312,13 +284,14 @@ impl ClusterLayout {
     pub fn column_entries(&self) -> usize {
         self.setup.as_ref().map_or(0, |s| s.column_entries)
     }
-}
 
-impl DeviceColumns {
-    /// Group `t`'s columns `c` on the device, with `w` (shared) for W.
-    fn upload(gpu: &Gpu, c: &ColumnTables, t: &BlockTables, w: &wgpu::Buffer) -> Result<DeviceColumns> {
-        let longest = c.columns.iter().map(|&[_, blk, first, _]| t.block_start[blk as usize + 1] - t.block_start[blk as usize] - first).max().unwrap_or(0);
-        Ok(DeviceColumns { columns: gpu.upload("column table", &c.columns)?, row_columns: gpu.upload("row columns", &c.row_columns)?, w: w.clone(), count: c.columns.len() as u32, longest })
+    /// Per group its column table where it is swept (None for the others, and for all groups
+    /// without a device setup), read back for the twins (`np` pressure rows).
+    pub fn read_columns(&self, gpu: &Gpu, np: usize) -> Result<Vec<Option<super::schur_columns::ColumnTables>>> {
+        match &self.setup {
+            Some(s) => s.columns.iter().map(|c| c.as_ref().map(|c| c.read(gpu, np)).transpose()).collect(),
+            None => Ok(self.groups.iter().map(|_| None).collect()),
+        }
     }
 }
 

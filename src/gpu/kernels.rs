@@ -7,7 +7,7 @@ use anyhow::Result;
 use std::collections::HashMap;
 
 /// Each shader file (with the snippets it is compiled after) and its entry points.
-pub const SHADERS: [(&str, &str, &[&str]); 17] = [
+pub const SHADERS: [(&str, &str, &[&str]); 18] = [
     ("spmv", include_str!("../../shaders/spmv.wgsl"), &["spmv", "spmv_add", "residual"]),
     ("blas", include_str!("../../shaders/blas.wgsl"), &["axpy_scalar", "xpay_scalar", "mul", "copy"]),
     ("reduce", include_str!("../../shaders/reduce.wgsl"), &["dot_partial", "reduce_partials", "max_partial", "reduce_max"]),
@@ -22,6 +22,7 @@ pub const SHADERS: [(&str, &str, &[&str]); 17] = [
         &["tables_clear", "label_init", "label_spread", "label_roots", "node_clusters", "node_scatter", "cluster_order", "block_bands", "tables_summary", "vertex_marks", "vertex_owners"],
     ),
     ("dof_tables", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/dof_tables.wgsl")), &["dof_clear", "dof_scatter"]),
+    ("column_tables", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/column_tables.wgsl")), &["column_count", "column_totals", "column_fill"]),
     ("multigrid", include_str!("../../shaders/multigrid.wgsl"), &["jacobi_sweep", "l1_inverse", "galerkin_product", "coarse_invert", "dense_matvec"]),
     ("schur", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/schur.wgsl")), &["schur_jacobi", "schur_blocks", "schur_patch", "schur_pair_jacobi", "schur_pair_blocks", "schur_pair_mirror", "schur_pair_invert", "schur_pair_symmetrize", "column_norms", "column_pairs"]),
     ("backflow", include_str!("../../shaders/backflow.wgsl"), &["outlet_backflow", "backflow_rebase"]),

@@ -1,12 +1,80 @@
-//! CPU twins of the column kernels (cluster.wgsl's `column_scatter`, `column_solve`,
-//! schur.wgsl's `column_norms`, `column_pairs`; gpu::schur_columns says what they compute), in
-//! the kernels' order of operations.
+//! CPU twins of the column kernels (column_tables.wgsl's `column_count`, `column_fill`,
+//! cluster.wgsl's `column_scatter`, `column_solve`, schur.wgsl's `column_norms`,
+//! `column_pairs`; gpu::schur_columns says what they compute), in the kernels' order of
+//! operations.
 
 use super::schur_columns::ColumnTables;
 use super::twins::BlockTables;
 
+/// Distinct blocks one pressure row's columns may meet (column_tables.wgsl).
+pub const MAX_ROW_COLUMNS: usize = 32;
+
 fn rows_of(t: &BlockTables, blk: u32) -> u32 {
     t.block_start[blk as usize + 1] - t.block_start[blk as usize]
+}
+
+/// Row r's distinct blocks of group g in increasing order, each as (block, its least local
+/// row that r's B row meets); None where there are more than MAX_ROW_COLUMNS.
+fn row_blocks(b: &crate::cpu::Csr32, r: u32, g: u32, (dof_group, dof_row): (&[u32], &[u32]), t: &BlockTables) -> Option<Vec<[u32; 2]>> {
+    let mut out: Vec<[u32; 2]> = Vec::new();
+    for e in b.row_ptr[r as usize] as usize..b.row_ptr[r as usize + 1] as usize {
+        let d = b.col_idx[e] as usize;
+        if dof_group[d] != g {
+            continue;
+        }
+        let q = dof_row[d];
+        let blk = t.row_block[q as usize];
+        let first = q - t.block_start[blk as usize];
+        match out.binary_search_by_key(&blk, |c| c[0]) {
+            Ok(i) => out[i][1] = out[i][1].min(first),
+            Err(_) if out.len() == MAX_ROW_COLUMNS => return None,
+            Err(i) => out.insert(i, [blk, first]),
+        }
+    }
+    Some(out)
+}
+
+/// column_count's results for one group: per pressure row its columns and their W entries
+/// (zero at the rows not read), the longest column, and whether a row met more than
+/// MAX_ROW_COLUMNS blocks.
+pub struct ColumnCounts {
+    pub row_count: Vec<u32>,
+    pub row_entries: Vec<u32>,
+    pub longest: u32,
+    pub overflow: bool,
+}
+
+/// Each read row's columns in group g and their entries of W.
+pub fn column_count(b: &crate::cpu::Csr32, rows: &[u32], g: u32, dofs: (&[u32], &[u32]), t: &BlockTables) -> ColumnCounts {
+    let n = b.n_rows();
+    let mut out = ColumnCounts { row_count: vec![0; n], row_entries: vec![0; n], longest: 0, overflow: false };
+    for &r in rows {
+        let Some(blocks) = row_blocks(b, r, g, dofs, t) else {
+            out.overflow = true;
+            continue;
+        };
+        out.row_count[r as usize] = blocks.len() as u32;
+        for [blk, first] in blocks {
+            let len = rows_of(t, blk) - first;
+            out.row_entries[r as usize] += len;
+            out.longest = out.longest.max(len);
+        }
+    }
+    out
+}
+
+/// Each read row's columns in group g, from its first column `row_columns[r]` and first entry
+/// of W `row_at[r]` (the exclusive scans of column_count's counts).
+pub fn column_fill(b: &crate::cpu::Csr32, rows: &[u32], g: u32, dofs: (&[u32], &[u32]), t: &BlockTables, (row_columns, row_at): (&[u32], &[u32]), columns: &mut [[u32; 4]]) {
+    for &r in rows {
+        let Some(blocks) = row_blocks(b, r, g, dofs, t) else { continue };
+        let (mut c, mut at) = (row_columns[r as usize] as usize, row_at[r as usize]);
+        for [blk, first] in blocks {
+            columns[c] = [r, blk, first, at];
+            c += 1;
+            at += rows_of(t, blk) - first;
+        }
+    }
 }
 
 /// Each column of W: zeros, then its B row's values at its block's rows (from its first row).

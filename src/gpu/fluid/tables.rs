@@ -6,7 +6,7 @@
 use super::GpuFluid;
 use crate::gpu::bodies::DeviceBodies;
 use crate::gpu::buffers::{f64_per_binding, SplitValues};
-use crate::gpu::cluster::{ClusterLayout, DeviceListed};
+use crate::gpu::cluster::{BandColumns, ClusterLayout, DeviceListed};
 use crate::gpu::cluster_tables::{fits, DeviceClusterTables, Structures, TablesMesh};
 use crate::gpu::cover::{CoverParticles, CoverSetup, DeviceCover};
 use crate::gpu::{Gpu, Kernels};
@@ -134,18 +134,26 @@ impl GpuFluid {
 
     /// The block-Jacobi groups and Schur blocks of `ops`, on the device; `device_summary`: the
     /// blocks are the device's cluster tables' (of that run), which then give the unknowns'
-    /// group and row.
-    pub(in crate::gpu) fn cluster_layout(&self, ops: &crate::cpu::StepOperators, device_summary: Option<[u32; 5]>) -> Result<ClusterLayout> {
+    /// group and row. With the band factors the factors' columns follow the structure of B
+    /// on the device, uploaded here where the step has not yet (its particle-free matrices).
+    pub(in crate::gpu) fn cluster_layout(&mut self, ops: &crate::cpu::StepOperators, device_summary: Option<[u32; 5]>) -> Result<ClusterLayout> {
         let blocks = match self.settings.block_jacobi {
             true => &ops.blocks[..],
             false => &[],
         };
+        let band_factors = self.settings.band_factors && self.host.device_blocks && !blocks.is_empty();
+        if band_factors {
+            self.upload_base(ops)?;
+        }
         let device = match (device_summary, &self.cluster_tables) {
             (Some(summary), Some(tables)) if self.settings.block_jacobi => Some(DeviceListed { tables, kernels: &self.kernels, summary }),
             _ => None,
         };
-        let band_factors = self.settings.band_factors && self.host.device_blocks && !blocks.is_empty();
-        ClusterLayout::new(&self.gpu, blocks, &ops.b, ops.schur_patch.as_ref(), self.settings.schur_blocks, &ops.pressure_blocks, device, band_factors)
+        let band = match (band_factors, &self.base) {
+            (true, Some(base)) => Some(BandColumns { kernels: &self.kernels, b: &base.b }),
+            _ => None,
+        };
+        ClusterLayout::new(&self.gpu, blocks, &ops.b, ops.schur_patch.as_ref(), self.settings.schur_blocks, &ops.pressure_blocks, device, band)
     }
 
     /// How far the host's tables let a particle move before they are made again (m).
