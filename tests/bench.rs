@@ -68,10 +68,11 @@ fn gpu_kernel_bench_writes_its_json() {
     let kernels = v["kernels"].as_array().unwrap();
     let f64_rows = ["refine_residual (f64)", "penalized_assembly (f64)", "history_load (f64)", "cover (f64)"];
     match kernels.iter().any(|k| k["name"] == f64_rows[0]) {
-        // The block setup (with the inverses and through the band factors) and both applications of its blocks at one size (pipe-100's physics).
+        // The block setup (with the inverses and through the band factors), the band columns'
+        // table and both applications of its blocks at one size (pipe-100's physics).
         true => {
             check(&v, &f64_rows);
-            check_sizes(&v, &["cluster_setup (f64)", "cluster_setup_band (f64)", "block_jacobi", "block_band_sweeps"], 1);
+            check_sizes(&v, &["cluster_setup (f64)", "cluster_setup_band (f64)", "column_tables", "block_jacobi", "block_band_sweeps"], 1);
         }
         false => assert!(std::env::var("CI").is_err(), "CI's software adapter has SHADER_F64"),
     }

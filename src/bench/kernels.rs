@@ -253,11 +253,12 @@ pub fn bench_gpu(gpu: &Gpu, sizes: &[(usize, usize)], reps: usize) -> Result<Ker
             let point = cluster_setup_point(gpu, &k, &timer, count, reps)?;
             push(&mut out, copy, "cluster_setup (f64)", point.unknowns, "block unknowns", point.setup_s, point.inverse_bytes);
             push(&mut out, copy, "cluster_setup_band (f64)", point.unknowns, "block unknowns", point.band_setup_s, point.band_setup_bytes);
+            push(&mut out, copy, "column_tables", point.read_rows, "read pressure rows", point.tables_s, point.tables_bytes);
             push(&mut out, copy, "block_jacobi", point.unknowns, "block unknowns", point.apply_s, point.apply_bytes);
             push(&mut out, copy, "block_band_sweeps", point.unknowns, "block unknowns", point.sweeps_s, point.sweeps_bytes);
         }
     }
-    let timing = format!("{}; batches in one compute pass; broad_phase and contact_iteration by wall time around a device projection; cluster_setup by wall time around its dispatches and read-back, bytes = the f32 inverses it writes (cluster_setup_band: the f32 band factors, columns and Schur blocks){}", timer.method(), if gpu.adapter.hardware { "" } else { "; a SOFTWARE adapter: correctness only, never a speed reference" });
+    let timing = format!("{}; batches in one compute pass; broad_phase and contact_iteration by wall time around a device projection; cluster_setup by wall time around its dispatches and read-back, bytes = the f32 inverses it writes (cluster_setup_band: the f32 band factors, columns and Schur blocks); column_tables by wall time around the band columns' table (its buffers, two submissions and the totals' read-back), bytes = B's structure at the read rows and the unknowns' tables there twice, four scans and the table{}", timer.method(), if gpu.adapter.hardware { "" } else { "; a SOFTWARE adapter: correctness only, never a speed reference" });
     Ok(KernelReport {
         device: format!("{} ({}, {})", gpu.adapter.name, gpu.adapter.backend, gpu.adapter.device_type),
         backend: "gpu".into(),
@@ -285,6 +286,11 @@ struct ClusterPoint {
     apply_bytes: f64,
     sweeps_s: f64,
     sweeps_bytes: f64,
+    /// The band columns' table made on the device (DeviceColumns::make) for this many read
+    /// pressure rows.
+    read_rows: usize,
+    tables_s: f64,
+    tables_bytes: f64,
 }
 
 /// The device factorization of the block-Jacobi blocks and the Schur diagonal and Schur blocks
@@ -313,6 +319,7 @@ fn cluster_setup_point(gpu: &Gpu, k: &Kernels, timer: &Timer, count: usize, reps
     let setup_s = timed_setup(&dense)?;
     let band = ClusterLayout::new(gpu, &ops.blocks, &ops.b, Some(patch), true, &[], None, Some(BandColumns { kernels: k, b: &b }))?;
     let band_setup_s = timed_setup(&band)?;
+    let (read_rows, tables_s, tables_bytes) = column_tables_timing(gpu, k, &b, &ops, &band, reps)?;
     let unknowns = dense.groups.iter().map(|t| t.rows()).sum();
     let entries: usize = dense.groups.iter().map(|t| t.entries()).sum();
     let schur_entries = dense.pressure.as_ref().map_or(0, |(t, _)| t.entries());
@@ -331,7 +338,31 @@ fn cluster_setup_point(gpu: &Gpu, k: &Kernels, timer: &Timer, count: usize, reps
     let sweeps_s = median(reps, batch, || timer.seconds(gpu, k, &[&sweeps], batch))?;
     // The band setup writes both f32 copies of the factors, the columns and the Schur blocks.
     let band_setup_bytes = 4.0 * (2 * band_entries + band.column_entries() + schur_entries) as f64;
-    Ok(ClusterPoint { unknowns, setup_s, inverse_bytes: 4.0 * (entries + schur_entries) as f64, band_setup_s, band_setup_bytes, apply_s, apply_bytes, sweeps_s, sweeps_bytes })
+    Ok(ClusterPoint { unknowns, setup_s, inverse_bytes: 4.0 * (entries + schur_entries) as f64, band_setup_s, band_setup_bytes, apply_s, apply_bytes, sweeps_s, sweeps_bytes, read_rows, tables_s, tables_bytes })
+}
+
+/// The median wall seconds of making the swept groups' column tables of `band` on the device
+/// again, with the read rows and the compulsory bytes.
+fn column_tables_timing(gpu: &Gpu, k: &Kernels, b: &DeviceCsr, ops: &crate::cpu::StepOperators, band: &crate::gpu::cluster::ClusterLayout, reps: usize) -> Result<(usize, f64, f64)> {
+    use crate::gpu::schur_columns::{read_rows, DeviceColumns};
+    let patch = ops.schur_patch.as_ref().expect("exported for the device");
+    let rows = read_rows(patch, band.pressure.as_ref().map(|(t, _)| t));
+    let swept: Vec<bool> = band.blocks.iter().map(|d| d.band.is_some()).collect();
+    let (dof_group, dof_row) = crate::gpu::cluster::dof_tables(&band.groups, &patch.dirichlet);
+    let dofs = (gpu.upload("dof group", &dof_group)?, gpu.upload("dof row", &dof_row)?);
+    let mut columns = 0;
+    let seconds = median(reps, 1, || {
+        let t0 = Instant::now();
+        let (made, _) = DeviceColumns::make(gpu, k, (&b.row_ptr, &b.col_idx, b.n), &rows, &band.blocks, &swept, (&dofs.0, &dofs.1))?;
+        columns = made.iter().flatten().map(|c| c.count as usize).sum();
+        Ok(t0.elapsed().as_secs_f64())
+    })?;
+    // Per swept group: the rows' pointers and, per B entry, its column, group, row and block,
+    // in the count and in the fill; the scans read and write n + 1 entries twice each.
+    let entries: usize = rows.iter().map(|&r| (ops.b.row_ptr[r as usize + 1] - ops.b.row_ptr[r as usize]) as usize).sum();
+    let groups = swept.iter().filter(|&&s| s).count();
+    let bytes = groups * (2 * (8 * rows.len() + 16 * entries) + 4 * 8 * (b.n + 1)) + 16 * columns;
+    Ok((rows.len(), seconds, bytes as f64))
 }
 
 /// pipe-100's disks in a channel of `nx` cells at its resolution (pipe-100 itself at 280).
