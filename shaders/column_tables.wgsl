@@ -92,8 +92,6 @@ fn column_count(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgr
     let n = row_blocks(r);
     if (n > MAX_ROW_COLUMNS) {
         atomicOr(&totals[4u * prm.group + 3u], 1u);
-        row_count[r] = 0u;
-        row_entries[r] = 0u;
         return;
     }
     var entries = 0u;

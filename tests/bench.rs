@@ -93,7 +93,7 @@ fn scale_bench_writes_its_json_with_slopes() {
     }
     assert!(v["contact_slopes"]["broad_phase"].as_f64().is_some());
     // The device covers the particles: the host's share is its export, its listing and, through
-    // the band factors, the columns.
+    // the band factors, the sorted rows the device makes the columns for.
     for p in v["host_share"].as_array().unwrap() {
         let stages: Vec<&String> = p["seconds"].as_object().unwrap().keys().collect();
         assert_eq!(stages, ["band_rows", "block_listing", "export"], "host share stages: {}", v["host_share"]);

@@ -149,10 +149,7 @@ impl GpuFluid {
             (Some(summary), Some(tables)) if self.settings.block_jacobi => Some(DeviceListed { tables, kernels: &self.kernels, summary }),
             _ => None,
         };
-        let band = match (band_factors, &self.base) {
-            (true, Some(base)) => Some(BandColumns { kernels: &self.kernels, b: &base.b }),
-            _ => None,
-        };
+        let band = band_factors.then(|| BandColumns { kernels: &self.kernels, b: &self.base.as_ref().expect("uploaded above").b });
         ClusterLayout::new(&self.gpu, blocks, &ops.b, ops.schur_patch.as_ref(), self.settings.schur_blocks, &ops.pressure_blocks, device, band)
     }
 
