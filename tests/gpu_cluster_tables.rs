@@ -3,14 +3,14 @@
 //! clusters in the same order, the same unknowns in the same order, the same bands; the
 //! particle vertices they mark, with the blocks their Schur blocks join, against those of the
 //! host's Cahouet–Chabard tables and block listing; and each unknown's group and row made from
-//! them (dof_tables.wgsl) against the host's.
+//! them (dof_tables.wgsl) against the host's, with each group's own rows copied from them.
 
 mod common;
 
 use pipeflow::cpu::{Block, CpuFluid, MAX_BLOCK};
 use pipeflow::gpu::cluster_tables::{cluster_groups, fits, node_free, DeviceClusterTables, Structures, TablesMesh};
 use pipeflow::gpu::cluster::{dof_tables, MAX_SCHUR_BLOCK};
-use pipeflow::gpu::cluster_tables_twins::{cluster_tables, dof_clear, dof_scatter, marked_vertices, TablesInputs, NONE};
+use pipeflow::gpu::cluster_tables_twins::{cluster_tables, dof_clear, dof_scatter, group_rows, marked_vertices, TablesInputs, NONE};
 use pipeflow::gpu::cluster_twins::{pressure_blocks, pressure_blocks_of, vertex_blocks};
 use pipeflow::gpu::twins::BlockTables;
 use pipeflow::gpu::Kernels;
@@ -139,6 +139,21 @@ fn the_device_tables_match_their_twins() {
             assert!((gpu.read::<u32>(&group, n).unwrap(), gpu.read::<u32>(&row, n).unwrap()) == host, "{name}, {} group(s): the device's unknown groups and rows", groups.len());
             assert_eq!(host.0.iter().filter(|&&g| (g as usize) < groups.len()).count(), twin.summary[2] as usize, "{name}: an unknown in a group per row");
             assert!((bytes == u64::MAX || blocks.len() == 1) == (groups.len() == 1), "{name}: {} group(s) of {} blocks", groups.len(), blocks.len());
+            // The same groups listed by the blocks' shape, their rows copied on the device
+            // (group_rows): the groups' own tables.
+            let (start, band) = device.block_shape(&gpu, &twin.summary).unwrap();
+            let (shaped, first): (Vec<BlockTables>, Vec<[u32; 2]>) = BlockTables::shape_groups(&start, &band, bytes).into_iter().unzip();
+            let made = device.group_blocks(&gpu, &k, &shaped, &first).unwrap();
+            assert_eq!((shaped.len(), made.len()), (groups.len(), groups.len()), "{name}: groups by shape");
+            for (g, ((t, d), &at)) in groups.iter().zip(&made).zip(&first).enumerate() {
+                let rows = t.rows();
+                let twin_rows = group_rows((&twin.block_dofs, &twin.row_block, &twin.row_local), at, rows);
+                assert!(twin_rows == (t.block_dofs.clone(), t.row_block.clone(), t.row_local.clone()), "{name}, group {g}: the twin's rows");
+                let read = |b: &wgpu::Buffer, n: usize| gpu.read::<u32>(b, n).unwrap();
+                assert!((read(&d.block_dofs, rows), read(&d.row_block, rows), read(&d.row_local, rows)) == twin_rows, "{name}, group {g}: the device's rows");
+                let n_blocks = t.block_band.len();
+                assert!(read(&d.block_start, n_blocks + 1) == t.block_start && read(&d.block_entries, n_blocks + 1) == t.block_entries && d.rows == rows, "{name}, group {g}: the per-block tables");
+            }
         }
         // Groups that are not the device's blocks are refused.
         let err = device.dof_tables(&gpu, &k, &twin.summary, &BlockTables::groups(&blocks[1..], u64::MAX)).expect_err("a block short");

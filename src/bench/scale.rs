@@ -192,8 +192,8 @@ const HARDWARE_BINDING_BYTES: u64 = 2 << 30;
 /// The host's part of a GPU particle step that makes the tables, on `pipe_scene(count)` with
 /// the export a device with SHADER_F64 asks for (it covers, assembles, factorizes, makes the
 /// Laplacian, the blocks and the particle vertices): the export of the step's operators and
-/// tables, and the listing of the blocks for the device (BlockListing; the device gives each
-/// unknown its group and row). The host's cover, its blocks, its particle vertices and their
+/// tables, and the listing of the blocks for the device by their shape (BlockListing::of_device:
+/// the device keeps their rows and gives each unknown its group and row). The host's cover, its blocks, its particle vertices and their
 /// blocks, untimed, stand in for the device's. Best of three, after a first export that makes
 /// the particle-free matrix.
 fn host_share_point(count: usize) -> Result<ScalePoint> {
@@ -224,13 +224,20 @@ fn host_share_point(count: usize) -> Result<ScalePoint> {
         ops.mark_particle_vertices(&vertices)?;
         let patch = ops.schur_patch.as_mut().expect("exported for the device's blocks");
         patch.vertex_blocks = Some(vertex_blocks(&ops.b, &vertices, &blocks, &patch.dirichlet));
+        let patch = &*patch;
+        // The device reads back where each block's rows start and its band (untimed, as its
+        // blocks); the listing is by that shape alone.
+        let mut block_start = vec![0u32];
+        blocks.iter().for_each(|b| block_start.push(block_start.last().expect("starts at 0") + b.dofs.len() as u32));
+        let block_band: Vec<u32> = blocks.iter().map(|b| b.band).collect();
         let t = Instant::now();
-        let listing = BlockListing::new(&blocks, &ops.b, ops.schur_patch.as_ref(), true, &[], HARDWARE_BINDING_BYTES, true);
+        let listing = BlockListing::of_device(&block_start, &block_band, patch, true, HARDWARE_BINDING_BYTES)?;
         keep("block_listing", t);
+        anyhow::ensure!(listing.groups.iter().map(|g| g.rows()).sum::<usize>() == *block_start.last().expect("starts at 0") as usize, "{count} disks: the listing lost rows");
         // With [solver] gpu_band_factors the host also sorts the rows the factors' columns are
         // made for (the device makes the columns).
         let t = Instant::now();
-        let rows = crate::gpu::schur_columns::read_rows(ops.schur_patch.as_ref().expect("exported for the device's blocks"), listing.pressure.as_ref());
+        let rows = crate::gpu::schur_columns::read_rows(patch, listing.pressure.as_ref());
         keep("band_rows", t);
         anyhow::ensure!(!rows.is_empty(), "{count} disks: no pressure row is read");
         anyhow::ensure!(!listing.groups.is_empty(), "{count} disks: the export has no blocks");

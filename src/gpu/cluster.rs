@@ -121,6 +121,10 @@ pub struct BlockListing {
     /// Per velocity unknown its group (or NO_GROUP, DIRICHLET) and row (with a patch, unless
     /// the device makes them from its blocks).
     pub dofs: Option<(Vec<u32>, Vec<u32>)>,
+    /// Where the groups are the device's blocks listed by their shape alone
+    /// (`BlockListing::of_device`): each group's first block and first row on the device, whose
+    /// per-row tables the groups' come from.
+    pub device_rows: Option<Vec<[u32; 2]>>,
 }
 
 /// What a layout whose inner PCG applies its blocks through their band factors reads to make
@@ -155,25 +159,46 @@ impl BlockListing {
         let owners = patch.and_then(|p| p.vertex_blocks.as_ref().filter(|_| p.obstacle_vertices.is_empty() && !groups.is_empty()));
         let dofs = patch.filter(|_| !device_dofs || (schur_blocks && owners.is_none())).map(|p| dof_tables(&groups, &p.dirichlet));
         let pressure = match patch {
-            Some(patch) if schur_blocks => {
-                let vertices: Vec<u32> = patch.mass_inverse.iter().map(|p| p[0]).chain(patch.obstacle_vertices.iter().copied()).collect();
-                let max_entries = (max_bytes / 4) as usize;
-                Some(match (owners, &dofs) {
-                    (Some(owners), _) => {
-                        let owners: Vec<u32> = vertices.iter().map(|&v| owners[v as usize]).collect();
-                        super::cluster_twins::pressure_blocks_of(&vertices, &owners, MAX_SCHUR_BLOCK, max_entries)
-                    }
-                    (None, dofs) => {
-                        let (dof_group, dof_row) = dofs.as_ref().expect("made above where the owners are not the device's");
-                        super::cluster_twins::pressure_blocks(b, &vertices, &groups, dof_group, dof_row, MAX_SCHUR_BLOCK, max_entries)
-                    }
-                })
-            }
+            Some(patch) if schur_blocks => Some(match (owners, &dofs) {
+                (Some(owners), _) => owned_pressure_blocks(patch, owners, max_bytes),
+                (None, dofs) => {
+                    let (dof_group, dof_row) = dofs.as_ref().expect("made above where the owners are not the device's");
+                    super::cluster_twins::pressure_blocks(b, &schur_vertices(patch), &groups, dof_group, dof_row, MAX_SCHUR_BLOCK, (max_bytes / 4) as usize)
+                }
+            }),
             None if schur_blocks && !host_pressure.is_empty() => Some(host_pressure_tables(host_pressure, max_bytes)),
             _ => None,
         };
-        BlockListing { groups, pressure, dofs }
+        BlockListing { groups, pressure, dofs, device_rows: None }
     }
+
+    /// From the device's blocks by their shape alone (where each block's rows start, one more
+    /// entry than blocks, and its half band: DeviceClusterTables::block_shape), in `new`'s
+    /// groups: the device keeps their rows and gives each unknown its group and row, and with
+    /// `schur_blocks` the patch's particle vertices join the blocks the device chose for them
+    /// (its `vertex_blocks`; no obstacles).
+    pub fn of_device(block_start: &[u32], block_band: &[u32], patch: &SchurPatch, schur_blocks: bool, max_bytes: u64) -> Result<BlockListing> {
+        let (groups, first): (Vec<BlockTables>, Vec<[u32; 2]>) = BlockTables::shape_groups(block_start, block_band, max_bytes).into_iter().unzip();
+        let pressure = match (schur_blocks, &patch.vertex_blocks) {
+            (false, _) => None,
+            (true, Some(owners)) if patch.obstacle_vertices.is_empty() => Some(owned_pressure_blocks(patch, owners, max_bytes)),
+            (true, _) => bail!("the Schur blocks of the device's blocks need its vertices' blocks and no obstacle vertices (their blocks are the host's)"),
+        };
+        Ok(BlockListing { groups, pressure, dofs: None, device_rows: Some(first) })
+    }
+}
+
+/// The pressure vertices the Schur blocks are made over: the patch's particle vertices, then
+/// its obstacle vertices.
+fn schur_vertices(patch: &SchurPatch) -> Vec<u32> {
+    patch.mass_inverse.iter().map(|p| p[0]).chain(patch.obstacle_vertices.iter().copied()).collect()
+}
+
+/// The Schur blocks over the patch's vertices, each vertex in the block `owners` gives it.
+fn owned_pressure_blocks(patch: &SchurPatch, owners: &[u32], max_bytes: u64) -> BlockTables {
+    let vertices = schur_vertices(patch);
+    let owners: Vec<u32> = vertices.iter().map(|&v| owners[v as usize]).collect();
+    super::cluster_twins::pressure_blocks_of(&vertices, &owners, MAX_SCHUR_BLOCK, (max_bytes / 4) as usize)
 }
 
 /// The host's inverted Schur blocks in one group, as many as one storage binding holds (the
@@ -203,11 +228,20 @@ impl ClusterLayout {
         Self::upload(gpu, listing, patch, device, band)
     }
 
+    /// The device's blocks (`device`) listed without reading their rows back
+    /// (BlockListing::of_device): the host reads two integers per block, and each group's
+    /// per-row tables are copied on the device from the device's.
+    pub fn of_device(gpu: &Gpu, patch: &SchurPatch, schur_blocks: bool, device: DeviceListed, band: Option<BandColumns>) -> Result<ClusterLayout> {
+        let (block_start, block_band) = device.tables.block_shape(gpu, &device.summary)?;
+        let listing = BlockListing::of_device(&block_start, &block_band, patch, schur_blocks, gpu.max_binding_bytes())?;
+        Self::upload(gpu, listing, Some(patch), Some(device), band)
+    }
+
     /// From tables made elsewhere (the kernels' tests): `patch` where the device computes the
     /// inverses.
     pub fn from_tables(gpu: &Gpu, groups: Vec<BlockTables>, pressure: Option<BlockTables>, patch: Option<&SchurPatch>, band: Option<BandColumns>) -> Result<ClusterLayout> {
         let dofs = patch.map(|p| dof_tables(&groups, &p.dirichlet));
-        Self::upload(gpu, BlockListing { groups, pressure, dofs }, patch, None, band)
+        Self::upload(gpu, BlockListing { groups, pressure, dofs, device_rows: None }, patch, None, band)
     }
 
     /// The tables on the device. The setup runs one group after the other, and every group
@@ -219,7 +253,7 @@ impl ClusterLayout {
     /// sweeps' limits (pcg::group_sweeps) keeps its inverses. The columns' table is made on
     /// the device (DeviceColumns::make) once the unknowns' group and row are there.
     fn upload(gpu: &Gpu, listing: BlockListing, patch: Option<&SchurPatch>, device: Option<DeviceListed>, band: Option<BandColumns>) -> Result<ClusterLayout> {
-        let BlockListing { groups, pressure, dofs } = listing;
+        let BlockListing { groups, pressure, dofs, device_rows } = listing;
         if band.is_some() && patch.is_none() {
             bail!("the band factors are the device's: a layout made with the export's patch");
         }
@@ -228,17 +262,28 @@ impl ClusterLayout {
             None => Vec::new(),
         };
         let swept: Vec<bool> = groups.iter().enumerate().map(|(g, t)| band.is_some() && factor.get(g).is_some_and(Option::is_some) && group_sweeps(t)).collect();
+        // Each group's per-row tables: copied on the device where its blocks are the device's
+        // and listed by their shape, else uploaded.
+        let mut listed = match (&device_rows, &device) {
+            (Some(first), Some(d)) => d.tables.group_blocks(gpu, d.kernels, &groups, first)?,
+            (Some(_), None) => bail!("blocks listed by their shape need the device's tables their rows are on"),
+            (None, _) => Vec::new(),
+        }
+        .into_iter();
         let mut blocks = Vec::with_capacity(groups.len());
         for (g, t) in groups.iter().enumerate() {
-            blocks.push(match factor.get(g).and_then(Option::as_ref).filter(|_| swept[g]) {
+            let mut d = match listed.next() {
+                Some(d) => d,
+                None => DeviceBlocks::upload_with(gpu, t, None)?,
+            };
+            match factor.get(g).and_then(Option::as_ref).filter(|_| swept[g]) {
                 Some(f) => {
-                    let mut d = DeviceBlocks::upload_with(gpu, t, None)?;
                     let bytes = 4 * f.entries as u64;
                     d.band = Some(DeviceBand { block_band: f.band.clone(), band_offset: f.offsets.clone(), by_column: gpu.zeros("band factor by column", bytes)?, by_row: gpu.zeros("band factor by row", bytes)?, n_blocks: f.n_blocks });
-                    d
                 }
-                None => DeviceBlocks::upload(gpu, t)?,
-            });
+                None => d.inverses = Some(DeviceBlocks::inverses(gpu, t)?),
+            }
+            blocks.push(d);
         }
         let pressure = pressure.map(|t| DeviceBlocks::upload(gpu, &t).map(|d| (t, d))).transpose()?;
         let setup = match patch {

@@ -12,6 +12,7 @@
 use super::cluster_tables_twins::{blocks_from, marked_vertices, ClusterTables, MAX_NODES};
 use super::kernels::{Dispatch, Kernels};
 use super::ops::{run, run_repeated, scan};
+use super::pcg::DeviceBlocks;
 use super::twins::BlockTables;
 use super::Gpu;
 use crate::cpu::Block;
@@ -37,6 +38,16 @@ struct Dofs {
     n_nodes: u32,
     rows: u32,
     pad: [u32; 2],
+}
+
+/// Uniform of dof_tables.wgsl's group_rows.
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct GroupRows {
+    first_cluster: u32,
+    first_row: u32,
+    rows: u32,
+    pad: u32,
 }
 
 /// Per cluster of the layout's `groups` (runs of consecutive clusters, in order): its group and
@@ -255,6 +266,44 @@ impl DeviceClusterTables {
         let s = self.slots.as_ref().expect("run first");
         let (clusters, rows) = (summary[0] as usize, summary[2] as usize);
         Ok(blocks_from(&gpu.read(&s.block_start, clusters + 1)?, &gpu.read(&s.block_dofs, rows)?, &gpu.read(&s.block_band, clusters)?))
+    }
+
+    /// After a `run` whose summary fits: where each block's rows start (one more entry than
+    /// blocks) and its half band, in cluster order (two integers per block read back).
+    pub fn block_shape(&self, gpu: &Gpu, summary: &[u32; 5]) -> Result<(Vec<u32>, Vec<u32>)> {
+        let s = self.slots.as_ref().expect("run first");
+        let clusters = summary[0] as usize;
+        Ok((gpu.read(&s.block_start, clusters + 1)?, gpu.read(&s.block_band, clusters)?))
+    }
+
+    /// After a `run` whose summary fits: the layout's groups of its blocks on the device
+    /// (`BlockTables::shape_groups`: each group's per-block tables, and its first block and
+    /// row in `first`), their per-row tables copied from the device's (group_rows), their per-block tables
+    /// uploaded; no inverses, which the layout adds.
+    pub fn group_blocks(&self, gpu: &Gpu, k: &Kernels, groups: &[BlockTables], first: &[[u32; 2]]) -> Result<Vec<DeviceBlocks>> {
+        let s = self.slots.as_ref().expect("run first");
+        let mut made = Vec::with_capacity(groups.len());
+        let mut dispatches = Vec::with_capacity(groups.len());
+        for (t, [first_cluster, first_row]) in groups.iter().zip(first) {
+            let rows = t.rows();
+            let per_row = |name: &str| gpu.zeros(name, 4 * rows.max(1) as u64);
+            let d = DeviceBlocks {
+                rows,
+                row_block: per_row("row_block")?,
+                row_local: per_row("row_local")?,
+                block_start: gpu.upload("block_start", &t.block_start)?,
+                block_entries: gpu.upload("block_entries", &t.block_entries)?,
+                block_dofs: per_row("block_dofs")?,
+                inverses: None,
+                band: None,
+            };
+            let uniform = gpu.uniform("group rows", &GroupRows { first_cluster: *first_cluster, first_row: *first_row, rows: rows as u32, pad: 0 });
+            let bind = k.bind(gpu, "group_rows", &[(2, &s.block_dofs), (3, &s.row_block), (7, &uniform), (8, &s.row_local), (9, &d.block_dofs), (10, &d.row_block), (11, &d.row_local)]);
+            dispatches.push(Dispatch { entry: "group_rows", bind, groups: k.groups(rows as u32, 64) });
+            made.push(d);
+        }
+        run(gpu, k, &[&dispatches]);
+        Ok(made)
     }
 
     /// After a `run` whose summary fits, for the layout's `groups` of its blocks (in cluster

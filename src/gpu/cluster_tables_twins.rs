@@ -239,6 +239,14 @@ pub fn dof_clear(node_free: &[u32]) -> (Vec<u32>, Vec<u32>) {
     (group, vec![0; 2 * nn])
 }
 
+/// group_rows: one group's per-row tables (unknowns, blocks, places in the blocks) from the
+/// device's, whose rows `first_row..first_row + rows` and clusters from `first_cluster` on it
+/// holds.
+pub fn group_rows((block_dofs, row_block, row_local): (&[u32], &[u32], &[u32]), [first_cluster, first_row]: [u32; 2], rows: usize) -> (Vec<u32>, Vec<u32>, Vec<u32>) {
+    let run = first_row as usize..first_row as usize + rows;
+    (block_dofs[run.clone()].to_vec(), row_block[run.clone()].iter().map(|&c| c - first_cluster).collect(), row_local[run].to_vec())
+}
+
 /// dof_scatter: each row's unknown gets its cluster's group and its row there
 /// (`cluster_group`: per cluster its group and the row where the group starts).
 pub fn dof_scatter(block_dofs: &[u32], row_block: &[u32], cluster_group: &[[u32; 2]], dof_group: &mut [u32], dof_row: &mut [u32]) {

@@ -264,21 +264,39 @@ pub fn vertex_blocks(b: &crate::cpu::Csr32, vertices: &[u32], groups: &[super::t
         .collect()
 }
 
-/// pressure_blocks from each vertex's block (`owners`, in `vertices`' order; NONE: none).
+/// pressure_blocks from each vertex's block (`owners`, in `vertices`' order; NONE: none): the
+/// blocks in order of their velocity block, each with its vertices in the given order (a
+/// counting sort by block), those beyond `max_rows` rows or past `max_entries` dense entries
+/// left out.
 pub fn pressure_blocks_of(vertices: &[u32], owners: &[u32], max_rows: usize, max_entries: usize) -> super::twins::BlockTables {
-    // (owner, vertex), sorted by owner (stable: each block's vertices in the given order).
-    let mut owned: Vec<(u32, u32)> = owners.iter().zip(vertices).filter(|(&o, _)| o != NONE).map(|(&o, &i)| (o, i)).collect();
-    owned.sort_by_key(|e| e.0);
-    let mut blocks = Vec::new();
-    let mut entries = 0;
-    for rows in owned.chunk_by(|x, y| x.0 == y.0).map(|run| run.iter().map(|e| e.1).collect::<Vec<u32>>()).filter(|r| r.len() <= max_rows) {
-        if entries + rows.len() * rows.len() > max_entries {
+    let owned = || owners.iter().zip(vertices).filter(|(&o, _)| o != NONE);
+    let n_owners = owned().map(|(&o, _)| o as usize + 1).max().unwrap_or(0);
+    let mut start = vec![0u32; n_owners + 1];
+    owned().for_each(|(&o, _)| start[o as usize + 1] += 1);
+    for o in 0..n_owners {
+        start[o + 1] += start[o];
+    }
+    let mut next = start.clone();
+    let mut by_owner = vec![0u32; start[n_owners] as usize];
+    for (&o, &i) in owned() {
+        by_owner[next[o as usize] as usize] = i;
+        next[o as usize] += 1;
+    }
+    let mut t = super::twins::BlockTables { block_start: vec![0], block_entries: vec![0], ..Default::default() };
+    for rows in start.windows(2).map(|w| &by_owner[w[0] as usize..w[1] as usize]).filter(|r| !r.is_empty() && r.len() <= max_rows) {
+        let entries = t.entries() + rows.len() * rows.len();
+        if entries > max_entries {
             continue;
         }
-        entries += rows.len() * rows.len();
-        blocks.push(crate::cpu::Block { band: 0, dofs: rows, inverse: Vec::new() });
+        let block = t.block_band.len() as u32;
+        t.row_block.extend(std::iter::repeat_n(block, rows.len()));
+        t.row_local.extend(0..rows.len() as u32);
+        t.block_dofs.extend_from_slice(rows);
+        t.block_band.push(0);
+        t.block_start.push(t.block_dofs.len() as u32);
+        t.block_entries.push(entries as u32);
     }
-    super::twins::BlockTables::new(&blocks)
+    t
 }
 
 /// The key met most often (ties: the smallest), None for none: the velocity block a Schur
@@ -445,6 +463,22 @@ mod tests {
         let (inv, ok) = cluster_inverse(&rp, &ci, &v, &[0, 1], 1, Some);
         assert!(!ok);
         assert_eq!(inv, vec![1.0, 0.0, 0.0, 1.0]);
+    }
+
+    /// The Schur blocks by owner: in the owners' order, each block's vertices in the given
+    /// order; vertices of no block, blocks above the row limit and blocks past the entry
+    /// budget left out (a later, smaller block still fits).
+    #[test]
+    fn pressure_blocks_follow_their_owners_in_order() {
+        let vertices = [10, 11, 12, 13, 14, 15, 16, 17, 18];
+        let owners = [2, NONE, 0, 2, 5, 0, 2, 3, 3];
+        let t = pressure_blocks_of(&vertices, &owners, 3, usize::MAX);
+        assert_eq!((&t.block_dofs[..], &t.block_start[..]), (&[12, 15, 10, 13, 16, 17, 18, 14][..], &[0, 2, 5, 7, 8][..]));
+        assert_eq!((&t.row_block[..], &t.row_local[..]), (&[0, 0, 1, 1, 1, 2, 2, 3][..], &[0, 1, 0, 1, 2, 0, 1, 0][..]));
+        assert_eq!((&t.block_entries[..], &t.block_band[..]), (&[0, 4, 13, 17, 18][..], &[0, 0, 0, 0][..]));
+        let limited = pressure_blocks_of(&vertices, &owners, 2, 5);
+        assert_eq!((&limited.block_dofs[..], &limited.block_start[..]), (&[12, 15, 14][..], &[0, 2, 3][..]), "owner 2 has 3 rows, owner 3 would pass 5 entries");
+        assert_eq!(pressure_blocks_of(&[], &[], 3, usize::MAX).block_start, [0]);
     }
 
     /// A vertex joins the block most of its unknowns are in; a tie goes to the smallest.

@@ -21,7 +21,7 @@ pub const SHADERS: [(&str, &str, &[&str]); 18] = [
         concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/cluster_tables.wgsl")),
         &["tables_clear", "label_init", "label_spread", "label_roots", "node_clusters", "node_scatter", "cluster_order", "block_bands", "tables_summary", "vertex_marks", "vertex_owners"],
     ),
-    ("dof_tables", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/dof_tables.wgsl")), &["dof_clear", "dof_scatter"]),
+    ("dof_tables", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/dof_tables.wgsl")), &["dof_clear", "dof_scatter", "group_rows"]),
     ("column_tables", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/column_tables.wgsl")), &["column_count", "column_totals", "column_fill"]),
     ("multigrid", include_str!("../../shaders/multigrid.wgsl"), &["jacobi_sweep", "l1_inverse", "galerkin_product", "coarse_invert", "dense_matvec"]),
     ("schur", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/schur.wgsl")), &["schur_jacobi", "schur_blocks", "schur_patch", "schur_pair_jacobi", "schur_pair_blocks", "schur_pair_mirror", "schur_pair_invert", "schur_pair_symmetrize", "column_norms", "column_pairs"]),

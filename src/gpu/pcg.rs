@@ -112,11 +112,15 @@ struct Sweep {
 
 impl DeviceBlocks {
     pub fn upload(gpu: &Gpu, t: &BlockTables) -> Result<DeviceBlocks> {
-        let inverses = match t.inverses.is_empty() {
-            true => gpu.zeros("inverses", 4 * t.entries() as u64)?,
-            false => gpu.upload("inverses", &t.inverses)?,
-        };
-        Self::upload_with(gpu, t, Some(inverses))
+        Self::upload_with(gpu, t, Some(Self::inverses(gpu, t)?))
+    }
+
+    /// The inverses' buffer of `t`: its inverses, or zeros where the device computes them.
+    pub fn inverses(gpu: &Gpu, t: &BlockTables) -> Result<wgpu::Buffer> {
+        match t.inverses.is_empty() {
+            true => gpu.zeros("inverses", 4 * t.entries() as u64),
+            false => gpu.upload("inverses", &t.inverses),
+        }
     }
 
     /// The tables with `inverses` as their inverses' buffer (None: the blocks are applied

@@ -143,11 +143,20 @@ impl DeviceColumns {
 }
 
 /// The pressure rows whose ŝ the setup reads: the patch's rows and the Schur blocks' rows,
-/// sorted and distinct.
+/// sorted and distinct (by a bit per pressure row up to the largest: no sort).
 pub fn read_rows(patch: &crate::cpu::SchurPatch, pressure: Option<&BlockTables>) -> Vec<u32> {
-    let mut rows: Vec<u32> = patch.mass_inverse.iter().map(|p| p[1]).chain(pressure.iter().flat_map(|p| p.block_dofs.iter().copied())).collect();
-    rows.sort_unstable();
-    rows.dedup();
+    let all = || patch.mass_inverse.iter().map(|p| p[1]).chain(pressure.iter().flat_map(|p| p.block_dofs.iter().copied()));
+    let Some(last) = all().max() else { return Vec::new() };
+    let mut bits = vec![0u64; last as usize / 64 + 1];
+    all().for_each(|r| bits[r as usize / 64] |= 1 << (r % 64));
+    let mut rows = Vec::new();
+    for (w, &word) in bits.iter().enumerate() {
+        let mut rest = word;
+        while rest != 0 {
+            rows.push(64 * w as u32 + rest.trailing_zeros());
+            rest &= rest - 1;
+        }
+    }
     rows
 }
 
@@ -191,6 +200,17 @@ mod tests {
         for (e, want) in [(0, quad(b0, b0)), (1, quad(b0, b1)), (3, quad(b1, b1))] {
             assert!((dense[e] as f64 - want).abs() < 1e-6, "pair entry {e}: {} against {want}", dense[e]);
         }
+    }
+
+    /// The rows read: the patch's and the Schur blocks', sorted, each once; none without any.
+    #[test]
+    fn the_read_rows_are_sorted_and_distinct() {
+        let patch = crate::cpu::SchurPatch { mass_inverse: vec![[130, 130], [3, 3], [64, 64], [63, 63]], ..Default::default() };
+        let blocks = [crate::cpu::Block { dofs: vec![200, 3, 0], band: 0, inverse: vec![] }, crate::cpu::Block { dofs: vec![64, 127, 128], band: 0, inverse: vec![] }];
+        let t = BlockTables::new(&blocks);
+        assert_eq!(read_rows(&patch, Some(&t)), [0, 3, 63, 64, 127, 128, 130, 200]);
+        assert_eq!(read_rows(&patch, None), [3, 63, 64, 130]);
+        assert!(read_rows(&crate::cpu::SchurPatch::default(), None).is_empty());
     }
 
     /// A pressure row whose B entries meet more blocks than a column table row holds is an

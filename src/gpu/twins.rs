@@ -242,7 +242,9 @@ pub fn trace_feet(tp: &TraceParams, m: &MeshTables, points: &[[f32; 2]], u_now: 
 }
 
 /// Dense blocks of a block-Jacobi preconditioner, in the layout precond.wgsl reads (and
-/// cluster.wgsl writes: `inverses` is empty where the device computes them).
+/// cluster.wgsl writes: `inverses` is empty where the device computes them). A group the
+/// device listed from its own blocks (`BlockTables::shape`) holds the per-block tables only:
+/// its per-row tables (`row_block`, `row_local`, `block_dofs`) are on the device alone.
 #[derive(Clone, Debug, Default)]
 pub struct BlockTables {
     pub row_block: Vec<u32>,
@@ -280,8 +282,22 @@ impl BlockTables {
         *self.block_entries.last().expect("block_entries ends with the total") as usize
     }
 
+    /// Rows of all the blocks (also where the per-row tables are the device's).
     pub fn rows(&self) -> usize {
-        self.row_block.len()
+        self.block_start.last().map_or(0, |&r| r as usize)
+    }
+
+    /// The per-block tables of the blocks whose rows start at `block_start` (the device's
+    /// numbering, from any row) and whose half bands are `block_band`, renumbered from row 0;
+    /// no per-row tables and no inverses.
+    pub fn shape(block_start: &[u32], block_band: &[u32]) -> BlockTables {
+        let first = block_start[0];
+        let sizes = block_start.windows(2).map(|w| w[1] - w[0]);
+        let block_entries = std::iter::once(0).chain(sizes.scan(0, |e, m| {
+            *e += m * m;
+            Some(*e)
+        }));
+        BlockTables { block_start: block_start.iter().map(|&r| r - first).collect(), block_entries: block_entries.collect(), block_band: block_band.to_vec(), ..Default::default() }
     }
 
     /// The blocks in consecutive groups whose inverses, and the f64 bands the device factorizes
@@ -289,22 +305,39 @@ impl BlockTables {
     /// more than any binding holds. The groups cover disjoint rows, so their dispatches run in
     /// any order.
     pub fn groups(blocks: &[crate::cpu::Block], max_bytes: u64) -> Vec<BlockTables> {
-        let mut out = Vec::new();
-        let (mut start, mut bytes) = (0, 0u64);
-        for (k, block) in blocks.iter().enumerate() {
-            let m = block.dofs.len() as u64;
-            let b = (4 * m * m).max(8 * m * (block.band as u64 + 1));
-            if bytes + b > max_bytes && k > start {
-                out.push(BlockTables::new(&blocks[start..k]));
-                (start, bytes) = (k, 0);
-            }
-            bytes += b;
-        }
-        if start < blocks.len() {
-            out.push(BlockTables::new(&blocks[start..]));
-        }
-        out
+        let starts = group_starts(blocks.iter().map(|b| (b.dofs.len() as u64, b.band)), max_bytes);
+        starts.windows(2).map(|w| BlockTables::new(&blocks[w[0]..w[1]])).collect()
     }
+
+    /// `groups`' groups of the blocks whose rows start at `block_start` (one more entry than
+    /// blocks) with half bands `block_band`, as per-block tables (`shape`), each with its first
+    /// block and first row in that numbering.
+    pub fn shape_groups(block_start: &[u32], block_band: &[u32], max_bytes: u64) -> Vec<(BlockTables, [u32; 2])> {
+        let sizes = block_start.windows(2).zip(block_band).map(|(w, &band)| ((w[1] - w[0]) as u64, band));
+        let starts = group_starts(sizes, max_bytes);
+        starts.windows(2).map(|w| (BlockTables::shape(&block_start[w[0]..=w[1]], &block_band[w[0]..w[1]]), [w[0] as u32, block_start[w[0]]])).collect()
+    }
+}
+
+/// Where each group of `groups` starts over blocks of (rows, half band), and the end: a block
+/// joins its group while the group's inverses and f64 bands stay within `max_bytes` (a block
+/// beyond it alone has a group of its own).
+fn group_starts(blocks: impl Iterator<Item = (u64, u32)>, max_bytes: u64) -> Vec<usize> {
+    let mut starts = vec![0];
+    let (mut count, mut bytes) = (0, 0u64);
+    for (k, (m, band)) in blocks.enumerate() {
+        let b = (4 * m * m).max(8 * m * (band as u64 + 1));
+        if bytes + b > max_bytes && k > *starts.last().expect("starts at 0") {
+            starts.push(k);
+            bytes = 0;
+        }
+        bytes += b;
+        count = k + 1;
+    }
+    if count > 0 {
+        starts.push(count);
+    }
+    starts
 }
 
 /// z at the block rows = the block inverse times r on the block (z elsewhere unchanged); the
@@ -398,4 +431,43 @@ pub fn outlet_backflow(table: &crate::cpu::BackflowTable, base: &[f32], u: &[f32
         .collect();
     let values = base.iter().zip(&term).map(|(b, t)| b + t).collect();
     (term, values)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Blocks of 3, 5, 2 and 4 rows (half bands 1, 4, 1, 2) from row 0, split by several
+    /// binding sizes: the groups by shape are the groups' per-block tables, each with its first
+    /// block and row.
+    #[test]
+    fn groups_by_shape_are_the_groups_of_the_blocks() {
+        let sizes = [3u32, 5, 2, 4];
+        let bands = [1u32, 4, 1, 2];
+        let mut start = vec![0u32];
+        let blocks: Vec<crate::cpu::Block> = sizes
+            .iter()
+            .zip(bands)
+            .map(|(&m, band)| {
+                let first = *start.last().unwrap();
+                start.push(first + m);
+                crate::cpu::Block { dofs: (first..first + m).map(|d| 2 * d + 1).collect(), band, inverse: vec![] }
+            })
+            .collect();
+        // Bytes per block: 48, 200, 32, 96. Every block alone, the last two together, the first
+        // two and the last two, all in one.
+        for (bytes, count) in [(1u64, 4), (200, 3), (256, 2), (u64::MAX, 1)] {
+            let groups = BlockTables::groups(&blocks, bytes);
+            let shaped = BlockTables::shape_groups(&start, &bands, bytes);
+            assert_eq!((groups.len(), shaped.len()), (count, count), "{bytes} bytes per binding");
+            let mut first = [0u32, 0];
+            for (t, (s, at)) in groups.iter().zip(&shaped) {
+                assert_eq!((&s.block_start, &s.block_entries, &s.block_band), (&t.block_start, &t.block_entries, &t.block_band));
+                assert_eq!((s.rows(), *at), (t.rows(), first));
+                assert!(s.row_block.is_empty() && s.block_dofs.is_empty(), "the rows are the device's");
+                first = [first[0] + t.block_band.len() as u32, first[1] + t.rows() as u32];
+            }
+        }
+        assert!(BlockTables::shape_groups(&[0], &[], 1 << 20).is_empty(), "no blocks, no groups");
+    }
 }

@@ -127,30 +127,40 @@ impl GpuFluid {
             return Ok((ops, step_seconds, None));
         }
         self.device_cluster_steps += 1;
-        ops.schur_patch.as_mut().expect("checked above").vertex_blocks = Some(tables.vertex_blocks(gpu)?);
-        ops.blocks = tables.blocks(gpu, &summary)?;
+        let patch = ops.schur_patch.as_mut().expect("checked above");
+        patch.vertex_blocks = Some(tables.vertex_blocks(gpu)?);
+        // The blocks stay on the device (the layout lists them by their shape), except where
+        // the obstacles' Schur blocks are listed from them on the host.
+        if self.settings.schur_blocks && !patch.obstacle_vertices.is_empty() {
+            ops.blocks = tables.blocks(gpu, &summary)?;
+        }
         Ok((ops, step_seconds, Some(summary)))
     }
 
     /// The block-Jacobi groups and Schur blocks of `ops`, on the device; `device_summary`: the
     /// blocks are the device's cluster tables' (of that run), which then give the unknowns'
-    /// group and row. With the band factors the factors' columns follow the structure of B
-    /// on the device, uploaded here where the step has not yet (its particle-free matrices).
+    /// group and row, and which the layout lists by their shape where the export holds none of
+    /// them. With the band factors the factors' columns follow the structure of B on the
+    /// device, uploaded here where the step has not yet (its particle-free matrices).
     pub(in crate::gpu) fn cluster_layout(&mut self, ops: &crate::cpu::StepOperators, device_summary: Option<[u32; 5]>) -> Result<ClusterLayout> {
         let blocks = match self.settings.block_jacobi {
             true => &ops.blocks[..],
             false => &[],
         };
-        let band_factors = self.settings.band_factors && self.host.device_blocks && !blocks.is_empty();
+        let device_summary = device_summary.filter(|s| self.settings.block_jacobi && s[0] > 0);
+        let band_factors = self.settings.band_factors && self.host.device_blocks && (!blocks.is_empty() || device_summary.is_some());
         if band_factors {
             self.upload_base(ops)?;
         }
         let device = match (device_summary, &self.cluster_tables) {
-            (Some(summary), Some(tables)) if self.settings.block_jacobi => Some(DeviceListed { tables, kernels: &self.kernels, summary }),
+            (Some(summary), Some(tables)) => Some(DeviceListed { tables, kernels: &self.kernels, summary }),
             _ => None,
         };
         let band = band_factors.then(|| BandColumns { kernels: &self.kernels, b: &self.base.as_ref().expect("uploaded above").b });
-        ClusterLayout::new(&self.gpu, blocks, &ops.b, ops.schur_patch.as_ref(), self.settings.schur_blocks, &ops.pressure_blocks, device, band)
+        match (device, ops.schur_patch.as_ref()) {
+            (Some(device), Some(patch)) if blocks.is_empty() => ClusterLayout::of_device(&self.gpu, patch, self.settings.schur_blocks, device, band),
+            (device, _) => ClusterLayout::new(&self.gpu, blocks, &ops.b, ops.schur_patch.as_ref(), self.settings.schur_blocks, &ops.pressure_blocks, device, band),
+        }
     }
 
     /// How far the host's tables let a particle move before they are made again (m).
