@@ -6,8 +6,9 @@
 //! says so from the summary, before the blocks are ordered. Beside them it marks the
 //! particle vertices of the Cahouet–Chabard tables (the covered elements' pressure vertices),
 //! so the host covers the particles for none of a table step's tables; and for the layout's
-//! groups of its blocks each velocity unknown's group and row (shaders/dof_tables.wgsl), which
-//! the host neither computes nor uploads.
+//! groups of its blocks each velocity unknown's group and row and each group's own rows
+//! (shaders/dof_tables.wgsl), which the host neither computes, reads nor uploads: it lists the
+//! groups from each block's start and band.
 
 use super::cluster_tables_twins::{blocks_from, marked_vertices, ClusterTables, MAX_NODES};
 use super::kernels::{Dispatch, Kernels};
