@@ -63,7 +63,7 @@ fn cpu_kernel_bench_writes_its_json() {
 fn gpu_kernel_bench_writes_its_json() {
     let Some(v) = bench_json("gpu") else { return };
     assert_eq!(v["backend"], "gpu");
-    check(&v, &["spmv", "dot", "axpy", "pcg_iteration", "laplacian_vcycle", "laplacian_setup", "characteristics", "rigid_extraction", "broad_phase"]);
+    check(&v, &["spmv", "dot", "axpy", "scan", "pcg_iteration", "laplacian_vcycle", "laplacian_setup", "characteristics", "rigid_extraction", "broad_phase"]);
     // The f64 kernels where the device has SHADER_F64 (CI's software adapter has).
     let kernels = v["kernels"].as_array().unwrap();
     let f64_rows = ["refine_residual (f64)", "penalized_assembly (f64)", "history_load (f64)", "cover (f64)"];

@@ -84,6 +84,30 @@ fn velocity_block() -> (Vec<u32>, Vec<u32>, Vec<f32>, Vec<f64>) {
     (row_ptr, col_idx, v32, v64)
 }
 
+/// The scan in one workgroup up to a tile and in tiles beyond it (scan_tile_sums, the sums'
+/// scan, scan_tiles) equals its twins and the plain exclusive sum, around one tile and over
+/// hundreds of them.
+#[test]
+fn the_scan_in_tiles_matches_its_twins() {
+    use pipeflow::gpu::contact_twins::{exclusive_scan, scan_tile_sums, scan_tiles};
+    use pipeflow::gpu::ops::{scan, SCAN_TILE};
+    let Some((gpu, k)) = device() else { return };
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    for n in [0usize, 1, SCAN_TILE - 1, SCAN_TILE, SCAN_TILE + 1, 70_001, (1 << 20) + 3] {
+        let counts: Vec<u32> = (0..n).map(|_| rng.random_range(0..40)).collect();
+        let want = exclusive_scan(&counts);
+        let tiles = n.div_ceil(SCAN_TILE);
+        assert_eq!(scan_tiles(&counts, SCAN_TILE, &exclusive_scan(&scan_tile_sums(&counts, SCAN_TILE))), want, "the twins, n = {n}");
+        let input = gpu.upload("counts", &[counts.as_slice(), &[0]].concat()).unwrap();
+        let offsets = gpu.zeros("offsets", 4 * (n as u64 + 1)).unwrap();
+        let list = scan(&gpu, &k, n, &input, &offsets).unwrap();
+        let entries: Vec<&str> = list.iter().map(|d| d.entry).collect();
+        assert_eq!(entries, if tiles > 1 { vec!["scan_tile_sums", "exclusive_scan", "scan_tiles"] } else { vec!["exclusive_scan"] }, "n = {n}");
+        run(&gpu, &k, &list);
+        assert!(gpu.read::<u32>(&offsets, n + 1).unwrap() == want, "the device, n = {n}");
+    }
+}
+
 #[test]
 fn spmv_and_residual_match_their_twins() {
     let Some((gpu, k)) = device() else { return };

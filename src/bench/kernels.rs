@@ -182,6 +182,11 @@ pub fn bench_gpu(gpu: &Gpu, sizes: &[(usize, usize)], reps: usize) -> Result<Ker
         push(&mut out, copy, "dot", n, "entries", median(reps, b, || time_list(gpu, &k, &list, b))?, 8.0 * n as f64);
         let list = [o.axpy(n, 0, 1.0, &x, &y)];
         push(&mut out, copy, "axpy", n, "entries", median(reps, b, || time_list(gpu, &k, &list, b))?, 12.0 * n as f64);
+        // The counting sorts' exclusive scan (the cover's over all elements each step), over
+        // one count per row: the counts read twice, the offsets written once.
+        let (counts, offsets) = (gpu.upload("scan counts", &vec![1u32; n])?, gpu.zeros("scan offsets", 4 * (n as u64 + 1))?);
+        let list = o.scan(n, &counts, &offsets)?;
+        push(&mut out, copy, "scan", n, "entries", median(reps, b, || time_list(gpu, &k, &list, b))?, 12.0 * n as f64);
         // The step's assembly on the device: the particles' share and the history load, on
         // pipe-100's physics with the disks this channel length holds.
         if k.has("penalized_local") {

@@ -232,14 +232,12 @@ impl DeviceClusterTables {
                 bail!("the device's cluster labels did not settle in {rounds} rounds over {n_slots} covered elements");
             }
         }
-        let count = [
-            d("label_roots", n_slots, &[(8, &s.slot_label), (11, &s.root_flag)]),
-            scan(gpu, k, n_slots, &s.root_flag, &s.cluster_index),
-            d("node_clusters", nn, &[(5, &self.node_free), (8, &s.slot_label), (9, &self.node_label), (12, &s.cluster_index), (13, &self.node_cluster), (14, &s.cluster_nodes), (15, &s.cluster_rows)]),
-            scan(gpu, k, n_slots, &s.cluster_nodes, &s.node_start),
-            scan(gpu, k, n_slots, &s.cluster_rows, &s.block_start),
-            Dispatch { groups: (1, 1), ..d("tables_summary", 1, &[(12, &s.cluster_index), (14, &s.cluster_nodes), (15, &s.cluster_rows), (16, &s.node_start), (17, &s.block_start), (25, &self.summary)]) },
-        ];
+        let mut count = vec![d("label_roots", n_slots, &[(8, &s.slot_label), (11, &s.root_flag)])];
+        count.extend(scan(gpu, k, n_slots, &s.root_flag, &s.cluster_index)?);
+        count.push(d("node_clusters", nn, &[(5, &self.node_free), (8, &s.slot_label), (9, &self.node_label), (12, &s.cluster_index), (13, &self.node_cluster), (14, &s.cluster_nodes), (15, &s.cluster_rows)]));
+        count.extend(scan(gpu, k, n_slots, &s.cluster_nodes, &s.node_start)?);
+        count.extend(scan(gpu, k, n_slots, &s.cluster_rows, &s.block_start)?);
+        count.push(Dispatch { groups: (1, 1), ..d("tables_summary", 1, &[(12, &s.cluster_index), (14, &s.cluster_nodes), (15, &s.cluster_rows), (16, &s.node_start), (17, &s.block_start), (25, &self.summary)]) });
         self.rounds = rounds;
         run(gpu, k, &[&count]);
         let summary: [u32; 5] = gpu.read_via::<u32>(&self.staging, &self.summary, 5)?.try_into().expect("five totals");

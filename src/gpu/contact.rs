@@ -243,7 +243,7 @@ struct Lists {
     check: Vec<Dispatch>,
 }
 
-fn lists(gpu: &Gpu, k: &Kernels, b: &ContactBuffers, cells: usize, method: Method) -> Lists {
+fn lists(gpu: &Gpu, k: &Kernels, b: &ContactBuffers, cells: usize, method: Method) -> Result<Lists> {
     let (n, cap) = (b.prm.n_particles as usize, b.capacity());
     let o = Ops { gpu, k, scalars: &b.scalars, partials: &b.partials };
     let d = |entry: &'static str, items: usize, binds: &[(u32, &wgpu::Buffer)]| -> Dispatch {
@@ -270,23 +270,17 @@ fn lists(gpu: &Gpu, k: &Kernels, b: &ContactBuffers, cells: usize, method: Metho
     ];
     let mut count_binds = visit.to_vec();
     count_binds.push((10, &b.owned_count));
-    let mut build = vec![
-        d("grid_clear", cells, &[(3, &b.cell_count), (4, &b.cell_fill)]),
-        d("grid_count", n, &[(1, &b.shape), (2, &b.cell_of), (3, &b.cell_count)]),
-        o.scan(cells, &b.cell_count, &b.cell_start),
-        d("grid_fill", n, &[(2, &b.cell_of), (4, &b.cell_fill), (5, &b.cell_start), (6, &b.sorted)]),
-        d("grid_sort", cells, &[(5, &b.cell_start), (6, &b.sorted)]),
-        d("particle_speed", n, &[(1, &b.shape), (10, &b.v_hat), (17, &b.work)]),
-    ];
-    let grid = build[..5].to_vec();
+    let mut grid = vec![d("grid_clear", cells, &[(3, &b.cell_count), (4, &b.cell_fill)]), d("grid_count", n, &[(1, &b.shape), (2, &b.cell_of), (3, &b.cell_count)])];
+    grid.extend(o.scan(cells, &b.cell_count, &b.cell_start)?);
+    grid.extend([d("grid_fill", n, &[(2, &b.cell_of), (4, &b.cell_fill), (5, &b.cell_start), (6, &b.sorted)]), d("grid_sort", cells, &[(5, &b.cell_start), (6, &b.sorted)])]);
+    let mut build = grid.clone();
+    build.push(d("particle_speed", n, &[(1, &b.shape), (10, &b.v_hat), (17, &b.work)]));
     build.extend(o.max(n, &b.work, cslot::VMAX));
+    build.push(d("constraints_count", n, &count_binds));
+    build.extend(o.scan(n, &b.owned_count, &b.owned_start)?);
+    build.extend([d("constraints_fill", n, &visit), d("adjacency_clear", n, &[(5, &b.degree), (6, &b.adj_fill)]), d("adjacency_count", cap, &[(2, &b.owned_start), (3, &b.pairs), (5, &b.degree)])]);
+    build.extend(o.scan(n, &b.degree, &b.adj_start)?);
     build.extend([
-        d("constraints_count", n, &count_binds),
-        o.scan(n, &b.owned_count, &b.owned_start),
-        d("constraints_fill", n, &visit),
-        d("adjacency_clear", n, &[(5, &b.degree), (6, &b.adj_fill)]),
-        d("adjacency_count", cap, &[(2, &b.owned_start), (3, &b.pairs), (5, &b.degree)]),
-        o.scan(n, &b.degree, &b.adj_start),
         d("adjacency_fill", cap, &[(2, &b.owned_start), (3, &b.pairs), (6, &b.adj_fill), (7, &b.adj_start), (8, &b.adj)]),
         d("adjacency_sort", n, &[(7, &b.adj_start), (8, &b.adj)]),
         d("contact_bound", cap, &[(1, &b.shape), (2, &b.owned_start), (3, &b.pairs), (7, &b.adj_start), (17, &b.work)]),
@@ -310,7 +304,7 @@ fn lists(gpu: &Gpu, k: &Kernels, b: &ContactBuffers, cells: usize, method: Metho
     check.extend(o.max(cap, &b.work, cslot::VIOL));
     check.extend(o.max(cap, &b.work2, cslot::COMP));
     check.extend(o.dot(cap, &b.active, &b.ones, cslot::ACTIVE));
-    Lists { grid, build, iterate, check }
+    Ok(Lists { grid, build, iterate, check })
 }
 
 /// The projection on the device for one set of particles (indices stay fixed through a run;
@@ -330,7 +324,7 @@ impl DeviceContact {
             bail!("GPU `{}`: the contact kernels bind {STORAGE_BUFFERS_NEEDED} storage buffers, the adapter allows {have} per stage; use --backend cpu", gpu.adapter.name);
         }
         let buffers = ContactBuffers::new(gpu, &layout, layout.prm.capacity)?;
-        let lists = lists(gpu, k, &buffers, layout.n_cells(), settings.method);
+        let lists = lists(gpu, k, &buffers, layout.n_cells(), settings.method)?;
         Ok(DeviceContact { layout, buffers, settings, lists, staging: gpu.staging(4 * cslot::COUNT as u64) })
     }
 
@@ -361,7 +355,7 @@ impl DeviceContact {
             enc.copy_buffer_to_buffer(&old.prev_pairs, 0, &new.prev_pairs, 0, 8 * cap);
             enc.copy_buffer_to_buffer(&old.prev_lambda, 0, &new.prev_lambda, 0, 4 * cap);
         });
-        self.lists = lists(gpu, k, &new, self.layout.n_cells(), self.settings.method);
+        self.lists = lists(gpu, k, &new, self.layout.n_cells(), self.settings.method)?;
         self.buffers = new;
         Ok(())
     }

@@ -16,6 +16,29 @@ pub fn exclusive_scan(counts: &[u32]) -> Vec<u32> {
     out
 }
 
+/// scan_tile_sums: the sum of each tile of `tile` counts (the last one maybe short).
+pub fn scan_tile_sums(counts: &[u32], tile: usize) -> Vec<u32> {
+    counts.chunks(tile).map(|c| c.iter().sum()).collect()
+}
+
+/// scan_tiles: each tile's exclusive sums from its offset (`tile_offsets`: the tile sums'
+/// exclusive scan, with the total after them), and the total after all.
+pub fn scan_tiles(counts: &[u32], tile: usize, tile_offsets: &[u32]) -> Vec<u32> {
+    let mut out: Vec<u32> = counts
+        .chunks(tile)
+        .zip(tile_offsets)
+        .flat_map(|(c, &start)| {
+            c.iter().scan(start, |run, &x| {
+                let at = *run;
+                *run += x;
+                Some(at)
+            })
+        })
+        .collect();
+    out.push(tile_offsets[counts.len().div_ceil(tile)]);
+    out
+}
+
 fn cell_at(prm: &ContactParams, p: [f32; 2]) -> u32 {
     let cx = (((p[0] - prm.lo[0]) / prm.cell).floor().max(0.0) as u32).min(prm.grid_nx - 1);
     let cy = (((p[1] - prm.lo[1]) / prm.cell).floor().max(0.0) as u32).min(prm.grid_ny - 1);

@@ -223,21 +223,20 @@ impl DeviceCover {
             all.extend_from_slice(binds);
             Dispatch { entry, bind: k.bind(gpu, entry, &all), groups: k.groups(items, 64) }
         };
-        let grouping = [
-            rigid("rigid_clear", np, &[(24, &c.rigid_count), (25, &c.rigid_fill)]),
-            rigid("rigid_count_parts", cap32, &[(14, &c.part_offset), (19, &c.part_body), (24, &c.rigid_count)]),
-            scan(gpu, k, np as usize, &c.rigid_count, &c.rigid_start),
+        let mut grouping = vec![rigid("rigid_clear", np, &[(24, &c.rigid_count), (25, &c.rigid_fill)]), rigid("rigid_count_parts", cap32, &[(14, &c.part_offset), (19, &c.part_body), (24, &c.rigid_count)])];
+        grouping.extend(scan(gpu, k, np as usize, &c.rigid_count, &c.rigid_start)?);
+        grouping.extend([
             rigid("rigid_fill_parts", cap32, &[(14, &c.part_offset), (19, &c.part_body), (25, &c.rigid_fill), (26, &c.rigid_start), (27, &c.rigid_list)]),
             rigid("rigid_sort", np, &[(26, &c.rigid_start), (27, &c.rigid_list)]),
             rigid("rigid_gather", cap32, &[(1, &corners), (4, particles.shape), (9, &c.physics), (14, &c.part_offset), (18, &c.parts), (19, &c.part_body), (23, &c.part_element), (27, &c.rigid_list), (28, &c.rigid_elem), (29, &c.rigid_moments), (30, &c.rigid_corners)]),
-        ];
-        let dispatches = vec![
-            Dispatch { entry: "cover_classify", bind: k.bind(gpu, "cover_classify", &classify), groups: k.groups(nt, 64) },
-            scan(gpu, k, nt as usize, &c.element_covered, &c.slot_offset),
-            scan(gpu, k, nt as usize, &c.element_parts, &c.part_offset),
+        ]);
+        let mut dispatches = vec![Dispatch { entry: "cover_classify", bind: k.bind(gpu, "cover_classify", &classify), groups: k.groups(nt, 64) }];
+        dispatches.extend(scan(gpu, k, nt as usize, &c.element_covered, &c.slot_offset)?);
+        dispatches.extend(scan(gpu, k, nt as usize, &c.element_parts, &c.part_offset)?);
+        dispatches.extend([
             Dispatch { entry: "cover_slots", bind: k.bind(gpu, "cover_slots", &slots), groups: k.groups(nt, 64) },
             Dispatch { entry: "cover_moments", bind: k.bind(gpu, "cover_moments", &moments), groups: k.groups(nt, 1) },
-        ];
+        ]);
         let dispatches = dispatches.into_iter().chain(grouping).collect();
         Ok(DeviceCover { dispatches, ..c })
     }

@@ -11,7 +11,7 @@ pub const SHADERS: [(&str, &str, &[&str]); 18] = [
     ("spmv", include_str!("../../shaders/spmv.wgsl"), &["spmv", "spmv_add", "residual"]),
     ("blas", include_str!("../../shaders/blas.wgsl"), &["axpy_scalar", "xpay_scalar", "mul", "copy"]),
     ("reduce", include_str!("../../shaders/reduce.wgsl"), &["dot_partial", "reduce_partials", "max_partial", "reduce_max"]),
-    ("scan", include_str!("../../shaders/scan.wgsl"), &["exclusive_scan"]),
+    ("scan", include_str!("../../shaders/scan.wgsl"), &["exclusive_scan", "scan_tile_sums", "scan_tiles"]),
     ("pcg", include_str!("../../shaders/pcg.wgsl"), &["cg_alpha", "cg_beta"]),
     ("characteristics", include_str!("../../shaders/characteristics.wgsl"), &["trace_feet"]),
     ("precond", include_str!("../../shaders/precond.wgsl"), &["block_jacobi"]),

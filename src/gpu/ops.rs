@@ -4,6 +4,7 @@
 use super::kernels::{Dispatch, Kernels};
 use super::pcg::{reduction_slices, DeviceCsr, Dims, Op, Red};
 use super::Gpu;
+use anyhow::Result;
 
 pub struct Ops<'a> {
     pub gpu: &'a Gpu,
@@ -77,7 +78,7 @@ impl Ops<'_> {
     }
 
     /// offsets[0..=n] = exclusive prefix sum of counts[0..n] (scan.wgsl).
-    pub fn scan(&self, n: usize, counts: &wgpu::Buffer, offsets: &wgpu::Buffer) -> Dispatch {
+    pub fn scan(&self, n: usize, counts: &wgpu::Buffer, offsets: &wgpu::Buffer) -> Result<Vec<Dispatch>> {
         scan(self.gpu, self.k, n, counts, offsets)
     }
 
@@ -104,8 +105,35 @@ pub fn run_repeated(gpu: &Gpu, k: &Kernels, lists: &[&[Dispatch]], times: usize)
     });
 }
 
-/// offsets[0..=n] = exclusive prefix sum of counts[0..n] (scan.wgsl).
-pub fn scan(gpu: &Gpu, k: &Kernels, n: usize, counts: &wgpu::Buffer, offsets: &wgpu::Buffer) -> Dispatch {
-    let dims = gpu.uniform("scan", &Dims { n: n as u32, pad: [0; 3] });
-    Dispatch { entry: "exclusive_scan", bind: k.bind(gpu, "exclusive_scan", &[(0, &dims), (1, counts), (2, offsets)]), groups: (1, 1) }
+/// Counts per tile of the scan (scan.wgsl's TILE): up to one tile one workgroup scans them all.
+pub const SCAN_TILE: usize = 8192;
+
+/// Uniform of scan.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct ScanDims {
+    n: u32,
+    tiles: u32,
+    pad: [u32; 2],
+}
+
+/// offsets[0..=n] = exclusive prefix sum of counts[0..n] (scan.wgsl): `exclusive_scan` alone
+/// up to one tile, else each tile summed (`scan_tile_sums`, one workgroup per tile), those sums
+/// scanned, and each tile scanned from its offset (`scan_tiles`), with two small buffers of
+/// per-tile sums and offsets.
+pub fn scan(gpu: &Gpu, k: &Kernels, n: usize, counts: &wgpu::Buffer, offsets: &wgpu::Buffer) -> Result<Vec<Dispatch>> {
+    let tiles = n.div_ceil(SCAN_TILE);
+    let dims = |n: usize| gpu.uniform("scan", &ScanDims { n: n as u32, tiles: tiles as u32, pad: [0; 2] });
+    let whole = |dims: &wgpu::Buffer, counts: &wgpu::Buffer, offsets: &wgpu::Buffer| Dispatch { entry: "exclusive_scan", bind: k.bind(gpu, "exclusive_scan", &[(0, dims), (1, counts), (2, offsets)]), groups: (1, 1) };
+    let all = dims(n);
+    if tiles <= 1 {
+        return Ok(vec![whole(&all, counts, offsets)]);
+    }
+    let (sums, tile_offsets) = (gpu.zeros("scan tile sums", 4 * tiles as u64)?, gpu.zeros("scan tile offsets", 4 * (tiles as u64 + 1))?);
+    let per_tile = k.groups(tiles as u32, 1);
+    Ok(vec![
+        Dispatch { entry: "scan_tile_sums", bind: k.bind(gpu, "scan_tile_sums", &[(0, &all), (1, counts), (3, &sums)]), groups: per_tile },
+        whole(&dims(tiles), &sums, &tile_offsets),
+        Dispatch { entry: "scan_tiles", bind: k.bind(gpu, "scan_tiles", &[(0, &all), (1, counts), (2, offsets), (4, &tile_offsets)]), groups: per_tile },
+    ])
 }

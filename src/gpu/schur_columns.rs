@@ -107,8 +107,8 @@ impl DeviceColumns {
             let own = [(0, &prm), (1, &read_rows), (2, b_row_ptr), (3, b_col_idx), (4, dof_group), (5, dof_row), (6, &d.row_block), (7, &d.block_start)];
             let bind = k.bind(gpu, "column_count", &[own.as_slice(), &[(8, &row_count), (9, &row_entries), (10, &totals)]].concat());
             counting.push(Dispatch { entry: "column_count", bind, groups: per_row });
-            counting.push(scan(gpu, k, np, &row_count, &row_columns));
-            counting.push(scan(gpu, k, np, &row_entries, &row_at));
+            counting.extend(scan(gpu, k, np, &row_count, &row_columns)?);
+            counting.extend(scan(gpu, k, np, &row_entries, &row_at)?);
             let bind = k.bind(gpu, "column_totals", &[(0, &prm), (10, &totals), (11, &row_columns), (12, &row_at)]);
             counting.push(Dispatch { entry: "column_totals", bind, groups: (1, 1) });
             scanned.push((g, prm, row_columns, row_at));
