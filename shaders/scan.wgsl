@@ -54,27 +54,33 @@ fn scan_totals(lane: u32) {
     workgroupBarrier();
 }
 
-@compute @workgroup_size(256)
-fn exclusive_scan(@builtin(local_invocation_id) l: vec3<u32>) {
-    let per = (dims.n + 255u) / 256u;
-    let start = min(l.x * per, dims.n);
-    let end = min(start + per, dims.n);
+// Each lane's counts[start..end] (consecutive runs, in lane order) get their exclusive sums
+// from `base`; returns the sum of all the lanes' runs.
+fn scan_runs(lane: u32, start: u32, end: u32, base: u32) -> u32 {
     var s = 0u;
     for (var i = start; i < end; i = i + 1u) {
         s = s + counts[i];
     }
-    totals[l.x] = s;
-    scan_totals(l.x);
-    var run = 0u;
-    if (l.x > 0u) {
-        run = totals[l.x - 1u];
+    totals[lane] = s;
+    scan_totals(lane);
+    var run = base;
+    if (lane > 0u) {
+        run = run + totals[lane - 1u];
     }
     for (var i = start; i < end; i = i + 1u) {
         offsets[i] = run;
         run = run + counts[i];
     }
+    return totals[255];
+}
+
+@compute @workgroup_size(256)
+fn exclusive_scan(@builtin(local_invocation_id) l: vec3<u32>) {
+    let per = (dims.n + 255u) / 256u;
+    let start = min(l.x * per, dims.n);
+    let total = scan_runs(l.x, start, min(start + per, dims.n), 0u);
     if (l.x == 255u) {
-        offsets[dims.n] = totals[255];
+        offsets[dims.n] = total;
     }
 }
 
@@ -108,21 +114,7 @@ fn scan_tiles(@builtin(local_invocation_id) l: vec3<u32>, @builtin(workgroup_id)
         return;
     }
     let first = t * TILE + l.x * PER_LANE;
-    let end = min(first + PER_LANE, dims.n);
-    var s = 0u;
-    for (var i = first; i < end; i = i + 1u) {
-        s = s + counts[i];
-    }
-    totals[l.x] = s;
-    scan_totals(l.x);
-    var run = tile_offsets[t];
-    if (l.x > 0u) {
-        run = run + totals[l.x - 1u];
-    }
-    for (var i = first; i < end; i = i + 1u) {
-        offsets[i] = run;
-        run = run + counts[i];
-    }
+    scan_runs(l.x, first, min(first + PER_LANE, dims.n), tile_offsets[t]);
     if (t == 0u && l.x == 0u) {
         offsets[dims.n] = tile_offsets[dims.tiles];
     }
