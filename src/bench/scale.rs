@@ -227,13 +227,11 @@ fn host_share_point(count: usize) -> Result<ScalePoint> {
         let patch = &*patch;
         // The device reads back where each block's rows start and its band (untimed, as its
         // blocks); the listing is by that shape alone.
-        let mut block_start = vec![0u32];
-        blocks.iter().for_each(|b| block_start.push(block_start.last().expect("starts at 0") + b.dofs.len() as u32));
-        let block_band: Vec<u32> = blocks.iter().map(|b| b.band).collect();
+        let shape = crate::gpu::twins::BlockTables::new(&blocks);
         let t = Instant::now();
-        let listing = BlockListing::of_device(&block_start, &block_band, patch, true, HARDWARE_BINDING_BYTES)?;
+        let listing = BlockListing::of_device(&shape.block_start, &shape.block_band, patch, true, HARDWARE_BINDING_BYTES)?;
         keep("block_listing", t);
-        anyhow::ensure!(listing.groups.iter().map(|g| g.rows()).sum::<usize>() == *block_start.last().expect("starts at 0") as usize, "{count} disks: the listing lost rows");
+        anyhow::ensure!(listing.groups.iter().map(|g| g.rows()).sum::<usize>() == shape.rows(), "{count} disks: the listing lost rows");
         // With [solver] gpu_band_factors the host also sorts the rows the factors' columns are
         // made for (the device makes the columns).
         let t = Instant::now();
