@@ -410,18 +410,21 @@ fn run() -> Result<ExitCode> {
             } else {
                 let count = |n: Option<usize>| n.map_or("-".to_string(), |n| n.to_string());
                 println!("saddle point of the first step, CPU f64, random right-hand side, to {:.0e}; Uzawa: exact A_gamma solves; inner: block-Jacobi PCG on A_gamma to {:.0e} / {:.0e}", r.tolerance, r.inner_tolerances[0], r.inner_tolerances[1]);
-                println!("MINRES: block-diagonal (block Jacobi, Cahouet-Chabard), gamma = 0; iterations until its preconditioned residual / each block's true residual fell by the tolerance, and the two block residuals at the end");
+                println!("MINRES: block-diagonal (block Jacobi, Cahouet-Chabard), gamma = 0; iterations until its preconditioned residual / each block's true residual fell by the tolerance (/ the latter with the cluster Schur blocks), and the two block residuals at the end");
                 println!("uzawa: with Cahouet-Chabard's diagonal 1/s at the particle vertices / with the cluster Schur blocks there (gamma = 0); \"no cylinder\": the cylinder's channel with nothing penalized (its epsilon unused)");
-                println!("{:<20} {:>8} {:>8} {:>7} {:>8} {:>10} {:>11} {:>13} {:>13} {:>20}", "scene", "epsilon", "nu", "np", "gamma/g0", "gamma", "uzawa", "inner", "minres", "u / p resid");
+                println!("{:<20} {:>8} {:>8} {:>7} {:>8} {:>10} {:>11} {:>13} {:>17} {:>20}", "scene", "epsilon", "nu", "np", "gamma/g0", "gamma", "uzawa", "inner", "minres", "u / p resid");
                 for row in &r.rows {
                     let inner = format!("{} / {}", count(row.inner_iterations[0]), count(row.inner_iterations[1]));
-                    let minres = format!("{} / {}", count(row.minres_preconditioned_iterations), count(row.minres_iterations));
+                    let minres = match row.schur_blocks {
+                        0 => format!("{} / {}", count(row.minres_preconditioned_iterations), count(row.minres_iterations)),
+                        _ => format!("{} / {} / {}", count(row.minres_preconditioned_iterations), count(row.minres_iterations), count(row.minres_schur_block_iterations)),
+                    };
                     let resid = if row.minres_block_residuals[0].is_nan() { "-".to_string() } else { format!("{:.1e} / {:.1e}", row.minres_block_residuals[0], row.minres_block_residuals[1]) };
                     let uzawa = match row.schur_blocks {
                         0 => count(row.uzawa_iterations),
                         _ => format!("{} / {}", count(row.uzawa_iterations), count(row.uzawa_schur_block_iterations)),
                     };
-                    println!("{:<20} {:>8.0e} {:>8} {:>7} {:>8} {:>10.3e} {:>11} {:>13} {:>13} {:>20}", row.scene, row.epsilon, row.velocity_unknowns, row.pressure_unknowns, row.gamma_over_gamma0, row.gamma, uzawa, inner, minres, resid);
+                    println!("{:<20} {:>8.0e} {:>8} {:>7} {:>8} {:>10.3e} {:>11} {:>13} {:>17} {:>20}", row.scene, row.epsilon, row.velocity_unknowns, row.pressure_unknowns, row.gamma_over_gamma0, row.gamma, uzawa, inner, minres, resid);
                 }
             }
             Ok(ExitCode::SUCCESS)

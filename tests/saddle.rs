@@ -6,8 +6,8 @@
 use pipeflow::bench::saddle::{saddle_rows, TOLERANCE};
 use pipeflow::bench::solver::{obstacle_scene, open_channel_scene, settling_scene};
 
-/// Measured: Uzawa-CG 23 (Schur blocks 19), MINRES 89 / 125, and with γ = 10 γ₀ 11 outer
-/// and 90 inner iterations (8 without).
+/// Measured: Uzawa-CG 23 (Schur blocks 18), MINRES 86 / 122 (95 with the Schur blocks), and
+/// with γ = 10 γ₀ 11 outer and 90 inner iterations (8 without).
 #[test]
 fn saddle_point_methods_on_twenty_settling_disks() {
     let rows = saddle_rows("20 disks 25x10", &settling_scene(25, 10, 1e-2).unwrap(), &[0.0, 10.0]).unwrap();
@@ -17,6 +17,8 @@ fn saddle_point_methods_on_twenty_settling_disks() {
     let (uzawa, blocked) = (plain.uzawa_iterations.unwrap(), plain.uzawa_schur_block_iterations.unwrap());
     assert!(blocked < uzawa, "the Schur blocks took {blocked} iterations, the diagonal {uzawa}");
     assert!(plain.minres_preconditioned_iterations.is_some() && plain.minres_block_residuals.iter().all(|&r| r <= 10.0 * TOLERANCE), "MINRES: {:?}", plain.minres_block_residuals);
+    let (minres, minres_blocked) = (plain.minres_iterations.unwrap(), plain.minres_schur_block_iterations.unwrap());
+    assert!(minres_blocked < minres, "MINRES with the Schur blocks took {minres_blocked} iterations, without {minres}");
     let (outer, inner) = (augmented.uzawa_iterations.unwrap(), augmented.inner_iterations[0].unwrap());
     assert!(outer < uzawa && inner > 3 * plain.inner_iterations[0].unwrap(), "grad-div: {outer} outer, {inner} inner iterations");
 }

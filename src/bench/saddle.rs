@@ -8,7 +8,8 @@
 //!   pressure mass), whose Schur complement has S_γ⁻¹ = S⁻¹ + γ W⁻¹, preconditioned by the
 //!   Cahouet–Chabard inverse plus γ W⁻¹;
 //! - MINRES on the whole system, preconditioned by block diagonal (block Jacobi of A_γ,
-//!   Cahouet–Chabard): one application of each per iteration, no nested solve.
+//!   Cahouet–Chabard, with or without the cluster Schur blocks): one application of each per
+//!   iteration, no nested solve.
 //!
 //! The Cahouet–Chabard Laplacian is solved exactly here (the GPU applies one V-cycle), so the
 //! counts measure the preconditioners, not the Laplacian's approximation.
@@ -57,6 +58,10 @@ pub struct SaddleRow {
     pub minres_preconditioned_iterations: Option<usize>,
     pub minres_iterations: Option<usize>,
     pub minres_block_residuals: [f64; 2],
+    /// The same MINRES with the cluster Schur blocks in the pressure's preconditioner (as
+    /// `uzawa_schur_block_iterations`): iterations until each block's true residual fell by
+    /// TOLERANCE.
+    pub minres_schur_block_iterations: Option<usize>,
 }
 
 #[derive(Debug, Serialize)]
@@ -483,6 +488,7 @@ pub fn saddle_rows(name: &str, scene: &Scene, gammas: &[f64]) -> Result<Vec<Sadd
         let (_, uzawa_iterations) = pcg(&schur, &cahouet_chabard, &g, TOLERANCE);
         let bj = BlockJacobi::new(&a, &s.blocks)?;
         let (mut uzawa_schur_block_iterations, mut schur_blocks, mut schur_diagonal_mismatch) = (None, 0, 0.0f64);
+        let mut schur_preconditioner: Option<Box<dyn Fn(&[f64]) -> Vec<f64>>> = None;
         if c == 0.0 && s.particle_vertices.iter().chain(&s.obstacle_vertices).any(|&v| v) {
             let sb = SchurBlocks::new(&s, &bj)?;
             for (g, est) in sb.groups.iter().zip(&sb.estimates) {
@@ -493,15 +499,17 @@ pub fn saddle_rows(name: &str, scene: &Scene, gammas: &[f64]) -> Result<Vec<Sadd
             }
             let mut in_group = vec![false; np];
             sb.groups.iter().flatten().for_each(|&i| in_group[i] = true);
-            let with_blocks = |r: &[f64]| -> Vec<f64> {
+            schur_blocks = sb.groups.len();
+            let (laplacian, mass_inverse) = (&laplacian, &s.mass_inverse);
+            let with_blocks = move |r: &[f64]| -> Vec<f64> {
                 let mut z = laplacian.solve(r);
                 let mut blocked = vec![0.0; np];
                 sb.apply(r, &mut blocked);
-                (0..np).for_each(|i| z[i] += if in_group[i] { blocked[i] } else { s.mass_inverse[i] * r[i] });
+                (0..np).for_each(|i| z[i] += if in_group[i] { blocked[i] } else { mass_inverse[i] * r[i] });
                 z
             };
             uzawa_schur_block_iterations = pcg(&schur, &with_blocks, &g, TOLERANCE).1;
-            schur_blocks = sb.groups.len();
+            schur_preconditioner = Some(Box::new(with_blocks));
         }
         let inner = INNER_TOLERANCES.map(|tol| pcg(&|x| a.apply(x), &|r| bj.apply(r), &fv, tol).1);
         let whole = |x: &[f64]| -> Vec<f64> {
@@ -511,11 +519,12 @@ pub fn saddle_rows(name: &str, scene: &Scene, gammas: &[f64]) -> Result<Vec<Sadd
             y.extend(s.b.apply(u));
             y
         };
-        let block_diagonal = |r: &[f64]| -> Vec<f64> {
+        let block_diagonal_with = |schur_inverse: &dyn Fn(&[f64]) -> Vec<f64>, r: &[f64]| -> Vec<f64> {
             let mut z = bj.apply(&r[..nv]);
-            z.extend(cahouet_chabard(&r[nv..]));
+            z.extend(schur_inverse(&r[nv..]));
             z
         };
+        let block_diagonal = |r: &[f64]| block_diagonal_with(&cahouet_chabard, r);
         let rhs: Vec<f64> = fv.iter().chain(&g).copied().collect();
         // Each block's residual relative to its right-hand side, as Uzawa-CG's exact solves
         // leave the velocity rows' at zero and stop on the pressure rows'.
@@ -529,7 +538,9 @@ pub fn saddle_rows(name: &str, scene: &Scene, gammas: &[f64]) -> Result<Vec<Sadd
             Some(m) => (m.preconditioned, m.converged, block_residuals(&m.x)),
             None => (None, None, [f64::NAN; 2]),
         };
-        eprintln!("bench saddle: {name}, eps {:.0e}, gamma {c} gamma0: Uzawa {uzawa_iterations:?}, inner {inner:?}, Schur blocks {uzawa_schur_block_iterations:?} ({schur_blocks} blocks, diagonal mismatch {schur_diagonal_mismatch:.1e}), MINRES {minres_preconditioned:?} / {minres_iterations:?}, {residual:?} ({:.1} s)", scene.problem.epsilon, clock.elapsed().as_secs_f64());
+        let converged = |x: &[f64]| block_residuals(x).iter().all(|&r| r <= TOLERANCE);
+        let minres_schur_block_iterations = schur_preconditioner.as_ref().and_then(|sp| minres(&whole, &|r| block_diagonal_with(sp, r), &rhs, TOLERANCE, &converged).converged);
+        eprintln!("bench saddle: {name}, eps {:.0e}, gamma {c} gamma0: Uzawa {uzawa_iterations:?}, inner {inner:?}, Schur blocks {uzawa_schur_block_iterations:?} ({schur_blocks} blocks, diagonal mismatch {schur_diagonal_mismatch:.1e}), MINRES {minres_preconditioned:?} / {minres_iterations:?}, {residual:?}, with the Schur blocks {minres_schur_block_iterations:?} ({:.1} s)", scene.problem.epsilon, clock.elapsed().as_secs_f64());
         rows.push(SaddleRow {
             scene: name.into(),
             epsilon: scene.problem.epsilon,
@@ -545,6 +556,7 @@ pub fn saddle_rows(name: &str, scene: &Scene, gammas: &[f64]) -> Result<Vec<Sadd
             minres_preconditioned_iterations: minres_preconditioned,
             minres_iterations,
             minres_block_residuals: residual,
+            minres_schur_block_iterations,
         });
     }
     Ok(rows)
