@@ -302,8 +302,9 @@ fn a_pressure_row_meeting_too_many_blocks_stops_the_device_columns_clearly() {
 /// The Schur blocks in place of the diagonal ŝ: one GPU step of the 20 disks at 50×20 cells
 /// (six clusters) at ε = 1e-4 takes a fraction of the Uzawa iterations and gives the same u,
 /// with the blocks built on the device or, as without SHADER_F64, on the host (the same six
-/// blocks over the same vertices). Measured (lavapipe): 32 (device) and 33 (host) against 117
-/// Uzawa, 580 and 650 against 1,400 inner iterations, u within 1.2e-9.
+/// blocks over the same vertices). Measured (lavapipe): 34 (device) and 36 (host) against 117
+/// Uzawa, 430 and 450 against 1,220 inner iterations (580 and 650 against 1,400 before the
+/// inner PCG believed its f32 floor at the first check), u within 1.2e-9.
 #[test]
 fn the_schur_blocks_cut_the_uzawa_count_and_keep_the_answer() {
     use pipeflow::backend::Stages;

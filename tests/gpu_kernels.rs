@@ -294,8 +294,9 @@ fn device_pcg_solves_the_penalized_velocity_block() {
 }
 
 /// On a stiff particle block (ε = 1e-5) the f32 iterate's own rounding leaves a true residual
-/// near 0.1 while the recurrence residual falls to 1e-12: the solve must stop at that stall
-/// (measured: 40 iterations; when only a stall below 1e-2 was believed it ran on to a thousand).
+/// near 0.1 while the recurrence residual falls to 1e-12: the solve must stop at that stall,
+/// at the first check that finds it (measured: 10 iterations, checks every 10; 40 when the
+/// stall needed three checks, a thousand when only a stall below 1e-2 was believed).
 #[test]
 fn device_pcg_stops_at_the_f32_floor_of_a_stiff_block() {
     let Some((gpu, k)) = device() else { return };
@@ -310,7 +311,7 @@ fn device_pcg_stops_at_the_f32_floor_of_a_stiff_block() {
     let (_, report) = pcg.solve(&gpu, &k, &random(n, 31), &vec![0.0; n], 1e-6, 20_000, 10).unwrap();
     eprintln!("block-Jacobi PCG at eps 1e-5 on {n} unknowns: {} iterations, true relative residual {:.2e}", report.iterations, report.true_relative_residual);
     assert!(report.true_relative_residual > 1e-2, "the floor this test is about lies above 1e-2: {report:?}");
-    assert!(report.true_relative_residual < 1.0 && report.iterations <= 100, "{report:?}");
+    assert!(report.true_relative_residual < 1.0 && report.iterations <= 20, "{report:?}");
 }
 
 #[test]

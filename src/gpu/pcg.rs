@@ -86,6 +86,12 @@ pub struct DeviceBand {
     pub n_blocks: u32,
 }
 
+/// A check whose recurrence residual lies below this fraction of the true residual finds the
+/// f32 iterate at its floor: in exact arithmetic the two are equal, and once rounding parts
+/// them the true residual stays where it was (a 20-disk step at ε = 1e-4: 430 inner
+/// iterations with this rule, 720 when the floor needed three checks to be believed).
+const FLOOR_GAP: f64 = 1e-2;
+
 /// The most rows of a block band_solve.wgsl holds in workgroup memory (its ROWS): every block's
 /// (cpu::MAX_BLOCK).
 pub const BAND_ROWS: u32 = crate::cpu::MAX_BLOCK as u32;
@@ -275,14 +281,15 @@ impl Pcg {
                 (f64::INFINITY, f64::INFINITY)
             }
         };
-        // f32 stalls: stop when the true residual has not fallen by 1% over three checks and
-        // either is below 1e-2 or lies 1000× above the recurrence residual (the iterate's own
-        // f32 rounding: on a penalized A that floor can exceed 1e-2, and an early plateau of
-        // exact CG, where the two agree, must not be taken for it); else after a hundred.
-        let stalled = |best: f64, since: usize, recurrence: f64| (since >= 3 && (best < 1e-2 || recurrence < 1e-3 * best)) || since >= 100;
+        // f32 stalls: stop at the first check where the true residual lies 100× above the
+        // recurrence residual (the iterate's own f32 rounding, its floor: on a penalized A above
+        // 1e-2, and the checks after it find the same true residual; exact CG's plateaus keep
+        // the two together), or when the true residual has not fallen by 1% over three checks
+        // and is below 1e-2; else after a hundred.
+        let stalled = |rel: f64, best: f64, since: usize, recurrence: f64| recurrence < FLOOR_GAP * rel || (since >= 3 && best < 1e-2) || since >= 100;
         let (mut best, mut since_best) = (rel, 0);
         let mut first = self.expected.get().saturating_sub(check_every).max(check_every);
-        while rel > tol && iterations < max_iter && !stalled(best, since_best, recurrence) {
+        while rel > tol && iterations < max_iter && !stalled(rel, best, since_best, recurrence) {
             let batch = std::mem::replace(&mut first, check_every).min(max_iter - iterations).max(1);
             run_repeated(gpu, k, &[&self.iteration], batch);
             run(gpu, k, &[&self.check]);
