@@ -36,6 +36,19 @@ fn gpu_steps_match_the_cpu_reference() {
     }
 }
 
+/// At ε = 1e-8 the f32 copy of the cylinder's system no longer holds its penalty: the GPU step
+/// stops at its inner solve with the step, time, field and residual named (lavapipe: the first
+/// Schur direction's right-hand side is not finite), never with a wrong answer.
+#[test]
+fn a_penalty_beyond_f32_stops_the_gpu_step_with_a_clear_message() {
+    let Some(gpu) = gpu_or_skip() else { return };
+    let scene = pipeflow::bench::solver::obstacle_scene(24, 8, 1e-8).unwrap();
+    let err = format!("{:#}", compare(&scene, 1, gpu).expect_err("the f32 step at ε = 1e-8"));
+    eprintln!("{err}");
+    assert!(err.contains("step 1, t = ") && err.contains("stage solve, field velocity") && err.contains("true relative residual"), "{err}");
+    assert!(["not finite", "diverged", "stalled"].iter().any(|how| err.contains(how)), "{err}");
+}
+
 /// Flow starting in a plain channel, nothing penalized (no blocks for the preconditioner; the
 /// host export panicked on it): the GPU steps follow the CPU reference.
 #[test]

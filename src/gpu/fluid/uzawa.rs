@@ -25,7 +25,15 @@ impl GpuFluid {
         let s = &self.settings;
         let r = d.pcg_a.solve_device(&self.gpu, &self.kernels, s.inner_tol, s.inner_max_iter, s.check_every)?;
         report.inner_iterations += r.iterations;
-        if !r.true_relative_residual.is_finite() || r.true_relative_residual > 1e2 * s.inner_tol {
+        if !r.true_relative_residual.is_finite() {
+            // Before any iteration the right-hand side itself is not finite (what came before overflowed).
+            let how = match r.iterations {
+                0 => "was given a right-hand side that is not finite",
+                _ => "diverged",
+            };
+            bail!("step {}, t = {:.6e} s, stage solve, field velocity: the inner PCG ({what}) {how}: true relative residual {:.3e} after {} iterations (with a small penalty.epsilon the f32 copy of the system cannot hold it: raise the key or use --backend cpu)", self.step, self.t, r.true_relative_residual, r.iterations);
+        }
+        if r.true_relative_residual > 1e2 * s.inner_tol {
             bail!("step {}, t = {:.6e} s, stage solve, field velocity: the inner PCG ({what}) stalled at true relative residual {:.3e} after {} iterations", self.step, self.t, r.true_relative_residual, r.iterations);
         }
         Ok(())
