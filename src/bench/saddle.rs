@@ -532,13 +532,13 @@ pub fn saddle_rows(name: &str, scene: &Scene, gammas: &[f64]) -> Result<Vec<Sadd
             let r: Vec<f64> = whole(x).iter().zip(&rhs).map(|(kx, b)| b - kx).collect();
             [norm(&r[..nv]) / norm(&fv), norm(&r[nv..]) / norm(&g)]
         };
+        let converged = |x: &[f64]| block_residuals(x).iter().all(|&r| r <= TOLERANCE);
         // With γ > 0 block Jacobi no longer approximates A_γ (the inner counts): not run.
-        let m = (c == 0.0).then(|| minres(&whole, &block_diagonal, &rhs, TOLERANCE, &|x| block_residuals(x).iter().all(|&r| r <= TOLERANCE)));
+        let m = (c == 0.0).then(|| minres(&whole, &block_diagonal, &rhs, TOLERANCE, &converged));
         let (minres_preconditioned, minres_iterations, residual) = match &m {
             Some(m) => (m.preconditioned, m.converged, block_residuals(&m.x)),
             None => (None, None, [f64::NAN; 2]),
         };
-        let converged = |x: &[f64]| block_residuals(x).iter().all(|&r| r <= TOLERANCE);
         let minres_schur_block_iterations = schur_preconditioner.as_ref().and_then(|sp| minres(&whole, &|r| block_diagonal_with(sp, r), &rhs, TOLERANCE, &converged).converged);
         eprintln!("bench saddle: {name}, eps {:.0e}, gamma {c} gamma0: Uzawa {uzawa_iterations:?}, inner {inner:?}, Schur blocks {uzawa_schur_block_iterations:?} ({schur_blocks} blocks, diagonal mismatch {schur_diagonal_mismatch:.1e}), MINRES {minres_preconditioned:?} / {minres_iterations:?}, {residual:?}, with the Schur blocks {minres_schur_block_iterations:?} ({:.1} s)", scene.problem.epsilon, clock.elapsed().as_secs_f64());
         rows.push(SaddleRow {

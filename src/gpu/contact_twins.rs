@@ -24,17 +24,7 @@ pub fn scan_tile_sums(counts: &[u32], tile: usize) -> Vec<u32> {
 /// scan_tiles: each tile's exclusive sums from its offset (`tile_offsets`: the tile sums'
 /// exclusive scan, with the total after them), and the total after all.
 pub fn scan_tiles(counts: &[u32], tile: usize, tile_offsets: &[u32]) -> Vec<u32> {
-    let mut out: Vec<u32> = counts
-        .chunks(tile)
-        .zip(tile_offsets)
-        .flat_map(|(c, &start)| {
-            c.iter().scan(start, |run, &x| {
-                let at = *run;
-                *run += x;
-                Some(at)
-            })
-        })
-        .collect();
+    let mut out: Vec<u32> = counts.chunks(tile).zip(tile_offsets).flat_map(|(c, &start)| exclusive_scan(c)[..c.len()].iter().map(|x| x + start).collect::<Vec<_>>()).collect();
     out.push(tile_offsets[counts.len().div_ceil(tile)]);
     out
 }
