@@ -10,8 +10,8 @@ use pipeflow::cpu::CpuFluid;
 use pipeflow::fem::Space;
 use pipeflow::gpu::kernels::Dispatch;
 use pipeflow::gpu::locate::MeshTables;
-use pipeflow::gpu::pcg::{reduction_slices, DeviceCsr, Dims, Op, Pcg, Red};
-use pipeflow::gpu::twins;
+use pipeflow::gpu::pcg::{reduction_slices, DeviceCsr, Dims, Gate, Op, Pcg, Red};
+use pipeflow::gpu::twins::{self, slot};
 use pipeflow::gpu::{Gpu, Kernels};
 use pipeflow::mesh::{channel, PointLocator};
 use pipeflow::scene::Scene;
@@ -207,6 +207,58 @@ fn cg_scalar_kernels_match_their_twins() {
     }
 }
 
+/// The gate's kernels against their twins: opening restores the counts and the state, and a
+/// check counts its iterations, keeps the best residual, and closes the gate (zero counts) on
+/// convergence, at the f32 floor, on a stall and on overflow, but not on a plateau where the
+/// recurrence residual follows the true one, and does nothing once closed.
+#[test]
+fn cg_gate_kernels_match_their_twins() {
+    let Some((gpu, k)) = device() else { return };
+    let full: Vec<u32> = (1..=12).collect();
+    let scalars = |true_rr: f32, recurrence_rr: f32, best: f32, since: f32, done: f32| {
+        let mut s = vec![0.0f32; slot::PCG_COUNT];
+        (s[slot::TRUE_RR], s[slot::BB], s[slot::RECURRENCE_RR], s[slot::TOL_RR]) = (true_rr, 4.0, recurrence_rr, 4e-6);
+        (s[slot::BEST_RR], s[slot::SINCE_BEST], s[slot::DONE], s[slot::ITERATIONS]) = (best, since, done, 6.0);
+        s
+    };
+    let cases = [
+        ("falling", scalars(4e-2, 4e-2, 0.5, 3.0, 0.0)),
+        ("converged", scalars(8e-6, 8e-6, 0.5, 3.0, 0.0)),
+        ("at the f32 floor", scalars(4e-2, 1e-7, 0.5, 3.0, 0.0)),
+        ("stalled below 1e-2", scalars(2e-4, 1e-6, 5.01e-5, 27.0, 0.0)),
+        ("an exact plateau below 1e-2", scalars(2e-4, 2e-4, 5.01e-5, 27.0, 0.0)),
+        ("stalled above 1e-2", scalars(0.4, 0.4, 0.1, 997.0, 0.0)),
+        ("overflowed", scalars(f32::INFINITY, 1.0, 0.5, 0.0, 0.0)),
+        ("closed before", scalars(4e-2, 1e-7, 0.5, 3.0, 1.0)),
+        ("the first check", scalars(4e-2, 4e-2, -1.0, 0.0, 0.0)),
+    ];
+    let mut closed = 0;
+    for (what, s0) in cases {
+        for (entry, every) in [("cg_check", 3u32), ("cg_check", 0), ("cg_open", 0)] {
+            let (sb, args) = (gpu.upload("scalars", &s0).unwrap(), gpu.upload("args", &full).unwrap());
+            let u = gpu.uniform("gate", &Gate { every, words: full.len() as u32, pad: [0; 2] });
+            let counts = gpu.upload("counts", &full).unwrap();
+            let mut binds = vec![(0, &sb), (1, &u), (2, &args)];
+            if entry == "cg_open" {
+                binds.push((3, &counts));
+            }
+            run(&gpu, &k, &[Dispatch { entry, bind: k.bind(&gpu, entry, &binds), groups: (1, 1) }]);
+            let (got_s, got_args): (Vec<f32>, Vec<u32>) = (gpu.read(&sb, slot::PCG_COUNT).unwrap(), gpu.read(&args, full.len()).unwrap());
+            let (mut twin_s, mut twin_args) = (s0.clone(), full.clone());
+            match entry {
+                "cg_open" => twins::cg_open(&mut twin_s, &mut twin_args, &full),
+                _ => twins::cg_check(&mut twin_s, every, &mut twin_args),
+            }
+            assert_eq!(got_s, twin_s, "{entry} (every {every}), {what}");
+            assert_eq!(got_args, twin_args, "{entry} (every {every}), {what}");
+            closed += (entry == "cg_check" && got_args[0] == 0 && s0[slot::DONE] == 0.0) as usize;
+        }
+    }
+    // Convergence, the floor and overflow close the gate at either interval, the two stalls
+    // only with the 3 iterations that complete their counts.
+    assert_eq!(closed, 5 + 3, "checks that closed the gate");
+}
+
 #[test]
 fn characteristics_match_their_twin_and_the_exact_feet() {
     let Some((gpu, k)) = device() else { return };
@@ -286,7 +338,7 @@ fn device_pcg_solves_the_penalized_velocity_block() {
     let a = DeviceCsr::upload(&gpu, &row_ptr, &col_idx, &values).unwrap();
     let pcg = Pcg::new(&gpu, &k, &a, &inv_diag).unwrap();
     let b32: Vec<f32> = b.iter().map(|v| *v as f32).collect();
-    let (x, report) = pcg.solve(&gpu, &k, &b32, &vec![0.0; n], 1e-5, 20_000, 25).unwrap();
+    let (x, report) = pcg.solve(&gpu, &k, &b32, &vec![0.0; n], 1e-6, 20_000, 25).unwrap();
     assert!(report.converged, "{report:?}");
     let err: f64 = x.iter().zip(&x_true).map(|(a, b)| (*a as f64 - b).powi(2)).sum::<f64>().sqrt() / x_true.iter().map(|v| v * v).sum::<f64>().sqrt();
     assert!(err < 1e-3, "relative error {err:.2e} after {} iterations", report.iterations);
@@ -295,8 +347,9 @@ fn device_pcg_solves_the_penalized_velocity_block() {
 
 /// On a stiff particle block (ε = 1e-5) the f32 iterate's own rounding leaves a true residual
 /// near 0.1 while the recurrence residual falls to 1e-12: the solve must stop at that stall,
-/// at the first check that finds it (measured: 10 iterations, checks every 10; 40 when the
-/// stall needed three checks, a thousand when only a stall below 1e-2 was believed).
+/// at the first device check that finds it (measured: 10 iterations with checks every 2, 9
+/// every 3 and 10 every 10; 40 when the stall needed three checks, a thousand when only a
+/// stall below 1e-2 was believed).
 #[test]
 fn device_pcg_stops_at_the_f32_floor_of_a_stiff_block() {
     let Some((gpu, k)) = device() else { return };

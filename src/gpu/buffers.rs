@@ -88,6 +88,16 @@ impl Gpu {
         Ok(buffer)
     }
 
+    /// A buffer of dispatch counts the device may rewrite and dispatch_workgroups_indirect reads
+    /// (STORAGE | INDIRECT; never from the step pool, whose buffers lack INDIRECT).
+    pub fn upload_indirect(&self, label: &str, counts: &[u32]) -> Result<wgpu::Buffer> {
+        let bytes: &[u8] = bytemuck::cast_slice(counts);
+        self.check_size(label, bytes.len() as u64)?;
+        let buffer = self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents: bytes, usage: STORAGE | wgpu::BufferUsages::INDIRECT });
+        self.note_allocation(buffer.size());
+        Ok(buffer)
+    }
+
     /// A new buffer with `source`'s contents, copied on the device.
     pub fn duplicate(&self, label: &str, source: &wgpu::Buffer) -> Result<wgpu::Buffer> {
         let copy = self.zeros(label, source.size())?;

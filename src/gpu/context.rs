@@ -59,8 +59,13 @@ fn is_hardware(info: &wgpu::AdapterInfo) -> bool {
 }
 
 fn instance() -> wgpu::Instance {
-    // `with_env` applies WGPU_BACKEND (and the debug flags) to the default descriptor.
-    wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle().with_env())
+    // wgpu checks every indirect dispatch's counts with a dispatch of its own; the only ones
+    // here are the PCG gate's (pcg.rs), which are Kernels::groups' counts or zeros, so that
+    // check would double each gated dispatch for nothing. `with_env` then applies WGPU_BACKEND
+    // and the debug flags (WGPU_VALIDATION_INDIRECT_CALL=1 turns the check back on).
+    let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+    desc.flags.remove(wgpu::InstanceFlags::VALIDATION_INDIRECT_CALL);
+    wgpu::Instance::new(desc.with_env())
 }
 
 /// Every adapter this build can see, in the order wgpu reports them.
@@ -111,6 +116,9 @@ impl Gpu {
             bail!("no adapter fits: wanted {wanted}; found {list}. Use --backend cpu, or unset WGPU_BACKEND/WGPU_ADAPTER_NAME");
         };
         let summary = summarize(adapter);
+        if !adapter.get_downlevel_capabilities().flags.contains(wgpu::DownlevelFlags::INDIRECT_EXECUTION) {
+            bail!("`{}` ({}) cannot dispatch from counts the device wrote (INDIRECT_EXECUTION), which the device PCG's stop needs; use another adapter (WGPU_BACKEND=vulkan) or --backend cpu", summary.name, summary.backend);
+        }
         let limits = adapter.limits();
         let desc = wgpu::DeviceDescriptor {
             label: Some("pipeflow"),

@@ -12,7 +12,7 @@ pub const SHADERS: [(&str, &str, &[&str]); 18] = [
     ("blas", include_str!("../../shaders/blas.wgsl"), &["axpy_scalar", "xpay_scalar", "mul", "copy"]),
     ("reduce", include_str!("../../shaders/reduce.wgsl"), &["dot_partial", "reduce_partials", "max_partial", "reduce_max"]),
     ("scan", include_str!("../../shaders/scan.wgsl"), &["exclusive_scan", "scan_tile_sums", "scan_tiles"]),
-    ("pcg", include_str!("../../shaders/pcg.wgsl"), &["cg_alpha", "cg_beta"]),
+    ("pcg", include_str!("../../shaders/pcg.wgsl"), &["cg_alpha", "cg_beta", "cg_open", "cg_check"]),
     ("characteristics", include_str!("../../shaders/characteristics.wgsl"), &["trace_feet"]),
     ("precond", include_str!("../../shaders/precond.wgsl"), &["block_jacobi"]),
     ("band_solve", include_str!("../../shaders/band_solve.wgsl"), &["block_band_solve"]),
@@ -119,5 +119,12 @@ impl Dispatch {
         pass.set_pipeline(kernels.pipeline(self.entry));
         pass.set_bind_group(0, &self.bind, &[]);
         pass.dispatch_workgroups(self.groups.0, self.groups.1, 1);
+    }
+
+    /// The same with its workgroup counts read by the device from `args` at byte `offset`.
+    pub fn record_indirect(&self, kernels: &Kernels, pass: &mut wgpu::ComputePass, args: &wgpu::Buffer, offset: u64) {
+        pass.set_pipeline(kernels.pipeline(self.entry));
+        pass.set_bind_group(0, &self.bind, &[]);
+        pass.dispatch_workgroups_indirect(args, offset);
     }
 }

@@ -1,14 +1,21 @@
 //! Preconditioned conjugate gradients on the device for an SPD CSR matrix, in f32. Every
-//! iteration's scalars stay on the device (pcg.wgsl); `check_every` iterations are recorded into
-//! one command buffer, and only then is the true residual ‖b − A x‖ computed and read back (in
-//! f32 the recurrence residual keeps falling after the true one stalls, DESIGN.md §3).
+//! iteration's scalars stay on the device (pcg.wgsl), and so does the stop: every
+//! CHECK_INTERVAL iterations the true residual ‖b − A x‖ is computed (in f32 the recurrence
+//! residual keeps falling after the true one stalls, DESIGN.md §3), and once the solve has
+//! converged or stalled `cg_check` gives every later dispatch of the solve zero workgroups.
+//! Batches of iterations are recorded into one command buffer each, and only the gate's state
+//! is read back after a batch.
 
 use super::kernels::{Dispatch, Kernels};
 use super::multigrid::DeviceHierarchy;
-use super::ops::{run, run_repeated, Ops};
+use super::ops::Ops;
 use super::twins::{slot, BlockTables};
 use super::Gpu;
 use anyhow::Result;
+
+/// Iterations between two device checks of the true residual: a check costs a product with A
+/// and two dot products, and a solve runs at most this many iterations past its tolerance.
+pub const CHECK_INTERVAL: usize = 2;
 
 /// Uniform of spmv.wgsl: the item count.
 #[repr(C)]
@@ -85,12 +92,6 @@ pub struct DeviceBand {
     pub by_row: wgpu::Buffer,
     pub n_blocks: u32,
 }
-
-/// A check whose recurrence residual lies below this fraction of the true residual finds the
-/// f32 iterate at its floor: in exact arithmetic the two are equal, and once rounding parts
-/// them the true residual stays where it was (a 20-disk step at ε = 1e-4: 430 inner
-/// iterations with this rule, 720 when the floor needed three checks to be believed).
-const FLOOR_GAP: f64 = 1e-2;
 
 /// The most rows of a block band_solve.wgsl holds in workgroup memory (its ROWS): every block's
 /// (cpu::MAX_BLOCK).
@@ -186,15 +187,32 @@ pub struct Pcg {
     /// 1 / diag(A), the point-Jacobi part of the preconditioner.
     pub inv_diag: wgpu::Buffer,
     scalars: wgpu::Buffer,
-    /// Where the convergence scalars come back, reused by every check.
+    /// Where the gate's state comes back, reused by every read-back.
     staging: wgpu::Buffer,
+    /// The gate's opening, the initial residual and direction, and the check at 0 iterations.
     setup: Vec<Dispatch>,
     iteration: Vec<Dispatch>,
     check: Vec<Dispatch>,
-    /// Iterations of the last converged solve: the next one runs nearly that many before its
-    /// first check (the Uzawa iteration's solves of one matrix take about the same count each,
-    /// and a check is a read-back that drains the queue).
+    /// cg_check after CHECK_INTERVAL iterations (never gated: it closes the gate).
+    close: Dispatch,
+    /// The workgroup counts of `iteration` and then `check`, three words each, which the
+    /// device reads for every gated dispatch (STORAGE | INDIRECT).
+    args: wgpu::Buffer,
+    /// Iterations of the last converged solve: the next one records a little more than that
+    /// before its first read-back (the Uzawa iteration's solves of one matrix take about the
+    /// same count each, and a read-back drains the queue).
     expected: std::cell::Cell<usize>,
+}
+
+/// Uniform of pcg.wgsl's gate kernels.
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Gate {
+    /// Iterations since the last check (0 at the check before the first).
+    pub every: u32,
+    /// Words of the indirect counts, three per gated dispatch.
+    pub words: u32,
+    pub pad: [u32; 2],
 }
 
 impl Pcg {
@@ -231,15 +249,10 @@ impl Pcg {
         let bytes = 4 * n as u64;
         let vec = |name: &str| gpu.zeros(name, bytes);
         let (b, x, r, z, p, ap, t) = (vec("b")?, vec("x")?, vec("r")?, vec("z")?, vec("p")?, vec("ap")?, vec("true residual")?);
-        let scalars = gpu.zeros("cg scalars", 4 * slot::COUNT as u64)?;
+        let scalars = gpu.zeros("cg scalars", 4 * slot::PCG_COUNT as u64)?;
         let (_, m) = reduction_slices(n);
         let partials = gpu.zeros("partials", 4 * m as u64)?;
         let o = Ops { gpu, k, scalars: &scalars, partials: &partials };
-        let mut setup = vec![o.residual(a, &x, &b, &r)];
-        setup.extend(precondition(&o, &d, &r, &z));
-        setup.push(o.copy(n, &z, &p));
-        setup.extend(o.dot(n, &r, &z, slot::RZ));
-        setup.extend(o.dot(n, &b, &b, slot::BB));
         let mut iteration = vec![o.spmv(a, &p, &ap)];
         iteration.extend(o.dot(n, &p, &ap, slot::PAP));
         iteration.push(o.scalar("cg_alpha"));
@@ -252,11 +265,30 @@ impl Pcg {
         let mut check = vec![o.residual(a, &x, &b, &t)];
         check.extend(o.dot(n, &t, &t, slot::TRUE_RR));
         check.extend(o.dot(n, &r, &r, slot::RECURRENCE_RR));
-        let staging = gpu.staging(4 * slot::COUNT as u64);
-        Ok(Pcg { n, b, x, inv_diag: d, scalars, staging, setup, iteration, check, expected: Default::default() })
+        let counts: Vec<u32> = iteration.iter().chain(&check).flat_map(|d| [d.groups.0, d.groups.1, 1]).collect();
+        let args = gpu.upload_indirect("pcg gate", &counts)?;
+        let full = gpu.upload("pcg gate counts", &counts)?;
+        let gate = |every: usize, entry: &'static str, with_counts: bool| {
+            let u = gpu.uniform("pcg gate", &Gate { every: every as u32, words: counts.len() as u32, pad: [0; 2] });
+            let mut binds = vec![(0, &scalars), (1, &u), (2, &args)];
+            if with_counts {
+                binds.push((3, &full));
+            }
+            Dispatch { entry, bind: k.bind(gpu, entry, &binds), groups: (1, 1) }
+        };
+        let mut setup = vec![gate(0, "cg_open", true), o.residual(a, &x, &b, &r)];
+        setup.extend(precondition(&o, &d, &r, &z));
+        setup.push(o.copy(n, &z, &p));
+        setup.extend(o.dot(n, &r, &z, slot::RZ));
+        setup.extend(o.dot(n, &b, &b, slot::BB));
+        setup.extend(check.iter().cloned());
+        setup.push(gate(0, "cg_check", false));
+        let close = gate(CHECK_INTERVAL, "cg_check", false);
+        let staging = gpu.staging(4 * slot::PCG_COUNT as u64);
+        Ok(Pcg { n, b, x, inv_diag: d, scalars, staging, setup, iteration, check, close, args, expected: Default::default() })
     }
 
-    /// Solves A x = b from x0, checking the true residual every `check_every` iterations.
+    /// Solves A x = b from x0, reading the gate back every `check_every` iterations.
     pub fn solve(&self, gpu: &Gpu, k: &Kernels, b: &[f32], x0: &[f32], tol: f64, max_iter: usize, check_every: usize) -> Result<(Vec<f32>, PcgReport)> {
         gpu.queue.write_buffer(&self.b, 0, bytemuck::cast_slice(b));
         gpu.queue.write_buffer(&self.x, 0, bytemuck::cast_slice(x0));
@@ -265,66 +297,83 @@ impl Pcg {
     }
 
     /// The same on the device: `b` and the initial `x` are already in `self.b` and `self.x`
-    /// (filled by earlier commands); only the residual scalars are read back.
+    /// (filled by earlier commands). The device stops the solve (pcg.wgsl's cg_check) at the
+    /// first check, every CHECK_INTERVAL iterations, where the true residual is below `tol`;
+    /// where it lies 100× above the recurrence residual (the iterate's own f32 rounding, its
+    /// floor: on a penalized A above 1e-2, and later checks find the same true residual; exact
+    /// CG's plateaus keep the two together); where it lies 10× above it and has not fallen by
+    /// 1% in 30 iterations below 1e-2; where it has not fallen in 1,000 at all; or where it is
+    /// not finite. The host records batches of iterations (the first a little longer than the
+    /// last converged solve, then `check_every`), up to `max_iter` (at least one block), and
+    /// reads the gate's state after each.
     pub fn solve_device(&self, gpu: &Gpu, k: &Kernels, tol: f64, max_iter: usize, check_every: usize) -> Result<PcgReport> {
-        let mut iterations = 0;
-        // After a converged solve the first batch follows the setup unchecked: the initial
-        // residual's read-back would only say it is not yet small (a zero right-hand side stays
-        // zero, CG's scalars guard their divisions).
-        let (mut rel, mut recurrence) = match self.expected.get() {
-            0 => {
-                run(gpu, k, &[&self.setup, &self.check]);
-                self.relative_residuals(gpu)?
+        let tol_rr = (tol * tol) as f32;
+        gpu.queue.write_buffer(&self.scalars, (4 * slot::TOL_RR) as u64, bytemuck::bytes_of(&tol_rr));
+        let max_blocks = (max_iter / CHECK_INTERVAL).max(1);
+        let blocks_of = |iterations: usize| iterations.div_ceil(CHECK_INTERVAL).max(1);
+        let expected = self.expected.get();
+        let mut batch = match expected {
+            0 => blocks_of(check_every),
+            e => blocks_of(e + e / 4 + CHECK_INTERVAL),
+        }
+        .min(max_blocks);
+        let mut blocks = 0;
+        let mut first = true;
+        let s = loop {
+            self.record(gpu, k, std::mem::take(&mut first), batch);
+            blocks += batch;
+            let s: Vec<f32> = gpu.read_via(&self.staging, &self.scalars, slot::PCG_COUNT)?;
+            if s[slot::DONE] != 0.0 || blocks >= max_blocks {
+                break s;
             }
-            _ => {
-                run(gpu, k, &[&self.setup]);
-                (f64::INFINITY, f64::INFINITY)
-            }
+            batch = blocks_of(check_every).min(max_blocks - blocks);
         };
-        // f32 stalls: stop at the first check where the true residual lies 100× above the
-        // recurrence residual (the iterate's own f32 rounding, its floor: on a penalized A above
-        // 1e-2, and the checks after it find the same true residual; exact CG's plateaus keep
-        // the two together), or when the true residual has not fallen by 1% over three checks
-        // and is below 1e-2; else after a hundred.
-        let stalled = |rel: f64, best: f64, since: usize, recurrence: f64| recurrence < FLOOR_GAP * rel || (since >= 3 && best < 1e-2) || since >= 100;
-        let (mut best, mut since_best) = (rel, 0);
-        let mut first = self.expected.get().saturating_sub(check_every).max(check_every);
-        while rel > tol && iterations < max_iter && !stalled(rel, best, since_best, recurrence) {
-            let batch = std::mem::replace(&mut first, check_every).min(max_iter - iterations).max(1);
-            run_repeated(gpu, k, &[&self.iteration], batch);
-            run(gpu, k, &[&self.check]);
-            iterations += batch;
-            (rel, recurrence) = self.relative_residuals(gpu)?;
-            if !rel.is_finite() {
-                break;
-            }
-            if rel < 0.99 * best {
-                (best, since_best) = (rel, 0);
-            } else {
-                since_best += 1;
-            }
+        let bb = if s[slot::BB] > 0.0 { s[slot::BB] as f64 } else { 1.0 };
+        let report = PcgReport { iterations: s[slot::ITERATIONS] as usize, true_relative_residual: (s[slot::TRUE_RR] as f64 / bb).sqrt(), converged: s[slot::CONVERGED] != 0.0 };
+        if report.converged {
+            self.expected.set(report.iterations);
         }
-        if rel <= tol {
-            self.expected.set(iterations);
-        }
-        Ok(PcgReport { iterations, true_relative_residual: rel, converged: rel <= tol })
+        Ok(report)
+    }
+
+    /// One command buffer: the setup where `opening`, then `blocks` gated blocks of
+    /// CHECK_INTERVAL iterations and a check each.
+    fn record(&self, gpu: &Gpu, k: &Kernels, opening: bool, blocks: usize) {
+        gpu.submit(|enc| {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            if opening {
+                self.setup.iter().for_each(|d| d.record(k, &mut pass));
+            }
+            let checked = self.iteration.len();
+            for _ in 0..blocks {
+                for _ in 0..CHECK_INTERVAL {
+                    self.iteration.iter().enumerate().for_each(|(j, d)| d.record_indirect(k, &mut pass, &self.args, 12 * j as u64));
+                }
+                self.check.iter().enumerate().for_each(|(j, d)| d.record_indirect(k, &mut pass, &self.args, 12 * (checked + j) as u64));
+                self.close.record(k, &mut pass);
+            }
+        });
     }
 
     /// One iteration's dispatches (for `bench`; the iterate is whatever b and x hold).
     pub fn iteration(&self) -> &[Dispatch] {
         &self.iteration
     }
-
-    /// The true and the recurrence residual at the last check, relative to ‖b‖.
-    fn relative_residuals(&self, gpu: &Gpu) -> Result<(f64, f64)> {
-        let s: Vec<f32> = gpu.read_via(&self.staging, &self.scalars, slot::COUNT)?;
-        let bb = if s[slot::BB] > 0.0 { s[slot::BB] as f64 } else { 1.0 };
-        Ok(((s[slot::TRUE_RR] as f64 / bb).sqrt(), (s[slot::RECURRENCE_RR] as f64 / bb).sqrt()))
-    }
 }
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn the_gates_stall_rule_is_its_twins() {
+        let source = include_str!("../../shaders/pcg.wgsl");
+        use crate::gpu::twins::{FLOOR_GAP2, GIVE_UP_ITERATIONS, STALL_GAP2, STALL_ITERATIONS};
+        for (name, value) in [("FLOOR_GAP2", FLOOR_GAP2), ("STALL_GAP2", STALL_GAP2), ("STALL", STALL_ITERATIONS), ("GIVE_UP", GIVE_UP_ITERATIONS)] {
+            let line = source.lines().find(|l| l.starts_with(&format!("const {name}: f32 = "))).unwrap_or_else(|| panic!("pcg.wgsl has no {name}"));
+            let wgsl: f32 = line.trim_end_matches(';').rsplit(' ').next().unwrap().parse().unwrap();
+            assert_eq!(wgsl, value, "{name}");
+        }
+    }
+
     #[test]
     fn band_rows_is_the_kernels_vector_length() {
         let source = include_str!("../../shaders/band_solve.wgsl");

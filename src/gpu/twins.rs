@@ -108,6 +108,15 @@ pub mod slot {
     /// PCG only: the recurrence residual r·r at a convergence check.
     pub const RECURRENCE_RR: usize = 7;
     pub const COUNT: usize = 8;
+    /// PCG's gate (pcg.wgsl): tol², done, iterations, best true r·r, iterations since it,
+    /// converged; a PCG's scalars hold PCG_COUNT.
+    pub const TOL_RR: usize = 8;
+    pub const DONE: usize = 9;
+    pub const ITERATIONS: usize = 10;
+    pub const BEST_RR: usize = 11;
+    pub const SINCE_BEST: usize = 12;
+    pub const CONVERGED: usize = 13;
+    pub const PCG_COUNT: usize = 14;
 }
 
 pub fn cg_alpha(s: &mut [f32]) {
@@ -119,6 +128,43 @@ pub fn cg_beta(s: &mut [f32]) {
     let d = s[slot::RZ];
     s[slot::BETA] = if d != 0.0 { s[slot::RZ_NEW] / d } else { 0.0 };
     s[slot::RZ] = s[slot::RZ_NEW];
+}
+
+/// pcg.wgsl's stall rule: the f32 floor's squared gap, the squared gap of a stall, and
+/// iterations without a 1% fall.
+pub const FLOOR_GAP2: f32 = 1e-4;
+pub const STALL_GAP2: f32 = 1e-2;
+pub const STALL_ITERATIONS: f32 = 30.0;
+pub const GIVE_UP_ITERATIONS: f32 = 1000.0;
+
+pub fn cg_open(s: &mut [f32], args: &mut [u32], full: &[u32]) {
+    args.copy_from_slice(full);
+    s[slot::DONE] = 0.0;
+    s[slot::ITERATIONS] = 0.0;
+    s[slot::BEST_RR] = -1.0;
+    s[slot::SINCE_BEST] = 0.0;
+    s[slot::CONVERGED] = 0.0;
+}
+
+pub fn cg_check(s: &mut [f32], every: u32, args: &mut [u32]) {
+    if s[slot::DONE] != 0.0 {
+        return;
+    }
+    let bb = if s[slot::BB] > 0.0 { s[slot::BB] } else { 1.0 };
+    let (rel2, rec2) = (s[slot::TRUE_RR] / bb, s[slot::RECURRENCE_RR] / bb);
+    let improved = s[slot::BEST_RR] < 0.0 || rel2 < 0.9801 * s[slot::BEST_RR];
+    let since = if improved { 0.0 } else { s[slot::SINCE_BEST] + every as f32 };
+    let best = if improved { rel2 } else { s[slot::BEST_RR] };
+    let converged = rel2 <= s[slot::TOL_RR];
+    let stop = converged || !rel2.is_finite() || rec2 < FLOOR_GAP2 * rel2 || (since >= STALL_ITERATIONS && best < 1e-4 && rec2 < STALL_GAP2 * rel2) || since >= GIVE_UP_ITERATIONS;
+    s[slot::ITERATIONS] += every as f32;
+    s[slot::BEST_RR] = best;
+    s[slot::SINCE_BEST] = since;
+    s[slot::CONVERGED] = if converged { 1.0 } else { 0.0 };
+    s[slot::DONE] = if stop { 1.0 } else { 0.0 };
+    if stop {
+        args.fill(0);
+    }
 }
 
 struct Loc {
