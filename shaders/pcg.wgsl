@@ -35,9 +35,11 @@ struct Gate {
 @group(0) @binding(3) var<storage, read> full: array<u32>;
 
 // The stall rule (pcg::Pcg::solve_device), in squares: a recurrence residual below
-// FLOOR_GAP times the true one is the f32 floor, and so is one below STALL_GAP times it where
-// the true one, below 1e-2, has not fallen by 1% in STALL iterations; none falls in GIVE_UP.
+// FLOOR_GAP times the true one is the f32 floor from FLOOR_AFTER iterations on, and so is one
+// below STALL_GAP times it where the true one, below 1e-2, has not fallen by 1% in STALL
+// iterations; none falls in GIVE_UP.
 const FLOOR_GAP2: f32 = 1e-4;
+const FLOOR_AFTER: f32 = 10.0;
 const STALL_GAP2: f32 = 1e-2;
 const STALL: f32 = 30.0;
 const GIVE_UP: f32 = 1000.0;
@@ -74,13 +76,14 @@ fn cg_check(@builtin(local_invocation_index) lane: u32) {
     let since = select(s[12] + f32(gate.every), 0.0, improved);
     let best = select(s[11], rel2, improved);
     let converged = rel2 <= s[8];
-    let stop = converged || not_finite(rel2) || rec2 < FLOOR_GAP2 * rel2 || (since >= STALL && best < 1e-4 && rec2 < STALL_GAP2 * rel2) || since >= GIVE_UP;
+    let iterations = s[10] + f32(gate.every);
+    let stop = converged || not_finite(rel2) || (rec2 < FLOOR_GAP2 * rel2 && iterations >= FLOOR_AFTER) || (since >= STALL && best < 1e-4 && rec2 < STALL_GAP2 * rel2) || since >= GIVE_UP;
     storageBarrier();
     if done {
         return;
     }
     if lane == 0u {
-        s[10] = s[10] + f32(gate.every);
+        s[10] = iterations;
         s[11] = best;
         s[12] = since;
         s[13] = select(0.0, 1.0, converged);

@@ -218,7 +218,7 @@ fn cg_gate_kernels_match_their_twins() {
     let scalars = |true_rr: f32, recurrence_rr: f32, best: f32, since: f32, done: f32| {
         let mut s = vec![0.0f32; slot::PCG_COUNT];
         (s[slot::TRUE_RR], s[slot::BB], s[slot::RECURRENCE_RR], s[slot::TOL_RR]) = (true_rr, 4.0, recurrence_rr, 4e-6);
-        (s[slot::BEST_RR], s[slot::SINCE_BEST], s[slot::DONE], s[slot::ITERATIONS]) = (best, since, done, 6.0);
+        (s[slot::BEST_RR], s[slot::SINCE_BEST], s[slot::DONE], s[slot::ITERATIONS]) = (best, since, done, 8.0);
         s
     };
     let cases = [
@@ -254,9 +254,9 @@ fn cg_gate_kernels_match_their_twins() {
             closed += (entry == "cg_check" && got_args[0] == 0 && s0[slot::DONE] == 0.0) as usize;
         }
     }
-    // Convergence, the floor and overflow close the gate at either interval, the two stalls
-    // only with the 3 iterations that complete their counts.
-    assert_eq!(closed, 5 + 3, "checks that closed the gate");
+    // Convergence and overflow close the gate at either interval; the floor (believed from 10
+    // iterations on) and the two stalls only with the 3 iterations that complete their counts.
+    assert_eq!(closed, 5 + 2, "checks that closed the gate");
 }
 
 #[test]
@@ -347,9 +347,8 @@ fn device_pcg_solves_the_penalized_velocity_block() {
 
 /// On a stiff particle block (ε = 1e-5) the f32 iterate's own rounding leaves a true residual
 /// near 0.1 while the recurrence residual falls to 1e-12: the solve must stop at that stall,
-/// at the first device check that finds it (measured: 10 iterations with checks every 2, 9
-/// every 3 and 10 every 10; 40 when the stall needed three checks, a thousand when only a
-/// stall below 1e-2 was believed).
+/// at the first device check that finds it (measured: 10 iterations; 40 when the stall needed
+/// three checks, a thousand when only a stall below 1e-2 was believed).
 #[test]
 fn device_pcg_stops_at_the_f32_floor_of_a_stiff_block() {
     let Some((gpu, k)) = device() else { return };

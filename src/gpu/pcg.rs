@@ -13,9 +13,12 @@ use super::twins::{slot, BlockTables};
 use super::Gpu;
 use anyhow::Result;
 
-/// Iterations between two device checks of the true residual: a check costs a product with A
-/// and two dot products, and a solve runs at most this many iterations past its tolerance.
-pub const CHECK_INTERVAL: usize = 2;
+/// Iterations between two device checks of the true residual. A check every 2 iterations cut
+/// the inner count by a quarter to a half (pipe-100's step 350 → 264), but the solves then
+/// stopped at their 1e-3 where every 10 ran past it, and the f64 refinement of the stability
+/// bench's box stalled at 8.7e-7 for the weaker corrections; at 10 its histories are the old
+/// ones to the last digit.
+pub const CHECK_INTERVAL: usize = 10;
 
 /// Uniform of spmv.wgsl: the item count.
 #[repr(C)]
@@ -198,8 +201,8 @@ pub struct Pcg {
     /// The workgroup counts of `iteration` and then `check`, three words each, which the
     /// device reads for every gated dispatch (STORAGE | INDIRECT).
     args: wgpu::Buffer,
-    /// Iterations of the last converged solve: the next one records a little more than that
-    /// before its first read-back (the Uzawa iteration's solves of one matrix take about the
+    /// Iterations of the last converged solve: the next one records that many before its
+    /// first read-back (the Uzawa iteration's solves of one matrix take about the
     /// same count each, and a read-back drains the queue).
     expected: std::cell::Cell<usize>,
 }
@@ -299,12 +302,14 @@ impl Pcg {
     /// The same on the device: `b` and the initial `x` are already in `self.b` and `self.x`
     /// (filled by earlier commands). The device stops the solve (pcg.wgsl's cg_check) at the
     /// first check, every CHECK_INTERVAL iterations, where the true residual is below `tol`;
-    /// where it lies 100× above the recurrence residual (the iterate's own f32 rounding, its
-    /// floor: on a penalized A above 1e-2, and later checks find the same true residual; exact
-    /// CG's plateaus keep the two together); where it lies 10× above it and has not fallen by
+    /// where, from 10 iterations on, it lies 100× above the recurrence residual (the f32
+    /// rounding of the iterate and of b − A x, their floor: on a penalized A above 1e-2, and
+    /// later checks find the same true residual; exact CG's plateaus keep the two together;
+    /// believed after 2 iterations, it stopped solves whose iterate was still improving, which
+    /// the f64 refinement saw); where it lies 10× above it and has not fallen by
     /// 1% in 30 iterations below 1e-2; where it has not fallen in 1,000 at all; or where it is
-    /// not finite. The host records batches of iterations (the first a little longer than the
-    /// last converged solve, then `check_every`), up to `max_iter` (at least one block), and
+    /// not finite. The host records batches of iterations (the first as long as the last
+    /// converged solve, then `check_every`), up to `max_iter` (at least one block), and
     /// reads the gate's state after each.
     pub fn solve_device(&self, gpu: &Gpu, k: &Kernels, tol: f64, max_iter: usize, check_every: usize) -> Result<PcgReport> {
         let tol_rr = (tol * tol) as f32;
@@ -312,11 +317,7 @@ impl Pcg {
         let max_blocks = (max_iter / CHECK_INTERVAL).max(1);
         let blocks_of = |iterations: usize| iterations.div_ceil(CHECK_INTERVAL).max(1);
         let expected = self.expected.get();
-        let mut batch = match expected {
-            0 => blocks_of(check_every),
-            e => blocks_of(e + e / 4 + CHECK_INTERVAL),
-        }
-        .min(max_blocks);
+        let mut batch = blocks_of(if expected > 0 { expected } else { check_every }).min(max_blocks);
         let mut blocks = 0;
         let mut first = true;
         let s = loop {
@@ -366,8 +367,8 @@ mod tests {
     #[test]
     fn the_gates_stall_rule_is_its_twins() {
         let source = include_str!("../../shaders/pcg.wgsl");
-        use crate::gpu::twins::{FLOOR_GAP2, GIVE_UP_ITERATIONS, STALL_GAP2, STALL_ITERATIONS};
-        for (name, value) in [("FLOOR_GAP2", FLOOR_GAP2), ("STALL_GAP2", STALL_GAP2), ("STALL", STALL_ITERATIONS), ("GIVE_UP", GIVE_UP_ITERATIONS)] {
+        use crate::gpu::twins::{FLOOR_AFTER, FLOOR_GAP2, GIVE_UP_ITERATIONS, STALL_GAP2, STALL_ITERATIONS};
+        for (name, value) in [("FLOOR_GAP2", FLOOR_GAP2), ("FLOOR_AFTER", FLOOR_AFTER), ("STALL_GAP2", STALL_GAP2), ("STALL", STALL_ITERATIONS), ("GIVE_UP", GIVE_UP_ITERATIONS)] {
             let line = source.lines().find(|l| l.starts_with(&format!("const {name}: f32 = "))).unwrap_or_else(|| panic!("pcg.wgsl has no {name}"));
             let wgsl: f32 = line.trim_end_matches(';').rsplit(' ').next().unwrap().parse().unwrap();
             assert_eq!(wgsl, value, "{name}");

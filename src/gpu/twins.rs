@@ -130,9 +130,10 @@ pub fn cg_beta(s: &mut [f32]) {
     s[slot::RZ] = s[slot::RZ_NEW];
 }
 
-/// pcg.wgsl's stall rule: the f32 floor's squared gap, the squared gap of a stall, and
-/// iterations without a 1% fall.
+/// pcg.wgsl's stall rule: the f32 floor's squared gap and the iterations before it is
+/// believed, the squared gap of a stall, and iterations without a 1% fall.
 pub const FLOOR_GAP2: f32 = 1e-4;
+pub const FLOOR_AFTER: f32 = 10.0;
 pub const STALL_GAP2: f32 = 1e-2;
 pub const STALL_ITERATIONS: f32 = 30.0;
 pub const GIVE_UP_ITERATIONS: f32 = 1000.0;
@@ -156,8 +157,9 @@ pub fn cg_check(s: &mut [f32], every: u32, args: &mut [u32]) {
     let since = if improved { 0.0 } else { s[slot::SINCE_BEST] + every as f32 };
     let best = if improved { rel2 } else { s[slot::BEST_RR] };
     let converged = rel2 <= s[slot::TOL_RR];
-    let stop = converged || !rel2.is_finite() || rec2 < FLOOR_GAP2 * rel2 || (since >= STALL_ITERATIONS && best < 1e-4 && rec2 < STALL_GAP2 * rel2) || since >= GIVE_UP_ITERATIONS;
-    s[slot::ITERATIONS] += every as f32;
+    let iterations = s[slot::ITERATIONS] + every as f32;
+    let stop = converged || !rel2.is_finite() || (rec2 < FLOOR_GAP2 * rel2 && iterations >= FLOOR_AFTER) || (since >= STALL_ITERATIONS && best < 1e-4 && rec2 < STALL_GAP2 * rel2) || since >= GIVE_UP_ITERATIONS;
+    s[slot::ITERATIONS] = iterations;
     s[slot::BEST_RR] = best;
     s[slot::SINCE_BEST] = since;
     s[slot::CONVERGED] = if converged { 1.0 } else { 0.0 };
