@@ -305,10 +305,9 @@ impl Pcg {
     /// where, from 10 iterations on, it lies 100× above the recurrence residual (the f32
     /// rounding of the iterate and of b − A x, their floor: on a penalized A above 1e-2, and
     /// later checks find the same true residual; exact CG's plateaus keep the two together;
-    /// believed after 2 iterations, it stopped solves whose iterate was still improving, which
-    /// the f64 refinement saw); where it lies 10× above it and has not fallen by
-    /// 1% in 30 iterations below 1e-2; where it has not fallen in 1,000 at all; or where it is
-    /// not finite. The host records batches of iterations (the first as long as the last
+    /// from 10 iterations on, as when the host checked every 10); where it lies 10× above it
+    /// and has not fallen by 1% in 30 iterations below 1e-2; where it has not fallen in 1,000
+    /// at all; or where it is not finite. The host records batches of iterations (the first as long as the last
     /// converged solve, then `check_every`), up to `max_iter` (at least one block), and
     /// reads the gate's state after each.
     pub fn solve_device(&self, gpu: &Gpu, k: &Kernels, tol: f64, max_iter: usize, check_every: usize) -> Result<PcgReport> {
