@@ -284,7 +284,9 @@ impl Pcg {
         setup.push(o.copy(n, &z, &p));
         setup.extend(o.dot(n, &r, &z, slot::RZ));
         setup.extend(o.dot(n, &b, &b, slot::BB));
-        setup.extend(check.iter().cloned());
+        // The check at 0 iterations: r is b − A x there, as the check's own product would give.
+        setup.extend(o.dot(n, &r, &r, slot::TRUE_RR));
+        setup.extend(o.dot(n, &r, &r, slot::RECURRENCE_RR));
         setup.push(gate(0, "cg_check", false));
         let close = gate(CHECK_INTERVAL, "cg_check", false);
         let staging = gpu.staging(4 * slot::PCG_COUNT as u64);
@@ -302,14 +304,14 @@ impl Pcg {
     /// The same on the device: `b` and the initial `x` are already in `self.b` and `self.x`
     /// (filled by earlier commands). The device stops the solve (pcg.wgsl's cg_check) at the
     /// first check, every CHECK_INTERVAL iterations, where the true residual is below `tol`;
-    /// where, from 10 iterations on, it lies 100× above the recurrence residual (the f32
-    /// rounding of the iterate and of b − A x, their floor: on a penalized A above 1e-2, and
-    /// later checks find the same true residual; exact CG's plateaus keep the two together;
-    /// from 10 iterations on, as when the host checked every 10); where it lies 10× above it
-    /// and has not fallen by 1% in 30 iterations below 1e-2; where it has not fallen in 1,000
-    /// at all; or where it is not finite. The host records batches of iterations (the first as long as the last
-    /// converged solve, then `check_every`), up to `max_iter` (at least one block), and
-    /// reads the gate's state after each.
+    /// where, from 10 iterations on (as when the host checked every 10), it lies 100× above the
+    /// recurrence residual (the f32 rounding of the iterate and of b − A x, their floor: on a
+    /// penalized A above 1e-2, and later checks find the same true residual; exact CG's
+    /// plateaus keep the two together); where it lies 10× above it and has not fallen by 1% in
+    /// 30 iterations below 1e-2; where it has not fallen in 1,000 at all; or where it is not
+    /// finite. The host records batches of iterations (the first as long as the last converged
+    /// solve, then `check_every`), up to `max_iter` (at least one block), and reads the gate's
+    /// state after each.
     pub fn solve_device(&self, gpu: &Gpu, k: &Kernels, tol: f64, max_iter: usize, check_every: usize) -> Result<PcgReport> {
         let tol_rr = (tol * tol) as f32;
         gpu.queue.write_buffer(&self.scalars, (4 * slot::TOL_RR) as u64, bytemuck::bytes_of(&tol_rr));
