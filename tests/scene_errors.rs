@@ -240,7 +240,58 @@ fn particle_wider_than_the_channel() {
 
 #[test]
 fn infeasible_random_packing() {
-    expect_error("packing", &with_particles("[[particle_sets]]\ncount = 500\nradius = 0.02\ndensity = 2000.0\nseed = 1\nmax_attempts = 20000\n"), "particle_sets[0]", "infeasible");
+    // An area fraction of 0.94: below the region's area, far above random packing's 0.55.
+    expect_error("packing", &with_particles("[[particle_sets]]\ncount = 150\nradius = 0.02\ndensity = 2000.0\nseed = 1\nmax_attempts = 20000\n"), "particle_sets[0]", "infeasible");
+}
+
+#[test]
+fn more_disks_than_the_region_holds() {
+    expect_error("cover", &with_particles("[[particle_sets]]\ncount = 500\nradius = 0.02\ndensity = 2000.0\nseed = 1\n"), "particle_sets[0].count", "more than the region");
+}
+
+#[test]
+fn nan_in_a_random_sets_region() {
+    expect_error("region-nan", &with_particles("[[particle_sets]]\ncount = 5\nradius = 0.02\ndensity = 2000.0\nseed = 1\nregion = [nan, 0.0, 1.0, 0.2]\n"), "particle_sets[0].region", "inside the domain");
+}
+
+#[test]
+fn negative_min_gap() {
+    expect_error("gap", &with_particles("[[particle_sets]]\ncount = 5\nradius = 0.02\ndensity = 2000.0\nseed = 1\nmin_gap = -0.01\n"), "particle_sets[0].min_gap", "zero or positive");
+}
+
+#[test]
+fn infinite_gravity() {
+    expect_error("gravity", &GOOD.replace("viscosity = 1.0e-3", "viscosity = 1.0e-3\ngravity = [0.0, -inf]"), "fluid.gravity", "finite");
+}
+
+#[test]
+fn nan_particle_velocity() {
+    expect_error("velocity", &with_particles("[[particles]]\ncenter = [0.5, 0.1]\nradius = 0.02\ndensity = 2000.0\nvelocity = [nan, 0.0]\n"), "particles[0].velocity", "finite");
+}
+
+#[test]
+fn nan_obstacle_centre() {
+    expect_error("obstacle-nan", &format!("{GOOD}\n[[obstacles]]\ncenter = [nan, 0.1]\nradius = 0.05\n"), "obstacles[0].center", "finite");
+}
+
+#[test]
+fn zero_dt_for_steady_newton() {
+    expect_error("newton-dt", &GOOD.replace("mode = \"transient\"\ndt = 0.01\nsteps = 3", "mode = \"steady\"\nsteady_method = \"newton\"\ndt = 0.0"), "time.dt", "positive");
+}
+
+#[test]
+fn zero_contact_iterations() {
+    expect_error("contact-iter", &format!("{GOOD}\n[contact]\nmax_iter = 0\n"), "contact.max_iter", "at least 1");
+}
+
+#[test]
+fn nan_start_time() {
+    expect_error("tstart", &GOOD.replace("steps = 3", "t_start = nan\nt_end = 1.0"), "time.t_start", "finite");
+}
+
+#[test]
+fn mesh_too_large_to_build() {
+    expect_error("huge-mesh", &GOOD.replace("nx = 10\nny = 4", "nx = 100000\nny = 100000"), "mesh.nx", "above");
 }
 
 #[test]

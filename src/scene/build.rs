@@ -12,6 +12,7 @@ pub(super) fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
     let file = path.display().to_string();
     let bad = |key: &str, problem: String| SceneError::Invalid { file: file.clone(), key: key.to_string(), problem };
     let positive = |key: &str, v: f64| if v > 0.0 && v.is_finite() { Ok(()) } else { Err(bad(key, format!("must be a positive number, got {v}"))) };
+    let at_least_one = |key: &str, v: usize| if v >= 1 { Ok(()) } else { Err(bad(key, "must be at least 1".into())) };
     positive("fluid.density", f.fluid.density)?;
     positive("fluid.viscosity", f.fluid.viscosity)?;
     positive("penalty.epsilon", f.penalty.epsilon)?;
@@ -45,6 +46,7 @@ pub(super) fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
         let key = format!("obstacles[{k}]");
         positive(&format!("{key}.radius"), o.radius)?;
         let (c, r) = (o.center, o.radius);
+        finite(&bad, &format!("{key}.center"), &c)?;
         if c[0] - r < lo[0] || c[0] + r > hi[0] || c[1] - r < lo[1] || c[1] + r > hi[1] {
             return Err(bad(&format!("{key}.center"), format!("the disk of radius {r} at ({}, {}) leaves the domain [{}, {}] x [{}, {}]", c[0], c[1], lo[0], hi[0], lo[1], hi[1])));
         }
@@ -64,10 +66,12 @@ pub(super) fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
     if !f.fluid.pressure_gradient.is_finite() {
         return Err(bad("fluid.pressure_gradient", format!("must be a finite number, got {}", f.fluid.pressure_gradient)));
     }
+    finite(&bad, "fluid.gravity", &f.fluid.gravity)?;
     let drive = f.fluid.pressure_gradient;
     let body_force: Option<crate::problem::VectorField> = (drive != 0.0).then(|| std::sync::Arc::new(move |_x: [f64; 2], _t: f64| [drive, 0.0]) as crate::problem::VectorField);
     let c = &f.contact;
     positive("contact.tolerance", c.tolerance)?;
+    at_least_one("contact.max_iter", c.max_iter)?;
     if !(c.safety >= 0.0) {
         return Err(bad("contact.safety", format!("must be zero or positive, got {}", c.safety)));
     }
@@ -78,12 +82,21 @@ pub(super) fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
         safety: c.safety,
     };
     let t = &f.time;
+    if !t.t_start.is_finite() {
+        return Err(bad("time.t_start", format!("must be a finite number, got {}", t.t_start)));
+    }
+    if let Some(dt) = t.dt {
+        positive("time.dt", dt)?;
+    }
     let (dt, mode) = match t.mode {
-        Mode::Steady if t.steady_method == SteadyMethod::Newton => (t.dt.unwrap_or(1.0), TimeMode::SteadyNewton { tol: t.steady_tol, max_iter: f.solver.newton_max_iter }),
+        Mode::Steady if t.steady_method == SteadyMethod::Newton => {
+            at_least_one("solver.newton_max_iter", f.solver.newton_max_iter)?;
+            (t.dt.unwrap_or(1.0), TimeMode::SteadyNewton { tol: t.steady_tol, max_iter: f.solver.newton_max_iter })
+        }
         _ => {
             let dt = t.dt.ok_or_else(|| bad("time.dt", "a transient or marching run needs a time step".into()))?;
-            positive("time.dt", dt)?;
             if t.mode == Mode::Steady {
+                at_least_one("solver.max_steps", f.solver.max_steps)?;
                 (dt, TimeMode::SteadyMarch { tol: t.steady_tol, max_steps: f.solver.max_steps })
             } else {
                 let steps = match (t.t_end, t.steps) {
@@ -103,9 +116,6 @@ pub(super) fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
         }
     };
     positive("time.steady_tol", t.steady_tol)?;
-    if !t.t_start.is_finite() {
-        return Err(bad("time.t_start", format!("must be a finite number, got {}", t.t_start)));
-    }
     positive("solver.max_residual", f.solver.max_residual)?;
     positive("solver.energy_limit", f.solver.energy_limit)?;
     if !(f.solver.gpu_table_drift.is_finite() && f.solver.gpu_table_drift >= 0.0) {
@@ -116,6 +126,7 @@ pub(super) fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
         positive("forces.reference_length", fs.reference_length)?;
         if let Some(probes) = fs.pressure_probes {
             for (k, p) in probes.iter().enumerate() {
+                finite(&bad, &format!("forces.pressure_probes[{k}]"), p)?;
                 if p[0] < lo[0] || p[0] > hi[0] || p[1] < lo[1] || p[1] > hi[1] {
                     return Err(bad(&format!("forces.pressure_probes[{k}]"), format!("the point ({}, {}) is outside the domain", p[0], p[1])));
                 }
@@ -189,6 +200,8 @@ fn build_particles(f: &SceneFile, mesh: &Mesh, obstacles: &[Disk], bad: &dyn Fn(
         if let Some(j) = out.iter().position(|q| { let d = mesh.offset(q.x, p.center); d[0].hypot(d[1]) < q.radius + p.radius }) {
             return Err(bad(&format!("{key}.center"), format!("overlaps particles[{j}]")));
         }
+        finite(bad, &format!("{key}.velocity"), &p.velocity)?;
+        finite(bad, &format!("{key}.omega"), &[p.omega])?;
         out.push(Particle { id: out.len(), x: p.center, theta: 0.0, v: p.velocity, omega: p.omega, radius: p.radius, density: p.density });
     }
     for (k, s) in f.particle_sets.iter().enumerate() {
@@ -207,8 +220,17 @@ fn build_particles(f: &SceneFile, mesh: &Mesh, obstacles: &[Disk], bad: &dyn Fn(
             return Err(bad(&format!("{key}.radius"), format!("a disk of diameter {} does not fit in a channel of height {}", 2.0 * radius[1], hi[1] - lo[1])));
         }
         let region = s.region.unwrap_or([lo[0], lo[1], hi[0], hi[1]]);
-        if region[0] < lo[0] || region[1] < lo[1] || region[2] > hi[0] || region[3] > hi[1] || region[0] >= region[2] || region[1] >= region[3] {
+        if !(region[0] >= lo[0] && region[1] >= lo[1] && region[2] <= hi[0] && region[3] <= hi[1] && region[0] < region[2] && region[1] < region[3]) {
             return Err(bad(&format!("{key}.region"), format!("must be [x0, y0, x1, y1] inside the domain [{}, {}] x [{}, {}]", lo[0], hi[0], lo[1], hi[1])));
+        }
+        if !(s.min_gap >= 0.0 && s.min_gap.is_finite()) {
+            return Err(bad(&format!("{key}.min_gap"), format!("must be zero or positive, got {}", s.min_gap)));
+        }
+        // Disks of the smallest radius covering more than the region cannot be placed at all.
+        let cover = s.count as f64 * std::f64::consts::PI * radius[0] * radius[0];
+        let area = (region[2] - region[0]) * (region[3] - region[1]);
+        if cover > area {
+            return Err(bad(&format!("{key}.count"), format!("{} disks of radius at least {} cover {cover:.3e} m², more than the region's {area:.3e} m²", s.count, radius[0])));
         }
         let set = RandomSet { count: s.count, radius, density: s.density, region, seed: s.seed, min_gap: s.min_gap };
         // Obstacles take part in the placement as immovable disks.
@@ -223,6 +245,17 @@ fn build_particles(f: &SceneFile, mesh: &Mesh, obstacles: &[Disk], bad: &dyn Fn(
         out.extend(new);
     }
     Ok(out)
+}
+
+/// The most cells of a structured mesh (pipe-10k has 1.4M).
+const MAX_CELLS: usize = 20_000_000;
+
+/// Every value finite, else an error naming the key.
+fn finite(bad: &dyn Fn(&str, String) -> SceneError, key: &str, values: &[f64]) -> Result<(), SceneError> {
+    match values.iter().all(|v| v.is_finite()) {
+        true => Ok(()),
+        false => Err(bad(key, format!("must be finite, got {values:?}"))),
+    }
 }
 
 fn build_mesh(m: &MeshSpec, scene: &Path, bad: &dyn Fn(&str, String) -> SceneError) -> Result<Mesh, SceneError> {
@@ -244,6 +277,9 @@ fn build_mesh(m: &MeshSpec, scene: &Path, bad: &dyn Fn(&str, String) -> SceneErr
             let ny = m.ny.ok_or_else(|| bad("mesh.ny", "a channel needs ny (cells along y)".into()))?;
             if nx == 0 || ny == 0 {
                 return Err(bad(if nx == 0 { "mesh.nx" } else { "mesh.ny" }, "must be at least 1".into()));
+            }
+            if nx.saturating_mul(ny) > MAX_CELLS {
+                return Err(bad("mesh.nx", format!("nx·ny = {nx}·{ny} cells is above the {:.0e} this program builds (about {:.0e} velocity unknowns)", MAX_CELLS as f64, MAX_CELLS as f64 * 8.0)));
             }
             Ok(match m.kind {
                 MeshKind::Box => crate::mesh::closed_box(length, height, nx, ny),
