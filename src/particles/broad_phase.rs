@@ -9,7 +9,6 @@ pub fn candidate_pairs(particles: &[Particle], margin: f64) -> Vec<(usize, usize
         return Vec::new();
     }
     let r_max = particles.iter().map(|p| p.radius).fold(0.0, f64::max);
-    let cell = 2.0 * r_max + margin;
     let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
     for p in particles {
         for k in 0..2 {
@@ -17,8 +16,11 @@ pub fn candidate_pairs(particles: &[Particle], margin: f64) -> Vec<(usize, usize
             hi[k] = hi[k].max(p.x[k]);
         }
     }
-    let nx = (((hi[0] - lo[0]) / cell).floor() as usize + 1).min(1 << 20);
-    let ny = (((hi[1] - lo[1]) / cell).floor() as usize + 1).min(1 << 20);
+    // Cells no smaller than the largest gap that counts, nor so small that there are more than
+    // about 256 per disk (a few small disks spread far apart).
+    let cell = (2.0 * r_max + margin).max(((hi[0] - lo[0]) + (hi[1] - lo[1])) / (16.0 * (n as f64).sqrt()));
+    let nx = ((hi[0] - lo[0]) / cell).floor() as usize + 1;
+    let ny = ((hi[1] - lo[1]) / cell).floor() as usize + 1;
     let cell_of = |p: &Particle| -> usize {
         let i = (((p.x[0] - lo[0]) / cell).floor() as usize).min(nx - 1);
         let j = (((p.x[1] - lo[1]) / cell).floor() as usize).min(ny - 1);
@@ -65,6 +67,14 @@ pub fn candidate_pairs(particles: &[Particle], margin: f64) -> Vec<(usize, usize
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn tiny_disks_far_apart_get_a_bounded_grid_and_the_right_pairs() {
+        // Cells of 2R would be 5e8 a side here.
+        let disk = |id: usize, x: [f64; 2]| Particle { id, x, theta: 0.0, v: [0.0; 2], omega: 0.0, radius: 1e-9, density: 1.0 };
+        let ps = vec![disk(0, [0.0, 0.0]), disk(1, [1.0, 1.0]), disk(2, [1.0 + 2.5e-9, 1.0]), disk(3, [0.5, 0.25])];
+        assert_eq!(candidate_pairs(&ps, 1e-9), vec![(1, 2)]);
+    }
 
     #[test]
     fn cell_list_finds_exactly_the_all_pairs_answer() {
