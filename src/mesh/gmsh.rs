@@ -35,6 +35,14 @@ impl<'a> Tokens<'a> {
             .collect::<Result<Vec<T>>>()?;
         Ok((n, v))
     }
+    /// A block's item count from line `n`, no more than the lines left (one per item at least).
+    fn count(&self, v: i64, n: usize, what: &str) -> Result<usize> {
+        let left = self.lines.len() - self.at;
+        match usize::try_from(v) {
+            Ok(c) if c <= left => Ok(c),
+            _ => bail!("line {n}: a block of {v} {what}, but {left} lines follow"),
+        }
+    }
     fn expect(&mut self, tag: &str) -> Result<()> {
         let (n, l) = self.line()?;
         if l != tag {
@@ -104,7 +112,7 @@ fn parse(text: &str, groups: &BTreeMap<Role, Vec<String>>) -> Result<Mesh> {
                 for _ in 0..need(&c, 0, n0)? {
                     let (n, b) = tk.numbers::<i64>()?;
                     let parametric = need(&b, 2, n)? != 0;
-                    let count = need(&b, 3, n)? as usize;
+                    let count = tk.count(need(&b, 3, n)?, n, "nodes")?;
                     let mut tags = Vec::with_capacity(count);
                     for _ in 0..count {
                         let (n, t) = tk.numbers::<i64>()?;
@@ -114,6 +122,9 @@ fn parse(text: &str, groups: &BTreeMap<Role, Vec<String>>) -> Result<Mesh> {
                         let (n, x) = tk.numbers::<f64>()?;
                         if x.len() < 3 || (parametric && x.len() < 4) {
                             bail!("line {n}: a node needs x y z");
+                        }
+                        if !(x[0].is_finite() && x[1].is_finite()) {
+                            bail!("line {n}: a node's coordinates must be finite, got {} {}", x[0], x[1]);
                         }
                         node_index.insert(tag, points.len());
                         points.push([x[0], x[1]]);
@@ -125,12 +136,19 @@ fn parse(text: &str, groups: &BTreeMap<Role, Vec<String>>) -> Result<Mesh> {
                 let (n0, c) = tk.numbers::<usize>()?;
                 for _ in 0..need(&c, 0, n0)? {
                     let (n, b) = tk.numbers::<i64>()?;
-                    let (dim, entity, kind, count) = (need(&b, 0, n)?, need(&b, 1, n)?, need(&b, 2, n)?, need(&b, 3, n)? as usize);
+                    let (dim, entity, kind, count) = (need(&b, 0, n)?, need(&b, 1, n)?, need(&b, 2, n)?, tk.count(need(&b, 3, n)?, n, "elements")?);
                     for _ in 0..count {
                         let (n, e) = tk.numbers::<i64>()?;
                         match kind {
                             1 => lines.push(([need(&e, 1, n)?, need(&e, 2, n)?], entity)),
-                            2 => triangles.push([node(&node_index, need(&e, 1, n)?, n)?, node(&node_index, need(&e, 2, n)?, n)?, node(&node_index, need(&e, 3, n)?, n)?]),
+                            2 => {
+                                let t = [node(&node_index, need(&e, 1, n)?, n)?, node(&node_index, need(&e, 2, n)?, n)?, node(&node_index, need(&e, 3, n)?, n)?];
+                                let edge2 = (0..3).map(|k| { let (a, b) = (points[t[k]], points[t[(k + 1) % 3]]); (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) }).fold(0.0, f64::max);
+                                if !(super::signed_area(&points, t).abs() > 1e-12 * edge2) {
+                                    bail!("line {n}: triangle {} has zero area (its nodes are collinear or repeated)", e[0]);
+                                }
+                                triangles.push(t);
+                            }
                             15 => {}
                             _ => bail!("line {n}: element type {kind} (dimension {dim}) is not supported; mesh with first-order triangles"),
                         }
@@ -189,4 +207,32 @@ fn node(index: &HashMap<i64, usize>, tag: i64, line: usize) -> Result<usize> {
 
 fn sorted(v: [usize; 2]) -> [usize; 2] {
     if v[0] < v[1] { v } else { [v[1], v[0]] }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// One triangle on three nodes, the third at `third`, in a node block of `count`.
+    fn one_triangle(third: &str, count: &str) -> String {
+        format!("$MeshFormat\n4.1 0 8\n$EndMeshFormat\n$Nodes\n1 3 1 3\n2 1 0 {count}\n1\n2\n3\n0 0 0\n1 0 0\n{third} 0\n$EndNodes\n$Elements\n1 1 1 1\n2 1 2 1\n1 1 2 3\n$EndElements\n")
+    }
+
+    fn error(text: &str) -> String {
+        format!("{:#}", parse(text, &BTreeMap::new()).err().expect("the bad mesh was accepted"))
+    }
+
+    #[test]
+    fn a_good_triangle_gets_as_far_as_its_boundary() {
+        // Its edges belong to no physical group: the parse itself went through.
+        assert!(error(&one_triangle("0 1", "3")).contains("boundary edges belong to no physical group"));
+    }
+
+    #[test]
+    fn bad_counts_coordinates_and_triangles_are_errors_with_their_line() {
+        assert!(error(&one_triangle("0 1", "-1")).contains("line 6: a block of -1 nodes"));
+        assert!(error(&one_triangle("0 1", "1000000000000")).contains("line 6: a block of 1000000000000 nodes"));
+        assert!(error(&one_triangle("nan 1", "3")).contains("line 12: a node's coordinates must be finite"));
+        assert!(error(&one_triangle("2 0", "3")).contains("line 17: triangle 1 has zero area"));
+    }
 }
