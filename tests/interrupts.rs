@@ -1,6 +1,7 @@
 //! The binary under signals: SIGINT and SIGTERM finish the step, checkpoint and exit with a
 //! distinct code, and the resumed run ends bit-for-bit where an uninterrupted one does; SIGKILL at
-//! any moment leaves only complete files.
+//! any moment leaves only complete files. On the GPU an interrupt in a step that stays on the
+//! device reads that step back and checks it before its checkpoint.
 
 mod common;
 
@@ -170,5 +171,51 @@ fn sigkill_at_any_moment_leaves_only_complete_files() {
     }
     assert!(total > 30, "only {total} files checked");
     assert_eq!(resumed, 6, "every round after the first resumed from a checkpoint a killed run left");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Largest |a − b| over the largest |b|.
+fn relative_max(a: &[f64], b: &[f64]) -> f64 {
+    let top = b.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs())) / top
+}
+
+#[test]
+fn an_interrupted_gpu_run_checkpoints_a_step_it_did_not_read_back_and_resumes() {
+    if common::gpu_or_skip().is_none() {
+        return;
+    }
+    let dir = scratch("signals-gpu");
+    // With outputs 1000 steps apart the steps in between stay on the device: the interrupt
+    // comes in one of them, which must be read back and checked before its checkpoint.
+    let scene = dir.join("quiet.toml");
+    std::fs::write(&scene, CONTACTS.replace("interval = 3", "interval = 1000")).unwrap();
+    let s = scene.to_str().unwrap();
+    let out = dir.join("out");
+    let o = out.to_str().unwrap();
+    let child = spawn(&["run", s, "--backend", "gpu", "--out", o, "--steps", "100000"]);
+    wait_for(&out.join("quiet_000000.vtu"));
+    std::thread::sleep(Duration::from_secs(3));
+    signal(&child, "-INT");
+    let res = finish(child);
+    let stderr = String::from_utf8_lossy(&res.stderr);
+    assert_eq!(res.status.code(), Some(EXIT_INTERRUPTED as i32), "{stderr}");
+    let ck_path = newest_checkpoint(&out).expect("a checkpoint");
+    let ck = Checkpoint::read(&ck_path).unwrap().fluid;
+    assert!(ck.step >= 1, "interrupted before the first step");
+    assert!(ck.x.iter().chain(&ck.x_prev).all(|v| v.is_finite()), "the checkpoint holds non-finite values");
+    // Resumed to k + 3 steps against a straight run: the device's warm starts (the inner
+    // solves' batch length, the contact multipliers kept in f32) start afresh at a resume.
+    let n = (ck.step + 3).to_string();
+    run_ok(&["run", s, "--backend", "gpu", "--out", o, "--steps", &n, "--resume", ck_path.to_str().unwrap(), "--checkpoint-every", "1000000"]);
+    let straight = dir.join("straight");
+    run_ok(&["run", s, "--backend", "gpu", "--out", straight.to_str().unwrap(), "--steps", &n, "--checkpoint-every", "1000000"]);
+    let (a, b) = (Checkpoint::read(&newest_checkpoint(&out).unwrap()).unwrap().fluid, Checkpoint::read(&newest_checkpoint(&straight).unwrap()).unwrap().fluid);
+    assert_eq!((a.step, b.step), (ck.step + 3, ck.step + 3));
+    let u = relative_max(&a.x, &b.x);
+    let positions = a.particles.iter().zip(&b.particles).map(|(p, q)| (p.x[0] - q.x[0]).hypot(p.x[1] - q.x[1]) / q.radius).fold(0.0, f64::max);
+    eprintln!("resumed against straight after {} steps: [u; p] within {u:.3e} (max, relative), positions within {positions:.3e} R", ck.step + 3);
+    // Measured on lavapipe: 4.6e-10 and 0.
+    assert!(u < 1e-7 && positions < 1e-7, "the resumed GPU run drifted: [u; p] {u:.3e}, positions {positions:.3e} R");
     std::fs::remove_dir_all(&dir).unwrap();
 }

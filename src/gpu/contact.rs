@@ -391,7 +391,7 @@ impl DeviceContact {
             iterations += batch;
             s = self.scalars(gpu)?;
             if !s[cslot::VIOL].is_finite() || !s[cslot::COMP].is_finite() {
-                bail!("the device contact projection produced a non-finite residual after {iterations} iterations");
+                bail!("the device contact projection produced a non-finite residual after {iterations} iterations (largest violation {:e}, complementarity {:e})", s[cslot::VIOL], s[cslot::COMP]);
             }
         }
         Ok(ProjectionReport {

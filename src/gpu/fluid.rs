@@ -628,7 +628,8 @@ impl Stages for GpuFluid {
 
     fn contact(&mut self) -> Result<()> {
         let Some(b) = self.bodies.as_mut() else { return Ok(()) };
-        let report = b.project(&self.gpu, &self.kernels)?;
+        let (step, t) = (self.step, self.t);
+        let report = b.project(&self.gpu, &self.kernels).map_err(|e| e.context(format!("step {step}, t = {t:.6e} s, stage contact, field particle velocities")))?;
         if !report.converged {
             let r_min = self.initial.iter().map(|p| p.radius).fold(f64::INFINITY, f64::min);
             return Err(report.not_converged(self.step, self.t, r_min));

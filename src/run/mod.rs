@@ -287,10 +287,14 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
             while engine.step() < steps {
                 // The GPU's fields come back only when something reads them.
                 let next = engine.step() + 1;
-                let read = !engine.is_gpu() || tol.is_some() || w.forces.is_some() || next % interval == 0 || checkpointer.due(next) || next == steps || STOP_REQUESTED.load(Ordering::SeqCst);
+                let mut read = !engine.is_gpu() || tol.is_some() || w.forces.is_some() || next % interval == 0 || checkpointer.due(next) || next == steps;
+                let mut stopping = false;
                 let clock = Instant::now();
                 let checked = step(engine.stages(), &mut times).and_then(|info| {
                     guard.check_solve(engine.host(), engine.step(), &info)?;
+                    // An interrupt is answered with a checkpoint of this step: read and check it first.
+                    stopping = STOP_REQUESTED.load(Ordering::SeqCst);
+                    read |= stopping;
                     if read {
                         engine.sync()?;
                         guard.check(engine.host(), &info)?;
@@ -319,10 +323,8 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
                     w.flush()?;
                     checkpointer.write(f, &w, max_cfl, &contact)?;
                 }
-                if STOP_REQUESTED.load(Ordering::SeqCst) {
+                if stopping {
                     bar.finish_and_clear();
-                    engine.sync()?;
-                    let f = engine.host();
                     w.flush()?;
                     let path = checkpointer.write(f, &w, max_cfl, &contact)?;
                     return Err(Stopped::Interrupted { step: f.step, t: f.t, scene: scene.path.display().to_string(), checkpoint: path }.into());
