@@ -162,6 +162,12 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    // Mesa's Vulkan device-select layer connects to a display to order the adapters (pipeflow
+    // orders them itself) and, on a machine without one, prints two "error: XDG_RUNTIME_DIR"
+    // lines. Set before any thread or the Vulkan loader starts; a user's own choice stands.
+    if std::env::var_os("NODEVICE_SELECT").is_none() && std::env::var_os("MESA_VK_DEVICE_SELECT").is_none() {
+        std::env::set_var("NODEVICE_SELECT", "1");
+    }
     match run() {
         Ok(code) => code,
         Err(e) => {
@@ -459,7 +465,7 @@ fn run() -> Result<ExitCode> {
         }
         Command::Info { json } => {
             let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
-            let adapters = list_adapters();
+            let adapters = list_adapters()?;
             let info = serde_json::json!({
                 "version": env!("CARGO_PKG_VERSION"),
                 "backends": [{"name": "cpu", "precision": "f64", "solver": "faer sparse LU (steady Newton), LDLT with refinement (transient)", "threads": threads}],

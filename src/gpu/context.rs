@@ -68,10 +68,26 @@ fn instance() -> wgpu::Instance {
     wgpu::Instance::new(desc.with_env())
 }
 
+/// Runs a driver call that takes no timeout of its own (instance and device creation) on a
+/// thread of its own and waits for it at most DEVICE_TIMEOUT: a hung driver becomes an error.
+fn bounded<T: Send + 'static>(what: &str, call: impl FnOnce() -> T + Send + 'static) -> Result<T> {
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let _ = tx.send(call());
+    });
+    rx.recv_timeout(DEVICE_TIMEOUT).map_err(|e| match e {
+        std::sync::mpsc::RecvTimeoutError::Timeout => anyhow!("{what} did not return in {} s (a hung GPU driver?); use --backend cpu", DEVICE_TIMEOUT.as_secs()),
+        std::sync::mpsc::RecvTimeoutError::Disconnected => anyhow!("{what} panicked in the GPU driver; use --backend cpu"),
+    })
+}
+
+fn enumerate_adapters() -> Result<Vec<wgpu::Adapter>> {
+    bounded("listing the GPU adapters", || pollster::block_on(instance().enumerate_adapters(wgpu::Backends::all())))
+}
+
 /// Every adapter this build can see, in the order wgpu reports them.
-pub fn list_adapters() -> Vec<AdapterSummary> {
-    let inst = instance();
-    pollster::block_on(inst.enumerate_adapters(wgpu::Backends::all())).iter().map(summarize).collect()
+pub fn list_adapters() -> Result<Vec<AdapterSummary>> {
+    Ok(enumerate_adapters()?.iter().map(summarize).collect())
 }
 
 /// An open device and what the kernels need to know about it.
@@ -94,8 +110,7 @@ pub struct Gpu {
 
 impl Gpu {
     pub fn open(choice: AdapterChoice) -> Result<Gpu> {
-        let inst = instance();
-        let adapters = pollster::block_on(inst.enumerate_adapters(wgpu::Backends::all()));
+        let adapters = enumerate_adapters()?;
         let wanted_name = std::env::var("WGPU_ADAPTER_NAME").ok().map(|s| s.to_lowercase());
         let found: Vec<AdapterSummary> = adapters.iter().map(summarize).collect();
         let mut candidates: Vec<&wgpu::Adapter> = adapters
@@ -130,7 +145,8 @@ impl Gpu {
             memory_hints: wgpu::MemoryHints::Performance,
             trace: wgpu::Trace::Off,
         };
-        let (device, queue) = pollster::block_on(adapter.request_device(&desc)).with_context(|| format!("cannot open a device on `{}`", summary.name))?;
+        let opening = (*adapter).clone();
+        let (device, queue) = bounded("opening the GPU device", move || pollster::block_on(opening.request_device(&desc)))?.with_context(|| format!("cannot open a device on `{}`", summary.name))?;
         let failures = Arc::new(Mutex::new(Vec::new()));
         let f = failures.clone();
         device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| f.lock().unwrap().push(e.to_string())));

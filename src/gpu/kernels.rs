@@ -72,6 +72,7 @@ impl Kernels {
                 pipelines.insert(entry, p);
             }
         }
+        // Native wgpu answers an error scope at once: this waits on no device work.
         if let Some(e) = pollster::block_on(scope.pop()) {
             anyhow::bail!("GPU `{}`: a kernel failed to compile: {e}", gpu.adapter.name);
         }
