@@ -219,7 +219,7 @@ mod tests {
     }
 
     fn error(text: &str) -> String {
-        format!("{:#}", parse(text, &BTreeMap::new()).err().expect("the bad mesh was accepted"))
+        format!("{:#}", parse(text, &BTreeMap::new()).expect_err("the bad mesh was accepted"))
     }
 
     #[test]
