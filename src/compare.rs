@@ -65,26 +65,58 @@ pub struct CompareReport {
     pub stage_seconds: BTreeMap<String, BTreeMap<String, f64>>,
 }
 
-/// (‖a − b‖₂ / ‖b‖₂, max|a − b| / max|b|)
+/// The larger of `m` and `v`, and NaN from the first NaN on (`f64::max` drops NaN: a NaN
+/// from the device would read as agreement).
+pub fn nan_max(m: f64, v: f64) -> f64 {
+    if m.is_nan() || v.is_nan() {
+        f64::NAN
+    } else {
+        m.max(v)
+    }
+}
+
+/// (‖a − b‖₂ / ‖b‖₂, max|a − b| / max|b|); both NaN where either holds NaN, infinite where
+/// their lengths differ.
 pub fn relative_differences(a: &[f64], b: &[f64]) -> (f64, f64) {
+    if a.len() != b.len() {
+        return (f64::INFINITY, f64::INFINITY);
+    }
     let d2: f64 = a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>().sqrt();
     let n2: f64 = b.iter().map(|y| y * y).sum::<f64>().sqrt();
-    let dm = a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
-    let nm = b.iter().map(|y| y.abs()).fold(0.0, f64::max);
+    let dm = a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, nan_max);
+    let nm = b.iter().map(|y| y.abs()).fold(0.0, nan_max);
     (d2 / n2.max(1e-300), dm / nm.max(1e-300))
 }
 
 /// Largest |x_a − x_b| / R over the particles both hold (matched by id); a particle only one
-/// of them still holds counts as infinitely far.
+/// of them still holds counts as infinitely far, a NaN position as NaN.
 pub fn position_difference(a: &[crate::particles::Particle], b: &[crate::particles::Particle]) -> f64 {
+    let by_id: std::collections::HashMap<usize, &crate::particles::Particle> = a.iter().map(|q| (q.id, q)).collect();
     let mut worst: f64 = if a.len() == b.len() { 0.0 } else { f64::INFINITY };
     for p in b {
-        match a.iter().find(|q| q.id == p.id) {
-            Some(q) => worst = worst.max((q.x[0] - p.x[0]).hypot(q.x[1] - p.x[1]) / p.radius),
-            None => worst = f64::INFINITY,
+        match by_id.get(&p.id) {
+            Some(q) => worst = nan_max(worst, (q.x[0] - p.x[0]).hypot(q.x[1] - p.x[1]) / p.radius),
+            None => worst = nan_max(worst, f64::INFINITY),
         }
     }
     worst
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn differences_keep_nan_and_mismatched_lengths() {
+        let (l2, max) = relative_differences(&[1.0, f64::NAN, 3.0], &[1.0, 2.0, 3.0]);
+        assert!(l2.is_nan() && max.is_nan());
+        assert_eq!(relative_differences(&[1.0], &[1.0, 2.0]), (f64::INFINITY, f64::INFINITY));
+        assert_eq!(relative_differences(&[1.0, 2.5], &[1.0, 2.0]).1, 0.25);
+        let disk = |id: usize, x: f64| crate::particles::Particle { id, x: [x, 0.0], theta: 0.0, v: [0.0; 2], omega: 0.0, radius: 0.5, density: 1.0 };
+        assert!((position_difference(&[disk(0, 0.0), disk(1, 1.1)], &[disk(1, 1.0), disk(0, 0.0)]) - 0.2).abs() < 1e-12);
+        assert!(position_difference(&[disk(0, f64::NAN)], &[disk(0, 0.0)]).is_nan());
+        assert_eq!(position_difference(&[disk(0, 0.0)], &[disk(1, 0.0)]), f64::INFINITY);
+    }
 }
 
 pub fn compare(scene: &Scene, steps: usize, gpu: Gpu) -> Result<CompareReport> {
