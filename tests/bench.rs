@@ -146,7 +146,7 @@ fn solver_bench_writes_its_json() {
     assert_eq!(rows[2]["converged"], true, "{rows:?}");
     let uzawa = v["uzawa"].as_array().unwrap();
     assert_eq!(uzawa.len(), 1);
-    assert!(uzawa[0]["outer_iterations"].as_u64().unwrap() > 0 && uzawa[0]["u_rel_l2_vs_cpu"].as_f64().unwrap() < 1e-3, "{uzawa:?}");
+    assert!(uzawa[0]["outer_iterations"].as_u64().unwrap() > 0 && uzawa[0]["u_rel_l2_vs_cpu"].as_f64().unwrap() < 1e-6, "{uzawa:?}");
     let particles = v["particle_uzawa"].as_array().unwrap();
     assert_eq!(particles.len(), 1);
     assert!(particles[0]["failure"].is_null() && particles[0]["u_rel_l2_vs_cpu"].as_f64().unwrap() < 1e-4 && particles[0]["gpu_relative_residual"].as_f64().unwrap() <= 1e-8, "{particles:?}");
@@ -186,7 +186,9 @@ fn stability_bench_writes_its_json() {
     assert_eq!(runs.len(), 3);
     for r in runs {
         assert!(r["completed"].is_boolean() && r["stable"].is_boolean() && r["accurate"].is_boolean());
-        assert!(r["max_overlap_over_r"].as_f64().unwrap() >= 0.0);
+        // Where it completed, the contact kept the disks apart (measured: 1.9e-7 R at most).
+        let overlap = r["max_overlap_over_r"].as_f64().unwrap();
+        assert!(overlap.is_finite() && (r["completed"] == false || overlap <= 1e-5), "{r}");
     }
     // The baseline (the shipped scenes' settings) is stable and accurate.
     assert_eq!(runs[0]["stable"], true);
@@ -205,7 +207,8 @@ fn stability_bench_runs_each_setting_on_both_backends() {
         for r in pair {
             // Each run completes or stops with a message; nothing non-finite is reported.
             assert!(r["completed"] == true || r["error"].as_str().is_some_and(|e| e.contains("step ")), "{r}");
-            assert!(r["max_overlap_over_r"].as_f64().is_some_and(|o| o.is_finite() && o >= 0.0), "{r}");
+            // Where it completed, the contact kept the disks apart (lavapipe: 8.4e-8 R at most).
+            assert!(r["max_overlap_over_r"].as_f64().is_some_and(|o| o.is_finite() && (r["completed"] == false || o <= 1e-5)), "{r}");
         }
     }
     assert_eq!((&runs[1]["stable"], &runs[1]["accurate"]), (&serde_json::Value::Bool(true), &serde_json::Value::Bool(true)), "the baseline on the GPU: {}", runs[1]);

@@ -37,7 +37,7 @@ fn upload(gpu: &pipeflow::gpu::Gpu, m: &Csr32) -> DeviceCsr {
 
 fn max_rel(a: &[f32], b: &[f32]) -> f64 {
     let scale = b.iter().map(|v| v.abs()).fold(0.0f32, f32::max) as f64;
-    a.iter().zip(b).map(|(x, y)| (x - y).abs() as f64).fold(0.0, f64::max) / scale
+    a.iter().zip(b).map(|(x, y)| (x - y).abs() as f64).fold(0.0, pipeflow::compare::nan_max) / scale
 }
 
 /// The twins of the device setup: every block's inverse, then 1/ŝ into the mass term's inverse.
@@ -328,7 +328,7 @@ fn the_schur_blocks_cut_the_uzawa_count_and_keep_the_answer() {
     assert!(device.2.0 > 1, "several Schur blocks: {:?}", device.2);
     for (place, with) in [("device", device), ("host", host)] {
         let d = diff(&with.1, &without.1);
-        assert!(2 * with.0 <= without.0 && d < 1e-6, "with the Schur blocks on the {place} {} Uzawa iterations, without {}; u differs by {d:.1e}", with.0, without.0);
+        assert!(2 * with.0 <= without.0 && d < 2e-8, "with the Schur blocks on the {place} {} Uzawa iterations, without {}; u differs by {d:.1e}", with.0, without.0);
     }
 }
 

@@ -127,7 +127,7 @@ fn the_dual_iterations_match_their_twins() {
         let v_twin = twin::iterate(&p, method, &mut lam, 40);
         let lam_gpu: Vec<f32> = gpu.read(&b.lambda, lam.len()).unwrap();
         let scale = lam.iter().fold(0.0f32, |m, x| m.max(x.abs()));
-        let dl = lam_gpu.iter().zip(&lam).fold(0.0f32, |m, (a, b)| m.max((a - b).abs())) / scale;
+        let dl = lam_gpu.iter().zip(&lam).fold(0.0f32, |m, (a, b)| common::nan_max32(m, (a - b).abs())) / scale;
         assert!(scale > 0.0 && dl < 1e-4, "{method:?}: λ after 40 iterations differs by {dl:.2e} of its size");
         let v_gpu = dc.velocities(&gpu).unwrap();
         let v_twin64: Vec<[f64; 2]> = v_twin.iter().map(|v| [v[0] as f64, v[1] as f64]).collect();
@@ -136,7 +136,8 @@ fn the_dual_iterations_match_their_twins() {
         let (viol, comp, active) = twin::contact_residual(&p, &lam, &v_twin);
         assert_eq!(report.active, active, "{method:?}: active constraints");
         assert!((report.max_violation as f32 - viol).abs() <= 1e-4 * viol.max(1e-6) + 1e-7, "{method:?}: violation {} vs {viol}", report.max_violation);
-        assert!(comp >= 0.0);
+        let device_comp = gpu.read::<f32>(&b.scalars, cslot::COUNT).unwrap()[cslot::COMP];
+        assert!(comp > 0.0 && (device_comp - comp).abs() <= 1e-3 * comp, "{method:?}: complementarity {device_comp} vs {comp}");
     }
 }
 

@@ -28,7 +28,7 @@ fn settled() -> CpuFluid {
 /// The largest difference over the largest entry of `b`.
 fn max_rel(a: &[f32], b: &[f32]) -> f64 {
     let scale = b.iter().map(|v| v.abs()).fold(0.0f32, f32::max) as f64;
-    a.iter().zip(b).map(|(x, y)| (x - y).abs() as f64).fold(0.0, f64::max) / scale
+    a.iter().zip(b).map(|(x, y)| (x - y).abs() as f64).fold(0.0, pipeflow::compare::nan_max) / scale
 }
 
 fn upload(gpu: &pipeflow::gpu::Gpu, m: &Csr32) -> DeviceCsr {
@@ -81,6 +81,7 @@ fn the_device_laplacian_matches_its_twins_and_the_host_export() {
     assert!(maker.holds(&tables));
     run(&gpu, &k, &[&maker.dispatches(&gpu, &k, &mesh, &tri_nodes, &slots, LaplacianTargets { b: &b, bt: &bt, laplacian: &laplacian })]);
     let inverse: Vec<f64> = gpu.read(maker.inverse_mass(), 2 * nn).unwrap();
+    assert!(inverse.iter().all(|v| v.is_finite()), "the inverse mass kernel wrote a non-finite value");
     let worst = inverse.iter().zip(&twin_inverse).map(|(a, b)| ((a - b) / b.abs().max(1e-300)).abs()).filter(|d| d.is_finite()).fold(0.0, f64::max);
     assert!(inverse.iter().zip(&twin_inverse).all(|(a, b)| (*a == 0.0) == (*b == 0.0)), "the same Dirichlet rows");
     assert!(worst < 1e-12, "inverse mass kernel against twin: {worst:e}");

@@ -84,7 +84,7 @@ fn rigid_extraction_correction_and_move_match_their_twins() {
     let u_gpu: Vec<f32> = gpu.read(&u_buf, 2 * nv).unwrap();
     let changed = u_twin.iter().zip(&u).filter(|(a, b)| a != b).count();
     assert!(changed > 10 * n, "the correction sets the nodes inside the particles ({changed})");
-    let worst = u_gpu.iter().zip(&u_twin).fold(0.0f32, |m, (a, b)| m.max((a - b).abs()));
+    let worst = u_gpu.iter().zip(&u_twin).fold(0.0f32, |m, (a, b)| common::nan_max32(m, (a - b).abs()));
     assert!(worst <= 1e-6 * scale.max(1e-3), "correct_velocity differs by {worst:.2e}");
 
     b.advance(&gpu, &k, 1);
@@ -168,17 +168,17 @@ fn fifty_steps_of_device_contact_and_move_track_the_cpu_reference() {
     let d = b.read(&gpu).unwrap();
     let mut worst: f64 = 0.0;
     for (i, p) in cpu.iter().enumerate() {
-        worst = worst.max((d.shape[i][0] as f64 - p.x[0]).hypot(d.shape[i][1] as f64 - p.x[1]) / p.radius);
+        worst = pipeflow::compare::nan_max(worst, (d.shape[i][0] as f64 - p.x[0]).hypot(d.shape[i][1] as f64 - p.x[1]) / p.radius);
     }
     assert!(cpu.iter().map(|p| p.x[1]).fold(f64::INFINITY, f64::min) < 0.0125, "the lowest disk reached the floor");
     assert!(worst <= 1e-3, "positions differ by {worst:.2e} R after 50 steps");
     let mut overlap: f64 = 0.0;
     for i in 0..d.shape.len() {
-        overlap = overlap.max(d.shape[i][2] as f64 - d.shape[i][1] as f64);
+        overlap = pipeflow::compare::nan_max(overlap, d.shape[i][2] as f64 - d.shape[i][1] as f64);
         for j in i + 1..d.shape.len() {
             let (a, c) = (d.shape[i], d.shape[j]);
             let gap = ((a[0] - c[0]) as f64).hypot((a[1] - c[1]) as f64) - (a[2] + c[2]) as f64;
-            overlap = overlap.max(-gap);
+            overlap = pipeflow::compare::nan_max(overlap, -gap);
         }
     }
     eprintln!("50 dry steps: positions within {worst:.2e} R of the CPU, largest overlap {:.2e} R, {active} active contacts at most", overlap / r_min);
@@ -201,7 +201,7 @@ fn fifty_fluid_coupled_gpu_steps_track_the_cpu_reference() {
     for _ in 0..50 {
         step(&mut cpu, &mut tc).unwrap();
         step(&mut g, &mut tg).unwrap();
-        worst_residual = worst_residual.max(g.last.true_relative_residual);
+        worst_residual = pipeflow::compare::nan_max(worst_residual, g.last.true_relative_residual);
         outer += g.last.outer_iterations;
     }
     g.sync_host().unwrap();
@@ -253,7 +253,7 @@ fn kept_tables_change_only_the_preconditioner() {
             true => table_steps.push(made),
             false => kept_steps.push(made),
         }
-        worst_residual = worst_residual.max(g.last.true_relative_residual);
+        worst_residual = pipeflow::compare::nan_max(worst_residual, g.last.true_relative_residual);
     }
     g.sync_host().unwrap();
     let pos = pipeflow::compare::position_difference(&cpu.particles, &g.host().particles);
@@ -266,8 +266,9 @@ fn kept_tables_change_only_the_preconditioner() {
     let (fewest_with, most_without) = (table_steps.iter().min().unwrap(), kept_steps.iter().max().unwrap());
     assert!(2 * most_without < *fewest_with, "a kept step made {most_without} bytes of buffers, a table step at least {fewest_with}");
     assert!(worst_residual <= 1e-8, "every GPU step converged ({worst_residual:.2e})");
-    assert!(pos <= 1e-3, "positions differ by {pos:.2e} R");
-    assert!(du <= 1e-3, "u differs by {du:.2e}");
+    // Measured on lavapipe: 6.4e-6 R and 7.3e-6.
+    assert!(pos <= 1e-4, "positions differ by {pos:.2e} R");
+    assert!(du <= 1e-4, "u differs by {du:.2e}");
     // The outputs read the host's cover: the particles' own again, not the tables' grown one.
     cpu.cover_particles();
     assert_eq!(g.host().cover.covered_elements(), cpu.cover.covered_elements(), "the host's cover after the read-back");

@@ -73,7 +73,7 @@ fn twin_assembly(dev: &StepOperators, tri_nodes: &[u32], inflow: &[f64]) -> Twin
 }
 
 fn max_rel(a: &[f32], b: &[f32]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| ((x - y).abs() / y.abs().max(f32::MIN_POSITIVE)) as f64).fold(0.0, f64::max)
+    a.iter().zip(b).map(|(x, y)| ((x - y).abs() / y.abs().max(f32::MIN_POSITIVE)) as f64).fold(0.0, pipeflow::compare::nan_max)
 }
 
 /// The twins on the particle-free export give the host's full assembly; the kernels give the
@@ -138,7 +138,7 @@ fn the_device_assembly_of_the_particles_share_matches_its_twins_and_the_host() {
     let load_twin = history_load(&history_tables, &hist_twin);
     let relative = |a: &[f32], b: &[f32]| {
         let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-        a.iter().zip(b).map(|(x, y)| (x - y).abs() / scale).fold(0.0, f32::max)
+        a.iter().zip(b).map(|(x, y)| (x - y).abs() / scale).fold(0.0, common::nan_max32)
     };
     let buoyancy_vs_host = relative(&history_load(&history_tables, &vec![[0.0; 2]; hist_twin.len()]), &full.rhs_fixed[..nv]);
     let with_f0: Vec<f32> = load_host.iter().zip(full.rhs_fixed.iter()).map(|(h, f)| h + f).collect();
@@ -167,7 +167,7 @@ fn the_device_assembly_of_the_particles_share_matches_its_twins_and_the_host() {
     assert!(split_read == (k_dev.clone(), a_dev.clone(), inv_dev.clone(), lift_dev.clone()), "K split over two bindings assembles differently");
     assert_eq!(slots.count, pen.elements.len());
     assert!(lift_dev == lift_twin, "penalized_gather's share of the lift differs from its twin's");
-    let k_vs_twin = k_dev.iter().zip(&k_twin).map(|(x, y)| (x - y).abs() / y.abs().max(f64::MIN_POSITIVE)).fold(0.0, f64::max);
+    let k_vs_twin = k_dev.iter().zip(&k_twin).map(|(x, y)| (x - y).abs() / y.abs().max(f64::MIN_POSITIVE)).fold(0.0, pipeflow::compare::nan_max);
     let a_vs_twin = max_rel(&a_dev, &a_twin);
     let inv_vs_twin = max_rel(&inv_dev, &inv_twin);
     eprintln!("kernels vs twins on `{}`: K {k_vs_twin:.1e}, A {a_vs_twin:.1e}, 1/diag(A) {inv_vs_twin:.1e}; K split at {half_split} of {} values: the same bit for bit", gpu.adapter.name, k_twin.len());

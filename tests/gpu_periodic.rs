@@ -90,10 +90,11 @@ fn gpu_steps_of_a_periodic_channel_track_the_cpu_reference() {
         let (u_cpu, _) = cpu.fields().unwrap();
         let (u_gpu, _) = g.fields().unwrap();
         let num: f64 = u_gpu.iter().zip(&u_cpu).map(|(a, b)| (a - b).powi(2)).sum();
-        worst_u = worst_u.max((num / u_cpu.iter().map(|b| b * b).sum::<f64>()).sqrt());
+        worst_u = pipeflow::compare::nan_max(worst_u, (num / u_cpu.iter().map(|b| b * b).sum::<f64>()).sqrt());
+        assert_eq!(g.host().particles.len(), cpu.particles.len(), "step {n}: the particles present");
         for (a, b) in g.host().particles.iter().zip(&cpu.particles) {
             let dx = a.x[0] - b.x[0];
-            worst_pos = worst_pos.max((dx - 0.1 * (dx / 0.1).round()).hypot(a.x[1] - b.x[1]) / 0.0045);
+            worst_pos = pipeflow::compare::nan_max(worst_pos, (dx - 0.1 * (dx / 0.1).round()).hypot(a.x[1] - b.x[1]) / 0.0045);
         }
         assert!(g.last.true_relative_residual <= 1e-9, "step {n}: {:?}", g.last);
     }

@@ -76,7 +76,7 @@ fn the_convection_load_matches_its_twin_and_the_cpu_newton_load() {
     let d = tables.dispatch(&gpu, &k, &w_dev, &load).unwrap();
     run(&gpu, &k, &[std::slice::from_ref(&d)]);
     let kernel: Vec<f32> = gpu.read(&load, w.len()).unwrap();
-    let worst = kernel.iter().zip(&twin).map(|(a, b)| (a - b).abs() as f64).fold(0.0, f64::max);
+    let worst = kernel.iter().zip(&twin).map(|(a, b)| (a - b).abs() as f64).fold(0.0, pipeflow::compare::nan_max);
     assert!(worst <= 1e-6 * scale, "kernel against twin: {worst:.3e} of {scale:.3e}");
 }
 

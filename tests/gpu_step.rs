@@ -19,15 +19,16 @@ fn print(s: &pipeflow::compare::CompareStep) {
 
 /// With iterative refinement (f64 residuals, f32 corrections) the f32 GPU step reaches f64
 /// quality: the residual of the whole saddle point below 1e-9 and u within 1e-6 of the CPU's
-/// direct solve (plain f32 Uzawa-CG stopped near 1e-5).
+/// direct solve (plain f32 Uzawa-CG stopped near 1e-5), at each of 20 steps past the fixed
+/// cylinder (the inflow ramps up over the first 5).
 #[test]
 fn gpu_steps_match_the_cpu_reference() {
     let Some(gpu) = gpu_or_skip() else { return };
     let on_device = gpu.has_f64();
     let scene = Scene::from_str(OBSTACLE, Path::new("obstacle.toml")).unwrap();
-    let report = compare(&scene, 3, gpu).unwrap();
+    let report = compare(&scene, 20, gpu).unwrap();
     report.steps.iter().for_each(print);
-    assert_eq!(report.steps.len(), 3);
+    assert_eq!(report.steps.len(), 20);
     for s in &report.steps {
         assert_eq!(s.gpu_refinement_place, if on_device { "device" } else { "host" });
         assert!(s.gpu_refinements >= 1 && s.gpu_relative_residual < 1e-9, "step {}: {s:?}", s.step);
@@ -49,13 +50,14 @@ fn a_penalty_beyond_f32_stops_the_gpu_step_with_a_clear_message() {
     assert!(["not finite", "diverged", "stalled"].iter().any(|how| err.contains(how)), "{err}");
 }
 
-/// Flow starting in a plain channel, nothing penalized (no blocks for the preconditioner; the
-/// host export panicked on it): the GPU steps follow the CPU reference.
+/// Flow starting in the `poiseuille` validation case's channel (2 m × 0.5 m, 16 × 6 cells,
+/// μ = 0.01, U = 1 m/s, Δt = 0.05 s, BDF1 then BDF2), nothing penalized (no blocks for the
+/// preconditioner; the host export panicked on it): the GPU steps follow the CPU reference.
 #[test]
-fn gpu_steps_of_a_plain_channel_match_the_cpu_reference() {
+fn gpu_steps_of_the_poiseuille_channel_match_the_cpu_reference() {
     let Some(gpu) = gpu_or_skip() else { return };
-    let text = "[mesh]\nkind = \"channel\"\nlength = 0.6\nheight = 0.2\nnx = 12\nny = 4\n[fluid]\ndensity = 1.0\nviscosity = 1.0e-3\n[inlet]\nu_max = 0.5\nramp_time = 0.0\n[time]\nmode = \"transient\"\ndt = 0.01\nsteps = 2\n";
-    let scene = Scene::from_str(text, Path::new("plain.toml")).unwrap();
+    let text = "[mesh]\nkind = \"channel\"\nlength = 2.0\nheight = 0.5\nnx = 16\nny = 6\n[fluid]\ndensity = 1.0\nviscosity = 0.01\n[inlet]\nu_max = 1.0\nramp_time = 0.0\n[time]\nmode = \"transient\"\ndt = 0.05\nsteps = 2\nscheme = \"bdf2\"\n";
+    let scene = Scene::from_str(text, Path::new("poiseuille.toml")).unwrap();
     let report = compare(&scene, 2, gpu).unwrap();
     report.steps.iter().for_each(print);
     for s in &report.steps {

@@ -174,12 +174,6 @@ fn sigkill_at_any_moment_leaves_only_complete_files() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// Largest |a − b| over the largest |b|.
-fn relative_max(a: &[f64], b: &[f64]) -> f64 {
-    let top = b.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-    a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs())) / top
-}
-
 #[test]
 fn an_interrupted_gpu_run_checkpoints_a_step_it_did_not_read_back_and_resumes() {
     if common::gpu_or_skip().is_none() {
@@ -202,7 +196,7 @@ fn an_interrupted_gpu_run_checkpoints_a_step_it_did_not_read_back_and_resumes() 
     assert_eq!(res.status.code(), Some(EXIT_INTERRUPTED as i32), "{stderr}");
     let ck_path = newest_checkpoint(&out).expect("a checkpoint");
     let ck = Checkpoint::read(&ck_path).unwrap().fluid;
-    assert!(ck.step >= 1, "interrupted before the first step");
+    assert!(ck.step >= 1 && ck.step % 1000 != 0, "interrupted at step {}: before the first step or at an output step", ck.step);
     assert!(ck.x.iter().chain(&ck.x_prev).all(|v| v.is_finite()), "the checkpoint holds non-finite values");
     // Resumed to k + 3 steps against a straight run: the device's warm starts (the inner
     // solves' batch length, the contact multipliers kept in f32) start afresh at a resume.
@@ -212,10 +206,10 @@ fn an_interrupted_gpu_run_checkpoints_a_step_it_did_not_read_back_and_resumes() 
     run_ok(&["run", s, "--backend", "gpu", "--out", straight.to_str().unwrap(), "--steps", &n, "--checkpoint-every", "1000000"]);
     let (a, b) = (Checkpoint::read(&newest_checkpoint(&out).unwrap()).unwrap().fluid, Checkpoint::read(&newest_checkpoint(&straight).unwrap()).unwrap().fluid);
     assert_eq!((a.step, b.step), (ck.step + 3, ck.step + 3));
-    let u = relative_max(&a.x, &b.x);
-    let positions = a.particles.iter().zip(&b.particles).map(|(p, q)| (p.x[0] - q.x[0]).hypot(p.x[1] - q.x[1]) / q.radius).fold(0.0, f64::max);
+    let u = pipeflow::compare::relative_differences(&a.x, &b.x).1;
+    let positions = pipeflow::compare::position_difference(&a.particles, &b.particles);
     eprintln!("resumed against straight after {} steps: [u; p] within {u:.3e} (max, relative), positions within {positions:.3e} R", ck.step + 3);
     // Measured on lavapipe: 4.6e-10 and 0.
-    assert!(u < 1e-7 && positions < 1e-7, "the resumed GPU run drifted: [u; p] {u:.3e}, positions {positions:.3e} R");
+    assert!(u < 1e-8 && positions < 1e-8, "the resumed GPU run drifted: [u; p] {u:.3e}, positions {positions:.3e} R");
     std::fs::remove_dir_all(&dir).unwrap();
 }

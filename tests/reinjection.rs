@@ -153,12 +153,13 @@ fn gpu_steps_reinject_as_the_cpu_reference() {
         let h = g.host();
         assert_eq!(ids(h), ids(&cpu), "step {n}: the particles present");
         for (a, b) in h.particles.iter().zip(&cpu.particles) {
-            worst = worst.max((a.x[0] - b.x[0]).hypot(a.x[1] - b.x[1]) / R);
+            worst = pipeflow::compare::nan_max(worst, (a.x[0] - b.x[0]).hypot(a.x[1] - b.x[1]) / R);
         }
         let log = |f: &CpuFluid| f.removed.iter().map(|r| (r.0, r.1)).collect::<Vec<_>>();
         assert_eq!(log(h), log(&cpu), "step {n}: the removal log");
     }
     eprintln!("3 steps with re-injection: positions within {worst:.2e} R of the CPU; removals {:?}", cpu.removed);
     assert_eq!(cpu.removed.len(), 3);
-    assert!(worst <= 1e-4, "positions differ by {worst:.2e} R");
+    // Measured on lavapipe: 2.15e-6 R.
+    assert!(worst <= 3e-5, "positions differ by {worst:.2e} R");
 }

@@ -71,7 +71,8 @@ fn schur_iterations_stay_flat_in_the_penalty() {
     let loose = schur_iterations(common::SETTLING_20, "1.0e-2");
     let stiff = schur_iterations(common::SETTLING_20, "1.0e-4");
     println!("PCG iterations on S to 1e-8: {loose} at eps 1e-2, {stiff} at eps 1e-4");
-    assert!(loose <= 35 && stiff <= 45, "Schur PCG took {loose} (eps 1e-2) and {stiff} (eps 1e-4) iterations");
+    // Flat: a hundredfold stiffer penalty costs at most a few more iterations.
+    assert!(loose <= 35 && stiff <= 45 && stiff <= loose + 10, "Schur PCG took {loose} (eps 1e-2) and {stiff} (eps 1e-4) iterations");
 }
 
 /// The velocity penalty of the cut elements acts on their mean velocity only (the scene's
@@ -87,5 +88,5 @@ fn schur_iterations_past_a_penalized_obstacle_stay_flat_in_the_penalty() {
     let loose = schur_iterations(&channel, "1.0e-2");
     let stiff = schur_iterations(&channel, "1.0e-6");
     println!("PCG iterations on S to 1e-8: {loose} at eps 1e-2, {stiff} at eps 1e-6");
-    assert!(loose <= 16 && stiff <= 16, "Schur PCG took {loose} (eps 1e-2) and {stiff} (eps 1e-6) iterations");
+    assert!(loose <= 16 && stiff <= 16 && stiff <= loose + 3, "Schur PCG took {loose} (eps 1e-2) and {stiff} (eps 1e-6) iterations");
 }

@@ -105,6 +105,7 @@ mod tests {
         e.opt_str(None);
         let mut d = Decoder::new(&e.0);
         let back = d.f64s().unwrap();
+        assert_eq!(back.len(), xs.len());
         assert!(back.iter().zip(&xs).all(|(a, b)| a.to_bits() == b.to_bits()));
         assert_eq!(d.str().unwrap(), "pipe-100");
         assert_eq!(d.opt_str().unwrap(), None);

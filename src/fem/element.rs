@@ -109,17 +109,24 @@ mod tests {
         let v: Tri = [[0.0, 0.0], [1.0, 0.2], [0.3, 0.8]];
         let area = 0.5 * (1.0 * 0.8 - 0.3 * 0.2);
         let (k, _) = element_system(&v, pts(area, PointCoefficients { excess: 3.0, ..Default::default() }), true);
-        // Rotation u = (−y, x) at the six nodes.
+        // The translations along x and y and the rotation u = (−y, x), at the six nodes.
         let nodes = [v[0], v[1], v[2], mid(v[0], v[1]), mid(v[1], v[2]), mid(v[2], v[0])];
-        let mut u = [0.0; 15];
-        for a in 0..6 {
-            u[a] = -nodes[a][1];
-            u[6 + a] = nodes[a][0];
+        let motions: [fn([f64; 2]) -> [f64; 2]; 3] = [|_| [1.0, 0.0], |_| [0.0, 1.0], |x| [-x[1], x[0]]];
+        for (m, motion) in motions.iter().enumerate() {
+            let mut u = [0.0; 15];
+            for a in 0..6 {
+                [u[a], u[6 + a]] = motion(nodes[a]);
+            }
+            for r in 0..12 {
+                let s: f64 = (0..12).map(|c| k[r][c] * u[c]).sum();
+                assert!(s.abs() < 1e-12, "motion {m}, row {r}: {s}");
+            }
         }
-        for r in 0..12 {
-            let s: f64 = (0..12).map(|c| k[r][c] * u[c]).sum();
-            assert!(s.abs() < 1e-12, "row {r}: {s}");
-        }
+        // Not the zero matrix: a stretch u = (x, 0) is resisted.
+        let mut stretch = [0.0; 15];
+        (0..6).for_each(|a| stretch[a] = nodes[a][0]);
+        let energy: f64 = (0..12).flat_map(|r| (0..12).map(move |c| (r, c))).map(|(r, c)| stretch[r] * k[r][c] * stretch[c]).sum();
+        assert!(energy > 1e-3, "stretch energy {energy}");
     }
 
     fn mid(a: [f64; 2], b: [f64; 2]) -> [f64; 2] {

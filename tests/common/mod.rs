@@ -192,3 +192,13 @@ dt = 0.02
 steps = 4
 "#;
 
+
+/// The larger of two differences, and NaN from the first NaN on (`f32::max` drops NaN: a NaN
+/// from the device would pass a bound). `pipeflow::compare::nan_max` is the f64 one.
+pub fn nan_max32(m: f32, v: f32) -> f32 {
+    if m.is_nan() || v.is_nan() {
+        f32::NAN
+    } else {
+        m.max(v)
+    }
+}
