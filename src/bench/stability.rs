@@ -89,8 +89,8 @@ fn stress_step(r: &mut Engine, rigidity: &mut f64) -> Result<()> {
     b.solve()?;
     r.sync()?;
     let h = r.host();
-    let inside = (0..h.particles.len()).map(|k| h.rigidity_residual(k)).fold(0.0, f64::max);
-    *rigidity = rigidity.max(inside / h.max_strain_outside().max(1e-300));
+    let inside = (0..h.particles.len()).map(|k| h.rigidity_residual(k)).fold(0.0, crate::compare::nan_max);
+    *rigidity = crate::compare::nan_max(*rigidity, inside / h.max_strain_outside().max(1e-300));
     let b = r.stages();
     b.rigid()?;
     b.contact()?;
@@ -134,15 +134,18 @@ fn run_one(s: &Setting, side: f64, cells: usize, steps: usize, on_gpu: bool) -> 
             break;
         }
         row.steps_done += 1;
-        row.max_overlap_over_r = row.max_overlap_over_r.max(-smallest_gap_over_r(f));
-        row.max_kinetic_energy_over_ref = row.max_kinetic_energy_over_ref.max(f.kinetic_energy() / e_ref);
-        row.max_relative_residual = row.max_relative_residual.max(f.last_residual);
+        row.max_overlap_over_r = crate::compare::nan_max(row.max_overlap_over_r, -smallest_gap_over_r(f));
+        row.max_kinetic_energy_over_ref = crate::compare::nan_max(row.max_kinetic_energy_over_ref, f.kinetic_energy() / e_ref);
+        row.max_relative_residual = crate::compare::nan_max(row.max_relative_residual, f.last_residual);
         row.max_contact_iterations = row.max_contact_iterations.max(f.last_contact.iterations);
         row.max_cfl = row.max_cfl.max(f.cfl());
         let v = f.particles.iter().map(|p| p.v[0].hypot(p.v[1])).fold(0.0, f64::max);
         row.max_particle_reynolds = row.max_particle_reynolds.max(1000.0 * v * 2.0 * R / s.viscosity);
     }
-    row.max_overlap_over_r = row.max_overlap_over_r.max(0.0);
+    // Gaps count as no overlap; NaN stays NaN (and unstable).
+    if row.max_overlap_over_r < 0.0 {
+        row.max_overlap_over_r = 0.0;
+    }
     row.completed = row.error.is_none();
     row.energy_bounded = row.completed && row.max_kinetic_energy_over_ref <= 100.0;
     if row.completed {

@@ -118,9 +118,9 @@ pub fn run(q: &mut Vec<Quantity>, notes: &mut Vec<String>) -> Result<()> {
         let norm = v_exact.iter().map(|v| v[0] * v[0] + v[1] * v[1]).sum::<f64>().sqrt();
         for (method, r, v, _, secs) in &results {
             let diff = v.iter().zip(&v_exact).map(|(a, b)| (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sum::<f64>().sqrt() / norm;
-            let violation = cs.iter().map(|c| -gap_after(c, dt, v)).fold(0.0, f64::max) / r_min;
-            worst_v = worst_v.max(diff);
-            worst_violation = worst_violation.max(violation);
+            let violation = cs.iter().map(|c| -gap_after(c, dt, v)).fold(0.0, crate::compare::nan_max) / r_min;
+            worst_v = crate::compare::nan_max(worst_v, diff);
+            worst_violation = crate::compare::nan_max(worst_violation, violation);
             notes.push(format!(
                 "seed {seed}: {} disks, area fraction {area:.2}, {} constraints, {} active; {method:?}: {} iterations in {secs:.2} s, |V − V_exact|/|V_exact| = {diff:.2e}, violation {violation:.2e} R",
                 ps.len(),

@@ -30,8 +30,8 @@ pub fn run(q: &mut Vec<Quantity>, notes: &mut Vec<String>) -> Result<()> {
                 });
             }
             let pi = std::f64::consts::PI;
-            worst_area = worst_area.max((area / (pi * r * r) - 1.0).abs());
-            worst_moment = worst_moment.max((moment / (0.5 * pi * r.powi(4)) - 1.0).abs());
+            worst_area = crate::compare::nan_max(worst_area, (area / (pi * r * r) - 1.0).abs());
+            worst_moment = crate::compare::nan_max(worst_moment, (moment / (0.5 * pi * r.powi(4)) - 1.0).abs());
         }
         notes.push(format!("cut_levels {levels}: 200 random disks at h = R/4: max area error {worst_area:.2e}, max polar-moment error {worst_moment:.2e}"));
         if levels == 3 {

@@ -47,7 +47,7 @@ pub fn errors(f: &CpuFluid) -> (f64, f64) {
     let mut err: f64 = 0.0;
     for (a, x) in f.space.nodes.iter().enumerate() {
         let exact = inlet.velocity(x[1], f64::INFINITY);
-        err = err.max((f.x[a] - exact[0]).abs().max((f.x[nn + a] - exact[1]).abs()));
+        err = crate::compare::nan_max(err, crate::compare::nan_max((f.x[a] - exact[0]).abs(), (f.x[nn + a] - exact[1]).abs()));
     }
     let [pa, pb] = f.problem.pressure_probes.unwrap();
     let grad = -f.pressure_drop().unwrap() / (pb[0] - pa[0]);
@@ -88,7 +88,7 @@ pub fn run(q: &mut Vec<Quantity>, notes: &mut Vec<String>) -> Result<()> {
         step(&mut f, &mut times)?;
     }
     let nn = f.space.n_velocity_nodes();
-    let eu = f.space.nodes.iter().enumerate().map(|(a, x)| (f.x[a] - inlet.velocity(x[1], 0.0)[0]).abs().max(f.x[nn + a].abs())).fold(0.0, f64::max) / inlet.u_max;
+    let eu = f.space.nodes.iter().enumerate().map(|(a, x)| crate::compare::nan_max((f.x[a] - inlet.velocity(x[1], 0.0)[0]).abs(), f.x[nn + a].abs())).fold(0.0, crate::compare::nan_max) / inlet.u_max;
     notes.push(format!("periodic channel driven by -dp/dx = {}: {} DOFs after identifying x = 0 and x = L", -exact_grad, f.n_dofs()));
     q.push(Quantity { name: "periodic u max error / U_max".into(), value: eu, reference: 0.0, rel_error: eu, tolerance: 1e-9, passed: eu <= 1e-9 });
     Ok(())

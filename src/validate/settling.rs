@@ -30,7 +30,7 @@ pub struct Settled {
 impl Settled {
     /// The larger relative error of Re and C_D.
     pub fn error(&self) -> f64 {
-        (self.re / RE - 1.0).abs().max((self.cd / CD - 1.0).abs())
+        crate::compare::nan_max((self.re / RE - 1.0).abs(), (self.cd / CD - 1.0).abs())
     }
 }
 
