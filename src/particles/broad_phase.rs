@@ -2,6 +2,13 @@
 
 use super::Particle;
 
+/// The side of a cell-list's cells over `extent` (width, height) for `n` disks: no smaller than
+/// `reach`, the largest distance that counts, nor so small that there are more than about 256
+/// cells per disk (a few small disks spread far apart).
+pub fn cell_size(reach: f64, extent: [f64; 2], n: usize) -> f64 {
+    reach.max((extent[0] + extent[1]) / (16.0 * (n.max(1) as f64).sqrt()))
+}
+
 /// Pairs (i, j), i < j, with |x_i − x_j| − R_i − R_j < margin.
 pub fn candidate_pairs(particles: &[Particle], margin: f64) -> Vec<(usize, usize)> {
     let n = particles.len();
@@ -16,9 +23,7 @@ pub fn candidate_pairs(particles: &[Particle], margin: f64) -> Vec<(usize, usize
             hi[k] = hi[k].max(p.x[k]);
         }
     }
-    // Cells no smaller than the largest gap that counts, nor so small that there are more than
-    // about 256 per disk (a few small disks spread far apart).
-    let cell = (2.0 * r_max + margin).max(((hi[0] - lo[0]) + (hi[1] - lo[1])) / (16.0 * (n as f64).sqrt()));
+    let cell = cell_size(2.0 * r_max + margin, [hi[0] - lo[0], hi[1] - lo[1]], n);
     let nx = ((hi[0] - lo[0]) / cell).floor() as usize + 1;
     let ny = ((hi[1] - lo[1]) / cell).floor() as usize + 1;
     let cell_of = |p: &Particle| -> usize {

@@ -23,9 +23,7 @@ pub fn place(set: &RandomSet, placed: &[Particle], first_id: usize, max_attempts
     let [x0, y0, x1, y1] = set.region;
     let mut out: Vec<Particle> = Vec::with_capacity(set.count);
     let r_max = set.radius[1].max(placed.iter().map(|p| p.radius).fold(0.0, f64::max));
-    // Cells no smaller than the largest gap that counts, nor so small that there are more than
-    // about 256 per disk (tiny disks in a large region).
-    let cell = (2.0 * r_max + set.min_gap).max(((x1 - x0) + (y1 - y0)) / (16.0 * (set.count.max(1) as f64).sqrt()));
+    let cell = super::broad_phase::cell_size(2.0 * r_max + set.min_gap, [x1 - x0, y1 - y0], set.count);
     let nx = (((x1 - x0) / cell).ceil() as usize).max(1);
     let ny = (((y1 - y0) / cell).ceil() as usize).max(1);
     let mut grid: Vec<Vec<usize>> = vec![Vec::new(); nx * ny];

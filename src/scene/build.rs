@@ -24,9 +24,7 @@ pub(super) fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
 
     let inlet = match (&f.inlet, mesh.has_role(Role::Inlet)) {
         (Some(i), true) => {
-            if !i.u_max.is_finite() {
-                return Err(bad("inlet.u_max", format!("must be a finite number, got {}", i.u_max)));
-            }
+            finite(&bad, "inlet.u_max", &[i.u_max])?;
             if !(i.ramp_time >= 0.0) {
                 return Err(bad("inlet.ramp_time", format!("must be zero or positive, got {}", i.ramp_time)));
             }
@@ -63,9 +61,7 @@ pub(super) fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
     if f.fluid.pressure_gradient != 0.0 && mesh.period.is_none() {
         return Err(bad("fluid.pressure_gradient", "drives periodic channels only (mesh.kind = \"periodic\")".into()));
     }
-    if !f.fluid.pressure_gradient.is_finite() {
-        return Err(bad("fluid.pressure_gradient", format!("must be a finite number, got {}", f.fluid.pressure_gradient)));
-    }
+    finite(&bad, "fluid.pressure_gradient", &[f.fluid.pressure_gradient])?;
     finite(&bad, "fluid.gravity", &f.fluid.gravity)?;
     let drive = f.fluid.pressure_gradient;
     let body_force: Option<crate::problem::VectorField> = (drive != 0.0).then(|| std::sync::Arc::new(move |_x: [f64; 2], _t: f64| [drive, 0.0]) as crate::problem::VectorField);
@@ -82,9 +78,7 @@ pub(super) fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
         safety: c.safety,
     };
     let t = &f.time;
-    if !t.t_start.is_finite() {
-        return Err(bad("time.t_start", format!("must be a finite number, got {}", t.t_start)));
-    }
+    finite(&bad, "time.t_start", &[t.t_start])?;
     if let Some(dt) = t.dt {
         positive("time.dt", dt)?;
     }
@@ -252,9 +246,10 @@ const MAX_CELLS: usize = 20_000_000;
 
 /// Every value finite, else an error naming the key.
 fn finite(bad: &dyn Fn(&str, String) -> SceneError, key: &str, values: &[f64]) -> Result<(), SceneError> {
-    match values.iter().all(|v| v.is_finite()) {
-        true => Ok(()),
-        false => Err(bad(key, format!("must be finite, got {values:?}"))),
+    match (values.iter().all(|v| v.is_finite()), values) {
+        (true, _) => Ok(()),
+        (false, [v]) => Err(bad(key, format!("must be a finite number, got {v}"))),
+        (false, _) => Err(bad(key, format!("must be finite, got {values:?}"))),
     }
 }
 
