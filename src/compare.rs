@@ -7,7 +7,7 @@ use crate::gpu::fluid::GpuFluid;
 use crate::gpu::Gpu;
 use crate::problem::TimeMode;
 use crate::scene::Scene;
-use anyhow::Result;
+use anyhow::{Context, Result};
 use serde::Serialize;
 use std::collections::BTreeMap;
 
@@ -102,23 +102,6 @@ pub fn position_difference(a: &[crate::particles::Particle], b: &[crate::particl
     worst
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn differences_keep_nan_and_mismatched_lengths() {
-        let (l2, max) = relative_differences(&[1.0, f64::NAN, 3.0], &[1.0, 2.0, 3.0]);
-        assert!(l2.is_nan() && max.is_nan());
-        assert_eq!(relative_differences(&[1.0], &[1.0, 2.0]), (f64::INFINITY, f64::INFINITY));
-        assert_eq!(relative_differences(&[1.0, 2.5], &[1.0, 2.0]).1, 0.25);
-        let disk = |id: usize, x: f64| crate::particles::Particle { id, x: [x, 0.0], theta: 0.0, v: [0.0; 2], omega: 0.0, radius: 0.5, density: 1.0 };
-        assert!((position_difference(&[disk(0, 0.0), disk(1, 1.1)], &[disk(1, 1.0), disk(0, 0.0)]) - 0.2).abs() < 1e-12);
-        assert!(position_difference(&[disk(0, f64::NAN)], &[disk(0, 0.0)]).is_nan());
-        assert_eq!(position_difference(&[disk(0, 0.0)], &[disk(1, 0.0)]), f64::INFINITY);
-    }
-}
-
 pub fn compare(scene: &Scene, steps: usize, gpu: Gpu) -> Result<CompareReport> {
     compare_with(scene, steps, gpu, Default::default())
 }
@@ -128,7 +111,7 @@ pub fn compare_with(scene: &Scene, steps: usize, gpu: Gpu, settings: crate::gpu:
     if let TimeMode::Transient { .. } = problem.mode {
         problem.mode = TimeMode::Transient { steps };
     }
-    let mut cpu = CpuFluid::new(problem.clone())?;
+    let mut cpu = CpuFluid::new(problem.clone()).with_context(|| scene.path.display().to_string())?;
     let mut dev = GpuFluid::new(problem, gpu)?;
     dev.settings = settings;
     let (mut cpu_times, mut gpu_times) = (StageTimes::default(), StageTimes::default());
@@ -192,4 +175,21 @@ pub fn compare_with(scene: &Scene, steps: usize, gpu: Gpu, settings: crate::gpu:
     }
     let stage_seconds = BTreeMap::from([("cpu".to_string(), cpu_times.0), ("gpu".to_string(), gpu_times.0)]);
     Ok(CompareReport { scene: scene.path.display().to_string(), gpu_adapter: dev.adapter_name().to_string(), steps: out, stage_seconds })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn differences_keep_nan_and_mismatched_lengths() {
+        let (l2, max) = relative_differences(&[1.0, f64::NAN, 3.0], &[1.0, 2.0, 3.0]);
+        assert!(l2.is_nan() && max.is_nan());
+        assert_eq!(relative_differences(&[1.0], &[1.0, 2.0]), (f64::INFINITY, f64::INFINITY));
+        assert_eq!(relative_differences(&[1.0, 2.5], &[1.0, 2.0]).1, 0.25);
+        let disk = |id: usize, x: f64| crate::particles::Particle { id, x: [x, 0.0], theta: 0.0, v: [0.0; 2], omega: 0.0, radius: 0.5, density: 1.0 };
+        assert!((position_difference(&[disk(0, 0.0), disk(1, 1.1)], &[disk(1, 1.0), disk(0, 0.0)]) - 0.2).abs() < 1e-12);
+        assert!(position_difference(&[disk(0, f64::NAN)], &[disk(0, 0.0)]).is_nan());
+        assert_eq!(position_difference(&[disk(0, 0.0)], &[disk(1, 0.0)]), f64::INFINITY);
+    }
 }

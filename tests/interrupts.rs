@@ -196,7 +196,7 @@ fn an_interrupted_gpu_run_checkpoints_a_step_it_did_not_read_back_and_resumes() 
     assert_eq!(res.status.code(), Some(EXIT_INTERRUPTED as i32), "{stderr}");
     let ck_path = newest_checkpoint(&out).expect("a checkpoint");
     let ck = Checkpoint::read(&ck_path).unwrap().fluid;
-    assert!(ck.step >= 1 && ck.step % 1000 != 0, "interrupted at step {}: before the first step or at an output step", ck.step);
+    assert!(ck.step >= 1 && !ck.step.is_multiple_of(1000), "interrupted at step {}: before the first step or at an output step", ck.step);
     assert!(ck.x.iter().chain(&ck.x_prev).all(|v| v.is_finite()), "the checkpoint holds non-finite values");
     // Resumed to k + 3 steps against a straight run: the device's warm starts (the inner
     // solves' batch length, the contact multipliers kept in f32) start afresh at a resume.
