@@ -127,3 +127,11 @@ folder = "unused"
     let err = f.space.nodes.iter().enumerate().map(|(a, x)| (f.x[a] - 32.0 * x[1] * (0.25 - x[1])).abs().max(f.x[nn + a].abs())).fold(0.0, f64::max);
     assert!(err < 1e-9, "max velocity error {err}");
 }
+
+#[test]
+fn a_cpu_reference_that_cannot_fit_in_memory_stops_before_its_setup() {
+    let problem = coarse("dfg-2d2.toml").problem;
+    let e = CpuFluid::build(problem.clone(), &pipeflow::cpu::CPU_REFERENCE, Some(1_000)).err().expect("1 kB cannot hold the setup").to_string();
+    assert!(e.contains("the CPU reference's setup (before its factorization) for ") && e.contains(" unknowns needs about") && e.contains("0.000 GB available") && e.contains("--backend gpu"), "{e}");
+    CpuFluid::build(problem, &pipeflow::cpu::CPU_REFERENCE, None).expect("no limit known: built");
+}

@@ -138,11 +138,23 @@ pub struct SymmetricSolver {
 impl SymmetricSolver {
     /// `signs[i]` is +1 for a velocity unknown and −1 for a pressure unknown.
     pub fn new(pattern: &Pattern, signs: Vec<i8>) -> Result<Self> {
+        Self::within(pattern, signs, crate::memory::available_bytes())
+    }
+
+    /// The same where `available` bytes are left: the factor's size is known from the symbolic
+    /// factorization, so one that cannot fit stops here, not in the kernel's OOM killer
+    /// midway through the numeric factorization (pipe-10k on a 24 GB machine).
+    pub fn within(pattern: &Pattern, signs: Vec<i8>, available: Option<u64>) -> Result<Self> {
         use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, SymmetricOrdering};
         let t0 = std::time::Instant::now();
         let n = pattern.n();
         let sym = SymbolicSparseColMatRef::new_checked(n, n, &pattern.row_ptr, None, &pattern.col_idx);
         let symbolic = factorize_symbolic_cholesky(sym, faer::Side::Lower, SymmetricOrdering::Amd, Default::default()).map_err(|e| anyhow!("symbolic LDLT factorization failed: {e:?}"))?;
+        // The factor, the scaled matrix and the numeric factorization's workspace.
+        let scratch = symbolic.factorize_numeric_ldlt_scratch::<f64>(faer::get_global_parallelism(), Default::default()).size_bytes();
+        let need = 8 * (symbolic.len_val() + pattern.nnz()) as u64 + scratch as u64;
+        let what = format!("the CPU reference's LDLT factorization of {n} unknowns ({} factor entries)", symbolic.len_val());
+        crate::memory::check_fits(need, available, &what, "run the scene with --backend gpu on a GPU, or on a coarser mesh")?;
         let l_values = vec![0.0; symbolic.len_val()];
         Ok(SymmetricSolver { symbolic, l_values, scale: vec![1.0; n], scaled: vec![0.0; pattern.nnz()], signs, factorized: false, factorizations: 0, solves: 0, refinement_steps: 0, symbolic_seconds: t0.elapsed().as_secs_f64() })
     }
@@ -227,5 +239,25 @@ impl SymmetricSolver {
         }
         self.solves += 1;
         Ok((x, rel))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fem::Space;
+
+    #[test]
+    fn a_factor_beyond_the_available_memory_stops_before_it_is_allocated() {
+        let space = Space::new(crate::mesh::channel(1.0, 0.5, 4, 2));
+        let pattern = Pattern::new(&space);
+        let n_velocity = 2 * space.n_velocity_nodes();
+        let signs: Vec<i8> = (0..pattern.n()).map(|i| if i < n_velocity { 1 } else { -1 }).collect();
+        let fits = SymmetricSolver::within(&pattern, signs.clone(), None).expect("no limit known");
+        // The need the check computes: at least the factor's values.
+        let factor = 8 * fits.l_values.len() as u64;
+        let e = SymmetricSolver::within(&pattern, signs.clone(), Some(factor / 2)).err().expect("half the factor cannot fit").to_string();
+        assert!(e.contains(&format!("LDLT factorization of {} unknowns", pattern.n())) && e.contains("--backend gpu"), "{e}");
+        assert!(SymmetricSolver::within(&pattern, signs, Some(100 * factor + (1 << 24))).is_ok());
     }
 }

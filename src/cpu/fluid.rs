@@ -4,6 +4,7 @@ use super::direct::Solver;
 use crate::backend::{SolveInfo, Stages};
 use crate::fem::basis::p2_eval;
 use crate::fem::{Cover, Pattern, Space};
+use crate::memory::Footprint;
 use crate::mesh::{Located, PointLocator, Role};
 use crate::particles::contact::ProjectionReport;
 use crate::particles::Particle;
@@ -101,9 +102,25 @@ pub(super) fn bodies(obstacles: &[crate::fem::Disk], particles: &[Particle]) -> 
     obstacles.iter().copied().chain(particles.iter().map(|p| crate::fem::Disk { center: p.x, radius: p.radius })).collect()
 }
 
+/// The CPU reference's peak before its first factorization: its matrices, pattern, cover and
+/// first assembly. Measured: 2.17 kB per unknown at pipe-100 (123k unknowns), 1.79 kB with
+/// 1,000 disks (1.27M), and above 1.92 kB at pipe-10k (12.7M: killed for memory at 24.4 GB
+/// before its first factorization); the factor comes on top (direct.rs checks it).
+pub const CPU_REFERENCE: Footprint = Footprint { bytes_per_unknown: 2_200, what: "the CPU reference's setup (before its factorization)", instead: "run the scene with --backend gpu on a GPU, or on a coarser mesh" };
+
 impl CpuFluid {
+    /// The CPU reference for `problem`; one whose setup cannot fit in the memory left stops
+    /// here, before it is allocated (pipe-10k's 12.7M unknowns need about 28 GB before their
+    /// factor, more than a 24 GB machine has).
     pub fn new(problem: Problem) -> Result<Self> {
+        Self::build(problem, &CPU_REFERENCE, crate::memory::available_bytes())
+    }
+
+    /// The state for `problem`, stopped before its setup where `footprint` of its unknowns
+    /// exceeds `available` bytes (None: unknown, not checked).
+    pub fn build(problem: Problem, footprint: &Footprint, available: Option<u64>) -> Result<Self> {
         let space = Space::new(problem.mesh.clone());
+        footprint.check(space.n_dofs(), available)?;
         let pattern = Pattern::new(&space);
         let locator = PointLocator::new(&space.mesh);
         let obstacle_cover = Cover::new(&space.mesh, &locator, &problem.obstacles, problem.cut_levels);

@@ -20,6 +20,6 @@ pub use blocks::{Block, MAX_BLOCK};
 pub use export::{Csr32, SchurPatch, StepOperators};
 pub use laplacian_layout::{LaplacianOnDevice, DEVICE_ROW_MAX};
 pub(crate) use export::spd_inverse;
-pub use fluid::CpuFluid;
+pub use fluid::{CpuFluid, CPU_REFERENCE};
 pub use penalized::{PenalizedElements, PenalizedPart, NO_SLOT};
 pub use steady::NewtonReport;

@@ -40,6 +40,7 @@ use super::refine::Refinement;
 use super::{Gpu, Kernels};
 use crate::backend::{SolveInfo, Stages};
 use crate::cpu::CpuFluid;
+use crate::memory::Footprint;
 use crate::problem::{Problem, TimeMode};
 use anyhow::{bail, Context, Result};
 use device_step::{DeviceBase, DeviceLoads};
@@ -293,6 +294,15 @@ pub struct GpuFluid {
 /// itself flickers near 1e-7).
 pub const MARCH_CHANGE_FLOOR: f64 = 1e-7;
 
+/// The host's state beside a hardware GPU, which never factorizes: 10.1 GB measured for
+/// pipe-10k's 12.7M unknowns once covered (0.8 kB per unknown; its table steps peaked at
+/// 22.9 GB).
+const HOST_MIRROR: Footprint = Footprint { bytes_per_unknown: 800, what: "the GPU step's host mirror", instead: "use a coarser mesh" };
+
+/// On a software adapter the device's buffers are host memory too: 2.2 kB per unknown on
+/// lavapipe (0.268 GB at 123k unknowns, 1.078 GB at 487k) beside the mirror's 0.8 kB.
+const SOFTWARE_ADAPTER: Footprint = Footprint { bytes_per_unknown: 3_000, what: "the GPU step on a software adapter (its buffers are host memory) with its host mirror", instead: "use a hardware GPU, or a coarser mesh" };
+
 /// Whether the GPU step can run this problem, and why not.
 pub fn supports(problem: &Problem) -> Result<()> {
     if matches!(problem.mode, TimeMode::SteadyNewton { .. }) && !problem.particles.is_empty() {
@@ -310,7 +320,8 @@ impl GpuFluid {
     pub fn new(problem: Problem, gpu: Gpu) -> Result<GpuFluid> {
         supports(&problem)?;
         let kernels = Kernels::new(&gpu)?;
-        let mut host = CpuFluid::new(problem)?;
+        let footprint = if gpu.adapter.hardware { &HOST_MIRROR } else { &SOFTWARE_ADAPTER };
+        let mut host = CpuFluid::build(problem, footprint, crate::memory::available_bytes())?;
         if matches!(host.problem.mode, TimeMode::SteadyNewton { .. }) {
             // The steady solve (steady.rs) lags the convection: its operator is Stokes.
             host.export_symmetric();

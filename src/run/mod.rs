@@ -226,7 +226,7 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
     }
     // Read the checkpoint before anything is written, so a bad one costs nothing.
     let resumed = opts.resume.as_ref().map(|p| Checkpoint::read(p).map(|c| (p.clone(), c))).transpose()?;
-    let mut engine = Engine::new(problem, gpu)?;
+    let mut engine = Engine::new(problem, gpu).with_context(|| scene.path.display().to_string())?;
     let mut identity = run_identity(scene, engine.host());
     if engine.is_gpu() {
         identity.backend = "gpu".into();
