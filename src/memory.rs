@@ -15,19 +15,22 @@ pub fn gigabytes(bytes: u64) -> String {
 }
 
 /// Bytes this process can still allocate: the kernel's MemAvailable plus free swap, capped by
-/// its cgroup's limit less the cgroup's usage (v2 `memory.max`, v1 `memory.limit_in_bytes`);
-/// None where /proc/meminfo cannot be read.
+/// its cgroup's limit less the cgroup's anonymous memory (v2 `memory.max` and `anon`, v1
+/// `memory.limit_in_bytes` and `total_rss`; the page cache they also count is reclaimed under
+/// the limit, so it is left out); None where /proc/meminfo cannot be read.
 pub fn available_bytes() -> Option<u64> {
     let meminfo = std::fs::read_to_string("/proc/meminfo").ok()?;
     let read = |path: &str| std::fs::read_to_string(path).ok().and_then(|s| s.trim().parse::<u64>().ok());
-    let cgroup = match (read("/sys/fs/cgroup/memory.max"), read("/sys/fs/cgroup/memory.current")) {
-        (Some(limit), Some(used)) => Some((limit, used)),
-        _ => read("/sys/fs/cgroup/memory/memory.limit_in_bytes").zip(read("/sys/fs/cgroup/memory/memory.usage_in_bytes")),
+    let stat = |path: &str, key: &str| std::fs::read_to_string(path).ok().and_then(|s| s.lines().find_map(|l| l.strip_prefix(key)?.strip_prefix(' ')?.trim().parse::<u64>().ok()));
+    let cgroup = match read("/sys/fs/cgroup/memory.max").zip(stat("/sys/fs/cgroup/memory.stat", "anon")) {
+        Some(v2) => Some(v2),
+        None => read("/sys/fs/cgroup/memory/memory.limit_in_bytes").zip(stat("/sys/fs/cgroup/memory/memory.stat", "total_rss")),
     };
     available_from(&meminfo, cgroup)
 }
 
-/// `available_bytes` from the text of /proc/meminfo and a cgroup's (limit, usage) in bytes.
+/// `available_bytes` from the text of /proc/meminfo and a cgroup's (limit, anonymous usage) in
+/// bytes.
 pub fn available_from(meminfo: &str, cgroup: Option<(u64, u64)>) -> Option<u64> {
     let kib = |key: &str| meminfo.lines().find_map(|l| l.strip_prefix(key)?.strip_prefix(':')?.split_whitespace().next()?.parse::<u64>().ok());
     let system = (kib("MemAvailable")? + kib("SwapFree").unwrap_or(0)) * 1024;
