@@ -154,7 +154,7 @@ impl SymmetricSolver {
         let scratch = symbolic.factorize_numeric_ldlt_scratch::<f64>(faer::get_global_parallelism(), Default::default()).size_bytes();
         let need = 8 * (symbolic.len_val() + pattern.nnz()) as u64 + scratch as u64;
         let what = format!("the CPU reference's LDLT factorization of {n} unknowns ({} factor entries)", symbolic.len_val());
-        crate::memory::check_fits(need, available, &what, "run the scene with --backend gpu on a GPU, or on a coarser mesh")?;
+        crate::memory::check_fits(need, available, &what, super::CPU_REFERENCE.instead)?;
         let l_values = vec![0.0; symbolic.len_val()];
         Ok(SymmetricSolver { symbolic, l_values, scale: vec![1.0; n], scaled: vec![0.0; pattern.nnz()], signs, factorized: false, factorizations: 0, solves: 0, refinement_steps: 0, symbolic_seconds: t0.elapsed().as_secs_f64() })
     }
