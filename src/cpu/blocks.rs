@@ -14,7 +14,8 @@ use std::collections::{BTreeMap, HashSet};
 /// cut between whole disks 195. Clusters grow slowly with the count at that density (largest
 /// 1,090 unknowns for 100 disks, 1,776 for 1,000, 2,842 for 2,000), so blocks up to 4,064
 /// unknowns (63 MB in f32) are kept whole, and a bigger cluster is split between whole bodies
-/// (a single body above it along x). 4,064: the most rows the GPU's band sweeps hold in
+/// (a single body above it along x), except one of obstacles alone, which gets no block
+/// (`holds_a_particle`). 4,064: the most rows the GPU's band sweeps hold in
 /// workgroup memory (band_solve.wgsl's ROWS, 16,256 of WebGPU's guaranteed 16,384 bytes).
 pub const MAX_BLOCK: usize = 4064;
 
@@ -49,7 +50,13 @@ impl CpuFluid {
         // kept in cluster order.
         let clusters = self.penalized_clusters();
         let mut per_cluster: Vec<Vec<Vec<usize>>> = vec![Vec::new(); clusters.len()];
-        for_each_shared(&mut per_cluster, |c, out| *out = self.cluster_chunks(&clusters[c], dirichlet, MAX_BLOCK));
+        for_each_shared(&mut per_cluster, |c, out| {
+            let chunks = self.cluster_chunks(&clusters[c], dirichlet, MAX_BLOCK);
+            *out = match chunks.len() > 1 && !self.holds_a_particle(&clusters[c]) {
+                true => Vec::new(),
+                false => chunks,
+            };
+        });
         let chunks: Vec<Vec<usize>> = per_cluster.into_iter().flatten().collect();
         // The chunks are disjoint: one table gives every unknown's block and place in it.
         let mut place = vec![(u32::MAX, 0u32); a.n_rows()];
@@ -76,6 +83,25 @@ impl CpuFluid {
             .filter(|(_, inverse)| !inverses || inverse.is_some())
             .map(|((dofs, band), inverse)| PenalizedBlock { dofs, band, inverse })
             .collect()
+    }
+
+    /// Whether a particle (a body after the obstacles) covers part of one of `elements`.
+    ///
+    /// A cluster of obstacles alone that one block cannot hold gets none (point Jacobi there):
+    /// cut along x, its blocks cost more than they gain. On dfg-box-L1's cylinder (blocks of
+    /// 4,064 and 3,794 unknowns) the steady solve's first correction took 10 Uzawa and 350 PCG
+    /// iterations in 147 s with them, after 170 s to set them up, and 4 and 270 in 12 s
+    /// without (lavapipe). Blocks over its cut elements alone (2,130 unknowns) took 4 and 180
+    /// in 19 s without their Schur blocks, 10 and 450 with them. Point Jacobi's count grows as
+    /// ε falls: on bench solver's channel, whose cylinder one block holds, 38 / 174 / 460 PCG
+    /// iterations per Uzawa iteration at ε = 1e-2 / 1e-4 / 1e-6 without the block, 12–13 with.
+    fn holds_a_particle(&self, elements: &[usize]) -> bool {
+        let first = self.problem.obstacles.len() as u32;
+        elements.iter().any(|&t| {
+            let mut held = false;
+            self.cover.for_each_point(t, |q| held |= q.chi > 0.0 && q.body >= first);
+            held
+        })
     }
 
     /// The covered elements of each connected cluster (elements sharing a P2 node), in the
@@ -246,6 +272,30 @@ mod tests {
             rz = rz_new;
         }
         2000
+    }
+
+    /// The tests' channel past a cylinder of radius `radius` at nx × ny cells.
+    fn cylinder(radius: f64, nx: usize, ny: usize) -> CpuFluid {
+        let text = format!("[mesh]\nkind = \"channel\"\nlength = 0.4\nheight = 0.3\nnx = {nx}\nny = {ny}\n[fluid]\ndensity = 1.0\nviscosity = 1.0e-3\n[inlet]\nu_max = 0.3\n[[obstacles]]\ncenter = [0.2, 0.15]\nradius = {radius}\n[time]\nmode = \"transient\"\ndt = 0.01\nsteps = 1\n");
+        CpuFluid::new(Scene::from_str(&text, std::path::Path::new("cylinder.toml")).unwrap().problem).unwrap()
+    }
+
+    #[test]
+    fn an_obstacle_that_one_block_cannot_hold_gets_no_block() {
+        for (radius, nx, ny, kept) in [(0.1, 80, 60, false), (0.05, 16, 12, true)] {
+            let mut f = cylinder(radius, nx, ny);
+            let dirichlet = f.dirichlet_rows(f.t);
+            let clusters = f.penalized_clusters();
+            assert_eq!(clusters.len(), 1, "one cylinder, one cluster");
+            let chunks = f.cluster_chunks(&clusters[0], &dirichlet, crate::cpu::MAX_BLOCK);
+            assert_eq!(chunks.len() == 1, kept, "R = {radius} at {nx}×{ny}: {:?} unknowns", chunks.iter().map(Vec::len).collect::<Vec<_>>());
+            let ops = f.step_operators(0).unwrap();
+            let blocked: usize = ops.blocks.iter().map(|b| b.dofs.len()).sum();
+            match kept {
+                true => assert_eq!((ops.blocks.len(), blocked), (1, chunks[0].len()), "the cylinder one block holds keeps it"),
+                false => assert!(ops.blocks.is_empty(), "{} blocks of {blocked} unknowns", ops.blocks.len()),
+            }
+        }
     }
 
     #[test]
