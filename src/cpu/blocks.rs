@@ -50,6 +50,15 @@ impl CpuFluid {
         // kept in cluster order.
         let clusters = self.penalized_clusters();
         let mut per_cluster: Vec<Vec<Vec<usize>>> = vec![Vec::new(); clusters.len()];
+        // A cluster of obstacles alone that one block cannot hold gets none (point Jacobi
+        // there): cut along x, its blocks cost more than they gain. On dfg-box-L1's cylinder
+        // (blocks of 4,064 and 3,794 unknowns) the steady solve's first correction took 10
+        // Uzawa and 350 PCG iterations in 147 s with them, after 170 s to set them up, and 4
+        // and 270 in 12 s without (lavapipe). Blocks over its cut elements alone (2,130
+        // unknowns) took 4 and 180 in 19 s without their Schur blocks, 10 and 450 with them.
+        // Point Jacobi's count grows as ε falls: on bench solver's channel, whose cylinder one
+        // block holds, 38 / 174 / 460 PCG iterations per Uzawa iteration at ε = 1e-2 / 1e-4 /
+        // 1e-6 without the block, 12–13 with.
         for_each_shared(&mut per_cluster, |c, out| {
             let chunks = self.cluster_chunks(&clusters[c], dirichlet, MAX_BLOCK);
             *out = match chunks.len() > 1 && !self.holds_a_particle(&clusters[c]) {
@@ -85,23 +94,10 @@ impl CpuFluid {
             .collect()
     }
 
-    /// Whether a particle (a body after the obstacles) covers part of one of `elements`.
-    ///
-    /// A cluster of obstacles alone that one block cannot hold gets none (point Jacobi there):
-    /// cut along x, its blocks cost more than they gain. On dfg-box-L1's cylinder (blocks of
-    /// 4,064 and 3,794 unknowns) the steady solve's first correction took 10 Uzawa and 350 PCG
-    /// iterations in 147 s with them, after 170 s to set them up, and 4 and 270 in 12 s
-    /// without (lavapipe). Blocks over its cut elements alone (2,130 unknowns) took 4 and 180
-    /// in 19 s without their Schur blocks, 10 and 450 with them. Point Jacobi's count grows as
-    /// ε falls: on bench solver's channel, whose cylinder one block holds, 38 / 174 / 460 PCG
-    /// iterations per Uzawa iteration at ε = 1e-2 / 1e-4 / 1e-6 without the block, 12–13 with.
+    /// Whether a particle (a body after the obstacles) holds part of one of `elements`.
     fn holds_a_particle(&self, elements: &[usize]) -> bool {
         let first = self.problem.obstacles.len() as u32;
-        elements.iter().any(|&t| {
-            let mut held = false;
-            self.cover.for_each_point(t, |q| held |= q.chi > 0.0 && q.body >= first);
-            held
-        })
+        elements.iter().any(|&t| self.cover.held(t, first))
     }
 
     /// The covered elements of each connected cluster (elements sharing a P2 node), in the
@@ -274,21 +270,16 @@ mod tests {
         2000
     }
 
-    /// The tests' channel past a cylinder of radius `radius` at nx × ny cells.
-    fn cylinder(radius: f64, nx: usize, ny: usize) -> CpuFluid {
-        let text = format!("[mesh]\nkind = \"channel\"\nlength = 0.4\nheight = 0.3\nnx = {nx}\nny = {ny}\n[fluid]\ndensity = 1.0\nviscosity = 1.0e-3\n[inlet]\nu_max = 0.3\n[[obstacles]]\ncenter = [0.2, 0.15]\nradius = {radius}\n[time]\nmode = \"transient\"\ndt = 0.01\nsteps = 1\n");
-        CpuFluid::new(Scene::from_str(&text, std::path::Path::new("cylinder.toml")).unwrap().problem).unwrap()
-    }
-
     #[test]
     fn an_obstacle_that_one_block_cannot_hold_gets_no_block() {
-        for (radius, nx, ny, kept) in [(0.1, 80, 60, false), (0.05, 16, 12, true)] {
-            let mut f = cylinder(radius, nx, ny);
+        // bench solver's channel past a cylinder: one block at 24×8, too many at 160×54.
+        for (nx, ny, kept) in [(160, 54, false), (24, 8, true)] {
+            let mut f = CpuFluid::new(crate::bench::solver::obstacle_scene(nx, ny, 1e-4).unwrap().problem).unwrap();
             let dirichlet = f.dirichlet_rows(f.t);
             let clusters = f.penalized_clusters();
             assert_eq!(clusters.len(), 1, "one cylinder, one cluster");
             let chunks = f.cluster_chunks(&clusters[0], &dirichlet, crate::cpu::MAX_BLOCK);
-            assert_eq!(chunks.len() == 1, kept, "R = {radius} at {nx}×{ny}: {:?} unknowns", chunks.iter().map(Vec::len).collect::<Vec<_>>());
+            assert_eq!(chunks.len() == 1, kept, "{nx}×{ny}: {:?} unknowns", chunks.iter().map(Vec::len).collect::<Vec<_>>());
             let ops = f.step_operators(0).unwrap();
             let blocked: usize = ops.blocks.iter().map(|b| b.dofs.len()).sum();
             match kept {
