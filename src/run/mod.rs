@@ -3,6 +3,7 @@
 
 pub(crate) mod engine;
 mod guard;
+mod progress;
 mod writer;
 
 use crate::backend::{step, StageTimes};
@@ -15,7 +16,7 @@ use crate::problem::TimeMode;
 use crate::scene::Scene;
 use anyhow::{bail, Context, Result};
 use guard::Guard;
-use indicatif::{ProgressBar, ProgressStyle};
+use progress::Progress;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -247,18 +248,14 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
     let mode = engine.host().problem.mode;
     match mode {
         TimeMode::SteadyNewton { tol, max_iter } => {
-            let spinner = match opts.progress && engine.is_gpu() {
-                true => ProgressBar::new_spinner(),
-                false => ProgressBar::hidden(),
-            };
+            let mut spinner = Progress::iterations(opts.progress && engine.is_gpu());
             // A GPU steady solve takes minutes: an interrupt (Ctrl-C, SIGTERM) ends it.
             let mut show = |it: usize, residual: f64| {
-                spinner.set_message(format!("steady iteration {it}, relative nonlinear residual {residual:.2e}"));
-                spinner.tick();
+                spinner.advance(format!("steady iteration {it}, relative nonlinear residual {residual:.2e}"));
                 !STOP_REQUESTED.load(Ordering::SeqCst)
             };
             let solved = times.time("solve", || engine.solve_steady(tol, max_iter, &mut show));
-            spinner.finish_and_clear();
+            spinner.finish();
             newton_iterations = Some(solved?);
             let f = engine.host();
             w.forces(f);
@@ -281,7 +278,7 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
                 None => w.output(engine.host())?,
             }
             let guard = Guard::new(engine.host());
-            let bar = progress_bar(steps as u64, opts.progress);
+            let mut bar = Progress::steps(steps as u64, opts.progress);
             bar.set_position(engine.step() as u64);
             let mut converged = false;
             while engine.step() < steps {
@@ -303,7 +300,7 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
                 });
                 step_wall_s.push(clock.elapsed().as_secs_f64());
                 if let Err(e) = checked {
-                    bar.finish_and_clear();
+                    bar.finish();
                     w.flush()?;
                     return Err(Stopped::Diverged { message: format!("{e:#}"), checkpoint: checkpointer.last_written.clone() }.into());
                 }
@@ -324,15 +321,14 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
                     checkpointer.write(f, &w, max_cfl, &contact)?;
                 }
                 if stopping {
-                    bar.finish_and_clear();
+                    bar.finish();
                     w.flush()?;
                     let path = checkpointer.write(f, &w, max_cfl, &contact)?;
                     return Err(Stopped::Interrupted { step: f.step, t: f.t, scene: scene.path.display().to_string(), checkpoint: path }.into());
                 }
                 let rate = f.step as f64 / t0.elapsed().as_secs_f64();
                 let extra = if f.particles.is_empty() { String::new() } else { format!(", contact {} it", f.last_contact.iterations) };
-                bar.set_message(format!("t = {:.4e} s, {:.2} steps/s, change {:.2e}{extra}", f.t, rate, change));
-                bar.inc(1);
+                bar.advance(format!("t = {:.4e} s, {:.2} steps/s, change {:.2e}{extra}", f.t, rate, change));
                 if let Some(tol) = tol {
                     if change < tol {
                         converged = true;
@@ -340,7 +336,7 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
                     }
                 }
             }
-            bar.finish_and_clear();
+            bar.finish();
             engine.sync()?;
             let f = engine.host();
             if f.step % interval != 0 {
@@ -419,11 +415,3 @@ impl RunSummary {
     }
 }
 
-fn progress_bar(n: u64, show: bool) -> ProgressBar {
-    if !show {
-        return ProgressBar::hidden();
-    }
-    let bar = ProgressBar::new(n);
-    bar.set_style(ProgressStyle::with_template("{bar:30} step {pos}/{len} {msg} ETA {eta}").unwrap());
-    bar
-}
