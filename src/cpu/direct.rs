@@ -73,6 +73,12 @@ impl Solver {
     }
 }
 
+/// Bytes of LU (its factors and the numeric factorization's workspace) per entry of the LDLᵀ
+/// factor of the same pattern, which is known before the numeric factorization where LU's is
+/// not (its pivots choose it): 66 / 69 / 82 measured on dfg-2d1-penalized's box meshes L1–L3
+/// (165k–280k unknowns, the growth of the peak resident set); 96 leaves a margin.
+const LU_BYTES_PER_LDLT_ENTRY: u64 = 96;
+
 /// Sparse LU with partial pivoting.
 pub struct DirectSolver {
     symbolic: SymbolicLu<usize>,
@@ -84,9 +90,20 @@ pub struct DirectSolver {
 
 impl DirectSolver {
     pub fn new(pattern: &Pattern) -> Result<Self> {
+        Self::within(pattern, crate::memory::available_bytes())
+    }
+
+    /// The same where `available` bytes are left: an LU that cannot fit by the estimate stops
+    /// here, not in the kernel's OOM killer midway through a Newton iteration.
+    pub fn within(pattern: &Pattern, available: Option<u64>) -> Result<Self> {
+        use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, SymmetricOrdering};
         let t0 = std::time::Instant::now();
         let n = pattern.n();
         let sym = SymbolicSparseColMatRef::new_checked(n, n, &pattern.row_ptr, None, &pattern.col_idx);
+        let ldlt = factorize_symbolic_cholesky(sym, faer::Side::Lower, SymmetricOrdering::Amd, Default::default()).map_err(|e| anyhow!("symbolic LDLT factorization (LU's memory estimate) failed: {e:?}"))?;
+        let need = LU_BYTES_PER_LDLT_ENTRY * ldlt.len_val() as u64;
+        let what = format!("the CPU reference's LU factorization of {n} unknowns (estimated from {} LDLT factor entries)", ldlt.len_val());
+        crate::memory::check_fits(need, available, &what, super::CPU_REFERENCE.instead)?;
         let symbolic = SymbolicLu::try_new(sym).map_err(|e| anyhow!("symbolic LU factorization failed: {e:?}"))?;
         Ok(DirectSolver { symbolic, lu: None, factorizations: 0, solves: 0, symbolic_seconds: t0.elapsed().as_secs_f64() })
     }
@@ -95,6 +112,8 @@ impl DirectSolver {
         let n = pattern.n();
         let sym = SymbolicSparseColMatRef::new_checked(n, n, &pattern.row_ptr, None, &pattern.col_idx);
         let mat = SparseColMatRef::new(sym, values);
+        // The old factor goes first: kept while the new one is made, it raised the peak by half.
+        self.lu = None;
         self.lu = Some(Lu::try_new_with_symbolic(self.symbolic.clone(), mat).map_err(|e| anyhow!("numeric LU factorization failed: {e:?}"))?);
         self.factorizations += 1;
         Ok(())
@@ -259,5 +278,21 @@ mod tests {
         let e = SymmetricSolver::within(&pattern, signs.clone(), Some(factor / 2)).err().expect("half the factor cannot fit").to_string();
         assert!(e.contains(&format!("LDLT factorization of {} unknowns", pattern.n())) && e.contains("--backend gpu"), "{e}");
         assert!(SymmetricSolver::within(&pattern, signs, Some(100 * factor + (1 << 24))).is_ok());
+    }
+
+    #[test]
+    fn an_lu_beyond_the_available_memory_stops_before_it_is_factorized() {
+        let space = Space::new(crate::mesh::channel(1.0, 0.5, 4, 2));
+        let pattern = Pattern::new(&space);
+        let e = DirectSolver::within(&pattern, Some(1 << 10)).err().expect("a kilobyte cannot hold it").to_string();
+        assert!(e.contains(&format!("LU factorization of {} unknowns", pattern.n())) && e.contains("--backend gpu"), "{e}");
+        let mut lu = DirectSolver::within(&pattern, Some(1 << 30)).expect("a gigabyte holds it");
+        // It still solves: the identity on the pattern.
+        let mut values = vec![0.0; pattern.nnz()];
+        (0..pattern.n()).for_each(|r| values[pattern.diagonal_position(r)] = 2.0);
+        lu.factorize(&pattern, &values).unwrap();
+        let mut x = vec![4.0; pattern.n()];
+        lu.solve_in_place(&mut x).unwrap();
+        assert!(x.iter().all(|&v| (v - 2.0).abs() < 1e-14));
     }
 }
