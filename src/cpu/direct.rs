@@ -75,8 +75,9 @@ impl Solver {
 
 /// Bytes of LU (its factors and the numeric factorization's workspace) per entry of the LDLᵀ
 /// factor of the same pattern, which is known before the numeric factorization where LU's is
-/// not (its pivots choose it): 66 / 69 / 82 measured on dfg-2d1-penalized's box meshes L1–L3
-/// (165k–280k unknowns, the growth of the peak resident set); 96 leaves a margin.
+/// not (its pivots choose it). Measured as the growth of the peak resident set over the first
+/// factorization on dfg-2d1-penalized's box meshes L1–L3 (165k–280k unknowns): 66 / 69 / 82.
+/// The ratio grows with the mesh, so 96 is a margin for meshes near these, not a bound.
 const LU_BYTES_PER_LDLT_ENTRY: u64 = 96;
 
 /// Sparse LU with partial pivoting.
@@ -101,8 +102,10 @@ impl DirectSolver {
         let n = pattern.n();
         let sym = SymbolicSparseColMatRef::new_checked(n, n, &pattern.row_ptr, None, &pattern.col_idx);
         let ldlt = factorize_symbolic_cholesky(sym, faer::Side::Lower, SymmetricOrdering::Amd, Default::default()).map_err(|e| anyhow!("symbolic LDLT factorization (LU's memory estimate) failed: {e:?}"))?;
-        let need = LU_BYTES_PER_LDLT_ENTRY * ldlt.len_val() as u64;
-        let what = format!("the CPU reference's LU factorization of {n} unknowns (estimated from {} LDLT factor entries)", ldlt.len_val());
+        let ldlt_entries = ldlt.len_val();
+        drop(ldlt);
+        let need = LU_BYTES_PER_LDLT_ENTRY * ldlt_entries as u64;
+        let what = format!("the CPU reference's LU factorization of {n} unknowns (estimated from {ldlt_entries} LDLT factor entries)");
         crate::memory::check_fits(need, available, &what, super::CPU_REFERENCE.instead)?;
         let symbolic = SymbolicLu::try_new(sym).map_err(|e| anyhow!("symbolic LU factorization failed: {e:?}"))?;
         Ok(DirectSolver { symbolic, lu: None, factorizations: 0, solves: 0, symbolic_seconds: t0.elapsed().as_secs_f64() })
@@ -112,7 +115,8 @@ impl DirectSolver {
         let n = pattern.n();
         let sym = SymbolicSparseColMatRef::new_checked(n, n, &pattern.row_ptr, None, &pattern.col_idx);
         let mat = SparseColMatRef::new(sym, values);
-        // The old factor goes first: kept while the new one is made, it raised the peak by half.
+        // The old factor goes first: kept while the new one was made, it raised the peak by
+        // 1.4 GB at dfg-2d1-penalized's L3.
         self.lu = None;
         self.lu = Some(Lu::try_new_with_symbolic(self.symbolic.clone(), mat).map_err(|e| anyhow!("numeric LU factorization failed: {e:?}"))?);
         self.factorizations += 1;
@@ -182,6 +186,8 @@ impl SymmetricSolver {
         use faer::dyn_stack::{MemBuffer, MemStack};
         use faer::linalg::cholesky::ldlt::factor::LdltRegularization;
         let n = pattern.n();
+        // The scale and the factor are overwritten from here: a failure leaves no factor.
+        self.factorized = false;
         for r in 0..n {
             let d = values[pattern.diagonal_position(r)].abs();
             self.scale[r] = if self.signs[r] > 0 && d > 0.0 { 1.0 / d.sqrt() } else { 0.0 };
@@ -281,18 +287,26 @@ mod tests {
     }
 
     #[test]
-    fn an_lu_beyond_the_available_memory_stops_before_it_is_factorized() {
+    fn an_lu_beyond_its_estimate_stops_before_its_analysis_and_one_within_refactorizes() {
+        use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, SymmetricOrdering};
         let space = Space::new(crate::mesh::channel(1.0, 0.5, 4, 2));
         let pattern = Pattern::new(&space);
-        let e = DirectSolver::within(&pattern, Some(1 << 10)).err().expect("a kilobyte cannot hold it").to_string();
-        assert!(e.contains(&format!("LU factorization of {} unknowns", pattern.n())) && e.contains("--backend gpu"), "{e}");
-        let mut lu = DirectSolver::within(&pattern, Some(1 << 30)).expect("a gigabyte holds it");
-        // It still solves: the identity on the pattern.
-        let mut values = vec![0.0; pattern.nnz()];
-        (0..pattern.n()).for_each(|r| values[pattern.diagonal_position(r)] = 2.0);
-        lu.factorize(&pattern, &values).unwrap();
-        let mut x = vec![4.0; pattern.n()];
-        lu.solve_in_place(&mut x).unwrap();
-        assert!(x.iter().all(|&v| (v - 2.0).abs() < 1e-14));
+        let n = pattern.n();
+        let sym = SymbolicSparseColMatRef::new_checked(n, n, &pattern.row_ptr, None, &pattern.col_idx);
+        let ldlt = factorize_symbolic_cholesky(sym, faer::Side::Lower, SymmetricOrdering::Amd, Default::default()).unwrap();
+        let need = LU_BYTES_PER_LDLT_ENTRY * ldlt.len_val() as u64;
+        let e = DirectSolver::within(&pattern, Some(need - 1)).err().expect("a byte short of the estimate").to_string();
+        assert!(e.contains(&format!("LU factorization of {n} unknowns")) && e.contains("--backend gpu"), "{e}");
+        let mut lu = DirectSolver::within(&pattern, Some(need)).expect("the estimate itself fits");
+        // Two factorizations of diagonal matrices on the pattern: the second replaces the first.
+        for diagonal in [2.0, 8.0] {
+            let mut values = vec![0.0; pattern.nnz()];
+            (0..n).for_each(|r| values[pattern.diagonal_position(r)] = diagonal);
+            lu.factorize(&pattern, &values).unwrap();
+            let mut x = vec![4.0; n];
+            lu.solve_in_place(&mut x).unwrap();
+            assert!(x.iter().all(|&v| (v - 4.0 / diagonal).abs() < 1e-14), "diagonal {diagonal}");
+        }
+        assert_eq!(lu.factorizations, 2);
     }
 }

@@ -279,7 +279,9 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
             }
             let guard = Guard::new(engine.host());
             let mut bar = Progress::steps(steps as u64, opts.progress);
-            bar.set_position(engine.step() as u64);
+            let first_step = engine.step();
+            bar.set_position(first_step as u64);
+            let loop_start = Instant::now();
             let mut converged = false;
             while engine.step() < steps {
                 // The GPU's fields come back only when something reads them.
@@ -326,7 +328,7 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
                     let path = checkpointer.write(f, &w, max_cfl, &contact)?;
                     return Err(Stopped::Interrupted { step: f.step, t: f.t, scene: scene.path.display().to_string(), checkpoint: path }.into());
                 }
-                let rate = f.step as f64 / t0.elapsed().as_secs_f64();
+                let rate = (f.step - first_step) as f64 / loop_start.elapsed().as_secs_f64();
                 let extra = if f.particles.is_empty() { String::new() } else { format!(", contact {} it", f.last_contact.iterations) };
                 bar.advance(format!("t = {:.4e} s, {:.2} steps/s, change {:.2e}{extra}", f.t, rate, change));
                 if let Some(tol) = tol {
