@@ -80,6 +80,19 @@ impl Solver {
 /// The ratio grows with the mesh, so 96 is a margin for meshes near these, not a bound.
 const LU_BYTES_PER_LDLT_ENTRY: u64 = 96;
 
+/// The pattern as faer's symbolic matrix (CSR read as the CSC of its transpose).
+fn symbolic_matrix(pattern: &Pattern) -> SymbolicSparseColMatRef<'_, usize> {
+    let n = pattern.n();
+    SymbolicSparseColMatRef::new_checked(n, n, &pattern.row_ptr, None, &pattern.col_idx)
+}
+
+/// The symbolic LDLᵀ (AMD ordering) of the pattern: the symmetric solver's analysis and the
+/// LU's memory estimate.
+fn symbolic_ldlt(pattern: &Pattern) -> Result<faer::sparse::linalg::cholesky::SymbolicCholesky<usize>> {
+    use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, SymmetricOrdering};
+    factorize_symbolic_cholesky(symbolic_matrix(pattern), faer::Side::Lower, SymmetricOrdering::Amd, Default::default()).map_err(|e| anyhow!("symbolic LDLT factorization failed: {e:?}"))
+}
+
 /// Sparse LU with partial pivoting.
 pub struct DirectSolver {
     symbolic: SymbolicLu<usize>,
@@ -97,24 +110,18 @@ impl DirectSolver {
     /// The same where `available` bytes are left: an LU that cannot fit by the estimate stops
     /// here, not in the kernel's OOM killer midway through a Newton iteration.
     pub fn within(pattern: &Pattern, available: Option<u64>) -> Result<Self> {
-        use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, SymmetricOrdering};
         let t0 = std::time::Instant::now();
         let n = pattern.n();
-        let sym = SymbolicSparseColMatRef::new_checked(n, n, &pattern.row_ptr, None, &pattern.col_idx);
-        let ldlt = factorize_symbolic_cholesky(sym, faer::Side::Lower, SymmetricOrdering::Amd, Default::default()).map_err(|e| anyhow!("symbolic LDLT factorization (LU's memory estimate) failed: {e:?}"))?;
-        let ldlt_entries = ldlt.len_val();
-        drop(ldlt);
+        let ldlt_entries = symbolic_ldlt(pattern)?.len_val();
         let need = LU_BYTES_PER_LDLT_ENTRY * ldlt_entries as u64;
         let what = format!("the CPU reference's LU factorization of {n} unknowns (estimated from {ldlt_entries} LDLT factor entries)");
         crate::memory::check_fits(need, available, &what, super::CPU_REFERENCE.instead)?;
-        let symbolic = SymbolicLu::try_new(sym).map_err(|e| anyhow!("symbolic LU factorization failed: {e:?}"))?;
+        let symbolic = SymbolicLu::try_new(symbolic_matrix(pattern)).map_err(|e| anyhow!("symbolic LU factorization failed: {e:?}"))?;
         Ok(DirectSolver { symbolic, lu: None, factorizations: 0, solves: 0, symbolic_seconds: t0.elapsed().as_secs_f64() })
     }
 
     pub fn factorize(&mut self, pattern: &Pattern, values: &[f64]) -> Result<()> {
-        let n = pattern.n();
-        let sym = SymbolicSparseColMatRef::new_checked(n, n, &pattern.row_ptr, None, &pattern.col_idx);
-        let mat = SparseColMatRef::new(sym, values);
+        let mat = SparseColMatRef::new(symbolic_matrix(pattern), values);
         // The old factor goes first: kept while the new one was made, it raised the peak by
         // 1.4 GB at dfg-2d1-penalized's L3.
         self.lu = None;
@@ -168,11 +175,9 @@ impl SymmetricSolver {
     /// factorization, so one that cannot fit stops here, not in the kernel's OOM killer
     /// midway through the numeric factorization (pipe-10k on a 24 GB machine).
     pub fn within(pattern: &Pattern, signs: Vec<i8>, available: Option<u64>) -> Result<Self> {
-        use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, SymmetricOrdering};
         let t0 = std::time::Instant::now();
         let n = pattern.n();
-        let sym = SymbolicSparseColMatRef::new_checked(n, n, &pattern.row_ptr, None, &pattern.col_idx);
-        let symbolic = factorize_symbolic_cholesky(sym, faer::Side::Lower, SymmetricOrdering::Amd, Default::default()).map_err(|e| anyhow!("symbolic LDLT factorization failed: {e:?}"))?;
+        let symbolic = symbolic_ldlt(pattern)?;
         // The factor, the scaled matrix and the numeric factorization's workspace.
         let scratch = symbolic.factorize_numeric_ldlt_scratch::<f64>(faer::get_global_parallelism(), Default::default()).size_bytes();
         let need = 8 * (symbolic.len_val() + pattern.nnz()) as u64 + scratch as u64;
@@ -210,8 +215,7 @@ impl SymmetricSolver {
                 self.scaled[k] = self.scale[r] * values[k] * self.scale[pattern.col_idx[k]];
             }
         }
-        let sym = SymbolicSparseColMatRef::new_checked(n, n, &pattern.row_ptr, None, &pattern.col_idx);
-        let mat = SparseColMatRef::new(sym, &self.scaled);
+        let mat = SparseColMatRef::new(symbolic_matrix(pattern), &self.scaled);
         let par = faer::get_global_parallelism();
         let mut mem = MemBuffer::try_new(self.symbolic.factorize_numeric_ldlt_scratch::<f64>(par, Default::default())).map_err(|_| anyhow!("out of memory for the LDLT workspace"))?;
         let reg = LdltRegularization { dynamic_regularization_signs: Some(&self.signs), dynamic_regularization_delta: 1e-10, dynamic_regularization_epsilon: 1e-14 };
@@ -288,13 +292,10 @@ mod tests {
 
     #[test]
     fn an_lu_beyond_its_estimate_stops_before_its_analysis_and_one_within_refactorizes() {
-        use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, SymmetricOrdering};
         let space = Space::new(crate::mesh::channel(1.0, 0.5, 4, 2));
         let pattern = Pattern::new(&space);
         let n = pattern.n();
-        let sym = SymbolicSparseColMatRef::new_checked(n, n, &pattern.row_ptr, None, &pattern.col_idx);
-        let ldlt = factorize_symbolic_cholesky(sym, faer::Side::Lower, SymmetricOrdering::Amd, Default::default()).unwrap();
-        let need = LU_BYTES_PER_LDLT_ENTRY * ldlt.len_val() as u64;
+        let need = LU_BYTES_PER_LDLT_ENTRY * symbolic_ldlt(&pattern).unwrap().len_val() as u64;
         let e = DirectSolver::within(&pattern, Some(need - 1)).err().expect("a byte short of the estimate").to_string();
         assert!(e.contains(&format!("LU factorization of {n} unknowns")) && e.contains("--backend gpu"), "{e}");
         let mut lu = DirectSolver::within(&pattern, Some(need)).expect("the estimate itself fits");

@@ -12,7 +12,6 @@ pub const LOG_EVERY: Duration = Duration::from_secs(30);
 pub struct Progress {
     bar: ProgressBar,
     log: Option<Log>,
-    position: u64,
 }
 
 impl Progress {
@@ -38,22 +37,21 @@ impl Progress {
             (true, None) => ProgressBar::new_spinner(),
         };
         let log = (show && !terminal).then(|| Log::new(Instant::now(), len));
-        Progress { bar, log, position: 0 }
+        Progress { bar, log }
     }
 
-    pub fn set_position(&mut self, position: u64) {
-        self.position = position;
+    pub fn set_position(&self, position: u64) {
         self.bar.set_position(position);
     }
 
     /// One more step (or iteration) done, described by `message`.
     pub fn advance(&mut self, message: String) {
-        self.position += 1;
-        if let Some(line) = self.log.as_mut().and_then(|log| log.line(Instant::now(), self.position, &message)) {
+        // A hidden bar keeps its position too.
+        self.bar.inc(1);
+        if let Some(line) = self.log.as_mut().and_then(|log| log.line(Instant::now(), self.bar.position(), &message)) {
             eprintln!("{line}");
         }
         self.bar.set_message(message);
-        self.bar.set_position(self.position);
     }
 
     /// Ends the display; a plain log gets the last step's line if it held it back (a steady
