@@ -1,5 +1,8 @@
 //! Every `bench` mode runs at tiny sizes and writes well-formed JSON with the documented keys.
 
+mod common;
+
+use common::on_ci;
 use std::process::Command;
 
 const BIN: &str = env!("CARGO_BIN_EXE_pipeflow");
@@ -8,7 +11,7 @@ fn bench_json(backend: &str) -> Option<serde_json::Value> {
     let out = Command::new(BIN).args(["bench", "kernels", "--backend", backend, "--small", "--repeats", "1", "--json"]).output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     if !out.status.success() {
-        if backend == "gpu" && !std::env::var("CI").is_ok_and(|v| v == "true") && stderr.contains("no adapter fits") {
+        if backend == "gpu" && !on_ci() && stderr.contains("no adapter fits") {
             eprintln!("\n!!!!! SKIPPING GPU BENCH TEST: {stderr} !!!!!\n");
             return None;
         }
@@ -21,7 +24,7 @@ fn bench_json(backend: &str) -> Option<serde_json::Value> {
 fn device_bench_json(args: &[&str]) -> Option<serde_json::Value> {
     let out = Command::new(BIN).args(args).output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
-    if !out.status.success() && !std::env::var("CI").is_ok_and(|v| v == "true") && stderr.contains("no adapter fits") {
+    if !out.status.success() && !on_ci() && stderr.contains("no adapter fits") {
         eprintln!("\n!!!!! SKIPPING GPU BENCH TEST ({}): {stderr} !!!!!\n", args.join(" "));
         return None;
     }
@@ -74,7 +77,7 @@ fn gpu_kernel_bench_writes_its_json() {
             check(&v, &f64_rows);
             check_sizes(&v, &["cluster_setup (f64)", "cluster_setup_band (f64)", "column_tables", "block_jacobi", "block_band_sweeps"], 1);
         }
-        false => assert!(std::env::var("CI").is_err(), "CI's software adapter has SHADER_F64"),
+        false => assert!(!on_ci(), "CI's software adapter has SHADER_F64"),
     }
     assert!(v["timing"].as_str().unwrap().contains("time"), "{}", v["timing"]);
 }

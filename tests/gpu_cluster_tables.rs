@@ -200,7 +200,7 @@ fn gpu_steps_with_the_device_blocks_are_those_with_the_hosts() {
         assert_eq!(runs[0].1, other.1, "iterations");
         assert!(runs[0].0 == other.0, "the fields differ");
     }
-    if std::env::var("CI").is_ok_and(|v| v == "true") {
+    if common::on_ci() {
         assert!(runs[0].2, "CI's software adapter covers on the device");
     }
 }

@@ -124,7 +124,13 @@ pub fn scratch(name: &str) -> PathBuf {
 }
 
 
-/// The GPU adapter, or None off CI with a loud message; under CI=true a missing adapter fails.
+/// Whether the tests run on CI, where GPU tests must not skip: CI set to anything but empty,
+/// `false` or `0` (CI services set `true`; some set `1`).
+pub fn on_ci() -> bool {
+    std::env::var("CI").is_ok_and(|v| !matches!(v.trim().to_ascii_lowercase().as_str(), "" | "false" | "0"))
+}
+
+/// The GPU adapter, or None off CI with a loud message; on CI a missing adapter fails.
 /// The adapter must be Vulkan: without the Vulkan driver wgpu would fall back to GL.
 pub fn gpu_or_skip() -> Option<pipeflow::gpu::Gpu> {
     match pipeflow::gpu::Gpu::open(pipeflow::gpu::AdapterChoice::Any) {
@@ -133,8 +139,8 @@ pub fn gpu_or_skip() -> Option<pipeflow::gpu::Gpu> {
             Some(g)
         }
         Err(e) => {
-            if std::env::var("CI").is_ok_and(|v| v == "true") {
-                panic!("CI=true but no GPU adapter: {e:#}");
+            if on_ci() {
+                panic!("on CI (CI={:?}) but no GPU adapter: {e:#}", std::env::var("CI").unwrap_or_default());
             }
             eprintln!("\n!!!!! SKIPPING GPU TEST: no adapter ({e:#}); install mesa-vulkan-drivers for lavapipe !!!!!\n");
             None
@@ -148,7 +154,7 @@ pub fn f64_gpu_or_skip(entry: &str) -> Option<(pipeflow::gpu::Gpu, pipeflow::gpu
     let gpu = gpu_or_skip()?;
     let k = pipeflow::gpu::Kernels::new(&gpu).unwrap();
     if !k.has(entry) {
-        assert!(std::env::var("CI").is_err(), "CI's software adapter has SHADER_F64: `{entry}` must compile there");
+        assert!(!on_ci(), "CI's software adapter has SHADER_F64: `{entry}` must compile there");
         eprintln!("\n!!!!! SKIPPED: `{}` has no SHADER_F64, so `{entry}` runs on the host !!!!!\n", gpu.adapter.name);
         return None;
     }
