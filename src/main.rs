@@ -215,8 +215,8 @@ fn choose_backend(b: Backend, scene: &Scene) -> Result<Option<Gpu>> {
                     eprintln!("backend auto: found GPU `{}`, but {e:#}; using the CPU reference", g.adapter.name);
                     Ok(None)
                 }
-                (Err(_), _) => {
-                    eprintln!("backend auto: no hardware GPU found; using the CPU reference");
+                (Err(e), _) => {
+                    eprintln!("backend auto: no hardware GPU ({e:#}); using the CPU reference");
                     Ok(None)
                 }
             }

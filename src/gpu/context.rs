@@ -68,9 +68,10 @@ fn instance() -> wgpu::Instance {
     wgpu::Instance::new(desc.with_env())
 }
 
-/// Runs a driver call that takes no timeout of its own (instance and device creation) on a
-/// thread of its own and waits for it at most DEVICE_TIMEOUT: a hung driver becomes an error.
-fn bounded<T: Send + 'static>(what: &str, call: impl FnOnce() -> T + Send + 'static) -> Result<T> {
+/// Runs a driver call that takes no timeout of its own (instance and device creation, error
+/// scopes) on a thread of its own and waits for it at most DEVICE_TIMEOUT: a hung driver becomes
+/// an error.
+pub(super) fn bounded<T: Send + 'static>(what: &str, call: impl FnOnce() -> T + Send + 'static) -> Result<T> {
     let (tx, rx) = std::sync::mpsc::channel();
     std::thread::spawn(move || {
         let _ = tx.send(call());

@@ -72,8 +72,10 @@ impl Kernels {
                 pipelines.insert(entry, p);
             }
         }
-        // Native wgpu answers an error scope at once: this waits on no device work.
-        if let Some(e) = pollster::block_on(scope.pop()) {
+        // Native wgpu answers an error scope at once; bounded all the same, as every wait is.
+        // The scope belongs to this thread: it is popped here and only its answer awaited there.
+        let answer = scope.pop();
+        if let Some(e) = super::context::bounded("checking the compiled kernels", move || pollster::block_on(answer))? {
             anyhow::bail!("GPU `{}`: a kernel failed to compile: {e}", gpu.adapter.name);
         }
         Ok(Kernels { pipelines, max_groups: gpu.limits.max_compute_workgroups_per_dimension })
