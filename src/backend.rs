@@ -30,6 +30,11 @@ pub trait Stages {
     fn correct(&mut self) -> Result<()>;
     /// x += Δt V, θ += Δt ω; particles leaving through the outlet are removed.
     fn move_bodies(&mut self) -> Result<()>;
+    /// Waits for the work the stages queued (a device runs them asynchronously), so that each
+    /// stage's time is its own and not the next blocking stage's.
+    fn settle(&self) -> Result<()> {
+        Ok(())
+    }
     fn time(&self) -> f64;
     fn step_index(&self) -> usize;
     /// Current velocity (u_x then u_y on the P2 nodes) and pressure (on the vertices).
@@ -49,15 +54,23 @@ impl StageTimes {
     }
 }
 
-/// One time step through the stages in order, each timed.
+/// One time step through the stages in order, each timed to the end of its own work.
 pub fn step(b: &mut dyn Stages, times: &mut StageTimes) -> Result<SolveInfo> {
-    times.time("assemble", || b.begin_step())?;
-    times.time("advect", || b.advect())?;
-    times.time("assemble", || b.assemble())?;
-    let info = times.time("solve", || b.solve())?;
-    times.time("rigid", || b.rigid())?;
-    times.time("contact", || b.contact())?;
-    times.time("correct", || b.correct())?;
-    times.time("move", || b.move_bodies())?;
+    timed(times, "assemble", b, |b| b.begin_step())?;
+    timed(times, "advect", b, |b| b.advect())?;
+    timed(times, "assemble", b, |b| b.assemble())?;
+    let info = timed(times, "solve", b, |b| b.solve())?;
+    timed(times, "rigid", b, |b| b.rigid())?;
+    timed(times, "contact", b, |b| b.contact())?;
+    timed(times, "correct", b, |b| b.correct())?;
+    timed(times, "move", b, |b| b.move_bodies())?;
     Ok(info)
+}
+
+fn timed<T>(times: &mut StageTimes, stage: &str, b: &mut dyn Stages, run: impl FnOnce(&mut dyn Stages) -> Result<T>) -> Result<T> {
+    times.time(stage, || {
+        let out = run(b)?;
+        b.settle()?;
+        Ok(out)
+    })
 }

@@ -663,6 +663,10 @@ impl Stages for GpuFluid {
         Ok(())
     }
 
+    fn settle(&self) -> Result<()> {
+        self.gpu.wait()
+    }
+
     fn time(&self) -> f64 {
         self.t
     }
