@@ -1,7 +1,8 @@
 // Characteristics: trace each point back over dt through the velocity (midpoint rule), locate
-// the foot through the mesh's bucket grid, and interpolate the P2 velocity there. A foot outside
-// the mesh is moved to the nearest point of the mesh (searched over at most max_rings rings of
-// grid cells), where the boundary values hold. BDF2 traces two feet (DESIGN.md §2).
+// the foot (index arithmetic on a structured rectangle, else through the mesh's bucket grid), and
+// interpolate the P2 velocity there. A foot outside the mesh is moved to the nearest point of
+// the mesh (on a rectangle by clamping, else searched over at most max_rings rings of grid
+// cells), where the boundary values hold. BDF2 traces two feet (DESIGN.md §2).
 // CPU twin: gpu::twins::trace_feet.
 
 struct Trace {
@@ -15,6 +16,12 @@ struct Trace {
     period: f32,
     bdf2: u32,
     max_rings: u32,
+    // 1: the grid is the squares of a structured rectangle, triangles 2(j·nx + i) and + 1.
+    structured: u32,
+    // Scalars: a vec3 would be 16-byte aligned.
+    pad0: u32,
+    pad1: u32,
+    pad2: u32,
 }
 
 @group(0) @binding(0) var<uniform> tr: Trace;
@@ -81,8 +88,28 @@ fn wrap(p: vec2<f32>) -> vec2<f32> {
     return p;
 }
 
+fn min3(b: vec3<f32>) -> f32 {
+    return min(b.x, min(b.y, b.z));
+}
+
+// The square holding p clamped to the rectangle, and of its two triangles the one whose
+// smallest barycentric coordinate is largest (the one holding it, up to round-off).
+fn locate_structured(p: vec2<f32>) -> Loc {
+    let q = clamp(p, tr.lo, tr.lo + tr.cell * vec2<f32>(f32(tr.grid_nx), f32(tr.grid_ny)));
+    let t = 2u * (cell_y(q.y) * tr.grid_nx + cell_x(q.x));
+    let b0 = bary_of(t, q);
+    let b1 = bary_of(t + 1u, q);
+    if (min3(b0) >= min3(b1)) {
+        return Loc(t, b0);
+    }
+    return Loc(t + 1u, b1);
+}
+
 fn locate(p0: vec2<f32>) -> Loc {
     let p = wrap(p0);
+    if (tr.structured != 0u) {
+        return locate_structured(p);
+    }
     let ci = cell_x(p.x);
     let cj = cell_y(p.y);
     let inside = p.x >= tr.lo.x && p.y >= tr.lo.y && (p.x - tr.lo.x) / tr.cell.x < f32(tr.grid_nx) && (p.y - tr.lo.y) / tr.cell.y < f32(tr.grid_ny);

@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{gpu_or_skip, OBSTACLE};
+use common::{gpu_or_skip, on_ci, OBSTACLE};
 use pipeflow::backend::{step, StageTimes};
 use pipeflow::cpu::CpuFluid;
 use pipeflow::fem::Space;
@@ -13,7 +13,7 @@ use pipeflow::gpu::locate::MeshTables;
 use pipeflow::gpu::pcg::{reduction_slices, DeviceCsr, Dims, Gate, Op, Pcg, Red};
 use pipeflow::gpu::twins::{self, slot};
 use pipeflow::gpu::{Gpu, Kernels};
-use pipeflow::mesh::{channel, PointLocator};
+use pipeflow::mesh::{channel, Mesh, PointLocator};
 use pipeflow::scene::Scene;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -262,10 +262,30 @@ fn cg_gate_kernels_match_their_twins() {
 #[test]
 fn characteristics_match_their_twin_and_the_exact_feet() {
     let Some((gpu, k)) = device() else { return };
-    let mesh = channel(1.0, 0.2, 40, 8);
+    // The channel located by index arithmetic, then the same mesh through its bucket grid (as
+    // a Gmsh mesh would be): the two give the same feet.
+    let mut by_path = Vec::new();
+    for structured in [true, false] {
+        let mut mesh = channel(1.0, 0.2, 40, 8);
+        if !structured {
+            mesh.grid = None;
+        }
+        by_path.push(characteristics_on(&gpu, &k, mesh));
+    }
+    for (bdf2, (a, b)) in by_path[0].iter().zip(&by_path[1]).enumerate() {
+        let d = rel_diff(a, b);
+        assert!(d < 1e-6, "bdf2 = {}: index arithmetic vs bucket grid {d:.2e}", bdf2 == 1);
+    }
+}
+
+/// The GPU's history (BDF1, then BDF2) on `mesh`, held against the twin and the exact feet.
+fn characteristics_on(gpu: &Gpu, k: &Kernels, mesh: Mesh) -> Vec<Vec<f32>> {
+    let structured = mesh.grid.is_some();
     let locator = PointLocator::new(&mesh);
     let space = Space::new(mesh);
     let tables = MeshTables::new(&space, &locator);
+    assert_eq!(tables.structured, structured);
+    let mut histories = Vec::new();
     let nn = space.n_velocity_nodes();
     // A linear field (P2 holds it exactly): u = (0.5 + x, −y) at step n, 0.8 u at step n − 1.
     let field = |s: f64| -> Vec<f32> { (0..2 * nn).map(|i| if i < nn { s * (0.5 + space.nodes[i][0]) } else { -s * space.nodes[i - nn][1] } as f32).collect() };
@@ -284,6 +304,7 @@ fn characteristics_match_their_twin_and_the_exact_feet() {
         let flat = |v: &[[f32; 2]]| v.iter().flat_map(|p| *p).collect::<Vec<f32>>();
         let d = rel_diff(&flat(&got), &flat(&twin));
         assert!(d < 1e-5, "bdf2 = {bdf2}: GPU vs twin {d:.2e}");
+        histories.push(flat(&got));
         // Exact midpoint-rule feet of the linear field for points whose feet stay inside.
         let vel = |p: [f64; 2], s: f64| [s * (0.5 + p[0]), -s * p[1]];
         let inside = |p: [f64; 2]| p[0] > 0.01 && p[0] < 0.99 && p[1] > 0.002 && p[1] < 0.198;
@@ -324,6 +345,7 @@ fn characteristics_match_their_twin_and_the_exact_feet() {
         let clamped = points.iter().zip(&twin).filter(|(p, _)| p[0] < 0.01).count();
         assert!(clamped > 0);
     }
+    histories
 }
 
 #[test]
@@ -430,7 +452,7 @@ fn refinement_kernels_match_their_twins() {
     let Some((gpu, k)) = device() else { return };
     assert_eq!(gpu.has_f64(), gpu.adapter.shader_f64, "SHADER_F64 is requested whenever the adapter has it");
     if !gpu.has_f64() {
-        assert!(std::env::var("CI").is_err(), "CI's software adapter has SHADER_F64: the refinement kernels must be tested there");
+        assert!(!on_ci(), "CI's software adapter has SHADER_F64: the refinement kernels must be tested there");
         eprintln!("\n!!!!! `{}` has no SHADER_F64: the refinement runs on the host (its twins); device kernels not tested !!!!!\n", gpu.adapter.name);
         return;
     }

@@ -1,5 +1,6 @@
 //! The mesh as the characteristics kernel reads it: f32 vertices, triangle vertex and P2 node
-//! lists, the bucket grid of the CPU locator, and the kernel's parameter block.
+//! lists, the bucket grid of the CPU locator (or, on a structured rectangle, only its squares:
+//! index arithmetic), and the kernel's parameter block.
 
 use super::kernels::{Dispatch, Kernels};
 use super::Gpu;
@@ -23,6 +24,11 @@ pub struct TraceParams {
     pub bdf2: u32,
     /// Rings of grid cells searched for the nearest point of a foot outside the mesh.
     pub max_rings: u32,
+    /// 1 on a structured rectangle: the grid is its squares, located by index arithmetic, and
+    /// a foot outside is clamped to the rectangle (its nearest point); the bucket tables are
+    /// not read.
+    pub structured: u32,
+    pub pad: [u32; 3],
 }
 
 /// Rings searched for a foot outside the mesh: feet lie within a few cells of the boundary at
@@ -40,12 +46,20 @@ pub struct MeshTables {
     pub n: [u32; 2],
     pub n_nodes: u32,
     pub period: f32,
+    pub structured: bool,
 }
 
 impl MeshTables {
     pub fn new(space: &Space, locator: &PointLocator) -> MeshTables {
         let m = &space.mesh;
-        let (lo, cell, n, start, items) = locator.grid();
+        let (lo, cell, n, start, items) = match m.grid {
+            // Bindings cannot be empty: one unread entry each.
+            Some(n) => {
+                let (lo, hi) = m.bounds();
+                (lo, [(hi[0] - lo[0]) / n[0] as f64, (hi[1] - lo[1]) / n[1] as f64], n, &[0u32, 0][..], &[0u32][..])
+            }
+            None => locator.grid(),
+        };
         MeshTables {
             vertices: m.points.iter().map(|p| [p[0] as f32, p[1] as f32]).collect(),
             tri_vertices: m.triangles.iter().flat_map(|t| t.map(|v| v as u32)).collect(),
@@ -57,6 +71,7 @@ impl MeshTables {
             n: [n[0] as u32, n[1] as u32],
             n_nodes: space.n_velocity_nodes() as u32,
             period: m.period.unwrap_or(0.0) as f32,
+            structured: m.grid.is_some(),
         }
     }
 
@@ -72,6 +87,8 @@ impl MeshTables {
             period: self.period,
             bdf2: bdf2 as u32,
             max_rings: MAX_RINGS,
+            structured: self.structured as u32,
+            pad: [0; 3],
         }
     }
 }

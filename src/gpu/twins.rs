@@ -205,9 +205,20 @@ fn closest(m: &MeshTables, t: usize, p: [f32; 2]) -> ([f32; 3], f32) {
     best
 }
 
+fn min3(b: [f32; 3]) -> f32 {
+    b[0].min(b[1]).min(b[2])
+}
+
 fn locate(m: &MeshTables, tp: &TraceParams, p0: [f32; 2]) -> Loc {
     let p = if tp.period > 0.0 { [p0[0] - tp.period * (p0[0] / tp.period).floor(), p0[1]] } else { p0 };
     let cell = |x: f32, k: usize, n: u32| ((((x - tp.lo[k]) / tp.cell[k]).floor().max(0.0)) as u32).min(n - 1);
+    if tp.structured != 0 {
+        let hi = [tp.lo[0] + tp.cell[0] * tp.grid_nx as f32, tp.lo[1] + tp.cell[1] * tp.grid_ny as f32];
+        let q = [p[0].clamp(tp.lo[0], hi[0]), p[1].clamp(tp.lo[1], hi[1])];
+        let t = (2 * (cell(q[1], 1, tp.grid_ny) * tp.grid_nx + cell(q[0], 0, tp.grid_nx))) as usize;
+        let (b0, b1) = (bary_of(m, t, q), bary_of(m, t + 1, q));
+        return if min3(b0) >= min3(b1) { Loc { tri: t, bary: b0 } } else { Loc { tri: t + 1, bary: b1 } };
+    }
     let (ci, cj) = (cell(p[0], 0, tp.grid_nx), cell(p[1], 1, tp.grid_ny));
     let inside = p[0] >= tp.lo[0] && p[1] >= tp.lo[1] && (p[0] - tp.lo[0]) / tp.cell[0] < tp.grid_nx as f32 && (p[1] - tp.lo[1]) / tp.cell[1] < tp.grid_ny as f32;
     if inside {

@@ -51,6 +51,10 @@ pub struct Mesh {
     pub origin: String,
     /// x-period L of a periodic channel on [0, L]: nodes at x = L are the nodes at x = 0.
     pub period: Option<f64>,
+    /// [nx, ny] of a structured rectangle (structured.rs): square (i, j) of the grid over the
+    /// bounding box is triangles 2(j·nx + i) and 2(j·nx + i) + 1, so a point is located by
+    /// index arithmetic.
+    pub grid: Option<[usize; 2]>,
 }
 
 /// The shortest of the offsets dx + kL.
@@ -66,7 +70,7 @@ impl Mesh {
                 t.swap(1, 2);
             }
         }
-        Mesh { points, triangles, boundary, origin, period: None }
+        Mesh { points, triangles, boundary, origin, period: None, grid: None }
     }
 
     /// The periodic image of p in the domain: x wrapped into [0, L).

@@ -57,7 +57,9 @@ fn rectangle(length: f64, height: f64, nx: usize, ny: usize, ends: [Role; 2]) ->
         boundary.push(BoundaryEdge { v: [id(nx, j), id(nx, j + 1)], role: ends[1] });
     }
     let kind = if ends[0] == Role::Wall { "box" } else { "channel" };
-    Mesh::new(points, triangles, boundary, format!("{kind} {length}x{height} {nx}x{ny}"))
+    let mut m = Mesh::new(points, triangles, boundary, format!("{kind} {length}x{height} {nx}x{ny}"));
+    m.grid = Some([nx, ny]);
+    m
 }
 
 #[cfg(test)]
@@ -71,5 +73,22 @@ mod tests {
         assert!((total - 1.0).abs() < 1e-14);
         assert!((0..m.triangles.len()).all(|t| m.area(t) > 0.0));
         assert_eq!(m.boundary.len(), 2 * 8 + 2 * 3);
+    }
+
+    #[test]
+    fn the_grid_names_the_two_triangles_of_each_square() {
+        let (nx, ny, h) = (8, 3, [0.25, 0.5 / 3.0]);
+        let m = channel(2.0, 0.5, nx, ny);
+        assert_eq!(m.grid, Some([nx, ny]));
+        for j in 0..ny {
+            for i in 0..nx {
+                let centre = [(i as f64 + 0.5) * h[0], (j as f64 + 0.5) * h[1]];
+                for t in [2 * (j * nx + i), 2 * (j * nx + i) + 1] {
+                    let c = m.triangles[t].map(|v| m.points[v]);
+                    let mean = [(c[0][0] + c[1][0] + c[2][0]) / 3.0, (c[0][1] + c[1][1] + c[2][1]) / 3.0];
+                    assert!((mean[0] - centre[0]).abs() < 0.5 * h[0] && (mean[1] - centre[1]).abs() < 0.5 * h[1], "triangle {t} is not in square ({i}, {j})");
+                }
+            }
+        }
     }
 }
