@@ -295,10 +295,10 @@ fn characteristics_on(gpu: &Gpu, k: &Kernels, mesh: Mesh) -> Vec<Vec<f32>> {
     let dt = 0.05;
     for bdf2 in [false, true] {
         let tp = tables.params(points.len(), dt, bdf2);
-        let mesh = tables.upload(&gpu).unwrap();
+        let mesh = tables.upload(gpu).unwrap();
         let (pb, now, prev) = (gpu.upload("points", &points).unwrap(), gpu.upload("u_now", &u_now).unwrap(), gpu.upload("u_prev", &u_prev).unwrap());
         let hist = gpu.zeros("history", 8 * points.len() as u64).unwrap();
-        run(&gpu, &k, &[mesh.trace_dispatch(&gpu, &k, &tp, &pb, &now, &prev, &hist)]);
+        run(gpu, k, &[mesh.trace_dispatch(gpu, k, &tp, &pb, &now, &prev, &hist)]);
         let got: Vec<[f32; 2]> = gpu.read(&hist, points.len()).unwrap();
         let twin = twins::trace_feet(&tp, &tables, &points, &u_now, &u_prev);
         let flat = |v: &[[f32; 2]]| v.iter().flat_map(|p| *p).collect::<Vec<f32>>();
