@@ -75,6 +75,8 @@ fn run_writes_fields_index_and_forces() {
     let csv = std::fs::read_to_string(out.join("dfg-2d2_forces.csv")).unwrap();
     assert_eq!(csv.lines().count(), 4);
     assert!(csv.starts_with("step,t,c_D[0],c_L[0],dp"));
+    let steps: Vec<&str> = csv.lines().skip(1).map(|l| l.split(',').next().unwrap()).collect();
+    assert_eq!(steps, ["1", "2", "3"], "{csv}");
     let vtu = std::fs::read_to_string(out.join("dfg-2d2_000003.vtu")).unwrap();
     assert!(vtu.contains("Name=\"u\"") && vtu.contains("Name=\"p\"") && vtu.contains("eta_indicator"));
     // A second run into the same folder needs --overwrite.

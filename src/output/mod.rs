@@ -25,11 +25,6 @@ impl CsvTable {
         CsvTable { path, text: header.join(",") + "\n" }
     }
 
-    pub fn row(&mut self, values: &[f64]) {
-        let line: Vec<String> = values.iter().map(|v| format!("{v:.12e}")).collect();
-        self.row_text(&line);
-    }
-
     pub fn row_text(&mut self, fields: &[String]) {
         self.text.push_str(&fields.join(","));
         self.text.push('\n');

@@ -139,12 +139,14 @@ impl Writer {
 
     pub fn forces(&mut self, f: &CpuFluid) {
         if let Some(csv) = self.forces.as_mut() {
-            let mut row = vec![f.step as f64, f.t];
+            let mut values = vec![f.t];
             for c in f.force_coefficients() {
-                row.extend_from_slice(&c);
+                values.extend_from_slice(&c);
             }
-            row.push(f.pressure_drop().unwrap_or(f64::NAN));
-            csv.row(&row);
+            values.push(f.pressure_drop().unwrap_or(f64::NAN));
+            // The step as an integer, as in the particles' table.
+            let row: Vec<String> = std::iter::once(f.step.to_string()).chain(values.iter().map(|v| format!("{v:.12e}"))).collect();
+            csv.row_text(&row);
         }
     }
 
