@@ -209,7 +209,9 @@ fn an_interrupted_gpu_run_checkpoints_a_step_it_did_not_read_back_and_resumes() 
     let u = pipeflow::compare::relative_differences(&a.x, &b.x).1;
     let positions = pipeflow::compare::position_difference(&a.particles, &b.particles);
     eprintln!("resumed against straight after {} steps: [u; p] within {u:.3e} (max, relative), positions within {positions:.3e} R", ck.step + 3);
-    // Measured on lavapipe: 4.6e-10 and 0.
-    assert!(u < 1e-8 && positions < 1e-8, "the resumed GPU run drifted: [u; p] {u:.3e}, positions {positions:.3e} R");
+    // The cold restart moves the answer within the solvers' tolerances, by how much depends on
+    // the step the interrupt landed on (lavapipe, resumed after step 1: 4.6e-10; after steps
+    // 2 to 5: 3.2e-8 to 6.7e-8; positions equal), so the bound holds for any of them.
+    assert!(u < 3e-7 && positions < 1e-8, "the resumed GPU run drifted: [u; p] {u:.3e}, positions {positions:.3e} R");
     std::fs::remove_dir_all(&dir).unwrap();
 }
