@@ -459,3 +459,36 @@ fn gpu_steady_march_below_the_f32_change_floor() {
     let text = GOOD.replace("mode = \"transient\"\ndt = 0.01\nsteps = 3", "mode = \"steady\"\nsteady_method = \"march\"\nsteady_tol = 1.0e-10\ndt = 0.5");
     run_scene("march-floor", &text, &["--backend", "gpu"]).refused_scene("time.steady_tol", "f32");
 }
+
+#[test]
+fn arrays_longer_or_shorter_than_their_meaning() {
+    expect_error("long-centre", &format!("{GOOD}\n[[obstacles]]\ncenter = [0.3, 0.1, 5.0]\nradius = 0.05\n"), "obstacles.center", "exactly 2 numbers");
+    expect_error("long-gravity", &GOOD.replace("viscosity = 1.0e-3", "viscosity = 1.0e-3\ngravity = [0.0, -9.81, nan]"), "fluid.gravity", "exactly 2 numbers");
+    expect_error("short-velocity", &with_particles("[[particles]]\ncenter = [0.5, 0.1]\nradius = 0.02\ndensity = 2000.0\nvelocity = [1.0]\n"), "particles.velocity", "exactly 2 numbers");
+    expect_error("long-region", &with_particles("[[particle_sets]]\ncount = 5\nradius = 0.02\ndensity = 2000.0\nseed = 1\nregion = [0.0, 0.0, 1.0, 0.2, 3.0]\n"), "particle_sets.region", "exactly 4 numbers");
+    expect_error("long-radius", &with_particles("[[particle_sets]]\ncount = 5\nradius = [0.01, 0.02, 0.03]\ndensity = 2000.0\nseed = 1\n"), "particle_sets[0].radius", "[min, max]");
+    expect_error("short-probes", &format!("{GOOD}\n[forces]\nreference_velocity = 1.0\nreference_length = 0.1\npressure_probes = [[0.1, 0.1]]\n"), "forces.pressure_probes", "exactly 2 points");
+}
+
+#[test]
+fn values_outside_their_documented_range() {
+    expect_error("ramp-inf", &GOOD.replace("u_max = 0.04", "u_max = 0.04\nramp_time = inf"), "inlet.ramp_time", "zero or positive");
+    expect_error("safety-inf", &format!("{GOOD}\n[contact]\nsafety = inf\n"), "contact.safety", "at most 10");
+    expect_error("count-0", &with_particles("[[particle_sets]]\ncount = 0\nradius = 0.02\ndensity = 2000.0\nseed = 1\n"), "particle_sets[0].count", "at least 1");
+    expect_error("tstart-huge", &GOOD.replace("steps = 3", "t_start = 1e300\nsteps = 3"), "time.t_start", "got 1e300");
+    expect_error("dt-against-tstart", &GOOD.replace("steps = 3", "t_start = 1e8\nsteps = 3"), "time.dt", "clock to advance");
+    expect_error("density-huge", &GOOD.replace("density = 1000.0", "density = 1e300"), "fluid.density", "[1e-6, 1e6]");
+    expect_error("viscosity-huge", &GOOD.replace("viscosity = 1.0e-3", "viscosity = 1e300"), "fluid.viscosity", "got 1e300");
+    expect_error("dt-tiny", &GOOD.replace("dt = 0.01", "dt = 1e-300"), "time.dt", "got 1e-300");
+    expect_error("epsilon-tiny", &format!("{GOOD}\n[penalty]\nepsilon = 1e-300\n"), "penalty.epsilon", "got 1e-300");
+    expect_error("steps-from-t-end", &GOOD.replace("dt = 0.01\nsteps = 3", "dt = 1e-8\nt_end = 1e3"), "time.t_end", "steps");
+}
+
+#[test]
+fn an_empty_folder_name_and_a_missing_time_table_name_their_key() {
+    expect_error("folder", &format!("{GOOD}\n[output]\nfolder = \"\"\n"), "output.folder", "empty");
+    let no_time = GOOD.split("[time]").next().unwrap().to_string();
+    let o = run_scene("no-time", &no_time, &[]);
+    assert!(o.stderr.contains("no [time] table") && !o.stderr.contains("key `mesh`"), "{}", o.stderr);
+    o.refused_scene("[time]", "required");
+}

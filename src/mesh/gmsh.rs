@@ -62,6 +62,8 @@ fn parse(text: &str, groups: &BTreeMap<Role, Vec<String>>) -> Result<Mesh> {
     let mut curve_phys: HashMap<i64, Vec<i64>> = HashMap::new();
     let mut node_index: HashMap<i64, usize> = HashMap::new();
     let mut points: Vec<[f64; 2]> = Vec::new();
+    // Each node's tag and the line it was read from.
+    let mut node_origin: Vec<(i64, usize)> = Vec::new();
     let mut triangles: Vec<[usize; 3]> = Vec::new();
     let mut lines: Vec<([i64; 2], i64)> = Vec::new();
     let mut saw_format = false;
@@ -128,6 +130,7 @@ fn parse(text: &str, groups: &BTreeMap<Role, Vec<String>>) -> Result<Mesh> {
                         }
                         node_index.insert(tag, points.len());
                         points.push([x[0], x[1]]);
+                        node_origin.push((tag, n));
                     }
                 }
                 tk.expect("$EndNodes")?;
@@ -168,6 +171,14 @@ fn parse(text: &str, groups: &BTreeMap<Role, Vec<String>>) -> Result<Mesh> {
     }
     if triangles.is_empty() {
         bail!("the mesh has no triangles");
+    }
+    // A node no triangle uses has no row in the finite element system.
+    let mut used = vec![false; points.len()];
+    triangles.iter().flatten().for_each(|&v| used[v] = true);
+    let unused: Vec<usize> = (0..points.len()).filter(|&v| !used[v]).collect();
+    if let Some(&first) = unused.first() {
+        let (tag, line) = node_origin[first];
+        bail!("line {line}: node {tag} belongs to no triangle ({} such nodes); remove unused nodes from the mesh (Gmsh: save without `Mesh.SaveAll`)", unused.len());
     }
     let role_of_name: HashMap<&str, Role> = groups.iter().flat_map(|(r, ns)| ns.iter().map(move |n| (n.as_str(), *r))).collect();
     for (role, ns) in groups {
@@ -234,5 +245,13 @@ mod tests {
         assert!(error(&one_triangle("0 1", "1000000000000")).contains("line 6: a block of 1000000000000 nodes"));
         assert!(error(&one_triangle("nan 1", "3")).contains("line 12: a node's coordinates must be finite"));
         assert!(error(&one_triangle("2 0", "3")).contains("line 17: triangle 1 has zero area"));
+    }
+
+    #[test]
+    fn a_node_no_triangle_uses_is_refused_with_its_line() {
+        // Four nodes, one triangle on the first three: node 4 (line 14) has no row to solve.
+        let text = "$MeshFormat\n4.1 0 8\n$EndMeshFormat\n$Nodes\n1 4 1 4\n2 1 0 4\n1\n2\n3\n4\n0 0 0\n1 0 0\n0 1 0\n5 5 0\n$EndNodes\n$Elements\n1 1 1 1\n2 1 2 1\n1 1 2 3\n$EndElements\n";
+        let e = error(text);
+        assert!(e.contains("line 14: node 4 belongs to no triangle (1 such nodes)"), "{e}");
     }
 }

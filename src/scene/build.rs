@@ -13,6 +13,10 @@ pub(super) fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
     let bad = |key: &str, problem: String| SceneError::Invalid { file: file.clone(), key: key.to_string(), problem };
     let positive = |key: &str, v: f64| if v > 0.0 && v.is_finite() { Ok(()) } else { Err(bad(key, format!("must be a positive number, got {v}"))) };
     let at_least_one = |key: &str, v: usize| if v >= 1 { Ok(()) } else { Err(bad(key, "must be at least 1".into())) };
+    super::ranges::check_ranges(f, &bad)?;
+    if f.output.folder.as_os_str().is_empty() {
+        return Err(bad("output.folder", "must name a folder (it is empty)".into()));
+    }
     positive("fluid.density", f.fluid.density)?;
     positive("fluid.viscosity", f.fluid.viscosity)?;
     positive("penalty.epsilon", f.penalty.epsilon)?;
@@ -89,6 +93,10 @@ pub(super) fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
         }
         _ => {
             let dt = t.dt.ok_or_else(|| bad("time.dt", "a transient or marching run needs a time step".into()))?;
+            // The clock t_start + nΔt must advance in f64 (a relative step of 1e-9 keeps 7 digits).
+            if dt < 1e-9 * t.t_start.abs() {
+                return Err(bad("time.dt", format!("{} s is too small against time.t_start = {} s for the clock to advance (need dt ≥ 1e-9 |t_start|)", super::short(dt), super::short(t.t_start))));
+            }
             if t.mode == Mode::Steady {
                 at_least_one("solver.max_steps", f.solver.max_steps)?;
                 (dt, TimeMode::SteadyMarch { tol: t.steady_tol, max_steps: f.solver.max_steps })
@@ -98,9 +106,14 @@ pub(super) fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
                     (None, None) => return Err(bad("time.t_end", "a transient run needs time.t_end or time.steps".into())),
                     (Some(te), None) => {
                         if !(te > t.t_start) || !te.is_finite() {
-                            return Err(bad("time.t_end", format!("must be after time.t_start = {} s, got {te} s", t.t_start)));
+                            return Err(bad("time.t_end", format!("must be after time.t_start = {} s, got {} s", super::short(t.t_start), super::short(te))));
                         }
-                        (((te - t.t_start) / dt) - 1e-9).ceil().max(1.0) as usize
+                        let steps = (((te - t.t_start) / dt) - 1e-9).ceil().max(1.0);
+                        let most = super::key_range("time.steps").max;
+                        if steps > most {
+                            return Err(bad("time.t_end", format!("(t_end − t_start)/dt = {} steps, more than the {} a run takes; raise time.dt or lower time.t_end", super::short(steps), super::short(most))));
+                        }
+                        steps as usize
                     }
                     (None, Some(0)) => return Err(bad("time.steps", "must be at least 1".into())),
                     (None, Some(s)) => s,
@@ -200,9 +213,10 @@ fn build_particles(f: &SceneFile, mesh: &Mesh, obstacles: &[Disk], bad: &dyn Fn(
     }
     for (k, s) in f.particle_sets.iter().enumerate() {
         let key = format!("particle_sets[{k}]");
-        let radius = match s.radius {
-            RadiusSpec::One(r) => [r, r],
-            RadiusSpec::Range(r) => r,
+        let radius = match &s.radius {
+            RadiusSpec::One(r) => [*r, *r],
+            RadiusSpec::Range(r) if r.len() == 2 => [r[0], r[1]],
+            RadiusSpec::Range(r) => return Err(bad(&format!("{key}.radius"), format!("must be one radius or [min, max], got an array of {} numbers", r.len()))),
         };
         if !(radius[0] > 0.0 && radius[1] >= radius[0] && radius[1].is_finite()) {
             return Err(bad(&format!("{key}.radius"), format!("must be positive (and min ≤ max), got {radius:?}")));

@@ -2,7 +2,11 @@
 //! anything runs, each error naming the file, the key and the problem.
 
 mod build;
+mod exact;
+mod ranges;
 mod schema;
+
+pub use ranges::{key_range, short, KeyRange, KEY_RANGES};
 
 pub use schema::*;
 
@@ -88,6 +92,12 @@ fn warnings(p: &Problem, path: &Path) -> Vec<String> {
 
 fn parse_message(e: &toml::de::Error, text: &str) -> String {
     let msg = e.message().trim().to_string();
+    // A required table missing at the top level: its span is the whole file.
+    if let (Some(field), Some(0)) = (msg.strip_prefix("missing field `").and_then(|m| m.strip_suffix('`')), e.span().map(|s| s.start)) {
+        if ["mesh", "fluid", "time"].contains(&field) {
+                return format!("the scene has no [{field}] table, which is required");
+        }
+    }
     let Some(span) = e.span() else { return msg };
     let start = span.start.min(text.len());
     let line = text[..start].matches('\n').count() + 1;

@@ -1,5 +1,6 @@
 //! The scene file's tables and keys, with their defaults (serde, unknown keys rejected).
 
+use super::exact::{exact, exact_option, point_pair};
 use serde::Deserialize;
 use std::path::PathBuf;
 
@@ -69,7 +70,7 @@ pub struct Groups {
 pub struct Fluid {
     pub density: f64,
     pub viscosity: f64,
-    #[serde(default = "default_gravity")]
+    #[serde(default = "default_gravity", deserialize_with = "exact")]
     pub gravity: [f64; 2],
     /// −dp/dx (Pa/m): the mean pressure gradient that drives a periodic channel.
     #[serde(default)]
@@ -91,6 +92,7 @@ pub struct InletSpec {
 #[derive(Debug, Deserialize, Clone)]
 #[serde(deny_unknown_fields)]
 pub struct ObstacleSpec {
+    #[serde(deserialize_with = "exact")]
     pub center: [f64; 2],
     pub radius: f64,
 }
@@ -98,21 +100,22 @@ pub struct ObstacleSpec {
 #[derive(Debug, Deserialize, Clone)]
 #[serde(deny_unknown_fields)]
 pub struct ParticleSpec {
+    #[serde(deserialize_with = "exact")]
     pub center: [f64; 2],
     pub radius: f64,
     pub density: f64,
-    #[serde(default)]
+    #[serde(default, deserialize_with = "exact")]
     pub velocity: [f64; 2],
     #[serde(default)]
     pub omega: f64,
 }
 
-/// A radius, or a [min, max] range drawn uniformly.
-#[derive(Debug, Deserialize, Clone, Copy)]
+/// A radius, or a [min, max] range drawn uniformly (its length is checked with the scene).
+#[derive(Debug, Deserialize, Clone)]
 #[serde(untagged)]
 pub enum RadiusSpec {
     One(f64),
-    Range([f64; 2]),
+    Range(Vec<f64>),
 }
 
 #[derive(Debug, Deserialize, Clone)]
@@ -122,6 +125,7 @@ pub struct ParticleSetSpec {
     pub radius: RadiusSpec,
     pub density: f64,
     /// [x0, y0, x1, y1]; default: the whole domain.
+    #[serde(default, deserialize_with = "exact_option")]
     pub region: Option<[f64; 4]>,
     pub seed: u64,
     #[serde(default)]
@@ -323,6 +327,7 @@ fn default_max_steps() -> usize {
 pub struct Forces {
     pub reference_velocity: f64,
     pub reference_length: f64,
+    #[serde(default, deserialize_with = "point_pair")]
     pub pressure_probes: Option<[[f64; 2]; 2]>,
 }
 
