@@ -12,6 +12,12 @@ pub struct SolveInfo {
     pub factorized: bool,
 }
 
+/// A solve that failed numerically (diverged, stalled, not finite, not converged), apart from
+/// bad input: `pipeflow run` exits with 3 for it, as for the transient guards.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct NumericalFailure(pub String);
+
 /// The stages of a step. Scenes without particles have nothing to do in the last four.
 pub trait Stages {
     fn backend_name(&self) -> &'static str;

@@ -174,6 +174,7 @@ fn main() -> ExitCode {
             let code = match e.downcast_ref::<Stopped>() {
                 Some(Stopped::Diverged { .. }) => EXIT_DIVERGED,
                 Some(Stopped::Interrupted { .. }) => EXIT_INTERRUPTED,
+                None if e.downcast_ref::<pipeflow::backend::NumericalFailure>().is_some() => EXIT_DIVERGED,
                 None => 2,
             };
             eprintln!("error: {e:#}");

@@ -79,6 +79,9 @@ fn sigint_and_sigterm_checkpoint_and_the_resume_matches_an_uninterrupted_run() {
         assert!(stderr.contains("interrupted after step") && stderr.contains("resume with: pipeflow run"), "{stderr}");
         let ck = newest_checkpoint(&out).expect("a checkpoint");
         assert!(stderr.contains(&ck.display().to_string()), "{stderr}");
+        // The printed command continues this run: same folder, backend and step count.
+        let hint = stderr.split("resume with: ").nth(1).unwrap().lines().next().unwrap().trim();
+        assert_eq!(hint, format!("pipeflow run {s} --backend cpu --out {o} --steps 100000 --resume {}", ck.display()), "{stderr}");
         let k = Checkpoint::read(&ck).unwrap().fluid.step;
         // Resume to k + 3 steps, and compare with a straight run of k + 3 steps.
         let n = (k + 3).to_string();
@@ -93,13 +96,13 @@ fn sigint_and_sigterm_checkpoint_and_the_resume_matches_an_uninterrupted_run() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// Every file that is not a temporary (`.<name>.tmp-<pid>`) must be complete and parse.
+/// Every file that is not a temporary (`output::is_temporary_name`) must be complete and parse.
 fn check_complete(folder: &Path) -> usize {
     let mut checked = 0;
     for e in std::fs::read_dir(folder).unwrap() {
         let p = e.unwrap().path();
         let name = p.file_name().unwrap().to_string_lossy().to_string();
-        if name.starts_with('.') && name.contains(".tmp-") {
+        if pipeflow::output::is_temporary_name(&name) {
             continue;
         }
         let ext = p.extension().map(|x| x.to_string_lossy().to_string()).unwrap_or_default();

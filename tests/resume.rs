@@ -120,8 +120,9 @@ fn checkpoints_are_kept_to_the_newest_k() {
 #[test]
 fn the_divergence_guard_names_step_stage_field_and_residual() {
     let dir = scratch("guard");
-    // A residual limit no solve can meet: the guard must stop at the first step.
-    let scene = scene_in(&dir, "strict", &format!("{OBSTACLE}\n[solver]\nmax_residual = 1.0e-300\n"));
+    // The least residual limit accepted, which no f64 solve meets (they end near 1e-13): the
+    // guard must stop at the first step.
+    let scene = scene_in(&dir, "strict", &format!("{OBSTACLE}\n[solver]\nmax_residual = 1.0e-16\n"));
     let e = run_scene(&scene, &options(&dir.join("strict"), 6, Some(1), None)).unwrap_err();
     let msg = e.to_string();
     assert!(matches!(e.downcast_ref::<Stopped>(), Some(Stopped::Diverged { .. })), "{msg}");

@@ -139,7 +139,7 @@ impl GpuFluid {
             let norm_r = scale as f64 * self.check_sum(&d.correction_norm, [0, 1])?.sqrt();
             let rel = if norm_b > 0.0 { norm_r / norm_b } else { norm_r };
             if !rel.is_finite() || rel > 1e8 {
-                bail!("steady solve on the GPU, Picard–Anderson iteration {it}, field velocity/pressure: the nonlinear residual is {rel:.3e} (diverged)");
+                return Err(crate::backend::NumericalFailure(format!("steady solve on the GPU, Picard–Anderson iteration {it}, field velocity/pressure: the nonlinear residual is {rel:.3e} (diverged)")).into());
             }
             report.residuals.push(rel);
             if !progress(it, rel) {
@@ -154,7 +154,7 @@ impl GpuFluid {
             let stalled = it >= best_it + STALL;
             if rel <= tol || norm_r == 0.0 || stalled {
                 if stalled && best_rel > 10.0 * tol {
-                    bail!("steady solve on the GPU: Picard–Anderson stalled at a relative nonlinear residual of {best_rel:.3e} after {it} iterations (no smaller one in the last {STALL}; target {tol:.1e}); use --backend cpu");
+                    return Err(crate::backend::NumericalFailure(format!("steady solve on the GPU: Picard–Anderson stalled at a relative nonlinear residual of {best_rel:.3e} after {it} iterations (no smaller one in the last {STALL}; target {tol:.1e}); use --backend cpu")).into());
                 }
                 run(gpu, k, &[&restore_best]);
                 report.iterations = best_it;
@@ -210,7 +210,7 @@ impl GpuFluid {
             run(gpu, k, &[&mix]);
         }
         let last = report.residuals.last().copied().unwrap_or(f64::NAN);
-        bail!("steady solve on the GPU: Picard–Anderson did not reach a relative nonlinear residual of {tol:.1e} in {max_iter} iterations (last {last:.3e})")
+        Err(crate::backend::NumericalFailure(format!("steady solve on the GPU: Picard–Anderson did not reach a relative nonlinear residual of {tol:.1e} in {max_iter} iterations (last {last:.3e})")).into())
     }
 }
 

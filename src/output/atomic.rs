@@ -5,7 +5,7 @@ use std::path::Path;
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
     let name = path.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
-    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
+    let tmp = dir.join(temporary_name(&name));
     let written = std::fs::File::create(&tmp).and_then(|mut f| f.write_all(bytes).and_then(|_| f.sync_all())).and_then(|_| std::fs::rename(&tmp, path));
     if written.is_err() {
         let _ = std::fs::remove_file(&tmp);
@@ -16,6 +16,22 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
         let _ = folder.sync_all();
     }
     Ok(())
+}
+
+/// Where `write_atomic` writes `name` before the rename: `.<name>.pipeflow-tmp-<pid>`.
+pub fn temporary_name(name: &str) -> String {
+    format!(".{name}{TEMPORARY_MARK}{}", std::process::id())
+}
+
+const TEMPORARY_MARK: &str = ".pipeflow-tmp-";
+
+/// Whether `name` is a temporary of `write_atomic` (of any process): only those are ours to
+/// remove from an output folder.
+pub fn is_temporary_name(name: &str) -> bool {
+    match name.strip_prefix('.').and_then(|n| n.rsplit_once(TEMPORARY_MARK)) {
+        Some((file, pid)) => !file.is_empty() && !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit()),
+        None => false,
+    }
 }
 
 #[cfg(test)]
@@ -34,5 +50,14 @@ mod tests {
         assert!(super::write_atomic(&dir.join("b"), b"three").is_err());
         assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 2);
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn only_this_programs_temporaries_count_as_temporaries() {
+        assert!(super::is_temporary_name(&super::temporary_name("run.pvd")));
+        assert!(super::is_temporary_name(".run_000010.vtu.pipeflow-tmp-4711"));
+        for user in [".notes.tmp-backup", ".x.tmp-123", ".pipeflow-tmp-12", ".a.pipeflow-tmp-", ".a.pipeflow-tmp-12x", "a.pipeflow-tmp-12"] {
+            assert!(!super::is_temporary_name(user), "{user}");
+        }
     }
 }

@@ -8,7 +8,7 @@ mod frame;
 mod particles;
 mod vtu;
 
-pub use atomic::write_atomic;
+pub use atomic::{is_temporary_name, write_atomic};
 pub use frame::{write_frame, FrameScene};
 pub use plot::{write_loglog_plot, PlotPoint};
 pub use particles::write_vtp;

@@ -5,7 +5,8 @@ use crate::particles::Particle;
 use std::fmt::Write as _;
 use std::path::Path;
 
-pub fn write_vtp(path: &Path, particles: &[Particle]) -> std::io::Result<()> {
+/// `loads`, where given: each particle's hydrodynamic force (x, y) and torque.
+pub fn write_vtp(path: &Path, particles: &[Particle], loads: Option<&[[f64; 3]]>) -> std::io::Result<()> {
     let n = particles.len();
     let mut x = String::with_capacity(200 * (n + 1));
     x.push_str("<?xml version=\"1.0\"?>\n<VTKFile type=\"PolyData\" version=\"0.1\" byte_order=\"LittleEndian\">\n<PolyData>\n");
@@ -38,6 +39,18 @@ pub fn write_vtp(path: &Path, particles: &[Particle]) -> std::io::Result<()> {
     for p in particles {
         let _ = writeln!(x, "{:.10e} {:.10e} 0", p.v[0], p.v[1]);
     }
-    x.push_str("</DataArray>\n</PointData>\n</Piece>\n</PolyData>\n</VTKFile>\n");
+    x.push_str("</DataArray>\n");
+    if let Some(loads) = loads {
+        x.push_str("<DataArray type=\"Float64\" Name=\"force\" NumberOfComponents=\"3\" format=\"ascii\">\n");
+        for l in loads {
+            let _ = writeln!(x, "{:.10e} {:.10e} 0", l[0], l[1]);
+        }
+        x.push_str("</DataArray>\n<DataArray type=\"Float64\" Name=\"torque\" format=\"ascii\">\n");
+        for l in loads {
+            let _ = writeln!(x, "{:.10e}", l[2]);
+        }
+        x.push_str("</DataArray>\n");
+    }
+    x.push_str("</PointData>\n</Piece>\n</PolyData>\n</VTKFile>\n");
     write_atomic(path, x.as_bytes())
 }

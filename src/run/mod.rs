@@ -66,8 +66,8 @@ impl CheckpointPolicy {
 pub enum Stopped {
     #[error("{message}; the outputs up to the last good step are complete; last good checkpoint: {}", .checkpoint.as_ref().map_or("none written (use --checkpoint-every)".to_string(), |p| p.display().to_string()))]
     Diverged { message: String, checkpoint: Option<PathBuf> },
-    #[error("interrupted after step {step} (t = {t:.6e} s): checkpoint written to {}; resume with: pipeflow run {scene} --resume {}", .checkpoint.display(), .checkpoint.display())]
-    Interrupted { step: usize, t: f64, scene: String, checkpoint: PathBuf },
+    #[error("interrupted after step {step} (t = {t:.6e} s): checkpoint written to {}; resume with: {resume}", .checkpoint.display())]
+    Interrupted { step: usize, t: f64, resume: String, checkpoint: PathBuf },
 }
 
 #[derive(Debug, Serialize)]
@@ -154,11 +154,59 @@ pub fn prepare_output(folder: &Path, overwrite: bool) -> Result<()> {
     Ok(())
 }
 
-/// Temporary files a killed run left behind (`.<name>.tmp-<pid>`, never complete outputs).
+/// A resume must continue past its checkpoint, into the folder that holds the run's outputs.
+fn check_resume(path: &Path, ck: &Checkpoint, folder: &Path, mode: TimeMode) -> Result<()> {
+    let last = match mode {
+        TimeMode::Transient { steps } => steps,
+        TimeMode::SteadyMarch { max_steps, .. } => max_steps,
+        TimeMode::SteadyNewton { .. } => 0,
+    };
+    if ck.fluid.step >= last {
+        bail!("{}: the checkpoint is at step {}, and the run ends at step {last}: nothing is left to run; pass --steps above {}", path.display(), ck.fluid.step, ck.fluid.step);
+    }
+    let missing: Vec<&String> = ck.output.files.iter().filter(|f| !folder.join(f).is_file()).collect();
+    if let Some(first) = missing.first() {
+        bail!("{}: --resume into {}: {} of the run's earlier outputs are not there ({first} first); resume into the folder the run wrote (--out) so that its index and tables stay whole", path.display(), folder.display(), missing.len());
+    }
+    Ok(())
+}
+
+/// The command line that continues exactly the interrupted run.
+fn resume_command(scene: &Scene, opts: &RunOptions, folder: &Path, backend: &str, checkpoint: &Path) -> String {
+    let mut args = vec!["pipeflow".to_string(), "run".into(), quoted(&scene.path), "--backend".into(), backend.into(), "--out".into(), quoted(folder)];
+    if let Some(n) = opts.steps {
+        args.extend(["--steps".into(), n.to_string()]);
+    }
+    let c = &opts.checkpoints;
+    if let Some(n) = c.every_steps {
+        args.extend(["--checkpoint-every".into(), n.to_string()]);
+    }
+    if let Some(s) = c.every_seconds {
+        args.extend(["--checkpoint-every-s".into(), s.to_string()]);
+    }
+    if c.keep != CheckpointPolicy::default().keep {
+        args.extend(["--checkpoint-keep".into(), c.keep.to_string()]);
+    }
+    args.extend(["--resume".into(), quoted(checkpoint)]);
+    args.join(" ")
+}
+
+/// A path as a POSIX shell reads it back.
+fn quoted(p: &Path) -> String {
+    let s = p.display().to_string();
+    if !s.is_empty() && s.bytes().all(|b| b.is_ascii_alphanumeric() || b"/._-+=:,".contains(&b)) {
+        s
+    } else {
+        format!("'{}'", s.replace('\'', "'\\''"))
+    }
+}
+
+/// Temporary files a killed run left behind (`output::is_temporary_name`, never complete
+/// outputs); a user's own files, hidden or not, stay.
 fn remove_stale_temporaries(folder: &Path) -> Result<()> {
     for e in std::fs::read_dir(folder)?.flatten() {
         let name = e.file_name().to_string_lossy().to_string();
-        if name.starts_with('.') && name.contains(".tmp-") {
+        if crate::output::is_temporary_name(&name) {
             std::fs::remove_file(e.path()).with_context(|| format!("{}: cannot remove a stale temporary file", e.path().display()))?;
         }
     }
@@ -222,8 +270,8 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
         problem.mode = TimeMode::SteadyMarch { tol, max_steps: n };
     }
     let steady_newton = matches!(problem.mode, TimeMode::SteadyNewton { .. });
-    if steady_newton && (opts.resume.is_some() || opts.checkpoints.enabled()) {
-        bail!("{}: key `time.mode`: a steady Newton solve is one step; checkpoints and --resume are for transient and marching runs", scene.path.display());
+    if steady_newton && (opts.resume.is_some() || opts.checkpoints.enabled() || opts.steps.is_some()) {
+        bail!("{}: key `time.mode`: a steady Newton solve is one solve; --steps, checkpoints and --resume are for transient and marching runs", scene.path.display());
     }
     // Read the checkpoint before anything is written, so a bad one costs nothing.
     let resumed = opts.resume.as_ref().map(|p| Checkpoint::read(p).map(|c| (p.clone(), c))).transpose()?;
@@ -234,6 +282,7 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
     }
     if let Some((path, ck)) = &resumed {
         identity.check_matches(&ck.identity, path)?;
+        check_resume(path, ck, &folder, engine.host().problem.mode)?;
     }
     prepare_output(&folder, opts.overwrite || resumed.is_some())?;
     let mut w = Writer::new(folder.clone(), engine.host(), &scene.file.output.kinds);
@@ -326,7 +375,8 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
                     bar.finish();
                     w.flush()?;
                     let path = checkpointer.write(f, &w, max_cfl, &contact)?;
-                    return Err(Stopped::Interrupted { step: f.step, t: f.t, scene: scene.path.display().to_string(), checkpoint: path }.into());
+                    let resume = resume_command(scene, opts, &folder, &checkpointer.identity.backend, &path);
+                    return Err(Stopped::Interrupted { step: f.step, t: f.t, resume, checkpoint: path }.into());
                 }
                 let rate = (f.step - first_step) as f64 / loop_start.elapsed().as_secs_f64();
                 let extra = if f.particles.is_empty() { String::new() } else { format!(", contact {} it", f.last_contact.iterations) };
@@ -346,7 +396,7 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
             }
             if let Some(tol) = tol {
                 if !converged {
-                    bail!("steady marching did not reach a relative change of {tol:.1e} in {} steps (last {:.3e})", f.step, f.relative_change());
+                    return Err(crate::backend::NumericalFailure(format!("steady marching did not reach a relative change of {tol:.1e} in {} steps (last {:.3e})", f.step, f.relative_change())).into());
                 }
             }
             w.flush()?;
