@@ -14,6 +14,17 @@ use anyhow::Result;
 /// the particle's centre.
 pub type RigidPart = (usize, [f64; MOMENTS], [[f64; 2]; 3]);
 
+/// The fluid's force and torque on a particle over one step, from its momentum balance
+/// m (V̂ − Vⁿ)/Δt = F + (m − ρ_f |B|) g and I (ω̂ − ωⁿ)/Δt = T, with V̂, ω̂ the rigid
+/// extraction before the contact projection (so no contact force is in F) and the
+/// buoyancy-form gravity of the momentum equation (F excludes the hydrostatic part).
+pub fn hydrodynamic_load(p: &crate::particles::Particle, v: [f64; 2], omega: f64, dt: f64, rho_f: f64, g: [f64; 2]) -> [f64; 3] {
+    let m = p.mass();
+    let displaced = rho_f * std::f64::consts::PI * p.radius * p.radius;
+    let inertia = 0.5 * m * p.radius * p.radius;
+    [m * (v[0] - p.v[0]) / dt - (m - displaced) * g[0], m * (v[1] - p.v[1]) / dt - (m - displaced) * g[1], inertia * (omega - p.omega) / dt]
+}
+
 impl CpuFluid {
     /// The cover of obstacles and particles at the current positions.
     pub fn cover_particles(&mut self) {
@@ -62,10 +73,14 @@ impl CpuFluid {
                 acc[k][4] += w * (r[0] * r[0] + r[1] * r[1]);
             });
         }
+        let (dt, rho_f, g) = (self.problem.dt, self.problem.density, self.problem.gravity);
+        self.last_hydrodynamic.clear();
         for (p, a) in self.particles.iter_mut().zip(acc) {
             if a[2] > 0.0 {
-                p.v = [a[0] / a[2], a[1] / a[2]];
-                p.omega = a[3] / a[4];
+                let (v, omega) = ([a[0] / a[2], a[1] / a[2]], a[3] / a[4]);
+                self.last_hydrodynamic.insert(p.id, hydrodynamic_load(p, v, omega, dt, rho_f, g));
+                p.v = v;
+                p.omega = omega;
             }
         }
     }

@@ -9,7 +9,7 @@ use crate::mesh::{Located, PointLocator, Role};
 use crate::particles::contact::ProjectionReport;
 use crate::particles::Particle;
 use crate::problem::{Problem, Scheme, TimeMode};
-use anyhow::{bail, Result};
+use anyhow::Result;
 
 pub struct CpuFluid {
     pub problem: Problem,
@@ -32,6 +32,9 @@ pub struct CpuFluid {
     /// Contact multipliers of the last projection, keyed by constraint, for the warm start.
     pub(super) contact_multipliers: std::collections::HashMap<(usize, usize), f64>,
     pub last_contact: ProjectionReport,
+    /// Each particle's hydrodynamic force and torque in the last step, by particle id
+    /// (`hydrodynamic_loads`).
+    pub last_hydrodynamic: std::collections::BTreeMap<usize, [f64; 3]>,
     /// Fraction of elements re-assembled in the last step (particle scenes).
     pub last_reassembled_fraction: f64,
     pub removed: Vec<(usize, usize, f64)>,
@@ -119,6 +122,8 @@ impl CpuFluid {
     /// The state for `problem`, stopped before its setup where `footprint` of its unknowns
     /// exceeds `available` bytes (None: unknown, not checked).
     pub fn build(problem: Problem, footprint: &Footprint, available: Option<u64>) -> Result<Self> {
+        // Before the numbering allocates anything (a 2e6-cell channel's takes seconds and GBs).
+        footprint.check(problem.mesh.p2p1_unknowns_estimate(), available)?;
         let space = Space::new(problem.mesh.clone());
         footprint.check(space.n_dofs(), available)?;
         let pattern = Pattern::new(&space);
@@ -138,6 +143,7 @@ impl CpuFluid {
             particles,
             contact_multipliers: Default::default(),
             last_contact: Default::default(),
+            last_hydrodynamic: Default::default(),
             last_reassembled_fraction: 0.0,
             removed: Vec::new(),
             particle_free_local: Default::default(),
@@ -335,13 +341,16 @@ impl CpuFluid {
 
     /// Factorizes if the matrix changed, solves, and checks the result.
     pub(super) fn solve_system(&mut self) -> Result<SolveInfo> {
+        use anyhow::Context as _;
         self.solver.analyse(&self.pattern, 2 * self.space.n_velocity_nodes())?;
+        let (step, t) = (self.step, self.t);
+        let singular = move || format!("step {step}, t = {t:.6e} s, stage solve, field velocity/pressure: the step matrix could not be factorized; its scale comes from fluid.density/time.dt, fluid.viscosity and penalty.epsilon: bring their ratios nearer an ordinary scene's");
         let factorized = self.matrix_changed || self.always_refactorize || !self.solver.is_factorized();
         let (sol, rel) = match &mut self.solver {
             Solver::Pending { .. } => unreachable!("analysed above"),
             Solver::Lu(s) => {
                 if factorized {
-                    s.factorize(&self.pattern, &self.values)?;
+                    s.factorize(&self.pattern, &self.values).with_context(singular)?;
                 }
                 let mut sol = self.rhs.clone();
                 s.solve_in_place(&mut sol)?;
@@ -353,14 +362,14 @@ impl CpuFluid {
             }
             Solver::Ldlt(s) => {
                 if factorized {
-                    s.factorize(&self.pattern, &self.values)?;
+                    s.factorize(&self.pattern, &self.values).with_context(singular)?;
                 }
                 s.solve(&self.pattern, &self.values, &self.rhs, 1e-13, 8)?
             }
         };
         self.matrix_changed = false;
         if !rel.is_finite() || sol.iter().any(|v| !v.is_finite()) {
-            bail!("step {}, t = {:.6e} s, stage solve: the velocity/pressure solution is not finite (relative residual {rel:.3e})", self.step, self.t);
+            return Err(crate::backend::NumericalFailure(format!("step {}, t = {:.6e} s, stage solve: the velocity/pressure solution is not finite (relative residual {rel:.3e})", self.step, self.t)).into());
         }
         self.last_residual = rel;
         self.x_prev = std::mem::replace(&mut self.x, sol);

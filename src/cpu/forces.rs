@@ -32,9 +32,11 @@ impl CpuFluid {
         Some(f)
     }
 
-    /// Force of the fluid on each penalized obstacle.
+    /// Force of the fluid on each penalized obstacle (the cover numbers them first; the
+    /// particles after them carry no velocity penalty, see `hydrodynamic_load`).
     pub fn penalty_forces(&self) -> Vec<[f64; 2]> {
-        let mut f = vec![[0.0; 2]; self.problem.obstacles.len()];
+        let n_obstacles = self.problem.obstacles.len();
+        let mut f = vec![[0.0; 2]; n_obstacles];
         let nn = self.space.n_velocity_nodes();
         for t in 0..self.space.mesh.triangles.len() {
             if !self.cover.is_covered(t) {
@@ -44,7 +46,7 @@ impl CpuFluid {
             let el = self.space.elements[t];
             let (ux, uy) = (el.map(|a| self.x[a]), el.map(|a| self.x[nn + a]));
             self.cover.for_each_point(t, |q| {
-                if q.chi > 0.0 {
+                if q.chi > 0.0 && (q.body as usize) < n_obstacles {
                     let s = q.weight * q.chi * kappa;
                     f[q.body as usize][0] += s * p2_eval(q.bary, &ux);
                     f[q.body as usize][1] += s * p2_eval(q.bary, &uy);

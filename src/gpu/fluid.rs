@@ -308,6 +308,9 @@ pub fn supports(problem: &Problem) -> Result<()> {
     if matches!(problem.mode, TimeMode::SteadyNewton { .. }) && !problem.particles.is_empty() {
         bail!("the GPU's steady solve has no particles (they move); use a transient scene or --backend cpu");
     }
+    if problem.force_scale.is_some() && !problem.particles.is_empty() {
+        bail!("key `forces`: the particles' hydrodynamic forces are computed by the CPU reference only; run this scene with --backend cpu, or remove [forces] for a GPU run");
+    }
     if let TimeMode::SteadyMarch { tol, .. } = problem.mode {
         if tol < MARCH_CHANGE_FLOOR {
             bail!("key `time.steady_tol`: steady marching to a relative change of {tol:.1e} cannot end on the GPU, whose f32 fields resolve changes down to about {MARCH_CHANGE_FLOOR:.0e}; raise it to at least {MARCH_CHANGE_FLOOR:.0e}, or use steady_method = \"newton\" or --backend cpu");

@@ -63,6 +63,14 @@ pub fn periodic_dx(dx: f64, length: f64) -> f64 {
 }
 
 impl Mesh {
+    /// The P2/P1 unknowns on this mesh before it is numbered: 2 (V + E) + V with
+    /// E = (3T + boundary edges) / 2 (every interior edge is shared by two triangles; a
+    /// periodic channel's identified nodes make it an upper bound).
+    pub fn p2p1_unknowns_estimate(&self) -> usize {
+        let edges = (3 * self.triangles.len() + self.boundary.len()) / 2;
+        2 * (self.points.len() + edges) + self.points.len()
+    }
+
     /// Builds a mesh, orienting every triangle counter-clockwise.
     pub fn new(points: Vec<[f64; 2]>, mut triangles: Vec<[usize; 3]>, boundary: Vec<BoundaryEdge>, origin: String) -> Self {
         for t in &mut triangles {

@@ -18,12 +18,20 @@ pub(super) struct Writer {
     pub pvd: Vec<(f64, u32, String)>,
     pub forces: Option<CsvTable>,
     pub particles: Option<CsvTable>,
+    /// The scene asks for forces: each particle's hydrodynamic force and torque go into the
+    /// particle table and VTP files.
+    pub loads: bool,
     pub files: Vec<String>,
 }
+
+const PARTICLE_COLUMNS: [&str; 9] = ["step", "t", "id", "x", "y", "theta", "Vx", "Vy", "omega"];
+/// With forces: Fx, Fy (N/m) and torque (N) per unit depth, the fluid's on the particle.
+const PARTICLE_COLUMNS_WITH_LOADS: [&str; 12] = ["step", "t", "id", "x", "y", "theta", "Vx", "Vy", "omega", "Fx", "Fy", "torque"];
 
 impl Writer {
     pub fn new(folder: PathBuf, f: &CpuFluid, kinds: &[OutputKind]) -> Writer {
         let stem = f.problem.name.clone();
+        let loads = f.problem.force_scale.is_some();
         let n_obstacles = f.force_coefficients().len();
         let mut header = vec!["step".to_string(), "t".to_string()];
         for k in 0..n_obstacles {
@@ -35,7 +43,8 @@ impl Writer {
         Writer {
             vtu: kinds.contains(&OutputKind::Vtu),
             frames: kinds.contains(&OutputKind::Frames),
-            particles: (kinds.contains(&OutputKind::Particles) && !f.particles.is_empty()).then(|| CsvTable::new(folder.join(format!("{stem}_particles.csv")), &["step", "t", "id", "x", "y", "theta", "Vx", "Vy", "omega"])),
+            particles: (kinds.contains(&OutputKind::Particles) && !f.particles.is_empty()).then(|| CsvTable::new(folder.join(format!("{stem}_particles.csv")), if loads { &PARTICLE_COLUMNS_WITH_LOADS[..] } else { &PARTICLE_COLUMNS[..] })),
+            loads,
             pvd: Vec::new(),
             forces: (kinds.contains(&OutputKind::Forces) && (n_obstacles > 0 || f.problem.pressure_probes.is_some())).then(|| CsvTable::new(folder.join(format!("{stem}_forces.csv")), &header_refs)),
             files: Vec::new(),
@@ -76,11 +85,17 @@ impl Writer {
             self.fields(f, &f.cover.element_fractions())?;
         }
         if let Some(csv) = self.particles.as_mut() {
-            for p in &f.particles {
-                csv.row_text(&[f.step.to_string(), format!("{:.10e}", f.t), p.id.to_string(), format!("{:.10e}", p.x[0]), format!("{:.10e}", p.x[1]), format!("{:.10e}", p.theta), format!("{:.10e}", p.v[0]), format!("{:.10e}", p.v[1]), format!("{:.10e}", p.omega)]);
+            let loads: Option<Vec<[f64; 3]>> = self.loads.then(|| f.particles.iter().map(|p| particle_load(f, p.id)).collect());
+            for (k, p) in f.particles.iter().enumerate() {
+                let mut row = vec![f.step.to_string(), format!("{:.10e}", f.t), p.id.to_string()];
+                row.extend([p.x[0], p.x[1], p.theta, p.v[0], p.v[1], p.omega].iter().map(|v| format!("{v:.10e}")));
+                if let Some(l) = &loads {
+                    row.extend(l[k].iter().map(|v| format!("{v:.10e}")));
+                }
+                csv.row_text(&row);
             }
             let name = format!("{}_particles_{:06}.vtp", self.stem, f.step);
-            write_vtp(&self.folder.join(&name), &f.particles)?;
+            write_vtp(&self.folder.join(&name), &f.particles, loads.as_deref())?;
             self.pvd.push((f.t, 1, name.clone()));
             self.write_index()?;
             self.files.push(name);
@@ -163,3 +178,8 @@ impl Writer {
     }
 }
 
+
+/// A particle's last hydrodynamic force and torque; NaN before its first step (step 0 has none).
+fn particle_load(f: &CpuFluid, id: usize) -> [f64; 3] {
+    f.last_hydrodynamic.get(&id).copied().unwrap_or([f64::NAN; 3])
+}
