@@ -237,3 +237,16 @@ fn a_mesh_too_large_for_memory_is_refused_before_it_is_numbered() {
     eprintln!("refused in {:.2} s", t0.elapsed().as_secs_f64());
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// docs/scenes.md gives every numeric key's range as the checks hold it.
+#[test]
+fn the_scene_documentation_lists_every_keys_range() {
+    let doc = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/scenes.md")).unwrap();
+    for r in pipeflow::scene::KEY_RANGES {
+        let (table, key) = r.key.split_once('.').unwrap();
+        let section = doc.split("\n## ").find(|s| s.trim_start_matches('[').starts_with(&format!("{table}]"))).unwrap_or_else(|| panic!("docs/scenes.md has no [{table}] section"));
+        let row = section.lines().find(|l| l.starts_with(&format!("| `{key}` |"))).unwrap_or_else(|| panic!("docs/scenes.md has no row for {}", r.key));
+        let range = format!("range [{}, {}] ({})", pipeflow::scene::short(r.min), pipeflow::scene::short(r.max), r.unit);
+        assert!(row.contains(&range), "docs/scenes.md: {} should say `{range}`: {row}", r.key);
+    }
+}

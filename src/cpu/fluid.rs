@@ -341,16 +341,15 @@ impl CpuFluid {
 
     /// Factorizes if the matrix changed, solves, and checks the result.
     pub(super) fn solve_system(&mut self) -> Result<SolveInfo> {
-        use anyhow::Context as _;
         self.solver.analyse(&self.pattern, 2 * self.space.n_velocity_nodes())?;
         let (step, t) = (self.step, self.t);
-        let singular = move || format!("step {step}, t = {t:.6e} s, stage solve, field velocity/pressure: the step matrix could not be factorized; its scale comes from fluid.density/time.dt, fluid.viscosity and penalty.epsilon: bring their ratios nearer an ordinary scene's");
+        let singular = move || format!("step {step}, t = {t:.6e} s, stage solve, field velocity/pressure: the step matrix could not be factorized; it is singular in f64; its scale is set by fluid.density / time.dt, fluid.viscosity and penalty.epsilon (their ranges: docs/scenes.md)");
         let factorized = self.matrix_changed || self.always_refactorize || !self.solver.is_factorized();
         let (sol, rel) = match &mut self.solver {
             Solver::Pending { .. } => unreachable!("analysed above"),
             Solver::Lu(s) => {
                 if factorized {
-                    s.factorize(&self.pattern, &self.values).with_context(singular)?;
+                    s.factorize(&self.pattern, &self.values).map_err(|e| crate::backend::NumericalFailure(format!("{}: {e:#}", singular())))?;
                 }
                 let mut sol = self.rhs.clone();
                 s.solve_in_place(&mut sol)?;
@@ -362,7 +361,7 @@ impl CpuFluid {
             }
             Solver::Ldlt(s) => {
                 if factorized {
-                    s.factorize(&self.pattern, &self.values).with_context(singular)?;
+                    s.factorize(&self.pattern, &self.values).map_err(|e| crate::backend::NumericalFailure(format!("{}: {e:#}", singular())))?;
                 }
                 s.solve(&self.pattern, &self.values, &self.rhs, 1e-13, 8)?
             }
