@@ -556,6 +556,9 @@ fn print_summary(s: &pipeflow::run::RunSummary) {
             c.full_assembly_s
         );
     }
+    if let Some(b) = &s.energy_budget {
+        println!("energy budget: kinetic {:.3e} + dissipated {:.3e} J/m against start {:.3e} + gravity's work {:.3e} + inflow's work {:.3e} J/m: excess {:.3e} of {:.3e} allowed", b.kinetic, b.dissipated, b.start, b.gravity_work, b.input_work, b.excess(), b.allowed);
+    }
     let memory: Vec<String> = [("host peak (resident)", s.host_peak_bytes), ("device buffers peak", s.device_peak_bytes)].iter().filter_map(|(what, b)| b.map(|b| format!("{what} {}", pipeflow::memory::gigabytes(b)))).collect();
     if !memory.is_empty() {
         println!("memory: {}", memory.join(", "));

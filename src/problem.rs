@@ -136,11 +136,23 @@ pub struct GuardLimits {
     pub max_residual: f64,
     /// Largest kinetic energy, as a multiple of ½ ρ_f |Ω| U² (U: the scene's velocity scale).
     pub energy_limit: f64,
+    /// What the energy budget (`run::budget`) does when the kinetic energy and the dissipation
+    /// exceed what the start, gravity and the inflow put in, by more than `energy_slack` of it.
+    pub energy_budget: BudgetAction,
+    pub energy_slack: f64,
+}
+
+/// The energy budget's answer to an excess.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BudgetAction {
+    Stop,
+    Warn,
+    Off,
 }
 
 impl Default for GuardLimits {
     fn default() -> Self {
-        GuardLimits { max_residual: 1e-6, energy_limit: 100.0 }
+        GuardLimits { max_residual: 1e-6, energy_limit: 100.0, energy_budget: BudgetAction::Stop, energy_slack: 0.25 }
     }
 }
 

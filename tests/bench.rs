@@ -186,7 +186,7 @@ fn stability_bench_writes_its_json() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let runs = v["runs"].as_array().unwrap();
-    assert_eq!(runs.len(), 3);
+    assert_eq!(runs.len(), 4);
     for r in runs {
         assert!(r["completed"].is_boolean() && r["stable"].is_boolean() && r["accurate"].is_boolean());
         // Where it completed, the contact kept the disks apart (measured: 1.9e-7 R at most).
@@ -202,7 +202,7 @@ fn stability_bench_writes_its_json() {
 fn stability_bench_runs_each_setting_on_both_backends() {
     let Some(v) = device_bench_json(&["bench", "stability", "--small", "--gpu", "--json"]) else { return };
     let runs = v["runs"].as_array().unwrap();
-    assert_eq!(runs.len(), 6);
+    assert_eq!(runs.len(), 8);
     for pair in runs.chunks(2) {
         assert_eq!(pair[0]["setting"], pair[1]["setting"]);
         assert_eq!(pair[0]["backend"], "cpu");

@@ -1,6 +1,8 @@
 //! `pipeflow bench stability`: the stress suite. Disks settling in a closed water box, one
 //! setting varied at a time from a baseline: ε, density ratio, viscosity (particle Reynolds
-//! number), Δt (CFL), area fraction, disks touching each other and the walls at the start. Each
+//! number), Δt (CFL), area fraction, disks touching each other and the walls at the start, and
+//! heavy three-disk stacks resting on the floor (density ratio 10 to 1000, Δt up to CFL 1 of
+//! the free-fall speed), which must stay at rest without driving flow. Each
 //! run reports whether it completed or stopped with a clear error, the largest overlap, whether
 //! the kinetic energy stayed bounded, solver figures, and the rigidity residual. With `--gpu`
 //! each setting also runs on the GPU step (f32 with f64 refinement), whose stable region differs
@@ -25,6 +27,8 @@ struct Setting {
     dt: f64,
     fraction: f64,
     touching: bool,
+    /// Three touching disks, two on the floor and one on them, instead of the lattice.
+    stack: bool,
 }
 
 #[derive(Debug, Serialize)]
@@ -38,6 +42,9 @@ pub struct StabilityRow {
     pub error: Option<String>,
     pub max_overlap_over_r: f64,
     pub max_kinetic_energy_over_ref: f64,
+    /// Largest excess of the energy budget (kinetic energy and dissipation over the start and
+    /// gravity's work, `run::budget`) relative to what was put in: at most 0.25 where bounded.
+    pub max_budget_excess: f64,
     pub energy_bounded: bool,
     pub max_relative_residual: f64,
     pub max_contact_iterations: usize,
@@ -68,12 +75,24 @@ fn lattice(side: f64, fraction: f64, touching: bool) -> Vec<[f64; 2]> {
     out
 }
 
+/// Two disks resting on the floor side by side and one on top of them, all touching.
+fn stack(side: f64) -> Vec<[f64; 2]> {
+    let (gap, x) = (1e-9, 0.5 * side);
+    vec![[x - R - gap, R + gap], [x + R + gap, R + gap], [x, R + gap + 3f64.sqrt() * (R + gap)]]
+}
+
+/// Δt at CFL `c` of the speed a disk gains in one step of free fall, g' Δt with the reduced
+/// gravity g' = g |1 − ρ_f/ρ_p|: g' Δt² / h = c on cells h = side/cells.
+fn dt_at_cfl(c: f64, density: f64, side: f64, cells: usize) -> f64 {
+    (c * (side / cells as f64) / (9.81 * (1.0 - 1000.0 / density).abs())).sqrt()
+}
+
 fn scene(s: &Setting, side: f64, cells: usize, steps: usize) -> Result<Scene> {
     let mut text = format!(
         "[mesh]\nkind = \"box\"\nlength = {side}\nheight = {side}\nnx = {cells}\nny = {cells}\n[fluid]\ndensity = 1000.0\nviscosity = {:e}\n[penalty]\nepsilon = {:e}\n[time]\nmode = \"transient\"\ndt = {:e}\nsteps = {steps}\n",
         s.viscosity, s.epsilon, s.dt
     );
-    for c in lattice(side, s.fraction, s.touching) {
+    for c in if s.stack { stack(side) } else { lattice(side, s.fraction, s.touching) } {
         text.push_str(&format!("[[particles]]\ncenter = [{:e}, {:e}]\nradius = {R}\ndensity = {:e}\n", c[0], c[1], s.density));
     }
     Ok(Scene::from_str(&text, Path::new("bench-stability.toml"))?)
@@ -112,6 +131,7 @@ fn run_one(s: &Setting, side: f64, cells: usize, steps: usize, on_gpu: bool) -> 
         error: None,
         max_overlap_over_r: 0.0,
         max_kinetic_energy_over_ref: 0.0,
+        max_budget_excess: f64::NEG_INFINITY,
         energy_bounded: false,
         max_relative_residual: 0.0,
         max_contact_iterations: 0,
@@ -122,6 +142,7 @@ fn run_one(s: &Setting, side: f64, cells: usize, steps: usize, on_gpu: bool) -> 
         accurate: false,
     };
     let mut rigidity: f64 = 0.0;
+    let mut budget = crate::run::budget::EnergyBudget::new(r.host(), e_ref);
     for _ in 0..steps {
         if let Err(e) = stress_step(&mut r, &mut rigidity) {
             row.error = Some(format!("{e:#}"));
@@ -136,6 +157,8 @@ fn run_one(s: &Setting, side: f64, cells: usize, steps: usize, on_gpu: bool) -> 
         row.steps_done += 1;
         row.max_overlap_over_r = crate::compare::nan_max(row.max_overlap_over_r, -smallest_gap_over_r(f));
         row.max_kinetic_energy_over_ref = crate::compare::nan_max(row.max_kinetic_energy_over_ref, f.kinetic_energy() / e_ref);
+        let account = budget.update(f);
+        row.max_budget_excess = crate::compare::nan_max(row.max_budget_excess, account.excess() / account.inputs().max(1e-9 * e_ref));
         row.max_relative_residual = crate::compare::nan_max(row.max_relative_residual, f.last_residual);
         row.max_contact_iterations = row.max_contact_iterations.max(f.last_contact.iterations);
         row.max_cfl = row.max_cfl.max(f.cfl());
@@ -147,7 +170,7 @@ fn run_one(s: &Setting, side: f64, cells: usize, steps: usize, on_gpu: bool) -> 
         row.max_overlap_over_r = 0.0;
     }
     row.completed = row.error.is_none();
-    row.energy_bounded = row.completed && row.max_kinetic_energy_over_ref <= 100.0;
+    row.energy_bounded = row.completed && row.max_kinetic_energy_over_ref <= 100.0 && row.max_budget_excess <= 0.25;
     if row.completed {
         row.rigidity_residual = rigidity;
     }
@@ -158,7 +181,7 @@ fn run_one(s: &Setting, side: f64, cells: usize, steps: usize, on_gpu: bool) -> 
 
 /// The suite on the CPU reference and, with `gpu`, each setting again on the GPU step.
 pub fn bench_stability(small: bool, gpu: bool) -> Result<Vec<StabilityRow>> {
-    let base = Setting { label: "baseline (eps 1e-4, rho_p/rho_f 2.25, mu 1e-3, dt 5e-3, phi 0.1)".into(), epsilon: 1e-4, density: 2250.0, viscosity: 1e-3, dt: 0.005, fraction: 0.1, touching: false };
+    let base = Setting { label: "baseline (eps 1e-4, rho_p/rho_f 2.25, mu 1e-3, dt 5e-3, phi 0.1)".into(), epsilon: 1e-4, density: 2250.0, viscosity: 1e-3, dt: 0.005, fraction: 0.1, touching: false, stack: false };
     let with = |label: String, f: &dyn Fn(&mut Setting)| {
         let mut s = base.clone();
         f(&mut s);
@@ -170,6 +193,11 @@ pub fn bench_stability(small: bool, gpu: bool) -> Result<Vec<StabilityRow>> {
     if small {
         settings.push(with("eps 1e-8".into(), &|s| s.epsilon = 1e-8));
         settings.push(with("touching at the start".into(), &|s| s.touching = true));
+        settings.push(with("stack rho_p/rho_f 1000, CFL 1".into(), &|s| {
+            s.stack = true;
+            s.density = 1e6;
+            s.dt = dt_at_cfl(1.0, 1e6, side, cells);
+        }));
     } else {
         for e in [1e-2, 1e-6, 1e-8, 1e-10] {
             settings.push(with(format!("eps {e:.0e}"), &|s| s.epsilon = e));
@@ -190,6 +218,15 @@ pub fn bench_stability(small: bool, gpu: bool) -> Result<Vec<StabilityRow>> {
             s.touching = true;
             s.fraction = 0.6
         }));
+        for ratio in [10.0, 100.0, 1000.0] {
+            for cfl in [0.25, 1.0] {
+                settings.push(with(format!("stack rho_p/rho_f {ratio}, CFL {cfl}"), &|s| {
+                    s.stack = true;
+                    s.density = 1000.0 * ratio;
+                    s.dt = dt_at_cfl(cfl, s.density, side, cells);
+                }));
+            }
+        }
     }
     let backends: &[bool] = if gpu { &[false, true] } else { &[false] };
     settings.iter().flat_map(|s| backends.iter().map(move |&g| run_one(s, side, cells, steps, g))).collect()

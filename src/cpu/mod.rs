@@ -6,6 +6,7 @@ mod backflow;
 mod blocks;
 mod bodies;
 pub mod direct;
+mod energy;
 mod fluid;
 mod export;
 mod laplacian_layout;

@@ -1,6 +1,7 @@
 //! The divergence guard (DESIGN.md §6): after every step, a non-finite value, a solve that ended
 //! above its residual limit, or a kinetic energy beyond its bound stops the run.
 
+use super::budget::EnergyBudget;
 use crate::backend::SolveInfo;
 use crate::cpu::CpuFluid;
 use anyhow::{bail, Result};
@@ -12,6 +13,7 @@ pub(super) struct Guard {
     pub velocity_scale: f64,
     /// Largest relative residual a solve may end with.
     pub residual_limit: f64,
+    pub budget: EnergyBudget,
 }
 
 impl Guard {
@@ -37,7 +39,8 @@ impl Guard {
         let u = inflow.max(drive).max(initial).max(settling).max(f64::MIN_POSITIVE.sqrt());
         let area: f64 = (0..p.mesh.triangles.len()).map(|t| p.mesh.area(t)).sum();
         let residual_limit = p.guard.max_residual;
-        Guard { energy_bound: p.guard.energy_limit * 0.5 * p.density * area * u * u, velocity_scale: u, residual_limit }
+        let scale = 0.5 * p.density * area * u * u;
+        Guard { energy_bound: p.guard.energy_limit * scale, velocity_scale: u, residual_limit, budget: EnergyBudget::new(f, scale) }
     }
 
     /// The solve's residual against its limit (every step, on any backend).
@@ -52,7 +55,7 @@ impl Guard {
 
     /// Checks the state after a step (the solve's residual is `check_solve`'s); the error names
     /// step, time, stage, field and residual.
-    pub fn check(&self, f: &CpuFluid, solve: &SolveInfo) -> Result<()> {
+    pub fn check(&mut self, f: &CpuFluid, solve: &SolveInfo) -> Result<()> {
         let (step, t) = (f.step, f.t);
         if let Some(field) = f.first_non_finite() {
             bail!("step {step}, t = {t:.6e} s, stage move: the {field} is not finite (last solve's relative residual {:.3e})", solve.relative_residual);
@@ -67,6 +70,7 @@ impl Guard {
                 solve.relative_residual
             );
         }
+        self.budget.check(f)?;
         Ok(())
     }
 }
@@ -79,7 +83,7 @@ mod tests {
     #[test]
     fn a_non_finite_value_stops_the_run_naming_the_field() {
         let mut f = CpuFluid::new(crate::validate::poiseuille::problem(TimeMode::Transient { steps: 1 })).unwrap();
-        let guard = Guard::new(&f);
+        let mut guard = Guard::new(&f);
         let ok = SolveInfo { relative_residual: 1e-15, factorized: true };
         assert!(guard.check(&f, &ok).is_ok());
         let p0 = 2 * f.space.n_velocity_nodes();

@@ -2,6 +2,7 @@
 //! guards against divergence, stops cleanly on SIGINT/SIGTERM, and summarizes.
 
 pub(crate) mod engine;
+pub mod budget;
 mod guard;
 mod progress;
 mod writer;
@@ -109,6 +110,8 @@ pub struct RunSummary {
     /// its buffers held at once (bytes; None where not known).
     pub host_peak_bytes: Option<u64>,
     pub device_peak_bytes: Option<u64>,
+    /// The energy budget's last account (transient and marching runs whose budget is on).
+    pub energy_budget: Option<budget::Account>,
 }
 
 /// Contact projection over a run.
@@ -291,6 +294,7 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
     let interval = scene.file.output.interval;
     let mut newton_iterations = None;
     let mut contact = ContactSummary::default();
+    let mut energy_budget = None;
     let mut max_cfl: f64 = 0.0;
     let mut step_wall_s = Vec::new();
     let mut checkpointer = Checkpointer { policy: opts.checkpoints.clone(), identity, folder: folder.clone(), stem: stem.clone(), last_written: None, last_at: Instant::now() };
@@ -326,7 +330,7 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
                 }
                 None => w.output(engine.host())?,
             }
-            let guard = Guard::new(engine.host());
+            let mut guard = Guard::new(engine.host());
             let mut bar = Progress::steps(steps as u64, opts.progress);
             let first_step = engine.step();
             bar.set_position(first_step as u64);
@@ -389,6 +393,7 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
                 }
             }
             bar.finish();
+            energy_budget = guard.budget.last;
             engine.sync()?;
             let f = engine.host();
             if f.step % interval != 0 {
@@ -449,6 +454,7 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
         last_checkpoint: checkpointer.last_written.map(|p| p.display().to_string()),
         host_peak_bytes: crate::memory::host_peak_bytes(),
         device_peak_bytes: if let Engine::Gpu(g) = &engine { Some(g.peak_buffer_bytes()) } else { None },
+        energy_budget,
     })
 }
 

@@ -164,7 +164,16 @@ pub(super) fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
         force_scale: f.forces.as_ref().map(|s| ForceScale { velocity: s.reference_velocity, length: s.reference_length }),
         pressure_probes: f.forces.as_ref().and_then(|s| s.pressure_probes),
         t_start: t.t_start,
-        guard: crate::problem::GuardLimits { max_residual: f.solver.max_residual, energy_limit: f.solver.energy_limit },
+        guard: crate::problem::GuardLimits {
+            max_residual: f.solver.max_residual,
+            energy_limit: f.solver.energy_limit,
+            energy_budget: match f.solver.energy_budget {
+                BudgetSpec::Stop => crate::problem::BudgetAction::Stop,
+                BudgetSpec::Warn => crate::problem::BudgetAction::Warn,
+                BudgetSpec::Off => crate::problem::BudgetAction::Off,
+            },
+            energy_slack: f.solver.energy_slack,
+        },
         gpu_table_drift: f.solver.gpu_table_drift,
         gpu_band_factors: f.solver.gpu_band_factors,
         particles,

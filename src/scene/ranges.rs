@@ -55,7 +55,8 @@ pub const KEY_RANGES: &[KeyRange] = &[
     range("solver.newton_max_iter", 1.0, 1e4, "iterations"),
     range("solver.max_steps", 1.0, 1e9, "steps"),
     range("solver.max_residual", 1e-16, 1.0, "relative"),
-    range("solver.energy_limit", 1e-3, 1e12, "× ½ ρ_f |Ω| U²"),
+    range("solver.energy_limit", 1e-3, 1e12, "× ½ ρ_f area U²"),
+    range("solver.energy_slack", 0.0, 1e3, "× the energy put in"),
     range("solver.gpu_table_drift", 0.0, 1e3, "smallest element sizes"),
     range("forces.reference_velocity", 1e-9, 1e9, "m/s"),
     range("forces.reference_length", 1e-9, 1e9, "m"),
@@ -156,6 +157,7 @@ pub(super) fn check_ranges(f: &SceneFile, bad: &dyn Fn(&str, String) -> SceneErr
     c.one("solver.max_steps", "solver.max_steps", s.max_steps as f64);
     c.one("solver.max_residual", "solver.max_residual", s.max_residual);
     c.one("solver.energy_limit", "solver.energy_limit", s.energy_limit);
+    c.one("solver.energy_slack", "solver.energy_slack", s.energy_slack);
     c.one("solver.gpu_table_drift", "solver.gpu_table_drift", s.gpu_table_drift);
     if let Some(fs) = &f.forces {
         c.one("forces.reference_velocity", "forces.reference_velocity", fs.reference_velocity);

@@ -292,6 +292,13 @@ pub struct Solver {
     /// scene's velocity scale (inlet, pressure drive, or settling speed).
     #[serde(default = "default_energy_limit")]
     pub energy_limit: f64,
+    /// The energy budget: the kinetic energy plus the viscous dissipation may exceed the start's
+    /// energy plus the work of gravity on the particles and of the inflow by `energy_slack` of
+    /// those inputs; beyond, the run stops (or warns, or the check is off).
+    #[serde(default = "default_budget")]
+    pub energy_budget: BudgetSpec,
+    #[serde(default = "default_energy_slack")]
+    pub energy_slack: f64,
     /// GPU backend with particles: how far (in smallest element sizes) the particles may move
     /// before the host covers them again for the preconditioners' tables (0: every step).
     #[serde(default)]
@@ -304,8 +311,34 @@ pub struct Solver {
 
 impl Default for Solver {
     fn default() -> Self {
-        Solver { newton_max_iter: default_newton_max(), max_steps: default_max_steps(), max_residual: default_max_residual(), energy_limit: default_energy_limit(), gpu_table_drift: 0.0, gpu_band_factors: false }
+        Solver {
+            newton_max_iter: default_newton_max(),
+            max_steps: default_max_steps(),
+            max_residual: default_max_residual(),
+            energy_limit: default_energy_limit(),
+            energy_budget: default_budget(),
+            energy_slack: default_energy_slack(),
+            gpu_table_drift: 0.0,
+            gpu_band_factors: false,
+        }
     }
+}
+
+#[derive(Debug, Deserialize, Clone, Copy, PartialEq)]
+#[serde(rename_all = "lowercase")]
+pub enum BudgetSpec {
+    Stop,
+    Warn,
+    Off,
+}
+
+fn default_budget() -> BudgetSpec {
+    BudgetSpec::Stop
+}
+/// Measured excesses on the shipped scenes' first 20 steps are at most −1% of the inputs (the
+/// scheme only dissipates); a heavy stack's spurious flow reaches +72% by its tenth step.
+fn default_energy_slack() -> f64 {
+    0.25
 }
 
 fn default_max_residual() -> f64 {
