@@ -152,7 +152,7 @@ pub enum BudgetAction {
 
 impl Default for GuardLimits {
     fn default() -> Self {
-        GuardLimits { max_residual: 1e-6, energy_limit: 100.0, energy_budget: BudgetAction::Stop, energy_slack: 0.25 }
+        GuardLimits { max_residual: 1e-6, energy_limit: 100.0, energy_budget: BudgetAction::Warn, energy_slack: 0.25 }
     }
 }
 

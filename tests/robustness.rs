@@ -256,16 +256,17 @@ const STACK: &str = include_str!("scenes/resting-stack.toml");
 /// A heavy stack resting on the floor: its fluid flow grows from nothing (measured at step 10:
 /// kinetic energy 196 J/m and 1,100 J/m dissipated against 752 J/m of gravity's work, the
 /// fluid at 93 m/s beside disks at 0.1 m/s). Before the energy budget the run ended with exit
-/// code 0; it now stops with 3 naming step, time and the excess, or warns once and goes on.
+/// code 0 and said nothing; it now stops with 3 naming step, time and the excess (`"stop"`),
+/// or warns once and goes on (the default).
 #[test]
 fn spurious_flow_of_a_resting_stack_fails_the_energy_budget() {
     let dir = scratch("robust-stack");
-    let scene = write_scene(&dir, "stack", STACK);
+    let scene = write_scene(&dir, "stack", &format!("{STACK}\n[solver]\nenergy_budget = \"stop\"\n"));
     let o = pipeflow(&["run", scene.to_str().unwrap(), "--backend", "cpu", "--out", dir.join("stop").to_str().unwrap()]);
     let e = stderr(&o);
     assert_eq!(o.status.code(), Some(3), "{e}");
     assert!(e.contains("stage move, field velocity: the energy budget is exceeded by") && e.contains("gravity's work"), "{e}");
-    let warned = write_scene(&dir, "warned", &format!("{STACK}\n[solver]\nenergy_budget = \"warn\"\n"));
+    let warned = write_scene(&dir, "warned", STACK);
     let o = pipeflow(&["run", warned.to_str().unwrap(), "--backend", "cpu", "--out", dir.join("warn").to_str().unwrap()]);
     let e = stderr(&o);
     assert_eq!(o.status.code(), Some(0), "{e}");

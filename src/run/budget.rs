@@ -106,10 +106,10 @@ impl EnergyBudget {
             f.step, f.t, a.excess(), a.kinetic, a.dissipated, a.start, a.gravity_work, a.input_work, self.slack, allowed
         );
         match self.action {
-            BudgetAction::Stop => bail!("{message}; solver.energy_budget = \"warn\" lets the run go on"),
+            BudgetAction::Stop => bail!("{message} (solver.energy_budget = \"stop\")"),
             _ => {
                 if !self.warned {
-                    eprintln!("warning: {message} (solver.energy_budget = \"warn\": later excesses are not reported)");
+                    eprintln!("warning: {message} (solver.energy_budget = \"warn\": later excesses are not reported; \"stop\" ends the run)");
                     self.warned = true;
                 }
                 Ok(())
@@ -131,7 +131,7 @@ mod tests {
 
     #[test]
     fn flow_that_nothing_drives_exceeds_the_budget_and_rest_does_not() {
-        let mut f = closed_box("");
+        let mut f = closed_box("[solver]\nenergy_budget = \"stop\"\n");
         let mut budget = EnergyBudget::new(&f, 1.0);
         assert!(budget.check(&f).is_ok());
         // 1 m/s everywhere, out of nothing: ½ ρ |Ω| = 500 J/m with no input at all.
@@ -139,7 +139,7 @@ mod tests {
         f.x[..nn].iter_mut().for_each(|v| *v = 1.0);
         f.t += 0.01;
         let e = budget.check(&f).unwrap_err().to_string();
-        assert!(e.contains("energy budget is exceeded by 5.000e2 J/m") && e.contains("solver.energy_budget"), "{e}");
+        assert!(e.contains("energy budget is exceeded by 5.000e2 J/m") && e.contains("solver.energy_budget = \"stop\""), "{e}");
     }
 
     #[test]

@@ -332,8 +332,11 @@ pub enum BudgetSpec {
     Off,
 }
 
+/// A warning: disks resting on each other or on a wall drive spurious flow (the contact force
+/// reaches the fluid only through the correction, after the solve), and stopping would end
+/// every such run; `"stop"` holds a scene to the budget.
 fn default_budget() -> BudgetSpec {
-    BudgetSpec::Stop
+    BudgetSpec::Warn
 }
 /// Measured excesses on the shipped scenes' first 20 steps are at most −1% of the inputs (the
 /// scheme only dissipates); a heavy stack's spurious flow reaches +72% by its tenth step.
