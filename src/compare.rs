@@ -1,7 +1,7 @@
 //! `pipeflow compare`: the CPU reference and the GPU backend side by side on one scene, step by
 //! step, with the relative differences of u and p and each backend's time per stage.
 
-use crate::backend::{step, Stages, StageTimes};
+use crate::backend::{step, StageTimes, Stages};
 use crate::cpu::CpuFluid;
 use crate::gpu::fluid::GpuFluid;
 use crate::gpu::Gpu;

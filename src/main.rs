@@ -3,13 +3,13 @@
 use anyhow::{bail, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 use pipeflow::bench::scale::ScaleSeries;
-use pipeflow::run::{run_scene_on, CheckpointPolicy, RunOptions, Stopped, EXIT_DIVERGED, EXIT_INTERRUPTED, STOP_REQUESTED};
-use std::sync::atomic::Ordering;
 use pipeflow::gpu::{list_adapters, AdapterChoice, Gpu};
+use pipeflow::run::{run_scene_on, CheckpointPolicy, RunOptions, Stopped, EXIT_DIVERGED, EXIT_INTERRUPTED, STOP_REQUESTED};
 use pipeflow::scene::Scene;
 use pipeflow::validate::{case_names, run_case, CaseResult};
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::atomic::Ordering;
 
 #[derive(Parser)]
 #[command(name = "pipeflow", version, about = "Rigid particles in a 2D pipe flow: penalized P2/P1 finite elements")]
@@ -281,7 +281,28 @@ fn run() -> Result<ExitCode> {
                 println!("{}", serde_json::to_string_pretty(&r)?);
             } else {
                 println!("scene {}  GPU {}", r.scene, r.gpu_adapter);
-                println!("{:>5} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>7} {:>8} {:>8} {:>6} {:>7} {:>10} {:>9} {:>9} {:>8} {:>8} {:>6} {:>8}", "step", "t", "u rel L2", "u rel max", "p rel L2", "p rel max", "pos / R", "outer", "inner", "lap", "reads", "refine", "gpu resid", "refine s", "correct s", "blocks", "dev asm", "cover", "tables s");
+                println!(
+                    "{:>5} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>7} {:>8} {:>8} {:>6} {:>7} {:>10} {:>9} {:>9} {:>8} {:>8} {:>6} {:>8}",
+                    "step",
+                    "t",
+                    "u rel L2",
+                    "u rel max",
+                    "p rel L2",
+                    "p rel max",
+                    "pos / R",
+                    "outer",
+                    "inner",
+                    "lap",
+                    "reads",
+                    "refine",
+                    "gpu resid",
+                    "refine s",
+                    "correct s",
+                    "blocks",
+                    "dev asm",
+                    "cover",
+                    "tables s"
+                );
                 for s in &r.steps {
                     let refine = format!("{} {}", s.gpu_refinements, s.gpu_refinement_place);
                     let lap = match s.gpu_laplacian_cycles {
@@ -292,7 +313,28 @@ fn run() -> Result<ExitCode> {
                         0 => s.gpu_blocks_place.to_string(),
                         n => format!("{} ({n} diag)", s.gpu_blocks_place),
                     };
-                    println!("{:>5} {:>10.4e} {:>10.2e} {:>10.2e} {:>10.2e} {:>10.2e} {:>10.2e} {:>7} {:>8} {:>8} {:>6} {:>7} {:>10.2e} {:>9.3} {:>9.3} {:>8} {:>8} {:>6} {:>8.3}", s.step, s.t, s.u_rel_l2, s.u_rel_max, s.p_rel_l2, s.p_rel_max, s.pos_max_over_r, s.gpu_outer_iterations, s.gpu_inner_iterations, lap, s.gpu_read_backs, refine, s.gpu_relative_residual, s.gpu_refinement_seconds, s.gpu_correction_seconds, blocks, s.gpu_assembled_elements, s.gpu_cover_place, s.gpu_host_table_seconds);
+                    println!(
+                        "{:>5} {:>10.4e} {:>10.2e} {:>10.2e} {:>10.2e} {:>10.2e} {:>10.2e} {:>7} {:>8} {:>8} {:>6} {:>7} {:>10.2e} {:>9.3} {:>9.3} {:>8} {:>8} {:>6} {:>8.3}",
+                        s.step,
+                        s.t,
+                        s.u_rel_l2,
+                        s.u_rel_max,
+                        s.p_rel_l2,
+                        s.p_rel_max,
+                        s.pos_max_over_r,
+                        s.gpu_outer_iterations,
+                        s.gpu_inner_iterations,
+                        lap,
+                        s.gpu_read_backs,
+                        refine,
+                        s.gpu_relative_residual,
+                        s.gpu_refinement_seconds,
+                        s.gpu_correction_seconds,
+                        blocks,
+                        s.gpu_assembled_elements,
+                        s.gpu_cover_place,
+                        s.gpu_host_table_seconds
+                    );
                 }
                 for (backend, stages) in &r.stage_seconds {
                     let list: Vec<String> = stages.iter().map(|(k, v)| format!("{k} {v:.3} s")).collect();
@@ -325,11 +367,27 @@ fn run() -> Result<ExitCode> {
             if json {
                 println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "runs": rows }))?);
             } else {
-                println!("{:<58} {:<8} {:>3} {:>5} {:>9} {:>9} {:>7} {:>9} {:>6} {:>9} {:>7} {:>8} {:>6} {:>8}", "setting", "backend", "N", "steps", "overlap/R", "KE/ref", "bounded", "resid", "cont.it", "rigidity", "CFL", "Re_p", "stable", "accurate");
+                println!(
+                    "{:<58} {:<8} {:>3} {:>5} {:>9} {:>9} {:>7} {:>9} {:>6} {:>9} {:>7} {:>8} {:>6} {:>8}",
+                    "setting", "backend", "N", "steps", "overlap/R", "KE/ref", "bounded", "resid", "cont.it", "rigidity", "CFL", "Re_p", "stable", "accurate"
+                );
                 for r in &rows {
                     println!(
                         "{:<58} {:<8} {:>3} {:>5} {:>9.1e} {:>9.2e} {:>7} {:>9.1e} {:>6} {:>9.1e} {:>7.2} {:>8.1} {:>6} {:>8}",
-                        r.setting, r.backend.split(' ').next().unwrap_or(""), r.particles, r.steps_done, r.max_overlap_over_r, r.max_kinetic_energy_over_ref, r.energy_bounded, r.max_relative_residual, r.max_contact_iterations, r.rigidity_residual, r.max_cfl, r.max_particle_reynolds, r.stable, r.accurate
+                        r.setting,
+                        r.backend.split(' ').next().unwrap_or(""),
+                        r.particles,
+                        r.steps_done,
+                        r.max_overlap_over_r,
+                        r.max_kinetic_energy_over_ref,
+                        r.energy_bounded,
+                        r.max_relative_residual,
+                        r.max_contact_iterations,
+                        r.rigidity_residual,
+                        r.max_cfl,
+                        r.max_particle_reynolds,
+                        r.stable,
+                        r.accurate
                     );
                     if let Some(e) = &r.error {
                         println!("    stopped: {e}");
@@ -358,7 +416,13 @@ fn run() -> Result<ExitCode> {
             } else {
                 println!("{}", r.note);
                 let gpu_title = format!("contact stages on the device ({})", r.gpu_adapter.as_deref().unwrap_or_default());
-                for (title, points, slopes) in [("contact stages (CPU)", &r.contact, &r.contact_slopes), (gpu_title.as_str(), &r.gpu_contact, &r.gpu_contact_slopes), ("full steps (CPU)", &r.full_step, &r.full_step_slopes), ("full steps on the device", &r.gpu_full_step, &r.gpu_full_step_slopes), ("the host's share of a GPU step that makes the tables", &r.host_share, &r.host_share_slopes)] {
+                for (title, points, slopes) in [
+                    ("contact stages (CPU)", &r.contact, &r.contact_slopes),
+                    (gpu_title.as_str(), &r.gpu_contact, &r.gpu_contact_slopes),
+                    ("full steps (CPU)", &r.full_step, &r.full_step_slopes),
+                    ("full steps on the device", &r.gpu_full_step, &r.gpu_full_step_slopes),
+                    ("the host's share of a GPU step that makes the tables", &r.host_share, &r.host_share_slopes),
+                ] {
                     if points.is_empty() {
                         continue;
                     }
@@ -389,7 +453,19 @@ fn run() -> Result<ExitCode> {
                 println!("device {}; {}; tolerance {:.0e} (true residual)", r.device, r.scene, r.tolerance);
                 println!("{:>8} {:>6} {:>9} {:>7} {:>9} {:<28} {:>10} {:>7} {:>12} {:>5}", "epsilon", "h/R", "unknowns", "blocks", "largest", "precond", "iterations", "refine", "true resid", "conv");
                 for row in &r.rows {
-                    println!("{:>8.0e} {:>6.3} {:>9} {:>7} {:>9} {:<28} {:>10} {:>7} {:>12.2e} {:>5}", row.epsilon, row.h_over_r, row.unknowns, row.blocks, row.largest_block, row.preconditioner, row.iterations, row.refinements, row.true_relative_residual, if row.converged { "yes" } else { "NO" });
+                    println!(
+                        "{:>8.0e} {:>6.3} {:>9} {:>7} {:>9} {:<28} {:>10} {:>7} {:>12.2e} {:>5}",
+                        row.epsilon,
+                        row.h_over_r,
+                        row.unknowns,
+                        row.blocks,
+                        row.largest_block,
+                        row.preconditioner,
+                        row.iterations,
+                        row.refinements,
+                        row.true_relative_residual,
+                        if row.converged { "yes" } else { "NO" }
+                    );
                 }
                 for (scene, rows) in [(&r.uzawa_scene, &r.uzawa), (&r.particle_uzawa_scene, &r.particle_uzawa)] {
                     println!("GPU step (f64 refinement of Uzawa-CG corrections, Cahouet–Chabard, block-Jacobi PCG) on {scene}:");
@@ -397,15 +473,34 @@ fn run() -> Result<ExitCode> {
                     for u in rows {
                         let cells = format!("{}x{}", u.cells[0], u.cells[1]);
                         match &u.failure {
-                            None => println!("{:>8.0e} {:>8} {:>9} {:>7} {:>8} {:>7} {:>12.2e} {:>12.2e} {:>12.2e}", u.epsilon, cells, u.unknowns, u.outer_iterations, u.inner_iterations, u.refinements, u.gpu_relative_residual, u.u_rel_l2_vs_cpu, u.p_rel_l2_vs_cpu),
+                            None => println!(
+                                "{:>8.0e} {:>8} {:>9} {:>7} {:>8} {:>7} {:>12.2e} {:>12.2e} {:>12.2e}",
+                                u.epsilon, cells, u.unknowns, u.outer_iterations, u.inner_iterations, u.refinements, u.gpu_relative_residual, u.u_rel_l2_vs_cpu, u.p_rel_l2_vs_cpu
+                            ),
                             Some(f) => println!("{:>8.0e} {:>8} {:>9}   stopped: {f}", u.epsilon, cells, u.unknowns),
                         }
                     }
                 }
                 println!("Cahouet–Chabard pressure Laplacian, first step, device PCG to {:.0e} (true residual), random right-hand side:", r.laplacian_tolerance);
-                println!("{:<28} {:>8} {:>6} {:>9} {:>6} {:>8} {:>11} {:>8} {:>11} {:>8} {:>11}", "mesh", "rows", "levels", "coarsest", "op cx", "V(1,1)", "resid", "V(2,2)", "resid", "Jacobi", "resid");
+                println!(
+                    "{:<28} {:>8} {:>6} {:>9} {:>6} {:>8} {:>11} {:>8} {:>11} {:>8} {:>11}",
+                    "mesh", "rows", "levels", "coarsest", "op cx", "V(1,1)", "resid", "V(2,2)", "resid", "Jacobi", "resid"
+                );
                 for l in &r.laplacian {
-                    println!("{:<28} {:>8} {:>6} {:>9} {:>6.2} {:>8} {:>11.2e} {:>8} {:>11.2e} {:>8} {:>11.2e}", l.mesh, l.rows, l.levels, l.coarsest_rows, l.operator_complexity, l.vcycle_iterations, l.vcycle_relative_residual, l.vcycle2_iterations, l.vcycle2_relative_residual, l.jacobi_iterations, l.jacobi_relative_residual);
+                    println!(
+                        "{:<28} {:>8} {:>6} {:>9} {:>6.2} {:>8} {:>11.2e} {:>8} {:>11.2e} {:>8} {:>11.2e}",
+                        l.mesh,
+                        l.rows,
+                        l.levels,
+                        l.coarsest_rows,
+                        l.operator_complexity,
+                        l.vcycle_iterations,
+                        l.vcycle_relative_residual,
+                        l.vcycle2_iterations,
+                        l.vcycle2_relative_residual,
+                        l.jacobi_iterations,
+                        l.jacobi_relative_residual
+                    );
                 }
             }
             Ok(ExitCode::SUCCESS)
@@ -416,7 +511,10 @@ fn run() -> Result<ExitCode> {
                 println!("{}", serde_json::to_string_pretty(&r)?);
             } else {
                 let count = |n: Option<usize>| n.map_or("-".to_string(), |n| n.to_string());
-                println!("saddle point of the first step, CPU f64, random right-hand side, to {:.0e}; Uzawa: exact A_gamma solves; inner: block-Jacobi PCG on A_gamma to {:.0e} / {:.0e}", r.tolerance, r.inner_tolerances[0], r.inner_tolerances[1]);
+                println!(
+                    "saddle point of the first step, CPU f64, random right-hand side, to {:.0e}; Uzawa: exact A_gamma solves; inner: block-Jacobi PCG on A_gamma to {:.0e} / {:.0e}",
+                    r.tolerance, r.inner_tolerances[0], r.inner_tolerances[1]
+                );
                 println!("MINRES: block-diagonal (block Jacobi, Cahouet-Chabard), gamma = 0; iterations until its preconditioned residual / each block's true residual fell by the tolerance (/ the latter with the cluster Schur blocks), and the two block residuals at the end");
                 println!("uzawa: with Cahouet-Chabard's diagonal 1/s at the particle vertices / with the cluster Schur blocks there (gamma = 0); \"no cylinder\": the cylinder's channel with nothing penalized (its epsilon unused)");
                 println!("{:<20} {:>8} {:>8} {:>7} {:>8} {:>10} {:>11} {:>13} {:>17} {:>20}", "scene", "epsilon", "nu", "np", "gamma/g0", "gamma", "uzawa", "inner", "minres", "u / p resid");
@@ -431,7 +529,10 @@ fn run() -> Result<ExitCode> {
                         0 => count(row.uzawa_iterations),
                         _ => format!("{} / {}", count(row.uzawa_iterations), count(row.uzawa_schur_block_iterations)),
                     };
-                    println!("{:<20} {:>8.0e} {:>8} {:>7} {:>8} {:>10.3e} {:>11} {:>13} {:>17} {:>20}", row.scene, row.epsilon, row.velocity_unknowns, row.pressure_unknowns, row.gamma_over_gamma0, row.gamma, uzawa, inner, minres, resid);
+                    println!(
+                        "{:<20} {:>8.0e} {:>8} {:>7} {:>8} {:>10.3e} {:>11} {:>13} {:>17} {:>20}",
+                        row.scene, row.epsilon, row.velocity_unknowns, row.pressure_unknowns, row.gamma_over_gamma0, row.gamma, uzawa, inner, minres, resid
+                    );
                 }
             }
             Ok(ExitCode::SUCCESS)
@@ -524,13 +625,13 @@ fn print_summary(s: &pipeflow::run::RunSummary) {
         println!("linear algebra: {}, last true relative residual {:.2e}", s.solver, s.last_relative_residual);
     } else {
         println!(
-        "linear algebra: {}, symbolic factorization once ({:.2} s), {} numeric factorizations for {} solves ({} reused), last relative residual {:.2e}",
-        s.solver,
-        s.symbolic_s,
-        s.numeric_factorizations,
-        s.solves,
-        s.solves.saturating_sub(s.numeric_factorizations),
-        s.last_relative_residual
+            "linear algebra: {}, symbolic factorization once ({:.2} s), {} numeric factorizations for {} solves ({} reused), last relative residual {:.2e}",
+            s.solver,
+            s.symbolic_s,
+            s.numeric_factorizations,
+            s.solves,
+            s.solves.saturating_sub(s.numeric_factorizations),
+            s.last_relative_residual
         );
     }
     let stages: Vec<String> = s.stage_seconds.iter().map(|(k, v)| format!("{k} {v:.2} s")).collect();
@@ -557,9 +658,21 @@ fn print_summary(s: &pipeflow::run::RunSummary) {
         );
     }
     if let Some(b) = &s.energy_budget {
-        println!("energy budget: kinetic {:.3e} + dissipated {:.3e} J/m against start {:.3e} + gravity's work {:.3e} + inflow's work {:.3e} J/m: excess {:.3e} of {:.3e} allowed", b.kinetic, b.dissipated, b.start, b.gravity_work, b.input_work, b.excess(), b.allowed);
+        println!(
+            "energy budget: kinetic {:.3e} + dissipated {:.3e} J/m against start {:.3e} + gravity's work {:.3e} + inflow's work {:.3e} J/m: excess {:.3e} of {:.3e} allowed",
+            b.kinetic,
+            b.dissipated,
+            b.start,
+            b.gravity_work,
+            b.input_work,
+            b.excess(),
+            b.allowed
+        );
     }
-    let memory: Vec<String> = [("host peak (resident)", s.host_peak_bytes), ("device buffers peak", s.device_peak_bytes)].iter().filter_map(|(what, b)| b.map(|b| format!("{what} {}", pipeflow::memory::gigabytes(b)))).collect();
+    let memory: Vec<String> = [("host peak (resident)", s.host_peak_bytes), ("device buffers peak", s.device_peak_bytes)]
+        .iter()
+        .filter_map(|(what, b)| b.map(|b| format!("{what} {}", pipeflow::memory::gigabytes(b))))
+        .collect();
     if !memory.is_empty() {
         println!("memory: {}", memory.join(", "));
     }

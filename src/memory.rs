@@ -43,7 +43,9 @@ pub fn available_from(meminfo: &str, cgroup: Option<(u64, u64)>) -> Option<u64> 
 /// An error where `need` bytes exceed `available` (nothing is checked where that is unknown).
 pub fn check_fits(need: u64, available: Option<u64>, what: &str, instead: &str) -> anyhow::Result<()> {
     match available {
-        Some(free) if need > free => anyhow::bail!("{what} needs about {} but this machine has {} available (MemAvailable and free swap, within the cgroup's limit); {instead}", gigabytes(need), gigabytes(free)),
+        Some(free) if need > free => {
+            anyhow::bail!("{what} needs about {} but this machine has {} available (MemAvailable and free swap, within the cgroup's limit); {instead}", gigabytes(need), gigabytes(free))
+        }
         _ => Ok(()),
     }
 }

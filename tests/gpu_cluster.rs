@@ -7,7 +7,9 @@ mod common;
 use pipeflow::backend::{step, StageTimes};
 use pipeflow::cpu::{CpuFluid, Csr32, StepOperators};
 use pipeflow::gpu::cluster::{dof_tables, BandColumns, ClusterLayout, DeviceSchur};
-use pipeflow::gpu::cluster_twins::{cluster_factors, cluster_inverse, pressure_blocks, schur_blocks, schur_jacobi, schur_pair_blocks, schur_pair_invert, schur_pair_jacobi, schur_pair_mirror, schur_pair_symmetrize, schur_patch};
+use pipeflow::gpu::cluster_twins::{
+    cluster_factors, cluster_inverse, pressure_blocks, schur_blocks, schur_jacobi, schur_pair_blocks, schur_pair_invert, schur_pair_jacobi, schur_pair_mirror, schur_pair_symmetrize, schur_patch,
+};
 use pipeflow::gpu::pcg::DeviceCsr;
 use pipeflow::gpu::twins::{band_offsets, block_band_solve, block_jacobi, BandFactors, BlockTables};
 use pipeflow::gpu::Kernels;
@@ -93,7 +95,13 @@ fn the_device_block_inverses_and_schur_tables_match_their_twins_and_the_host() {
             schur_pair_blocks(&ops.b, g as u32, &dof_group, &dof_row, t, &pt, &mut dense);
         }
         schur_pair_mirror(&pt, &mut dense);
-        let diagonal: Vec<f32> = (0..pt.rows()).map(|q| dense[pt.block_entries[pt.row_block[q] as usize] as usize + pt.row_local[q] as usize * (pt.block_start[pt.row_block[q] as usize + 1] - pt.block_start[pt.row_block[q] as usize]) as usize + pt.row_local[q] as usize]).collect();
+        let diagonal: Vec<f32> = (0..pt.rows())
+            .map(|q| {
+                dense[pt.block_entries[pt.row_block[q] as usize] as usize
+                    + pt.row_local[q] as usize * (pt.block_start[pt.row_block[q] as usize + 1] - pt.block_start[pt.row_block[q] as usize]) as usize
+                    + pt.row_local[q] as usize]
+            })
+            .collect();
         let s_hat: Vec<f32> = pt.block_dofs.iter().map(|&i| 1.0 / twin_minv[i as usize]).collect();
         let diag_diff = max_rel(&diagonal, &s_hat);
         let failed = schur_pair_invert(&pt, &mut dense);
@@ -104,7 +112,12 @@ fn the_device_block_inverses_and_schur_tables_match_their_twins_and_the_host() {
         assert_eq!(schur_pair_symmetrize(&pt, &mut dense, &failed, &full_s_hat), 0, "every Schur block is positive definite");
         let got: Vec<f32> = gpu.read(pd.inverses.as_ref().unwrap(), pt.entries()).unwrap();
         let inv_diff = max_rel(&got, &dense);
-        eprintln!("eps {epsilon}: {} Schur blocks over {} vertices (largest {}): diagonal within {diag_diff:.1e} of ŝ, device inverses within {inv_diff:.1e} of the twin", pt.block_band.len(), pt.rows(), (0..pt.block_band.len()).map(|b| pt.block_start[b + 1] - pt.block_start[b]).max().unwrap());
+        eprintln!(
+            "eps {epsilon}: {} Schur blocks over {} vertices (largest {}): diagonal within {diag_diff:.1e} of ŝ, device inverses within {inv_diff:.1e} of the twin",
+            pt.block_band.len(),
+            pt.rows(),
+            (0..pt.block_band.len()).map(|b| pt.block_start[b + 1] - pt.block_start[b]).max().unwrap()
+        );
         assert!(diag_diff < 1e-5 && inv_diff < 1e-3, "eps {epsilon}: Schur blocks' diagonal {diag_diff:e} from ŝ, inverses {inv_diff:e} from the twin");
         for (t, d) in groups.iter().zip(blocks) {
             let got: Vec<f32> = gpu.read(d.inverses.as_ref().unwrap(), t.entries()).unwrap();
@@ -144,7 +157,6 @@ fn the_device_block_inverses_and_schur_tables_match_their_twins_and_the_host() {
     }
 }
 
-
 /// The GPU step takes its blocks from the device factorization and stays at the CPU's answer.
 #[test]
 fn the_gpu_particle_step_factorizes_its_blocks_on_the_device() {
@@ -152,7 +164,10 @@ fn the_gpu_particle_step_factorizes_its_blocks_on_the_device() {
     let scene = Scene::from_str(common::SETTLING_20, Path::new("settling.toml")).unwrap();
     let r = pipeflow::compare::compare(&scene, 1, gpu).unwrap();
     let s = &r.steps[0];
-    eprintln!("20 disks, one step: blocks on the {}, {} fallbacks, u within {:.1e}, {} Uzawa / {} PCG iterations", s.gpu_blocks_place, s.gpu_block_fallbacks, s.u_rel_l2, s.gpu_outer_iterations, s.gpu_inner_iterations);
+    eprintln!(
+        "20 disks, one step: blocks on the {}, {} fallbacks, u within {:.1e}, {} Uzawa / {} PCG iterations",
+        s.gpu_blocks_place, s.gpu_block_fallbacks, s.u_rel_l2, s.gpu_outer_iterations, s.gpu_inner_iterations
+    );
     assert_eq!((s.gpu_blocks_place, s.gpu_block_fallbacks), ("device", 0));
     assert!(s.u_rel_l2 < 1e-4 && s.gpu_relative_residual <= 1e-9, "{s:?}");
 }
@@ -316,7 +331,13 @@ fn the_schur_blocks_cut_the_uzawa_count_and_keep_the_answer() {
         let mut g = pipeflow::gpu::fluid::GpuFluid::new(scene.problem.clone(), gpu).unwrap();
         (g.settings.schur_blocks, g.settings.device_blocks) = (blocks, on_device);
         let info = step(&mut g, &mut StageTimes::default()).unwrap();
-        eprintln!("Schur blocks {blocks} (device {on_device}): {} Uzawa, {} inner iterations, residual {:.1e}; {}", g.last.outer_iterations, g.last.inner_iterations, info.relative_residual, g.solver_description());
+        eprintln!(
+            "Schur blocks {blocks} (device {on_device}): {} Uzawa, {} inner iterations, residual {:.1e}; {}",
+            g.last.outer_iterations,
+            g.last.inner_iterations,
+            info.relative_residual,
+            g.solver_description()
+        );
         assert!(info.relative_residual <= 1e-9);
         assert_eq!(g.solver_description().contains("Schur blocks over"), blocks);
         assert_eq!(g.solver_description().contains("inverted on the host"), !on_device);
@@ -325,7 +346,7 @@ fn the_schur_blocks_cut_the_uzawa_count_and_keep_the_answer() {
     let diff = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt() / b.iter().map(|y| y * y).sum::<f64>().sqrt();
     let (device, host, without) = (&runs[0], &runs[1], &runs[2]);
     assert_eq!(device.2, host.2, "the host lists the device's Schur blocks");
-    assert!(device.2.0 > 1, "several Schur blocks: {:?}", device.2);
+    assert!(device.2 .0 > 1, "several Schur blocks: {:?}", device.2);
     for (place, with) in [("device", device), ("host", host)] {
         let d = diff(&with.1, &without.1);
         assert!(2 * with.0 <= without.0 && d < 2e-8, "with the Schur blocks on the {place} {} Uzawa iterations, without {}; u differs by {d:.1e}", with.0, without.0);

@@ -8,8 +8,8 @@
 mod common;
 
 use pipeflow::cpu::{Block, CpuFluid, MAX_BLOCK};
-use pipeflow::gpu::cluster_tables::{cluster_groups, fits, node_free, DeviceClusterTables, Structures, TablesMesh};
 use pipeflow::gpu::cluster::{dof_tables, MAX_SCHUR_BLOCK};
+use pipeflow::gpu::cluster_tables::{cluster_groups, fits, node_free, DeviceClusterTables, Structures, TablesMesh};
 use pipeflow::gpu::cluster_tables_twins::{cluster_tables, dof_clear, dof_scatter, group_rows, marked_vertices, TablesInputs, NONE};
 use pipeflow::gpu::cluster_twins::{pressure_blocks, pressure_blocks_of, vertex_blocks};
 use pipeflow::gpu::twins::BlockTables;
@@ -60,7 +60,19 @@ fn inputs(f: &mut CpuFluid) -> Inputs {
 
 fn twin_inputs<'a>(f: &'a CpuFluid, i: &'a Inputs) -> TablesInputs<'a> {
     let (order, place) = f.nodes_along_x();
-    TablesInputs { slot_elements: &i.slots, slot_particle: &i.held, tri_nodes: &i.tri_nodes, n_vertices: f.space.n_vertices, node_free: &i.free, node_place: place, place_node: order, a_row_ptr: &i.a.row_ptr, a_col_idx: &i.a.col_idx, b_row_ptr: &i.b.row_ptr, b_col_idx: &i.b.col_idx }
+    TablesInputs {
+        slot_elements: &i.slots,
+        slot_particle: &i.held,
+        tri_nodes: &i.tri_nodes,
+        n_vertices: f.space.n_vertices,
+        node_free: &i.free,
+        node_place: place,
+        place_node: order,
+        a_row_ptr: &i.a.row_ptr,
+        a_col_idx: &i.a.col_idx,
+        b_row_ptr: &i.b.row_ptr,
+        b_col_idx: &i.b.col_idx,
+    }
 }
 
 fn same_blocks(name: &str, ours: &[Block], host: &[Block]) {
@@ -185,7 +197,10 @@ fn gpu_steps_with_the_device_blocks_are_those_with_the_hosts() {
             step(&mut g, &mut StageTimes::default()).unwrap();
             iterations.push((g.last.outer_iterations, g.last.inner_iterations));
         }
-        eprintln!("device blocks {device_clusters}: made by the device at {} of {} table steps, the host covering at {}; iterations {iterations:?}", g.device_cluster_steps, g.table_exports, g.host_covers);
+        eprintln!(
+            "device blocks {device_clusters}: made by the device at {} of {} table steps, the host covering at {}; iterations {iterations:?}",
+            g.device_cluster_steps, g.table_exports, g.host_covers
+        );
         let expected = match device_clusters && g.last_cover_on_device && limit == MAX_BLOCK {
             true => g.table_exports,
             false => 0,

@@ -8,10 +8,10 @@ mod common;
 use pipeflow::backend::{step, StageTimes};
 use pipeflow::cpu::CpuFluid;
 use pipeflow::gpu::bodies::DeviceBodies;
-use pipeflow::gpu::contact::DeviceProjection;
-use pipeflow::gpu::cover::{CoverParticles, CoverSetup, DeviceCover};
 use pipeflow::gpu::bodies::RigidParts;
 use pipeflow::gpu::bodies_twins::rigid_extract;
+use pipeflow::gpu::contact::DeviceProjection;
+use pipeflow::gpu::cover::{CoverParticles, CoverSetup, DeviceCover};
 use pipeflow::gpu::cover_twins::{cover_classify, cover_moments, cover_slots, rigid_gather, rigid_lists, CoverInputs, CoverOutputs, NONE};
 use pipeflow::gpu::{Gpu, Kernels};
 use pipeflow::particles::contact::Method;
@@ -82,8 +82,20 @@ fn check_cover(gpu: &Gpu, f: &mut CpuFluid) -> (usize, usize, usize, f64) {
     let dev = read_outputs(gpu, &cover);
 
     let n_cells = bodies.contact.layout.n_cells();
-    let (shape, cell_start, sorted): (Vec<[f32; 4]>, Vec<u32>, Vec<u32>) = (gpu.read(&b.shape, f.particles.len()).unwrap(), gpu.read(&b.cell_start, n_cells + 1).unwrap(), gpu.read(&b.sorted, f.particles.len()).unwrap());
-    let inp = CoverInputs { params: setup.params, corners: &setup.corners, areas: &setup.areas, element_size: &setup.element_size, shape: &shape, bodies: &setup.bodies, cell_start: &cell_start, sorted: &sorted, leaves: &setup.leaves, physics: &setup.physics };
+    let (shape, cell_start, sorted): (Vec<[f32; 4]>, Vec<u32>, Vec<u32>) =
+        (gpu.read(&b.shape, f.particles.len()).unwrap(), gpu.read(&b.cell_start, n_cells + 1).unwrap(), gpu.read(&b.sorted, f.particles.len()).unwrap());
+    let inp = CoverInputs {
+        params: setup.params,
+        corners: &setup.corners,
+        areas: &setup.areas,
+        element_size: &setup.element_size,
+        shape: &shape,
+        bodies: &setup.bodies,
+        cell_start: &cell_start,
+        sorted: &sorted,
+        leaves: &setup.leaves,
+        physics: &setup.physics,
+    };
     let mut twin = CoverOutputs::default();
     cover_classify(&inp, &mut twin);
     cover_slots(&inp, &mut twin);
@@ -124,7 +136,10 @@ fn check_cover(gpu: &Gpu, f: &mut CpuFluid) -> (usize, usize, usize, f64) {
         }
         // The coefficients of each body the host has.
         for hp in &host_parts.parts[host_parts.part_start[s] as usize..host_parts.part_start[s + 1] as usize] {
-            let p = (dev.part_start[s]..dev.part_start[s + 1]).map(|p| p as usize).find(|&p| dev.parts[PART * p..PART * p + 15].iter().zip(&hp.moments).all(|(a, b)| (a - b).abs() <= 1e-13 * area)).unwrap_or_else(|| panic!("element {t}: no device part with the host's moments"));
+            let p = (dev.part_start[s]..dev.part_start[s + 1])
+                .map(|p| p as usize)
+                .find(|&p| dev.parts[PART * p..PART * p + 15].iter().zip(&hp.moments).all(|(a, b)| (a - b).abs() <= 1e-13 * area))
+                .unwrap_or_else(|| panic!("element {t}: no device part with the host's moments"));
             assert_eq!(dev.parts[PART * p + 15..PART * p + 18], [hp.mass, hp.excess, hp.eta], "element {t}: the part's coefficients");
         }
         assert_eq!(dev.gradients[6 * s..6 * s + 6], host_parts.gradients[s], "element {t}: gradients");
@@ -147,7 +162,10 @@ fn check_cover(gpu: &Gpu, f: &mut CpuFluid) -> (usize, usize, usize, f64) {
     let (want, got) = (rigid_extract(&bodies.params, &host_rigid, &tri, &u), rigid_extract(&bodies.params, &dev_rigid, &tri, &u));
     for (i, (w, g)) in want.iter().zip(&got).enumerate() {
         let ((wv, wo), (gv, go)) = (w.unwrap(), g.unwrap());
-        assert!((0..2).all(|c| (wv[c] - gv[c]).abs() <= 1e-6 * wv[0].abs().max(wv[1].abs())) && (wo - go).abs() <= 1e-5 * wo.abs(), "particle {i}: V̂ {gv:?} ω {go} from the device's lists, {wv:?} {wo} from the host's");
+        assert!(
+            (0..2).all(|c| (wv[c] - gv[c]).abs() <= 1e-6 * wv[0].abs().max(wv[1].abs())) && (wo - go).abs() <= 1e-5 * wo.abs(),
+            "particle {i}: V̂ {gv:?} ω {go} from the device's lists, {wv:?} {wo} from the host's"
+        );
     }
     (covered, cut_elements, parts, worst)
 }

@@ -396,7 +396,16 @@ fn block_jacobi_matches_its_twin() {
     let t = twins::BlockTables::new(&blocks);
     let (r, z0) = (random(8, 13), random(8, 14));
     let u = gpu.uniform("blocks", &Dims { n: t.rows() as u32, pad: [0; 3] });
-    let bufs = [gpu.upload("row_block", &t.row_block).unwrap(), gpu.upload("row_local", &t.row_local).unwrap(), gpu.upload("block_start", &t.block_start).unwrap(), gpu.upload("block_entries", &t.block_entries).unwrap(), gpu.upload("block_dofs", &t.block_dofs).unwrap(), gpu.upload("inverses", &t.inverses).unwrap(), gpu.upload("r", &r).unwrap(), gpu.upload("z", &z0).unwrap()];
+    let bufs = [
+        gpu.upload("row_block", &t.row_block).unwrap(),
+        gpu.upload("row_local", &t.row_local).unwrap(),
+        gpu.upload("block_start", &t.block_start).unwrap(),
+        gpu.upload("block_entries", &t.block_entries).unwrap(),
+        gpu.upload("block_dofs", &t.block_dofs).unwrap(),
+        gpu.upload("inverses", &t.inverses).unwrap(),
+        gpu.upload("r", &r).unwrap(),
+        gpu.upload("z", &z0).unwrap(),
+    ];
     let mut binds = vec![(0, &u)];
     binds.extend(bufs.iter().enumerate().map(|(i, b)| (i as u32 + 1, b)));
     run(&gpu, &k, &[Dispatch { entry: "block_jacobi", bind: k.bind(&gpu, "block_jacobi", &binds), groups: k.groups(t.rows() as u32, 64) }]);
@@ -425,7 +434,14 @@ fn block_jacobi_in_binding_sized_groups_equals_one_table() {
         let (rb, zb) = (gpu.upload("r", &r).unwrap(), gpu.upload("z", &z0).unwrap());
         for t in tables {
             let u = gpu.uniform("blocks", &Dims { n: t.rows() as u32, pad: [0; 3] });
-            let bufs = [gpu.upload("row_block", &t.row_block).unwrap(), gpu.upload("row_local", &t.row_local).unwrap(), gpu.upload("block_start", &t.block_start).unwrap(), gpu.upload("block_entries", &t.block_entries).unwrap(), gpu.upload("block_dofs", &t.block_dofs).unwrap(), gpu.upload("inverses", &t.inverses).unwrap()];
+            let bufs = [
+                gpu.upload("row_block", &t.row_block).unwrap(),
+                gpu.upload("row_local", &t.row_local).unwrap(),
+                gpu.upload("block_start", &t.block_start).unwrap(),
+                gpu.upload("block_entries", &t.block_entries).unwrap(),
+                gpu.upload("block_dofs", &t.block_dofs).unwrap(),
+                gpu.upload("inverses", &t.inverses).unwrap(),
+            ];
             let mut binds = vec![(0, &u)];
             binds.extend(bufs.iter().enumerate().map(|(i, b)| (i as u32 + 1, b)));
             binds.extend([(7, &rb), (8, &zb)]);
@@ -496,7 +512,8 @@ fn refinement_kernels_match_their_twins() {
     let d = rel_diff(&[gv, gp].concat(), &[tv.clone(), tp.clone()].concat());
     assert!(d <= 1e-7, "refine_residual: {d:.2e}");
     // The twin's residual is the f64 one (up to f32 rounding of r / s).
-    let exact: Vec<f64> = (0..n).map(|i| (if i < nv { rhs_v[i] } else { rhs_p[i - nv] }) as f64 - (row_ptr[i] as usize..row_ptr[i + 1] as usize).map(|k| values[k] * want[col_idx[k] as usize]).sum::<f64>()).collect();
+    let exact: Vec<f64> =
+        (0..n).map(|i| (if i < nv { rhs_v[i] } else { rhs_p[i - nv] }) as f64 - (row_ptr[i] as usize..row_ptr[i + 1] as usize).map(|k| values[k] * want[col_idx[k] as usize]).sum::<f64>()).collect();
     let worst = tv.iter().chain(&tp).zip(&exact).map(|(a, e)| (*a as f64 * scale as f64 - e).abs()).fold(0.0, f64::max);
     let size = exact.iter().fold(0.0f64, |m, e| m.max(e.abs()));
     assert!(worst <= 1e-6 * size, "twin residual vs f64: {worst:.2e} of {size:.2e}");

@@ -17,7 +17,6 @@ use pipeflow::particles::contact::Method;
 use pipeflow::scene::Scene;
 use std::path::Path;
 
-
 fn problem() -> pipeflow::problem::Problem {
     Scene::from_str(SETTLING_20, Path::new("settling-20.toml")).unwrap().problem
 }
@@ -219,7 +218,11 @@ fn fifty_fluid_coupled_gpu_steps_track_the_cpu_reference() {
             overlap = overlap.max(a.radius + b.radius - (a.x[0] - b.x[0]).hypot(a.x[1] - b.x[1]));
         }
     }
-    eprintln!("50 coupled steps: positions within {pos:.2e} R, u within {du:.2e}, largest residual {worst_residual:.2e}, {outer} Uzawa iterations, deepest fall {:.2e} R, smallest gap {:.2e} R", fell / r, -overlap / r);
+    eprintln!(
+        "50 coupled steps: positions within {pos:.2e} R, u within {du:.2e}, largest residual {worst_residual:.2e}, {outer} Uzawa iterations, deepest fall {:.2e} R, smallest gap {:.2e} R",
+        fell / r,
+        -overlap / r
+    );
     assert!(fell > 0.1 * r, "the disks settle ({:.2e} R)", fell / r);
     assert!(worst_residual <= 1e-8, "every GPU step converged ({worst_residual:.2e})");
     assert!(pos <= 1e-3, "positions differ by {pos:.2e} R after 50 steps");

@@ -8,12 +8,12 @@ mod common;
 use common::gpu_or_skip;
 use pipeflow::backend::{step, StageTimes};
 use pipeflow::cpu::{CpuFluid, Csr32, StepOperators};
-use pipeflow::gpu::pcg::DeviceCsr;
-use pipeflow::gpu::refine::DeviceSystem;
-use pipeflow::gpu::penalized::{DevicePenalized, PenalizedMesh, PenalizedTargets};
 use pipeflow::gpu::history::{DeviceHistory, HistoryMesh, HistoryScales};
 use pipeflow::gpu::history_twins::{history_load, history_points, rule_table, HistoryTables};
+use pipeflow::gpu::pcg::DeviceCsr;
+use pipeflow::gpu::penalized::{DevicePenalized, PenalizedMesh, PenalizedTargets};
 use pipeflow::gpu::penalized_twins::{node_elements, penalized_gather, penalized_local, penalized_mass, GatherTables};
+use pipeflow::gpu::refine::DeviceSystem;
 use pipeflow::scene::Scene;
 use std::path::Path;
 
@@ -65,7 +65,17 @@ fn twin_assembly(dev: &StepOperators, tri_nodes: &[u32], inflow: &[f64]) -> Twin
     let nn = dev.n_velocity / 2;
     let (node_ptr, node_elems) = node_elements(tri_nodes, nn);
     let dirichlet = &dev.schur_patch.as_ref().expect("exported with the device's blocks").dirichlet;
-    let tables = GatherTables { n_nodes: nn, dirichlet, node_ptr: &node_ptr, node_elements: &node_elems, tri_nodes, system_row_ptr: &dev.system.row_ptr, system_col_idx: &dev.system.col_idx, a_row_ptr: &dev.a.row_ptr, inflow };
+    let tables = GatherTables {
+        n_nodes: nn,
+        dirichlet,
+        node_ptr: &node_ptr,
+        node_elements: &node_elems,
+        tri_nodes,
+        system_row_ptr: &dev.system.row_ptr,
+        system_col_idx: &dev.system.col_idx,
+        a_row_ptr: &dev.a.row_ptr,
+        inflow,
+    };
     let delta: Vec<f64> = (0..pen.elements.len()).flat_map(|s| penalized_local(pen, s)).collect();
     let (mut k, mut a, mut inv, mut lift) = (dev.system_f64.to_vec(), dev.a.values.clone(), dev.a.inverse_diagonal(), dev.inflow_lift[..dev.n_velocity].to_vec());
     penalized_gather(&tables, &pen.slot_of, &delta, &mut k, &mut a, &mut inv, &mut lift);
@@ -125,14 +135,32 @@ fn the_device_assembly_of_the_particles_share_matches_its_twins_and_the_host() {
     assert!(dev.history_on_device && dev.trace_points.is_empty() && !full.history_on_device);
     let hist_host: Vec<[f32; 2]> = full.trace_points.iter().map(|&p| history_at(p)).collect();
     let h = &full.history_load;
-    let load_host: Vec<f32> = (0..h.n_rows()).map(|r| (h.row_ptr[r]..h.row_ptr[r + 1]).map(|k| h.values[k as usize] as f64 * hist_host[h.col_idx[k as usize] as usize / 2][h.col_idx[k as usize] as usize % 2] as f64).sum::<f64>() as f32).collect();
+    let load_host: Vec<f32> = (0..h.n_rows())
+        .map(|r| (h.row_ptr[r]..h.row_ptr[r + 1]).map(|k| h.values[k as usize] as f64 * hist_host[h.col_idx[k as usize] as usize / 2][h.col_idx[k as usize] as usize % 2] as f64).sum::<f64>() as f32)
+        .collect();
     let mass_local: Vec<f64> = (0..pen.elements.len()).flat_map(|s| penalized_mass(pen, s)).collect();
     let mesh_of = &host.space.mesh;
     let corners: Vec<f64> = mesh_of.triangles.iter().flat_map(|t| t.iter().flat_map(|&i| mesh_of.points[i])).collect();
     let areas: Vec<f64> = (0..mesh_of.triangles.len()).map(|t| mesh_of.area(t)).collect();
     let rule = rule_table();
     let pb = &host.problem;
-    let history_tables = HistoryTables { rule: &rule, corners: &corners, areas: &areas, slot_of: &pen.slot_of, slot_density: &pen.density, mass_local: &mass_local, dirichlet, node_ptr: &node_ptr, node_elements: &node_elems, tri_nodes: &tri_nodes, n_nodes: nn, rho: pb.density, inv_dt: 1.0 / pb.dt, excess_scale: 1.0 / dev.mass_factor, gravity: pb.gravity };
+    let history_tables = HistoryTables {
+        rule: &rule,
+        corners: &corners,
+        areas: &areas,
+        slot_of: &pen.slot_of,
+        slot_density: &pen.density,
+        mass_local: &mass_local,
+        dirichlet,
+        node_ptr: &node_ptr,
+        node_elements: &node_elems,
+        tri_nodes: &tri_nodes,
+        n_nodes: nn,
+        rho: pb.density,
+        inv_dt: 1.0 / pb.dt,
+        excess_scale: 1.0 / dev.mass_factor,
+        gravity: pb.gravity,
+    };
     let points_twin = history_points(&history_tables);
     let hist_twin: Vec<[f32; 2]> = points_twin.iter().map(|&p| history_at(p)).collect();
     let load_twin = history_load(&history_tables, &hist_twin);
@@ -143,7 +171,11 @@ fn the_device_assembly_of_the_particles_share_matches_its_twins_and_the_host() {
     let buoyancy_vs_host = relative(&history_load(&history_tables, &vec![[0.0; 2]; hist_twin.len()]), &full.rhs_fixed[..nv]);
     let with_f0: Vec<f32> = load_host.iter().zip(full.rhs_fixed.iter()).map(|(h, f)| h + f).collect();
     let load_vs_host = relative(&load_twin, &with_f0);
-    eprintln!("history load with buoyancy: twins ({} points) vs host ({} points) within {load_vs_host:.1e}; the buoyancy alone within {buoyancy_vs_host:.1e}", points_twin.len(), full.trace_points.len());
+    eprintln!(
+        "history load with buoyancy: twins ({} points) vs host ({} points) within {load_vs_host:.1e}; the buoyancy alone within {buoyancy_vs_host:.1e}",
+        points_twin.len(),
+        full.trace_points.len()
+    );
     assert!(load_vs_host < 1e-6 && buoyancy_vs_host < 1e-6);
 
     let Some((gpu, k)) = common::f64_gpu_or_skip("penalized_local") else { return };
@@ -158,7 +190,12 @@ fn the_device_assembly_of_the_particles_share_matches_its_twins_and_the_host() {
         let targets = PenalizedTargets { system_row_ptr: &system.row_ptr, system_col_idx: &system.col_idx, system_values: &system.values, a: &a, inv_diag: &inv, lift: &lift_buf };
         let assembly = DevicePenalized::new(&gpu, &k, pen, &mesh, &tri, targets).unwrap();
         assembly.run(&gpu, &k);
-        let read = (system.values.read(&gpu).unwrap(), gpu.read::<f32>(&a.values, a_twin.len()).unwrap(), gpu.read::<f32>(&inv, inv_twin.len()).unwrap(), gpu.read::<f32>(&lift_buf, lift_twin.len()).unwrap());
+        let read = (
+            system.values.read(&gpu).unwrap(),
+            gpu.read::<f32>(&a.values, a_twin.len()).unwrap(),
+            gpu.read::<f32>(&inv, inv_twin.len()).unwrap(),
+            gpu.read::<f32>(&lift_buf, lift_twin.len()).unwrap(),
+        );
         (assembly.slots, system.values.split as usize, read)
     };
     let (slots, whole_split, (k_dev, a_dev, inv_dev, lift_dev)) = assemble(usize::MAX);
@@ -170,7 +207,11 @@ fn the_device_assembly_of_the_particles_share_matches_its_twins_and_the_host() {
     let k_vs_twin = k_dev.iter().zip(&k_twin).map(|(x, y)| (x - y).abs() / y.abs().max(f64::MIN_POSITIVE)).fold(0.0, pipeflow::compare::nan_max);
     let a_vs_twin = max_rel(&a_dev, &a_twin);
     let inv_vs_twin = max_rel(&inv_dev, &inv_twin);
-    eprintln!("kernels vs twins on `{}`: K {k_vs_twin:.1e}, A {a_vs_twin:.1e}, 1/diag(A) {inv_vs_twin:.1e}; K split at {half_split} of {} values: the same bit for bit", gpu.adapter.name, k_twin.len());
+    eprintln!(
+        "kernels vs twins on `{}`: K {k_vs_twin:.1e}, A {a_vs_twin:.1e}, 1/diag(A) {inv_vs_twin:.1e}; K split at {half_split} of {} values: the same bit for bit",
+        gpu.adapter.name,
+        k_twin.len()
+    );
     assert!(k_vs_twin < 1e-13 && a_vs_twin < 3e-7 && inv_vs_twin < 3e-7);
 
     let scales = HistoryScales { rho: pb.density, dt: pb.dt, mass_factor: dev.mass_factor, gravity: pb.gravity };
@@ -208,7 +249,10 @@ fn the_gpu_particle_step_assembles_the_particles_share_on_the_device() {
     let scene = Scene::from_str(common::SETTLING_20, Path::new("settling.toml")).unwrap();
     let r = pipeflow::compare::compare(&scene, 3, gpu).unwrap();
     for s in &r.steps {
-        eprintln!("step {}: {} elements covered and assembled on the device, u within {:.1e}, positions within {:.1e} R, {} Uzawa / {} PCG iterations, {} read-backs", s.step, s.gpu_assembled_elements, s.u_rel_l2, s.pos_max_over_r, s.gpu_outer_iterations, s.gpu_inner_iterations, s.gpu_read_backs);
+        eprintln!(
+            "step {}: {} elements covered and assembled on the device, u within {:.1e}, positions within {:.1e} R, {} Uzawa / {} PCG iterations, {} read-backs",
+            s.step, s.gpu_assembled_elements, s.u_rel_l2, s.pos_max_over_r, s.gpu_outer_iterations, s.gpu_inner_iterations, s.gpu_read_backs
+        );
         // Convergence is read every few iterations, never inside one: a few reads per Uzawa
         // iteration (its inner solve's checks and its own), plus the step's.
         // Measured: 65, 54 and 50 for 21, 17 and 15 Uzawa iterations (71, 58 and 56 for 24, 19
@@ -244,6 +288,11 @@ fn a_system_split_over_two_bindings_steps_as_one() {
     let cap = pattern.div_ceil(2);
     assert!(cap < nnz, "the cap {cap} splits K's {nnz} values");
     let (split, split_positions, _, _) = steps(gpu_or_skip().unwrap(), Some(cap));
-    eprintln!("2 GPU steps with K's {nnz} f64 values in one binding and split at {cap}: u equal {}, p equal {}, positions equal {}", whole.0 == split.0, whole.1 == split.1, whole_positions == split_positions);
+    eprintln!(
+        "2 GPU steps with K's {nnz} f64 values in one binding and split at {cap}: u equal {}, p equal {}, positions equal {}",
+        whole.0 == split.0,
+        whole.1 == split.1,
+        whole_positions == split_positions
+    );
     assert!(whole == split && whole_positions == split_positions);
 }

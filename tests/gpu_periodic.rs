@@ -71,7 +71,6 @@ fn the_broad_phase_finds_the_pairs_across_the_periodic_ends_once() {
     assert!(through >= 1, "the obstacle near x = L is met from x ≈ 0");
 }
 
-
 #[test]
 fn gpu_steps_of_a_periodic_channel_track_the_cpu_reference() {
     let Some(gpu) = gpu_or_skip() else { return };

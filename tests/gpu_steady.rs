@@ -94,7 +94,10 @@ fn the_steady_gpu_solve_finds_the_cpu_newton_solution() {
     let (p_l2, _) = relative_differences(&dev.host().x[nv..], &cpu.x[nv..]);
     let first = report.residuals[0];
     let last = report.solver.true_relative_residual;
-    println!("Newton {} iterations; Picard–Anderson {} iterations (residual {first:.2e} → {last:.2e}, {} Uzawa, {} PCG iterations); u {u_l2:.2e} (max {u_max:.2e}), p {p_l2:.2e}", newton.iterations, report.iterations, report.solver.outer_iterations, report.solver.inner_iterations);
+    println!(
+        "Newton {} iterations; Picard–Anderson {} iterations (residual {first:.2e} → {last:.2e}, {} Uzawa, {} PCG iterations); u {u_l2:.2e} (max {u_max:.2e}), p {p_l2:.2e}",
+        newton.iterations, report.iterations, report.solver.outer_iterations, report.solver.inner_iterations
+    );
     assert!(last <= 1e-6, "nonlinear residual {last:.3e}");
     assert!(u_l2 <= 1e-4 && p_l2 <= 1e-3, "u {u_l2:.3e}, p {p_l2:.3e} from the CPU's Newton solution");
     // The convection matters here: the Stokes solution is far from it.

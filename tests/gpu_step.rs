@@ -110,7 +110,13 @@ fn gpu_run_resumes_from_a_checkpoint() {
     let path = dir.join("obstacle.toml");
     std::fs::write(&path, OBSTACLE).unwrap();
     let scene = Scene::load(&path).unwrap();
-    let opts = |out: &str, steps: usize, resume: Option<std::path::PathBuf>| RunOptions { out: Some(dir.join(out)), steps: Some(steps), checkpoints: CheckpointPolicy { every_steps: Some(1), every_seconds: None, keep: 4 }, resume, ..Default::default() };
+    let opts = |out: &str, steps: usize, resume: Option<std::path::PathBuf>| RunOptions {
+        out: Some(dir.join(out)),
+        steps: Some(steps),
+        checkpoints: CheckpointPolicy { every_steps: Some(1), every_seconds: None, keep: 4 },
+        resume,
+        ..Default::default()
+    };
     let straight = run_scene_on(&scene, &opts("straight", 2, None), Some(first_gpu)).unwrap();
     assert!(straight.backend.starts_with("gpu"));
     // The GPU's buffers hold at least u, u^{n−1} and p in f32 and the f64 iterate.

@@ -12,12 +12,12 @@ use pipeflow::gpu::aggregation::Hierarchy;
 use pipeflow::gpu::kernels::Dispatch;
 use pipeflow::gpu::multigrid::DeviceHierarchy;
 use pipeflow::gpu::multigrid_twins::{self as twins, HostCycle};
-use pipeflow::validate::run_case;
-use pipeflow::validate::multigrid::channel_laplacian;
 use pipeflow::gpu::ops::run;
 use pipeflow::gpu::pcg::{DeviceCsr, Dims, Pcg};
 use pipeflow::gpu::{twins as blas_twins, Kernels};
 use pipeflow::scene::Scene;
+use pipeflow::validate::multigrid::channel_laplacian;
+use pipeflow::validate::run_case;
 use std::path::Path;
 
 fn laplacian(scale: usize) -> Csr32 {
@@ -116,7 +116,10 @@ fn device_multigrid_pcg_solves_the_pressure_laplacian() {
     let (x, report) = with_mg.solve(&gpu, &k, &b, &vec![0.0; n], 1e-5, 2_000, 5).unwrap();
     let jacobi = Pcg::new(&gpu, &k, &a, &l.inverse_diagonal()).unwrap();
     let (_, plain) = jacobi.solve(&gpu, &k, &b, &vec![0.0; n], 1e-5, 5_000, 25).unwrap();
-    eprintln!("device PCG on the {n}-row pressure Laplacian: V-cycle {} iterations to {:.2e}, Jacobi {} to {:.2e}", report.iterations, report.true_relative_residual, plain.iterations, plain.true_relative_residual);
+    eprintln!(
+        "device PCG on the {n}-row pressure Laplacian: V-cycle {} iterations to {:.2e}, Jacobi {} to {:.2e}",
+        report.iterations, report.true_relative_residual, plain.iterations, plain.true_relative_residual
+    );
     assert!(report.converged, "{report:?}");
     let r = blas_twins::residual(&l.row_ptr, &l.col_idx, &l.values, &x, &b);
     let rel = (r.iter().map(|v| (*v as f64).powi(2)).sum::<f64>() / b.iter().map(|v| (*v as f64).powi(2)).sum::<f64>()).sqrt();

@@ -203,7 +203,11 @@ fn overwrite_removes_only_this_programs_temporaries() {
 #[test]
 fn steps_and_resumes_that_cannot_mean_anything_are_refused() {
     let dir = scratch("robust-steps");
-    let steady = write_scene(&dir, "steady", &FALLING.replace("[[particles]]\ncenter = [0.5, 0.2]\nradius = 0.06\ndensity = 1100.0\n", "").replace("mode = \"transient\"\ndt = 0.01\nsteps = 4", "mode = \"steady\""));
+    let steady = write_scene(
+        &dir,
+        "steady",
+        &FALLING.replace("[[particles]]\ncenter = [0.5, 0.2]\nradius = 0.06\ndensity = 1100.0\n", "").replace("mode = \"transient\"\ndt = 0.01\nsteps = 4", "mode = \"steady\""),
+    );
     let o = pipeflow(&["run", steady.to_str().unwrap(), "--backend", "cpu", "--out", dir.join("s").to_str().unwrap(), "--steps", "3"]);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(stderr(&o).contains("--steps") && !dir.join("s").exists(), "{}", stderr(&o));

@@ -197,7 +197,12 @@ fn both_steps_and_t_end() {
 
 #[test]
 fn overlapping_particles() {
-    expect_error("overlap", &with_particles("[[particles]]\ncenter = [0.5, 0.1]\nradius = 0.02\ndensity = 2000.0\n[[particles]]\ncenter = [0.52, 0.1]\nradius = 0.02\ndensity = 2000.0\n"), "particles[1].center", "overlaps particles[0]");
+    expect_error(
+        "overlap",
+        &with_particles("[[particles]]\ncenter = [0.5, 0.1]\nradius = 0.02\ndensity = 2000.0\n[[particles]]\ncenter = [0.52, 0.1]\nradius = 0.02\ndensity = 2000.0\n"),
+        "particles[1].center",
+        "overlaps particles[0]",
+    );
 }
 
 #[test]
@@ -207,7 +212,8 @@ fn particle_outside_the_domain() {
 
 #[test]
 fn periodic_particles_may_lie_across_the_ends_but_not_outside() {
-    let periodic = with_particles("").replace("kind = \"channel\"", "kind = \"periodic\"").replace("[inlet]\nu_max = 0.04\n", "") + "[[particles]]\ncenter = [0.99, 0.1]\nradius = 0.02\ndensity = 2000.0\n";
+    let periodic =
+        with_particles("").replace("kind = \"channel\"", "kind = \"periodic\"").replace("[inlet]\nu_max = 0.04\n", "") + "[[particles]]\ncenter = [0.99, 0.1]\nradius = 0.02\ndensity = 2000.0\n";
     pipeflow::scene::Scene::from_str(&periodic, std::path::Path::new("across.toml")).expect("a disk across x = L is valid in a periodic channel");
     // Disk 1 overlaps disk 0 through the ends (0.03 apart across x = 0 ≡ L).
     let overlap = periodic.clone() + "[[particles]]\ncenter = [0.02, 0.1]\nradius = 0.02\ndensity = 2000.0\n";
@@ -251,7 +257,12 @@ fn more_disks_than_the_region_holds() {
 
 #[test]
 fn nan_in_a_random_sets_region() {
-    expect_error("region-nan", &with_particles("[[particle_sets]]\ncount = 5\nradius = 0.02\ndensity = 2000.0\nseed = 1\nregion = [nan, 0.0, 1.0, 0.2]\n"), "particle_sets[0].region", "inside the domain");
+    expect_error(
+        "region-nan",
+        &with_particles("[[particle_sets]]\ncount = 5\nradius = 0.02\ndensity = 2000.0\nseed = 1\nregion = [nan, 0.0, 1.0, 0.2]\n"),
+        "particle_sets[0].region",
+        "inside the domain",
+    );
 }
 
 #[test]
@@ -296,7 +307,12 @@ fn mesh_too_large_to_build() {
 
 #[test]
 fn overlapping_obstacles() {
-    expect_error("obstacles", &format!("{GOOD}\n[[obstacles]]\ncenter = [0.5, 0.1]\nradius = 0.05\n[[obstacles]]\ncenter = [0.55, 0.1]\nradius = 0.05\n"), "obstacles[1].center", "overlaps obstacles[0]");
+    expect_error(
+        "obstacles",
+        &format!("{GOOD}\n[[obstacles]]\ncenter = [0.5, 0.1]\nradius = 0.05\n[[obstacles]]\ncenter = [0.55, 0.1]\nradius = 0.05\n"),
+        "obstacles[1].center",
+        "overlaps obstacles[0]",
+    );
 }
 
 #[test]
@@ -409,7 +425,16 @@ fn a_mesh_too_coarse_for_the_particles_is_warned_about_naming_h_and_r() {
     let o = run_scene("coarse", &coarse, &["--steps", "1"]);
     assert_eq!(o.code, Some(0), "{}", o.stderr);
     let w = &o.stderr;
-    assert!(w.contains("warning:") && w.contains(&o.scene.display().to_string()) && w.contains("key `mesh`") && w.contains("too coarse") && w.contains("R/2") && w.contains("h = 7.071e-2 m") && w.contains("R = 2.000e-2 m"), "{w}");
+    assert!(
+        w.contains("warning:")
+            && w.contains(&o.scene.display().to_string())
+            && w.contains("key `mesh`")
+            && w.contains("too coarse")
+            && w.contains("R/2")
+            && w.contains("h = 7.071e-2 m")
+            && w.contains("R = 2.000e-2 m"),
+        "{w}"
+    );
     let fine = run_scene("fine", &with_particles("[[particles]]\ncenter = [0.5, 0.1]\nradius = 0.02\ndensity = 2000.0\n"), &["--steps", "1"]);
     assert!(!fine.stderr.contains("warning:"), "{}", fine.stderr);
     std::fs::remove_dir_all(&o.dir).unwrap();
@@ -465,7 +490,12 @@ fn arrays_longer_or_shorter_than_their_meaning() {
     expect_error("long-centre", &format!("{GOOD}\n[[obstacles]]\ncenter = [0.3, 0.1, 5.0]\nradius = 0.05\n"), "obstacles.center", "exactly 2 numbers");
     expect_error("long-gravity", &GOOD.replace("viscosity = 1.0e-3", "viscosity = 1.0e-3\ngravity = [0.0, -9.81, nan]"), "fluid.gravity", "exactly 2 numbers");
     expect_error("short-velocity", &with_particles("[[particles]]\ncenter = [0.5, 0.1]\nradius = 0.02\ndensity = 2000.0\nvelocity = [1.0]\n"), "particles.velocity", "exactly 2 numbers");
-    expect_error("long-region", &with_particles("[[particle_sets]]\ncount = 5\nradius = 0.02\ndensity = 2000.0\nseed = 1\nregion = [0.0, 0.0, 1.0, 0.2, 3.0]\n"), "particle_sets.region", "exactly 4 numbers");
+    expect_error(
+        "long-region",
+        &with_particles("[[particle_sets]]\ncount = 5\nradius = 0.02\ndensity = 2000.0\nseed = 1\nregion = [0.0, 0.0, 1.0, 0.2, 3.0]\n"),
+        "particle_sets.region",
+        "exactly 4 numbers",
+    );
     expect_error("long-radius", &with_particles("[[particle_sets]]\ncount = 5\nradius = [0.01, 0.02, 0.03]\ndensity = 2000.0\nseed = 1\n"), "particle_sets[0].radius", "[min, max]");
     expect_error("short-probes", &format!("{GOOD}\n[forces]\nreference_velocity = 1.0\nreference_length = 0.1\npressure_probes = [[0.1, 0.1]]\n"), "forces.pressure_probes", "exactly 2 points");
 }

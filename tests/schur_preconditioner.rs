@@ -11,7 +11,6 @@ use pipeflow::cpu::CpuFluid;
 use pipeflow::scene::Scene;
 use std::path::Path;
 
-
 /// PCG iterations on S to a relative residual of 1e-8 with the exported preconditioner, for
 /// `scene` (whose ε is 1.0e-2) at penalty `epsilon`.
 fn schur_iterations(scene: &str, epsilon: &str) -> usize {

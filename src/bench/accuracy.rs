@@ -65,14 +65,30 @@ fn dfg_points(small: bool, gpu: bool) -> Result<Vec<AccuracyPoint>> {
                 let mut f = crate::cpu::CpuFluid::new(p)?;
                 f.solve_steady_newton(tol, 30)?;
                 let cd = f.force_coefficients()[0][0];
-                out.push(AccuracyPoint { case: "dfg-2d1-penalized".into(), backend: "cpu".into(), setting: format!("mesh L{level}, eps {eps:.0e}, Newton tol {tol:.0e}"), dofs: f.n_dofs(), error: (cd / dfg::CD - 1.0).abs(), wall_s: t0.elapsed().as_secs_f64(), pareto: false });
+                out.push(AccuracyPoint {
+                    case: "dfg-2d1-penalized".into(),
+                    backend: "cpu".into(),
+                    setting: format!("mesh L{level}, eps {eps:.0e}, Newton tol {tol:.0e}"),
+                    dofs: f.n_dofs(),
+                    error: (cd / dfg::CD - 1.0).abs(),
+                    wall_s: t0.elapsed().as_secs_f64(),
+                    pareto: false,
+                });
                 if gpu {
                     let t0 = std::time::Instant::now();
                     let mut g = crate::gpu::fluid::GpuFluid::new(f.problem.clone(), Gpu::open(AdapterChoice::Any)?)?;
                     let tol = tol.max(g.settings.steady_floor);
                     g.solve_steady(tol, 30)?;
                     let cd = g.host().force_coefficients()[0][0];
-                    out.push(AccuracyPoint { case: "dfg-2d1-penalized".into(), backend: "gpu".into(), setting: format!("mesh L{level}, eps {eps:.0e}, residual tol {tol:.0e}, gpu"), dofs: f.n_dofs(), error: (cd / dfg::CD - 1.0).abs(), wall_s: t0.elapsed().as_secs_f64(), pareto: false });
+                    out.push(AccuracyPoint {
+                        case: "dfg-2d1-penalized".into(),
+                        backend: "gpu".into(),
+                        setting: format!("mesh L{level}, eps {eps:.0e}, residual tol {tol:.0e}, gpu"),
+                        dofs: f.n_dofs(),
+                        error: (cd / dfg::CD - 1.0).abs(),
+                        wall_s: t0.elapsed().as_secs_f64(),
+                        pareto: false,
+                    });
                 }
             }
         }
@@ -88,7 +104,15 @@ fn rotation_points(small: bool) -> Result<Vec<AccuracyPoint>> {
     for &c in cells {
         for &eps in epsilons {
             let (ratio, _, dofs, secs) = rotation::rotation(c, eps)?;
-            out.push(AccuracyPoint { case: "free-rotation".into(), backend: "cpu".into(), setting: format!("h = R/{c}, eps {eps:.0e}"), dofs, error: (ratio / rotation::OMEGA_RATIO - 1.0).abs(), wall_s: secs, pareto: false });
+            out.push(AccuracyPoint {
+                case: "free-rotation".into(),
+                backend: "cpu".into(),
+                setting: format!("h = R/{c}, eps {eps:.0e}"),
+                dofs,
+                error: (ratio / rotation::OMEGA_RATIO - 1.0).abs(),
+                wall_s: secs,
+                pareto: false,
+            });
         }
     }
     Ok(out)
@@ -111,7 +135,15 @@ fn settling_points(small: bool, gpu: bool) -> Result<Vec<AccuracyPoint>> {
         for &on_gpu in backends {
             let s = settling::settle_on(settling::settling_problem(cells, eps, dt, t_end)?, on_gpu)?;
             let backend = if on_gpu { "gpu" } else { "cpu" };
-            out.push(AccuracyPoint { case: "settling".into(), backend: backend.into(), setting: format!("h = d/{cells}, eps {eps:.0e}, dt {dt}, {backend}"), dofs: s.dofs, error: s.error(), wall_s: s.seconds, pareto: false });
+            out.push(AccuracyPoint {
+                case: "settling".into(),
+                backend: backend.into(),
+                setting: format!("h = d/{cells}, eps {eps:.0e}, dt {dt}, {backend}"),
+                dofs: s.dofs,
+                error: s.error(),
+                wall_s: s.seconds,
+                pareto: false,
+            });
         }
     }
     Ok(out)
@@ -126,7 +158,13 @@ fn mark_pareto(points: &mut [AccuracyPoint]) {
 }
 
 pub fn bench_accuracy(case: &str, small: bool, gpu: bool, out_dir: &Path) -> Result<AccuracyReport> {
-    let wanted: Vec<&str> = if case == "all" { CASES.to_vec() } else if CASES.contains(&case) { vec![case] } else { bail!("unknown accuracy case `{case}`; known: {}, all", CASES.join(", ")) };
+    let wanted: Vec<&str> = if case == "all" {
+        CASES.to_vec()
+    } else if CASES.contains(&case) {
+        vec![case]
+    } else {
+        bail!("unknown accuracy case `{case}`; known: {}, all", CASES.join(", "))
+    };
     // The adapter first: without one a --gpu sweep fails before its CPU runs.
     let gpu_adapter = match gpu && (wanted.contains(&"settling") || wanted.contains(&"dfg-2d1-penalized")) {
         true => Some(Gpu::open(AdapterChoice::Any)?.adapter.name),

@@ -2,11 +2,12 @@
 //! the bytes it moves (a model of its compulsory traffic, stated per kernel), GB/s, and that as a
 //! fraction of the same device's copy bandwidth measured in the same run.
 
-use crate::backend::{step, Stages, StageTimes};
+use crate::backend::{step, StageTimes, Stages};
 use crate::cpu::CpuFluid;
 use crate::gpu::kernels::Dispatch;
 use crate::gpu::ops::Ops;
 use crate::gpu::pcg::{reduction_slices, DeviceCsr, Pcg};
+use crate::gpu::timer::Timer;
 use crate::gpu::{Gpu, Kernels};
 use crate::particles::contact::{constraints, project, Method};
 use crate::scene::Scene;
@@ -15,7 +16,6 @@ use anyhow::{Context, Result};
 use serde::Serialize;
 use std::path::Path;
 use std::time::Instant;
-use crate::gpu::timer::Timer;
 
 #[derive(Debug, Serialize)]
 pub struct KernelTiming {
@@ -103,7 +103,19 @@ pub fn bench_cpu(sizes: &[(usize, usize)], reps: usize) -> Result<KernelReport> 
         push(&mut out, copy, "spmv", nnz, "nonzeros", median(reps, b, || Ok(wall(b, || pattern.spmv(&values, &rhs, &mut y))))?, spmv_bytes);
         let (x, mut z) = (rhs.clone(), rhs.clone());
         let b = batch_for(16.0 * n as f64);
-        push(&mut out, copy, "dot", n, "entries", median(reps, b, || Ok(wall(b, || { std::hint::black_box(x.iter().zip(&z).map(|(a, c)| a * c).sum::<f64>()); })))?, 16.0 * n as f64);
+        push(
+            &mut out,
+            copy,
+            "dot",
+            n,
+            "entries",
+            median(reps, b, || {
+                Ok(wall(b, || {
+                    std::hint::black_box(x.iter().zip(&z).map(|(a, c)| a * c).sum::<f64>());
+                }))
+            })?,
+            16.0 * n as f64,
+        );
         push(&mut out, copy, "axpy", n, "entries", median(reps, b, || Ok(wall(b, || z.iter_mut().zip(&x).for_each(|(zi, xi)| *zi += 0.5 * xi))))?, 24.0 * n as f64);
         let ne = f.space.mesh.triangles.len();
         let assembly_bytes = (225 * ne * 8 + nnz * 8) as f64;
@@ -122,12 +134,26 @@ pub fn bench_cpu(sizes: &[(usize, usize)], reps: usize) -> Result<KernelReport> 
         let (ps, v_hat) = dense_configuration(side, count.div_ceil(side), 3);
         let margin = 0.1;
         let bytes = 56.0 * ps.len() as f64;
-        push(&mut out, copy, "broad_phase", ps.len(), "particles", median(reps, 1, || Ok(wall(1, || { std::hint::black_box(constraints(&ps, &[], &[], margin)); })))?, bytes);
+        push(
+            &mut out,
+            copy,
+            "broad_phase",
+            ps.len(),
+            "particles",
+            median(reps, 1, || {
+                Ok(wall(1, || {
+                    std::hint::black_box(constraints(&ps, &[], &[], margin));
+                }))
+            })?,
+            bytes,
+        );
         let cs = constraints(&ps, &[], &[], margin);
         let masses: Vec<f64> = ps.iter().map(|p| p.mass()).collect();
         let t = median(reps, 1, || {
             let (mut v, mut l) = (v_hat.clone(), vec![0.0; cs.len()]);
-            Ok(wall(1, || { project(&cs, &masses, 0.1, &mut v, &mut l, 0.0, 1, Method::Uzawa); }))
+            Ok(wall(1, || {
+                project(&cs, &masses, 0.1, &mut v, &mut l, 0.0, 1, Method::Uzawa);
+            }))
         })?;
         push(&mut out, copy, "contact_iteration", ps.len(), "particles", t, 48.0 * cs.len() as f64 + 32.0 * ps.len() as f64);
     }
@@ -270,9 +296,7 @@ pub fn bench_gpu(gpu: &Gpu, sizes: &[(usize, usize)], reps: usize) -> Result<Ker
         timing,
         copy_gbps: copy,
         kernels: out,
-        not_measured: vec![
-            "pressure_uzawa_iteration: one outer iteration contains a full inner solve; see `compare` for its counts and stage times".into(),
-        ],
+        not_measured: vec!["pressure_uzawa_iteration: one outer iteration contains a full inner solve; see `compare` for its counts and stage times".into()],
     })
 }
 
@@ -343,7 +367,20 @@ fn cluster_setup_point(gpu: &Gpu, k: &Kernels, timer: &Timer, count: usize, reps
     let sweeps_s = median(reps, batch, || timer.seconds(gpu, k, &[&sweeps], batch))?;
     // The band setup writes both f32 copies of the factors, the columns and the Schur blocks.
     let band_setup_bytes = 4.0 * (2 * band_entries + band.column_entries() + schur_entries) as f64;
-    Ok(ClusterPoint { unknowns, setup_s, inverse_bytes: 4.0 * (entries + schur_entries) as f64, band_setup_s, band_setup_bytes, apply_s, apply_bytes, sweeps_s, sweeps_bytes, read_rows, tables_s, tables_bytes })
+    Ok(ClusterPoint {
+        unknowns,
+        setup_s,
+        inverse_bytes: 4.0 * (entries + schur_entries) as f64,
+        band_setup_s,
+        band_setup_bytes,
+        apply_s,
+        apply_bytes,
+        sweeps_s,
+        sweeps_bytes,
+        read_rows,
+        tables_s,
+        tables_bytes,
+    })
 }
 
 /// The median wall seconds of making the swept groups' column tables of `band` on the device

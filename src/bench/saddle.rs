@@ -304,7 +304,17 @@ impl Saddle {
         // As the exported tables: the outlet's Dirichlet rows (their Laplacian row is its
         // diagonal alone) and the particles' vertices are not the obstacle's.
         (0..np).filter(|&i| particle_vertices[i] || laplacian.row_ptr[i + 1] - laplacian.row_ptr[i] == 1).for_each(|i| obstacle_vertices[i] = false);
-        Ok(Saddle { bt: b.transpose(), a, b, blocks, mass_inverse: ops.pressure_mass_inverse.iter().map(|&v| v as f64).collect(), laplacian, lumped_inverse: lumped.iter().map(|m| 1.0 / m).collect(), particle_vertices, obstacle_vertices })
+        Ok(Saddle {
+            bt: b.transpose(),
+            a,
+            b,
+            blocks,
+            mass_inverse: ops.pressure_mass_inverse.iter().map(|&v| v as f64).collect(),
+            laplacian,
+            lumped_inverse: lumped.iter().map(|m| 1.0 / m).collect(),
+            particle_vertices,
+            obstacle_vertices,
+        })
     }
 
     /// G = Bᵀ W⁻¹ B.
@@ -488,6 +498,7 @@ pub fn saddle_rows(name: &str, scene: &Scene, gammas: &[f64]) -> Result<Vec<Sadd
         let (_, uzawa_iterations) = pcg(&schur, &cahouet_chabard, &g, TOLERANCE);
         let bj = BlockJacobi::new(&a, &s.blocks)?;
         let (mut uzawa_schur_block_iterations, mut schur_blocks, mut schur_diagonal_mismatch) = (None, 0, 0.0f64);
+        #[allow(clippy::type_complexity)] // a one-off tuple, named where it is used
         let mut schur_preconditioner: Option<Box<dyn Fn(&[f64]) -> Vec<f64>>> = None;
         if c == 0.0 && s.particle_vertices.iter().chain(&s.obstacle_vertices).any(|&v| v) {
             let sb = SchurBlocks::new(&s, &bj)?;

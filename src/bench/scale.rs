@@ -77,11 +77,14 @@ fn slopes(points: &[ScalePoint]) -> BTreeMap<String, f64> {
 fn slopes_of(points: &[&ScalePoint]) -> BTreeMap<String, f64> {
     let x: Vec<f64> = points.iter().map(|p| p.particles as f64).collect();
     let stages: Vec<String> = points.first().map(|p| p.seconds.keys().cloned().collect()).unwrap_or_default();
-    stages.into_iter().map(|s| {
-        let y: Vec<f64> = points.iter().map(|p| p.seconds[&s]).collect();
-        let slope = loglog_slope(&x, &y);
-        (s, slope)
-    }).collect()
+    stages
+        .into_iter()
+        .map(|s| {
+            let y: Vec<f64> = points.iter().map(|p| p.seconds[&s]).collect();
+            let slope = loglog_slope(&x, &y);
+            (s, slope)
+        })
+        .collect()
 }
 
 /// Best of three: broad phase (candidate constraints) and the projection to tolerance.
@@ -90,11 +93,15 @@ fn contact_point(count: usize) -> ScalePoint {
     let (ps, v_hat) = dense_configuration(side, count.div_ceil(side), 7);
     let masses: Vec<f64> = ps.iter().map(|p| p.mass()).collect();
     let (dt, margin) = (0.1, 2.0 * 0.1 * 1.5 + 0.042);
-    let best = |f: &mut dyn FnMut()| (0..3).map(|_| {
-        let t0 = Instant::now();
-        f();
-        t0.elapsed().as_secs_f64()
-    }).fold(f64::INFINITY, f64::min);
+    let best = |f: &mut dyn FnMut()| {
+        (0..3)
+            .map(|_| {
+                let t0 = Instant::now();
+                f();
+                t0.elapsed().as_secs_f64()
+            })
+            .fold(f64::INFINITY, f64::min)
+    };
     let mut cs = Vec::new();
     let broad = best(&mut || cs = constraints(&ps, &[], &[], margin));
     let r_min = ps.iter().map(|p| p.radius).fold(f64::INFINITY, f64::min);
@@ -110,7 +117,13 @@ fn contact_point(count: usize) -> ScalePoint {
     ScalePoint {
         particles: ps.len(),
         unknowns: 0,
-        seconds: BTreeMap::from([("broad_phase".into(), broad), ("projection_to_tolerance".into(), projection), ("contact_iteration".into(), one), ("projection_iterations".into(), iterations as f64), ("constraints".into(), cs.len() as f64)]),
+        seconds: BTreeMap::from([
+            ("broad_phase".into(), broad),
+            ("projection_to_tolerance".into(), projection),
+            ("contact_iteration".into(), one),
+            ("projection_iterations".into(), iterations as f64),
+            ("constraints".into(), cs.len() as f64),
+        ]),
         device_peak_bytes: None,
     }
 }
@@ -148,7 +161,13 @@ pub(crate) fn gpu_contact_point(gpu: &Gpu, k: &Kernels, count: usize) -> Result<
     Ok(ScalePoint {
         particles: ps.len(),
         unknowns: 0,
-        seconds: BTreeMap::from([("broad_phase".into(), build), ("projection_to_tolerance".into(), projection), ("contact_iteration".into(), ((forty - build) / 40.0).max(0.0)), ("projection_iterations".into(), iterations as f64), ("constraints".into(), constraints as f64)]),
+        seconds: BTreeMap::from([
+            ("broad_phase".into(), build),
+            ("projection_to_tolerance".into(), projection),
+            ("contact_iteration".into(), ((forty - build) / 40.0).max(0.0)),
+            ("projection_iterations".into(), iterations as f64),
+            ("constraints".into(), constraints as f64),
+        ]),
         device_peak_bytes: None,
     })
 }

@@ -87,7 +87,12 @@ pub fn bench_skips(small: bool) -> Result<Vec<Skip>> {
         }
         t0.elapsed().as_secs_f64() / 20.0
     };
-    out.push(skip("no contact projection when no pair is within the margin", timed(margin), timed(2.0 * r_min), "broad phase + projection per step with the step's margin vs with every pair within 2R a candidate (particle–particle pairs)"));
+    out.push(skip(
+        "no contact projection when no pair is within the margin",
+        timed(margin),
+        timed(2.0 * r_min),
+        "broad phase + projection per step with the step's margin vs with every pair within 2R a candidate (particle–particle pairs)",
+    ));
 
     // Quadrature: cut elements carry 7·4^levels points; plain elements 7. The full assembly's
     // time scales with the points, so "cut quadrature everywhere" is estimated from it.
@@ -97,6 +102,11 @@ pub fn bench_skips(small: bool) -> Result<Vec<Skip>> {
     let t0 = Instant::now();
     f.assemble_everything();
     let assembly = t0.elapsed().as_secs_f64();
-    out.push(skip("plain quadrature on uncut elements", assembly, assembly * all_cut / points, "one full assembly, and the same scaled by the quadrature points it would have with sub-triangle quadrature on every element (an estimate)"));
+    out.push(skip(
+        "plain quadrature on uncut elements",
+        assembly,
+        assembly * all_cut / points,
+        "one full assembly, and the same scaled by the quadrature points it would have with sub-triangle quadrature on every element (an estimate)",
+    ));
     Ok(out)
 }

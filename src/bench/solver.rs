@@ -107,7 +107,19 @@ fn laplacian_row(gpu: &Gpu, k: &Kernels, scene: &Scene, mesh: String, tol: f64) 
     };
     let (v, v2) = (with_sweeps(1)?, with_sweeps(2)?);
     let (_, j) = Pcg::new(gpu, k, &a, &l.inverse_diagonal())?.solve(gpu, k, &b, &vec![0.0; n], tol, 20_000, 10)?;
-    Ok(LaplacianRow { mesh, rows: n, levels, coarsest_rows, operator_complexity, vcycle_iterations: v.iterations, vcycle_relative_residual: v.true_relative_residual, vcycle2_iterations: v2.iterations, vcycle2_relative_residual: v2.true_relative_residual, jacobi_iterations: j.iterations, jacobi_relative_residual: j.true_relative_residual })
+    Ok(LaplacianRow {
+        mesh,
+        rows: n,
+        levels,
+        coarsest_rows,
+        operator_complexity,
+        vcycle_iterations: v.iterations,
+        vcycle_relative_residual: v.true_relative_residual,
+        vcycle2_iterations: v2.iterations,
+        vcycle2_relative_residual: v2.true_relative_residual,
+        jacobi_iterations: j.iterations,
+        jacobi_relative_residual: j.true_relative_residual,
+    })
 }
 
 /// The tests' channel past a penalized cylinder (0.6 m × 0.2 m, R = 0.05 m) at nx × ny cells.
@@ -142,9 +154,31 @@ fn uzawa_row(scene: &Scene, epsilon: f64, cells: [usize; 2]) -> Result<UzawaRow>
     Ok(match crate::compare::compare(scene, 1, g) {
         Ok(r) => {
             let s = &r.steps[0];
-            UzawaRow { epsilon, cells, unknowns, outer_iterations: s.gpu_outer_iterations, inner_iterations: s.gpu_inner_iterations, refinements: s.gpu_refinements, gpu_relative_residual: s.gpu_relative_residual, u_rel_l2_vs_cpu: s.u_rel_l2, p_rel_l2_vs_cpu: s.p_rel_l2, failure: None }
+            UzawaRow {
+                epsilon,
+                cells,
+                unknowns,
+                outer_iterations: s.gpu_outer_iterations,
+                inner_iterations: s.gpu_inner_iterations,
+                refinements: s.gpu_refinements,
+                gpu_relative_residual: s.gpu_relative_residual,
+                u_rel_l2_vs_cpu: s.u_rel_l2,
+                p_rel_l2_vs_cpu: s.p_rel_l2,
+                failure: None,
+            }
         }
-        Err(e) => UzawaRow { epsilon, cells, unknowns, outer_iterations: 0, inner_iterations: 0, refinements: 0, gpu_relative_residual: f64::NAN, u_rel_l2_vs_cpu: f64::NAN, p_rel_l2_vs_cpu: f64::NAN, failure: Some(format!("{e:#}")) },
+        Err(e) => UzawaRow {
+            epsilon,
+            cells,
+            unknowns,
+            outer_iterations: 0,
+            inner_iterations: 0,
+            refinements: 0,
+            gpu_relative_residual: f64::NAN,
+            u_rel_l2_vs_cpu: f64::NAN,
+            p_rel_l2_vs_cpu: f64::NAN,
+            failure: Some(format!("{e:#}")),
+        },
     })
 }
 

@@ -181,7 +181,16 @@ fn run_one(s: &Setting, side: f64, cells: usize, steps: usize, on_gpu: bool) -> 
 
 /// The suite on the CPU reference and, with `gpu`, each setting again on the GPU step.
 pub fn bench_stability(small: bool, gpu: bool) -> Result<Vec<StabilityRow>> {
-    let base = Setting { label: "baseline (eps 1e-4, rho_p/rho_f 2.25, mu 1e-3, dt 5e-3, phi 0.1)".into(), epsilon: 1e-4, density: 2250.0, viscosity: 1e-3, dt: 0.005, fraction: 0.1, touching: false, stack: false };
+    let base = Setting {
+        label: "baseline (eps 1e-4, rho_p/rho_f 2.25, mu 1e-3, dt 5e-3, phi 0.1)".into(),
+        epsilon: 1e-4,
+        density: 2250.0,
+        viscosity: 1e-3,
+        dt: 0.005,
+        fraction: 0.1,
+        touching: false,
+        stack: false,
+    };
     let with = |label: String, f: &dyn Fn(&mut Setting)| {
         let mut s = base.clone();
         f(&mut s);

@@ -281,7 +281,14 @@ mod tests {
                 removed: vec![(2, 10, 0.1)],
                 last_residual: 1e-15,
             },
-            output: OutputState { pvd: vec![(0.1, 0, "a_000010.vtu".into())], forces_csv: Some("step,t\n".into()), particles_csv: None, files: vec!["a.pvd".into()], max_cfl: 0.4, contact: ContactSummary { steps: 12, max_active: 3, ..Default::default() } },
+            output: OutputState {
+                pvd: vec![(0.1, 0, "a_000010.vtu".into())],
+                forces_csv: Some("step,t\n".into()),
+                particles_csv: None,
+                files: vec!["a.pvd".into()],
+                max_cfl: 0.4,
+                contact: ContactSummary { steps: 12, max_active: 3, ..Default::default() },
+            },
         }
     }
 

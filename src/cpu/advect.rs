@@ -29,6 +29,7 @@ impl CpuFluid {
         debug_assert_eq!(consumed, self.cover.total_points());
         let this = &*self;
         std::thread::scope(|s| {
+            #[allow(clippy::type_complexity)] // a one-off tuple, named where it is used
             let mut chunks: Vec<Vec<(usize, usize, &mut [[f64; 2]])>> = (0..threads).map(|_| Vec::new()).collect();
             for (k, job) in jobs.into_iter().enumerate() {
                 chunks[k % threads].push(job);

@@ -99,7 +99,11 @@ impl CpuFluid {
             for (s, w) in GAUSS3 {
                 let phi = edge_basis(s);
                 let id = points.len() as u32;
-                points.push(BackflowPoint { nodes: [nodes[0] as u32, nodes[1] as u32, nodes[2] as u32, 0], phi: [phi[0] as f32, phi[1] as f32, phi[2] as f32, 0.0], normal: [n[0] as f32, n[1] as f32, 0.0, 0.0] });
+                points.push(BackflowPoint {
+                    nodes: [nodes[0] as u32, nodes[1] as u32, nodes[2] as u32, 0],
+                    phi: [phi[0] as f32, phi[1] as f32, phi[2] as f32, 0.0],
+                    normal: [n[0] as f32, n[1] as f32, 0.0, 0.0],
+                });
                 for comp in 0..2 {
                     for a in 0..3 {
                         for b in 0..3 {

@@ -3,9 +3,9 @@
 //! them, and, where the host inverts them, their dense inverses.
 
 use super::export::{spd_inverse, Csr32};
-use crate::parallel::for_each_shared;
 use super::fluid::bodies;
 use super::CpuFluid;
+use crate::parallel::for_each_shared;
 use std::collections::{BTreeMap, HashSet};
 
 /// Largest dense block (unknowns). Every cut through a cluster costs inner iterations: on 400
@@ -85,13 +85,7 @@ impl CpuFluid {
             for_each_shared(&mut inverses_f64, |b, slot| *slot = self.block_inverse(&chunks[b]));
         }
         // A block the host could not invert is left to point Jacobi.
-        chunks
-            .into_iter()
-            .zip(bands)
-            .zip(inverses_f64)
-            .filter(|(_, inverse)| !inverses || inverse.is_some())
-            .map(|((dofs, band), inverse)| PenalizedBlock { dofs, band, inverse })
-            .collect()
+        chunks.into_iter().zip(bands).zip(inverses_f64).filter(|(_, inverse)| !inverses || inverse.is_some()).map(|((dofs, band), inverse)| PenalizedBlock { dofs, band, inverse }).collect()
     }
 
     /// Whether a particle (a body after the obstacles) holds part of one of `elements`.

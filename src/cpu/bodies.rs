@@ -306,7 +306,8 @@ fn periodic_constraints(particles: &[crate::particles::Particle], walls: &[WallS
     // the nearest image of each particle (one across the ends is nearer through them).
     out.extend(constraints(particles, walls, &[], margin).into_iter().filter(|c| c.j.is_none()));
     for obstacle in fixed {
-        let nearest: Vec<crate::particles::Particle> = particles.iter().map(|p| crate::particles::Particle { x: [obstacle.0[0] + crate::mesh::periodic_dx(p.x[0] - obstacle.0[0], length), p.x[1]], ..*p }).collect();
+        let nearest: Vec<crate::particles::Particle> =
+            particles.iter().map(|p| crate::particles::Particle { x: [obstacle.0[0] + crate::mesh::periodic_dx(p.x[0] - obstacle.0[0], length), p.x[1]], ..*p }).collect();
         out.extend(constraints(&nearest, &[], std::slice::from_ref(obstacle), margin).into_iter().filter(|c| c.j.is_none()));
     }
     out

@@ -16,7 +16,9 @@ use faer::MatMut;
 pub(super) enum Solver {
     /// Not analysed yet: the symbolic factorization runs before the first numeric one, so a
     /// problem that is never solved on the CPU (the GPU step's host mirror) never pays for it.
-    Pending { symmetric: bool },
+    Pending {
+        symmetric: bool,
+    },
     Lu(DirectSolver),
     Ldlt(SymmetricSolver),
 }
@@ -184,7 +186,18 @@ impl SymmetricSolver {
         let what = format!("the CPU reference's LDLT factorization of {n} unknowns ({} factor entries)", symbolic.len_val());
         crate::memory::check_fits(need, available, &what, super::CPU_REFERENCE.instead)?;
         let l_values = vec![0.0; symbolic.len_val()];
-        Ok(SymmetricSolver { symbolic, l_values, scale: vec![1.0; n], scaled: vec![0.0; pattern.nnz()], signs, factorized: false, factorizations: 0, solves: 0, refinement_steps: 0, symbolic_seconds: t0.elapsed().as_secs_f64() })
+        Ok(SymmetricSolver {
+            symbolic,
+            l_values,
+            scale: vec![1.0; n],
+            scaled: vec![0.0; pattern.nnz()],
+            signs,
+            factorized: false,
+            factorizations: 0,
+            solves: 0,
+            refinement_steps: 0,
+            symbolic_seconds: t0.elapsed().as_secs_f64(),
+        })
     }
 
     pub fn factorize(&mut self, pattern: &Pattern, values: &[f64]) -> Result<()> {
@@ -220,8 +233,7 @@ impl SymmetricSolver {
         let mut mem = MemBuffer::try_new(self.symbolic.factorize_numeric_ldlt_scratch::<f64>(par, Default::default())).map_err(|_| anyhow!("out of memory for the LDLT workspace"))?;
         let reg = LdltRegularization { dynamic_regularization_signs: Some(&self.signs), dynamic_regularization_delta: 1e-10, dynamic_regularization_epsilon: 1e-14 };
         // (Thresholds relative to the scaled matrix, whose velocity diagonal is one.)
-        self
-            .symbolic
+        self.symbolic
             .factorize_numeric_ldlt(&mut self.l_values, mat, faer::Side::Lower, reg, par, MemStack::new(&mut mem), Default::default())
             .map_err(|e| anyhow!("numeric LDLT factorization failed: {e:?}"))?;
         self.factorized = true;

@@ -313,7 +313,8 @@ impl CpuFluid {
         if on_device && fresh_split {
             let (system, system_f64, a, bt, b) = Csr32::split(&self.pattern.row_ptr, &self.pattern.col_idx, &self.values, nv, keep);
             let loads = history_on_device.then(|| ParticleFreeLoads { dirichlet: dirichlet.clone(), rhs_fixed: rhs_fixed.clone(), inflow_lift: inflow_lift.clone() });
-            self.particle_free_split = Some(Box::new(ParticleFreeSplit { mass_factor, system: Arc::new(system), system_f64: Arc::new(system_f64), a: Arc::new(a), bt: Arc::new(bt), b: Arc::new(b), loads }));
+            self.particle_free_split =
+                Some(Box::new(ParticleFreeSplit { mass_factor, system: Arc::new(system), system_f64: Arc::new(system_f64), a: Arc::new(a), bt: Arc::new(bt), b: Arc::new(b), loads }));
         }
         // The history load and everything built from the matrix read the assembly only: a few
         // threads, each part computed as on one (the same values on any machine).
@@ -347,7 +348,13 @@ impl CpuFluid {
             let penalized = penalized.map(|p| p.join().expect("the covered points' thread"));
             (history.join().expect("the history load's thread"), (system, system_f64, a, bt, b, blocks, backflow, tables, penalized))
         });
-        let super::laplacian_layout::CahouetChabard { mass_inverse: pressure_mass_inverse, laplacian: pressure_laplacian, particle_free: particle_free_laplacian, patch: mut schur_patch, on_device: laplacian_on_device } = tables?;
+        let super::laplacian_layout::CahouetChabard {
+            mass_inverse: pressure_mass_inverse,
+            laplacian: pressure_laplacian,
+            particle_free: particle_free_laplacian,
+            patch: mut schur_patch,
+            on_device: laplacian_on_device,
+        } = tables?;
         let host_schur = (self.host_schur_blocks && !self.device_blocks).then(|| {
             let vertices: Vec<u32> = schur_patch.mass_inverse.iter().map(|p| p[0]).chain(schur_patch.obstacle_vertices.iter().copied()).collect();
             self.host_schur_blocks(&blocks, &dirichlet, &vertices)
@@ -589,7 +596,7 @@ impl CpuFluid {
 
 #[cfg(test)]
 mod tests {
-    use crate::backend::{step, Stages, StageTimes};
+    use crate::backend::{step, StageTimes, Stages};
     use crate::cpu::CpuFluid;
     use crate::scene::Scene;
 

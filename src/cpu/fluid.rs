@@ -109,7 +109,8 @@ pub(super) fn bodies(obstacles: &[crate::fem::Disk], particles: &[Particle]) -> 
 /// first assembly. Measured: 2.17 kB per unknown at pipe-100 (123k unknowns), 1.79 kB with
 /// 1,000 disks (1.27M), and above 1.92 kB at pipe-10k (12.7M: killed for memory at 24.4 GB
 /// before its first factorization); the factor comes on top (direct.rs checks it).
-pub const CPU_REFERENCE: Footprint = Footprint { bytes_per_unknown: 2_200, what: "the CPU reference's setup (before its factorization)", instead: "run the scene with --backend gpu on a GPU, or on a coarser mesh" };
+pub const CPU_REFERENCE: Footprint =
+    Footprint { bytes_per_unknown: 2_200, what: "the CPU reference's setup (before its factorization)", instead: "run the scene with --backend gpu on a GPU, or on a coarser mesh" };
 
 impl CpuFluid {
     /// The CPU reference for `problem`; one whose setup cannot fit in the memory left stops
@@ -343,7 +344,9 @@ impl CpuFluid {
     pub(super) fn solve_system(&mut self) -> Result<SolveInfo> {
         self.solver.analyse(&self.pattern, 2 * self.space.n_velocity_nodes())?;
         let (step, t) = (self.step, self.t);
-        let singular = move || format!("step {step}, t = {t:.6e} s, stage solve, field velocity/pressure: the step matrix could not be factorized; it is singular in f64; its scale is set by fluid.density / time.dt, fluid.viscosity and penalty.epsilon (their ranges: docs/scenes.md)");
+        let singular = move || {
+            format!("step {step}, t = {t:.6e} s, stage solve, field velocity/pressure: the step matrix could not be factorized; it is singular in f64; its scale is set by fluid.density / time.dt, fluid.viscosity and penalty.epsilon (their ranges: docs/scenes.md)")
+        };
         let factorized = self.matrix_changed || self.always_refactorize || !self.solver.is_factorized();
         let (sol, rel) = match &mut self.solver {
             Solver::Pending { .. } => unreachable!("analysed above"),
@@ -368,7 +371,9 @@ impl CpuFluid {
         };
         self.matrix_changed = false;
         if !rel.is_finite() || sol.iter().any(|v| !v.is_finite()) {
-            return Err(crate::backend::NumericalFailure(format!("step {}, t = {:.6e} s, stage solve: the velocity/pressure solution is not finite (relative residual {rel:.3e})", self.step, self.t)).into());
+            return Err(
+                crate::backend::NumericalFailure(format!("step {}, t = {:.6e} s, stage solve: the velocity/pressure solution is not finite (relative residual {rel:.3e})", self.step, self.t)).into()
+            );
         }
         self.last_residual = rel;
         self.x_prev = std::mem::replace(&mut self.x, sol);

@@ -97,7 +97,18 @@ impl CpuFluid {
         let (rp, ci) = (&self.pattern.row_ptr, &self.pattern.col_idx);
         let bt_start = (0..nv).map(|k| rp[k] + ci[rp[k]..rp[k + 1]].partition_point(|&c| c < nv)).collect();
         let pinned = self.problem.pressure_is_pinned().then(|| self.space.p(0) - nv);
-        let mut layout = LaplacianLayout { mass_factor, lumped, dirichlet: dirichlet.to_vec(), bt_start, pinned, fluid_mass, last: Mutex::new(None), particle_free_mass: Arc::default(), particle_free: None, longest_row: 0 };
+        let mut layout = LaplacianLayout {
+            mass_factor,
+            lumped,
+            dirichlet: dirichlet.to_vec(),
+            bt_start,
+            pinned,
+            fluid_mass,
+            last: Mutex::new(None),
+            particle_free_mass: Arc::default(),
+            particle_free: None,
+            longest_row: 0,
+        };
         if mass_factor > 0.0 {
             let mut fluid = self.laplacian_structure(&layout);
             let rows: Vec<usize> = (0..np).collect();
@@ -322,7 +333,11 @@ impl CpuFluid {
 
 /// The velocity node of unknown `k` (x components first, then y, `nodes` each).
 fn node_of(k: usize, nodes: usize) -> usize {
-    if k < nodes { k } else { k - nodes }
+    if k < nodes {
+        k
+    } else {
+        k - nodes
+    }
 }
 
 thread_local! {
@@ -382,7 +397,10 @@ mod tests {
         assert!(worst < 1e-6, "entries differ by {worst:e} of the largest");
         assert!(dense.iter().all(|v| v.abs() <= 1e-12 * scale), "every nonzero of B D⁻¹ Bᵀ is in the structure");
         let entry = |i: usize, j: usize| (l.row_ptr[i] as usize..l.row_ptr[i + 1] as usize).find(|&e| l.col_idx[e] as usize == j).map(|e| l.values[e]);
-        assert!((0..np).all(|i| (l.row_ptr[i] as usize..l.row_ptr[i + 1] as usize).all(|e| entry(l.col_idx[e] as usize, i).is_some_and(|v| (v - l.values[e]).abs() <= 1e-6 * scale as f32))), "symmetric");
+        assert!(
+            (0..np).all(|i| (l.row_ptr[i] as usize..l.row_ptr[i + 1] as usize).all(|e| entry(l.col_idx[e] as usize, i).is_some_and(|v| (v - l.values[e]).abs() <= 1e-6 * scale as f32))),
+            "symmetric"
+        );
         assert!((0..np).all(|i| entry(i, i).is_some_and(|d| d > 0.0)), "positive diagonal");
     }
 

@@ -5,9 +5,9 @@
 //! outer count grows with h and 1/ε (`pipeflow bench saddle`).
 
 use super::blocks::{Block, PenalizedBlock};
-use crate::parallel::for_each_shared;
 use super::export::spd_inverse;
 use super::CpuFluid;
+use crate::parallel::for_each_shared;
 use std::collections::BTreeMap;
 
 /// Host Schur blocks of one export, and how many were left to the diagonal ŝ because their
@@ -47,11 +47,7 @@ impl CpuFluid {
             *slot = group_inverse(&rows, |k| place[k].map(|(b, l)| (b, l, &blocks[b])), &diagonal);
         });
         let not_definite = inverses.iter().filter(|i| i.is_none()).count();
-        let blocks = groups
-            .into_iter()
-            .zip(inverses)
-            .filter_map(|(dofs, inverse)| inverse.map(|inv| Block { dofs, band: 0, inverse: inv.iter().map(|&v| v as f32).collect() }))
-            .collect();
+        let blocks = groups.into_iter().zip(inverses).filter_map(|(dofs, inverse)| inverse.map(|inv| Block { dofs, band: 0, inverse: inv.iter().map(|&v| v as f32).collect() })).collect();
         HostSchurBlocks { blocks, not_definite }
     }
 }

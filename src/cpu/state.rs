@@ -77,9 +77,6 @@ impl CpuFluid {
         if let Some(i) = self.x.iter().position(|v| !v.is_finite()) {
             return Some(if i < nn { format!("velocity (unknown {i})") } else { format!("pressure (unknown {i})") });
         }
-        self.particles
-            .iter()
-            .find(|p| ![p.x[0], p.x[1], p.theta, p.v[0], p.v[1], p.omega].iter().all(|v| v.is_finite()))
-            .map(|p| format!("particle {} state", p.id))
+        self.particles.iter().find(|p| ![p.x[0], p.x[1], p.theta, p.v[0], p.v[1], p.omega].iter().all(|v| v.is_finite())).map(|p| format!("particle {} state", p.id))
     }
 }

@@ -37,7 +37,11 @@ impl CpuFluid {
             self.solve_system()?;
             let limit = self.problem.guard.max_residual;
             if !(self.last_residual <= limit) {
-                return Err(crate::backend::NumericalFailure(format!("steady Newton iteration {it}, stage solve, field velocity/pressure: the linear solve ended at relative residual {:.3e}, above solver.max_residual = {limit:.1e}", self.last_residual)).into());
+                return Err(crate::backend::NumericalFailure(format!(
+                    "steady Newton iteration {it}, stage solve, field velocity/pressure: the linear solve ended at relative residual {:.3e}, above solver.max_residual = {limit:.1e}",
+                    self.last_residual
+                ))
+                .into());
             }
             let du: f64 = (0..2 * nn).map(|i| (self.x[i] - self.x_prev[i]).powi(2)).sum::<f64>().sqrt();
             let un: f64 = (0..2 * nn).map(|i| self.x[i].powi(2)).sum::<f64>().sqrt().max(1e-300);
@@ -47,7 +51,11 @@ impl CpuFluid {
                 return Ok(NewtonReport { iterations: it + 1, changes, residual: self.last_residual });
             }
             if !change.is_finite() || change > 1e8 {
-                return Err(crate::backend::NumericalFailure(format!("steady Newton iteration {it}, stage solve, field velocity: diverged, relative velocity change {change:.3e} (linear solve's relative residual {:.3e})", self.last_residual)).into());
+                return Err(crate::backend::NumericalFailure(format!(
+                    "steady Newton iteration {it}, stage solve, field velocity: diverged, relative velocity change {change:.3e} (linear solve's relative residual {:.3e})",
+                    self.last_residual
+                ))
+                .into());
             }
         }
         bail!("steady Newton did not converge in {max_iter} iterations: last relative change {:.3e} (tolerance {tol:.1e})", changes.last().unwrap())

@@ -127,10 +127,14 @@ impl Cover {
             (points, spans)
         };
         let parts: Vec<(Vec<QuadPoint>, Vec<[u32; 2]>)> = std::thread::scope(|s| {
-            let handles: Vec<_> = class.chunks_mut(per_thread).enumerate().map(|(k, chunk)| {
-                let range = k * per_thread..(k * per_thread + chunk.len());
-                s.spawn(move || classify_range(range, chunk))
-            }).collect();
+            let handles: Vec<_> = class
+                .chunks_mut(per_thread)
+                .enumerate()
+                .map(|(k, chunk)| {
+                    let range = k * per_thread..(k * per_thread + chunk.len());
+                    s.spawn(move || classify_range(range, chunk))
+                })
+                .collect();
             handles.into_iter().map(|h| h.join().expect("a cover thread")).collect()
         });
         let mut cut_span = Vec::with_capacity(nt);

@@ -137,11 +137,8 @@ fn periodic_numbering(nodes: &[[f64; 2]], n_vertices: usize, length: f64) -> Vec
     let tol = 1e-9 * length;
     let key = |y: f64| (y / tol).round() as i64;
     let left: HashMap<i64, usize> = nodes.iter().enumerate().filter(|(_, p)| p[0].abs() < tol).map(|(i, p)| (key(p[1]), i)).collect();
-    let partner: Vec<usize> = nodes
-        .iter()
-        .enumerate()
-        .map(|(i, p)| if (p[0] - length).abs() < tol { *left.get(&key(p[1])).expect("a periodic channel has matching nodes at x = 0 and x = L") } else { i })
-        .collect();
+    let partner: Vec<usize> =
+        nodes.iter().enumerate().map(|(i, p)| if (p[0] - length).abs() < tol { *left.get(&key(p[1])).expect("a periodic channel has matching nodes at x = 0 and x = L") } else { i }).collect();
     let mut new = vec![usize::MAX; nodes.len()];
     let mut next = 0;
     for range in [0..n_vertices, n_vertices..nodes.len()] {

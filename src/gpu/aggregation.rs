@@ -198,11 +198,7 @@ fn coarsen(rp: &[u32], ci: &[u32], v: &[f64]) -> Transfer {
     let strong = strong_neighbours(rp, ci, v);
     let (agg, nc) = aggregate(&strong);
     let diag: Vec<f64> = (0..n).map(|i| (rp[i]..rp[i + 1]).find(|&k| ci[k as usize] as usize == i).map_or(0.0, |k| v[k as usize])).collect();
-    let rho = (0..n)
-        .filter(|&i| diag[i] > 0.0)
-        .map(|i| (rp[i]..rp[i + 1]).map(|k| v[k as usize].abs()).sum::<f64>() / diag[i])
-        .fold(0.0f64, f64::max)
-        .max(1.0);
+    let rho = (0..n).filter(|&i| diag[i] > 0.0).map(|i| (rp[i]..rp[i + 1]).map(|k| v[k as usize].abs()).sum::<f64>() / diag[i]).fold(0.0f64, f64::max).max(1.0);
     let omega = 4.0 / (3.0 * rho);
     // P's rows: P_tent's entry minus ω/a_ii Σ_j a_ij P_tent[j, ·], columns sorted.
     let mut p_rows: Vec<Vec<(u32, f64)>> = Vec::with_capacity(n);

@@ -41,6 +41,7 @@ impl DeviceBackflow {
     /// velocity `u` of `n_nodes` P2 nodes; None where the term touches nothing.
     /// With `rebase`, each entry's base is taken from the device's `a_values` (where the device
     /// assembled them) instead of the exported `a`.
+    #[allow(clippy::too_many_arguments)] // one argument per binding or setting, as the kernels take them
     pub fn new(gpu: &Gpu, k: &Kernels, table: &BackflowTable, a: &Csr32, a_values: &wgpu::Buffer, u: &wgpu::Buffer, n_nodes: usize, rebase: bool) -> Result<Option<DeviceBackflow>> {
         let n = table.a_index.len();
         if n == 0 {

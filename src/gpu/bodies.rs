@@ -152,7 +152,8 @@ impl DeviceBodies {
 
     /// Uploads this step's rigid-extraction parts and records the extraction from `u`.
     pub fn set_parts(&mut self, gpu: &Gpu, k: &Kernels, parts: &RigidParts, u: &wgpu::Buffer, tri_nodes: &wgpu::Buffer) -> Result<()> {
-        let (start, elem, moments, corners) = (gpu.upload("part_start", &parts.start)?, gpu.upload("part_elem", &parts.elem)?, gpu.upload("part_moments", &parts.moments)?, gpu.upload("part_corners", &parts.corners)?);
+        let (start, elem, moments, corners) =
+            (gpu.upload("part_start", &parts.start)?, gpu.upload("part_elem", &parts.elem)?, gpu.upload("part_moments", &parts.moments)?, gpu.upload("part_corners", &parts.corners)?);
         self.bind_parts(gpu, k, [&start, &elem, &moments, &corners], u, tri_nodes);
         Ok(())
     }

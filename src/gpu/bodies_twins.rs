@@ -1,8 +1,8 @@
 //! CPU twins of bodies.wgsl, in f32 and in the kernels' order.
 
 use super::bodies::{BodyParams, RigidParts};
-use crate::fem::moments::{lower_twice, product, P2_QUADRATIC};
 use super::contact_twins::{column, column_span, periodic_dx, Grid};
+use crate::fem::moments::{lower_twice, product, P2_QUADRATIC};
 
 /// Twin of rigid_extract: (V̂, ω) per slot, None where a particle covers nothing (unchanged).
 pub fn rigid_extract(bp: &BodyParams, parts: &RigidParts, tri_nodes: &[u32], u: &[f32]) -> Vec<Option<([f32; 2], f32)>> {

@@ -148,7 +148,12 @@ impl Gpu {
 
     /// A host-mappable buffer for repeated read-backs of up to `bytes` (convergence scalars).
     pub fn staging(&self, bytes: u64) -> wgpu::Buffer {
-        let buffer = self.device.create_buffer(&wgpu::BufferDescriptor { label: Some("read-back"), size: bytes.max(16), usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST, mapped_at_creation: false });
+        let buffer = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("read-back"),
+            size: bytes.max(16),
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
         self.note_allocation(buffer.size());
         buffer
     }
@@ -188,7 +193,9 @@ impl Gpu {
             let _ = tx.send(r);
         });
         self.wait()?;
-        rx.recv_timeout(super::context::DEVICE_TIMEOUT).map_err(|_| anyhow!("GPU `{}`: a read-back did not finish", self.adapter.name))?.map_err(|e| anyhow!("GPU `{}`: read-back failed: {e}", self.adapter.name))?;
+        rx.recv_timeout(super::context::DEVICE_TIMEOUT)
+            .map_err(|_| anyhow!("GPU `{}`: a read-back did not finish", self.adapter.name))?
+            .map_err(|e| anyhow!("GPU `{}`: read-back failed: {e}", self.adapter.name))?;
         let view = staging.get_mapped_range(..bytes).map_err(|e| anyhow!("GPU `{}`: read-back failed: {e}", self.adapter.name))?;
         let out = bytemuck::cast_slice(&view).to_vec();
         drop(view);

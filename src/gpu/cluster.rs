@@ -152,7 +152,15 @@ impl BlockListing {
     /// patch, the host's Schur blocks (`host_pressure`, inverted) where `schur_blocks`. With
     /// `device_dofs` (the blocks are the device's) the unknowns' group and row are made only
     /// where the Schur blocks need them.
-    pub fn new(blocks: &[crate::cpu::Block], b: &crate::cpu::Csr32, patch: Option<&SchurPatch>, schur_blocks: bool, host_pressure: &[crate::cpu::Block], max_bytes: u64, device_dofs: bool) -> BlockListing {
+    pub fn new(
+        blocks: &[crate::cpu::Block],
+        b: &crate::cpu::Csr32,
+        patch: Option<&SchurPatch>,
+        schur_blocks: bool,
+        host_pressure: &[crate::cpu::Block],
+        max_bytes: u64,
+        device_dofs: bool,
+    ) -> BlockListing {
         let groups = BlockTables::groups(blocks, max_bytes);
         // The device's owners cover the particle vertices (there are no obstacles where it
         // makes the blocks).
@@ -223,7 +231,16 @@ impl ClusterLayout {
     /// tables give the unknowns' group and row; `band`: the inner PCG applies the velocity
     /// blocks through their band factors (`upload`).
     #[allow(clippy::too_many_arguments)]
-    pub fn new(gpu: &Gpu, blocks: &[crate::cpu::Block], b: &crate::cpu::Csr32, patch: Option<&SchurPatch>, schur_blocks: bool, host_pressure: &[crate::cpu::Block], device: Option<DeviceListed>, band: Option<BandColumns>) -> Result<ClusterLayout> {
+    pub fn new(
+        gpu: &Gpu,
+        blocks: &[crate::cpu::Block],
+        b: &crate::cpu::Csr32,
+        patch: Option<&SchurPatch>,
+        schur_blocks: bool,
+        host_pressure: &[crate::cpu::Block],
+        device: Option<DeviceListed>,
+        band: Option<BandColumns>,
+    ) -> Result<ClusterLayout> {
         let listing = BlockListing::new(blocks, b, patch, schur_blocks, host_pressure, gpu.max_binding_bytes(), device.is_some());
         Self::upload(gpu, listing, patch, device, band)
     }
@@ -279,7 +296,13 @@ impl ClusterLayout {
             match factor.get(g).and_then(Option::as_ref).filter(|_| swept[g]) {
                 Some(f) => {
                     let bytes = 4 * f.entries as u64;
-                    d.band = Some(DeviceBand { block_band: f.band.clone(), band_offset: f.offsets.clone(), by_column: gpu.zeros("band factor by column", bytes)?, by_row: gpu.zeros("band factor by row", bytes)?, n_blocks: f.n_blocks });
+                    d.band = Some(DeviceBand {
+                        block_band: f.band.clone(),
+                        band_offset: f.offsets.clone(),
+                        by_column: gpu.zeros("band factor by column", bytes)?,
+                        by_row: gpu.zeros("band factor by row", bytes)?,
+                        n_blocks: f.n_blocks,
+                    });
                 }
                 None => d.inverses = Some(DeviceBlocks::inverses(gpu, t)?),
             }
@@ -310,15 +333,7 @@ impl ClusterLayout {
                         false => Some((gpu.upload(name, pairs)?, pairs.len() as u32)),
                     })
                 };
-                Some(SetupTables {
-                    dof_group,
-                    dof_row,
-                    factor,
-                    columns,
-                    column_entries,
-                    pressure_failed,
-                    mass_inverse: pairs("schur patch mass inverse", &patch.mass_inverse)?,
-                })
+                Some(SetupTables { dof_group, dof_row, factor, columns, column_entries, pressure_failed, mass_inverse: pairs("schur patch mass inverse", &patch.mass_inverse)? })
             }
             None => None,
         };
@@ -381,7 +396,15 @@ pub struct DeviceSchur {
 /// solve for their inverses, mirror them and fall back where a pivot was not positive, or,
 /// where the group is swept (`columns`), write the f32 band factors and the columns
 /// W = L⁻¹ B_Pᵀ from them.
-fn group_setup(gpu: &Gpu, k: &Kernels, (a, b): (&DeviceCsr, &DeviceCsr), (g, t, d, f): (usize, &BlockTables, &DeviceBlocks, &FactorTables), columns: Option<&DeviceColumns>, (dof_group, dof_row): (&wgpu::Buffer, &wgpu::Buffer), (counter, failures): (&wgpu::Buffer, &wgpu::Buffer)) -> Vec<Dispatch> {
+fn group_setup(
+    gpu: &Gpu,
+    k: &Kernels,
+    (a, b): (&DeviceCsr, &DeviceCsr),
+    (g, t, d, f): (usize, &BlockTables, &DeviceBlocks, &FactorTables),
+    columns: Option<&DeviceColumns>,
+    (dof_group, dof_row): (&wgpu::Buffer, &wgpu::Buffer),
+    (counter, failures): (&wgpu::Buffer, &wgpu::Buffer),
+) -> Vec<Dispatch> {
     let mut out = Vec::new();
     let (n_blocks, largest) = (f.n_blocks, f.largest);
     let bind = |entry: &str, steps: u32| {
@@ -390,7 +413,24 @@ fn group_setup(gpu: &Gpu, k: &Kernels, (a, b): (&DeviceCsr, &DeviceCsr), (g, t, 
             _ => t.rows() as u32,
         };
         let prm = gpu.uniform("cluster", &Factor { blocks: n_blocks, rows, group: g as u32, steps });
-        let mut all = vec![(0, &prm), (1, &a.row_ptr), (2, &a.col_idx), (3, &a.values), (4, &d.block_start), (5, &d.block_entries), (6, &d.block_dofs), (7, &f.band), (8, &f.offsets), (9, &f.failed), (10, dof_group), (11, dof_row), (12, &d.row_block), (13, &f.work), (15, counter), (16, failures)];
+        let mut all = vec![
+            (0, &prm),
+            (1, &a.row_ptr),
+            (2, &a.col_idx),
+            (3, &a.values),
+            (4, &d.block_start),
+            (5, &d.block_entries),
+            (6, &d.block_dofs),
+            (7, &f.band),
+            (8, &f.offsets),
+            (9, &f.failed),
+            (10, dof_group),
+            (11, dof_row),
+            (12, &d.row_block),
+            (13, &f.work),
+            (15, counter),
+            (16, failures),
+        ];
         all.extend(d.inverses.iter().map(|inv| (14, inv)));
         if let Some(band) = &d.band {
             all.extend([(17, &band.by_column), (18, &band.by_row)]);
@@ -487,7 +527,19 @@ impl DeviceSchur {
         };
         let pair_u = pair_rows(0);
         if let Some((_, pd, p_failed, entries, _)) = schur {
-            let binds = [(0, &pair_u), (1, &b.row_ptr), (2, &b.col_idx), (3, &b.values), (4, a_inv_diag), (5, dof_group), (18, p_failed), (14, &pd.block_start), (15, &pd.block_entries), (16, &pd.block_dofs), (17, inverses_of(pd))];
+            let binds = [
+                (0, &pair_u),
+                (1, &b.row_ptr),
+                (2, &b.col_idx),
+                (3, &b.values),
+                (4, a_inv_diag),
+                (5, dof_group),
+                (18, p_failed),
+                (14, &pd.block_start),
+                (15, &pd.block_entries),
+                (16, &pd.block_dofs),
+                (17, inverses_of(pd)),
+            ];
             dispatches.push(Dispatch { entry: "schur_pair_jacobi", bind: k.bind(gpu, "schur_pair_jacobi", &binds), groups: k.groups(entries, 64) });
         }
         for (g, ((t, d), f)) in layout.groups.iter().zip(&layout.blocks).zip(&tables.factor).enumerate() {
@@ -530,7 +582,11 @@ impl DeviceSchur {
                 let bind = k.bind(gpu, "schur_pair_invert", &[(0, &u), (14, &pd.block_start), (15, &pd.block_entries), (17, inverses_of(pd)), (18, p_failed)]);
                 dispatches.push(Dispatch { entry: "schur_pair_invert", bind, groups: k.groups(count, 1) });
             }
-            let bind = k.bind(gpu, "schur_pair_symmetrize", &[(0, &pair_u), (11, &s_hat), (14, &pd.block_start), (15, &pd.block_entries), (16, &pd.block_dofs), (17, inverses_of(pd)), (18, p_failed), (19, &failures)]);
+            let bind = k.bind(
+                gpu,
+                "schur_pair_symmetrize",
+                &[(0, &pair_u), (11, &s_hat), (14, &pd.block_start), (15, &pd.block_entries), (16, &pd.block_dofs), (17, inverses_of(pd)), (18, p_failed), (19, &failures)],
+            );
             dispatches.push(Dispatch { entry: "schur_pair_symmetrize", bind, groups: k.groups(entries, 64) });
         }
         if let Some((p, n)) = &tables.mass_inverse {

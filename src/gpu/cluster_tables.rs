@@ -213,7 +213,20 @@ impl DeviceClusterTables {
         };
         let nn = self.n_nodes;
         let start = [
-            d("tables_clear", nn.max(n_slots), &[(9, &self.node_label), (13, &self.node_cluster), (20, &self.node_local), (14, &s.cluster_nodes), (15, &s.cluster_rows), (18, &s.cluster_fill), (24, &s.block_band), (26, &self.vertex_bits)]),
+            d(
+                "tables_clear",
+                nn.max(n_slots),
+                &[
+                    (9, &self.node_label),
+                    (13, &self.node_cluster),
+                    (20, &self.node_local),
+                    (14, &s.cluster_nodes),
+                    (15, &s.cluster_rows),
+                    (18, &s.cluster_fill),
+                    (24, &s.block_band),
+                    (26, &self.vertex_bits),
+                ],
+            ),
             d("vertex_marks", n_slots, &[(1, slot_elements), (2, &self.tri_nodes), (26, &self.vertex_bits), (27, slot_particle)]),
             d("label_init", n_slots, &[(1, slot_elements), (2, &self.tri_nodes), (8, &s.slot_label), (9, &self.node_label)]),
         ];
@@ -234,10 +247,17 @@ impl DeviceClusterTables {
         }
         let mut count = vec![d("label_roots", n_slots, &[(8, &s.slot_label), (11, &s.root_flag)])];
         count.extend(scan(gpu, k, n_slots, &s.root_flag, &s.cluster_index)?);
-        count.push(d("node_clusters", nn, &[(5, &self.node_free), (8, &s.slot_label), (9, &self.node_label), (12, &s.cluster_index), (13, &self.node_cluster), (14, &s.cluster_nodes), (15, &s.cluster_rows)]));
+        count.push(d(
+            "node_clusters",
+            nn,
+            &[(5, &self.node_free), (8, &s.slot_label), (9, &self.node_label), (12, &s.cluster_index), (13, &self.node_cluster), (14, &s.cluster_nodes), (15, &s.cluster_rows)],
+        ));
         count.extend(scan(gpu, k, n_slots, &s.cluster_nodes, &s.node_start)?);
         count.extend(scan(gpu, k, n_slots, &s.cluster_rows, &s.block_start)?);
-        count.push(Dispatch { groups: (1, 1), ..d("tables_summary", 1, &[(12, &s.cluster_index), (14, &s.cluster_nodes), (15, &s.cluster_rows), (16, &s.node_start), (17, &s.block_start), (25, &self.summary)]) });
+        count.push(Dispatch {
+            groups: (1, 1),
+            ..d("tables_summary", 1, &[(12, &s.cluster_index), (14, &s.cluster_nodes), (15, &s.cluster_rows), (16, &s.node_start), (17, &s.block_start), (25, &self.summary)])
+        });
         self.rounds = rounds;
         run(gpu, k, &[&count]);
         let summary: [u32; 5] = gpu.read_via::<u32>(&self.staging, &self.summary, 5)?.try_into().expect("five totals");
@@ -249,9 +269,39 @@ impl DeviceClusterTables {
             d("node_scatter", nn, &[(4, &self.node_place), (13, &self.node_cluster), (16, &s.node_start), (18, &s.cluster_fill), (19, &s.cluster_places)]),
             Dispatch {
                 groups: k.groups(clusters as u32, 1),
-                ..d("cluster_order", 1, &[(3, &self.place_node), (5, &self.node_free), (12, &s.cluster_index), (16, &s.node_start), (17, &s.block_start), (19, &s.cluster_places), (20, &self.node_local), (21, &s.block_dofs), (22, &s.row_block), (23, &s.row_local)])
+                ..d(
+                    "cluster_order",
+                    1,
+                    &[
+                        (3, &self.place_node),
+                        (5, &self.node_free),
+                        (12, &s.cluster_index),
+                        (16, &s.node_start),
+                        (17, &s.block_start),
+                        (19, &s.cluster_places),
+                        (20, &self.node_local),
+                        (21, &s.block_dofs),
+                        (22, &s.row_block),
+                        (23, &s.row_local),
+                    ],
+                )
             },
-            d("block_bands", rows, &[(5, &self.node_free), (6, a_row_ptr), (7, a_col_idx), (13, &self.node_cluster), (20, &self.node_local), (21, &s.block_dofs), (22, &s.row_block), (23, &s.row_local), (24, &s.block_band), (25, &self.summary)]),
+            d(
+                "block_bands",
+                rows,
+                &[
+                    (5, &self.node_free),
+                    (6, a_row_ptr),
+                    (7, a_col_idx),
+                    (13, &self.node_cluster),
+                    (20, &self.node_local),
+                    (21, &s.block_dofs),
+                    (22, &s.row_block),
+                    (23, &s.row_local),
+                    (24, &s.block_band),
+                    (25, &self.summary),
+                ],
+            ),
             // The Schur blocks join the device's blocks: only where it makes them.
             d("vertex_owners", self.n_vertices, &[(5, &self.node_free), (13, &self.node_cluster), (26, &self.vertex_bits), (28, b_row_ptr), (29, b_col_idx), (30, &self.vertex_block)]),
         ];

@@ -118,7 +118,11 @@ pub fn vertex_owners(inp: &TablesInputs, node_cluster: &[u32], vertex_bits: &[u3
     let nn = inp.n_nodes();
     let block = |k: u32| {
         let a = k as usize % nn;
-        if inp.node_free[a] & (1 << (k as usize / nn)) == 0 { NONE } else { node_cluster[a] }
+        if inp.node_free[a] & (1 << (k as usize / nn)) == 0 {
+            NONE
+        } else {
+            node_cluster[a]
+        }
     };
     let mut keys = Vec::new();
     (0..inp.n_vertices)

@@ -240,7 +240,15 @@ pub fn schur_patch(s_hat: &[f32], pairs: &[[u32; 2]], invert: bool, out: &mut [f
 /// over all groups in order) holding most of its B row's unknowns (ties: the first); blocks of
 /// more than `max_rows` vertices keep the diagonal ŝ, and so do those past `max_entries` in all.
 /// As BlockTables over pressure rows (inverses empty: the device writes them).
-pub fn pressure_blocks(b: &crate::cpu::Csr32, particle_vertices: &[u32], groups: &[super::twins::BlockTables], dof_group: &[u32], dof_row: &[u32], max_rows: usize, max_entries: usize) -> super::twins::BlockTables {
+pub fn pressure_blocks(
+    b: &crate::cpu::Csr32,
+    particle_vertices: &[u32],
+    groups: &[super::twins::BlockTables],
+    dof_group: &[u32],
+    dof_row: &[u32],
+    max_rows: usize,
+    max_entries: usize,
+) -> super::twins::BlockTables {
     let owners = vertex_blocks(b, particle_vertices, groups, dof_group, dof_row);
     pressure_blocks_of(particle_vertices, &owners, max_rows, max_entries)
 }
@@ -248,17 +256,25 @@ pub fn pressure_blocks(b: &crate::cpu::Csr32, particle_vertices: &[u32], groups:
 /// Each vertex's velocity block for its Schur block (pressure_blocks), NONE where its B row
 /// meets no block: blocks numbered over all groups in order.
 pub fn vertex_blocks(b: &crate::cpu::Csr32, vertices: &[u32], groups: &[super::twins::BlockTables], dof_group: &[u32], dof_row: &[u32]) -> Vec<u32> {
-    let first_block: Vec<u32> = groups.iter().scan(0u32, |n, t| {
-        let first = *n;
-        *n += t.block_band.len() as u32;
-        Some(first)
-    }).collect();
+    let first_block: Vec<u32> = groups
+        .iter()
+        .scan(0u32, |n, t| {
+            let first = *n;
+            *n += t.block_band.len() as u32;
+            Some(first)
+        })
+        .collect();
     let mut keys = Vec::new();
     vertices
         .iter()
         .map(|&i| {
             keys.clear();
-            keys.extend((b.row_ptr[i as usize] as usize..b.row_ptr[i as usize + 1] as usize).map(|e| b.col_idx[e] as usize).filter(|&k| (dof_group[k] as usize) < groups.len()).map(|k| first_block[dof_group[k] as usize] + groups[dof_group[k] as usize].row_block[dof_row[k] as usize]));
+            keys.extend(
+                (b.row_ptr[i as usize] as usize..b.row_ptr[i as usize + 1] as usize)
+                    .map(|e| b.col_idx[e] as usize)
+                    .filter(|&k| (dof_group[k] as usize) < groups.len())
+                    .map(|k| first_block[dof_group[k] as usize] + groups[dof_group[k] as usize].row_block[dof_row[k] as usize]),
+            );
             most_common(&mut keys).unwrap_or(NONE)
         })
         .collect()
@@ -305,10 +321,12 @@ pub fn pressure_blocks_of(vertices: &[u32], owners: &[u32], max_rows: usize, max
 pub fn most_common<K: Ord + Copy>(keys: &mut [K]) -> Option<K> {
     keys.sort_unstable();
     // Runs in ascending order: only a strictly longer run replaces the best.
-    keys.chunk_by(|a, b| a == b).fold(None, |best: Option<&[K]>, run| match best {
-        Some(b) if b.len() >= run.len() => Some(b),
-        _ => Some(run),
-    }).map(|run| run[0])
+    keys.chunk_by(|a, b| a == b)
+        .fold(None, |best: Option<&[K]>, run| match best {
+            Some(b) if b.len() >= run.len() => Some(b),
+            _ => Some(run),
+        })
+        .map(|run| run[0])
 }
 
 /// The pressure rows (i, j) of each dense entry of the pressure blocks `p` on or above its

@@ -287,7 +287,8 @@ fn lists(gpu: &Gpu, k: &Kernels, b: &ContactBuffers, cells: usize, method: Metho
     ]);
     build.extend(o.max(cap, &b.work, cslot::BOUND));
     build.extend([d("contact_setup", 1, &[(2, &b.owned_start), (9, &b.scalars)]), o.copy(cap, &b.lambda, &b.y)]);
-    let velocity = |lam: &wgpu::Buffer, out: &wgpu::Buffer| d("contact_velocity", n, &[(1, &b.shape), (3, &b.pairs), (4, &b.geometry), (7, &b.adj_start), (8, &b.adj), (10, &b.v_hat), (11, lam), (12, out)]);
+    let velocity =
+        |lam: &wgpu::Buffer, out: &wgpu::Buffer| d("contact_velocity", n, &[(1, &b.shape), (3, &b.pairs), (4, &b.geometry), (7, &b.adj_start), (8, &b.adj), (10, &b.v_hat), (11, lam), (12, out)]);
     let mut iterate = vec![
         velocity(&b.y, &b.vy),
         d("contact_dual", cap, &[(2, &b.owned_start), (3, &b.pairs), (4, &b.geometry), (9, &b.scalars), (13, &b.vy), (14, &b.lambda), (15, &b.lam_prev), (16, &b.y), (17, &b.work)]),

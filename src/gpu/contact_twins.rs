@@ -71,6 +71,7 @@ pub struct ConstraintInputs<'a> {
     pub wall_cells: &'a [u32],
     pub vmax: f32,
     /// The previous step's (start, pairs, λ), for the warm start.
+    #[allow(clippy::type_complexity)] // a one-off tuple, named where it is used
     pub prev: Option<(&'a [u32], &'a [[u32; 2]], &'a [f32])>,
 }
 

@@ -133,7 +133,11 @@ impl Gpu {
         };
         let summary = summarize(adapter);
         if !adapter.get_downlevel_capabilities().flags.contains(wgpu::DownlevelFlags::INDIRECT_EXECUTION) {
-            bail!("`{}` ({}) cannot dispatch from counts the device wrote (INDIRECT_EXECUTION), which the device PCG's stop needs; use another adapter (WGPU_BACKEND=vulkan) or --backend cpu", summary.name, summary.backend);
+            bail!(
+                "`{}` ({}) cannot dispatch from counts the device wrote (INDIRECT_EXECUTION), which the device PCG's stop needs; use another adapter (WGPU_BACKEND=vulkan) or --backend cpu",
+                summary.name,
+                summary.backend
+            );
         }
         let limits = adapter.limits();
         let desc = wgpu::DeviceDescriptor {
@@ -153,7 +157,17 @@ impl Gpu {
         device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| f.lock().unwrap().push(e.to_string())));
         let f = failures.clone();
         device.set_device_lost_callback(move |reason, msg| f.lock().unwrap().push(format!("device lost ({reason:?}): {msg}")));
-        Ok(Gpu { device, queue, adapter: summary, limits, failures, peak_buffer_bytes: Default::default(), read_backs: Default::default(), made_buffer_bytes: Default::default(), step_pool: Default::default() })
+        Ok(Gpu {
+            device,
+            queue,
+            adapter: summary,
+            limits,
+            failures,
+            peak_buffer_bytes: Default::default(),
+            read_backs: Default::default(),
+            made_buffer_bytes: Default::default(),
+            step_pool: Default::default(),
+        })
     }
 
     /// Whether the device runs f64 in WGSL (SHADER_F64, requested whenever the adapter has it).
@@ -163,7 +177,9 @@ impl Gpu {
 
     /// Waits for submitted work, at most DEVICE_TIMEOUT, and surfaces device errors.
     pub fn wait(&self) -> Result<()> {
-        self.device.poll(wgpu::PollType::Wait { submission_index: None, timeout: Some(DEVICE_TIMEOUT) }).map_err(|e| anyhow!("GPU `{}`: waiting for the device failed after at most {} s ({e}); try a smaller mesh or --backend cpu", self.adapter.name, DEVICE_TIMEOUT.as_secs()))?;
+        self.device
+            .poll(wgpu::PollType::Wait { submission_index: None, timeout: Some(DEVICE_TIMEOUT) })
+            .map_err(|e| anyhow!("GPU `{}`: waiting for the device failed after at most {} s ({e}); try a smaller mesh or --backend cpu", self.adapter.name, DEVICE_TIMEOUT.as_secs()))?;
         self.check()
     }
 

@@ -15,7 +15,16 @@ fn element_term(c: &ConvectionTables, w: &[f32], t: usize, local: usize) -> [f32
     for (l, weight) in RULE7 {
         let l = l.map(|v| v as f32);
         let values = [l[0] * (2.0 * l[0] - 1.0), l[1] * (2.0 * l[1] - 1.0), l[2] * (2.0 * l[2] - 1.0), 4.0 * l[0] * l[1], 4.0 * l[1] * l[2], 4.0 * l[2] * l[0]];
-        let d = |k: usize| [(4.0 * l[0] - 1.0) * grad[0][k], (4.0 * l[1] - 1.0) * grad[1][k], (4.0 * l[2] - 1.0) * grad[2][k], 4.0 * (l[1] * grad[0][k] + l[0] * grad[1][k]), 4.0 * (l[2] * grad[1][k] + l[1] * grad[2][k]), 4.0 * (l[0] * grad[2][k] + l[2] * grad[0][k])];
+        let d = |k: usize| {
+            [
+                (4.0 * l[0] - 1.0) * grad[0][k],
+                (4.0 * l[1] - 1.0) * grad[1][k],
+                (4.0 * l[2] - 1.0) * grad[2][k],
+                4.0 * (l[1] * grad[0][k] + l[0] * grad[1][k]),
+                4.0 * (l[2] * grad[1][k] + l[1] * grad[2][k]),
+                4.0 * (l[0] * grad[2][k] + l[2] * grad[0][k]),
+            ]
+        };
         let (dx, dy) = (d(0), d(1));
         let mut at = [0.0f32; 2];
         let (mut grad_x, mut grad_y) = ([0.0f32; 2], [0.0f32; 2]);

@@ -192,7 +192,19 @@ impl DeviceCover {
             physics_values: setup.physics.clone(),
             dispatches: Vec::new(),
         };
-        let classify = [(0, &uniform), (1, &corners), (4, particles.shape), (5, &bodies), (6, particles.cell_start), (7, particles.sorted), (9, &c.physics), (10, &c.element_parts), (11, &c.element_inside), (12, &c.element_covered), (22, &c.overflow)];
+        let classify = [
+            (0, &uniform),
+            (1, &corners),
+            (4, particles.shape),
+            (5, &bodies),
+            (6, particles.cell_start),
+            (7, particles.sorted),
+            (9, &c.physics),
+            (10, &c.element_parts),
+            (11, &c.element_inside),
+            (12, &c.element_covered),
+            (22, &c.overflow),
+        ];
         let slots = [(0, &uniform), (12, &c.element_covered), (13, &c.slot_offset), (14, &c.part_offset), (15, &c.slot_of), (16, &c.slot_elements), (17, &c.part_start), (22, &c.overflow)];
         let moments = [
             (0, &uniform),
@@ -223,12 +235,29 @@ impl DeviceCover {
             all.extend_from_slice(binds);
             Dispatch { entry, bind: k.bind(gpu, entry, &all), groups: k.groups(items, 64) }
         };
-        let mut grouping = vec![rigid("rigid_clear", np, &[(24, &c.rigid_count), (25, &c.rigid_fill)]), rigid("rigid_count_parts", cap32, &[(14, &c.part_offset), (19, &c.part_body), (24, &c.rigid_count)])];
+        let mut grouping =
+            vec![rigid("rigid_clear", np, &[(24, &c.rigid_count), (25, &c.rigid_fill)]), rigid("rigid_count_parts", cap32, &[(14, &c.part_offset), (19, &c.part_body), (24, &c.rigid_count)])];
         grouping.extend(scan(gpu, k, np as usize, &c.rigid_count, &c.rigid_start)?);
         grouping.extend([
             rigid("rigid_fill_parts", cap32, &[(14, &c.part_offset), (19, &c.part_body), (25, &c.rigid_fill), (26, &c.rigid_start), (27, &c.rigid_list)]),
             rigid("rigid_sort", np, &[(26, &c.rigid_start), (27, &c.rigid_list)]),
-            rigid("rigid_gather", cap32, &[(1, &corners), (4, particles.shape), (9, &c.physics), (14, &c.part_offset), (18, &c.parts), (19, &c.part_body), (23, &c.part_element), (27, &c.rigid_list), (28, &c.rigid_elem), (29, &c.rigid_moments), (30, &c.rigid_corners)]),
+            rigid(
+                "rigid_gather",
+                cap32,
+                &[
+                    (1, &corners),
+                    (4, particles.shape),
+                    (9, &c.physics),
+                    (14, &c.part_offset),
+                    (18, &c.parts),
+                    (19, &c.part_body),
+                    (23, &c.part_element),
+                    (27, &c.rigid_list),
+                    (28, &c.rigid_elem),
+                    (29, &c.rigid_moments),
+                    (30, &c.rigid_corners),
+                ],
+            ),
         ]);
         let mut dispatches = vec![Dispatch { entry: "cover_classify", bind: k.bind(gpu, "cover_classify", &classify), groups: k.groups(nt, 64) }];
         dispatches.extend(scan(gpu, k, nt as usize, &c.element_covered, &c.slot_offset)?);

@@ -28,6 +28,7 @@ use super::bodies::{DeviceBodies, RigidParts};
 use super::cluster_tables::DeviceClusterTables;
 use super::contact::DeviceProjection;
 use super::cover::DeviceCover;
+use super::history::HistoryMesh;
 use super::kernels::Dispatch;
 use super::laplacian::DeviceLaplacian;
 use super::locate::{MeshBuffers, MeshTables};
@@ -35,7 +36,6 @@ use super::multigrid::DeviceHierarchy;
 use super::ops::run;
 use super::pcg::{DeviceCsr, Pcg};
 use super::penalized::PenalizedMesh;
-use super::history::HistoryMesh;
 use super::refine::Refinement;
 use super::{Gpu, Kernels};
 use crate::backend::{SolveInfo, Stages};
@@ -158,7 +158,35 @@ pub struct GpuSolverSettings {
 
 impl Default for GpuSolverSettings {
     fn default() -> Self {
-        GpuSolverSettings { inner_tol: 1e-3, outer_tol: 1e-2, laplacian_multigrid: true, device_laplacian: true, laplacian_sweeps: 2, laplacian_tol: 1e-2, inner_max_iter: 20_000, outer_max_iter: 400, check_every: 10, block_jacobi: true, schur_blocks: true, device_blocks: true, band_factors: false, device_assembly: true, device_cover: true, refine_tol: 1e-9, max_refinements: 12, device_refinement: true, system_binding_values: None, steady_floor: 1e-7, steady_cfl: 4.0, steady_max_iter: 400, steady_outer_tol: 1e-1, steady_inner_tol: 1e-2, table_drift: 0.0, device_clusters: true, device_block_rows: crate::cpu::MAX_BLOCK }
+        GpuSolverSettings {
+            inner_tol: 1e-3,
+            outer_tol: 1e-2,
+            laplacian_multigrid: true,
+            device_laplacian: true,
+            laplacian_sweeps: 2,
+            laplacian_tol: 1e-2,
+            inner_max_iter: 20_000,
+            outer_max_iter: 400,
+            check_every: 10,
+            block_jacobi: true,
+            schur_blocks: true,
+            device_blocks: true,
+            band_factors: false,
+            device_assembly: true,
+            device_cover: true,
+            refine_tol: 1e-9,
+            max_refinements: 12,
+            device_refinement: true,
+            system_binding_values: None,
+            steady_floor: 1e-7,
+            steady_cfl: 4.0,
+            steady_max_iter: 400,
+            steady_outer_tol: 1e-1,
+            steady_inner_tol: 1e-2,
+            table_drift: 0.0,
+            device_clusters: true,
+            device_block_rows: crate::cpu::MAX_BLOCK,
+        }
     }
 }
 
@@ -301,7 +329,8 @@ const HOST_MIRROR: Footprint = Footprint { bytes_per_unknown: 800, what: "the GP
 
 /// On a software adapter the device's buffers are host memory too: 2.2 kB per unknown on
 /// lavapipe (0.268 GB at 123k unknowns, 1.078 GB at 487k) beside the mirror's 0.8 kB.
-const SOFTWARE_ADAPTER: Footprint = Footprint { bytes_per_unknown: 3_000, what: "the GPU step on a software adapter (its buffers are host memory) with its host mirror", instead: "use a hardware GPU, or a coarser mesh" };
+const SOFTWARE_ADAPTER: Footprint =
+    Footprint { bytes_per_unknown: 3_000, what: "the GPU step on a software adapter (its buffers are host memory) with its host mirror", instead: "use a hardware GPU, or a coarser mesh" };
 
 /// Whether the GPU step can run this problem, and why not.
 pub fn supports(problem: &Problem) -> Result<()> {
@@ -496,7 +525,10 @@ impl GpuFluid {
         };
         let assembly = match self.last_penalized_elements {
             0 => String::new(),
-            n => format!("; the particles' share of A and K and the history load assembled on the device ({n} covered elements last step, covered on the {})", if self.last_cover_on_device { "device" } else { "host" }),
+            n => format!(
+                "; the particles' share of A and K and the history load assembled on the device ({n} covered elements last step, covered on the {})",
+                if self.last_cover_on_device { "device" } else { "host" }
+            ),
         };
         let blocks = match self.schur_block_shape() {
             (0, _, _) => String::new(),
@@ -562,7 +594,13 @@ impl GpuFluid {
             (Some(h), cycles) if cycles > 0 => {
                 let sweeps = h.sweeps;
                 let h = &h.hierarchy;
-                format!("one smoothed-aggregation V-cycle ({} levels, {} to {} rows, operator complexity {:.2}, {sweeps} l1-Jacobi sweeps a side; {cycles} cycles last step)", h.depth(), h.rows(0), h.rows(h.depth() - 1), h.operator_complexity())
+                format!(
+                    "one smoothed-aggregation V-cycle ({} levels, {} to {} rows, operator complexity {:.2}, {sweeps} l1-Jacobi sweeps a side; {cycles} cycles last step)",
+                    h.depth(),
+                    h.rows(0),
+                    h.rows(h.depth() - 1),
+                    h.operator_complexity()
+                )
             }
             _ => {
                 let why = self.laplacian_uncoarsened.as_ref().map_or(String::new(), |u| format!("; {}", u.1));
@@ -571,7 +609,6 @@ impl GpuFluid {
         };
         format!("{solver}{made}")
     }
-
 }
 
 impl Stages for GpuFluid {

@@ -64,7 +64,20 @@ impl DeviceHistory {
     pub fn new(gpu: &Gpu, k: &Kernels, hm: &HistoryMesh, pm: &PenalizedMesh, slots: &PenalizedSlots, tri_nodes: &wgpu::Buffer, scales: HistoryScales, rhs_v: &wgpu::Buffer) -> Result<DeviceHistory> {
         let n_points = 7 * hm.elements;
         let rows = 2 * pm.n_nodes;
-        let params = gpu.uniform("history", &HistoryParams { elements: hm.elements as u32, rows: rows as u32, nodes: pm.n_nodes as u32, pad: 0, rho: scales.rho, inv_dt: 1.0 / scales.dt, excess_scale: 1.0 / scales.mass_factor, pad2: 0.0, gravity: scales.gravity });
+        let params = gpu.uniform(
+            "history",
+            &HistoryParams {
+                elements: hm.elements as u32,
+                rows: rows as u32,
+                nodes: pm.n_nodes as u32,
+                pad: 0,
+                rho: scales.rho,
+                inv_dt: 1.0 / scales.dt,
+                excess_scale: 1.0 / scales.mass_factor,
+                pad2: 0.0,
+                gravity: scales.gravity,
+            },
+        );
         let points = gpu.zeros("trace points", 8 * n_points as u64)?;
         let history = gpu.zeros("history", 8 * n_points as u64)?;
         let common = [(0, &params), (1, &hm.rule), (4, &slots.slot_of), (5, &slots.density)];

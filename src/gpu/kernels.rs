@@ -24,15 +24,40 @@ pub const SHADERS: [(&str, &str, &[&str]); 18] = [
     ("dof_tables", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/dof_tables.wgsl")), &["dof_clear", "dof_scatter", "group_rows"]),
     ("column_tables", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/column_tables.wgsl")), &["column_count", "column_totals", "column_fill"]),
     ("multigrid", include_str!("../../shaders/multigrid.wgsl"), &["jacobi_sweep", "l1_inverse", "galerkin_product", "coarse_invert", "dense_matvec"]),
-    ("schur", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/schur.wgsl")), &["schur_jacobi", "schur_blocks", "schur_patch", "schur_pair_jacobi", "schur_pair_blocks", "schur_pair_mirror", "schur_pair_invert", "schur_pair_symmetrize", "column_norms", "column_pairs"]),
+    (
+        "schur",
+        concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/schur.wgsl")),
+        &["schur_jacobi", "schur_blocks", "schur_patch", "schur_pair_jacobi", "schur_pair_blocks", "schur_pair_mirror", "schur_pair_invert", "schur_pair_symmetrize", "column_norms", "column_pairs"],
+    ),
     ("backflow", include_str!("../../shaders/backflow.wgsl"), &["outlet_backflow", "backflow_rebase"]),
     ("convection", include_str!("../../shaders/convection.wgsl"), &["convection_load"]),
-    ("bodies", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/moments_common.wgsl"), include_str!("../../shaders/bodies.wgsl")), &["rigid_extract", "correct_velocity", "move_bodies", "reinject_bodies", "table_drift"]),
-    ("broad_phase", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/contact_common.wgsl"), include_str!("../../shaders/broad_phase.wgsl")), &["grid_clear", "grid_count", "grid_fill", "grid_sort", "constraints_count", "constraints_fill"]),
+    (
+        "bodies",
+        concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/moments_common.wgsl"), include_str!("../../shaders/bodies.wgsl")),
+        &["rigid_extract", "correct_velocity", "move_bodies", "reinject_bodies", "table_drift"],
+    ),
+    (
+        "broad_phase",
+        concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/contact_common.wgsl"), include_str!("../../shaders/broad_phase.wgsl")),
+        &["grid_clear", "grid_count", "grid_fill", "grid_sort", "constraints_count", "constraints_fill"],
+    ),
     (
         "contact",
         concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/contact_common.wgsl"), include_str!("../../shaders/contact.wgsl")),
-        &["adjacency_clear", "adjacency_count", "adjacency_fill", "adjacency_sort", "particle_speed", "contact_bound", "contact_setup", "contact_velocity", "contact_dual", "nesterov_momentum", "contact_extrapolate", "contact_residual"],
+        &[
+            "adjacency_clear",
+            "adjacency_count",
+            "adjacency_fill",
+            "adjacency_sort",
+            "particle_speed",
+            "contact_bound",
+            "contact_setup",
+            "contact_velocity",
+            "contact_dual",
+            "nesterov_momentum",
+            "contact_extrapolate",
+            "contact_residual",
+        ],
     ),
 ];
 
@@ -41,11 +66,35 @@ pub const SHADERS: [(&str, &str, &[&str]); 18] = [
 /// compiled only on a device with SHADER_F64.
 pub const F64_SHADERS: [(&str, &str, &[&str]); 6] = [
     ("refine", include_str!("../../shaders/refine.wgsl"), &["refine_widen", "refine_residual", "refine_update", "refine_narrow", "refine_patch", "refine_rebase"]),
-    ("penalized", concat!(include_str!("../../shaders/p2_common.wgsl"), include_str!("../../shaders/moments_common.wgsl"), include_str!("../../shaders/penalized.wgsl")), &["penalized_local", "penalized_gather"]),
-    ("cover", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/cover.wgsl")), &["cover_classify", "cover_slots", "cover_moments", "rigid_clear", "rigid_count_parts", "rigid_fill_parts", "rigid_sort", "rigid_gather"]),
+    (
+        "penalized",
+        concat!(include_str!("../../shaders/p2_common.wgsl"), include_str!("../../shaders/moments_common.wgsl"), include_str!("../../shaders/penalized.wgsl")),
+        &["penalized_local", "penalized_gather"],
+    ),
+    (
+        "cover",
+        concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/cover.wgsl")),
+        &["cover_classify", "cover_slots", "cover_moments", "rigid_clear", "rigid_count_parts", "rigid_fill_parts", "rigid_sort", "rigid_gather"],
+    ),
     ("laplacian", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/laplacian.wgsl")), &["laplacian_inverse_mass", "laplacian_rows"]),
     ("history", concat!(include_str!("../../shaders/p2_common.wgsl"), include_str!("../../shaders/history.wgsl")), &["history_points", "history_load"]),
-    ("cluster", concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/cluster.wgsl")), &["cluster_gather", "cluster_factor", "cluster_forward", "cluster_back", "cluster_mirror", "cluster_fallback", "cluster_band", "column_scatter", "column_solve", "cluster_advance", "cluster_reset"]),
+    (
+        "cluster",
+        concat!(include_str!("../../shaders/grid_common.wgsl"), include_str!("../../shaders/cluster.wgsl")),
+        &[
+            "cluster_gather",
+            "cluster_factor",
+            "cluster_forward",
+            "cluster_back",
+            "cluster_mirror",
+            "cluster_fallback",
+            "cluster_band",
+            "column_scatter",
+            "column_solve",
+            "cluster_advance",
+            "cluster_reset",
+        ],
+    ),
 ];
 
 pub struct Kernels {

@@ -65,8 +65,32 @@ impl DeviceLaplacian {
         let params = LaplacianParams { unknowns: unknowns as u32, nodes: mesh.n_nodes as u32, rows: t.laplacian.n as u32, pinned: self.pinned, covered: covered.is_some() as u32, pad: [0; 3] };
         let uniform = gpu.uniform("laplacian", &params);
         let (part_start, parts) = covered.map_or((&self.empty, &self.empty), |(s, p)| (s, p));
-        let mass = [(0, &uniform), (1, &mesh.dirichlet), (2, &mesh.node_ptr), (3, &mesh.node_elements), (4, tri_nodes), (5, &slots.slot_of), (6, part_start), (7, parts), (8, &self.particle_free_mass), (9, &self.inverse_mass)];
-        let rows = [(0, &uniform), (1, &mesh.dirichlet), (9, &self.inverse_mass), (10, &t.b.row_ptr), (11, &t.b.col_idx), (12, &t.b.values), (13, &t.bt.row_ptr), (14, &t.bt.col_idx), (15, &t.bt.values), (16, &t.laplacian.row_ptr), (17, &t.laplacian.col_idx), (18, &t.laplacian.values)];
+        let mass = [
+            (0, &uniform),
+            (1, &mesh.dirichlet),
+            (2, &mesh.node_ptr),
+            (3, &mesh.node_elements),
+            (4, tri_nodes),
+            (5, &slots.slot_of),
+            (6, part_start),
+            (7, parts),
+            (8, &self.particle_free_mass),
+            (9, &self.inverse_mass),
+        ];
+        let rows = [
+            (0, &uniform),
+            (1, &mesh.dirichlet),
+            (9, &self.inverse_mass),
+            (10, &t.b.row_ptr),
+            (11, &t.b.col_idx),
+            (12, &t.b.values),
+            (13, &t.bt.row_ptr),
+            (14, &t.bt.col_idx),
+            (15, &t.bt.values),
+            (16, &t.laplacian.row_ptr),
+            (17, &t.laplacian.col_idx),
+            (18, &t.laplacian.values),
+        ];
         vec![
             Dispatch { entry: "laplacian_inverse_mass", bind: k.bind(gpu, "laplacian_inverse_mass", &mass), groups: k.groups(unknowns as u32, 64) },
             Dispatch { entry: "laplacian_rows", bind: k.bind(gpu, "laplacian_rows", &rows), groups: k.groups(t.laplacian.n as u32, 64) },

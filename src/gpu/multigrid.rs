@@ -51,8 +51,18 @@ impl DeviceHierarchy {
                 Ok(DeviceTransfer {
                     prolong: DeviceCsr::upload(gpu, &t.prolong.row_ptr, &t.prolong.col_idx, &t.prolong.values)?,
                     restrict: DeviceCsr::upload(gpu, &t.restrict.row_ptr, &t.restrict.col_idx, &t.restrict.values)?,
-                    left: DeviceCsr { n: t.fine_rows(), row_ptr: gpu.upload("A P row_ptr", &t.left_row_ptr)?, col_idx: gpu.upload("A P col_idx", &t.left_col_idx)?, values: gpu.zeros("A P values", 4 * t.left_col_idx.len().max(1) as u64)? },
-                    coarse: DeviceCsr { n: t.coarse_rows(), row_ptr: gpu.upload("coarse row_ptr", &t.coarse_row_ptr)?, col_idx: gpu.upload("coarse col_idx", &t.coarse_col_idx)?, values: gpu.zeros("coarse values", 4 * nnz.max(1) as u64)? },
+                    left: DeviceCsr {
+                        n: t.fine_rows(),
+                        row_ptr: gpu.upload("A P row_ptr", &t.left_row_ptr)?,
+                        col_idx: gpu.upload("A P col_idx", &t.left_col_idx)?,
+                        values: gpu.zeros("A P values", 4 * t.left_col_idx.len().max(1) as u64)?,
+                    },
+                    coarse: DeviceCsr {
+                        n: t.coarse_rows(),
+                        row_ptr: gpu.upload("coarse row_ptr", &t.coarse_row_ptr)?,
+                        col_idx: gpu.upload("coarse col_idx", &t.coarse_col_idx)?,
+                        values: gpu.zeros("coarse values", 4 * nnz.max(1) as u64)?,
+                    },
                 })
             })
             .collect::<Result<Vec<_>>>()?;
@@ -186,7 +196,18 @@ impl DeviceHierarchy {
 fn galerkin(gpu: &Gpu, k: &Kernels, a: &DeviceCsr, t: &DeviceTransfer) -> [Dispatch; 2] {
     let product = |name: &str, left: &DeviceCsr, right: &DeviceCsr, out: &DeviceCsr| {
         let dims = gpu.uniform(name, &Dims { n: left.n as u32, pad: [0; 3] });
-        let binds = [(0, &dims), (1, &left.row_ptr), (2, &left.col_idx), (3, &left.values), (5, &out.values), (13, &right.row_ptr), (14, &right.col_idx), (15, &right.values), (16, &out.row_ptr), (17, &out.col_idx)];
+        let binds = [
+            (0, &dims),
+            (1, &left.row_ptr),
+            (2, &left.col_idx),
+            (3, &left.values),
+            (5, &out.values),
+            (13, &right.row_ptr),
+            (14, &right.col_idx),
+            (15, &right.values),
+            (16, &out.row_ptr),
+            (17, &out.col_idx),
+        ];
         Dispatch { entry: "galerkin_product", bind: k.bind(gpu, "galerkin_product", &binds), groups: k.groups(left.n as u32, 256) }
     };
     [product("galerkin A P", a, &t.prolong, &t.left), product("galerkin R (A P)", &t.restrict, &t.left, &t.coarse)]

@@ -17,7 +17,11 @@ pub fn l1_inverse(row_ptr: &[u32], values: &[f32]) -> Vec<f32> {
         .windows(2)
         .map(|w| {
             let s = (w[0]..w[1]).fold(0.0f32, |s, k| s + values[k as usize].abs());
-            if s > 0.0 { 1.0 / s } else { 0.0 }
+            if s > 0.0 {
+                1.0 / s
+            } else {
+                0.0
+            }
         })
         .collect()
 }

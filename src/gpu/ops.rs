@@ -24,9 +24,14 @@ impl Ops<'_> {
     /// y = b − A x
     pub fn residual(&self, a: &DeviceCsr, x: &wgpu::Buffer, b: &wgpu::Buffer, y: &wgpu::Buffer) -> Dispatch {
         let dims = self.gpu.uniform("dims", &Dims { n: a.n as u32, pad: [0; 3] });
-        Dispatch { entry: "residual", bind: self.k.bind(self.gpu, "residual", &[(0, &dims), (1, &a.row_ptr), (2, &a.col_idx), (3, &a.values), (4, x), (5, y), (6, b)]), groups: self.k.groups(a.n as u32, 256) }
+        Dispatch {
+            entry: "residual",
+            bind: self.k.bind(self.gpu, "residual", &[(0, &dims), (1, &a.row_ptr), (2, &a.col_idx), (3, &a.values), (4, x), (5, y), (6, b)]),
+            groups: self.k.groups(a.n as u32, 256),
+        }
     }
 
+    #[allow(clippy::too_many_arguments)] // one argument per binding or setting, as the kernels take them
     fn blas(&self, entry: &'static str, n: usize, slot: usize, sign: f32, x: &wgpu::Buffer, y: &wgpu::Buffer, d: Option<&wgpu::Buffer>) -> Dispatch {
         let u = self.gpu.uniform(entry, &Op { n: n as u32, slot: slot as u32, sign, pad: 0 });
         let mut binds = vec![(0, &u), (2, x), (3, y)];
@@ -124,7 +129,11 @@ struct ScanDims {
 pub fn scan(gpu: &Gpu, k: &Kernels, n: usize, counts: &wgpu::Buffer, offsets: &wgpu::Buffer) -> Result<Vec<Dispatch>> {
     let tiles = n.div_ceil(SCAN_TILE);
     let dims = |n: usize| gpu.uniform("scan", &ScanDims { n: n as u32, tiles: tiles as u32, pad: [0; 2] });
-    let whole = |dims: &wgpu::Buffer, counts: &wgpu::Buffer, offsets: &wgpu::Buffer| Dispatch { entry: "exclusive_scan", bind: k.bind(gpu, "exclusive_scan", &[(0, dims), (1, counts), (2, offsets)]), groups: (1, 1) };
+    let whole = |dims: &wgpu::Buffer, counts: &wgpu::Buffer, offsets: &wgpu::Buffer| Dispatch {
+        entry: "exclusive_scan",
+        bind: k.bind(gpu, "exclusive_scan", &[(0, dims), (1, counts), (2, offsets)]),
+        groups: (1, 1),
+    };
     let all = dims(n);
     if tiles <= 1 {
         return Ok(vec![whole(&all, counts, offsets)]);

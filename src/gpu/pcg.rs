@@ -294,6 +294,7 @@ impl Pcg {
     }
 
     /// Solves A x = b from x0, reading the gate back every `check_every` iterations.
+    #[allow(clippy::too_many_arguments)] // one argument per binding or setting, as the kernels take them
     pub fn solve(&self, gpu: &Gpu, k: &Kernels, b: &[f32], x0: &[f32], tol: f64, max_iter: usize, check_every: usize) -> Result<(Vec<f32>, PcgReport)> {
         gpu.queue.write_buffer(&self.b, 0, bytemuck::cast_slice(b));
         gpu.queue.write_buffer(&self.x, 0, bytemuck::cast_slice(x0));

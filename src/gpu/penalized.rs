@@ -43,7 +43,13 @@ impl PenalizedMesh {
     pub fn new(gpu: &Gpu, tri_nodes: &[u32], n_nodes: usize, dirichlet: &[bool], inflow: &[f64]) -> Result<PenalizedMesh> {
         let (ptr, elements) = node_elements(tri_nodes, n_nodes);
         let flags: Vec<u32> = dirichlet.iter().map(|&d| d as u32).collect();
-        Ok(PenalizedMesh { n_nodes, node_ptr: gpu.upload("node_ptr", &ptr)?, node_elements: gpu.upload("node elements", &elements)?, dirichlet: gpu.upload("dirichlet rows", &flags)?, inflow: gpu.upload("inflow values", inflow)? })
+        Ok(PenalizedMesh {
+            n_nodes,
+            node_ptr: gpu.upload("node_ptr", &ptr)?,
+            node_elements: gpu.upload("node elements", &elements)?,
+            dirichlet: gpu.upload("dirichlet rows", &flags)?,
+            inflow: gpu.upload("inflow values", inflow)?,
+        })
     }
 }
 

@@ -8,9 +8,9 @@
 //! the host with the kernels' twins: each refinement step then uploads the residual and reads
 //! the correction back (between f32 solves, never inside one).
 
+use super::buffers::SplitValues;
 use super::kernels::{Dispatch, Kernels};
 use super::ops::run;
-use super::buffers::SplitValues;
 use super::refine_twins::{refine_narrow, refine_patch, refine_residual, refine_update, refine_widen};
 use super::Gpu;
 use anyhow::Result;
@@ -125,7 +125,8 @@ impl Refinement {
             Dispatch { entry, bind: k.bind(gpu, entry, &binds), groups }
         };
         let widen = bind("refine_widen", &[(5, b.u), (6, b.p)]);
-        let residual = bind("refine_residual", &[(1, &system.row_ptr), (2, &system.col_idx), (3, &system.values.lo), (14, &system.values.hi), (5, b.rhs_v), (6, b.rhs_p), (7, b.corr_v), (8, b.corr_p)]);
+        let residual =
+            bind("refine_residual", &[(1, &system.row_ptr), (2, &system.col_idx), (3, &system.values.lo), (14, &system.values.hi), (5, b.rhs_v), (6, b.rhs_p), (7, b.corr_v), (8, b.corr_p)]);
         let update = bind("refine_update", &[(5, b.du), (6, b.dp)]);
         let narrow = bind("refine_narrow", &[(7, b.u), (8, b.p)]);
         let place = Place::Device { params, system, widen, residual, update, narrow, patch: None };

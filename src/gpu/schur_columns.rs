@@ -91,7 +91,15 @@ impl DeviceColumns {
     /// group's columns, one read-back gives their totals, a second submission writes them.
     /// W is sized for the group with the most entries. Returns the columns and W's entries
     /// summed over the groups.
-    pub fn make(gpu: &Gpu, k: &Kernels, (b_row_ptr, b_col_idx, np): (&wgpu::Buffer, &wgpu::Buffer, usize), rows: &[u32], blocks: &[DeviceBlocks], swept: &[bool], (dof_group, dof_row): (&wgpu::Buffer, &wgpu::Buffer)) -> Result<(Vec<Option<DeviceColumns>>, usize)> {
+    pub fn make(
+        gpu: &Gpu,
+        k: &Kernels,
+        (b_row_ptr, b_col_idx, np): (&wgpu::Buffer, &wgpu::Buffer, usize),
+        rows: &[u32],
+        blocks: &[DeviceBlocks],
+        swept: &[bool],
+        (dof_group, dof_row): (&wgpu::Buffer, &wgpu::Buffer),
+    ) -> Result<(Vec<Option<DeviceColumns>>, usize)> {
         if !swept.iter().any(|&s| s) {
             return Ok((blocks.iter().map(|_| None).collect(), 0));
         }

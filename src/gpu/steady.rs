@@ -118,9 +118,8 @@ impl GpuFluid {
         let mut assemble = d.assemble.clone();
         assemble.extend([load, o.axpy(nv, ONE, -1.0, &convection, &d.rhs_v), o.copy(nv, &self.u, &x_k.v), o.copy(np, &self.p, &x_k.p)]);
         // g_k = x̃ − x_k, where the correction left x̃ in (u, p).
-        let difference = |a: (&wgpu::Buffer, &wgpu::Buffer), b: &Pair, out: &Pair| {
-            vec![o.copy(nv, a.0, &out.v), o.axpy(nv, ONE, -1.0, &b.v, &out.v), o.copy(np, a.1, &out.p), o.axpy(np, ONE, -1.0, &b.p, &out.p)]
-        };
+        let difference =
+            |a: (&wgpu::Buffer, &wgpu::Buffer), b: &Pair, out: &Pair| vec![o.copy(nv, a.0, &out.v), o.axpy(nv, ONE, -1.0, &b.v, &out.v), o.copy(np, a.1, &out.p), o.axpy(np, ONE, -1.0, &b.p, &out.p)];
         let correction_of = difference((&self.u, &self.p), &x_k, &g);
         let keep = vec![o.copy(nv, &g.v, &g_prev.v), o.copy(np, &g.p, &g_prev.p), o.copy(nv, &self.u, &xt_prev.v), o.copy(np, &self.p, &xt_prev.p)];
         let mut report = SteadyReport::default();
@@ -139,7 +138,10 @@ impl GpuFluid {
             let norm_r = scale as f64 * self.check_sum(&d.correction_norm, [0, 1])?.sqrt();
             let rel = if norm_b > 0.0 { norm_r / norm_b } else { norm_r };
             if !rel.is_finite() || rel > 1e8 {
-                return Err(crate::backend::NumericalFailure(format!("steady solve on the GPU, Picard–Anderson iteration {it}, field velocity/pressure: the nonlinear residual is {rel:.3e} (diverged)")).into());
+                return Err(crate::backend::NumericalFailure(format!(
+                    "steady solve on the GPU, Picard–Anderson iteration {it}, field velocity/pressure: the nonlinear residual is {rel:.3e} (diverged)"
+                ))
+                .into());
             }
             report.residuals.push(rel);
             if !progress(it, rel) {
@@ -210,7 +212,8 @@ impl GpuFluid {
             run(gpu, k, &[&mix]);
         }
         let last = report.residuals.last().copied().unwrap_or(f64::NAN);
-        Err(crate::backend::NumericalFailure(format!("steady solve on the GPU: Picard–Anderson did not reach a relative nonlinear residual of {tol:.1e} in {max_iter} iterations (last {last:.3e})")).into())
+        Err(crate::backend::NumericalFailure(format!("steady solve on the GPU: Picard–Anderson did not reach a relative nonlinear residual of {tol:.1e} in {max_iter} iterations (last {last:.3e})"))
+            .into())
     }
 }
 

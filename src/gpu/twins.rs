@@ -158,7 +158,11 @@ pub fn cg_check(s: &mut [f32], every: u32, args: &mut [u32]) {
     let best = if improved { rel2 } else { s[slot::BEST_RR] };
     let converged = rel2 <= s[slot::TOL_RR];
     let iterations = s[slot::ITERATIONS] + every as f32;
-    let stop = converged || !rel2.is_finite() || (rec2 < FLOOR_GAP2 * rel2 && iterations >= FLOOR_AFTER) || (since >= STALL_ITERATIONS && best < 1e-4 && rec2 < STALL_GAP2 * rel2) || since >= GIVE_UP_ITERATIONS;
+    let stop = converged
+        || !rel2.is_finite()
+        || (rec2 < FLOOR_GAP2 * rel2 && iterations >= FLOOR_AFTER)
+        || (since >= STALL_ITERATIONS && best < 1e-4 && rec2 < STALL_GAP2 * rel2)
+        || since >= GIVE_UP_ITERATIONS;
     s[slot::ITERATIONS] = iterations;
     s[slot::BEST_RR] = best;
     s[slot::SINCE_BEST] = since;

@@ -29,10 +29,7 @@ impl<'a> Tokens<'a> {
     }
     fn numbers<T: std::str::FromStr>(&mut self) -> Result<(usize, Vec<T>)> {
         let (n, l) = self.line()?;
-        let v = l
-            .split_whitespace()
-            .map(|w| w.parse::<T>().map_err(|_| anyhow!("line {n}: `{w}` is not a number")))
-            .collect::<Result<Vec<T>>>()?;
+        let v = l.split_whitespace().map(|w| w.parse::<T>().map_err(|_| anyhow!("line {n}: `{w}` is not a number"))).collect::<Result<Vec<T>>>()?;
         Ok((n, v))
     }
     /// A block's item count from line `n`, no more than the lines left (one per item at least).
@@ -146,7 +143,12 @@ fn parse(text: &str, groups: &BTreeMap<Role, Vec<String>>) -> Result<Mesh> {
                             1 => lines.push(([need(&e, 1, n)?, need(&e, 2, n)?], entity)),
                             2 => {
                                 let t = [node(&node_index, need(&e, 1, n)?, n)?, node(&node_index, need(&e, 2, n)?, n)?, node(&node_index, need(&e, 3, n)?, n)?];
-                                let edge2 = (0..3).map(|k| { let (a, b) = (points[t[k]], points[t[(k + 1) % 3]]); (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) }).fold(0.0, f64::max);
+                                let edge2 = (0..3)
+                                    .map(|k| {
+                                        let (a, b) = (points[t[k]], points[t[(k + 1) % 3]]);
+                                        (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)
+                                    })
+                                    .fold(0.0, f64::max);
                                 if !(super::signed_area(&points, t).abs() > 1e-12 * edge2) {
                                     bail!("line {n}: triangle {} has zero area (its nodes are collinear or repeated)", e[0]);
                                 }
@@ -217,7 +219,11 @@ fn node(index: &HashMap<i64, usize>, tag: i64, line: usize) -> Result<usize> {
 }
 
 fn sorted(v: [usize; 2]) -> [usize; 2] {
-    if v[0] < v[1] { v } else { [v[1], v[0]] }
+    if v[0] < v[1] {
+        v
+    } else {
+        [v[1], v[0]]
+    }
 }
 
 #[cfg(test)]

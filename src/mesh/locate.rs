@@ -157,6 +157,7 @@ fn closest_on_triangle(v: &[[f64; 2]; 3], p: [f64; 2]) -> (f64, [f64; 3]) {
 impl PointLocator {
     /// The bucket grid: lower corner, cell size, cells per direction, and the CSR lists of
     /// triangles per cell (row-major, x fastest), for kernels that locate points themselves.
+    #[allow(clippy::type_complexity)] // a one-off tuple, named where it is used
     pub fn grid(&self) -> ([f64; 2], [f64; 2], [usize; 2], &[u32], &[u32]) {
         (self.lo, self.cell, self.n, &self.start, &self.items)
     }

@@ -107,4 +107,3 @@ fn glyph(c: char) -> Option<[u8; 5]> {
         _ => return None,
     })
 }
-

@@ -3,15 +3,15 @@
 
 mod atomic;
 mod canvas;
-mod plot;
 mod frame;
 mod particles;
+mod plot;
 mod vtu;
 
 pub use atomic::{is_temporary_name, write_atomic};
 pub use frame::{write_frame, FrameScene};
-pub use plot::{write_loglog_plot, PlotPoint};
 pub use particles::write_vtp;
+pub use plot::{write_loglog_plot, PlotPoint};
 pub use vtu::{write_pvd, write_vtu, FieldSnapshot};
 
 /// A CSV table kept in memory and rewritten whole (atomically) at each flush.

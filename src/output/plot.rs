@@ -22,7 +22,11 @@ pub fn write_loglog_plot(path: &Path, points: &[PlotPoint], x_title: &str, y_tit
     let range = |f: &dyn Fn(&PlotPoint) -> f64| {
         let lo = good.iter().map(|p| f(p).log10()).fold(f64::INFINITY, f64::min).floor();
         let hi = good.iter().map(|p| f(p).log10()).fold(f64::NEG_INFINITY, f64::max).ceil();
-        if lo.is_finite() && hi > lo { (lo, hi) } else { (-1.0, 1.0) }
+        if lo.is_finite() && hi > lo {
+            (lo, hi)
+        } else {
+            (-1.0, 1.0)
+        }
     };
     let ((x0, x1), (y0, y1)) = (range(&|p| p.x), range(&|p| p.y));
     let (pw, ph) = (w - left - right, h - top - bottom);

@@ -135,6 +135,7 @@ impl ProjectionReport {
 /// Projects `v` (a-priori velocities, overwritten) with multipliers `lambda` (warm start in,
 /// result out; one per constraint). Stops when the largest violation and the largest
 /// complementarity defect (|D + Δt G·V| where λ > 0) fall below `tol`.
+#[allow(clippy::too_many_arguments)] // one argument per binding or setting, as the kernels take them
 pub fn project(constraints: &[Constraint], masses: &[f64], dt: f64, v: &mut [[f64; 2]], lambda: &mut [f64], tol: f64, max_iter: usize, method: Method) -> ProjectionReport {
     let m = constraints.len();
     let mut report = ProjectionReport { constraints: m, converged: true, ..Default::default() };

@@ -48,7 +48,10 @@ impl Guard {
         let t = f.problem.t_start + step as f64 * f.problem.dt;
         let limit = self.residual_limit;
         if !(solve.relative_residual <= limit) {
-            bail!("step {step}, t = {t:.6e} s, stage solve, field velocity/pressure: the linear solve ended at relative residual {:.3e}, above solver.max_residual = {limit:.1e}", solve.relative_residual);
+            bail!(
+                "step {step}, t = {t:.6e} s, stage solve, field velocity/pressure: the linear solve ended at relative residual {:.3e}, above solver.max_residual = {limit:.1e}",
+                solve.relative_residual
+            );
         }
         Ok(())
     }

@@ -1,8 +1,8 @@
 //! `pipeflow run`: drives a scene through its steps, writes the outputs and checkpoints,
 //! guards against divergence, stops cleanly on SIGINT/SIGTERM, and summarizes.
 
-pub(crate) mod engine;
 pub mod budget;
+pub(crate) mod engine;
 mod guard;
 mod progress;
 mod writer;
@@ -11,11 +11,11 @@ use crate::backend::{step, StageTimes};
 use crate::checkpoint::{checkpoint_path, mesh_hash, prune, Checkpoint, Identity};
 use crate::cpu::CpuFluid;
 use crate::gpu::Gpu;
-use engine::Engine;
 use crate::output::CsvTable;
 use crate::problem::TimeMode;
 use crate::scene::Scene;
 use anyhow::{bail, Context, Result};
+use engine::Engine;
 use guard::Guard;
 use progress::Progress;
 use serde::Serialize;
@@ -169,7 +169,12 @@ fn check_resume(path: &Path, ck: &Checkpoint, folder: &Path, mode: TimeMode) -> 
     }
     let missing: Vec<&String> = ck.output.files.iter().filter(|f| !folder.join(f).is_file()).collect();
     if let Some(first) = missing.first() {
-        bail!("{}: --resume into {}: {} of the run's earlier outputs are not there ({first} first); resume into the folder the run wrote (--out) so that its index and tables stay whole", path.display(), folder.display(), missing.len());
+        bail!(
+            "{}: --resume into {}: {} of the run's earlier outputs are not there ({first} first); resume into the folder the run wrote (--out) so that its index and tables stay whole",
+            path.display(),
+            folder.display(),
+            missing.len()
+        );
     }
     Ok(())
 }
@@ -472,4 +477,3 @@ impl RunSummary {
         Some([median, rest[0], rest[n - 1]])
     }
 }
-

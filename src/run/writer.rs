@@ -43,7 +43,8 @@ impl Writer {
         Writer {
             vtu: kinds.contains(&OutputKind::Vtu),
             frames: kinds.contains(&OutputKind::Frames),
-            particles: (kinds.contains(&OutputKind::Particles) && !f.particles.is_empty()).then(|| CsvTable::new(folder.join(format!("{stem}_particles.csv")), if loads { &PARTICLE_COLUMNS_WITH_LOADS[..] } else { &PARTICLE_COLUMNS[..] })),
+            particles: (kinds.contains(&OutputKind::Particles) && !f.particles.is_empty())
+                .then(|| CsvTable::new(folder.join(format!("{stem}_particles.csv")), if loads { &PARTICLE_COLUMNS_WITH_LOADS[..] } else { &PARTICLE_COLUMNS[..] })),
             loads,
             pvd: Vec::new(),
             forces: (kinds.contains(&OutputKind::Forces) && (n_obstacles > 0 || f.problem.pressure_probes.is_some())).then(|| CsvTable::new(folder.join(format!("{stem}_forces.csv")), &header_refs)),
@@ -177,7 +178,6 @@ impl Writer {
         Ok(())
     }
 }
-
 
 /// A particle's last hydrodynamic force and torque; NaN before its first step (step 0 has none).
 fn particle_load(f: &CpuFluid, id: usize) -> [f64; 3] {

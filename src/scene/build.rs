@@ -111,7 +111,10 @@ pub(super) fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
                         let steps = (((te - t.t_start) / dt) - 1e-9).ceil().max(1.0);
                         let most = super::key_range("time.steps").max;
                         if steps > most {
-                            return Err(bad("time.t_end", format!("(t_end − t_start)/dt = {} steps, more than the {} a run takes; raise time.dt or lower time.t_end", super::short(steps), super::short(most))));
+                            return Err(bad(
+                                "time.t_end",
+                                format!("(t_end − t_start)/dt = {} steps, more than the {} a run takes; raise time.dt or lower time.t_end", super::short(steps), super::short(most)),
+                            ));
                         }
                         steps as usize
                     }
@@ -195,7 +198,12 @@ fn build_particles(f: &SceneFile, mesh: &Mesh, obstacles: &[Disk], bad: &dyn Fn(
         None => c[0] - r >= lo[0] && c[0] + r <= hi[0],
     };
     let fits = |c: [f64; 2], r: f64| fits_x(c, r) && c[1] - r >= lo[1] && c[1] + r <= hi[1];
-    let clear_of_obstacles = |c: [f64; 2], r: f64| obstacles.iter().position(|o| { let d = mesh.offset(o.center, c); d[0].hypot(d[1]) < o.radius + r });
+    let clear_of_obstacles = |c: [f64; 2], r: f64| {
+        obstacles.iter().position(|o| {
+            let d = mesh.offset(o.center, c);
+            d[0].hypot(d[1]) < o.radius + r
+        })
+    };
     for (k, p) in f.particles.iter().enumerate() {
         let key = format!("particles[{k}]");
         for (name, v) in [("radius", p.radius), ("density", p.density)] {
@@ -213,7 +221,10 @@ fn build_particles(f: &SceneFile, mesh: &Mesh, obstacles: &[Disk], bad: &dyn Fn(
         if let Some(o) = clear_of_obstacles(p.center, p.radius) {
             return Err(bad(&format!("{key}.center"), format!("overlaps obstacles[{o}]")));
         }
-        if let Some(j) = out.iter().position(|q| { let d = mesh.offset(q.x, p.center); d[0].hypot(d[1]) < q.radius + p.radius }) {
+        if let Some(j) = out.iter().position(|q| {
+            let d = mesh.offset(q.x, p.center);
+            d[0].hypot(d[1]) < q.radius + p.radius
+        }) {
             return Err(bad(&format!("{key}.center"), format!("overlaps particles[{j}]")));
         }
         finite(bad, &format!("{key}.velocity"), &p.velocity)?;

@@ -76,15 +76,27 @@ fn warnings(p: &Problem, path: &Path) -> Vec<String> {
     let mut w = Vec::new();
     let has_bodies = !p.particles.is_empty() || !p.obstacles.is_empty();
     if has_bodies && p.epsilon > EPSILON_ACCURATE_MAX {
-        w.push(format!("{}: key `penalty.epsilon`: {:e} is above {EPSILON_ACCURATE_MAX:e}: the bodies are not rigid to 1% (`pipeflow bench stability` measured a rigidity residual of 1.4e-2 at 1e-2)", path.display(), p.epsilon));
+        w.push(format!(
+            "{}: key `penalty.epsilon`: {:e} is above {EPSILON_ACCURATE_MAX:e}: the bodies are not rigid to 1% (`pipeflow bench stability` measured a rigidity residual of 1.4e-2 at 1e-2)",
+            path.display(),
+            p.epsilon
+        ));
     }
     if has_bodies && p.epsilon < EPSILON_ACCURATE_MIN {
-        w.push(format!("{}: key `penalty.epsilon`: {:e} is below {EPSILON_ACCURATE_MIN:e}: round-off dominates (solves end at 1.8e-7 relative residual at 1e-8, 1.8e-5 at 1e-10)", path.display(), p.epsilon));
+        w.push(format!(
+            "{}: key `penalty.epsilon`: {:e} is below {EPSILON_ACCURATE_MIN:e}: round-off dominates (solves end at 1.8e-7 relative residual at 1e-8, 1.8e-5 at 1e-10)",
+            path.display(),
+            p.epsilon
+        ));
     }
     if let Some(r) = p.particles.iter().map(|q| q.radius).reduce(f64::min) {
         let h = p.mesh.max_element_size();
         if h > 0.5 * r * (1.0 + 1e-9) {
-            w.push(format!("{}: key `mesh`: the mesh is too coarse for the particles: h = {h:.3e} m > R/2 = {:.3e} m (R = {r:.3e} m); rigidity and contacts will be poorly resolved", path.display(), 0.5 * r));
+            w.push(format!(
+                "{}: key `mesh`: the mesh is too coarse for the particles: h = {h:.3e} m > R/2 = {:.3e} m (R = {r:.3e} m); rigidity and contacts will be poorly resolved",
+                path.display(),
+                0.5 * r
+            ));
         }
     }
     w
@@ -95,7 +107,7 @@ fn parse_message(e: &toml::de::Error, text: &str) -> String {
     // A required table missing at the top level: its span is the whole file.
     if let (Some(field), Some(0)) = (msg.strip_prefix("missing field `").and_then(|m| m.strip_suffix('`')), e.span().map(|s| s.start)) {
         if ["mesh", "fluid", "time"].contains(&field) {
-                return format!("the scene has no [{field}] table, which is required");
+            return format!("the scene has no [{field}] table, which is required");
         }
     }
     let Some(span) = e.span() else { return msg };
@@ -111,7 +123,13 @@ fn parse_message(e: &toml::de::Error, text: &str) -> String {
     }
     let here = text.lines().nth(line - 1).unwrap_or("").trim();
     let key = match here.split_once('=') {
-        Some((k, _)) if !here.starts_with('[') => if table.is_empty() { k.trim().to_string() } else { format!("{table}.{}", k.trim()) },
+        Some((k, _)) if !here.starts_with('[') => {
+            if table.is_empty() {
+                k.trim().to_string()
+            } else {
+                format!("{table}.{}", k.trim())
+            }
+        }
         _ => table,
     };
     if key.is_empty() {
@@ -120,4 +138,3 @@ fn parse_message(e: &toml::de::Error, text: &str) -> String {
         format!("line {line}, key `{key}`: {msg}")
     }
 }
-

@@ -117,7 +117,11 @@ pub fn analyse_periodic(t: &[f64], cd: &[f64], cl: &[f64], window: f64) -> Optio
         }
         let (a, b, c) = (y[k - 1], y[k], y[k + 1]);
         let den = a - 2.0 * b + c;
-        if den.abs() < 1e-300 { b } else { b - 0.25 * (a - c) * (a - c) / den }
+        if den.abs() < 1e-300 {
+            b
+        } else {
+            b - 0.25 * (a - c) * (a - c) / den
+        }
     };
     let first = t.iter().position(|&s| s >= crossings[0]).unwrap();
     let cl_maxima: Vec<f64> = crossings
@@ -163,12 +167,7 @@ pub fn periodic_body_fitted(q: &mut Vec<Quantity>, notes: &mut Vec<String>) -> R
     ));
     let stages: Vec<String> = times.0.iter().map(|(k, v)| format!("{k} {:.1} s", v)).collect();
     notes.push(format!("stages: {}", stages.join(", ")));
-    notes.push(format!(
-        "against FeatFlow's fine-grid values: c_D,max {:+.2e}, c_L,max {:+.2e}, period {:+.2e}",
-        p.cd_max / 3.22739 - 1.0,
-        p.cl_max / 0.98658 - 1.0,
-        p.period / 0.33130 - 1.0
-    ));
+    notes.push(format!("against FeatFlow's fine-grid values: c_D,max {:+.2e}, c_L,max {:+.2e}, period {:+.2e}", p.cd_max / 3.22739 - 1.0, p.cl_max / 0.98658 - 1.0, p.period / 0.33130 - 1.0));
     q.push(Quantity::within("St", st, 0.295, 0.305));
     q.push(Quantity::within("c_D,max", p.cd_max, 3.22, 3.24));
     q.push(Quantity::within("c_L,max", p.cl_max, 0.99, 1.01));

@@ -1,7 +1,6 @@
 //! Validation cases: each runs a problem with a known answer and reports every quantity with its
 //! reference, relative error and tolerance.
 
-
 pub mod contact;
 pub mod dfg;
 mod mms;

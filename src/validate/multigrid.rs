@@ -85,7 +85,10 @@ pub fn laplacian_points(scales: &[usize]) -> Result<Vec<LaplacianPoint>> {
 pub fn run(q: &mut Vec<Quantity>, notes: &mut Vec<String>) -> Result<()> {
     let points = laplacian_points(&[1, 2, 4, 8])?;
     for p in &points {
-        notes.push(format!("h = {:.5}: {} rows, {} levels (coarsest {} rows), operator complexity {:.2}; PCG to 1e-6: V-cycle {}, Jacobi {}", p.h, p.rows, p.levels, p.coarsest, p.operator_complexity, p.vcycle, p.jacobi));
+        notes.push(format!(
+            "h = {:.5}: {} rows, {} levels (coarsest {} rows), operator complexity {:.2}; PCG to 1e-6: V-cycle {}, Jacobi {}",
+            p.h, p.rows, p.levels, p.coarsest, p.operator_complexity, p.vcycle, p.jacobi
+        ));
     }
     let h: Vec<f64> = points.iter().map(|p| p.h).collect();
     let rate = |its: Vec<usize>| fitted_rate(&h, &its.iter().map(|&i| i as f64).collect::<Vec<_>>());

@@ -130,7 +130,14 @@ pub fn run(q: &mut Vec<Quantity>, notes: &mut Vec<String>) -> Result<()> {
     q.push(Quantity::at_least("fitted order, three smallest eps: rigidity residual", fitted_rate(&EPS[tail..], &residuals[tail..]), 0.9));
     q.push(Quantity::info("largest eps of the O(eps) range (local orders >= 0.9 below it)", EPS[onset]));
     q.push(Quantity::info("fitted order over all eps: velocity error", fitted_rate(&EPS, errors)));
-    q.push(Quantity { name: "velocity error falls with eps".into(), value: errors[errors.len() - 1], reference: errors[0], rel_error: f64::NAN, tolerance: f64::NAN, passed: errors.windows(2).all(|w| w[1] < w[0]) });
+    q.push(Quantity {
+        name: "velocity error falls with eps".into(),
+        value: errors[errors.len() - 1],
+        reference: errors[0],
+        rel_error: f64::NAN,
+        tolerance: f64::NAN,
+        passed: errors.windows(2).all(|w| w[1] < w[0]),
+    });
     let at_default = errors[EPS.iter().position(|&e| e == DEFAULT_EPSILON).expect("default eps in the sweep")];
     notes.push(format!("penalty error at the default eps {DEFAULT_EPSILON:.0e}: {at_default:.3e}. Above the O(eps) range the observed order is 0.2-0.7; the whole sweep's penalty error lies below the discretization error."));
     q.push(Quantity::info("discretization error (h against h/2)", shipped.discretization));

@@ -5,8 +5,8 @@
 use super::{cases_dir, Quantity};
 use crate::backend::{step, StageTimes};
 use crate::gpu::{AdapterChoice, Gpu};
-use crate::run::engine::Engine;
 use crate::problem::{Problem, TimeMode};
+use crate::run::engine::Engine;
 use crate::scene::Scene;
 use anyhow::{Context, Result};
 use std::time::Instant;
@@ -92,7 +92,16 @@ pub fn run(q: &mut Vec<Quantity>, notes: &mut Vec<String>) -> Result<()> {
     let d = 2.0 * scene.problem.particles[0].radius;
     let (dt, eps, h) = (scene.problem.dt, scene.problem.epsilon, scene.problem.mesh.max_element_size());
     let s = settle(scene.problem)?;
-    notes.push(format!("mesh h = d/{:.0}, eps {eps:.0e}, dt {dt}, {} DOFs, {} steps in {:.0} s; u_t = {:.4} (spread over the last third {:.1e}), final x = {:.3}", d / h, s.dofs, s.steps, s.seconds, s.u_t, s.spread, s.final_x));
+    notes.push(format!(
+        "mesh h = d/{:.0}, eps {eps:.0e}, dt {dt}, {} DOFs, {} steps in {:.0} s; u_t = {:.4} (spread over the last third {:.1e}), final x = {:.3}",
+        d / h,
+        s.dofs,
+        s.steps,
+        s.seconds,
+        s.u_t,
+        s.spread,
+        s.final_x
+    ));
     q.push(Quantity::relative("terminal Re", s.re, RE, 0.05));
     q.push(Quantity::relative("C_D", s.cd, CD, 0.05));
     Ok(())

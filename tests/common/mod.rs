@@ -123,7 +123,6 @@ pub fn scratch(name: &str) -> PathBuf {
     d
 }
 
-
 /// Whether the tests run on CI, where GPU tests must not skip: CI set to anything but empty,
 /// `false` or `0` (CI services set `true`; some set `1`).
 pub fn on_ci() -> bool {
@@ -197,7 +196,6 @@ mode = "transient"
 dt = 0.02
 steps = 4
 "#;
-
 
 /// The larger of two differences, and NaN from the first NaN on (`f32::max` drops NaN: a NaN
 /// from the device would pass a bound). `pipeflow::compare::nan_max` is the f64 one.

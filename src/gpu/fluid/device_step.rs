@@ -4,6 +4,7 @@
 
 use super::tables::cover_on_device;
 use super::{DeviceStep, GpuFluid, ONE, RAMP};
+use crate::cpu::Csr32;
 use crate::gpu::aggregation::Hierarchy;
 use crate::gpu::backflow::DeviceBackflow;
 use crate::gpu::buffers::f64_per_binding;
@@ -17,7 +18,6 @@ use crate::gpu::penalized::{DevicePenalized, PenalizedMesh, PenalizedTargets};
 use crate::gpu::refine::{DeviceSystem, RefineBuffers, Refinement};
 use crate::gpu::twins::slot;
 use crate::gpu::Gpu;
-use crate::cpu::Csr32;
 use anyhow::{Context, Result};
 use std::sync::Arc;
 /// The particle-free system (structure and f64 values) and its blocks A, Bᵀ, B on the device,
@@ -314,7 +314,32 @@ impl GpuFluid {
             refinement.set_patch(gpu, k, &table.system_index, base, &b.term, assembled_here)?;
             assemble.push(b.dispatch);
         }
-        self.device_step = Some(DeviceStep { mass_factor: residual.mass_factor, pcg_a, pcg_l, outer, check, staging: gpu.staging(4 * slot::COUNT as u64), advect, assemble, rhs_v: rhs_v.clone(), start, after_first_solve, first_direction, direction_rhs, update, next_direction, precondition_before, precondition_after, rhs_norm, correction_norm, keep_previous, multigrid: multigrid.is_some(), laplacian: laplacian.clone(), schur_blocks: pressure_blocks.map_or((0, 0, 0), |(t, _)| (t.block_band.len(), t.rows(), (0..t.block_band.len()).map(|b| (t.block_start[b + 1] - t.block_start[b]) as usize).max().unwrap_or(0))) });
+        self.device_step = Some(DeviceStep {
+            mass_factor: residual.mass_factor,
+            pcg_a,
+            pcg_l,
+            outer,
+            check,
+            staging: gpu.staging(4 * slot::COUNT as u64),
+            advect,
+            assemble,
+            rhs_v: rhs_v.clone(),
+            start,
+            after_first_solve,
+            first_direction,
+            direction_rhs,
+            update,
+            next_direction,
+            precondition_before,
+            precondition_after,
+            rhs_norm,
+            correction_norm,
+            keep_previous,
+            multigrid: multigrid.is_some(),
+            laplacian: laplacian.clone(),
+            schur_blocks: pressure_blocks
+                .map_or((0, 0, 0), |(t, _)| (t.block_band.len(), t.rows(), (0..t.block_band.len()).map(|b| (t.block_start[b + 1] - t.block_start[b]) as usize).max().unwrap_or(0))),
+        });
         self.refinement = Some(refinement);
         Ok(())
     }

@@ -195,10 +195,10 @@ impl GpuFluid {
         // With a body force the host keeps the history load, on its own (subdivided) cover.
         let pb = &self.host.problem;
         self.host.device_laplacian = self.host.device_assembly && s.device_laplacian && s.laplacian_multigrid && self.kernels.has("laplacian_rows");
-        self.host.device_cover = self.host.device_assembly && s.device_cover && self.bodies.is_some() && pb.body_force.is_none() && self.kernels.has("cover_moments") && pb.cut_levels <= crate::gpu::cover::MAX_LEVELS;
+        self.host.device_cover =
+            self.host.device_assembly && s.device_cover && self.bodies.is_some() && pb.body_force.is_none() && self.kernels.has("cover_moments") && pb.cut_levels <= crate::gpu::cover::MAX_LEVELS;
         self.host.device_clusters = self.host.device_cover && s.device_clusters && s.table_drift == 0.0;
     }
-
 }
 
 /// Covers the particles on the device where they are now (the contact's grid rebuilt first),
@@ -206,7 +206,16 @@ impl GpuFluid {
 /// covered. `(host_covered, check)`: the host's count, and whether its cover is of the same
 /// disks at the same positions (then the counts must agree).
 #[allow(clippy::too_many_arguments)]
-pub(super) fn cover_on_device(slot: &mut Option<DeviceCover>, gpu: &Gpu, k: &Kernels, host: &crate::cpu::CpuFluid, initial: &[crate::particles::Particle], bodies: &DeviceBodies, (host_covered, check): (usize, bool), mass_factor: f64) -> Result<usize> {
+pub(super) fn cover_on_device(
+    slot: &mut Option<DeviceCover>,
+    gpu: &Gpu,
+    k: &Kernels,
+    host: &crate::cpu::CpuFluid,
+    initial: &[crate::particles::Particle],
+    bodies: &DeviceBodies,
+    (host_covered, check): (usize, bool),
+    mass_factor: f64,
+) -> Result<usize> {
     bodies.contact.build_grid(gpu, k);
     let mut needed = 2 * host_covered + 64;
     loop {

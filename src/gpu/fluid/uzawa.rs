@@ -34,7 +34,13 @@ impl GpuFluid {
             bail!("step {}, t = {:.6e} s, stage solve, field velocity: the inner PCG ({what}) {how}: true relative residual {:.3e} after {} iterations (with a small penalty.epsilon the f32 copy of the system cannot hold it: raise the key or use --backend cpu)", self.step, self.t, r.true_relative_residual, r.iterations);
         }
         if r.true_relative_residual > 1e2 * s.inner_tol {
-            bail!("step {}, t = {:.6e} s, stage solve, field velocity: the inner PCG ({what}) stalled at true relative residual {:.3e} after {} iterations", self.step, self.t, r.true_relative_residual, r.iterations);
+            bail!(
+                "step {}, t = {:.6e} s, stage solve, field velocity: the inner PCG ({what}) stalled at true relative residual {:.3e} after {} iterations",
+                self.step,
+                self.t,
+                r.true_relative_residual,
+                r.iterations
+            );
         }
         Ok(())
     }
