@@ -1,4 +1,5 @@
-//! Output files: VTU fields with a PVD index for ParaView, and CSV tables; all written
+//! Output files: VTU fields (zlib-compressed binary, or ASCII) with a PVD index for ParaView,
+//! and CSV tables; all written
 //! atomically (temp file + rename) so a killed run never leaves a half-written file.
 
 mod atomic;
@@ -6,12 +7,14 @@ mod canvas;
 mod frame;
 mod particles;
 mod plot;
+mod vtk_xml;
 mod vtu;
 
 pub use atomic::{is_temporary_name, write_atomic};
 pub use frame::{write_frame, FrameScene};
 pub use particles::write_vtp;
 pub use plot::{write_loglog_plot, PlotPoint};
+pub use vtk_xml::VtkEncoding;
 pub use vtu::{write_pvd, write_vtu, FieldSnapshot};
 
 /// A CSV table kept in memory and rewritten whole (atomically) at each flush.

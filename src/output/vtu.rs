@@ -1,5 +1,6 @@
 //! VTK XML unstructured grids of quadratic triangles (VTK type 22) and the PVD time index.
 
+use super::vtk_xml::VtkEncoding;
 use super::write_atomic;
 use std::fmt::Write as _;
 use std::path::Path;
@@ -16,41 +17,30 @@ pub struct FieldSnapshot<'a> {
     pub indicator: &'a [f64],
 }
 
-pub fn write_vtu(path: &Path, s: &FieldSnapshot) -> std::io::Result<()> {
+pub fn write_vtu(path: &Path, s: &FieldSnapshot, encoding: VtkEncoding) -> std::io::Result<()> {
     let nn = s.nodes.len();
     let ne = s.elements.len();
-    let mut x = String::with_capacity(64 * (nn + ne));
-    x.push_str("<?xml version=\"1.0\"?>\n<VTKFile type=\"UnstructuredGrid\" version=\"0.1\" byte_order=\"LittleEndian\">\n<UnstructuredGrid>\n");
+    let mut x = String::with_capacity(if encoding == VtkEncoding::Ascii { 64 * (nn + ne) } else { 16 * (nn + ne) });
+    x.push_str("<?xml version=\"1.0\"?>\n");
+    x.push_str(&encoding.file_tag("UnstructuredGrid"));
+    x.push_str("<UnstructuredGrid>\n");
     let _ = writeln!(x, "<Piece NumberOfPoints=\"{nn}\" NumberOfCells=\"{ne}\">");
-    x.push_str("<Points>\n<DataArray type=\"Float64\" NumberOfComponents=\"3\" format=\"ascii\">\n");
-    for p in s.nodes {
-        let _ = writeln!(x, "{:.10e} {:.10e} 0", p[0], p[1]);
-    }
-    x.push_str("</DataArray>\n</Points>\n<Cells>\n<DataArray type=\"Int64\" Name=\"connectivity\" format=\"ascii\">\n");
-    for e in s.elements {
-        let _ = writeln!(x, "{} {} {} {} {} {}", e[0], e[1], e[2], e[3], e[4], e[5]);
-    }
-    x.push_str("</DataArray>\n<DataArray type=\"Int64\" Name=\"offsets\" format=\"ascii\">\n");
-    for k in 0..ne {
-        let _ = write!(x, "{} ", 6 * (k + 1));
-    }
-    x.push_str("\n</DataArray>\n<DataArray type=\"UInt8\" Name=\"types\" format=\"ascii\">\n");
-    for _ in 0..ne {
-        x.push_str("22 ");
-    }
-    x.push_str("\n</DataArray>\n</Cells>\n<PointData Vectors=\"u\" Scalars=\"p\">\n<DataArray type=\"Float64\" Name=\"u\" NumberOfComponents=\"3\" format=\"ascii\">\n");
-    for a in 0..nn {
-        let _ = writeln!(x, "{:.10e} {:.10e} 0", s.velocity[a], s.velocity[nn + a]);
-    }
-    x.push_str("</DataArray>\n<DataArray type=\"Float64\" Name=\"p\" format=\"ascii\">\n");
-    for v in s.pressure {
-        let _ = writeln!(x, "{v:.10e}");
-    }
-    x.push_str("</DataArray>\n</PointData>\n<CellData Scalars=\"eta_indicator\">\n<DataArray type=\"Float64\" Name=\"eta_indicator\" format=\"ascii\">\n");
-    for v in s.indicator {
-        let _ = writeln!(x, "{v:.6e}");
-    }
-    x.push_str("</DataArray>\n</CellData>\n</Piece>\n</UnstructuredGrid>\n</VTKFile>\n");
+    x.push_str("<Points>\n");
+    let points: Vec<f64> = s.nodes.iter().flat_map(|p| [p[0], p[1], 0.0]).collect();
+    encoding.f64_array(&mut x, None, 3, &points);
+    x.push_str("</Points>\n<Cells>\n");
+    let connectivity: Vec<i64> = s.elements.iter().flat_map(|e| e.map(|v| v as i64)).collect();
+    encoding.i64_array(&mut x, "connectivity", &connectivity);
+    let offsets: Vec<i64> = (1..=ne as i64).map(|k| 6 * k).collect();
+    encoding.i64_array(&mut x, "offsets", &offsets);
+    encoding.u8_array(&mut x, "types", &vec![22u8; ne]);
+    x.push_str("</Cells>\n<PointData Vectors=\"u\" Scalars=\"p\">\n");
+    let velocity: Vec<f64> = (0..nn).flat_map(|a| [s.velocity[a], s.velocity[nn + a], 0.0]).collect();
+    encoding.f64_array(&mut x, Some("u"), 3, &velocity);
+    encoding.f64_array(&mut x, Some("p"), 1, s.pressure);
+    x.push_str("</PointData>\n<CellData Scalars=\"eta_indicator\">\n");
+    encoding.f64_array(&mut x, Some("eta_indicator"), 1, s.indicator);
+    x.push_str("</CellData>\n</Piece>\n</UnstructuredGrid>\n</VTKFile>\n");
     write_atomic(path, x.as_bytes())
 }
 

@@ -293,7 +293,7 @@ pub fn run_scene_on(scene: &Scene, opts: &RunOptions, gpu: Option<Gpu>) -> Resul
         check_resume(path, ck, &folder, engine.host().problem.mode)?;
     }
     prepare_output(&folder, opts.overwrite || resumed.is_some())?;
-    let mut w = Writer::new(folder.clone(), engine.host(), &scene.file.output.kinds);
+    let mut w = Writer::new(folder.clone(), engine.host(), &scene.file.output.kinds, scene.file.output.vtk_encoding.encoding());
     let stem = w.stem.clone();
     let mut times = StageTimes::default();
     let interval = scene.file.output.interval;

@@ -5,7 +5,7 @@
 use crate::backend::Stages;
 use crate::checkpoint::OutputState;
 use crate::cpu::CpuFluid;
-use crate::output::{write_frame, write_pvd, write_vtp, write_vtu, CsvTable, FieldSnapshot, FrameScene};
+use crate::output::{write_frame, write_pvd, write_vtp, write_vtu, CsvTable, FieldSnapshot, FrameScene, VtkEncoding};
 use crate::scene::OutputKind;
 use anyhow::Result;
 use std::path::PathBuf;
@@ -21,6 +21,7 @@ pub(super) struct Writer {
     /// The scene asks for forces: each particle's hydrodynamic force and torque go into the
     /// particle table and VTP files.
     pub loads: bool,
+    pub encoding: VtkEncoding,
     pub files: Vec<String>,
 }
 
@@ -29,7 +30,7 @@ const PARTICLE_COLUMNS: [&str; 9] = ["step", "t", "id", "x", "y", "theta", "Vx",
 const PARTICLE_COLUMNS_WITH_LOADS: [&str; 12] = ["step", "t", "id", "x", "y", "theta", "Vx", "Vy", "omega", "Fx", "Fy", "torque"];
 
 impl Writer {
-    pub fn new(folder: PathBuf, f: &CpuFluid, kinds: &[OutputKind]) -> Writer {
+    pub fn new(folder: PathBuf, f: &CpuFluid, kinds: &[OutputKind], encoding: VtkEncoding) -> Writer {
         let stem = f.problem.name.clone();
         let loads = f.problem.force_scale.is_some();
         let n_obstacles = f.force_coefficients().len();
@@ -46,6 +47,7 @@ impl Writer {
             particles: (kinds.contains(&OutputKind::Particles) && !f.particles.is_empty())
                 .then(|| CsvTable::new(folder.join(format!("{stem}_particles.csv")), if loads { &PARTICLE_COLUMNS_WITH_LOADS[..] } else { &PARTICLE_COLUMNS[..] })),
             loads,
+            encoding,
             pvd: Vec::new(),
             forces: (kinds.contains(&OutputKind::Forces) && (n_obstacles > 0 || f.problem.pressure_probes.is_some())).then(|| CsvTable::new(folder.join(format!("{stem}_forces.csv")), &header_refs)),
             files: Vec::new(),
@@ -96,7 +98,7 @@ impl Writer {
                 csv.row_text(&row);
             }
             let name = format!("{}_particles_{:06}.vtp", self.stem, f.step);
-            write_vtp(&self.folder.join(&name), &f.particles, loads.as_deref())?;
+            write_vtp(&self.folder.join(&name), &f.particles, loads.as_deref(), self.encoding)?;
             self.pvd.push((f.t, 1, name.clone()));
             self.write_index()?;
             self.files.push(name);
@@ -146,7 +148,7 @@ impl Writer {
             pressure[a] = pressure_dof[d];
         }
         let snap = FieldSnapshot { nodes: &sp.output_nodes, elements: &sp.output_elements, velocity: &out_velocity, pressure: &pressure, indicator: fractions };
-        write_vtu(&self.folder.join(&name), &snap)?;
+        write_vtu(&self.folder.join(&name), &snap, self.encoding)?;
         self.pvd.push((f.t, 0, name.clone()));
         self.write_index()?;
         self.files.push(name);

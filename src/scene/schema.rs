@@ -387,12 +387,35 @@ pub struct Output {
     pub interval: usize,
     #[serde(default = "default_folder")]
     pub folder: PathBuf,
+    /// VTU and VTP arrays: zlib-compressed binary (about a tenth of ASCII's size) or ASCII text.
+    #[serde(default = "default_vtk_encoding")]
+    pub vtk_encoding: VtkEncodingSpec,
 }
 
 impl Default for Output {
     fn default() -> Self {
-        Output { kinds: default_kinds(), interval: default_interval(), folder: default_folder() }
+        Output { kinds: default_kinds(), interval: default_interval(), folder: default_folder(), vtk_encoding: default_vtk_encoding() }
     }
+}
+
+#[derive(Debug, Deserialize, Clone, Copy, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum VtkEncodingSpec {
+    Binary,
+    Ascii,
+}
+
+impl VtkEncodingSpec {
+    pub fn encoding(self) -> crate::output::VtkEncoding {
+        match self {
+            VtkEncodingSpec::Binary => crate::output::VtkEncoding::Binary,
+            VtkEncodingSpec::Ascii => crate::output::VtkEncoding::Ascii,
+        }
+    }
+}
+
+fn default_vtk_encoding() -> VtkEncodingSpec {
+    VtkEncodingSpec::Binary
 }
 
 fn default_kinds() -> Vec<OutputKind> {
