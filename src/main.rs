@@ -162,6 +162,12 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    // Rust ignores SIGPIPE, so printing into a closed pipe panics; a CLI ends quietly instead.
+    #[cfg(unix)]
+    // SAFETY: called first, before any thread starts; SIG_DFL is a valid disposition.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     // Mesa's Vulkan device-select layer connects to a display to order the adapters (pipeflow
     // orders them itself) and, on a machine without one, prints two "error: XDG_RUNTIME_DIR"
     // lines. Set before any thread or the Vulkan loader starts; a user's own choice stands.
@@ -577,27 +583,7 @@ fn run() -> Result<ExitCode> {
             if json {
                 println!("{}", serde_json::to_string_pretty(&info)?);
             } else {
-                println!("pipeflow {}\nbackend cpu: f64, faer sparse LU (steady Newton) and LDLT with refinement (transient), {threads} threads\nbackend gpu: f32 fluid stages (characteristics, SpMV right-hand side, Uzawa-CG with block-Jacobi PCG and Cahouet–Chabard inside f64 iterative refinement: on the device with SHADER_F64, else on the host) and the particle stages (rigid extraction, contact projection, correction, move) for transient scenes with an outlet (run --backend gpu, compare); with particles the host exports the preconditioners' tables each step (or once the particles moved [solver] gpu_table_drift smallest elements), covering them itself; with SHADER_F64 the device covers them (cover.wgsl) and assembles their share of the operators and the history load from its own cover, and without a drift makes the block-Jacobi blocks and marks the Cahouet–Chabard tables' particle vertices from it (cluster_tables.wgsl: clusters, order along x, bands, vertex bits and the blocks their Schur blocks join, then each unknown's group and row, dof_tables.wgsl; the host groups the blocks and covers the particles only for the first export, or for a cluster beyond the device's limits), and factorizes them and builds the Cahouet–Chabard Schur blocks from them (else the host assembles and inverts, and builds the Schur blocks from its inverses); steady scenes without particles by Anderson-accelerated defect correction (convection load on the device, f32 corrections with ρ/Δτ M + S)", env!("CARGO_PKG_VERSION"));
-                if adapters.is_empty() {
-                    println!("adapters: none found (WGPU_BACKEND={})", std::env::var("WGPU_BACKEND").unwrap_or_default());
-                }
-                for a in &adapters {
-                    println!(
-                        "adapter `{}`: {} {}{}, driver {}; SHADER_F64 {}, TIMESTAMP_QUERY {}; max storage binding {} MiB, max buffer {} MiB, workgroup x ≤ {}, {} workgroups per dimension, {} storage buffers per stage",
-                        a.name,
-                        a.backend,
-                        a.device_type,
-                        if a.hardware { "" } else { " (software: correctness only, never a speed reference)" },
-                        a.driver,
-                        a.shader_f64,
-                        a.timestamp_query,
-                        a.max_storage_buffer_binding_size >> 20,
-                        a.max_buffer_size >> 20,
-                        a.max_compute_workgroup_size_x,
-                        a.max_compute_workgroups_per_dimension,
-                        a.max_storage_buffers_per_shader_stage
-                    );
-                }
+                print_info(threads, &adapters);
             }
             Ok(ExitCode::SUCCESS)
         }
@@ -710,4 +696,37 @@ fn print_table(results: &[CaseResult]) {
     } else {
         println!("FAILED: {}", failed.join(", "));
     }
+}
+
+/// `info` as a short table; `--json` holds the details (what runs where, every limit).
+fn print_info(threads: usize, adapters: &[pipeflow::gpu::AdapterSummary]) {
+    println!("pipeflow {}\n", env!("CARGO_PKG_VERSION"));
+    let row = |backend: &str, precision: &str, runs: &str| println!("{backend:<8} {precision:<34} {runs}");
+    row("backend", "precision", "runs");
+    row("cpu", &format!("f64, faer LDLT / LU, {threads} threads"), "every scene (the reference)");
+    row("gpu", "f32 with f64 refinement", "transient scenes; steady ones without particles");
+    println!();
+    if adapters.is_empty() {
+        println!("adapters: none found (WGPU_BACKEND={})", std::env::var("WGPU_BACKEND").unwrap_or_default());
+    } else {
+        println!("{:<36} {:<9} {:<8} {:<10} {:<10} {:>12} {:>11}", "adapter", "kind", "api", "SHADER_F64", "timestamps", "max binding", "max buffer");
+        for a in adapters {
+            let kind = if a.hardware { "hardware" } else { "software" };
+            let yes = |b: bool| if b { "yes" } else { "no" };
+            println!(
+                "{:<36} {:<9} {:<8} {:<10} {:<10} {:>8} MiB {:>7} MiB",
+                a.name,
+                kind,
+                a.backend,
+                yes(a.shader_f64),
+                yes(a.timestamp_query),
+                a.max_storage_buffer_binding_size >> 20,
+                a.max_buffer_size >> 20
+            );
+        }
+        if adapters.iter().any(|a| !a.hardware) {
+            println!("(a software adapter checks correctness only: never a speed reference)");
+        }
+    }
+    println!("\ndetails: pipeflow info --json; docs/gpu.md");
 }

@@ -277,3 +277,15 @@ fn spurious_flow_of_a_resting_stack_fails_the_energy_budget() {
     assert_eq!(e.matches("warning: step").count(), 1, "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// Output into a pipe that closes early (`pipeflow info --json | head -1`) ends quietly; it
+/// panicked in println! before.
+#[test]
+fn a_closed_output_pipe_ends_the_program_without_a_panic() {
+    use std::process::Stdio;
+    let mut child = Command::new(BIN).args(["info", "--json"]).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    drop(child.stdout.take());
+    let o = child.wait_with_output().unwrap();
+    let e = stderr(&o);
+    assert!(!e.contains("panicked"), "{e}");
+}
