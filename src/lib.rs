@@ -17,6 +17,7 @@ pub mod output;
 pub mod parallel;
 pub mod particles;
 pub mod problem;
+pub mod report;
 pub mod run;
 pub mod scene;
 pub mod validate;

@@ -140,6 +140,10 @@ enum Command {
         names: Vec<String>,
         #[arg(long)]
         json: bool,
+        /// Also write the table, stamped with commit, date and machine, into PAGE's
+        /// `<!-- generated: pipeflow validate --markdown -->` block (docs/validation.md).
+        #[arg(long, value_name = "PAGE")]
+        markdown: Option<PathBuf>,
     },
     /// Runs the CPU reference and the GPU step side by side and prints their differences.
     Compare {
@@ -255,7 +259,7 @@ fn run() -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        Command::Validate { names, json } => {
+        Command::Validate { names, json, markdown } => {
             let names: Vec<String> = if names.is_empty() { case_names().iter().map(|s| s.to_string()).collect() } else { names };
             for n in &names {
                 if !case_names().contains(&n.as_str()) {
@@ -273,6 +277,9 @@ fn run() -> Result<ExitCode> {
                 println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "cases": results }))?);
             } else {
                 print_table(&results);
+            }
+            if let Some(page) = &markdown {
+                pipeflow::report::write_block(page, "pipeflow validate --markdown", &pipeflow::report::validation::table(&results))?;
             }
             Ok(if results.iter().all(|r| r.passed) { ExitCode::SUCCESS } else { ExitCode::FAILURE })
         }
