@@ -8,7 +8,13 @@ pub fn table(results: &[CaseResult]) -> String {
     for r in results {
         for (k, q) in r.quantities.iter().enumerate() {
             let (case, seconds) = if k == 0 { (r.name.as_str(), cell(r.wall_s)) } else { ("", String::new()) };
-            let passed = if q.tolerance.is_nan() { "(reported)" } else if q.passed { "yes" } else { "**no**" };
+            let passed = if q.tolerance.is_nan() {
+                "(reported)"
+            } else if q.passed {
+                "yes"
+            } else {
+                "**no**"
+            };
             t.push_str(&format!("| {case} | {} | {} | {} | {} | {} | {passed} | {seconds} |\n", q.name.replace('|', "\\|"), cell(q.value), cell(q.reference), cell(q.rel_error), cell(q.tolerance)));
         }
     }
