@@ -8,16 +8,11 @@ use anyhow::{bail, Context, Result};
 use std::path::Path;
 
 /// Where, when and on what a table was measured: `commit abc1234, 2026-12-25 04:57 UTC,
-/// host (CPU model, N cores), adapters`.
+/// CPU model (N cores)`.
 pub fn stamp() -> String {
-    let commit = std::process::Command::new("git")
-        .args(["rev-parse", "--short=12", "HEAD"])
-        .output()
-        .ok()
-        .filter(|o| o.status.success())
-        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
-        .unwrap_or_else(|| "unknown".into());
-    let dirty = std::process::Command::new("git").args(["status", "--porcelain", "--untracked-files=no"]).output().ok().is_some_and(|o| !o.stdout.is_empty());
+    // The commit the binary was built from, and whether the code here differs from it now.
+    let commit = env!("PIPEFLOW_COMMIT");
+    let dirty = std::process::Command::new("git").args(["diff", "--quiet", commit, "--", "src", "shaders", "build.rs", "Cargo.toml", "Cargo.lock"]).status().is_ok_and(|s| !s.success());
     let date = std::process::Command::new("date").args(["-u", "+%Y-%m-%d %H:%M UTC"]).output().ok().map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string()).unwrap_or_default();
     let cpu = std::fs::read_to_string("/proc/cpuinfo")
         .ok()
