@@ -51,6 +51,10 @@ enum BenchMode {
         gpu: bool,
         #[arg(long)]
         json: bool,
+        /// Also write the table, stamped, into PAGE's
+        /// `<!-- generated: pipeflow bench stability --markdown -->` block (docs/performance.md).
+        #[arg(long, value_name = "PAGE")]
+        markdown: Option<PathBuf>,
     },
     /// What each shortcut saves: time ratio without and with it (CPU).
     Skips {
@@ -375,8 +379,11 @@ fn run() -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        Command::Bench { what: BenchMode::Stability { small, gpu, json } } => {
+        Command::Bench { what: BenchMode::Stability { small, gpu, json, markdown } } => {
             let rows = pipeflow::bench::stability::bench_stability(small, gpu)?;
+            if let Some(page) = &markdown {
+                pipeflow::report::write_block(page, "pipeflow bench stability --markdown", &pipeflow::report::stability::table(&rows))?;
+            }
             if json {
                 println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "runs": rows }))?);
             } else {

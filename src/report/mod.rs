@@ -2,6 +2,7 @@
 //! between `<!-- generated: COMMAND -->` and `<!-- end generated -->` in its page, stamped with
 //! the commit, the date and the machine, and replaced whole (atomically) by the next run.
 
+pub mod stability;
 pub mod validation;
 
 use anyhow::{bail, Context, Result};
