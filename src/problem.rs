@@ -69,11 +69,13 @@ pub struct ContactSettings {
     pub max_iter: usize,
     /// Extra width of the candidate margin beyond 2Δt max|V̂|, relative to the smallest radius.
     pub safety: f64,
+    /// The contact force in the fluid solve (`implicit`, CPU) or only after it (`explicit`).
+    pub implicit: bool,
 }
 
 impl Default for ContactSettings {
     fn default() -> Self {
-        ContactSettings { method: crate::particles::contact::Method::Nesterov, tolerance: 1e-6, max_iter: 20_000, safety: 0.1 }
+        ContactSettings { method: crate::particles::contact::Method::Nesterov, tolerance: 1e-6, max_iter: 20_000, safety: 0.1, implicit: false }
     }
 }
 

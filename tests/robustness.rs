@@ -289,3 +289,43 @@ fn a_closed_output_pipe_ends_the_program_without_a_panic() {
     let e = stderr(&o);
     assert!(!e.contains("panicked"), "{e}");
 }
+
+const COLUMN: &str = include_str!("scenes/resting-column.toml");
+
+/// Two heavy disks resting in a column on the floor. With the contact force only after the
+/// solve (`explicit`), the flow runs away (measured: 734 m/s by step 9, the upper disk thrown
+/// 0.5 m sideways, budget excess 2.0e4 J/m); with it in the solve (`implicit`, CPU) they stay
+/// put: measured 7e-7 m of drift, the fluid below 3e-4 m/s, budget excess −8e-3 J/m.
+#[test]
+fn an_implicit_contact_coupling_keeps_a_resting_column_still() {
+    let dir = scratch("robust-column");
+    let mut finals = Vec::new();
+    for coupling in ["explicit", "implicit"] {
+        let scene = write_scene(&dir, coupling, &format!("{COLUMN}\n[contact]\ncoupling = \"{coupling}\"\n"));
+        let out = dir.join(coupling);
+        let o = pipeflow(&["run", scene.to_str().unwrap(), "--backend", "cpu", "--out", out.to_str().unwrap(), "--json"]);
+        assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+        let summary: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        let csv = std::fs::read_to_string(out.join(format!("{coupling}_particles.csv"))).unwrap();
+        let last: Vec<Vec<f64>> = csv.lines().rev().take(2).map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
+        let drift = last.iter().map(|r| (r[3] - 2.0).hypot(r[4] - if r[2] == 0.0 { 0.5 } else { 1.5 })).fold(0.0, pipeflow::compare::nan_max);
+        finals.push((drift, summary["max_cfl"].as_f64().unwrap(), summary["energy_budget"]["kinetic"].as_f64().unwrap()));
+    }
+    let ((d_ex, cfl_ex, _), (d_im, cfl_im, ke_im)) = (finals[0], finals[1]);
+    assert!(d_ex > 0.1 && cfl_ex > 100.0, "the explicit coupling no longer runs away (drift {d_ex:.2e} m, CFL {cfl_ex:.1}): check what changed");
+    // Within 10x of the measured 7e-7 m, 3e-4 m/s (CFL 3e-4 · 0.2 / 0.25) and 2.6e-8 J/m.
+    assert!(d_im < 1e-5 && cfl_im < 3e-3 && ke_im < 1e-6, "implicit: drift {d_im:.2e} m, CFL {cfl_im:.2e}, kinetic energy {ke_im:.2e} J/m");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// The GPU step refuses the implicit coupling by name.
+#[test]
+fn the_gpu_backend_names_the_implicit_coupling_it_lacks() {
+    let dir = scratch("robust-column-gpu");
+    let scene = write_scene(&dir, "column", &format!("{COLUMN}\n[contact]\ncoupling = \"implicit\"\n"));
+    let o = pipeflow(&["run", scene.to_str().unwrap(), "--backend", "gpu", "--out", dir.join("o").to_str().unwrap()]);
+    let e = stderr(&o);
+    assert_eq!(o.status.code(), Some(2), "{e}");
+    assert!(e.contains("contact.coupling") && e.contains("CPU reference only") && !dir.join("o").exists(), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -29,6 +29,8 @@ struct Setting {
     touching: bool,
     /// Three touching disks, two on the floor and one on them, instead of the lattice.
     stack: bool,
+    /// `contact.coupling = "implicit"` (the CPU reference only: no GPU run).
+    implicit: bool,
 }
 
 #[derive(Debug, Serialize)]
@@ -92,6 +94,9 @@ fn scene(s: &Setting, side: f64, cells: usize, steps: usize) -> Result<Scene> {
         "[mesh]\nkind = \"box\"\nlength = {side}\nheight = {side}\nnx = {cells}\nny = {cells}\n[fluid]\ndensity = 1000.0\nviscosity = {:e}\n[penalty]\nepsilon = {:e}\n[time]\nmode = \"transient\"\ndt = {:e}\nsteps = {steps}\n",
         s.viscosity, s.epsilon, s.dt
     );
+    if s.implicit {
+        text.push_str("[contact]\ncoupling = \"implicit\"\n");
+    }
     for c in if s.stack { stack(side) } else { lattice(side, s.fraction, s.touching) } {
         text.push_str(&format!("[[particles]]\ncenter = [{:e}, {:e}]\nradius = {R}\ndensity = {:e}\n", c[0], c[1], s.density));
     }
@@ -190,6 +195,7 @@ pub fn bench_stability(small: bool, gpu: bool) -> Result<Vec<StabilityRow>> {
         fraction: 0.1,
         touching: false,
         stack: false,
+        implicit: false,
     };
     let with = |label: String, f: &dyn Fn(&mut Setting)| {
         let mut s = base.clone();
@@ -227,16 +233,20 @@ pub fn bench_stability(small: bool, gpu: bool) -> Result<Vec<StabilityRow>> {
             s.touching = true;
             s.fraction = 0.6
         }));
-        for ratio in [10.0, 100.0, 1000.0] {
-            for cfl in [0.25, 1.0] {
-                settings.push(with(format!("stack rho_p/rho_f {ratio}, CFL {cfl}"), &|s| {
-                    s.stack = true;
-                    s.density = 1000.0 * ratio;
-                    s.dt = dt_at_cfl(cfl, s.density, side, cells);
-                }));
+        for implicit in [false, true] {
+            for ratio in [10.0, 100.0, 1000.0] {
+                for cfl in [0.25, 1.0] {
+                    let coupling = if implicit { ", implicit" } else { "" };
+                    settings.push(with(format!("stack rho_p/rho_f {ratio}, CFL {cfl}{coupling}"), &|s| {
+                        s.stack = true;
+                        s.implicit = implicit;
+                        s.density = 1000.0 * ratio;
+                        s.dt = dt_at_cfl(cfl, s.density, side, cells);
+                    }));
+                }
             }
         }
     }
     let backends: &[bool] = if gpu { &[false, true] } else { &[false] };
-    settings.iter().flat_map(|s| backends.iter().map(move |&g| run_one(s, side, cells, steps, g))).collect()
+    settings.iter().flat_map(|s| backends.iter().filter(move |&&g| !(g && s.implicit)).map(move |&g| run_one(s, side, cells, steps, g))).collect()
 }

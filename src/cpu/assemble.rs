@@ -206,6 +206,10 @@ impl CpuFluid {
                     }
                     c.load[0] += qp.chi * (p.density - pb.density) * pb.gravity[0];
                     c.load[1] += qp.chi * (p.density - pb.density) * pb.gravity[1];
+                    if let Some(dv) = self.contact_impulse.get(&p.id) {
+                        c.load[0] += qp.chi * p.density * mass_factor * dv[0];
+                        c.load[1] += qp.chi * p.density * mass_factor * dv[1];
+                    }
                 }
             }
             if let Some(eta) = &pb.viscosity_field {

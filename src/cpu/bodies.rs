@@ -25,6 +25,9 @@ pub fn hydrodynamic_load(p: &crate::particles::Particle, v: [f64; 2], omega: f64
     [m * (v[0] - p.v[0]) / dt - (m - displaced) * g[0], m * (v[1] - p.v[1]) / dt - (m - displaced) * g[1], inertia * (omega - p.omega) / dt]
 }
 
+/// Solves per step the implicit coupling may add (each a triangular solve on the CPU).
+const MAX_COUPLING_SOLVES: usize = 25;
+
 impl CpuFluid {
     /// The cover of obstacles and particles at the current positions.
     pub fn cover_particles(&mut self) {
@@ -44,11 +47,34 @@ impl CpuFluid {
         self.history.resize(self.cover.total_points(), [0.0; 2]);
     }
 
-    /// V̂_i = ∫_B u / |B|, ω_i = ∫_B (x − x_i)^⊥·u / ∫_B |x − x_i|², with the assembly quadrature.
+    /// V̂_i and ω_i of every particle from the solved field (`extract_rigid`), and each one's
+    /// hydrodynamic load over the step.
     pub(super) fn rigid_velocities(&mut self) {
         if self.particles.is_empty() {
             return;
         }
+        let acc = self.extract_rigid();
+        let (dt, rho_f, g) = (self.problem.dt, self.problem.density, self.problem.gravity);
+        self.last_hydrodynamic.clear();
+        for (p, a) in self.particles.iter_mut().zip(acc) {
+            if let Some((v, omega)) = a {
+                let mut load = hydrodynamic_load(p, v, omega, dt, rho_f, g);
+                // The contact force in the solve is not the fluid's.
+                if let Some(dv) = self.contact_impulse.get(&p.id) {
+                    let m = p.mass();
+                    load[0] -= m * dv[0] / dt;
+                    load[1] -= m * dv[1] / dt;
+                }
+                self.last_hydrodynamic.insert(p.id, load);
+                p.v = v;
+                p.omega = omega;
+            }
+        }
+    }
+
+    /// V̂_i = ∫_B u / |B|, ω_i = ∫_B (x − x_i)^⊥·u / ∫_B |x − x_i|², with the assembly quadrature
+    /// (None for a particle the mesh does not see).
+    fn extract_rigid(&self) -> Vec<Option<([f64; 2], f64)>> {
         let n_obstacles = self.problem.obstacles.len() as u32;
         let nn = self.space.n_velocity_nodes();
         let mut acc = vec![[0.0f64; 5]; self.particles.len()];
@@ -73,16 +99,7 @@ impl CpuFluid {
                 acc[k][4] += w * (r[0] * r[0] + r[1] * r[1]);
             });
         }
-        let (dt, rho_f, g) = (self.problem.dt, self.problem.density, self.problem.gravity);
-        self.last_hydrodynamic.clear();
-        for (p, a) in self.particles.iter_mut().zip(acc) {
-            if a[2] > 0.0 {
-                let (v, omega) = ([a[0] / a[2], a[1] / a[2]], a[3] / a[4]);
-                self.last_hydrodynamic.insert(p.id, hydrodynamic_load(p, v, omega, dt, rho_f, g));
-                p.v = v;
-                p.omega = omega;
-            }
-        }
+        acc.into_iter().map(|a| (a[2] > 0.0).then(|| ([a[0] / a[2], a[1] / a[2]], a[3] / a[4]))).collect()
     }
 
     /// What rigid extraction integrates, per particle: each element it covers, with its
@@ -179,14 +196,61 @@ impl CpuFluid {
                 None => (self.particles[c.i].id, usize::MAX - ((c.n[1].atan2(c.n[0]) / std::f64::consts::TAU + 0.5) * 64.0) as usize),
             }
         };
-        let mut lambda: Vec<f64> = cs.iter().map(|c| self.contact_multipliers.get(&key(c)).copied().unwrap_or(0.0)).collect();
+        let keys: Vec<(usize, usize)> = cs.iter().map(key).collect();
+        let mut lambda: Vec<f64> = keys.iter().map(|k| self.contact_multipliers.get(k).copied().unwrap_or(0.0)).collect();
         let masses: Vec<f64> = self.particles.iter().map(|p| p.mass()).collect();
-        let mut v: Vec<[f64; 2]> = self.particles.iter().map(|p| p.v).collect();
-        let report = project(&cs, &masses, dt, &mut v, &mut lambda, settings.tolerance * r_min, settings.max_iter, settings.method);
+        // The velocities without the contact force the solve already held (none when explicit).
+        let lagged: Vec<[f64; 2]> = self.particles.iter().map(|p| self.contact_impulse.get(&p.id).copied().unwrap_or([0.0; 2])).collect();
+        let mut free: Vec<[f64; 2]> = self.particles.iter().zip(&lagged).map(|(p, d)| [p.v[0] - d[0], p.v[1] - d[1]]).collect();
+        let mut v = free.clone();
+        let mut report = project(&cs, &masses, dt, &mut v, &mut lambda, settings.tolerance * r_min, settings.max_iter, settings.method);
         if !report.converged {
             return Err(report.not_converged(self.step, self.t, r_min));
         }
-        self.contact_multipliers = cs.iter().zip(&lambda).filter(|(_, l)| **l > 0.0).map(|(c, l)| (key(c), *l)).collect();
+        self.last_coupling_solves = 0;
+        if settings.implicit {
+            // The projection's velocity change as a force in the solve, until the solved
+            // particles move as the projection has them: a fixed point on the impulse ΔV,
+            // ΔV ← ΔV + ω (V − V̂), with Aitken's relaxation ω (the solve passes only part of a
+            // force on to a particle that the fluid or a wall holds back).
+            let tol = settings.tolerance * r_min / dt;
+            let mut impulse = lagged.clone();
+            let mut solved: Vec<[f64; 2]> = self.particles.iter().map(|p| p.v).collect();
+            let (mut omega, mut last_defect): (f64, Option<Vec<[f64; 2]>>) = (1.0, None);
+            for _ in 0..MAX_COUPLING_SOLVES {
+                let defect: Vec<[f64; 2]> = v.iter().zip(&solved).map(|(a, b)| [a[0] - b[0], a[1] - b[1]]).collect();
+                let change = defect.iter().map(|d| d[0].hypot(d[1])).fold(0.0, crate::compare::nan_max);
+                if change <= tol {
+                    break;
+                }
+                if let Some(last) = &last_defect {
+                    let (mut num, mut den) = (0.0, 0.0);
+                    for (d, l) in defect.iter().zip(last) {
+                        let r = [d[0] - l[0], d[1] - l[1]];
+                        num += l[0] * r[0] + l[1] * r[1];
+                        den += r[0] * r[0] + r[1] * r[1];
+                    }
+                    if den > 0.0 {
+                        omega = (-omega * num / den).clamp(0.1, 50.0);
+                    }
+                }
+                impulse.iter_mut().zip(&defect).for_each(|(i, d)| *i = [i[0] + omega * d[0], i[1] + omega * d[1]]);
+                self.contact_impulse = self.particles.iter().zip(&impulse).map(|(p, d)| (p.id, *d)).collect();
+                self.solve_with_contact_forces()?;
+                self.last_coupling_solves += 1;
+                solved = self.extract_rigid().iter().zip(&solved).map(|(s, old)| s.map_or(*old, |(vh, _)| vh)).collect();
+                free = solved.iter().zip(&impulse).map(|(vh, d)| [vh[0] - d[0], vh[1] - d[1]]).collect();
+                v.clone_from(&free);
+                report = project(&cs, &masses, dt, &mut v, &mut lambda, settings.tolerance * r_min, settings.max_iter, settings.method);
+                if !report.converged {
+                    return Err(report.not_converged(self.step, self.t, r_min));
+                }
+                last_defect = Some(defect);
+            }
+            // The force the next step's solve starts from: this projection's.
+            self.contact_impulse = self.particles.iter().zip(v.iter().zip(&free)).map(|(p, (a, b))| (p.id, [a[0] - b[0], a[1] - b[1]])).filter(|(_, d)| *d != [0.0; 2]).collect();
+        }
+        self.contact_multipliers = keys.iter().zip(&lambda).filter(|(_, l)| **l > 0.0).map(|(k, l)| (*k, *l)).collect();
         for (p, vi) in self.particles.iter_mut().zip(v) {
             p.v = vi;
         }

@@ -35,6 +35,11 @@ pub struct CpuFluid {
     /// Each particle's hydrodynamic force and torque in the last step, by particle id
     /// (`hydrodynamic_loads`).
     pub last_hydrodynamic: std::collections::BTreeMap<usize, [f64; 3]>,
+    /// With `contact.coupling = "implicit"`: each particle's velocity change by the contact
+    /// projection, by id, whose force ρ ΔV (BDF mass factor) the solve includes; and the
+    /// solves the last step's coupling took.
+    pub(super) contact_impulse: std::collections::BTreeMap<usize, [f64; 2]>,
+    pub last_coupling_solves: usize,
     /// Fraction of elements re-assembled in the last step (particle scenes).
     pub last_reassembled_fraction: f64,
     pub removed: Vec<(usize, usize, f64)>,
@@ -145,6 +150,8 @@ impl CpuFluid {
             contact_multipliers: Default::default(),
             last_contact: Default::default(),
             last_hydrodynamic: Default::default(),
+            contact_impulse: Default::default(),
+            last_coupling_solves: 0,
             last_reassembled_fraction: 0.0,
             removed: Vec::new(),
             particle_free_local: Default::default(),
@@ -338,6 +345,18 @@ impl CpuFluid {
                 }
             }
         }
+    }
+
+    /// Solves the step again with the contact forces of `contact_impulse` in its load: the
+    /// same matrix (its factorization reused), the same u at step n.
+    pub(super) fn solve_with_contact_forces(&mut self) -> Result<()> {
+        let x_prev = self.x_prev.clone();
+        self.assemble_rhs();
+        self.apply_boundary_conditions(self.t, false);
+        self.matrix_changed = false;
+        self.solve_system()?;
+        self.x_prev = x_prev;
+        Ok(())
     }
 
     /// Factorizes if the matrix changed, solves, and checks the result.

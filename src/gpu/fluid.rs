@@ -337,6 +337,9 @@ pub fn supports(problem: &Problem) -> Result<()> {
     if matches!(problem.mode, TimeMode::SteadyNewton { .. }) && !problem.particles.is_empty() {
         bail!("the GPU's steady solve has no particles (they move); use a transient scene or --backend cpu");
     }
+    if problem.contact.implicit && !problem.particles.is_empty() {
+        bail!("key `contact.coupling`: \"implicit\" runs on the CPU reference only; use --backend cpu, or coupling = \"explicit\" on the GPU");
+    }
     if problem.force_scale.is_some() && !problem.particles.is_empty() {
         bail!("key `forces`: the particles' hydrodynamic forces are computed by the CPU reference only; run this scene with --backend cpu, or remove [forces] for a GPU run");
     }

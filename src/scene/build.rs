@@ -80,7 +80,11 @@ pub(super) fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
         tolerance: c.tolerance,
         max_iter: c.max_iter,
         safety: c.safety,
+        implicit: c.coupling == CouplingSpec::Implicit,
     };
+    if c.coupling == CouplingSpec::Implicit && !f.time.inertia {
+        return Err(bad("contact.coupling", "\"implicit\" needs time.inertia = true (it turns the projection's velocity change into a force through the particles' inertia)".into()));
+    }
     let t = &f.time;
     finite(&bad, "time.t_start", &[t.t_start])?;
     if let Some(dt) = t.dt {

@@ -151,11 +151,33 @@ pub struct ContactSpec {
     pub safety: f64,
     #[serde(default = "default_outlet_rule")]
     pub outlet: OutletSpec,
+    /// `explicit`: the projection corrects the particles after the fluid solve; `implicit`:
+    /// its force goes back into the solve until they agree (CPU reference only).
+    #[serde(default = "default_coupling")]
+    pub coupling: CouplingSpec,
+}
+
+#[derive(Debug, Deserialize, Clone, Copy, PartialEq)]
+#[serde(rename_all = "lowercase")]
+pub enum CouplingSpec {
+    Explicit,
+    Implicit,
+}
+
+fn default_coupling() -> CouplingSpec {
+    CouplingSpec::Explicit
 }
 
 impl Default for ContactSpec {
     fn default() -> Self {
-        ContactSpec { method: default_contact_method(), tolerance: default_contact_tol(), max_iter: default_contact_iter(), safety: default_contact_safety(), outlet: default_outlet_rule() }
+        ContactSpec {
+            method: default_contact_method(),
+            tolerance: default_contact_tol(),
+            max_iter: default_contact_iter(),
+            safety: default_contact_safety(),
+            outlet: default_outlet_rule(),
+            coupling: default_coupling(),
+        }
     }
 }
 
