@@ -360,7 +360,7 @@ pub enum BudgetSpec {
 fn default_budget() -> BudgetSpec {
     BudgetSpec::Warn
 }
-/// Measured excesses on the shipped scenes' first 20 steps are at most −1% of the inputs (the
+/// Measured excesses on the shipped scenes' first 20 steps are −0.1% (dfg-2d2) to −16% (pipe-100) of the inputs (the
 /// scheme only dissipates); a heavy stack's spurious flow reaches +72% by its tenth step.
 fn default_energy_slack() -> f64 {
     0.25
