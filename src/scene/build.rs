@@ -11,27 +11,16 @@ use std::path::Path;
 pub(super) fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
     let file = path.display().to_string();
     let bad = |key: &str, problem: String| SceneError::Invalid { file: file.clone(), key: key.to_string(), problem };
-    let positive = |key: &str, v: f64| if v > 0.0 && v.is_finite() { Ok(()) } else { Err(bad(key, format!("must be a positive number, got {v}"))) };
-    let at_least_one = |key: &str, v: usize| if v >= 1 { Ok(()) } else { Err(bad(key, "must be at least 1".into())) };
+    // Every numeric key against its range first: the checks below are the relations between keys.
     super::ranges::check_ranges(f, &bad)?;
     if f.output.folder.as_os_str().is_empty() {
         return Err(bad("output.folder", "must name a folder (it is empty)".into()));
-    }
-    positive("fluid.density", f.fluid.density)?;
-    positive("fluid.viscosity", f.fluid.viscosity)?;
-    positive("penalty.epsilon", f.penalty.epsilon)?;
-    if f.penalty.cut_levels > 6 {
-        return Err(bad("penalty.cut_levels", format!("at most 6 (4^6 sub-triangles per cut element), got {}", f.penalty.cut_levels)));
     }
     let mesh = build_mesh(&f.mesh, path, &bad)?;
     let (lo, hi) = mesh.bounds();
 
     let inlet = match (&f.inlet, mesh.has_role(Role::Inlet)) {
         (Some(i), true) => {
-            finite(&bad, "inlet.u_max", &[i.u_max])?;
-            if !(i.ramp_time >= 0.0) {
-                return Err(bad("inlet.ramp_time", format!("must be zero or positive, got {}", i.ramp_time)));
-            }
             let (y0, y1) = Problem::inlet_span(&mesh).unwrap();
             Some(Inlet { u_max: i.u_max, ramp_time: i.ramp_time, y0, y1 })
         }
@@ -46,9 +35,7 @@ pub(super) fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
     let mut obstacles = Vec::new();
     for (k, o) in f.obstacles.iter().enumerate() {
         let key = format!("obstacles[{k}]");
-        positive(&format!("{key}.radius"), o.radius)?;
         let (c, r) = (o.center, o.radius);
-        finite(&bad, &format!("{key}.center"), &c)?;
         if c[0] - r < lo[0] || c[0] + r > hi[0] || c[1] - r < lo[1] || c[1] + r > hi[1] {
             return Err(bad(&format!("{key}.center"), format!("the disk of radius {r} at ({}, {}) leaves the domain [{}, {}] x [{}, {}]", c[0], c[1], lo[0], hi[0], lo[1], hi[1])));
         }
@@ -65,16 +52,9 @@ pub(super) fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
     if f.fluid.pressure_gradient != 0.0 && mesh.period.is_none() {
         return Err(bad("fluid.pressure_gradient", "drives periodic channels only (mesh.kind = \"periodic\")".into()));
     }
-    finite(&bad, "fluid.pressure_gradient", &[f.fluid.pressure_gradient])?;
-    finite(&bad, "fluid.gravity", &f.fluid.gravity)?;
     let drive = f.fluid.pressure_gradient;
     let body_force: Option<crate::problem::VectorField> = (drive != 0.0).then(|| std::sync::Arc::new(move |_x: [f64; 2], _t: f64| [drive, 0.0]) as crate::problem::VectorField);
     let c = &f.contact;
-    positive("contact.tolerance", c.tolerance)?;
-    at_least_one("contact.max_iter", c.max_iter)?;
-    if !(c.safety >= 0.0) {
-        return Err(bad("contact.safety", format!("must be zero or positive, got {}", c.safety)));
-    }
     let contact = crate::problem::ContactSettings {
         method: if c.method == ContactMethod::Uzawa { crate::particles::contact::Method::Uzawa } else { crate::particles::contact::Method::Nesterov },
         tolerance: c.tolerance,
@@ -86,15 +66,8 @@ pub(super) fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
         return Err(bad("contact.coupling", "\"implicit\" needs time.inertia = true (it turns the projection's velocity change into a force through the particles' inertia)".into()));
     }
     let t = &f.time;
-    finite(&bad, "time.t_start", &[t.t_start])?;
-    if let Some(dt) = t.dt {
-        positive("time.dt", dt)?;
-    }
     let (dt, mode) = match t.mode {
-        Mode::Steady if t.steady_method == SteadyMethod::Newton => {
-            at_least_one("solver.newton_max_iter", f.solver.newton_max_iter)?;
-            (t.dt.unwrap_or(1.0), TimeMode::SteadyNewton { tol: t.steady_tol, max_iter: f.solver.newton_max_iter })
-        }
+        Mode::Steady if t.steady_method == SteadyMethod::Newton => (t.dt.unwrap_or(1.0), TimeMode::SteadyNewton { tol: t.steady_tol, max_iter: f.solver.newton_max_iter }),
         _ => {
             let dt = t.dt.ok_or_else(|| bad("time.dt", "a transient or marching run needs a time step".into()))?;
             // The clock t_start + nΔt must advance in f64 (a relative step of 1e-9 keeps 7 digits).
@@ -102,7 +75,6 @@ pub(super) fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
                 return Err(bad("time.dt", format!("{} s is too small against time.t_start = {} s for the clock to advance (need dt ≥ 1e-9 |t_start|)", super::short(dt), super::short(t.t_start))));
             }
             if t.mode == Mode::Steady {
-                at_least_one("solver.max_steps", f.solver.max_steps)?;
                 (dt, TimeMode::SteadyMarch { tol: t.steady_tol, max_steps: f.solver.max_steps })
             } else {
                 let steps = match (t.t_end, t.steps) {
@@ -122,33 +94,20 @@ pub(super) fn build(f: &SceneFile, path: &Path) -> Result<Problem, SceneError> {
                         }
                         steps as usize
                     }
-                    (None, Some(0)) => return Err(bad("time.steps", "must be at least 1".into())),
                     (None, Some(s)) => s,
                 };
                 (dt, TimeMode::Transient { steps })
             }
         }
     };
-    positive("time.steady_tol", t.steady_tol)?;
-    positive("solver.max_residual", f.solver.max_residual)?;
-    positive("solver.energy_limit", f.solver.energy_limit)?;
-    if !(f.solver.gpu_table_drift.is_finite() && f.solver.gpu_table_drift >= 0.0) {
-        return Err(bad("solver.gpu_table_drift", format!("must be a finite number ≥ 0 (smallest element sizes), got {}", f.solver.gpu_table_drift)));
-    }
     if let Some(fs) = &f.forces {
-        positive("forces.reference_velocity", fs.reference_velocity)?;
-        positive("forces.reference_length", fs.reference_length)?;
         if let Some(probes) = fs.pressure_probes {
             for (k, p) in probes.iter().enumerate() {
-                finite(&bad, &format!("forces.pressure_probes[{k}]"), p)?;
                 if p[0] < lo[0] || p[0] > hi[0] || p[1] < lo[1] || p[1] > hi[1] {
                     return Err(bad(&format!("forces.pressure_probes[{k}]"), format!("the point ({}, {}) is outside the domain", p[0], p[1])));
                 }
             }
         }
-    }
-    if f.output.interval == 0 {
-        return Err(bad("output.interval", "must be at least 1 (steps between outputs)".into()));
     }
     let name = path.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_default();
     Ok(Problem {
@@ -210,11 +169,6 @@ fn build_particles(f: &SceneFile, mesh: &Mesh, obstacles: &[Disk], bad: &dyn Fn(
     };
     for (k, p) in f.particles.iter().enumerate() {
         let key = format!("particles[{k}]");
-        for (name, v) in [("radius", p.radius), ("density", p.density)] {
-            if !(v > 0.0 && v.is_finite()) {
-                return Err(bad(&format!("{key}.{name}"), format!("must be a positive number, got {v}")));
-            }
-        }
         if 2.0 * p.radius >= hi[1] - lo[1] {
             return Err(bad(&format!("{key}.radius"), format!("a disk of diameter {} does not fit in a channel of height {}", 2.0 * p.radius, hi[1] - lo[1])));
         }
@@ -231,8 +185,6 @@ fn build_particles(f: &SceneFile, mesh: &Mesh, obstacles: &[Disk], bad: &dyn Fn(
         }) {
             return Err(bad(&format!("{key}.center"), format!("overlaps particles[{j}]")));
         }
-        finite(bad, &format!("{key}.velocity"), &p.velocity)?;
-        finite(bad, &format!("{key}.omega"), &[p.omega])?;
         out.push(Particle { id: out.len(), x: p.center, theta: 0.0, v: p.velocity, omega: p.omega, radius: p.radius, density: p.density });
     }
     for (k, s) in f.particle_sets.iter().enumerate() {
@@ -242,11 +194,9 @@ fn build_particles(f: &SceneFile, mesh: &Mesh, obstacles: &[Disk], bad: &dyn Fn(
             RadiusSpec::Range(r) if r.len() == 2 => [r[0], r[1]],
             RadiusSpec::Range(r) => return Err(bad(&format!("{key}.radius"), format!("must be one radius or [min, max], got an array of {} numbers", r.len()))),
         };
-        if !(radius[0] > 0.0 && radius[1] >= radius[0] && radius[1].is_finite()) {
-            return Err(bad(&format!("{key}.radius"), format!("must be positive (and min ≤ max), got {radius:?}")));
-        }
-        if !(s.density > 0.0 && s.density.is_finite()) {
-            return Err(bad(&format!("{key}.density"), format!("must be a positive number, got {}", s.density)));
+        // Each radius is in its range (ranges.rs); the pair must be ordered.
+        if !(radius[1] >= radius[0]) {
+            return Err(bad(&format!("{key}.radius"), format!("must be [min, max] with min ≤ max, got {radius:?}")));
         }
         if 2.0 * radius[1] >= hi[1] - lo[1] {
             return Err(bad(&format!("{key}.radius"), format!("a disk of diameter {} does not fit in a channel of height {}", 2.0 * radius[1], hi[1] - lo[1])));
@@ -254,9 +204,6 @@ fn build_particles(f: &SceneFile, mesh: &Mesh, obstacles: &[Disk], bad: &dyn Fn(
         let region = s.region.unwrap_or([lo[0], lo[1], hi[0], hi[1]]);
         if !(region[0] >= lo[0] && region[1] >= lo[1] && region[2] <= hi[0] && region[3] <= hi[1] && region[0] < region[2] && region[1] < region[3]) {
             return Err(bad(&format!("{key}.region"), format!("must be [x0, y0, x1, y1] inside the domain [{}, {}] x [{}, {}]", lo[0], hi[0], lo[1], hi[1])));
-        }
-        if !(s.min_gap >= 0.0 && s.min_gap.is_finite()) {
-            return Err(bad(&format!("{key}.min_gap"), format!("must be zero or positive, got {}", s.min_gap)));
         }
         // Disks of the smallest radius covering more than the region cannot be placed at all.
         let cover = s.count as f64 * std::f64::consts::PI * radius[0] * radius[0];
@@ -282,15 +229,6 @@ fn build_particles(f: &SceneFile, mesh: &Mesh, obstacles: &[Disk], bad: &dyn Fn(
 /// The most cells of a structured mesh (pipe-10k has 1.4M).
 const MAX_CELLS: usize = 20_000_000;
 
-/// Every value finite, else an error naming the key.
-fn finite(bad: &dyn Fn(&str, String) -> SceneError, key: &str, values: &[f64]) -> Result<(), SceneError> {
-    match (values.iter().all(|v| v.is_finite()), values) {
-        (true, _) => Ok(()),
-        (false, [v]) => Err(bad(key, format!("must be a finite number, got {v}"))),
-        (false, _) => Err(bad(key, format!("must be finite, got {values:?}"))),
-    }
-}
-
 fn build_mesh(m: &MeshSpec, scene: &Path, bad: &dyn Fn(&str, String) -> SceneError) -> Result<Mesh, SceneError> {
     match m.kind {
         MeshKind::Channel | MeshKind::Box | MeshKind::Periodic => {
@@ -301,16 +239,8 @@ fn build_mesh(m: &MeshSpec, scene: &Path, bad: &dyn Fn(&str, String) -> SceneErr
             }
             let length = m.length.ok_or_else(|| bad("mesh.length", "a channel needs its length (m)".into()))?;
             let height = m.height.ok_or_else(|| bad("mesh.height", "a channel needs its height (m)".into()))?;
-            for (key, v) in [("mesh.length", length), ("mesh.height", height)] {
-                if !(v > 0.0 && v.is_finite()) {
-                    return Err(bad(key, format!("must be a positive number, got {v}")));
-                }
-            }
             let nx = m.nx.ok_or_else(|| bad("mesh.nx", "a channel needs nx (cells along x)".into()))?;
             let ny = m.ny.ok_or_else(|| bad("mesh.ny", "a channel needs ny (cells along y)".into()))?;
-            if nx == 0 || ny == 0 {
-                return Err(bad(if nx == 0 { "mesh.nx" } else { "mesh.ny" }, "must be at least 1".into()));
-            }
             if nx.saturating_mul(ny) > MAX_CELLS {
                 return Err(bad("mesh.nx", format!("nx·ny = {nx}·{ny} cells is above the {:.0e} this program builds (about {:.0e} velocity unknowns)", MAX_CELLS as f64, MAX_CELLS as f64 * 8.0)));
             }
