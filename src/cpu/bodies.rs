@@ -19,10 +19,9 @@ pub type RigidPart = (usize, [f64; MOMENTS], [[f64; 2]; 3]);
 /// extraction before the contact projection (so no contact force is in F) and the
 /// buoyancy-form gravity of the momentum equation (F excludes the hydrostatic part).
 pub fn hydrodynamic_load(p: &crate::particles::Particle, v: [f64; 2], omega: f64, dt: f64, rho_f: f64, g: [f64; 2]) -> [f64; 3] {
-    let m = p.mass();
-    let displaced = rho_f * std::f64::consts::PI * p.radius * p.radius;
+    let (m, excess) = (p.mass(), p.excess_mass(rho_f));
     let inertia = 0.5 * m * p.radius * p.radius;
-    [m * (v[0] - p.v[0]) / dt - (m - displaced) * g[0], m * (v[1] - p.v[1]) / dt - (m - displaced) * g[1], inertia * (omega - p.omega) / dt]
+    [m * (v[0] - p.v[0]) / dt - excess * g[0], m * (v[1] - p.v[1]) / dt - excess * g[1], inertia * (omega - p.omega) / dt]
 }
 
 /// Solves per step the implicit coupling may add (each a triangular solve on the CPU).
@@ -54,21 +53,45 @@ impl CpuFluid {
             return;
         }
         let acc = self.extract_rigid();
-        let (dt, rho_f, g) = (self.problem.dt, self.problem.density, self.problem.gravity);
+        let (dt, rho_f, g, mass_factor) = (self.problem.dt, self.problem.density, self.problem.gravity, self.mass_factor());
         self.last_hydrodynamic.clear();
         for (p, a) in self.particles.iter_mut().zip(acc) {
             if let Some((v, omega)) = a {
                 let mut load = hydrodynamic_load(p, v, omega, dt, rho_f, g);
-                // The contact force in the solve is not the fluid's.
+                // The contact force the solve held (assemble.rs: m ΔV × the mass factor) is not
+                // the fluid's.
                 if let Some(dv) = self.contact_impulse.get(&p.id) {
                     let m = p.mass();
-                    load[0] -= m * dv[0] / dt;
-                    load[1] -= m * dv[1] / dt;
+                    load[0] -= m * mass_factor * dv[0];
+                    load[1] -= m * mass_factor * dv[1];
                 }
                 self.last_hydrodynamic.insert(p.id, load);
                 p.v = v;
                 p.omega = omega;
             }
+        }
+    }
+
+    /// Adds the contact forces ρ_p δ_i × (BDF mass factor) of velocity changes `delta` (in the
+    /// particles' order) to the assembled load, as `assemble` puts `contact_impulse` in it.
+    pub(super) fn add_contact_load(&mut self, delta: &[[f64; 2]]) {
+        let n_obstacles = self.problem.obstacles.len() as u32;
+        let (nn, mass_factor) = (self.space.n_velocity_nodes(), self.mass_factor());
+        for &t in self.cover.covered_elements() {
+            let el = self.space.elements[t];
+            let (particles, rhs) = (&self.particles, &mut self.assembled_rhs);
+            self.cover.for_each_point(t, |q| {
+                if q.chi <= 0.0 || q.body < n_obstacles {
+                    return;
+                }
+                let k = (q.body - n_obstacles) as usize;
+                let s = q.weight * q.chi * particles[k].density * mass_factor;
+                let n = crate::fem::basis::p2_values(q.bary);
+                for a in 0..6 {
+                    rhs[el[a]] += s * delta[k][0] * n[a];
+                    rhs[nn + el[a]] += s * delta[k][1] * n[a];
+                }
+            });
         }
     }
 
@@ -207,7 +230,6 @@ impl CpuFluid {
         if !report.converged {
             return Err(report.not_converged(self.step, self.t, r_min));
         }
-        self.last_coupling_solves = 0;
         if settings.implicit {
             // The projection's velocity change as a force in the solve, until the solved
             // particles move as the projection has them: a fixed point on the impulse ΔV,
@@ -234,10 +256,10 @@ impl CpuFluid {
                         omega = (-omega * num / den).clamp(0.1, 50.0);
                     }
                 }
-                impulse.iter_mut().zip(&defect).for_each(|(i, d)| *i = [i[0] + omega * d[0], i[1] + omega * d[1]]);
+                let delta: Vec<[f64; 2]> = defect.iter().map(|d| [omega * d[0], omega * d[1]]).collect();
+                impulse.iter_mut().zip(&delta).for_each(|(i, d)| *i = [i[0] + d[0], i[1] + d[1]]);
                 self.contact_impulse = self.particles.iter().zip(&impulse).map(|(p, d)| (p.id, *d)).collect();
-                self.solve_with_contact_forces()?;
-                self.last_coupling_solves += 1;
+                self.solve_with_contact_forces(&delta)?;
                 solved = self.extract_rigid().iter().zip(&solved).map(|(s, old)| s.map_or(*old, |(vh, _)| vh)).collect();
                 free = solved.iter().zip(&impulse).map(|(vh, d)| [vh[0] - d[0], vh[1] - d[1]]).collect();
                 v.clone_from(&free);

@@ -18,7 +18,7 @@ impl CpuFluid {
             .particles
             .iter()
             .map(|p| {
-                let excess = p.mass() - rho_f * std::f64::consts::PI * p.radius * p.radius;
+                let excess = p.excess_mass(rho_f);
                 0.5 * excess * (p.v[0] * p.v[0] + p.v[1] * p.v[1]) + 0.25 * excess * p.radius * p.radius * p.omega * p.omega
             })
             .sum();
@@ -86,17 +86,17 @@ impl CpuFluid {
     }
 
     /// Σ (m_i − m_f,i) g·(x_i − x_i⁰) over the particles in both lists (by id; the shortest
-    /// periodic offset): the work gravity did on them between two states.
+    /// periodic offset): the work gravity did on them between two states. A particle that
+    /// moved more than half the domain's length was re-injected at the inlet: no work on that.
     pub fn gravity_work_since(&self, before: &[crate::particles::Particle]) -> f64 {
         let (g, rho_f) = (self.problem.gravity, self.problem.density);
+        let (lo, hi) = self.space.mesh.bounds();
         let earlier: std::collections::HashMap<usize, [f64; 2]> = before.iter().map(|p| (p.id, p.x)).collect();
         self.particles
             .iter()
             .filter_map(|p| {
-                let x0 = earlier.get(&p.id)?;
-                let d = self.space.mesh.offset(p.x, *x0);
-                let excess = p.mass() - rho_f * std::f64::consts::PI * p.radius * p.radius;
-                Some(excess * (g[0] * d[0] + g[1] * d[1]))
+                let d = self.space.mesh.offset(p.x, *earlier.get(&p.id)?);
+                (d[0].abs() < 0.5 * (hi[0] - lo[0])).then(|| p.excess_mass(rho_f) * (g[0] * d[0] + g[1] * d[1]))
             })
             .sum()
     }

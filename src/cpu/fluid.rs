@@ -33,13 +33,11 @@ pub struct CpuFluid {
     pub(super) contact_multipliers: std::collections::HashMap<(usize, usize), f64>,
     pub last_contact: ProjectionReport,
     /// Each particle's hydrodynamic force and torque in the last step, by particle id
-    /// (`hydrodynamic_loads`).
+    /// (`bodies::hydrodynamic_load`).
     pub last_hydrodynamic: std::collections::BTreeMap<usize, [f64; 3]>,
     /// With `contact.coupling = "implicit"`: each particle's velocity change by the contact
-    /// projection, by id, whose force ρ ΔV (BDF mass factor) the solve includes; and the
-    /// solves the last step's coupling took.
+    /// projection, by id, whose force ρ ΔV (BDF mass factor) the solve includes.
     pub(super) contact_impulse: std::collections::BTreeMap<usize, [f64; 2]>,
-    pub last_coupling_solves: usize,
     /// Fraction of elements re-assembled in the last step (particle scenes).
     pub last_reassembled_fraction: f64,
     pub removed: Vec<(usize, usize, f64)>,
@@ -151,7 +149,6 @@ impl CpuFluid {
             last_contact: Default::default(),
             last_hydrodynamic: Default::default(),
             contact_impulse: Default::default(),
-            last_coupling_solves: 0,
             last_reassembled_fraction: 0.0,
             removed: Vec::new(),
             particle_free_local: Default::default(),
@@ -347,11 +344,12 @@ impl CpuFluid {
         }
     }
 
-    /// Solves the step again with the contact forces of `contact_impulse` in its load: the
-    /// same matrix (its factorization reused), the same u at step n.
-    pub(super) fn solve_with_contact_forces(&mut self) -> Result<()> {
+    /// Solves the step again with `delta` (a velocity change per particle, in their order)
+    /// added to the contact forces of its load: the same matrix (its factorization reused), the
+    /// same u at step n; only the covered elements' load changes.
+    pub(super) fn solve_with_contact_forces(&mut self, delta: &[[f64; 2]]) -> Result<()> {
         let x_prev = self.x_prev.clone();
-        self.assemble_rhs();
+        self.add_contact_load(delta);
         self.apply_boundary_conditions(self.t, false);
         self.matrix_changed = false;
         self.solve_system()?;

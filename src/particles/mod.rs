@@ -22,6 +22,12 @@ impl Particle {
         self.density * std::f64::consts::PI * self.radius * self.radius
     }
 
+    /// The mass beyond that of the fluid it displaces (density `rho_f`): what gravity and
+    /// inertia act on in the buoyancy form of the momentum equation.
+    pub fn excess_mass(&self, rho_f: f64) -> f64 {
+        (self.density - rho_f) * std::f64::consts::PI * self.radius * self.radius
+    }
+
     /// Rigid velocity V + ω (x − x_i)^⊥ at a point.
     pub fn rigid_velocity(&self, p: [f64; 2]) -> [f64; 2] {
         [self.v[0] - self.omega * (p[1] - self.x[1]), self.v[1] + self.omega * (p[0] - self.x[0])]

@@ -78,10 +78,7 @@ impl EnergyBudget {
         let rates = [f.input_power(), f.dissipation_rate()];
         self.input_work += 0.5 * dt * (rates[0] + self.last_rates[0]);
         self.dissipated += 0.5 * dt * (rates[1] + self.last_rates[1]);
-        // A particle re-injected at the inlet jumped there: no work on that jump.
-        let (lo, hi) = f.space.mesh.bounds();
-        let moved: Vec<Particle> = self.last_particles.iter().filter(|p| f.particles.iter().any(|q| q.id == p.id && (q.x[0] - p.x[0]).abs() < 0.5 * (hi[0] - lo[0]))).copied().collect();
-        self.gravity_work += f.gravity_work_since(&moved);
+        self.gravity_work += f.gravity_work_since(&self.last_particles);
         self.last_t = f.t;
         self.last_rates = rates;
         self.last_particles.clone_from(&f.particles);
